@@ -1,0 +1,241 @@
+"""Rotations, quaternions and 4x4 rigid transforms (ROS REP-103 conventions).
+
+Roll-pitch-yaw are fixed-axis angles about x, y, z applied in that order, i.e.
+``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``, exactly what ``tf2`` uses for ``setRPY``.  Quaternions are in the ROS
+message order ``(x, y, z, w)``.  Transforms are ``T_a_b`` matrices mapping points in frame b into frame a.
+Every function accepts a single value or a stack (leading dimensions broadcast), so the same code serves one
+extrinsic and a trajectory of thousands of poses.  Bad input raises :class:`TransformError` (or
+:class:`ConfigError` for a configured extrinsic), never a bare numpy error.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from weedseg_ros.errors import ConfigError, TransformError
+
+__all__ = [
+    "rotation_from_rpy",
+    "rpy_from_rotation",
+    "quaternion_to_rotation",
+    "rotation_to_quaternion",
+    "make_transform",
+    "invert_transform",
+    "extrinsic_from_xyzrpy",
+    "interpolate_transform",
+    "yaw_from_rotation",
+    "planar_transform",
+    "rotation_angle",
+    "check_transform",
+]
+
+# Below this quaternion norm the direction is numerically meaningless (message filled with zeros).
+_MIN_QUATERNION_NORM = 1e-9
+# cos(pitch) below which roll and yaw are not separable (gimbal lock): roll is then reported as 0.
+_GIMBAL_EPS = 1e-9
+
+
+def _finite_array(value: object, what: str, shape_tail: tuple[int, ...] = ()) -> np.ndarray:
+    """``value`` as float64 with the given trailing shape, or :class:`TransformError`."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise TransformError(f"{what} is not numeric: {value!r}") from err
+    if shape_tail and array.shape[-len(shape_tail):] != shape_tail:
+        raise TransformError(f"{what} must have trailing shape {shape_tail}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise TransformError(f"{what} is not finite")
+    return array
+
+
+def _rotation_array(rotation: object) -> np.ndarray:
+    return _finite_array(rotation, "rotation matrix", (3, 3))
+
+
+def rotation_from_rpy(roll: float | np.ndarray, pitch: float | np.ndarray, yaw: float | np.ndarray) -> np.ndarray:
+    """Rotation ``Rz(yaw) Ry(pitch) Rx(roll)``; (3, 3), or (..., 3, 3) for broadcast angle arrays."""
+    r, p, y = np.broadcast_arrays(*(_finite_array(a, name) for a, name in ((roll, "roll"), (pitch, "pitch"), (yaw, "yaw"))))
+    cr, sr = np.cos(r), np.sin(r)
+    cp, sp = np.cos(p), np.sin(p)
+    cy, sy = np.cos(y), np.sin(y)
+    out = np.empty(r.shape + (3, 3), dtype=np.float64)
+    out[..., 0, 0] = cy * cp
+    out[..., 0, 1] = cy * sp * sr - sy * cr
+    out[..., 0, 2] = cy * sp * cr + sy * sr
+    out[..., 1, 0] = sy * cp
+    out[..., 1, 1] = sy * sp * sr + cy * cr
+    out[..., 1, 2] = sy * sp * cr - cy * sr
+    out[..., 2, 0] = -sp
+    out[..., 2, 1] = cp * sr
+    out[..., 2, 2] = cp * cr
+    return out
+
+
+def rpy_from_rotation(rotation: np.ndarray) -> tuple:
+    """(roll, pitch, yaw) of a rotation, pitch in [-pi/2, pi/2]; at gimbal lock roll is 0 and yaw absorbs it.
+
+    Returns floats for one (3, 3) matrix, arrays for a stack.
+    """
+    R = _rotation_array(rotation)
+    cos_pitch = np.hypot(R[..., 0, 0], R[..., 1, 0])
+    pitch = np.arctan2(-R[..., 2, 0], cos_pitch)
+    locked = cos_pitch < _GIMBAL_EPS
+    roll = np.where(locked, 0.0, np.arctan2(R[..., 2, 1], R[..., 2, 2]))
+    # At gimbal lock only yaw - sign(pitch)*roll is observable; with roll = 0 it is read from the second column.
+    yaw = np.where(locked, np.arctan2(-R[..., 0, 1], R[..., 1, 1]), np.arctan2(R[..., 1, 0], R[..., 0, 0]))
+    if R.ndim == 2:
+        return float(roll), float(pitch), float(yaw)
+    return roll, pitch, yaw
+
+
+def yaw_from_rotation(rotation: np.ndarray) -> float | np.ndarray:
+    """Heading (yaw of the REP-103 roll-pitch-yaw decomposition) of a rotation or a stack of them."""
+    return rpy_from_rotation(rotation)[2]
+
+
+def quaternion_to_rotation(
+    x: float | np.ndarray, y: float | np.ndarray, z: float | np.ndarray, w: float | np.ndarray
+) -> np.ndarray:
+    """Rotation of the quaternion (x, y, z, w), normalised first; :class:`TransformError` if non-finite or ~0."""
+    qx, qy, qz, qw = np.broadcast_arrays(*(_finite_array(v, "quaternion") for v in (x, y, z, w)))
+    norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if np.any(norm < _MIN_QUATERNION_NORM):
+        raise TransformError("quaternion has (near) zero norm; it does not describe a rotation")
+    qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+    out = np.empty(qx.shape + (3, 3), dtype=np.float64)
+    out[..., 0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    out[..., 0, 1] = 2.0 * (qx * qy - qz * qw)
+    out[..., 0, 2] = 2.0 * (qx * qz + qy * qw)
+    out[..., 1, 0] = 2.0 * (qx * qy + qz * qw)
+    out[..., 1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    out[..., 1, 2] = 2.0 * (qy * qz - qx * qw)
+    out[..., 2, 0] = 2.0 * (qx * qz - qy * qw)
+    out[..., 2, 1] = 2.0 * (qy * qz + qx * qw)
+    out[..., 2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    return out
+
+
+def rotation_to_quaternion(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``[x, y, z, w]`` (w >= 0) of a rotation; (4,) or (..., 4) for a stack.
+
+    Uses the branch of Shepperd's method with the largest diagonal term, so it is accurate for every angle
+    (the plain ``w = sqrt(1 + trace) / 2`` formula loses all precision near 180 degrees).
+    """
+    R = _rotation_array(rotation)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    trace = m00 + m11 + m22
+    # Four candidate (unnormalised) quaternions, each scaled by 4*q_i for its largest component i.
+    candidates = np.stack(
+        [
+            np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1], 1.0 + trace], -1),
+            np.stack([1.0 + m00 - m11 - m22, R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 2, 1] - R[..., 1, 2]], -1),
+            np.stack([R[..., 0, 1] + R[..., 1, 0], 1.0 - m00 + m11 - m22, R[..., 1, 2] + R[..., 2, 1], R[..., 0, 2] - R[..., 2, 0]], -1),
+            np.stack([R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1.0 - m00 - m11 + m22, R[..., 1, 0] - R[..., 0, 1]], -1),
+        ],
+        axis=-2,
+    )
+    choice = np.argmax(np.stack([trace, m00, m11, m22], -1), axis=-1)
+    q = np.take_along_axis(candidates, choice[..., None, None], axis=-2)[..., 0, :]
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(norm < _MIN_QUATERNION_NORM):
+        raise TransformError("matrix is not a rotation (degenerate quaternion)")
+    q = q / norm
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def make_transform(rotation: np.ndarray, translation: Sequence[float] | np.ndarray) -> np.ndarray:
+    """4x4 homogeneous transform (or a stack) from rotation (..., 3, 3) and translation (..., 3)."""
+    R = _rotation_array(rotation)
+    t = _finite_array(translation, "translation", (3,))
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    out = np.zeros(shape + (4, 4), dtype=np.float64)
+    out[..., :3, :3] = R
+    out[..., :3, 3] = t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def check_transform(transform: np.ndarray, *, tolerance: float = 1e-6) -> np.ndarray:
+    """``transform`` as float64 (..., 4, 4) if finite and rigid (orthonormal, det +1, last row 0 0 0 1)."""
+    T = _finite_array(transform, "transform", (4, 4))
+    R = T[..., :3, :3]
+    gram = np.swapaxes(R, -1, -2) @ R
+    if np.any(np.abs(gram - np.eye(3)) > tolerance) or np.any(np.linalg.det(R) < 0.0):
+        raise TransformError("transform rotation block is not a proper rotation")
+    if np.any(np.abs(T[..., 3, :] - (0.0, 0.0, 0.0, 1.0)) > tolerance):
+        raise TransformError("transform last row is not [0, 0, 0, 1]")
+    return T
+
+
+def invert_transform(transform: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform (``T_b_a`` from ``T_a_b``) using R^T, exact for rigid matrices."""
+    T = _finite_array(transform, "transform", (4, 4))
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def extrinsic_from_xyzrpy(values: Sequence[float]) -> np.ndarray:
+    """4x4 ``T_parent_child`` from a configured ``[x, y, z, roll, pitch, yaw]`` (metres, radians).
+
+    Raises :class:`ConfigError` (it comes from a parameter file) on a wrong length or a non-finite value.
+    """
+    try:
+        array = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"extrinsic {values!r} is not a list of 6 numbers") from err
+    if array.shape != (6,):
+        raise ConfigError(f"extrinsic must be [x, y, z, roll, pitch, yaw] (6 numbers), got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ConfigError(f"extrinsic {array.tolist()} has non-finite values")
+    return make_transform(rotation_from_rpy(array[3], array[4], array[5]), array[:3])
+
+
+def planar_transform(x: float, y: float, yaw: float) -> np.ndarray:
+    """4x4 transform of a planar pose (x, y, heading), as odometry publishes for a ground robot."""
+    return make_transform(rotation_from_rpy(0.0, 0.0, yaw), np.stack(np.broadcast_arrays(
+        _finite_array(x, "x"), _finite_array(y, "y"), np.zeros_like(_finite_array(yaw, "yaw"))), -1))
+
+
+def rotation_angle(rotation: np.ndarray) -> float | np.ndarray:
+    """Angle (radians, in [0, pi]) of a rotation, e.g. of ``R0.T @ R1`` to measure how far a pose turned."""
+    q = rotation_to_quaternion(rotation)
+    angle = 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), q[..., 3])
+    return float(angle) if np.ndim(angle) == 0 else angle
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Spherical interpolation of unit quaternions along the shorter arc; alpha (...,) broadcast."""
+    dot = np.sum(q0 * q1, axis=-1)
+    q1 = np.where(dot[..., None] < 0.0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_theta = np.sin(theta)
+    near = sin_theta < 1e-9
+    safe_sin = np.where(near, 1.0, sin_theta)
+    w0 = np.where(near, 1.0 - alpha, np.sin((1.0 - alpha) * theta) / safe_sin)
+    w1 = np.where(near, alpha, np.sin(alpha * theta) / safe_sin)
+    q = w0[..., None] * q0 + w1[..., None] * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def interpolate_transform(T0: np.ndarray, T1: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
+    """Pose between ``T0`` (alpha=0) and ``T1`` (alpha=1): slerp rotation, lerp translation.
+
+    ``alpha`` may be an array (many interpolants at once -> (..., 4, 4)) and may lie slightly outside [0, 1]
+    for short extrapolation.  ``T0``/``T1`` may also be broadcast-compatible stacks.
+    """
+    A = _finite_array(T0, "T0", (4, 4))
+    B = _finite_array(T1, "T1", (4, 4))
+    a = _finite_array(alpha, "alpha")
+    q0 = rotation_to_quaternion(A[..., :3, :3])
+    q1 = rotation_to_quaternion(B[..., :3, :3])
+    shape = np.broadcast_shapes(q0.shape[:-1], a.shape)
+    q = _slerp(np.broadcast_to(q0, shape + (4,)), np.broadcast_to(q1, shape + (4,)), np.broadcast_to(a, shape))
+    t = A[..., :3, 3] + a[..., None] * (B[..., :3, 3] - A[..., :3, 3])
+    return make_transform(quaternion_to_rotation(q[..., 0], q[..., 1], q[..., 2], q[..., 3]), t)
