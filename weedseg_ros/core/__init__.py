@@ -1,0 +1,1 @@
+"""Algorithms on numpy arrays and frozen config dataclasses. Never imports rclpy."""

@@ -1,0 +1,1 @@
+"""ROS message <-> numpy conversions (PointCloud2, Image, CameraInfo, LaserScan, Odometry, Time)."""

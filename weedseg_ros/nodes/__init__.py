@@ -1,0 +1,1 @@
+"""Thin rclpy node shells: declare parameters, convert messages, call the core, publish, diagnose."""

@@ -1,0 +1,1 @@
+"""Simulated field with ground truth: terrain, crop, weeds, robot motion, lidar and camera models."""

@@ -1,0 +1,1 @@
+"""Command-line tools: simulate, replay, record, train, evaluate, select-features, demo."""
