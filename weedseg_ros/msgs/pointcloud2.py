@@ -1,0 +1,547 @@
+"""sensor_msgs/PointCloud2 <-> numpy structured arrays.
+
+Decoding builds a numpy dtype that mirrors the message layout exactly (field offsets, ``point_step`` as
+itemsize, so unnamed padding bytes stay inside each record) and views ``msg.data`` through it.  When the
+data is in native byte order the result is a **zero-copy view**: it shares memory with ``msg.data`` (and is
+read-only when the data is ``bytes`` or a read-only numpy array); pass ``copy=True`` for an independent,
+writable array.  Big-endian data, row padding in a flat result, and ``copy=True`` give a copy.
+
+Every layout problem (sizes, offsets, datatypes, counts, duplicate or overlapping fields, ...) raises
+:class:`~weedseg_ros.errors.PointCloudFormatError` naming the problem; nothing else is raised on bad input.
+
+Works on rclpy messages (``data`` is ``array.array('B')``) and on duck-typed messages such as those of
+``rosbags`` (``data`` is a numpy ``uint8`` array; fields have ``name``, ``offset``, ``datatype``, ``count``).
+
+Encoding (:func:`array_to_cloud`) keeps every field of the structured array with its offset and the array's
+itemsize as ``point_step``, so a decoded cloud re-encodes bit-exactly (padding bytes included).
+``msg.data`` is set from an ``array.array('B')`` filled with one ``frombytes`` memcpy: assigning a numpy
+array or ``bytes`` to the rclpy field would validate and copy it element by element.
+"""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import numbers
+import sys
+from typing import Any, Iterable
+
+import numpy as np
+from sensor_msgs.msg import PointCloud2, PointField
+
+from weedseg_ros.core import cloud as core_cloud
+from weedseg_ros.errors import PointCloudFormatError, StampError
+from weedseg_ros.msgs.time import ns_to_stamp
+
+__all__ = [
+    "INT8",
+    "UINT8",
+    "INT16",
+    "UINT16",
+    "INT32",
+    "UINT32",
+    "FLOAT32",
+    "FLOAT64",
+    "DATATYPE_NAMES",
+    "DATATYPE_TO_DTYPE",
+    "FieldSpec",
+    "pointfield_dtype",
+    "dtype_to_datatype",
+    "cloud_fields",
+    "cloud_dtype",
+    "cloud_to_array",
+    "cloud_xyz",
+    "cloud_field",
+    "cloud_finite_mask",
+    "cloud_rgb",
+    "array_to_cloud",
+    "pack_rgb",
+    "unpack_rgb",
+]
+
+INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = 1, 2, 3, 4, 5, 6, 7, 8
+
+DATATYPE_NAMES: dict[int, str] = {
+    INT8: "INT8",
+    UINT8: "UINT8",
+    INT16: "INT16",
+    UINT16: "UINT16",
+    INT32: "INT32",
+    UINT32: "UINT32",
+    FLOAT32: "FLOAT32",
+    FLOAT64: "FLOAT64",
+}
+
+#: PointField datatype -> little-endian numpy scalar dtype.
+DATATYPE_TO_DTYPE: dict[int, np.dtype] = {
+    INT8: np.dtype("<i1"),
+    UINT8: np.dtype("<u1"),
+    INT16: np.dtype("<i2"),
+    UINT16: np.dtype("<u2"),
+    INT32: np.dtype("<i4"),
+    UINT32: np.dtype("<u4"),
+    FLOAT32: np.dtype("<f4"),
+    FLOAT64: np.dtype("<f8"),
+}
+
+_KIND_SIZE_TO_DATATYPE: dict[tuple[str, int], int] = {
+    (dt.kind, dt.itemsize): code for code, dt in DATATYPE_TO_DTYPE.items()
+}
+_NATIVE_IS_BIG = sys.byteorder == "big"
+_UINT32_MAX = 2**32 - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldSpec:
+    """One validated PointField: ``count`` elements of ``datatype`` at byte ``offset`` of each point."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the field occupies in a point."""
+        return DATATYPE_TO_DTYPE[self.datatype].itemsize * self.count
+
+
+def pointfield_dtype(datatype: int, count: int = 1, *, bigendian: bool = False) -> np.dtype:
+    """The numpy dtype of a PointField (a subarray dtype when ``count > 1``)."""
+    if datatype not in DATATYPE_TO_DTYPE:
+        raise PointCloudFormatError(f"unknown PointField datatype {datatype!r} (valid: 1..8)")
+    if count < 1:
+        raise PointCloudFormatError(f"PointField count must be >= 1, got {count}")
+    base = DATATYPE_TO_DTYPE[datatype].newbyteorder(">" if bigendian else "<")
+    return base if count == 1 else np.dtype((base, (count,)))
+
+
+def dtype_to_datatype(dtype: np.dtype) -> tuple[int, int]:
+    """``(datatype, count)`` of a numpy field dtype; refuse types with no PointField equivalent."""
+    dtype = np.dtype(dtype)
+    count = 1
+    if dtype.subdtype is not None:
+        base, shape = dtype.subdtype
+        count = int(np.prod(shape))
+        if count == 0:
+            raise PointCloudFormatError(f"subarray field {dtype} has no elements")
+        dtype = base
+    if dtype.names is not None or dtype.subdtype is not None:
+        raise PointCloudFormatError(f"nested field type {dtype} has no PointField equivalent")
+    code = _KIND_SIZE_TO_DATATYPE.get((dtype.kind, dtype.itemsize))
+    if code is None:
+        raise PointCloudFormatError(f"numpy type {dtype} has no PointField equivalent")
+    return code, count
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Message layout validation
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _as_index(value: Any, what: str) -> int:
+    """A non-negative Python int from an integer attribute, else PointCloudFormatError."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise PointCloudFormatError(f"{what}={value!r} is not an integer")
+    value = int(value)
+    if value < 0:
+        raise PointCloudFormatError(f"{what}={value} is negative")
+    return value
+
+
+def _attr(msg: Any, name: str) -> Any:
+    try:
+        return getattr(msg, name)
+    except AttributeError as err:
+        raise PointCloudFormatError(f"{type(msg).__name__} has no attribute {name!r}; not a PointCloud2") from err
+
+
+def _validate_fields(raw_fields: Any, point_step: int) -> tuple[FieldSpec, ...]:
+    """Check each field and their arrangement inside ``point_step`` bytes."""
+    if isinstance(raw_fields, (str, bytes)) or not isinstance(raw_fields, Iterable):
+        raise PointCloudFormatError(f"fields={raw_fields!r} is not a sequence of PointField")
+    specs: list[FieldSpec] = []
+    for index, field in enumerate(raw_fields):
+        name = getattr(field, "name", None)
+        if not isinstance(name, str) or not name:
+            raise PointCloudFormatError(f"field #{index} has no valid name ({name!r})")
+        offset = _as_index(getattr(field, "offset", None), f"field {name!r} offset")
+        datatype = _as_index(getattr(field, "datatype", None), f"field {name!r} datatype")
+        count = _as_index(getattr(field, "count", None), f"field {name!r} count")
+        if datatype not in DATATYPE_TO_DTYPE:
+            raise PointCloudFormatError(f"field {name!r} has unknown datatype {datatype} (valid: 1..8)")
+        if count == 0:
+            raise PointCloudFormatError(f"field {name!r} has count 0")
+        spec = FieldSpec(name, offset, datatype, count)
+        if offset + spec.nbytes > point_step:
+            raise PointCloudFormatError(
+                f"field {name!r} ({DATATYPE_NAMES[datatype]} x{count} at offset {offset}) "
+                f"ends past point_step {point_step}"
+            )
+        specs.append(spec)
+    names = [s.name for s in specs]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise PointCloudFormatError(f"duplicate field name(s) {duplicates}")
+    by_offset = sorted(specs, key=lambda s: s.offset)
+    for before, after in zip(by_offset, by_offset[1:]):
+        if after.offset < before.offset + before.nbytes:
+            raise PointCloudFormatError(
+                f"fields {before.name!r} (offset {before.offset}, {before.nbytes} B) and "
+                f"{after.name!r} (offset {after.offset}) overlap"
+            )
+    return tuple(specs)
+
+
+def _data_as_uint8(data: Any) -> np.ndarray:
+    """``msg.data`` as a flat uint8 array, without copying when it exposes a contiguous byte buffer."""
+    if isinstance(data, np.ndarray):
+        if data.dtype.kind not in "ui" or data.dtype.itemsize != 1:
+            raise PointCloudFormatError(f"data array has dtype {data.dtype}, expected uint8")
+        return np.ascontiguousarray(data.reshape(-1)).view(np.uint8)
+    if isinstance(data, array.array):
+        if data.typecode not in ("B", "b"):
+            raise PointCloudFormatError(f"data array.array has typecode {data.typecode!r}, expected 'B'")
+        return np.frombuffer(data, dtype=np.uint8)
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        try:
+            return np.frombuffer(memoryview(data).cast("B"), dtype=np.uint8)
+        except (TypeError, ValueError) as err:
+            raise PointCloudFormatError(f"data buffer is not a contiguous byte buffer: {err}") from err
+    if isinstance(data, (list, tuple)):
+        values = np.asarray(data)
+        if values.size == 0:
+            return np.zeros(0, dtype=np.uint8)
+        if values.ndim != 1 or values.dtype.kind not in "ui" or values.min() < 0 or values.max() > 255:
+            raise PointCloudFormatError("data list must hold integers in [0, 255]")
+        return values.astype(np.uint8)
+    raise PointCloudFormatError(f"data of type {type(data).__name__} is not a byte buffer")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    height: int
+    width: int
+    point_step: int
+    row_step: int
+    bigendian: bool
+    fields: tuple[FieldSpec, ...]
+    data: np.ndarray
+
+    def dtype(self, names: Iterable[str] | None = None, *, native: bool = False) -> np.dtype:
+        """Record dtype (itemsize ``point_step``) with the given fields, in data or native byte order."""
+        wanted = self.fields if names is None else [s for s in self.fields if s.name in set(names)]
+        big = _NATIVE_IS_BIG if native else self.bigendian
+        return np.dtype(
+            {
+                "names": [s.name for s in wanted],
+                "formats": [pointfield_dtype(s.datatype, s.count, bigendian=big) for s in wanted],
+                "offsets": [s.offset for s in wanted],
+                "itemsize": self.point_step,
+            }
+        )
+
+    def field(self, name: str) -> FieldSpec:
+        for spec in self.fields:
+            if spec.name == name:
+                return spec
+        raise PointCloudFormatError(f"cloud has no field {name!r} (fields: {[s.name for s in self.fields]})")
+
+    def view(self, dtype: np.dtype, offset: int = 0) -> np.ndarray:
+        """(height, width) strided view of the data (shares memory)."""
+        return np.ndarray(
+            (self.height, self.width),
+            dtype=dtype,
+            buffer=self.data,
+            offset=offset,
+            strides=(self.row_step, self.point_step),
+        )
+
+
+def _layout(msg: Any) -> _Layout:
+    """Validate a PointCloud2 (rclpy or duck-typed) and return its layout and data bytes."""
+    height = _as_index(_attr(msg, "height"), "height")
+    width = _as_index(_attr(msg, "width"), "width")
+    point_step = _as_index(_attr(msg, "point_step"), "point_step")
+    row_step = _as_index(_attr(msg, "row_step"), "row_step")
+    bigendian_raw = _attr(msg, "is_bigendian")
+    if isinstance(bigendian_raw, (bool, np.bool_)) or bigendian_raw in (0, 1):
+        bigendian = bool(bigendian_raw)
+    else:
+        raise PointCloudFormatError(f"is_bigendian={bigendian_raw!r} is not a bool")
+    if point_step == 0 and width > 0:
+        raise PointCloudFormatError(f"point_step is 0 with width {width}")
+    if row_step < width * point_step:
+        raise PointCloudFormatError(
+            f"row_step {row_step} < width {width} * point_step {point_step} = {width * point_step}"
+        )
+    fields = _validate_fields(_attr(msg, "fields"), point_step)
+    data = _data_as_uint8(_attr(msg, "data"))
+    if data.size != row_step * height:
+        raise PointCloudFormatError(
+            f"data has {data.size} bytes, expected row_step {row_step} * height {height} = {row_step * height}"
+        )
+    return _Layout(height, width, point_step, row_step, bigendian, fields, data)
+
+
+def _is_message(obj: Any) -> bool:
+    return not isinstance(obj, np.ndarray)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Decoding
+# ---------------------------------------------------------------------------------------------------------
+
+
+def cloud_fields(msg: Any) -> tuple[FieldSpec, ...]:
+    """The message's fields, validated against ``point_step`` (data size is not checked here)."""
+    point_step = _as_index(_attr(msg, "point_step"), "point_step")
+    return _validate_fields(_attr(msg, "fields"), point_step)
+
+
+def cloud_dtype(msg: Any, *, native: bool = True) -> np.dtype:
+    """The numpy record dtype matching the message layout (native byte order unless ``native=False``)."""
+    return _layout(msg).dtype(native=native)
+
+
+def _finish(view: np.ndarray, layout: _Layout, keep_organized: bool, copy: bool) -> np.ndarray:
+    """Convert a (H, W) data view to native order and the requested shape."""
+    if layout.bigendian != _NATIVE_IS_BIG:
+        view = view.astype(view.dtype.newbyteorder("="))  # byte swap; bit patterns (NaN payloads) kept
+        copy = False
+    out = view if keep_organized else view.reshape(-1)  # reshape copies only when rows are padded
+    if copy and np.may_share_memory(out, layout.data):
+        out = out.copy()
+    return out
+
+
+def cloud_to_array(msg: Any, *, keep_organized: bool = False, copy: bool = False) -> np.ndarray:
+    """Structured array of every field; flat ``(H*W,)`` row-major, or ``(H, W)`` when ``keep_organized``.
+
+    The result is a view of ``msg.data`` when the data is native-endian and (flat) rows are unpadded; it
+    may then be read-only.  ``copy=True`` always returns an independent writable array.  Non-finite
+    points (``is_dense`` false) are kept.
+    """
+    layout = _layout(msg)
+    return _finish(layout.view(layout.dtype()), layout, keep_organized, copy)
+
+
+def _xyz_from_layout(layout: _Layout, dtype: Any) -> np.ndarray:
+    specs = []
+    missing = []
+    for name in core_cloud.XYZ:
+        try:
+            specs.append(layout.field(name))
+        except PointCloudFormatError:
+            missing.append(name)
+    if missing:
+        raise PointCloudFormatError(
+            f"cloud has no field(s) {', '.join(missing)} (fields: {[s.name for s in layout.fields]})"
+        )
+    for spec in specs:
+        if spec.count != 1:
+            raise PointCloudFormatError(f"coordinate field {spec.name!r} has count {spec.count}, expected 1")
+    out = np.empty((layout.height * layout.width, 3), dtype=dtype)
+    if out.shape[0] == 0:
+        return out
+    step = specs[0].nbytes
+    same_type = all(s.datatype == specs[0].datatype for s in specs)
+    contiguous = specs[1].offset == specs[0].offset + step and specs[2].offset == specs[0].offset + 2 * step
+    if same_type and contiguous:
+        # One strided (H, W, 3) view over x, y, z and a single casting copy.
+        base = DATATYPE_TO_DTYPE[specs[0].datatype].newbyteorder(">" if layout.bigendian else "<")
+        view = np.ndarray(
+            (layout.height, layout.width, 3),
+            dtype=base,
+            buffer=layout.data,
+            offset=specs[0].offset,
+            strides=(layout.row_step, layout.point_step, step),
+        )
+        out.reshape(layout.height, layout.width, 3)[...] = view
+        return out
+    records = layout.view(layout.dtype(core_cloud.XYZ))
+    organized = out.reshape(layout.height, layout.width, 3)
+    for column, name in enumerate(core_cloud.XYZ):
+        organized[..., column] = records[name]
+    return out
+
+
+def cloud_xyz(msg_or_array: Any, dtype: Any = np.float32) -> np.ndarray:
+    """Coordinates as a new ``(N, 3)`` array (row-major over organized clouds; NaN points kept)."""
+    if not _is_message(msg_or_array):
+        cloud = msg_or_array
+        core_cloud.require_xyz(cloud)
+        for name in core_cloud.XYZ:
+            if cloud.dtype[name].shape != ():
+                raise PointCloudFormatError(f"coordinate field {name!r} is a subarray {cloud.dtype[name]}")
+        return core_cloud.xyz(cloud, dtype=dtype)
+    return _xyz_from_layout(_layout(msg_or_array), dtype)
+
+
+def cloud_field(msg_or_array: Any, name: str, *, keep_organized: bool = False) -> np.ndarray:
+    """One field by name as a native-order array (``(N,)``, or ``(N, count)`` for count > 1)."""
+    if not _is_message(msg_or_array):
+        cloud = msg_or_array
+        if cloud.dtype.names is None or name not in cloud.dtype.names:
+            raise PointCloudFormatError(f"cloud has no field {name!r} (fields: {list(cloud.dtype.names or ())})")
+        values = cloud[name]
+        return values if keep_organized else values.reshape((cloud.size,) + cloud.dtype[name].shape)
+    layout = _layout(msg_or_array)
+    spec = layout.field(name)
+    scalar = pointfield_dtype(spec.datatype, spec.count, bigendian=layout.bigendian)
+    view = layout.view(scalar, offset=spec.offset)
+    if layout.bigendian != _NATIVE_IS_BIG:
+        view = view.astype(view.dtype.newbyteorder("="))
+    return view if keep_organized else view.reshape((-1,) + view.shape[2:])
+
+
+def cloud_finite_mask(msg_or_array: Any) -> np.ndarray:
+    """Flat boolean mask of points whose x, y, z are all finite."""
+    if not _is_message(msg_or_array):
+        return core_cloud.finite_mask(msg_or_array).reshape(-1)
+    return np.isfinite(cloud_xyz(msg_or_array, dtype=np.float64)).all(axis=1)
+
+
+def cloud_rgb(msg_or_array: Any) -> np.ndarray:
+    """``(N, 3)`` uint8 colours from an ``rgb`` (FLOAT32 packed) or ``rgba`` (UINT32) field."""
+    names = (
+        [s.name for s in cloud_fields(msg_or_array)]
+        if _is_message(msg_or_array)
+        else list(msg_or_array.dtype.names or ())
+    )
+    for name in ("rgb", "rgba"):
+        if name in names:
+            return unpack_rgb(cloud_field(msg_or_array, name))
+    raise PointCloudFormatError(f"cloud has no 'rgb' or 'rgba' field (fields: {names})")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Encoding
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _array_fields(dtype: np.dtype) -> list[tuple[str, int, int, int, np.dtype]]:
+    """``(name, offset, datatype, count, little-endian field dtype)`` of each field; refuse the rest."""
+    if dtype.names is None:
+        raise PointCloudFormatError(f"cloud must be a structured array, got dtype {dtype}")
+    if not dtype.names:
+        raise PointCloudFormatError("cloud has no fields")
+    result = []
+    ends = []
+    for name in dtype.names:
+        field_dtype, offset = dtype.fields[name][:2]
+        code, count = dtype_to_datatype(field_dtype)
+        little = pointfield_dtype(code, count, bigendian=False)
+        result.append((name, int(offset), code, count, little))
+        ends.append((int(offset), int(offset) + little.itemsize, name))
+    ends.sort()
+    for (_, end, before), (start, _, after) in zip(ends, ends[1:]):
+        if start < end:
+            raise PointCloudFormatError(f"fields {before!r} and {after!r} overlap")
+    return result
+
+
+def _is_dense(cloud: np.ndarray) -> bool:
+    names = cloud.dtype.names or ()
+    dense = True
+    for name in core_cloud.XYZ:
+        if name in names and cloud.dtype[name].kind == "f":
+            dense = dense and bool(np.isfinite(cloud[name]).all())
+    return dense
+
+
+def array_to_cloud(
+    cloud: np.ndarray,
+    frame_id: str,
+    stamp_ns: int,
+    *,
+    is_dense: bool | None = None,
+) -> PointCloud2:
+    """A ``sensor_msgs.msg.PointCloud2`` holding every field of ``cloud`` with its offset and itemsize.
+
+    A 1-D array gives ``height == 1``; a 2-D array gives an organized cloud (height = rows, width = cols).
+    ``is_dense`` defaults to "all x/y/z finite".  Data is little-endian (``is_bigendian`` False).
+    """
+    if not isinstance(cloud, np.ndarray):
+        raise PointCloudFormatError(f"cloud must be a numpy structured array, got {type(cloud).__name__}")
+    if cloud.ndim not in (1, 2):
+        raise PointCloudFormatError(f"cloud must be 1-D or 2-D (organized), got shape {cloud.shape}")
+    if not isinstance(frame_id, str):
+        raise PointCloudFormatError(f"frame_id must be a str, got {type(frame_id).__name__}")
+    try:
+        stamp = ns_to_stamp(stamp_ns)
+    except StampError as err:
+        raise PointCloudFormatError(f"bad stamp for the cloud: {err}") from err
+    fields = _array_fields(cloud.dtype)
+    height, width = (1, cloud.shape[0]) if cloud.ndim == 1 else cloud.shape
+    point_step = cloud.dtype.itemsize
+    if point_step * width > _UINT32_MAX or height > _UINT32_MAX:
+        raise PointCloudFormatError(f"cloud of shape {cloud.shape} is too large for a PointCloud2")
+    target = np.dtype(
+        {
+            "names": [f[0] for f in fields],
+            "formats": [f[4] for f in fields],
+            "offsets": [f[1] for f in fields],
+            "itemsize": point_step,
+        }
+    )
+    if cloud.dtype == target and cloud.flags.c_contiguous:
+        packed = cloud
+    else:
+        packed = np.zeros(cloud.shape, dtype=target)
+        for name, *_ in fields:
+            packed[name] = cloud[name]
+    data = array.array("B")
+    data.frombytes(packed.reshape(-1).view(np.uint8))
+
+    msg = PointCloud2()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.height = int(height)
+    msg.width = int(width)
+    msg.fields = [PointField(name=name, offset=offset, datatype=code, count=count) for name, offset, code, count, _ in fields]
+    msg.is_bigendian = False
+    msg.point_step = int(point_step)
+    msg.row_step = int(point_step * width)
+    msg.data = data
+    msg.is_dense = _is_dense(cloud) if is_dense is None else bool(is_dense)
+    return msg
+
+
+# ---------------------------------------------------------------------------------------------------------
+# RViz colour packing
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _pack_rgb_u32(rgb: np.ndarray) -> np.ndarray:
+    """0x00RRGGBB uint32 from (..., 3) integer colours in [0, 255]."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim < 1 or rgb.shape[-1] != 3:
+        raise PointCloudFormatError(f"rgb must have shape (..., 3), got {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        if rgb.dtype.kind not in "ui":
+            raise PointCloudFormatError(f"rgb must be uint8 (or integers in [0, 255]), got {rgb.dtype}")
+        if rgb.size and (rgb.min() < 0 or rgb.max() > 255):
+            raise PointCloudFormatError("rgb values must be in [0, 255]")
+    channels = rgb.astype(np.uint32)
+    return (channels[..., 0] << 16) | (channels[..., 1] << 8) | channels[..., 2]
+
+
+def pack_rgb(rgb: np.ndarray) -> np.ndarray:
+    """RViz ``rgb`` field values: float32 whose bits are 0x00RRGGBB, from ``(N, 3)`` uint8 colours."""
+    return _pack_rgb_u32(rgb).view(np.float32)
+
+
+def unpack_rgb(values: np.ndarray, *, alpha: bool = False) -> np.ndarray:
+    """``(N, 3)`` uint8 RGB (``(N, 4)`` RGBA with ``alpha``) from float32 ``rgb`` or uint32 ``rgba`` values.
+
+    Both hold 0x(AA)RRGGBB in their 32 bits; the float32 bits are read without any float conversion.
+    """
+    values = np.asarray(values)
+    if values.dtype.kind not in "fui" or values.dtype.itemsize != 4:
+        raise PointCloudFormatError(f"packed colours must be float32 or (u)int32, got {values.dtype}")
+    if not values.dtype.isnative:
+        values = values.astype(values.dtype.newbyteorder("="))
+    bits = values.view(np.uint32)
+    shifts = np.array([16, 8, 0, 24] if alpha else [16, 8, 0], dtype=np.uint32)
+    return ((bits[..., None] >> shifts) & np.uint32(0xFF)).astype(np.uint8)
