@@ -1,0 +1,70 @@
+"""The umbrella command line: ``weedseg_ros <subcommand> ...``.
+
+Subcommand modules are imported only when used, so ``weedseg_ros --help`` stays instant and a robot without
+the offline dependencies (scikit-learn, matplotlib, open3d) can still run ``replay``.  Every subcommand module
+exposes ``add_arguments(parser)`` and ``run(args) -> int``; most are also console scripts of their own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+from weedseg_ros import __version__
+from weedseg_ros.errors import WeedsegError
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("weedseg_ros.tools.simulate", "simulate a field drive and write a rosbag2 recording"),
+    "replay": ("weedseg_ros.tools.replay", "publish a rosbag2 recording with its original timing and QoS"),
+    "record": ("weedseg_ros.tools.record", "record topics into a rosbag2 recording"),
+    "run-offline": ("weedseg_ros.tools.runner", "run the node graph's core objects over a recording, no DDS"),
+    "train": ("weedseg_ros.tools.train", "train an SVM / GMM / K-means model from recordings"),
+    "evaluate": ("weedseg_ros.tools.evaluate", "evaluate a model on a recording and write a report"),
+    "select-features": ("weedseg_ros.tools.select_features", "iterative feature-group selection (paper 000)"),
+    "demo": ("weedseg_ros.tools.demo", "simulate, train, run the five nodes over DDS and report"),
+}
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    lines = "\n".join(f"  {name:<16} {text}" for name, (_, text) in SUBCOMMANDS.items())
+    parser = argparse.ArgumentParser(
+        prog="weedseg_ros",
+        description="Crop / weed / soil segmentation from lidar + camera for ROS 2 (Jazzy).",
+        epilog=f"subcommands:\n{lines}\n\n'weedseg_ros <subcommand> --help' shows a subcommand's options.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"weedseg_ros {__version__}")
+    parser.add_argument("subcommand", nargs="?", choices=sorted(SUBCOMMANDS), metavar="subcommand")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``weedseg_ros`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    top = _top_parser()
+    if not argv or argv[0].startswith("-"):
+        top.parse_args(argv)  # handles --help / --version and exits
+        top.print_help()
+        return 2
+    name, rest = argv[0], argv[1:]
+    if name not in SUBCOMMANDS:
+        top.error(f"unknown subcommand {name!r} (choose from {', '.join(SUBCOMMANDS)})")
+    module_name, text = SUBCOMMANDS[name]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"weedseg_ros {name}", description=text)
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    try:
+        return int(module.run(args) or 0)
+    except WeedsegError as err:
+        print(f"weedseg_ros {name}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
