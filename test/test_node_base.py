@@ -1,0 +1,250 @@
+"""nodes/base.py with real rclpy: parameters from config dataclasses, QoS, guarded callbacks, diagnostics."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Optional
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import ParameterType
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
+from std_msgs.msg import String
+
+from weedseg_ros.core.config import param, validate
+from weedseg_ros.errors import ConfigError, PointCloudFormatError, StampError
+from weedseg_ros.nodes.base import (
+    InputRejected,
+    WeedsegNode,
+    declare_config,
+    drop_reason,
+    run_nodes,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class SampleConfig:
+    gain: float = param(1.5, "a gain", min=0.0, max=10.0)
+    count: int = param(3, "a count", min=1, max=100)
+    mode: str = param("fast", "a mode", choices=("fast", "slow"))
+    offsets: tuple[float, ...] = param((0.0, 1.0), "offsets")
+    ids: tuple[int, ...] = param((), "ids (empty by default)")
+    enabled: bool = param(True, "a switch")
+    limit: Optional[float] = param(None, "optional limit")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def make_node(context, name="sample", overrides=(), cli_args=None):
+    return rclpy.node.Node(name, context=context, parameter_overrides=list(overrides), cli_args=cli_args)
+
+
+def test_defaults_and_descriptors(context):
+    node = make_node(context)
+    try:
+        config = declare_config(node, SampleConfig, "sample.")
+        assert config == SampleConfig()
+        gain = node.describe_parameter("sample.gain")
+        assert gain.type == ParameterType.PARAMETER_DOUBLE
+        assert gain.description == "a gain"
+        assert gain.read_only
+        assert gain.floating_point_range[0].from_value == 0.0
+        assert gain.floating_point_range[0].to_value == 10.0
+        count = node.describe_parameter("sample.count")
+        assert (count.integer_range[0].from_value, count.integer_range[0].to_value) == (1, 100)
+        assert "fast" in node.describe_parameter("sample.mode").additional_constraints
+        assert node.describe_parameter("sample.offsets").type == ParameterType.PARAMETER_DOUBLE_ARRAY
+        # An empty tuple default is an INTEGER_ARRAY, never rclpy's BYTE_ARRAY for [].
+        assert node.describe_parameter("sample.ids").type == ParameterType.PARAMETER_INTEGER_ARRAY
+        assert node.describe_parameter("sample.limit").type == ParameterType.PARAMETER_DOUBLE
+        assert node.describe_parameter("sample.enabled").type == ParameterType.PARAMETER_BOOL
+    finally:
+        node.destroy_node()
+
+
+def test_overrides_with_integers_for_doubles(context):
+    overrides = [
+        Parameter("gain", value=2),  # YAML-style integer for a double
+        Parameter("offsets", value=[1, 2, 3]),
+        Parameter("ids", value=[4, 5]),
+        Parameter("limit", value=7.5),
+        Parameter("mode", value="slow"),
+    ]
+    node = make_node(context, overrides=overrides)
+    try:
+        config = declare_config(node, SampleConfig)
+        assert config.gain == 2.0 and isinstance(config.gain, float)
+        assert config.offsets == (1.0, 2.0, 3.0)
+        assert config.ids == (4, 5)
+        assert config.limit == 7.5
+        assert config.mode == "slow"
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize(
+    "override, name",
+    [
+        (Parameter("gain", value=11.0), "gain"),
+        (Parameter("count", value=0), "count"),
+        (Parameter("mode", value="medium"), "mode"),
+        (Parameter("gain", value="high"), "gain"),
+        (Parameter("offsets", value=[-1.0, float("nan")]), "offsets"),
+    ],
+)
+def test_bad_values_raise_config_error_naming_the_parameter(context, override, name):
+    node = make_node(context, overrides=[override])
+    try:
+        with pytest.raises(ConfigError, match=rf"parameter '{name}'"):
+            declare_config(node, SampleConfig)
+    finally:
+        node.destroy_node()
+
+
+def test_params_file_with_integer_for_double(context, tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("sample:\n  ros__parameters:\n    gain: 4\n    count: 7\n    ids: [1, 2]\n")
+    node = make_node(context, cli_args=["--ros-args", "--params-file", str(path)])
+    try:
+        config = declare_config(node, SampleConfig)
+        assert (config.gain, config.count, config.ids) == (4.0, 7, (1, 2))
+    finally:
+        node.destroy_node()
+
+
+def test_parameters_are_read_only_after_start(context):
+    node = make_node(context)
+    try:
+        declare_config(node, SampleConfig)
+        result = node.set_parameters([Parameter("gain", value=3.0)])[0]
+        assert not result.successful
+        assert node.get_parameter("gain").value == 1.5
+    finally:
+        node.destroy_node()
+
+
+def test_shared_parameters_and_qos(context):
+    node = WeedsegNode("shared", context=context, parameter_overrides=[Parameter("qos.input_reliability", value="reliable")])
+    try:
+        assert node.sensor_qos().reliability == ReliabilityPolicy.RELIABLE
+        assert node.output_qos().reliability == ReliabilityPolicy.RELIABLE
+        assert node.frames.odom_frame == "odom"
+        assert node.frames.lidar_to_base == (0.0,) * 6
+    finally:
+        node.destroy_node()
+    node = WeedsegNode("shared_default", context=context)
+    try:
+        assert node.sensor_qos().reliability == ReliabilityPolicy.BEST_EFFORT
+        assert node.sensor_qos().depth == 5
+        assert node.output_qos().depth == 10
+    finally:
+        node.destroy_node()
+
+
+def test_calibration_must_have_six_values(context):
+    with pytest.raises(ConfigError, match="parameter 'camera_to_base'"):
+        WeedsegNode("bad_calibration", context=context, parameter_overrides=[Parameter("camera_to_base", value=[0.0, 1.0])])
+
+
+def test_drop_reasons():
+    assert drop_reason(StampError("x")) == "bad_stamp"
+    assert drop_reason(PointCloudFormatError("x")) == "malformed_cloud"
+    assert drop_reason(InputRejected("size_mismatch", "x")) == "size_mismatch"
+
+
+def test_guarded_callback_counts_and_diagnostics_published(context):
+    node = WeedsegNode(
+        "guarded",
+        context=context,
+        parameter_overrides=[Parameter("diagnostics.period", value=0.2), Parameter("diagnostics.stale_after", value=100.0)],
+    )
+    listener = rclpy.node.Node("diag_listener", context=context)
+    handled: list[str] = []
+
+    def handle(msg: String) -> None:
+        if msg.data == "bad":
+            raise StampError("stamp is zero")
+        if msg.data == "bug":
+            raise KeyError("oops")
+        handled.append(msg.data)
+
+    callback = node.guarded("/in", handle)
+    statuses: list[DiagnosticStatus] = []
+    listener.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.extend(m.status), 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(listener)
+    try:
+        for data in ("good", "bad", "bug", "bad", "good"):
+            callback(String(data=data))
+        assert handled == ["good", "good"]
+        assert node.diagnostics.drops_total == {"bad_stamp": 2, "internal_error": 1}
+        assert node.diagnostics.processed_total == 2
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not any(s.name.endswith("/guarded") for s in statuses):
+            executor.spin_once(timeout_sec=0.1)
+        mine = [s for s in statuses if s.name.endswith("/guarded")]
+        assert mine, "no /diagnostics status from the node"
+        first = mine[0]
+        assert first.level == DiagnosticStatus.ERROR  # an internal error happened in the period
+        values = {kv.key: kv.value for kv in first.values}
+        assert values["drops bad_stamp"] == "2"
+        assert values["drops internal_error"] == "1"
+        assert "rate /in [Hz]" in values
+        assert "processing time max [ms]" in values
+        # Next period without drops is OK again.
+        callback(String(data="good"))
+        count = len(mine)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and len([s for s in statuses if s.name.endswith("/guarded")]) <= count:
+            executor.spin_once(timeout_sec=0.1)
+        latest = [s for s in statuses if s.name.endswith("/guarded")][-1]
+        assert latest.level == DiagnosticStatus.OK
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        listener.destroy_node()
+
+
+def test_stale_input_warns(context):
+    node = WeedsegNode("stale", context=context, parameter_overrides=[Parameter("diagnostics.stale_after", value=0.1)])
+    try:
+        node.diagnostics.expect_input("/odom")
+        time.sleep(0.15)
+        status = node.diagnostics.status()
+        assert status.level == DiagnosticStatus.WARN
+        assert "/odom" in status.message
+    finally:
+        node.destroy_node()
+
+
+def test_run_nodes_start_up_failure_exits_non_zero(capsys):
+    def failing():
+        raise ConfigError("parameter 'model_path': file not found")
+
+    assert run_nodes([failing], args=[], program="sample") == 1
+    assert "sample: start-up failed: parameter 'model_path'" in capsys.readouterr().err
+    assert not rclpy.ok()
+
+
+def test_run_nodes_clean_shutdown():
+    def factory():
+        node = WeedsegNode("stopper")
+        node.create_timer(0.05, lambda: rclpy.try_shutdown())
+        return node
+
+    assert run_nodes([factory], args=[]) == 0
+    assert not rclpy.ok()

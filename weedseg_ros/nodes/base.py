@@ -1,0 +1,629 @@
+"""What every weedseg node shares: parameters from config dataclasses, QoS, diagnostics, guarded callbacks.
+
+* :func:`declare_config` turns a frozen config dataclass (fields declared with
+  :func:`weedseg_ros.core.config.param`) into read-only ROS parameters with descriptors (description,
+  range, allowed values) and returns the validated config instance.  Parameters are read at start-up
+  (read-only descriptors): a node's core objects hold state that a live change would silently corrupt.
+* :class:`NodeDiagnostics` counts inputs, processing time, outputs and drops by reason, logs each drop
+  reason throttled, and publishes ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` (1 Hz default).
+* :meth:`WeedsegNode.guarded` wraps a subscription callback: a :class:`~weedseg_ros.errors.WeedsegError`
+  (bad input) drops the message with a counted reason; any other exception is a bug, logged with its
+  traceback and counted as ``internal_error`` -- in neither case does the exception reach the executor, so
+  one bad message never stops the node (or, in the all-in-one process, every node).
+* :func:`run_node` / :func:`run_nodes` are the body of every ``main()``: a start-up failure (bad parameter,
+  bad model file) prints one clear line and returns exit code 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import threading
+import time
+import traceback
+import types
+import typing
+from typing import Any, Callable, Iterable, Sequence, TypeVar
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+from weedseg_ros.core.config import param, param_spec, validate
+from weedseg_ros.errors import (
+    CameraInfoError,
+    ConfigError,
+    EstimationError,
+    ImageFormatError,
+    LaserScanFormatError,
+    MessageFormatError,
+    ModelFileError,
+    PointCloudFormatError,
+    PoseUnavailableError,
+    StampError,
+    TransformError,
+    WeedsegError,
+)
+
+__all__ = [
+    "declare_config",
+    "QosConfig",
+    "FramesConfig",
+    "DiagnosticsConfig",
+    "InputRejected",
+    "drop_reason",
+    "NodeDiagnostics",
+    "WeedsegNode",
+    "run_node",
+    "run_nodes",
+]
+
+ConfigT = TypeVar("ConfigT")
+
+_DOUBLE_LIMIT = sys.float_info.max
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+
+_SCALAR_TYPES = {
+    bool: Parameter.Type.BOOL,
+    int: Parameter.Type.INTEGER,
+    float: Parameter.Type.DOUBLE,
+    str: Parameter.Type.STRING,
+}
+_ARRAY_TYPES = {
+    bool: Parameter.Type.BOOL_ARRAY,
+    int: Parameter.Type.INTEGER_ARRAY,
+    float: Parameter.Type.DOUBLE_ARRAY,
+    str: Parameter.Type.STRING_ARRAY,
+}
+
+
+# --------------------------------------------------------------------------------------------------
+# Parameters from config dataclasses
+# --------------------------------------------------------------------------------------------------
+
+
+def _strip_optional(annotation: Any) -> Any:
+    """``X`` for ``X | None`` / ``Optional[X]``; the annotation itself otherwise."""
+    origin = typing.get_origin(annotation)
+    if origin is typing.Union or (hasattr(types, "UnionType") and origin is types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return annotation
+
+
+def _parameter_type(field: dataclasses.Field, annotation: Any) -> Parameter.Type:
+    """The ROS parameter type of a config field (from its annotation, else its default)."""
+    annotation = _strip_optional(annotation)
+    if annotation in _SCALAR_TYPES:
+        return _SCALAR_TYPES[annotation]
+    if typing.get_origin(annotation) is tuple:
+        element_types = {a for a in typing.get_args(annotation) if a is not Ellipsis}
+        if len(element_types) == 1 and next(iter(element_types)) in _ARRAY_TYPES:
+            return _ARRAY_TYPES[next(iter(element_types))]
+    default = field.default
+    if isinstance(default, tuple) and default:
+        kinds = {type(v) for v in default}
+        if len(kinds) == 1 and next(iter(kinds)) in _ARRAY_TYPES:
+            return _ARRAY_TYPES[next(iter(kinds))]
+    if type(default) in _SCALAR_TYPES:
+        return _SCALAR_TYPES[type(default)]
+    raise TypeError(
+        f"config field {field.name!r} ({annotation!r}) has no ROS parameter type: "
+        "use bool, int, float, str or a homogeneous tuple of them"
+    )
+
+
+def _descriptor(name: str, ptype: Parameter.Type, field: dataclasses.Field) -> ParameterDescriptor:
+    """A read-only descriptor carrying the field's description, range and allowed values."""
+    spec = param_spec(field)
+    descriptor = ParameterDescriptor(name=name, type=ptype.value, description=spec.description, read_only=True)
+    constraints = []
+    if spec.choices is not None:
+        constraints.append("one of: " + ", ".join(str(c) for c in spec.choices))
+    if spec.min is not None or spec.max is not None:
+        low = "-inf" if spec.min is None else repr(spec.min)
+        high = "inf" if spec.max is None else repr(spec.max)
+        constraints.append(f"{'each value ' if ptype in _ARRAY_TYPES.values() else ''}in [{low}, {high}]")
+        if ptype == Parameter.Type.DOUBLE:
+            descriptor.floating_point_range = [
+                FloatingPointRange(
+                    from_value=-_DOUBLE_LIMIT if spec.min is None else float(spec.min),
+                    to_value=_DOUBLE_LIMIT if spec.max is None else float(spec.max),
+                    step=0.0,
+                )
+            ]
+        elif ptype == Parameter.Type.INTEGER:
+            descriptor.integer_range = [
+                IntegerRange(
+                    from_value=_INT64_MIN if spec.min is None else math.ceil(spec.min),
+                    to_value=_INT64_MAX if spec.max is None else math.floor(spec.max),
+                    step=0,
+                )
+            ]
+    descriptor.additional_constraints = "; ".join(constraints)
+    return descriptor
+
+
+def _coerce_override(node: Node, name: str, ptype: Parameter.Type) -> None:
+    """Make a YAML/CLI override fit the declared type where that is lossless.
+
+    rclpy refuses an integer override (``1``) for a double parameter and types an empty list as a byte
+    array; both are what people write in YAML, so they are converted here before declaration.
+    """
+    overrides = getattr(node, "_parameter_overrides", None)
+    if not isinstance(overrides, dict) or name not in overrides:
+        return
+    value = overrides[name].value
+    fixed = None
+    if ptype == Parameter.Type.DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+        fixed = float(value)
+    elif ptype == Parameter.Type.DOUBLE_ARRAY and isinstance(value, (list, tuple)) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+    ):
+        fixed = [float(v) for v in value]
+    elif ptype in _ARRAY_TYPES.values() and isinstance(value, (list, tuple)) and len(value) == 0:
+        fixed = []
+    if fixed is not None:
+        overrides[name] = Parameter(name, ptype, fixed)
+
+
+def _parameter_value(node: Node, name: str, default: Any) -> Any:
+    """The declared value, or ``default`` for a typed parameter that was declared without a value."""
+    try:
+        value = node.get_parameter(name).value
+    except ParameterUninitializedException:
+        return default
+    if value is None:
+        return default
+    if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
+        return tuple(value)
+    return value
+
+
+def declare_config(node: Node, config_class: type[ConfigT], prefix: str = "") -> ConfigT:
+    """Declare one read-only ROS parameter per field of ``config_class`` and return the validated config.
+
+    Parameter ``f"{prefix}{field}"`` gets the field's default, its description and range (descriptor),
+    tuples become typed arrays (an empty default is declared by type, never as ``[]``), nested config
+    dataclasses become ``f"{prefix}{field}."`` sub-parameters.  Raises :class:`ConfigError` naming the
+    parameter when a value has the wrong type or is out of range.
+    """
+    if not dataclasses.is_dataclass(config_class):
+        raise TypeError(f"{config_class!r} is not a config dataclass")
+    hints = typing.get_type_hints(config_class)
+    values: dict[str, Any] = {}
+    names: dict[str, str] = {}
+    for field in dataclasses.fields(config_class):
+        if not field.init:
+            continue
+        name = f"{prefix}{field.name}"
+        names[field.name] = name
+        annotation = _strip_optional(hints.get(field.name, Any))
+        if dataclasses.is_dataclass(annotation):
+            values[field.name] = declare_config(node, annotation, f"{name}.")
+            continue
+        default = field.default
+        if default is dataclasses.MISSING and field.default_factory is not dataclasses.MISSING:
+            default = field.default_factory()
+        ptype = _parameter_type(field, hints.get(field.name, Any))
+        descriptor = _descriptor(name, ptype, field)
+        _coerce_override(node, name, ptype)
+        unset = default is None or default is dataclasses.MISSING or (isinstance(default, tuple) and not default)
+        initial = ptype if unset else (list(default) if isinstance(default, tuple) else default)
+        try:
+            node.declare_parameter(name, initial, descriptor)
+        except ParameterException as err:
+            expected = ptype.name.lower()
+            raise ConfigError(
+                f"node '{node.get_name()}': parameter '{name}' ({expected}"
+                f"{', ' + descriptor.additional_constraints if descriptor.additional_constraints else ''})"
+                f" was rejected: {err}"
+            ) from err
+        value = _parameter_value(node, name, None if default is dataclasses.MISSING else default)
+        if value is None and default is dataclasses.MISSING:
+            raise ConfigError(f"node '{node.get_name()}': parameter '{name}' is required and was not given")
+        values[field.name] = value
+    try:
+        return config_class(**values)
+    except ConfigError as err:
+        text = str(err)
+        culprits = [p for f, p in names.items() if f"{config_class.__name__}.{f}" in text or f"'{f}'" in text]
+        where = f"parameter '{culprits[0]}'" if culprits else f"parameters {sorted(names.values())}"
+        raise ConfigError(f"node '{node.get_name()}': {where}: {err}") from err
+
+
+# --------------------------------------------------------------------------------------------------
+# Shared node configuration
+# --------------------------------------------------------------------------------------------------
+
+_RELIABILITY = ("best_effort", "reliable")
+
+
+@dataclasses.dataclass(frozen=True)
+class QosConfig:
+    """Quality of service of a node's subscriptions and publishers (parameters ``qos.*``)."""
+
+    input_reliability: str = param(
+        "best_effort", "reliability of sensor inputs (sensor-data profile by default)", choices=_RELIABILITY
+    )
+    input_depth: int = param(5, "queue depth of sensor inputs", min=1, max=10000)
+    output_reliability: str = param(
+        "reliable", "reliability of outputs and of inputs from other weedseg nodes", choices=_RELIABILITY
+    )
+    depth: int = param(10, "queue depth of outputs and of inputs from other weedseg nodes", min=1, max=10000)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class FramesConfig:
+    """Frame names and calibration shared by all nodes (no tf2 here: extrinsics are parameters)."""
+
+    odom_frame: str = param("odom", "odometry (world) frame")
+    base_frame: str = param("base_link", "robot body frame")
+    footprint_frame: str = param("base_footprint", "base_link projected onto the levelled ground")
+    lidar_to_base: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]"
+    )
+    camera_to_base: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        "camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+        for name in ("odom_frame", "base_frame", "footprint_frame"):
+            if not getattr(self, name).strip():
+                raise ConfigError(f"FramesConfig.{name} must not be empty")
+        for name in ("lidar_to_base", "camera_to_base"):
+            value = getattr(self, name)
+            if len(value) != 6 or not all(math.isfinite(v) for v in value):
+                raise ConfigError(f"FramesConfig.{name}={value!r} must be 6 finite numbers [x, y, z, roll, pitch, yaw]")
+
+
+@dataclasses.dataclass(frozen=True)
+class DiagnosticsConfig:
+    """How a node reports on ``/diagnostics`` and in its log (parameters ``diagnostics.*``)."""
+
+    period: float = param(1.0, "period of the /diagnostics status [s]", min=0.05, max=60.0)
+    log_throttle: float = param(5.0, "minimum interval between two log lines of the same drop reason [s]", min=0.0, max=3600.0)
+    stale_after: float = param(3.0, "an input silent for this long makes the status WARN [s]", min=0.1, max=3600.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def reliability_profile(reliability: str, depth: int, *, sensor: bool) -> QoSProfile:
+    """A QoS profile: the sensor-data profile (or the default profile) with the given reliability and depth."""
+    if sensor:
+        profile = QoSProfile(
+            history=qos_profile_sensor_data.history,
+            depth=depth,
+            reliability=qos_profile_sensor_data.reliability,
+            durability=qos_profile_sensor_data.durability,
+        )
+    else:
+        profile = QoSProfile(depth=depth)
+    profile.reliability = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+    return profile
+
+
+# --------------------------------------------------------------------------------------------------
+# Drops and diagnostics
+# --------------------------------------------------------------------------------------------------
+
+
+class InputRejected(WeedsegError):
+    """A node-level check refused an input; ``reason`` is the diagnostics counter it increments."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+_REASONS: tuple[tuple[type[BaseException], str], ...] = (
+    (PoseUnavailableError, "pose_unavailable"),
+    (StampError, "bad_stamp"),
+    (PointCloudFormatError, "malformed_cloud"),
+    (ImageFormatError, "malformed_image"),
+    (CameraInfoError, "bad_camera_info"),
+    (LaserScanFormatError, "malformed_scan"),
+    (TransformError, "bad_transform"),
+    (MessageFormatError, "malformed_message"),
+    (EstimationError, "estimation_failed"),
+    (ModelFileError, "model_mismatch"),
+    (ConfigError, "bad_config"),
+)
+
+
+def drop_reason(error: BaseException) -> str:
+    """The diagnostics counter name for a rejected input (most specific error class wins)."""
+    if isinstance(error, InputRejected):
+        return error.reason
+    for cls, reason in _REASONS:
+        if isinstance(error, cls):
+            return reason
+    return "rejected"
+
+
+class _Window:
+    """Counters over the current diagnostics period plus totals since start."""
+
+    def __init__(self) -> None:
+        self.received: dict[str, int] = {}
+        self.published: dict[str, int] = {}
+        self.drops: dict[str, int] = {}
+        self.ok = 0
+        self.time_sum = 0.0
+        self.time_max = 0.0
+        self.timed = 0
+
+
+class NodeDiagnostics:
+    """Counts a node's inputs, outputs, processing time and drops; publishes them on ``/diagnostics``."""
+
+    def __init__(self, node: Node, config: DiagnosticsConfig) -> None:
+        self._node = node
+        self._config = config
+        self._lock = threading.Lock()
+        self._window = _Window()
+        self._window_start = time.monotonic()
+        self._started = self._window_start
+        self._last_input: dict[str, float] = {}
+        self._expected: list[str] = []
+        self.drops_total: dict[str, int] = {}
+        self.received_total: dict[str, int] = {}
+        self.published_total: dict[str, int] = {}
+        self.processed_total = 0
+        self._time_total = 0.0
+        self._time_max_total = 0.0
+        self._loggers: dict[str, Any] = {}
+        self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+        self._group = MutuallyExclusiveCallbackGroup()
+        self._timer = node.create_timer(config.period, self.publish, callback_group=self._group)
+
+    # counting ------------------------------------------------------------------------------------
+    def expect_input(self, name: str) -> None:
+        """Register an input whose silence (``diagnostics.stale_after``) makes the status WARN."""
+        if name not in self._expected:
+            self._expected.append(name)
+
+    def received(self, name: str) -> None:
+        """Count one message received on input ``name``."""
+        with self._lock:
+            self._window.received[name] = self._window.received.get(name, 0) + 1
+            self.received_total[name] = self.received_total.get(name, 0) + 1
+            self._last_input[name] = time.monotonic()
+
+    def processed(self, seconds: float) -> None:
+        """Count one successfully handled message and its processing time."""
+        with self._lock:
+            window = self._window
+            window.ok += 1
+            window.timed += 1
+            window.time_sum += seconds
+            window.time_max = max(window.time_max, seconds)
+            self.processed_total += 1
+            self._time_total += seconds
+            self._time_max_total = max(self._time_max_total, seconds)
+
+    def published(self, topic: str) -> None:
+        """Count one message published on ``topic``."""
+        with self._lock:
+            self._window.published[topic] = self._window.published.get(topic, 0) + 1
+            self.published_total[topic] = self.published_total.get(topic, 0) + 1
+
+    def _count_drop(self, reason: str) -> None:
+        with self._lock:
+            self._window.drops[reason] = self._window.drops.get(reason, 0) + 1
+            self.drops_total[reason] = self.drops_total.get(reason, 0) + 1
+
+    def _logger(self, reason: str) -> Any:
+        # One child logger per reason: rclpy throttles per call site *and* logger, so reasons do not
+        # silence each other.
+        logger = self._loggers.get(reason)
+        if logger is None:
+            logger = self._node.get_logger().get_child(reason)
+            self._loggers[reason] = logger
+        return logger
+
+    def drop(self, reason: str, message: str) -> None:
+        """Count a dropped input under ``reason`` and log ``message`` (throttled per reason)."""
+        self._count_drop(reason)
+        count = self.drops_total[reason]
+        self._logger(reason).warning(
+            f"dropped ({reason}, {count} so far): {message}", throttle_duration_sec=self._config.log_throttle
+        )
+
+    def internal_error(self, where: str, error: BaseException) -> None:
+        """Count a bug hit while handling ``where`` and log it with its traceback (throttled)."""
+        self._count_drop("internal_error")
+        text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
+        self._logger("internal_error").error(
+            f"internal error while handling {where} (message dropped, node keeps running; please report):\n{text}",
+            throttle_duration_sec=self._config.log_throttle,
+        )
+
+    # reporting -----------------------------------------------------------------------------------
+    def status(self) -> DiagnosticStatus:
+        """The status of the period since the last call (resets the period counters)."""
+        now = time.monotonic()
+        with self._lock:
+            window, self._window = self._window, _Window()
+            elapsed = max(now - self._window_start, 1e-9)
+            self._window_start = now
+            last_input = dict(self._last_input)
+            drops_total = dict(self.drops_total)
+            published_total = dict(self.published_total)
+            processed_total = self.processed_total
+            time_mean_total = self._time_total / processed_total if processed_total else 0.0
+            time_max_total = self._time_max_total
+        level, problems = DiagnosticStatus.OK, []
+        window_drops = sum(window.drops.values())
+        if window_drops:
+            level = DiagnosticStatus.WARN
+            problems.append(
+                f"dropped {window_drops} in {elapsed:.1f} s ("
+                + ", ".join(f"{r}: {n}" for r, n in sorted(window.drops.items()))
+                + ")"
+            )
+        for name in self._expected:
+            silent = now - last_input.get(name, self._started)
+            if silent > self._config.stale_after:
+                level = max(level, DiagnosticStatus.WARN)
+                problems.append(f"no message on {name} for {silent:.1f} s")
+        if window.drops.get("internal_error") or (window_drops and not window.ok):
+            level = DiagnosticStatus.ERROR
+        values = [KeyValue(key=f"rate {name} [Hz]", value=f"{window.received.get(name, 0) / elapsed:.2f}")
+                  for name in sorted(set(self._expected) | set(window.received))]
+        values += [KeyValue(key=f"published {topic} [Hz]", value=f"{n / elapsed:.2f}") for topic, n in sorted(window.published.items())]
+        mean_ms = 1000.0 * window.time_sum / window.timed if window.timed else 0.0
+        values += [
+            KeyValue(key="processing time mean [ms]", value=f"{mean_ms:.3f}"),
+            KeyValue(key="processing time max [ms]", value=f"{1000.0 * window.time_max:.3f}"),
+            KeyValue(key="processing time mean since start [ms]", value=f"{1000.0 * time_mean_total:.3f}"),
+            KeyValue(key="processing time max since start [ms]", value=f"{1000.0 * time_max_total:.3f}"),
+            KeyValue(key="processed since start", value=str(processed_total)),
+            KeyValue(key="dropped since start", value=str(sum(drops_total.values()))),
+        ]
+        values += [KeyValue(key=f"drops {reason}", value=str(n)) for reason, n in sorted(drops_total.items())]
+        values += [KeyValue(key=f"published since start {t}", value=str(n)) for t, n in sorted(published_total.items())]
+        return DiagnosticStatus(
+            level=level,
+            name=f"weedseg_ros: {self._node.get_fully_qualified_name()}",
+            message="; ".join(problems) if problems else "ok",
+            hardware_id="weedseg_ros",
+            values=values,
+        )
+
+    def publish(self) -> None:
+        """Publish the current status on ``/diagnostics``."""
+        status = self.status()
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        self._publisher.publish(array)
+
+
+# --------------------------------------------------------------------------------------------------
+# Node base class
+# --------------------------------------------------------------------------------------------------
+
+
+class WeedsegNode(Node):
+    """An rclpy node with the shared weedseg parameters (``qos.*``, frames, ``diagnostics.*``).
+
+    ``parameter_overrides`` (list of :class:`rclpy.parameter.Parameter`) and any other
+    :class:`rclpy.node.Node` keyword (``cli_args``, ``namespace``, ``context``...) are passed through, so tests and
+    the all-in-one process build nodes with their own parameters.
+    """
+
+    def __init__(self, node_name: str, *, parameter_overrides: Sequence[Parameter] | None = None, **node_kwargs: Any) -> None:
+        super().__init__(node_name, parameter_overrides=list(parameter_overrides or []), **node_kwargs)
+        self.qos_config: QosConfig = declare_config(self, QosConfig, "qos.")
+        self.frames: FramesConfig = declare_config(self, FramesConfig)
+        self.diagnostics = NodeDiagnostics(self, declare_config(self, DiagnosticsConfig, "diagnostics."))
+
+    def sensor_qos(self) -> QoSProfile:
+        """QoS of sensor inputs (``qos.input_reliability``, ``qos.input_depth``)."""
+        return reliability_profile(self.qos_config.input_reliability, self.qos_config.input_depth, sensor=True)
+
+    def output_qos(self) -> QoSProfile:
+        """QoS of outputs and of inputs from other weedseg nodes (``qos.output_reliability``, ``qos.depth``)."""
+        return reliability_profile(self.qos_config.output_reliability, self.qos_config.depth, sensor=False)
+
+    def guarded(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """Wrap a subscription callback: count the input, time it, turn exceptions into counted drops.
+
+        A :class:`WeedsegError` means the message is bad: it is dropped, counted under
+        :func:`drop_reason` and logged throttled.  Any other exception is a bug: it is logged with its
+        traceback and counted as ``internal_error``.  Neither propagates, so the executor keeps spinning.
+        """
+
+        def wrapper(msg: Any) -> None:
+            self.diagnostics.received(input_name)
+            start = time.perf_counter()
+            try:
+                callback(msg)
+            except WeedsegError as err:
+                self.diagnostics.drop(drop_reason(err), f"{input_name}: {err}")
+            except Exception as err:  # noqa: BLE001 - documented: a bug must not stop the executor
+                self.diagnostics.internal_error(input_name, err)
+            else:
+                self.diagnostics.processed(time.perf_counter() - start)
+
+        return wrapper
+
+    def publish(self, publisher: Any, msg: Any) -> None:
+        """Publish ``msg`` and count it for diagnostics."""
+        publisher.publish(msg)
+        self.diagnostics.published(publisher.topic_name)
+
+    def unknown_parameters(self) -> list[str]:
+        """Overrides given to this node that match no declared parameter (typos in the parameter file)."""
+        overrides = getattr(self, "_parameter_overrides", {}) or {}
+        return sorted(name for name in overrides if not self.has_parameter(name))
+
+    def warn_unknown_parameters(self) -> None:
+        """Log a warning naming every override that this node does not declare."""
+        unknown = self.unknown_parameters()
+        if unknown:
+            self.get_logger().warning(f"ignoring unknown parameter(s) {unknown}: check the parameter file")
+
+
+# --------------------------------------------------------------------------------------------------
+# main()
+# --------------------------------------------------------------------------------------------------
+
+
+def run_nodes(
+    node_factories: Iterable[Callable[[], Node]],
+    args: Sequence[str] | None = None,
+    *,
+    executor_factory: Callable[[], Any] = SingleThreadedExecutor,
+    program: str = "weedseg",
+) -> int:
+    """Init rclpy, build the nodes, spin until Ctrl-C / shutdown, clean up; return the exit code.
+
+    A start-up failure (a :class:`WeedsegError` such as a bad parameter or model file, or an rclpy
+    parameter error) prints ``<program>: start-up failed: <reason>`` on stderr and returns 1.
+    """
+    rclpy.init(args=args)
+    nodes: list[Node] = []
+    executor = None
+    try:
+        try:
+            for factory in node_factories:
+                nodes.append(factory())
+        except (WeedsegError, ParameterException) as err:
+            print(f"{program}: start-up failed: {err}", file=sys.stderr)
+            return 1
+        executor = executor_factory()
+        for node in nodes:
+            if isinstance(node, WeedsegNode):
+                node.warn_unknown_parameters()
+            executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        return 0
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def run_node(node_class: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """The body of a node's ``main()``: one node on a single-threaded executor; returns the exit code."""
+    return run_nodes([node_class], args, program=getattr(node_class, "__name__", "weedseg"))
