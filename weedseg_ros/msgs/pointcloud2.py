@@ -357,12 +357,14 @@ def _xyz_from_layout(layout: _Layout, dtype: Any) -> np.ndarray:
             offset=specs[0].offset,
             strides=(layout.row_step, layout.point_step, step),
         )
-        out.reshape(layout.height, layout.width, 3)[...] = view
+        with np.errstate(invalid="ignore"):  # casting a signalling NaN is not an error here
+            out.reshape(layout.height, layout.width, 3)[...] = view
         return out
     records = layout.view(layout.dtype(core_cloud.XYZ))
     organized = out.reshape(layout.height, layout.width, 3)
-    for column, name in enumerate(core_cloud.XYZ):
-        organized[..., column] = records[name]
+    with np.errstate(invalid="ignore"):
+        for column, name in enumerate(core_cloud.XYZ):
+            organized[..., column] = records[name]
     return out
 
 
@@ -374,7 +376,8 @@ def cloud_xyz(msg_or_array: Any, dtype: Any = np.float32) -> np.ndarray:
         for name in core_cloud.XYZ:
             if cloud.dtype[name].shape != ():
                 raise PointCloudFormatError(f"coordinate field {name!r} is a subarray {cloud.dtype[name]}")
-        return core_cloud.xyz(cloud, dtype=dtype)
+        with np.errstate(invalid="ignore"):
+            return core_cloud.xyz(cloud, dtype=dtype)
     return _xyz_from_layout(_layout(msg_or_array), dtype)
 
 
@@ -485,10 +488,12 @@ def array_to_cloud(
             "itemsize": point_step,
         }
     )
-    if cloud.dtype == target and cloud.flags.c_contiguous:
-        packed = cloud
+    if cloud.dtype == target:
+        # Raw records as opaque bytes: a strided structured copy would copy named fields only and
+        # leave padding bytes undefined, the void view keeps them (bit-exact round trips).
+        packed = np.ascontiguousarray(cloud.view(np.dtype((np.void, point_step)))) if point_step else cloud
     else:
-        packed = np.zeros(cloud.shape, dtype=target)
+        packed = np.zeros(cloud.shape, dtype=target)  # byte-swapped fields; padding zeroed
         for name, *_ in fields:
             packed[name] = cloud[name]
     data = array.array("B")
