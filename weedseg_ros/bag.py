@@ -186,7 +186,8 @@ def _definition_from_rclpy(msgtype: str) -> dict[str, str]:
 class _TypeCatalogue:
     """Message definitions and RIHS01 hashes for the writer: Jazzy type store, extended on demand."""
 
-    def __init__(self) -> None:
+    def __init__(self, base: Stores = Stores.ROS2_JAZZY) -> None:
+        self._base = base
         self._lock = threading.Lock()
         self._store: Any = None
 
@@ -195,7 +196,7 @@ class _TypeCatalogue:
         message_class(msgtype)  # must be importable: it is what write() serialises with
         with self._lock:
             if self._store is None:
-                self._store = get_typestore(Stores.ROS2_JAZZY)
+                self._store = get_typestore(self._base)
             store = self._store
             if msgtype not in store.fielddefs:
                 try:
