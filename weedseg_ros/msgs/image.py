@@ -1,0 +1,255 @@
+"""sensor_msgs/Image <-> numpy, including Bayer demosaicing and mosaicing.
+
+Decoding views ``msg.data`` through the row ``step`` (so padded rows cost nothing) and returns the image in
+its native layout: (H, W) for one channel, (H, W, C) otherwise, with the encoding's dtype in native byte
+order.  For little-endian data (``is_bigendian`` 0, what every x86/ARM driver sends) the result is a
+zero-copy view of ``msg.data`` (read-only for ``bytes`` / read-only buffers); big-endian 16/32-bit data is
+byte-swapped into a copy.  ``copy=True`` always gives an independent writable array.
+
+Bayer images are demosaiced with OpenCV.  OpenCV names a Bayer pattern after the 2x2 block starting at the
+*second* row and column, so ROS ``bayer_rggb8`` is OpenCV ``BayerBG`` (and bggr -> RG, gbrg -> GR,
+grbg -> GB); the test suite checks with synthetic red/green/blue patches that every pattern decodes to the
+right colour.
+
+Every problem with a message (unknown encoding, zero size, ``step`` shorter than a row, data shorter than
+``step * height``, non-integer sizes...) raises :class:`~weedseg_ros.errors.ImageFormatError`.  Works on
+rclpy messages (``data`` is ``array.array('B')``) and duck-typed ones such as rosbags' (numpy uint8 ``data``).
+"""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import numbers
+from typing import Any
+
+import cv2
+import numpy as np
+from sensor_msgs.msg import Image
+
+from weedseg_ros.errors import ImageFormatError, StampError
+from weedseg_ros.msgs.time import ns_to_stamp
+
+__all__ = [
+    "ENCODINGS",
+    "BAYER_PATTERNS",
+    "EncodingInfo",
+    "encoding_info",
+    "image_to_array",
+    "image_to_rgb",
+    "array_to_image",
+    "rgb_to_bayer",
+    "demosaic",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class EncodingInfo:
+    """What the bytes of one pixel mean for an encoding."""
+
+    dtype: np.dtype  # little-endian scalar type of one channel
+    channels: int
+    colour: str  # "rgb", "bgr", "rgba", "bgra", "mono", "bayer_<pattern>" or "data" (depth/float, no colour)
+
+    @property
+    def bytes_per_pixel(self) -> int:
+        return self.dtype.itemsize * self.channels
+
+
+_U8, _U16, _F32 = np.dtype("<u1"), np.dtype("<u2"), np.dtype("<f4")
+
+ENCODINGS: dict[str, EncodingInfo] = {
+    "rgb8": EncodingInfo(_U8, 3, "rgb"),
+    "bgr8": EncodingInfo(_U8, 3, "bgr"),
+    "rgba8": EncodingInfo(_U8, 4, "rgba"),
+    "bgra8": EncodingInfo(_U8, 4, "bgra"),
+    "mono8": EncodingInfo(_U8, 1, "mono"),
+    "8UC1": EncodingInfo(_U8, 1, "mono"),
+    "mono16": EncodingInfo(_U16, 1, "mono"),
+    "16UC1": EncodingInfo(_U16, 1, "data"),
+    "32FC1": EncodingInfo(_F32, 1, "data"),
+    "bayer_rggb8": EncodingInfo(_U8, 1, "bayer_rggb"),
+    "bayer_bggr8": EncodingInfo(_U8, 1, "bayer_bggr"),
+    "bayer_gbrg8": EncodingInfo(_U8, 1, "bayer_gbrg"),
+    "bayer_grbg8": EncodingInfo(_U8, 1, "bayer_grbg"),
+}
+
+#: Bayer pattern -> (row, column) of R, G on R's row, G on B's row, B inside the 2x2 cell.
+BAYER_PATTERNS: dict[str, dict[str, tuple[int, int]]] = {
+    "rggb": {"r": (0, 0), "g1": (0, 1), "g2": (1, 0), "b": (1, 1)},
+    "bggr": {"r": (1, 1), "g1": (1, 0), "g2": (0, 1), "b": (0, 0)},
+    "gbrg": {"r": (1, 0), "g1": (1, 1), "g2": (0, 0), "b": (0, 1)},
+    "grbg": {"r": (0, 1), "g1": (0, 0), "g2": (1, 1), "b": (1, 0)},
+}
+
+# ROS pattern -> OpenCV conversion code (OpenCV names the pattern one row and column further in).
+_OPENCV_BAYER = {"rggb": "BayerBG", "bggr": "BayerRG", "gbrg": "BayerGR", "grbg": "BayerGB"}
+_DEMOSAIC_SUFFIX = {"bilinear": "", "edge_aware": "_EA", "vng": "_VNG"}
+
+
+def encoding_info(encoding: Any) -> EncodingInfo:
+    """Layout of ``encoding`` or :class:`ImageFormatError` if it is not supported."""
+    if not isinstance(encoding, str) or encoding not in ENCODINGS:
+        raise ImageFormatError(f"unsupported image encoding {encoding!r} (supported: {sorted(ENCODINGS)})")
+    return ENCODINGS[encoding]
+
+
+def _size(msg: Any, name: str) -> int:
+    try:
+        value = getattr(msg, name)
+    except AttributeError as err:
+        raise ImageFormatError(f"{type(msg).__name__} has no attribute {name!r}; not an Image") from err
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0:
+        raise ImageFormatError(f"image {name}={value!r} is not a non-negative integer")
+    return int(value)
+
+
+def _data_bytes(data: Any) -> np.ndarray:
+    """``msg.data`` as a flat uint8 array, without copying when it is a contiguous byte buffer."""
+    if isinstance(data, np.ndarray):
+        if data.dtype.itemsize != 1 or data.dtype.kind not in "ui":
+            raise ImageFormatError(f"image data array has dtype {data.dtype}, expected uint8")
+        return np.ascontiguousarray(data.reshape(-1)).view(np.uint8)
+    if isinstance(data, array.array):
+        if data.typecode not in ("B", "b"):
+            raise ImageFormatError(f"image data array.array has typecode {data.typecode!r}, expected 'B'")
+        return np.frombuffer(data, dtype=np.uint8)
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        try:
+            return np.frombuffer(memoryview(data).cast("B"), dtype=np.uint8)
+        except (TypeError, ValueError) as err:
+            raise ImageFormatError(f"image data is not a contiguous byte buffer: {err}") from err
+    if isinstance(data, (list, tuple)):
+        values = np.asarray(data)
+        if values.size and (values.dtype.kind not in "ui" or values.min() < 0 or values.max() > 255):
+            raise ImageFormatError("image data list must hold integers in [0, 255]")
+        return values.astype(np.uint8).reshape(-1)
+    raise ImageFormatError(f"image data of type {type(data).__name__} is not a byte buffer")
+
+
+def image_to_array(msg: Any, *, copy: bool = False) -> np.ndarray:
+    """Pixels of an Image: (H, W) or (H, W, C), the encoding's dtype, native byte order (see module doc)."""
+    try:
+        encoding = msg.encoding
+    except AttributeError as err:
+        raise ImageFormatError(f"{type(msg).__name__} has no encoding; not an Image") from err
+    info = encoding_info(encoding)
+    height, width, step = _size(msg, "height"), _size(msg, "width"), _size(msg, "step")
+    if height == 0 or width == 0:
+        raise ImageFormatError(f"image is empty ({width}x{height})")
+    row_bytes = width * info.bytes_per_pixel
+    if step < row_bytes:
+        raise ImageFormatError(f"step {step} is shorter than a row of {width} {encoding} pixels ({row_bytes} bytes)")
+    big = getattr(msg, "is_bigendian", 0)
+    if not isinstance(big, (bool, np.bool_, numbers.Integral)) or int(big) not in (0, 1):
+        raise ImageFormatError(f"is_bigendian={big!r} must be 0 or 1")
+    big = int(big)
+    data = _data_bytes(getattr(msg, "data", None))
+    if data.size < step * height:
+        raise ImageFormatError(f"image data has {data.size} bytes, {encoding} {width}x{height} step {step} needs {step * height}")
+    dtype = info.dtype.newbyteorder(">" if big else "<") if info.dtype.itemsize > 1 else info.dtype
+    shape: tuple[int, ...] = (height, width) if info.channels == 1 else (height, width, info.channels)
+    strides: tuple[int, ...] = (step, info.bytes_per_pixel) if info.channels == 1 else (step, info.bytes_per_pixel, dtype.itemsize)
+    view = np.ndarray(shape, dtype=dtype, buffer=data, offset=0, strides=strides)
+    if not view.dtype.isnative:
+        return view.astype(view.dtype.newbyteorder("="))
+    return np.array(view, copy=True) if copy else view
+
+
+def demosaic(raw: np.ndarray, pattern: str, *, method: str = "bilinear") -> np.ndarray:
+    """(H, W) uint8 Bayer mosaic -> (H, W, 3) uint8 RGB with OpenCV (``bilinear``, ``edge_aware``, ``vng``)."""
+    if pattern not in _OPENCV_BAYER:
+        raise ImageFormatError(f"unknown Bayer pattern {pattern!r} (known: {sorted(_OPENCV_BAYER)})")
+    if method not in _DEMOSAIC_SUFFIX:
+        raise ImageFormatError(f"unknown demosaic method {method!r} (known: {sorted(_DEMOSAIC_SUFFIX)})")
+    raw = np.asarray(raw)
+    if raw.ndim != 2 or raw.dtype != np.uint8:
+        raise ImageFormatError(f"a Bayer mosaic must be a (H, W) uint8 array, got {raw.dtype} {raw.shape}")
+    if raw.shape[0] < 2 or raw.shape[1] < 2:
+        raise ImageFormatError(f"a Bayer mosaic needs at least 2x2 pixels, got {raw.shape[1]}x{raw.shape[0]}")
+    code = getattr(cv2, f"COLOR_{_OPENCV_BAYER[pattern]}2RGB{_DEMOSAIC_SUFFIX[method]}")
+    if raw.strides[1] != 1:
+        raw = np.ascontiguousarray(raw)
+    return cv2.cvtColor(raw, code)
+
+
+def rgb_to_bayer(rgb: np.ndarray, pattern: str = "rggb") -> np.ndarray:
+    """Mosaic an (H, W, 3) uint8 RGB image into a (H, W) Bayer image of ``pattern`` (what a raw sensor sees)."""
+    if pattern not in BAYER_PATTERNS:
+        raise ImageFormatError(f"unknown Bayer pattern {pattern!r} (known: {sorted(BAYER_PATTERNS)})")
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ImageFormatError(f"rgb must be a (H, W, 3) uint8 array, got {rgb.dtype} {rgb.shape}")
+    out = np.empty(rgb.shape[:2], dtype=np.uint8)
+    for site, channel in (("r", 0), ("g1", 1), ("g2", 1), ("b", 2)):
+        row, col = BAYER_PATTERNS[pattern][site]
+        out[row::2, col::2] = rgb[row::2, col::2, channel]
+    return out
+
+
+def _mono16_to_8(values: np.ndarray) -> np.ndarray:
+    """Scale the full 16-bit range onto 8 bits with rounding (0 -> 0, 65535 -> 255)."""
+    return ((values.astype(np.uint32) * 255 + 32767) // 65535).astype(np.uint8)
+
+
+def image_to_rgb(msg: Any, *, demosaic_method: str = "bilinear") -> np.ndarray:
+    """(H, W, 3) uint8 RGB (contiguous, writable) of any colour, Bayer or mono Image.
+
+    mono16 is scaled from [0, 65535] to [0, 255]; depth/float encodings (16UC1, 32FC1) have no colour and
+    raise :class:`ImageFormatError`.
+    """
+    pixels = image_to_array(msg)
+    colour = ENCODINGS[msg.encoding].colour
+    if colour == "rgb":
+        return np.ascontiguousarray(pixels)
+    if colour == "bgr":
+        return np.ascontiguousarray(pixels[..., ::-1])
+    if colour == "rgba":
+        return np.ascontiguousarray(pixels[..., :3])
+    if colour == "bgra":
+        return np.ascontiguousarray(pixels[..., 2::-1])
+    if colour == "mono":
+        mono = pixels if pixels.dtype == np.uint8 else _mono16_to_8(pixels)
+        return np.repeat(mono[:, :, None], 3, axis=2)
+    if colour.startswith("bayer_"):
+        return demosaic(pixels, colour[len("bayer_"):], method=demosaic_method)
+    raise ImageFormatError(f"encoding {msg.encoding!r} holds data, not colour; it has no RGB rendering")
+
+
+def array_to_image(
+    array_: np.ndarray, encoding: str, frame_id: str, stamp_ns: int, *, is_bigendian: bool = False
+) -> Image:
+    """An Image message of ``array_`` (shape and dtype must fit ``encoding``); data set with one memcpy.
+
+    ``is_bigendian=True`` writes multi-byte pixels big-endian (for tests and odd consumers).
+    """
+    info = encoding_info(encoding)
+    pixels = np.asarray(array_)
+    if info.channels == 1 and pixels.ndim == 3 and pixels.shape[2] == 1:
+        pixels = pixels[:, :, 0]
+    expected_ndim = 2 if info.channels == 1 else 3
+    if pixels.ndim != expected_ndim or (expected_ndim == 3 and pixels.shape[2] != info.channels):
+        raise ImageFormatError(f"{encoding} needs an array of shape (H, W{'' if info.channels == 1 else f', {info.channels}'}), got {pixels.shape}")
+    if pixels.dtype.kind != info.dtype.kind or pixels.dtype.itemsize != info.dtype.itemsize:
+        raise ImageFormatError(f"{encoding} needs dtype {info.dtype.name}, got {pixels.dtype}")
+    height, width = pixels.shape[:2]
+    if height == 0 or width == 0:
+        raise ImageFormatError(f"image is empty ({width}x{height})")
+    if not isinstance(frame_id, str):
+        raise ImageFormatError(f"frame_id must be a str, got {type(frame_id).__name__}")
+    try:
+        stamp = ns_to_stamp(stamp_ns)
+    except StampError as err:
+        raise ImageFormatError(f"bad stamp for the image: {err}") from err
+    wire = np.ascontiguousarray(pixels, dtype=info.dtype.newbyteorder(">" if is_bigendian else "<"))
+    data = array.array("B")
+    data.frombytes(wire.reshape(-1).view(np.uint8))
+    msg = Image()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.height, msg.width = int(height), int(width)
+    msg.encoding = encoding
+    msg.is_bigendian = 1 if is_bigendian and info.dtype.itemsize > 1 else 0
+    msg.step = int(width * info.bytes_per_pixel)
+    msg.data = data
+    return msg
