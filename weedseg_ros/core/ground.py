@@ -1,0 +1,593 @@
+"""Ground plane / ground line estimation and the pose corrector (roll, pitch, height of base_link).
+
+The robot's odometry gives x, y and yaw only; roll, pitch and the height of ``base_link`` over the ground vary
+with the terrain (paper 000, section 2.2).  Assuming the ground is a plane within the observed area, they are
+measured from the lidar itself:
+
+* **3-D lidar** (``sensor='cloud3d'``): a robust plane fit (RANSAC, or MLESAC as in paper 001, which scores a
+  hypothesis by the likelihood of a Gaussian-inlier / uniform-outlier mixture instead of an inlier count) on the
+  points near the expected ground, refined by least squares on its inliers.  The plane in ``base_link``
+  coordinates, ``n . p + h = 0`` with the unit normal ``n`` pointing up, gives everything directly (below).
+* **line-scan lidar** (``sensor='linescan'``): a robust line fit in the scan plane; the line gives two of the
+  three unknowns, the height is taken from its long-run average (see :func:`roll_pitch_from_line`).
+
+Frames and conventions.  ``base_footprint`` is the frame on the ground under ``base_link`` with the same x, y
+and yaw; ``T_footprint_base = [Ry(pitch) Rx(roll) | (0, 0, z)]`` (REP-103 rpy with yaw 0).  A ground point
+``p_b`` in ``base_link`` satisfies ``e_z . (R p_b + t) = 0``, i.e. ``n . p_b + z = 0`` with
+``n = R^T e_z = (-sin(pitch), cos(pitch) sin(roll), cos(pitch) cos(roll))``.  Hence
+``roll = atan2(n_y, n_z)``, ``pitch = atan2(-n_x, hypot(n_y, n_z))`` and ``z`` = the plane offset ``h``
+(height of the base_link origin above the plane).  The lidar's mounting ``T_base_lidar`` is the configured
+nominal extrinsic ``lidar_to_base = [x, y, z, roll, pitch, yaw]``.
+
+Organized Velodyne/Ouster clouds mark "no return" with NaN: non-finite points are dropped from the fit *and*
+from the levelled output, which is therefore always a flat (N,) cloud of finite points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+
+import numpy as np
+
+from weedseg_ros.core import cloud as cloudlib
+from weedseg_ros.core.config import param, validate
+from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, make_transform, rotation_from_rpy
+from weedseg_ros.errors import ConfigError, MessageFormatError, PointCloudFormatError, StampError
+
+__all__ = [
+    "GroundConfig",
+    "GroundEstimate",
+    "GroundFit",
+    "PoseCorrector",
+    "fit_plane",
+    "fit_line",
+    "roll_pitch_from_normal",
+    "normal_from_roll_pitch",
+    "roll_pitch_from_line",
+    "footprint_from_base",
+]
+
+# Reason keys of GroundEstimate.reason (stable strings, counted in PoseCorrector.stats).
+REASON_OK = "ok"
+REASON_IMU = "imu"
+REASON_FUSED = "fused"
+REASON_NOMINAL = "nominal"
+
+_EPS = 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundConfig:
+    """Parameters of the ground fit and of the pose corrector."""
+
+    sensor: str = param("cloud3d", "lidar type: 'cloud3d' (plane fit) or 'linescan' (line in the scan plane)",
+                        choices=("cloud3d", "linescan"))
+    method: str = param("mlesac", "robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood)",
+                        choices=("ransac", "mlesac"))
+    lidar_to_base: tuple = param((0.0, 0.0, 0.9, 0.0, 0.0, 0.0),
+                                 "nominal lidar -> base_link extrinsic [x, y, z, roll, pitch, yaw] (m, rad)",
+                                 min=-100.0, max=100.0)
+    nominal_height: float = param(0.3, "nominal height of base_link over the ground when level (m)", min=-10.0, max=10.0)
+    iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000)
+    score_points: int = param(1024, "random subsample of prefiltered points used to score hypotheses", min=16,
+                              max=1000000)
+    inlier_threshold: float = param(0.03, "point-to-plane/line distance of an inlier (m); MLESAC sigma = half",
+                                    min=1e-4, max=1.0)
+    min_inliers: int = param(50, "minimum inlier count for an estimate to be accepted", min=3, max=10000000)
+    min_inlier_fraction: float = param(0.15, "minimum inliers / prefiltered points for acceptance", min=0.0, max=1.0)
+    max_roll: float = param(0.2, "largest plausible |roll| of base_link w.r.t. the ground (rad)", min=0.0, max=1.5)
+    max_pitch: float = param(0.2, "largest plausible |pitch| of base_link w.r.t. the ground (rad)", min=0.0, max=1.5)
+    height_band: float = param(0.15, "plausible |z - nominal_height| (m)", min=0.0, max=10.0)
+    min_range: float = param(0.5, "points closer to the lidar are not used for the fit (m)", min=0.0, max=1000.0)
+    max_range: float = param(10.0, "points farther from the lidar are not used for the fit (m)", min=0.01, max=1000.0)
+    ground_window: float = param(0.3, "prefilter: |height above the expected ground| allowed at the robot (m)",
+                                 min=0.01, max=10.0)
+    tracking_slope: float = param(0.05, "prefilter widening per metre of horizontal distance while tracking the "
+                                        "last good estimate (tan of an angle); the nominal prefilter uses "
+                                        "max_roll/max_pitch instead", min=0.0, max=2.0)
+    refine: bool = param(True, "refine the best hypothesis by least squares (eigen-decomposition) on its inliers")
+    smoothing: float = param(0.0, "exponential smoothing of roll/pitch/z: new = s*old + (1-s)*measured (0 = none)",
+                             min=0.0, max=0.999)
+    height_average_scans: int = param(200, "line scan: scans in the long-run average of the implied height",
+                                      min=1, max=10000000)
+    imu_mode: str = param("none", "IMU roll/pitch: 'none', 'replace' the lidar's, or 'fuse' (weighted mean)",
+                          choices=("none", "replace", "fuse"))
+    imu_weight: float = param(0.5, "weight of the IMU in 'fuse' mode", min=0.0, max=1.0)
+    imu_max_age: float = param(0.1, "IMU sample used only if within this time of the scan stamp (s)", min=0.0,
+                               max=10.0)
+    random_state: int = param(0, "seed of the hypothesis sampler", min=0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        extrinsic_from_xyzrpy(self.lidar_to_base)  # raises ConfigError on a wrong length
+        if self.max_range <= self.min_range:
+            raise ConfigError(f"GroundConfig.max_range={self.max_range} must exceed min_range={self.min_range}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GroundEstimate:
+    """Pose of base_link w.r.t. the ground used for one scan.
+
+    ``roll``, ``pitch`` (rad), ``z`` (m): the estimate actually applied (smoothed, or the last good / nominal one
+    when this scan's measurement was rejected).  ``normal``: ground normal in base_link.  ``inlier_count`` /
+    ``inlier_fraction``: of this scan's fit (0 if there was none).  ``accepted``: this scan's measurement was
+    used.  ``reason``: 'ok', 'imu', 'fused', 'nominal' (no good estimate yet) or the rejection key; ``detail``:
+    human-readable cause.  ``measured``: this scan's raw (roll, pitch, z), NaN where unavailable.
+    """
+
+    stamp_ns: int
+    roll: float
+    pitch: float
+    z: float
+    normal: np.ndarray
+    inlier_count: int
+    inlier_fraction: float
+    accepted: bool
+    reason: str
+    T_footprint_base: np.ndarray
+    T_footprint_lidar: np.ndarray
+    detail: str = ""
+    measured: tuple = (math.nan, math.nan, math.nan)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GroundFit:
+    """Result of :func:`fit_plane` / :func:`fit_line`: unit normal (pointing up), offset, inlier mask."""
+
+    normal: np.ndarray  # (3,) for a plane, (2,) for a line
+    offset: float  # plane n.p + offset = 0
+    inliers: np.ndarray  # bool mask over the points passed in
+    hypotheses_valid: int  # hypotheses that passed the plausibility gate
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Geometry helpers
+# ---------------------------------------------------------------------------------------------------------
+def normal_from_roll_pitch(roll: float | np.ndarray, pitch: float | np.ndarray) -> np.ndarray:
+    """Ground normal in base_link for a base_link with this roll/pitch w.r.t. the ground (last axis 3)."""
+    roll, pitch = np.broadcast_arrays(np.asarray(roll, dtype=np.float64), np.asarray(pitch, dtype=np.float64))
+    return np.stack([-np.sin(pitch), np.cos(pitch) * np.sin(roll), np.cos(pitch) * np.cos(roll)], axis=-1)
+
+
+def roll_pitch_from_normal(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(roll, pitch) of base_link from the upward ground normal expressed in base_link (vectorised)."""
+    n = np.asarray(normal, dtype=np.float64)
+    return np.arctan2(n[..., 1], n[..., 2]), np.arctan2(-n[..., 0], np.hypot(n[..., 1], n[..., 2]))
+
+
+def footprint_from_base(roll: float, pitch: float, z: float) -> np.ndarray:
+    """4x4 ``T_footprint_base`` for base_link at height ``z`` with ``roll``/``pitch`` w.r.t. the ground."""
+    return make_transform(rotation_from_rpy(roll, pitch, 0.0), (0.0, 0.0, z))
+
+
+def _plausible(roll: np.ndarray, pitch: np.ndarray, height: np.ndarray, config: GroundConfig) -> np.ndarray:
+    return (
+        np.isfinite(roll) & np.isfinite(pitch) & np.isfinite(height)
+        & (np.abs(roll) <= config.max_roll) & (np.abs(pitch) <= config.max_pitch)
+        & (np.abs(height - config.nominal_height) <= config.height_band)
+    )
+
+
+def _score(residuals: np.ndarray, config: GroundConfig, outlier_span: float) -> np.ndarray:
+    """Hypothesis scores (higher is better) from (M, K) float32 absolute residuals.
+
+    RANSAC: inlier count.  MLESAC: log-likelihood of a mixture of a zero-mean Gaussian (sigma = threshold / 2)
+    for inliers and a uniform density over ``outlier_span`` for outliers; the mixing weight is estimated per
+    hypothesis by three EM steps (Torr & Zisserman), so a hypothesis is rewarded for small residuals, not only
+    for how many fall below the threshold.
+    """
+    threshold = np.float32(config.inlier_threshold)
+    if config.method == "ransac":
+        return np.count_nonzero(residuals < threshold, axis=0).astype(np.float64)
+    sigma = threshold / np.float32(2.0)
+    gauss = np.exp(np.float32(-0.5) * (residuals / sigma) ** 2) * np.float32(1.0 / (math.sqrt(2.0 * math.pi) * sigma))
+    uniform = np.float32(1.0 / max(outlier_span, config.inlier_threshold * 2.0))
+    gamma = np.full(residuals.shape[1], 0.5, dtype=np.float32)
+    for _ in range(3):
+        p_in = gamma * gauss
+        gamma = np.mean(p_in / (p_in + (1.0 - gamma) * uniform), axis=0)
+    return np.sum(np.log(gamma * gauss + (1.0 - gamma) * uniform), axis=0, dtype=np.float64)
+
+
+def _least_squares_normal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and unit normal (smallest-eigenvalue eigenvector of the covariance) of ``points`` (N, D)."""
+    centroid = points.mean(axis=0)
+    centred = points - centroid
+    _, vectors = np.linalg.eigh(centred.T @ centred)
+    return centroid, vectors[:, 0]
+
+
+def fit_plane(
+    points: np.ndarray,
+    config: GroundConfig,
+    rng: np.random.Generator,
+    *,
+    outlier_span: float | None = None,
+) -> GroundFit | None:
+    """Robust ground plane through ``points`` (N, 3, base_link coordinates); None if no plausible hypothesis.
+
+    Draws ``config.iterations`` point triplets at once, turns each into a plane with an upward normal, discards
+    planes whose roll/pitch/height are implausible (this is what keeps the tops of a crop row, or a wall, from
+    winning), scores the rest together on ``config.score_points`` random points (RANSAC or MLESAC), then takes
+    the inliers of the best and, if ``config.refine``, refits by least squares twice.
+    """
+    n = points.shape[0]
+    if n < 3:
+        return None
+    triplets = rng.integers(0, n, size=(config.iterations, 3))
+    a, b, c = points[triplets[:, 0]], points[triplets[:, 1]], points[triplets[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > _EPS
+    normals = normals[ok] / norms[ok, None]
+    normals *= np.where(normals[:, 2] < 0.0, -1.0, 1.0)[:, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    roll, pitch = roll_pitch_from_normal(normals)
+    keep = _plausible(roll, pitch, offsets, config)
+    if not np.any(keep):
+        return None
+    normals, offsets = normals[keep], offsets[keep]
+    sample = points if n <= config.score_points else points[rng.choice(n, config.score_points, replace=False)]
+    residuals = np.abs(sample.astype(np.float32) @ normals.T.astype(np.float32) + offsets.astype(np.float32))
+    span = 2.0 * config.ground_window if outlier_span is None else outlier_span
+    best = int(np.argmax(_score(residuals, config, span)))
+    normal, offset = normals[best], float(offsets[best])
+    inliers = np.abs(points @ normal + offset) < config.inlier_threshold
+    if config.refine:
+        for _ in range(2):
+            if np.count_nonzero(inliers) < 3:
+                break
+            centroid, refined = _least_squares_normal(points[inliers])
+            refined = refined if refined[2] >= 0.0 else -refined
+            normal, offset = refined, float(-refined @ centroid)
+            inliers = np.abs(points @ normal + offset) < config.inlier_threshold
+    return GroundFit(normal, offset, inliers, int(keep.sum()))
+
+
+def roll_pitch_from_line(
+    line_normal: np.ndarray,
+    line_offset: np.ndarray | float,
+    height: float | np.ndarray,
+    T_base_lidar: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roll and pitch of base_link from a ground line seen in the scan plane, with the height given.
+
+    Geometry.  The scan plane is the lidar's ``z_l = 0`` plane; the measured ground line in it is
+    ``a x + b y + c = 0`` with ``(a, b)`` unit (``line_normal``, ``line_offset`` = c).  Let the mounting be
+    ``T_base_lidar = [R | t]`` and write ``u = R^T t`` (the lidar position in lidar axes).  The ground plane in
+    base_link is ``n . p_b + h = 0`` (``n`` the upward normal, ``h`` the height of base_link, see module doc);
+    with ``p_b = R p_l + t`` it is ``m . p_l + (m . u + h) = 0`` in the lidar frame, ``m = R^T n`` a unit
+    vector (``m . u + h`` is the lidar's height above the ground).  Its intersection with ``z_l = 0`` is
+    ``m_x x + m_y y + (m . u + h) = 0``, which must be the measured line up to a signed scale ``s``:
+    ``m = (s a, s b, m_z)`` and ``m . u + h = s c``.  Substituting ``m . u = s (a u_x + b u_y) + m_z u_z`` and
+    writing ``s = sin(beta)``, ``m_z = cos(beta)`` (unit length):
+
+        A sin(beta) + u_z cos(beta) = -h,      A = a u_x + b u_y - c,
+
+    i.e. ``sqrt(A^2 + u_z^2) sin(beta + psi) = -h`` with ``psi = atan2(u_z, A)``.  It has the two solutions
+    ``beta = asin(-h / sqrt(A^2 + u_z^2)) - psi`` and ``pi - asin(...) - psi``; the one whose ``m`` is closer to
+    the nominal ``R^T e_z`` is the physical one (the other is the mirror plane above the sensor).  Then
+    ``n = R m`` and roll/pitch follow from :func:`roll_pitch_from_normal`.  No solution exists when
+    ``|h| > sqrt(A^2 + u_z^2)`` (the line is too close to the sensor for that height): NaN is returned.
+
+    Identifiability.  A line in a plane has two parameters (its direction and its distance from the sensor)
+    while the ground pose has three (roll, pitch, h): each measured line is explained by a one-parameter family
+    of poses.  For a lidar looking forward-down, the line's direction mostly fixes roll, and its distance a
+    combination of pitch and height (tilting forward and lowering the robot both pull the line closer).  So
+    ``h`` must come from elsewhere: paper 000 assumes roll and pitch average out over time, making the long-run
+    mean of the height implied by zero roll/pitch an estimate of ``h`` (what :class:`PoseCorrector` feeds in),
+    or an IMU gives roll/pitch and then ``h`` is measured per scan.  Vectorised over leading dimensions.
+    Returns (roll, pitch, beta-solution-valid mask).
+    """
+    ab = np.asarray(line_normal, dtype=np.float64)
+    c = np.asarray(line_offset, dtype=np.float64)
+    R, t = T_base_lidar[:3, :3], T_base_lidar[:3, 3]
+    u = R.T @ t
+    A = ab[..., 0] * u[0] + ab[..., 1] * u[1] - c
+    radius = np.hypot(A, u[2])
+    ratio = -np.asarray(height, dtype=np.float64) / np.maximum(radius, _EPS)
+    valid = np.abs(ratio) <= 1.0
+    base = np.arcsin(np.clip(ratio, -1.0, 1.0))
+    psi = np.arctan2(u[2], A)
+    m_nominal = R.T @ np.array([0.0, 0.0, 1.0])
+    best_m = None
+    best_dot = None
+    for beta in (base - psi, np.pi - base - psi):
+        s = np.sin(beta)
+        m = np.stack([s * ab[..., 0], s * ab[..., 1], np.cos(beta)], axis=-1)
+        dot = m @ m_nominal
+        if best_m is None:
+            best_m, best_dot = m, dot
+        else:
+            better = dot > best_dot
+            best_m = np.where(better[..., None], m, best_m)
+            best_dot = np.where(better, dot, best_dot)
+    n = best_m @ R.T  # n = R m for each row
+    roll, pitch = roll_pitch_from_normal(n)
+    return np.where(valid, roll, np.nan), np.where(valid, pitch, np.nan), valid
+
+
+def fit_line(
+    points_xy: np.ndarray,
+    config: GroundConfig,
+    rng: np.random.Generator,
+    *,
+    height: float,
+    T_base_lidar: np.ndarray,
+    outlier_span: float | None = None,
+) -> GroundFit | None:
+    """Robust ground line ``n . p + offset = 0`` in the scan plane (``points_xy`` (N, 2), lidar frame).
+
+    Like :func:`fit_plane` with point pairs: each hypothesis line is turned into roll/pitch with
+    :func:`roll_pitch_from_line` at the given ``height`` and dropped if implausible, the rest scored together,
+    the best refined by total least squares on its inliers.  None if no plausible hypothesis.
+    """
+    n = points_xy.shape[0]
+    if n < 2:
+        return None
+    pairs = rng.integers(0, n, size=(config.iterations, 2))
+    a, b = points_xy[pairs[:, 0]], points_xy[pairs[:, 1]]
+    direction = b - a
+    length = np.linalg.norm(direction, axis=1)
+    ok = length > _EPS
+    normals = np.stack([-direction[ok, 1], direction[ok, 0]], axis=1) / length[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    roll, pitch, _ = roll_pitch_from_line(normals, offsets, height, T_base_lidar)
+    keep = _plausible(roll, pitch, np.full(roll.shape, config.nominal_height), config)
+    if not np.any(keep):
+        return None
+    normals, offsets = normals[keep], offsets[keep]
+    sample = points_xy if n <= config.score_points else points_xy[rng.choice(n, config.score_points, replace=False)]
+    residuals = np.abs(sample.astype(np.float32) @ normals.T.astype(np.float32) + offsets.astype(np.float32))
+    span = 2.0 * config.ground_window if outlier_span is None else outlier_span
+    best = int(np.argmax(_score(residuals, config, span)))
+    normal, offset = normals[best], float(offsets[best])
+    inliers = np.abs(points_xy @ normal + offset) < config.inlier_threshold
+    if config.refine:
+        for _ in range(2):
+            if np.count_nonzero(inliers) < 2:
+                break
+            centroid, refined = _least_squares_normal(points_xy[inliers])
+            normal, offset = refined, float(-refined @ centroid)
+            inliers = np.abs(points_xy @ normal + offset) < config.inlier_threshold
+    return GroundFit(normal, offset, inliers, int(keep.sum()))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Pose corrector
+# ---------------------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class _Measurement:
+    roll: float = math.nan
+    pitch: float = math.nan
+    z: float = math.nan
+    inlier_count: int = 0
+    inlier_fraction: float = 0.0
+    ok: bool = False
+    reason: str = ""
+    detail: str = ""
+    # line scan only: the fitted line and its inlier points in base_link (for an IMU-given orientation)
+    inlier_points_base: np.ndarray | None = None
+
+
+class PoseCorrector:
+    """Per-scan roll/pitch/height of base_link from the lidar, and the levelled cloud in base_footprint.
+
+    ``process(cloud, stamp_ns)`` fits the ground, checks the result (inlier count and fraction, roll, pitch and
+    height within their plausible ranges, finite), smooths accepted values exponentially, and otherwise keeps
+    the last good estimate (before the first one: the nominal mounting, reason 'nominal').  The prefilter keeps
+    points within ``[min_range, max_range]`` of the lidar and near the expected ground: relative to the last
+    estimate while the previous scan was accepted (window ``ground_window`` widened by ``tracking_slope`` per
+    metre), else relative to the nominal mounting (widened by the largest plausible tilt), so one bad scan can
+    never lock the tracker onto a wrong plane.  ``update_imu`` supplies roll/pitch used per ``imu_mode``.
+    ``stats`` counts scans, accepted ones and every reason key.
+    """
+
+    def __init__(self, config: GroundConfig) -> None:
+        if not isinstance(config, GroundConfig):
+            raise TypeError("PoseCorrector takes a GroundConfig")
+        self.config = config
+        self.T_base_lidar = extrinsic_from_xyzrpy(config.lidar_to_base)
+        self._rng = np.random.default_rng(config.random_state)
+        self._imu: deque[tuple[int, float, float]] = deque(maxlen=512)
+        self.stats: dict[str, int] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every estimate, the height average and IMU samples (e.g. after a clock jump); keep stats."""
+        self._good: tuple[float, float, float] | None = None
+        self._last_accepted = False
+        self._height_sum = 0.0
+        self._height_count = 0
+        self._imu.clear()
+
+    @property
+    def nominal(self) -> tuple[float, float, float]:
+        """(roll, pitch, z) of the nominal mounting: level, at ``nominal_height``."""
+        return 0.0, 0.0, self.config.nominal_height
+
+    @property
+    def average_height(self) -> float:
+        """Line scan: long-run average of the implied height (nominal height before any scan)."""
+        if self._height_count == 0:
+            return self.config.nominal_height
+        return self._height_sum / self._height_count
+
+    def _count(self, key: str) -> None:
+        self.stats[key] = self.stats.get(key, 0) + 1
+
+    # -- IMU ------------------------------------------------------------------------------------------------
+    def update_imu(self, stamp_ns: int, roll: float, pitch: float) -> None:
+        """Store an IMU roll/pitch of base_link (rad); an older stamp than the newest clears the buffer first."""
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
+            raise StampError(f"IMU stamp {stamp_ns!r} must be a non-negative integer (ns)")
+        if not (math.isfinite(roll) and math.isfinite(pitch)):
+            raise MessageFormatError(f"IMU roll/pitch ({roll}, {pitch}) is not finite")
+        if self._imu and stamp_ns < self._imu[-1][0]:
+            self._imu.clear()
+        self._imu.append((int(stamp_ns), float(roll), float(pitch)))
+
+    def _imu_at(self, stamp_ns: int) -> tuple[float, float] | None:
+        if self.config.imu_mode == "none" or not self._imu:
+            return None
+        stamps = np.fromiter((s for s, _, _ in self._imu), dtype=np.int64, count=len(self._imu))
+        nearest = int(np.argmin(np.abs(stamps - stamp_ns)))
+        if abs(int(stamps[nearest]) - stamp_ns) > self.config.imu_max_age * 1e9:
+            return None
+        _, roll, pitch = self._imu[nearest]
+        return roll, pitch
+
+    # -- measurement ----------------------------------------------------------------------------------------
+    def _reference(self) -> tuple[tuple[float, float, float], float]:
+        """Expected ground (roll, pitch, z) for the prefilter and its widening slope."""
+        if self._good is not None and self._last_accepted:
+            return self._good, self.config.tracking_slope
+        return self.nominal, math.tan(max(self.config.max_roll, self.config.max_pitch))
+
+    def _prefilter(self, points_lidar: np.ndarray) -> tuple[np.ndarray, float]:
+        """Points (lidar frame) near the expected ground and in range -> (points in base_link, outlier span)."""
+        config = self.config
+        r2 = np.einsum("ij,ij->i", points_lidar, points_lidar)
+        in_range = (r2 >= config.min_range ** 2) & (r2 <= config.max_range ** 2)
+        points_base = cloudlib.transform_points(self.T_base_lidar, points_lidar[in_range])
+        (roll, pitch, z), slope = self._reference()
+        height = points_base @ normal_from_roll_pitch(roll, pitch) + z
+        window = config.ground_window + slope * np.hypot(points_base[:, 0], points_base[:, 1])
+        near = np.abs(height) <= window
+        return points_base[near], 2.0 * float(window[near].mean()) if np.any(near) else 2.0 * config.ground_window
+
+    def _measure_plane(self, points_lidar: np.ndarray) -> _Measurement:
+        config = self.config
+        points_base, span = self._prefilter(points_lidar)
+        if points_base.shape[0] < max(3, config.min_inliers):
+            return _Measurement(reason="too few points", detail=f"{points_base.shape[0]} points near the ground")
+        fit = fit_plane(points_base, config, self._rng, outlier_span=span)
+        if fit is None:
+            return _Measurement(reason="no plausible plane", detail="no hypothesis within the roll/pitch/height limits")
+        roll, pitch = (float(v) for v in roll_pitch_from_normal(fit.normal))
+        count = int(np.count_nonzero(fit.inliers))
+        return self._check(_Measurement(roll, pitch, fit.offset, count, count / points_base.shape[0]))
+
+    def _measure_line(self, points_lidar: np.ndarray) -> _Measurement:
+        config = self.config
+        points_base, span = self._prefilter(points_lidar)
+        if points_base.shape[0] < max(2, config.min_inliers):
+            return _Measurement(reason="too few points", detail=f"{points_base.shape[0]} points near the ground")
+        R, t = self.T_base_lidar[:3, :3], self.T_base_lidar[:3, 3]
+        points_xy = ((points_base - t) @ R)[:, :2]  # back in the scan plane, prefiltered
+        fit = fit_line(points_xy, config, self._rng, height=self.average_height, T_base_lidar=self.T_base_lidar,
+                       outlier_span=span)
+        if fit is None:
+            return _Measurement(reason="no plausible plane", detail="no line hypothesis within the roll/pitch limits")
+        count = int(np.count_nonzero(fit.inliers))
+        inlier_base = points_base[fit.inliers]
+        implied = float(-inlier_base[:, 2].mean()) if count else math.nan
+        if math.isfinite(implied) and abs(implied - config.nominal_height) <= config.height_band:
+            if self._height_count < config.height_average_scans:
+                self._height_sum += implied
+                self._height_count += 1
+            else:  # running mean over the last ~N scans (exponential with weight 1/N)
+                mean = self._height_sum / self._height_count
+                self._height_sum = self._height_count * (mean + (implied - mean) / self._height_count)
+        height = self.average_height
+        roll, pitch, valid = roll_pitch_from_line(fit.normal, fit.offset, height, self.T_base_lidar)
+        if not bool(valid):
+            return _Measurement(inlier_count=count, reason="no line solution",
+                                detail=f"line at {abs(fit.offset):.2f} m has no pose at height {height:.3f} m")
+        measurement = _Measurement(float(roll), float(pitch), height, count, count / points_xy.shape[0],
+                                   inlier_points_base=inlier_base)
+        return self._check(measurement)
+
+    def _check(self, m: _Measurement) -> _Measurement:
+        """Mark a measurement ok, or give the first failed acceptance test as its reason."""
+        config = self.config
+        if not (math.isfinite(m.roll) and math.isfinite(m.pitch) and math.isfinite(m.z)):
+            m.reason, m.detail = "not finite", "estimate has non-finite values"
+        elif m.inlier_count < config.min_inliers:
+            m.reason, m.detail = "too few inliers", f"{m.inlier_count} < {config.min_inliers}"
+        elif m.inlier_fraction < config.min_inlier_fraction:
+            m.reason, m.detail = "low inlier fraction", f"{m.inlier_fraction:.3f} < {config.min_inlier_fraction}"
+        elif abs(m.roll) > config.max_roll:
+            m.reason, m.detail = "implausible roll", f"|{m.roll:.4f}| > {config.max_roll}"
+        elif abs(m.pitch) > config.max_pitch:
+            m.reason, m.detail = "implausible pitch", f"|{m.pitch:.4f}| > {config.max_pitch}"
+        elif abs(m.z - config.nominal_height) > config.height_band:
+            m.reason, m.detail = "implausible height", f"|{m.z:.4f} - {config.nominal_height}| > {config.height_band}"
+        else:
+            m.ok, m.reason = True, REASON_OK
+        return m
+
+    # -- main entry -----------------------------------------------------------------------------------------
+    def process(self, cloud: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, GroundEstimate]:
+        """Estimate the ground pose for one scan and return (levelled cloud in base_footprint, estimate).
+
+        ``cloud``: structured array (flat or organized) in the lidar frame with float x, y, z (line scan: the
+        scan plane is z = 0 of the lidar frame).  The levelled cloud keeps every field, holds only the finite
+        points (flattened), and has x, y, z mapped lidar -> base_link -> base_footprint.
+        """
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
+            raise StampError(f"stamp_ns={stamp_ns!r} must be a non-negative integer (ns)")
+        if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
+            raise PointCloudFormatError("process() takes a structured numpy array with fields x, y, z")
+        cloudlib.require_xyz(cloud)
+        flat = cloud.reshape(-1)
+        finite = cloudlib.finite_mask(flat)
+        kept = flat[finite]
+        points = cloudlib.xyz(kept)
+        config = self.config
+        measurement = self._measure_line(points) if config.sensor == "linescan" else self._measure_plane(points)
+        self._count("scans")
+
+        imu = self._imu_at(int(stamp_ns))
+        value: tuple[float, float, float] | None = None
+        reason, detail = measurement.reason, measurement.detail
+        if imu is not None and config.imu_mode == "replace":
+            z = self._good[2] if self._good is not None else config.nominal_height
+            if measurement.ok:
+                z = measurement.z
+                if measurement.inlier_points_base is not None:  # line scan: z measurable given roll/pitch
+                    z = float(-(measurement.inlier_points_base @ normal_from_roll_pitch(*imu)).mean())
+                    if not abs(z - config.nominal_height) <= config.height_band:
+                        z = measurement.z
+            value, reason = (imu[0], imu[1], z), REASON_IMU
+            detail = "" if measurement.ok else f"lidar rejected: {measurement.reason} ({measurement.detail})"
+        elif measurement.ok and imu is not None and config.imu_mode == "fuse":
+            w = config.imu_weight
+            value = (w * imu[0] + (1 - w) * measurement.roll, w * imu[1] + (1 - w) * measurement.pitch, measurement.z)
+            reason = REASON_FUSED
+        elif measurement.ok:
+            value = (measurement.roll, measurement.pitch, measurement.z)
+
+        accepted = value is not None
+        if accepted:
+            if self._good is not None and config.smoothing > 0.0:
+                s = config.smoothing
+                value = tuple(s * old + (1.0 - s) * new for old, new in zip(self._good, value))
+            self._good = value
+            self._count("accepted")
+        else:
+            self._count("rejected")
+            self._count(measurement.reason)
+            if self._good is None:
+                reason = REASON_NOMINAL
+                detail = f"{measurement.reason}: {measurement.detail}"
+        self._count(reason)
+        self._last_accepted = accepted
+        roll, pitch, z = self._good if self._good is not None else self.nominal
+
+        T_fp_base = footprint_from_base(roll, pitch, z)
+        T_fp_lidar = T_fp_base @ self.T_base_lidar
+        levelled = cloudlib.with_xyz(kept, cloudlib.transform_points(T_fp_lidar, points))
+        for matrix in (T_fp_base, T_fp_lidar):
+            matrix.flags.writeable = False
+        normal = normal_from_roll_pitch(roll, pitch)
+        normal.flags.writeable = False
+        estimate = GroundEstimate(
+            stamp_ns=int(stamp_ns), roll=float(roll), pitch=float(pitch), z=float(z), normal=normal,
+            inlier_count=measurement.inlier_count, inlier_fraction=float(measurement.inlier_fraction),
+            accepted=accepted, reason=reason, T_footprint_base=T_fp_base, T_footprint_lidar=T_fp_lidar,
+            detail=detail, measured=(measurement.roll, measurement.pitch, measurement.z),
+        )
+        return levelled, estimate

@@ -1,0 +1,252 @@
+"""Stamped odometry poses with interpolation at arbitrary stamps (scan stamps, per-point times).
+
+:class:`PoseHistory` buffers ``T_odom_base`` samples in stamp order and answers "where was the robot at time
+t" by interpolating between the two bracketing samples (slerp rotation, lerp translation, see
+:func:`weedseg_ros.core.transforms.interpolate_transform`).  When it cannot answer it raises
+:class:`PoseUnavailableError` whose ``reason`` is one of :data:`REASON_EMPTY`, :data:`REASON_OLDER`,
+:data:`REASON_NEWER` or :data:`REASON_GAP`, and whose ``retry_later`` is True only for :data:`REASON_NEWER`
+(odometry for that stamp has not arrived yet, so waiting can help; for the other reasons it never will).
+
+A stamp that goes backwards by more than ``loop_threshold_ns`` is a clock jump (a bag played in a loop, a
+simulator reset): the history is cleared and the jump is reported in the :class:`PoseAddResult`.  Smaller
+backward steps and duplicate stamps are out-of-order messages and raise :class:`StampError`.  A large step
+between consecutive poses (wheel slip, relocalisation) is reported as an odometry jump.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+
+from weedseg_ros.core.transforms import check_transform, interpolate_transform, rotation_angle
+from weedseg_ros.errors import PoseUnavailableError, StampError
+
+__all__ = [
+    "PoseHistory",
+    "PoseAddResult",
+    "REASON_EMPTY",
+    "REASON_OLDER",
+    "REASON_NEWER",
+    "REASON_GAP",
+]
+
+REASON_EMPTY = "empty history"
+REASON_OLDER = "older than history"
+REASON_NEWER = "newer than history"
+REASON_GAP = "gap larger than max_gap"
+# Worst first: when several stamps of at_many fail, the reason reported is the least recoverable one.
+_REASON_ORDER = (REASON_EMPTY, REASON_OLDER, REASON_GAP, REASON_NEWER)
+
+
+def _unavailable(reason: str, message: str) -> PoseUnavailableError:
+    """A :class:`PoseUnavailableError` carrying a machine-readable ``reason`` and ``retry_later`` flag."""
+    err = PoseUnavailableError(f"{reason}: {message}")
+    err.reason = reason  # type: ignore[attr-defined]
+    err.retry_later = reason == REASON_NEWER  # type: ignore[attr-defined]
+    return err
+
+
+def _as_stamp(value: object, what: str = "stamp_ns") -> int:
+    """``value`` as a non-negative Python int, or :class:`StampError`."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise StampError(f"{what}={value!r} must be an integer number of nanoseconds")
+    stamp = int(value)
+    if stamp < 0:
+        raise StampError(f"{what}={stamp} is negative")
+    return stamp
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseAddResult:
+    """What :meth:`PoseHistory.add` noticed about the new sample.
+
+    ``clock_jumped_back``: the stamp went back by more than the loop threshold and the history was cleared
+    first.  ``odometry_jump``: the step from the previous pose exceeded a jump threshold (reported only).
+    ``step_translation`` (m) and ``step_rotation`` (rad) are that step (0 for the first sample).
+    """
+
+    clock_jumped_back: bool
+    odometry_jump: bool
+    step_translation: float
+    step_rotation: float
+
+
+class PoseHistory:
+    """Time-ordered buffer of ``T_odom_base`` poses with interpolation, gap checks and jump detection.
+
+    ``max_age_ns``: samples older than the newest by more than this are dropped.  ``max_gap_ns``: two samples
+    further apart than this are not interpolated between (0 = no limit).  ``max_extrapolation_ns``: stamps this
+    far beyond either end are extrapolated from the two end samples instead of refused (default 0: none).
+    ``jump_translation`` (m) / ``jump_rotation`` (rad): step between consecutive samples reported as an
+    odometry jump (0 = off).  ``loop_threshold_ns``: a backward step larger than this clears the history.
+    """
+
+    def __init__(
+        self,
+        max_age_ns: int,
+        max_gap_ns: int = 0,
+        *,
+        max_extrapolation_ns: int = 0,
+        jump_translation: float = 0.0,
+        jump_rotation: float = 0.0,
+        loop_threshold_ns: int = 1_000_000_000,
+    ) -> None:
+        self.max_age_ns = _as_stamp(max_age_ns, "max_age_ns")
+        self.max_gap_ns = _as_stamp(max_gap_ns, "max_gap_ns")
+        self.max_extrapolation_ns = _as_stamp(max_extrapolation_ns, "max_extrapolation_ns")
+        self.loop_threshold_ns = _as_stamp(loop_threshold_ns, "loop_threshold_ns")
+        if self.max_age_ns == 0:
+            raise StampError("max_age_ns must be positive")
+        if not (np.isfinite(jump_translation) and np.isfinite(jump_rotation)) or jump_translation < 0 or jump_rotation < 0:
+            raise StampError("jump thresholds must be finite and >= 0")
+        self.jump_translation = float(jump_translation)
+        self.jump_rotation = float(jump_rotation)
+        capacity = 64
+        self._stamps = np.zeros(capacity, dtype=np.int64)
+        self._poses = np.zeros((capacity, 4, 4), dtype=np.float64)
+        self._start = 0
+        self._end = 0
+        self.clock_jumps = 0
+        self.odometry_jumps = 0
+
+    # -- buffer ---------------------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._end - self._start
+
+    @property
+    def stamps(self) -> np.ndarray:
+        """Buffered stamps (int64 ns, increasing); a read-only view."""
+        view = self._stamps[self._start:self._end]
+        view.flags.writeable = False
+        return view
+
+    @property
+    def oldest_ns(self) -> int | None:
+        return int(self._stamps[self._start]) if len(self) else None
+
+    @property
+    def newest_ns(self) -> int | None:
+        return int(self._stamps[self._end - 1]) if len(self) else None
+
+    def clear(self) -> None:
+        """Forget every sample (counters are kept)."""
+        self._start = self._end = 0
+
+    def _append(self, stamp: int, pose: np.ndarray) -> None:
+        if self._end == self._stamps.shape[0]:
+            live = self._end - self._start
+            if live * 2 > self._stamps.shape[0]:
+                self._stamps = np.concatenate([self._stamps[self._start:self._end], np.zeros_like(self._stamps)])
+                self._poses = np.concatenate([self._poses[self._start:self._end], np.zeros_like(self._poses)])
+            else:
+                self._stamps[:live] = self._stamps[self._start:self._end]
+                self._poses[:live] = self._poses[self._start:self._end]
+            self._start, self._end = 0, live
+        self._stamps[self._end] = stamp
+        self._poses[self._end] = pose
+        self._end += 1
+
+    def add(self, stamp_ns: int, T_odom_base: np.ndarray) -> PoseAddResult:
+        """Append a pose; raise :class:`StampError` on a duplicate/out-of-order stamp, clear on a clock jump."""
+        stamp = _as_stamp(stamp_ns)
+        pose = check_transform(T_odom_base)
+        if pose.shape != (4, 4):
+            raise StampError(f"add() takes one 4x4 pose, got shape {pose.shape}")
+        jumped_back = False
+        newest = self.newest_ns
+        if newest is not None and stamp <= newest:
+            if newest - stamp > self.loop_threshold_ns:
+                self.clear()
+                self.clock_jumps += 1
+                jumped_back = True
+            elif stamp == newest:
+                raise StampError(f"duplicate odometry stamp {stamp}")
+            else:
+                raise StampError(f"odometry stamp {stamp} is {newest - stamp} ns older than the newest {newest}")
+        step_t = step_r = 0.0
+        jump = False
+        if len(self):
+            previous = self._poses[self._end - 1]
+            step_t = float(np.linalg.norm(pose[:3, 3] - previous[:3, 3]))
+            step_r = float(rotation_angle(previous[:3, :3].T @ pose[:3, :3]))
+            jump = (self.jump_translation > 0 and step_t > self.jump_translation) or (
+                self.jump_rotation > 0 and step_r > self.jump_rotation
+            )
+            self.odometry_jumps += int(jump)
+        self._append(stamp, pose)
+        cutoff = stamp - self.max_age_ns
+        live = self._stamps[self._start:self._end]
+        self._start += int(np.searchsorted(live, cutoff, side="left"))
+        return PoseAddResult(jumped_back, jump, step_t, step_r)
+
+    # -- queries --------------------------------------------------------------------------------------------
+    def _brackets(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Lower/upper sample index, alpha and failure-reason code (-1 = ok) for each stamp."""
+        live = self._stamps[self._start:self._end]
+        n = live.shape[0]
+        if n == 0:
+            raise _unavailable(REASON_EMPTY, "no odometry received yet")
+        reason = np.full(stamps.shape, -1, dtype=np.int8)
+        if n == 1:
+            ok = stamps == live[0]
+            reason[~ok & (stamps < live[0])] = _REASON_ORDER.index(REASON_OLDER)
+            reason[~ok & (stamps > live[0])] = _REASON_ORDER.index(REASON_NEWER)
+            zeros = np.zeros(stamps.shape, dtype=np.intp)
+            return zeros, zeros, np.zeros(stamps.shape), reason
+        upper = np.clip(np.searchsorted(live, stamps, side="left"), 1, n - 1)
+        lower = upper - 1
+        t0, t1 = live[lower], live[upper]
+        alpha = (stamps - t0).astype(np.float64) / (t1 - t0).astype(np.float64)
+        reason[stamps < live[0] - self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_OLDER)
+        reason[stamps > live[-1] + self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_NEWER)
+        if self.max_gap_ns > 0:
+            inside = (stamps > live[0]) & (stamps < live[-1]) & (stamps != t0) & (stamps != t1)
+            reason[inside & ((t1 - t0) > self.max_gap_ns)] = _REASON_ORDER.index(REASON_GAP)
+        return lower, upper, alpha, reason
+
+    def _raise_for(self, stamps: np.ndarray, reason: np.ndarray) -> None:
+        bad = reason >= 0
+        if not np.any(bad):
+            return
+        worst = int(reason[bad].min())
+        example = int(stamps[bad][np.argmax(reason[bad] == worst)])
+        raise _unavailable(
+            _REASON_ORDER[worst],
+            f"stamp {example} (history {self.oldest_ns}..{self.newest_ns}, {int(bad.sum())} of {bad.size} stamps)",
+        )
+
+    def at(self, stamp_ns: int) -> np.ndarray:
+        """Interpolated 4x4 ``T_odom_base`` at ``stamp_ns``; :class:`PoseUnavailableError` if not possible."""
+        return self.at_many(np.asarray([_as_stamp(stamp_ns)], dtype=np.int64))[0]
+
+    def at_many(self, stamps_ns: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Poses ``(N, 4, 4)`` at many stamps (per-point times); interpolates each distinct stamp once.
+
+        Raises :class:`PoseUnavailableError` if any stamp cannot be served (``reason`` = the least
+        recoverable failure among them).
+        """
+        stamps = np.asarray(stamps_ns)
+        if stamps.dtype.kind not in "iu":
+            raise StampError(f"stamps must be integer nanoseconds, got dtype {stamps.dtype}")
+        stamps = stamps.astype(np.int64).reshape(-1)
+        if stamps.size == 0:
+            return np.zeros((0, 4, 4))
+        unique, inverse = np.unique(stamps, return_inverse=True)
+        lower, upper, alpha, reason = self._brackets(unique)
+        self._raise_for(unique, reason)
+        poses = self._poses[self._start:self._end]
+        if len(self) == 1:
+            out = np.broadcast_to(poses[0], (unique.size, 4, 4))
+        else:
+            out = interpolate_transform(poses[lower], poses[upper], alpha)
+        return np.ascontiguousarray(out[inverse.reshape(-1)])
+
+    def available(self, stamp_ns: int) -> str | None:
+        """None if :meth:`at` would succeed for ``stamp_ns``, else the reason it would fail."""
+        try:
+            self.at(stamp_ns)
+        except PoseUnavailableError as err:
+            return err.reason  # type: ignore[attr-defined]
+        return None
