@@ -235,3 +235,87 @@ def test_bad_points_raise() -> None:
             cam.project(bad)
     uv, valid = cam.project(np.zeros((0, 3)))
     assert uv.shape == (0, 2) and valid.shape == (0,)
+
+
+# ---------------------------------------------------------------- CameraInfo messages
+
+def _calibrated_camera() -> PinholeCamera:
+    # Numbers in the layout camera_calibration writes for a 1280x1024 camera with a small rectification.
+    return PinholeCamera(
+        1280, 1024,
+        [[1139.6, 0.0, 634.2], [0.0, 1141.8, 518.9], [0.0, 0.0, 1.0]],
+        (-0.2109, 0.0871, -0.0004, 0.0007, -0.0162), "plumb_bob",
+        rotation_from_rpy(0.001, -0.002, 0.0005),
+        [[1101.3, 0.0, 640.7, 0.0], [0.0, 1101.3, 516.1, 0.0], [0.0, 0.0, 1.0, 0.0]],
+        2, 2, (64, 32, 1024, 960, True),
+    )
+
+
+def test_camera_info_round_trip_rclpy_and_rosbags() -> None:
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import CameraInfo
+
+    from weedseg_ros.msgs.camera_info import camera_info_to_model, model_to_camera_info
+    from weedseg_ros.msgs.time import stamp_to_ns
+
+    cam = _calibrated_camera()
+    msg = model_to_camera_info(cam, "camera_optical", 1_234_567_890_123)
+    assert msg.header.frame_id == "camera_optical" and stamp_to_ns(msg.header.stamp) == 1_234_567_890_123
+    assert list(msg.d) == list(cam.D) and msg.roi.width == 1024 and msg.roi.do_rectify and msg.binning_x == 2
+    assert camera_info_to_model(msg) == cam
+    wire = serialize_message(msg)
+    assert camera_info_to_model(deserialize_message(wire, CameraInfo)) == cam
+    duck = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(wire, "sensor_msgs/msg/CameraInfo")
+    decoded = camera_info_to_model(duck)
+    assert decoded == cam and decoded.image_size == (512, 480)
+    points = _points(2000, 5)
+    for rectified in (False, True):
+        np.testing.assert_array_equal(decoded.project(points, rectified=rectified)[0], cam.project(points, rectified=rectified)[0])
+
+
+def test_camera_info_errors() -> None:
+    from sensor_msgs.msg import CameraInfo
+
+    from weedseg_ros.msgs.camera_info import camera_info_to_model, model_to_camera_info
+
+    good = model_to_camera_info(_calibrated_camera(), "c", 0)
+    assert camera_info_to_model(good).project(np.array([[0.0, 0.0, 1.0]]), rectified=True)[1][0]
+
+    def broken(**changes: object) -> CameraInfo:
+        msg = model_to_camera_info(_calibrated_camera(), "c", 0)
+        for key, value in changes.items():
+            setattr(msg, key, value)
+        return msg
+
+    uncalibrated = CameraInfo()  # what a driver without calibration publishes: all zeros
+    for bad in (uncalibrated, broken(k=np.zeros(9)), broken(distortion_model="fisheye624"), broken(d=[0.1, 0.2]),
+                broken(width=0), broken(height=0), broken(k=np.full(9, np.nan)), object()):
+        with pytest.raises(CameraInfoError):
+            camera_info_to_model(bad)
+    no_p = camera_info_to_model(broken(p=np.zeros(12)))
+    with pytest.raises(CameraInfoError):
+        no_p.project(np.zeros((1, 3)) + [0, 0, 1], rectified=True)
+
+    class Duck:
+        width, height, distortion_model, binning_x, binning_y = 640, 480, "plumb_bob", 0, 0
+        k = [500.0, 0, 320, 0, 500.0, 240, 0, 0, 1]
+        d = [0.0] * 5
+        r = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]
+        p = [500.0, 0, 320, 0, 0, 500.0, 240, 0, 0, 0, 1, 0]
+
+        class roi:  # noqa: N801 - mirrors the message field
+            x_offset = y_offset = width = height = 0
+            do_rectify = False
+
+    assert camera_info_to_model(Duck()).image_size == (640, 480)
+    for name, value in (("k", [1.0] * 8), ("p", [1.0] * 11), ("d", "abc"), ("width", 640.0), ("distortion_model", 3),
+                        ("roi", None), ("r", [[1, 0], [0, 1]])):
+        duck = Duck()
+        setattr(duck, name, value)
+        with pytest.raises(CameraInfoError):
+            camera_info_to_model(duck)
+    with pytest.raises(CameraInfoError):
+        model_to_camera_info(_calibrated_camera(), "c", 2**80)
+    with pytest.raises(CameraInfoError):
+        model_to_camera_info("camera", "c", 0)  # type: ignore[arg-type]

@@ -43,6 +43,7 @@ _FOLD_MAX_ANGLE = np.radians(89.9)
 _DEFAULT_MIN_DEPTH = 1e-6
 _NEWTON_ITERATIONS = 12
 _NEWTON_TOLERANCE = 1e-9
+_UINT32_MAX = 2**32 - 1
 
 
 def _matrix(value: Any, shape: tuple[int, int], name: str) -> np.ndarray:
@@ -57,8 +58,8 @@ def _matrix(value: Any, shape: tuple[int, int], name: str) -> np.ndarray:
 
 
 def _non_negative_int(value: Any, name: str) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise CameraInfoError(f"{name}={value!r} must be a non-negative integer")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 0 <= value <= _UINT32_MAX:
+        raise CameraInfoError(f"{name}={value!r} must be an integer in [0, 2^32) (a CameraInfo uint32)")
     return int(value)
 
 
