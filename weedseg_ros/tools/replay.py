@@ -1,0 +1,443 @@
+"""``weedseg_ros replay DIR``: publish a rosbag2 recording with its original timing and offered QoS.
+
+Every message is published as the raw CDR bytes stored in the recording (rclpy ``Publisher.publish``
+accepts serialised ``bytes``), so nothing is decoded or re-encoded.  Publication times are scheduled
+against one start instant (``start + (stamp - first_stamp) / rate``), so a late message never shifts the
+ones after it and the replay does not drift.  Each topic is offered the QoS it was recorded with
+(reliability / durability, see :func:`weedseg_ros.bag.replay_qos`) with a deep history, so bursts are not
+dropped from the writer queue; reliable topics are waited on until acknowledged before exiting.
+
+In-process use (the demo)::
+
+    with BagReader(path) as reader:
+        result = Replayer(node, reader, ReplayOptions(rate=2.0, clock=True)).run(stop_event)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from weedseg_ros.bag import BagMessage, BagReader, message_class
+from weedseg_ros.errors import BagError, ConfigError, WeedsegError
+
+__all__ = [
+    "ReplayOptions",
+    "ReplayResult",
+    "Replayer",
+    "add_arguments",
+    "main",
+    "parse_remaps",
+    "replay_bag",
+    "run",
+]
+
+CLOCK_TOPIC = "/clock"
+NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """How to replay; every field matches a command-line option of ``weedseg_ros replay``."""
+
+    rate: float = 1.0
+    loop: bool = False
+    max_loops: int = 0  # 0 = no limit (only meaningful with loop)
+    clock: bool = False
+    topics: tuple[str, ...] | None = None
+    remap: dict[str, str] = field(default_factory=dict)
+    start_offset_s: float = 0.0
+    qos_override: str | None = None  # "reliable" | "best_effort"
+    depth: int = 1000
+    wait_for_subscribers_s: float = 0.0
+    wait_topics: tuple[str, ...] = ()
+    settle_s: float = 0.5
+    ack_timeout_s: float = 5.0
+    linger_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not self.rate > 0 or self.rate != self.rate:
+            raise ConfigError(f"rate must be > 0, got {self.rate}")
+        if self.start_offset_s < 0:
+            raise ConfigError(f"start offset must be >= 0 s, got {self.start_offset_s}")
+        if self.qos_override not in (None, "reliable", "best_effort"):
+            raise ConfigError(f"qos override must be 'reliable' or 'best_effort', got {self.qos_override!r}")
+        if self.depth < 1:
+            raise ConfigError(f"history depth must be >= 1, got {self.depth}")
+        if self.max_loops < 0:
+            raise ConfigError(f"max loops must be >= 0, got {self.max_loops}")
+        for name in ("wait_for_subscribers_s", "settle_s", "ack_timeout_s", "linger_s"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass
+class ReplayResult:
+    """What a replay did: messages per (output) topic, recording span covered, wall time taken."""
+
+    counts: dict[str, int]
+    clock_messages: int
+    loops: int
+    bag_span_s: float
+    wall_s: float
+    max_lateness_s: float
+    matched: dict[str, int]
+    unacknowledged: list[str]
+    interrupted: bool
+
+    @property
+    def messages(self) -> int:
+        """Total data messages published (without /clock)."""
+        return sum(self.counts.values())
+
+    @property
+    def achieved_rate(self) -> float:
+        """Recording time replayed per wall second (the effective --rate)."""
+        return self.bag_span_s / self.wall_s if self.wall_s > 0 else 0.0
+
+    def summary(self) -> str:
+        """Human-readable summary: messages per topic, durations, achieved rate."""
+        width = max((len(t) for t in self.counts), default=5)
+        lines = [f"  {topic:<{width}}  {count:>7d} messages" for topic, count in sorted(self.counts.items())]
+        if self.clock_messages:
+            lines.append(f"  {CLOCK_TOPIC:<{width}}  {self.clock_messages:>7d} messages")
+        lines.append(
+            f"replayed {self.messages} messages in {self.loops} loop(s): recording span {self.bag_span_s:.3f} s, "
+            f"wall {self.wall_s:.3f} s, achieved rate {self.achieved_rate:.3f}, "
+            f"max lateness {1000 * self.max_lateness_s:.1f} ms"
+            + (" (interrupted)" if self.interrupted else "")
+        )
+        if self.unacknowledged:
+            lines.append(f"warning: not acknowledged by every reliable subscriber: {self.unacknowledged}")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict[str, Any]:
+        """Summary as a JSON-ready dict (``--summary-json``)."""
+        data = asdict(self)
+        data["messages"] = self.messages
+        data["achieved_rate"] = self.achieved_rate
+        return data
+
+
+def parse_remaps(items: Sequence[str]) -> dict[str, str]:
+    """``["/a:=/b", ...]`` -> ``{"/a": "/b"}``; ConfigError on anything else."""
+    remaps: dict[str, str] = {}
+    for item in items:
+        source, sep, target = item.partition(":=")
+        if not sep or not source.startswith("/") or not target.startswith("/"):
+            raise ConfigError(f"remap {item!r} must look like /from:=/to (absolute topic names)")
+        remaps[source] = target
+    return remaps
+
+
+class Replayer:
+    """Publishes a recording through ``node`` (which nobody needs to spin: publishing only).
+
+    Publishers are created in the constructor (so subscribers can match before :meth:`run`) and destroyed
+    by :meth:`close`.  ``run`` may be called from any thread and stops early when ``stop`` is set.
+    """
+
+    def __init__(self, node: Any, reader: BagReader, options: ReplayOptions | None = None) -> None:
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.node = node
+        self.reader = reader
+        self.options = options or ReplayOptions()
+        self.topics = reader.select_topics(self.options.topics)
+        if reader.message_count == 0 or not any(reader.message_counts[t] for t in self.topics):
+            raise BagError(f"recording {reader.path} holds no messages on {self.topics}")
+        if unknown := sorted(set(self.options.remap) - set(reader.topics)):
+            raise BagError(f"remapped topics {unknown} are not in {reader.path}")
+        self.output = {t: self.options.remap.get(t, t) for t in self.topics}
+        if len(set(self.output.values())) != len(self.output):
+            raise ConfigError(f"remapping makes several topics publish on one name: {self.output}")
+        self.start_ns = reader.start_ns + int(round(self.options.start_offset_s * NS_PER_S))
+        if self.start_ns > reader.end_ns:
+            raise BagError(
+                f"start offset {self.options.start_offset_s} s is past the end of {reader.path} "
+                f"({reader.duration_ns / NS_PER_S:.3f} s long)"
+            )
+        self._publishers: dict[str, Any] = {}
+        self._clock_publisher: Any = None
+        try:
+            for topic in self.topics:
+                cls = message_class(reader.topics[topic])
+                recorded = reader.qos[topic]
+                reliability = recorded.reliability
+                if self.options.qos_override == "reliable":
+                    reliability = ReliabilityPolicy.RELIABLE
+                elif self.options.qos_override == "best_effort":
+                    reliability = ReliabilityPolicy.BEST_EFFORT
+                profile = QoSProfile(
+                    history=recorded.history,
+                    depth=self.options.depth,
+                    reliability=reliability,
+                    durability=recorded.durability,
+                )
+                self._publishers[topic] = node.create_publisher(cls, self.output[topic], profile)
+            if self.options.clock:
+                from rosgraph_msgs.msg import Clock
+
+                self._clock_publisher = node.create_publisher(
+                    Clock, CLOCK_TOPIC, QoSProfile(depth=self.options.depth, reliability=ReliabilityPolicy.RELIABLE)
+                )
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Destroy the publishers (idempotent)."""
+        for publisher in self._publishers.values():
+            self.node.destroy_publisher(publisher)
+        self._publishers.clear()
+        if self._clock_publisher is not None:
+            self.node.destroy_publisher(self._clock_publisher)
+            self._clock_publisher = None
+
+    def __enter__(self) -> Replayer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def matched_subscribers(self) -> dict[str, int]:
+        """{output topic: subscriptions currently matched}."""
+        return {self.output[t]: p.get_subscription_count() for t, p in self._publishers.items()}
+
+    def wait_for_subscribers(self, timeout_s: float, stop: threading.Event) -> bool:
+        """Wait (bounded) until every waited-on topic has a matched subscriber; then let discovery settle.
+
+        Matching is seen from the publisher's side first; the extra ``settle_s`` gives the subscriber's
+        side time to match too, so the first best-effort messages are not discarded as unknown-writer data.
+        """
+        wanted = [t for t in self.topics if not self.options.wait_topics or self.output[t] in self.options.wait_topics]
+        if self.options.wait_topics and (absent := set(self.options.wait_topics) - set(self.output.values())):
+            raise ConfigError(f"--wait-topic names topics that are not replayed: {sorted(absent)}")
+        deadline = time.monotonic() + timeout_s
+        while not stop.is_set():
+            if all(self._publishers[t].get_subscription_count() > 0 for t in wanted):
+                stop.wait(self.options.settle_s)
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            stop.wait(0.02)
+        return False
+
+    def run(
+        self,
+        stop: threading.Event | None = None,
+        on_publish: Callable[[BagMessage], None] | None = None,
+    ) -> ReplayResult:
+        """Publish the recording (once, or looping), then wait for reliable acknowledgements."""
+        from rosgraph_msgs.msg import Clock
+
+        from weedseg_ros.msgs.time import ns_to_stamp
+
+        stop = stop or threading.Event()
+        options = self.options
+        matched: dict[str, int] = {}
+        if options.wait_for_subscribers_s > 0:
+            if not self.wait_for_subscribers(options.wait_for_subscribers_s, stop):
+                matched = self.matched_subscribers()
+                missing = [t for t, n in matched.items() if n == 0]
+                self.node.get_logger().warning(f"starting without subscribers on {missing}")
+        matched = self.matched_subscribers()
+        counts = {self.output[t]: 0 for t in self.topics}
+        clock_messages = 0
+        loops = 0
+        max_lateness = 0.0
+        last_stamp: int | None = None
+        span_ns = 0
+        wall_start = time.monotonic()
+        while not stop.is_set():
+            loop_start = time.monotonic()
+            loop_first: int | None = None
+            last_stamp = None
+            for message in self.reader.messages(self.topics, start_ns=self.start_ns):
+                if loop_first is None:
+                    loop_first = message.stamp_ns
+                due = loop_start + (message.stamp_ns - loop_first) / NS_PER_S / options.rate
+                delay = due - time.monotonic()
+                if delay > 0 and stop.wait(delay):
+                    break
+                max_lateness = max(max_lateness, time.monotonic() - due)
+                if self._clock_publisher is not None:
+                    clock = Clock()
+                    clock.clock = ns_to_stamp(message.stamp_ns)
+                    self._clock_publisher.publish(clock)
+                    clock_messages += 1
+                self._publishers[message.topic].publish(message.raw)
+                counts[self.output[message.topic]] += 1
+                if on_publish is not None:
+                    on_publish(message)
+                last_stamp = message.stamp_ns
+            if loop_first is not None and last_stamp is not None:
+                span_ns += last_stamp - loop_first
+            if stop.is_set():
+                break
+            loops += 1
+            if not options.loop or (options.max_loops and loops >= options.max_loops):
+                break
+        wall_s = time.monotonic() - wall_start
+        unacknowledged = self._wait_for_acknowledgements()
+        if options.linger_s > 0:
+            time.sleep(options.linger_s)  # let best-effort data leave the transport before teardown
+        return ReplayResult(
+            counts=counts,
+            clock_messages=clock_messages,
+            loops=loops,
+            bag_span_s=span_ns / NS_PER_S,
+            wall_s=wall_s,
+            max_lateness_s=max_lateness,
+            matched=matched,
+            unacknowledged=unacknowledged,
+            interrupted=stop.is_set(),
+        )
+
+    def _wait_for_acknowledgements(self) -> list[str]:
+        """Output topics whose reliable subscribers did not acknowledge everything within the timeout."""
+        from rclpy.duration import Duration
+        from rclpy.qos import ReliabilityPolicy
+
+        publishers = list(self._publishers.items())
+        if self._clock_publisher is not None:
+            publishers.append((CLOCK_TOPIC, self._clock_publisher))
+        deadline = time.monotonic() + self.options.ack_timeout_s
+        missing = []
+        for topic, publisher in publishers:
+            if publisher.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                continue
+            remaining = max(deadline - time.monotonic(), 0.0)
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * NS_PER_S))):
+                missing.append(self.output.get(topic, topic))
+        return missing
+
+
+def replay_bag(node: Any, reader: BagReader, options: ReplayOptions | None = None,
+               stop: threading.Event | None = None) -> ReplayResult:
+    """Replay ``reader`` through ``node`` in-process (creates and destroys the publishers)."""
+    with Replayer(node, reader, options) as replayer:
+        return replayer.run(stop)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the replay options on ``parser`` (used by the umbrella CLI too)."""
+    parser.add_argument("bag", type=Path, metavar="DIR", help="rosbag2 directory (sqlite3 or mcap)")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
+    parser.add_argument("--loop", action="store_true", help="replay again and again until interrupted")
+    parser.add_argument("--max-loops", type=int, default=0, help="with --loop: stop after this many loops")
+    parser.add_argument("--clock", action="store_true", help="publish /clock at the message stamps (use_sim_time)")
+    parser.add_argument("--topics", nargs="*", default=None, metavar="TOPIC", help="replay only these topics")
+    parser.add_argument("--remap", nargs="*", default=[], metavar="FROM:=TO", help="publish FROM under the name TO")
+    parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                        help="skip the first S seconds of the recording")
+    parser.add_argument("--qos-override", choices=("reliable", "best_effort"), default=None,
+                        help="offer this reliability instead of the recorded one")
+    parser.add_argument("--depth", type=int, default=1000, help="publisher history depth (default 1000)")
+    parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                        help="wait up to S seconds for every topic (or each --wait-topic) to have a subscriber")
+    parser.add_argument("--wait-topic", nargs="*", default=[], metavar="TOPIC",
+                        help="with --wait-for-subscribers: wait only for these (output) topics")
+    parser.add_argument("--settle", type=float, default=0.5, metavar="S",
+                        help="pause after subscribers matched, for discovery to complete (default 0.5)")
+    parser.add_argument("--ack-timeout", type=float, default=5.0, metavar="S",
+                        help="at the end, wait up to S seconds for reliable subscribers to acknowledge")
+    parser.add_argument("--summary-json", type=Path, default=None, metavar="FILE",
+                        help="also write the summary as JSON to FILE")
+
+
+def options_from_args(args: argparse.Namespace) -> ReplayOptions:
+    """ReplayOptions from parsed command-line arguments (ConfigError on bad values)."""
+    return ReplayOptions(
+        rate=args.rate,
+        loop=args.loop,
+        max_loops=args.max_loops,
+        clock=args.clock,
+        topics=None if args.topics is None else tuple(args.topics),
+        remap=parse_remaps(args.remap),
+        start_offset_s=args.start_offset,
+        qos_override=args.qos_override,
+        depth=args.depth,
+        wait_for_subscribers_s=args.wait_for_subscribers,
+        wait_topics=tuple(args.wait_topic),
+        settle_s=args.settle,
+        ack_timeout_s=args.ack_timeout,
+    )
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """Set ``stop`` on SIGINT/SIGTERM while inside (main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def handler(signum: int, frame: object) -> None:
+        stop.set()
+
+    for sig in previous:
+        signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+@contextmanager
+def ros_node(name: str) -> Iterator[Any]:
+    """An rclpy context + node without rclpy's own signal handlers (we stop cleanly ourselves)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node(name, context=context)
+        try:
+            yield node
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run a replay from parsed arguments; 0 on success, 2 on a bad recording or option."""
+    try:
+        options = options_from_args(args)
+        stop = threading.Event()
+        with BagReader(args.bag) as reader, stop_on_signals(stop):
+            # Validate topics/types before touching DDS, so bad input fails fast with a clear message.
+            for topic in reader.select_topics(options.topics):
+                message_class(reader.topics[topic])
+            with ros_node("weedseg_replay") as node, Replayer(node, reader, options) as replayer:
+                result = replayer.run(stop)
+    except WeedsegError as err:
+        print(f"replay: error: {err}", file=sys.stderr)
+        return 2
+    print(result.summary())
+    if args.summary_json is not None:
+        args.summary_json.write_text(json.dumps(result.to_json(), indent=2))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``replay``."""
+    parser = argparse.ArgumentParser(prog="replay", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
