@@ -159,3 +159,91 @@ def test_property_round_trips(roll: float, pitch: float, yaw: float, x: float, y
     np.testing.assert_allclose(rotation_from_rpy(*rpy_from_rotation(R)), R, atol=1e-9)
     np.testing.assert_allclose(quaternion_to_rotation(*rotation_to_quaternion(R)), R, atol=1e-12)
     np.testing.assert_allclose(invert_transform(T) @ T, np.eye(4), atol=1e-9)
+
+
+# ---------------------------------------------------------------- geometry messages
+
+def test_pose_and_transform_messages_round_trip() -> None:
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_typestore
+
+    from weedseg_ros.msgs.geometry import matrix_to_pose, matrix_to_transform, pose_to_matrix, transform_to_matrix
+
+    T = extrinsic_from_xyzrpy([1.5, -0.25, 0.8, 0.1, -0.3, 2.9])
+    pose = matrix_to_pose(T)
+    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
+    assert abs(np.dot(q, Rotation.from_matrix(T[:3, :3]).as_quat())) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(pose_to_matrix(pose), T, atol=1e-12)
+    stamped = PoseStamped()
+    stamped.pose = pose
+    np.testing.assert_allclose(pose_to_matrix(stamped), T, atol=1e-12)
+    with_cov = PoseWithCovarianceStamped()
+    with_cov.pose.pose = pose
+    np.testing.assert_allclose(pose_to_matrix(with_cov), T, atol=1e-12)
+    tf = TransformStamped()
+    tf.transform = matrix_to_transform(T)
+    np.testing.assert_allclose(transform_to_matrix(tf), T, atol=1e-12)
+    duck = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(serialize_message(tf), "geometry_msgs/msg/TransformStamped")
+    np.testing.assert_allclose(transform_to_matrix(duck), T, atol=1e-12)
+    with pytest.raises(TransformError):
+        matrix_to_pose(np.diag([1.0, 2.0, 1.0, 1.0]))
+    with pytest.raises(TransformError):
+        matrix_to_pose(np.stack([T, T]))
+
+
+def test_unnormalised_and_bad_quaternions_in_messages() -> None:
+    from geometry_msgs.msg import Pose
+
+    from weedseg_ros.msgs.geometry import pose_to_matrix
+
+    pose = Pose()
+    pose.orientation.z, pose.orientation.w = 2.0, 2.0  # 90 deg yaw, norm 2.83
+    np.testing.assert_allclose(pose_to_matrix(pose)[:3, :3], rotation_from_rpy(0, 0, np.pi / 2), atol=1e-12)
+    pose.orientation.w = pose.orientation.z = 0.0
+    with pytest.raises(TransformError):
+        pose_to_matrix(pose)  # the all-zero default quaternion is not a rotation
+    pose.orientation.w = 1.0
+    pose.position.x = float("nan")
+    with pytest.raises(TransformError):
+        pose_to_matrix(pose)
+    with pytest.raises(TransformError):
+        pose_to_matrix(object())
+
+
+def test_odometry_and_imu() -> None:
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Imu
+
+    from weedseg_ros.errors import StampError
+    from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose, odometry_to_matrix
+    from weedseg_ros.msgs.time import ns_to_stamp
+
+    odom = Odometry()
+    odom.header.stamp = ns_to_stamp(1_700_000_000_500_000_000)
+    T = planar_transform(3.0, -1.0, 0.7)
+    odom.pose.pose = matrix_to_pose(T)
+    stamp_ns, T_odom_base = odometry_to_matrix(odom)
+    assert stamp_ns == 1_700_000_000_500_000_000
+    np.testing.assert_allclose(T_odom_base, T, atol=1e-12)
+
+    class BadStamp:
+        sec, nanosec = 1, 2_000_000_000
+
+    class Header:
+        stamp = BadStamp()
+
+    class DuckOdom:
+        header = Header()
+        pose = odom.pose
+
+    with pytest.raises(StampError):
+        odometry_to_matrix(DuckOdom())
+
+    imu = Imu()
+    R = rotation_from_rpy(0.05, -0.02, 1.0)
+    imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = rotation_to_quaternion(R)
+    np.testing.assert_allclose(imu_to_rotation(imu), R, atol=1e-12)
+    imu.orientation_covariance[0] = -1.0
+    with pytest.raises(TransformError):
+        imu_to_rotation(imu)
