@@ -193,7 +193,7 @@ class SvmClassifier(_ArrayClassifier):
             raise ConfigError(f"confidence={confidence!r} is not 'margin' or 'votes'")
         self.n_features = sv.shape[1]
         self.scaler_mean, self.scaler_scale = _check_scaler(scaler_mean, scaler_scale, self.n_features)
-        self.support_vectors = sv.astype(np.float32)
+        self.support_vectors = sv
         self.dual_coef = coef
         self.intercept = icpt
         self.n_support = n_sup.astype(np.int64)

@@ -1,0 +1,256 @@
+"""The safe model file: one ``.npz`` of plain numeric arrays plus embedded UTF-8 JSON, never pickle.
+
+Pickle/joblib model files execute code when loaded; a robot must be able to load a model handed to it without
+trusting its author.  So the file holds only numeric arrays, read with ``np.load(allow_pickle=False)``, and
+one ``uint8`` array ``__meta__`` with the UTF-8 JSON header::
+
+    {"format": "weedseg_ros.model", "format_version": 1, "kind": "svm"|"gmm"|"kmeans",
+     "feature_names": [...in column order...], "class_codes": [...], "class_names": [...],
+     "feature_config": {...FeatureConfig fields...}, "has_colour_reference": bool,
+     "arrays": [names of the classifier arrays], "metadata": {library versions, training summary, ...}}
+
+Classifier arrays are stored as ``clf/<name>``, the colour histogram reference as ``colour_reference``.
+Anything unexpected -- truncated or corrupt zip, bad JSON, unknown format version, missing arrays,
+inconsistent shapes, object or string arrays -- raises :class:`ModelFileError` naming the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import zipfile
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from weedseg_ros.core.classifier import CLASSIFIER_KINDS, Classifier, classifier_from_arrays
+from weedseg_ros.core.labels import CLASS_NAMES
+from weedseg_ros.errors import ModelFileError
+
+__all__ = ["TrainedModel", "save_model", "load_model", "check_features", "library_versions", "FORMAT_VERSION"]
+
+FORMAT_NAME = "weedseg_ros.model"
+FORMAT_VERSION = 1
+_META_KEY = "__meta__"
+_CLF_PREFIX = "clf/"
+_COLOUR_KEY = "colour_reference"
+# Array kinds a model file may hold: booleans, integers, unsigned, floats (no objects, strings, void, ...).
+_ALLOWED_KINDS = frozenset("biuf")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainedModel:
+    """A classifier with everything needed to use it: feature order, feature config, colour reference.
+
+    ``feature_config`` is the :class:`~weedseg_ros.core.features.FeatureConfig` as a plain dict (so a node
+    rebuilds exactly the extractor the model was trained with); ``colour_reference`` the (3, 256) histogram
+    the images are matched to, or None; ``metadata`` free JSON (training summary, library versions, ...).
+    """
+
+    classifier: Classifier
+    feature_names: tuple[str, ...]
+    feature_config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    colour_reference: np.ndarray | None = None
+    metadata: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "feature_names", tuple(str(n) for n in self.feature_names))
+        if len(set(self.feature_names)) != len(self.feature_names):
+            raise ModelFileError("feature_names holds duplicates")
+        if len(self.feature_names) != self.classifier.n_features:
+            raise ModelFileError(
+                f"{len(self.feature_names)} feature names for a classifier of {self.classifier.n_features} features"
+            )
+        if self.colour_reference is not None:
+            ref = np.asarray(self.colour_reference, dtype=np.float64)
+            if ref.shape != (3, 256) or not np.all(np.isfinite(ref)) or np.any(ref < 0):
+                raise ModelFileError(f"colour_reference must be a finite non-negative (3, 256) array, got {ref.shape}")
+            object.__setattr__(self, "colour_reference", ref)
+
+    @property
+    def kind(self) -> str:
+        return self.classifier.kind
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return tuple(CLASS_NAMES[int(c)] for c in self.classifier.classes)
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries that shaped a model (recorded in its metadata for provenance)."""
+    versions = {"python": platform.python_version(), "numpy": np.__version__}
+    for module in ("scipy", "sklearn", "cv2"):
+        try:
+            versions[module] = __import__(module).__version__
+        except ImportError:
+            continue
+    try:
+        from weedseg_ros import __version__ as ours
+
+        versions["weedseg_ros"] = ours
+    except ImportError:
+        pass
+    return versions
+
+
+def _jsonable(value: Any, where: str) -> Any:
+    """``value`` converted to plain JSON types (numpy scalars/arrays to numbers/lists), or ModelFileError."""
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v, where) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist(), where)
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise ModelFileError(f"metadata {where} of type {type(value).__name__} cannot be stored as JSON")
+
+
+def save_model(path: str | os.PathLike, model: TrainedModel, metadata: Mapping[str, Any] | None = None) -> Path:
+    """Write ``model`` (plus ``metadata`` merged over ``model.metadata``) to ``path`` atomically; return the path.
+
+    Library versions are added under ``metadata["library_versions"]`` unless given.
+    """
+    if not isinstance(model, TrainedModel):
+        raise ModelFileError(f"save_model expects a TrainedModel, got {type(model).__name__}")
+    path = Path(path)
+    arrays = {f"{_CLF_PREFIX}{k}": np.asarray(v) for k, v in model.classifier.to_arrays().items()}
+    # The covariance type of a GMM is a string: store it in the JSON, not as a (unicode) array.
+    covariance_type = arrays.pop(f"{_CLF_PREFIX}covariance_type", None)
+    merged = dict(model.metadata)
+    merged.update(metadata or {})
+    merged.setdefault("library_versions", library_versions())
+    header = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "kind": model.kind,
+        "feature_names": list(model.feature_names),
+        "class_codes": [int(c) for c in model.classifier.classes],
+        "class_names": list(model.class_names),
+        "feature_config": _jsonable(dict(model.feature_config), "feature_config"),
+        "has_colour_reference": model.colour_reference is not None,
+        "arrays": sorted(k[len(_CLF_PREFIX) :] for k in arrays),
+        "covariance_type": None if covariance_type is None else str(covariance_type),
+        "metadata": _jsonable(merged, "metadata"),
+    }
+    if model.colour_reference is not None:
+        arrays[_COLOUR_KEY] = model.colour_reference
+    for name, array in arrays.items():
+        if array.dtype.kind not in _ALLOWED_KINDS:
+            raise ModelFileError(f"array {name!r} has dtype {array.dtype}; only numeric arrays are stored")
+    arrays[_META_KEY] = np.frombuffer(json.dumps(header, sort_keys=True).encode("utf-8"), dtype=np.uint8)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+        os.replace(tmp, path)
+    except OSError as err:
+        raise ModelFileError(f"cannot write model file {path}: {err}") from err
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    """All arrays of the npz (pickle refused), or ModelFileError for unreadable/corrupt files."""
+    if not path.is_file():
+        raise ModelFileError(f"model file {path} does not exist")
+    try:
+        with zipfile.ZipFile(path) as archive:  # np.load reads members without checking their CRC
+            damaged = archive.testzip()
+        if damaged is not None:
+            raise ModelFileError(f"model file {path}: member {damaged!r} fails its CRC check (corrupt)")
+        with np.load(path, allow_pickle=False) as npz:
+            return {name: npz[name] for name in npz.files}
+    except ModelFileError:
+        raise
+    except ValueError as err:  # object arrays need pickle -> refused
+        raise ModelFileError(f"model file {path} holds object (pickled) arrays, refused: {err}") from err
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError, zipfile.LargeZipFile) as err:
+        raise ModelFileError(f"model file {path} is corrupt or truncated: {err}") from err
+    except Exception as err:  # zlib.error and friends from a damaged member
+        raise ModelFileError(f"model file {path} cannot be read: {type(err).__name__}: {err}") from err
+
+
+def _parse_header(raw: np.ndarray | None, path: Path) -> dict[str, Any]:
+    if raw is None:
+        raise ModelFileError(f"model file {path} has no {_META_KEY} header (not a weedseg_ros model)")
+    if raw.dtype != np.uint8 or raw.ndim != 1:
+        raise ModelFileError(f"model file {path}: header must be a 1-D uint8 array")
+    try:
+        header = json.loads(raw.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ModelFileError(f"model file {path}: header JSON is corrupt: {err}") from err
+    if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
+        raise ModelFileError(f"model file {path} is not a {FORMAT_NAME} file")
+    version = header.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ModelFileError(f"model file {path} has format version {version!r}; this build reads {FORMAT_VERSION}")
+    for key, kind in (("kind", str), ("feature_names", list), ("class_codes", list), ("arrays", list)):
+        if not isinstance(header.get(key), kind):
+            raise ModelFileError(f"model file {path}: header field {key!r} is missing or not a {kind.__name__}")
+    if header["kind"] not in CLASSIFIER_KINDS:
+        raise ModelFileError(f"model file {path}: unknown classifier kind {header['kind']!r}")
+    return header
+
+
+def load_model(path: str | os.PathLike) -> TrainedModel:
+    """Read and fully validate a model file written by :func:`save_model`; :class:`ModelFileError` otherwise."""
+    path = Path(path)
+    arrays = _read_arrays(path)
+    header = _parse_header(arrays.pop(_META_KEY, None), path)
+    for name, array in arrays.items():
+        if array.dtype.kind not in _ALLOWED_KINDS:
+            raise ModelFileError(f"model file {path}: array {name!r} has non-numeric dtype {array.dtype}")
+    clf_arrays: dict[str, Any] = {}
+    for name in header["arrays"]:
+        key = f"{_CLF_PREFIX}{name}"
+        if key not in arrays:
+            raise ModelFileError(f"model file {path}: classifier array {name!r} is missing")
+        clf_arrays[name] = arrays[key]
+    if header.get("covariance_type") is not None:
+        clf_arrays["covariance_type"] = header["covariance_type"]
+    classifier = classifier_from_arrays(header["kind"], clf_arrays)
+    stored_codes = [int(c) for c in classifier.classes]
+    if stored_codes != [int(c) for c in header["class_codes"]]:
+        raise ModelFileError(f"model file {path}: header class codes {header['class_codes']} != arrays {stored_codes}")
+    colour_reference = None
+    if header.get("has_colour_reference"):
+        if _COLOUR_KEY not in arrays:
+            raise ModelFileError(f"model file {path}: colour_reference array is missing")
+        colour_reference = arrays[_COLOUR_KEY]
+    feature_config = header.get("feature_config") or {}
+    metadata = header.get("metadata") or {}
+    if not isinstance(feature_config, dict) or not isinstance(metadata, dict):
+        raise ModelFileError(f"model file {path}: feature_config/metadata must be JSON objects")
+    return TrainedModel(
+        classifier=classifier,
+        feature_names=tuple(header["feature_names"]),
+        feature_config=feature_config,
+        colour_reference=colour_reference,
+        metadata=metadata,
+    )
+
+
+def check_features(model: TrainedModel, configured_names: Sequence[str]) -> None:
+    """Raise :class:`ModelFileError` unless the extractor's feature names equal the model's, in order."""
+    expected, given = list(model.feature_names), list(configured_names)
+    if expected == given:
+        return
+    missing = [n for n in expected if n not in given]
+    extra = [n for n in given if n not in expected]
+    parts = []
+    if missing:
+        parts.append(f"missing {missing}")
+    if extra:
+        parts.append(f"unexpected {extra}")
+    if not parts:
+        first = next(i for i, (a, b) in enumerate(zip(expected, given)) if a != b)
+        parts.append(f"order differs from position {first} ({given[first]!r} where the model has {expected[first]!r})")
+    raise ModelFileError(f"configured features do not match the model: {'; '.join(parts)}")
