@@ -24,7 +24,7 @@ import time
 import traceback
 import types
 import typing
-from typing import Any, Callable, Iterable, Sequence, TypeVar
+from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -192,12 +192,15 @@ def _parameter_value(node: Node, name: str, default: Any) -> Any:
     return value
 
 
-def declare_config(node: Node, config_class: type[ConfigT], prefix: str = "") -> ConfigT:
+def declare_config(
+    node: Node, config_class: type[ConfigT], prefix: str = "", *, shared: Mapping[str, Any] | None = None
+) -> ConfigT:
     """Declare one read-only ROS parameter per field of ``config_class`` and return the validated config.
 
     Parameter ``f"{prefix}{field}"`` gets the field's default, its description and range (descriptor),
     tuples become typed arrays (an empty default is declared by type, never as ``[]``), nested config
-    dataclasses become ``f"{prefix}{field}."`` sub-parameters.  Raises :class:`ConfigError` naming the
+    dataclasses become ``f"{prefix}{field}."`` sub-parameters.  Fields named in ``shared`` are not declared
+    again but take the given value (e.g. the calibration every node declares once).  Raises :class:`ConfigError` naming the
     parameter when a value has the wrong type or is out of range.
     """
     if not dataclasses.is_dataclass(config_class):
@@ -210,6 +213,9 @@ def declare_config(node: Node, config_class: type[ConfigT], prefix: str = "") ->
             continue
         name = f"{prefix}{field.name}"
         names[field.name] = name
+        if shared and field.name in shared:
+            values[field.name] = shared[field.name]
+            continue
         annotation = _strip_optional(hints.get(field.name, Any))
         if dataclasses.is_dataclass(annotation):
             values[field.name] = declare_config(node, annotation, f"{name}.")

@@ -1,0 +1,192 @@
+"""pose_corrector node with real rclpy: cloud/scan in -> levelled cloud + ground pose out; bad input survives."""
+
+from __future__ import annotations
+
+import array
+import math
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu, LaserScan, PointCloud2
+
+from test_node_harness import Harness
+from weedseg_ros.errors import ConfigError
+from weedseg_ros.msgs.geometry import pose_to_matrix
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
+from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.nodes.pose_corrector import PoseCorrectorNode
+
+LIDAR_HEIGHT = 0.6  # lidar above base_link
+BASE_HEIGHT = 0.3  # base_link above the ground (the nominal height)
+T0 = 1_700_000_000_000_000_000
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def ground_cloud(n: int = 2000, seed: int = 0) -> np.ndarray:
+    """A flat ground seen by a level lidar 0.9 m above it, with intensity and ring fields."""
+    rng = np.random.default_rng(seed)
+    cloud = np.zeros(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("ring", "<u2")])
+    cloud["x"] = rng.uniform(1.0, 6.0, n)
+    cloud["y"] = rng.uniform(-2.0, 2.0, n)
+    cloud["z"] = -(LIDAR_HEIGHT + BASE_HEIGHT) + rng.normal(0.0, 0.005, n)
+    cloud["intensity"] = rng.uniform(0, 100, n)
+    cloud["ring"] = np.arange(n) % 16
+    return cloud
+
+
+def make_node(context, *extra):
+    overrides = [
+        Parameter("lidar_to_base", value=[0.0, 0.0, LIDAR_HEIGHT, 0.0, 0.0, 0.0]),
+        Parameter("nominal_height", value=BASE_HEIGHT),
+        Parameter("diagnostics.period", value=0.2),
+        *extra,
+    ]
+    return PoseCorrectorNode(context=context, parameter_overrides=overrides)
+
+
+def test_cloud_in_levelled_and_ground_out_and_bad_input_survived(context):
+    node = make_node(context)
+    harness = Harness(context, node)
+    try:
+        levelled = harness.collect("/weedseg/levelled", PointCloud2)
+        ground = harness.collect("/weedseg/ground", PoseStamped)
+        diagnostics = harness.collect("/diagnostics", DiagnosticArray)
+
+        harness.publish("/lidar/points", array_to_cloud(ground_cloud(), "velodyne", T0))
+        assert harness.spin_until(lambda: levelled and ground)
+        out = cloud_to_array(levelled[0])
+        assert levelled[0].header.frame_id == "base_footprint"
+        assert levelled[0].header.stamp == ns_to_stamp(T0)
+        assert set(out.dtype.names) >= {"x", "y", "z", "intensity", "ring"}
+        assert abs(float(np.median(out["z"]))) < 0.02
+        assert ground[0].header.frame_id == "base_footprint"
+        T = pose_to_matrix(ground[0].pose)
+        assert T[2, 3] == pytest.approx(BASE_HEIGHT, abs=0.02)
+
+        # Malformed: data shorter than width * point_step.
+        bad = array_to_cloud(ground_cloud(seed=1), "velodyne", T0 + 100_000_000)
+        bad.data = array.array("B", bytes(bad.data)[:-7])
+        harness.publish("/lidar/points", bad)
+        # Zero stamp.
+        zero = array_to_cloud(ground_cloud(seed=2), "velodyne", T0)
+        zero.header.stamp.sec, zero.header.stamp.nanosec = 0, 0
+        harness.publish("/lidar/points", zero)
+        # No z field.
+        no_z = np.zeros(10, dtype=[("x", "<f4"), ("y", "<f4")])
+        harness.publish("/lidar/points", array_to_cloud(no_z, "velodyne", T0 + 200_000_000))
+        # Out of order (older than the first scan).
+        harness.publish("/lidar/points", array_to_cloud(ground_cloud(seed=3), "velodyne", T0 - 1000))
+        drops = node.diagnostics.drops_total
+        assert harness.spin_until(lambda: sum(drops.values()) >= 4), drops
+        assert drops.get("malformed_cloud") == 2
+        assert drops.get("bad_stamp") == 1
+        assert drops.get("out_of_order") == 1
+
+        # Good data afterwards is still processed.
+        harness.publish("/lidar/points", array_to_cloud(ground_cloud(seed=4), "velodyne", T0 + 300_000_000))
+        assert harness.spin_until(lambda: len(levelled) == 2)
+        assert levelled[1].header.stamp == ns_to_stamp(T0 + 300_000_000)
+
+        def has_drop_status():
+            for array_msg in diagnostics:
+                for status in array_msg.status:
+                    if status.name.endswith("/pose_corrector"):
+                        values = {kv.key: kv.value for kv in status.values}
+                        if values.get("drops malformed_cloud") == "2":
+                            return True
+            return False
+
+        assert harness.spin_until(has_drop_status)
+    finally:
+        harness.close()
+
+
+def line_scan(stamp_ns: int, pitch: float) -> LaserScan:
+    """A line scanner pitched down by ``pitch`` seeing flat ground (lidar at LIDAR_HEIGHT on base_link)."""
+    angles = np.linspace(-0.6, 0.6, 241)
+    height = LIDAR_HEIGHT + BASE_HEIGHT
+    ranges = height / (np.cos(angles) * math.sin(pitch))
+    msg = LaserScan()
+    msg.header.frame_id = "laser"
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.angle_min, msg.angle_max = float(angles[0]), float(angles[-1])
+    msg.angle_increment = float(angles[1] - angles[0])
+    msg.range_min, msg.range_max = 0.1, 30.0
+    msg.ranges = array.array("f", ranges.astype(np.float32).tobytes())
+    return msg
+
+
+def test_line_scan_mode(context):
+    pitch = 0.6
+    node = make_node(
+        context,
+        Parameter("sensor", value="linescan"),
+        Parameter("lidar_to_base", value=[0.0, 0.0, LIDAR_HEIGHT, 0.0, pitch, 0.0]),
+        Parameter("min_inliers", value=20),
+    )
+    harness = Harness(context, node)
+    try:
+        levelled = harness.collect("/weedseg/levelled", PointCloud2)
+        for i in range(3):
+            harness.publish("/scan", line_scan(T0 + i * 50_000_000, pitch))
+        assert harness.spin_until(lambda: len(levelled) == 3)
+        out = cloud_to_array(levelled[-1])
+        assert out.size == 241
+        assert float(np.max(np.abs(out["z"]))) < 0.02
+        # A malformed scan (zero angle increment) is dropped, the node keeps running.
+        bad = line_scan(T0 + 200_000_000, pitch)
+        bad.angle_increment = 0.0
+        harness.publish("/scan", bad)
+        assert harness.spin_until(lambda: node.diagnostics.drops_total.get("malformed_scan") == 1)
+        harness.publish("/scan", line_scan(T0 + 300_000_000, pitch))
+        assert harness.spin_until(lambda: len(levelled) == 4)
+    finally:
+        harness.close()
+
+
+def test_imu_input(context):
+    node = make_node(context, Parameter("imu_mode", value="replace"))
+    harness = Harness(context, node)
+    try:
+        ground = harness.collect("/weedseg/ground", PoseStamped)
+        roll = 0.05
+        imu = Imu()
+        imu.header.frame_id = "imu"
+        imu.header.stamp = ns_to_stamp(T0)
+        imu.orientation.x, imu.orientation.w = math.sin(roll / 2), math.cos(roll / 2)
+        harness.publish("/imu", imu)
+        no_orientation = Imu()
+        no_orientation.header.stamp = ns_to_stamp(T0 + 1)
+        no_orientation.orientation_covariance[0] = -1.0
+        harness.publish("/imu", no_orientation)
+        assert harness.spin_until(lambda: node.diagnostics.drops_total.get("bad_transform") == 1)
+        harness.publish("/lidar/points", array_to_cloud(ground_cloud(), "velodyne", T0 + 1000))
+        assert harness.spin_until(lambda: ground)
+        T = pose_to_matrix(ground[0].pose)
+        assert math.atan2(T[2, 1], T[2, 2]) == pytest.approx(roll, abs=1e-6)
+    finally:
+        harness.close()
+
+
+@pytest.mark.parametrize(
+    "override, name",
+    [
+        (Parameter("inlier_threshold", value=-1.0), "inlier_threshold"),
+        (Parameter("sensor", value="radar"), "sensor"),
+        (Parameter("lidar_to_base", value=[0.0, 0.0]), "lidar_to_base"),
+    ],
+)
+def test_bad_parameters_fail_with_a_clear_message(context, override, name):
+    with pytest.raises(ConfigError, match=f"parameter '{name}'"):
+        PoseCorrectorNode(context=context, parameter_overrides=[override])

@@ -1,0 +1,97 @@
+"""pose_corrector node: lidar scans -> levelled cloud in base_footprint + the ground pose of base_link.
+
+Subscribes ``/lidar/points`` (PointCloud2, ``sensor: cloud3d``) or ``/scan`` (LaserScan, ``sensor: linescan``)
+and, when ``imu_mode`` is not ``none``, ``/imu`` (sensor_msgs/Imu, orientation of base_link).  Each scan goes
+through ``core.ground.PoseCorrector``; publishes
+
+* ``/weedseg/levelled`` (PointCloud2 in ``footprint_frame``, every input field kept, finite points only);
+* ``/weedseg/ground`` (PoseStamped in ``footprint_frame``): the pose of ``base_frame`` w.r.t. the ground,
+  i.e. ``T_footprint_base`` (roll, pitch, z; x = y = yaw = 0).  The colouriser composes it with odometry.
+
+The lidar mounting is the shared ``lidar_to_base`` calibration parameter.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import Imu, LaserScan, PointCloud2
+
+from weedseg_ros.core.ground import GroundConfig, PoseCorrector
+from weedseg_ros.core.transforms import rpy_from_rotation
+from weedseg_ros.errors import MessageFormatError
+from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose
+from weedseg_ros.msgs.laserscan import scan_to_cloud
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
+from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.nodes.base import InputRejected, WeedsegNode, declare_config, header_stamp_ns, run_node
+
+
+class PoseCorrectorNode(WeedsegNode):
+    """Estimates roll/pitch/z of base_link from the ground and publishes the levelled scan."""
+
+    def __init__(self, *, node_name: str = "pose_corrector", **node_kwargs: Any) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.config = declare_config(self, GroundConfig, shared={"lidar_to_base": self.frames.lidar_to_base})
+        self.corrector = PoseCorrector(self.config)
+        self.newest_scan_ns: int | None = None
+        self.pub_levelled = self.create_publisher(PointCloud2, "/weedseg/levelled", self.output_qos())
+        self.pub_ground = self.create_publisher(PoseStamped, "/weedseg/ground", self.output_qos())
+        if self.config.sensor == "linescan":
+            self.scan_topic = "/scan"
+            self.create_subscription(LaserScan, self.scan_topic, self.guarded(self.scan_topic, self.on_laserscan), self.sensor_qos())
+        else:
+            self.scan_topic = "/lidar/points"
+            self.create_subscription(PointCloud2, self.scan_topic, self.guarded(self.scan_topic, self.on_cloud), self.sensor_qos())
+        self.diagnostics.expect_input(self.scan_topic)
+        if self.config.imu_mode != "none":
+            self.create_subscription(Imu, "/imu", self.guarded("/imu", self.on_imu), self.sensor_qos())
+            self.diagnostics.expect_input("/imu")
+
+    def on_cloud(self, msg: PointCloud2) -> None:
+        """A 3-D lidar scan."""
+        stamp_ns = header_stamp_ns(msg, "lidar cloud")
+        self._process(cloud_to_array(msg, keep_organized=True), stamp_ns)
+
+    def on_laserscan(self, msg: LaserScan) -> None:
+        """A line-scan lidar scan."""
+        stamp_ns = header_stamp_ns(msg, "laser scan")
+        self._process(scan_to_cloud(msg), stamp_ns)
+
+    def on_imu(self, msg: Imu) -> None:
+        """An IMU orientation: its roll/pitch are used per ``imu_mode``."""
+        stamp_ns = header_stamp_ns(msg, "IMU")
+        roll, pitch, _ = rpy_from_rotation(imu_to_rotation(msg))
+        self.corrector.update_imu(stamp_ns, float(roll), float(pitch))
+
+    def _process(self, cloud: Any, stamp_ns: int) -> None:
+        if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
+            if self.newest_scan_ns - stamp_ns > 1_000_000_000:
+                self.get_logger().warning("scan clock jumped back (bag loop / simulator reset): ground estimate reset")
+                self.corrector.reset()
+            else:
+                raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
+        self.newest_scan_ns = stamp_ns
+        if cloud.size == 0:
+            raise MessageFormatError("scan holds no points")
+        levelled, estimate = self.corrector.process(cloud, stamp_ns)
+        if not estimate.accepted:
+            self.diagnostics.drop(f"ground_{estimate.reason}", f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")
+        footprint = self.frames.footprint_frame
+        self.publish(self.pub_levelled, array_to_cloud(levelled, footprint, stamp_ns))
+        ground = PoseStamped()
+        ground.header.frame_id = footprint
+        ground.header.stamp = ns_to_stamp(stamp_ns)
+        ground.pose = matrix_to_pose(estimate.T_footprint_base)
+        self.publish(self.pub_ground, ground)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``pose_corrector``."""
+    return run_node(PoseCorrectorNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
