@@ -1,0 +1,155 @@
+"""Tests of weedseg_ros.core.odometry.PoseHistory: analytic interpolation, typed failures, jumps, pruning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from weedseg_ros.core.odometry import (
+    REASON_EMPTY,
+    REASON_GAP,
+    REASON_NEWER,
+    REASON_OLDER,
+    PoseHistory,
+)
+from weedseg_ros.core.transforms import planar_transform, yaw_from_rotation
+from weedseg_ros.errors import PoseUnavailableError, StampError, TransformError
+
+MS = 1_000_000
+SPEED = 0.8  # m/s along x
+TURN = 0.3  # rad/s
+
+
+def _pose(t_s: float) -> np.ndarray:
+    """Planar pose of a robot driving straight at SPEED along x while its heading turns at TURN."""
+    return planar_transform(SPEED * t_s, 0.1 * t_s, TURN * t_s)
+
+
+def _history(n: int = 20, step_ms: int = 20, **kwargs) -> PoseHistory:
+    history = PoseHistory(10_000 * MS, **kwargs)
+    for i in range(1, n + 1):
+        history.add(i * step_ms * MS, _pose(i * step_ms / 1000))
+    return history
+
+
+def test_interpolation_is_exact_for_constant_velocity() -> None:
+    history = _history()
+    for t_ms in (20.0, 31.0, 47.5, 200.0, 399.9, 400.0):
+        T = history.at(int(round(t_ms * MS)))
+        np.testing.assert_allclose(T[:3, 3], [SPEED * t_ms / 1000, 0.1 * t_ms / 1000, 0.0], atol=1e-9)
+        assert yaw_from_rotation(T[:3, :3]) == pytest.approx(TURN * t_ms / 1000, abs=1e-9)
+
+
+def test_at_many_matches_at_for_every_stamp_and_keeps_order() -> None:
+    history = _history()
+    stamps = np.array([390, 25, 25, 100, 21, 399, 20], dtype=np.int64) * MS + 123
+    stamps[-1] = 20 * MS
+    many = history.at_many(stamps)
+    assert many.shape == (stamps.size, 4, 4)
+    for stamp, pose in zip(stamps, many):
+        np.testing.assert_allclose(pose, history.at(int(stamp)), atol=1e-12)
+
+
+def test_failures_are_typed_with_reasons() -> None:
+    with pytest.raises(PoseUnavailableError) as err:
+        PoseHistory(MS * 1000).at(5)
+    assert err.value.reason == REASON_EMPTY and not err.value.retry_later
+    history = _history()
+    with pytest.raises(PoseUnavailableError) as err:
+        history.at(19 * MS)
+    assert err.value.reason == REASON_OLDER and not err.value.retry_later
+    with pytest.raises(PoseUnavailableError) as err:
+        history.at(401 * MS)
+    assert err.value.reason == REASON_NEWER and err.value.retry_later
+    assert history.available(401 * MS) == REASON_NEWER
+    assert history.available(300 * MS) is None
+    # at_many reports the least recoverable failure among its stamps
+    with pytest.raises(PoseUnavailableError) as err:
+        history.at_many(np.array([19 * MS, 100 * MS, 401 * MS]))
+    assert err.value.reason == REASON_OLDER
+
+
+def test_gap_larger_than_max_gap_is_refused_but_its_end_samples_are_served() -> None:
+    history = PoseHistory(10_000 * MS, max_gap_ns=50 * MS)
+    for t_ms in (0, 20, 40, 200, 220):
+        history.add(t_ms * MS, _pose(t_ms / 1000))
+    np.testing.assert_allclose(history.at(30 * MS), _pose(0.03), atol=1e-9)
+    with pytest.raises(PoseUnavailableError) as err:
+        history.at(100 * MS)
+    assert err.value.reason == REASON_GAP and not err.value.retry_later
+    np.testing.assert_allclose(history.at(40 * MS), _pose(0.04), atol=1e-12)
+    np.testing.assert_allclose(history.at(200 * MS), _pose(0.2), atol=1e-12)
+
+
+def test_single_sample_serves_only_its_own_stamp() -> None:
+    history = PoseHistory(1000 * MS)
+    history.add(50 * MS, _pose(0.05))
+    np.testing.assert_allclose(history.at(50 * MS), _pose(0.05))
+    with pytest.raises(PoseUnavailableError) as err:
+        history.at(51 * MS)
+    assert err.value.reason == REASON_NEWER
+
+
+def test_extrapolation_window() -> None:
+    history = _history(max_extrapolation_ns=30 * MS)
+    np.testing.assert_allclose(history.at(420 * MS)[:3, 3], [SPEED * 0.42, 0.042, 0.0], atol=1e-9)
+    np.testing.assert_allclose(history.at(5 * MS)[:3, 3], [SPEED * 0.005, 0.0005, 0.0], atol=1e-9)
+    with pytest.raises(PoseUnavailableError):
+        history.at(431 * MS)
+
+
+def test_duplicate_and_out_of_order_stamps_raise_but_a_clock_jump_clears() -> None:
+    history = _history(loop_threshold_ns=100 * MS)
+    with pytest.raises(StampError):
+        history.add(400 * MS, _pose(0.4))
+    with pytest.raises(StampError):
+        history.add(390 * MS, _pose(0.39))  # 10 ms back: an out-of-order message, not a loop
+    assert len(history) == 20
+    result = history.add(5 * MS, _pose(0.0))  # 395 ms back: the bag looped
+    assert result.clock_jumped_back and history.clock_jumps == 1
+    assert len(history) == 1 and history.oldest_ns == 5 * MS
+    assert not history.add(25 * MS, _pose(0.02)).clock_jumped_back
+
+
+def test_old_samples_are_pruned_and_buffer_grows_past_its_capacity() -> None:
+    history = PoseHistory(100 * MS)
+    for i in range(1, 1001):
+        history.add(i * MS, _pose(i / 1000))
+    assert history.oldest_ns == 900 * MS and history.newest_ns == 1000 * MS and len(history) == 101
+    np.testing.assert_array_equal(history.stamps, np.arange(900, 1001) * MS)
+    np.testing.assert_allclose(history.at(950 * MS + 500_000), _pose(0.9505), atol=1e-9)
+    with pytest.raises(PoseUnavailableError):
+        history.at(899 * MS)
+
+
+def test_odometry_jumps_are_reported() -> None:
+    history = PoseHistory(10_000 * MS, jump_translation=0.5, jump_rotation=0.2)
+    assert not history.add(1 * MS, planar_transform(0.0, 0.0, 0.0)).odometry_jump
+    small = history.add(2 * MS, planar_transform(0.1, 0.0, 0.05))
+    assert not small.odometry_jump and small.step_translation == pytest.approx(0.1)
+    far = history.add(3 * MS, planar_transform(1.1, 0.0, 0.05))
+    assert far.odometry_jump and far.step_translation == pytest.approx(1.0)
+    turned = history.add(4 * MS, planar_transform(1.1, 0.0, 0.5))
+    assert turned.odometry_jump and turned.step_rotation == pytest.approx(0.45)
+    assert history.odometry_jumps == 2 and len(history) == 4
+
+
+def test_bad_input_is_rejected_with_typed_errors() -> None:
+    history = _history()
+    with pytest.raises(StampError):
+        history.add(1.5e9, _pose(1.5))
+    with pytest.raises(StampError):
+        history.add(-1, _pose(0.0))
+    bad = _pose(0.5)
+    bad[0, 0] = 2.0
+    with pytest.raises(TransformError):
+        history.add(500 * MS, bad)
+    nan = _pose(0.5)
+    nan[0, 3] = np.nan
+    with pytest.raises(TransformError):
+        history.add(500 * MS, nan)
+    with pytest.raises(StampError):
+        history.at_many(np.array([0.1, 0.2]))
+    with pytest.raises(StampError):
+        PoseHistory(0)
+    assert history.at_many(np.zeros(0, dtype=np.int64)).shape == (0, 4, 4)
