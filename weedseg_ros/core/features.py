@@ -1,0 +1,563 @@
+"""Per-point features for crop / weed / soil classification: range, colour and texture groups.
+
+Input: a levelled cloud in odom (``z`` = height over the local ground) with fields ``x, y, z, intensity``,
+``rgb`` (FLOAT32 holding packed ``0x00RRGGBB``; NaN = no colour), ``u, v`` (FLOAT32 pixel coordinates in the
+RGB image, pixel centres at integers; NaN = not in the image) and optionally ``visible`` (0 = occluded).
+Output: the same cloud with one FLOAT32 field per feature, named ``f_<group>_<name>``.
+
+Groups (paper 000 section 2.3, paper 001 section IV-C):
+
+* ``range`` -- height ``z``; std of ``z`` in the k-NN neighbourhood; ``|n_z|`` of the least-squares normal
+  and curvature ``sigma = l0 / (l0 + l1 + l2)`` of the neighbourhood covariance (paper 001 eq. 4-5);
+  lidar intensity.
+* ``colour`` -- after histogram matching of the image to a reference histogram (computed from the
+  training images and stored with the model): chromaticities ``r, g, b = R/(R+G+B), ...`` (1/3 each for a
+  black pixel), ``ExG = 2g - r - b``, ``TGI = G - 0.39 R - 0.61 B`` and ``VARI = (G - R) / (G + R - B)``
+  on channels scaled to [0, 1].  VARI guard: where ``|G + R - B| < vari_min_denominator`` VARI is 0 (no
+  usable signal), elsewhere it is clipped to ``+-vari_limit`` (near-zero denominators explode).
+* texture, in a window around each point's pixel of the matched gray image, all by whole-image filtering
+  and sampling at the points' pixels (no per-point windows): ``gray`` (mean, variance, box filters),
+  ``hog`` (L2-normalised histogram of gradient orientation energy, per-orientation maps box-filtered),
+  ``fourier`` (distribution of the Hann-windowed patch's spectral energy over radial frequency rings,
+  batched patches at the sampled pixels + batched FFT), ``laws`` (Laws' texture energy of 5x5 masks,
+  symmetric pairs averaged for rotation invariance), ``lbp`` (histogram of rotation-invariant uniform local
+  binary patterns, per-code indicator maps box-filtered).  ``texture`` selects all five.
+
+Missing values: a feature that cannot be computed is NaN -- colour and texture for points without a pixel
+(``u``/``v`` NaN or outside the image, ``visible`` 0, ``rgb`` NaN), range shape features for points with
+non-finite coordinates or fewer than 3 neighbours within ``radius``.  The classifiers map any row holding a
+NaN to ``UNKNOWN`` with confidence 0 and training drops such rows, so a NaN never becomes a guess.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from typing import Any, Iterable, Mapping
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from weedseg_ros.core.cloud import with_fields, xyz
+from weedseg_ros.core.config import param, validate
+from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
+
+__all__ = [
+    "FeatureConfig",
+    "FeatureExtractor",
+    "ALL_GROUPS",
+    "TEXTURE_GROUPS",
+    "colour_histogram",
+    "histogram_matching_lut",
+    "features_from_cloud",
+    "feature_config_to_dict",
+    "feature_config_from_dict",
+    "feature_group",
+]
+
+TEXTURE_GROUPS = ("gray", "hog", "fourier", "laws", "lbp")
+ALL_GROUPS = ("range", "colour") + TEXTURE_GROUPS
+_GROUP_ALIASES = {"texture": TEXTURE_GROUPS}
+RANGE_NAMES = ("height", "z_std", "normal_z", "curvature", "intensity")
+COLOUR_NAMES = ("r", "g", "b", "exg", "tgi", "vari")
+GRAY_NAMES = ("mean", "var")
+_LAWS_VECTORS = {
+    "L": np.array([1, 4, 6, 4, 1], np.float32),  # level
+    "E": np.array([-1, -2, 0, 2, 1], np.float32),  # edge
+    "S": np.array([-1, 0, 2, 0, -1], np.float32),  # spot
+    "R": np.array([1, -4, 6, -4, 1], np.float32),  # ripple
+    "W": np.array([-1, 2, 0, -2, 1], np.float32),  # wave
+}
+_LAWS_MASK = re.compile(r"^([LESRW])5([LESRW])5$")
+# A neighbour counts as "not darker" than the centre down to this gray difference (gray in [0, 1]): bilinear
+# interpolation of a flat region is not exactly flat in float32, and a zero threshold would turn it into noise.
+_LBP_TOLERANCE = 1.0 / 512.0
+# HOG normaliser floor (gradient energy in gray units per pixel, summed over the window).
+_HOG_EPS = 1e-3
+# Chunks bound memory for any cloud size: k-NN gathers of at most this many neighbour slots, FFT patches.
+_RANGE_CHUNK_SLOTS = 1 << 20
+_FFT_CHUNK = 4096
+_BORDER = cv2.BORDER_REFLECT_101
+
+
+def _odd(name: str, value: int) -> None:
+    if value % 2 == 0:
+        raise ConfigError(f"FeatureConfig.{name}={value} must be odd (the window is centred on the pixel)")
+
+
+@dataclasses.dataclass(frozen=True)
+class FeatureConfig:
+    """Which features to compute and their neighbourhood / window parameters."""
+
+    groups: tuple = param(
+        ("range", "colour", "texture"),
+        "feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups",
+    )
+    k_neighbours: int = param(16, "k of the k-NN neighbourhood for z std, normal and curvature", min=3, max=512)
+    radius: float = param(0.0, "neighbours farther than this are ignored [m]; 0 = no limit", min=0.0, max=10.0)
+    gray_window: int = param(15, "window of gray mean/variance [px, odd]", min=3, max=127)
+    hog_window: int = param(15, "window of the orientation histogram [px, odd]", min=3, max=127)
+    hog_bins: int = param(8, "orientation bins over [0, pi)", min=2, max=36)
+    fourier_window: int = param(16, "patch size of the Fourier histogram [px]", min=4, max=64)
+    fourier_bins: int = param(6, "radial frequency rings of the Fourier histogram", min=1, max=32)
+    laws_window: int = param(15, "window of Laws' texture energy (and of its mean removal) [px, odd]", min=5, max=127)
+    laws_masks: tuple = param(
+        ("L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"),
+        "Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged",
+    )
+    lbp_window: int = param(15, "window of the LBP histogram [px, odd]", min=3, max=127)
+    lbp_radius: float = param(1.0, "LBP circle radius [px]", min=1.0, max=8.0)
+    lbp_points: int = param(8, "LBP sampling points on the circle (P+2 uniform codes)", min=4, max=24)
+    histogram_matching: bool = param(True, "match each image's histogram to the model's colour reference")
+    vari_min_denominator: float = param(
+        0.02, "VARI is 0 where |G + R - B| (channels in [0, 1]) is below this", min=1e-6, max=1.0
+    )
+    vari_limit: float = param(5.0, "VARI is clipped to +-this", min=0.1, max=1000.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        allowed = set(ALL_GROUPS) | set(_GROUP_ALIASES)
+        if not self.groups:
+            raise ConfigError("FeatureConfig.groups is empty")
+        bad = [g for g in self.groups if g not in allowed]
+        if bad:
+            raise ConfigError(f"FeatureConfig.groups: unknown group(s) {bad}; allowed {sorted(allowed)}")
+        for name in ("gray_window", "hog_window", "laws_window", "lbp_window"):
+            _odd(name, getattr(self, name))
+        bad_masks = [m for m in self.laws_masks if not isinstance(m, str) or not _LAWS_MASK.match(m.upper())]
+        if bad_masks:
+            raise ConfigError(f"FeatureConfig.laws_masks: {bad_masks} are not like 'E5S5' (L/E/S/R/W)")
+        canonical = [_canonical_laws(m) for m in self.laws_masks]
+        if len(set(canonical)) != len(canonical):
+            raise ConfigError(f"FeatureConfig.laws_masks {list(self.laws_masks)} repeats a (symmetric) mask")
+
+    @property
+    def resolved_groups(self) -> tuple[str, ...]:
+        """The selected groups, ``texture`` expanded, in the canonical order of :data:`ALL_GROUPS`."""
+        chosen = set()
+        for group in self.groups:
+            chosen.update(_GROUP_ALIASES.get(group, (group,)))
+        return tuple(g for g in ALL_GROUPS if g in chosen)
+
+
+def _canonical_laws(mask: str) -> str:
+    """``E5L5`` and ``L5E5`` name the same symmetric energy: sort the pair in L, E, S, R, W order."""
+    a, b = _LAWS_MASK.match(mask.upper()).groups()
+    order = "LESRW"
+    first, second = sorted((a, b), key=order.index)
+    return f"{first}5{second}5"
+
+
+def feature_group(name: str) -> str:
+    """The group of a feature name ``f_<group>_<name>`` (e.g. ``f_hog_3`` -> ``hog``)."""
+    parts = name.split("_")
+    if len(parts) < 3 or parts[0] != "f" or parts[1] not in ALL_GROUPS:
+        raise ConfigError(f"{name!r} is not a feature name f_<group>_<name>")
+    return parts[1]
+
+
+def feature_config_to_dict(config: FeatureConfig) -> dict[str, Any]:
+    """Plain-JSON form of a config (tuples as lists), as stored in the model file."""
+    return {f.name: list(v) if isinstance(v := getattr(config, f.name), tuple) else v for f in dataclasses.fields(config)}
+
+
+def feature_config_from_dict(values: Mapping[str, Any]) -> FeatureConfig:
+    """Inverse of :func:`feature_config_to_dict`; unknown keys raise :class:`ConfigError`."""
+    known = {f.name for f in dataclasses.fields(FeatureConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f"unknown FeatureConfig field(s) {unknown}")
+    return FeatureConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+# ----------------------------------------------------------------------------------------------- colour
+
+
+def _check_rgb_image(image: object) -> np.ndarray:
+    array = np.asarray(image)
+    if array.ndim != 3 or array.shape[2] != 3 or array.dtype != np.uint8 or array.shape[0] < 1 or array.shape[1] < 1:
+        raise ImageFormatError(f"expected an (H, W, 3) uint8 RGB image, got {array.shape} {array.dtype}")
+    return array
+
+
+def colour_histogram(images: Iterable[np.ndarray]) -> np.ndarray:
+    """Per-channel normalised histogram (3, 256) over all pixels of ``images`` (the colour reference)."""
+    counts = np.zeros((3, 256), np.float64)
+    n_images = 0
+    for image in images:
+        image = _check_rgb_image(image)
+        for c in range(3):
+            counts[c] += np.bincount(image[..., c].reshape(-1), minlength=256)
+        n_images += 1
+    if n_images == 0:
+        raise ImageFormatError("no images to compute a colour reference from")
+    return counts / counts.sum(axis=1, keepdims=True)
+
+
+def _check_reference(reference: object) -> np.ndarray:
+    ref = np.asarray(reference, dtype=np.float64)
+    if ref.shape != (3, 256) or not np.all(np.isfinite(ref)) or np.any(ref < 0) or np.any(ref.sum(axis=1) <= 0):
+        raise ConfigError(f"colour reference must be a non-negative (3, 256) histogram, got shape {ref.shape}")
+    return ref / ref.sum(axis=1, keepdims=True)
+
+
+def histogram_matching_lut(image: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(3, 256) uint8 look-up tables mapping each channel of ``image`` onto the reference histogram.
+
+    Classic CDF matching: value v goes to the smallest reference value whose CDF reaches CDF_image(v).
+    """
+    image = _check_rgb_image(image)
+    ref_cdf = np.cumsum(_check_reference(reference), axis=1)
+    lut = np.empty((3, 256), np.uint8)
+    for c in range(3):
+        hist = np.bincount(image[..., c].reshape(-1), minlength=256).astype(np.float64)
+        src_cdf = np.cumsum(hist) / hist.sum()
+        lut[c] = np.clip(np.searchsorted(ref_cdf[c], src_cdf - 1e-12, side="left"), 0, 255)
+    return lut
+
+
+def _unpack_rgb(values: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 from FLOAT32 packed 0x00RRGGBB (or UINT32) values."""
+    packed = np.ascontiguousarray(values)
+    bits = packed.view(np.uint32) if packed.dtype.itemsize == 4 else packed.astype(np.uint32)
+    return np.stack([(bits >> 16) & 0xFF, (bits >> 8) & 0xFF, bits & 0xFF], axis=1).astype(np.uint8)
+
+
+def colour_features(rgb: np.ndarray, vari_min_denominator: float, vari_limit: float) -> np.ndarray:
+    """(N, 6) float32 r, g, b chromaticities, ExG, TGI, VARI from (N, 3) RGB values in 0..255."""
+    channels = np.asarray(rgb, np.float64) / 255.0
+    red, green, blue = channels[:, 0], channels[:, 1], channels[:, 2]
+    total = red + green + blue
+    safe_total = np.where(total > 0, total, 1.0)
+    chroma = np.where(total[:, None] > 0, channels / safe_total[:, None], 1.0 / 3.0)
+    exg = 2.0 * chroma[:, 1] - chroma[:, 0] - chroma[:, 2]
+    tgi = green - 0.39 * red - 0.61 * blue
+    denominator = green + red - blue
+    usable = np.abs(denominator) >= vari_min_denominator
+    vari = np.where(usable, (green - red) / np.where(usable, denominator, 1.0), 0.0)
+    vari = np.clip(vari, -vari_limit, vari_limit)
+    return np.column_stack([chroma, exg, tgi, vari]).astype(np.float32)
+
+
+# ------------------------------------------------------------------------------------------------ range
+
+
+def range_shape_features(points: np.ndarray, k: int, radius: float) -> np.ndarray:
+    """(N, 3) z std, |n_z|, curvature from the k-NN covariance of finite ``points`` (N, 3); NaN if < 3 nbrs."""
+    n = points.shape[0]
+    out = np.full((n, 3), np.nan, np.float32)
+    if n < 3:
+        return out
+    k = min(k, n)
+    tree = cKDTree(points)
+    bound = radius if radius > 0 else np.inf
+    padded = np.vstack([points, np.zeros((1, 3))])  # index n = "no neighbour" from cKDTree
+    chunk = max(1, _RANGE_CHUNK_SLOTS // k)
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        _, index = tree.query(points[start:stop], k=k, distance_upper_bound=bound, workers=-1)
+        index = index.reshape(stop - start, k)
+        valid = index < n
+        count = valid.sum(axis=1)
+        weight = valid.astype(np.float64)[:, :, None]
+        neighbours = padded[index]
+        mean = np.sum(neighbours * weight, axis=1) / np.maximum(count, 1)[:, None]
+        centred = (neighbours - mean[:, None, :]) * weight
+        cov = np.einsum("nki,nkj->nij", centred, centred) / np.maximum(count, 1)[:, None, None]
+        eigenvalues, eigenvectors = np.linalg.eigh(cov)  # ascending: column 0 is the normal
+        eigenvalues = np.maximum(eigenvalues, 0.0)
+        total = eigenvalues.sum(axis=1)
+        enough = (count >= 3) & (total > 0)
+        block = np.column_stack(
+            [np.sqrt(cov[:, 2, 2]), np.abs(eigenvectors[:, 2, 0]), eigenvalues[:, 0] / np.where(total > 0, total, 1.0)]
+        )
+        block[~enough] = np.nan
+        out[start:stop] = block
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- texture
+
+
+def _box(image: np.ndarray, window: int) -> np.ndarray:
+    return cv2.boxFilter(image, cv2.CV_32F, (window, window), normalize=True, borderType=_BORDER)
+
+
+def _gray_features(gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    mean = _box(gray, window)
+    mean_sq = _box(gray * gray, window)
+    var = np.maximum(mean_sq - mean * mean, 0.0)
+    return np.column_stack([mean[rows, cols], var[rows, cols]])
+
+
+def _hog_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Orientation histogram: gradient magnitude split linearly between the two nearest of ``bins`` over [0, pi)."""
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, borderType=_BORDER)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, borderType=_BORDER)
+    magnitude = np.sqrt(gx * gx + gy * gy)
+    position = (np.mod(np.arctan2(gy, gx), np.pi) / (np.pi / bins) - 0.5).astype(np.float32)
+    lower = np.floor(position)
+    frac = position - lower
+    lower = np.mod(lower.astype(np.int32), bins)
+    upper = np.mod(lower + 1, bins)
+    hist = np.empty((rows.size, bins), np.float32)
+    for b in range(bins):  # a loop over orientation maps, each filtered over the whole image
+        energy = magnitude * ((lower == b) * (1.0 - frac) + (upper == b) * frac)
+        hist[:, b] = _box(energy.astype(np.float32), window)[rows, cols]
+    norm = np.sqrt(np.sum(hist * hist, axis=1, keepdims=True) + _HOG_EPS**2)
+    return hist / norm
+
+
+def _fourier_ring_weights(window: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ring index of every rfft2 coefficient (-1 for DC) and the half-spectrum multiplicity weights."""
+    fy = np.fft.fftfreq(window)[:, None]
+    fx = np.fft.rfftfreq(window)[None, :]
+    radius = np.sqrt(fx**2 + fy**2)
+    ring = np.minimum((radius / 0.5 * bins).astype(np.int64), bins - 1)
+    ring[0, 0] = -1
+    weights = np.full(radius.shape, 2.0)
+    weights[:, 0] = 1.0
+    if window % 2 == 0:
+        weights[:, -1] = 1.0
+    return ring, weights
+
+
+def _fourier_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Share of the patch's spectral energy in each radial frequency ring (all 0 for a flat patch)."""
+    before = window // 2
+    padded = cv2.copyMakeBorder(gray, before, window - 1 - before, before, window - 1 - before, _BORDER)
+    patches_view = np.lib.stride_tricks.sliding_window_view(padded, (window, window))
+    hann = np.outer(np.hanning(window), np.hanning(window)).astype(np.float32)
+    ring, weights = _fourier_ring_weights(window, bins)
+    one_hot = np.zeros((ring.size, bins), np.float64)
+    inside = ring.reshape(-1) >= 0
+    one_hot[np.flatnonzero(inside), ring.reshape(-1)[inside]] = weights.reshape(-1)[inside]
+    out = np.empty((rows.size, bins), np.float32)
+    for start in range(0, rows.size, _FFT_CHUNK):
+        stop = min(rows.size, start + _FFT_CHUNK)
+        patches = patches_view[rows[start:stop], cols[start:stop]].astype(np.float32)
+        patches -= patches.mean(axis=(1, 2), keepdims=True)
+        spectrum = np.fft.rfft2(patches * hann)
+        power = (spectrum.real**2 + spectrum.imag**2).reshape(stop - start, -1)
+        energy = power @ one_hot
+        total = energy.sum(axis=1, keepdims=True)
+        out[start:stop] = np.where(total > 1e-12, energy / np.where(total > 1e-12, total, 1.0), 0.0)
+    return out
+
+
+def _laws_features(
+    gray: np.ndarray, window: int, masks: tuple[str, ...], rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
+    """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response|."""
+    detail = gray - _box(gray, window)
+    out = np.empty((rows.size, len(masks)), np.float32)
+    for m, mask in enumerate(masks):
+        a, b = _LAWS_MASK.match(mask.upper()).groups()
+        pairs = {(a, b), (b, a)}
+        energy = np.zeros(rows.size, np.float32)
+        for horizontal, vertical in pairs:
+            response = cv2.sepFilter2D(
+                detail, cv2.CV_32F, _LAWS_VECTORS[horizontal], _LAWS_VECTORS[vertical], borderType=_BORDER
+            )
+            energy += _box(np.abs(response), window)[rows, cols]
+        out[:, m] = energy / len(pairs)
+    return out
+
+
+def _lbp_features(
+    gray: np.ndarray, window: int, radius: float, points: int, rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
+    """Histogram of rotation-invariant uniform LBP codes (0..P = number of set bits, P+1 = non-uniform)."""
+    height, width = gray.shape
+    grid_x, grid_y = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    angles = 2.0 * np.pi * np.arange(points) / points
+    bits = np.empty((points, height, width), bool)
+    for p, angle in enumerate(angles):  # a loop over the P circle samples, each a whole-image remap
+        neighbour = cv2.remap(
+            gray,
+            grid_x + np.float32(radius * np.cos(angle)),
+            grid_y - np.float32(radius * np.sin(angle)),
+            cv2.INTER_LINEAR,
+            borderMode=_BORDER,
+        )
+        bits[p] = neighbour >= gray - _LBP_TOLERANCE
+    ones = bits.sum(axis=0)
+    transitions = np.sum(bits != np.roll(bits, 1, axis=0), axis=0)
+    codes = np.where(transitions <= 2, ones, points + 1)
+    out = np.empty((rows.size, points + 2), np.float32)
+    for code in range(points + 2):
+        out[:, code] = _box((codes == code).astype(np.float32), window)[rows, cols]
+    return out
+
+
+# -------------------------------------------------------------------------------------------- extractor
+
+
+def features_from_cloud(cloud: np.ndarray, names: Iterable[str]) -> np.ndarray:
+    """(N, F) float32 matrix of the feature fields ``names`` of a cloud (flattened); PointCloudFormatError."""
+    names = list(names)
+    present = cloud.dtype.names or ()
+    missing = [n for n in names if n not in present]
+    if missing:
+        raise PointCloudFormatError(f"cloud lacks feature field(s) {missing}")
+    flat = cloud.reshape(-1)
+    out = np.empty((flat.shape[0], len(names)), np.float32)
+    for i, name in enumerate(names):
+        out[:, i] = flat[name]
+    return out
+
+
+class FeatureExtractor:
+    """Computes the configured feature groups for a coloured, levelled cloud and its RGB image.
+
+    ``colour_reference`` is the (3, 256) histogram the images are matched to (from
+    :meth:`compute_colour_reference` on the training images, stored in the model file).  Without a reference,
+    or with ``histogram_matching`` off, images are used as they are.
+    """
+
+    def __init__(self, config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None) -> None:
+        self.config = config if config is not None else FeatureConfig()
+        self.colour_reference = None if colour_reference is None else _check_reference(colour_reference)
+        self._groups = self.config.resolved_groups
+        self._names = tuple(self._group_names())
+
+    @staticmethod
+    def compute_colour_reference(images: Iterable[np.ndarray]) -> np.ndarray:
+        """The (3, 256) reference histogram over the training images (see :func:`colour_histogram`)."""
+        return colour_histogram(images)
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        """Names of the feature fields, in the column order of :meth:`feature_matrix`."""
+        return self._names
+
+    @property
+    def groups(self) -> tuple[str, ...]:
+        return self._groups
+
+    @property
+    def matching_active(self) -> bool:
+        return self.config.histogram_matching and self.colour_reference is not None
+
+    def _group_names(self) -> list[str]:
+        cfg = self.config
+        per_group = {
+            "range": RANGE_NAMES,
+            "colour": COLOUR_NAMES,
+            "gray": GRAY_NAMES,
+            "hog": tuple(str(b) for b in range(cfg.hog_bins)),
+            "fourier": tuple(str(b) for b in range(cfg.fourier_bins)),
+            "laws": tuple(_canonical_laws(m).lower() for m in cfg.laws_masks),
+            "lbp": tuple(str(c) for c in range(cfg.lbp_points + 2)),
+        }
+        return [f"f_{group}_{name}" for group in self._groups for name in per_group[group]]
+
+    def extract(self, cloud: np.ndarray, rgb_image: np.ndarray | None = None) -> np.ndarray:
+        """``cloud`` (all fields kept) plus one FLOAT32 field per feature (existing ones overwritten)."""
+        matrix = self.feature_matrix(cloud, rgb_image)
+        return with_fields(cloud, {name: matrix[:, i].reshape(cloud.shape) for i, name in enumerate(self._names)})
+
+    def feature_matrix(self, cloud: np.ndarray, rgb_image: np.ndarray | None = None) -> np.ndarray:
+        """The features of the (flattened) cloud as an (N, F) float32 matrix in :attr:`feature_names` order."""
+        if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
+            raise PointCloudFormatError("cloud must be a numpy structured array")
+        flat = cloud.reshape(-1)
+        image = None if rgb_image is None else _check_rgb_image(rgb_image)
+        needs_texture = any(g in TEXTURE_GROUPS for g in self._groups)
+        if image is None and (needs_texture or ("colour" in self._groups and self.matching_active)):
+            raise ImageFormatError("texture features and histogram-matched colour need the RGB image")
+        if image is not None and self.matching_active:
+            lut = histogram_matching_lut(image, self.colour_reference)
+            image = np.stack([lut[c][image[..., c]] for c in range(3)], axis=2)
+        else:
+            lut = None
+        columns: list[np.ndarray] = []
+        needs_pixels = needs_texture or ("colour" in self._groups and "rgb" not in (flat.dtype.names or ()))
+        pixel = self._pixels(flat, image) if image is not None and needs_pixels else None
+        if "range" in self._groups:
+            columns.append(self._range(flat))
+        if "colour" in self._groups:
+            columns.append(self._colour(flat, image, lut, pixel))
+        if needs_texture:
+            columns.append(self._texture(image, pixel, flat.shape[0]))
+        if not columns:
+            return np.empty((flat.shape[0], 0), np.float32)
+        return np.ascontiguousarray(np.hstack(columns), dtype=np.float32)
+
+    # --- per group -------------------------------------------------------------------------------------
+
+    def _range(self, flat: np.ndarray) -> np.ndarray:
+        names = flat.dtype.names
+        if "intensity" not in names:
+            raise PointCloudFormatError("range features need an 'intensity' field")
+        points = xyz(flat)
+        finite = np.all(np.isfinite(points), axis=1)
+        out = np.full((flat.shape[0], len(RANGE_NAMES)), np.nan, np.float32)
+        out[:, 0] = np.where(finite, flat["z"], np.nan)
+        out[finite, 1:4] = range_shape_features(points[finite], self.config.k_neighbours, self.config.radius)
+        out[:, 4] = flat["intensity"]
+        return out
+
+    @staticmethod
+    def _pixels(flat: np.ndarray, image: np.ndarray) -> np.ndarray:
+        """Linear pixel index per point (row * W + col), -1 where the point has no pixel."""
+        names = flat.dtype.names
+        if "u" not in names or "v" not in names:
+            raise PointCloudFormatError("colour/texture features need the pixel fields 'u' and 'v'")
+        height, width = image.shape[:2]
+        u = np.asarray(flat["u"], np.float64)
+        v = np.asarray(flat["v"], np.float64)
+        ok = np.isfinite(u) & np.isfinite(v)
+        col = np.floor(np.where(ok, u, -1.0) + 0.5)
+        row = np.floor(np.where(ok, v, -1.0) + 0.5)
+        ok &= (col >= 0) & (col < width) & (row >= 0) & (row < height)
+        if "visible" in names:
+            ok &= flat["visible"] != 0
+        return np.where(ok, row * width + col, -1).astype(np.int64)
+
+    def _colour(
+        self, flat: np.ndarray, image: np.ndarray | None, lut: np.ndarray | None, pixel: np.ndarray | None
+    ) -> np.ndarray:
+        names = flat.dtype.names
+        n = flat.shape[0]
+        if "rgb" in names:
+            values = np.asarray(flat["rgb"])
+            has = ~np.isnan(values) if values.dtype.kind == "f" else np.ones(n, bool)
+            if "visible" in names:
+                has &= flat["visible"] != 0
+            rgb = _unpack_rgb(values)
+            if lut is not None:
+                rgb = np.stack([lut[c][rgb[:, c]] for c in range(3)], axis=1)
+        elif image is not None and pixel is not None:
+            has = pixel >= 0
+            rgb = image.reshape(-1, 3)[np.where(has, pixel, 0)]  # image is matched already
+        else:
+            raise PointCloudFormatError("colour features need an 'rgb' field or the image with 'u', 'v'")
+        out = np.full((n, len(COLOUR_NAMES)), np.nan, np.float32)
+        out[has] = colour_features(rgb[has], self.config.vari_min_denominator, self.config.vari_limit)
+        return out
+
+    def _texture(self, image: np.ndarray, pixel: np.ndarray, n: int) -> np.ndarray:
+        cfg = self.config
+        height, width = image.shape[:2]
+        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        has = pixel >= 0
+        unique_pixels, inverse = np.unique(pixel[has], return_inverse=True)
+        rows, cols = unique_pixels // width, unique_pixels % width
+        blocks = []
+        for group in self._groups:
+            if group == "gray":
+                blocks.append(_gray_features(gray, cfg.gray_window, rows, cols))
+            elif group == "hog":
+                blocks.append(_hog_features(gray, cfg.hog_window, cfg.hog_bins, rows, cols))
+            elif group == "fourier":
+                blocks.append(_fourier_features(gray, cfg.fourier_window, cfg.fourier_bins, rows, cols))
+            elif group == "laws":
+                blocks.append(_laws_features(gray, cfg.laws_window, cfg.laws_masks, rows, cols))
+            elif group == "lbp":
+                blocks.append(_lbp_features(gray, cfg.lbp_window, cfg.lbp_radius, cfg.lbp_points, rows, cols))
+        per_pixel = np.hstack(blocks)
+        out = np.full((n, per_pixel.shape[1]), np.nan, np.float32)
+        out[has] = per_pixel[inverse.reshape(-1)]
+        return out
