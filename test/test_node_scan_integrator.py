@@ -1,0 +1,125 @@
+"""scan_integrator node with real rclpy: levelled scans + odometry -> integrated cloud in odom."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+
+from test_node_harness import Harness
+from weedseg_ros.core.transforms import planar_transform
+from weedseg_ros.errors import ConfigError
+from weedseg_ros.msgs.geometry import matrix_to_pose
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
+from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
+
+T0 = 1_700_000_000_000_000_000
+MS = 1_000_000
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def odometry(stamp_ns: int, x: float, frame: str = "odom", child: str = "base_link") -> Odometry:
+    msg = Odometry()
+    msg.header.frame_id = frame
+    msg.child_frame_id = child
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.pose.pose = matrix_to_pose(planar_transform(x, 0.0, 0.0))
+    return msg
+
+
+def scan(stamp_ns: int, tag: int) -> PointCloud2:
+    """Three points 1 m ahead of base_footprint; ``ring`` carries ``tag`` to recognise the scan."""
+    cloud = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("ring", "<u2")])
+    cloud["x"] = 1.0
+    cloud["y"] = [-0.1, 0.0, 0.1]
+    cloud["ring"] = tag
+    return array_to_cloud(cloud, "base_footprint", stamp_ns)
+
+
+def x_of_tag(msg: PointCloud2, tag: int) -> np.ndarray:
+    cloud = cloud_to_array(msg)
+    return cloud["x"][cloud["ring"] == tag]
+
+
+def test_scans_placed_at_their_own_stamp_wait_and_drop_reasons(context):
+    node = ScanIntegratorNode(context=context, parameter_overrides=[Parameter("wait_queue_size", value=2)])
+    harness = Harness(context, node)
+    try:
+        integrated = harness.collect("/weedseg/integrated", PointCloud2)
+        drops = node.diagnostics.drops_total
+        harness.publish("/odom", odometry(T0, 0.0))
+        harness.publish("/odom", odometry(T0 + 100 * MS, 0.1))
+        assert harness.spin_until(lambda: len(node.history) == 2)
+        harness.publish("/weedseg/levelled", scan(T0 - 50 * MS, 1))  # before the odometry history
+        assert harness.spin_until(lambda: drops.get("pose_older_than_history") == 1), drops
+
+        harness.publish("/weedseg/levelled", scan(T0 + 50 * MS, 2))
+        assert harness.spin_until(lambda: len(integrated) == 1)
+        out = integrated[0]
+        assert out.header.frame_id == "odom"
+        assert out.header.stamp == ns_to_stamp(T0 + 50 * MS)
+        assert "age" in cloud_to_array(out).dtype.names
+        np.testing.assert_allclose(x_of_tag(out, 2), 1.05, atol=1e-5)  # interpolated at the scan stamp
+
+        # Bad inputs: odometry in a wrong frame, scan with a zero stamp, scan in a wrong frame.
+        harness.publish("/odom", odometry(T0 + 120 * MS, 0.12, frame="map"))
+        assert harness.spin_until(lambda: drops.get("wrong_frame") == 1), drops
+        zero = scan(T0, 3)
+        zero.header.stamp.sec, zero.header.stamp.nanosec = 0, 0
+        harness.publish("/weedseg/levelled", zero)
+        wrong = scan(T0 + 60 * MS, 3)
+        wrong.header.frame_id = "base_link"
+        harness.publish("/weedseg/levelled", wrong)
+        assert harness.spin_until(lambda: drops.get("wrong_frame") == 2 and drops.get("bad_stamp") == 1), drops
+
+        # Scans newer than the odometry wait (queue of 2: the oldest of three overflows) ...
+        for i, tag in enumerate((4, 5, 6)):
+            harness.publish("/weedseg/levelled", scan(T0 + (150 + 10 * i) * MS, tag))
+        assert harness.spin_until(lambda: drops.get("odometry_wait_overflow") == 1), drops
+        harness.spin_for(0.1)
+        assert len(integrated) == 1
+        # ... and are placed with the pose at their own stamp once odometry catches up.
+        harness.publish("/odom", odometry(T0 + 200 * MS, 0.2))
+        assert harness.spin_until(lambda: len(integrated) == 3)
+        last = integrated[-1]
+        assert last.header.stamp == ns_to_stamp(T0 + 170 * MS)
+        np.testing.assert_allclose(x_of_tag(last, 5), 1.16, atol=1e-5)
+        np.testing.assert_allclose(x_of_tag(last, 6), 1.17, atol=1e-5)
+        assert x_of_tag(last, 2).size == 3  # earlier scans stay integrated
+        assert x_of_tag(last, 4).size == 0  # the overflowed scan was never placed
+    finally:
+        harness.close()
+
+
+def test_bad_parameter(context):
+    with pytest.raises(ConfigError, match="parameter 'max_scans'"):
+        ScanIntegratorNode(context=context, parameter_overrides=[Parameter("max_scans", value=0)])
+
+
+def test_scan_before_any_odometry_waits_for_it(context):
+    node = ScanIntegratorNode(context=context)
+    harness = Harness(context, node)
+    try:
+        integrated = harness.collect("/weedseg/integrated", PointCloud2)
+        harness.publish("/weedseg/levelled", scan(T0 + 50 * MS, 7))
+        assert harness.spin_until(lambda: len(node.waiting) == 1)
+        harness.publish("/odom", odometry(T0, 0.0))
+        assert harness.spin_until(lambda: len(node.history) == 1)
+        assert not integrated
+        harness.publish("/odom", odometry(T0 + 100 * MS, 0.2))
+        assert harness.spin_until(lambda: len(integrated) == 1)
+        np.testing.assert_allclose(x_of_tag(integrated[0], 7), 1.1, atol=1e-5)
+        assert node.diagnostics.drops_total == {}
+    finally:
+        harness.close()
