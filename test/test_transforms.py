@@ -247,3 +247,8 @@ def test_odometry_and_imu() -> None:
     imu.orientation_covariance[0] = -1.0
     with pytest.raises(TransformError):
         imu_to_rotation(imu)
+
+
+def test_huge_quaternion_components_do_not_overflow() -> None:
+    R = quaternion_to_rotation(1e308, 0.0, 0.0, 1e308)
+    np.testing.assert_allclose(R, rotation_from_rpy(np.pi / 2, 0, 0), atol=1e-12)

@@ -100,9 +100,12 @@ def quaternion_to_rotation(
 ) -> np.ndarray:
     """Rotation of the quaternion (x, y, z, w), normalised first; :class:`TransformError` if non-finite or ~0."""
     qx, qy, qz, qw = np.broadcast_arrays(*(_finite_array(v, "quaternion") for v in (x, y, z, w)))
-    norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-    if np.any(norm < _MIN_QUATERNION_NORM):
+    # Divide by the largest component first so that squaring cannot overflow (or underflow) the norm.
+    largest = np.maximum(np.maximum(np.abs(qx), np.abs(qy)), np.maximum(np.abs(qz), np.abs(qw)))
+    if np.any(largest < _MIN_QUATERNION_NORM):
         raise TransformError("quaternion has (near) zero norm; it does not describe a rotation")
+    qx, qy, qz, qw = qx / largest, qy / largest, qz / largest, qw / largest
+    norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
     out = np.empty(qx.shape + (3, 3), dtype=np.float64)
     out[..., 0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)

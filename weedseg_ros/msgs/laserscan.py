@@ -23,6 +23,10 @@ from weedseg_ros.errors import LaserScanFormatError
 
 __all__ = ["SCAN_DTYPE", "scan_to_cloud", "scan_angles"]
 
+# A scan spans at most one turn; anything beyond two turns (or angles beyond +-4 pi) is a corrupt message.
+_MAX_ABS_ANGLE = 4.0 * np.pi
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 SCAN_DTYPE = np.dtype(
     [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("range", "<f4"), ("time", "<f4"), ("angle", "<f4")]
 )
@@ -51,7 +55,8 @@ def _values(msg: Any, name: str) -> np.ndarray:
         values = np.asarray(value)
         if values.dtype.kind not in "fiu":
             raise TypeError(f"dtype {values.dtype}")
-        return values.astype(np.float32, copy=False).reshape(-1)
+        with np.errstate(over="ignore"):  # |value| > float32 max becomes inf: "no valid return"
+            return values.astype(np.float32, copy=False).reshape(-1)
     except (TypeError, ValueError) as err:
         raise LaserScanFormatError(f"LaserScan {name} must be a sequence of numbers: {err}") from err
 
@@ -64,7 +69,13 @@ def scan_angles(msg: Any) -> np.ndarray:
         raise LaserScanFormatError("LaserScan angle_min/angle_max are not finite")
     if not np.isfinite(increment) or increment == 0.0:
         raise LaserScanFormatError(f"LaserScan angle_increment={increment} must be finite and non-zero")
-    return angle_min + increment * np.arange(_values(msg, "ranges").size, dtype=np.float64)
+    beams = _values(msg, "ranges").size
+    span = abs(increment) * max(beams - 1, 0)
+    if abs(angle_min) > _MAX_ABS_ANGLE or abs(_scalar(msg, "angle_max")) > _MAX_ABS_ANGLE or span > _MAX_ABS_ANGLE:
+        raise LaserScanFormatError(
+            f"LaserScan angles (min {angle_min}, increment {increment} x {beams} beams) exceed two full turns"
+        )
+    return angle_min + increment * np.arange(beams, dtype=np.float64)
 
 
 def scan_to_cloud(msg: Any) -> np.ndarray:
@@ -74,13 +85,13 @@ def scan_to_cloud(msg: Any) -> np.ndarray:
     angles = scan_angles(msg)
     time_increment = _scalar(msg, "time_increment")
     range_min, range_max = _scalar(msg, "range_min"), _scalar(msg, "range_max")
-    if not np.isfinite(time_increment) or time_increment < 0.0:
-        raise LaserScanFormatError(f"LaserScan time_increment={time_increment} must be finite and >= 0")
+    if not np.isfinite(time_increment) or time_increment < 0.0 or time_increment * ranges.size > _FLOAT32_MAX:
+        raise LaserScanFormatError(f"LaserScan time_increment={time_increment} must be finite, >= 0 and fit float32 times")
     if not np.isfinite(range_min) or np.isnan(range_max) or range_min < 0.0 or range_max < range_min:
         raise LaserScanFormatError(f"LaserScan range limits [{range_min}, {range_max}] are invalid")
     if intensities.size not in (0, ranges.size):
         raise LaserScanFormatError(f"LaserScan has {intensities.size} intensities for {ranges.size} ranges")
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         keep = np.isfinite(ranges) & (ranges >= np.float32(range_min)) & (ranges <= np.float32(range_max))
     index = np.flatnonzero(keep)
     kept_ranges = ranges[index].astype(np.float64)
