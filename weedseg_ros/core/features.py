@@ -40,6 +40,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from weedseg_ros.core.cloud import with_fields, xyz
+from weedseg_ros.core.colour import unpack_rgb
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
 
@@ -215,13 +216,6 @@ def histogram_matching_lut(image: np.ndarray, reference: np.ndarray) -> np.ndarr
         src_cdf = np.cumsum(hist) / hist.sum()
         lut[c] = np.clip(np.searchsorted(ref_cdf[c], src_cdf - 1e-12, side="left"), 0, 255)
     return lut
-
-
-def _unpack_rgb(values: np.ndarray) -> np.ndarray:
-    """(N, 3) uint8 from FLOAT32 packed 0x00RRGGBB (or UINT32) values."""
-    packed = np.ascontiguousarray(values)
-    bits = packed.view(np.uint32) if packed.dtype.itemsize == 4 else packed.astype(np.uint32)
-    return np.stack([(bits >> 16) & 0xFF, (bits >> 8) & 0xFF, bits & 0xFF], axis=1).astype(np.uint8)
 
 
 def colour_features(rgb: np.ndarray, vari_min_denominator: float, vari_limit: float) -> np.ndarray:
@@ -526,7 +520,7 @@ class FeatureExtractor:
             has = ~np.isnan(values) if values.dtype.kind == "f" else np.ones(n, bool)
             if "visible" in names:
                 has &= flat["visible"] != 0
-            rgb = _unpack_rgb(values)
+            rgb = unpack_rgb(values)
             if lut is not None:
                 rgb = np.stack([lut[c][rgb[:, c]] for c in range(3)], axis=1)
         elif image is not None and pixel is not None:
