@@ -59,3 +59,7 @@ class ModelFileError(WeedsegError, ValueError):
 
 class BagError(WeedsegError, OSError):
     """A recording is missing, corrupt, or holds a topic/type that cannot be handled."""
+
+
+class TrainingDataError(WeedsegError, ValueError):
+    """Training / evaluation data is unusable: inconsistent shapes, no labelled rows, a single class."""
