@@ -187,8 +187,8 @@ def test_fuzz_laserscan() -> None:
             cloud = scan_to_cloud(msg)
         except LaserScanFormatError:
             continue
-        source = np.asarray(msg.ranges, dtype=np.float32).reshape(-1)
         with np.errstate(invalid="ignore", over="ignore"):
+            source = np.asarray(msg.ranges, dtype=np.float32).reshape(-1)
             expected = source[np.isfinite(source) & (source >= np.float32(msg.range_min)) & (source <= np.float32(msg.range_max))]
         np.testing.assert_array_equal(cloud["range"], expected)
         np.testing.assert_allclose(np.hypot(cloud["x"], cloud["y"]), cloud["range"], rtol=1e-4, atol=1e-5)
@@ -218,7 +218,7 @@ def test_fuzz_odometry() -> None:
             stamp_ns, T = odometry_to_matrix(msg)
         except (TransformError, StampError):
             continue
-        assert stamp_ns == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        assert stamp_ns == int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
         check_transform(T)
         position = msg.pose.pose.position
         np.testing.assert_array_equal(T[:3, 3], [position.x, position.y, position.z])
