@@ -51,6 +51,16 @@ class Harness:
         self.publisher(topic, type(msg)).publish(msg)
         self.spin_for(spin)
 
+    def deliver(self, node: Any, topic: str, msg: Any) -> None:
+        """Publish ``msg`` and spin until ``node`` (a WeedsegNode) counted it as received on ``topic``.
+
+        Best-effort (sensor-data) subscriptions drop bursts beyond their depth, so tests deliver one by one.
+        """
+        counts = node.diagnostics.received_total
+        before = counts.get(topic, 0)
+        self.publisher(topic, type(msg)).publish(msg)
+        assert self.spin_until(lambda: counts.get(topic, 0) > before), f"{topic} message not received"
+
     def spin_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
         """Spin until ``predicate()`` holds or ``timeout`` seconds passed; returns the predicate."""
         deadline = time.monotonic() + timeout

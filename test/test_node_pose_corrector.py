@@ -63,7 +63,7 @@ def test_cloud_in_levelled_and_ground_out_and_bad_input_survived(context):
         ground = harness.collect("/weedseg/ground", PoseStamped)
         diagnostics = harness.collect("/diagnostics", DiagnosticArray)
 
-        harness.publish("/lidar/points", array_to_cloud(ground_cloud(), "velodyne", T0))
+        harness.deliver(node, "/lidar/points", array_to_cloud(ground_cloud(), "velodyne", T0))
         assert harness.spin_until(lambda: levelled and ground)
         out = cloud_to_array(levelled[0])
         assert levelled[0].header.frame_id == "base_footprint"
@@ -77,16 +77,16 @@ def test_cloud_in_levelled_and_ground_out_and_bad_input_survived(context):
         # Malformed: data shorter than width * point_step.
         bad = array_to_cloud(ground_cloud(seed=1), "velodyne", T0 + 100_000_000)
         bad.data = array.array("B", bytes(bad.data)[:-7])
-        harness.publish("/lidar/points", bad)
+        harness.deliver(node, "/lidar/points", bad)
         # Zero stamp.
         zero = array_to_cloud(ground_cloud(seed=2), "velodyne", T0)
         zero.header.stamp.sec, zero.header.stamp.nanosec = 0, 0
-        harness.publish("/lidar/points", zero)
+        harness.deliver(node, "/lidar/points", zero)
         # No z field.
         no_z = np.zeros(10, dtype=[("x", "<f4"), ("y", "<f4")])
-        harness.publish("/lidar/points", array_to_cloud(no_z, "velodyne", T0 + 200_000_000))
+        harness.deliver(node, "/lidar/points", array_to_cloud(no_z, "velodyne", T0 + 200_000_000))
         # Out of order (older than the first scan).
-        harness.publish("/lidar/points", array_to_cloud(ground_cloud(seed=3), "velodyne", T0 - 1000))
+        harness.deliver(node, "/lidar/points", array_to_cloud(ground_cloud(seed=3), "velodyne", T0 - 1000))
         drops = node.diagnostics.drops_total
         assert harness.spin_until(lambda: sum(drops.values()) >= 4), drops
         assert drops.get("malformed_cloud") == 2
@@ -94,7 +94,7 @@ def test_cloud_in_levelled_and_ground_out_and_bad_input_survived(context):
         assert drops.get("out_of_order") == 1
 
         # Good data afterwards is still processed.
-        harness.publish("/lidar/points", array_to_cloud(ground_cloud(seed=4), "velodyne", T0 + 300_000_000))
+        harness.deliver(node, "/lidar/points", array_to_cloud(ground_cloud(seed=4), "velodyne", T0 + 300_000_000))
         assert harness.spin_until(lambda: len(levelled) == 2)
         assert levelled[1].header.stamp == ns_to_stamp(T0 + 300_000_000)
 
@@ -139,7 +139,7 @@ def test_line_scan_mode(context):
     try:
         levelled = harness.collect("/weedseg/levelled", PointCloud2)
         for i in range(3):
-            harness.publish("/scan", line_scan(T0 + i * 50_000_000, pitch))
+            harness.deliver(node, "/scan", line_scan(T0 + i * 50_000_000, pitch))
         assert harness.spin_until(lambda: len(levelled) == 3)
         out = cloud_to_array(levelled[-1])
         assert out.size == 241
@@ -147,9 +147,9 @@ def test_line_scan_mode(context):
         # A malformed scan (zero angle increment) is dropped, the node keeps running.
         bad = line_scan(T0 + 200_000_000, pitch)
         bad.angle_increment = 0.0
-        harness.publish("/scan", bad)
+        harness.deliver(node, "/scan", bad)
         assert harness.spin_until(lambda: node.diagnostics.drops_total.get("malformed_scan") == 1)
-        harness.publish("/scan", line_scan(T0 + 300_000_000, pitch))
+        harness.deliver(node, "/scan", line_scan(T0 + 300_000_000, pitch))
         assert harness.spin_until(lambda: len(levelled) == 4)
     finally:
         harness.close()
@@ -165,13 +165,13 @@ def test_imu_input(context):
         imu.header.frame_id = "imu"
         imu.header.stamp = ns_to_stamp(T0)
         imu.orientation.x, imu.orientation.w = math.sin(roll / 2), math.cos(roll / 2)
-        harness.publish("/imu", imu)
+        harness.deliver(node, "/imu", imu)
         no_orientation = Imu()
         no_orientation.header.stamp = ns_to_stamp(T0 + 1)
         no_orientation.orientation_covariance[0] = -1.0
-        harness.publish("/imu", no_orientation)
+        harness.deliver(node, "/imu", no_orientation)
         assert harness.spin_until(lambda: node.diagnostics.drops_total.get("bad_transform") == 1)
-        harness.publish("/lidar/points", array_to_cloud(ground_cloud(), "velodyne", T0 + 1000))
+        harness.deliver(node, "/lidar/points", array_to_cloud(ground_cloud(), "velodyne", T0 + 1000))
         assert harness.spin_until(lambda: ground)
         T = pose_to_matrix(ground[0].pose)
         assert math.atan2(T[2, 1], T[2, 2]) == pytest.approx(roll, abs=1e-6)

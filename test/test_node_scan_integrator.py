@@ -58,8 +58,8 @@ def test_scans_placed_at_their_own_stamp_wait_and_drop_reasons(context):
     try:
         integrated = harness.collect("/weedseg/integrated", PointCloud2)
         drops = node.diagnostics.drops_total
-        harness.publish("/odom", odometry(T0, 0.0))
-        harness.publish("/odom", odometry(T0 + 100 * MS, 0.1))
+        harness.deliver(node, "/odom", odometry(T0, 0.0))
+        harness.deliver(node, "/odom", odometry(T0 + 100 * MS, 0.1))
         assert harness.spin_until(lambda: len(node.history) == 2)
         harness.publish("/weedseg/levelled", scan(T0 - 50 * MS, 1))  # before the odometry history
         assert harness.spin_until(lambda: drops.get("pose_older_than_history") == 1), drops
@@ -73,7 +73,7 @@ def test_scans_placed_at_their_own_stamp_wait_and_drop_reasons(context):
         np.testing.assert_allclose(x_of_tag(out, 2), 1.05, atol=1e-5)  # interpolated at the scan stamp
 
         # Bad inputs: odometry in a wrong frame, scan with a zero stamp, scan in a wrong frame.
-        harness.publish("/odom", odometry(T0 + 120 * MS, 0.12, frame="map"))
+        harness.deliver(node, "/odom", odometry(T0 + 120 * MS, 0.12, frame="map"))
         assert harness.spin_until(lambda: drops.get("wrong_frame") == 1), drops
         zero = scan(T0, 3)
         zero.header.stamp.sec, zero.header.stamp.nanosec = 0, 0
@@ -90,7 +90,7 @@ def test_scans_placed_at_their_own_stamp_wait_and_drop_reasons(context):
         harness.spin_for(0.1)
         assert len(integrated) == 1
         # ... and are placed with the pose at their own stamp once odometry catches up.
-        harness.publish("/odom", odometry(T0 + 200 * MS, 0.2))
+        harness.deliver(node, "/odom", odometry(T0 + 200 * MS, 0.2))
         assert harness.spin_until(lambda: len(integrated) == 3)
         last = integrated[-1]
         assert last.header.stamp == ns_to_stamp(T0 + 170 * MS)
@@ -114,10 +114,10 @@ def test_scan_before_any_odometry_waits_for_it(context):
         integrated = harness.collect("/weedseg/integrated", PointCloud2)
         harness.publish("/weedseg/levelled", scan(T0 + 50 * MS, 7))
         assert harness.spin_until(lambda: len(node.waiting) == 1)
-        harness.publish("/odom", odometry(T0, 0.0))
+        harness.deliver(node, "/odom", odometry(T0, 0.0))
         assert harness.spin_until(lambda: len(node.history) == 1)
         assert not integrated
-        harness.publish("/odom", odometry(T0 + 100 * MS, 0.2))
+        harness.deliver(node, "/odom", odometry(T0 + 100 * MS, 0.2))
         assert harness.spin_until(lambda: len(integrated) == 1)
         np.testing.assert_allclose(x_of_tag(integrated[0], 7), 1.1, atol=1e-5)
         assert node.diagnostics.drops_total == {}
