@@ -87,6 +87,13 @@ class GroundConfig:
     tracking_slope: float = param(0.05, "prefilter widening per metre of horizontal distance while tracking the "
                                         "last good estimate (tan of an angle); the nominal prefilter uses "
                                         "max_roll/max_pitch instead", min=0.0, max=2.0)
+    below_margin: float = param(0.1, "a point this far below the fitted ground counts as 'below ground' (m)",
+                                min=0.0, max=10.0)
+    max_below_fraction: float = param(0.05, "reject a fit with more in-range points below the ground than this "
+                                            "(a plane cutting through the true ground has many)", min=0.0, max=1.0)
+    min_inlier_spread: float = param(0.5, "3-D: minimum std of the inliers along their second principal axis (m); "
+                                          "a plane cutting the true ground in a strip has little", min=0.0,
+                                     max=100.0)
     refine: bool = param(True, "refine the best hypothesis by least squares (eigen-decomposition) on its inliers")
     smoothing: float = param(0.0, "exponential smoothing of roll/pitch/z: new = s*old + (1-s)*measured (0 = none)",
                              min=0.0, max=0.999)
@@ -140,6 +147,7 @@ class GroundFit:
     offset: float  # plane n.p + offset = 0
     inliers: np.ndarray  # bool mask over the points passed in
     hypotheses_valid: int  # hypotheses that passed the plausibility gate
+    spread: float = math.nan  # plane: std of the inliers along their second principal axis (m)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -191,12 +199,13 @@ def _score(residuals: np.ndarray, config: GroundConfig, outlier_span: float) -> 
     return np.sum(np.log(gamma * gauss + (1.0 - gamma) * uniform), axis=0, dtype=np.float64)
 
 
-def _least_squares_normal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid and unit normal (smallest-eigenvalue eigenvector of the covariance) of ``points`` (N, D)."""
+def _least_squares_normal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroid, unit normal (smallest-eigenvalue eigenvector of the covariance) and the covariance's
+    eigenvalues (ascending) of ``points`` (N, D)."""
     centroid = points.mean(axis=0)
     centred = points - centroid
-    _, vectors = np.linalg.eigh(centred.T @ centred)
-    return centroid, vectors[:, 0]
+    values, vectors = np.linalg.eigh(centred.T @ centred / points.shape[0])
+    return centroid, vectors[:, 0], values
 
 
 def fit_plane(
@@ -235,15 +244,15 @@ def fit_plane(
     best = int(np.argmax(_score(residuals, config, span)))
     normal, offset = normals[best], float(offsets[best])
     inliers = np.abs(points @ normal + offset) < config.inlier_threshold
-    if config.refine:
-        for _ in range(2):
-            if np.count_nonzero(inliers) < 3:
-                break
-            centroid, refined = _least_squares_normal(points[inliers])
-            refined = refined if refined[2] >= 0.0 else -refined
-            normal, offset = refined, float(-refined @ centroid)
-            inliers = np.abs(points @ normal + offset) < config.inlier_threshold
-    return GroundFit(normal, offset, inliers, int(keep.sum()))
+    for _ in range(2 if config.refine else 0):
+        if np.count_nonzero(inliers) < 3:
+            break
+        centroid, refined, _ = _least_squares_normal(points[inliers])
+        refined = refined if refined[2] >= 0.0 else -refined
+        normal, offset = refined, float(-refined @ centroid)
+        inliers = np.abs(points @ normal + offset) < config.inlier_threshold
+    spread = math.sqrt(max(_least_squares_normal(points[inliers])[2][1], 0.0)) if inliers.sum() >= 3 else 0.0
+    return GroundFit(normal, offset, inliers, int(keep.sum()), spread)
 
 
 def roll_pitch_from_line(
@@ -349,7 +358,7 @@ def fit_line(
         for _ in range(2):
             if np.count_nonzero(inliers) < 2:
                 break
-            centroid, refined = _least_squares_normal(points_xy[inliers])
+            centroid, refined, _ = _least_squares_normal(points_xy[inliers])
             normal, offset = refined, float(-refined @ centroid)
             inliers = np.abs(points_xy @ normal + offset) < config.inlier_threshold
     return GroundFit(normal, offset, inliers, int(keep.sum()))
@@ -446,8 +455,8 @@ class PoseCorrector:
             return self._good, self.config.tracking_slope
         return self.nominal, math.tan(max(self.config.max_roll, self.config.max_pitch))
 
-    def _prefilter(self, points_lidar: np.ndarray) -> tuple[np.ndarray, float]:
-        """Points (lidar frame) near the expected ground and in range -> (points in base_link, outlier span)."""
+    def _prefilter(self, points_lidar: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """Points (lidar frame) in range -> (those near the expected ground, outlier span, all), base_link."""
         config = self.config
         r2 = np.einsum("ij,ij->i", points_lidar, points_lidar)
         in_range = (r2 >= config.min_range ** 2) & (r2 <= config.max_range ** 2)
@@ -456,11 +465,12 @@ class PoseCorrector:
         height = points_base @ normal_from_roll_pitch(roll, pitch) + z
         window = config.ground_window + slope * np.hypot(points_base[:, 0], points_base[:, 1])
         near = np.abs(height) <= window
-        return points_base[near], 2.0 * float(window[near].mean()) if np.any(near) else 2.0 * config.ground_window
+        span = 2.0 * float(window[near].mean()) if np.any(near) else 2.0 * config.ground_window
+        return points_base[near], span, points_base
 
     def _measure_plane(self, points_lidar: np.ndarray) -> _Measurement:
         config = self.config
-        points_base, span = self._prefilter(points_lidar)
+        points_base, span, in_range = self._prefilter(points_lidar)
         if points_base.shape[0] < max(3, config.min_inliers):
             return _Measurement(reason="too few points", detail=f"{points_base.shape[0]} points near the ground")
         fit = fit_plane(points_base, config, self._rng, outlier_span=span)
@@ -468,11 +478,16 @@ class PoseCorrector:
             return _Measurement(reason="no plausible plane", detail="no hypothesis within the roll/pitch/height limits")
         roll, pitch = (float(v) for v in roll_pitch_from_normal(fit.normal))
         count = int(np.count_nonzero(fit.inliers))
-        return self._check(_Measurement(roll, pitch, fit.offset, count, count / points_base.shape[0]))
+        measurement = _Measurement(roll, pitch, fit.offset, count, count / points_base.shape[0])
+        measurement = self._check(measurement, self._below_fraction(in_range, fit.normal, fit.offset))
+        if measurement.ok and fit.spread < config.min_inlier_spread:
+            measurement.ok, measurement.reason = False, "narrow support"
+            measurement.detail = f"inlier spread {fit.spread:.3f} m < {config.min_inlier_spread}"
+        return measurement
 
     def _measure_line(self, points_lidar: np.ndarray) -> _Measurement:
         config = self.config
-        points_base, span = self._prefilter(points_lidar)
+        points_base, span, in_range = self._prefilter(points_lidar)
         if points_base.shape[0] < max(2, config.min_inliers):
             return _Measurement(reason="too few points", detail=f"{points_base.shape[0]} points near the ground")
         R, t = self.T_base_lidar[:3, :3], self.T_base_lidar[:3, 3]
@@ -498,9 +513,15 @@ class PoseCorrector:
                                 detail=f"line at {abs(fit.offset):.2f} m has no pose at height {height:.3f} m")
         measurement = _Measurement(float(roll), float(pitch), height, count, count / points_xy.shape[0],
                                    inlier_points_base=inlier_base)
-        return self._check(measurement)
+        return self._check(measurement, self._below_fraction(in_range, normal_from_roll_pitch(roll, pitch), height))
 
-    def _check(self, m: _Measurement) -> _Measurement:
+    def _below_fraction(self, points_base: np.ndarray, normal: np.ndarray, offset: float) -> float:
+        """Fraction of in-range points more than ``below_margin`` under the plane ``normal . p + offset = 0``."""
+        if points_base.shape[0] == 0:
+            return 0.0
+        return float(np.count_nonzero(points_base @ normal + offset < -self.config.below_margin)) / points_base.shape[0]
+
+    def _check(self, m: _Measurement, below_fraction: float) -> _Measurement:
         """Mark a measurement ok, or give the first failed acceptance test as its reason."""
         config = self.config
         if not (math.isfinite(m.roll) and math.isfinite(m.pitch) and math.isfinite(m.z)):
@@ -515,6 +536,8 @@ class PoseCorrector:
             m.reason, m.detail = "implausible pitch", f"|{m.pitch:.4f}| > {config.max_pitch}"
         elif abs(m.z - config.nominal_height) > config.height_band:
             m.reason, m.detail = "implausible height", f"|{m.z:.4f} - {config.nominal_height}| > {config.height_band}"
+        elif below_fraction > config.max_below_fraction:
+            m.reason, m.detail = "points below ground", f"{below_fraction:.3f} > {config.max_below_fraction}"
         else:
             m.ok, m.reason = True, REASON_OK
         return m

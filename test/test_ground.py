@@ -1,0 +1,266 @@
+"""Tests of weedseg_ros.core.ground: plane/line recovery of a known roll/pitch/z, rejection, smoothing, IMU."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, boxwood_rows, line_scan, vlp16_scan
+
+from weedseg_ros.core.config import replace
+from weedseg_ros.core.ground import (
+    REASON_FUSED,
+    REASON_IMU,
+    REASON_NOMINAL,
+    REASON_OK,
+    GroundConfig,
+    PoseCorrector,
+    fit_plane,
+    footprint_from_base,
+    normal_from_roll_pitch,
+    roll_pitch_from_line,
+    roll_pitch_from_normal,
+)
+from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
+from weedseg_ros.errors import ConfigError, MessageFormatError, PointCloudFormatError, StampError
+
+DEG = math.pi / 180
+CONFIG_3D = GroundConfig(lidar_to_base=MOUNT, nominal_height=NOMINAL_HEIGHT)
+CONFIG_LINE = GroundConfig(sensor="linescan", lidar_to_base=LINE_MOUNT, nominal_height=NOMINAL_HEIGHT,
+                           min_inliers=30)
+POSES = [(0.0, 0.0, 0.30), (4 * DEG, -3 * DEG, 0.36), (-5 * DEG, 5 * DEG, 0.22), (2 * DEG, 6 * DEG, 0.28)]
+
+
+def _dense_rows(seed: int) -> np.ndarray:
+    """Five boxwood rows 0.9 m apart: plants return most of the points within the fit range."""
+    return boxwood_rows(np.random.default_rng(seed), rows=(-1.8, -0.9, 0.0, 0.9, 1.8), spacing=0.75)
+
+
+def test_normal_roll_pitch_and_footprint_transform_agree() -> None:
+    rng = np.random.default_rng(0)
+    roll, pitch = rng.uniform(-0.5, 0.5, (2, 200))
+    n = normal_from_roll_pitch(roll, pitch)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+    back = roll_pitch_from_normal(n)
+    np.testing.assert_allclose(back[0], roll, atol=1e-12)
+    np.testing.assert_allclose(back[1], pitch, atol=1e-12)
+    # A ground point p_b satisfies n . p_b + z = 0 exactly when T_footprint_base maps it to z = 0.
+    T = footprint_from_base(0.1, -0.2, 0.4)
+    ground_fp = np.array([[1.0, 2.0, 0.0], [-3.0, 0.5, 0.0]])
+    ground_b = (ground_fp - T[:3, 3]) @ T[:3, :3]
+    np.testing.assert_allclose(ground_b @ normal_from_roll_pitch(0.1, -0.2) + 0.4, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["ransac", "mlesac"])
+def test_plane_recovery_with_plants_nan_and_noise(method: str) -> None:
+    corrector = PoseCorrector(replace(CONFIG_3D, method=method))
+    for i, (roll, pitch, z) in enumerate(POSES):
+        cloud = vlp16_scan(roll, pitch, z, seed=i, spheres=_dense_rows(i), noise=0.01)
+        assert np.isnan(cloud["x"]).mean() > 0.3  # organized with many no-returns
+        levelled, est = corrector.process(cloud, (i + 1) * 100_000_000)
+        assert est.accepted and est.reason == REASON_OK
+        assert abs(est.roll - roll) < 0.1 * DEG and abs(est.pitch - pitch) < 0.1 * DEG
+        assert abs(est.z - z) < 0.005
+        near = np.hypot(levelled["x"], levelled["y"]) < CONFIG_3D.max_range
+        plants = levelled["z"][near] > 0.05
+        assert plants.mean() > 0.5  # the crop covers most of the view, yet the ground wins
+        np.testing.assert_allclose(est.T_footprint_base, footprint_from_base(roll, pitch, z), atol=0.005)
+    assert corrector.stats == {"scans": 4, "accepted": 4, "ok": 4}
+
+
+def test_levelled_cloud_keeps_fields_drops_nan_and_puts_ground_at_zero() -> None:
+    cloud = vlp16_scan(3 * DEG, 2 * DEG, 0.33, seed=5)
+    levelled, est = PoseCorrector(CONFIG_3D).process(cloud, 1)
+    finite = np.isfinite(cloud["x"])
+    assert levelled.shape == (int(finite.sum()),) and levelled.dtype == cloud.dtype
+    for name in ("intensity", "ring", "time"):
+        np.testing.assert_array_equal(levelled[name], cloud[name][finite])
+    points = np.stack([cloud[n][finite] for n in "xyz"], 1).astype(np.float64)
+    expected = points @ est.T_footprint_lidar[:3, :3].T + est.T_footprint_lidar[:3, 3]
+    np.testing.assert_allclose(np.stack([levelled[n] for n in "xyz"], 1), expected, atol=1e-4)
+    ground = np.abs(levelled["z"]) < 0.05
+    assert ground.sum() > 3000 and np.abs(levelled["z"][ground]).mean() < 0.01
+    np.testing.assert_allclose(est.T_footprint_lidar, est.T_footprint_base @ extrinsic_from_xyzrpy(MOUNT))
+
+
+def test_nominal_until_first_good_then_last_good_is_kept_on_rejection() -> None:
+    corrector = PoseCorrector(CONFIG_3D)
+    empty = vlp16_scan(0.0, 0.0, 0.3, seed=1)
+    empty["x"] = np.nan
+    _, first = corrector.process(empty, 1)
+    assert not first.accepted and first.reason == REASON_NOMINAL and "too few points" in first.detail
+    assert (first.roll, first.pitch, first.z) == (0.0, 0.0, NOMINAL_HEIGHT)
+    _, good = corrector.process(vlp16_scan(3 * DEG, -2 * DEG, 0.32, seed=2), 2)
+    assert good.accepted
+    # A ground tilted beyond max_roll (0.2 rad): no plausible plane fits it all, and the planes that cut it in a
+    # strip leave many points below the ground or have a narrow support: the last good estimate is reused.
+    levelled, bad = corrector.process(vlp16_scan(20 * DEG, 15 * DEG, 0.3, seed=3), 3)
+    assert not bad.accepted and bad.reason in {"no plausible plane", "points below ground", "narrow support"}
+    assert (bad.roll, bad.pitch, bad.z) == (good.roll, good.pitch, good.z)
+    np.testing.assert_array_equal(bad.T_footprint_lidar, good.T_footprint_lidar)
+    assert levelled.size > 0
+    # A ground 0.3 m too low is implausible (height band 0.15 m) as well.
+    _, low = corrector.process(vlp16_scan(0.0, 0.0, 0.6, seed=4), 4)
+    assert not low.accepted and low.z == good.z
+    assert corrector.stats["accepted"] == 1 and corrector.stats["rejected"] == 3
+    assert corrector.stats["nominal"] == 1 and corrector.stats[bad.reason] >= 1
+
+
+@pytest.mark.parametrize("roll_deg, pitch_deg", [(17, 0), (20, 0), (25, 0), (20, 15), (30, 15), (40, 15)])
+def test_strongly_tilted_ground_is_never_accepted(roll_deg: float, pitch_deg: float) -> None:
+    corrector = PoseCorrector(CONFIG_3D)
+    assert corrector.process(vlp16_scan(0.05, 0.0, 0.3, seed=0), 1)[1].accepted
+    _, est = corrector.process(vlp16_scan(roll_deg * DEG, pitch_deg * DEG, 0.3, seed=3), 2)
+    assert not est.accepted and est.roll == pytest.approx(0.05, abs=0.002)
+
+
+def test_acceptance_thresholds_reject_with_their_reason() -> None:
+    cloud = vlp16_scan(0.0, 0.0, 0.3, seed=6)
+    _, est = PoseCorrector(replace(CONFIG_3D, min_inlier_fraction=0.999)).process(cloud, 1)
+    assert est.reason == REASON_NOMINAL and "low inlier fraction" in est.detail
+    _, est = PoseCorrector(replace(CONFIG_3D, min_inliers=10_000_000)).process(cloud, 1)
+    assert est.reason == REASON_NOMINAL and "too few" in est.detail
+
+
+def test_exponential_smoothing() -> None:
+    corrector = PoseCorrector(replace(CONFIG_3D, smoothing=0.75))
+    _, first = corrector.process(vlp16_scan(0.0, 0.0, 0.30, seed=7), 1)
+    _, second = corrector.process(vlp16_scan(4 * DEG, -4 * DEG, 0.34, seed=8), 2)
+    assert first.roll == pytest.approx(first.measured[0])
+    for value, old, new in zip((second.roll, second.pitch, second.z), (first.roll, first.pitch, first.z),
+                               second.measured):
+        assert value == pytest.approx(0.75 * old + 0.25 * new, abs=1e-12)
+    assert second.roll == pytest.approx(1 * DEG, abs=0.05 * DEG)
+
+
+def test_fit_is_deterministic_for_a_seed() -> None:
+    cloud = vlp16_scan(1 * DEG, 1 * DEG, 0.3, seed=9)
+    a = PoseCorrector(CONFIG_3D).process(cloud, 1)[1]
+    b = PoseCorrector(CONFIG_3D).process(cloud, 1)[1]
+    assert (a.roll, a.pitch, a.z, a.inlier_count) == (b.roll, b.pitch, b.z, b.inlier_count)
+
+
+def test_fit_plane_prefers_plausible_planes_over_a_larger_raised_one() -> None:
+    rng = np.random.default_rng(3)
+    ground = np.column_stack([rng.uniform(0, 8, 800), rng.uniform(-3, 3, 800), np.full(800, -0.3)])
+    bench = np.column_stack([rng.uniform(0, 8, 3000), rng.uniform(-3, 3, 3000), np.full(3000, 0.25)])
+    points = np.concatenate([ground, bench]) + rng.normal(0, 0.005, (3800, 3))
+    fit = fit_plane(points, CONFIG_3D, np.random.default_rng(0))
+    assert fit is not None and fit.offset == pytest.approx(0.3, abs=0.005)  # not the denser plane at 0.55 m
+    assert fit.inliers[:800].mean() > 0.95 and fit.inliers[800:].mean() < 0.01
+
+
+def _analytic_line(roll: np.ndarray, pitch: np.ndarray, h: np.ndarray, T_base_lidar: np.ndarray):
+    """Exact ground line (unit normal, offset) in the scan plane for base_link at roll/pitch/h."""
+    n = normal_from_roll_pitch(roll, pitch)
+    R, t = T_base_lidar[:3, :3], T_base_lidar[:3, 3]
+    m = n @ R  # R^T n per row
+    height_lidar = n @ t + h
+    s = np.hypot(m[:, 0], m[:, 1])
+    return m[:, :2] / s[:, None], height_lidar / s
+
+
+def test_roll_pitch_from_line_inverts_the_geometry() -> None:
+    rng = np.random.default_rng(11)
+    T = extrinsic_from_xyzrpy(LINE_MOUNT)
+    roll, pitch = rng.uniform(-0.15, 0.15, (2, 500))
+    h = rng.uniform(0.2, 0.4, 500)
+    normal, offset = _analytic_line(roll, pitch, h, T)
+    flip = rng.random(500) < 0.5  # the sign of a fitted line normal is arbitrary
+    normal[flip], offset[flip] = -normal[flip], -offset[flip]
+    r, p, valid = roll_pitch_from_line(normal, offset, h, T)
+    assert valid.all()
+    np.testing.assert_allclose(r, roll, atol=1e-9)
+    np.testing.assert_allclose(p, pitch, atol=1e-9)
+    # A wrong height shifts pitch (not identifiable together with it) but hardly roll.
+    r2, p2, _ = roll_pitch_from_line(normal, offset, h + 0.02, T)
+    assert np.abs(p2 - pitch).mean() > 0.1 * DEG and np.abs(r2 - roll).max() < 0.3 * DEG
+    _, _, impossible = roll_pitch_from_line(normal[:1], offset[:1], 100.0, T)
+    assert not impossible.any()
+
+
+def test_line_scan_recovers_roll_and_pitch_with_height_from_the_long_run_average() -> None:
+    corrector = PoseCorrector(CONFIG_LINE)
+    rng = np.random.default_rng(2)
+    true_z = 0.34  # robot in a furrow: 4 cm higher than nominal, learnt from the average
+    errors = []
+    for i in range(120):
+        roll, pitch = rng.normal(0.0, 2 * DEG, 2)
+        _, est = corrector.process(line_scan(roll, pitch, true_z, seed=i), i + 1)
+        assert est.accepted
+        if i >= 60:
+            errors.append((est.roll - roll, est.pitch - pitch))
+    errors = np.array(errors)
+    assert corrector.average_height == pytest.approx(true_z, abs=0.01)
+    assert np.sqrt((errors[:, 0] ** 2).mean()) < 0.1 * DEG
+    assert np.sqrt((errors[:, 1] ** 2).mean()) < 0.4 * DEG
+    levelled, est = corrector.process(line_scan(0.0, 0.0, true_z, seed=500), 1000)
+    assert set(levelled.dtype.names) == {"x", "y", "z", "intensity", "range", "time"}
+    ground = np.abs(levelled["z"]) < 0.05
+    assert ground.mean() > 0.5 and np.abs(levelled["z"][ground]).mean() < 0.02
+
+
+def test_line_scan_at_known_height_is_accurate() -> None:
+    corrector = PoseCorrector(CONFIG_LINE)
+    for i in range(30):  # fill the height average at the level pose
+        corrector.process(line_scan(0.0, 0.0, NOMINAL_HEIGHT, seed=i, noise=0.002), i + 1)
+    for k, (roll, pitch) in enumerate([(3 * DEG, 0.0), (0.0, -3 * DEG), (-4 * DEG, 2 * DEG)]):
+        _, est = corrector.process(line_scan(roll, pitch, NOMINAL_HEIGHT, seed=100 + k, noise=0.002), 100 + k)
+        assert abs(est.roll - roll) < 0.15 * DEG and abs(est.pitch - pitch) < 0.3 * DEG
+
+
+def test_imu_replace_and_fuse_modes() -> None:
+    cloud = vlp16_scan(2 * DEG, -1 * DEG, 0.31, seed=12)
+    stamp = 5_000_000_000
+    replace_mode = PoseCorrector(replace(CONFIG_3D, imu_mode="replace"))
+    replace_mode.update_imu(stamp - 20_000_000, 0.01, 0.02)
+    _, est = replace_mode.process(cloud, stamp)
+    assert est.reason == REASON_IMU and (est.roll, est.pitch) == (0.01, 0.02)
+    assert est.z == pytest.approx(0.31, abs=0.005)
+    fuse_mode = PoseCorrector(replace(CONFIG_3D, imu_mode="fuse", imu_weight=0.25))
+    fuse_mode.update_imu(stamp + 10_000_000, 0.01, 0.02)
+    _, fused = fuse_mode.process(cloud, stamp)
+    assert fused.reason == REASON_FUSED
+    assert fused.roll == pytest.approx(0.25 * 0.01 + 0.75 * fused.measured[0], abs=1e-12)
+    assert fused.pitch == pytest.approx(0.25 * 0.02 + 0.75 * fused.measured[1], abs=1e-12)
+    # A stale IMU sample (older than imu_max_age) is ignored; mode 'none' ignores the IMU altogether.
+    stale = PoseCorrector(replace(CONFIG_3D, imu_mode="replace"))
+    stale.update_imu(stamp - 500_000_000, 0.01, 0.02)
+    assert stale.process(cloud, stamp)[1].reason == REASON_OK
+    ignore = PoseCorrector(CONFIG_3D)
+    ignore.update_imu(stamp, 0.01, 0.02)
+    assert ignore.process(cloud, stamp)[1].reason == REASON_OK
+    with pytest.raises(MessageFormatError):
+        ignore.update_imu(stamp, math.nan, 0.0)
+    with pytest.raises(StampError):
+        ignore.update_imu(-1, 0.0, 0.0)
+
+
+def test_imu_replace_makes_line_scan_height_measurable() -> None:
+    corrector = PoseCorrector(replace(CONFIG_LINE, imu_mode="replace"))
+    for i, (roll, pitch, z) in enumerate([(0.02, -0.03, 0.25), (-0.01, 0.04, 0.36), (0.0, 0.0, 0.30)]):
+        stamp = (i + 1) * 100_000_000
+        corrector.update_imu(stamp, roll, pitch)
+        _, est = corrector.process(line_scan(roll, pitch, z, seed=i, noise=0.002), stamp)
+        assert est.reason == REASON_IMU and est.z == pytest.approx(z, abs=0.005)
+
+
+def test_bad_input_and_config_raise_typed_errors() -> None:
+    corrector = PoseCorrector(CONFIG_3D)
+    with pytest.raises(PointCloudFormatError):
+        corrector.process(np.zeros((10, 3), dtype=np.float32), 1)
+    with pytest.raises(PointCloudFormatError):
+        corrector.process(np.zeros(10, dtype=[("x", "f4"), ("y", "f4")]), 1)
+    with pytest.raises(StampError):
+        corrector.process(vlp16_scan(0, 0, 0.3), -5)
+    with pytest.raises(StampError):
+        corrector.process(vlp16_scan(0, 0, 0.3), 1.5)
+    with pytest.raises(ConfigError):
+        GroundConfig(method="lmeds")
+    with pytest.raises(ConfigError):
+        GroundConfig(lidar_to_base=(0.0, 0.0, 1.0))
+    with pytest.raises(ConfigError):
+        GroundConfig(min_range=5.0, max_range=4.0)
+    with pytest.raises(ConfigError):
+        GroundConfig(smoothing=1.0)
