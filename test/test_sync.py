@@ -8,6 +8,7 @@ head, aged(t) = (t - candidate_end) * 1.1 with the default age penalty 0.1.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -302,3 +303,17 @@ def test_every_message_is_accounted_for_exactly_once(events, queue_size, max_int
     for index in range(3):  # sets come out in time order on every input
         serials = [s[index][2] for s in emitted]
         assert serials == sorted(serials)
+
+
+def test_lidar_10hz_with_camera_30hz_pairs_each_scan_with_its_nearest_frame():
+    # Realistic rates and latencies: each scan's nearest frame is unique and < half a frame period
+    # away, so the minimal sets are exactly (scan, nearest frame); every other frame is superseded.
+    ms = 1_000_000
+    rng = np.random.default_rng(0)
+    scans = [1000 * ms + k * 100 * ms + int(rng.integers(-3 * ms, 3 * ms)) for k in range(50)]
+    frames = [800 * ms + 7 * ms + int(k * 33.333 * ms) for k in range(160)]
+    arrivals = sorted([(t + 5 * ms, 0, t) for t in scans] + [(t + 15 * ms, 1, t) for t in frames])
+    policy = ApproximateTimePolicy(2, 10)
+    emitted = [s for _, index, stamp in arrivals for s in policy.add(index, stamp, stamp)]
+    assert emitted == [(scan, min(frames, key=lambda f: abs(f - scan))) for scan in scans]
+    assert policy.stats["dropped_by_reason"] == {"superseded": 104}
