@@ -1,0 +1,139 @@
+"""feature_extractor node with real rclpy: coloured cloud (+ same-stamp image) -> feature cloud."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image, PointCloud2
+
+from test_node_harness import Harness
+from weedseg_ros.core.classifier import KMeansClassifier
+from weedseg_ros.core.model_file import TrainedModel, save_model
+from weedseg_ros.errors import ConfigError, ModelFileError
+from weedseg_ros.msgs.image import array_to_image
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array, pack_rgb
+from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.nodes.feature_extractor import FeatureExtractorNode
+
+T0 = 1_700_000_000_000_000_000
+MS = 1_000_000
+COLOUR_NAMES = ["f_colour_r", "f_colour_g", "f_colour_b", "f_colour_exg", "f_colour_tgi", "f_colour_vari"]
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def coloured_cloud(stamp_ns: int, *, with_pixels: bool = True) -> PointCloud2:
+    n = 30
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("rgb", "<f4"), ("ring", "<u2")]
+    if with_pixels:
+        fields += [("u", "<f4"), ("v", "<f4")]
+    cloud = np.zeros(n, dtype=fields)
+    grid = np.arange(n)
+    cloud["x"], cloud["y"], cloud["z"] = (grid % 6) * 0.05, (grid // 6) * 0.05, 0.01 * (grid % 3)
+    cloud["intensity"] = grid
+    colours = np.zeros((n, 3), np.uint8)
+    colours[:, 1] = 200
+    colours[::2, 0] = 150
+    cloud["rgb"] = pack_rgb(colours)
+    cloud["ring"] = 7
+    if with_pixels:
+        cloud["u"] = 5 + (grid % 6) * 8
+        cloud["v"] = 5 + (grid // 6) * 8
+    return array_to_cloud(cloud, "odom", stamp_ns)
+
+
+def camera_image(stamp_ns: int) -> Image:
+    pixels = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    return array_to_image(pixels, "rgb8", "camera_optical", stamp_ns)
+
+
+def test_range_and_colour_without_image(context):
+    node = FeatureExtractorNode(
+        context=context,
+        parameter_overrides=[Parameter("groups", value=["range", "colour"]), Parameter("histogram_matching", value=False)],
+    )
+    assert not node.needs_image
+    harness = Harness(context, node)
+    try:
+        out = harness.collect("/weedseg/features", PointCloud2)
+        harness.publish("/weedseg/coloured", coloured_cloud(T0))
+        assert harness.spin_until(lambda: len(out) == 1)
+        assert out[0].header.frame_id == "odom" and out[0].header.stamp == ns_to_stamp(T0)
+        cloud = cloud_to_array(out[0])
+        assert set(node.extractor.feature_names) <= set(cloud.dtype.names)
+        assert {"ring", "u", "v", "rgb"} <= set(cloud.dtype.names)  # pass-through fields
+        assert np.all(cloud["ring"] == 7)
+        np.testing.assert_allclose(cloud["f_range_height"], cloud["z"])
+        # A cloud without intensity cannot give range features: dropped, node keeps running.
+        bad = np.zeros(5, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+        harness.publish("/weedseg/coloured", array_to_cloud(bad, "odom", T0 + MS))
+        assert harness.spin_until(lambda: node.diagnostics.drops_total.get("malformed_cloud") == 1)
+        harness.publish("/weedseg/coloured", coloured_cloud(T0 + 2 * MS))
+        assert harness.spin_until(lambda: len(out) == 2)
+    finally:
+        harness.close()
+
+
+def test_texture_pairs_cloud_and_image_by_exact_stamp(context):
+    node = FeatureExtractorNode(
+        context=context,
+        parameter_overrides=[Parameter("groups", value=["colour", "gray"]), Parameter("histogram_matching", value=False)],
+    )
+    assert node.needs_image
+    harness = Harness(context, node)
+    try:
+        out = harness.collect("/weedseg/features", PointCloud2)
+        drops = node.diagnostics.drops_total
+        harness.publish("/weedseg/coloured/image", camera_image(T0))
+        harness.publish("/weedseg/coloured", coloured_cloud(T0))
+        assert harness.spin_until(lambda: len(out) == 1)
+        cloud = cloud_to_array(out[0])
+        assert "f_gray_mean" in cloud.dtype.names and np.all(np.isfinite(cloud["f_gray_mean"]))
+        # A cloud whose image never comes is evicted when a later pair completes.
+        harness.publish("/weedseg/coloured", coloured_cloud(T0 + 100 * MS))
+        assert harness.spin_until(lambda: len(node.pairs) == 1)
+        harness.publish("/weedseg/coloured", coloured_cloud(T0 + 200 * MS))
+        assert harness.spin_until(lambda: len(node.pairs) == 2)
+        harness.publish("/weedseg/coloured/image", camera_image(T0 + 200 * MS))
+        assert harness.spin_until(lambda: len(out) == 2)
+        assert out[1].header.stamp == ns_to_stamp(T0 + 200 * MS)
+        assert drops.get("unpaired") == 1
+        # A cloud without pixel coordinates is dropped with a reason.
+        harness.publish("/weedseg/coloured/image", camera_image(T0 + 300 * MS))
+        harness.publish("/weedseg/coloured", coloured_cloud(T0 + 300 * MS, with_pixels=False))
+        assert harness.spin_until(lambda: drops.get("malformed_cloud") == 1), drops
+    finally:
+        harness.close()
+
+
+def kmeans_model(feature_names: list[str]) -> TrainedModel:
+    centres = np.stack([np.full(len(feature_names), 0.1), np.full(len(feature_names), 0.9)])
+    return TrainedModel(KMeansClassifier(centres, np.array([0, 1])), tuple(feature_names))
+
+
+def test_model_feature_list_must_match(context, tmp_path):
+    path = save_model(tmp_path / "model.npz", kmeans_model(COLOUR_NAMES[:3]))
+    with pytest.raises(ModelFileError, match="do not match the model"):
+        FeatureExtractorNode(
+            context=context, parameter_overrides=[Parameter("groups", value=["colour"]), Parameter("model_path", value=str(path))]
+        )
+    good = save_model(tmp_path / "good.npz", kmeans_model(COLOUR_NAMES))
+    node = FeatureExtractorNode(
+        context=context,
+        parameter_overrides=[Parameter("groups", value=["colour"]), Parameter("model_path", value=str(good)),
+                             Parameter("histogram_matching", value=False)],
+    )
+    node.destroy_node()
+
+
+def test_bad_feature_parameter(context):
+    with pytest.raises(ConfigError, match="parameter 'gray_window'"):
+        FeatureExtractorNode(context=context, parameter_overrides=[Parameter("gray_window", value=4)])

@@ -1,0 +1,97 @@
+"""feature_extractor node: coloured cloud + its image -> cloud with one FLOAT32 field per feature.
+
+Subscribes ``/weedseg/coloured`` (PointCloud2) and ``/weedseg/coloured/image`` (Image, restamped by the
+colouriser with the cloud's stamp) and pairs them by exact stamp in a small keyed buffer
+(``pairing_capacity`` per stream).  When the configured groups need no image (``range`` only, or ``colour``
+from the cloud's rgb without histogram matching) the image is not subscribed at all.  Features are computed
+by ``core.features.FeatureExtractor`` (parameters: the ``FeatureConfig`` fields).  With ``model_path`` set, the
+model's colour reference is used for histogram matching and the configured features must equal the model's
+(start-up fails otherwise).  Publishes ``/weedseg/features`` (same frame and stamp as the input cloud).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from typing import Any
+
+from sensor_msgs.msg import Image, PointCloud2
+
+from weedseg_ros.core.config import param, validate
+from weedseg_ros.core.features import TEXTURE_GROUPS, FeatureConfig, FeatureExtractor
+from weedseg_ros.core.model_file import check_features, load_model
+from weedseg_ros.msgs.image import image_to_rgb
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
+from weedseg_ros.nodes.base import ExactStampPairs, WeedsegNode, declare_config, header_stamp_ns, run_node
+
+CLOUD, IMAGE = 0, 1
+
+
+@dataclasses.dataclass(frozen=True)
+class FeatureExtractorNodeConfig:
+    """Parameters of the node itself (the features are configured by ``FeatureConfig``)."""
+
+    model_path: str = param("", "model file whose colour reference and feature list are used ('' = none)")
+    pairing_capacity: int = param(5, "clouds/images kept per stream while waiting for the same-stamp partner", min=1, max=100)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+class FeatureExtractorNode(WeedsegNode):
+    """Computes per-point range, colour and texture features."""
+
+    def __init__(self, *, node_name: str = "feature_extractor", **node_kwargs: Any) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.config = declare_config(self, FeatureExtractorNodeConfig)
+        self.feature_config = declare_config(self, FeatureConfig)
+        colour_reference = None
+        if self.config.model_path:
+            model = load_model(self.config.model_path)
+            colour_reference = model.colour_reference
+            self.extractor = FeatureExtractor(self.feature_config, colour_reference)
+            check_features(model, self.extractor.feature_names)
+        else:
+            self.extractor = FeatureExtractor(self.feature_config)
+        self.needs_image = bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
+        self.pairs = ExactStampPairs(self.config.pairing_capacity)
+        self.pub_features = self.create_publisher(PointCloud2, "/weedseg/features", self.output_qos())
+        self.create_subscription(PointCloud2, "/weedseg/coloured", self.guarded("/weedseg/coloured", self.on_cloud), self.output_qos())
+        self.diagnostics.expect_input("/weedseg/coloured")
+        if self.needs_image:
+            self.create_subscription(Image, "/weedseg/coloured/image", self.guarded("/weedseg/coloured/image", self.on_image), self.output_qos())
+            self.diagnostics.expect_input("/weedseg/coloured/image")
+        self.get_logger().info(f"{len(self.extractor.feature_names)} features: groups {list(self.extractor.groups)}")
+
+    def on_cloud(self, msg: PointCloud2) -> None:
+        stamp_ns = header_stamp_ns(msg, "coloured cloud")
+        if not self.needs_image:
+            self._extract(msg, None)
+            return
+        self._pair(CLOUD, stamp_ns, msg)
+
+    def on_image(self, msg: Image) -> None:
+        self._pair(IMAGE, header_stamp_ns(msg, "coloured image"), msg)
+
+    def _pair(self, index: int, stamp_ns: int, msg: Any) -> None:
+        pair, evicted = self.pairs.add(index, stamp_ns, msg)
+        for _ in range(evicted):
+            self.diagnostics.drop("unpaired", "a cloud or image never got its same-stamp partner")
+        if pair is not None:
+            self._extract(*pair)
+
+    def _extract(self, cloud_msg: PointCloud2, image_msg: Image | None) -> None:
+        stamp_ns = header_stamp_ns(cloud_msg, "coloured cloud")
+        rgb = None if image_msg is None else image_to_rgb(image_msg)
+        cloud = cloud_to_array(cloud_msg, keep_organized=True)
+        features = self.extractor.extract(cloud, rgb)
+        self.publish(self.pub_features, array_to_cloud(features, cloud_msg.header.frame_id, stamp_ns))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``feature_extractor``."""
+    return run_node(FeatureExtractorNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
