@@ -63,3 +63,11 @@ class BagError(WeedsegError, OSError):
 
 class TrainingDataError(WeedsegError, ValueError):
     """Training / evaluation data is unusable: inconsistent shapes, no labelled rows, a single class."""
+
+
+class InputRejected(WeedsegError):
+    """A stage or node check refused an input; ``reason`` names the diagnostics counter it increments."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason

@@ -1,0 +1,563 @@
+"""The graph's processing stages: everything a node does between decoding a message and publishing.
+
+A node (``weedseg_ros/nodes``) only converts messages, calls a stage and publishes what it returns; the
+offline runner (``weedseg_ros/tools/runner.py``) feeds the same stages from a recording in timestamp
+order.  So waiting for odometry, approximate-time matching, clock-jump handling, the camera pose at the
+image stamp and the classified cloud are written once, and offline results equal online ones.
+
+Stages never see ROS messages.  Inputs that a stage may hold for a while (a cloud waiting for odometry, an
+image waiting for its cloud) are passed as opaque ``item`` objects with a ``decode`` callable given at
+construction, so a node can hold the message and decode it only when it is used.  Inputs a stage refuses
+raise :class:`~weedseg_ros.errors.InputRejected` (or another :class:`~weedseg_ros.errors.WeedsegError`);
+inputs it discards later are reported through ``on_drop(reason, detail)``, warnings through
+``on_warning(text)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from weedseg_ros.core.camera import PinholeCamera
+from weedseg_ros.core.cloud import drop_fields, with_fields
+from weedseg_ros.core.colour import pack_rgb_float
+from weedseg_ros.core.colourise import Colouriser, ColouriserConfig
+from weedseg_ros.core.config import param, validate
+from weedseg_ros.core.features import features_from_cloud
+from weedseg_ros.core.ground import GroundEstimate, PoseCorrector
+from weedseg_ros.core.integrator import ScanIntegrator, IntegratorConfig, point_stamps
+from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
+from weedseg_ros.core.model_file import TrainedModel
+from weedseg_ros.core.odometry import REASON_EMPTY, REASON_GAP, REASON_NEWER, REASON_OLDER, PoseHistory
+from weedseg_ros.core.sync import ApproximateTimePolicy
+from weedseg_ros.core.transforms import invert_transform
+from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PoseUnavailableError, WeedsegError
+
+__all__ = [
+    "CLOCK_JUMP_NS",
+    "OdometryConfig",
+    "IntegrationWaitConfig",
+    "SyncConfig",
+    "ColourisationWaitConfig",
+    "ClassificationConfig",
+    "ExactStampPairs",
+    "PoseStage",
+    "IntegrationStage",
+    "ColouredFrame",
+    "ColourisationStage",
+    "ClassificationStage",
+    "class_colour_table",
+    "draw_overlay",
+    "drop_reason",
+]
+
+#: A stamp this much older than the newest one seen is a clock jump (bag loop, simulator reset), not disorder.
+CLOCK_JUMP_NS = 1_000_000_000
+
+DropCallback = Callable[[str, str], None]
+WarningCallback = Callable[[str], None]
+
+
+def _ignore_drop(reason: str, detail: str) -> None:
+    """Default ``on_drop``: nothing (callers that care pass their own)."""
+
+
+def _ignore_warning(text: str) -> None:
+    """Default ``on_warning``."""
+
+
+_POSE_REASONS = {
+    REASON_EMPTY: "no_odometry",
+    REASON_OLDER: "pose_older_than_history",
+    REASON_GAP: "pose_gap",
+    REASON_NEWER: "pose_newer_than_history",
+}
+
+
+def _pose_reason(err: PoseUnavailableError) -> str:
+    return _POSE_REASONS.get(getattr(err, "reason", ""), "pose_unavailable")
+
+
+def _can_wait(err: PoseUnavailableError) -> bool:
+    """Odometry may still arrive for this stamp (newer than the history, or no odometry yet)."""
+    return bool(getattr(err, "retry_later", False)) or getattr(err, "reason", "") == REASON_EMPTY
+
+
+def drop_reason(error: BaseException) -> str:
+    """The diagnostics counter name for a refused input (the most specific error class wins)."""
+    from weedseg_ros import errors
+
+    if isinstance(error, InputRejected):
+        return error.reason
+    if isinstance(error, PoseUnavailableError):
+        return _pose_reason(error)
+    for cls, reason in (
+        (errors.StampError, "bad_stamp"),
+        (errors.PointCloudFormatError, "malformed_cloud"),
+        (errors.ImageFormatError, "malformed_image"),
+        (errors.CameraInfoError, "bad_camera_info"),
+        (errors.LaserScanFormatError, "malformed_scan"),
+        (errors.TransformError, "bad_transform"),
+        (errors.MessageFormatError, "malformed_message"),
+        (errors.EstimationError, "estimation_failed"),
+        (errors.ModelFileError, "model_mismatch"),
+        (errors.ConfigError, "bad_config"),
+    ):
+        if isinstance(error, cls):
+            return reason
+    return "rejected"
+
+
+# -- configuration -------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class OdometryConfig:
+    """The odometry history of a stage (parameters ``odometry.*``, passed to :class:`PoseHistory`)."""
+
+    max_age: float = param(10.0, "how long odometry poses are kept [s]", min=0.1, max=3600.0)
+    max_gap: float = param(0.5, "never interpolate between poses further apart than this [s] (0: no limit)", min=0.0, max=3600.0)
+    max_extrapolation: float = param(0.0, "extrapolate this far beyond the newest/oldest pose [s]", min=0.0, max=1.0)
+    jump_translation: float = param(0.5, "a step between two poses larger than this is reported as a jump [m] (0: off)", min=0.0, max=1000.0)
+    jump_rotation: float = param(0.5, "a rotation step larger than this is reported as a jump [rad] (0: off)", min=0.0, max=7.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    def history(self) -> PoseHistory:
+        """A new, empty :class:`PoseHistory` with these settings (stamps in int nanoseconds)."""
+        return PoseHistory(
+            max_age_ns=int(round(self.max_age * 1e9)),
+            max_gap_ns=int(round(self.max_gap * 1e9)),
+            max_extrapolation_ns=int(round(self.max_extrapolation * 1e9)),
+            jump_translation=self.jump_translation,
+            jump_rotation=self.jump_rotation,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class IntegrationWaitConfig:
+    """How the scan integrator waits for odometry, and per-point motion compensation."""
+
+    wait_queue_size: int = param(10, "scans newer than the odometry that may wait for it", min=0, max=1000)
+    max_wait: float = param(1.0, "a waiting scan is dropped once a scan this much newer arrived [s]", min=0.0, max=60.0)
+    point_time_field: str = param("", "per-point time field for motion compensation ('' = off; velodyne 'time', ouster 't')")
+    point_time_unit: str = param("s", "unit of the per-point time field", choices=("s", "ns"))
+    point_time_relative: bool = param(True, "the per-point time counts from the scan stamp (else it is absolute)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class SyncConfig:
+    """Approximate-time matching of cloud, image and camera info (parameters ``sync.*``)."""
+
+    queue_size: int = param(10, "messages kept per input while looking for the best set", min=1, max=1000)
+    max_interval: float = param(0.2, "largest stamp spread of a matched set [s] (0: no limit)", min=0.0, max=60.0)
+    age_penalty: float = param(0.1, "penalty per second of lateness of a later candidate set", min=0.0, max=100.0)
+    lower_bounds: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0), "least time between two messages of the cloud, image, camera info inputs [s]", min=0.0, max=60.0
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if len(self.lower_bounds) != 3:
+            raise ConfigError("SyncConfig.lower_bounds needs 3 values (cloud, image, camera info)")
+
+
+@dataclasses.dataclass(frozen=True)
+class ColourisationWaitConfig:
+    """How many matched sets may wait for odometry at their image stamp."""
+
+    wait_queue_size: int = param(5, "matched sets whose image is newer than the odometry that may wait", min=0, max=100)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class ClassificationConfig:
+    """What the classified cloud holds."""
+
+    colour_mode: str = param("class", "rgb of the classified cloud: 'class' colours or the 'original' colour", choices=("class", "original"))
+    unknown_below: float = param(0.0, "predictions less confident than this become UNKNOWN", min=0.0, max=1.0)
+    keep_features: bool = param(False, "keep the feature fields in /weedseg/classified")
+    overlay_radius: int = param(1, "half-width of the square drawn per point in the overlay [px]", min=0, max=20)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+# -- exact-stamp pairing ----------------------------------------------------------------------------------------
+class ExactStampPairs:
+    """Pairs items of two streams that carry the same stamp (the outputs of one upstream callback).
+
+    ``add(index, stamp_ns, item)`` returns ``(pair, evicted)``: ``pair`` is ``(item0, item1)`` once both
+    stamps are in, else None; ``evicted`` counts unmatched items discarded (older than a completed pair,
+    replaced by an equal stamp, or beyond ``capacity`` per stream) -- they can never be paired.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ConfigError(f"pairing capacity={capacity} must be >= 1")
+        self.capacity = capacity
+        self._pending: tuple[dict[int, Any], dict[int, Any]] = ({}, {})
+
+    def __len__(self) -> int:
+        return len(self._pending[0]) + len(self._pending[1])
+
+    def add(self, index: int, stamp_ns: int, item: Any) -> tuple[tuple[Any, Any] | None, int]:
+        """Add ``item`` on stream ``index`` (0 or 1); see the class docstring."""
+        mine, other = self._pending[index], self._pending[1 - index]
+        evicted = 0
+        if stamp_ns in other:
+            partner = other.pop(stamp_ns)
+            for pending in self._pending:
+                stale = [s for s in pending if s < stamp_ns]
+                for s in stale:
+                    del pending[s]
+                evicted += len(stale)
+            return ((item, partner) if index == 0 else (partner, item)), evicted
+        if stamp_ns in mine:
+            evicted += 1
+        mine[stamp_ns] = item
+        while len(mine) > self.capacity:
+            del mine[min(mine)]
+            evicted += 1
+        return None, evicted
+
+
+# -- stage 1: pose correction -------------------------------------------------------------------------------
+class PoseStage:
+    """:class:`PoseCorrector` over a stream of scans: refuses disorder, resets on a clock jump."""
+
+    def __init__(self, corrector: PoseCorrector, *, on_drop: DropCallback = _ignore_drop,
+                 on_warning: WarningCallback = _ignore_warning) -> None:
+        self.corrector = corrector
+        self.on_drop = on_drop
+        self.on_warning = on_warning
+        self.newest_scan_ns: int | None = None
+
+    def process(self, cloud: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, GroundEstimate]:
+        """The levelled scan (base_footprint) and the ground estimate used for it."""
+        if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
+            if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
+                self.on_warning("scan clock jumped back (bag loop / simulator reset): ground estimate reset")
+                self.corrector.reset()
+            else:
+                raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
+        self.newest_scan_ns = stamp_ns
+        if cloud.size == 0:
+            raise MessageFormatError("scan holds no points")
+        levelled, estimate = self.corrector.process(cloud, stamp_ns)
+        if not estimate.accepted:
+            self.on_drop(f"ground_{estimate.reason}",
+                         f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")
+        return levelled, estimate
+
+
+# -- stage 2: scan integration ----------------------------------------------------------------------------------
+class IntegrationStage:
+    """Places levelled scans in odom with the odometry pose at their own stamp; waits for late odometry.
+
+    A scan newer than the newest odometry waits (``wait_queue_size``, at most ``max_wait`` seconds of stamp
+    time behind the newest scan) until odometry catches up; it is then placed, or dropped with its reason --
+    never placed with the pose of another time.  ``add_scan`` and ``add_odometry`` return the integrated
+    clouds ``(stamp_ns, cloud_odom)`` that became ready, oldest first.
+    """
+
+    def __init__(self, integrator_config: IntegratorConfig, odometry: OdometryConfig, wait: IntegrationWaitConfig,
+                 *, on_drop: DropCallback = _ignore_drop, on_warning: WarningCallback = _ignore_warning) -> None:
+        self.integrator_config = integrator_config
+        self.wait = wait
+        self.on_drop = on_drop
+        self.on_warning = on_warning
+        self.integrator = ScanIntegrator(integrator_config)
+        self.history = odometry.history()
+        self.waiting: deque[tuple[int, np.ndarray]] = deque()
+        self.newest_scan_ns: int | None = None
+
+    def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """Add an odometry pose, then place the scans that were waiting for it."""
+        result = self.history.add(stamp_ns, T_odom_base)
+        if result.clock_jumped_back:
+            self.on_warning("odometry clock jumped back (bag loop / simulator reset): integration restarted")
+            self.integrator = ScanIntegrator(self.integrator_config)
+            for stamp, _ in self.waiting:
+                self.on_drop("clock_jumped_back", f"scan {stamp} waiting for odometry discarded after a clock jump")
+            self.waiting.clear()
+        if result.odometry_jump:
+            self.on_warning(f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad")
+        return self._place_waiting()
+
+    def add_scan(self, stamp_ns: int, cloud_fp: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """Place a scan now, or queue it until odometry reaches its stamp."""
+        if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
+            if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
+                # A bag loop or simulator reset: the integrator clears its buffer on the older stamp.
+                self.on_warning("scan clock jumped back: integration restarts")
+                self.waiting.clear()
+            else:
+                raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
+        self.newest_scan_ns = stamp_ns
+        self.waiting.append((stamp_ns, cloud_fp))
+        max_wait_ns = int(round(self.wait.max_wait * 1e9))
+        while self.waiting and stamp_ns - self.waiting[0][0] > max_wait_ns:
+            old_stamp, _ = self.waiting.popleft()
+            self.on_drop("odometry_wait_timeout", f"scan {old_stamp} waited {self.wait.max_wait} s for odometry")
+        while len(self.waiting) > max(self.wait.wait_queue_size, 1):
+            old_stamp, _ = self.waiting.popleft()
+            self.on_drop("odometry_wait_overflow",
+                         f"scan {old_stamp} dropped: more than {self.wait.wait_queue_size} scans wait for odometry")
+        return self._place_waiting()
+
+    def _place_waiting(self) -> list[tuple[int, np.ndarray]]:
+        """Integrate queued scans in stamp order until one must keep waiting for odometry."""
+        ready = []
+        while self.waiting:
+            stamp_ns, cloud = self.waiting[0]
+            try:
+                integrated = self._integrate(cloud, stamp_ns)
+            except PoseUnavailableError as err:
+                if _can_wait(err) and self.wait.wait_queue_size > 0:
+                    break
+                self.waiting.popleft()
+                self.on_drop(_pose_reason(err), f"scan {stamp_ns}: {err}")
+                continue
+            except WeedsegError as err:
+                self.waiting.popleft()
+                self.on_drop(drop_reason(err), f"scan {stamp_ns}: {err}")
+                continue
+            self.waiting.popleft()
+            ready.append((stamp_ns, integrated))
+        return ready
+
+    def _integrate(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
+        """Place one scan with the pose at its stamp (per point with ``point_time_field``)."""
+        T_odom_fp = self.history.at(stamp_ns)
+        if not self.wait.point_time_field:
+            return self.integrator.add(cloud, stamp_ns, T_odom_fp)
+        times = point_stamps(cloud, self.wait.point_time_field, stamp_ns,
+                             unit=self.wait.point_time_unit, relative=self.wait.point_time_relative)
+        return self.integrator.add(cloud, stamp_ns, T_odom_fp, times, self.history)
+
+
+# -- stage 3: colourisation ----------------------------------------------------------------------------------
+CLOUD, IMAGE, INFO = 0, 1, 2
+_INPUT_NAMES = ("cloud", "image", "camera info")
+
+
+@dataclasses.dataclass(frozen=True)
+class ColouredFrame:
+    """A coloured cloud with the image it was coloured from (``image_item``: the caller's opaque image)."""
+
+    stamp_ns: int
+    cloud: np.ndarray
+    rgb_image: np.ndarray
+    image_item: Any
+    image_stamp_ns: int
+    T_cam_odom: np.ndarray
+
+
+class ColourisationStage:
+    """Approximate-time matching of cloud, image and camera info, then colourisation at the image stamp.
+
+    The camera pose at the image stamp: ``T_cam_odom = inv(T_odom_base(t_img) @ T_base_cam)`` with
+    ``T_odom_base(t_img) = T_odom_footprint(t_img) @ T_footprint_base`` -- odometry (x, y, yaw) interpolated at
+    the image stamp, composed with the latest ground correction -- and ``T_base_cam`` the calibration.  A
+    matched set whose image is newer than the odometry waits (``wait_queue_size``) for it.
+
+    Items are opaque; ``decode_cloud(item) -> structured array``, ``decode_image(item) -> (rgb, width,
+    height)`` and ``decode_camera(item) -> PinholeCamera`` turn them into arrays when a set is used.
+    """
+
+    def __init__(self, colouriser_config: ColouriserConfig, sync: SyncConfig, odometry: OdometryConfig,
+                 wait: ColourisationWaitConfig, T_base_cam: np.ndarray, *,
+                 decode_cloud: Callable[[Any], np.ndarray], decode_image: Callable[[Any], tuple[np.ndarray, int, int]],
+                 decode_camera: Callable[[Any], PinholeCamera],
+                 on_drop: DropCallback = _ignore_drop, on_warning: WarningCallback = _ignore_warning) -> None:
+        self.colouriser = Colouriser(colouriser_config)
+        self.sync = sync
+        self.wait = wait
+        self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+        self.decode_cloud = decode_cloud
+        self.decode_image = decode_image
+        self.decode_camera = decode_camera
+        self.on_drop = on_drop
+        self.on_warning = on_warning
+        self.history = odometry.history()
+        self.T_footprint_base: np.ndarray | None = None
+        self.policy = self._new_policy()
+        self.newest: list[int | None] = [None, None, None]
+        self.waiting: deque[tuple[tuple[int, Any], tuple[int, Any], tuple[int, Any]]] = deque()
+
+    def _new_policy(self) -> ApproximateTimePolicy:
+        cfg = self.sync
+        return ApproximateTimePolicy(
+            3,
+            cfg.queue_size,
+            max_interval_ns=int(round(cfg.max_interval * 1e9)) if cfg.max_interval > 0 else None,
+            age_penalty=cfg.age_penalty,
+            lower_bounds_ns=[int(round(b * 1e9)) for b in cfg.lower_bounds],
+            on_drop=self._on_sync_drop,
+        )
+
+    def _on_sync_drop(self, index: int, stamp_ns: int, item: Any, reason: str) -> None:
+        self.on_drop(f"sync_{reason}", f"{_INPUT_NAMES[index]} {stamp_ns} not matched ({reason})")
+
+    # -- inputs ---------------------------------------------------------------------------------------------
+    def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[ColouredFrame]:
+        if self.history.add(stamp_ns, T_odom_base).clock_jumped_back:
+            self.on_warning("odometry clock jumped back: waiting sets discarded")
+            self.waiting.clear()
+        return self._colourise_waiting()
+
+    def add_ground(self, stamp_ns: int, T_footprint_base: np.ndarray) -> None:
+        """The latest pose correction (base_footprint -> base_link) from the pose corrector."""
+        self.T_footprint_base = np.asarray(T_footprint_base, dtype=np.float64)
+
+    def add_cloud(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
+        return self._add(CLOUD, stamp_ns, item)
+
+    def add_image(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
+        return self._add(IMAGE, stamp_ns, item)
+
+    def add_camera_info(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
+        return self._add(INFO, stamp_ns, item)
+
+    def _add(self, index: int, stamp_ns: int, item: Any) -> list[ColouredFrame]:
+        newest = self.newest[index]
+        if newest is not None and newest - stamp_ns > CLOCK_JUMP_NS:
+            self.on_warning(f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
+            self.policy.reset()
+            self.newest = [None, None, None]
+        self.newest[index] = stamp_ns if newest is None else max(newest, stamp_ns)
+        for matched in self.policy.add(index, stamp_ns, (stamp_ns, item)):
+            self.waiting.append(matched)
+            while len(self.waiting) > max(self.wait.wait_queue_size, 1):
+                (cloud_ns, _), _, _ = self.waiting.popleft()
+                self.on_drop("odometry_wait_overflow", f"cloud {cloud_ns} waited too long for odometry")
+        return self._colourise_waiting()
+
+    # -- processing -------------------------------------------------------------------------------------------
+    def _colourise_waiting(self) -> list[ColouredFrame]:
+        """Colour matched sets in order until one must wait for odometry at its image stamp."""
+        ready = []
+        while self.waiting:
+            matched = self.waiting[0]
+            cloud_ns = matched[CLOUD][0]
+            try:
+                ready.append(self._colourise(*matched))
+            except PoseUnavailableError as err:
+                if _can_wait(err) and self.wait.wait_queue_size > 0:
+                    break
+                self.waiting.popleft()
+                self.on_drop(_pose_reason(err), f"cloud {cloud_ns}: no camera pose at the image stamp: {err}")
+                continue
+            except WeedsegError as err:
+                self.waiting.popleft()
+                self.on_drop(drop_reason(err), f"cloud {cloud_ns}: {err}")
+                continue
+            self.waiting.popleft()
+        return ready
+
+    def camera_pose(self, image_ns: int) -> np.ndarray:
+        """``T_cam_odom`` at the image stamp; :class:`PoseUnavailableError` / :class:`InputRejected` if unknown."""
+        if self.T_footprint_base is None:
+            raise InputRejected("no_ground_pose", "no ground pose yet: the camera height is unknown")
+        T_odom_base = self.history.at(image_ns) @ self.T_footprint_base
+        return invert_transform(T_odom_base @ self.T_base_cam)
+
+    def _colourise(self, cloud_in: tuple[int, Any], image_in: tuple[int, Any], info_in: tuple[int, Any]) -> ColouredFrame:
+        (cloud_ns, cloud_item), (image_ns, image_item), (_, info_item) = cloud_in, image_in, info_in
+        T_cam_odom = self.camera_pose(image_ns)
+        camera = self.decode_camera(info_item)
+        rgb, width, height = self.decode_image(image_item)
+        if camera.image_size != (width, height):
+            raise InputRejected(
+                "camera_info_size_mismatch",
+                f"camera info describes a {camera.image_size[0]}x{camera.image_size[1]} image, the image is {width}x{height}",
+            )
+        cloud = self.decode_cloud(cloud_item)
+        coloured = self.colouriser.colourise(cloud, rgb, camera, T_cam_odom)
+        return ColouredFrame(cloud_ns, coloured, rgb, image_item, image_ns, T_cam_odom)
+
+
+# -- stage 5: classification ---------------------------------------------------------------------------------
+def class_colour_table() -> np.ndarray:
+    """(256, 3) uint8 RGB per class code (unknown codes: the NO_LABEL colour)."""
+    table = np.empty((256, 3), np.uint8)
+    fallback = CLASS_COLOURS[NO_LABEL]
+    table[:] = [(fallback >> 16) & 0xFF, (fallback >> 8) & 0xFF, fallback & 0xFF]
+    for code, colour in CLASS_COLOURS.items():
+        table[code] = [(colour >> 16) & 0xFF, (colour >> 8) & 0xFF, colour & 0xFF]
+    return table
+
+
+def draw_overlay(image: np.ndarray, u: np.ndarray, v: np.ndarray, visible: np.ndarray, labels: np.ndarray,
+                 radius: int, colours: np.ndarray | None = None) -> np.ndarray:
+    """``image`` with a (2r+1)-pixel square per visible point in its class colour (pixel centres at integers)."""
+    colours_table = class_colour_table() if colours is None else colours
+    out = np.array(image, copy=True)
+    height, width = out.shape[:2]
+    ok = np.asarray(visible, bool) & np.isfinite(u) & np.isfinite(v)
+    cols = np.floor(u[ok] + 0.5).astype(np.int64)
+    rows = np.floor(v[ok] + 0.5).astype(np.int64)
+    point_colours = colours_table[labels[ok]]
+    offsets = np.arange(-radius, radius + 1)
+    rows = (rows[:, None, None] + offsets[None, :, None]).repeat(offsets.size, axis=2).reshape(rows.size, -1)
+    cols = (cols[:, None, None] + offsets[None, None, :]).repeat(offsets.size, axis=1).reshape(cols.size, -1)
+    inside = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
+    point = np.nonzero(inside)[0]
+    out[rows[inside], cols[inside]] = point_colours[point]
+    return out
+
+
+class ClassificationStage:
+    """Labels a feature cloud with a trained model and builds the classified cloud and the overlay."""
+
+    def __init__(self, model: TrainedModel, config: ClassificationConfig) -> None:
+        self.model = model
+        self.config = config
+        self.feature_names = tuple(model.feature_names)
+        self.colours = class_colour_table()
+
+    def classify(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(classified_cloud, labels)``: x, y, z, ``rgb``, ``label`` UINT8, ``confidence`` FLOAT32 + pass-through.
+
+        The feature fields are dropped unless ``keep_features``; an organized input stays organized.
+        """
+        names = features.dtype.names or ()
+        missing = [n for n in self.feature_names if n not in names]
+        if missing:
+            raise InputRejected("missing_features", f"feature cloud lacks {len(missing)} model feature(s), e.g. {missing[:3]}")
+        flat = features.reshape(-1)
+        labels, confidence = self.model.classifier.predict(
+            features_from_cloud(flat, self.feature_names), unknown_below=self.config.unknown_below
+        )
+        if self.config.colour_mode == "original":
+            if "rgb" not in names:
+                raise InputRejected("no_rgb_field", "colour_mode 'original' needs an rgb field in the feature cloud")
+            rgb = np.asarray(flat["rgb"], np.float32)
+        else:
+            rgb = pack_rgb_float(self.colours[labels])
+        base = flat if self.config.keep_features else drop_fields(flat, self.feature_names)
+        if "rgb" in (base.dtype.names or ()) and base.dtype["rgb"] != np.float32:
+            base = drop_fields(base, ["rgb"])
+        classified = with_fields(base, {"rgb": rgb, "label": labels.astype(np.uint8),
+                                        "confidence": confidence.astype(np.float32)})
+        if features.ndim == 2:
+            classified = classified.reshape(features.shape)
+        return classified, labels
+
+    def overlay(self, classified: np.ndarray, rgb_image: np.ndarray) -> np.ndarray:
+        """The camera image with the classified points drawn in class colours (needs ``u``, ``v``)."""
+        flat = classified.reshape(-1)
+        names = flat.dtype.names or ()
+        if "u" not in names or "v" not in names:
+            raise InputRejected("overlay_no_pixels", "classified cloud has no u, v fields: no overlay")
+        visible = np.asarray(flat["visible"]) != 0 if "visible" in names else np.ones(flat.shape[0], bool)
+        return draw_overlay(rgb_image, np.asarray(flat["u"], np.float64), np.asarray(flat["v"], np.float64),
+                            visible, np.asarray(flat["label"]), self.config.overlay_radius, self.colours)
