@@ -312,13 +312,18 @@ class PinholeCamera:
                 P = self.P_image
                 if not np.any(self.P) or P[0, 0] <= 0 or P[1, 1] <= 0:
                     raise CameraInfoError("rectified projection needs a calibrated P (it is zero or degenerate)")
-                rotated = points @ self.R.T
-                homogeneous = rotated @ P[:, :3].T + P[:, 3]
-                depth = homogeneous[:, 2]
-                front = np.isfinite(homogeneous).all(axis=1) & (rotated[:, 2] > min_depth) & (depth > min_depth)
+                # One contiguous 3x3 product (P's left block times R) and column arithmetic: matmul with a
+                # strided slice of P would take numpy's slow non-BLAS path.
+                M = np.ascontiguousarray(P[:, :3] @ self.R)
+                x, y, z = points[:, 0], points[:, 1], points[:, 2]
+                rotated_z = self.R[2, 0] * x + self.R[2, 1] * y + self.R[2, 2] * z
+                hu = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + P[0, 3]
+                hv = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + P[1, 3]
+                depth = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + P[2, 3]
+                front = np.isfinite(hu) & np.isfinite(hv) & (rotated_z > min_depth) & (depth > min_depth)
                 safe = np.where(front, depth, 1.0)
-                u = homogeneous[:, 0] / safe
-                v = homogeneous[:, 1] / safe
+                u = hu / safe
+                v = hv / safe
             else:
                 z = points[:, 2]
                 front = np.isfinite(points).all(axis=1) & (z > min_depth)
