@@ -164,7 +164,8 @@ class Colouriser:
         uv, in_image = camera.project(points_cam, rectified=cfg.rectified, min_depth=cfg.min_depth)
         depth = points_cam[:, 2]
         if cfg.rectified:
-            depth = points_cam @ camera.R[2]  # depth along the rectified optical axis
+            axis = camera.R[2]  # depth along the rectified optical axis (elementwise: no BLAS call)
+            depth = points_cam[:, 0] * axis[0] + points_cam[:, 1] * axis[1] + points_cam[:, 2] * axis[2]
         with np.errstate(invalid="ignore"):
             in_front = finite & (depth > cfg.min_depth)
         in_image = in_image & in_front
