@@ -1,0 +1,147 @@
+"""classifier node with real rclpy: feature cloud -> classified cloud + overlay; start-up refusals."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
+from sensor_msgs.msg import Image, PointCloud2
+
+from test_node_harness import Harness
+from weedseg_ros.core.classifier import KMeansClassifier
+from weedseg_ros.core.labels import CLASS_COLOURS, CROP, SOIL, WEED
+from weedseg_ros.core.model_file import TrainedModel, save_model
+from weedseg_ros.errors import ConfigError, ModelFileError
+from weedseg_ros.msgs.image import array_to_image, image_to_rgb
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array, unpack_rgb
+from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.nodes.classifier import ClassifierNode
+
+T0 = 1_700_000_000_000_000_000
+FEATURES = ["f_colour_r", "f_colour_g", "f_colour_b", "f_colour_exg", "f_colour_tgi", "f_colour_vari"]
+REPO = Path(__file__).resolve().parents[1]
+# Feature vectors of pure soil-brown, crop-green and weed-red points (values only need to be distinct).
+CENTRES = np.array([[0.5, 0.3, 0.2, -0.1, 0.0, 0.0], [0.1, 0.8, 0.1, 1.4, 0.5, 1.0], [0.8, 0.1, 0.1, -0.6, -0.2, -1.0]])
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture()
+def model_path(tmp_path):
+    model = TrainedModel(KMeansClassifier(CENTRES, np.array([SOIL, CROP, WEED])), tuple(FEATURES))
+    return str(save_model(tmp_path / "model.npz", model))
+
+
+def overrides(model_path: str, *extra: Parameter) -> list[Parameter]:
+    return [Parameter("model_path", value=model_path), Parameter("groups", value=["colour"]), *extra]
+
+
+def feature_cloud(stamp_ns: int) -> PointCloud2:
+    """Three points, one per class, with pixel coordinates, a ground-truth field and feature fields."""
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4"), ("u", "<f4"), ("v", "<f4"), ("visible", "u1"), ("gt_label", "u1")]
+    fields += [(name, "<f4") for name in FEATURES]
+    cloud = np.zeros(3, dtype=fields)
+    cloud["x"] = [1.0, 2.0, 3.0]
+    cloud["rgb"] = np.array([0x111111, 0x222222, 0x333333], np.uint32).view(np.float32)
+    cloud["u"] = [4.0, 10.0, 16.0]
+    cloud["v"] = [4.0, 4.0, 4.0]
+    cloud["visible"] = 1
+    cloud["gt_label"] = [SOIL, CROP, WEED]
+    for i, name in enumerate(FEATURES):
+        cloud[name] = CENTRES[:, i]
+    return array_to_cloud(cloud, "odom", stamp_ns)
+
+
+def rgb_of(code: int) -> list[int]:
+    colour = CLASS_COLOURS[code]
+    return [(colour >> 16) & 0xFF, (colour >> 8) & 0xFF, colour & 0xFF]
+
+
+def test_classifies_and_draws_overlay(context, model_path):
+    node = ClassifierNode(context=context, parameter_overrides=overrides(model_path))
+    assert node.pub_classified.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    harness = Harness(context, node)
+    try:
+        classified = harness.collect("/weedseg/classified", PointCloud2)
+        overlay = harness.collect("/weedseg/overlay", Image)
+        harness.publish("/weedseg/features", feature_cloud(T0))
+        assert harness.spin_until(lambda: classified)
+        msg = classified[0]
+        assert msg.header.frame_id == "odom" and msg.header.stamp == ns_to_stamp(T0)
+        cloud = cloud_to_array(msg)
+        assert cloud.dtype["label"] == np.uint8 and cloud.dtype["confidence"] == np.float32
+        assert list(cloud["label"]) == [SOIL, CROP, WEED]
+        assert np.all((cloud["confidence"] > 0.5) & (cloud["confidence"] <= 1.0))
+        assert list(cloud["gt_label"]) == [SOIL, CROP, WEED]  # pass-through
+        assert not set(FEATURES) & set(cloud.dtype.names)  # features dropped by default
+        assert unpack_rgb(cloud["rgb"]).tolist() == [rgb_of(SOIL), rgb_of(CROP), rgb_of(WEED)]
+
+        pixels = np.full((12, 24, 3), 40, np.uint8)
+        harness.publish("/weedseg/coloured/image", array_to_image(pixels, "bgr8", "camera_optical", T0))
+        assert harness.spin_until(lambda: overlay)
+        drawn = image_to_rgb(overlay[0])
+        assert overlay[0].header.stamp == ns_to_stamp(T0) and overlay[0].header.frame_id == "camera_optical"
+        assert drawn[4, 10].tolist() == rgb_of(CROP) and drawn[4, 16].tolist() == rgb_of(WEED)
+        assert drawn[4, 4].tolist() == rgb_of(SOIL) and drawn[10, 20].tolist() == [40, 40, 40]
+
+        # A feature cloud lacking the model's features is dropped; the next good one is classified.
+        bare = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+        harness.publish("/weedseg/features", array_to_cloud(bare, "odom", T0 + 1000))
+        assert harness.spin_until(lambda: node.diagnostics.drops_total.get("missing_features") == 1)
+        harness.publish("/weedseg/features", feature_cloud(T0 + 2000))
+        assert harness.spin_until(lambda: len(classified) == 2)
+    finally:
+        harness.close()
+
+
+def test_original_colour_and_kept_features(context, model_path):
+    node = ClassifierNode(
+        context=context,
+        parameter_overrides=overrides(model_path, Parameter("colour_mode", value="original"), Parameter("keep_features", value=True),
+                                      Parameter("publish_overlay", value=False)),
+    )
+    harness = Harness(context, node)
+    try:
+        classified = harness.collect("/weedseg/classified", PointCloud2)
+        harness.publish("/weedseg/features", feature_cloud(T0))
+        assert harness.spin_until(lambda: classified)
+        cloud = cloud_to_array(classified[0])
+        assert cloud["rgb"].view(np.uint32).tolist() == [0x111111, 0x222222, 0x333333]
+        assert set(FEATURES) <= set(cloud.dtype.names)
+    finally:
+        harness.close()
+
+
+def test_start_up_refusals(context, model_path, tmp_path):
+    with pytest.raises(ConfigError, match="parameter 'model_path'"):
+        ClassifierNode(context=context, parameter_overrides=[Parameter("groups", value=["colour"])])
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(Path(model_path).read_bytes()[:200])
+    with pytest.raises(ModelFileError):
+        ClassifierNode(context=context, parameter_overrides=overrides(str(corrupt)))
+    with pytest.raises(ModelFileError, match="do not match the model"):
+        ClassifierNode(context=context, parameter_overrides=[Parameter("model_path", value=model_path), Parameter("groups", value=["range"])])
+
+
+def test_console_script_exits_non_zero_on_a_bad_model(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    missing = tmp_path / "missing.npz"
+    result = subprocess.run(
+        [sys.executable, "-m", "weedseg_ros.nodes.classifier", "--ros-args", "-p", f"model_path:={missing}"],
+        env=env, capture_output=True, text=True, timeout=60,
+    )
+    assert result.returncode == 1
+    assert "start-up failed" in result.stderr and str(missing) in result.stderr
