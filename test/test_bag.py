@@ -396,3 +396,49 @@ def test_decode_refuses_bytes_of_another_type(tmp_path: Path) -> None:
     unknown = BagMessage(ODOM, 1, "no_such_pkg/msg/Thing", serialize_message(make_odom(0)), bag_qos("reliable"))
     with pytest.raises(BagError, match="unknown message type"):
         BagReader(tmp_path).decode(unknown)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_writer_and_reader_work_from_other_threads(tmp_path: Path, storage: str) -> None:
+    """sqlite3 handles are thread-bound; subscription callbacks and replay threads must still work."""
+    import threading
+
+    path = tmp_path / "threads"
+    raws = {f"/t{k}": [serialize_message(make_odom(100 * k + i)) for i in range(50)] for k in range(3)}
+    with BagWriter(path, storage=storage) as bag:
+
+        def produce(topic: str) -> None:
+            bag.add_topic(topic, "nav_msgs/msg/Odometry")
+            for i, raw in enumerate(raws[topic]):
+                bag.write_raw(topic, 1_000 + i, raw)
+
+        threads = [threading.Thread(target=produce, args=(topic,)) for topic in raws]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        bag.flush()
+        assert bag.message_counts == {topic: 50 for topic in raws}
+    with BagReader(path) as bag:
+        results: dict[str, list[bytes]] = {}
+
+        def consume(topic: str) -> None:
+            results[topic] = [m.raw for m in bag.messages([topic])]
+
+        threads = [threading.Thread(target=consume, args=(topic,)) for topic in raws]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    assert results == raws
+
+
+def test_recording_stays_valid_when_the_with_body_fails(tmp_path: Path) -> None:
+    path = tmp_path / "failed"
+    with pytest.raises(RuntimeError, match="boom"):
+        with BagWriter(path) as bag:
+            bag.add_topic(ODOM, "nav_msgs/msg/Odometry")
+            bag.write(ODOM, 5, make_odom(1))
+            raise RuntimeError("boom")
+    with BagReader(path) as bag:
+        assert [bag.decode(m) for m in bag.messages()] == [make_odom(1)]

@@ -20,6 +20,7 @@ import sqlite3
 import struct
 import threading
 from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -303,14 +304,17 @@ def _resolve_qos(qos: str | QoSProfile | Sequence[QoSProfile]) -> list[QoSProfil
 # writer
 # ---------------------------------------------------------------------------------------------------------
 class BagWriter:
-    """Write a new rosbag2 directory (context manager; metadata.yaml is written on a clean exit).
+    """Write a new rosbag2 directory (context manager; metadata.yaml is written when it closes).
 
     >>> with BagWriter(out_dir, storage="mcap") as bag:
     ...     bag.add_topic("/lidar/points", "sensor_msgs/msg/PointCloud2", qos="sensor")
     ...     bag.write("/lidar/points", stamp_ns, cloud_msg)
 
     ``write`` serialises with rclpy; ``write_raw`` stores CDR bytes as given (e.g. from a raw
-    subscription).  Safe to call from several threads (one lock around the storage).
+    subscription).  Any thread may call it: the storage (sqlite3 connections are bound to the thread that
+    made them) is owned by one internal writer thread, and writes are queued to it in call order, so a
+    subscription callback never waits for the disk.  A storage failure during a queued write is raised
+    by the next call (or by ``close``).  The bag is closed and valid also when the ``with`` body raised.
     """
 
     def __init__(self, path: str | Path, storage: str = "sqlite3") -> None:
@@ -319,6 +323,8 @@ class BagWriter:
         self.path = Path(path)
         self.storage = storage
         self._writer: Writer | None = None
+        self._worker: ThreadPoolExecutor | None = None
+        self._failure: BaseException | None = None
         self._connections: dict[str, Any] = {}
         self._classes: dict[str, type] = {}
         self._counts: dict[str, int] = {}
@@ -341,31 +347,39 @@ class BagWriter:
         if self.path.exists():
             raise BagError(f"{self.path} exists already; a recording is never overwritten")
         writer = Writer(self.path, version=METADATA_VERSION, storage_plugin=_STORAGE_PLUGINS[self.storage])
+        worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bag-writer")
         try:
-            writer.open()
-        except (WriterError, OSError) as err:
+            worker.submit(writer.open).result()
+        except (WriterError, OSError, sqlite3.Error) as err:
+            worker.shutdown()
             raise BagError(f"cannot create recording {self.path}: {err}") from err
-        self._writer = writer
+        self._writer, self._worker = writer, worker
 
     def close(self) -> None:
-        """Finish the storage file and write metadata.yaml; the bag is valid afterwards. Idempotent."""
+        """Flush queued writes, finish the storage file and write metadata.yaml. Idempotent."""
         with self._lock:
-            writer, self._writer = self._writer, None
-            if writer is None:
-                return
-            try:
-                writer.close()
-            except (WriterError, OSError, sqlite3.Error) as err:
-                raise BagError(f"cannot finish recording {self.path}: {err}") from err
+            writer, worker = self._writer, self._worker
+            self._writer = self._worker = None
+        if writer is None or worker is None:
+            return
+        try:
+            worker.submit(writer.close).result()
+        except (WriterError, OSError, sqlite3.Error) as err:
+            raise BagError(f"cannot finish recording {self.path}: {err}") from err
+        finally:
+            worker.shutdown()
+        if self._failure is not None:
+            raise BagError(f"writing to {self.path} failed: {self._failure}") from self._failure
 
     @property
     def topics(self) -> dict[str, str]:
         """{topic: msgtype} added so far."""
-        return {name: conn.msgtype for name, conn in self._connections.items()}
+        with self._lock:
+            return {name: conn.msgtype for name, conn in self._connections.items()}
 
     @property
     def message_counts(self) -> dict[str, int]:
-        """{topic: messages written so far}."""
+        """{topic: messages accepted so far}."""
         with self._lock:
             return dict(self._counts)
 
@@ -381,18 +395,19 @@ class BagWriter:
         profiles = _resolve_qos(qos)
         msgdef, rihs01 = _CATALOGUE.definition(msgtype)
         with self._lock:
-            writer = self._require_open()
+            writer, worker = self._require_open()
             if name in self._connections:
                 raise BagError(f"topic {name} was already added to {self.path}")
             try:
-                connection = writer.add_connection(
+                connection = worker.submit(
+                    writer.add_connection,
                     name,
                     msgtype,
                     msgdef=msgdef,
                     rihs01=rihs01,
                     offered_qos_profiles=[_to_rosbags_qos(p) for p in profiles],
-                )
-            except WriterError as err:
+                ).result()
+            except (WriterError, sqlite3.Error) as err:
                 raise BagError(f"cannot add topic {name} to {self.path}: {err}") from err
             self._connections[name] = connection
             self._classes[name] = message_class(msgtype)
@@ -408,26 +423,42 @@ class BagWriter:
         self.write_raw(name, stamp_ns, serialize_message(msg))
 
     def write_raw(self, name: str, stamp_ns: int, cdr: bytes | bytearray | memoryview) -> None:
-        """Store serialised CDR bytes unchanged (4-byte encapsulation header included)."""
+        """Queue serialised CDR bytes to be stored unchanged (4-byte encapsulation header included)."""
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, int) or not 0 <= stamp_ns < 2**63:
             raise BagError(f"stamp_ns must be an int in [0, 2**63), got {stamp_ns!r}")
         if not isinstance(cdr, (bytes, bytearray, memoryview)) or len(cdr) < 4:
             raise BagError(f"serialized message for {name} must be CDR bytes (>= 4 bytes)")
         with self._lock:
-            writer = self._require_open()
+            writer, worker = self._require_open()
+            if self._failure is not None:
+                raise BagError(f"writing to {self.path} failed: {self._failure}") from self._failure
             connection = self._connections.get(name)
             if connection is None:
                 raise BagError(f"topic {name} was not added to {self.path} (call add_topic first)")
-            try:
-                writer.write(connection, stamp_ns, bytes(cdr))
-            except (WriterError, OSError, sqlite3.Error) as err:
-                raise BagError(f"cannot write to {self.path}: {err}") from err
+            worker.submit(self._store, writer, connection, stamp_ns, bytes(cdr))
             self._counts[name] += 1
 
-    def _require_open(self) -> Writer:
-        if self._writer is None:
+    def flush(self) -> None:
+        """Wait until every queued message is in the storage (raises a deferred storage failure)."""
+        with self._lock:
+            _, worker = self._require_open()
+        worker.submit(lambda: None).result()
+        if self._failure is not None:
+            raise BagError(f"writing to {self.path} failed: {self._failure}") from self._failure
+
+    def _store(self, writer: Writer, connection: Any, stamp_ns: int, data: bytes) -> None:
+        """Runs on the writer thread; remembers the first failure instead of losing it in the pool."""
+        if self._failure is not None:
+            return
+        try:
+            writer.write(connection, stamp_ns, data)
+        except (WriterError, OSError, sqlite3.Error) as err:
+            self._failure = err
+
+    def _require_open(self) -> tuple[Writer, ThreadPoolExecutor]:
+        if self._writer is None or self._worker is None:
             raise BagError(f"recording {self.path} is not open (use 'with BagWriter(...)')")
-        return self._writer
+        return self._writer, self._worker
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -574,28 +605,29 @@ class BagReader:
     ) -> Iterator[BagMessage]:
         """Messages of ``topics`` (all if None) with stamp in [start_ns, stop_ns), in stamp order.
 
-        Split recordings (several storage files) are merged by stamp.
+        Each call reads through its own storage handle, so iterations may run in any thread (sqlite3
+        handles are bound to their thread) and several may run at once.  Split recordings (several
+        storage files) are merged by stamp.
         """
-        reader = self._require_open()
-        selected = self.select_topics(topics)
-        connections = [c for t in selected for c in self._connections[t]]
-        return self._iterate(reader, connections, start_ns, stop_ns)
+        self._require_open()
+        selected = set(self.select_topics(topics))
+        return self._iterate(selected, start_ns, stop_ns)
 
-    def _iterate(
-        self, reader: Reader, connections: list[Any], start_ns: int | None, stop_ns: int | None
-    ) -> Iterator[BagMessage]:
-        storages = getattr(reader.storage, "storages", None)
-        if storages and len(storages) > 1 and reader.compression_mode != "message":
-            # rosbags reads split files one after the other; merge them by stamp instead.
-            streams = [self._file_stream(s, connections, start_ns, stop_ns) for s in storages]
-            source: Iterable[tuple[Any, int, bytes]] = heapq.merge(*streams, key=lambda item: item[1])
-        else:
-            source = reader.messages(connections, start=start_ns, stop=stop_ns)
+    def _iterate(self, selected: set[str], start_ns: int | None, stop_ns: int | None) -> Iterator[BagMessage]:
         try:
-            for connection, stamp, raw in source:
-                topic = connection.topic
-                yield BagMessage(topic, int(stamp), connection.msgtype, bytes(raw), self.qos[topic])
-        except _STORAGE_ERRORS as err:
+            with Reader(self.path) as reader:
+                connections = [c for c in reader.connections if c.topic in selected]
+                storages = getattr(reader.storage, "storages", None)
+                if storages and len(storages) > 1 and reader.compression_mode != "message":
+                    # rosbags reads split files one after the other; merge them by stamp instead.
+                    streams = [self._file_stream(s, connections, start_ns, stop_ns) for s in storages]
+                    source: Iterable[tuple[Any, int, bytes]] = heapq.merge(*streams, key=lambda item: item[1])
+                else:
+                    source = reader.messages(connections, start=start_ns, stop=stop_ns)
+                for connection, stamp, raw in source:
+                    topic = connection.topic
+                    yield BagMessage(topic, int(stamp), connection.msgtype, bytes(raw), self.qos[topic])
+        except (*_STORAGE_ERRORS, TypeError, AttributeError) as err:
             raise BagError(f"recording {self.path} is corrupt or unreadable: {err}") from err
 
     @staticmethod
