@@ -276,10 +276,13 @@ class PinholeCamera:
         scale = np.where(rd > 1e-15, r0 / np.where(rd > 1e-15, rd, 1.0), 1.0)
         x, y = xd * scale, yd * scale
         h = 1e-7
+        tolerance = _NEWTON_TOLERANCE * np.maximum(1.0, rd)
         with np.errstate(all="ignore"):
             for _ in range(_NEWTON_ITERATIONS):
                 fx, fy = self.distort(x, y)
                 ex, ey = fx - xd, fy - yd
+                if not np.any(np.hypot(ex, ey) >= tolerance):  # all converged (NaN entries cannot improve; rejected below)
+                    break
                 ax, ay = self.distort(x + h, y)
                 bx, by = self.distort(x, y + h)
                 j00, j10 = (ax - fx) / h, (ay - fy) / h
@@ -289,7 +292,7 @@ class PinholeCamera:
                 x = x - (j11 * ex - j01 * ey) / det
                 y = y - (j00 * ey - j10 * ex) / det
             fx, fy = self.distort(x, y)
-            converged = np.hypot(fx - xd, fy - yd) < _NEWTON_TOLERANCE * np.maximum(1.0, rd)
+            converged = np.hypot(fx - xd, fy - yd) < tolerance
         ok = converged & (np.hypot(x, y) <= self._r_max)  # type: ignore[attr-defined]
         return np.where(ok, x, np.nan), np.where(ok, y, np.nan)
 
@@ -345,7 +348,8 @@ class PinholeCamera:
 
         Raw image: pixel -> K^-1 -> undistort.  Rectified image: pixel -> P^-1 (monocular part) -> R^T.
         Pixels with no ray (outside the distortion's monotonic range) are NaN.  A simulator renders the raw
-        image by casting exactly these rays, so its pixels agree with :meth:`project`.
+        image by casting exactly these rays, so its pixels agree with :meth:`project`.  Costs ~0.5 s for a
+        distorted 1280x1024 camera: compute once per camera and keep the result.
         """
         width, height = self.image_size
         u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
