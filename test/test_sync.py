@@ -277,14 +277,14 @@ def test_bad_add_arguments_raise_typed_errors():
         policy.add(0, -1, "x")
 
 
-streams = st.lists(st.tuples(st.integers(0, 2), st.integers(0, 30)), max_size=60)
+streams = st.lists(st.tuples(st.integers(0, 2), st.integers(-3, 30)), max_size=60)
 
 
 @settings(max_examples=150, deadline=None)
 @given(events=streams, queue_size=st.integers(1, 4), max_interval=st.one_of(st.none(), st.integers(0, 8)))
 def test_every_message_is_accounted_for_exactly_once(events, queue_size, max_interval):
-    # Per input, stamps are made non-decreasing by accumulating the random gaps.
-    clock = [0, 0, 0]
+    # Per input, stamps accumulate random gaps; a negative gap makes an out-of-order message.
+    clock = [100, 100, 100]
     policy = ApproximateTimePolicy(3, queue_size, max_interval_ns=max_interval, lower_bounds_ns=[0, 0, 0])
     dropped, emitted = [], []
     policy.on_drop = lambda i, t, item, why: dropped.append(item)
@@ -295,14 +295,22 @@ def test_every_message_is_accounted_for_exactly_once(events, queue_size, max_int
     assert len(used) == len(set(used))
     assert not set(used) & set(dropped)
     assert len(used) + len(dropped) + sum(policy.stats["queued"]) == len(events)
+    stats = policy.stats
+    for index in range(3):
+        used_here = sum(1 for item in used if item[0] == index)
+        assert stats["received"][index] == (
+            used_here + stats["dropped"][index] - stats["out_of_order"][index] + stats["queued"][index]
+        )
     for s in emitted:
         assert [item[0] for item in s] == [0, 1, 2]
         if max_interval is not None:
             stamps = [item[1] for item in s]
             assert max(stamps) - min(stamps) <= max_interval
-    for index in range(3):  # sets come out in time order on every input
+    for index in range(3):  # sets come out in time order on every input (so they never cross)
         serials = [s[index][2] for s in emitted]
         assert serials == sorted(serials)
+        stamps = [s[index][1] for s in emitted]
+        assert stamps == sorted(stamps)
 
 
 def test_lidar_10hz_with_camera_30hz_pairs_each_scan_with_its_nearest_frame():

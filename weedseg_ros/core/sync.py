@@ -139,7 +139,11 @@ class ApproximateTimePolicy:
     # ------------------------------------------------------------------ public
 
     def add(self, index: int, stamp_ns: int, item: Any) -> list[tuple[Any, ...]]:
-        """Queue ``item`` stamped ``stamp_ns`` on input ``index``; return the sets this made final."""
+        """Queue ``item`` stamped ``stamp_ns`` on input ``index``; return the sets this made final.
+
+        Raises :class:`ConfigError` for an index outside ``0..num_inputs-1`` and :class:`StampError`
+        for a stamp that is not a non-negative integer (or is out of order with ``out_of_order="raise"``).
+        """
         index = self._check_index(index)
         stamp_ns = self._check_stamp(stamp_ns)
         newest = self._newest[index]
@@ -180,7 +184,13 @@ class ApproximateTimePolicy:
 
     @property
     def stats(self) -> dict[str, Any]:
-        """Counters for diagnostics: per-input lists and totals (a copy)."""
+        """Counters for diagnostics (a copy).
+
+        Per-input lists: ``received`` (accepted), ``dropped`` (left unmatched, any reason),
+        ``out_of_order`` (rejected), ``lower_bound_violations``, ``queued`` (held now).  Totals:
+        ``emitted`` (sets), ``dropped_total``, ``dropped_by_reason`` ({reason: count}).  At any time
+        ``received == used in emitted sets + dropped - out_of_order + queued`` per input.
+        """
         out: dict[str, Any] = {k: list(v) for k, v in self._stats.items()}
         out["emitted"] = self._emitted
         out["dropped_total"] = sum(self._stats["dropped"])
