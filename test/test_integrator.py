@@ -1,0 +1,226 @@
+"""Tests of weedseg_ros.core.integrator: ring buffer, decay, only-when-moved, crop, clock jumps, fields, voxel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_ground_scene import VELODYNE_DTYPE
+
+from weedseg_ros.core.config import replace
+from weedseg_ros.core.integrator import (
+    IntegratorConfig,
+    ScanIntegrator,
+    point_stamps,
+    voxel_representatives,
+)
+from weedseg_ros.core.odometry import PoseHistory
+from weedseg_ros.core.transforms import planar_transform
+from weedseg_ros.errors import ConfigError, PointCloudFormatError, PoseUnavailableError, StampError
+
+MS = 1_000_000
+WIDE = IntegratorConfig(x_min=-100.0, x_max=100.0, y_min=-100.0, y_max=100.0)
+
+
+def _scan(n: int = 50, *, seed: int = 0, scan_id: int = 0) -> np.ndarray:
+    """Velodyne-layout scan (22-byte unpadded points) with traceable field values."""
+    rng = np.random.default_rng(seed)
+    cloud = np.zeros(n, dtype=VELODYNE_DTYPE)
+    cloud["x"], cloud["y"] = rng.uniform(-1.0, 3.0, n), rng.uniform(-1.0, 1.0, n)
+    cloud["z"] = rng.uniform(0.0, 0.5, n)
+    cloud["intensity"] = np.arange(n) + 1000 * scan_id
+    cloud["ring"] = scan_id
+    cloud["time"] = np.linspace(0.0, 0.1, n)
+    return cloud
+
+
+def test_ring_buffer_keeps_the_newest_scans_and_reports_ages() -> None:
+    integrator = ScanIntegrator(replace(WIDE, max_scans=3))
+    for i in range(5):
+        out = integrator.add(_scan(seed=i, scan_id=i), (i + 1) * 100 * MS, planar_transform(0.0, 0.0, 0.0))
+    assert integrator.stamps == (300 * MS, 400 * MS, 500 * MS)
+    assert integrator.last_report.added and integrator.last_report.evicted == 1
+    assert out.size == 150 and sorted(set(out["ring"].tolist())) == [2, 3, 4]
+    assert out["age"].dtype == np.float32
+    for scan_id, age in ((2, 0.2), (3, 0.1), (4, 0.0)):
+        np.testing.assert_allclose(out["age"][out["ring"] == scan_id], age, atol=1e-6)
+    assert out["ring"][0] == 4  # newest scan first
+
+
+def test_decay_time_evicts_old_scans_also_at_query_time() -> None:
+    integrator = ScanIntegrator(replace(WIDE, max_scans=100, decay_time=0.25))
+    for i in range(6):
+        integrator.add(_scan(seed=i, scan_id=i), (i + 1) * 100 * MS, np.eye(4))
+    assert integrator.stamps == (400 * MS, 500 * MS, 600 * MS)
+    out = integrator.integrated(np.eye(4), 820 * MS)
+    assert integrator.stamps == (600 * MS,) and set(out["ring"].tolist()) == {5}
+    np.testing.assert_allclose(out["age"], 0.22, atol=1e-6)
+
+
+def test_scan_is_added_only_when_moved_or_turned_enough() -> None:
+    integrator = ScanIntegrator(replace(WIDE, min_move_distance=0.5, min_move_angle=0.2))
+    added = []
+    poses = [(0.0, 0.0), (0.2, 0.0), (0.45, 0.1), (0.55, 0.0), (0.6, 0.25), (0.65, 0.3)]
+    for i, (x, yaw) in enumerate(poses):
+        report = integrator.insert(_scan(seed=i), (i + 1) * 100 * MS, planar_transform(x, 0.0, yaw))
+        added.append(report.added)
+        assert report.reason == ("added" if report.added else "not moved")
+    assert added == [True, False, False, True, True, False]
+    assert integrator.stats["not moved"] == 3 and len(integrator) == 3
+
+
+def test_crop_window_around_the_current_pose() -> None:
+    config = IntegratorConfig(x_min=-0.5, x_max=1.0, y_min=-0.25, y_max=0.5, crop_z=True, z_min=0.1, z_max=0.4)
+    integrator = ScanIntegrator(config)
+    rng = np.random.default_rng(4)
+    clouds, poses = [], []
+    for i in range(4):
+        cloud = _scan(400, seed=i, scan_id=i)
+        pose = planar_transform(0.3 * i, 0.1 * i, 0.2 * i)
+        clouds.append(cloud)
+        poses.append(pose)
+        integrator.insert(cloud, (i + 1) * 100 * MS, pose)
+    now = planar_transform(0.5, 0.2, 0.4 + rng.uniform(0, 0.1))
+    out = integrator.integrated(now, 500 * MS)
+    expected = []
+    for cloud, pose in zip(clouds, poses):  # independent check: odom points seen from the query pose
+        local = np.stack([cloud[n] for n in "xyz"], 1).astype(np.float64)
+        odom = local @ pose[:3, :3].T + pose[:3, 3]
+        query = (odom - now[:3, 3]) @ now[:3, :3]
+        inside = ((query[:, 0] >= -0.5) & (query[:, 0] <= 1.0) & (query[:, 1] >= -0.25) & (query[:, 1] <= 0.5)
+                  & (query[:, 2] >= 0.1) & (query[:, 2] <= 0.4))
+        expected.extend(zip(cloud["ring"][inside].tolist(), cloud["intensity"][inside].tolist()))
+        mine = out[out["ring"] == cloud["ring"][0]]
+        np.testing.assert_allclose(np.sort(mine["x"]), np.sort(odom[inside, 0]).astype(np.float32), atol=1e-5)
+    assert sorted(zip(out["ring"].tolist(), out["intensity"].tolist())) == sorted(expected)
+    assert 0 < out.size < 1600
+
+
+def test_scans_outside_the_window_are_skipped() -> None:
+    integrator = ScanIntegrator(IntegratorConfig(x_min=-1.0, x_max=4.0, y_min=-1.0, y_max=1.0))
+    integrator.insert(_scan(seed=1, scan_id=1), 100 * MS, planar_transform(0.0, 0.0, 0.0))
+    integrator.insert(_scan(seed=2, scan_id=2), 200 * MS, planar_transform(50.0, 0.0, 0.0))
+    out = integrator.integrated(planar_transform(50.0, 0.0, 0.0), 200 * MS)
+    assert set(out["ring"].tolist()) == {2} and out.size == 50
+
+
+def test_backward_clock_jump_clears_and_duplicate_stamp_raises() -> None:
+    integrator = ScanIntegrator(WIDE)
+    for i in range(3):
+        integrator.insert(_scan(seed=i), (i + 5) * 100 * MS, np.eye(4))
+    with pytest.raises(StampError):
+        integrator.insert(_scan(), 700 * MS, np.eye(4))
+    report = integrator.insert(_scan(seed=9, scan_id=9), 100 * MS, np.eye(4))
+    assert report.cleared and report.added and len(integrator) == 1 and integrator.stats["cleared"] == 1
+    assert set(integrator.integrated(np.eye(4), 100 * MS)["ring"].tolist()) == {9}
+
+
+def test_every_field_is_preserved_nan_dropped_and_organized_input_flattened() -> None:
+    cloud = _scan(60, scan_id=7).reshape(6, 10)
+    cloud["x"][2, 3] = np.nan
+    cloud["z"][4, 0] = np.inf
+    integrator = ScanIntegrator(WIDE)
+    pose = planar_transform(2.0, -1.0, np.pi / 2)
+    out = integrator.add(cloud, 10 * MS, pose)
+    assert out.dtype.names == ("x", "y", "z", "intensity", "ring", "time", "age")
+    assert [out.dtype[n] for n in ("intensity", "ring", "time")] == [np.float32, np.uint16, np.float32]
+    flat = cloud.reshape(-1)
+    finite = np.isfinite(flat["x"]) & np.isfinite(flat["z"])
+    assert out.size == 58
+    np.testing.assert_array_equal(out["intensity"], flat["intensity"][finite])
+    np.testing.assert_array_equal(out["time"], flat["time"][finite])
+    assert np.all(out["ring"] == 7)
+    np.testing.assert_allclose(out["x"], 2.0 - flat["y"][finite], atol=1e-5)
+    np.testing.assert_allclose(out["y"], -1.0 + flat["x"][finite], atol=1e-5)
+    np.testing.assert_allclose(out["z"], flat["z"][finite], atol=1e-6)
+    other = np.zeros(5, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    with pytest.raises(PointCloudFormatError):
+        integrator.insert(other, 20 * MS, pose)
+
+
+def test_voxel_downsampling_keeps_the_newest_real_point_per_voxel() -> None:
+    integrator = ScanIntegrator(replace(WIDE, voxel_size=0.25))
+    for i in range(3):
+        integrator.insert(_scan(300, seed=i, scan_id=i), (i + 1) * 100 * MS, np.eye(4))
+    out = integrator.integrated(np.eye(4), 300 * MS)
+    full = ScanIntegrator(WIDE)
+    for i in range(3):
+        full.insert(_scan(300, seed=i, scan_id=i), (i + 1) * 100 * MS, np.eye(4))
+    everything = full.integrated(np.eye(4), 300 * MS)
+    cells = np.floor(np.stack([everything[n] for n in "xyz"], 1) / 0.25).astype(np.int64)
+    unique_cells, cell_of_point = np.unique(cells, axis=0, return_inverse=True)
+    cell_of_point = cell_of_point.reshape(-1)
+    assert out.size == unique_cells.shape[0] < everything.size
+    newest = np.full(unique_cells.shape[0], -1)
+    np.maximum.at(newest, cell_of_point, everything["ring"].astype(int))  # ring = scan id
+    out_cells = np.floor(np.stack([out[n] for n in "xyz"], 1) / 0.25).astype(np.int64)
+    out_index = np.array([np.flatnonzero((unique_cells == c).all(1))[0] for c in out_cells])
+    assert np.unique(out_index).size == out.size  # one point per voxel
+    np.testing.assert_array_equal(out["ring"], newest[out_index])  # ... from the newest scan in it
+    # a real measurement: its (intensity, ring) pair exists in the input, nothing averaged
+    assert set(zip(out["intensity"].tolist(), out["ring"].tolist())) <= set(
+        zip(everything["intensity"].tolist(), everything["ring"].tolist()))
+
+
+def test_voxel_representatives_first_occurrence_and_limits() -> None:
+    points = np.array([[0.1, 0.1, 0.1], [0.2, 0.05, 0.3], [1.1, 0.0, 0.0], [-0.1, 0.0, 0.0], [1.2, 0.1, 0.1]])
+    np.testing.assert_array_equal(voxel_representatives(points, 0.5), [0, 2, 3])
+    with pytest.raises(ConfigError):
+        voxel_representatives(points, 0.0)
+    with pytest.raises(PointCloudFormatError):
+        voxel_representatives(np.array([[1e7, 0.0, 0.0]]), 0.01)
+
+
+def test_per_point_times_with_history_remove_the_motion_during_a_sweep() -> None:
+    """A wall at odom x = 5 scanned while driving at 2 m/s: per-point poses put every point on the wall."""
+    speed, sweep = 2.0, 0.1
+    history = PoseHistory(10_000 * MS)
+    for k in range(0, 31):
+        history.add(k * 10 * MS, planar_transform(speed * k * 0.01, 0.0, 0.0))
+    stamp = 100 * MS
+    n = 200
+    cloud = np.zeros(n, dtype=VELODYNE_DTYPE)
+    cloud["time"] = np.linspace(0.0, sweep, n)
+    times = point_stamps(cloud, "time", stamp)
+    robot_x = speed * times * 1e-9
+    cloud["x"] = 5.0 - robot_x  # wall seen from the robot's pose at each point's own time
+    cloud["y"] = np.linspace(-1, 1, n)
+    T_scan = history.at(stamp)
+    corrected = ScanIntegrator(WIDE).add(cloud, stamp, T_scan, point_times=times, history=history)
+    np.testing.assert_allclose(corrected["x"], 5.0, atol=1e-5)
+    np.testing.assert_allclose(corrected["age"], -(times - stamp) * 1e-9, atol=1e-6)
+    smeared = ScanIntegrator(WIDE).add(cloud, stamp, T_scan, point_times=times)
+    assert np.ptp(smeared["x"]) == pytest.approx(speed * sweep, rel=1e-3)
+    late = times + 200 * MS  # beyond the odometry: the error propagates, nothing is added
+    integrator = ScanIntegrator(WIDE)
+    with pytest.raises(PoseUnavailableError):
+        integrator.insert(cloud, stamp, T_scan, point_times=late, history=history)
+    assert len(integrator) == 0
+    with pytest.raises(StampError):
+        integrator.insert(cloud, stamp, T_scan, point_times=times[:10], history=history)
+
+
+def test_point_stamps_units_and_errors() -> None:
+    cloud = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("t", "u4"), ("timestamp", "f8")])
+    cloud["t"] = [0, 1000, 2_000_000]
+    cloud["timestamp"] = [1.5, 1.25, 2.0]
+    np.testing.assert_array_equal(point_stamps(cloud, "t", 10 ** 9, unit="ns"), [10 ** 9, 10 ** 9 + 1000, 1_002_000_000])
+    np.testing.assert_array_equal(point_stamps(cloud, "timestamp", 0, relative=False),
+                                  [1_500_000_000, 1_250_000_000, 2_000_000_000])
+    with pytest.raises(PointCloudFormatError):
+        point_stamps(cloud, "time", 0)
+    with pytest.raises(ConfigError):
+        point_stamps(cloud, "t", 0, unit="ms")
+
+
+def test_empty_buffer_and_bad_input() -> None:
+    integrator = ScanIntegrator(WIDE)
+    empty = integrator.integrated(np.eye(4), 5)
+    assert empty.size == 0 and empty.dtype.names == ("x", "y", "z", "age")
+    with pytest.raises(PointCloudFormatError):
+        integrator.insert(np.zeros((4, 3)), 1, np.eye(4))
+    with pytest.raises(StampError):
+        integrator.insert(_scan(), -3, np.eye(4))
+    with pytest.raises(ConfigError):
+        IntegratorConfig(x_min=2.0, x_max=1.0)
+    with pytest.raises(ConfigError):
+        IntegratorConfig(max_scans=0)
