@@ -179,9 +179,10 @@ def colourise(scene, config=None, cloud=None):
     return out, colouriser.last_stats
 
 
-def test_ground_hidden_by_the_ball_is_occluded_and_never_takes_its_colour(scene):
+@pytest.mark.parametrize("cell_px", [1, 2, 4])
+def test_ground_hidden_by_the_ball_is_occluded_and_never_takes_its_colour(scene, cell_px):
     camera, T_odom_cam, cloud, is_ball, _ = scene
-    out, stats = colourise(scene)
+    out, stats = colourise(scene, ColouriserConfig(zbuffer_cell_px=cell_px))
     visible = out["visible"].astype(bool)
     hidden_ground = truly_hidden(cloud, T_odom_cam) & ~is_ball
     assert hidden_ground.sum() > 5000  # the scene really has soil under the ball
@@ -436,3 +437,17 @@ def test_bad_config_raises(changes):
 def test_config_is_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         ColouriserConfig().rectified = True  # type: ignore[misc]
+
+
+def test_binned_camera_uses_the_published_image_size():
+    K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
+    binned = PinholeCamera(WIDTH, HEIGHT, K, (), "plumb_bob", None, None, 2, 2)
+    cloud = random_points_in_view(2000)
+    small = coordinate_image(WIDTH // 2, HEIGHT // 2)
+    out = Colouriser(ColouriserConfig(occlusion_test=False)).colourise(cloud, small, binned, np.eye(4))
+    visible = out["visible"].astype(bool)
+    assert visible.sum() > 1000 and out["u"][visible].max() < WIDTH // 2
+    col, row = decode(unpack_rgb(out["rgb"][visible]))
+    assert np.array_equal(col, np.clip(np.rint(out["u"][visible]), 0, WIDTH // 2 - 1).astype(int))
+    with pytest.raises(ImageFormatError):
+        Colouriser().colourise(cloud, coordinate_image(WIDTH, HEIGHT), binned, np.eye(4))
