@@ -64,6 +64,11 @@ def test_decode_is_zero_copy_unless_asked() -> None:
     assert np.shares_memory(view, np.frombuffer(msg.data, np.uint8))
     owned = image_to_array(msg, copy=True)
     assert not np.shares_memory(owned, np.frombuffer(msg.data, np.uint8)) and owned.flags.writeable
+    read_only = type("Duck", (), dict(encoding="rgb8", height=msg.height, width=msg.width, step=msg.step,
+                                      is_bigendian=0, data=bytes(msg.data)))()
+    assert not image_to_array(read_only).flags.writeable
+    rgb = image_to_rgb(read_only)
+    assert rgb.flags.writeable and not np.shares_memory(rgb, image_to_array(read_only))
 
 
 @pytest.mark.parametrize("encoding", ["rgb8", "mono16", "32FC1", "bgra8", "bayer_grbg8"])

@@ -201,7 +201,7 @@ def image_to_rgb(msg: Any, *, demosaic_method: str = "bilinear") -> np.ndarray:
     pixels = image_to_array(msg)
     colour = ENCODINGS[msg.encoding].colour
     if colour == "rgb":
-        return np.ascontiguousarray(pixels)
+        return np.array(pixels, copy=True, order="C")  # never alias (possibly read-only) message memory
     if colour == "bgr":
         return np.ascontiguousarray(pixels[..., ::-1])
     if colour == "rgba":
