@@ -1,0 +1,211 @@
+"""Training helpers on synthetic feature tables: SVM / GMM / K-means, auto labels, tables, model export."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.preprocessing import StandardScaler
+from sklearn.svm import SVC
+
+from weedseg_ros.core.features import FeatureConfig
+from weedseg_ros.core.labels import CROP, NO_LABEL, SOIL, UNKNOWN, WEED
+from weedseg_ros.core.model_file import load_model, save_model
+from weedseg_ros.errors import ConfigError, TrainingDataError
+from weedseg_ros.tools.training import (
+    FeatureTable,
+    export_svm,
+    fit_auto_labels,
+    parse_grid,
+    resolve_labels,
+    stratified_subsample,
+    train_gmm,
+    train_kmeans,
+    train_model,
+    train_svm,
+    trainable_mask,
+)
+
+NAMES = ("f_range_height", "f_range_curvature", "f_colour_tgi", "f_gray_mean")
+CENTRES = {SOIL: [0.0, 0.0, 0.0, 0.0], CROP: [3.0, 0.0, 2.0, 0.0], WEED: [0.0, 3.0, 2.0, 1.0]}
+
+
+def _blobs(rng: np.random.Generator, n: int, spread: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
+    y = rng.choice([SOIL, CROP, WEED], size=n, p=[0.6, 0.25, 0.15]).astype(np.uint8)
+    X = np.array([CENTRES[int(c)] for c in y]) + rng.normal(0, spread, (n, 4))
+    X[:, 3] = X[:, 3] * 50 + 100  # a badly scaled column
+    return X.astype(np.float32), y
+
+
+def _table(rng: np.random.Generator, n: int = 1200, frames: int = 4) -> FeatureTable:
+    X, y = _blobs(rng, n)
+    green = np.array([60, 160, 50])
+    brown = np.array([120, 90, 60])
+    rgb = np.where((y != SOIL)[:, None], green, brown) + rng.integers(-15, 16, (n, 3))
+    return FeatureTable(
+        X=X, feature_names=NAMES, gt_label=y, xyz=rng.uniform(0, 5, (n, 3)), frame=np.arange(n) % frames,
+        rgb=np.clip(rgb, 0, 255), rgb_valid=np.ones(n, bool), feature_config=FeatureConfig(groups=("range",)),
+    )
+
+
+def test_svm_learns_separable_classes_and_reports_support_vectors():
+    rng = np.random.default_rng(0)
+    X, y = _blobs(rng, 1500)
+    X[:20] = np.nan  # never trained on
+    y[20:40] = UNKNOWN
+    y[40:60] = NO_LABEL
+    result = train_svm(X, y, parse_grid("C=1,10;gamma_factor=0.5,1"), cv=3, random_state=0)
+    s = result.summary
+    assert s["n_trainable"] == 1440 and s["n_train"] == 1440
+    assert s["cv_score"] is not None and s["cv_score"] > 0.95
+    assert s["best_params"]["C"] in (1.0, 10.0)
+    assert 0 < s["support_vector_fraction"] < 0.2
+    assert s["n_support_vectors"] == result.classifier.n_support_vectors
+    X_test, y_test = _blobs(rng, 3000)
+    labels, confidence = result.classifier.predict(X_test)
+    assert np.mean(labels == y_test) > 0.97
+    assert np.median(confidence) > 0.9
+    assert set(np.unique(labels)) <= {SOIL, CROP, WEED}
+
+
+def test_svm_without_grid_search_and_subsampling():
+    rng = np.random.default_rng(1)
+    X, y = _blobs(rng, 3000)
+    result = train_svm(X, y, {"C": (10.0,), "gamma": (0.2,)}, cv=0, random_state=0, max_points=600)
+    assert result.summary["cv_score"] is None
+    assert result.summary["best_params"] == {"C": 10.0, "gamma": 0.2}
+    assert result.summary["n_train"] <= 600 + 3
+    assert result.classifier.gamma == pytest.approx(0.2)
+
+
+def test_exported_binary_svm_matches_sklearn():
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(800, 3))
+    y = np.where(X[:, 0] + 0.3 * rng.normal(size=800) > 0, CROP, SOIL).astype(np.uint8)
+    scaler = StandardScaler().fit(X)
+    svc = SVC(C=1.0, gamma=0.5, decision_function_shape="ovo").fit(scaler.transform(X), y)
+    model = export_svm(scaler, svc)
+    X_test = rng.normal(size=(5000, 3))
+    labels, _ = model.predict(X_test.astype(np.float32))
+    assert np.mean(labels == svc.predict(scaler.transform(X_test))) >= 0.999
+    scale_svc = SVC(gamma="scale").fit(scaler.transform(X), y)
+    assert export_svm(scaler, scale_svc).gamma == pytest.approx(scale_svc._gamma)
+
+
+def test_gmm_and_kmeans_map_components_to_majority_labels():
+    rng = np.random.default_rng(3)
+    X, y = _blobs(rng, 2000, spread=0.3)
+    X_test, y_test = _blobs(rng, 2000, spread=0.3)
+    gmm = train_gmm(X, y, n_components=3, random_state=0)
+    assert sorted(gmm.summary["component_classes"]) == ["crop", "soil", "weed"]
+    assert np.mean(gmm.classifier.predict(X_test)[0] == y_test) > 0.95
+    diag = train_gmm(X, y, n_components=6, covariance_type="diag", random_state=0)
+    assert np.mean(diag.classifier.predict(X_test)[0] == y_test) > 0.95
+    km = train_kmeans(X, y, n_clusters=3, random_state=0)
+    assert sorted(km.summary["centre_classes"]) == ["crop", "soil", "weed"]
+    assert np.mean(km.classifier.predict(X_test)[0] == y_test) > 0.95
+    with pytest.raises(ConfigError):
+        train_gmm(X, y, covariance_type="tied")
+
+
+def test_training_refuses_unusable_data():
+    rng = np.random.default_rng(4)
+    X, _ = _blobs(rng, 100)
+    with pytest.raises(TrainingDataError, match="two classes"):
+        train_svm(X, np.full(100, CROP, np.uint8))
+    with pytest.raises(TrainingDataError, match="no trainable"):
+        train_kmeans(X, np.full(100, NO_LABEL, np.uint8))
+    with pytest.raises(TrainingDataError):
+        trainable_mask(X, np.zeros(99, np.uint8))
+
+
+def test_stratified_subsample_keeps_proportions_and_every_class():
+    y = np.array([SOIL] * 9000 + [CROP] * 990 + [WEED] * 10)
+    rows = stratified_subsample(y, 1000, random_state=0)
+    counts = {c: int(np.sum(y[rows] == c)) for c in (SOIL, CROP, WEED)}
+    assert counts[SOIL] == 900 and counts[CROP] == 99 and counts[WEED] == 2
+    assert np.all(np.diff(rows) > 0)
+    np.testing.assert_array_equal(stratified_subsample(y, None), np.arange(y.size))
+    np.testing.assert_array_equal(stratified_subsample(y, 1000, 5), stratified_subsample(y, 1000, 5))
+
+
+def test_parse_grid():
+    assert parse_grid("C=1,10;gamma=0.1") == {"C": (1.0, 10.0), "gamma": (0.1,)}
+    assert parse_grid("gamma_factor=2")["C"] == (1.0, 10.0, 100.0)
+    assert "gamma_factor" in parse_grid(None)
+    for bad in ("C=1,x", "nu=0.5", "C=-1", "gamma=0.1;gamma_factor=1", "C"):
+        with pytest.raises(ConfigError):
+            parse_grid(bad)
+
+
+def test_auto_labels_separate_green_plants_from_brown_soil():
+    rng = np.random.default_rng(5)
+    table = _table(rng)
+    labels = resolve_labels(table, "auto", random_state=0)
+    plant = table.gt_label != SOIL
+    assert set(np.unique(labels)) == {SOIL, CROP}
+    assert np.mean((labels == CROP) == plant) > 0.97
+    per_frame = fit_auto_labels(np.r_[rng.normal(0.3, 0.02, 50), rng.normal(-0.1, 0.02, 50), np.nan],
+                                np.r_[rng.normal(0.4, 0.05, 50), rng.normal(-0.2, 0.05, 50), 0.0])
+    assert np.all(per_frame[:50] == CROP) and np.all(per_frame[50:100] == SOIL) and per_frame[100] == NO_LABEL
+
+
+def test_resolve_labels_from_gt_and_file(tmp_path):
+    rng = np.random.default_rng(6)
+    table = _table(rng, n=200)
+    np.testing.assert_array_equal(resolve_labels(table, "gt"), table.gt_label)
+    path = tmp_path / "labels.npy"
+    np.save(path, np.full(200, WEED, np.uint8))
+    assert np.all(resolve_labels(table, str(path)) == WEED)
+    np.save(path, np.full(10, WEED, np.uint8))
+    with pytest.raises(TrainingDataError):
+        resolve_labels(table, str(path))
+    np.save(path, np.full(200, 42, np.uint8))
+    with pytest.raises(TrainingDataError, match="unknown class codes"):
+        resolve_labels(table, str(path))
+    with pytest.raises(TrainingDataError):
+        resolve_labels(table, str(tmp_path / "missing.npy"))
+
+
+def test_feature_table_checks_subsets_saves_and_concatenates(tmp_path):
+    rng = np.random.default_rng(7)
+    table = _table(rng, n=100)
+    with pytest.raises(TrainingDataError):
+        FeatureTable(X=np.zeros((5, 3)), feature_names=NAMES, gt_label=np.zeros(5), xyz=np.zeros((5, 3)),
+                     frame=np.zeros(5))
+    with pytest.raises(TrainingDataError):
+        FeatureTable(X=np.zeros((5, 4)), feature_names=NAMES, gt_label=np.zeros(4), xyz=np.zeros((5, 3)),
+                     frame=np.zeros(5))
+    part = table.subset(table.frame == 1)
+    assert part.n_points == 25 and np.all(part.frame == 1)
+    colour_only = table.columns(table.group_names(["colour"]))
+    assert colour_only.feature_names == ("f_colour_tgi",)
+    np.testing.assert_array_equal(colour_only.X[:, 0], table.X[:, 2])
+    with pytest.raises(TrainingDataError):
+        table.columns(["f_hog_0"])
+    loaded = FeatureTable.load(table.save(tmp_path / "table.npz"))
+    np.testing.assert_array_equal(loaded.X, table.X)
+    assert loaded.feature_names == NAMES and loaded.feature_config == table.feature_config
+    np.testing.assert_array_equal(loaded.rgb, table.rgb)
+    both = FeatureTable.concatenate([table, table])
+    assert both.n_points == 200 and np.unique(both.frame).size == 8
+    (tmp_path / "junk.npz").write_bytes(b"junk")
+    with pytest.raises(TrainingDataError):
+        FeatureTable.load(tmp_path / "junk.npz")
+
+
+@pytest.mark.parametrize("kind", ["svm", "gmm", "kmeans"])
+def test_train_model_bundles_and_round_trips_through_the_model_file(tmp_path, kind):
+    rng = np.random.default_rng(8)
+    table = _table(rng, n=900)
+    model = train_model(table, table.gt_label, kind, grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0,
+                        random_state=0)
+    assert model.feature_names == NAMES
+    assert model.feature_config["groups"] == ["range"]
+    assert model.metadata["training"]["kind"] == kind and model.metadata["training"]["n_frames"] == 4
+    loaded = load_model(save_model(tmp_path / f"{kind}.npz", model))
+    X_test, y_test = _blobs(rng, 1000)
+    labels, _ = loaded.classifier.predict(X_test)
+    np.testing.assert_array_equal(labels, model.classifier.predict(X_test)[0])
+    assert np.mean(labels == y_test) > 0.9
+    with pytest.raises(ConfigError):
+        train_model(table, table.gt_label, "forest")

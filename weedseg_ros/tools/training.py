@@ -1,0 +1,568 @@
+"""Offline training helpers (scikit-learn) over feature tables, exporting to the numpy classifiers.
+
+Everything here works on a :class:`FeatureTable` -- the per-point features of one or more recordings with
+their ground truth, positions, frame index and colours -- so training, evaluation and feature selection are
+testable on synthetic tables and independent of how the table was made (the offline runner
+``weedseg_ros.tools.runner.load_feature_table`` builds it from bags).
+
+* :func:`train_svm` -- ``StandardScaler`` + ``SVC(kernel="rbf", decision_function_shape="ovo",
+  class_weight="balanced")`` with ``GridSearchCV`` over C and gamma (stratified folds); reports the
+  support-vector fraction, paper 000's estimate of the expected error.
+* :func:`train_gmm`, :func:`train_kmeans` -- unsupervised fits on the standardised features, each component /
+  centre mapped to the majority label of the training points it takes (responsibility-weighted for the GMM).
+* :func:`fit_auto_labels` -- paper 001's labels: GMM + mini-batch K-means on (TGI, VARI), combined by
+  ``core.autolabel``.
+Rows whose label is not SOIL / CROP / WEED (UNKNOWN, NO_LABEL) or whose features hold a NaN are never trained
+on.  Training points are subsampled per class (stratified) to ``max_points``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from weedseg_ros.core.autolabel import GMM_PROBABILITY_THRESHOLD, auto_labels
+from weedseg_ros.core.classifier import Classifier, GmmClassifier, KMeansClassifier, SvmClassifier
+from weedseg_ros.core.features import (
+    FeatureConfig,
+    colour_features,
+    feature_config_from_dict,
+    feature_config_to_dict,
+    feature_group,
+)
+from weedseg_ros.core.labels import CLASS_NAMES, CROP, NO_LABEL, SOIL, WEED
+from weedseg_ros.core.model_file import TrainedModel, library_versions
+from weedseg_ros.errors import ConfigError, TrainingDataError
+
+__all__ = [
+    "FeatureTable",
+    "TRAINABLE_CLASSES",
+    "DEFAULT_GRID",
+    "trainable_mask",
+    "stratified_subsample",
+    "parse_grid",
+    "train_svm",
+    "export_svm",
+    "train_gmm",
+    "train_kmeans",
+    "fit_auto_labels",
+    "table_auto_labels",
+    "resolve_labels",
+    "train_model",
+    "TrainingResult",
+]
+
+TRAINABLE_CLASSES = (SOIL, CROP, WEED)
+# C values, and gamma as multiples of 1/n_features (the 'scale' value for standardised features).
+DEFAULT_GRID: dict[str, tuple[float, ...]] = {"C": (1.0, 10.0, 100.0), "gamma_factor": (0.3, 1.0, 3.0)}
+
+
+@dataclasses.dataclass
+class FeatureTable:
+    """Per-point training / evaluation data.
+
+    X             float32 (N, F) features (NaN = not computable), columns named by ``feature_names``
+    feature_names tuple of F names ``f_<group>_<name>``
+    gt_label      uint8 (N,) ground-truth class codes (NO_LABEL where there is none)
+    xyz           float32 (N, 3) positions (odom) for top-view plots
+    frame         int32 (N,) index of the frame (synchronised cloud + image) the point came from
+    rgb           uint8 (N, 3) the point's colour as the colour features saw it (histogram-matched when a
+                  reference was used), for automatic labels; None if unknown
+    rgb_valid     bool (N,) where ``rgb`` is meaningful; None = everywhere
+    colour_reference (3, 256) histogram the extractor matched images to, or None
+    feature_config the FeatureConfig the features were computed with, or None
+    """
+
+    X: np.ndarray
+    feature_names: tuple[str, ...]
+    gt_label: np.ndarray
+    xyz: np.ndarray
+    frame: np.ndarray
+    rgb: np.ndarray | None = None
+    rgb_valid: np.ndarray | None = None
+    colour_reference: np.ndarray | None = None
+    feature_config: FeatureConfig | None = None
+
+    def __post_init__(self) -> None:
+        self.X = np.asarray(self.X, dtype=np.float32)
+        self.feature_names = tuple(str(n) for n in self.feature_names)
+        if self.X.ndim != 2 or self.X.shape[1] != len(self.feature_names):
+            raise TrainingDataError(f"X of shape {self.X.shape} does not fit {len(self.feature_names)} feature names")
+        n = self.X.shape[0]
+        self.gt_label = np.asarray(self.gt_label).astype(np.uint8)
+        self.xyz = np.asarray(self.xyz, dtype=np.float32)
+        self.frame = np.asarray(self.frame).astype(np.int32)
+        if self.gt_label.shape != (n,) or self.xyz.shape != (n, 3) or self.frame.shape != (n,):
+            raise TrainingDataError(
+                f"inconsistent table: X {self.X.shape}, gt_label {self.gt_label.shape}, xyz {self.xyz.shape}, "
+                f"frame {self.frame.shape}"
+            )
+        if self.rgb is not None:
+            self.rgb = np.asarray(self.rgb)
+            if self.rgb.shape != (n, 3):
+                raise TrainingDataError(f"rgb of shape {self.rgb.shape} for {n} points")
+            self.rgb = self.rgb.astype(np.uint8)
+        if self.rgb_valid is not None:
+            self.rgb_valid = np.asarray(self.rgb_valid, dtype=bool)
+            if self.rgb_valid.shape != (n,):
+                raise TrainingDataError(f"rgb_valid of shape {self.rgb_valid.shape} for {n} points")
+
+    @property
+    def n_points(self) -> int:
+        return int(self.X.shape[0])
+
+    def subset(self, rows: np.ndarray) -> "FeatureTable":
+        """The rows selected by a boolean mask or an index array."""
+        return dataclasses.replace(
+            self,
+            X=self.X[rows],
+            gt_label=self.gt_label[rows],
+            xyz=self.xyz[rows],
+            frame=self.frame[rows],
+            rgb=None if self.rgb is None else self.rgb[rows],
+            rgb_valid=None if self.rgb_valid is None else self.rgb_valid[rows],
+        )
+
+    def columns(self, names: Sequence[str]) -> "FeatureTable":
+        """The table restricted to the feature columns ``names`` (in that order)."""
+        missing = [n for n in names if n not in self.feature_names]
+        if missing:
+            raise TrainingDataError(f"table has no feature column(s) {missing}")
+        index = [self.feature_names.index(n) for n in names]
+        return dataclasses.replace(self, X=self.X[:, index], feature_names=tuple(names))
+
+    def group_names(self, groups: Sequence[str]) -> tuple[str, ...]:
+        """Feature names of the given groups (``range``, ``colour``, ``gray``, ...), in table order."""
+        wanted = set(groups)
+        return tuple(n for n in self.feature_names if feature_group(n) in wanted)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the table as a plain ``.npz`` (no pickle) -- e.g. to train repeatedly without re-running bags."""
+        path = Path(path)
+        arrays: dict[str, Any] = {
+            "X": self.X, "gt_label": self.gt_label, "xyz": self.xyz, "frame": self.frame,
+            "feature_names": np.array(self.feature_names, dtype=str),
+        }
+        for name in ("rgb", "rgb_valid", "colour_reference"):
+            value = getattr(self, name)
+            if value is not None:
+                arrays[name] = value
+        if self.feature_config is not None:
+            arrays["feature_config"] = np.frombuffer(
+                json.dumps(feature_config_to_dict(self.feature_config)).encode(), np.uint8
+            )
+        with open(path, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "FeatureTable":
+        """Read a table written by :meth:`save`; :class:`TrainingDataError` if it is not one."""
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+            names = tuple(str(n) for n in arrays["feature_names"].reshape(-1))
+            config = None
+            if "feature_config" in arrays:
+                config = feature_config_from_dict(json.loads(arrays["feature_config"].tobytes().decode()))
+        except (OSError, ValueError, KeyError, EOFError) as err:
+            raise TrainingDataError(f"{path} is not a readable feature table: {err}") from err
+        return cls(
+            X=arrays["X"], feature_names=names, gt_label=arrays["gt_label"], xyz=arrays["xyz"],
+            frame=arrays["frame"], rgb=arrays.get("rgb"), rgb_valid=arrays.get("rgb_valid"),
+            colour_reference=arrays.get("colour_reference"), feature_config=config,
+        )
+
+    @classmethod
+    def concatenate(cls, tables: Sequence["FeatureTable"]) -> "FeatureTable":
+        """Stack tables with identical feature names; frame indices are offset so they stay distinct."""
+        if not tables:
+            raise TrainingDataError("no tables to concatenate")
+        names = tables[0].feature_names
+        if any(t.feature_names != names for t in tables):
+            raise TrainingDataError("tables with different feature columns cannot be concatenated")
+        offsets = np.cumsum([0] + [int(t.frame.max()) + 1 if t.n_points else 0 for t in tables[:-1]])
+        with_rgb = all(t.rgb is not None for t in tables)
+        return cls(
+            X=np.vstack([t.X for t in tables]),
+            feature_names=names,
+            gt_label=np.concatenate([t.gt_label for t in tables]),
+            xyz=np.vstack([t.xyz for t in tables]),
+            frame=np.concatenate([t.frame + o for t, o in zip(tables, offsets)]),
+            rgb=np.vstack([t.rgb for t in tables]) if with_rgb else None,
+            rgb_valid=np.concatenate(
+                [t.rgb_valid if t.rgb_valid is not None else np.ones(t.n_points, bool) for t in tables]
+            ) if with_rgb else None,
+            colour_reference=tables[0].colour_reference,
+            feature_config=tables[0].feature_config,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingResult:
+    """A trained classifier and what training found (JSON-ready, stored in the model file)."""
+
+    classifier: Classifier
+    summary: dict[str, Any]
+
+
+# --------------------------------------------------------------------------------------------- data prep
+
+
+def trainable_mask(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Rows usable for training: label SOIL / CROP / WEED and every feature finite."""
+    X = np.asarray(X)
+    y = np.asarray(y)
+    if X.ndim != 2 or y.shape != (X.shape[0],):
+        raise TrainingDataError(f"X {X.shape} and labels {y.shape} do not match")
+    return np.isin(y, TRAINABLE_CLASSES) & np.all(np.isfinite(X), axis=1)
+
+
+def stratified_subsample(y: np.ndarray, max_points: int | None, random_state: int = 0) -> np.ndarray:
+    """Sorted row indices: all rows if ``max_points`` is None or not exceeded, else a per-class proportional
+    random sample (every class keeps at least min(its count, 2) rows, so no class vanishes)."""
+    y = np.asarray(y)
+    n = y.shape[0]
+    if max_points is None or n <= max_points:
+        return np.arange(n)
+    if max_points < 1:
+        raise ConfigError(f"max_points={max_points} must be >= 1")
+    rng = np.random.default_rng(random_state)
+    classes, counts = np.unique(y, return_counts=True)
+    quota = np.maximum(np.minimum(counts, 2), np.floor(counts * max_points / n).astype(int))
+    picked = [rng.choice(np.flatnonzero(y == c), size=int(q), replace=False) for c, q in zip(classes, quota)]
+    return np.sort(np.concatenate(picked))
+
+
+def _training_data(
+    X: np.ndarray, y: np.ndarray, max_points: int | None, random_state: int
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    mask = trainable_mask(X, y)
+    X_ok, y_ok = np.asarray(X, np.float64)[mask], np.asarray(y)[mask].astype(np.uint8)
+    if X_ok.shape[0] == 0:
+        raise TrainingDataError("no trainable rows (labels SOIL/CROP/WEED with finite features)")
+    rows = stratified_subsample(y_ok, max_points, random_state)
+    X_ok, y_ok = X_ok[rows], y_ok[rows]
+    classes, counts = np.unique(y_ok, return_counts=True)
+    if classes.size < 2:
+        raise TrainingDataError(f"training needs at least two classes, got only {[CLASS_NAMES[int(c)] for c in classes]}")
+    info = {
+        "n_rows": int(np.asarray(y).shape[0]),
+        "n_trainable": int(mask.sum()),
+        "n_train": int(y_ok.shape[0]),
+        "class_counts": {CLASS_NAMES[int(c)]: int(k) for c, k in zip(classes, counts)},
+    }
+    return X_ok, y_ok, info
+
+
+def parse_grid(text: str | None) -> dict[str, tuple[float, ...]]:
+    """Parse ``"C=1,10,100;gamma=0.01,0.1"`` (or ``gamma_factor=`` multiples of 1/F); None/"" = default grid."""
+    if text is None or not text.strip():
+        return dict(DEFAULT_GRID)
+    grid: dict[str, tuple[float, ...]] = {}
+    for part in text.replace(" ", "").split(";"):
+        if not part:
+            continue
+        key, sep, values = part.partition("=")
+        if not sep or key not in ("C", "gamma", "gamma_factor"):
+            raise ConfigError(f"grid entry {part!r} is not C=..., gamma=... or gamma_factor=...")
+        try:
+            numbers = tuple(float(v) for v in values.split(",") if v)
+        except ValueError as err:
+            raise ConfigError(f"grid entry {part!r} holds a non-number") from err
+        if not numbers or any(not np.isfinite(v) or v <= 0 for v in numbers):
+            raise ConfigError(f"grid entry {part!r} needs positive numbers")
+        grid[key] = numbers
+    if "gamma" in grid and "gamma_factor" in grid:
+        raise ConfigError("give either gamma or gamma_factor, not both")
+    grid.setdefault("C", DEFAULT_GRID["C"])
+    if "gamma" not in grid:
+        grid.setdefault("gamma_factor", DEFAULT_GRID["gamma_factor"])
+    return grid
+
+
+# -------------------------------------------------------------------------------------------------- SVM
+
+
+def export_svm(scaler: Any, svc: Any) -> SvmClassifier:
+    """A fitted ``StandardScaler`` + ``SVC`` (rbf, numeric gamma) as an :class:`SvmClassifier`.
+
+    scikit-learn publishes ``dual_coef_``/``intercept_`` of binary SVMs negated w.r.t. libsvm; undone here.
+    """
+    dual, intercept = np.asarray(svc.dual_coef_), np.asarray(svc.intercept_)
+    if len(svc.classes_) == 2:
+        dual, intercept = -dual, -intercept
+    gamma = svc.get_params()["gamma"]
+    if isinstance(gamma, str):  # 'scale' / 'auto': the value libsvm used
+        gamma = svc._gamma
+    return SvmClassifier(
+        svc.support_vectors_, dual, intercept, svc.n_support_, float(gamma),
+        np.asarray(svc.classes_).astype(np.uint8), scaler.mean_, scaler.scale_,
+    )
+
+
+def train_svm(
+    X: np.ndarray,
+    y: np.ndarray,
+    grid: Mapping[str, Sequence[float]] | None = None,
+    cv: int = 3,
+    random_state: int = 0,
+    *,
+    max_points: int | None = 20000,
+    scoring: str = "balanced_accuracy",
+    n_jobs: int | None = None,
+) -> TrainingResult:
+    """RBF SVM with grid search over C and gamma; ``cv < 2`` or a one-point grid fits the first setting."""
+    from sklearn.model_selection import GridSearchCV, StratifiedKFold
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    started = time.perf_counter()
+    X_train, y_train, info = _training_data(X, y, max_points, random_state)
+    grid = dict(parse_grid(None) if grid is None else grid)
+    n_features = X_train.shape[1]
+    gammas = tuple(grid["gamma"]) if "gamma" in grid else tuple(f / n_features for f in grid["gamma_factor"])
+    c_values = tuple(grid["C"])
+    pipeline = Pipeline([
+        ("scale", StandardScaler()),
+        ("svc", SVC(kernel="rbf", decision_function_shape="ovo", class_weight="balanced", cache_size=500,
+                    random_state=random_state)),
+    ])
+    smallest_class = min(info["class_counts"].values())
+    folds = min(int(cv), smallest_class)
+    cv_score = None
+    if folds >= 2 and len(gammas) * len(c_values) > 1:
+        search = GridSearchCV(
+            pipeline, {"svc__C": list(c_values), "svc__gamma": list(gammas)}, scoring=scoring,
+            cv=StratifiedKFold(folds, shuffle=True, random_state=random_state), n_jobs=n_jobs, refit=True,
+        )
+        search.fit(X_train, y_train)
+        fitted = search.best_estimator_
+        cv_score = float(search.best_score_)
+        best = {"C": float(search.best_params_["svc__C"]), "gamma": float(search.best_params_["svc__gamma"])}
+    else:
+        best = {"C": float(c_values[0]), "gamma": float(gammas[0])}
+        fitted = pipeline.set_params(svc__C=best["C"], svc__gamma=best["gamma"]).fit(X_train, y_train)
+    scaler, svc = fitted.named_steps["scale"], fitted.named_steps["svc"]
+    classifier = export_svm(scaler, svc)
+    n_sv = int(svc.n_support_.sum())
+    train_labels, _ = classifier.predict(X_train.astype(np.float32))
+    summary = {
+        "kind": "svm",
+        **info,
+        "best_params": best,
+        "grid": {"C": list(c_values), "gamma": list(gammas)},
+        "cv_folds": folds if cv_score is not None else 0,
+        "cv_scoring": scoring,
+        "cv_score": cv_score,
+        "n_support_vectors": n_sv,
+        "support_vector_fraction": n_sv / info["n_train"],
+        "training_accuracy": float(np.mean(train_labels == y_train)),
+        "random_state": int(random_state),
+        "seconds": time.perf_counter() - started,
+    }
+    return TrainingResult(classifier, summary)
+
+
+# -------------------------------------------------------------------------------------- GMM and K-means
+
+
+def _majority_classes(weights: np.ndarray, y: np.ndarray, classes: np.ndarray, fallback: int) -> np.ndarray:
+    """Class of each component/centre: argmax over classes of the summed (soft) memberships of its points."""
+    votes = np.stack([weights[y == c].sum(axis=0) for c in classes], axis=1)  # (K, n_classes)
+    mapped = classes[np.argmax(votes, axis=1)]
+    mapped[votes.sum(axis=1) == 0] = fallback
+    return mapped.astype(np.uint8)
+
+
+def train_gmm(
+    X: np.ndarray,
+    y: np.ndarray,
+    n_components: int | None = None,
+    covariance_type: str = "full",
+    random_state: int = 0,
+    *,
+    max_points: int | None = 50000,
+) -> TrainingResult:
+    """Gaussian mixture on standardised features, components mapped to the majority label (soft counts)."""
+    from sklearn.mixture import GaussianMixture
+    from sklearn.preprocessing import StandardScaler
+
+    if covariance_type not in ("full", "diag"):
+        raise ConfigError(f"covariance_type={covariance_type!r} is not 'full' or 'diag'")
+    started = time.perf_counter()
+    X_train, y_train, info = _training_data(X, y, max_points, random_state)
+    classes, counts = np.unique(y_train, return_counts=True)
+    k = int(n_components) if n_components is not None else classes.size
+    if k < 1 or k > X_train.shape[0]:
+        raise ConfigError(f"n_components={k} is not in 1..{X_train.shape[0]}")
+    scaler = StandardScaler().fit(X_train)
+    Z = scaler.transform(X_train)
+    gmm = GaussianMixture(k, covariance_type=covariance_type, random_state=random_state, reg_covar=1e-5).fit(Z)
+    mapping = _majority_classes(gmm.predict_proba(Z), y_train, classes, int(classes[np.argmax(counts)]))
+    classifier = GmmClassifier(gmm.weights_, gmm.means_, gmm.precisions_cholesky_, covariance_type, mapping,
+                               scaler.mean_, scaler.scale_)
+    train_labels, _ = classifier.predict(X_train.astype(np.float32))
+    summary = {
+        "kind": "gmm", **info, "n_components": k, "covariance_type": covariance_type,
+        "component_classes": [CLASS_NAMES[int(c)] for c in mapping], "converged": bool(gmm.converged_),
+        "training_accuracy": float(np.mean(train_labels == y_train)), "random_state": int(random_state),
+        "seconds": time.perf_counter() - started,
+    }
+    return TrainingResult(classifier, summary)
+
+
+def train_kmeans(
+    X: np.ndarray,
+    y: np.ndarray,
+    n_clusters: int | None = None,
+    random_state: int = 0,
+    *,
+    max_points: int | None = 50000,
+) -> TrainingResult:
+    """K-means on standardised features, centres mapped to the majority label of their points."""
+    from sklearn.cluster import KMeans
+    from sklearn.preprocessing import StandardScaler
+
+    started = time.perf_counter()
+    X_train, y_train, info = _training_data(X, y, max_points, random_state)
+    classes, counts = np.unique(y_train, return_counts=True)
+    k = int(n_clusters) if n_clusters is not None else classes.size
+    if k < 1 or k > X_train.shape[0]:
+        raise ConfigError(f"n_clusters={k} is not in 1..{X_train.shape[0]}")
+    scaler = StandardScaler().fit(X_train)
+    Z = scaler.transform(X_train)
+    km = KMeans(k, n_init=4, random_state=random_state).fit(Z)
+    membership = np.eye(k)[km.labels_]
+    mapping = _majority_classes(membership, y_train, classes, int(classes[np.argmax(counts)]))
+    classifier = KMeansClassifier(km.cluster_centers_, mapping, scaler.mean_, scaler.scale_)
+    train_labels, _ = classifier.predict(X_train.astype(np.float32))
+    summary = {
+        "kind": "kmeans", **info, "n_clusters": k, "centre_classes": [CLASS_NAMES[int(c)] for c in mapping],
+        "training_accuracy": float(np.mean(train_labels == y_train)), "random_state": int(random_state),
+        "seconds": time.perf_counter() - started,
+    }
+    return TrainingResult(classifier, summary)
+
+
+# ------------------------------------------------------------------------------------------- auto labels
+
+
+def fit_auto_labels(
+    tgi: np.ndarray,
+    vari: np.ndarray,
+    random_state: int = 0,
+    *,
+    threshold: float = GMM_PROBABILITY_THRESHOLD,
+    batch_size: int = 1024,
+) -> np.ndarray:
+    """Paper 001's plant / soil labels for points with colour indices (TGI, VARI): uint8 CROP / SOIL codes.
+
+    A 2-component GMM (full covariance, k-means initialised) and a 2-cluster mini-batch K-means on the
+    standardised indices, combined by :func:`weedseg_ros.core.autolabel.auto_labels`.  Rows with a non-finite
+    index get NO_LABEL.
+    """
+    from sklearn.cluster import MiniBatchKMeans
+    from sklearn.mixture import GaussianMixture
+
+    tgi = np.asarray(tgi, np.float64)
+    vari = np.asarray(vari, np.float64)
+    if tgi.shape != vari.shape or tgi.ndim != 1:
+        raise TrainingDataError(f"tgi {tgi.shape} and vari {vari.shape} must be equal-length vectors")
+    ok = np.isfinite(tgi) & np.isfinite(vari)
+    labels = np.full(tgi.shape, NO_LABEL, np.uint8)
+    if ok.sum() < 10:
+        raise TrainingDataError(f"only {int(ok.sum())} points with colour: too few for automatic labels")
+    Z = np.column_stack([tgi[ok], vari[ok]])
+    Z = (Z - Z.mean(axis=0)) / np.maximum(Z.std(axis=0), 1e-12)
+    gmm = GaussianMixture(2, covariance_type="full", init_params="kmeans", random_state=random_state).fit(Z)
+    proba = gmm.predict_proba(Z)
+    gmm_clusters = np.argmax(proba, axis=1)
+    kmeans = MiniBatchKMeans(2, batch_size=batch_size, n_init=3, random_state=random_state).fit(Z)
+    labels[ok] = auto_labels(gmm_clusters, kmeans.labels_, proba.max(axis=1), tgi[ok], threshold=threshold)
+    return labels
+
+
+def table_auto_labels(table: FeatureTable, random_state: int = 0, *, per_frame: bool = False) -> np.ndarray:
+    """Automatic labels for a table: TGI/VARI from its point colours (else its colour feature columns).
+
+    ``per_frame`` clusters each frame on its own (adapts to illumination changes between frames).
+    """
+    if table.rgb is not None:
+        indices = colour_features(table.rgb, vari_min_denominator=0.02, vari_limit=5.0)
+        tgi, vari = indices[:, 4].astype(np.float64), indices[:, 5].astype(np.float64)
+        if table.rgb_valid is not None:
+            tgi[~table.rgb_valid] = np.nan
+            vari[~table.rgb_valid] = np.nan
+    elif {"f_colour_tgi", "f_colour_vari"} <= set(table.feature_names):
+        tgi = table.X[:, table.feature_names.index("f_colour_tgi")].astype(np.float64)
+        vari = table.X[:, table.feature_names.index("f_colour_vari")].astype(np.float64)
+    else:
+        raise TrainingDataError("automatic labels need point colours (table.rgb) or the TGI/VARI colour features")
+    if not per_frame:
+        return fit_auto_labels(tgi, vari, random_state)
+    labels = np.full(table.n_points, NO_LABEL, np.uint8)
+    for frame in np.unique(table.frame):  # a loop over frames, each clustered as a whole
+        rows = table.frame == frame
+        labels[rows] = fit_auto_labels(tgi[rows], vari[rows], random_state)
+    return labels
+
+
+def resolve_labels(table: FeatureTable, source: str, random_state: int = 0) -> np.ndarray:
+    """Training labels: ``gt`` (the table's ground truth), ``auto`` (paper 001) or a ``.npy`` of uint8 codes,
+    one per table row (read without pickle)."""
+    if source == "gt":
+        return table.gt_label.copy()
+    if source == "auto":
+        return table_auto_labels(table, random_state)
+    path = Path(source)
+    try:
+        labels = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise TrainingDataError(f"labels {source!r} are neither gt, auto nor a readable .npy file: {err}") from err
+    if labels.shape != (table.n_points,) or not np.issubdtype(labels.dtype, np.integer):
+        raise TrainingDataError(f"labels file {path} holds {labels.shape} {labels.dtype}, need ({table.n_points},) ints")
+    unknown = set(np.unique(labels).tolist()) - set(CLASS_NAMES) - {NO_LABEL}
+    if unknown:
+        raise TrainingDataError(f"labels file {path} holds unknown class codes {sorted(unknown)}")
+    return labels.astype(np.uint8)
+
+
+def train_model(
+    table: FeatureTable,
+    labels: np.ndarray,
+    kind: str = "svm",
+    *,
+    grid: Mapping[str, Sequence[float]] | None = None,
+    cv: int = 3,
+    random_state: int = 0,
+    max_points: int | None = 20000,
+    label_source: str = "gt",
+    feature_config: FeatureConfig | None = None,
+) -> TrainedModel:
+    """Train ``kind`` (svm | gmm | kmeans) on a table and bundle it with its feature list and reference."""
+    if kind == "svm":
+        result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points)
+    elif kind == "gmm":
+        result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points)
+    elif kind == "kmeans":
+        result = train_kmeans(table.X, labels, random_state=random_state, max_points=max_points)
+    else:
+        raise ConfigError(f"model kind {kind!r} is not svm, gmm or kmeans")
+    config = feature_config if feature_config is not None else table.feature_config
+    summary = dict(result.summary, label_source=label_source, n_frames=int(np.unique(table.frame).size))
+    return TrainedModel(
+        classifier=result.classifier,
+        feature_names=table.feature_names,
+        feature_config=feature_config_to_dict(config) if config is not None else {},
+        colour_reference=table.colour_reference,
+        metadata={"training": summary, "library_versions": library_versions(),
+                  "created_unix": time.time()},
+    )
