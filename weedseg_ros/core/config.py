@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 from weedseg_ros.errors import ConfigError
 
-__all__ = ["param", "validate", "ParamSpec", "param_spec", "replace"]
+__all__ = ["param", "validate", "ParamSpec", "param_spec", "replace", "config_from_mapping", "flatten_parameters"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,3 +91,56 @@ def validate(config: Any) -> None:
 def replace(config: Any, **changes: Any) -> Any:
     """``dataclasses.replace`` that re-validates (frozen configs are changed only through this)."""
     return dataclasses.replace(config, **changes)
+
+
+def config_from_mapping(
+    config_class: type,
+    values: Mapping[str, Any],
+    prefix: str = "",
+    *,
+    shared: Mapping[str, Any] | None = None,
+    where: str = "",
+) -> Any:
+    """Build ``config_class`` from flat parameter ``values`` named ``f"{prefix}{field}"``.
+
+    The offline twin of the node shells' parameter declaration: the same names (nested config dataclasses
+    as ``f"{prefix}{field}."``), the same ``shared`` fields, the same validation; missing names keep their
+    defaults, lists become tuples.  :class:`ConfigError` names the parameter (and ``where`` it came from).
+    """
+    import typing
+
+    hints = typing.get_type_hints(config_class)
+    kwargs: dict[str, Any] = {}
+    for field in dataclasses.fields(config_class):
+        if not field.init:
+            continue
+        name = f"{prefix}{field.name}"
+        if shared and field.name in shared:
+            kwargs[field.name] = shared[field.name]
+            continue
+        annotation = hints.get(field.name)
+        if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
+            kwargs[field.name] = config_from_mapping(annotation, values, f"{name}.", where=where)
+            continue
+        if name in values:
+            value = values[name]
+            kwargs[field.name] = tuple(value) if isinstance(value, list) else value
+    try:
+        return config_class(**kwargs)
+    except ConfigError as err:
+        origin = f" ({where})" if where else ""
+        raise ConfigError(f"parameters {prefix or ''}*{origin}: {err}") from err
+    except TypeError as err:
+        raise ConfigError(f"parameters {prefix or ''}*: {err}") from err
+
+
+def flatten_parameters(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """ROS 2 parameter-file nesting (``odometry: {max_age: 1.0}``) as flat dotted names."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_parameters(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat

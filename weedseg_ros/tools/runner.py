@@ -1,0 +1,431 @@
+"""The offline runner: the node graph's stages driven over a recording in timestamp order, without DDS.
+
+Every node of the graph is a thin shell over a stage in :mod:`weedseg_ros.core.stages` (plus the core
+``PoseCorrector`` / ``FeatureExtractor``); this runner builds the same stages from the same parameter files
+(``config/weedseg.yaml`` sections + a recording's ``calibration.yaml``) and feeds them the recorded messages
+in the order they were logged.  So a model trained on the runner's features sees exactly what the feature
+extractor node computes, and the runner's classified clouds equal the classifier node's (a test checks).
+
+``weedseg_ros run-offline BAG [--model M]`` prints per-frame counts and, with ground truth, the accuracy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from weedseg_ros.core.config import config_from_mapping, flatten_parameters
+from weedseg_ros.core.colourise import ColouriserConfig
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict
+from weedseg_ros.core.ground import GroundConfig, PoseCorrector
+from weedseg_ros.core.integrator import IntegratorConfig
+from weedseg_ros.core.labels import NO_LABEL
+from weedseg_ros.core.model_file import TrainedModel, check_features, load_model
+from weedseg_ros.core.stages import (
+    ClassificationConfig,
+    ClassificationStage,
+    ColouredFrame,
+    ColourisationStage,
+    ColourisationWaitConfig,
+    IntegrationStage,
+    IntegrationWaitConfig,
+    OdometryConfig,
+    PoseStage,
+    SyncConfig,
+)
+from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, rpy_from_rotation
+from weedseg_ros.errors import BagError, ConfigError, WeedsegError
+
+__all__ = [
+    "DEFAULT_PARAMS",
+    "NODE_NAMES",
+    "GraphParameters",
+    "FrameResult",
+    "OfflineGraph",
+    "run_recording",
+    "recording_param_files",
+    "load_feature_table",
+    "add_arguments",
+    "run",
+    "main",
+]
+
+NODE_NAMES = ("pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier")
+DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / "config" / "weedseg.yaml"
+
+# Input topics of the graph (the nodes' defaults).
+TOPIC_CLOUD = "/lidar/points"
+TOPIC_SCAN = "/scan"
+TOPIC_ODOM = "/odom"
+TOPIC_IMAGE = "/camera/image_raw"
+TOPIC_INFO = "/camera/camera_info"
+TOPIC_IMU = "/imu"
+
+
+# -- parameters --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class GraphParameters:
+    """Flat parameters per node, merged from ROS 2 parameter files in order (later files win)."""
+
+    per_node: Mapping[str, Mapping[str, Any]]
+    sources: tuple[str, ...] = ()
+
+    @classmethod
+    def from_files(cls, files: Sequence[str | Path], overrides: Mapping[str, Mapping[str, Any]] | None = None) -> GraphParameters:
+        """Read parameter files (``/**`` and per-node ``ros__parameters`` sections), then ``overrides``."""
+        import yaml
+
+        per_node: dict[str, dict[str, Any]] = {name: {} for name in NODE_NAMES}
+        for file in files:
+            path = Path(file)
+            try:
+                tree = yaml.safe_load(path.read_text()) or {}
+            except (OSError, yaml.YAMLError) as err:
+                raise ConfigError(f"cannot read parameter file {path}: {err}") from err
+            if not isinstance(tree, Mapping):
+                raise ConfigError(f"parameter file {path} does not hold a mapping of node sections")
+            for section, body in tree.items():
+                params = (body or {}).get("ros__parameters") if isinstance(body, Mapping) else None
+                if params is None:
+                    continue
+                flat = flatten_parameters(params)
+                key = str(section).strip("/")
+                targets = NODE_NAMES if key in ("**", "*") else [key] if key in per_node else []
+                for name in targets:
+                    per_node[name].update(flat)
+        for name, values in (overrides or {}).items():
+            per_node.setdefault(name, {}).update(values)
+        return cls(per_node, tuple(str(f) for f in files))
+
+    def node(self, name: str) -> Mapping[str, Any]:
+        return self.per_node.get(name, {})
+
+    def config(self, node: str, config_class: type, prefix: str = "", *, shared: Mapping[str, Any] | None = None) -> Any:
+        """``config_class`` from ``node``'s parameters, exactly as the node declares it."""
+        return config_from_mapping(config_class, self.node(node), prefix, shared=shared,
+                                   where=f"node {node}, files {', '.join(self.sources) or '(defaults)'}")
+
+
+def recording_param_files(bag_dir: str | Path, base: str | Path | None = DEFAULT_PARAMS) -> list[Path]:
+    """The graph's parameter file followed by the recording's own ``calibration.yaml`` (if any)."""
+    files = [Path(base)] if base is not None and Path(base).is_file() else []
+    calibration = Path(bag_dir) / "calibration.yaml"
+    if calibration.is_file():
+        files.append(calibration)
+    return files
+
+
+# -- the graph -------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class FrameResult:
+    """One processed integrated cloud: coloured, with features and (given a model) classified."""
+
+    stamp_ns: int
+    coloured: ColouredFrame
+    features: np.ndarray | None
+    classified: np.ndarray | None
+    ground_rpy_z: tuple[float, float, float]
+
+
+class OfflineGraph:
+    """The five nodes' stages wired as the topics wire the nodes, fed decoded messages one at a time."""
+
+    def __init__(self, params: GraphParameters, *, model: TrainedModel | None = None,
+                 feature_config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None,
+                 extract_features: bool = True) -> None:
+        from weedseg_ros.msgs.camera_info import camera_info_to_model
+        from weedseg_ros.msgs.image import image_to_rgb
+        from weedseg_ros.nodes.base import FramesConfig
+
+        self.drops: dict[str, int] = {}
+        self.warnings: list[str] = []
+        frames = params.config("pose_corrector", FramesConfig)
+        self.frames = frames
+        ground = params.config("pose_corrector", GroundConfig, shared={"lidar_to_base": frames.lidar_to_base})
+        self.sensor = ground.sensor
+        self.pose = PoseStage(PoseCorrector(ground), on_drop=self._drop, on_warning=self._warn)
+        self.integration = IntegrationStage(
+            params.config("scan_integrator", IntegratorConfig),
+            params.config("scan_integrator", OdometryConfig, "odometry."),
+            params.config("scan_integrator", IntegrationWaitConfig),
+            on_drop=self._drop, on_warning=self._warn,
+        )
+        camera_frames = params.config("colouriser", FramesConfig)
+        self.colourisation = ColourisationStage(
+            params.config("colouriser", ColouriserConfig),
+            params.config("colouriser", SyncConfig, "sync."),
+            params.config("colouriser", OdometryConfig, "odometry."),
+            params.config("colouriser", ColourisationWaitConfig),
+            extrinsic_from_xyzrpy(camera_frames.camera_to_base),
+            decode_cloud=lambda cloud: cloud,
+            decode_image=lambda msg: (image_to_rgb(msg), int(msg.width), int(msg.height)),
+            decode_camera=camera_info_to_model,
+            on_drop=self._drop, on_warning=self._warn,
+        )
+        self.model = model
+        if feature_config is None:
+            if model is not None and model.feature_config:
+                feature_config = feature_config_from_dict(model.feature_config)
+            else:
+                feature_config = params.config("feature_extractor", FeatureConfig)
+        if colour_reference is None and model is not None:
+            colour_reference = model.colour_reference
+        self.extractor = FeatureExtractor(feature_config, colour_reference) if extract_features else None
+        self.classification = None
+        if model is not None:
+            if self.extractor is None:
+                raise ConfigError("classifying needs the features: extract_features=False is not possible with a model")
+            check_features(model, self.extractor.feature_names)
+            self.classification = ClassificationStage(model, params.config("classifier", ClassificationConfig))
+        self.last_ground = (0.0, 0.0, 0.0)
+
+    def _drop(self, reason: str, detail: str) -> None:
+        self.drops[reason] = self.drops.get(reason, 0) + 1
+
+    def _warn(self, text: str) -> None:
+        self.warnings.append(text)
+
+    # -- inputs (decoded rclpy messages) -------------------------------------------------------------------
+    def feed(self, topic: str, msg: Any) -> list[FrameResult]:
+        """Process one recorded message; the frames it completed. Bad messages are counted, never raised."""
+        from weedseg_ros.core.stages import drop_reason
+
+        try:
+            return self._feed(topic, msg)
+        except WeedsegError as err:
+            self._drop(drop_reason(err), f"{topic}: {err}")
+            return []
+
+    def _feed(self, topic: str, msg: Any) -> list[FrameResult]:
+        from weedseg_ros.msgs.geometry import imu_to_rotation, odometry_to_matrix
+        from weedseg_ros.msgs.laserscan import scan_to_cloud
+        from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+        from weedseg_ros.msgs.time import stamp_to_ns
+
+        if topic == TOPIC_ODOM:
+            stamp_ns, T_odom_base = odometry_to_matrix(msg)
+            ready = self.integration.add_odometry(stamp_ns, T_odom_base)
+            frames = self.colourisation.add_odometry(stamp_ns, T_odom_base)
+            return self._integrated(ready) + self._finish(frames)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if topic == TOPIC_IMAGE:
+            return self._finish(self.colourisation.add_image(stamp_ns, msg))
+        if topic == TOPIC_INFO:
+            return self._finish(self.colourisation.add_camera_info(stamp_ns, msg))
+        if topic == TOPIC_IMU:
+            roll, pitch, _ = rpy_from_rotation(imu_to_rotation(msg))
+            self.pose.corrector.update_imu(stamp_ns, float(roll), float(pitch))
+            return []
+        if topic == TOPIC_CLOUD and self.sensor != "linescan":
+            scan = np.array(cloud_to_array(msg, keep_organized=True), copy=True)
+        elif topic == TOPIC_SCAN and self.sensor == "linescan":
+            scan = scan_to_cloud(msg)
+        else:
+            return []
+        levelled, estimate = self.pose.process(scan, stamp_ns)
+        self.last_ground = (float(estimate.roll), float(estimate.pitch), float(estimate.z))
+        self.colourisation.add_ground(stamp_ns, estimate.T_footprint_base)
+        return self._integrated(self.integration.add_scan(stamp_ns, levelled))
+
+    def _integrated(self, ready: Iterable[tuple[int, np.ndarray]]) -> list[FrameResult]:
+        frames = []
+        for stamp_ns, cloud in ready:
+            frames.extend(self.colourisation.add_cloud(stamp_ns, cloud))
+        return self._finish(frames)
+
+    def _finish(self, frames: Iterable[ColouredFrame]) -> list[FrameResult]:
+        results = []
+        for frame in frames:
+            features = classified = None
+            if self.extractor is not None:
+                features = self.extractor.extract(frame.cloud, frame.rgb_image)
+                if self.classification is not None:
+                    classified, _ = self.classification.classify(features)
+            results.append(FrameResult(frame.stamp_ns, frame, features, classified, self.last_ground))
+        return results
+
+
+def _graph_topics(sensor: str) -> list[str]:
+    scan_topic = TOPIC_SCAN if sensor == "linescan" else TOPIC_CLOUD
+    return [scan_topic, TOPIC_ODOM, TOPIC_IMAGE, TOPIC_INFO, TOPIC_IMU]
+
+
+def run_recording(
+    bag_dir: str | Path,
+    *,
+    param_files: Sequence[str | Path] | None = None,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    model: TrainedModel | None = None,
+    feature_config: FeatureConfig | None = None,
+    colour_reference: np.ndarray | None = None,
+    extract_features: bool = True,
+    max_frames: int | None = None,
+    graph: OfflineGraph | None = None,
+) -> Iterator[FrameResult]:
+    """Frames of ``bag_dir`` processed by the graph's stages, in the order the recording completes them."""
+    from weedseg_ros.bag import BagReader
+
+    files = recording_param_files(bag_dir) if param_files is None else list(param_files)
+    if graph is None:
+        graph = OfflineGraph(GraphParameters.from_files(files, overrides), model=model, feature_config=feature_config,
+                             colour_reference=colour_reference, extract_features=extract_features)
+    produced = 0
+    with BagReader(bag_dir) as reader:
+        topics = [t for t in _graph_topics(graph.sensor) if t in reader.topics]
+        if not topics:
+            raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph.sensor)}")
+        for message in reader.messages(topics):
+            for result in graph.feed(message.topic, reader.decode(message)):
+                yield result
+                produced += 1
+                if max_frames is not None and produced >= max_frames:
+                    return
+
+
+def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None = None) -> Iterator[np.ndarray]:
+    """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``)."""
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.msgs.image import image_to_rgb
+
+    with BagReader(bag_dir) as reader:
+        if TOPIC_IMAGE not in reader.topics:
+            raise BagError(f"{bag_dir} has no {TOPIC_IMAGE} topic")
+        count = 0
+        for index, message in enumerate(reader.messages([TOPIC_IMAGE])):
+            if index % every:
+                continue
+            yield image_to_rgb(reader.decode(message))
+            count += 1
+            if limit is not None and count >= limit:
+                return
+
+
+# -- feature tables for training and evaluation -------------------------------------------------------------
+def _visible_rows(cloud: np.ndarray) -> np.ndarray:
+    """Indices of points that took a colour from the image (``visible`` flag, else all)."""
+    names = cloud.dtype.names or ()
+    if "visible" in names:
+        return np.flatnonzero(np.asarray(cloud["visible"]) != 0)
+    return np.arange(cloud.shape[0])
+
+
+def frame_rows(result: FrameResult, max_points: int | None, rng: np.random.Generator) -> np.ndarray:
+    """The rows of a frame's cloud that enter a table: visible points, at most ``max_points`` (random)."""
+    cloud = (result.features if result.features is not None else result.coloured.cloud).reshape(-1)
+    rows = _visible_rows(cloud)
+    if max_points is not None and rows.size > max_points:
+        rows = np.sort(rng.choice(rows, size=max_points, replace=False))
+    return rows
+
+
+def load_feature_table(
+    bags: Sequence[str | Path],
+    feature_config: FeatureConfig,
+    colour_reference: np.ndarray | None = None,
+    max_frames: int | None = None,
+    *,
+    max_points_per_frame: int | None = 3000,
+    param_files: Sequence[str | Path] | None = None,
+    random_state: int = 0,
+    progress: bool = False,
+):
+    """Features of the visible points of every frame the graph produces from ``bags``, as a FeatureTable.
+
+    With histogram matching on and no ``colour_reference`` given, the reference is computed from the
+    recordings' own images first (the training recordings define it; it is then stored with the model).
+    ``max_points_per_frame`` subsamples each frame (consecutive integrated clouds share most points).
+    """
+    from weedseg_ros.core.colour import unpack_rgb
+    from weedseg_ros.tools.training import FeatureTable
+
+    if not bags:
+        raise BagError("no recordings given")
+    if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
+        images = (img for bag in bags for img in recording_images(bag, every=5))
+        colour_reference = FeatureExtractor.compute_colour_reference(images)
+    rng = np.random.default_rng(random_state)
+    tables = []
+    frame_index = 0
+    for bag in bags:
+        files = recording_param_files(bag) if param_files is None else list(param_files)
+        results = run_recording(bag, param_files=files, feature_config=feature_config,
+                                colour_reference=colour_reference, max_frames=max_frames)
+        if progress:
+            from tqdm import tqdm
+
+            results = tqdm(results, desc=f"features {Path(bag).name}", unit="frame")
+        for result in results:
+            cloud = result.features.reshape(-1)
+            rows = frame_rows(result, max_points_per_frame, rng)
+            if rows.size == 0:
+                frame_index += 1
+                continue
+            names = cloud.dtype.names or ()
+            selected = cloud[rows]
+            extractor_names = [n for n in names if n.startswith("f_")]
+            X = np.column_stack([np.asarray(selected[n], np.float32) for n in extractor_names])
+            gt = np.asarray(selected["gt_label"]) if "gt_label" in names else np.full(rows.size, NO_LABEL, np.uint8)
+            xyz = np.column_stack([selected["x"], selected["y"], selected["z"]]).astype(np.float32)
+            rgb = unpack_rgb(np.asarray(selected["rgb"], np.float32)) if "rgb" in names else None
+            tables.append(FeatureTable(X=X, feature_names=tuple(extractor_names), gt_label=gt, xyz=xyz,
+                                       frame=np.full(rows.size, frame_index, np.int32), rgb=rgb,
+                                       colour_reference=colour_reference, feature_config=feature_config))
+            frame_index += 1
+    if not tables:
+        raise BagError(f"the graph produced no coloured frame from {[str(b) for b in bags]}")
+    table = FeatureTable.concatenate(tables)
+    table.colour_reference = colour_reference
+    table.feature_config = feature_config
+    return table
+
+
+# -- command line ------------------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", help="rosbag2 recording directory")
+    parser.add_argument("--params", nargs="*", default=None,
+                        help="parameter files (default: config/weedseg.yaml + the recording's calibration.yaml)")
+    parser.add_argument("--model", help="model file: also classify and, with ground truth, report accuracy")
+    parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+
+
+def run(args: argparse.Namespace) -> int:
+    model = load_model(args.model) if args.model else None
+    files = args.params if args.params is not None else recording_param_files(args.bag)
+    graph = OfflineGraph(GraphParameters.from_files(files), model=model)
+    frames = correct = labelled = 0
+    for result in run_recording(args.bag, graph=graph, max_frames=args.max_frames):
+        frames += 1
+        cloud = (result.classified if result.classified is not None else result.coloured.cloud).reshape(-1)
+        rows = _visible_rows(cloud)
+        line = f"frame {frames:4d} stamp {result.stamp_ns / 1e9:.3f} s: {cloud.shape[0]} points, {rows.size} visible"
+        if result.classified is not None and "gt_label" in (cloud.dtype.names or ()):
+            gt = np.asarray(cloud["gt_label"])[rows]
+            predicted = np.asarray(cloud["label"])[rows]
+            known = gt <= 2
+            labelled += int(known.sum())
+            correct += int((gt[known] == predicted[known]).sum())
+            line += f", accuracy {np.mean(gt[known] == predicted[known]):.4f}" if known.any() else ""
+        print(line)
+    print(f"{frames} frames; drops {graph.drops or 'none'}")
+    if labelled:
+        print(f"overall accuracy on {labelled} labelled visible points: {correct / labelled:.4f}")
+    return 0 if frames else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="weedseg_ros run-offline", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    try:
+        return run(parser.parse_args(argv))
+    except WeedsegError as err:
+        print(f"run-offline: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
