@@ -127,6 +127,19 @@ def empty_like_cloud(cloud: np.ndarray) -> np.ndarray:
 
 
 def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 homogeneous transform to ``(N, 3)`` points."""
+    """Apply a 4x4 homogeneous transform to ``(N, 3)`` points.
+
+    Written as nine scaled column sums rather than ``points @ R.T``: a (N, 3) x (3, 3) product goes through
+    threaded BLAS, which is many times slower on a loaded two-core robot computer than this memory-bound loop.
+    """
     matrix = np.asarray(matrix, dtype=np.float64)
-    return points @ matrix[:3, :3].T + matrix[:3, 3]
+    points = np.asarray(points)
+    out = np.empty(points.shape, dtype=np.result_type(points.dtype, np.float64))
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    for axis in range(3):
+        row = matrix[axis]
+        np.multiply(x, row[0], out=out[:, axis])
+        out[:, axis] += y * row[1]
+        out[:, axis] += z * row[2]
+        out[:, axis] += row[3]
+    return out
