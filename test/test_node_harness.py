@@ -20,11 +20,11 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 class Harness:
     """The node under test plus a probe node that publishes inputs and collects outputs."""
 
-    def __init__(self, context: rclpy.Context, *nodes: Node) -> None:
+    def __init__(self, context: rclpy.Context, *nodes: Node, executor: Any = None) -> None:
         self.context = context
         self.nodes = list(nodes)
         self.probe = Node(f"probe_{id(self):x}", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
+        self.executor = executor if executor is not None else SingleThreadedExecutor(context=context)
         for node in [*self.nodes, self.probe]:
             self.executor.add_node(node)
         self._publishers: dict[str, Any] = {}

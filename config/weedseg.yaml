@@ -1,0 +1,187 @@
+# weedseg_ros parameters: one section per node, every parameter with its default.
+# Generated from the nodes' declarations (descriptions as comments); all parameters are read at start-up.
+# Doubles are written with a decimal point (rclpy refuses 1 for a double; the nodes accept it anyway).
+
+pose_corrector:
+  ros__parameters:
+    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
+    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
+    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    odom_frame: "odom"  # odometry (world) frame
+    base_frame: "base_link"  # robot body frame
+    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
+    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
+    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
+    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
+    sensor: "cloud3d"  # lidar type: 'cloud3d' (plane fit) or 'linescan' (line in the scan plane) (one of: cloud3d, linescan)
+    method: "mlesac"  # robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood) (one of: ransac, mlesac)
+    nominal_height: 0.3  # nominal height of base_link over the ground when level (m) (in [-10.0, 10.0])
+    iterations: 256  # hypotheses sampled per scan (scored together, vectorised) (in [1, 100000])
+    score_points: 1024  # random subsample of prefiltered points used to score hypotheses (in [16, 1000000])
+    inlier_threshold: 0.03  # point-to-plane/line distance of an inlier (m); MLESAC sigma = half (in [0.0001, 1.0])
+    min_inliers: 50  # minimum inlier count for an estimate to be accepted (in [3, 10000000])
+    min_inlier_fraction: 0.15  # minimum inliers / prefiltered points for acceptance (in [0.0, 1.0])
+    max_roll: 0.2  # largest plausible |roll| of base_link w.r.t. the ground (rad) (in [0.0, 1.5])
+    max_pitch: 0.2  # largest plausible |pitch| of base_link w.r.t. the ground (rad) (in [0.0, 1.5])
+    height_band: 0.15  # plausible |z - nominal_height| (m) (in [0.0, 10.0])
+    min_range: 0.5  # points closer to the lidar are not used for the fit (m) (in [0.0, 1000.0])
+    max_range: 10.0  # points farther from the lidar are not used for the fit (m) (in [0.01, 1000.0])
+    ground_window: 0.3  # prefilter: |height above the expected ground| allowed at the robot (m) (in [0.01, 10.0])
+    tracking_slope: 0.05  # prefilter widening per metre of horizontal distance while tracking the last good estimate (tan of an angle); the nominal prefilter uses max_roll/max_pitch instead (in [0.0, 2.0])
+    below_margin: 0.1  # a point this far below the fitted ground counts as 'below ground' (m) (in [0.0, 10.0])
+    max_below_fraction: 0.05  # reject a fit with more in-range points below the ground than this (a plane cutting through the true ground has many) (in [0.0, 1.0])
+    min_inlier_spread: 0.5  # 3-D: minimum std of the inliers along their second principal axis (m); a plane cutting the true ground in a strip has little (in [0.0, 100.0])
+    refine: true  # refine the best hypothesis by least squares (eigen-decomposition) on its inliers
+    smoothing: 0.0  # exponential smoothing of roll/pitch/z: new = s*old + (1-s)*measured (0 = none) (in [0.0, 0.999])
+    height_average_scans: 200  # line scan: scans in the long-run average of the implied height (in [1, 10000000])
+    imu_mode: "none"  # IMU roll/pitch: 'none', 'replace' the lidar's, or 'fuse' (weighted mean) (one of: none, replace, fuse)
+    imu_weight: 0.5  # weight of the IMU in 'fuse' mode (in [0.0, 1.0])
+    imu_max_age: 0.1  # IMU sample used only if within this time of the scan stamp (s) (in [0.0, 10.0])
+    random_state: 0  # seed of the hypothesis sampler (in [0, inf])
+
+scan_integrator:
+  ros__parameters:
+    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
+    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
+    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    odom_frame: "odom"  # odometry (world) frame
+    base_frame: "base_link"  # robot body frame
+    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
+    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
+    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
+    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
+    wait_queue_size: 10  # scans newer than the odometry that may wait for it (in [0, 1000])
+    max_wait: 1.0  # a waiting scan is dropped once a scan this much newer arrived [s] (in [0.0, 60.0])
+    point_time_field: ""  # per-point time field for motion compensation ('' = off; velodyne 'time', ouster 't')
+    point_time_unit: "s"  # unit of the per-point time field (one of: s, ns)
+    point_time_relative: true  # the per-point time counts from the scan stamp (else it is absolute)
+    max_scans: 10  # scans kept in the ring buffer (oldest evicted first) (in [1, 100000])
+    decay_time: 0.0  # scans older than this w.r.t. the newest stamp are evicted (s, 0 = off) (in [0.0, 1000000.0])
+    voxel_size: 0.0  # edge of the downsampling voxel (m, 0 = off); newest point per voxel is kept (in [0.0, 100.0])
+    min_move_distance: 0.0  # add a scan only if moved this far since the last added one (m, 0 = off) (in [0.0, 1000.0])
+    min_move_angle: 0.0  # or turned this much since the last added one (rad, 0 = off) (in [0.0, 3.141592653589793])
+    x_min: -2.0  # crop window, base_footprint x minimum (m) (in [-10000.0, 10000.0])
+    x_max: 6.0  # crop window, base_footprint x maximum (m) (in [-10000.0, 10000.0])
+    y_min: -3.0  # crop window, base_footprint y minimum (m) (in [-10000.0, 10000.0])
+    y_max: 3.0  # crop window, base_footprint y maximum (m) (in [-10000.0, 10000.0])
+    crop_z: false  # also crop by base_footprint z in [z_min, z_max]
+    z_min: -1.0  # crop window, base_footprint z minimum (m), used if crop_z (in [-10000.0, 10000.0])
+    z_max: 3.0  # crop window, base_footprint z maximum (m), used if crop_z (in [-10000.0, 10000.0])
+    odometry.max_age: 10.0  # how long odometry poses are kept [s] (in [0.1, 3600.0])
+    odometry.max_gap: 0.5  # never interpolate between poses further apart than this [s] (0: no limit) (in [0.0, 3600.0])
+    odometry.max_extrapolation: 0.0  # extrapolate this far beyond the newest/oldest pose [s] (in [0.0, 1.0])
+    odometry.jump_translation: 0.5  # a step between two poses larger than this is reported as a jump [m] (0: off) (in [0.0, 1000.0])
+    odometry.jump_rotation: 0.5  # a rotation step larger than this is reported as a jump [rad] (0: off) (in [0.0, 7.0])
+
+colouriser:
+  ros__parameters:
+    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
+    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
+    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    odom_frame: "odom"  # odometry (world) frame
+    base_frame: "base_link"  # robot body frame
+    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
+    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
+    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
+    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
+    wait_queue_size: 5  # matched sets whose image is newer than the odometry that may wait (in [0, 100])
+    rectified: false  # project onto the rectified image (R, P) instead of the raw distorted image (K, D)
+    occlusion_test: true  # z-buffer test: points hidden behind nearer points get no colour
+    zbuffer_cell_px: 2  # z-buffer cell size in pixels (coarser is faster) (in [1, 64])
+    splat_radius_m: 0.012  # radius (m) each point covers when it occludes; about half the largest point gap on a surface (in [0.0, 1.0])
+    min_splat_px: 2  # smallest occluding half-width in pixels (far points) (in [0, 256])
+    max_splat_px: 24  # largest occluding half-width in pixels (near points) (in [0, 256])
+    depth_tolerance_rel: 0.03  # visible if depth <= local min depth * (1 + rel) + abs: the relative part (in [0.0, 10.0])
+    depth_tolerance_abs: 0.03  # the absolute part (m) of the depth tolerance (in [0.0, 100.0])
+    drop_invalid: false  # drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field)
+    min_depth: 0.05  # points nearer than this (m, along the optical axis) are ignored (in [0.0, inf])
+    sampling: "nearest"  # image sampling at the projected point (one of: nearest, bilinear)
+    sync.queue_size: 10  # messages kept per input while looking for the best set (in [1, 1000])
+    sync.max_interval: 0.2  # largest stamp spread of a matched set [s] (0: no limit) (in [0.0, 60.0])
+    sync.age_penalty: 0.1  # penalty per second of lateness of a later candidate set (in [0.0, 100.0])
+    sync.lower_bounds: [0.0, 0.0, 0.0]  # least time between two messages of the cloud, image, camera info inputs [s] (each value in [0.0, 60.0])
+    odometry.max_age: 10.0  # how long odometry poses are kept [s] (in [0.1, 3600.0])
+    odometry.max_gap: 0.5  # never interpolate between poses further apart than this [s] (0: no limit) (in [0.0, 3600.0])
+    odometry.max_extrapolation: 0.0  # extrapolate this far beyond the newest/oldest pose [s] (in [0.0, 1.0])
+    odometry.jump_translation: 0.5  # a step between two poses larger than this is reported as a jump [m] (0: off) (in [0.0, 1000.0])
+    odometry.jump_rotation: 0.5  # a rotation step larger than this is reported as a jump [rad] (0: off) (in [0.0, 7.0])
+
+feature_extractor:
+  ros__parameters:
+    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
+    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
+    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    odom_frame: "odom"  # odometry (world) frame
+    base_frame: "base_link"  # robot body frame
+    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
+    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
+    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
+    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
+    model_path: ""  # model file whose colour reference and feature list are used ('' = none)
+    pairing_capacity: 5  # clouds/images kept per stream while waiting for the same-stamp partner (in [1, 100])
+    groups: ["range", "colour", "texture"]  # feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups
+    k_neighbours: 16  # k of the k-NN neighbourhood for z std, normal and curvature (in [3, 512])
+    radius: 0.0  # neighbours farther than this are ignored [m]; 0 = no limit (in [0.0, 10.0])
+    gray_window: 15  # window of gray mean/variance [px, odd] (in [3, 127])
+    hog_window: 15  # window of the orientation histogram [px, odd] (in [3, 127])
+    hog_bins: 8  # orientation bins over [0, pi) (in [2, 36])
+    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 64])
+    fourier_bins: 6  # radial frequency rings of the Fourier histogram (in [1, 32])
+    laws_window: 15  # window of Laws' texture energy (and of its mean removal) [px, odd] (in [5, 127])
+    laws_masks: ["L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"]  # Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged
+    lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
+    lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
+    lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])
+    histogram_matching: true  # match each image's histogram to the model's colour reference
+    vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
+    vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
+
+classifier:
+  ros__parameters:
+    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
+    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
+    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    odom_frame: "odom"  # odometry (world) frame
+    base_frame: "base_link"  # robot body frame
+    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
+    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
+    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
+    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
+    model_path: ""  # model file written by the training tool (.npz, required)
+    colour_mode: "class"  # rgb of the classified cloud: 'class' colours or the 'original' colour (one of: class, original)
+    unknown_below: 0.0  # predictions less confident than this become UNKNOWN (in [0.0, 1.0])
+    keep_features: false  # keep the feature fields in /weedseg/classified
+    publish_overlay: true  # publish /weedseg/overlay (needs /weedseg/coloured/image)
+    overlay_radius: 1  # half-width of the square drawn per point in the overlay [px] (in [0, 20])
+    pairing_capacity: 5  # classified clouds/images kept while waiting for the same-stamp partner (in [1, 100])
+    groups: ["range", "colour", "texture"]  # feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups
+    k_neighbours: 16  # k of the k-NN neighbourhood for z std, normal and curvature (in [3, 512])
+    radius: 0.0  # neighbours farther than this are ignored [m]; 0 = no limit (in [0.0, 10.0])
+    gray_window: 15  # window of gray mean/variance [px, odd] (in [3, 127])
+    hog_window: 15  # window of the orientation histogram [px, odd] (in [3, 127])
+    hog_bins: 8  # orientation bins over [0, pi) (in [2, 36])
+    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 64])
+    fourier_bins: 6  # radial frequency rings of the Fourier histogram (in [1, 32])
+    laws_window: 15  # window of Laws' texture energy (and of its mean removal) [px, odd] (in [5, 127])
+    laws_masks: ["L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"]  # Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged
+    lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
+    lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
+    lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])
+    histogram_matching: true  # match each image's histogram to the model's colour reference
+    vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
+    vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])

@@ -1,0 +1,182 @@
+"""The parameter file, the launch file and weedseg_all: every YAML key declared with its type, the whole graph
+in one process on a MultiThreadedExecutor from lidar/odometry/camera messages to the classified cloud."""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from rcl_interfaces.msg import ParameterType
+from rclpy.executors import MultiThreadedExecutor
+from sensor_msgs.msg import PointCloud2
+
+from test_node_colouriser import CAMERA, R_BASE_CAM, image, odometry
+from test_node_harness import Harness
+from test_node_pose_corrector import ground_cloud
+from weedseg_ros.core.classifier import KMeansClassifier
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
+from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN
+from weedseg_ros.core.model_file import TrainedModel, save_model
+from weedseg_ros.core.transforms import rpy_from_rotation
+from weedseg_ros.msgs.camera_info import model_to_camera_info
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
+from weedseg_ros.nodes.all_in_one import NODE_CLASSES, node_factories
+
+REPO = Path(__file__).resolve().parents[1]
+PARAMS = REPO / "config" / "weedseg.yaml"
+LAUNCH = REPO / "launch" / "weedseg.launch.py"
+EXECUTABLES = ["pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier"]
+BUILTIN = {"use_sim_time", "start_type_description_service"}
+T0 = 1_700_000_000_000_000_000
+MS = 1_000_000
+
+class _NoAliases(yaml.SafeDumper):
+    """rcl's YAML parser refuses anchors/aliases."""
+
+    def ignore_aliases(self, data):
+        return True
+
+
+_PY_TYPES = {
+    ParameterType.PARAMETER_BOOL: bool,
+    ParameterType.PARAMETER_INTEGER: int,
+    ParameterType.PARAMETER_DOUBLE: float,
+    ParameterType.PARAMETER_STRING: str,
+}
+_ARRAY_ELEMENT = {
+    ParameterType.PARAMETER_BOOL_ARRAY: bool,
+    ParameterType.PARAMETER_INTEGER_ARRAY: int,
+    ParameterType.PARAMETER_DOUBLE_ARRAY: float,
+    ParameterType.PARAMETER_STRING_ARRAY: str,
+}
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def model_for(groups: list[str], tmp_path: Path, centres: np.ndarray | None = None, classes=(SOIL, CROP)) -> str:
+    names = FeatureExtractor(FeatureConfig(groups=tuple(groups))).feature_names
+    if centres is None:
+        centres = np.stack([np.zeros(len(names)), np.ones(len(names))])
+    return str(save_model(tmp_path / "model.npz", TrainedModel(KMeansClassifier(centres, np.array(classes)), names)))
+
+
+def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
+    sections = yaml.safe_load(PARAMS.read_text())
+    assert list(sections) == EXECUTABLES
+    model = model_for(list(FeatureConfig().groups), tmp_path)
+    for cls, name in zip(NODE_CLASSES, EXECUTABLES):
+        values = sections[name]["ros__parameters"]
+        cli = ["--ros-args", "--params-file", str(PARAMS)]
+        if name == "classifier":
+            cli += ["-p", f"model_path:={model}"]
+        node = cls(context=context, cli_args=cli)
+        try:
+            assert node.get_name() == name
+            assert node.unknown_parameters() == [], f"{name}: keys in the YAML no node declares"
+            declared = {p for p in node._parameters if p not in BUILTIN}
+            assert declared == set(values), f"{name}: declared but not in the YAML: {sorted(declared - set(values))}"
+            for key, value in values.items():
+                descriptor = node.describe_parameter(key)
+                if descriptor.type in _PY_TYPES:
+                    expected = _PY_TYPES[descriptor.type]
+                    assert type(value) is expected, f"{name}.{key}: YAML {value!r} is not a {expected.__name__}"
+                else:
+                    element = _ARRAY_ELEMENT[descriptor.type]
+                    assert isinstance(value, list) and value, f"{name}.{key}: arrays must be non-empty lists"
+                    assert all(type(v) is element for v in value), f"{name}.{key}: {value!r} is not a {element.__name__} array"
+                if key != "model_path":
+                    loaded = node.get_parameter(key).value
+                    assert (list(loaded) if isinstance(value, list) else loaded) == value, f"{name}.{key}"
+        finally:
+            node.destroy_node()
+
+
+def test_launch_file_lists_the_five_nodes_with_the_parameter_file():
+    tree = ast.parse(LAUNCH.read_text())
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", None) == "Node"]
+    keywords = [{k.arg: k.value for k in call.keywords} for call in calls]
+    assert [ast.literal_eval(k["executable"]) for k in keywords] == EXECUTABLES
+    assert [ast.literal_eval(k["name"]) for k in keywords] == EXECUTABLES
+    assert all(ast.literal_eval(k["package"]) == "weedseg_ros" for k in keywords)
+    assert all("parameters" in k for k in keywords)
+    assert "weedseg.yaml" in LAUNCH.read_text()
+    setup = (REPO / "setup.py").read_text()
+    for exe in EXECUTABLES:
+        assert f'"{exe} = weedseg_ros.nodes.{exe}:main"' in setup
+    assert '"weedseg_all = weedseg_ros.nodes.all_in_one:main"' in setup
+
+
+def test_weedseg_all_refuses_to_start_without_a_model():
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    result = subprocess.run(
+        [sys.executable, "-m", "weedseg_ros.nodes.all_in_one", "--ros-args", "--params-file", str(PARAMS)],
+        env=env, capture_output=True, text=True, timeout=60,
+    )
+    assert result.returncode == 1
+    assert "weedseg_all: start-up failed" in result.stderr and "model_path" in result.stderr
+
+
+def test_whole_graph_in_one_process(context, tmp_path):
+    sections = yaml.safe_load(PARAMS.read_text())
+    camera_to_base = [0.0, 0.0, 0.7, *rpy_from_rotation(R_BASE_CAM)]
+    lidar_to_base = [0.0, 0.0, 0.6, 0.0, 0.0, 0.0]
+    # Colour features only; a green image: visible points are crop, points outside the image unknown.
+    centres = np.array([[0.4, 0.35, 0.25, -0.05, 0.0, 0.0], [0.0, 1.0, 0.0, 2.0, 1.0, 1.0]])
+    model = model_for(["colour"], tmp_path, centres)
+    for name, section in sections.items():
+        values = section["ros__parameters"]
+        values.update(camera_to_base=list(camera_to_base), lidar_to_base=list(lidar_to_base), **{"diagnostics.period": 0.2})
+        if name in ("feature_extractor", "classifier"):
+            values.update(groups=["colour"], histogram_matching=False)
+    sections["classifier"]["ros__parameters"]["model_path"] = model
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.dump(sections, Dumper=_NoAliases))
+
+    nodes = [factory() for factory in node_factories(context=context, cli_args=["--ros-args", "--params-file", str(params)])]
+    pose_corrector, scan_integrator, colouriser, _, classifier = nodes
+    harness = Harness(context, *nodes, executor=MultiThreadedExecutor(context=context))
+    try:
+        classified = harness.collect("/weedseg/classified", PointCloud2)
+        odom_pub = harness.publisher("/odom", type(odometry(T0)))
+        for i in range(21):
+            odom_pub.publish(odometry(T0 + i * 100 * MS))
+            assert harness.spin_until(lambda: len(scan_integrator.history) == i + 1 == len(colouriser.history))
+        green = image(T0)
+        green_pixels = np.zeros((CAMERA.height, CAMERA.width, 3), np.uint8)
+        green_pixels[..., 1] = 255
+        from weedseg_ros.msgs.image import array_to_image
+
+        for k in range(1, 9):
+            stamp = T0 + k * 100 * MS
+            lidar = ground_cloud()
+            lidar["x"] = np.random.default_rng(k).uniform(-1.0, 3.0, lidar.size)
+            harness.deliver(pose_corrector, "/lidar/points", array_to_cloud(lidar, "velodyne", stamp))
+            harness.deliver(colouriser, "/camera/image_raw", array_to_image(green_pixels, "rgb8", green.header.frame_id, stamp))
+            harness.deliver(colouriser, "/camera/camera_info", model_to_camera_info(CAMERA, "camera_optical", stamp))
+        assert harness.spin_until(lambda: len(classified) >= 2, timeout=20.0), {
+            n.get_name(): n.diagnostics.drops_total for n in nodes
+        }
+        cloud = cloud_to_array(classified[-1])
+        assert classified[-1].header.frame_id == "odom"
+        assert {"x", "y", "z", "rgb", "label", "confidence", "intensity", "ring", "u", "v", "age"} <= set(cloud.dtype.names)
+        visible = cloud["visible"] == 1
+        assert np.any(visible) and np.any(~visible)
+        assert np.all(cloud["label"][visible] == CROP)
+        assert np.all(cloud["label"][~visible] == UNKNOWN)
+        assert classifier.diagnostics.drops_total.get("internal_error", 0) == 0
+        assert all(n.diagnostics.drops_total.get("internal_error", 0) == 0 for n in nodes)
+    finally:
+        harness.close()
