@@ -1,0 +1,141 @@
+"""Start the on-robot nodes as separate processes (as ``ros2 launch`` would), for the demo and end-to-end tests.
+
+``ros2 launch`` is not installable here, so :class:`NodeProcesses` runs each node's console-script module
+with ``--ros-args --params-file ...``, waits until every node has joined the ROS graph, and stops them with
+SIGINT (then SIGTERM/SIGKILL if they hang), collecting their logs.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from weedseg_ros.errors import WeedsegError
+
+__all__ = ["GRAPH_NODES", "NodeProcesses", "GraphStartError", "wait_for_nodes"]
+
+#: The five on-robot nodes, in pipeline order: (node name, module).
+GRAPH_NODES = (
+    ("pose_corrector", "weedseg_ros.nodes.pose_corrector"),
+    ("scan_integrator", "weedseg_ros.nodes.scan_integrator"),
+    ("colouriser", "weedseg_ros.nodes.colouriser"),
+    ("feature_extractor", "weedseg_ros.nodes.feature_extractor"),
+    ("classifier", "weedseg_ros.nodes.classifier"),
+)
+
+
+class GraphStartError(WeedsegError, RuntimeError):
+    """A node process exited during start-up or did not join the ROS graph in time."""
+
+
+def _ros_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def wait_for_nodes(node: Any, names: Sequence[str], timeout_s: float, processes: Mapping[str, subprocess.Popen] | None = None) -> None:
+    """Block until every node in ``names`` is visible in the graph from ``node``; :class:`GraphStartError`."""
+    deadline = time.monotonic() + timeout_s
+    missing = set(names)
+    while time.monotonic() < deadline:
+        missing = set(names) - set(node.get_node_names())
+        if not missing:
+            return
+        for name, process in (processes or {}).items():
+            if process.poll() is not None:
+                raise GraphStartError(f"node {name} exited with code {process.returncode} during start-up")
+        time.sleep(0.1)
+    raise GraphStartError(f"nodes {sorted(missing)} did not join the ROS graph within {timeout_s:.0f} s")
+
+
+class NodeProcesses:
+    """Context manager running ``nodes`` (subset of :data:`GRAPH_NODES` names) as separate processes.
+
+    ``param_files`` are passed in order (later ones win), ``parameters`` as ``-p name:=value`` for every node,
+    ``env`` is merged into the environment (e.g. ``ROS_DOMAIN_ID``).  Logs go to ``log_dir`` (a temporary
+    directory by default): ``<node>.log`` holds stdout and stderr.
+    """
+
+    def __init__(self, nodes: Sequence[str], param_files: Sequence[str | Path] = (), *,
+                 parameters: Mapping[str, Any] | None = None, env: Mapping[str, str] | None = None,
+                 log_dir: str | Path | None = None, extra_env_per_node: Mapping[str, Mapping[str, str]] | None = None) -> None:
+        modules = dict(GRAPH_NODES)
+        unknown = [n for n in nodes if n not in modules]
+        if unknown:
+            raise GraphStartError(f"unknown node(s) {unknown}; the graph has {list(modules)}")
+        self.nodes = tuple(nodes)
+        self.modules = modules
+        self.param_files = [Path(f) for f in param_files]
+        self.parameters = dict(parameters or {})
+        self.env = dict(os.environ, **(env or {}))
+        self.extra_env_per_node = dict(extra_env_per_node or {})
+        self._tmp = None if log_dir is not None else tempfile.TemporaryDirectory(prefix="weedseg_nodes_")
+        self.log_dir = Path(log_dir) if log_dir is not None else Path(self._tmp.name)
+        self.processes: dict[str, subprocess.Popen] = {}
+        self._logs: dict[str, Any] = {}
+
+    def command(self, name: str) -> list[str]:
+        """The command line that starts node ``name``."""
+        cmd = [sys.executable, "-m", self.modules[name], "--ros-args"]
+        for file in self.param_files:
+            cmd += ["--params-file", str(file)]
+        for key, value in self.parameters.items():
+            cmd += ["-p", f"{key}:={_ros_value(value)}"]
+        return cmd
+
+    def start(self) -> NodeProcesses:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        for name in self.nodes:
+            log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed in stop()
+            self._logs[name] = log
+            env = dict(self.env, **self.extra_env_per_node.get(name, {}))
+            self.processes[name] = subprocess.Popen(self.command(name), stdout=log, stderr=subprocess.STDOUT, env=env)
+        return self
+
+    def wait_ready(self, node: Any, timeout_s: float = 60.0) -> None:
+        """Wait until every started node is in the ROS graph (seen from ``node``)."""
+        wait_for_nodes(node, self.nodes, timeout_s, self.processes)
+
+    def exited(self) -> dict[str, int]:
+        """Nodes that have exited, with their exit codes."""
+        return {n: p.returncode for n, p in self.processes.items() if p.poll() is not None}
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
+        """SIGINT every node, escalate if needed; exit codes by node."""
+        for process in self.processes.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        codes = {}
+        for name, process in self.processes.items():
+            try:
+                codes[name] = process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                process.terminate()
+                try:
+                    codes[name] = process.wait(timeout=3.0)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    codes[name] = process.wait()
+        for log in self._logs.values():
+            log.close()
+        self._logs.clear()
+        return codes
+
+    def __enter__(self) -> NodeProcesses:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        if self._tmp is not None:
+            self._tmp.cleanup()
