@@ -248,3 +248,10 @@ def test_run_nodes_clean_shutdown():
 
     assert run_nodes([factory], args=[]) == 0
     assert not rclpy.ok()
+
+
+def test_run_nodes_unparsable_parameter_file(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("x: [\n")
+    assert run_nodes([lambda: WeedsegNode("never")], args=["prog", "--ros-args", "--params-file", str(bad)], program="sample") == 1
+    assert "sample: start-up failed" in capsys.readouterr().err

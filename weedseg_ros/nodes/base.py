@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import sys
 import threading
@@ -32,6 +33,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -681,17 +683,21 @@ def run_nodes(
 ) -> int:
     """Init rclpy, build the nodes, spin until Ctrl-C / shutdown, clean up; return the exit code.
 
-    A start-up failure (a :class:`WeedsegError` such as a bad parameter or model file, or an rclpy
-    parameter error) prints ``<program>: start-up failed: <reason>`` on stderr and returns 1.
+    A start-up failure (a :class:`WeedsegError` such as a bad parameter or model file, an rclpy parameter
+    error, an unparsable parameter file) prints ``<program>: start-up failed: <reason>`` on stderr and returns 1.
     """
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except _rclpy.RCLError as err:  # e.g. an unparsable --params-file or bad --ros-args
+        print(f"{program}: start-up failed: {err}".rstrip(), file=sys.stderr)
+        return 1
     nodes: list[Node] = []
     executor = None
     try:
         try:
             for factory in node_factories:
                 nodes.append(factory())
-        except (WeedsegError, ParameterException) as err:
+        except (WeedsegError, ParameterException, _rclpy.RCLError) as err:
             print(f"{program}: start-up failed: {err}", file=sys.stderr)
             return 1
         executor = executor_factory()
@@ -714,4 +720,8 @@ def run_nodes(
 
 def run_node(node_class: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """The body of a node's ``main()``: one node on a single-threaded executor; returns the exit code."""
-    return run_nodes([node_class], args, program=getattr(node_class, "__name__", "weedseg"))
+    try:
+        program = inspect.signature(node_class).parameters["node_name"].default
+    except (KeyError, TypeError, ValueError):
+        program = getattr(node_class, "__name__", "weedseg")
+    return run_nodes([node_class], args, program=str(program))
