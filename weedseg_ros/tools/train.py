@@ -1,0 +1,111 @@
+"""``weedseg_ros train``: train an SVM / GMM / K-means model from recordings and write the safe model file.
+
+    weedseg_ros train --bag DIR [--bag DIR ...] --labels gt|auto|FILE --model svm|gmm|kmeans
+                      --features range,colour,texture --out model.npz [--max-points N] [--cv K]
+                      [--grid "C=1,10,100;gamma_factor=0.3,1,3"] [--random-state S] [--max-frames N]
+
+The bags are turned into a feature table by the offline runner (``weedseg_ros.tools.runner.
+load_feature_table``, imported only when needed); ``--table FILE.npz`` trains on a table saved before
+(``FeatureTable.save``) instead.  ``--labels auto`` uses paper 001's GMM / K-means agreement labels (plant vs
+soil); ``FILE`` is a ``.npy`` of uint8 class codes, one per table row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Sequence
+
+from weedseg_ros.core.config import replace
+from weedseg_ros.core.features import FeatureConfig
+from weedseg_ros.errors import ConfigError, WeedsegError
+
+__all__ = ["add_arguments", "run", "main", "load_table"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``weedseg_ros train``."""
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--bag", action="append", metavar="DIR", help="rosbag2 recording (repeatable)")
+    source.add_argument("--table", metavar="FILE", help="a saved feature table (.npz) instead of bags")
+    parser.add_argument("--labels", default="gt", metavar="gt|auto|FILE",
+                        help="ground truth of the recording, paper-001 automatic labels, or a .npy of class codes")
+    parser.add_argument("--model", default="svm", choices=("svm", "gmm", "kmeans"), help="classifier kind")
+    parser.add_argument("--features", default="range,colour,texture", metavar="GROUPS",
+                        help="comma-separated groups: range, colour, texture or gray, hog, fourier, laws, lbp")
+    parser.add_argument("--out", required=True, metavar="model.npz", help="model file to write")
+    parser.add_argument("--max-points", type=int, default=20000, metavar="N",
+                        help="stratified subsample of the training points (default 20000)")
+    parser.add_argument("--cv", type=int, default=3, metavar="K", help="cross-validation folds of the SVM grid search")
+    parser.add_argument("--grid", default=None, metavar="SPEC",
+                        help='SVM grid, e.g. "C=1,10,100;gamma_factor=0.3,1,3" (gamma = factor / n_features)')
+    parser.add_argument("--random-state", type=int, default=0, metavar="S", help="seed for subsampling and fits")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use at most N frames per run")
+
+
+def _feature_config(groups_text: str) -> FeatureConfig:
+    groups = tuple(g.strip() for g in groups_text.split(",") if g.strip())
+    return FeatureConfig(groups=groups)
+
+
+def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_reference=None):
+    """The feature table for ``args``: a saved table, or the bags through the offline runner."""
+    from weedseg_ros.tools.training import FeatureTable
+
+    if getattr(args, "table", None):
+        table = FeatureTable.load(args.table)
+        if config is not None:
+            wanted = [n for n in table.group_names(config.resolved_groups)]
+            if not wanted:
+                raise ConfigError(f"table {args.table} has no features of groups {list(config.resolved_groups)}")
+            table = table.columns(wanted)
+        return table
+    try:
+        from weedseg_ros.tools.runner import load_feature_table
+    except ImportError as err:
+        raise ConfigError(f"reading bags needs weedseg_ros.tools.runner.load_feature_table ({err})") from err
+    return load_feature_table(list(args.bag), config, colour_reference=colour_reference, max_frames=args.max_frames)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train and save; prints a one-screen summary.  Returns 0 on success."""
+    from weedseg_ros.core.model_file import save_model
+    from weedseg_ros.tools.training import parse_grid, resolve_labels, train_model
+
+    config = _feature_config(args.features)
+    if args.max_points is not None and args.max_points < 10:
+        raise ConfigError(f"--max-points {args.max_points} is too small")
+    grid = parse_grid(args.grid)
+    table = load_table(args, config)
+    labels = resolve_labels(table, args.labels, args.random_state)
+    feature_config = table.feature_config or config
+    if table.feature_config is not None and tuple(table.feature_config.groups) != config.groups:
+        feature_config = replace(table.feature_config, groups=config.groups)
+    model = train_model(
+        table, labels, args.model, grid=grid, cv=args.cv, random_state=args.random_state,
+        max_points=args.max_points, label_source=args.labels, feature_config=feature_config,
+    )
+    path = save_model(args.out, model)
+    summary = model.metadata["training"]
+    shown = {k: summary[k] for k in ("kind", "n_train", "class_counts", "best_params", "cv_score",
+                                     "support_vector_fraction", "training_accuracy") if k in summary}
+    print(f"wrote {path} ({len(model.feature_names)} features)")
+    print(json.dumps(shown, indent=2))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point (also reachable as ``weedseg_ros train``)."""
+    parser = argparse.ArgumentParser(prog="weedseg_ros train", description=__doc__.split("\n\n")[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except WeedsegError as err:
+        print(f"weedseg_ros train: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
