@@ -36,7 +36,7 @@ def reference_decode(msg) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     out = {}
     for f in msg.fields:
         values, bits = [], []
-        for row in range(msg.height):
+        for row in range(msg.height if msg.width else 0):  # (2**31, 0) is a valid empty cloud
             for col in range(msg.width):
                 start = row * msg.row_step + col * msg.point_step + f.offset
                 fmt_values = order + STRUCT_CODE[f.datatype] * f.count

@@ -357,12 +357,12 @@ def _xyz_from_layout(layout: _Layout, dtype: Any) -> np.ndarray:
             offset=specs[0].offset,
             strides=(layout.row_step, layout.point_step, step),
         )
-        with np.errstate(invalid="ignore"):  # casting a signalling NaN is not an error here
+        with np.errstate(invalid="ignore", over="ignore"):  # sNaN -> NaN, out of range -> inf
             out.reshape(layout.height, layout.width, 3)[...] = view
         return out
     records = layout.view(layout.dtype(core_cloud.XYZ))
     organized = out.reshape(layout.height, layout.width, 3)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         for column, name in enumerate(core_cloud.XYZ):
             organized[..., column] = records[name]
     return out
@@ -376,7 +376,7 @@ def cloud_xyz(msg_or_array: Any, dtype: Any = np.float32) -> np.ndarray:
         for name in core_cloud.XYZ:
             if cloud.dtype[name].shape != ():
                 raise PointCloudFormatError(f"coordinate field {name!r} is a subarray {cloud.dtype[name]}")
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):
             return core_cloud.xyz(cloud, dtype=dtype)
     return _xyz_from_layout(_layout(msg_or_array), dtype)
 
