@@ -1,0 +1,403 @@
+"""``weedseg_ros demo`` (``make demo``): the whole job on the built-in simulated field, end to end.
+
+1. Simulates a training drive and a test drive on different days with different plants (two processes).
+2. Trains the SVM on the training drive's features (the offline runner: the nodes' own stages), with a grid
+   search, and compares the feature groups as paper 000 does (iterative selection, per-group accuracy).
+3. Starts the five on-robot nodes as separate processes, replays the test recording into them over DDS and
+   listens on ``/weedseg/classified`` as a manipulator controller would.
+4. Scores what arrived against the simulator's ground truth and writes ``OUT/report.md`` with PNGs
+   (classified top view, overlay frame, confusion matrix, feature-group chart), printing a short summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from weedseg_ros.errors import WeedsegError
+
+__all__ = ["add_arguments", "run", "main", "ClassifiedCollector"]
+
+REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "weedseg.yaml"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="demo_out", help="output directory (recordings, model, report)")
+    parser.add_argument("--preset", default="boxwood", choices=("boxwood", "sugarbeet"))
+    parser.add_argument("--sensor", default="vlp16", choices=("vlp16", "linescan"))
+    parser.add_argument("--seconds", type=float, default=12.0, help="length of each simulated drive [s]")
+    parser.add_argument("--train-seed", type=int, default=11)
+    parser.add_argument("--train-day", type=int, default=1)
+    parser.add_argument("--test-seed", type=int, default=22)
+    parser.add_argument("--test-day", type=int, default=2)
+    parser.add_argument("--rate", type=float, default=0.5, help="replay rate of the test drive into the nodes")
+    parser.add_argument("--max-points", type=int, default=12000, help="training points (stratified subsample)")
+    parser.add_argument("--grid", default="C=1,10,100;gamma=0.01,0.03,0.1", help="SVM grid: C=...;gamma=...")
+    parser.add_argument("--cv", type=int, default=3)
+    parser.add_argument("--no-feature-groups", action="store_true", help="skip the feature-group comparison")
+    parser.add_argument("--reuse", action="store_true", help="reuse recordings and model already in --out")
+    parser.add_argument("--random-state", type=int, default=0)
+
+
+# -- step 1: recordings -------------------------------------------------------------------------------------
+def simulate_pair(args: argparse.Namespace, out: Path) -> dict[str, Path]:
+    """Simulate the training and the test drive in parallel; reuse them with ``--reuse``."""
+    runs = {"train": (args.train_seed, args.train_day), "test": (args.test_seed, args.test_day)}
+    paths = {name: out / name for name in runs}
+    processes = {}
+    for name, (seed, day) in runs.items():
+        if args.reuse and (paths[name] / "metadata.yaml").is_file():
+            continue
+        if paths[name].exists():
+            import shutil
+
+            shutil.rmtree(paths[name])
+        cmd = [sys.executable, "-m", "weedseg_ros.tools.simulate", "--preset", args.preset, "--sensor", args.sensor,
+               "--seconds", str(args.seconds), "--seed", str(seed), "--day", str(day), "--out", str(paths[name])]
+        log = open(out / f"simulate_{name}.log", "w")  # noqa: SIM115 - closed below
+        processes[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log)
+    for name, (process, log) in processes.items():
+        code = process.wait()
+        log.close()
+        if code != 0:
+            raise WeedsegError(f"simulating the {name} drive failed (exit {code}); see {out / f'simulate_{name}.log'}")
+    return paths
+
+
+# -- step 3: the manipulator's view -------------------------------------------------------------------------
+@dataclass
+class ClassifiedCollector:
+    """Keeps what a manipulator controller gets on /weedseg/classified (plus the overlay and diagnostics)."""
+
+    clouds: list[tuple[int, float, np.ndarray]] = field(default_factory=list)  # (stamp_ns, received wall, cloud)
+    last_overlay: np.ndarray | None = None
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
+    frame_ids: set[str] = field(default_factory=set)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_classified(self, msg: Any) -> None:
+        from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+        from weedseg_ros.msgs.time import stamp_to_ns
+
+        cloud = np.array(cloud_to_array(msg), copy=True)
+        with self.lock:
+            self.clouds.append((stamp_to_ns(msg.header.stamp), time.monotonic(), cloud))
+            self.frame_ids.add(msg.header.frame_id)
+
+    def on_overlay(self, msg: Any) -> None:
+        from weedseg_ros.msgs.image import image_to_rgb
+
+        with self.lock:
+            self.last_overlay = image_to_rgb(msg)
+
+    def on_diagnostics(self, msg: Any) -> None:
+        with self.lock:
+            for status in msg.status:
+                self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+
+
+def _subscribe(node: Any, collector: ClassifiedCollector) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image, PointCloud2
+
+    reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(PointCloud2, "/weedseg/classified", collector.on_classified, reliable)
+    node.create_subscription(Image, "/weedseg/overlay", collector.on_overlay, QoSProfile(depth=5))
+    node.create_subscription(DiagnosticArray, "/diagnostics", collector.on_diagnostics, QoSProfile(depth=50))
+
+
+def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: Path) -> dict[str, Any]:
+    """Five node processes, the test drive replayed into them; what arrived and when."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.tools.graph import GRAPH_NODES, NodeProcesses
+    from weedseg_ros.tools.replay import ReplayOptions, Replayer
+
+    collector = ClassifiedCollector()
+    published: dict[int, float] = {}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("weedseg_demo_manipulator", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    _subscribe(node, collector)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin() -> None:
+        while spinning.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    names = [name for name, _ in GRAPH_NODES]
+    files = [REPO_CONFIG, test_bag / "calibration.yaml"]
+    env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    nodes = NodeProcesses(names, files, parameters={"model_path": str(model_path)}, env=env, log_dir=out / "logs")
+    result: dict[str, Any] = {}
+    try:
+        nodes.start()
+        nodes.wait_ready(node, timeout_s=90.0)
+        lidar_topic = "/scan" if args.sensor == "linescan" else "/lidar/points"
+
+        def on_publish(message: Any) -> None:
+            if message.topic == lidar_topic:
+                published[message.stamp_ns] = time.monotonic()
+
+        with BagReader(test_bag) as reader:
+            inputs = tuple(t for t in (lidar_topic, "/odom", "/camera/image_raw", "/camera/camera_info")
+                           if t in reader.topics)
+            options = ReplayOptions(rate=args.rate, wait_for_subscribers_s=30.0, topics=inputs, wait_topics=inputs)
+            replayer = Replayer(node, reader, options)
+            with replayer:
+                replay = replayer.run(on_publish=on_publish)
+        # Let the pipeline drain: stop once nothing new arrived for a few seconds.
+        last_count, quiet_since = -1, time.monotonic()
+        while time.monotonic() - quiet_since < 4.0 / max(args.rate, 0.1) + 2.0:
+            with collector.lock:
+                count = len(collector.clouds)
+            if count != last_count:
+                last_count, quiet_since = count, time.monotonic()
+            if nodes.exited():
+                break
+            time.sleep(0.2)
+        time.sleep(1.5)  # one more diagnostics period
+        result = {"replay": replay, "published": dict(published), "exited": nodes.exited()}
+    finally:
+        codes = nodes.stop()
+        spinning.clear()
+        spinner.join(timeout=5.0)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    result["exit_codes"] = codes
+    result["collector"] = collector
+    return result
+
+
+# -- step 4: scoring and the report -------------------------------------------------------------------------
+def score_online(collector: ClassifiedCollector) -> dict[str, Any]:
+    """Ground truth vs label of every visible point of every classified cloud that arrived."""
+    from weedseg_ros.tools.evaluate import classification_metrics
+
+    truth, predicted, newest_xyz, newest_labels = [], [], [], []
+    for _, _, cloud in collector.clouds:
+        names = cloud.dtype.names or ()
+        if "gt_label" not in names:
+            raise WeedsegError("the classified cloud carries no gt_label: the recording has no ground truth")
+        rows = np.ones(cloud.shape[0], bool) if "visible" not in names else np.asarray(cloud["visible"]) != 0
+        truth.append(np.asarray(cloud["gt_label"])[rows])
+        predicted.append(np.asarray(cloud["label"])[rows])
+        newest = rows & (np.asarray(cloud["age"]) == 0) if "age" in names else rows
+        newest_xyz.append(np.column_stack([cloud["x"][newest], cloud["y"][newest], cloud["z"][newest]]))
+        newest_labels.append(np.asarray(cloud["label"])[newest])
+    if not truth:
+        raise WeedsegError("no classified cloud arrived: see the node logs")
+    metrics = classification_metrics(np.concatenate(truth), np.concatenate(predicted))
+    return {"metrics": metrics, "top_xyz": np.vstack(newest_xyz), "top_labels": np.concatenate(newest_labels)}
+
+
+def latencies(collector: ClassifiedCollector, published: dict[int, float]) -> dict[str, float]:
+    """End-to-end latency (scan published -> classified cloud received) over the clouds that arrived."""
+    values = [received - published[stamp] for stamp, received, _ in collector.clouds if stamp in published]
+    if not values:
+        return {}
+    arr = np.asarray(values)
+    return {"mean_s": float(arr.mean()), "median_s": float(np.median(arr)), "p95_s": float(np.percentile(arr, 95)),
+            "max_s": float(arr.max())}
+
+
+def node_timings(collector: ClassifiedCollector) -> dict[str, dict[str, str]]:
+    """The last /diagnostics key/values of each weedseg node."""
+    return {name: values for name, values in collector.diagnostics.items() if "weedseg" in name or name in
+            ("pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier")}
+
+
+def compare_feature_groups(train_table: Any, test_table: Any, out: Path, random_state: int,
+                           test_points: int = 20000) -> tuple[list[tuple[str, float]], Path]:
+    """Paper 000's per-group comparison and iterative selection: trained on the training drive, scored on the
+    held-out drive (fixed C / gamma, subsampled, so the 28 fits take seconds, not minutes)."""
+    from weedseg_ros.tools import select_features
+    from weedseg_ros.tools.training import FeatureTable
+
+    table = FeatureTable.concatenate([train_table, test_table])
+    labels = table.gt_label
+    rng = np.random.default_rng(random_state)
+    known = np.isin(labels, (0, 1, 2))
+    train_rows = np.flatnonzero(known[: train_table.n_points])
+    test_rows = np.flatnonzero(known[train_table.n_points:]) + train_table.n_points
+    if test_rows.size > test_points:
+        test_rows = np.sort(rng.choice(test_rows, test_points, replace=False))
+    scorer = select_features.make_svm_scorer(max_points=4000, random_state=random_state)
+    groups = [g for g in select_features.SELECTION_GROUPS if table.group_names([g])]
+    per_group = select_features.per_group_scores(table, labels, scorer, train_rows, test_rows, groups)
+    steps = select_features.iterative_selection(table, labels, scorer, train_rows, test_rows, groups, per_group)
+    (out / "feature_groups.md").write_text(select_features.selection_markdown(steps, per_group, "accuracy"))
+    chart = select_features.plot_selection(steps, per_group, out / "feature_groups.png")
+    rows = [(f"{g} alone", v) for g, v in sorted(per_group.items(), key=lambda kv: -kv[1])]
+    rows += [(" & ".join(step["selected"]), step["score"]) for step in steps]
+    return rows, chart
+
+
+def _fmt(value: Any, digits: int = 4) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def write_report(out: Path, facts: dict[str, Any]) -> Path:
+    """The demo's Markdown report."""
+    m = facts["online"]["metrics"]
+    lines = [
+        "# weedseg_ros demo report", "",
+        f"Simulated {facts['preset']} field, {facts['sensor']} + camera; training drive seed {facts['train_seed']} day "
+        f"{facts['train_day']}, test drive seed {facts['test_seed']} day {facts['test_day']} (different plants, different light).",
+        "", "## Held-out test drive, through the five nodes over DDS", "",
+        f"- classified clouds received on /weedseg/classified: {facts['clouds_received']} "
+        f"(scans replayed: {facts['scans_replayed']}, frame {', '.join(sorted(facts['frame_ids']))})",
+        f"- points scored (visible, with ground truth soil/crop/weed): {m['n_evaluated']}",
+        f"- **accuracy: {_fmt(m['accuracy'])}**, MCC {_fmt(m['mcc'])}",
+        f"- **crop -> weed rate: {_fmt(m['crop_to_weed_rate'])}** (crop points called weed), weed -> crop "
+        f"{_fmt(m['weed_to_crop_rate'])}",
+        f"- offline runner on the same drive (same stages, no DDS): accuracy {_fmt(facts['offline_accuracy'])}",
+        "", "| class | precision | recall | support |", "|---|---|---|---|",
+    ]
+    for name, row in m["per_class"].items():
+        lines.append(f"| {name} | {_fmt(row['precision'])} | {_fmt(row['recall'])} | {row['support']} |")
+    lines += ["", "Confusion matrix (rows true, columns predicted):", "",
+              "| true \\ predicted | " + " | ".join(m["confusion_columns"]) + " |",
+              "|---" * (len(m["confusion_columns"]) + 1) + "|"]
+    for name, row in zip(m["confusion_rows"], m["confusion_matrix"]):
+        lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+    lat = facts["latency"]
+    lines += ["", "## Latency", "",
+              f"- end-to-end, scan published -> classified cloud received (replay rate {facts['rate']}): "
+              + (f"median {lat['median_s'] * 1000:.0f} ms, p95 {lat['p95_s'] * 1000:.0f} ms, max {lat['max_s'] * 1000:.0f} ms"
+                 if lat else "n/a")]
+    for name, values in sorted(facts["node_diagnostics"].items()):
+        keys = [k for k in values if "time" in k or "drop" in k or "rate" in k]
+        lines.append(f"- {name}: " + ", ".join(f"{k} {values[k]}" for k in keys[:8]))
+    lines += ["", "## Model", "",
+              f"- SVM (RBF, one-vs-one), {facts['n_features']} features; grid search {facts['grid']} "
+              f"with {facts['cv']}-fold CV; best {facts['best_params']}",
+              f"- training points {facts['n_train']}, support-vector fraction {_fmt(facts['sv_fraction'])} "
+              "(paper 000's estimate of the expected error)", ""]
+    if facts.get("feature_groups"):
+        lines += ["## Feature groups (paper 000, Fig. 5/6)", "", "| feature set | accuracy |", "|---|---|"]
+        for name, acc in facts["feature_groups"]:
+            lines.append(f"| {name} | {_fmt(acc)} |")
+        lines.append("")
+    lines += ["## Pictures", ""] + [f"![{title}]({Path(p).name})" for title, p in facts["plots"].items()]
+    lines += ["", f"Wall time of the whole demo: {facts['wall_s']:.0f} s.", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    import cv2
+
+    from weedseg_ros.core.features import FeatureConfig
+    from weedseg_ros.core.model_file import load_model, save_model
+    from weedseg_ros.tools.evaluate import plot_confusion_matrix, plot_top_view
+    from weedseg_ros.tools.runner import GraphParameters, load_feature_table, recording_param_files
+    from weedseg_ros.tools.training import parse_grid, resolve_labels, train_model
+
+    started = time.monotonic()
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"[demo] 1/4 simulating the training and the test drive ({args.seconds:.0f} s each) ...", flush=True)
+    bags = simulate_pair(args, out)
+
+    print("[demo] 2/4 features of the training drive, SVM grid search ...", flush=True)
+    params = GraphParameters.from_files(recording_param_files(bags["train"], REPO_CONFIG))
+    feature_config = params.config("feature_extractor", FeatureConfig)
+    model_path = out / "model.npz"
+    grid = parse_grid(args.grid)
+    train_table = load_feature_table([bags["train"]], feature_config, random_state=args.random_state)
+    if args.reuse and model_path.is_file():
+        model = load_model(model_path)
+    else:
+        labels = resolve_labels(train_table, "gt")
+        model = train_model(train_table, labels, "svm", grid=grid, cv=args.cv, random_state=args.random_state,
+                            max_points=args.max_points, feature_config=feature_config)
+        save_model(model_path, model)
+    test_table = load_feature_table([bags["test"]], feature_config, colour_reference=model.colour_reference,
+                                    random_state=args.random_state)
+    offline_labels, _ = model.classifier.predict(test_table.X)
+    known = test_table.gt_label <= 2
+    offline_accuracy = float(np.mean(offline_labels[known] == test_table.gt_label[known]))
+    feature_groups = []
+    plots: dict[str, Path] = {}
+    if not args.no_feature_groups:
+        feature_groups, chart = compare_feature_groups(train_table, test_table, out, args.random_state)
+        plots["feature-group comparison (paper 000, Fig. 5/6)"] = chart
+
+    print(f"[demo] 3/4 five nodes over DDS, replaying the test drive at rate {args.rate} ...", flush=True)
+    graph = run_graph(args, out, bags["test"], model_path)
+    collector: ClassifiedCollector = graph["collector"]
+    bad_exits = {n: c for n, c in graph["exit_codes"].items() if c not in (0, -2, 130)}
+    if bad_exits:
+        print(f"[demo] warning: node exit codes {bad_exits}; logs in {out / 'logs'}", file=sys.stderr)
+
+    print("[demo] 4/4 scoring and report ...", flush=True)
+    online = score_online(collector)
+    plots["classified top view (newest scan of every cloud)"] = plot_top_view(
+        online["top_xyz"], online["top_labels"], out / "classified_top_view.png", "classified field (online)")
+    plots["confusion matrix"] = plot_confusion_matrix(online["metrics"], out / "confusion_matrix.png")
+    if collector.last_overlay is not None:
+        overlay_path = out / "overlay_frame.png"
+        cv2.imwrite(str(overlay_path), cv2.cvtColor(collector.last_overlay, cv2.COLOR_RGB2BGR))
+        plots["overlay frame (classes drawn into the camera image)"] = overlay_path
+    summary = model.metadata.get("training", {})
+    facts = {
+        "preset": args.preset, "sensor": args.sensor, "train_seed": args.train_seed, "train_day": args.train_day,
+        "test_seed": args.test_seed, "test_day": args.test_day, "rate": args.rate,
+        "online": online, "offline_accuracy": offline_accuracy,
+        "clouds_received": len(collector.clouds), "scans_replayed": len(graph["published"]),
+        "frame_ids": collector.frame_ids, "latency": latencies(collector, graph["published"]),
+        "node_diagnostics": node_timings(collector), "n_features": len(model.feature_names),
+        "grid": args.grid, "cv": args.cv, "best_params": summary.get("best_params"),
+        "n_train": summary.get("n_train"), "sv_fraction": summary.get("support_vector_fraction"),
+        "feature_groups": feature_groups, "plots": plots, "wall_s": time.monotonic() - started,
+    }
+    report = write_report(out, facts)
+    m = online["metrics"]
+    (out / "summary.json").write_text(json.dumps({
+        "accuracy": m["accuracy"], "mcc": m["mcc"], "crop_to_weed_rate": m["crop_to_weed_rate"],
+        "offline_accuracy": offline_accuracy, "clouds_received": len(collector.clouds),
+        "latency": facts["latency"], "wall_s": facts["wall_s"]}, indent=2))
+    print(f"[demo] accuracy {m['accuracy']:.4f}  MCC {m['mcc']:.4f}  crop->weed {_fmt(m['crop_to_weed_rate'])}  "
+          f"(offline {offline_accuracy:.4f}); {len(collector.clouds)} classified clouds; "
+          f"wall {facts['wall_s']:.0f} s")
+    print(f"[demo] report: {report}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="weedseg_ros demo", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    try:
+        return run(parser.parse_args(argv))
+    except WeedsegError as err:
+        print(f"demo: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
