@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-day", type=int, default=2)
     parser.add_argument("--rate", type=float, default=0.5, help="replay rate of the test drive into the nodes")
     parser.add_argument("--max-points", type=int, default=12000, help="training points (stratified subsample)")
-    parser.add_argument("--grid", default="C=1,10,100;gamma=0.01,0.03,0.1", help="SVM grid: C=...;gamma=...")
+    parser.add_argument("--grid", default="C=1,10,100;gamma_factor=0.3,1,3", help="SVM grid (gamma = factor / n_features)")
     parser.add_argument("--cv", type=int, default=3)
     parser.add_argument("--no-feature-groups", action="store_true", help="skip the feature-group comparison")
     parser.add_argument("--reuse", action="store_true", help="reuse recordings and model already in --out")
