@@ -30,6 +30,7 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
 from weedseg_ros.core import cloud as core_cloud
+from weedseg_ros.core import colour as core_colour
 from weedseg_ros.errors import PointCloudFormatError, StampError
 from weedseg_ros.msgs.time import ns_to_stamp
 
@@ -504,7 +505,9 @@ def array_to_cloud(
     msg.header.stamp = stamp
     msg.height = int(height)
     msg.width = int(width)
-    msg.fields = [PointField(name=name, offset=offset, datatype=code, count=count) for name, offset, code, count, _ in fields]
+    msg.fields = [
+        PointField(name=name, offset=offset, datatype=code, count=count) for name, offset, code, count, _ in fields
+    ]
     msg.is_bigendian = False
     msg.point_step = int(point_step)
     msg.row_step = int(point_step * width)
@@ -518,23 +521,9 @@ def array_to_cloud(
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _pack_rgb_u32(rgb: np.ndarray) -> np.ndarray:
-    """0x00RRGGBB uint32 from (..., 3) integer colours in [0, 255]."""
-    rgb = np.asarray(rgb)
-    if rgb.ndim < 1 or rgb.shape[-1] != 3:
-        raise PointCloudFormatError(f"rgb must have shape (..., 3), got {rgb.shape}")
-    if rgb.dtype != np.uint8:
-        if rgb.dtype.kind not in "ui":
-            raise PointCloudFormatError(f"rgb must be uint8 (or integers in [0, 255]), got {rgb.dtype}")
-        if rgb.size and (rgb.min() < 0 or rgb.max() > 255):
-            raise PointCloudFormatError("rgb values must be in [0, 255]")
-    channels = rgb.astype(np.uint32)
-    return (channels[..., 0] << 16) | (channels[..., 1] << 8) | channels[..., 2]
-
-
 def pack_rgb(rgb: np.ndarray) -> np.ndarray:
     """RViz ``rgb`` field values: float32 whose bits are 0x00RRGGBB, from ``(N, 3)`` uint8 colours."""
-    return _pack_rgb_u32(rgb).view(np.float32)
+    return core_colour.pack_rgb_float(rgb)
 
 
 def unpack_rgb(values: np.ndarray, *, alpha: bool = False) -> np.ndarray:
@@ -542,11 +531,12 @@ def unpack_rgb(values: np.ndarray, *, alpha: bool = False) -> np.ndarray:
 
     Both hold 0x(AA)RRGGBB in their 32 bits; the float32 bits are read without any float conversion.
     """
+    rgb = core_colour.unpack_rgb(values)
+    if not alpha:
+        return rgb
     values = np.asarray(values)
-    if values.dtype.kind not in "fui" or values.dtype.itemsize != 4:
-        raise PointCloudFormatError(f"packed colours must be float32 or (u)int32, got {values.dtype}")
-    if not values.dtype.isnative:
-        values = values.astype(values.dtype.newbyteorder("="))
-    bits = values.view(np.uint32)
-    shifts = np.array([16, 8, 0, 24] if alpha else [16, 8, 0], dtype=np.uint32)
-    return ((bits[..., None] >> shifts) & np.uint32(0xFF)).astype(np.uint8)
+    if values.dtype.kind == "f":
+        words = core_colour.float_as_u32(values.astype(np.float32))
+    else:
+        words = values.astype(np.uint32)
+    return np.concatenate([rgb, (words >> np.uint32(24)).astype(np.uint8)[..., None]], axis=-1)
