@@ -18,6 +18,7 @@ from weedseg_ros.core.ground import (
     PoseCorrector,
     fit_plane,
     footprint_from_base,
+    height_for_zero_pitch,
     normal_from_roll_pitch,
     roll_pitch_from_line,
     roll_pitch_from_normal,
@@ -192,13 +193,24 @@ def test_line_scan_recovers_roll_and_pitch_with_height_from_the_long_run_average
         if i >= 60:
             errors.append((est.roll - roll, est.pitch - pitch))
     errors = np.array(errors)
-    assert corrector.average_height == pytest.approx(true_z, abs=0.01)
-    assert np.sqrt((errors[:, 0] ** 2).mean()) < 0.1 * DEG
-    assert np.sqrt((errors[:, 1] ** 2).mean()) < 0.4 * DEG
+    assert corrector.average_height == pytest.approx(true_z, abs=0.008)
+    assert np.sqrt((errors[:, 0] ** 2).mean()) < 0.05 * DEG
+    assert np.sqrt((errors[:, 1] ** 2).mean()) < 0.25 * DEG
     levelled, est = corrector.process(line_scan(0.0, 0.0, true_z, seed=500), 1000)
     assert set(levelled.dtype.names) == {"x", "y", "z", "intensity", "range", "time"}
     ground = np.abs(levelled["z"]) < 0.05
     assert ground.mean() > 0.5 and np.abs(levelled["z"][ground]).mean() < 0.02
+
+
+def test_height_for_zero_pitch_and_its_slope() -> None:
+    T = extrinsic_from_xyzrpy(LINE_MOUNT)
+    normal, offset = _analytic_line(np.array([0.01]), np.array([0.03]), np.array([0.3]), T)
+    h, k = height_for_zero_pitch(normal[0], float(offset[0]), T, 0.3)
+    assert float(roll_pitch_from_line(normal[0], float(offset[0]), h, T)[1]) == pytest.approx(0.0, abs=1e-9)
+    # pitch_t(h) ~ pitch_true + k (h - h_true): the zero-pitch height sits pitch_true / k below h_true
+    assert h == pytest.approx(0.3 - 0.03 / k, abs=2e-3)
+    normal, offset = _analytic_line(np.array([0.0]), np.array([0.0]), np.array([0.3]), T)
+    assert height_for_zero_pitch(normal[0], float(offset[0]), T, 0.25)[0] == pytest.approx(0.3, abs=1e-9)
 
 
 def test_line_scan_at_known_height_is_accurate() -> None:

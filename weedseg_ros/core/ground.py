@@ -46,6 +46,7 @@ __all__ = [
     "roll_pitch_from_normal",
     "normal_from_roll_pitch",
     "roll_pitch_from_line",
+    "height_for_zero_pitch",
     "footprint_from_base",
 ]
 
@@ -99,6 +100,8 @@ class GroundConfig:
                              min=0.0, max=0.999)
     height_average_scans: int = param(200, "line scan: scans in the long-run average of the implied height",
                                       min=1, max=10000000)
+    height_prior_scans: int = param(10, "line scan: weight of the nominal height in that average, in scans "
+                                        "(steadies the first scans; forgotten like any scan)", min=0, max=10000000)
     imu_mode: str = param("none", "IMU roll/pitch: 'none', 'replace' the lidar's, or 'fuse' (weighted mean)",
                           choices=("none", "replace", "fuse"))
     imu_weight: float = param(0.5, "weight of the IMU in 'fuse' mode", min=0.0, max=1.0)
@@ -285,10 +288,10 @@ def roll_pitch_from_line(
     while the ground pose has three (roll, pitch, h): each measured line is explained by a one-parameter family
     of poses.  For a lidar looking forward-down, the line's direction mostly fixes roll, and its distance a
     combination of pitch and height (tilting forward and lowering the robot both pull the line closer).  So
-    ``h`` must come from elsewhere: paper 000 assumes roll and pitch average out over time, making the long-run
-    mean of the height implied by zero roll/pitch an estimate of ``h`` (what :class:`PoseCorrector` feeds in),
-    or an IMU gives roll/pitch and then ``h`` is measured per scan.  Vectorised over leading dimensions.
-    Returns (roll, pitch, beta-solution-valid mask).
+    ``h`` must come from elsewhere: paper 000 assumes roll and pitch average out over time, so ``h`` is chosen
+    such that the pitch solved from every line averages to zero over the long run (see
+    :func:`height_for_zero_pitch` and :class:`PoseCorrector`), or an IMU gives roll/pitch and then ``h`` is
+    measured per scan.  Vectorised over leading dimensions.  Returns (roll, pitch, solution-valid mask).
     """
     ab = np.asarray(line_normal, dtype=np.float64)
     c = np.asarray(line_offset, dtype=np.float64)
@@ -316,6 +319,30 @@ def roll_pitch_from_line(
     n = best_m @ R.T  # n = R m for each row
     roll, pitch = roll_pitch_from_normal(n)
     return np.where(valid, roll, np.nan), np.where(valid, pitch, np.nan), valid
+
+
+def height_for_zero_pitch(
+    line_normal: np.ndarray, line_offset: float, T_base_lidar: np.ndarray, guess: float, *, step: float = 0.01
+) -> tuple[float, float]:
+    """Height ``h_t`` at which a measured ground line means pitch 0, and the slope ``k_t = d pitch / d h``.
+
+    Three secant steps on ``pitch(h)`` from :func:`roll_pitch_from_line` (nearly linear in ``h``).  The pose
+    corrector's long-run height is the k-weighted mean ``sum(k_t h_t) / sum(k_t)``: since
+    ``pitch_t(h) ~ pitch_true_t + k_t (h - h_true)``, that is the height at which the solved pitches average to
+    zero, and it is unbiased when the true pitch averages to zero.  (The plain mean of ``h_t`` is not: the
+    line's look-ahead distance, hence ``k_t``, shrinks as the robot pitches forward, which biases it by about
+    ``E[pitch * look-ahead]``, ~1 cm at 3 degrees of pitch noise.)  Returns (nan, nan) without a solution.
+    """
+    h0, h1 = float(guess), float(guess) + step
+    p0 = float(roll_pitch_from_line(line_normal, line_offset, h0, T_base_lidar)[1])
+    slope = math.nan
+    for _ in range(3):
+        p1 = float(roll_pitch_from_line(line_normal, line_offset, h1, T_base_lidar)[1])
+        if not (math.isfinite(p0) and math.isfinite(p1)) or abs(p1 - p0) < 1e-15:
+            return (h1, slope) if math.isfinite(slope) and abs(p1) < 1e-12 else (math.nan, math.nan)
+        slope = (p1 - p0) / (h1 - h0)
+        h0, p0, h1 = h1, p1, h1 - p1 / slope
+    return h1, slope
 
 
 def fit_line(
@@ -408,7 +435,8 @@ class PoseCorrector:
         """Forget every estimate, the height average and IMU samples (e.g. after a clock jump); keep stats."""
         self._good: tuple[float, float, float] | None = None
         self._last_accepted = False
-        self._height_sum = 0.0
+        self._height_weighted_sum = 0.0  # sum of k_t * h_t (exponentially forgotten after height_average_scans)
+        self._height_weight = 0.0  # sum of k_t
         self._height_count = 0
         self._imu.clear()
 
@@ -419,10 +447,10 @@ class PoseCorrector:
 
     @property
     def average_height(self) -> float:
-        """Line scan: long-run average of the implied height (nominal height before any scan)."""
-        if self._height_count == 0:
+        """Line scan: long-run height at which the solved pitch averages to zero (nominal before any scan)."""
+        if self._height_count == 0 or self._height_weight == 0.0:
             return self.config.nominal_height
-        return self._height_sum / self._height_count
+        return self._height_weighted_sum / self._height_weight
 
     def _count(self, key: str) -> None:
         self.stats[key] = self.stats.get(key, 0) + 1
@@ -498,14 +526,19 @@ class PoseCorrector:
             return _Measurement(reason="no plausible plane", detail="no line hypothesis within the roll/pitch limits")
         count = int(np.count_nonzero(fit.inliers))
         inlier_base = points_base[fit.inliers]
-        implied = float(-inlier_base[:, 2].mean()) if count else math.nan
-        if math.isfinite(implied) and abs(implied - config.nominal_height) <= config.height_band:
-            if self._height_count < config.height_average_scans:
-                self._height_sum += implied
-                self._height_count += 1
-            else:  # running mean over the last ~N scans (exponential with weight 1/N)
-                mean = self._height_sum / self._height_count
-                self._height_sum = self._height_count * (mean + (implied - mean) / self._height_count)
+        implied, slope = height_for_zero_pitch(fit.normal, fit.offset, self.T_base_lidar, self.average_height)
+        # h_t scatters by pitch_t / k_t around the true height: gate it by the plausible pitch, not the height
+        # band alone (a tight gate would truncate the scatter asymmetrically and bias the average).
+        if count >= config.min_inliers and math.isfinite(implied) and math.isfinite(slope) and abs(slope) > _EPS and (
+                abs(implied - config.nominal_height) <= config.height_band + config.max_pitch / abs(slope)):
+            # k-weighted running mean over ~height_average_scans scans (plain sum first, then exponential)
+            if self._height_count == 0:  # the nominal height enters as height_prior_scans scans of this slope
+                self._height_weight = config.height_prior_scans * slope
+                self._height_weighted_sum = self._height_weight * config.nominal_height
+            keep = 1.0 - 1.0 / config.height_average_scans if self._height_count >= config.height_average_scans else 1.0
+            self._height_weighted_sum = keep * self._height_weighted_sum + slope * implied
+            self._height_weight = keep * self._height_weight + slope
+            self._height_count += 1
         height = self.average_height
         roll, pitch, valid = roll_pitch_from_line(fit.normal, fit.offset, height, self.T_base_lidar)
         if not bool(valid):
