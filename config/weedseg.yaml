@@ -37,6 +37,7 @@ pose_corrector:
     refine: true  # refine the best hypothesis by least squares (eigen-decomposition) on its inliers
     smoothing: 0.0  # exponential smoothing of roll/pitch/z: new = s*old + (1-s)*measured (0 = none) (in [0.0, 0.999])
     height_average_scans: 200  # line scan: scans in the long-run average of the implied height (in [1, 10000000])
+    height_prior_scans: 10  # line scan: weight of the nominal height in that average, in scans (steadies the first scans; forgotten like any scan) (in [0, 10000000])
     imu_mode: "none"  # IMU roll/pitch: 'none', 'replace' the lidar's, or 'fuse' (weighted mean) (one of: none, replace, fuse)
     imu_weight: 0.5  # weight of the IMU in 'fuse' mode (in [0.0, 1.0])
     imu_max_age: 0.1  # IMU sample used only if within this time of the scan stamp (s) (in [0.0, 10.0])

@@ -123,3 +123,23 @@ def test_scan_before_any_odometry_waits_for_it(context):
         assert node.diagnostics.drops_total == {}
     finally:
         harness.close()
+
+
+def test_bag_loop_clock_jump_recovers(context):
+    node = ScanIntegratorNode(context=context)
+    harness = Harness(context, node)
+    try:
+        integrated = harness.collect("/weedseg/integrated", PointCloud2)
+        for loop in range(2):  # the same recording played twice: stamps jump back by 5 s
+            for i in range(3):
+                harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS, 0.1 * i))
+            harness.publish("/weedseg/levelled", scan(T0 + 150 * MS, 10 + loop))
+            assert harness.spin_until(lambda: len(integrated) == loop + 1)
+            for i in range(3, 50):
+                harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS, 0.1 * i))
+        assert node.diagnostics.events_total.get("clock_jumped_back") == 1
+        last = integrated[-1]
+        np.testing.assert_allclose(x_of_tag(last, 11), 1.15, atol=1e-5)
+        assert x_of_tag(last, 10).size == 0  # the first loop's scans were forgotten
+    finally:
+        harness.close()

@@ -452,6 +452,7 @@ class _Window:
         self.received: dict[str, int] = {}
         self.published: dict[str, int] = {}
         self.drops: dict[str, int] = {}
+        self.events: dict[str, int] = {}
         self.ok = 0
         self.time_sum = 0.0
         self.time_max = 0.0
@@ -471,6 +472,7 @@ class NodeDiagnostics:
         self._last_input: dict[str, float] = {}
         self._expected: list[str] = []
         self.drops_total: dict[str, int] = {}
+        self.events_total: dict[str, int] = {}
         self.received_total: dict[str, int] = {}
         self.published_total: dict[str, int] = {}
         self.processed_total = 0
@@ -534,6 +536,17 @@ class NodeDiagnostics:
             f"dropped ({reason}, {count} so far): {message}", throttle_duration_sec=self._config.log_throttle
         )
 
+    def event(self, reason: str, message: str) -> None:
+        """Count and log (throttled per reason) something worth a WARN that did not drop the input.
+
+        E.g. a rejected ground estimate (the last good one was used), a clock jump, an odometry jump.
+        """
+        with self._lock:
+            self._window.events[reason] = self._window.events.get(reason, 0) + 1
+            self.events_total[reason] = self.events_total.get(reason, 0) + 1
+            count = self.events_total[reason]
+        self._logger(reason).warning(f"{message} ({reason}, {count} so far)", throttle_duration_sec=self._config.log_throttle)
+
     def internal_error(self, where: str, error: BaseException) -> None:
         """Count a bug hit while handling ``where`` and log it with its traceback (throttled)."""
         self._count_drop("internal_error")
@@ -553,6 +566,7 @@ class NodeDiagnostics:
             self._window_start = now
             last_input = dict(self._last_input)
             drops_total = dict(self.drops_total)
+            events_total = dict(self.events_total)
             published_total = dict(self.published_total)
             processed_total = self.processed_total
             time_mean_total = self._time_total / processed_total if processed_total else 0.0
@@ -566,6 +580,9 @@ class NodeDiagnostics:
                 + ", ".join(f"{r}: {n}" for r, n in sorted(window.drops.items()))
                 + ")"
             )
+        if window.events:
+            level = DiagnosticStatus.WARN
+            problems.append(", ".join(f"{r}: {n}" for r, n in sorted(window.events.items())))
         for name in self._expected:
             silent = now - last_input.get(name, self._started)
             if silent > self._config.stale_after:
@@ -586,6 +603,7 @@ class NodeDiagnostics:
             KeyValue(key="dropped since start", value=str(sum(drops_total.values()))),
         ]
         values += [KeyValue(key=f"drops {reason}", value=str(n)) for reason, n in sorted(drops_total.items())]
+        values += [KeyValue(key=f"events {reason}", value=str(n)) for reason, n in sorted(events_total.items())]
         values += [KeyValue(key=f"published since start {t}", value=str(n)) for t, n in sorted(published_total.items())]
         return DiagnosticStatus(
             level=level,

@@ -138,7 +138,7 @@ class ColouriserNode(WeedsegNode):
         header_stamp_ns(msg, "odometry")
         stamp_ns, T_odom_base = odometry_to_matrix(msg)
         if self.history.add(stamp_ns, T_odom_base).clock_jumped_back:
-            self.get_logger().warning("odometry clock jumped back: waiting sets discarded")
+            self.diagnostics.event("clock_jumped_back", "odometry clock jumped back: waiting sets discarded")
             self.waiting.clear()
         self._colourise_waiting()
 
@@ -150,7 +150,7 @@ class ColouriserNode(WeedsegNode):
     def _add(self, index: int, stamp_ns: int, msg: Any) -> None:
         newest = self.newest[index]
         if newest is not None and newest - stamp_ns > _CLOCK_JUMP_NS:
-            self.get_logger().warning(f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
+            self.diagnostics.event("clock_jumped_back", f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
             self.policy.reset()
             self.newest = [None, None, None]
         self.newest[index] = stamp_ns if newest is None else max(newest, stamp_ns)

@@ -69,7 +69,7 @@ class PoseCorrectorNode(WeedsegNode):
     def _process(self, cloud: Any, stamp_ns: int) -> None:
         if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
             if self.newest_scan_ns - stamp_ns > 1_000_000_000:
-                self.get_logger().warning("scan clock jumped back (bag loop / simulator reset): ground estimate reset")
+                self.diagnostics.event("clock_jumped_back", "scan clock jumped back (bag loop / simulator reset): ground estimate reset")
                 self.corrector.reset()
             else:
                 raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
@@ -78,7 +78,7 @@ class PoseCorrectorNode(WeedsegNode):
             raise MessageFormatError("scan holds no points")
         levelled, estimate = self.corrector.process(cloud, stamp_ns)
         if not estimate.accepted:
-            self.diagnostics.drop(f"ground_{estimate.reason}", f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")
+            self.diagnostics.event(f"ground_{estimate.reason}", f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")
         footprint = self.frames.footprint_frame
         self.publish(self.pub_levelled, array_to_cloud(levelled, footprint, stamp_ns))
         ground = PoseStamped()

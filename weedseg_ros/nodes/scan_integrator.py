@@ -87,15 +87,15 @@ class ScanIntegratorNode(WeedsegNode):
         stamp_ns, T_odom_base = odometry_to_matrix(msg)
         result = self.history.add(stamp_ns, T_odom_base)
         if result.clock_jumped_back:
-            self.get_logger().warning("odometry clock jumped back (bag loop / simulator reset): integration restarted")
+            self.diagnostics.event("clock_jumped_back", "odometry clock jumped back (bag loop / simulator reset): integration restarted")
             self.integrator = ScanIntegrator(self.integrator_config)
+            self.newest_scan_ns = None
             for _ in range(len(self.waiting)):
                 self.diagnostics.drop("clock_jumped_back", "scan waiting for odometry discarded after a clock jump")
             self.waiting.clear()
         if result.odometry_jump:
-            self.get_logger().warning(
-                f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad",
-                throttle_duration_sec=5.0,
+            self.diagnostics.event(
+                "odometry_jump", f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad"
             )
         self._place_waiting()
 
@@ -107,7 +107,7 @@ class ScanIntegratorNode(WeedsegNode):
         if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
             if self.newest_scan_ns - stamp_ns > _CLOCK_JUMP_NS:
                 # A bag loop or simulator reset: the integrator clears its buffer on the older stamp.
-                self.get_logger().warning("scan clock jumped back: integration restarts")
+                self.diagnostics.event("clock_jumped_back", "scan clock jumped back: integration restarts")
                 self.waiting.clear()
             else:
                 raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
