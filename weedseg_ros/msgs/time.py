@@ -11,6 +11,7 @@ from __future__ import annotations
 import numbers
 from typing import Any
 
+import numpy as np
 from builtin_interfaces.msg import Time
 
 from weedseg_ros.errors import StampError
@@ -23,12 +24,8 @@ _INT32_MAX = 2**31 - 1
 
 
 def _as_int(value: Any, what: str) -> int:
-    """``value`` as a Python int, refusing bools, non-integral floats and non-numbers."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise StampError(f"{what}={value!r} is not an integer")
-    if isinstance(value, numbers.Integral):
-        return int(value)
-    if not float(value).is_integer():
+    """``value`` as a Python int; bools, floats (lossy beyond 2**53 ns, ~104 days) and others refused."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
         raise StampError(f"{what}={value!r} is not an integer")
     return int(value)
 
