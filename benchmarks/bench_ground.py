@@ -18,7 +18,12 @@ import os
 import sys
 import time
 
-import numpy as np
+# One BLAS thread: a per-scan pipeline shares the robot's cores, and idle OpenBLAS workers spin (and would be
+# counted in the process CPU time printed below).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "test"))
 

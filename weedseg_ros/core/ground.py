@@ -181,25 +181,37 @@ def _plausible(roll: np.ndarray, pitch: np.ndarray, height: np.ndarray, config: 
     )
 
 
+# MLESAC evaluates its likelihood on the hypotheses ranked best by a cheap count at twice the threshold.
+_MLESAC_CANDIDATES = 32
+
+
 def _score(residuals: np.ndarray, config: GroundConfig, outlier_span: float) -> np.ndarray:
     """Hypothesis scores (higher is better) from (M, K) float32 absolute residuals.
 
     RANSAC: inlier count.  MLESAC: log-likelihood of a mixture of a zero-mean Gaussian (sigma = threshold / 2)
     for inliers and a uniform density over ``outlier_span`` for outliers; the mixing weight is estimated per
     hypothesis by three EM steps (Torr & Zisserman), so a hypothesis is rewarded for small residuals, not only
-    for how many fall below the threshold.
+    for how many fall below the threshold.  To keep it cheap, the likelihood is evaluated only for the
+    ``_MLESAC_CANDIDATES`` hypotheses with most points within twice the threshold (the others score -inf).
     """
     threshold = np.float32(config.inlier_threshold)
     if config.method == "ransac":
         return np.count_nonzero(residuals < threshold, axis=0).astype(np.float64)
+    scores = np.full(residuals.shape[1], -np.inf)
+    candidates = np.arange(residuals.shape[1])
+    if residuals.shape[1] > _MLESAC_CANDIDATES:
+        loose = np.count_nonzero(residuals < 2 * threshold, axis=0)
+        candidates = np.argpartition(-loose, _MLESAC_CANDIDATES)[:_MLESAC_CANDIDATES]
+    e = residuals[:, candidates]
     sigma = threshold / np.float32(2.0)
-    gauss = np.exp(np.float32(-0.5) * (residuals / sigma) ** 2) * np.float32(1.0 / (math.sqrt(2.0 * math.pi) * sigma))
+    gauss = np.exp(np.float32(-0.5) * (e / sigma) ** 2) * np.float32(1.0 / (math.sqrt(2.0 * math.pi) * sigma))
     uniform = np.float32(1.0 / max(outlier_span, config.inlier_threshold * 2.0))
-    gamma = np.full(residuals.shape[1], 0.5, dtype=np.float32)
+    gamma = np.full(e.shape[1], 0.5, dtype=np.float32)
     for _ in range(3):
         p_in = gamma * gauss
         gamma = np.mean(p_in / (p_in + (1.0 - gamma) * uniform), axis=0)
-    return np.sum(np.log(gamma * gauss + (1.0 - gamma) * uniform), axis=0, dtype=np.float64)
+    scores[candidates] = np.sum(np.log(gamma * gauss + (1.0 - gamma) * uniform), axis=0, dtype=np.float64)
+    return scores
 
 
 def _least_squares_normal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
