@@ -104,7 +104,7 @@ class RobotConfig(_Validated):
     wheel_radius: float = param(0.15, "wheel radius (limits how deep a wheel sinks into a hole) [m]", min=0.02, max=1.0)
     odom_rate: float = param(50.0, "odometry rate [Hz]", min=1.0, max=500.0)
     odom_scale_error: float = param(0.015, "std of the wheel-odometry distance scale error", min=0.0, max=0.2)
-    odom_yaw_rate_bias: float = param(0.004, "std of the odometry yaw-rate bias [rad/s]", min=0.0, max=0.2)
+    odom_yaw_rate_bias: float = param(0.0015, "std of the odometry yaw-rate bias [rad/s]", min=0.0, max=0.2)
     odom_noise: float = param(0.002, "std of the per-sample odometry position noise [m]", min=0.0, max=0.1)
     imu: bool = param(False, "simulate sensor_msgs/Imu")
     imu_rate: float = param(100.0, "IMU rate [Hz]", min=1.0, max=1000.0)

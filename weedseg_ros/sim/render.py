@@ -1,0 +1,92 @@
+"""Colour camera rendering by ray casting the field, with the label mask from the same rays.
+
+Every raw pixel's ray comes from :meth:`PinholeCamera.pixel_rays` (undistortion done once), so projecting a
+3-D point with :meth:`PinholeCamera.project` lands on the pixel that saw it.  Pixel value:
+``albedo (bilinear, texture baked in) x (sun x max(0, n.s) x cast-shadow x cloud-shadow + sky x (0.55 + 0.45 n_z)
+x ambient occlusion)``, then exposure, vignetting, shot + read noise, sRGB-like gamma, 8 bits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+from weedseg_ros.core.camera import PinholeCamera
+from weedseg_ros.core.labels import NO_LABEL
+from weedseg_ros.sim.config import CameraConfig
+from weedseg_ros.sim.field import Field
+from weedseg_ros.sim.illumination import Illumination, sun_visibility
+from weedseg_ros.sim.raycast import HeightmapRaycaster
+
+__all__ = ["CameraRenderer", "RenderedFrame", "camera_model"]
+
+
+def camera_model(config: CameraConfig) -> PinholeCamera:
+    """The simulated camera's intrinsics (focal length scales with the image width)."""
+    f = config.focal * config.width / 640.0
+    cx = (config.width - 1) / 2.0 + 0.011 * config.width
+    cy = (config.height - 1) / 2.0 - 0.008 * config.height
+    K = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+    return PinholeCamera(config.width, config.height, K, tuple(config.distortion), "plumb_bob")
+
+
+@dataclasses.dataclass
+class RenderedFrame:
+    """One rendered image and its ground truth."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    label: np.ndarray  # (H, W) uint8 class codes, NO_LABEL where a pixel sees nothing
+    instance: np.ndarray  # (H, W) uint16
+    depth: np.ndarray  # (H, W) float32 distance along the ray [m], inf where nothing
+
+
+class CameraRenderer:
+    """Renders ``field`` under ``light`` through ``camera``."""
+
+    def __init__(self, field: Field, caster: HeightmapRaycaster, camera: PinholeCamera, light: Illumination,
+                 config: CameraConfig) -> None:
+        self.field, self.caster, self.camera, self.light, self.config = field, caster, camera, light, config
+        rays = camera.pixel_rays()
+        self.height, self.width = rays.shape[:2]
+        self.valid_ray = np.isfinite(rays).all(axis=-1).reshape(-1)
+        self.rays = np.where(np.isfinite(rays), rays, 0.0).reshape(-1, 3)
+        u, v = np.meshgrid(np.linspace(-1, 1, self.width), np.linspace(-1, 1, self.height))
+        self.vignette = (1.0 - 0.22 * (u * u + v * v) / 2.0).astype(np.float32)[..., None]
+        self.sun_visible = sun_visibility(field, light)
+        self.sun_dir = light.sun_direction.astype(np.float32)
+
+    def render(self, T_world_cam: np.ndarray, t_s: float, rng: np.random.Generator) -> RenderedFrame:
+        """Image seen from ``T_world_cam`` (optical frame) at time ``t_s`` [s]; noise from ``rng``."""
+        f = self.field
+        R, origin = T_world_cam[:3, :3], T_world_cam[:3, 3]
+        dirs = self.rays @ R.T
+        hits = self.caster.cast(np.broadcast_to(origin, dirs.shape), dirs)
+        ok = hits.in_map & self.valid_ray
+        t = np.where(ok, hits.t, np.inf)
+        points = origin[None, :] + dirs * np.where(ok, t, 0.0)[:, None]
+        shape = (self.height, self.width)
+        # Bilinear albedo at the continuous hit position (mixed pixels at edges, like a real lens).
+        map_x = ((points[:, 0] - f.x0) / f.cell - 0.5).astype(np.float32).reshape(shape)
+        map_y = ((points[:, 1] - f.y0) / f.cell - 0.5).astype(np.float32).reshape(shape)
+        albedo = cv2.remap(f.albedo, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        iy, ix = np.maximum(hits.iy, 0), np.maximum(hits.ix, 0)
+        normal = f.normals[iy, ix]
+        sun_vis = cv2.remap(self.sun_visible, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1)
+        ambient = f.ambient[iy, ix]
+        cloud = self.light.sun_fraction(points[:, 0], points[:, 1], t_s)
+        direct = np.maximum(normal @ self.sun_dir, 0.0) * sun_vis * cloud
+        sky = (0.55 + 0.45 * normal[:, 2]) * ambient
+        irradiance = direct[:, None] * self.light.sun_rgb[None, :] + sky[:, None] * self.light.sky_rgb[None, :]
+        linear = albedo.reshape(-1, 3) * irradiance * np.float32(self.light.exposure)
+        linear = linear.reshape(shape + (3,)) * self.vignette
+        # Sensor noise in linear space: shot noise grows with the signal, read noise is constant.
+        sigma = np.sqrt(np.maximum(linear, 0.0) * 0.0008 + (self.config.noise / 255.0) ** 2 * 0.05)
+        linear = linear + rng.standard_normal(linear.shape, dtype=np.float32) * sigma
+        encoded = np.power(np.clip(linear, 0.0, 1.0), 1.0 / 2.2)
+        rgb = np.clip(encoded * 255.0 + rng.normal(0.0, self.config.noise * 0.5, linear.shape), 0, 255).astype(np.uint8)
+        rgb[~ok.reshape(shape)] = 0
+        label = np.where(ok, f.label[iy, ix], NO_LABEL).astype(np.uint8).reshape(shape)
+        instance = np.where(ok, f.instance[iy, ix], 0).astype(np.uint16).reshape(shape)
+        return RenderedFrame(rgb=rgb, label=label, instance=instance, depth=t.astype(np.float32).reshape(shape))
