@@ -30,11 +30,15 @@ def random_spec(rng: np.random.Generator) -> dict:
         names = ["x", "y", "z"] + list(rng.choice(NAMES[3:], size=rng.integers(0, 4), replace=False))
     else:
         names = list(rng.choice(NAMES, size=rng.integers(0, 5), replace=False))
+    # Often a packed same-type x, y, z triple (the decoder's fast path), otherwise anything goes.
+    xyz_type = int(rng.choice([7, 8, 7])) if rng.random() < 0.5 else None
     fields, offset = [], 0
     for name in names:
-        offset += int(rng.integers(0, 3)) if rng.random() < 0.4 else 0
-        datatype = int(rng.integers(1, 9))
-        count = int(rng.integers(2, 4)) if rng.random() < 0.15 else 1
+        packed_xyz = xyz_type is not None and name in ("y", "z")
+        offset += int(rng.integers(0, 3)) if rng.random() < 0.4 and not packed_xyz else 0
+        in_triple = xyz_type is not None and name in ("x", "y", "z")
+        datatype = xyz_type if in_triple else int(rng.integers(1, 9))
+        count = int(rng.integers(2, 4)) if rng.random() < 0.15 and not in_triple else 1
         fields.append([name, offset, datatype, count])
         offset += struct.calcsize(STRUCT_CODE[datatype]) * count
     if rng.random() < 0.3:
@@ -140,6 +144,16 @@ def build_message(spec: dict, rng: np.random.Generator):
     )
 
 
+def is_packed_triple(msg) -> bool:
+    """x, y, z of one datatype at consecutive offsets (the decoder's single-copy path)."""
+    by_name = {f.name: f for f in msg.fields}
+    if any(n not in by_name for n in "xyz"):
+        return False
+    x, y, z = (by_name[n] for n in "xyz")
+    size = struct.calcsize(STRUCT_CODE[x.datatype]) if x.datatype in STRUCT_CODE else 0
+    return x.datatype == y.datatype == z.datatype and y.offset == x.offset + size and z.offset == x.offset + 2 * size
+
+
 def expected_xyz(msg) -> np.ndarray | None:
     """Reference (N, 3) float32 coordinates, or None when xyz cannot be asked of this message."""
     counts = {f.name: f.count for f in msg.fields}
@@ -153,7 +167,7 @@ def expected_xyz(msg) -> np.ndarray | None:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_fuzz_decoder_gives_reference_result_or_format_error(seed):
     rng = np.random.default_rng(20_260_000 + seed)
-    outcomes = {"valid": 0, "invalid": 0, "xyz": 0}
+    outcomes = {"valid": 0, "invalid": 0, "xyz": 0, "packed_xyz": 0}
     for _ in range(VARIANTS // 3):
         spec = random_spec(rng)
         for _ in range(int(rng.choice([0, 0, 1, 1, 2]))):
@@ -177,6 +191,7 @@ def test_fuzz_decoder_gives_reference_result_or_format_error(seed):
                 pc2.cloud_xyz(msg)
         else:
             outcomes["xyz"] += 1
+            outcomes["packed_xyz"] += is_packed_triple(msg)
             np.testing.assert_array_equal(pc2.cloud_xyz(msg), xyz_reference)
         if spec["fields"]:
             back = pc2.array_to_cloud(organized, "fuzz", 0)
@@ -187,3 +202,4 @@ def test_fuzz_decoder_gives_reference_result_or_format_error(seed):
     assert outcomes["valid"] >= VARIANTS // 3 // 4, outcomes
     assert outcomes["invalid"] >= VARIANTS // 3 // 4, outcomes
     assert outcomes["xyz"] >= VARIANTS // 3 // 8, outcomes
+    assert outcomes["packed_xyz"] >= VARIANTS // 3 // 20, outcomes

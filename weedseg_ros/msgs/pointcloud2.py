@@ -305,15 +305,29 @@ def cloud_dtype(msg: Any, *, native: bool = True) -> np.dtype:
     return _layout(msg).dtype(native=native)
 
 
+def _raw_copy(records: np.ndarray) -> np.ndarray:
+    """Contiguous copy of whole records as opaque bytes (padding kept; ~10x faster than a field copy)."""
+    if records.dtype.itemsize == 0:
+        return records.copy()
+    return records.view(np.dtype((np.void, records.dtype.itemsize))).copy().view(records.dtype)
+
+
 def _finish(view: np.ndarray, layout: _Layout, keep_organized: bool, copy: bool) -> np.ndarray:
     """Convert a (H, W) data view to native order and the requested shape."""
+    copied = False
     if layout.bigendian != _NATIVE_IS_BIG:
-        view = view.astype(view.dtype.newbyteorder("="))  # byte swap; bit patterns (NaN payloads) kept
-        copy = False
-    out = view if keep_organized else view.reshape(-1)  # reshape copies only when rows are padded
-    if copy and np.may_share_memory(out, layout.data):
-        out = out.copy()
-    return out
+        native = np.zeros(view.shape, dtype=layout.dtype(native=True))  # padding bytes zeroed
+        for spec in layout.fields:
+            native[spec.name] = view[spec.name]  # byte swap; bit patterns (NaN payloads) kept
+        view, copied = native, True
+    if not keep_organized:
+        if view.flags.c_contiguous:
+            view = view.reshape(-1)
+        else:  # padded rows: flatten by copying records
+            view, copied = _raw_copy(view).reshape(-1), True
+    if copy and not copied:
+        view = _raw_copy(view)
+    return view
 
 
 def cloud_to_array(msg: Any, *, keep_organized: bool = False, copy: bool = False) -> np.ndarray:
@@ -349,8 +363,18 @@ def _xyz_from_layout(layout: _Layout, dtype: Any) -> np.ndarray:
     same_type = all(s.datatype == specs[0].datatype for s in specs)
     contiguous = specs[1].offset == specs[0].offset + step and specs[2].offset == specs[0].offset + 2 * step
     if same_type and contiguous:
-        # One strided (H, W, 3) view over x, y, z and a single casting copy.
         base = DATATYPE_TO_DTYPE[specs[0].datatype].newbyteorder(">" if layout.bigendian else "<")
+        if base.isnative and np.dtype(dtype) == base:
+            # x, y, z as one opaque 3-word record per point: a raw strided copy, no casting.
+            triples = np.ndarray(
+                (layout.height, layout.width),
+                dtype=np.dtype((np.void, 3 * step)),
+                buffer=layout.data,
+                offset=specs[0].offset,
+                strides=(layout.row_step, layout.point_step),
+            )
+            return triples.copy().view(base).reshape(-1, 3)
+        # One strided (H, W, 3) view over x, y, z and a single casting copy.
         view = np.ndarray(
             (layout.height, layout.width, 3),
             dtype=base,
