@@ -203,7 +203,8 @@ def test_point_stamps_units_and_errors() -> None:
     cloud = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("t", "u4"), ("timestamp", "f8")])
     cloud["t"] = [0, 1000, 2_000_000]
     cloud["timestamp"] = [1.5, 1.25, 2.0]
-    np.testing.assert_array_equal(point_stamps(cloud, "t", 10 ** 9, unit="ns"), [10 ** 9, 10 ** 9 + 1000, 1_002_000_000])
+    np.testing.assert_array_equal(point_stamps(cloud, "t", 10 ** 9, unit="ns"),
+                                  [10 ** 9, 10 ** 9 + 1000, 1_002_000_000])
     np.testing.assert_array_equal(point_stamps(cloud, "timestamp", 0, relative=False),
                                   [1_500_000_000, 1_250_000_000, 2_000_000_000])
     with pytest.raises(PointCloudFormatError):

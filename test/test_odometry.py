@@ -13,7 +13,7 @@ from weedseg_ros.core.odometry import (
     PoseHistory,
 )
 from weedseg_ros.core.transforms import planar_transform, yaw_from_rotation
-from weedseg_ros.errors import PoseUnavailableError, StampError, TransformError
+from weedseg_ros.errors import ConfigError, PoseUnavailableError, StampError, TransformError
 
 MS = 1_000_000
 SPEED = 0.8  # m/s along x
@@ -150,6 +150,8 @@ def test_bad_input_is_rejected_with_typed_errors() -> None:
         history.add(500 * MS, nan)
     with pytest.raises(StampError):
         history.at_many(np.array([0.1, 0.2]))
-    with pytest.raises(StampError):
+    with pytest.raises(ConfigError):
         PoseHistory(0)
+    with pytest.raises(ConfigError):
+        PoseHistory(MS, jump_translation=-1.0)
     assert history.at_many(np.zeros(0, dtype=np.int64)).shape == (0, 4, 4)

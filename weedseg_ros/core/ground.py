@@ -70,7 +70,8 @@ class GroundConfig:
     lidar_to_base: tuple = param((0.0, 0.0, 0.9, 0.0, 0.0, 0.0),
                                  "nominal lidar -> base_link extrinsic [x, y, z, roll, pitch, yaw] (m, rad)",
                                  min=-100.0, max=100.0)
-    nominal_height: float = param(0.3, "nominal height of base_link over the ground when level (m)", min=-10.0, max=10.0)
+    nominal_height: float = param(0.3, "nominal height of base_link over the ground when level (m)", min=-10.0,
+                                  max=10.0)
     iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000)
     score_points: int = param(1024, "random subsample of prefiltered points used to score hypotheses", min=16,
                               max=1000000)

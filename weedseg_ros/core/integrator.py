@@ -56,7 +56,8 @@ class IntegratorConfig:
         validate(self)
         for low, high in (("x_min", "x_max"), ("y_min", "y_max"), ("z_min", "z_max")):
             if getattr(self, low) >= getattr(self, high):
-                raise ConfigError(f"IntegratorConfig.{low}={getattr(self, low)} must be below {high}={getattr(self, high)}")
+                raise ConfigError(
+                    f"IntegratorConfig.{low}={getattr(self, low)} must be below {high}={getattr(self, high)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,8 +251,14 @@ class ScanIntegrator:
             times = times[finite]
         if times is not None and history is not None:
             anchor = pose @ invert_transform(history.at(stamp))
-            per_point = np.einsum("ij,njk->nik", anchor, history.at_many(times))
-            points = np.einsum("nij,nj->ni", per_point[:, :3, :3], local) + per_point[:, :3, 3]
+            distinct, which = np.unique(times, return_inverse=True)  # drivers stamp whole firings alike
+            poses = anchor @ history.at_many(distinct)  # (U, 4, 4) T_odom_fp at each distinct point time
+            which = which.reshape(-1)
+            points = np.empty_like(local)
+            for axis in range(3):
+                rows = poses[which, axis]  # (N, 4)
+                points[:, axis] = (rows[:, 0] * local[:, 0] + rows[:, 1] * local[:, 1] + rows[:, 2] * local[:, 2]
+                                   + rows[:, 3])
         else:
             points = cloudlib.transform_points(pose, local)
         lower = points.min(axis=0) if points.shape[0] else np.zeros(3)

@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from weedseg_ros.core.transforms import check_transform, interpolate_transform, rotation_angle
-from weedseg_ros.errors import PoseUnavailableError, StampError
+from weedseg_ros.errors import ConfigError, PoseUnavailableError, StampError
 
 __all__ = [
     "PoseHistory",
@@ -56,6 +56,13 @@ def _as_stamp(value: object, what: str = "stamp_ns") -> int:
     if stamp < 0:
         raise StampError(f"{what}={stamp} is negative")
     return stamp
+
+
+def _as_duration(value: object, what: str) -> int:
+    """A constructor duration (int ns >= 0), or :class:`ConfigError`."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < 0:
+        raise ConfigError(f"PoseHistory {what}={value!r} must be a non-negative integer number of nanoseconds")
+    return int(value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,14 +100,15 @@ class PoseHistory:
         jump_rotation: float = 0.0,
         loop_threshold_ns: int = 1_000_000_000,
     ) -> None:
-        self.max_age_ns = _as_stamp(max_age_ns, "max_age_ns")
-        self.max_gap_ns = _as_stamp(max_gap_ns, "max_gap_ns")
-        self.max_extrapolation_ns = _as_stamp(max_extrapolation_ns, "max_extrapolation_ns")
-        self.loop_threshold_ns = _as_stamp(loop_threshold_ns, "loop_threshold_ns")
+        self.max_age_ns = _as_duration(max_age_ns, "max_age_ns")
+        self.max_gap_ns = _as_duration(max_gap_ns, "max_gap_ns")
+        self.max_extrapolation_ns = _as_duration(max_extrapolation_ns, "max_extrapolation_ns")
+        self.loop_threshold_ns = _as_duration(loop_threshold_ns, "loop_threshold_ns")
         if self.max_age_ns == 0:
-            raise StampError("max_age_ns must be positive")
-        if not (np.isfinite(jump_translation) and np.isfinite(jump_rotation)) or jump_translation < 0 or jump_rotation < 0:
-            raise StampError("jump thresholds must be finite and >= 0")
+            raise ConfigError("PoseHistory max_age_ns must be positive")
+        jumps = (jump_translation, jump_rotation)
+        if not all(np.isfinite(v) and v >= 0 for v in jumps):
+            raise ConfigError(f"PoseHistory jump thresholds {jumps} must be finite and >= 0")
         self.jump_translation = float(jump_translation)
         self.jump_rotation = float(jump_rotation)
         capacity = 64
