@@ -164,12 +164,12 @@ classifier:
     diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
     diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     model_path: ""  # model file written by the training tool (.npz, required)
+    publish_overlay: true  # publish /weedseg/overlay (needs /weedseg/coloured/image)
+    pairing_capacity: 5  # classified clouds/images kept while waiting for the same-stamp partner (in [1, 100])
     colour_mode: "class"  # rgb of the classified cloud: 'class' colours or the 'original' colour (one of: class, original)
     unknown_below: 0.0  # predictions less confident than this become UNKNOWN (in [0.0, 1.0])
     keep_features: false  # keep the feature fields in /weedseg/classified
-    publish_overlay: true  # publish /weedseg/overlay (needs /weedseg/coloured/image)
     overlay_radius: 1  # half-width of the square drawn per point in the overlay [px] (in [0, 20])
-    pairing_capacity: 5  # classified clouds/images kept while waiting for the same-stamp partner (in [1, 100])
     groups: ["range", "colour", "texture"]  # feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups
     k_neighbours: 16  # k of the k-NN neighbourhood for z std, normal and curvature (in [3, 512])
     radius: 0.0  # neighbours farther than this are ignored [m]; 0 = no limit (in [0.0, 10.0])

@@ -39,20 +39,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from weedseg_ros.core.config import param, param_spec, validate
-from weedseg_ros.errors import (
-    CameraInfoError,
-    ConfigError,
-    EstimationError,
-    ImageFormatError,
-    LaserScanFormatError,
-    MessageFormatError,
-    ModelFileError,
-    PointCloudFormatError,
-    PoseUnavailableError,
-    StampError,
-    TransformError,
-    WeedsegError,
-)
+from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError
 
 __all__ = [
     "declare_config",
@@ -65,8 +53,6 @@ __all__ = [
     "WeedsegNode",
     "run_node",
     "run_nodes",
-    "OdometryConfig",
-    "ExactStampPairs",
     "header_stamp_ns",
     "require_frame",
 ]
@@ -314,30 +300,6 @@ class DiagnosticsConfig:
         validate(self)
 
 
-@dataclasses.dataclass(frozen=True)
-class OdometryConfig:
-    """The odometry history of a node (parameters ``odometry.*``, passed to ``core.odometry.PoseHistory``)."""
-
-    max_age: float = param(10.0, "how long odometry poses are kept [s]", min=0.1, max=3600.0)
-    max_gap: float = param(0.5, "never interpolate between poses further apart than this [s] (0: no limit)", min=0.0, max=3600.0)
-    max_extrapolation: float = param(0.0, "extrapolate this far beyond the newest/oldest pose [s]", min=0.0, max=1.0)
-    jump_translation: float = param(0.5, "a step between two poses larger than this is reported as a jump [m] (0: off)", min=0.0, max=1000.0)
-    jump_rotation: float = param(0.5, "a rotation step larger than this is reported as a jump [rad] (0: off)", min=0.0, max=7.0)
-
-    def __post_init__(self) -> None:
-        validate(self)
-
-    def history_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``PoseHistory`` (stamps in int nanoseconds)."""
-        return {
-            "max_age_ns": int(round(self.max_age * 1e9)),
-            "max_gap_ns": int(round(self.max_gap * 1e9)),
-            "max_extrapolation_ns": int(round(self.max_extrapolation * 1e9)),
-            "jump_translation": self.jump_translation,
-            "jump_rotation": self.jump_rotation,
-        }
-
-
 def reliability_profile(reliability: str, depth: int, *, sensor: bool) -> QoSProfile:
     """A QoS profile: the sensor-data profile (or the default profile) with the given reliability and depth."""
     if sensor:
@@ -358,14 +320,6 @@ def reliability_profile(reliability: str, depth: int, *, sensor: bool) -> QoSPro
 # --------------------------------------------------------------------------------------------------
 
 
-class InputRejected(WeedsegError):
-    """A node-level check refused an input; ``reason`` is the diagnostics counter it increments."""
-
-    def __init__(self, reason: str, message: str) -> None:
-        super().__init__(message)
-        self.reason = reason
-
-
 def header_stamp_ns(msg: Any, what: str = "message") -> int:
     """The header stamp of ``msg`` in ns; :class:`StampError` for a zero or invalid stamp."""
     from weedseg_ros.msgs.time import stamp_to_ns
@@ -380,69 +334,6 @@ def require_frame(frame_id: str, expected: str, what: str) -> None:
     """Raise :class:`InputRejected` (``wrong_frame``) unless ``frame_id`` is ``expected``."""
     if frame_id.lstrip("/") != expected:
         raise InputRejected("wrong_frame", f"{what} is in frame {frame_id!r}, expected {expected!r}")
-
-
-class ExactStampPairs:
-    """Pairs items of two streams that carry the same stamp (the outputs of one upstream callback).
-
-    ``add(index, stamp_ns, item)`` returns ``(pair, evicted)``: ``pair`` is ``(item0, item1)`` once both
-    stamps are in, else None; ``evicted`` counts unmatched items discarded (older than a completed pair,
-    replaced by an equal stamp, or beyond ``capacity`` per stream) -- they can never be paired.
-    """
-
-    def __init__(self, capacity: int) -> None:
-        if capacity < 1:
-            raise ConfigError(f"pairing capacity={capacity} must be >= 1")
-        self.capacity = capacity
-        self._pending: tuple[dict[int, Any], dict[int, Any]] = ({}, {})
-
-    def __len__(self) -> int:
-        return len(self._pending[0]) + len(self._pending[1])
-
-    def add(self, index: int, stamp_ns: int, item: Any) -> tuple[tuple[Any, Any] | None, int]:
-        """Add ``item`` on stream ``index`` (0 or 1); see the class docstring."""
-        mine, other = self._pending[index], self._pending[1 - index]
-        evicted = 0
-        if stamp_ns in other:
-            partner = other.pop(stamp_ns)
-            for pending in self._pending:
-                stale = [s for s in pending if s < stamp_ns]
-                for s in stale:
-                    del pending[s]
-                evicted += len(stale)
-            return ((item, partner) if index == 0 else (partner, item)), evicted
-        if stamp_ns in mine:
-            evicted += 1
-        mine[stamp_ns] = item
-        while len(mine) > self.capacity:
-            del mine[min(mine)]
-            evicted += 1
-        return None, evicted
-
-
-_REASONS: tuple[tuple[type[BaseException], str], ...] = (
-    (PoseUnavailableError, "pose_unavailable"),
-    (StampError, "bad_stamp"),
-    (PointCloudFormatError, "malformed_cloud"),
-    (ImageFormatError, "malformed_image"),
-    (CameraInfoError, "bad_camera_info"),
-    (LaserScanFormatError, "malformed_scan"),
-    (TransformError, "bad_transform"),
-    (MessageFormatError, "malformed_message"),
-    (EstimationError, "estimation_failed"),
-    (ModelFileError, "model_mismatch"),
-    (ConfigError, "bad_config"),
-)
-
-
-def drop_reason(error: BaseException) -> str:
-    """The diagnostics counter name for a rejected input (most specific error class wins)."""
-    if isinstance(error, InputRejected):
-        return error.reason
-    for cls, reason in _REASONS:
-        if isinstance(error, cls):
-            return reason
-    return "rejected"
 
 
 class _Window:
@@ -546,6 +437,10 @@ class NodeDiagnostics:
             self.events_total[reason] = self.events_total.get(reason, 0) + 1
             count = self.events_total[reason]
         self._logger(reason).warning(f"{message} ({reason}, {count} so far)", throttle_duration_sec=self._config.log_throttle)
+
+    def stage_warning(self, text: str) -> None:
+        """``on_warning`` callback of the core stages (clock jumps, odometry jumps): an event ``warning``."""
+        self.event("warning", text)
 
     def internal_error(self, where: str, error: BaseException) -> None:
         """Count a bug hit while handling ``where`` and log it with its traceback (throttled)."""

@@ -22,7 +22,8 @@ from weedseg_ros.core.features import TEXTURE_GROUPS, FeatureConfig, FeatureExtr
 from weedseg_ros.core.model_file import check_features, load_model
 from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.nodes.base import ExactStampPairs, WeedsegNode, declare_config, header_stamp_ns, run_node
+from weedseg_ros.core.stages import ExactStampPairs
+from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, run_node
 
 CLOUD, IMAGE = 0, 1
 

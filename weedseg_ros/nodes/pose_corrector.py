@@ -2,7 +2,7 @@
 
 Subscribes ``/lidar/points`` (PointCloud2, ``sensor: cloud3d``) or ``/scan`` (LaserScan, ``sensor: linescan``)
 and, when ``imu_mode`` is not ``none``, ``/imu`` (sensor_msgs/Imu, orientation of base_link).  Each scan goes
-through ``core.ground.PoseCorrector``; publishes
+through ``core.stages.PoseStage`` (``core.ground.PoseCorrector`` + stamp order / clock-jump handling); publishes
 
 * ``/weedseg/levelled`` (PointCloud2 in ``footprint_frame``, every input field kept, finite points only);
 * ``/weedseg/ground`` (PoseStamped in ``footprint_frame``): the pose of ``base_frame`` w.r.t. the ground,
@@ -20,13 +20,13 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2
 
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector
+from weedseg_ros.core.stages import PoseStage
 from weedseg_ros.core.transforms import rpy_from_rotation
-from weedseg_ros.errors import MessageFormatError
 from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose
 from weedseg_ros.msgs.laserscan import scan_to_cloud
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.base import InputRejected, WeedsegNode, declare_config, header_stamp_ns, run_node
+from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, run_node
 
 
 class PoseCorrectorNode(WeedsegNode):
@@ -36,7 +36,7 @@ class PoseCorrectorNode(WeedsegNode):
         super().__init__(node_name, **node_kwargs)
         self.config = declare_config(self, GroundConfig, shared={"lidar_to_base": self.frames.lidar_to_base})
         self.corrector = PoseCorrector(self.config)
-        self.newest_scan_ns: int | None = None
+        self.stage = PoseStage(self.corrector, on_drop=self.diagnostics.drop, on_warning=self.diagnostics.stage_warning)
         self.pub_levelled = self.create_publisher(PointCloud2, "/weedseg/levelled", self.output_qos())
         self.pub_ground = self.create_publisher(PoseStamped, "/weedseg/ground", self.output_qos())
         if self.config.sensor == "linescan":
@@ -67,18 +67,7 @@ class PoseCorrectorNode(WeedsegNode):
         self.corrector.update_imu(stamp_ns, float(roll), float(pitch))
 
     def _process(self, cloud: Any, stamp_ns: int) -> None:
-        if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
-            if self.newest_scan_ns - stamp_ns > 1_000_000_000:
-                self.diagnostics.event("clock_jumped_back", "scan clock jumped back (bag loop / simulator reset): ground estimate reset")
-                self.corrector.reset()
-            else:
-                raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
-        self.newest_scan_ns = stamp_ns
-        if cloud.size == 0:
-            raise MessageFormatError("scan holds no points")
-        levelled, estimate = self.corrector.process(cloud, stamp_ns)
-        if not estimate.accepted:
-            self.diagnostics.event(f"ground_{estimate.reason}", f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")
+        levelled, estimate = self.stage.process(cloud, stamp_ns)
         footprint = self.frames.footprint_frame
         self.publish(self.pub_levelled, array_to_cloud(levelled, footprint, stamp_ns))
         ground = PoseStamped()
