@@ -4,7 +4,10 @@ Decoding builds a numpy dtype that mirrors the message layout exactly (field off
 itemsize, so unnamed padding bytes stay inside each record) and views ``msg.data`` through it.  When the
 data is in native byte order the result is a **zero-copy view**: it shares memory with ``msg.data`` (and is
 read-only when the data is ``bytes`` or a read-only numpy array); pass ``copy=True`` for an independent,
-writable array.  Big-endian data, row padding in a flat result, and ``copy=True`` give a copy.
+writable array.  Big-endian data, row padding in a flat result, and ``copy=True`` give a copy.  Writing into
+a view writes into the message, and while a view exists rclpy's ``array.array`` cannot be resized.
+Organized clouds come out as ``(height, width)`` (row ``r`` at ``r * row_step``, row padding honoured), or
+flat in that row-major order; never transposed.
 
 Every layout problem (sizes, offsets, datatypes, counts, duplicate or overlapping fields, ...) raises
 :class:`~weedseg_ros.errors.PointCloudFormatError` naming the problem; nothing else is raised on bad input.
@@ -13,7 +16,8 @@ Works on rclpy messages (``data`` is ``array.array('B')``) and on duck-typed mes
 ``rosbags`` (``data`` is a numpy ``uint8`` array; fields have ``name``, ``offset``, ``datatype``, ``count``).
 
 Encoding (:func:`array_to_cloud`) keeps every field of the structured array with its offset and the array's
-itemsize as ``point_step``, so a decoded cloud re-encodes bit-exactly (padding bytes included).
+itemsize as ``point_step``, so a decoded cloud re-encodes bit-exactly (padding bytes included; only fields
+that need a byte swap, i.e. big-endian input, are re-packed with zeroed padding).
 ``msg.data`` is set from an ``array.array('B')`` filled with one ``frombytes`` memcpy: assigning a numpy
 array or ``bytes`` to the rclpy field would validate and copy it element by element.
 """
@@ -407,12 +411,17 @@ def cloud_xyz(msg_or_array: Any, dtype: Any = np.float32) -> np.ndarray:
 
 
 def cloud_field(msg_or_array: Any, name: str, *, keep_organized: bool = False) -> np.ndarray:
-    """One field by name as a native-order array (``(N,)``, or ``(N, count)`` for count > 1)."""
+    """One field by name, native order: ``(N,)``, ``(N, count)`` for count > 1, ``(H, W[, count])`` organized.
+
+    Like :func:`cloud_to_array`, this is a (strided, possibly read-only) view of the data when it can be.
+    """
     if not _is_message(msg_or_array):
         cloud = msg_or_array
         if cloud.dtype.names is None or name not in cloud.dtype.names:
             raise PointCloudFormatError(f"cloud has no field {name!r} (fields: {list(cloud.dtype.names or ())})")
         values = cloud[name]
+        if not values.dtype.isnative:
+            values = values.astype(values.dtype.newbyteorder("="))
         return values if keep_organized else values.reshape((cloud.size,) + cloud.dtype[name].shape)
     layout = _layout(msg_or_array)
     spec = layout.field(name)
