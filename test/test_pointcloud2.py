@@ -600,3 +600,35 @@ def test_pack_rgb_refuses_bad_input(bad):
 def test_unpack_rgb_refuses_bad_input(bad):
     with pytest.raises(PointCloudFormatError):
         pc2.unpack_rgb(bad)
+
+
+def test_cloud_field_shapes_and_native_order():
+    msg = driver_msg("velodyne", seed=12)
+    rings = pc2.cloud_field(msg, "ring", keep_organized=True)
+    assert rings.shape == (60, 16)
+    np.testing.assert_array_equal(rings.reshape(-1), reference_decode(msg)["ring"][0][:, 0])
+    counted = make_msg([("x", 0, F32), ("y", 4, F32), ("z", 8, F32), ("n", 12, pc2.INT16, 3)], 18, 2, 3,
+                       np.random.default_rng(3).bytes(108), bigendian=True)
+    assert pc2.cloud_field(counted, "n", keep_organized=True).shape == (2, 3, 3)
+    flat = pc2.cloud_field(counted, "n")
+    assert flat.shape == (6, 3) and flat.dtype.isnative
+    np.testing.assert_array_equal(flat, reference_decode(counted)["n"][0])
+    big_array = np.zeros(4, dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4")])
+    big_array["x"] = [1, 2, 3, 4]
+    values = pc2.cloud_field(big_array, "x")
+    assert values.dtype.isnative and values.tolist() == [1, 2, 3, 4]
+
+
+def test_zero_copy_view_writes_through_to_the_message():
+    msg = driver_msg("livox", seed=14)
+    cloud = pc2.cloud_to_array(msg)
+    cloud["tag"][0] = 77
+    assert msg.data[16] == 77  # documented: a view of msg.data, not a copy
+
+
+def test_pack_organized_colours_keep_shape():
+    rgb = np.zeros((2, 3, 3), np.uint8)
+    rgb[1, 2] = (18, 52, 86)
+    packed = pc2.pack_rgb(rgb)
+    assert packed.shape == (2, 3) and packed.view(np.uint32)[1, 2] == 0x123456
+    np.testing.assert_array_equal(pc2.unpack_rgb(packed), rgb)
