@@ -143,3 +143,33 @@ def test_bag_loop_clock_jump_recovers(context):
         assert x_of_tag(last, 10).size == 0  # the first loop's scans were forgotten
     finally:
         harness.close()
+
+
+def test_console_script_runs_with_the_parameter_file_and_stops_cleanly_on_sigint(context):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "weedseg_ros.nodes.scan_integrator", "--ros-args", "--params-file", str(repo / "config" / "weedseg.yaml")],
+        env=dict(os.environ, PYTHONPATH=str(repo)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    probe = rclpy.node.Node("sigint_probe", context=context)
+    try:
+        deadline = time.monotonic() + 30.0
+        while "scan_integrator" not in probe.get_node_names() and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.1)
+        assert "scan_integrator" in probe.get_node_names(), process.communicate(timeout=10)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=30)
+        assert process.returncode == 0, stderr
+        assert "Traceback" not in stderr
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+        probe.destroy_node()
