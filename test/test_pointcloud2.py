@@ -16,7 +16,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import PointCloud2, PointField
 
-from weedseg_ros.errors import PointCloudFormatError
+from weedseg_ros.errors import PointCloudFormatError, StampError
 from weedseg_ros.msgs import pointcloud2 as pc2
 from weedseg_ros.msgs.time import stamp_to_ns
 
@@ -454,8 +454,10 @@ def test_encode_refuses_bad_shapes_and_arguments():
         pc2.array_to_cloud(np.zeros((), dt), "f", 0)
     with pytest.raises(PointCloudFormatError, match="frame_id"):
         pc2.array_to_cloud(np.zeros(2, dt), None, 0)
-    with pytest.raises(PointCloudFormatError, match="stamp"):
+    with pytest.raises(StampError):
         pc2.array_to_cloud(np.zeros(2, dt), "f", 1.5)
+    with pytest.raises(StampError):
+        pc2.array_to_cloud(np.zeros(2, dt), "f", 2**31 * 10**9)
     with pytest.raises(PointCloudFormatError, match="no fields"):
         pc2.array_to_cloud(np.zeros(2, np.dtype({"names": [], "formats": [], "itemsize": 4})), "f", 0)
     overlapping = np.dtype({"names": ["x", "y"], "formats": ["<f4", "<f4"], "offsets": [0, 2], "itemsize": 8})

@@ -35,7 +35,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from weedseg_ros.core import cloud as core_cloud
 from weedseg_ros.core import colour as core_colour
-from weedseg_ros.errors import PointCloudFormatError, StampError
+from weedseg_ros.errors import PointCloudFormatError
 from weedseg_ros.msgs.time import ns_to_stamp
 
 __all__ = [
@@ -498,6 +498,8 @@ def array_to_cloud(
 
     A 1-D array gives ``height == 1``; a 2-D array gives an organized cloud (height = rows, width = cols).
     ``is_dense`` defaults to "all x/y/z finite".  Data is little-endian (``is_bigendian`` False).
+    Raises :class:`PointCloudFormatError` for arrays with no PointField equivalent, ``StampError`` for a
+    stamp that does not fit ``builtin_interfaces/Time``.
     """
     if not isinstance(cloud, np.ndarray):
         raise PointCloudFormatError(f"cloud must be a numpy structured array, got {type(cloud).__name__}")
@@ -505,10 +507,7 @@ def array_to_cloud(
         raise PointCloudFormatError(f"cloud must be 1-D or 2-D (organized), got shape {cloud.shape}")
     if not isinstance(frame_id, str):
         raise PointCloudFormatError(f"frame_id must be a str, got {type(frame_id).__name__}")
-    try:
-        stamp = ns_to_stamp(stamp_ns)
-    except StampError as err:
-        raise PointCloudFormatError(f"bad stamp for the cloud: {err}") from err
+    stamp = ns_to_stamp(stamp_ns)  # StampError for a stamp with no builtin_interfaces/Time equivalent
     fields = _array_fields(cloud.dtype)
     height, width = (1, cloud.shape[0]) if cloud.ndim == 1 else cloud.shape
     point_step = cloud.dtype.itemsize
