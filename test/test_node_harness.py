@@ -78,6 +78,8 @@ class Harness:
 
     def close(self) -> None:
         """Destroy the probe and the nodes and shut the executor down."""
+        for node in [*self.nodes, self.probe]:
+            self.executor.remove_node(node)
         self.executor.shutdown()
         for node in [*self.nodes, self.probe]:
             node.destroy_node()
