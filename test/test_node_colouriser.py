@@ -112,12 +112,17 @@ def test_colours_points_restamps_image_and_drops_bad_sets(context):
         broken = image(T0 + 450 * MS)
         broken.data = array.array("B", bytes(broken.data)[:100])
         publish_set(harness, T0 + 450 * MS, img=broken)
+        # A set whose camera info has a zero K.
+        zero_k = model_to_camera_info(CAMERA, "camera_optical", T0 + 550 * MS)
+        zero_k.k = [0.0] * 9
+        publish_set(harness, T0 + 550 * MS, info=zero_k)
         # Good sets afterwards.
         publish_set(harness, T0 + 650 * MS)
         publish_set(harness, T0 + 850 * MS)
         assert harness.spin_until(lambda: len(coloured) >= 2 and len(images) >= 2), (len(coloured), drops)
         assert drops.get("camera_info_size_mismatch") == 1, drops
         assert drops.get("malformed_image") == 1, drops
+        assert drops.get("bad_camera_info") == 1, drops
 
         first = coloured[0]
         assert first.header.frame_id == "odom"

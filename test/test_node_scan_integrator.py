@@ -75,6 +75,10 @@ def test_scans_placed_at_their_own_stamp_wait_and_drop_reasons(context):
         # Bad inputs: odometry in a wrong frame, scan with a zero stamp, scan in a wrong frame.
         harness.deliver(node, "/odom", odometry(T0 + 120 * MS, 0.12, frame="map"))
         assert harness.spin_until(lambda: drops.get("wrong_frame") == 1), drops
+        not_finite = odometry(T0 + 130 * MS, 0.13)
+        not_finite.pose.pose.orientation.w = float("nan")
+        harness.deliver(node, "/odom", not_finite)
+        assert harness.spin_until(lambda: drops.get("bad_transform") == 1), drops
         zero = scan(T0, 3)
         zero.header.stamp.sec, zero.header.stamp.nanosec = 0, 0
         harness.publish("/weedseg/levelled", zero)
