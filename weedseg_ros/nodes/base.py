@@ -41,6 +41,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from weedseg_ros.core.config import param, param_spec, validate
 from weedseg_ros.core.stages import drop_reason
 from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError
+from weedseg_ros.msgs.time import stamp_to_ns
 
 __all__ = [
     "declare_config",
@@ -316,14 +317,12 @@ def reliability_profile(reliability: str, depth: int, *, sensor: bool) -> QoSPro
 
 
 # --------------------------------------------------------------------------------------------------
-# Drops and diagnostics
+# Input checks, drops and diagnostics
 # --------------------------------------------------------------------------------------------------
 
 
 def header_stamp_ns(msg: Any, what: str = "message") -> int:
     """The header stamp of ``msg`` in ns; :class:`StampError` for a zero or invalid stamp."""
-    from weedseg_ros.msgs.time import stamp_to_ns
-
     stamp = stamp_to_ns(msg.header.stamp)
     if stamp <= 0:
         raise StampError(f"{what} has a zero stamp (the driver does not set header.stamp)")
