@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 # Points per chunk: bounds the (chunk, n_support) kernel matrix to ~chunk * n_sv * 4 bytes.
-_DEFAULT_CHUNK = 512
+_DEFAULT_CHUNK = 256
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 

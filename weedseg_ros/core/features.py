@@ -258,7 +258,7 @@ def range_shape_features(points: np.ndarray, k: int, radius: float) -> np.ndarra
         neighbours = padded[index]
         mean = np.sum(neighbours * weight, axis=1) / np.maximum(count, 1)[:, None]
         centred = (neighbours - mean[:, None, :]) * weight
-        cov = np.einsum("nki,nkj->nij", centred, centred) / np.maximum(count, 1)[:, None, None]
+        cov = (centred.transpose(0, 2, 1) @ centred) / np.maximum(count, 1)[:, None, None]
         eigenvalues, eigenvectors = np.linalg.eigh(cov)  # ascending: column 0 is the normal
         eigenvalues = np.maximum(eigenvalues, 0.0)
         total = eigenvalues.sum(axis=1)
