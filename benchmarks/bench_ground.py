@@ -7,12 +7,15 @@ nominal mounting) and Patchwork++ (pypatchworkpp ground segmentation followed by
 ground points within the same fit range).  Prints per-scan times (median / 90th percentile), RMS errors and
 ratios.  Targets: <= 10 ms per scan, roll/pitch RMS <= 0.3 deg, z RMS <= 1 cm.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_ground.py [--scans 40]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_ground.py [--scans 40] [--sim-seconds 10]
+
+With weedseg_ros.sim present it also runs on simulated drives (VLP-16 and line scan) against the true pose.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -79,15 +82,16 @@ def _report(name: str, timer: _Timer | None, errors: np.ndarray, baseline_ms: fl
     return cpu
 
 
-def _patchwork(clouds: list[np.ndarray], poses: np.ndarray, max_range: float) -> tuple[_Timer, np.ndarray] | None:
+def _patchwork(clouds: list[np.ndarray], poses: np.ndarray, max_range: float, *, mount: tuple = MOUNT,
+               nominal_height: float = NOMINAL_HEIGHT) -> tuple[_Timer, np.ndarray] | None:
     try:
         import pypatchworkpp
     except ImportError:
         print("  pypatchworkpp not installed: baseline skipped")
         return None
-    T = extrinsic_from_xyzrpy(MOUNT)
+    T = extrinsic_from_xyzrpy(mount)
     params = pypatchworkpp.Parameters()
-    params.sensor_height = float(T[2, 3] + NOMINAL_HEIGHT)
+    params.sensor_height = float(T[2, 3] + nominal_height)
     params.verbose = False
     params.min_range = 0.5
     params.max_range = 40.0
@@ -118,6 +122,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", type=int, default=40)
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--sim-seconds", type=float, default=10.0, help="simulated drive length (0 = skip)")
     args = parser.parse_args()
 
     poses = _poses(args.scans, args.seed)
@@ -161,21 +166,75 @@ def main() -> None:
         sub = _Timer()
         sub.wall, sub.cpu = timer.wall[first:last], timer.cpu[first:last]
         _report("PoseCorrector linescan", sub, np.array(errors[first:last]))
-    _bench_sim()
+    if args.sim_seconds > 0:
+        _bench_sim(args.sim_seconds, args.seed)
 
 
-def _bench_sim() -> None:
-    """Run on the simulator's recording with true pose, if the simulator offers in-memory frames."""
+def _bench_sim(seconds: float, seed: int) -> None:
+    """Simulated drives (weedseg_ros.sim.Simulator, rough boxwood field, true 6-DoF pose).
+
+    Truth: roll/pitch (REP-103) and z of the true ``T_odom_base_link``, i.e. the chassis w.r.t. the level field
+    datum, which the corrector measures through the local soil plane (furrows and potholes make the two differ
+    slightly).  The sim's base_link lies on the wheel-contact plane, so the nominal height is 0.
+    """
     try:
-        from weedseg_ros.sim import in_memory  # type: ignore[attr-defined]
-    except ImportError:
-        print("simulated recording: weedseg_ros.sim.in_memory not available yet, skipped")
+        from weedseg_ros.sim.config import sim_config
+        from weedseg_ros.sim.simulator import Simulator
+    except ImportError as err:
+        print(f"simulated recording: weedseg_ros.sim not available ({err}), skipped")
         return
-    frames = getattr(in_memory, "vlp16_frames", None)
-    if frames is None:
-        print("simulated recording: no vlp16_frames generator, skipped")
-        return
-    print("simulated recording: see benchmarks/bench_ground.py --sim (not wired yet)")
+    from weedseg_ros.core.transforms import quaternion_to_rotation, rpy_from_rotation
+
+    for sensor in ("vlp16", "linescan"):
+        config = sim_config("boxwood", sensor, seconds=seconds, seed=seed)
+        config = dataclasses.replace(config, robot=dataclasses.replace(config.robot, imu=True))
+        sim = Simulator(config)
+        frames = list(sim.lidar_frames())
+        truth = []
+        for frame in frames:
+            T = sim.true_poses([sim.lidar_time(frame.index)])[0]
+            roll, pitch, _ = rpy_from_rotation(T[:3, :3])
+            truth.append((roll, pitch, T[2, 3]))
+        truth = np.array(truth)
+        mount = tuple(config.vlp16.mount if sensor == "vlp16" else config.linescan.mount)
+        clouds = [f.cloud if sensor == "vlp16" else f.scan.points for f in frames]
+        print(f"simulated {sensor}: {len(frames)} scans over {seconds:g} s of the boxwood field (seed {seed}); "
+              f"true roll/pitch std {np.rad2deg(truth[:, 0].std()):.2f}/{np.rad2deg(truth[:, 1].std()):.2f} deg, "
+              f"z std {truth[:, 2].std() * 100:.2f} cm")
+        _report("no correction (nominal)", None, np.column_stack([-truth[:, 0], -truth[:, 1], -truth[:, 2]]))
+        base = GroundConfig(sensor="linescan" if sensor == "linescan" else "cloud3d", lidar_to_base=mount,
+                            nominal_height=0.0, min_inliers=50 if sensor == "vlp16" else 30)
+        imu_stamps, imu = sim.imu()
+        imu_roll, imu_pitch, _ = rpy_from_rotation(quaternion_to_rotation(*imu.quaternion.T))
+        variants = [("PoseCorrector mlesac", base), ("PoseCorrector ransac", replace(base, method="ransac")),
+                    ("  + smoothing 0.5", replace(base, smoothing=0.5)),
+                    ("  + IMU fuse 0.5", replace(base, imu_mode="fuse", imu_weight=0.5)),
+                    ("  + IMU replace", replace(base, imu_mode="replace"))]
+        ours_ms = None
+        for label, cfg in variants:
+            corrector = PoseCorrector(cfg)
+            timer, errors = _Timer(), []
+            next_imu = 0
+            for frame, cloud, (roll, pitch, z) in zip(frames, clouds, truth):
+                if cfg.imu_mode != "none":
+                    while next_imu < len(imu_stamps) and imu_stamps[next_imu] <= frame.stamp_ns:
+                        corrector.update_imu(int(imu_stamps[next_imu]), float(imu_roll[next_imu]),
+                                             float(imu_pitch[next_imu]))
+                        next_imu += 1
+                with timer:
+                    _, est = corrector.process(cloud, frame.stamp_ns)
+                errors.append((est.roll - roll, est.pitch - pitch, est.z - z))
+            skip = len(frames) // 4 if sensor == "linescan" else 0  # line scan: height average settling
+            timer.wall, timer.cpu = timer.wall[skip:], timer.cpu[skip:]
+            median = _report(label, timer, np.array(errors[skip:]))
+            ours_ms = ours_ms or median
+            rejected = corrector.stats.get("rejected", 0)
+            if rejected:
+                print(f"    rejected {rejected}/{len(frames)}: {corrector.stats}")
+        if sensor == "vlp16":
+            result = _patchwork(clouds, truth, base.max_range, mount=mount, nominal_height=0.0)
+            if result is not None:
+                _report("Patchwork++ + LS plane", result[0], result[1], ours_ms)
 
 
 if __name__ == "__main__":

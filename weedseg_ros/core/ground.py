@@ -75,7 +75,7 @@ class GroundConfig:
     iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000)
     score_points: int = param(1024, "random subsample of prefiltered points used to score hypotheses", min=16,
                               max=1000000)
-    inlier_threshold: float = param(0.03, "point-to-plane/line distance of an inlier (m); MLESAC sigma = half",
+    inlier_threshold: float = param(0.05, "point-to-plane/line distance of an inlier (m); MLESAC sigma = half",
                                     min=1e-4, max=1.0)
     min_inliers: int = param(50, "minimum inlier count for an estimate to be accepted", min=3, max=10000000)
     min_inlier_fraction: float = param(0.15, "minimum inliers / prefiltered points for acceptance", min=0.0, max=1.0)
@@ -638,8 +638,8 @@ class PoseCorrector:
             self._count("accepted")
         else:
             self._count("rejected")
-            self._count(measurement.reason)
             if self._good is None:
+                self._count(measurement.reason)  # counted under its own key as well as under 'nominal'
                 reason = REASON_NOMINAL
                 detail = f"{measurement.reason}: {measurement.detail}"
         self._count(reason)
