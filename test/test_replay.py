@@ -250,7 +250,7 @@ def test_loop_until_sigint_then_clean_exit(tmp_path: Path, collector: Collector)
     box = collector.subscribe(ODOM, Odometry, RELIABLE)
     summary_file = tmp_path / "summary.json"
     process = start_tool(
-        "weedseg_ros.tools.replay", str(bag_dir), "--loop", "--wait-for-subscribers", "60",
+        "weedseg_ros.tools.replay", str(bag_dir), "--loop", "--wait-for-subscribers", "60", "--wait-topic", ODOM,
         "--summary-json", str(summary_file),
     )
     reached = collector.wait_for(lambda: collector.count(ODOM) >= 60 or process.poll() is not None, timeout=60)
@@ -325,6 +325,9 @@ def test_bad_inputs_exit_2_with_a_clear_message(tmp_path: Path, capsys: pytest.C
         ([str(good), "--remap", "odom=/x"], "remap"),
         ([str(good), "--remap", "/nope:=/x"], "/nope"),
         ([str(good), "--start-offset", "99"], "past the end"),
+        ([str(good), "--wait-topic", ODOM], "needs --wait-for-subscribers"),
+        ([str(good), "--wait-for-subscribers", "1", "--wait-topic", "/other"], "not replayed"),
+        ([str(good), "--remap", f"{CLOUD}:=/same", f"{IMAGE}:=/same"], "one name"),
     ]
     for argv, text in cases:
         assert replay.main(argv) == 2, argv

@@ -75,6 +75,8 @@ class ReplayOptions:
             raise ConfigError(f"history depth must be >= 1, got {self.depth}")
         if self.max_loops < 0:
             raise ConfigError(f"max loops must be >= 0, got {self.max_loops}")
+        if self.wait_topics and not self.wait_for_subscribers_s > 0:
+            raise ConfigError("--wait-topic needs --wait-for-subscribers SECONDS (how long to wait)")
         for name in ("wait_for_subscribers_s", "settle_s", "ack_timeout_s", "linger_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -160,6 +162,8 @@ class Replayer:
         self.output = {t: self.options.remap.get(t, t) for t in self.topics}
         if len(set(self.output.values())) != len(self.output):
             raise ConfigError(f"remapping makes several topics publish on one name: {self.output}")
+        if absent := sorted(set(self.options.wait_topics) - set(self.output.values())):
+            raise ConfigError(f"--wait-topic names topics that are not replayed: {absent}")
         self.start_ns = reader.start_ns + int(round(self.options.start_offset_s * NS_PER_S))
         if self.start_ns > reader.end_ns:
             raise BagError(
@@ -220,8 +224,6 @@ class Replayer:
         side time to match too, so the first best-effort messages are not discarded as unknown-writer data.
         """
         wanted = [t for t in self.topics if not self.options.wait_topics or self.output[t] in self.options.wait_topics]
-        if self.options.wait_topics and (absent := set(self.options.wait_topics) - set(self.output.values())):
-            raise ConfigError(f"--wait-topic names topics that are not replayed: {sorted(absent)}")
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
             if all(self._publishers[t].get_subscription_count() > 0 for t in wanted):
