@@ -255,3 +255,15 @@ def test_run_nodes_unparsable_parameter_file(tmp_path, capsys):
     bad.write_text("x: [\n")
     assert run_nodes([lambda: WeedsegNode("never")], args=["prog", "--ros-args", "--params-file", str(bad)], program="sample") == 1
     assert "sample: start-up failed" in capsys.readouterr().err
+
+
+def test_run_nodes_help_and_unknown_arguments(capsys):
+    def never():
+        raise AssertionError("no node may be built for --help")
+
+    assert run_nodes([never], args=["sample", "--help"], program="sample", description="A sample node.") == 0
+    out = capsys.readouterr().out
+    assert "usage: sample" in out and "A sample node." in out and "--params-file" in out
+    assert run_nodes([never], args=["sample", "--bogus"], program="sample") == 2
+    assert "unrecognized arguments: --bogus" in capsys.readouterr().err
+    assert not rclpy.ok()

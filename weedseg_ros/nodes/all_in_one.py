@@ -41,7 +41,7 @@ def node_factories(**node_kwargs: Any) -> list[Callable[[], WeedsegNode]]:
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``weedseg_all``."""
-    return run_nodes(node_factories(), args, executor_factory=MultiThreadedExecutor, program="weedseg_all")
+    return run_nodes(node_factories(), args, executor_factory=MultiThreadedExecutor, program="weedseg_all", description=__doc__)
 
 
 if __name__ == "__main__":

@@ -586,20 +586,50 @@ class WeedsegNode(Node):
 # --------------------------------------------------------------------------------------------------
 
 
+_EPILOG = (
+    "ROS arguments follow --ros-args, e.g. --ros-args --params-file config/weedseg.yaml "
+    "-p name:=value -r /topic:=/other; every parameter, its range and default is in config/weedseg.yaml."
+)
+
+
+def _parse_command_line(args: Sequence[str] | None, program: str, description: str) -> list[str]:
+    """Handle ``--help`` (and refuse unknown non-ROS arguments) before rclpy starts; the full argv back."""
+    import argparse
+
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else args)
+    if not argv:
+        argv = [program]
+    parser = argparse.ArgumentParser(
+        prog=program, description=description, epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.parse_args(remove_ros_args(argv)[1:])
+    return argv
+
+
 def run_nodes(
     node_factories: Iterable[Callable[[], Node]],
     args: Sequence[str] | None = None,
     *,
     executor_factory: Callable[[], Any] = SingleThreadedExecutor,
     program: str = "weedseg",
+    description: str = "",
 ) -> int:
     """Init rclpy, build the nodes, spin until Ctrl-C / shutdown, clean up; return the exit code.
+
+    ``args`` is a full argv (program name first; default ``sys.argv``); ``--help`` prints the usage with
+    ``description`` and exits 0 before rclpy starts.
 
     A start-up failure (a :class:`WeedsegError` such as a bad parameter or model file, an rclpy parameter
     error, an unparsable parameter file) prints ``<program>: start-up failed: <reason>`` on stderr and returns 1.
     """
     try:
-        rclpy.init(args=args)
+        argv = _parse_command_line(args, program, description)
+    except SystemExit as done:  # --help (0) or an unknown argument (2)
+        return int(done.code or 0)
+    try:
+        rclpy.init(args=argv)
     except _rclpy.RCLError as err:  # e.g. an unparsable --params-file or bad --ros-args
         print(f"{program}: start-up failed: {err}".rstrip(), file=sys.stderr)
         return 1
@@ -631,9 +661,13 @@ def run_nodes(
 
 
 def run_node(node_class: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """The body of a node's ``main()``: one node on a single-threaded executor; returns the exit code."""
+    """The body of a node's ``main()``: one node on a single-threaded executor; returns the exit code.
+
+    The program name is the node's default name, the ``--help`` text its module's docstring.
+    """
     try:
         program = inspect.signature(node_class).parameters["node_name"].default
     except (KeyError, TypeError, ValueError):
         program = getattr(node_class, "__name__", "weedseg")
-    return run_nodes([node_class], args, program=str(program))
+    module = sys.modules.get(getattr(node_class, "__module__", ""), None)
+    return run_nodes([node_class], args, program=str(program), description=(module.__doc__ or "") if module else "")
