@@ -209,3 +209,64 @@ def test_train_model_bundles_and_round_trips_through_the_model_file(tmp_path, ki
     assert np.mean(labels == y_test) > 0.9
     with pytest.raises(ConfigError):
         train_model(table, table.gt_label, "forest")
+
+
+def _field_scene(rng: np.random.Generator, n: int = 2500):
+    """A tiny synthetic field seen from above: soil (brown, flat), crop (green, tall, smooth blobs),
+    weed (yellow-green, low, grass-like stripes).  Pixel (u, v) = 40 px per metre over a 4 m x 3 m patch."""
+    import cv2
+
+    from weedseg_ros.core.colour import pack_rgb_float
+
+    height, width = 120, 160
+    label_image = np.full((height, width), SOIL, np.uint8)
+    yy, xx = np.mgrid[0:height, 0:width]
+    for cx, cy in rng.uniform([15, 15], [145, 105], (6, 2)):
+        label_image[(xx - cx) ** 2 + (yy - cy) ** 2 < 9**2] = CROP
+    for cx, cy in rng.uniform([10, 10], [150, 110], (8, 2)):
+        patch = (np.abs(xx - cx) < 6) & (np.abs(yy - cy) < 6) & (label_image == SOIL)
+        label_image[patch] = WEED
+    noise = rng.normal(0, 12, (height, width, 3))
+    colours = {SOIL: (120, 90, 60), CROP: (50, 150, 40), WEED: (110, 170, 50)}
+    image = np.zeros((height, width, 3))
+    for code, colour in colours.items():
+        image[label_image == code] = colour
+    stripes = 25 * np.sin(2 * np.pi * xx / 3.0)
+    image[label_image == WEED] += stripes[label_image == WEED][:, None]
+    image = np.clip(cv2.GaussianBlur(image + noise, (3, 3), 0), 0, 255).astype(np.uint8)
+    u, v = rng.uniform(0, width - 1, n), rng.uniform(0, height - 1, n)
+    truth = label_image[np.floor(v + 0.5).astype(int), np.floor(u + 0.5).astype(int)]
+    z = np.where(truth == CROP, 0.25, np.where(truth == WEED, 0.06, 0.0)) + rng.normal(0, 0.01, n)
+    dtype = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4"), ("rgb", "f4"), ("u", "f4"), ("v", "f4"),
+             ("gt_label", "u1")]
+    cloud = np.zeros(n, dtype)
+    cloud["x"], cloud["y"], cloud["z"] = u / 40.0, v / 40.0, z
+    cloud["intensity"] = np.where(truth == SOIL, 30, 60) + rng.normal(0, 5, n)
+    cloud["u"], cloud["v"] = u, v
+    cloud["rgb"] = pack_rgb_float(image[np.floor(v + 0.5).astype(int), np.floor(u + 0.5).astype(int)])
+    cloud["gt_label"] = truth
+    return cloud, image
+
+
+def test_end_to_end_extract_train_save_load_predict(tmp_path):
+    """FeatureExtractor -> FeatureTable -> SVM -> model file -> the numpy classifier on a new scene."""
+    from weedseg_ros.core.features import FeatureExtractor, colour_histogram, features_from_cloud
+    from weedseg_ros.core.model_file import check_features
+
+    rng = np.random.default_rng(9)
+    config = FeatureConfig(groups=("range", "colour", "gray", "lbp"), k_neighbours=8)
+    train_cloud, train_image = _field_scene(rng)
+    reference = colour_histogram([train_image])
+    extractor = FeatureExtractor(config, reference)
+    X = extractor.feature_matrix(train_cloud, train_image)
+    table = FeatureTable(X=X, feature_names=extractor.feature_names, gt_label=train_cloud["gt_label"],
+                         xyz=np.column_stack([train_cloud[a] for a in "xyz"]), frame=np.zeros(X.shape[0]),
+                         colour_reference=reference, feature_config=config)
+    model = train_model(table, table.gt_label, "svm", grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0)
+    loaded = load_model(save_model(tmp_path / "field.npz", model))
+    test_cloud, test_image = _field_scene(np.random.default_rng(10))
+    robot_extractor = FeatureExtractor(config, loaded.colour_reference)
+    check_features(loaded, robot_extractor.feature_names)
+    features = robot_extractor.extract(test_cloud, test_image)
+    labels, _ = loaded.classifier.predict(features_from_cloud(features, loaded.feature_names))
+    assert np.mean(labels == test_cloud["gt_label"]) > 0.9
