@@ -626,10 +626,9 @@ def run_nodes(
     """
     try:
         argv = _parse_command_line(args, program, description)
+        rclpy.init(args=argv)
     except SystemExit as done:  # --help (0) or an unknown argument (2)
         return int(done.code or 0)
-    try:
-        rclpy.init(args=argv)
     except _rclpy.RCLError as err:  # e.g. an unparsable --params-file or bad --ros-args
         print(f"{program}: start-up failed: {err}".rstrip(), file=sys.stderr)
         return 1
