@@ -225,3 +225,21 @@ def test_empty_buffer_and_bad_input() -> None:
         IntegratorConfig(x_min=2.0, x_max=1.0)
     with pytest.raises(ConfigError):
         IntegratorConfig(max_scans=0)
+
+
+def test_crop_is_exact_for_a_tilted_query_pose() -> None:
+    from weedseg_ros.core.transforms import make_transform, rotation_from_rpy
+
+    config = IntegratorConfig(x_min=-0.5, x_max=1.0, y_min=-0.5, y_max=0.5)
+    integrator = ScanIntegrator(config)
+    cloud = _scan(2000, seed=3)
+    rng = np.random.default_rng(5)
+    # Beyond the level window's x-y extent but high up: a pitched window reaches them.
+    cloud["x"], cloud["z"] = rng.uniform(1.5, 3.0, cloud.size), rng.uniform(1.5, 4.0, cloud.size)
+    integrator.insert(cloud, 100 * MS, np.eye(4))
+    now = make_transform(rotation_from_rpy(0.0, 0.5, 0.0), (0.0, 0.0, 0.0))
+    out = integrator.integrated(now, 100 * MS)
+    local = np.stack([cloud[n] for n in "xyz"], 1).astype(np.float64) @ now[:3, :3]
+    inside = (local[:, 0] >= -0.5) & (local[:, 0] <= 1.0) & (local[:, 1] >= -0.5) & (local[:, 1] <= 0.5)
+    assert out.size == int(inside.sum()) > 0
+    np.testing.assert_array_equal(np.sort(out["intensity"]), np.sort(cloud["intensity"][inside]))

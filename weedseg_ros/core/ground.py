@@ -470,7 +470,12 @@ class PoseCorrector:
 
     # -- IMU ------------------------------------------------------------------------------------------------
     def update_imu(self, stamp_ns: int, roll: float, pitch: float) -> None:
-        """Store an IMU roll/pitch of base_link (rad); an older stamp than the newest clears the buffer first."""
+        """Store an IMU roll/pitch of base_link (rad, REP-103, already rotated into base_link by the caller).
+
+        The IMU measures attitude w.r.t. gravity, the lidar w.r.t. the observed ground: they agree on a level
+        field, so 'replace'/'fuse' suit level fields (or a trusted IMU).  The sample nearest a scan's stamp and
+        within ``imu_max_age`` is used.  A stamp older than the newest (bag loop) clears the buffer first.
+        """
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
             raise StampError(f"IMU stamp {stamp_ns!r} must be a non-negative integer (ns)")
         if not (math.isfinite(roll) and math.isfinite(pitch)):

@@ -320,9 +320,11 @@ class ScanIntegrator:
                             for z in ((lo[2], hi[2]) if config.crop_z else (0.0,))])
         corners_odom = cloudlib.transform_points(pose, corners)
         box_lo, box_hi = corners_odom.min(axis=0), corners_odom.max(axis=0)
+        # Without a z crop the window is a vertical prism, whose odom x-y extent is that box only for a level pose.
+        boxed = config.crop_z or abs(pose[2, 0]) + abs(pose[2, 1]) < 1e-9
         chunks = []
         for scan in reversed(self._scans):  # newest first: voxel downsampling keeps the newest point
-            if np.any(scan.upper[:2] < box_lo[:2]) or np.any(scan.lower[:2] > box_hi[:2]):
+            if boxed and (np.any(scan.upper[:2] < box_lo[:2]) or np.any(scan.lower[:2] > box_hi[:2])):
                 continue
             mask = None
             for axis in range(axes):
