@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from nav_msgs.msg import Odometry
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Writer
@@ -18,6 +18,7 @@ from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from weedseg_ros.bag import (
     INFINITE_NS,
+    QOS_PRESETS,
     BagMessage,
     BagReader,
     BagWriter,
@@ -194,9 +195,8 @@ def test_offered_profiles_round_trip(tmp_path: Path) -> None:
         assert bag.message_count == 0 and bag.duration_ns == 0 and list(bag.messages()) == []
 
 
-def bag_qos(name: str):
-    from weedseg_ros.bag import QOS_PRESETS
-
+def bag_qos(name: str) -> QoSProfile:
+    """A named offered profile of the writer."""
     return QOS_PRESETS[name]
 
 
