@@ -21,7 +21,7 @@ pose_corrector:
     nominal_height: 0.3  # nominal height of base_link over the ground when level (m) (in [-10.0, 10.0])
     iterations: 256  # hypotheses sampled per scan (scored together, vectorised) (in [1, 100000])
     score_points: 1024  # random subsample of prefiltered points used to score hypotheses (in [16, 1000000])
-    inlier_threshold: 0.03  # point-to-plane/line distance of an inlier (m); MLESAC sigma = half (in [0.0001, 1.0])
+    inlier_threshold: 0.05  # point-to-plane/line distance of an inlier (m); MLESAC sigma = half (in [0.0001, 1.0])
     min_inliers: 50  # minimum inlier count for an estimate to be accepted (in [3, 10000000])
     min_inlier_fraction: 0.15  # minimum inliers / prefiltered points for acceptance (in [0.0, 1.0])
     max_roll: 0.2  # largest plausible |roll| of base_link w.r.t. the ground (rad) (in [0.0, 1.5])

@@ -180,3 +180,82 @@ def test_whole_graph_in_one_process(context, tmp_path):
         assert all(n.diagnostics.drops_total.get("internal_error", 0) == 0 for n in nodes)
     finally:
         harness.close()
+
+
+# -- regenerating config/weedseg.yaml ----------------------------------------------------------------------
+def _yaml_double(value: float) -> str:
+    text = repr(float(value))
+    if "e" in text and "." not in text.split("e")[0]:  # 1e-06 is a string to YAML 1.1 readers: write 1.0e-06
+        mantissa, exponent = text.split("e")
+        text = f"{mantissa}.0e{exponent}"
+    return text
+
+
+def _yaml_value(value, ptype: int) -> str:
+    import json
+
+    if ptype == ParameterType.PARAMETER_DOUBLE:
+        return _yaml_double(value)
+    if ptype == ParameterType.PARAMETER_DOUBLE_ARRAY:
+        return "[" + ", ".join(_yaml_double(v) for v in value) + "]"
+    if ptype == ParameterType.PARAMETER_STRING:
+        return json.dumps(value)
+    if ptype == ParameterType.PARAMETER_STRING_ARRAY:
+        return "[" + ", ".join(json.dumps(v) for v in value) + "]"
+    if ptype == ParameterType.PARAMETER_BOOL:
+        return "true" if value else "false"
+    if ptype in (ParameterType.PARAMETER_INTEGER_ARRAY, ParameterType.PARAMETER_BOOL_ARRAY):
+        return "[" + ", ".join(str(v).lower() if isinstance(v, bool) else str(v) for v in value) + "]"
+    return str(value)
+
+
+def render_parameter_file(context, tmp_dir: Path) -> str:
+    """config/weedseg.yaml as the nodes declare it: every parameter, its default, its description."""
+    model = model_for(list(FeatureConfig().groups), tmp_dir)
+    lines = [
+        "# weedseg_ros parameters: one section per node, every parameter with its default.",
+        "# Generated from the nodes' declarations (descriptions as comments); all parameters are read at start-up.",
+        "# Doubles are written with a decimal point (rclpy refuses 1 for a double; the nodes accept it anyway).",
+        "",
+    ]
+    for cls, name in zip(NODE_CLASSES, EXECUTABLES):
+        from rclpy.parameter import Parameter
+
+        overrides = [Parameter("model_path", value=model)] if name == "classifier" else []
+        node = cls(context=context, parameter_overrides=overrides)
+        try:
+            lines += [f"{name}:", "  ros__parameters:"]
+            for key in node._parameters:
+                if key in BUILTIN:
+                    continue
+                descriptor = node.describe_parameter(key)
+                value = "" if key == "model_path" else node.get_parameter(key).value
+                comment = descriptor.description
+                if descriptor.additional_constraints:
+                    comment += f" ({descriptor.additional_constraints})"
+                lines.append(f"    {key}: {_yaml_value(value, descriptor.type)}  # {comment}")
+            lines.append("")
+        finally:
+            node.destroy_node()
+    return "\n".join(lines)
+
+
+def test_parameter_file_is_the_rendered_declarations(context, tmp_path):
+    assert PARAMS.read_text() == render_parameter_file(context, tmp_path), (
+        "config/weedseg.yaml is stale: regenerate it with  PYTHONPATH=. .venv/bin/python test/test_node_all_in_one.py --write"
+    )
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    if sys.argv[1:] != ["--write"]:
+        sys.exit("usage: test_node_all_in_one.py --write   (rewrites config/weedseg.yaml from the node declarations)")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            PARAMS.write_text(render_parameter_file(ctx, Path(tmp)))
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    print(f"wrote {PARAMS}")
