@@ -190,9 +190,8 @@ def test_pothole_makes_a_roll_pitch_event(boxwood_exact: Simulator) -> None:
     near = np.abs(T[:, 0, 3] - px) < sim.config.robot.wheelbase
     assert tilt[near].max() > 3.0
     assert np.median(tilt[~near]) < 1.0
-    # The left wheels drop: the robot rolls to the left side (positive roll lifts the right side... negative y up).
-    k = np.argmax(np.where(near, np.abs(roll), 0))
-    assert roll[k] < 0 or abs(pitch[k]) > abs(roll[k])
+    # The pothole is under the left wheels: the robot rolls to the left (REP-103: negative roll).
+    assert np.degrees(roll[near].min()) < -2.0 and np.degrees(roll[near].max()) < 1.0
 
 
 def test_odometry_drifts_within_its_bound(boxwood_exact: Simulator) -> None:

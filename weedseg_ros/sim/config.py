@@ -204,13 +204,14 @@ def field_preset(preset: str, **overrides: Any) -> FieldConfig:
 
 
 def sim_config(preset: str = "boxwood", sensor: str = "vlp16", *, seconds: float = 20.0, seed: int = 1,
-               day: int = 1, **field_overrides: Any) -> SimConfig:
-    """A complete :class:`SimConfig` for a preset; the camera mount follows ``CameraConfig.tilt_deg``."""
+               day: int = 1, speed: float | None = None, **field_overrides: Any) -> SimConfig:
+    """A complete :class:`SimConfig` for a preset; the field is lengthened if the drive needs it."""
     field = field_preset(preset, seed=seed, day=day, **field_overrides)
-    length_needed = RobotConfig().x_start + RobotConfig().speed * seconds + 4.0 - field.x_start
+    robot = RobotConfig() if speed is None else RobotConfig(speed=speed)
+    length_needed = robot.x_start + robot.speed * seconds + 4.0 - field.x_start
     if length_needed > field.length:
         field = dataclasses.replace(field, length=float(math.ceil(length_needed)))
-    return SimConfig(sensor=sensor, seconds=seconds, field=field)
+    return SimConfig(sensor=sensor, seconds=seconds, field=field, robot=robot)
 
 
 def config_to_dict(config: SimConfig) -> dict[str, Any]:
