@@ -119,6 +119,17 @@ def test_launch_file_lists_the_five_nodes_with_the_parameter_file():
     assert '"weedseg_all = weedseg_ros.nodes.all_in_one:main"' in setup
 
 
+def test_nodes_never_import_open3d_or_sklearn():
+    code = (
+        "import sys, weedseg_ros.nodes.all_in_one; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('open3d', 'sklearn')))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(REPO)),
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
+
+
 def test_weedseg_all_refuses_to_start_without_a_model():
     env = dict(os.environ, PYTHONPATH=str(REPO))
     result = subprocess.run(
