@@ -81,6 +81,7 @@ class _Scan:
     extras: np.ndarray  # (N,) void: the packed bytes of every field other than x, y, z, age
     point_stamps: np.ndarray | None  # (N,) int64 ns, or None = all at stamp_ns
     voxel_keys: np.ndarray | None  # (N,) int64 packed voxel index (only when voxel_size > 0)
+    voxel_order: np.ndarray | None  # (N,) stable argsort of voxel_keys
     lower: np.ndarray  # (3,) bounding box in odom
     upper: np.ndarray
 
@@ -123,13 +124,19 @@ def _voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
 
 
 def _first_per_key(keys: np.ndarray) -> np.ndarray:
-    """Ascending indices of the first occurrence of each distinct key (one sort + a segmented minimum)."""
+    """Ascending indices of the first occurrence of each distinct key.
+
+    One stable sort (timsort: fast when ``keys`` is a few presorted runs, as the integrator supplies) and a
+    comparison of neighbours; stability makes the first of equal keys the earliest.
+    """
     if keys.shape[0] == 0:
         return np.zeros(0, dtype=np.intp)
-    order = np.argsort(keys)
+    order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
-    starts = np.flatnonzero(np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1])))
-    return np.sort(np.minimum.reduceat(order, starts))
+    first = np.empty(sorted_keys.shape[0], dtype=bool)
+    first[0] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+    return np.sort(order[first])
 
 
 def voxel_representatives(points: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -265,8 +272,12 @@ class ScanIntegrator:
         upper = points.max(axis=0) if points.shape[0] else np.zeros(3)
         self._dtype = flat.dtype
         extras = self._extras(fields)
-        keys = _voxel_keys(points, self.config.voxel_size) if self.config.voxel_size > 0.0 else None
-        self._scans.append(_Scan(stamp, pose, np.ascontiguousarray(points.T), extras, times, keys, lower, upper))
+        keys = order = None
+        if self.config.voxel_size > 0.0:
+            keys = _voxel_keys(points, self.config.voxel_size)
+            order = np.argsort(keys, kind="stable")
+        self._scans.append(_Scan(stamp, pose, np.ascontiguousarray(points.T), extras, times, keys, order, lower,
+                                 upper))
         evicted = self._evict(stamp)
         self.stats["added"] += 1
         self.last_report = AddReport(True, "added", cleared, evicted, len(self._scans), self.point_count)
@@ -332,7 +343,8 @@ class ScanIntegrator:
                 coordinate += to_fp[axis, 2] * scan.points[2] + to_fp[axis, 3]
                 inside = (coordinate >= lo[axis]) & (coordinate <= hi[axis])
                 mask = inside if mask is None else mask & inside
-            index = np.flatnonzero(mask)
+            # With voxels, take the kept points in key order: the chunks then form presorted runs.
+            index = np.flatnonzero(mask) if scan.voxel_order is None else scan.voxel_order[mask[scan.voxel_order]]
             if index.size:
                 chunks.append((scan, index))
         total = sum(index.size for _, index in chunks)
