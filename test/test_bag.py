@@ -442,3 +442,16 @@ def test_recording_stays_valid_when_the_with_body_fails(tmp_path: Path) -> None:
             raise RuntimeError("boom")
     with BagReader(path) as bag:
         assert [bag.decode(m) for m in bag.messages()] == [make_odom(1)]
+
+
+def test_small_write_queue_applies_back_pressure_and_keeps_everything(tmp_path: Path) -> None:
+    """A queue of ~2 messages: the producer waits for the disk; nothing is lost or reordered."""
+    raws = [serialize_message(make_cloud(i)) for i in range(40)]
+    with BagWriter(tmp_path / "bp", max_queued_bytes=2 * len(raws[0])) as bag:
+        bag.add_topic(CLOUD, "sensor_msgs/msg/PointCloud2")
+        for i, raw in enumerate(raws):
+            bag.write_raw(CLOUD, 10 + i, raw)
+    with BagReader(tmp_path / "bp") as bag:
+        assert [m.raw for m in bag.messages()] == raws
+    with pytest.raises(BagError, match="max_queued_bytes"):
+        BagWriter(tmp_path / "never", max_queued_bytes=0)

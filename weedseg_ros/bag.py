@@ -313,11 +313,13 @@ class BagWriter:
     ``write`` serialises with rclpy; ``write_raw`` stores CDR bytes as given (e.g. from a raw
     subscription).  Any thread may call it: the storage (sqlite3 connections are bound to the thread that
     made them) is owned by one internal writer thread, and writes are queued to it in call order, so a
-    subscription callback never waits for the disk.  A storage failure during a queued write is raised
-    by the next call (or by ``close``).  The bag is closed and valid also when the ``with`` body raised.
+    subscription callback never waits for the disk.  At most ``max_queued_bytes`` wait in the queue (a
+    writer faster than the disk then waits, instead of holding the recording in memory).  A storage
+    failure during a queued write is raised by the next call (or by ``close``).  The bag is closed and
+    valid also when the ``with`` body raised.
     """
 
-    def __init__(self, path: str | Path, storage: str = "sqlite3") -> None:
+    def __init__(self, path: str | Path, storage: str = "sqlite3", *, max_queued_bytes: int = 256 << 20) -> None:
         if storage not in _STORAGE_PLUGINS:
             raise BagError(f"storage must be one of {STORAGES}, got {storage!r}")
         self.path = Path(path)
@@ -329,6 +331,11 @@ class BagWriter:
         self._classes: dict[str, type] = {}
         self._counts: dict[str, int] = {}
         self._lock = threading.Lock()
+        if max_queued_bytes < 1:
+            raise BagError(f"max_queued_bytes must be >= 1, got {max_queued_bytes}")
+        self._max_queued = max_queued_bytes
+        self._queued = 0
+        self._drained = threading.Condition()
 
     def __enter__(self) -> BagWriter:
         self.open()
@@ -428,15 +435,29 @@ class BagWriter:
             raise BagError(f"stamp_ns must be an int in [0, 2**63), got {stamp_ns!r}")
         if not isinstance(cdr, (bytes, bytearray, memoryview)) or len(cdr) < 4:
             raise BagError(f"serialized message for {name} must be CDR bytes (>= 4 bytes)")
-        with self._lock:
-            writer, worker = self._require_open()
-            if self._failure is not None:
-                raise BagError(f"writing to {self.path} failed: {self._failure}") from self._failure
-            connection = self._connections.get(name)
-            if connection is None:
-                raise BagError(f"topic {name} was not added to {self.path} (call add_topic first)")
-            worker.submit(self._store, writer, connection, stamp_ns, bytes(cdr))
-            self._counts[name] += 1
+        data = bytes(cdr)
+        with self._drained:  # back-pressure: wait while the queue holds too much (one message always fits)
+            while self._queued and self._queued + len(data) > self._max_queued:
+                self._drained.wait()
+            self._queued += len(data)
+        try:
+            with self._lock:
+                writer, worker = self._require_open()
+                if self._failure is not None:
+                    raise BagError(f"writing to {self.path} failed: {self._failure}") from self._failure
+                connection = self._connections.get(name)
+                if connection is None:
+                    raise BagError(f"topic {name} was not added to {self.path} (call add_topic first)")
+                worker.submit(self._store, writer, connection, stamp_ns, data)
+                self._counts[name] += 1
+        except BaseException:
+            self._release(len(data))
+            raise
+
+    def _release(self, size: int) -> None:
+        with self._drained:
+            self._queued -= size
+            self._drained.notify_all()
 
     def flush(self) -> None:
         """Wait until every queued message is in the storage (raises a deferred storage failure)."""
@@ -448,12 +469,13 @@ class BagWriter:
 
     def _store(self, writer: Writer, connection: Any, stamp_ns: int, data: bytes) -> None:
         """Runs on the writer thread; remembers the first failure instead of losing it in the pool."""
-        if self._failure is not None:
-            return
         try:
-            writer.write(connection, stamp_ns, data)
+            if self._failure is None:
+                writer.write(connection, stamp_ns, data)
         except (WriterError, OSError, sqlite3.Error) as err:
             self._failure = err
+        finally:
+            self._release(len(data))
 
     def _require_open(self) -> tuple[Writer, ThreadPoolExecutor]:
         if self._writer is None or self._worker is None:
