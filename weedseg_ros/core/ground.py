@@ -67,10 +67,12 @@ class GroundConfig:
                         choices=("cloud3d", "linescan"))
     method: str = param("mlesac", "robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood)",
                         choices=("ransac", "mlesac"))
-    lidar_to_base: tuple = param((0.0, 0.0, 0.9, 0.0, 0.0, 0.0),
+    # Defaults: the project's simulated robot (VLP-16 1.15 m up, tilted down 0.61 rad; base_link on the
+    # wheel-contact plane, so at height 0 over level ground).
+    lidar_to_base: tuple = param((0.55, 0.0, 1.15, 0.0, 0.61, 0.0),
                                  "nominal lidar -> base_link extrinsic [x, y, z, roll, pitch, yaw] (m, rad)",
                                  min=-100.0, max=100.0)
-    nominal_height: float = param(0.3, "nominal height of base_link over the ground when level (m)", min=-10.0,
+    nominal_height: float = param(0.0, "nominal height of base_link over the ground when level (m)", min=-10.0,
                                   max=10.0)
     iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000)
     score_points: int = param(1024, "random subsample of prefiltered points used to score hypotheses", min=16,
