@@ -16,6 +16,7 @@ from test_replay import (
     CLOUD,
     IMAGE,
     ODOM,
+    BEST_EFFORT,
     RELIABLE,
     Collector,
     collector,  # noqa: F401  (pytest fixture)
@@ -28,7 +29,7 @@ from test_replay import (
 
 from weedseg_ros.bag import BagReader, BagWriter
 from weedseg_ros.tools import cli, record
-from weedseg_ros.tools.record import Recorder, RecordOptions
+from weedseg_ros.tools.record import Recorder, RecordOptions, RecordResult
 
 
 def test_record_process_captures_a_replay_process_completely(tmp_path: Path) -> None:
@@ -176,3 +177,34 @@ def test_record_api_stops_on_event_and_reports_unpublished_topics(tmp_path: Path
     assert result.never_seen == ["/unit/none"]
     with BagReader(tmp_path / "unit") as bag:
         assert bag.topics == {"/unit/odom": "nav_msgs/msg/Odometry"} and bag.message_count == 0
+
+
+def _record_best_effort_publisher(tmp_path: Path, name: str, qos: str) -> tuple[RecordResult, list]:
+    """Record 2 s of a best-effort 50 Hz publisher on the same node (spun by record())."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node(f"record_{name}", context=context)
+        stop = threading.Event()
+        stopper = node.create_timer(2.0, stop.set)
+        publisher = node.create_publisher(Odometry, "/be/odom", BEST_EFFORT)
+        ticker = node.create_timer(0.02, lambda: publisher.publish(odom_msg(1)))
+        result = record.record(node, tmp_path / name, RecordOptions(topics=("/be/odom",), qos=qos), stop=stop)
+        for timer in (stopper, ticker):
+            node.destroy_timer(timer)
+        node.destroy_publisher(publisher)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    with BagReader(tmp_path / name) as bag:
+        offered = [p.reliability for p in bag.offered_qos["/be/odom"]]
+    return result, offered
+
+
+def test_qos_option_decides_the_subscription_reliability(tmp_path: Path) -> None:
+    auto, offered = _record_best_effort_publisher(tmp_path, "auto", "auto")
+    assert offered == [ReliabilityPolicy.BEST_EFFORT]
+    assert auto.counts["/be/odom"] > 0  # auto follows the publisher: best-effort subscription
+    forced, offered = _record_best_effort_publisher(tmp_path, "forced", "reliable")
+    assert offered == [ReliabilityPolicy.BEST_EFFORT]
+    assert forced.counts == {"/be/odom": 0}  # a reliable subscription never matches a best-effort publisher
