@@ -29,3 +29,43 @@ def test_vlp16_correction_beats_the_nominal_pose_on_the_simulated_field() -> Non
     rms_nominal = np.sqrt(np.mean(np.square(nominal), axis=0))
     assert rms[0] < np.radians(0.4) and rms[1] < np.radians(0.4) and rms[2] < 0.012
     assert np.all(rms < rms_nominal)
+
+
+def test_line_scan_on_the_simulated_field_pitch_and_imu() -> None:
+    """Line scan over 15 s: pitch and z improve on the nominal pose once the height average settled.  Roll is
+    not asserted: the ground line 1.3 m ahead, across a ridged row partly hidden by the crop, does not predict
+    the chassis roll set by the wheels (about 1 deg RMS on this field); with an IMU it is fine."""
+    import dataclasses
+
+    from weedseg_ros.core.config import replace
+    from weedseg_ros.core.transforms import quaternion_to_rotation
+
+    config = sim_config_module.sim_config("boxwood", "linescan", seconds=15.0, seed=3)
+    config = dataclasses.replace(config, robot=dataclasses.replace(config.robot, imu=True))
+    sim = simulator_module.Simulator(config)
+    base = GroundConfig(sensor="linescan", lidar_to_base=tuple(config.linescan.mount), nominal_height=0.0,
+                        min_inliers=30)
+    imu_stamps, imu = sim.imu()
+    imu_roll, imu_pitch, _ = rpy_from_rotation(quaternion_to_rotation(*imu.quaternion.T))
+    frames = list(sim.lidar_frames())
+    truth = []
+    for frame in frames:
+        T = sim.true_poses([sim.lidar_time(frame.index)])[0]
+        roll, pitch, _ = rpy_from_rotation(T[:3, :3])
+        truth.append((roll, pitch, T[2, 3]))
+    truth = np.array(truth)
+    results = {}
+    for mode in ("none", "replace"):
+        corrector = PoseCorrector(replace(base, imu_mode=mode))
+        errors, k = [], 0
+        for frame, true in zip(frames, truth):
+            while mode != "none" and k < len(imu_stamps) and imu_stamps[k] <= frame.stamp_ns:
+                corrector.update_imu(int(imu_stamps[k]), float(imu_roll[k]), float(imu_pitch[k]))
+                k += 1
+            _, est = corrector.process(frame.scan.points, frame.stamp_ns)
+            errors.append(np.array([est.roll, est.pitch, est.z]) - true)
+        results[mode] = np.sqrt(np.mean(np.square(errors[len(frames) // 4:]), axis=0))
+    nominal = np.sqrt(np.mean(np.square(truth[len(frames) // 4:]), axis=0))
+    assert results["none"][1] < 0.7 * nominal[1] and results["none"][2] < nominal[2]
+    assert results["replace"][0] < np.radians(0.3) and results["replace"][1] < np.radians(0.3)
+    assert results["replace"][2] < nominal[2]
