@@ -165,7 +165,7 @@ class _Builder:
         self.cell = config.cell
         self.nx = int(round(config.length / config.cell))
         self.ny = int(round(config.width / config.cell))
-        if self.nx * self.ny > 40_000_000:
+        if self.nx * self.ny > 15_000_000:
             raise ConfigError(f"field of {self.nx}x{self.ny} cells is too large (reduce length/width or grow cell)")
         self.x0 = config.x_start
         self.y0 = -config.width / 2.0

@@ -20,7 +20,7 @@ from weedseg_ros.errors import PointCloudFormatError
 __all__ = ["HeightmapRaycaster", "RayHits"]
 
 _MIN_DOWN = 1e-7
-_STEP_EPS = 1e-9  # [m] probe just past a block boundary to find the next block
+_STEP_EPS = np.float32(1e-5)  # [m] probe just past a block boundary to find the next block (float32 marching)
 
 
 @dataclasses.dataclass
@@ -50,9 +50,24 @@ class _Rays:
     dgx: np.ndarray
     dgy: np.ndarray
     dz: np.ndarray
+    inv_dgx: np.ndarray = None  # type: ignore[assignment]
+    inv_dgy: np.ndarray = None  # type: ignore[assignment]
+    sx: np.ndarray = None  # type: ignore[assignment]  # 1 where the ray moves to +x (exits at the upper edge)
+    sy: np.ndarray = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.inv_dgx is None:
+            # A ray exactly parallel to a grid axis gets a negligible slope so 1/d stays finite.
+            dgx = np.where(self.dgx == 0.0, 1e-20, self.dgx).astype(np.float32)
+            dgy = np.where(self.dgy == 0.0, 1e-20, self.dgy).astype(np.float32)
+            self.dgx, self.dgy = dgx, dgy
+            self.gx, self.gy = self.gx.astype(np.float32), self.gy.astype(np.float32)
+            self.z, self.dz = self.z.astype(np.float32), self.dz.astype(np.float32)
+            self.inv_dgx, self.inv_dgy = np.float32(1.0) / dgx, np.float32(1.0) / dgy
+            self.sx, self.sy = (dgx > 0).astype(np.float32), (dgy > 0).astype(np.float32)
 
     def take(self, which: np.ndarray) -> "_Rays":
-        return _Rays(self.gx[which], self.gy[which], self.z[which], self.dgx[which], self.dgy[which], self.dz[which])
+        return _Rays(*(getattr(self, f.name)[which] for f in dataclasses.fields(self)))
 
 
 class HeightmapRaycaster:
@@ -74,6 +89,20 @@ class HeightmapRaycaster:
         # (flat max grid, columns, rows, block size) from the coarsest grid down to the cells themselves.
         self.levels = [self._block_max(int(b)) + (int(b),) for b in blocks]
         self.levels.append((self.flat, self.nx, self.ny, 1))
+        # All levels in one flat array, indexed per ray through its level's offset, width and block size.
+        self._all_levels = np.concatenate([grid for grid, _, _, _ in self.levels])
+        self._offset = np.cumsum([0] + [grid.size for grid, _, _, _ in self.levels[:-1]]).astype(np.intp)
+        self._cnx = np.array([c for _, c, _, _ in self.levels], np.intp)
+        self._cny = np.array([c for _, _, c, _ in self.levels], np.intp)
+        self._blocks = np.array([b for _, _, _, b in self.levels], np.float32)
+        # How many blocks of a level fit along one block of its parent (level 0 never climbs).
+        self._ratio = np.array([1] + [self.levels[i - 1][3] // self.levels[i][3] for i in range(1, len(self.levels))],
+                               np.float32)
+        self._cnx_f = self._cnx.astype(np.float32)
+        self._cny_f = self._cny.astype(np.float32)
+        self._offset_f = self._offset.astype(np.float32)
+        if self._all_levels.size >= 2**24:
+            raise PointCloudFormatError("heightmap too large for float32 cell indexing (more than 16M cells)")
 
     def _block_max(self, block: int) -> tuple[np.ndarray, int, int]:
         """Max height of every ``block`` x ``block`` group of cells (flattened), with the grid's size."""
@@ -125,7 +154,7 @@ class HeightmapRaycaster:
             gx=(o[active, 0] - self.x0) / self.cell, gy=(o[active, 1] - self.y0) / self.cell, z=o[active, 2],
             dgx=d[active, 0] / self.cell, dgy=d[active, 1] / self.cell, dz=d[active, 2],
         )
-        t, iy, ix = self._march(0, rays, t_in[active], t_out[active])
+        t, iy, ix = self._march(rays, t_in[active], t_out[active])
         t_hit[active], iy_hit[active], ix_hit[active] = t, iy, ix
         # Rays that leave the map's x-y extent without a hit land on the plane beyond the field.
         leave = finite & ~np.isfinite(t_hit) & np.isfinite(t_xy_out) & (d[:, 2] < -_MIN_DOWN)
@@ -135,46 +164,65 @@ class HeightmapRaycaster:
             t_hit[leave] = np.where(t_plane <= max_range, t_plane, np.inf)
         return RayHits(t=t_hit, iy=iy_hit, ix=ix_hit)
 
-    def _march(self, level: int, rays: _Rays, t_start: np.ndarray, t_end: np.ndarray
+    def _march(self, rays: _Rays, t_start: np.ndarray, t_end: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """First hit of each ray within [t_start, t_end] at grid ``level``: (t or inf, iy, ix or -1)."""
-        grid, cnx, cny, block = self.levels[level]
+        """First hit of each ray within [t_start, t_end]: (t or inf, iy, ix or -1).
+
+        One lockstep loop; every ray keeps its own level in the grid hierarchy: it descends into a block that
+        may be hit, steps over a block that cannot, and climbs back up when it leaves its parent block.
+        """
         n = len(t_start)
         out_t = np.full(n, np.inf)
         out_iy = np.full(n, -1, np.intp)
         out_ix = np.full(n, -1, np.intp)
+        finest = len(self.levels) - 1
         pos = np.arange(n)
-        t = np.asarray(t_start, dtype=np.float64).copy()
-        end = np.asarray(t_end, dtype=np.float64)
-        r = rays
+        level = np.zeros(n, np.intp)
+        # float32 is ~2x faster here; positions stay exact to ~1 um over a 60 m field at 5 mm cells.
+        t = np.asarray(t_start, dtype=np.float32).copy()
+        end = np.array(t_end, dtype=np.float32)
+        r = rays.take(np.arange(n))  # private copy: parked rays are marked in place
+        dead = 0
         while pos.size:
+            # Cell indices are kept as float32 (exact integers below 2**24) so no step promotes to float64.
+            block = self._blocks[level]
             probe = t + _STEP_EPS
-            cx = np.clip(np.floor((r.gx + r.dgx * probe) / block), 0, cnx - 1).astype(np.intp)
-            cy = np.clip(np.floor((r.gy + r.dgy * probe) / block), 0, cny - 1).astype(np.intp)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tx = np.where(r.dgx > 0, ((cx + 1) * block - r.gx) / r.dgx,
-                              np.where(r.dgx < 0, (cx * block - r.gx) / r.dgx, np.inf))
-                ty = np.where(r.dgy > 0, ((cy + 1) * block - r.gy) / r.dgy,
-                              np.where(r.dgy < 0, (cy * block - r.gy) / r.dgy, np.inf))
+            px, py = r.gx + r.dgx * probe, r.gy + r.dgy * probe
+            cx = np.clip(np.floor(px / block), 0, self._cnx_f[level] - 1)
+            cy = np.clip(np.floor(py / block), 0, self._cny_f[level] - 1)
+            edge_x = cx + r.sx
+            edge_y = cy + r.sy
+            tx = (edge_x * block - r.gx) * r.inv_dgx
+            ty = (edge_y * block - r.gy) * r.inv_dgy
             t_exit = np.maximum(np.minimum(np.minimum(tx, ty), end), probe)
-            top = grid[cy * cnx + cx]
+            index = (self._offset_f[level] + cy * self._cnx_f[level] + cx).astype(np.intp)
+            top = self._all_levels[index]
             maybe = r.z + r.dz * t_exit <= top
-            done = np.zeros(pos.size, bool)
-            if maybe.any():
-                m = np.flatnonzero(maybe)
-                if block == 1:
-                    # Exact: the column's side wall if the ray enters it below the top, else its top face.
-                    z_in = r.z[m] + r.dz[m] * t[m]
-                    t_top = (r.z[m] - top[m]) / -r.dz[m]
-                    hit_t = np.where(z_in <= top[m], t[m], np.maximum(t_top, t[m]))
-                    out_t[pos[m]], out_iy[pos[m]], out_ix[pos[m]] = hit_t, cy[m], cx[m]
-                    done[m] = True
-                else:
-                    sub_t, sub_iy, sub_ix = self._march(level + 1, r.take(m), t[m], t_exit[m])
-                    got = np.isfinite(sub_t)
-                    hit = m[got]
-                    out_t[pos[hit]], out_iy[pos[hit]], out_ix[pos[hit]] = sub_t[got], sub_iy[got], sub_ix[got]
-                    done[hit] = True
-            keep = np.flatnonzero(~done & (t_exit < end))
-            pos, t, end, r = pos[keep], t_exit[keep], end[keep], r.take(keep)
+            at_cell = level == finest
+            hit = maybe & at_cell
+            if hit.any():
+                m = np.flatnonzero(hit)
+                # Exact: the column's side wall if the ray enters it below the top, else its top face.
+                z_in = r.z[m] + r.dz[m] * t[m]
+                t_top = (r.z[m] - top[m]) / -r.dz[m]
+                out_t[pos[m]] = np.where(z_in <= top[m], t[m], np.maximum(t_top, t[m]))
+                out_iy[pos[m]], out_ix[pos[m]] = cy[m].astype(np.intp), cx[m].astype(np.intp)
+            descend = maybe & ~at_cell
+            empty = ~maybe
+            # Step over an empty block; climb one level when the crossed edge is also the parent's edge.
+            edge = np.where(tx <= ty, edge_x, edge_y)
+            left_parent = np.fmod(edge, self._ratio[level]) == 0
+            t = np.where(empty, t_exit, t)
+            level = level + descend - (empty & left_parent & (level > 0))
+            finished = hit | (empty & (t_exit >= end))
+            dead += int(np.count_nonzero(finished))
+            if dead > pos.size // 4:
+                # Compact once a quarter of the batch is done (compacting every step costs more than it saves).
+                keep = np.flatnonzero(~finished & (r.z < np.inf))
+                pos, t, end, level, r = pos[keep], t[keep], end[keep], level[keep], r.take(keep)
+                dead = 0
+            elif finished.any():
+                # Park finished rays: infinitely high, they can neither hit nor be mistaken for live rays.
+                r.z[finished] = np.inf
+                end[finished] = -np.inf
         return out_t, out_iy, out_ix

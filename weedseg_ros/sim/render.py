@@ -22,6 +22,10 @@ from weedseg_ros.sim.raycast import HeightmapRaycaster
 
 __all__ = ["CameraRenderer", "RenderedFrame", "camera_model"]
 
+_LUT_SIZE = 4096
+# sRGB-like encoding of linear [0, 1] to 8 bits.
+_GAMMA_LUT = np.round(255.0 * np.linspace(0.0, 1.0, _LUT_SIZE) ** (1.0 / 2.2)).astype(np.uint8)
+
 
 def camera_model(config: CameraConfig) -> PinholeCamera:
     """The simulated camera's intrinsics (focal length scales with the image width)."""
@@ -56,6 +60,10 @@ class CameraRenderer:
         self.vignette = (1.0 - 0.22 * (u * u + v * v) / 2.0).astype(np.float32)[..., None]
         self.sun_visible = sun_visibility(field, light)
         self.sun_dir = light.sun_direction.astype(np.float32)
+        self.normals_flat = field.normals.reshape(-1, 3)
+        self.ambient_flat = field.ambient.reshape(-1)
+        # Exposure and vignetting folded into the albedo scale once.
+        self.vignette = self.vignette * np.float32(light.exposure)
 
     def render(self, T_world_cam: np.ndarray, t_s: float, rng: np.random.Generator) -> RenderedFrame:
         """Image seen from ``T_world_cam`` (optical frame) at time ``t_s`` [s]; noise from ``rng``."""
@@ -71,22 +79,27 @@ class CameraRenderer:
         map_x = ((points[:, 0] - f.x0) / f.cell - 0.5).astype(np.float32).reshape(shape)
         map_y = ((points[:, 1] - f.y0) / f.cell - 0.5).astype(np.float32).reshape(shape)
         albedo = cv2.remap(f.albedo, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        iy, ix = np.maximum(hits.iy, 0), np.maximum(hits.ix, 0)
-        normal = f.normals[iy, ix]
+        cells = np.maximum(hits.iy, 0) * f.shape[1] + np.maximum(hits.ix, 0)
+        normal = np.take(self.normals_flat, cells, axis=0)
         sun_vis = cv2.remap(self.sun_visible, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1)
-        ambient = f.ambient[iy, ix]
-        cloud = self.light.sun_fraction(points[:, 0], points[:, 1], t_s)
+        ambient = np.take(self.ambient_flat, cells)
+        # Cloud shadows vary over metres: evaluate on a coarse pixel grid and interpolate.
+        step = 16
+        coarse = points.reshape(shape + (3,))[::step, ::step]
+        cloud = self.light.sun_fraction(coarse[..., 0], coarse[..., 1], t_s).astype(np.float32)
+        cloud = cv2.resize(cloud, (self.width, self.height), interpolation=cv2.INTER_LINEAR).reshape(-1)
         direct = np.maximum(normal @ self.sun_dir, 0.0) * sun_vis * cloud
         sky = (0.55 + 0.45 * normal[:, 2]) * ambient
         irradiance = direct[:, None] * self.light.sun_rgb[None, :] + sky[:, None] * self.light.sky_rgb[None, :]
-        linear = albedo.reshape(-1, 3) * irradiance * np.float32(self.light.exposure)
+        linear = albedo.reshape(-1, 3) * irradiance
         linear = linear.reshape(shape + (3,)) * self.vignette
-        # Sensor noise in linear space: shot noise grows with the signal, read noise is constant.
-        sigma = np.sqrt(np.maximum(linear, 0.0) * 0.0008 + (self.config.noise / 255.0) ** 2 * 0.05)
-        linear = linear + rng.standard_normal(linear.shape, dtype=np.float32) * sigma
-        encoded = np.power(np.clip(linear, 0.0, 1.0), 1.0 / 2.2)
-        rgb = np.clip(encoded * 255.0 + rng.normal(0.0, self.config.noise * 0.5, linear.shape), 0, 255).astype(np.uint8)
-        rgb[~ok.reshape(shape)] = 0
-        label = np.where(ok, f.label[iy, ix], NO_LABEL).astype(np.uint8).reshape(shape)
-        instance = np.where(ok, f.instance[iy, ix], 0).astype(np.uint16).reshape(shape)
+        # Sensor noise in linear space: shot noise grows with the signal, plus read noise; then gamma via a LUT.
+        sigma = np.sqrt(linear * np.float32(0.0008) + np.float32((self.config.noise / 255.0) ** 2))
+        linear += rng.standard_normal(linear.shape, dtype=np.float32) * sigma
+        codes = np.clip(linear * np.float32(_LUT_SIZE - 1), 0, _LUT_SIZE - 1).astype(np.uint16)
+        rgb = _GAMMA_LUT[codes]
+        ok_img = ok.reshape(shape)
+        rgb[~ok_img] = 0
+        label = np.where(ok, np.take(f.label.reshape(-1), cells), NO_LABEL).astype(np.uint8).reshape(shape)
+        instance = np.where(ok, np.take(f.instance.reshape(-1), cells), 0).astype(np.uint16).reshape(shape)
         return RenderedFrame(rgb=rgb, label=label, instance=instance, depth=t.astype(np.float32).reshape(shape))
