@@ -69,18 +69,22 @@ def bench_svm(rng: np.random.Generator, n_points: int, n_train: int) -> None:
     X_test, _ = _problem(rng, n_points, n_features)
     X_test32 = X_test.astype(np.float32)
     ours.predict(X_test32[:1000])  # warm-up
-    t_ours = _best_of(lambda: ours.predict(X_test32))
-    cpu_ours = _cpu_best_of(lambda: ours.predict(X_test32))
+    expected = svc.predict(scaler.transform(X_test))
     t_sklearn = _best_of(lambda: svc.predict(scaler.transform(X_test)), repeats=2)
     cpu_sklearn = _cpu_best_of(lambda: svc.predict(scaler.transform(X_test)), repeats=1)
-    agree = np.mean(ours.predict(X_test32)[0] == svc.predict(scaler.transform(X_test)))
     print(f"SVM: {n_points} points x {n_features} features, {ours.n_support_vectors} support vectors "
           f"({ours.n_support_vectors / n_train:.1%} of {n_train} training points, fit {fit_s:.1f} s)")
-    print(f"  sklearn SVC.predict      wall {t_sklearn * 1e3:9.1f} ms   cpu {cpu_sklearn * 1e3:9.1f} ms")
-    print(f"  SvmClassifier.predict    wall {t_ours * 1e3:9.1f} ms   cpu {cpu_ours * 1e3:9.1f} ms")
-    print(f"  ratio                    wall {t_sklearn / t_ours:6.1f}x        cpu {cpu_sklearn / cpu_ours:6.1f}x"
-          "   (target >= 20x)")
-    print(f"  identical labels         {agree:.4%}")
+    print(f"  sklearn SVC.predict (libsvm, 1 thread)  wall {t_sklearn * 1e3:9.1f} ms   cpu {cpu_sklearn * 1e3:9.1f} ms")
+    from threadpoolctl import threadpool_limits
+
+    for label, limit in (("default BLAS threads", None), ("BLAS limited to 1 thread", 1)):
+        with threadpool_limits(limits=limit, user_api="blas"):
+            t_ours = _best_of(lambda: ours.predict(X_test32))
+            cpu_ours = _cpu_best_of(lambda: ours.predict(X_test32))
+            agree = np.mean(ours.predict(X_test32)[0] == expected)
+        print(f"  SvmClassifier.predict, {label:25s} wall {t_ours * 1e3:7.1f} ms   cpu {cpu_ours * 1e3:7.1f} ms   "
+              f"ratio wall {t_sklearn / t_ours:5.1f}x  cpu {cpu_sklearn / cpu_ours:5.1f}x  (target >= 20x)  "
+              f"identical labels {agree:.4%}")
 
 
 def bench_gmm_kmeans(rng: np.random.Generator, n_points: int) -> None:

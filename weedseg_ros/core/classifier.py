@@ -36,9 +36,13 @@ __all__ = [
     "CLASSIFIER_KINDS",
 ]
 
-# Points per chunk: bounds the (chunk, n_support) kernel matrix to ~chunk * n_sv * 4 bytes.
+# Points per chunk: bounds the SVM's (chunk, n_support) kernel matrix to ~chunk * n_sv * 4 bytes (and keeps
+# it cache-sized); GMM / K-means hold only (chunk, n_components) arrays, so their chunks are larger.
 _DEFAULT_CHUNK = 256
+_MIXTURE_CHUNK = 8192
 _LOG_2PI = float(np.log(2.0 * np.pi))
+# Up to this many class pairs (5 classes) the per-pair decision sums are matrix-vector products.
+_MAX_GEMV_PAIRS = 10
 
 
 def _as_float_array(value: object, name: str, ndim: int, dtype: type = np.float64) -> np.ndarray:
@@ -208,6 +212,7 @@ class SvmClassifier(_ArrayClassifier):
             weights[starts[i] : starts[i + 1], p] = coef[j - 1, starts[i] : starts[i + 1]]
             weights[starts[j] : starts[j + 1], p] = coef[i, starts[j] : starts[j + 1]]
         self._weights = weights.astype(np.float32)
+        self._weights_t = np.ascontiguousarray(self._weights.T)
         sv_sq_norms = np.einsum("ij,ij->i", sv, sv)
         self._sv_augmented_t = np.ascontiguousarray(
             np.hstack([2.0 * gamma * sv, -gamma * sv_sq_norms[:, None], np.ones((n_sv, 1))]).T.astype(np.float32)
@@ -241,7 +246,14 @@ class SvmClassifier(_ArrayClassifier):
         exponent = augmented @ self._sv_augmented_t
         np.minimum(exponent, 0.0, out=exponent)
         np.exp(exponent, out=exponent)
-        return (exponent @ self._weights).astype(np.float64) + self.intercept
+        if self._weights.shape[1] > _MAX_GEMV_PAIRS:
+            return (exponent @ self._weights).astype(np.float64) + self.intercept
+        # One matrix-vector product per pair: a (n, n_sv) @ (n_sv, 3) GEMM is a poor fit for BLAS (thread
+        # start-up dominates, ~10x slower than three GEMV calls on a loaded 2-core machine).
+        out = np.empty((n, self._weights.shape[1]), np.float64)
+        for p in range(self._weights.shape[1]):
+            out[:, p] = exponent @ self._weights_t[p]
+        return out + self.intercept
 
     def _predict_chunk(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         dec = self._decisions(X)
@@ -304,7 +316,7 @@ class GmmClassifier(_ArrayClassifier):
         scaler_mean: np.ndarray | None = None,
         scaler_scale: np.ndarray | None = None,
         *,
-        chunk_size: int = _DEFAULT_CHUNK,
+        chunk_size: int = _MIXTURE_CHUNK,
     ) -> None:
         if covariance_type not in ("full", "diag"):
             raise ModelFileError(f"covariance_type={covariance_type!r} is not 'full' or 'diag'")
@@ -402,7 +414,7 @@ class KMeansClassifier(_ArrayClassifier):
         scaler_mean: np.ndarray | None = None,
         scaler_scale: np.ndarray | None = None,
         *,
-        chunk_size: int = _DEFAULT_CHUNK,
+        chunk_size: int = _MIXTURE_CHUNK,
     ) -> None:
         c = _as_float_array(centres, "centres", 2)
         cls = _check_classes(centre_classes, "centre_classes")
