@@ -146,7 +146,7 @@ def test_raycast_matches_brute_force() -> None:
     assert checked > 60
     hit_points = origins + directions * hits.t[:, None]
     m = hits.in_map
-    assert np.all(hit_points[m, 2] <= field.height[hits.iy[m], hits.ix[m]].astype(np.float64) + 1e-9)
+    assert np.all(hit_points[m, 2] <= field.height[hits.iy[m], hits.ix[m]].astype(np.float64) + 1e-6)  # float32 marching: ~0.2 um
 
 
 # ------------------------------------------------------------------------------------------ motion
