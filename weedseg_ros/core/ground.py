@@ -9,7 +9,8 @@ measured from the lidar itself:
   points near the expected ground, refined by least squares on its inliers.  The plane in ``base_link``
   coordinates, ``n . p + h = 0`` with the unit normal ``n`` pointing up, gives everything directly (below).
 * **line-scan lidar** (``sensor='linescan'``): a robust line fit in the scan plane; the line gives two of the
-  three unknowns, the height is taken from its long-run average (see :func:`roll_pitch_from_line`).
+  three unknowns, the height is the long-run one at which the solved pitch averages to zero (see
+  :func:`roll_pitch_from_line` for the trigonometry and :func:`height_for_zero_pitch`).
 
 Frames and conventions.  ``base_footprint`` is the frame on the ground under ``base_link`` with the same x, y
 and yaw; ``T_footprint_base = [Ry(pitch) Rx(roll) | (0, 0, z)]`` (REP-103 rpy with yaw 0).  A ground point
@@ -426,8 +427,9 @@ class _Measurement:
 class PoseCorrector:
     """Per-scan roll/pitch/height of base_link from the lidar, and the levelled cloud in base_footprint.
 
-    ``process(cloud, stamp_ns)`` fits the ground, checks the result (inlier count and fraction, roll, pitch and
-    height within their plausible ranges, finite), smooths accepted values exponentially, and otherwise keeps
+    ``process(cloud, stamp_ns)`` fits the ground, checks the result (finite; inlier count and fraction; roll,
+    pitch and height within their plausible ranges; few in-range points below the fitted ground; 3-D: inliers
+    spread over an area, not a strip), smooths accepted values exponentially, and otherwise keeps
     the last good estimate (before the first one: the nominal mounting, reason 'nominal').  The prefilter keeps
     points within ``[min_range, max_range]`` of the lidar and near the expected ground: relative to the last
     estimate while the previous scan was accepted (window ``ground_window`` widened by ``tracking_slope`` per
