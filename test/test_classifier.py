@@ -205,3 +205,28 @@ def test_arrays_round_trip_for_every_kind(svm_setup):
     for model in models:
         rebuilt = classifier_from_arrays(model.kind, model.to_arrays())
         np.testing.assert_array_equal(rebuilt.predict(X)[0], model.predict(X)[0])
+
+
+def test_svm_pair_order_with_many_classes_matches_sklearn():
+    """Four classes (six pairs) exercise libsvm's pair order beyond the three-class case; codes are mapped."""
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(2000, 5))
+    y = np.argmax(X[:, :4] + 0.8 * rng.normal(size=(2000, 4)), axis=1)
+    scaler = StandardScaler().fit(X)
+    svc = SVC(C=3.0, gamma=0.3, decision_function_shape="ovo").fit(scaler.transform(X), y)
+    codes = np.array([SOIL, CROP, WEED, UNKNOWN], np.uint8)
+    model = _export_svc(svc, scaler, codes)
+    X_test = rng.normal(size=(5000, 5))
+    np.testing.assert_allclose(model.decision_function(X_test.astype(np.float32)),
+                               svc.decision_function(scaler.transform(X_test)), atol=2e-3)
+    labels, _ = model.predict(X_test.astype(np.float32))
+    assert np.mean(labels == codes[svc.predict(scaler.transform(X_test))]) >= 0.999
+
+
+def test_gmm_unknown_threshold_uses_the_class_posterior():
+    model = GmmClassifier(np.array([0.5, 0.5]), np.array([[-1.0], [1.0]]), np.ones((2, 1)), "diag",
+                          np.array([SOIL, CROP], np.uint8))
+    labels, conf = model.predict(np.array([[-3.0], [0.0], [3.0]], np.float32), unknown_below=0.9)
+    np.testing.assert_array_equal(labels, [SOIL, UNKNOWN, CROP])
+    assert conf[1] == pytest.approx(0.5, abs=1e-6)
+    assert conf[0] == pytest.approx(1.0 / (1.0 + np.exp(-6.0)), rel=1e-5)  # log-odds 2 * 3 * 1 for unit vars

@@ -362,3 +362,15 @@ def test_bad_inputs_raise_typed_errors():
         features_from_cloud(cloud, ["f_range_height"])
     empty = _range_only().extract(cloud[:0])
     assert empty.shape == (0,) and "f_range_curvature" in empty.dtype.names
+
+
+def test_features_do_not_depend_on_point_order():
+    rng = np.random.default_rng(11)
+    image = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    n = 300
+    cloud = _cloud(rng.uniform(0, 1, (n, 3)), rgb=rng.integers(0, 256, (n, 3)),
+                   uv=np.column_stack([rng.uniform(0, 49, n), rng.uniform(0, 39, n)]))
+    extractor = FeatureExtractor(FeatureConfig(), colour_reference=colour_histogram([image]))
+    order = rng.permutation(n)
+    np.testing.assert_allclose(extractor.feature_matrix(cloud[order], image),
+                               extractor.feature_matrix(cloud, image)[order], rtol=1e-5, atol=1e-6)
