@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from weedseg_ros.core.odometry import (
     REASON_EMPTY,
@@ -150,8 +152,40 @@ def test_bad_input_is_rejected_with_typed_errors() -> None:
         history.add(500 * MS, nan)
     with pytest.raises(StampError):
         history.at_many(np.array([0.1, 0.2]))
+    with pytest.raises(StampError):
+        history.at_many(np.array([5, -1]))
     with pytest.raises(ConfigError):
         PoseHistory(0)
     with pytest.raises(ConfigError):
         PoseHistory(MS, jump_translation=-1.0)
     assert history.at_many(np.zeros(0, dtype=np.int64)).shape == (0, 4, 4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    steps=st.lists(st.integers(1, 80), min_size=1, max_size=25),
+    queries=st.lists(st.integers(0, 1200), min_size=1, max_size=30),
+    max_gap=st.sampled_from([0, 30, 60]),
+    extrapolation=st.sampled_from([0, 15]),
+)
+def test_at_many_agrees_with_at_for_arbitrary_histories(steps, queries, max_gap, extrapolation) -> None:
+    history = PoseHistory(10_000 * MS, max_gap_ns=max_gap * MS, max_extrapolation_ns=extrapolation * MS)
+    stamp = 0
+    for step in steps:
+        stamp += step * MS
+        history.add(stamp, _pose(stamp * 1e-9))
+    stamps = np.array(queries, dtype=np.int64) * MS
+    single = []
+    for query in stamps:
+        try:
+            single.append(history.at(int(query)))
+        except PoseUnavailableError as err:
+            single.append(err.reason)
+    failures = [s for s in single if isinstance(s, str)]
+    if failures:
+        with pytest.raises(PoseUnavailableError):
+            history.at_many(stamps)
+        return
+    np.testing.assert_allclose(history.at_many(stamps), np.stack(single), atol=1e-12)
+    for query, pose in zip(stamps, single):  # constant velocity: interpolation is exact
+        np.testing.assert_allclose(pose[:3, 3], _pose(query * 1e-9)[:3, 3], atol=1e-9)

@@ -239,6 +239,8 @@ class PoseHistory:
         if stamps.dtype.kind not in "iu":
             raise StampError(f"stamps must be integer nanoseconds, got dtype {stamps.dtype}")
         stamps = stamps.astype(np.int64).reshape(-1)
+        if stamps.size and int(stamps.min()) < 0:
+            raise StampError(f"stamps must be non-negative, got {int(stamps.min())}")
         if stamps.size == 0:
             return np.zeros((0, 4, 4))
         unique, inverse = np.unique(stamps, return_inverse=True)
