@@ -18,7 +18,7 @@ pose_corrector:
     diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     sensor: "cloud3d"  # lidar type: 'cloud3d' (plane fit) or 'linescan' (line in the scan plane) (one of: cloud3d, linescan)
     method: "mlesac"  # robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood) (one of: ransac, mlesac)
-    nominal_height: 0.3  # nominal height of base_link over the ground when level (m) (in [-10.0, 10.0])
+    nominal_height: 0.0  # nominal height of base_link over the ground when level (m) (in [-10.0, 10.0])
     iterations: 256  # hypotheses sampled per scan (scored together, vectorised) (in [1, 100000])
     score_points: 1024  # random subsample of prefiltered points used to score hypotheses (in [16, 1000000])
     inlier_threshold: 0.05  # point-to-plane/line distance of an inlier (m); MLESAC sigma = half (in [0.0001, 1.0])
@@ -59,7 +59,7 @@ scan_integrator:
     diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     wait_queue_size: 10  # scans newer than the odometry that may wait for it (in [0, 1000])
     max_wait: 1.0  # a waiting scan is dropped once a scan this much newer arrived [s] (in [0.0, 60.0])
-    point_time_field: ""  # per-point time field for motion compensation ('' = off; velodyne 'time', ouster 't')
+    point_time_field: "time"  # per-point time field for motion compensation during the sweep ('' = off; velodyne and the line-scan conversion 'time' [s], ouster 't' [ns]); a scan without it is refused, never placed unmoved
     point_time_unit: "s"  # unit of the per-point time field (one of: s, ns)
     point_time_relative: true  # the per-point time counts from the scan stamp (else it is absolute)
     max_scans: 10  # scans kept in the ring buffer (oldest evicted first) (in [1, 100000])
@@ -103,7 +103,7 @@ colouriser:
     max_splat_px: 24  # largest occluding half-width in pixels (near points) (in [0, 256])
     depth_tolerance_rel: 0.03  # visible if depth <= local min depth * (1 + rel) + abs: the relative part (in [0.0, 10.0])
     depth_tolerance_abs: 0.03  # the absolute part (m) of the depth tolerance (in [0.0, 100.0])
-    drop_invalid: false  # drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field)
+    drop_invalid: true  # drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field): a point without a colour cannot be classified by colour and texture
     min_depth: 0.05  # points nearer than this (m, along the optical axis) are ignored (in [0.0, inf])
     sampling: "nearest"  # image sampling at the projected point (one of: nearest, bilinear)
     sync.queue_size: 10  # messages kept per input while looking for the best set (in [1, 1000])

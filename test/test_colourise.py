@@ -31,6 +31,11 @@ GROUND_X = (-0.9, 0.9)
 GROUND_Y = (-0.7, 0.7)
 
 
+
+def flagging(**changes) -> ColouriserConfig:
+    """A config that keeps every point and flags it (``visible``) instead of dropping it (the default)."""
+    return ColouriserConfig(drop_invalid=False, **changes)
+
 def pinhole(**kwargs) -> PinholeCamera:
     return PinholeCamera.from_intrinsics(WIDTH, HEIGHT, 500.0, 500.0, 319.5, 239.5, **kwargs)
 
@@ -174,7 +179,7 @@ def test_unpack_rejects_other_dtypes():
 
 def colourise(scene, config=None, cloud=None):
     camera, T_odom_cam, scene_points, _, image = scene
-    colouriser = Colouriser(config or ColouriserConfig())
+    colouriser = Colouriser(config or flagging())
     out = colouriser.colourise(scene_points if cloud is None else cloud, image, camera, invert_transform(T_odom_cam))
     return out, colouriser.last_stats
 
@@ -182,7 +187,7 @@ def colourise(scene, config=None, cloud=None):
 @pytest.mark.parametrize("cell_px", [1, 2, 4])
 def test_ground_hidden_by_the_ball_is_occluded_and_never_takes_its_colour(scene, cell_px):
     camera, T_odom_cam, cloud, is_ball, _ = scene
-    out, stats = colourise(scene, ColouriserConfig(zbuffer_cell_px=cell_px))
+    out, stats = colourise(scene, flagging(zbuffer_cell_px=cell_px))
     visible = out["visible"].astype(bool)
     hidden_ground = truly_hidden(cloud, T_odom_cam) & ~is_ball
     assert hidden_ground.sum() > 5000  # the scene really has soil under the ball
@@ -195,7 +200,7 @@ def test_ground_hidden_by_the_ball_is_occluded_and_never_takes_its_colour(scene,
 
 def test_without_the_occlusion_test_hidden_ground_takes_the_ball_colour(scene):
     _, T_odom_cam, cloud, is_ball, _ = scene
-    out, stats = colourise(scene, ColouriserConfig(occlusion_test=False))
+    out, stats = colourise(scene, flagging(occlusion_test=False))
     hidden_ground = truly_hidden(cloud, T_odom_cam) & ~is_ball
     green = unpack_rgb(out["rgb"][hidden_ground])[:, 1]
     assert np.mean(green == BALL_RGB[1]) > 0.99
@@ -237,9 +242,9 @@ def test_sparse_foreground_still_occludes(scene):
     camera, T_odom_cam, _, _, image = scene
     cloud, is_ball = scene_cloud(ground_step=0.01, ball_spacing=0.018)  # ball points ~15 px apart
     hidden_ground = truly_hidden(cloud, T_odom_cam) & ~is_ball
-    out = Colouriser().colourise(cloud, image, camera, invert_transform(T_odom_cam))
+    out = Colouriser(flagging()).colourise(cloud, image, camera, invert_transform(T_odom_cam))
     assert not np.any(out["visible"][hidden_ground])
-    no_splat = ColouriserConfig(splat_radius_m=0.0, min_splat_px=0, max_splat_px=0)
+    no_splat = flagging(splat_radius_m=0.0, min_splat_px=0, max_splat_px=0)
     leaky = Colouriser(no_splat).colourise(cloud, image, camera, invert_transform(T_odom_cam))
     assert np.mean(leaky["visible"][hidden_ground]) > 0.5  # the z-buffer alone lets soil show through
 
@@ -271,7 +276,7 @@ def test_an_existing_rgb_field_of_another_type_is_replaced(scene):
     cloud = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("rgb", "u4")])
     cloud["rgb"] = 0xFFFFFF
     cloud["x"], cloud["y"] = [0.0, 0.3, 5.0], [0.0, 0.0, 0.0]
-    out = Colouriser().colourise(cloud, image, camera, invert_transform(T_odom_cam))
+    out = Colouriser(flagging()).colourise(cloud, image, camera, invert_transform(T_odom_cam))
     assert out.dtype["rgb"] == np.float32
     assert unpack_rgb(out["rgb"][out["visible"] == 0]).tolist() == [[0, 0, 0]]  # x=5 m is out of view
 
@@ -345,7 +350,7 @@ def random_points_in_view(count: int, seed: int = 3) -> np.ndarray:
 def test_raw_and_rectified_projection_sample_the_pixel_they_project_to(rectified):
     camera = distorted_camera()
     cloud = random_points_in_view(5000)
-    config = ColouriserConfig(rectified=rectified, occlusion_test=False)
+    config = flagging(rectified=rectified, occlusion_test=False)
     out = Colouriser(config).colourise(cloud, coordinate_image(WIDTH, HEIGHT), camera, np.eye(4))
     points = np.stack([cloud["x"], cloud["y"], cloud["z"]], 1)
     uv, valid = camera.project(points, rectified=rectified, min_depth=config.min_depth)
@@ -361,8 +366,8 @@ def test_raw_and_rectified_projection_sample_the_pixel_they_project_to(rectified
 def test_raw_and_rectified_differ_for_a_distorted_camera():
     camera = distorted_camera()
     cloud = random_points_in_view(2000)
-    raw = Colouriser(ColouriserConfig(occlusion_test=False)).colourise(cloud, coordinate_image(WIDTH, HEIGHT), camera, np.eye(4))
-    rect = Colouriser(ColouriserConfig(occlusion_test=False, rectified=True)).colourise(
+    raw = Colouriser(flagging(occlusion_test=False)).colourise(cloud, coordinate_image(WIDTH, HEIGHT), camera, np.eye(4))
+    rect = Colouriser(flagging(occlusion_test=False, rectified=True)).colourise(
         cloud, coordinate_image(WIDTH, HEIGHT), camera, np.eye(4)
     )
     both = (raw["visible"] & rect["visible"]).astype(bool)
@@ -375,7 +380,7 @@ def test_rectified_scene_render_matches_rectified_colours():
     T_odom_cam = camera_pose()
     image = render(camera, T_odom_cam, rectified=True)
     cloud, is_ball = scene_cloud(ground_step=0.01)
-    out = Colouriser(ColouriserConfig(rectified=True)).colourise(cloud, image, camera, invert_transform(T_odom_cam))
+    out = Colouriser(flagging(rectified=True)).colourise(cloud, image, camera, invert_transform(T_odom_cam))
     visible = out["visible"].astype(bool)
     ground = visible & ~is_ball
     expected = ground_colour(cloud["x"][ground].astype(float), cloud["y"][ground].astype(float)).astype(int)
@@ -394,7 +399,7 @@ def test_bilinear_interpolates_between_pixels_and_nearest_does_not():
     cloud["z"] = 1.5
     cloud["x"] = (u - 319.5) / 500.0 * 1.5
     cloud["y"] = (v - 239.5) / 500.0 * 1.5
-    base = ColouriserConfig(occlusion_test=False)
+    base = flagging(occlusion_test=False)
     bilinear = Colouriser(replace(base, sampling="bilinear")).colourise(cloud, ramp, camera, np.eye(4))
     nearest = Colouriser(base).colourise(cloud, ramp, camera, np.eye(4))
     red_bilinear = unpack_rgb(bilinear["rgb"])[:, 0].astype(float)
@@ -444,10 +449,19 @@ def test_binned_camera_uses_the_published_image_size():
     binned = PinholeCamera(WIDTH, HEIGHT, K, (), "plumb_bob", None, None, 2, 2)
     cloud = random_points_in_view(2000)
     small = coordinate_image(WIDTH // 2, HEIGHT // 2)
-    out = Colouriser(ColouriserConfig(occlusion_test=False)).colourise(cloud, small, binned, np.eye(4))
+    out = Colouriser(flagging(occlusion_test=False)).colourise(cloud, small, binned, np.eye(4))
     visible = out["visible"].astype(bool)
     assert visible.sum() > 1000 and out["u"][visible].max() < WIDTH // 2
     col, row = decode(unpack_rgb(out["rgb"][visible]))
     assert np.array_equal(col, np.clip(np.rint(out["u"][visible]), 0, WIDTH // 2 - 1).astype(int))
     with pytest.raises(ImageFormatError):
-        Colouriser().colourise(cloud, coordinate_image(WIDTH, HEIGHT), binned, np.eye(4))
+        Colouriser(flagging()).colourise(cloud, coordinate_image(WIDTH, HEIGHT), binned, np.eye(4))
+
+
+def test_default_config_drops_points_without_a_colour(scene):
+    camera, T_odom_cam, cloud, _, image = scene
+    flagged = Colouriser(flagging()).colourise(cloud, image, camera, invert_transform(T_odom_cam))
+    dropped = Colouriser().colourise(cloud, image, camera, invert_transform(T_odom_cam))
+    assert ColouriserConfig().drop_invalid
+    assert "visible" not in dropped.dtype.names
+    assert dropped.shape[0] == np.count_nonzero(flagged["visible"]) < cloud.shape[0]

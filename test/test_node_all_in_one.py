@@ -152,6 +152,8 @@ def test_whole_graph_in_one_process(context, tmp_path):
         values.update(camera_to_base=list(camera_to_base), lidar_to_base=list(lidar_to_base), **{"diagnostics.period": 0.2})
         if name in ("feature_extractor", "classifier"):
             values.update(groups=["colour"], histogram_matching=False)
+    sections["scan_integrator"]["ros__parameters"]["point_time_field"] = ""  # the synthetic scans have no per-point time
+    sections["colouriser"]["ros__parameters"]["drop_invalid"] = False  # keep (and flag) points outside the image
     sections["classifier"]["ros__parameters"]["model_path"] = model
     params = tmp_path / "params.yaml"
     params.write_text(yaml.dump(sections, Dumper=_NoAliases))

@@ -39,8 +39,12 @@ def odometry(stamp_ns: int, x: float, frame: str = "odom", child: str = "base_li
 
 
 def scan(stamp_ns: int, tag: int) -> PointCloud2:
-    """Three points 1 m ahead of base_footprint; ``ring`` carries ``tag`` to recognise the scan."""
-    cloud = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("ring", "<u2")])
+    """Three points 1 m ahead of base_footprint; ``ring`` carries ``tag`` to recognise the scan.
+
+    ``time`` (s after the scan stamp, as the velodyne driver gives it) is 0: the points are placed with the
+    pose at the scan stamp."""
+    cloud = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("ring", "<u2"),
+                               ("time", "<f4")])
     cloud["x"] = 1.0
     cloud["y"] = [-0.1, 0.0, 0.1]
     cloud["ring"] = tag

@@ -67,7 +67,8 @@ class ColouriserConfig:
     )
     depth_tolerance_abs: float = param(0.03, "the absolute part (m) of the depth tolerance", min=0.0, max=100.0)
     drop_invalid: bool = param(
-        False, "drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field)"
+        True, "drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field): "
+        "a point without a colour cannot be classified by colour and texture"
     )
     min_depth: float = param(0.05, "points nearer than this (m, along the optical axis) are ignored", min=0.0)
     sampling: str = param("nearest", "image sampling at the projected point", choices=SAMPLING_MODES)

@@ -142,7 +142,9 @@ class IntegrationWaitConfig:
 
     wait_queue_size: int = param(10, "scans newer than the odometry that may wait for it", min=0, max=1000)
     max_wait: float = param(1.0, "a waiting scan is dropped once a scan this much newer arrived [s]", min=0.0, max=60.0)
-    point_time_field: str = param("", "per-point time field for motion compensation ('' = off; velodyne 'time', ouster 't')")
+    point_time_field: str = param(
+        "time", "per-point time field for motion compensation during the sweep ('' = off; velodyne and the "
+        "line-scan conversion 'time' [s], ouster 't' [ns]); a scan without it is refused, never placed unmoved")
     point_time_unit: str = param("s", "unit of the per-point time field", choices=("s", "ns"))
     point_time_relative: bool = param(True, "the per-point time counts from the scan stamp (else it is absolute)")
 
@@ -285,6 +287,7 @@ class IntegrationStage:
         if result.clock_jumped_back:
             self.on_warning("odometry clock jumped back (bag loop / simulator reset): integration restarted")
             self.integrator = ScanIntegrator(self.integrator_config)
+            self.newest_scan_ns = None  # the replayed scans repeat old stamps: not out of order
             for stamp, _ in self.waiting:
                 self.on_drop("clock_jumped_back", f"scan {stamp} waiting for odometry discarded after a clock jump")
             self.waiting.clear()

@@ -60,12 +60,7 @@ class ScanIntegratorNode(WeedsegNode):
         require_frame(msg.child_frame_id or "", self.frames.base_frame, "odometry child frame")
         header_stamp_ns(msg, "odometry")
         stamp_ns, T_odom_base = odometry_to_matrix(msg)
-        jumps = self.stage.history.clock_jumps
-        ready = self.stage.add_odometry(stamp_ns, T_odom_base)
-        if self.stage.history.clock_jumps != jumps:
-            # Adapter until IntegrationStage does it: after a bag loop the replayed scans repeat old stamps.
-            self.stage.newest_scan_ns = None
-        self._publish(ready)
+        self._publish(self.stage.add_odometry(stamp_ns, T_odom_base))
 
     def on_scan(self, msg: PointCloud2) -> None:
         """Place a scan now, or queue it until odometry reaches its stamp."""
