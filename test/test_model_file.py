@@ -180,3 +180,17 @@ def test_trained_model_validates_itself():
         TrainedModel(classifier=_svm(), feature_names=NAMES, colour_reference=np.ones((3, 10)))
     with pytest.raises(ModelFileError):
         save_model("/tmp/never.npz", _svm())  # a bare classifier is not a TrainedModel
+
+
+def test_check_features_compares_feature_parameters_when_given():
+    from weedseg_ros.core.features import FeatureConfig, feature_config_to_dict
+
+    trained_with = FeatureConfig(groups=("range", "gray"), gray_window=15)
+    model = TrainedModel(classifier=_svm(), feature_names=NAMES, feature_config=feature_config_to_dict(trained_with))
+    check_features(model, NAMES, feature_config=trained_with)
+    check_features(model, NAMES, feature_config=FeatureConfig(groups=("range", "texture"), gray_window=15))
+    with pytest.raises(ModelFileError, match=r"gray_window=21 \(model: 15\)"):
+        check_features(model, NAMES, feature_config=FeatureConfig(groups=("range", "gray"), gray_window=21))
+    with pytest.raises(ModelFileError, match="k_neighbours"):
+        check_features(model, NAMES, feature_config={"k_neighbours": 8})
+    check_features(_model(), NAMES, feature_config=trained_with)  # model records only groups/k: k=16 agrees

@@ -238,19 +238,53 @@ def load_model(path: str | os.PathLike) -> TrainedModel:
     )
 
 
-def check_features(model: TrainedModel, configured_names: Sequence[str]) -> None:
-    """Raise :class:`ModelFileError` unless the extractor's feature names equal the model's, in order."""
+def _config_dict(config: Any) -> dict[str, Any]:
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    if isinstance(config, Mapping):
+        return dict(config)
+    raise ModelFileError(f"feature_config must be a FeatureConfig or a mapping, got {type(config).__name__}")
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same_value(x, y) for x, y in zip(a, b))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return float(a) == float(b)
+    return a == b
+
+
+def check_features(
+    model: TrainedModel, configured_names: Sequence[str], *, feature_config: Any = None
+) -> None:
+    """Raise :class:`ModelFileError` unless the extractor's feature names equal the model's, in order.
+
+    With ``feature_config`` (a FeatureConfig or its dict), its parameters must also equal those the model was
+    trained with (same names computed with another window size would silently be different features);
+    ``groups`` is left to the name check, and fields the model does not record are not compared.
+    """
     expected, given = list(model.feature_names), list(configured_names)
-    if expected == given:
+    if expected != given:
+        missing = [n for n in expected if n not in given]
+        extra = [n for n in given if n not in expected]
+        parts = []
+        if missing:
+            parts.append(f"missing {missing}")
+        if extra:
+            parts.append(f"unexpected {extra}")
+        if not parts:
+            first = next(i for i, (a, b) in enumerate(zip(expected, given)) if a != b)
+            parts.append(
+                f"order differs from position {first} ({given[first]!r} where the model has {expected[first]!r})"
+            )
+        raise ModelFileError(f"configured features do not match the model: {'; '.join(parts)}")
+    if feature_config is None or not model.feature_config:
         return
-    missing = [n for n in expected if n not in given]
-    extra = [n for n in given if n not in expected]
-    parts = []
-    if missing:
-        parts.append(f"missing {missing}")
-    if extra:
-        parts.append(f"unexpected {extra}")
-    if not parts:
-        first = next(i for i, (a, b) in enumerate(zip(expected, given)) if a != b)
-        parts.append(f"order differs from position {first} ({given[first]!r} where the model has {expected[first]!r})")
-    raise ModelFileError(f"configured features do not match the model: {'; '.join(parts)}")
+    configured = _config_dict(feature_config)
+    differing = [
+        f"{key}={configured[key]!r} (model: {value!r})"
+        for key, value in model.feature_config.items()
+        if key != "groups" and key in configured and not _same_value(configured[key], value)
+    ]
+    if differing:
+        raise ModelFileError(f"feature parameters differ from the model's: {', '.join(differing)}")
