@@ -42,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='SVM grid, e.g. "C=1,10,100;gamma_factor=0.3,1,3" (gamma = factor / n_features)')
     parser.add_argument("--random-state", type=int, default=0, metavar="S", help="seed for subsampling and fits")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use at most N frames per run")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel grid-search fits (-1 = all cores)")
 
 
 def _feature_config(groups_text: str) -> FeatureConfig:
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         feature_config = replace(table.feature_config, groups=config.groups)
     model = train_model(
         table, labels, args.model, grid=grid, cv=args.cv, random_state=args.random_state,
-        max_points=args.max_points, label_source=args.labels, feature_config=feature_config,
+        max_points=args.max_points, label_source=args.labels, feature_config=feature_config, n_jobs=args.jobs,
     )
     path = save_model(args.out, model)
     summary = model.metadata["training"]

@@ -546,10 +546,11 @@ def train_model(
     max_points: int | None = 20000,
     label_source: str = "gt",
     feature_config: FeatureConfig | None = None,
+    n_jobs: int | None = None,
 ) -> TrainedModel:
     """Train ``kind`` (svm | gmm | kmeans) on a table and bundle it with its feature list and reference."""
     if kind == "svm":
-        result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points)
+        result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points, n_jobs=n_jobs)
     elif kind == "gmm":
         result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points)
     elif kind == "kmeans":
