@@ -97,7 +97,7 @@ def test_colcon_layout_has_every_executable_and_share_file(colcon_install: Path)
     share = colcon_install / "weedseg_ros" / "share"
     assert (share / "ament_index" / "resource_index" / "packages" / "weedseg_ros").is_file()
     assert (share / "weedseg_ros" / "package.xml").is_file()
-    for cfg in (REPO / "config").glob("*.yaml"):
+    for cfg in [*(REPO / "config").glob("*.yaml"), *(REPO / "config").glob("*.xml")]:
         assert (share / "weedseg_ros" / "config" / cfg.name).is_file()
     for launch_file in (REPO / "launch").glob("*.launch.py"):
         assert (share / "weedseg_ros" / "launch" / launch_file.name).is_file()

@@ -40,6 +40,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from weedseg_ros.core.config import param, param_spec, validate
 from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError
 from weedseg_ros.msgs.time import stamp_to_ns
 
@@ -626,6 +627,7 @@ def run_nodes(
     """
     try:
         argv = _parse_command_line(args, program, description)
+        use_package_dds_profile()
         rclpy.init(args=argv)
     except SystemExit as done:  # --help (0) or an unknown argument (2)
         return int(done.code or 0)
@@ -641,6 +643,8 @@ def run_nodes(
         except (WeedsegError, ParameterException, _rclpy.RCLError) as err:
             print(f"{program}: start-up failed: {err}", file=sys.stderr)
             return 1
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return 0  # stopped while starting up: a clean stop, not a failure
         executor = executor_factory()
         for node in nodes:
             if isinstance(node, WeedsegNode):

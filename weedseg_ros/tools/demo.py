@@ -128,6 +128,9 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
 
     collector = ClassifiedCollector()
     published: dict[int, float] = {}
+    from weedseg_ros.dds import use_package_dds_profile
+
+    use_package_dds_profile()
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("weedseg_demo_manipulator", context=context)

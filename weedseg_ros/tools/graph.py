@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import WeedsegError
 
 __all__ = ["GRAPH_NODES", "NodeProcesses", "GraphStartError", "wait_for_nodes"]
@@ -75,6 +76,7 @@ class NodeProcesses:
         self.param_files = [Path(f) for f in param_files]
         self.parameters = dict(parameters or {})
         self.env = dict(os.environ, **(env or {}))
+        use_package_dds_profile(self.env)
         self.extra_env_per_node = dict(extra_env_per_node or {})
         self._tmp = None if log_dir is not None else tempfile.TemporaryDirectory(prefix="weedseg_nodes_")
         self.log_dir = Path(log_dir) if log_dir is not None else Path(self._tmp.name)

@@ -402,6 +402,9 @@ def ros_node(name: str) -> Iterator[Any]:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from weedseg_ros.dds import use_package_dds_profile
+
+    use_package_dds_profile()  # large best-effort clouds survive the shared-memory transport
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
