@@ -9,7 +9,8 @@ Groups (paper 000 section 2.3, paper 001 section IV-C):
 
 * ``range`` -- height ``z``; std of ``z`` in the k-NN neighbourhood; ``|n_z|`` of the least-squares normal
   and curvature ``sigma = l0 / (l0 + l1 + l2)`` of the neighbourhood covariance (paper 001 eq. 4-5);
-  lidar intensity.
+  lidar intensity.  (Neighbours along a single scan line are collinear: their normal is undefined and
+  ``|n_z|`` arbitrary -- compute range features on the integrated cloud, where lines overlap.)
 * ``colour`` -- after histogram matching of the image to a reference histogram (computed from the
   training images and stored with the model): chromaticities ``r, g, b = R/(R+G+B), ...`` (1/3 each for a
   black pixel), ``ExG = 2g - r - b``, ``TGI = G - 0.39 R - 0.61 B`` and ``VARI = (G - R) / (G + R - B)``
