@@ -1,0 +1,224 @@
+"""End to end over DDS: node processes fed by ``weedseg_ros replay`` (another process) on a simulated drive.
+
+* the three geometry/colour nodes: the coloured cloud on the far end has every field, the odom frame and
+  colours that come from the right objects (simulator label masks);
+* the five nodes with a model: the classified cloud a manipulator receives (reliable) has x, y, z, rgb,
+  label, confidence and the pass-through fields, and agrees with the offline runner on the same drive.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from weedseg_ros.tools.graph import NodeProcesses
+
+REPO = Path(__file__).resolve().parents[1]
+PARAMS = REPO / "config" / "weedseg.yaml"
+INPUT_TOPICS = ("/lidar/points", "/odom", "/camera/image_raw", "/camera/camera_info")
+RATE = 0.5
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory) -> Path:
+    """A short simulated boxwood drive (VLP-16 + bayer camera) with ground truth."""
+    from weedseg_ros.sim.config import sim_config
+    from weedseg_ros.sim.recording import simulate_recording
+
+    bag = tmp_path_factory.mktemp("e2e") / "drive"
+    simulate_recording(sim_config("boxwood", "vlp16", seconds=3.0, seed=7, day=2), bag, progress=False)
+    return bag
+
+
+@pytest.fixture(scope="module")
+def model_path(drive: Path, tmp_path_factory) -> Path:
+    """An SVM trained (small, fixed grid) on the drive's features with the nodes' own feature settings."""
+    from weedseg_ros.core.features import FeatureConfig
+    from weedseg_ros.core.model_file import save_model
+    from weedseg_ros.tools.runner import GraphParameters, load_feature_table, recording_param_files
+    from weedseg_ros.tools.training import train_model
+
+    config = GraphParameters.from_files(recording_param_files(drive)).config("feature_extractor", FeatureConfig)
+    table = load_feature_table([drive], config, max_points_per_frame=600)
+    model = train_model(table, table.gt_label, "svm", grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0,
+                        max_points=3000)
+    return save_model(tmp_path_factory.mktemp("model") / "model.npz", model)
+
+
+class Listener:
+    """An rclpy node in the test process that keeps every message of the given topics."""
+
+    def __init__(self, subscriptions: dict[str, tuple[type, str]]) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("e2e_listener", context=self.context)
+        self.messages: dict[str, list] = {topic: [] for topic in subscriptions}
+        self.lock = threading.Lock()
+        for topic, (msg_type, reliability) in subscriptions.items():
+            qos = (QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE) if reliability == "reliable"
+                   else QoSProfile(depth=500, reliability=qos_profile_sensor_data.reliability))
+            self.node.create_subscription(msg_type, topic, self._keep(topic), qos)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.running = True
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _keep(self, topic: str):
+        def callback(msg) -> None:
+            with self.lock:
+                self.messages[topic].append(msg)
+        return callback
+
+    def _spin(self) -> None:
+        while self.running and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def count(self, topic: str) -> int:
+        with self.lock:
+            return len(self.messages[topic])
+
+    def close(self) -> None:
+        import rclpy
+
+        self.running = False
+        self.thread.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def replay(bag: Path, topics: tuple[str, ...]) -> subprocess.CompletedProcess:
+    """``weedseg_ros replay`` in its own process, waiting for the graph to subscribe first."""
+    cmd = [sys.executable, "-m", "weedseg_ros.tools.replay", str(bag), "--rate", str(RATE),
+           "--wait-for-subscribers", "60", "--topics", *topics, "--wait-topic", *INPUT_TOPICS]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ))
+
+
+def wait_quiet(listener: Listener, topic: str, quiet_s: float = 6.0, limit_s: float = 120.0) -> None:
+    """Wait until ``topic`` has received nothing new for ``quiet_s`` (the pipeline drained)."""
+    deadline = time.monotonic() + limit_s
+    last, since = -1, time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - since < quiet_s:
+        count = listener.count(topic)
+        if count != last:
+            last, since = count, time.monotonic()
+        time.sleep(0.2)
+
+
+def scan_count(bag: Path) -> int:
+    from weedseg_ros.bag import BagReader
+
+    with BagReader(bag) as reader:
+        return sum(1 for _ in reader.messages(["/lidar/points"]))
+
+
+def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
+    from sensor_msgs.msg import Image, PointCloud2
+
+    from weedseg_ros.msgs.image import image_to_array
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.msgs.time import stamp_to_ns
+    from weedseg_ros.tools.gt_checks import colour_agreement, label_images
+
+    listener = Listener({
+        "/weedseg/coloured": (PointCloud2, "reliable"),
+        "/weedseg/coloured/image": (Image, "reliable"),
+        "/camera/image_raw": (Image, "best_effort"),
+    })
+    nodes = NodeProcesses(["pose_corrector", "scan_integrator", "colouriser"], [PARAMS, drive / "calibration.yaml"],
+                          env={"OPENBLAS_NUM_THREADS": "1"})
+    try:
+        with nodes:
+            nodes.wait_ready(listener.node, timeout_s=60)
+            result = replay(drive, INPUT_TOPICS)
+            assert result.returncode == 0, result.stderr
+            wait_quiet(listener, "/weedseg/coloured")
+            assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}
+            logs = {n: nodes.log(n) for n in nodes.nodes}
+    finally:
+        listener.close()
+
+    clouds = listener.messages["/weedseg/coloured"]
+    scans = scan_count(drive)
+    assert len(clouds) >= 0.8 * scans, (len(clouds), scans, logs)
+    raw_by_bytes = {bytes(m.data): stamp_to_ns(m.header.stamp) for m in listener.messages["/camera/image_raw"]}
+    matched_image = {stamp_to_ns(m.header.stamp): raw_by_bytes.get(bytes(m.data))
+                     for m in listener.messages["/weedseg/coloured/image"]}
+    masks = label_images(drive)
+    checked = correct = 0
+    for msg in clouds:
+        assert msg.header.frame_id == "odom"
+        cloud = cloud_to_array(msg)
+        names = set(cloud.dtype.names)
+        assert {"x", "y", "z", "intensity", "ring", "time", "gt_label", "gt_instance", "age", "rgb", "u", "v"} <= names
+        stamp = stamp_to_ns(msg.header.stamp)
+        assert stamp in matched_image, "the coloured cloud's image was not republished with the cloud's stamp"
+        image_stamp = matched_image[stamp]
+        if image_stamp is None:  # the listener's best-effort copy of that raw image was lost
+            continue
+        assert abs(image_stamp - stamp) < 100_000_000  # approximate-time matched within one camera period
+        n, ok = colour_agreement(cloud, masks[image_stamp])
+        checked += n
+        correct += ok
+    assert sum(v is not None for v in matched_image.values()) >= 0.8 * len(clouds), (
+        len(listener.messages["/camera/image_raw"]), len(matched_image))
+    assert checked > 10_000
+    assert correct / checked >= 0.97, f"colour correctness {correct / checked:.4f} over {checked} points"
+
+
+def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: Path, model_path: Path):
+    from sensor_msgs.msg import PointCloud2
+
+    from weedseg_ros.core.model_file import load_model
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.msgs.time import stamp_to_ns
+    from weedseg_ros.tools.graph import GRAPH_NODES
+    from weedseg_ros.tools.runner import run_recording
+
+    listener = Listener({"/weedseg/classified": (PointCloud2, "reliable")})
+    nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
+                          parameters={"model_path": str(model_path)}, env={"OPENBLAS_NUM_THREADS": "1"})
+    try:
+        with nodes:
+            nodes.wait_ready(listener.node, timeout_s=90)
+            result = replay(drive, INPUT_TOPICS)
+            assert result.returncode == 0, result.stderr
+            wait_quiet(listener, "/weedseg/classified", quiet_s=10.0)
+            assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}
+            logs = {n: nodes.log(n)[-1500:] for n in nodes.nodes}
+    finally:
+        listener.close()
+
+    online = {}
+    for msg in listener.messages["/weedseg/classified"]:
+        assert msg.header.frame_id == "odom"
+        cloud = np.array(cloud_to_array(msg), copy=True)
+        assert {"x", "y", "z", "rgb", "label", "confidence", "gt_label", "ring", "intensity"} <= set(cloud.dtype.names)
+        assert cloud["rgb"].dtype == np.float32 and cloud["label"].dtype == np.uint8
+        assert not any(n.startswith("f_") for n in cloud.dtype.names)  # features are not in the manipulator's topic
+        online[stamp_to_ns(msg.header.stamp)] = cloud
+    scans = scan_count(drive)
+    assert len(online) >= 0.7 * scans, (len(online), scans, logs)
+
+    offline = {r.stamp_ns: r.classified for r in run_recording(drive, model=load_model(model_path))}
+    common = sorted(set(online) & set(offline))
+    assert len(common) >= 0.7 * len(online)
+    same = total = 0
+    for stamp in common:
+        a, b = online[stamp], offline[stamp].reshape(-1)
+        assert a.shape == b.shape, f"cloud {stamp}: {a.shape} points online, {b.shape} offline"
+        same += int(np.count_nonzero(a["label"] == b["label"]))
+        total += a.shape[0]
+    assert same / total >= 0.99, f"online and offline labels agree on {same / total:.4f} of {total} points"
