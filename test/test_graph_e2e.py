@@ -189,7 +189,7 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
 
     listener = Listener({"/weedseg/classified": (PointCloud2, "reliable")})
     nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
-                          parameters={"model_path": str(model_path)}, env={"OPENBLAS_NUM_THREADS": "1"})
+                          node_parameters={n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")}, env={"OPENBLAS_NUM_THREADS": "1"})
     try:
         with nodes:
             nodes.wait_ready(listener.node, timeout_s=90)

@@ -149,7 +149,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     names = [name for name, _ in GRAPH_NODES]
     files = [REPO_CONFIG, test_bag / "calibration.yaml"]
     env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    nodes = NodeProcesses(names, files, parameters={"model_path": str(model_path)}, env=env, log_dir=out / "logs")
+    nodes = NodeProcesses(names, files, node_parameters={n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")}, env=env, log_dir=out / "logs")
     result: dict[str, Any] = {}
     try:
         nodes.start()

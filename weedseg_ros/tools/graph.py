@@ -60,13 +60,15 @@ class NodeProcesses:
     """Context manager running ``nodes`` (subset of :data:`GRAPH_NODES` names) as separate processes.
 
     ``param_files`` are passed in order (later ones win), ``parameters`` as ``-p name:=value`` for every node,
+    ``node_parameters`` (``{node: {name: value}}``) only to the node named,
     ``env`` is merged into the environment (e.g. ``ROS_DOMAIN_ID``).  Logs go to ``log_dir`` (a temporary
     directory by default): ``<node>.log`` holds stdout and stderr.
     """
 
     def __init__(self, nodes: Sequence[str], param_files: Sequence[str | Path] = (), *,
                  parameters: Mapping[str, Any] | None = None, env: Mapping[str, str] | None = None,
-                 log_dir: str | Path | None = None, extra_env_per_node: Mapping[str, Mapping[str, str]] | None = None) -> None:
+                 log_dir: str | Path | None = None, extra_env_per_node: Mapping[str, Mapping[str, str]] | None = None,
+                 node_parameters: Mapping[str, Mapping[str, Any]] | None = None) -> None:
         modules = dict(GRAPH_NODES)
         unknown = [n for n in nodes if n not in modules]
         if unknown:
@@ -75,6 +77,7 @@ class NodeProcesses:
         self.modules = modules
         self.param_files = [Path(f) for f in param_files]
         self.parameters = dict(parameters or {})
+        self.node_parameters = {name: dict(values) for name, values in (node_parameters or {}).items()}
         self.env = dict(os.environ, **(env or {}))
         use_package_dds_profile(self.env)
         self.extra_env_per_node = dict(extra_env_per_node or {})
@@ -88,7 +91,7 @@ class NodeProcesses:
         cmd = [sys.executable, "-m", self.modules[name], "--ros-args"]
         for file in self.param_files:
             cmd += ["--params-file", str(file)]
-        for key, value in self.parameters.items():
+        for key, value in {**self.parameters, **self.node_parameters.get(name, {})}.items():
             cmd += ["-p", f"{key}:={_ros_value(value)}"]
         return cmd
 
