@@ -59,7 +59,7 @@ class ClassifierNode(WeedsegNode):
         self.classification_config = declare_config(self, ClassificationConfig)
         self.feature_config = declare_config(self, FeatureConfig)
         self.model = load_model(self.config.model_path)
-        check_features(self.model, FeatureExtractor(self.feature_config).feature_names)
+        check_features(self.model, FeatureExtractor(self.feature_config).feature_names, feature_config=self.feature_config)
         self.stage = ClassificationStage(self.model, self.classification_config)
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         # The classified cloud is RELIABLE whatever qos.output_reliability says (the consumer must see every cloud).

@@ -51,7 +51,7 @@ class FeatureExtractorNode(WeedsegNode):
             model = load_model(self.config.model_path)
             colour_reference = model.colour_reference
             self.extractor = FeatureExtractor(self.feature_config, colour_reference)
-            check_features(model, self.extractor.feature_names)
+            check_features(model, self.extractor.feature_names, feature_config=self.feature_config)
         else:
             self.extractor = FeatureExtractor(self.feature_config)
         self.needs_image = bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
