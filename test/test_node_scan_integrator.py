@@ -145,7 +145,7 @@ def test_bag_loop_clock_jump_recovers(context):
             assert harness.spin_until(lambda: len(integrated) == loop + 1)
             for i in range(3, 50):
                 harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS, 0.1 * i))
-        assert node.diagnostics.events_total.get("warning") == 1  # the clock jump
+        assert node.diagnostics.events_total.get("clock_jump") == 1
         last = integrated[-1]
         np.testing.assert_allclose(x_of_tag(last, 11), 1.15, atol=1e-5)
         assert x_of_tag(last, 10).size == 0  # the first loop's scans were forgotten

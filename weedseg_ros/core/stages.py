@@ -10,7 +10,7 @@ image waiting for its cloud) are passed as opaque ``item`` objects with a ``deco
 construction, so a node can hold the message and decode it only when it is used.  Inputs a stage refuses
 raise :class:`~weedseg_ros.errors.InputRejected` (or another :class:`~weedseg_ros.errors.WeedsegError`);
 inputs it discards later are reported through ``on_drop(reason, detail)``, warnings through
-``on_warning(text)``.
+``on_warning(reason, text)`` (reason: a short counter name such as ``clock_jump``).
 """
 
 from __future__ import annotations
@@ -58,14 +58,14 @@ __all__ = [
 CLOCK_JUMP_NS = 1_000_000_000
 
 DropCallback = Callable[[str, str], None]
-WarningCallback = Callable[[str], None]
+WarningCallback = Callable[[str, str], None]
 
 
 def _ignore_drop(reason: str, detail: str) -> None:
     """Default ``on_drop``: nothing (callers that care pass their own)."""
 
 
-def _ignore_warning(text: str) -> None:
+def _ignore_warning(reason: str, text: str) -> None:
     """Default ``on_warning``."""
 
 
@@ -246,7 +246,7 @@ class PoseStage:
         """The levelled scan (base_footprint) and the ground estimate used for it."""
         if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
             if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
-                self.on_warning("scan clock jumped back (bag loop / simulator reset): ground estimate reset")
+                self.on_warning("clock_jump", "scan clock jumped back (bag loop / simulator reset): ground estimate reset")
                 self.corrector.reset()
             else:
                 raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
@@ -285,14 +285,14 @@ class IntegrationStage:
         """Add an odometry pose, then place the scans that were waiting for it."""
         result = self.history.add(stamp_ns, T_odom_base)
         if result.clock_jumped_back:
-            self.on_warning("odometry clock jumped back (bag loop / simulator reset): integration restarted")
+            self.on_warning("clock_jump", "odometry clock jumped back (bag loop / simulator reset): integration restarted")
             self.integrator = ScanIntegrator(self.integrator_config)
             self.newest_scan_ns = None  # the replayed scans repeat old stamps: not out of order
             for stamp, _ in self.waiting:
                 self.on_drop("clock_jumped_back", f"scan {stamp} waiting for odometry discarded after a clock jump")
             self.waiting.clear()
         if result.odometry_jump:
-            self.on_warning(f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad")
+            self.on_warning("odometry_jump", f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad")
         return self._place_waiting()
 
     def add_scan(self, stamp_ns: int, cloud_fp: np.ndarray) -> list[tuple[int, np.ndarray]]:
@@ -300,7 +300,7 @@ class IntegrationStage:
         if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
             if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
                 # A bag loop or simulator reset: the integrator clears its buffer on the older stamp.
-                self.on_warning("scan clock jumped back: integration restarts")
+                self.on_warning("clock_jump", "scan clock jumped back: integration restarts")
                 self.waiting.clear()
             else:
                 raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
@@ -413,7 +413,7 @@ class ColourisationStage:
     # -- inputs ---------------------------------------------------------------------------------------------
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[ColouredFrame]:
         if self.history.add(stamp_ns, T_odom_base).clock_jumped_back:
-            self.on_warning("odometry clock jumped back: waiting sets discarded")
+            self.on_warning("clock_jump", "odometry clock jumped back: waiting sets discarded")
             self.waiting.clear()
         return self._colourise_waiting()
 
@@ -433,7 +433,7 @@ class ColourisationStage:
     def _add(self, index: int, stamp_ns: int, item: Any) -> list[ColouredFrame]:
         newest = self.newest[index]
         if newest is not None and newest - stamp_ns > CLOCK_JUMP_NS:
-            self.on_warning(f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
+            self.on_warning("clock_jump", f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
             self.policy.reset()
             self.newest = [None, None, None]
         self.newest[index] = stamp_ns if newest is None else max(newest, stamp_ns)

@@ -438,10 +438,6 @@ class NodeDiagnostics:
             count = self.events_total[reason]
         self._logger(reason).warning(f"{message} ({reason}, {count} so far)", throttle_duration_sec=self._config.log_throttle)
 
-    def stage_warning(self, text: str) -> None:
-        """``on_warning`` callback of the core stages (clock jumps, odometry jumps): an event ``warning``."""
-        self.event("warning", text)
-
     def internal_error(self, where: str, error: BaseException) -> None:
         """Count a bug hit while handling ``where`` and log it with its traceback (throttled)."""
         self._count_drop("internal_error")

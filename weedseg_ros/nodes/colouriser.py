@@ -58,7 +58,7 @@ class ColouriserNode(WeedsegNode):
             self.colouriser_config, self.sync_config, self.odometry_config, self.wait_config,
             extrinsic_from_xyzrpy(self.frames.camera_to_base),
             decode_cloud=_decode_cloud, decode_image=_decode_image, decode_camera=camera_info_to_model,
-            on_drop=self.diagnostics.drop, on_warning=self.diagnostics.stage_warning,
+            on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event,
         )
         self.pub_cloud = self.create_publisher(PointCloud2, "/weedseg/coloured", self.output_qos())
         self.pub_image = self.create_publisher(Image, "/weedseg/coloured/image", self.output_qos())

@@ -36,7 +36,7 @@ class PoseCorrectorNode(WeedsegNode):
         super().__init__(node_name, **node_kwargs)
         self.config = declare_config(self, GroundConfig, shared={"lidar_to_base": self.frames.lidar_to_base})
         self.corrector = PoseCorrector(self.config)
-        self.stage = PoseStage(self.corrector, on_drop=self.diagnostics.drop, on_warning=self.diagnostics.stage_warning)
+        self.stage = PoseStage(self.corrector, on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event)
         self.pub_levelled = self.create_publisher(PointCloud2, "/weedseg/levelled", self.output_qos())
         self.pub_ground = self.create_publisher(PoseStamped, "/weedseg/ground", self.output_qos())
         if self.config.sensor == "linescan":

@@ -36,7 +36,7 @@ class ScanIntegratorNode(WeedsegNode):
         self.odometry_config = declare_config(self, OdometryConfig, "odometry.")
         self.stage = IntegrationStage(
             self.integrator_config, self.odometry_config, self.wait_config,
-            on_drop=self.diagnostics.drop, on_warning=self.diagnostics.stage_warning,
+            on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event,
         )
         self.pub_integrated = self.create_publisher(PointCloud2, "/weedseg/integrated", self.output_qos())
         self.create_subscription(PointCloud2, "/weedseg/levelled", self.guarded("/weedseg/levelled", self.on_scan), self.output_qos())

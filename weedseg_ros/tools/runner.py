@@ -187,8 +187,8 @@ class OfflineGraph:
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
 
-    def _warn(self, text: str) -> None:
-        self.warnings.append(text)
+    def _warn(self, reason: str, text: str) -> None:
+        self.warnings.append(f"{reason}: {text}")
 
     # -- inputs (decoded rclpy messages) -------------------------------------------------------------------
     def feed(self, topic: str, msg: Any) -> list[FrameResult]:
