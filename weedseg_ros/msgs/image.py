@@ -18,7 +18,6 @@ rclpy messages (``data`` is ``array.array('B')``) and duck-typed ones such as ro
 
 from __future__ import annotations
 
-import array
 import dataclasses
 import numbers
 from typing import Any
@@ -28,6 +27,7 @@ import numpy as np
 from sensor_msgs.msg import Image
 
 from weedseg_ros.errors import ImageFormatError, StampError
+from weedseg_ros.msgs.buffer import data_as_uint8, uint8_data
 from weedseg_ros.msgs.time import ns_to_stamp
 
 __all__ = [
@@ -104,29 +104,6 @@ def _size(msg: Any, name: str) -> int:
     return int(value)
 
 
-def _data_bytes(data: Any) -> np.ndarray:
-    """``msg.data`` as a flat uint8 array, without copying when it is a contiguous byte buffer."""
-    if isinstance(data, np.ndarray):
-        if data.dtype.itemsize != 1 or data.dtype.kind not in "ui":
-            raise ImageFormatError(f"image data array has dtype {data.dtype}, expected uint8")
-        return np.ascontiguousarray(data.reshape(-1)).view(np.uint8)
-    if isinstance(data, array.array):
-        if data.typecode not in ("B", "b"):
-            raise ImageFormatError(f"image data array.array has typecode {data.typecode!r}, expected 'B'")
-        return np.frombuffer(data, dtype=np.uint8)
-    if isinstance(data, (bytes, bytearray, memoryview)):
-        try:
-            return np.frombuffer(memoryview(data).cast("B"), dtype=np.uint8)
-        except (TypeError, ValueError) as err:
-            raise ImageFormatError(f"image data is not a contiguous byte buffer: {err}") from err
-    if isinstance(data, (list, tuple)):
-        values = np.asarray(data)
-        if values.size and (values.dtype.kind not in "ui" or values.min() < 0 or values.max() > 255):
-            raise ImageFormatError("image data list must hold integers in [0, 255]")
-        return values.astype(np.uint8).reshape(-1)
-    raise ImageFormatError(f"image data of type {type(data).__name__} is not a byte buffer")
-
-
 def image_to_array(msg: Any, *, copy: bool = False) -> np.ndarray:
     """Pixels of an Image: (H, W) or (H, W, C), the encoding's dtype, native byte order (see module doc)."""
     try:
@@ -144,7 +121,7 @@ def image_to_array(msg: Any, *, copy: bool = False) -> np.ndarray:
     if not isinstance(big, (bool, np.bool_, numbers.Integral)) or int(big) not in (0, 1):
         raise ImageFormatError(f"is_bigendian={big!r} must be 0 or 1")
     big = int(big)
-    data = _data_bytes(getattr(msg, "data", None))
+    data = data_as_uint8(getattr(msg, "data", None), ImageFormatError, "image data")
     if data.size < step * height:
         raise ImageFormatError(f"image data has {data.size} bytes, {encoding} {width}x{height} step {step} needs {step * height}")
     dtype = info.dtype.newbyteorder(">" if big else "<") if info.dtype.itemsize > 1 else info.dtype
@@ -242,8 +219,7 @@ def array_to_image(
     except StampError as err:
         raise ImageFormatError(f"bad stamp for the image: {err}") from err
     wire = np.ascontiguousarray(pixels, dtype=info.dtype.newbyteorder(">" if is_bigendian else "<"))
-    data = array.array("B")
-    data.frombytes(wire.reshape(-1).view(np.uint8))
+    data = uint8_data(wire)
     msg = Image()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp

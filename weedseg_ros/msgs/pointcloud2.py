@@ -24,7 +24,6 @@ array or ``bytes`` to the rclpy field would validate and copy it element by elem
 
 from __future__ import annotations
 
-import array
 import dataclasses
 import numbers
 import sys
@@ -36,6 +35,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from weedseg_ros.core import cloud as core_cloud
 from weedseg_ros.core import colour as core_colour
 from weedseg_ros.errors import PointCloudFormatError
+from weedseg_ros.msgs.buffer import data_as_uint8, uint8_data
 from weedseg_ros.msgs.time import ns_to_stamp
 
 __all__ = [
@@ -198,31 +198,6 @@ def _validate_fields(raw_fields: Any, point_step: int) -> tuple[FieldSpec, ...]:
     return tuple(specs)
 
 
-def _data_as_uint8(data: Any) -> np.ndarray:
-    """``msg.data`` as a flat uint8 array, without copying when it exposes a contiguous byte buffer."""
-    if isinstance(data, np.ndarray):
-        if data.dtype.kind not in "ui" or data.dtype.itemsize != 1:
-            raise PointCloudFormatError(f"data array has dtype {data.dtype}, expected uint8")
-        return np.ascontiguousarray(data.reshape(-1)).view(np.uint8)
-    if isinstance(data, array.array):
-        if data.typecode not in ("B", "b"):
-            raise PointCloudFormatError(f"data array.array has typecode {data.typecode!r}, expected 'B'")
-        return np.frombuffer(data, dtype=np.uint8)
-    if isinstance(data, (bytes, bytearray, memoryview)):
-        try:
-            return np.frombuffer(memoryview(data).cast("B"), dtype=np.uint8)
-        except (TypeError, ValueError) as err:
-            raise PointCloudFormatError(f"data buffer is not a contiguous byte buffer: {err}") from err
-    if isinstance(data, (list, tuple)):
-        values = np.asarray(data)
-        if values.size == 0:
-            return np.zeros(0, dtype=np.uint8)
-        if values.ndim != 1 or values.dtype.kind not in "ui" or values.min() < 0 or values.max() > 255:
-            raise PointCloudFormatError("data list must hold integers in [0, 255]")
-        return values.astype(np.uint8)
-    raise PointCloudFormatError(f"data of type {type(data).__name__} is not a byte buffer")
-
-
 @dataclasses.dataclass(frozen=True)
 class _Layout:
     height: int
@@ -281,7 +256,7 @@ def _layout(msg: Any) -> _Layout:
             f"row_step {row_step} < width {width} * point_step {point_step} = {width * point_step}"
         )
     fields = _validate_fields(_attr(msg, "fields"), point_step)
-    data = _data_as_uint8(_attr(msg, "data"))
+    data = data_as_uint8(_attr(msg, "data"), PointCloudFormatError)
     if data.size != row_step * height:
         raise PointCloudFormatError(
             f"data has {data.size} bytes, expected row_step {row_step} * height {height} = {row_step * height}"
@@ -529,8 +504,7 @@ def array_to_cloud(
         packed = np.zeros(cloud.shape, dtype=target)  # byte-swapped fields; padding zeroed
         for name, *_ in fields:
             packed[name] = cloud[name]
-    data = array.array("B")
-    data.frombytes(packed.reshape(-1).view(np.uint8))
+    data = uint8_data(packed)
 
     msg = PointCloud2()
     msg.header.frame_id = frame_id
