@@ -16,8 +16,8 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo
 
 from weedseg_ros.core.camera import PinholeCamera
-from weedseg_ros.errors import CameraInfoError, StampError
-from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.errors import CameraInfoError
+from weedseg_ros.msgs.time import make_header
 
 __all__ = ["camera_info_to_model", "model_to_camera_info"]
 
@@ -85,15 +85,8 @@ def model_to_camera_info(cam: PinholeCamera, frame_id: str, stamp_ns: int) -> Ca
     """A CameraInfo message describing ``cam`` (full-resolution K/P with its binning and ROI, as on the wire)."""
     if not isinstance(cam, PinholeCamera):
         raise CameraInfoError(f"expected a PinholeCamera, got {type(cam).__name__}")
-    if not isinstance(frame_id, str):
-        raise CameraInfoError(f"frame_id must be a str, got {type(frame_id).__name__}")
-    try:
-        stamp = ns_to_stamp(stamp_ns)
-    except StampError as err:
-        raise CameraInfoError(f"bad stamp for the camera info: {err}") from err
     msg = CameraInfo()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = stamp
+    msg.header = make_header(frame_id, stamp_ns, CameraInfoError, "the camera info")
     msg.width, msg.height = cam.width, cam.height
     msg.distortion_model = cam.distortion_model
     msg.d = array.array("d", cam.D)

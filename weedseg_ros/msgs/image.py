@@ -26,9 +26,9 @@ import cv2
 import numpy as np
 from sensor_msgs.msg import Image
 
-from weedseg_ros.errors import ImageFormatError, StampError
+from weedseg_ros.errors import ImageFormatError
 from weedseg_ros.msgs.buffer import data_as_uint8, uint8_data
-from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.msgs.time import make_header
 
 __all__ = [
     "ENCODINGS",
@@ -212,17 +212,11 @@ def array_to_image(
     height, width = pixels.shape[:2]
     if height == 0 or width == 0:
         raise ImageFormatError(f"image is empty ({width}x{height})")
-    if not isinstance(frame_id, str):
-        raise ImageFormatError(f"frame_id must be a str, got {type(frame_id).__name__}")
-    try:
-        stamp = ns_to_stamp(stamp_ns)
-    except StampError as err:
-        raise ImageFormatError(f"bad stamp for the image: {err}") from err
+    header = make_header(frame_id, stamp_ns, ImageFormatError, "the image")
     wire = np.ascontiguousarray(pixels, dtype=info.dtype.newbyteorder(">" if is_bigendian else "<"))
     data = uint8_data(wire)
     msg = Image()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = stamp
+    msg.header = header
     msg.height, msg.width = int(height), int(width)
     msg.encoding = encoding
     msg.is_bigendian = 1 if is_bigendian and info.dtype.itemsize > 1 else 0

@@ -36,7 +36,7 @@ from weedseg_ros.core import cloud as core_cloud
 from weedseg_ros.core import colour as core_colour
 from weedseg_ros.errors import PointCloudFormatError
 from weedseg_ros.msgs.buffer import data_as_uint8, uint8_data
-from weedseg_ros.msgs.time import ns_to_stamp
+from weedseg_ros.msgs.time import make_header
 
 __all__ = [
     "INT8",
@@ -480,9 +480,7 @@ def array_to_cloud(
         raise PointCloudFormatError(f"cloud must be a numpy structured array, got {type(cloud).__name__}")
     if cloud.ndim not in (1, 2):
         raise PointCloudFormatError(f"cloud must be 1-D or 2-D (organized), got shape {cloud.shape}")
-    if not isinstance(frame_id, str):
-        raise PointCloudFormatError(f"frame_id must be a str, got {type(frame_id).__name__}")
-    stamp = ns_to_stamp(stamp_ns)  # StampError for a stamp with no builtin_interfaces/Time equivalent
+    header = make_header(frame_id, stamp_ns, PointCloudFormatError)  # a bad stamp: StampError
     fields = _array_fields(cloud.dtype)
     height, width = (1, cloud.shape[0]) if cloud.ndim == 1 else cloud.shape
     point_step = cloud.dtype.itemsize
@@ -507,8 +505,7 @@ def array_to_cloud(
     data = uint8_data(packed)
 
     msg = PointCloud2()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = stamp
+    msg.header = header
     msg.height = int(height)
     msg.width = int(width)
     msg.fields = [

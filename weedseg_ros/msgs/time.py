@@ -3,7 +3,8 @@
 ``builtin_interfaces/Time`` holds ``sec`` (int32) and ``nanosec`` (uint32, < 1e9).  Converting to a plain
 Python ``int`` of nanoseconds keeps arithmetic exact (a float64 of nanoseconds since 1970 loses precision
 below ~256 ns).  Both functions refuse values that have no valid representation with :class:`StampError`
-instead of silently wrapping.
+instead of silently wrapping.  :func:`make_header` builds the ``std_msgs/Header`` of every message the
+``msgs`` encoders write.
 """
 
 from __future__ import annotations
@@ -13,10 +14,11 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from std_msgs.msg import Header
 
 from weedseg_ros.errors import StampError
 
-__all__ = ["NS_PER_SEC", "stamp_to_ns", "ns_to_stamp"]
+__all__ = ["NS_PER_SEC", "stamp_to_ns", "ns_to_stamp", "make_header"]
 
 NS_PER_SEC = 1_000_000_000
 _INT32_MIN = -(2**31)
@@ -55,3 +57,21 @@ def ns_to_stamp(ns: int) -> Time:
     if not _INT32_MIN <= sec <= _INT32_MAX:
         raise StampError(f"{value} ns does not fit a builtin_interfaces/Time (sec must be int32)")
     return Time(sec=sec, nanosec=nanosec)
+
+
+def make_header(frame_id: Any, stamp_ns: int, error: type[Exception], what: str | None = None) -> Header:
+    """The ``std_msgs/Header`` of a message being encoded: ``frame_id`` and the stamp of ``stamp_ns``.
+
+    A ``frame_id`` that is not a str raises ``error``.  A stamp with no ``builtin_interfaces/Time``
+    equivalent raises ``error("bad stamp for <what>: ...")`` when ``what`` is given, else the
+    :class:`StampError` itself.
+    """
+    if not isinstance(frame_id, str):
+        raise error(f"frame_id must be a str, got {type(frame_id).__name__}")
+    try:
+        stamp = ns_to_stamp(stamp_ns)
+    except StampError as err:
+        if what is None:
+            raise
+        raise error(f"bad stamp for {what}: {err}") from err
+    return Header(frame_id=frame_id, stamp=stamp)
