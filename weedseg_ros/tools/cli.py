@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 from weedseg_ros import __version__
 from weedseg_ros.errors import WeedsegError
@@ -41,6 +41,27 @@ def _top_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def console_main(
+    prog: str,
+    description: str,
+    add_arguments: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace], Any],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Body of a subcommand's ``main()``: parse ``argv`` with ``add_arguments`` and ``run`` it.
+
+    A :class:`WeedsegError` prints one ``<prog>: error: ...`` line and returns 2.
+    """
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return int(run(args) or 0)
+    except WeedsegError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``weedseg_ros`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -54,14 +75,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         top.error(f"unknown subcommand {name!r} (choose from {', '.join(SUBCOMMANDS)})")
     module_name, text = SUBCOMMANDS[name]
     module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"weedseg_ros {name}", description=text)
-    module.add_arguments(parser)
-    args = parser.parse_args(rest)
     try:
-        return int(module.run(args) or 0)
-    except WeedsegError as err:
-        print(f"weedseg_ros {name}: error: {err}", file=sys.stderr)
-        return 2
+        return console_main(f"weedseg_ros {name}", text, module.add_arguments, module.run, rest)
     except KeyboardInterrupt:
         return 130
 

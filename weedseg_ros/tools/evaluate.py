@@ -21,7 +21,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, CROP, NO_LABEL, SOIL, UNKNOWN, WEED
-from weedseg_ros.errors import ConfigError, TrainingDataError, WeedsegError
+from weedseg_ros.errors import ConfigError, TrainingDataError
+from weedseg_ros.tools.cli import console_main
 
 __all__ = [
     "confusion_matrix",
@@ -342,14 +343,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point (also reachable as ``weedseg_ros evaluate``)."""
-    parser = argparse.ArgumentParser(prog="weedseg_ros evaluate", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except WeedsegError as err:
-        print(f"weedseg_ros evaluate: error: {err}", file=sys.stderr)
-        return 2
+    return console_main("weedseg_ros evaluate", __doc__.split("\n\n")[0], add_arguments, run, argv)
 
 
 if __name__ == "__main__":

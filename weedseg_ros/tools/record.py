@@ -17,7 +17,6 @@ In-process use (e.g. the demo), with the node spun by the caller's executor::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import threading
 import time
@@ -28,7 +27,8 @@ from typing import Any
 
 from weedseg_ros.bag import STORAGES, BagWriter, message_class
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
-from weedseg_ros.tools.replay import ros_node, stop_on_signals
+from weedseg_ros.tools.cli import console_main
+from weedseg_ros.tools.replay import report, ros_node, stop_on_signals
 
 __all__ = ["RecordOptions", "RecordResult", "Recorder", "add_arguments", "main", "record", "run"]
 
@@ -271,17 +271,12 @@ def run(args: argparse.Namespace) -> int:
     except WeedsegError as err:
         print(f"record: error: {err}", file=sys.stderr)
         return 2
-    print(result.summary())
-    if args.summary_json is not None:
-        args.summary_json.write_text(json.dumps(result.to_json(), indent=2))
-    return 0
+    return report(result, args.summary_json)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``record``."""
-    parser = argparse.ArgumentParser(prog="record", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return console_main("record", __doc__.splitlines()[0], add_arguments, run, argv)
 
 
 if __name__ == "__main__":

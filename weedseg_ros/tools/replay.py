@@ -29,6 +29,7 @@ from typing import Any
 
 from weedseg_ros.bag import BagMessage, BagReader, message_class
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
+from weedseg_ros.tools.cli import console_main
 
 __all__ = [
     "ReplayOptions",
@@ -417,6 +418,14 @@ def ros_node(name: str) -> Iterator[Any]:
         rclpy.try_shutdown(context=context)
 
 
+def report(result: Any, summary_json: Path | None) -> int:
+    """Print a replay / record result's summary, write it as JSON to ``summary_json`` if given; returns 0."""
+    print(result.summary())
+    if summary_json is not None:
+        summary_json.write_text(json.dumps(result.to_json(), indent=2))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run a replay from parsed arguments; 0 on success, 2 on a bad recording or option."""
     try:
@@ -431,17 +440,12 @@ def run(args: argparse.Namespace) -> int:
     except WeedsegError as err:
         print(f"replay: error: {err}", file=sys.stderr)
         return 2
-    print(result.summary())
-    if args.summary_json is not None:
-        args.summary_json.write_text(json.dumps(result.to_json(), indent=2))
-    return 0
+    return report(result, args.summary_json)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``replay``."""
-    parser = argparse.ArgumentParser(prog="replay", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return console_main("replay", __doc__.splitlines()[0], add_arguments, run, argv)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,8 @@ import numpy as np
 
 from weedseg_ros.core.features import ALL_GROUPS, FeatureConfig
 from weedseg_ros.core.labels import CROP, SOIL, WEED
-from weedseg_ros.errors import ConfigError, TrainingDataError, WeedsegError
+from weedseg_ros.errors import ConfigError, TrainingDataError
+from weedseg_ros.tools.cli import console_main
 
 __all__ = [
     "SELECTION_GROUPS",
@@ -231,14 +232,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point (also reachable as ``weedseg_ros select-features``)."""
-    parser = argparse.ArgumentParser(prog="weedseg_ros select-features", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except WeedsegError as err:
-        print(f"weedseg_ros select-features: error: {err}", file=sys.stderr)
-        return 2
+    return console_main("weedseg_ros select-features", __doc__.split("\n\n")[0], add_arguments, run, argv)
 
 
 if __name__ == "__main__":

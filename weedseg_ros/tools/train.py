@@ -19,7 +19,8 @@ from typing import Sequence
 
 from weedseg_ros.core.config import replace
 from weedseg_ros.core.features import FeatureConfig
-from weedseg_ros.errors import ConfigError, WeedsegError
+from weedseg_ros.errors import ConfigError
+from weedseg_ros.tools.cli import console_main
 
 __all__ = ["add_arguments", "run", "main", "load_table"]
 
@@ -98,14 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point (also reachable as ``weedseg_ros train``)."""
-    parser = argparse.ArgumentParser(prog="weedseg_ros train", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except WeedsegError as err:
-        print(f"weedseg_ros train: error: {err}", file=sys.stderr)
-        return 2
+    return console_main("weedseg_ros train", __doc__.split("\n\n")[0], add_arguments, run, argv)
 
 
 if __name__ == "__main__":
