@@ -24,7 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 from rclpy.duration import Duration
 from rclpy.qos import (
@@ -300,10 +300,32 @@ def _resolve_qos(qos: str | QoSProfile | Sequence[QoSProfile]) -> list[QoSProfil
     return profiles
 
 
+class _OpenedInWith:
+    """``with X(...) as x``: :meth:`open` on entry, :meth:`close` on exit (also when the body raised)."""
+
+    def open(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
 # ---------------------------------------------------------------------------------------------------------
 # writer
 # ---------------------------------------------------------------------------------------------------------
-class BagWriter:
+class BagWriter(_OpenedInWith):
     """Write a new rosbag2 directory (context manager; metadata.yaml is written when it closes).
 
     >>> with BagWriter(out_dir, storage="mcap") as bag:
@@ -336,18 +358,6 @@ class BagWriter:
         self._max_queued = max_queued_bytes
         self._queued = 0
         self._drained = threading.Condition()
-
-    def __enter__(self) -> BagWriter:
-        self.open()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        traceback: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def open(self) -> None:
         """Create the bag directory; refuses to overwrite an existing path."""
@@ -497,7 +507,7 @@ class BagMessage:
     qos: QoSProfile
 
 
-class BagReader:
+class BagReader(_OpenedInWith):
     """Read a rosbag2 directory (or a single .db3/.mcap file) as a context manager.
 
     ``topics`` {name: msgtype}, ``qos`` {name: profile to republish with}, ``offered_qos`` {name: the
@@ -513,18 +523,6 @@ class BagReader:
         self.offered_qos: dict[str, tuple[QoSProfile, ...]] = {}
         self.qos: dict[str, QoSProfile] = {}
         self.message_counts: dict[str, int] = {}
-
-    def __enter__(self) -> BagReader:
-        self.open()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        traceback: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def open(self) -> None:
         """Open and validate the recording (metadata and storage files)."""
