@@ -367,7 +367,7 @@ def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, fl
                 continue
             ys, xs, WX, WY = win
             base = float(b.height[ys, xs].mean())
-            zc = base + radius * b.rng.uniform(0.78, 0.92)
+            zc = base + radius * b.rng.uniform(0.65, 0.8)
             d2 = (WX - px) ** 2 + (WY - py) ** 2
             cluster = b.cluster_noise[ys, xs]
             leaf = b.leaf_noise[ys, xs]

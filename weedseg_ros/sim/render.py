@@ -62,6 +62,8 @@ class CameraRenderer:
         self.sun_dir = light.sun_direction.astype(np.float32)
         self.normals_flat = field.normals.reshape(-1, 3)
         self.ambient_flat = field.ambient.reshape(-1)
+        self.height_flat = field.height.reshape(-1)
+        self.wall_noise = np.exp(np.random.default_rng([field.config.seed, 0x3A11]).normal(0.0, 0.3, 65536)).astype(np.float32)
         # Exposure and vignetting folded into the albedo scale once.
         self.vignette = self.vignette * np.float32(light.exposure)
 
@@ -92,6 +94,15 @@ class CameraRenderer:
         sky = (0.55 + 0.45 * normal[:, 2]) * ambient
         irradiance = direct[:, None] * self.light.sun_rgb[None, :] + sky[:, None] * self.light.sky_rgb[None, :]
         linear = albedo.reshape(-1, 3) * irradiance
+        # Side walls of tall columns (the flanks of plants under their crown): darker further down, with a
+        # leafy variation along the height so a flank is not a stretched copy of its top cell.
+        wall = np.maximum(np.take(self.height_flat, cells) - points[:, 2], 0.0)
+        on_wall = wall > 0.004
+        if on_wall.any():
+            zbin = np.floor(points[on_wall, 2] / 0.006).astype(np.int64)
+            key = (cells[on_wall].astype(np.int64) * 2654435761 + zbin * 40503) & (self.wall_noise.size - 1)
+            factor = (0.35 + 0.65 * np.exp(-wall[on_wall] / 0.12)) * self.wall_noise[key]
+            linear[on_wall] *= factor[:, None].astype(np.float32)
         linear = linear.reshape(shape + (3,)) * self.vignette
         # Sensor noise in linear space: shot noise grows with the signal, plus read noise; then gamma via a LUT.
         sigma = np.sqrt(linear * np.float32(0.0008) + np.float32((self.config.noise / 255.0) ** 2))
