@@ -123,6 +123,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     from rclpy.executors import SingleThreadedExecutor
 
     from weedseg_ros.bag import BagReader
+    from weedseg_ros.msgs.time import stamp_to_ns
     from weedseg_ros.tools.graph import GRAPH_NODES, NodeProcesses
     from weedseg_ros.tools.replay import ReplayOptions, Replayer
 
@@ -156,9 +157,13 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
         nodes.wait_ready(node, timeout_s=90.0)
         lidar_topic = "/scan" if args.sensor == "linescan" else "/lidar/points"
 
+        with BagReader(test_bag) as reader:
+            # Clouds carry their scan's header stamp; the replay reports the recording's log time.
+            scan_stamp = {m.stamp_ns: stamp_to_ns(reader.decode(m).header.stamp) for m in reader.messages([lidar_topic])}
+
         def on_publish(message: Any) -> None:
             if message.topic == lidar_topic:
-                published[message.stamp_ns] = time.monotonic()
+                published[scan_stamp[message.stamp_ns]] = time.monotonic()
 
         with BagReader(test_bag) as reader:
             inputs = tuple(t for t in (lidar_topic, "/odom", "/camera/image_raw", "/camera/camera_info")
@@ -224,13 +229,23 @@ def latencies(collector: ClassifiedCollector, published: dict[int, float]) -> di
 
 
 def node_timings(collector: ClassifiedCollector) -> dict[str, dict[str, str]]:
-    """The last /diagnostics key/values of each weedseg node."""
-    return {name: values for name, values in collector.diagnostics.items() if "weedseg" in name or name in
-            ("pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier")}
+    """Per node (last /diagnostics status): mean / max processing time, messages published, drops by reason."""
+    table = {}
+    for name, values in collector.diagnostics.items():
+        node = name.rsplit("/", 1)[-1]
+        published = sum(int(float(v)) for k, v in values.items() if k.startswith("published since start"))
+        drops = {k.removeprefix("drops ").strip(): v for k, v in values.items() if k.startswith("drops ")}
+        table[node] = {
+            "mean_ms": values.get("processing time mean since start [ms]", "n/a"),
+            "max_ms": values.get("processing time max since start [ms]", "n/a"),
+            "published": str(published),
+            "drops": ", ".join(f"{k} {v}" for k, v in drops.items()) or "none",
+        }
+    return table
 
 
 def compare_feature_groups(train_table: Any, test_table: Any, out: Path, random_state: int,
-                           test_points: int = 20000) -> tuple[list[tuple[str, float]], Path]:
+                           test_points: int = 10000) -> tuple[list[tuple[str, float]], Path]:
     """Paper 000's per-group comparison and iterative selection: trained on the training drive, scored on the
     held-out drive (fixed C / gamma, subsampled, so the 28 fits take seconds, not minutes)."""
     from weedseg_ros.tools import select_features
@@ -244,7 +259,7 @@ def compare_feature_groups(train_table: Any, test_table: Any, out: Path, random_
     test_rows = np.flatnonzero(known[train_table.n_points:]) + train_table.n_points
     if test_rows.size > test_points:
         test_rows = np.sort(rng.choice(test_rows, test_points, replace=False))
-    scorer = select_features.make_svm_scorer(max_points=4000, random_state=random_state)
+    scorer = select_features.make_svm_scorer(max_points=3000, random_state=random_state)
     groups = [g for g in select_features.SELECTION_GROUPS if table.group_names([g])]
     per_group = select_features.per_group_scores(table, labels, scorer, train_rows, test_rows, groups)
     steps = select_features.iterative_selection(table, labels, scorer, train_rows, test_rows, groups, per_group)
@@ -292,9 +307,11 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
               f"- end-to-end, scan published -> classified cloud received (replay rate {facts['rate']}): "
               + (f"median {lat['median_s'] * 1000:.0f} ms, p95 {lat['p95_s'] * 1000:.0f} ms, max {lat['max_s'] * 1000:.0f} ms"
                  if lat else "n/a")]
-    for name, values in sorted(facts["node_diagnostics"].items()):
-        keys = [k for k in values if "time" in k or "drop" in k or "rate" in k]
-        lines.append(f"- {name}: " + ", ".join(f"{k} {values[k]}" for k in keys[:8]))
+    lines += ["", "| node | processing mean [ms] | max [ms] | published | drops |", "|---|---|---|---|---|"]
+    order = ["pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier"]
+    for name in sorted(facts["node_diagnostics"], key=lambda n: order.index(n) if n in order else 99):
+        row = facts["node_diagnostics"][name]
+        lines.append(f"| {name} | {row['mean_ms']} | {row['max_ms']} | {row['published']} | {row['drops']} |")
     lines += ["", "## Model", "",
               f"- SVM (RBF, one-vs-one), {facts['n_features']} features; grid search {facts['grid']} "
               f"with {facts['cv']}-fold CV; best {facts['best_params']}",
@@ -332,7 +349,7 @@ def run(args: argparse.Namespace) -> int:
     feature_config = params.config("feature_extractor", FeatureConfig)
     model_path = out / "model.npz"
     grid = parse_grid(args.grid)
-    train_table = load_feature_table([bags["train"]], feature_config, random_state=args.random_state)
+    train_table = load_feature_table([bags["train"]], feature_config, random_state=args.random_state, frame_stride=2)
     if args.reuse and model_path.is_file():
         model = load_model(model_path)
     else:
@@ -341,7 +358,7 @@ def run(args: argparse.Namespace) -> int:
                             max_points=args.max_points, feature_config=feature_config)
         save_model(model_path, model)
     test_table = load_feature_table([bags["test"]], feature_config, colour_reference=model.colour_reference,
-                                    random_state=args.random_state)
+                                    random_state=args.random_state, frame_stride=3, max_points_per_frame=1500)
     offline_labels, _ = model.classifier.predict(test_table.X)
     known = test_table.gt_label <= 2
     offline_accuracy = float(np.mean(offline_labels[known] == test_table.gt_label[known]))

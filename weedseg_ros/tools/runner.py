@@ -137,7 +137,7 @@ class OfflineGraph:
 
     def __init__(self, params: GraphParameters, *, model: TrainedModel | None = None,
                  feature_config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None,
-                 extract_features: bool = True) -> None:
+                 extract_features: bool = True, frame_stride: int = 1) -> None:
         from weedseg_ros.msgs.camera_info import camera_info_to_model
         from weedseg_ros.msgs.image import image_to_rgb
         from weedseg_ros.nodes.base import FramesConfig
@@ -183,6 +183,13 @@ class OfflineGraph:
             check_features(model, self.extractor.feature_names)
             self.classification = ClassificationStage(model, params.config("classifier", ClassificationConfig))
         self.last_ground = (0.0, 0.0, 0.0)
+        if frame_stride < 1:
+            raise ConfigError(f"frame_stride={frame_stride} must be >= 1")
+        # Consecutive integrated clouds share most of their points: a training table needs only every n-th frame.
+        # Every message still goes through the stages (their state must see every scan), only the features and
+        # the classification of the other frames are skipped, and those frames are not returned.
+        self.frame_stride = frame_stride
+        self.frames_seen = 0
 
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
@@ -241,6 +248,9 @@ class OfflineGraph:
     def _finish(self, frames: Iterable[ColouredFrame]) -> list[FrameResult]:
         results = []
         for frame in frames:
+            self.frames_seen += 1
+            if (self.frames_seen - 1) % self.frame_stride:
+                continue
             features = classified = None
             if self.extractor is not None:
                 features = self.extractor.extract(frame.cloud, frame.rgb_image)
@@ -266,6 +276,7 @@ def run_recording(
     extract_features: bool = True,
     max_frames: int | None = None,
     graph: OfflineGraph | None = None,
+    frame_stride: int = 1,
 ) -> Iterator[FrameResult]:
     """Frames of ``bag_dir`` processed by the graph's stages, in the order the recording completes them."""
     from weedseg_ros.bag import BagReader
@@ -273,7 +284,8 @@ def run_recording(
     files = recording_param_files(bag_dir) if param_files is None else list(param_files)
     if graph is None:
         graph = OfflineGraph(GraphParameters.from_files(files, overrides), model=model, feature_config=feature_config,
-                             colour_reference=colour_reference, extract_features=extract_features)
+                             colour_reference=colour_reference, extract_features=extract_features,
+                             frame_stride=frame_stride)
     produced = 0
     with BagReader(bag_dir) as reader:
         topics = [t for t in _graph_topics(graph.sensor) if t in reader.topics]
@@ -333,12 +345,14 @@ def load_feature_table(
     param_files: Sequence[str | Path] | None = None,
     random_state: int = 0,
     progress: bool = False,
+    frame_stride: int = 1,
 ):
     """Features of the visible points of every frame the graph produces from ``bags``, as a FeatureTable.
 
     With histogram matching on and no ``colour_reference`` given, the reference is computed from the
     recordings' own images first (the training recordings define it; it is then stored with the model).
-    ``max_points_per_frame`` subsamples each frame (consecutive integrated clouds share most points).
+    ``max_points_per_frame`` subsamples each frame and ``frame_stride`` takes every n-th frame only
+    (consecutive integrated clouds share most points).
     """
     from weedseg_ros.core.colour import unpack_rgb
     from weedseg_ros.tools.training import FeatureTable
@@ -354,7 +368,7 @@ def load_feature_table(
     for bag in bags:
         files = recording_param_files(bag) if param_files is None else list(param_files)
         results = run_recording(bag, param_files=files, feature_config=feature_config,
-                                colour_reference=colour_reference, max_frames=max_frames)
+                                colour_reference=colour_reference, max_frames=max_frames, frame_stride=frame_stride)
         if progress:
             from tqdm import tqdm
 
