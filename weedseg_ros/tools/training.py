@@ -382,6 +382,53 @@ def _majority_classes(weights: np.ndarray, y: np.ndarray, classes: np.ndarray, f
     return mapped.astype(np.uint8)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Unsupervised:
+    """What the GMM and K-means fits share: the training rows, their classes, k and the standardised features."""
+
+    X_train: np.ndarray
+    y_train: np.ndarray
+    info: dict[str, Any]
+    classes: np.ndarray
+    majority: int  # the most frequent class: the label of a component/centre that takes no training point
+    k: int
+    scaler: Any  # fitted sklearn StandardScaler
+    Z: np.ndarray  # scaler.transform(X_train)
+    random_state: int
+    started: float  # time.perf_counter() at the start
+
+    @classmethod
+    def prepare(
+        cls, X: np.ndarray, y: np.ndarray, k: int | None, k_name: str, max_points: int | None, random_state: int
+    ) -> "_Unsupervised":
+        """Training rows of ``X``/``y``, ``k`` (default: the number of classes, checked against the rows)."""
+        from sklearn.preprocessing import StandardScaler
+
+        started = time.perf_counter()
+        X_train, y_train, info = _training_data(X, y, max_points, random_state)
+        classes, counts = np.unique(y_train, return_counts=True)
+        k = int(k) if k is not None else classes.size
+        if k < 1 or k > X_train.shape[0]:
+            raise ConfigError(f"{k_name}={k} is not in 1..{X_train.shape[0]}")
+        scaler = StandardScaler().fit(X_train)
+        return cls(X_train, y_train, info, classes, int(classes[np.argmax(counts)]), k, scaler,
+                   scaler.transform(X_train), int(random_state), started)
+
+    def majority_classes(self, weights: np.ndarray) -> np.ndarray:
+        """Class of each component/centre from the (soft) memberships ``weights`` (N, k) of the training rows."""
+        return _majority_classes(weights, self.y_train, self.classes, self.majority)
+
+    def result(self, classifier: Classifier, kind: str, details: dict[str, Any]) -> TrainingResult:
+        """The fitted classifier with its summary (kind, data counts, ``details``, training accuracy, time)."""
+        train_labels, _ = classifier.predict(self.X_train.astype(np.float32))
+        summary = {
+            "kind": kind, **self.info, **details,
+            "training_accuracy": float(np.mean(train_labels == self.y_train)), "random_state": self.random_state,
+            "seconds": time.perf_counter() - self.started,
+        }
+        return TrainingResult(classifier, summary)
+
+
 def train_gmm(
     X: np.ndarray,
     y: np.ndarray,
@@ -393,30 +440,19 @@ def train_gmm(
 ) -> TrainingResult:
     """Gaussian mixture on standardised features, components mapped to the majority label (soft counts)."""
     from sklearn.mixture import GaussianMixture
-    from sklearn.preprocessing import StandardScaler
 
     if covariance_type not in ("full", "diag"):
         raise ConfigError(f"covariance_type={covariance_type!r} is not 'full' or 'diag'")
-    started = time.perf_counter()
-    X_train, y_train, info = _training_data(X, y, max_points, random_state)
-    classes, counts = np.unique(y_train, return_counts=True)
-    k = int(n_components) if n_components is not None else classes.size
-    if k < 1 or k > X_train.shape[0]:
-        raise ConfigError(f"n_components={k} is not in 1..{X_train.shape[0]}")
-    scaler = StandardScaler().fit(X_train)
-    Z = scaler.transform(X_train)
-    gmm = GaussianMixture(k, covariance_type=covariance_type, random_state=random_state, reg_covar=1e-5).fit(Z)
-    mapping = _majority_classes(gmm.predict_proba(Z), y_train, classes, int(classes[np.argmax(counts)]))
+    data = _Unsupervised.prepare(X, y, n_components, "n_components", max_points, random_state)
+    gmm = GaussianMixture(data.k, covariance_type=covariance_type, random_state=random_state,
+                          reg_covar=1e-5).fit(data.Z)
+    mapping = data.majority_classes(gmm.predict_proba(data.Z))
     classifier = GmmClassifier(gmm.weights_, gmm.means_, gmm.precisions_cholesky_, covariance_type, mapping,
-                               scaler.mean_, scaler.scale_)
-    train_labels, _ = classifier.predict(X_train.astype(np.float32))
-    summary = {
-        "kind": "gmm", **info, "n_components": k, "covariance_type": covariance_type,
+                               data.scaler.mean_, data.scaler.scale_)
+    return data.result(classifier, "gmm", {
+        "n_components": data.k, "covariance_type": covariance_type,
         "component_classes": [CLASS_NAMES[int(c)] for c in mapping], "converged": bool(gmm.converged_),
-        "training_accuracy": float(np.mean(train_labels == y_train)), "random_state": int(random_state),
-        "seconds": time.perf_counter() - started,
-    }
-    return TrainingResult(classifier, summary)
+    })
 
 
 def train_kmeans(
@@ -429,27 +465,14 @@ def train_kmeans(
 ) -> TrainingResult:
     """K-means on standardised features, centres mapped to the majority label of their points."""
     from sklearn.cluster import KMeans
-    from sklearn.preprocessing import StandardScaler
 
-    started = time.perf_counter()
-    X_train, y_train, info = _training_data(X, y, max_points, random_state)
-    classes, counts = np.unique(y_train, return_counts=True)
-    k = int(n_clusters) if n_clusters is not None else classes.size
-    if k < 1 or k > X_train.shape[0]:
-        raise ConfigError(f"n_clusters={k} is not in 1..{X_train.shape[0]}")
-    scaler = StandardScaler().fit(X_train)
-    Z = scaler.transform(X_train)
-    km = KMeans(k, n_init=4, random_state=random_state).fit(Z)
-    membership = np.eye(k)[km.labels_]
-    mapping = _majority_classes(membership, y_train, classes, int(classes[np.argmax(counts)]))
-    classifier = KMeansClassifier(km.cluster_centers_, mapping, scaler.mean_, scaler.scale_)
-    train_labels, _ = classifier.predict(X_train.astype(np.float32))
-    summary = {
-        "kind": "kmeans", **info, "n_clusters": k, "centre_classes": [CLASS_NAMES[int(c)] for c in mapping],
-        "training_accuracy": float(np.mean(train_labels == y_train)), "random_state": int(random_state),
-        "seconds": time.perf_counter() - started,
-    }
-    return TrainingResult(classifier, summary)
+    data = _Unsupervised.prepare(X, y, n_clusters, "n_clusters", max_points, random_state)
+    km = KMeans(data.k, n_init=4, random_state=random_state).fit(data.Z)
+    mapping = data.majority_classes(np.eye(data.k)[km.labels_])
+    classifier = KMeansClassifier(km.cluster_centers_, mapping, data.scaler.mean_, data.scaler.scale_)
+    return data.result(classifier, "kmeans", {
+        "n_clusters": data.k, "centre_classes": [CLASS_NAMES[int(c)] for c in mapping],
+    })
 
 
 # ------------------------------------------------------------------------------------------- auto labels
