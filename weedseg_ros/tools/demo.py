@@ -29,6 +29,9 @@ from weedseg_ros.errors import WeedsegError
 __all__ = ["add_arguments", "run", "main", "ClassifiedCollector"]
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "weedseg.yaml"
+#: Points younger than one sweep of a 10 Hz lidar belong to the newest scan of an integrated cloud (top view: each
+#: lidar point once).
+NEWEST_SCAN_AGE_S = 0.1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -209,7 +212,7 @@ def score_online(collector: ClassifiedCollector) -> dict[str, Any]:
         rows = np.ones(cloud.shape[0], bool) if "visible" not in names else np.asarray(cloud["visible"]) != 0
         truth.append(np.asarray(cloud["gt_label"])[rows])
         predicted.append(np.asarray(cloud["label"])[rows])
-        newest = rows & (np.asarray(cloud["age"]) == 0) if "age" in names else rows
+        newest = rows & (np.asarray(cloud["age"]) < NEWEST_SCAN_AGE_S) if "age" in names else rows
         newest_xyz.append(np.column_stack([cloud["x"][newest], cloud["y"][newest], cloud["z"][newest]]))
         newest_labels.append(np.asarray(cloud["label"])[newest])
     if not truth:
