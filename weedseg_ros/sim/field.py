@@ -367,13 +367,16 @@ def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, fl
                 continue
             ys, xs, WX, WY = win
             base = float(b.height[ys, xs].mean())
-            zc = base + radius * b.rng.uniform(0.65, 0.8)
+            # A clipped ball seen from above: a full dome from the ground up (no overhang in 2.5-D), its
+            # flanks steep near the ground as a sphere's are.
+            top_height = radius * b.rng.uniform(1.6, 1.8)
+            zc = base + top_height - radius  # centre of the equivalent sphere
             d2 = (WX - px) ** 2 + (WY - py) ** 2
             cluster = b.cluster_noise[ys, xs]
             leaf = b.leaf_noise[ys, xs]
             r_eff = radius * (1.0 + 0.04 * cluster)
             inside = d2 < r_eff**2
-            cap = zc + np.sqrt(np.maximum(r_eff**2 - d2, 0.0))
+            cap = base + top_height * np.maximum(1.0 - d2 / r_eff**2, 0.0) ** 0.42
             # Leaf clusters make the surface bumpy; small gaps let rays into the canopy.
             cap = cap + 0.012 * cluster + 0.004 * leaf - np.where(cluster < -1.7, 0.04, 0.0)
             h = np.where(inside, cap, np.nan).astype(np.float32)
@@ -381,8 +384,10 @@ def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, fl
             colour = _instance_colour("boxwood", b.rng, 0.15)
             shoot = np.asarray(_ALBEDO["boxwood_shoot"], np.float32) * np.float32(np.exp(b.rng.normal(0, 0.1)))
             shoot_amount = np.clip((cluster - 1.0) * 1.5, 0, 1) * np.clip((cap - zc) / radius * 2, 0, 1)
+            # Inner, shaded leaves near the ground are darker.
+            colour_scale = (0.6 + 0.4 * np.clip((cap - base) / top_height * 1.5, 0, 1))[..., None]
             tex = np.exp(0.3 * leaf)[..., None]
-            alb = (colour[None, None, :] * (1 - shoot_amount[..., None]) + shoot[None, None, :] * shoot_amount[..., None]) * tex
+            alb = (colour[None, None, :] * (1 - shoot_amount[..., None]) + shoot[None, None, :] * shoot_amount[..., None]) * tex * colour_scale
             b.paint(ys, xs, h, CROP, ident, alb.astype(np.float32), b.soil_reflect_noise(ys, xs, "boxwood", h.shape))
             plants.append((px, py, radius))
     return plants

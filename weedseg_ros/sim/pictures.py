@@ -62,11 +62,11 @@ def save_pictures(out_dir: str | Path, preset: str = "boxwood", seed: int = 1, d
     xyz, lab = np.concatenate(points), np.concatenate(labels)
     robot = sim.true_poses([sim.lidar_time(35)])[0, :3, 3]
     near = (np.abs(xyz[:, 0] - robot[0] - 2.0) < 3.5) & (np.abs(xyz[:, 1]) < 2.2)
-    fig, axes = plt.subplots(2, 1, figsize=(12, 8.4), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 11))
     order = np.argsort(xyz[near, 2])
     sc = axes[0].scatter(xyz[near, 0][order], xyz[near, 1][order], c=xyz[near, 2][order], s=1.2, cmap="viridis",
                          vmin=-0.1, vmax=0.5)
-    fig.colorbar(sc, ax=axes[0], label="z [m] (odom)")
+    fig.colorbar(sc, ax=axes[0], label="z [m] (odom)", shrink=0.8)
     axes[0].set_title("VLP-16, 10 sweeps in odom with the true poses: height")
     axes[1].scatter(xyz[near, 0], xyz[near, 1], c=_colours(lab[near]), s=1.2)
     handles = [plt.Line2D([], [], marker="o", ls="", color=_colours(np.array([c]))[0], label=CLASS_NAMES[c])
