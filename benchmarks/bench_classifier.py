@@ -23,28 +23,10 @@ import numpy as np
 from weedseg_ros.core.classifier import GmmClassifier, KMeansClassifier
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, colour_histogram
 from weedseg_ros.core.labels import CROP, SOIL, WEED
+from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.tools.training import export_svm
 
-
-def _best_of(fn, repeats: int = 3) -> float:
-    """Best wall time of ``repeats`` runs (the machine may be shared: the minimum is the least disturbed)."""
-    return min(_timed(fn) for _ in range(repeats))
-
-
-def _timed(fn) -> float:
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
-
-
-def _cpu_best_of(fn, repeats: int = 3) -> float:
-    """Best process CPU time (all threads: a multi-threaded BLAS is charged for every core it uses)."""
-    times = []
-    for _ in range(repeats):
-        start = time.process_time()
-        fn()
-        times.append(time.process_time() - start)
-    return min(times)
+from _timing import best_cpu_s, best_wall_s
 
 
 def _problem(rng: np.random.Generator, n: int, n_features: int) -> tuple[np.ndarray, np.ndarray]:
@@ -70,8 +52,8 @@ def bench_svm(rng: np.random.Generator, n_points: int, n_train: int) -> None:
     X_test32 = X_test.astype(np.float32)
     ours.predict(X_test32[:1000])  # warm-up
     expected = svc.predict(scaler.transform(X_test))
-    t_sklearn = _best_of(lambda: svc.predict(scaler.transform(X_test)), repeats=2)
-    cpu_sklearn = _cpu_best_of(lambda: svc.predict(scaler.transform(X_test)), repeats=1)
+    t_sklearn = best_wall_s(lambda: svc.predict(scaler.transform(X_test)), repeats=2)
+    cpu_sklearn = best_cpu_s(lambda: svc.predict(scaler.transform(X_test)), repeats=1)
     print(f"SVM: {n_points} points x {n_features} features, {ours.n_support_vectors} support vectors "
           f"({ours.n_support_vectors / n_train:.1%} of {n_train} training points, fit {fit_s:.1f} s)")
     print(f"  sklearn SVC.predict (libsvm, 1 thread)  wall {t_sklearn * 1e3:9.1f} ms   cpu {cpu_sklearn * 1e3:9.1f} ms")
@@ -79,8 +61,8 @@ def bench_svm(rng: np.random.Generator, n_points: int, n_train: int) -> None:
 
     for label, limit in (("default BLAS threads", None), ("BLAS limited to 1 thread", 1)):
         with threadpool_limits(limits=limit, user_api="blas"):
-            t_ours = _best_of(lambda: ours.predict(X_test32))
-            cpu_ours = _cpu_best_of(lambda: ours.predict(X_test32))
+            t_ours = best_wall_s(lambda: ours.predict(X_test32))
+            cpu_ours = best_cpu_s(lambda: ours.predict(X_test32))
             agree = np.mean(ours.predict(X_test32)[0] == expected)
         print(f"  SvmClassifier.predict, {label:25s} wall {t_ours * 1e3:7.1f} ms   cpu {cpu_ours * 1e3:7.1f} ms   "
               f"ratio wall {t_sklearn / t_ours:5.1f}x  cpu {cpu_sklearn / cpu_ours:5.1f}x  (target >= 20x)  "
@@ -101,7 +83,7 @@ def bench_gmm_kmeans(rng: np.random.Generator, n_points: int) -> None:
     ours_km = KMeansClassifier(km.cluster_centers_, np.array([SOIL, CROP, WEED, SOIL, CROP, WEED], np.uint8))
     for name, theirs, ours in (("GMM (6 full)", lambda: gmm.predict(X_test), lambda: ours_gmm.predict(X32)),
                                ("K-means (6)", lambda: km.predict(X_test), lambda: ours_km.predict(X32))):
-        t_theirs, t_ours = _best_of(theirs), _best_of(ours)
+        t_theirs, t_ours = best_wall_s(theirs), best_wall_s(ours)
         print(f"{name:13s} sklearn {t_theirs * 1e3:7.1f} ms   ours {t_ours * 1e3:7.1f} ms   "
               f"ratio {t_theirs / t_ours:5.2f}x (ours also computes a confidence)")
 
@@ -119,8 +101,7 @@ def _scene(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     noise = cv2.GaussianBlur(rng.normal(0, 1, (480, 640, 3)).astype(np.float32), (0, 0), 2.0)
     image = np.clip(128 + 60 * noise / noise.std(), 0, 255).astype(np.uint8)
     rows, cols = np.floor(cloud["v"] + 0.5).astype(int), np.floor(cloud["u"] + 0.5).astype(int)
-    rgb = image[rows, cols].astype(np.uint32)
-    cloud["rgb"] = ((rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]).view(np.float32)
+    cloud["rgb"] = pack_rgb_float(image[rows, cols])
     return cloud, image
 
 
@@ -148,11 +129,11 @@ def bench_features(rng: np.random.Generator, n_points: int) -> None:
     total = 0.0
     for group in ("range", "colour", "gray", "hog", "fourier", "laws", "lbp"):
         extractor = FeatureExtractor(FeatureConfig(groups=(group,)), reference)
-        t = _best_of(lambda: extractor.extract(cloud, image))
+        t = best_wall_s(lambda: extractor.extract(cloud, image))
         total += t
         print(f"  {group:8s} {len(extractor.feature_names):3d} features  {t * 1e3:7.1f} ms")
     full = FeatureExtractor(FeatureConfig(), reference)
-    t_full = _best_of(lambda: full.extract(cloud, image))
+    t_full = best_wall_s(lambda: full.extract(cloud, image))
     print(f"  all      {len(full.feature_names):3d} features  {t_full * 1e3:7.1f} ms (groups separately: "
           f"{total * 1e3:.1f} ms)")
     import cv2
@@ -161,9 +142,9 @@ def bench_features(rng: np.random.Generator, n_points: int) -> None:
     subset = 2000
     rows = np.floor(cloud["v"][:subset] + 0.5).astype(int)
     cols = np.floor(cloud["u"][:subset] + 0.5).astype(int)
-    t_loop = _best_of(lambda: _per_point_windows(gray, rows, cols, 15, 8), repeats=1) * n_points / subset
+    t_loop = best_wall_s(lambda: _per_point_windows(gray, rows, cols, 15, 8), repeats=1) * n_points / subset
     ours = FeatureExtractor(FeatureConfig(groups=("gray", "hog")), reference)
-    t_ours = _best_of(lambda: ours.extract(cloud, image))
+    t_ours = best_wall_s(lambda: ours.extract(cloud, image))
     print(f"  gray+hog per-point Python windows (scaled from {subset}) {t_loop * 1e3:8.1f} ms   "
           f"whole-image filtering {t_ours * 1e3:6.1f} ms   ratio {t_loop / t_ours:5.1f}x")
 

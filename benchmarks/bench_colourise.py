@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from typing import Callable
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -24,6 +23,8 @@ from weedseg_ros.core.camera import PinholeCamera  # noqa: E402
 from weedseg_ros.core.cloud import transform_points, xyz  # noqa: E402
 from weedseg_ros.core.colourise import Colouriser, ColouriserConfig  # noqa: E402
 from weedseg_ros.core.transforms import invert_transform, make_transform, rotation_from_rpy  # noqa: E402
+
+from _timing import interleaved_median_ms  # noqa: E402
 
 WIDTH, HEIGHT = 640, 480
 BALLS = ((0.0, 0.1, 0.18), (-0.35, -0.05, 0.12), (0.3, -0.15, 0.22))  # (x, y, radius), resting on z=0
@@ -60,19 +61,6 @@ def camera_and_pose(distorted: bool) -> tuple[PinholeCamera, np.ndarray]:
     looking_down = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
     T_odom_cam = make_transform(looking_down @ rotation_from_rpy(np.radians(15.0), 0.0, 0.0), [0.0, -0.1, 1.0])
     return camera, invert_transform(T_odom_cam)
-
-
-def interleaved_median_ms(functions: dict[str, Callable[[], object]], repeat: int) -> dict[str, float]:
-    """Median ms per function, measured in interleaved rounds so that load changes hit all alike."""
-    for function in functions.values():
-        function()  # warm-up
-    times: dict[str, list[float]] = {name: [] for name in functions}
-    for _ in range(repeat):
-        for name, function in functions.items():
-            start = time.perf_counter()
-            function()
-            times[name].append(time.perf_counter() - start)
-    return {name: 1e3 * float(np.median(values)) for name, values in times.items()}
 
 
 def run(cloud: np.ndarray, image: np.ndarray, repeat: int, label: str) -> None:

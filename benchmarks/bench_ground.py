@@ -19,7 +19,6 @@ import dataclasses
 import math
 import os
 import sys
-import time
 
 # One BLAS thread: a per-scan pipeline shares the robot's cores, and idle OpenBLAS workers spin (and would be
 # counted in the process CPU time printed below).
@@ -30,6 +29,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "test"))
 
+from _timing import WallCpuTimer  # noqa: E402
 from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, line_scan, vlp16_scan  # noqa: E402
 
 from weedseg_ros.core.config import replace  # noqa: E402
@@ -52,23 +52,7 @@ def _rms(errors: np.ndarray) -> tuple[float, float, float]:
     return float(e[0] * DEG), float(e[1] * DEG), float(e[2] * 100.0)
 
 
-class _Timer:
-    """Wall and process-CPU time of a block (CPU time is less disturbed by other jobs on a shared machine)."""
-
-    def __init__(self) -> None:
-        self.wall: list[float] = []
-        self.cpu: list[float] = []
-
-    def __enter__(self) -> "_Timer":
-        self._wall, self._cpu = time.perf_counter(), time.process_time()
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        self.wall.append(time.perf_counter() - self._wall)
-        self.cpu.append(time.process_time() - self._cpu)
-
-
-def _report(name: str, timer: _Timer | None, errors: np.ndarray, baseline_ms: float | None = None) -> float:
+def _report(name: str, timer: WallCpuTimer | None, errors: np.ndarray, baseline_ms: float | None = None) -> float:
     roll, pitch, z = _rms(errors)
     if timer is None:
         print(f"  {name:<26} {'':41} RMS roll {roll:6.3f} deg  pitch {pitch:6.3f} deg  z {z:6.2f} cm")
@@ -83,7 +67,7 @@ def _report(name: str, timer: _Timer | None, errors: np.ndarray, baseline_ms: fl
 
 
 def _patchwork(clouds: list[np.ndarray], poses: np.ndarray, max_range: float, *, mount: tuple = MOUNT,
-               nominal_height: float = NOMINAL_HEIGHT) -> tuple[_Timer, np.ndarray] | None:
+               nominal_height: float = NOMINAL_HEIGHT) -> tuple[WallCpuTimer, np.ndarray] | None:
     try:
         import pypatchworkpp
     except ImportError:
@@ -96,7 +80,7 @@ def _patchwork(clouds: list[np.ndarray], poses: np.ndarray, max_range: float, *,
     params.min_range = 0.5
     params.max_range = 40.0
     estimator = pypatchworkpp.patchworkpp(params)
-    timer, errors = _Timer(), []
+    timer, errors = WallCpuTimer(), []
     for cloud, (roll, pitch, z) in zip(clouds, poses):
         timer.__enter__()
         flat = cloud.reshape(-1)
@@ -136,7 +120,7 @@ def main() -> None:
     for method in ("mlesac", "ransac"):
         PoseCorrector(config).process(clouds[0], 1)  # warm-up (allocations, BLAS threads)
         corrector = PoseCorrector(replace(config, method=method))
-        timer, errors = _Timer(), []
+        timer, errors = WallCpuTimer(), []
         for i, (cloud, (roll, pitch, z)) in enumerate(zip(clouds, poses)):
             with timer:
                 _, est = corrector.process(cloud, (i + 1) * 100_000_000)
@@ -154,7 +138,7 @@ def main() -> None:
     print(f"line scan: {len(scans)} scans of ~{scans[0].size} points, height constant (learnt from the average)")
     corrector = PoseCorrector(GroundConfig(sensor="linescan", lidar_to_base=LINE_MOUNT,
                                            nominal_height=NOMINAL_HEIGHT, min_inliers=30))
-    timer, errors = _Timer(), []
+    timer, errors = WallCpuTimer(), []
     for i, (scan, (roll, pitch, z)) in enumerate(zip(scans, line_poses)):
         with timer:
             _, est = corrector.process(scan, (i + 1) * 25_000_000)
@@ -163,7 +147,7 @@ def main() -> None:
         print(f"   scans {first}..{last} (height average over min(scans, {corrector.config.height_average_scans})):")
         _report("line scan, no correction", None, np.column_stack(
             [-line_poses[first:last, 0], -line_poses[first:last, 1], NOMINAL_HEIGHT - line_poses[first:last, 2]]))
-        sub = _Timer()
+        sub = WallCpuTimer()
         sub.wall, sub.cpu = timer.wall[first:last], timer.cpu[first:last]
         _report("PoseCorrector linescan", sub, np.array(errors[first:last]))
     if args.sim_seconds > 0:
@@ -213,7 +197,7 @@ def _bench_sim(seconds: float, seed: int) -> None:
         ours_ms = None
         for label, cfg in variants:
             corrector = PoseCorrector(cfg)
-            timer, errors = _Timer(), []
+            timer, errors = WallCpuTimer(), []
             next_imu = 0
             for frame, cloud, (roll, pitch, z) in zip(frames, clouds, truth):
                 if cfg.imu_mode != "none":

@@ -15,10 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
-from typing import Callable
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -29,18 +26,9 @@ from sensor_msgs.msg import Image  # noqa: E402
 from weedseg_ros.core.camera import PinholeCamera  # noqa: E402
 from weedseg_ros.msgs.image import array_to_image, image_to_rgb, rgb_to_bayer  # noqa: E402
 
+from _timing import median_ms  # noqa: E402
+
 WIDTH, HEIGHT = 1280, 1024
-
-
-def median_ms(func: Callable[[], object], repeat: int) -> float:
-    """Median wall time of ``func`` in milliseconds (one warm-up call first)."""
-    func()
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        func()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
 
 
 def numpy_bilinear_rggb(raw: np.ndarray) -> np.ndarray:

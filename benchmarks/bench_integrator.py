@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -24,6 +23,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "test"))
 
+from _timing import WallCpuTimer  # noqa: E402
 from test_ground_scene import MOUNT, NOMINAL_HEIGHT, vlp16_scan  # noqa: E402
 
 from weedseg_ros.core import cloud as cloudlib  # noqa: E402
@@ -55,13 +55,12 @@ def _naive(buffer: list, cloud: np.ndarray, stamp: int, pose: np.ndarray, config
 
 
 def _time(label: str, run, scans: int, baseline: float | None = None) -> float:
-    wall, cpu, sizes = [], [], []
+    timer, sizes = WallCpuTimer(), []
     for i in range(scans):
-        w, c = time.perf_counter(), time.process_time()
-        out = run(i)
-        wall.append(time.perf_counter() - w)
-        cpu.append(time.process_time() - c)
+        with timer:
+            out = run(i)
         sizes.append(out.size)
+    wall, cpu = timer.wall, timer.cpu
     skip = min(10, scans // 2)  # buffer filled
     med, p90, cpu_med = (float(np.median(wall[skip:]) * 1e3), float(np.percentile(wall[skip:], 90) * 1e3),
                          float(np.median(cpu[skip:]) * 1e3))

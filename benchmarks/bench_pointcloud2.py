@@ -15,11 +15,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import struct
 import sys
-import time
-from typing import Callable
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -27,6 +24,8 @@ import numpy as np  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
 
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array, cloud_xyz, pack_rgb  # noqa: E402
+
+from _timing import median_ms  # noqa: E402
 
 VELODYNE = np.dtype(
     {
@@ -39,17 +38,6 @@ VELODYNE = np.dtype(
 DECODE_POINTS = 1_000_000
 LOOP_SUBSET = 50_000
 ENCODE_POINTS = 100_000
-
-
-def median_ms(func: Callable[[], object], repeat: int) -> float:
-    """Median wall time of ``func`` in milliseconds (one warm-up call first)."""
-    func()
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times)
 
 
 def velodyne_message(rng: np.random.Generator) -> PointCloud2:
