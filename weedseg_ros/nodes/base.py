@@ -42,6 +42,7 @@ from weedseg_ros.core.config import param, param_spec, validate
 from weedseg_ros.core.stages import drop_reason
 from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError
+from weedseg_ros.msgs.geometry import odometry_to_matrix
 from weedseg_ros.msgs.time import stamp_to_ns
 
 __all__ = [
@@ -560,6 +561,16 @@ class WeedsegNode(Node):
                 self.diagnostics.processed(time.perf_counter() - start)
 
         return wrapper
+
+    def odometry_pose(self, msg: Any) -> tuple[int, Any]:
+        """``(stamp_ns, T_odom_base)`` of an Odometry message, checked to be ``odom_frame -> base_frame``.
+
+        A wrong frame raises :class:`InputRejected` (``wrong_frame``), a zero stamp :class:`StampError`.
+        """
+        require_frame(msg.header.frame_id, self.frames.odom_frame, "odometry")
+        require_frame(msg.child_frame_id or "", self.frames.base_frame, "odometry child frame")
+        header_stamp_ns(msg, "odometry")
+        return odometry_to_matrix(msg)
 
     def publish(self, publisher: Any, msg: Any) -> None:
         """Publish ``msg`` and count it for diagnostics."""

@@ -28,7 +28,7 @@ from weedseg_ros.core.colourise import ColouriserConfig
 from weedseg_ros.core.stages import ColouredFrame, ColourisationStage, ColourisationWaitConfig, OdometryConfig, SyncConfig
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.msgs.camera_info import camera_info_to_model
-from weedseg_ros.msgs.geometry import odometry_to_matrix, pose_to_matrix
+from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
@@ -92,10 +92,7 @@ class ColouriserNode(WeedsegNode):
         self._publish(self.stage.add_camera_info(header_stamp_ns(msg, "camera info"), msg))
 
     def on_odometry(self, msg: Odometry) -> None:
-        require_frame(msg.header.frame_id, self.frames.odom_frame, "odometry")
-        require_frame(msg.child_frame_id or "", self.frames.base_frame, "odometry child frame")
-        header_stamp_ns(msg, "odometry")
-        self._publish(self.stage.add_odometry(*odometry_to_matrix(msg)))
+        self._publish(self.stage.add_odometry(*self.odometry_pose(msg)))
 
     def on_ground(self, msg: PoseStamped) -> None:
         require_frame(msg.header.frame_id, self.frames.footprint_frame, "ground pose")

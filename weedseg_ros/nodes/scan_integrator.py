@@ -21,7 +21,6 @@ from sensor_msgs.msg import PointCloud2
 
 from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.stages import IntegrationStage, IntegrationWaitConfig, OdometryConfig
-from weedseg_ros.msgs.geometry import odometry_to_matrix
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
 
@@ -56,10 +55,7 @@ class ScanIntegratorNode(WeedsegNode):
 
     def on_odometry(self, msg: Odometry) -> None:
         """Add an odometry pose, then publish the scans that were waiting for it."""
-        require_frame(msg.header.frame_id, self.frames.odom_frame, "odometry")
-        require_frame(msg.child_frame_id or "", self.frames.base_frame, "odometry child frame")
-        header_stamp_ns(msg, "odometry")
-        stamp_ns, T_odom_base = odometry_to_matrix(msg)
+        stamp_ns, T_odom_base = self.odometry_pose(msg)
         self._publish(self.stage.add_odometry(stamp_ns, T_odom_base))
 
     def on_scan(self, msg: PointCloud2) -> None:
