@@ -362,7 +362,7 @@ def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, fl
             px += b.rng.normal(0, c.plant_jitter)
             py = row + b.rng.normal(0, c.plant_jitter)
             radius = float(np.clip(b.rng.normal(c.plant_size, c.plant_size_spread), 0.5 * c.plant_size, 1.5 * c.plant_size)) / 2
-            win = b.window(px, py, radius * 1.05)
+            win = b.window(px, py, radius * 1.12)
             if win is None:
                 continue
             ys, xs, WX, WY = win
@@ -374,7 +374,7 @@ def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, fl
             d2 = (WX - px) ** 2 + (WY - py) ** 2
             cluster = b.cluster_noise[ys, xs]
             leaf = b.leaf_noise[ys, xs]
-            r_eff = radius * (1.0 + 0.04 * cluster)
+            r_eff = radius * (1.0 + 0.04 * np.clip(cluster, -2.5, 2.5))  # at most 1.1 x radius
             inside = d2 < r_eff**2
             cap = base + top_height * np.maximum(1.0 - d2 / r_eff**2, 0.0) ** 0.42
             # Leaf clusters make the surface bumpy; small gaps let rays into the canopy.
