@@ -1,9 +1,23 @@
-"""Test-session settings: DDS stays on loopback, in a domain of its own, whoever runs pytest."""
+"""Test-session settings: DDS stays on loopback, in a domain of its own, whoever runs pytest; the rclpy
+``context`` fixture of the node tests."""
 
 from __future__ import annotations
 
 import os
 import random
 
+import pytest
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(5, 95)))
+
+
+@pytest.fixture(scope="module")
+def context():
+    """An initialised rclpy context of its own for each test module (shut down after its last test)."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 import rclpy
 import yaml
 from rcl_interfaces.msg import ParameterType
@@ -56,14 +55,6 @@ _ARRAY_ELEMENT = {
     ParameterType.PARAMETER_DOUBLE_ARRAY: float,
     ParameterType.PARAMETER_STRING_ARRAY: str,
 }
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def model_for(groups: list[str], tmp_path: Path, centres: np.ndarray | None = None, classes=(SOIL, CROP)) -> str:

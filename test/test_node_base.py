@@ -40,14 +40,6 @@ class SampleConfig:
         validate(self)
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def make_node(context, name="sample", overrides=(), cli_args=None):
     return rclpy.node.Node(name, context=context, parameter_overrides=list(overrides), cli_args=cli_args)
 

@@ -31,14 +31,6 @@ REPO = Path(__file__).resolve().parents[1]
 CENTRES = np.array([[0.5, 0.3, 0.2, -0.1, 0.0, 0.0], [0.1, 0.8, 0.1, 1.4, 0.5, 1.0], [0.8, 0.1, 0.1, -0.6, -0.2, -1.0]])
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 @pytest.fixture()
 def model_path(tmp_path):
     model = TrainedModel(KMeansClassifier(CENTRES, np.array([SOIL, CROP, WEED])), tuple(FEATURES))

@@ -37,14 +37,6 @@ CAMERA = PinholeCamera(
 )
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def camera_to_base() -> list[float]:
     return [0.0, 0.0, CAMERA_ABOVE_BASE, *rpy_from_rotation(R_BASE_CAM)]
 

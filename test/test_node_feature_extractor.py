@@ -22,14 +22,6 @@ MS = 1_000_000
 COLOUR_NAMES = ["f_colour_r", "f_colour_g", "f_colour_b", "f_colour_exg", "f_colour_tgi", "f_colour_vari"]
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def coloured_cloud(stamp_ns: int, *, with_pixels: bool = True) -> PointCloud2:
     n = 30
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("rgb", "<f4"), ("ring", "<u2")]

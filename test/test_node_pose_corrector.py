@@ -25,14 +25,6 @@ BASE_HEIGHT = 0.3  # base_link above the ground (the nominal height)
 T0 = 1_700_000_000_000_000_000
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def ground_cloud(n: int = 2000, seed: int = 0) -> np.ndarray:
     """A flat ground seen by a level lidar 0.9 m above it, with intensity and ring fields."""
     rng = np.random.default_rng(seed)

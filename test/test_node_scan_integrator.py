@@ -21,14 +21,6 @@ T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def odometry(stamp_ns: int, x: float, frame: str = "odom", child: str = "base_link") -> Odometry:
     msg = Odometry()
     msg.header.frame_id = frame
