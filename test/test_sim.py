@@ -350,3 +350,30 @@ def test_pixel_colours_overlap_but_separate_on_average(sugarbeet: Simulator) -> 
     # Crop vs weed: distributions overlap (some weed greener than some crop, and the reverse).
     assert np.quantile(exg[WEED], 0.9) > np.quantile(exg[CROP], 0.5) > np.quantile(exg[WEED], 0.1)
     assert len(rgb[CROP]) > 500 and len(rgb[WEED]) > 500
+
+
+def test_local_ground_plane_is_level_and_sees_the_pothole() -> None:
+    field = generate_field(field_preset("boxwood", seed=2, length=6.0))
+    a, b, c = field.local_ground_plane(1.5, 0.0, 0.8)
+    assert abs(a) < 0.02 and abs(b) < 0.02 and abs(c) < 0.02
+    px, py, radius = field.potholes[0]
+    assert field.local_ground_plane(px, py, radius * 0.5)[0] < -0.5 * field.config.pothole_depth
+
+
+def test_linescan_footprint_is_in_the_camera_image() -> None:
+    sim = Simulator(small_config("boxwood", "linescan", seconds=2.0, range_noise=0.0))
+    k = 10
+    cam = sim.camera_frame(k)
+    scan_index = int(round(sim.camera_times[k] * sim.lidar_rate))
+    frame = sim.lidar_frame(scan_index)
+    pts = frame.scan.points
+    finite = np.isfinite(pts["x"])
+    t = sim.lidar_time(scan_index) + pts["time"][finite].astype(np.float64)
+    T = sim.true_poses(t) @ sim.T_base_lidar
+    local = np.stack([pts[n][finite] for n in "xyz"], axis=1).astype(np.float64)
+    world = np.einsum("nij,nj->ni", T[:, :3, :3], local) + T[:, :3, 3]
+    uv, valid = sim.camera.project((world - cam.T_odom_camera[:3, 3]) @ cam.T_odom_camera[:3, :3])
+    assert valid.mean() > 0.5
+    u, v = np.round(uv[valid]).astype(int).T
+    agree = cam.image.label[v.clip(0, sim.camera.height - 1), u.clip(0, sim.camera.width - 1)] == pts["gt_label"][finite][valid]
+    assert agree.mean() > 0.85
