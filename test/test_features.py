@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.core.config import replace
 from weedseg_ros.core.features import (
     FeatureConfig,
@@ -24,18 +25,13 @@ DTYPE = np.dtype([("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4"), ("
                   ("v", "f4"), ("ring", "u2")])
 
 
-def _pack(rgb: np.ndarray) -> np.ndarray:
-    rgb = np.asarray(rgb, np.uint32)
-    return ((rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]).astype(np.uint32).view(np.float32)
-
-
 def _cloud(points: np.ndarray, rgb: np.ndarray | None = None, uv: np.ndarray | None = None) -> np.ndarray:
     n = points.shape[0]
     cloud = np.zeros(n, DTYPE)
     cloud["x"], cloud["y"], cloud["z"] = points.T
     cloud["intensity"] = np.arange(n) % 100
     cloud["ring"] = np.arange(n) % 16
-    cloud["rgb"] = _pack(rgb if rgb is not None else np.full((n, 3), 128))
+    cloud["rgb"] = pack_rgb_float(rgb if rgb is not None else np.full((n, 3), 128))
     if uv is not None:
         cloud["u"], cloud["v"] = uv.T
     else:

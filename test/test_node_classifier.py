@@ -58,8 +58,7 @@ def feature_cloud(stamp_ns: int) -> PointCloud2:
 
 
 def rgb_of(code: int) -> list[int]:
-    colour = CLASS_COLOURS[code]
-    return [(colour >> 16) & 0xFF, (colour >> 8) & 0xFF, colour & 0xFF]
+    return unpack_rgb(np.array([CLASS_COLOURS[code]], np.uint32))[0].tolist()
 
 
 def test_classifies_and_draws_overlay(context, model_path):
