@@ -29,6 +29,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from weedseg_ros.bag import BagReader, BagWriter
+from weedseg_ros.msgs.time import stamp_to_ns
 from weedseg_ros.tools import cli, replay
 from weedseg_ros.tools.replay import ReplayOptions, Replayer
 
@@ -224,7 +225,7 @@ def test_replay_process_delivers_every_message_with_clock_and_rate(tmp_path: Pat
 
     # /clock carries exactly the message stamps, in order, one per message
     clocks = [rclpy.serialization.deserialize_message(raw, Clock).clock for _, raw in clock_box]
-    clock_ns = [c.sec * 1_000_000_000 + c.nanosec for c in clocks]
+    clock_ns = [stamp_to_ns(c) for c in clocks]
     assert clock_ns == sorted(stamp for items in stored.values() for stamp, _ in items)
 
     summary = json.loads(summary_file.read_text())

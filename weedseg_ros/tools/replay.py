@@ -29,6 +29,7 @@ from typing import Any
 
 from weedseg_ros.bag import BagMessage, BagReader, message_class
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
+from weedseg_ros.msgs.time import NS_PER_SEC
 from weedseg_ros.tools.cli import console_main
 
 __all__ = [
@@ -43,7 +44,6 @@ __all__ = [
 ]
 
 CLOCK_TOPIC = "/clock"
-NS_PER_S = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -165,11 +165,11 @@ class Replayer:
             raise ConfigError(f"remapping makes several topics publish on one name: {self.output}")
         if absent := sorted(set(self.options.wait_topics) - set(self.output.values())):
             raise ConfigError(f"--wait-topic names topics that are not replayed: {absent}")
-        self.start_ns = reader.start_ns + int(round(self.options.start_offset_s * NS_PER_S))
+        self.start_ns = reader.start_ns + int(round(self.options.start_offset_s * NS_PER_SEC))
         if self.start_ns > reader.end_ns:
             raise BagError(
                 f"start offset {self.options.start_offset_s} s is past the end of {reader.path} "
-                f"({reader.duration_ns / NS_PER_S:.3f} s long)"
+                f"({reader.duration_ns / NS_PER_SEC:.3f} s long)"
             )
         self._publishers: dict[str, Any] = {}
         self._clock_publisher: Any = None
@@ -268,7 +268,7 @@ class Replayer:
             for message in self.reader.messages(self.topics, start_ns=self.start_ns):
                 if loop_first is None:
                     loop_first = message.stamp_ns
-                due = loop_start + (message.stamp_ns - loop_first) / NS_PER_S / options.rate
+                due = loop_start + (message.stamp_ns - loop_first) / NS_PER_SEC / options.rate
                 delay = due - time.monotonic()
                 if delay > 0 and stop.wait(delay):
                     break
@@ -298,7 +298,7 @@ class Replayer:
             counts=counts,
             clock_messages=clock_messages,
             loops=loops,
-            bag_span_s=span_ns / NS_PER_S,
+            bag_span_s=span_ns / NS_PER_SEC,
             wall_s=wall_s,
             max_lateness_s=max_lateness,
             matched=matched,
@@ -320,7 +320,7 @@ class Replayer:
             if publisher.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
                 continue
             remaining = max(deadline - time.monotonic(), 0.0)
-            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * NS_PER_S))):
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * NS_PER_SEC))):
                 missing.append(self.output.get(topic, topic))
         return missing
 
