@@ -33,25 +33,24 @@ def median_ms(func: Callable[[], object], repeat: int) -> float:
     return interleaved_median_ms({"func": func}, repeat)["func"]
 
 
-def best_wall_s(fn: Callable[[], object], repeats: int = 3) -> float:
-    """Best wall time of ``repeats`` runs in seconds (the minimum is the least disturbed)."""
+def _best_s(fn: Callable[[], object], repeats: int, clock: Callable[[], float]) -> float:
     best = np.inf
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         fn()
-        best = min(best, time.perf_counter() - start)
+        best = min(best, clock() - start)
     return best
+
+
+def best_wall_s(fn: Callable[[], object], repeats: int = 3) -> float:
+    """Best wall time of ``repeats`` runs in seconds (the minimum is the least disturbed)."""
+    return _best_s(fn, repeats, time.perf_counter)
 
 
 def best_cpu_s(fn: Callable[[], object], repeats: int = 3) -> float:
     """Best process CPU time of ``repeats`` runs in seconds (all threads: a multi-threaded BLAS is charged for
     every core it uses)."""
-    best = np.inf
-    for _ in range(repeats):
-        start = time.process_time()
-        fn()
-        best = min(best, time.process_time() - start)
-    return best
+    return _best_s(fn, repeats, time.process_time)
 
 
 class WallCpuTimer:
