@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import tempfile
 import time
@@ -123,7 +124,7 @@ def bench_components(sim: Simulator) -> None:
         factory.cloud(lidar.cloud, "velodyne", lidar.stamp_ns)
         factory.camera_messages(camera.stamp_ns, camera.image.rgb, camera.image.label)
 
-    print(f"   messages of one sweep + one frame       {cpu(messages):7.3f}")
+    print(f"   messages of one sweep + one frame       {cpu(messages):7.4f}", flush=True)
 
 
 def bench_recording(seconds: float) -> None:
@@ -132,14 +133,19 @@ def bench_recording(seconds: float) -> None:
     load = os.getloadavg()[0]
     start = time.perf_counter()
     cpu_start = time.process_time()
+    children_start = resource.getrusage(resource.RUSAGE_CHILDREN)
     summary = simulate_recording(config, out, progress=False)
     wall = time.perf_counter() - start
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    worker_cpu = (children.ru_utime - children_start.ru_utime) + (children.ru_stime - children_start.ru_stime)
     size = sum(f.stat().st_size for f in out.iterdir()) / 1e6
     print(f"3. recording {seconds:g} s (VLP-16 10 Hz + {config.camera.width}x{config.camera.height} camera "
           f"10 Hz + odometry 50 Hz): wall {wall:.1f} s (target <= {3 * seconds:.0f} s: "
-          f"{'met' if wall <= 3 * seconds else 'NOT met'}), main-process CPU {time.process_time() - cpu_start:.1f} s, "
-          f"load average before {load:.1f} on {os.cpu_count()} cores, {size:.0f} MB, "
-          f"{sum(summary.message_counts.values())} messages")
+          f"{'met' if wall <= 3 * seconds else 'NOT met'}), {size:.0f} MB, {sum(summary.message_counts.values())} messages")
+    main_cpu = time.process_time() - cpu_start
+    cores = os.cpu_count() or 1
+    print(f"   CPU: main process {main_cpu:.1f} s + camera workers {worker_cpu:.1f} s; load average before {load:.1f} "
+          f"on {cores} cores -> on an otherwise idle machine about {max(main_cpu, (main_cpu + worker_cpu) / cores):.0f} s wall")
     shutil.rmtree(out.parent, ignore_errors=True)
 
 
