@@ -195,6 +195,13 @@ class _MessageFactory:
 _WORKER_SIM: Simulator | None = None
 
 
+def _worker_init() -> None:
+    """Camera worker start-up: one OpenCV thread per process (the pool already uses every core)."""
+    import cv2  # noqa: PLC0415
+
+    cv2.setNumThreads(1)
+
+
 def _render_in_worker(index: int) -> tuple[int, np.ndarray, np.ndarray]:
     """Render camera frame ``index`` with the simulator inherited from the parent (fork)."""
     if _WORKER_SIM is None:
@@ -213,7 +220,8 @@ def _camera_stream(sim: Simulator, workers: int) -> Iterator[tuple[int, np.ndarr
         return
     sim.renderer  # build the per-field render state once, before forking, so workers share it  # noqa: B018
     _WORKER_SIM = sim
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                               initializer=_worker_init)
     try:
         window = 2 * workers
         futures = [pool.submit(_render_in_worker, k) for k in range(min(window, sim.camera_count))]

@@ -55,7 +55,7 @@ class CameraRenderer:
         rays = camera.pixel_rays()
         self.height, self.width = rays.shape[:2]
         self.valid_ray = np.isfinite(rays).all(axis=-1).reshape(-1)
-        self.rays = np.where(np.isfinite(rays), rays, 0.0).reshape(-1, 3)
+        self.rays = np.where(np.isfinite(rays), rays, 0.0).reshape(-1, 3).astype(np.float32)
         u, v = np.meshgrid(np.linspace(-1, 1, self.width), np.linspace(-1, 1, self.height))
         self.vignette = (1.0 - 0.22 * (u * u + v * v) / 2.0).astype(np.float32)[..., None]
         self.sun_visible = sun_visibility(field, light)
@@ -63,7 +63,7 @@ class CameraRenderer:
         self.normals_flat = field.normals.reshape(-1, 3)
         self.ambient_flat = field.ambient.reshape(-1)
         self.height_flat = field.height.reshape(-1)
-        self.wall_noise = np.exp(np.random.default_rng([field.config.seed, 0x3A11]).normal(0.0, 0.3, 65536)).astype(np.float32)
+        self.wall_noise = np.exp(np.random.default_rng([field.config.seed, 0x3A11]).normal(0.0, 0.45, 65536)).astype(np.float32)
         # Exposure and vignetting folded into the albedo scale once.
         self.vignette = self.vignette * np.float32(light.exposure)
 
@@ -71,7 +71,7 @@ class CameraRenderer:
         """Image seen from ``T_world_cam`` (optical frame) at time ``t_s`` [s]; noise from ``rng``."""
         f = self.field
         R, origin = T_world_cam[:3, :3], T_world_cam[:3, 3]
-        dirs = self.rays @ R.T
+        dirs = (self.rays @ R.T.astype(np.float32)).astype(np.float64)
         hits = self.caster.cast(np.broadcast_to(origin, dirs.shape), dirs)
         ok = hits.in_map & self.valid_ray
         t = np.where(ok, hits.t, np.inf)
@@ -99,7 +99,7 @@ class CameraRenderer:
         wall = np.maximum(np.take(self.height_flat, cells) - points[:, 2], 0.0)
         on_wall = wall > 0.004
         if on_wall.any():
-            zbin = np.floor(points[on_wall, 2] / 0.006).astype(np.int64)
+            zbin = np.floor(points[on_wall, 2] / 0.008).astype(np.int64)
             key = (cells[on_wall].astype(np.int64) * 2654435761 + zbin * 40503) & (self.wall_noise.size - 1)
             factor = (0.35 + 0.65 * np.exp(-wall[on_wall] / 0.12)) * self.wall_noise[key]
             linear[on_wall] *= factor[:, None].astype(np.float32)
