@@ -98,6 +98,7 @@ def bench_raycast(sim: Simulator) -> None:
           flush=True)
     for name, o, d, k in (("VLP-16 sweep", lidar_orig, lidar_dirs, 8), ("camera frame", cam_orig, cam_dirs, 64)):
         fast = cpu(lambda: caster.cast(o, d))
+        steps = caster.last_steps / len(o)
         sub_o, sub_d = np.ascontiguousarray(o[::k]), np.ascontiguousarray(d[::k])
         start = time.process_time()
         ref = uniform_march(field.height, field.x0, field.y0, field.cell, sub_o, sub_d)
@@ -106,7 +107,7 @@ def bench_raycast(sim: Simulator) -> None:
         both = hits.in_map & np.isfinite(ref)
         same = np.mean(np.abs(hits.t[both] - ref[both]) < 0.01)
         print(f"   {name:<13} {len(o):>7} rays  hierarchical {fast:7.3f} s  uniform {slow:7.3f} s  "
-              f"ratio {slow / fast:5.1f}x  same hit {100 * same:5.1f} %", flush=True)
+              f"ratio {slow / fast:5.1f}x  same hit {100 * same:5.1f} %  ({steps:.1f} grid steps per ray)", flush=True)
 
 
 def bench_components(sim: Simulator) -> None:

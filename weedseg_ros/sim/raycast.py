@@ -86,6 +86,7 @@ class HeightmapRaycaster:
         self.outside_height = float(outside_height)
         self.zmax = float(self.height.max())
         self.zmin = float(self.height.min())
+        self.last_steps = 0
         # (flat max grid, columns, rows, block size) from the coarsest grid down to the cells themselves.
         self.levels = [self._block_max(int(b)) + (int(b),) for b in blocks]
         self.levels.append((self.flat, self.nx, self.ny, 1))
@@ -183,7 +184,9 @@ class HeightmapRaycaster:
         end = np.array(t_end, dtype=np.float32)
         r = rays.take(np.arange(n))  # private copy: parked rays are marked in place
         dead = 0
+        self.last_steps = 0  # ray-steps of the last cast (all levels): a load-independent cost measure
         while pos.size:
+            self.last_steps += pos.size
             # Cell indices are kept as float32 (exact integers below 2**24) so no step promotes to float64.
             block = self._blocks[level]
             probe = t + _STEP_EPS
