@@ -377,3 +377,28 @@ def test_linescan_footprint_is_in_the_camera_image() -> None:
     u, v = np.round(uv[valid]).astype(int).T
     agree = cam.image.label[v.clip(0, sim.camera.height - 1), u.clip(0, sim.camera.width - 1)] == pts["gt_label"][finite][valid]
     assert agree.mean() > 0.85
+
+
+def test_bad_input_raises_typed_errors(tmp_path) -> None:
+    from weedseg_ros.errors import BagError, PointCloudFormatError
+    from weedseg_ros.sim.recording import simulate_recording
+
+    with pytest.raises(ConfigError):
+        Simulator("boxwood")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError):
+        generate_field(small_config().robot)  # type: ignore[arg-type]
+    with pytest.raises(PointCloudFormatError):
+        HeightmapRaycaster(np.zeros(5, np.float32), 0.0, 0.0, 0.01)
+    caster = HeightmapRaycaster(np.zeros((10, 10), np.float32), 0.0, 0.0, 0.01)
+    with pytest.raises(PointCloudFormatError):
+        caster.cast(np.zeros((3, 3)), np.zeros((2, 3)))
+    # Rays that go up, or start non-finite, simply miss.
+    hits = caster.cast(np.array([[0.05, 0.05, 1.0], [np.nan, 0.0, 1.0]]), np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]))
+    assert not hits.hit.any()
+    config = small_config(seconds=0.3)
+    field = generate_field(config.field)
+    with pytest.raises(ConfigError):
+        Simulator(config, field=generate_field(dataclasses.replace(config.field, seed=99, length=4.0, width=1.0)))
+    with pytest.raises(BagError):
+        simulate_recording(config, tmp_path / "bad", storage="zip", progress=False, workers=1,
+                           simulator=Simulator(config, field=field))

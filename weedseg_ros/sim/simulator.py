@@ -17,6 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
+from weedseg_ros.errors import ConfigError
 from weedseg_ros.sim.config import SimConfig
 from weedseg_ros.sim.field import Field, generate_field
 from weedseg_ros.sim.illumination import Illumination, daylight
@@ -61,6 +62,10 @@ class Simulator:
     """The field, the drive and the sensors of one :class:`SimConfig`."""
 
     def __init__(self, config: SimConfig, *, field: Field | None = None) -> None:
+        if not isinstance(config, SimConfig):
+            raise ConfigError(f"Simulator needs a SimConfig, got {type(config).__name__}")
+        if field is not None and field.config != config.field:
+            raise ConfigError("the given field was generated from a different FieldConfig than config.field")
         self.config = config
         seed = config.field.seed
         self.field = field if field is not None else generate_field(config.field)
