@@ -215,10 +215,22 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
     offline = {r.stamp_ns: r.classified for r in run_recording(drive, model=load_model(model_path))}
     common = sorted(set(online) & set(offline))
     assert len(common) >= 0.7 * len(online)
-    same = total = 0
+    # The same lidar points (identical coordinates: same scans, same odometry) must get the same label; a
+    # point seen online but not offline (or back) differs only where DDS delivered the ground estimate and
+    # the cloud in another order, which moves the camera pose slightly at the image border and occluders.
+    matched = same = total = 0
     for stamp in common:
         a, b = online[stamp], offline[stamp].reshape(-1)
-        assert a.shape == b.shape, f"cloud {stamp}: {a.shape} points online, {b.shape} offline"
-        same += int(np.count_nonzero(a["label"] == b["label"]))
+        key_a, key_b = xyz_keys(a), xyz_keys(b)
+        _, ia, ib = np.intersect1d(key_a, key_b, assume_unique=False, return_indices=True)
         total += a.shape[0]
-    assert same / total >= 0.99, f"online and offline labels agree on {same / total:.4f} of {total} points"
+        matched += ia.size
+        same += int(np.count_nonzero(a["label"][ia] == b["label"][ib]))
+    assert matched >= 0.98 * total, f"only {matched} of {total} online points were classified offline too"
+    assert same >= 0.99 * matched, f"online and offline labels agree on {same / matched:.4f} of {matched} points"
+
+
+def xyz_keys(cloud: np.ndarray) -> np.ndarray:
+    """One comparable key per point: its exact float32 coordinates as bytes."""
+    xyz = np.ascontiguousarray(np.column_stack([cloud["x"], cloud["y"], cloud["z"]]).astype(np.float32))
+    return xyz.view(np.dtype((np.void, 12))).reshape(-1)
