@@ -95,6 +95,8 @@ colouriser:
     diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
     diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     wait_queue_size: 5  # matched sets whose image is newer than the odometry that may wait (in [0, 100])
+    ground_time_offset: 0.05  # a scan's ground correction is taken to hold this long after the scan stamp [s]: a plane fit over a whole 3-D lidar sweep describes the middle of the sweep (half the sweep period, 0.05 for a 10 Hz VLP-16; about 0 for a line scan); the camera's correction is interpolated between the two nearest ones (in [0.0, 1.0])
+    ground_history_size: 20  # ground corrections kept to interpolate the one at an image stamp (the set waits for its next cloud, so the newest correction is usually of a scan after the image) (in [1, 1000])
     rectified: false  # project onto the rectified image (R, P) instead of the raw distorted image (K, D)
     occlusion_test: true  # z-buffer test: points hidden behind nearer points get no colour
     zbuffer_cell_px: 2  # z-buffer cell size in pixels (coarser is faster) (in [1, 64])

@@ -15,6 +15,7 @@ inputs it discards later are reported through ``on_drop(reason, detail)``, warni
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 from collections import deque
 from typing import Any, Callable, Sequence
@@ -33,7 +34,7 @@ from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel
 from weedseg_ros.core.odometry import REASON_EMPTY, REASON_GAP, REASON_NEWER, REASON_OLDER, PoseHistory
 from weedseg_ros.core.sync import ApproximateTimePolicy
-from weedseg_ros.core.transforms import invert_transform
+from weedseg_ros.core.transforms import interpolate_transform, invert_transform
 from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PoseUnavailableError, WeedsegError
 
 __all__ = [
@@ -171,9 +172,17 @@ class SyncConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ColourisationWaitConfig:
-    """How many matched sets may wait for odometry at their image stamp."""
+    """How many matched sets may wait for odometry at their image stamp, and the ground correction's timing."""
 
     wait_queue_size: int = param(5, "matched sets whose image is newer than the odometry that may wait", min=0, max=100)
+    ground_time_offset: float = param(
+        0.05, "a scan's ground correction is taken to hold this long after the scan stamp [s]: a plane fit over a "
+        "whole 3-D lidar sweep describes the middle of the sweep (half the sweep period, 0.05 for a 10 Hz VLP-16; "
+        "about 0 for a line scan); the camera's correction is interpolated between the two nearest ones",
+        min=0.0, max=1.0)
+    ground_history_size: int = param(
+        20, "ground corrections kept to interpolate the one at an image stamp (the set waits for its next cloud, "
+        "so the newest correction is usually of a scan after the image)", min=1, max=1000)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -368,9 +377,14 @@ class ColourisationStage:
     """Approximate-time matching of cloud, image and camera info, then colourisation at the image stamp.
 
     The camera pose at the image stamp: ``T_cam_odom = inv(T_odom_base(t_img) @ T_base_cam)`` with
-    ``T_odom_base(t_img) = T_odom_footprint(t_img) @ T_footprint_base`` -- odometry (x, y, yaw) interpolated at
-    the image stamp, composed with the latest ground correction -- and ``T_base_cam`` the calibration.  A
-    matched set whose image is newer than the odometry waits (``wait_queue_size``) for it.
+    ``T_odom_base(t_img) = T_odom_footprint(t_img) @ T_footprint_base(t_img)`` -- odometry (x, y, yaw)
+    interpolated at the image stamp, composed with the ground correction at the image stamp -- and
+    ``T_base_cam`` the calibration.  Ground corrections are kept by scan stamp; each is taken to hold at
+    ``stamp + ground_time_offset`` (a sweep's plane fit describes the middle of the sweep) and the one at
+    the image stamp is interpolated between the two nearest (held beyond the newest / before the oldest).
+    Not simply the newest: approximate-time matching completes a set only once the next cloud has arrived,
+    so the newest correction is then of a scan that started after the image.  A matched set whose image
+    is newer than the odometry waits (``wait_queue_size``) for it.
 
     Items are opaque; ``decode_cloud(item) -> structured array``, ``decode_image(item) -> (rgb, width,
     height)`` and ``decode_camera(item) -> PinholeCamera`` turn them into arrays when a set is used.
@@ -391,7 +405,7 @@ class ColourisationStage:
         self.on_drop = on_drop
         self.on_warning = on_warning
         self.history = odometry.history()
-        self.T_footprint_base: np.ndarray | None = None
+        self.grounds: deque[tuple[int, np.ndarray]] = deque(maxlen=max(int(wait.ground_history_size), 1))
         self.policy = self._new_policy()
         self.newest: list[int | None] = [None, None, None]
         self.waiting: deque[tuple[tuple[int, Any], tuple[int, Any], tuple[int, Any]]] = deque()
@@ -417,9 +431,42 @@ class ColourisationStage:
             self.waiting.clear()
         return self._colourise_waiting()
 
+    @property
+    def T_footprint_base(self) -> np.ndarray | None:
+        """The newest ground correction (None before the first)."""
+        return self.grounds[-1][1] if self.grounds else None
+
     def add_ground(self, stamp_ns: int, T_footprint_base: np.ndarray) -> None:
-        """The latest pose correction (base_footprint -> base_link) from the pose corrector."""
-        self.T_footprint_base = np.asarray(T_footprint_base, dtype=np.float64)
+        """A scan's pose correction (base_footprint -> base_link) from the pose corrector, by scan stamp.
+
+        Corrections arrive in stamp order; an older stamp than the newest is a clock jump when more than
+        ``CLOCK_JUMP_NS`` older (the history restarts), else it is ignored (late); an equal one replaces it.
+        """
+        T = np.asarray(T_footprint_base, dtype=np.float64)
+        if self.grounds and stamp_ns <= self.grounds[-1][0]:
+            newest = self.grounds[-1][0]
+            if stamp_ns == newest:
+                self.grounds.pop()
+            elif newest - stamp_ns > CLOCK_JUMP_NS:
+                self.grounds.clear()
+            else:
+                return
+        self.grounds.append((int(stamp_ns), T))
+
+    def ground_at(self, stamp_ns: int) -> np.ndarray:
+        """``T_footprint_base`` at ``stamp_ns``: interpolated between the corrections around it (see the class)."""
+        if not self.grounds:
+            raise InputRejected("no_ground_pose", "no ground pose yet: the camera height is unknown")
+        offset = int(round(self.wait.ground_time_offset * 1e9))
+        query = int(stamp_ns) - offset  # compare with the scan stamps
+        stamps = [s for s, _ in self.grounds]
+        after = bisect.bisect_right(stamps, query)
+        if after == 0:
+            return self.grounds[0][1]
+        if after == len(stamps):
+            return self.grounds[-1][1]
+        (s0, T0), (s1, T1) = self.grounds[after - 1], self.grounds[after]
+        return interpolate_transform(T0, T1, (query - s0) / (s1 - s0))
 
     def add_cloud(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
         return self._add(CLOUD, stamp_ns, item)
@@ -468,9 +515,8 @@ class ColourisationStage:
 
     def camera_pose(self, image_ns: int) -> np.ndarray:
         """``T_cam_odom`` at the image stamp; :class:`PoseUnavailableError` / :class:`InputRejected` if unknown."""
-        if self.T_footprint_base is None:
-            raise InputRejected("no_ground_pose", "no ground pose yet: the camera height is unknown")
-        T_odom_base = self.history.at(image_ns) @ self.T_footprint_base
+        T_footprint_base = self.ground_at(image_ns)
+        T_odom_base = self.history.at(image_ns) @ T_footprint_base
         return invert_transform(T_odom_base @ self.T_base_cam)
 
     def _colourise(self, cloud_in: tuple[int, Any], image_in: tuple[int, Any], info_in: tuple[int, Any]) -> ColouredFrame:
