@@ -387,7 +387,8 @@ def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, fl
             # Inner, shaded leaves near the ground are darker.
             colour_scale = (0.6 + 0.4 * np.clip((cap - base) / top_height * 1.5, 0, 1))[..., None]
             tex = np.exp(0.3 * leaf)[..., None]
-            alb = (colour[None, None, :] * (1 - shoot_amount[..., None]) + shoot[None, None, :] * shoot_amount[..., None]) * tex * colour_scale
+            mix = shoot_amount[..., None]
+            alb = (colour[None, None, :] * (1 - mix) + shoot[None, None, :] * mix) * tex * colour_scale
             b.paint(ys, xs, h, CROP, ident, alb.astype(np.float32), b.soil_reflect_noise(ys, xs, "boxwood", h.shape))
             plants.append((px, py, radius))
     return plants
@@ -438,7 +439,8 @@ def _build_sugarbeet(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, 
             px += b.rng.normal(0, c.plant_jitter)
             py = row + b.rng.normal(0, c.plant_jitter)
             large = b.rng.random() < c.large_plant_fraction
-            diameter = c.plant_size * (1.0 if large else 0.35) * float(np.exp(b.rng.normal(0, c.plant_size_spread / max(c.plant_size, 1e-3))))
+            spread = c.plant_size_spread / max(c.plant_size, 1e-3)
+            diameter = c.plant_size * (1.0 if large else 0.35) * float(np.exp(b.rng.normal(0, spread)))
             radius = max(diameter / 2, 0.015)
             n_leaves = int(b.rng.integers(6, 12) if large else b.rng.integers(2, 6))
             leaf_height = radius * b.rng.uniform(0.5, 0.9)
@@ -482,7 +484,8 @@ def _build_grass(b: _Builder, gx: float, gy: float, size: float, ident: int) -> 
     stripes = 1 + 0.22 * np.cos(np.pi * 3 * v_best)  # parallel veins along the blade
     colour = _instance_colour("grass", rng, 0.22)
     tex = (stripes * np.exp(0.08 * b.leaf_noise[ys, xs]))[..., None]
-    b.paint(ys, xs, h, WEED, ident, (colour[None, None, :] * tex).astype(np.float32), b.soil_reflect_noise(ys, xs, "grass", h.shape))
+    albedo = (colour[None, None, :] * tex).astype(np.float32)
+    b.paint(ys, xs, h, WEED, ident, albedo, b.soil_reflect_noise(ys, xs, "grass", h.shape))
     return float(np.nanmax(h)) if np.isfinite(h).any() else base
 
 

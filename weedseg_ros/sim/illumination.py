@@ -67,7 +67,8 @@ class Illumination:
         ax, ay = gx - ix, gy - iy
         sx, sy = ax * ax * (3 - 2 * ax), ay * ay * (3 - 2 * ay)
         n = self.cloud_noise
-        value = ((n[iy, ix] * (1 - sx) + n[iy, ix + 1] * sx) * (1 - sy) + (n[iy + 1, ix] * (1 - sx) + n[iy + 1, ix + 1] * sx) * sy)
+        value = ((n[iy, ix] * (1 - sx) + n[iy, ix + 1] * sx) * (1 - sy)
+                 + (n[iy + 1, ix] * (1 - sx) + n[iy + 1, ix + 1] * sx) * sy)
         blocked = 1.0 / (1.0 + np.exp(-3.0 * (value - (1.0 - 2.0 * self.cloud_cover))))
         return (1.0 - 0.85 * depth * blocked).astype(np.float32)
 
