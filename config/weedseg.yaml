@@ -188,3 +188,7 @@ classifier:
     histogram_matching: true  # match each image's histogram to the model's colour reference
     vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
     vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
+    smoothing.knn_neighbours: 0  # k of the confidence-weighted k-NN majority vote (the point itself included); 0 = off (in [0, 256])
+    smoothing.knn_radius: 0.05  # neighbours farther than this do not vote in the k-NN step [m]; 0 = no limit (in [0.0, 5.0])
+    smoothing.component_radius: 0.03  # CROP/WEED points closer than this belong to one plant object [m]; 0 = no component vote (in [0.0, 1.0])
+    smoothing.weed_share: 0.5  # a plant object is WEED only if WEED holds at least this share of its confidence-weighted votes (in [0.0, 1.0])

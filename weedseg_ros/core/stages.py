@@ -23,7 +23,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from weedseg_ros.core.camera import PinholeCamera
-from weedseg_ros.core.cloud import drop_fields, with_fields
+from weedseg_ros.core.cloud import drop_fields, with_fields, xyz
 from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.core.colourise import Colouriser, ColouriserConfig
 from weedseg_ros.core.config import param, validate
@@ -33,6 +33,7 @@ from weedseg_ros.core.integrator import ScanIntegrator, IntegratorConfig, point_
 from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel
 from weedseg_ros.core.odometry import REASON_EMPTY, REASON_GAP, REASON_NEWER, REASON_OLDER, PoseHistory
+from weedseg_ros.core.smoothing import SmoothingConfig, smooth_labels
 from weedseg_ros.core.sync import ApproximateTimePolicy
 from weedseg_ros.core.transforms import interpolate_transform, invert_transform
 from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PoseUnavailableError, WeedsegError
@@ -565,11 +566,13 @@ def draw_overlay(image: np.ndarray, u: np.ndarray, v: np.ndarray, visible: np.nd
 
 
 class ClassificationStage:
-    """Labels a feature cloud with a trained model and builds the classified cloud and the overlay."""
+    """Labels a feature cloud with a trained model, smooths the labels over the plants (``smoothing``) and
+    builds the classified cloud and the overlay."""
 
-    def __init__(self, model: TrainedModel, config: ClassificationConfig) -> None:
+    def __init__(self, model: TrainedModel, config: ClassificationConfig, smoothing: SmoothingConfig | None = None) -> None:
         self.model = model
         self.config = config
+        self.smoothing = smoothing if smoothing is not None else SmoothingConfig()
         self.feature_names = tuple(model.feature_names)
         self.colours = class_colour_table()
 
@@ -586,6 +589,7 @@ class ClassificationStage:
         labels, confidence = self.model.classifier.predict(
             features_from_cloud(flat, self.feature_names), unknown_below=self.config.unknown_below
         )
+        labels, confidence = smooth_labels(xyz(flat), labels, confidence, self.smoothing)
         if self.config.colour_mode == "original":
             if "rgb" not in names:
                 raise InputRejected("no_rgb_field", "colour_mode 'original' needs an rgb field in the feature cloud")

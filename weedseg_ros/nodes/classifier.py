@@ -27,6 +27,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
 from weedseg_ros.core.model_file import check_features, load_model
+from weedseg_ros.core.smoothing import SmoothingConfig
 from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, ExactStampPairs
 from weedseg_ros.errors import ConfigError, WeedsegError
 from weedseg_ros.msgs.image import array_to_image, image_to_rgb
@@ -60,7 +61,8 @@ class ClassifierNode(WeedsegNode):
         self.feature_config = declare_config(self, FeatureConfig)
         self.model = load_model(self.config.model_path)
         check_features(self.model, FeatureExtractor(self.feature_config).feature_names, feature_config=self.feature_config)
-        self.stage = ClassificationStage(self.model, self.classification_config)
+        self.stage = ClassificationStage(self.model, self.classification_config,
+                                         declare_config(self, SmoothingConfig, "smoothing."))
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         # The classified cloud is RELIABLE whatever qos.output_reliability says (the consumer must see every cloud).
         reliable = QoSProfile(depth=self.qos_config.depth, reliability=ReliabilityPolicy.RELIABLE)

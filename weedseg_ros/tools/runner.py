@@ -26,6 +26,7 @@ from weedseg_ros.core.ground import GroundConfig, PoseCorrector
 from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel, check_features, load_model
+from weedseg_ros.core.smoothing import SmoothingConfig
 from weedseg_ros.core.stages import (
     ClassificationConfig,
     ClassificationStage,
@@ -181,7 +182,8 @@ class OfflineGraph:
             if self.extractor is None:
                 raise ConfigError("classifying needs the features: extract_features=False is not possible with a model")
             check_features(model, self.extractor.feature_names)
-            self.classification = ClassificationStage(model, params.config("classifier", ClassificationConfig))
+            self.classification = ClassificationStage(model, params.config("classifier", ClassificationConfig),
+                                                      params.config("classifier", SmoothingConfig, "smoothing."))
         self.last_ground = (0.0, 0.0, 0.0)
         if frame_stride < 1:
             raise ConfigError(f"frame_stride={frame_stride} must be >= 1")
