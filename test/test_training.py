@@ -270,3 +270,26 @@ def test_end_to_end_extract_train_save_load_predict(tmp_path):
     features = robot_extractor.extract(test_cloud, test_image)
     labels, _ = loaded.classifier.predict(features_from_cloud(features, loaded.feature_names))
     assert np.mean(labels == test_cloud["gt_label"]) > 0.9
+
+
+def test_class_weight_spec_and_a_heavier_crop_weight_spares_the_crop():
+    from weedseg_ros.core.labels import CROP, SOIL, WEED
+    from weedseg_ros.errors import ConfigError
+    from weedseg_ros.tools.training import parse_class_weight, train_svm
+
+    assert parse_class_weight("balanced") == "balanced"
+    assert parse_class_weight("soil=1,crop=5,weed=1") == {SOIL: 1.0, CROP: 5.0, WEED: 1.0}
+    for bad in ("crop=0", "tree=1", "crop=x"):
+        with pytest.raises(ConfigError):
+            parse_class_weight(bad)
+    # Crop and weed overlap in feature space: the crop weight moves the boundary into the weed class.
+    rng = np.random.default_rng(4)
+    X = np.vstack([rng.normal(0.0, 1.0, (600, 2)), rng.normal(1.2, 1.0, (600, 2)), rng.normal(6.0, 1.0, (300, 2))])
+    y = np.repeat(np.array([CROP, WEED, SOIL], np.uint8), [600, 600, 300])
+    crop_as_weed = {}
+    for spec in ("balanced", "soil=1,crop=5,weed=1"):
+        result = train_svm(X.astype(np.float32), y, {"C": (1.0,), "gamma": (0.5,)}, cv=0,
+                           class_weight=parse_class_weight(spec))
+        predicted, _ = result.classifier.predict(X[:600].astype(np.float32))
+        crop_as_weed[spec] = np.mean(predicted == WEED)
+    assert crop_as_weed["soil=1,crop=5,weed=1"] < 0.5 * crop_as_weed["balanced"]

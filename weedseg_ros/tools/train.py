@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--random-state", type=int, default=0, metavar="S", help="seed for subsampling and fits")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use at most N frames per run")
     parser.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel grid-search fits (-1 = all cores)")
+    parser.add_argument("--class-weight", default="balanced", metavar="SPEC",
+                        help='SVM class weights: "balanced" or e.g. "soil=1,crop=5,weed=1" (costlier crop errors)')
 
 
 def _feature_config(groups_text: str) -> FeatureConfig:
@@ -73,7 +75,7 @@ def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_re
 def run(args: argparse.Namespace) -> int:
     """Train and save; prints a one-screen summary.  Returns 0 on success."""
     from weedseg_ros.core.model_file import save_model
-    from weedseg_ros.tools.training import parse_grid, resolve_labels, train_model
+    from weedseg_ros.tools.training import parse_class_weight, parse_grid, resolve_labels, train_model
 
     config = _feature_config(args.features)
     if args.max_points is not None and args.max_points < 10:
@@ -87,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     model = train_model(
         table, labels, args.model, grid=grid, cv=args.cv, random_state=args.random_state,
         max_points=args.max_points, label_source=args.labels, feature_config=feature_config, n_jobs=args.jobs,
+        class_weight=parse_class_weight(args.class_weight),
     )
     path = save_model(args.out, model)
     summary = model.metadata["training"]

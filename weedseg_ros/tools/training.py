@@ -36,7 +36,7 @@ from weedseg_ros.core.features import (
     feature_config_to_dict,
     feature_group,
 )
-from weedseg_ros.core.labels import CLASS_NAMES, CROP, NO_LABEL, SOIL, WEED
+from weedseg_ros.core.labels import CLASS_CODES, CLASS_NAMES, CROP, NO_LABEL, SOIL, WEED
 from weedseg_ros.core.model_file import TrainedModel, library_versions
 from weedseg_ros.errors import ConfigError, TrainingDataError
 
@@ -307,6 +307,28 @@ def export_svm(scaler: Any, svc: Any) -> SvmClassifier:
     )
 
 
+def parse_class_weight(text: str | None) -> str | dict[int, float]:
+    """``"balanced"`` or ``"soil=1,crop=5,weed=1"`` -> what :func:`train_svm` takes (ConfigError otherwise)."""
+    if text is None or text.strip() == "balanced":
+        return "balanced"
+    weights: dict[int, float] = {}
+    for item in text.split(","):
+        name, _, value = item.partition("=")
+        code = CLASS_CODES.get(name.strip())
+        try:
+            weight = float(value)
+        except ValueError:
+            weight = float("nan")
+        if code is None or not weight > 0 or not np.isfinite(weight):
+            raise ConfigError(f"class weight {item!r}: want <class>=<positive number>, classes {sorted(CLASS_CODES)}")
+        weights[code] = weight
+    return weights
+
+
+def _class_weight(value: str | Mapping[int, float]) -> str | dict[int, float]:
+    return value if isinstance(value, str) else {int(k): float(v) for k, v in value.items()}
+
+
 def train_svm(
     X: np.ndarray,
     y: np.ndarray,
@@ -317,8 +339,13 @@ def train_svm(
     max_points: int | None = 20000,
     scoring: str = "balanced_accuracy",
     n_jobs: int | None = None,
+    class_weight: str | Mapping[int, float] = "balanced",
 ) -> TrainingResult:
-    """RBF SVM with grid search over C and gamma; ``cv < 2`` or a one-point grid fits the first setting."""
+    """RBF SVM with grid search over C and gamma; ``cv < 2`` or a one-point grid fits the first setting.
+
+    ``class_weight``: ``"balanced"`` (inverse class frequency) or per-class-code weights, e.g. a heavier CROP
+    weight makes calling crop weed costlier (paper 000's asymmetric cost: the manipulator must not treat crop).
+    """
     from sklearn.model_selection import GridSearchCV, StratifiedKFold
     from sklearn.pipeline import Pipeline
     from sklearn.preprocessing import StandardScaler
@@ -332,8 +359,8 @@ def train_svm(
     c_values = tuple(grid["C"])
     pipeline = Pipeline([
         ("scale", StandardScaler()),
-        ("svc", SVC(kernel="rbf", decision_function_shape="ovo", class_weight="balanced", cache_size=500,
-                    random_state=random_state)),
+        ("svc", SVC(kernel="rbf", decision_function_shape="ovo", class_weight=_class_weight(class_weight),
+                    cache_size=500, random_state=random_state)),
     ])
     smallest_class = min(info["class_counts"].values())
     folds = min(int(cv), smallest_class)
@@ -361,6 +388,7 @@ def train_svm(
         "grid": {"C": list(c_values), "gamma": list(gammas)},
         "cv_folds": folds if cv_score is not None else 0,
         "cv_scoring": scoring,
+        "class_weight": class_weight if isinstance(class_weight, str) else {CLASS_NAMES[int(k)]: float(v) for k, v in class_weight.items()},
         "cv_score": cv_score,
         "n_support_vectors": n_sv,
         "support_vector_fraction": n_sv / info["n_train"],
@@ -570,10 +598,12 @@ def train_model(
     label_source: str = "gt",
     feature_config: FeatureConfig | None = None,
     n_jobs: int | None = None,
+    class_weight: str | Mapping[int, float] = "balanced",
 ) -> TrainedModel:
     """Train ``kind`` (svm | gmm | kmeans) on a table and bundle it with its feature list and reference."""
     if kind == "svm":
-        result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points, n_jobs=n_jobs)
+        result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points, n_jobs=n_jobs,
+                           class_weight=class_weight)
     elif kind == "gmm":
         result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points)
     elif kind == "kmeans":
