@@ -30,6 +30,8 @@ from weedseg_ros.sim.raycast import HeightmapRaycaster
 from weedseg_ros.sim.recording import _MessageFactory, simulate_recording
 from weedseg_ros.sim.simulator import Simulator
 
+from _timing import best_cpu_s
+
 
 def uniform_march(height: np.ndarray, x0: float, y0: float, cell: float, origins: np.ndarray,
                   directions: np.ndarray, chunk: int = 20000) -> np.ndarray:
@@ -73,16 +75,6 @@ def uniform_march(height: np.ndarray, x0: float, y0: float, cell: float, origins
     return out
 
 
-def cpu(fn, repeats: int = 3) -> float:
-    """Best CPU time of ``repeats`` calls."""
-    best = np.inf
-    for _ in range(repeats):
-        start = time.process_time()
-        fn()
-        best = min(best, time.process_time() - start)
-    return best
-
-
 def bench_raycast(sim: Simulator) -> None:
     field = sim.field
     caster = HeightmapRaycaster(field.height, field.x0, field.y0, field.cell)
@@ -97,7 +89,7 @@ def bench_raycast(sim: Simulator) -> None:
     print("1. ray casting (CPU s; baseline = uniform half-cell marching on every k-th ray, scaled to all)",
           flush=True)
     for name, o, d, k in (("VLP-16 sweep", lidar_orig, lidar_dirs, 8), ("camera frame", cam_orig, cam_dirs, 64)):
-        fast = cpu(lambda: caster.cast(o, d))
+        fast = best_cpu_s(lambda: caster.cast(o, d))
         steps = caster.last_steps / len(o)
         sub_o, sub_d = np.ascontiguousarray(o[::k]), np.ascontiguousarray(d[::k])
         start = time.process_time()
@@ -114,10 +106,10 @@ def bench_components(sim: Simulator) -> None:
     print("2. components (CPU s, best of 3)", flush=True)
     config = sim.config
     print(f"   field generation ({sim.field.shape[1]}x{sim.field.shape[0]} cells)   "
-          f"{cpu(lambda: generate_field(config.field), repeats=1):7.3f}", flush=True)
-    print(f"   VLP-16 sweep (1800 firings x 16)       {cpu(lambda: sim.lidar_frame(40)):7.3f}")
+          f"{best_cpu_s(lambda: generate_field(config.field), repeats=1):7.3f}", flush=True)
+    print(f"   VLP-16 sweep (1800 firings x 16)       {best_cpu_s(lambda: sim.lidar_frame(40)):7.3f}")
     print(f"   camera frame {config.camera.width}x{config.camera.height} (render+shade)   "
-          f"{cpu(lambda: sim.camera_frame(40)):7.3f}")
+          f"{best_cpu_s(lambda: sim.camera_frame(40)):7.3f}")
     factory = _MessageFactory(sim)
     lidar, camera = sim.lidar_frame(40), sim.camera_frame(40)
 
@@ -125,7 +117,7 @@ def bench_components(sim: Simulator) -> None:
         factory.cloud(lidar.cloud, "velodyne", lidar.stamp_ns)
         factory.camera_messages(camera.stamp_ns, camera.image.rgb, camera.image.label)
 
-    print(f"   messages of one sweep + one frame       {cpu(messages):7.4f}", flush=True)
+    print(f"   messages of one sweep + one frame       {best_cpu_s(messages):7.4f}", flush=True)
 
 
 def bench_recording(seconds: float) -> None:
