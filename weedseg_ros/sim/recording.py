@@ -63,26 +63,35 @@ class RecordingSummary:
     sim_config: Path
 
 
-def calibration_parameters(sim: Simulator) -> dict[str, Any]:
-    """The parameters a node graph needs to process the recording (for ``/**: ros__parameters``)."""
+#: Line scans per integrated cloud: 2 s of a 25 Hz scanner (the VLP-16 default of 10 sweeps is 1 s).
+LINESCAN_INTEGRATED_SCANS = 50
+
+
+def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
+    """The parameters a node graph needs to process the recording, by parameter-file section.
+
+    ``/**`` (every node): the frames and the sensor mounts; ``pose_corrector``: the lidar kind and the nominal
+    height of base_link (the simulator's base_link lies on the wheel-contact plane); for a line scanner,
+    ``scan_integrator``: enough scans per integrated cloud to cover the camera's view.  What the recording
+    is (preset, seed, day, frames, encoding) is in ``sim_config.json``, not in parameters no node declares.
+    """
     config = sim.config
     mount = config.vlp16.mount if config.sensor == "vlp16" else config.linescan.mount
-    return {
-        "lidar_to_base": [float(v) for v in mount],
-        "camera_to_base": [float(v) for v in config.camera.mount],
-        "sensor": "cloud3d" if config.sensor == "vlp16" else "linescan",
-        "nominal_height": 0.0,
-        "odom_frame": ODOM_FRAME,
-        "base_frame": BASE_FRAME,
-        "sim.lidar_model": config.sensor,
-        "sim.lidar_frame": sim.lidar_frame_id,
-        "sim.lidar_topic": TOPICS["points"] if config.sensor == "vlp16" else TOPICS["scan"],
-        "sim.camera_frame": CAMERA_FRAME,
-        "sim.image_encoding": "bayer_rggb8" if config.camera.bayer else "rgb8",
-        "sim.preset": config.field.preset,
-        "sim.seed": int(config.field.seed),
-        "sim.day": int(config.field.day),
+    sections: dict[str, dict[str, Any]] = {
+        "/**": {
+            "lidar_to_base": [float(v) for v in mount],
+            "camera_to_base": [float(v) for v in config.camera.mount],
+            "odom_frame": ODOM_FRAME,
+            "base_frame": BASE_FRAME,
+        },
+        "pose_corrector": {
+            "sensor": "cloud3d" if config.sensor == "vlp16" else "linescan",
+            "nominal_height": 0.0,
+        },
     }
+    if config.sensor != "vlp16":
+        sections["scan_integrator"] = {"max_scans": LINESCAN_INTEGRATED_SCANS}
+    return sections
 
 
 def _yaml_value(value: Any) -> str:
@@ -101,11 +110,12 @@ def _yaml_value(value: Any) -> str:
     return json.dumps(str(value))
 
 
-def write_calibration(path: Path, params: dict[str, Any]) -> None:
-    """Write a ROS 2 parameter file applying ``params`` to every node (``/**``)."""
-    lines = ["# Calibration of a simulated recording (weedseg_ros simulate); applies to every node.", "/**:",
-             "  ros__parameters:"]
-    lines += [f"    {name}: {_yaml_value(value)}" for name, value in params.items()]
+def write_calibration(path: Path, sections: dict[str, dict[str, Any]]) -> None:
+    """Write a ROS 2 parameter file with one ``ros__parameters`` block per section (``/**`` = every node)."""
+    lines = ["# Calibration of a simulated recording (weedseg_ros simulate); give it after config/weedseg.yaml."]
+    for section, params in sections.items():
+        lines += [f"{section}:", "  ros__parameters:"]
+        lines += [f"    {name}: {_yaml_value(value)}" for name, value in params.items()]
     path.write_text("\n".join(lines) + "\n")
 
 

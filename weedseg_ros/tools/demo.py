@@ -39,12 +39,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="boxwood", choices=("boxwood", "sugarbeet"))
     parser.add_argument("--sensor", default="vlp16", choices=("vlp16", "linescan"))
     parser.add_argument("--seconds", type=float, default=12.0, help="length of each simulated drive [s]")
-    parser.add_argument("--train-seed", type=int, default=11)
-    parser.add_argument("--train-day", type=int, default=1)
+    parser.add_argument("--train-seeds", default="11,33", help="seeds (plants) of the training drives")
+    parser.add_argument("--train-days", default="1,3", help="days (light, soil moisture) of the training drives")
     parser.add_argument("--test-seed", type=int, default=22)
     parser.add_argument("--test-day", type=int, default=2)
     parser.add_argument("--rate", type=float, default=0.5, help="replay rate of the test drive into the nodes")
-    parser.add_argument("--max-points", type=int, default=12000, help="training points (stratified subsample)")
+    parser.add_argument("--max-points", type=int, default=24000, help="training points (stratified subsample)")
     # C and gamma from a grid search on two validation drives (seeds 33/44, days 3/4), not on the test drive;
     # crop weighted 5x so that calling crop weed is costly (paper 000: the manipulator must spare the crop).
     parser.add_argument("--grid", default="C=1;gamma_factor=0.3",
@@ -57,9 +57,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # -- step 1: recordings -------------------------------------------------------------------------------------
-def simulate_pair(args: argparse.Namespace, out: Path) -> dict[str, Path]:
-    """Simulate the training and the test drive in parallel; reuse them with ``--reuse``."""
-    runs = {"train": (args.train_seed, args.train_day), "test": (args.test_seed, args.test_day)}
+def training_runs(args: argparse.Namespace) -> list[tuple[int, int]]:
+    """(seed, day) of every training drive."""
+    seeds = [int(v) for v in str(args.train_seeds).split(",") if v.strip()]
+    days = [int(v) for v in str(args.train_days).split(",") if v.strip()]
+    if not seeds or len(seeds) != len(days):
+        raise WeedsegError(f"--train-seeds {args.train_seeds} and --train-days {args.train_days} must pair up")
+    if (args.test_seed, args.test_day) in zip(seeds, days) or args.test_seed in seeds or args.test_day in days:
+        raise WeedsegError("the test drive must have its own seed (plants) and day (light)")
+    return list(zip(seeds, days))
+
+
+def simulate_drives(args: argparse.Namespace, out: Path) -> dict[str, Path]:
+    """Simulate the training drives and the test drive in parallel; reuse them with ``--reuse``."""
+    runs = {f"train{i + 1}": run for i, run in enumerate(training_runs(args))}
+    runs["test"] = (args.test_seed, args.test_day)
     paths = {name: out / name for name in runs}
     processes = {}
     for name, (seed, day) in runs.items():
@@ -290,8 +302,8 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
     m = facts["online"]["metrics"]
     lines = [
         "# weedseg_ros demo report", "",
-        f"Simulated {facts['preset']} field, {facts['sensor']} + camera; training drive seed {facts['train_seed']} day "
-        f"{facts['train_day']}, test drive seed {facts['test_seed']} day {facts['test_day']} (different plants, different light).",
+        f"Simulated {facts['preset']} field, {facts['sensor']} + camera; training drives (seed, day) {facts['train_runs']}, "
+        f"held-out test drive seed {facts['test_seed']} day {facts['test_day']} (other plants, other light).",
         "", "## Held-out test drive, through the five nodes over DDS", "",
         f"- classified clouds received on /weedseg/classified: {facts['clouds_received']} "
         f"(scans replayed: {facts['scans_replayed']}, frame {', '.join(sorted(facts['frame_ids']))})",
@@ -349,15 +361,16 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[demo] 1/4 simulating the training and the test drive ({args.seconds:.0f} s each) ...", flush=True)
-    bags = simulate_pair(args, out)
+    print(f"[demo] 1/4 simulating {len(training_runs(args))} training drives and the test drive ({args.seconds:.0f} s each) ...", flush=True)
+    bags = simulate_drives(args, out)
+    train_bags = [path for name, path in bags.items() if name.startswith("train")]
 
-    print("[demo] 2/4 features of the training drive, SVM grid search ...", flush=True)
-    params = GraphParameters.from_files(recording_param_files(bags["train"], REPO_CONFIG))
+    print("[demo] 2/4 features of the training drives (the nodes' stages, offline), SVM ...", flush=True)
+    params = GraphParameters.from_files(recording_param_files(train_bags[0], REPO_CONFIG))
     feature_config = params.config("feature_extractor", FeatureConfig)
     model_path = out / "model.npz"
     grid = parse_grid(args.grid)
-    train_table = load_feature_table([bags["train"]], feature_config, random_state=args.random_state, frame_stride=2)
+    train_table = load_feature_table(train_bags, feature_config, random_state=args.random_state, frame_stride=2)
     if args.reuse and model_path.is_file():
         model = load_model(model_path)
     else:
@@ -395,7 +408,7 @@ def run(args: argparse.Namespace) -> int:
         plots["overlay frame (classes drawn into the camera image)"] = overlay_path
     summary = model.metadata.get("training", {})
     facts = {
-        "preset": args.preset, "sensor": args.sensor, "train_seed": args.train_seed, "train_day": args.train_day,
+        "preset": args.preset, "sensor": args.sensor, "train_runs": training_runs(args),
         "test_seed": args.test_seed, "test_day": args.test_day, "rate": args.rate,
         "online": online, "offline_accuracy": offline_accuracy,
         "clouds_received": len(collector.clouds), "scans_replayed": len(graph["published"]),
