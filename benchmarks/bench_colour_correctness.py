@@ -3,9 +3,12 @@
 For every coloured point, does its colour come from its own object?  The point's ground-truth class
 (``gt_label``) is compared with the simulator's label mask at the pixel it took its colour from.  The same
 graph stages as the nodes (offline runner) colour a simulated boxwood drive twice: occlusion test on (the
-default) and off.  Goal (issue 4): >= 99 % with the test.
+default) and off.  Goal (issue 4): >= 99 % with the test.  Coverage = coloured / in-image points (the
+occlusion test withholds colour from points it takes for hidden).  ``--budget`` adds the oracle run with the
+simulator's true pose (``/sim/true_pose``) instead of the estimated ground correction + odometry: the
+difference is what pose errors cost, the rest comes from the sensors and the colouriser.
 
-    python benchmarks/bench_colour_correctness.py [--seconds 4] [--preset boxwood] [--bag DIR]
+    python benchmarks/bench_colour_correctness.py [--seconds 4] [--preset boxwood] [--seed 5] [--day 3] [--bag DIR] [--budget]
 """
 
 from __future__ import annotations
@@ -15,27 +18,42 @@ import tempfile
 import time
 from pathlib import Path
 
-from weedseg_ros.tools.gt_checks import colour_agreement, label_images
+from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
+from weedseg_ros.tools.gt_checks import class_agreement, label_images, run_with_true_pose
 from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files, run_recording
 
+CLASS_NAMES = {SOIL: "soil", CROP: "crop", WEED: "weed", UNKNOWN: "unknown"}
 
-def correctness(bag: Path, occlusion_test: bool) -> tuple[float, int, float]:
+
+def correctness(bag: Path, occlusion_test: bool, true_pose: bool = False) -> tuple[float, int, float, float, dict]:
+    """(correct fraction, coloured points, s/frame, coverage, {class: (in image, coloured, correct)})."""
     params = GraphParameters.from_files(recording_param_files(bag),
                                         {"colouriser": {"occlusion_test": occlusion_test, "drop_invalid": False}})
     graph = OfflineGraph(params, extract_features=False)
     masks = label_images(bag)
-    checked = correct = 0
+    totals: dict[int, list[int]] = {}
     started = time.perf_counter()
     frames = 0
-    for result in run_recording(bag, graph=graph):
+    results = run_with_true_pose(bag, graph) if true_pose else run_recording(bag, graph=graph)
+    for result in results:
         mask = masks.get(result.coloured.image_stamp_ns)
         if mask is None:
             continue
-        n, ok = colour_agreement(result.coloured.cloud, mask)
-        checked += n
-        correct += ok
+        for label, counts in class_agreement(result.coloured.cloud, mask).items():
+            total = totals.setdefault(label, [0, 0, 0])
+            for i, n in enumerate(counts):
+                total[i] += n
         frames += 1
-    return correct / max(checked, 1), checked, (time.perf_counter() - started) / max(frames, 1)
+    in_image = sum(t[0] for t in totals.values())
+    coloured = sum(t[1] for t in totals.values())
+    correct = sum(t[2] for t in totals.values())
+    return (correct / max(coloured, 1), coloured, (time.perf_counter() - started) / max(frames, 1),
+            coloured / max(in_image, 1), totals)
+
+
+def per_class(totals: dict) -> str:
+    return ", ".join(f"{CLASS_NAMES.get(c, c)} {100 * t[2] / max(t[1], 1):.1f} % ({100 * t[1] / max(t[0], 1):.0f} % coloured)"
+                     for c, t in sorted(totals.items()))
 
 
 def main() -> None:
@@ -43,6 +61,9 @@ def main() -> None:
     parser.add_argument("--bag", type=Path, help="a simulated recording (default: simulate one)")
     parser.add_argument("--seconds", type=float, default=4.0)
     parser.add_argument("--preset", default="boxwood")
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--day", type=int, default=3)
+    parser.add_argument("--budget", action="store_true", help="also run with the true pose (oracle)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         bag = args.bag
@@ -51,14 +72,23 @@ def main() -> None:
             from weedseg_ros.sim.recording import simulate_recording
 
             bag = Path(tmp) / "drive"
-            simulate_recording(sim_config(args.preset, "vlp16", seconds=args.seconds, seed=5, day=3), bag, progress=False)
+            simulate_recording(sim_config(args.preset, "vlp16", seconds=args.seconds, seed=args.seed, day=args.day),
+                               bag, progress=False)
         with_test = correctness(bag, True)
         without = correctness(bag, False)
-    print(f"colour correctness on {bag.name if args.bag else f'a {args.seconds:.0f} s {args.preset} drive'}:")
-    print(f"  occlusion test on : {100 * with_test[0]:6.2f} % of {with_test[1]} coloured points "
+        oracle = correctness(bag, True, true_pose=True) if args.budget else None
+    name = bag.name if args.bag else f"a {args.seconds:.0f} s {args.preset} drive (seed {args.seed}, day {args.day})"
+    print(f"colour correctness on {name}:")
+    print(f"  occlusion test on : {100 * with_test[0]:6.2f} % of {with_test[1]} coloured points, "
+          f"{100 * with_test[3]:.1f} % of the in-image points coloured "
           f"({1000 * with_test[2]:.0f} ms/frame incl. pose + integration)")
+    print(f"    per class: {per_class(with_test[4])}")
     print(f"  occlusion test off: {100 * without[0]:6.2f} % of {without[1]} coloured points")
     print(f"  wrong-object colours removed by the test: {100 * (1 - (1 - with_test[0]) / max(1 - without[0], 1e-12)):.1f} %")
+    if oracle is not None:
+        print(f"  true pose (oracle): {100 * oracle[0]:6.2f} % of {oracle[1]} coloured points, "
+              f"{100 * oracle[3]:.1f} % coloured -> pose errors cost {100 * (oracle[0] - with_test[0]):.2f} points")
+        print(f"    per class: {per_class(oracle[4])}")
 
 
 if __name__ == "__main__":

@@ -13,9 +13,11 @@ import numpy as np
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.errors import BagError
 
-__all__ = ["LABEL_IMAGE_TOPIC", "label_images", "colour_agreement"]
+__all__ = ["LABEL_IMAGE_TOPIC", "TRUE_POSE_TOPIC", "label_images", "colour_agreement", "class_agreement",
+           "run_with_true_pose"]
 
 LABEL_IMAGE_TOPIC = "/sim/label_image"
+TRUE_POSE_TOPIC = "/sim/true_pose"
 
 
 def label_images(bag_dir: str | Path) -> dict[int, np.ndarray]:
@@ -55,6 +57,73 @@ def colour_agreement(cloud: np.ndarray, label_mask: np.ndarray) -> tuple[int, in
     index = np.flatnonzero(rows)
     seen = label_mask[lines[index].astype(np.int64), cols[index].astype(np.int64)]
     return int(index.size), int(np.count_nonzero(seen == gt[index]))
+
+
+def class_agreement(cloud: np.ndarray, label_mask: np.ndarray) -> dict[int, tuple[int, int, int]]:
+    """Per ground-truth class: (points with a pixel in the image, of them coloured, of those correct).
+
+    "With a pixel" counts every point projecting into the image whether or not it was coloured (needs the
+    ``visible`` flag, i.e. ``drop_invalid`` off), so ``coloured / with a pixel`` is the coverage that the
+    occlusion test leaves: a colouriser that withheld colour from every hard point would score high on
+    :func:`colour_agreement` alone.
+    """
+    flat = cloud.reshape(-1)
+    names = flat.dtype.names or ()
+    u = np.asarray(flat["u"], np.float64)
+    v = np.asarray(flat["v"], np.float64)
+    gt = np.asarray(flat["gt_label"])
+    height, width = label_mask.shape[:2]
+    cols = np.floor(u + 0.5)
+    lines = np.floor(v + 0.5)
+    inside = np.isfinite(u) & np.isfinite(v) & (gt != NO_LABEL)
+    inside &= (cols >= 0) & (cols < width) & (lines >= 0) & (lines < height)
+    coloured = inside & (np.asarray(flat["visible"]) != 0 if "visible" in names else inside)
+    index = np.flatnonzero(coloured)
+    correct = np.zeros(flat.shape[0], bool)
+    correct[index] = label_mask[lines[index].astype(np.int64), cols[index].astype(np.int64)] == gt[index]
+    return {int(c): (int(np.count_nonzero(inside & (gt == c))), int(np.count_nonzero(coloured & (gt == c))),
+                     int(np.count_nonzero(correct & (gt == c)))) for c in np.unique(gt[inside])}
+
+
+def run_with_true_pose(bag_dir: str | Path, graph):
+    """Frames of an :class:`~weedseg_ros.tools.runner.OfflineGraph` fed the simulator's *true* pose (an oracle).
+
+    For the error budget of the colourisation only: ``/sim/true_pose`` (6-DoF ``T_odom_base_link``) replaces
+    the wheel odometry for the integration and colourisation stages, and the pose stage is bypassed -- each
+    scan goes to base_link through the lidar calibration alone, with an identity ground correction -- so every
+    point is placed with the true pose at its own time and the camera with the true pose at the image stamp.
+    What is left wrong then comes from the sensors (range noise, parallax) and the colouriser itself.
+    """
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.core import cloud as cloudlib
+    from weedseg_ros.msgs.geometry import pose_to_matrix
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.msgs.time import stamp_to_ns
+    from weedseg_ros.tools.runner import TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO
+
+    if graph.sensor == "linescan":
+        raise BagError("run_with_true_pose supports the 3-D lidar graph only")
+    T_base_lidar = graph.pose.corrector.T_base_lidar
+    identity = np.eye(4)
+    with BagReader(bag_dir) as reader:
+        if TRUE_POSE_TOPIC not in reader.topics:
+            raise BagError(f"{bag_dir} has no {TRUE_POSE_TOPIC}: not a simulated recording")
+        for message in reader.messages([TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO, TRUE_POSE_TOPIC]):
+            msg = reader.decode(message)
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            if message.topic == TRUE_POSE_TOPIC:
+                T = pose_to_matrix(msg.pose)
+                ready = graph.integration.add_odometry(stamp_ns, T)
+                frames = graph.colourisation.add_odometry(stamp_ns, T)
+                yield from graph._integrated(ready) + graph._finish(frames)
+            elif message.topic == TOPIC_CLOUD:
+                flat = np.asarray(cloud_to_array(msg)).reshape(-1)
+                kept = flat[cloudlib.finite_mask(flat)]
+                in_base = cloudlib.with_xyz(kept, cloudlib.transform_points(T_base_lidar, cloudlib.xyz(kept)))
+                graph.colourisation.add_ground(stamp_ns, identity)
+                yield from graph._integrated(graph.integration.add_scan(stamp_ns, in_base))
+            else:
+                yield from graph.feed(message.topic, msg)
 
 
 def agreement_over_frames(frames: Mapping[int, np.ndarray], image_stamps: Mapping[int, int],
