@@ -276,3 +276,24 @@ def test_bad_input_and_config_raise_typed_errors() -> None:
         GroundConfig(min_range=5.0, max_range=4.0)
     with pytest.raises(ConfigError):
         GroundConfig(smoothing=1.0)
+
+
+def test_a_scan_fits_the_same_whatever_came_before():
+    """Hypotheses are seeded per scan (random_state, stamp): a node that missed scans fits like the runner."""
+    from weedseg_ros.core.ground import GroundConfig, PoseCorrector
+
+    rng = np.random.default_rng(8)
+    xy = rng.uniform(-3.0, 3.0, (4000, 2)) + [4.0, 0.0]
+    ground = np.zeros(4000, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    ground["x"], ground["y"] = xy[:, 0], xy[:, 1]
+    ground["z"] = -1.0 + 0.02 * xy[:, 0] + rng.normal(0.0, 0.01, 4000)
+    # Without refinement the estimate is the best sampled hypothesis itself: it shows which samples were drawn.
+    config = GroundConfig(lidar_to_base=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0), nominal_height=0.0, smoothing=0.0,
+                          refine=False, iterations=16)
+    alone = PoseCorrector(config).process(ground, 3_000_000_000)[1]
+    after_others = PoseCorrector(config)
+    for stamp in (1_000_000_000, 2_000_000_000):
+        after_others.process(ground, stamp)
+    again = after_others.process(ground, 3_000_000_000)[1]
+    assert alone.accepted and again.accepted
+    assert (alone.roll, alone.pitch, alone.z) == (again.roll, again.pitch, again.z)

@@ -443,6 +443,8 @@ class PoseCorrector:
             raise TypeError("PoseCorrector takes a GroundConfig")
         self.config = config
         self.T_base_lidar = extrinsic_from_xyzrpy(config.lidar_to_base)
+        # Re-seeded per scan from (random_state, stamp) in process(): a scan's hypotheses do not depend on how
+        # many scans came before, so a node that missed a message (or restarted) fits like the offline runner.
         self._rng = np.random.default_rng(config.random_state)
         self._imu: deque[tuple[int, float, float]] = deque(maxlen=512)
         self.stats: dict[str, int] = {}
@@ -610,6 +612,7 @@ class PoseCorrector:
         if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
             raise PointCloudFormatError("process() takes a structured numpy array with fields x, y, z")
         cloudlib.require_xyz(cloud)
+        self._rng = np.random.default_rng([self.config.random_state, int(stamp_ns)])
         flat = cloud.reshape(-1)
         finite = cloudlib.finite_mask(flat)
         kept = flat[finite]
