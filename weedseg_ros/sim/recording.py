@@ -7,7 +7,7 @@ Topics (all stamps int ns from :class:`~weedseg_ros.sim.simulator.Simulator`):
     /odom  /sim/true_pose                                           reliable
 Bag receive times model the transport: a lidar sweep arrives when it is complete, a camera frame a few ms
 after exposure; odometry, IMU and true pose at their stamps.  Camera frames are rendered in worker
-processes (fork) while the main process casts the lidar and writes the bag.
+processes (spawn) while the main process casts the lidar and writes the bag.
 """
 
 from __future__ import annotations
@@ -205,33 +205,37 @@ class _MessageFactory:
 _WORKER_SIM: Simulator | None = None
 
 
-def _worker_init() -> None:
-    """Camera worker start-up: one OpenCV thread per process (the pool already uses every core)."""
+def _worker_init(config: SimConfig) -> None:
+    """Camera worker start-up (a fresh ``spawn`` process): one OpenCV thread, its own simulator.
+
+    Forking the parent instead deadlocked now and then: a lock held by one of the parent's threads (OpenCV,
+    BLAS, the bag writer) at fork time is never released in the child.  The simulator is deterministic from
+    its config, so every worker renders exactly the frames the parent would.
+    """
+    global _WORKER_SIM
     import cv2  # noqa: PLC0415
 
     cv2.setNumThreads(1)
+    _WORKER_SIM = Simulator(config)
 
 
 def _render_in_worker(index: int) -> tuple[int, np.ndarray, np.ndarray]:
-    """Render camera frame ``index`` with the simulator inherited from the parent (fork)."""
+    """Render camera frame ``index`` with the worker's simulator."""
     if _WORKER_SIM is None:
-        raise RuntimeError("camera worker started without a simulator (the pool must fork after setting it)")
+        raise RuntimeError("camera worker started without a simulator")
     frame = _WORKER_SIM.camera_frame(index)
     return frame.stamp_ns, frame.image.rgb, frame.image.label
 
 
 def _camera_stream(sim: Simulator, workers: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-    """Camera frames in order, rendered by ``workers`` forked processes (or in-process for 0/1)."""
-    global _WORKER_SIM
-    if workers <= 1 or sim.camera_count < 4 or "fork" not in multiprocessing.get_all_start_methods():
+    """Camera frames in order, rendered by ``workers`` spawned processes (or in-process for 0/1)."""
+    if workers <= 1 or sim.camera_count < 4 or not sim.field_from_config:
         for k in range(sim.camera_count):
             frame = sim.camera_frame(k)
             yield frame.stamp_ns, frame.image.rgb, frame.image.label
         return
-    sim.renderer  # build the per-field render state once, before forking, so workers share it  # noqa: B018
-    _WORKER_SIM = sim
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                               initializer=_worker_init)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(sim.config,))
     try:
         window = 2 * workers
         futures = [pool.submit(_render_in_worker, k) for k in range(min(window, sim.camera_count))]
@@ -244,7 +248,6 @@ def _camera_stream(sim: Simulator, workers: int) -> Iterator[tuple[int, np.ndarr
             yield result
     finally:
         pool.shutdown(cancel_futures=True)
-        _WORKER_SIM = None
 
 
 # ------------------------------------------------------------------------------------------ recording
@@ -292,7 +295,7 @@ def simulate_recording(
         imu_stamps, imu = sim.imu()
         events += [(int(s), 3, k) for k, s in enumerate(imu_stamps)]
     events.sort()
-    # The camera stream forks its workers now, before the bag writer starts its thread.
+    # The camera stream starts its workers now.
     cameras = _camera_stream(sim, workers)
     first_camera = next(cameras) if sim.camera_count else None
 

@@ -69,6 +69,7 @@ class Simulator:
         self.config = config
         seed = config.field.seed
         self.field = field if field is not None else generate_field(config.field)
+        self.field_from_config = field is None  # a worker process can rebuild this simulator from its config
         self.caster = HeightmapRaycaster(self.field.height, self.field.x0, self.field.y0, self.field.cell)
         self.trajectory = Trajectory(self.field, config.robot, seed)
         self.light: Illumination = daylight(config.field.day)
