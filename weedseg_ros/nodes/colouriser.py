@@ -7,7 +7,8 @@ correction ``T_footprint_base`` from the pose corrector).
 
 The camera pose at the image stamp: ``T_cam_odom = inv(T_odom_base(t_img) @ T_base_cam)`` with
 ``T_odom_base(t_img) = T_odom_footprint(t_img) @ T_footprint_base`` -- odometry (x, y, yaw) interpolated at the
-image stamp, composed with the latest ground correction -- and ``T_base_cam`` the ``camera_to_base``
+image stamp, composed with the ground correction interpolated at the image stamp (``ground_time_offset``) -- and
+``T_base_cam`` the ``camera_to_base``
 calibration.  A matched set whose image is newer than the odometry waits (``wait_queue_size``) for it.
 
 Publishes ``/weedseg/coloured`` (PointCloud2 in odom with ``rgb``, ``u``, ``v``[, ``visible``]) and
@@ -77,7 +78,7 @@ class ColouriserNode(WeedsegNode):
 
     @property
     def T_footprint_base(self) -> Any:
-        """The latest ground correction, or None before the first /weedseg/ground."""
+        """The newest ground correction received, or None before the first /weedseg/ground."""
         return self.stage.T_footprint_base
 
     # -- inputs ----------------------------------------------------------------------------------------
