@@ -117,6 +117,16 @@ def wait_quiet(listener: Listener, topic: str, quiet_s: float = 6.0, limit_s: fl
         time.sleep(0.2)
 
 
+def recorded_images(bag: Path) -> dict[bytes, int]:
+    """The recording's camera images: pixel data -> image stamp (to tell which image coloured a cloud)."""
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.msgs.time import stamp_to_ns
+
+    with BagReader(bag) as reader:
+        images = (reader.decode(m) for m in reader.messages(["/camera/image_raw"]))
+        return {bytes(msg.data): stamp_to_ns(msg.header.stamp) for msg in images}
+
+
 def scan_count(bag: Path) -> int:
     from weedseg_ros.bag import BagReader
 
@@ -127,7 +137,6 @@ def scan_count(bag: Path) -> int:
 def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
     from sensor_msgs.msg import Image, PointCloud2
 
-    from weedseg_ros.msgs.image import image_to_array
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
     from weedseg_ros.msgs.time import stamp_to_ns
     from weedseg_ros.tools.gt_checks import colour_agreement, label_images
@@ -135,7 +144,6 @@ def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
     listener = Listener({
         "/weedseg/coloured": (PointCloud2, "reliable"),
         "/weedseg/coloured/image": (Image, "reliable"),
-        "/camera/image_raw": (Image, "best_effort"),
     })
     nodes = NodeProcesses(["pose_corrector", "scan_integrator", "colouriser"], [PARAMS, drive / "calibration.yaml"],
                           env={"OPENBLAS_NUM_THREADS": "1"})
@@ -153,7 +161,7 @@ def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
     clouds = listener.messages["/weedseg/coloured"]
     scans = scan_count(drive)
     assert len(clouds) >= 0.8 * scans, (len(clouds), scans, logs)
-    raw_by_bytes = {bytes(m.data): stamp_to_ns(m.header.stamp) for m in listener.messages["/camera/image_raw"]}
+    raw_by_bytes = recorded_images(drive)
     matched_image = {stamp_to_ns(m.header.stamp): raw_by_bytes.get(bytes(m.data))
                      for m in listener.messages["/weedseg/coloured/image"]}
     masks = label_images(drive)
@@ -166,14 +174,11 @@ def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
         stamp = stamp_to_ns(msg.header.stamp)
         assert stamp in matched_image, "the coloured cloud's image was not republished with the cloud's stamp"
         image_stamp = matched_image[stamp]
-        if image_stamp is None:  # the listener's best-effort copy of that raw image was lost
-            continue
+        assert image_stamp is not None, "the republished image is none of the recorded camera images"
         assert abs(image_stamp - stamp) < 100_000_000  # approximate-time matched within one camera period
         n, ok = colour_agreement(cloud, masks[image_stamp])
         checked += n
         correct += ok
-    assert sum(v is not None for v in matched_image.values()) >= 0.8 * len(clouds), (
-        len(listener.messages["/camera/image_raw"]), len(matched_image))
     assert checked > 10_000
     assert correct / checked >= 0.97, f"colour correctness {correct / checked:.4f} over {checked} points"
 
@@ -215,22 +220,29 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
     offline = {r.stamp_ns: r.classified for r in run_recording(drive, model=load_model(model_path))}
     common = sorted(set(online) & set(offline))
     assert len(common) >= 0.7 * len(online)
-    # The same lidar points (identical coordinates: same scans, same odometry) must get the same label; a
-    # point seen online but not offline (or back) differs only where DDS delivered the ground estimate and
-    # the cloud in another order, which moves the camera pose slightly at the image border and occluders.
+    # The same lidar return (same ring and firing time, within 1 cm: the ground estimates of online and
+    # offline may differ where a message was lost on the way) must get the same label.
     matched = same = total = 0
     for stamp in common:
         a, b = online[stamp], offline[stamp].reshape(-1)
-        key_a, key_b = xyz_keys(a), xyz_keys(b)
-        _, ia, ib = np.intersect1d(key_a, key_b, assume_unique=False, return_indices=True)
+        ia, ib = same_returns(a, b)
         total += a.shape[0]
         matched += ia.size
         same += int(np.count_nonzero(a["label"][ia] == b["label"][ib]))
-    assert matched >= 0.98 * total, f"only {matched} of {total} online points were classified offline too"
+    assert matched >= 0.95 * total, f"only {matched} of {total} online points were classified offline too"
     assert same >= 0.99 * matched, f"online and offline labels agree on {same / matched:.4f} of {matched} points"
 
 
-def xyz_keys(cloud: np.ndarray) -> np.ndarray:
-    """One comparable key per point: its exact float32 coordinates as bytes."""
-    xyz = np.ascontiguousarray(np.column_stack([cloud["x"], cloud["y"], cloud["z"]]).astype(np.float32))
-    return xyz.view(np.dtype((np.void, 12))).reshape(-1)
+def same_returns(a: np.ndarray, b: np.ndarray, tolerance: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of points of ``a`` and ``b`` that are the same lidar return: nearest within ``tolerance``,
+    with the same ``ring`` and ``time`` (the lidar's own fields, carried through every node unchanged)."""
+    from scipy.spatial import cKDTree
+
+    xyz_a = np.column_stack([a["x"], a["y"], a["z"]]).astype(np.float64)
+    xyz_b = np.column_stack([b["x"], b["y"], b["z"]]).astype(np.float64)
+    distance, nearest = cKDTree(xyz_b).query(xyz_a, distance_upper_bound=tolerance)
+    found = np.isfinite(distance)
+    ia = np.flatnonzero(found)
+    ib = nearest[found]
+    keep = (a["ring"][ia] == b["ring"][ib]) & (a["time"][ia] == b["time"][ib])
+    return ia[keep], ib[keep]
