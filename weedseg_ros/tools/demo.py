@@ -299,6 +299,8 @@ def _fmt(value: Any, digits: int = 4) -> str:
 
 def write_report(out: Path, facts: dict[str, Any]) -> Path:
     """The demo's Markdown report."""
+    from weedseg_ros.tools.evaluate import confusion_markdown
+
     m = facts["online"]["metrics"]
     lines = [
         "# weedseg_ros demo report", "",
@@ -316,11 +318,7 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
     ]
     for name, row in m["per_class"].items():
         lines.append(f"| {name} | {_fmt(row['precision'])} | {_fmt(row['recall'])} | {row['support']} |")
-    lines += ["", "Confusion matrix (rows true, columns predicted):", "",
-              "| true \\ predicted | " + " | ".join(m["confusion_columns"]) + " |",
-              "|---" * (len(m["confusion_columns"]) + 1) + "|"]
-    for name, row in zip(m["confusion_rows"], m["confusion_matrix"]):
-        lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+    lines += ["", "Confusion matrix (rows true, columns predicted):", ""] + confusion_markdown(m)
     lat = facts["latency"]
     lines += ["", "## Latency", "",
               f"- end-to-end, scan published -> classified cloud received (replay rate {facts['rate']}): "
@@ -433,13 +431,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="weedseg_ros demo", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    try:
-        return run(parser.parse_args(argv))
-    except WeedsegError as err:
-        print(f"demo: error: {err}", file=sys.stderr)
-        return 2
+    """Console entry point (also reachable as ``weedseg_ros demo``)."""
+    from weedseg_ros.tools.cli import console_main
+
+    return console_main("weedseg_ros demo", __doc__.splitlines()[0], add_arguments, run, argv)
 
 
 if __name__ == "__main__":

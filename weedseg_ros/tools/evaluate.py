@@ -232,6 +232,15 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+def confusion_markdown(metrics: Mapping[str, Any]) -> list[str]:
+    """The confusion matrix of :func:`classification_metrics` as Markdown table lines."""
+    lines = ["| true \\ predicted | " + " | ".join(metrics["confusion_columns"]) + " |",
+             "|---" * (len(metrics["confusion_columns"]) + 1) + "|"]
+    for name, row in zip(metrics["confusion_rows"], metrics["confusion_matrix"]):
+        lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+    return lines
+
+
 def write_report(path: str | Path, metrics: Mapping[str, Any], t_tests: Sequence[Mapping[str, Any]],
                  plots: Mapping[str, str | Path], model_info: Mapping[str, Any] | None = None) -> Path:
     """Markdown report: summary metrics, per-class table, confusion matrix, t-tests, plot links."""
@@ -251,11 +260,7 @@ def write_report(path: str | Path, metrics: Mapping[str, Any], t_tests: Sequence
     ]
     for name, row in metrics["per_class"].items():
         lines.append(f"| {name} | {_fmt(row['precision'])} | {_fmt(row['recall'])} | {_fmt(row['f1'])} | {row['support']} |")
-    lines += ["", "## Confusion matrix (rows true, columns predicted)", "",
-              "| true \\ predicted | " + " | ".join(metrics["confusion_columns"]) + " |",
-              "|---" * (len(metrics["confusion_columns"]) + 1) + "|"]
-    for name, row in zip(metrics["confusion_rows"], metrics["confusion_matrix"]):
-        lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+    lines += ["", "## Confusion matrix (rows true, columns predicted)", ""] + confusion_markdown(metrics)
     lines += ["", "## Welch t-tests, plant (crop + weed) vs non-plant (soil)", "",
               "| feature | t | p | mean plant | mean non-plant |", "|---|---|---|---|---|"]
     for row in t_tests:

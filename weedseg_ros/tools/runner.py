@@ -434,13 +434,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="weedseg_ros run-offline", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    try:
-        return run(parser.parse_args(argv))
-    except WeedsegError as err:
-        print(f"run-offline: error: {err}", file=sys.stderr)
-        return 2
+    """Console entry point (also reachable as ``weedseg_ros run-offline``)."""
+    from weedseg_ros.tools.cli import console_main
+
+    return console_main("weedseg_ros run-offline", __doc__.splitlines()[0], add_arguments, run, argv)
 
 
 if __name__ == "__main__":
