@@ -14,6 +14,7 @@ absent topics) raises :class:`weedseg_ros.errors.BagError` with a message saying
 from __future__ import annotations
 
 import heapq
+from abc import ABC, abstractmethod
 import importlib
 import re
 import sqlite3
@@ -300,14 +301,16 @@ def _resolve_qos(qos: str | QoSProfile | Sequence[QoSProfile]) -> list[QoSProfil
     return profiles
 
 
-class _OpenedInWith:
+class _OpenedInWith(ABC):
     """``with X(...) as x``: :meth:`open` on entry, :meth:`close` on exit (also when the body raised)."""
 
+    @abstractmethod
     def open(self) -> None:
-        raise NotImplementedError
+        """Acquire the underlying storage."""
 
+    @abstractmethod
     def close(self) -> None:
-        raise NotImplementedError
+        """Release it (idempotent)."""
 
     def __enter__(self) -> Self:
         self.open()

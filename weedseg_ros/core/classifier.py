@@ -20,6 +20,7 @@ Every ``predict(X)`` returns ``(labels uint8, confidence float32)``: labels are 
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Mapping
 
 import numpy as np
@@ -89,7 +90,7 @@ def _check_chunk(chunk_size: int) -> int:
     return int(chunk_size)
 
 
-class _ArrayClassifier:
+class _ArrayClassifier(ABC):
     """Shared input checks, scaling, chunking and the unknown threshold."""
 
     kind = ""
@@ -112,8 +113,9 @@ class _ArrayClassifier:
         scaled[~finite] = 0.0
         return scaled.astype(np.float32, copy=False), finite
 
+    @abstractmethod
     def _predict_chunk(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """Labels and confidences of one chunk of scaled, finite rows (each classifier's own rule)."""
 
     def predict(self, X: np.ndarray, *, unknown_below: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Class codes (uint8) and confidence in [0, 1] (float32) for the rows of ``X`` (N, F).
