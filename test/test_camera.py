@@ -141,8 +141,12 @@ def test_undistort_matches_opencv(model: str) -> None:
         ref = cv2.fisheye.undistortPoints(uv[valid][easy].reshape(-1, 1, 2), cam.K, D,
                                           criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12))
     else:
-        ref = cv2.undistortPoints(uv[valid][easy].reshape(-1, 1, 2), cam.K, D, None, None, None,
-                                  (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14))
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+        pixels = uv[valid][easy].reshape(-1, 1, 2)
+        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4 (Ubuntu 24.04's python3-opencv)
+            ref = cv2.undistortPointsIter(pixels, cam.K, D, None, None, criteria)
+        else:  # OpenCV 5 folded the criteria into undistortPoints
+            ref = cv2.undistortPoints(pixels, cam.K, D, None, None, None, criteria)
     np.testing.assert_allclose(np.stack([x, y], 1)[easy], ref.reshape(-1, 2), atol=1e-6)
 
 
