@@ -20,6 +20,7 @@ __all__ = [
     "require_xyz",
     "xyz",
     "finite_mask",
+    "visible_mask",
     "with_xyz",
     "with_fields",
     "drop_fields",
@@ -55,6 +56,15 @@ def finite_mask(cloud: np.ndarray) -> np.ndarray:
     return np.isfinite(cloud["x"]) & np.isfinite(cloud["y"]) & np.isfinite(cloud["z"])
 
 
+def visible_mask(cloud: np.ndarray) -> np.ndarray:
+    """Flat boolean mask of the points that took a colour from the image: the colouriser's ``visible`` flag,
+    or every point when the cloud has none (the colouriser dropped the others)."""
+    flat = cloud.reshape(-1)
+    if "visible" in (flat.dtype.names or ()):
+        return np.asarray(flat["visible"]) != 0
+    return np.ones(flat.shape[0], bool)
+
+
 def with_xyz(cloud: np.ndarray, points: np.ndarray) -> np.ndarray:
     """A copy of ``cloud`` (all fields kept) with coordinates replaced by ``points`` (N, 3)."""
     require_xyz(cloud)
@@ -81,8 +91,10 @@ def with_fields(cloud: np.ndarray, fields: Mapping[str, np.ndarray]) -> np.ndarr
                 out = np.array(cloud, copy=True)
             out[name] = values.reshape(cloud.shape + out.dtype[name].shape)
         else:
+            # (N,) or (H, W) values, or per-point sub-arrays (N, k) that become a field of shape (k,)
+            per_point_shape = values.shape[cloud.ndim:] if values.shape[: cloud.ndim] == cloud.shape else ()
             new_names.append(name)
-            new_values.append(values.reshape(cloud.shape + values.shape[cloud.ndim:] if values.shape[: cloud.ndim] == cloud.shape else cloud.shape))
+            new_values.append(values.reshape(cloud.shape + per_point_shape))
     if not new_names:
         return out if out is not cloud else np.array(cloud, copy=True)
     descr = [(n, out.dtype.fields[n][0]) for n in (out.dtype.names or ())]

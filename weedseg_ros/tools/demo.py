@@ -218,6 +218,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
 # -- step 4: scoring and the report -------------------------------------------------------------------------
 def score_online(collector: ClassifiedCollector) -> dict[str, Any]:
     """Ground truth vs label of every visible point of every classified cloud that arrived."""
+    from weedseg_ros.core.cloud import visible_mask
     from weedseg_ros.tools.evaluate import classification_metrics
 
     truth, predicted, newest_xyz, newest_labels = [], [], [], []
@@ -225,7 +226,7 @@ def score_online(collector: ClassifiedCollector) -> dict[str, Any]:
         names = cloud.dtype.names or ()
         if "gt_label" not in names:
             raise WeedsegError("the classified cloud carries no gt_label: the recording has no ground truth")
-        rows = np.ones(cloud.shape[0], bool) if "visible" not in names else np.asarray(cloud["visible"]) != 0
+        rows = visible_mask(cloud)
         truth.append(np.asarray(cloud["gt_label"])[rows])
         predicted.append(np.asarray(cloud["label"])[rows])
         newest = rows & (np.asarray(cloud["age"]) < NEWEST_SCAN_AGE_S) if "age" in names else rows

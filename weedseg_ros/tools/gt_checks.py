@@ -10,6 +10,7 @@ from typing import Mapping
 
 import numpy as np
 
+from weedseg_ros.core.cloud import visible_mask
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.errors import BagError
 
@@ -43,20 +44,27 @@ def colour_agreement(cloud: np.ndarray, label_mask: np.ndarray) -> tuple[int, in
     occluder, a mismatched image), the point carries the wrong object's colour.  Points without a pixel
     (``visible`` 0) or without ground truth are not checked.
     """
+    cols, lines, inside, gt = _labelled_pixels(cloud, label_mask.shape[:2])
+    index = np.flatnonzero(inside & visible_mask(cloud))
+    seen = label_mask[lines[index], cols[index]]
+    return int(index.size), int(np.count_nonzero(seen == gt[index]))
+
+
+def _labelled_pixels(cloud: np.ndarray, image_shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    """Per point: pixel column, row (nearest pixel of u, v), whether it is inside the image with ground
+    truth, and the ground-truth class."""
     flat = cloud.reshape(-1)
-    names = flat.dtype.names or ()
-    rows = np.ones(flat.shape[0], bool) if "visible" not in names else np.asarray(flat["visible"]) != 0
     u = np.asarray(flat["u"], np.float64)
     v = np.asarray(flat["v"], np.float64)
     gt = np.asarray(flat["gt_label"])
-    height, width = label_mask.shape[:2]
+    height, width = image_shape
     cols = np.floor(u + 0.5)
     lines = np.floor(v + 0.5)
-    rows &= np.isfinite(u) & np.isfinite(v) & (gt != NO_LABEL)
-    rows &= (cols >= 0) & (cols < width) & (lines >= 0) & (lines < height)
-    index = np.flatnonzero(rows)
-    seen = label_mask[lines[index].astype(np.int64), cols[index].astype(np.int64)]
-    return int(index.size), int(np.count_nonzero(seen == gt[index]))
+    inside = np.isfinite(u) & np.isfinite(v) & (gt != NO_LABEL)
+    inside &= (cols >= 0) & (cols < width) & (lines >= 0) & (lines < height)
+    cols = np.where(inside, cols, 0).astype(np.int64)
+    lines = np.where(inside, lines, 0).astype(np.int64)
+    return cols, lines, inside, gt
 
 
 def class_agreement(cloud: np.ndarray, label_mask: np.ndarray) -> dict[int, tuple[int, int, int]]:
@@ -67,20 +75,11 @@ def class_agreement(cloud: np.ndarray, label_mask: np.ndarray) -> dict[int, tupl
     occlusion test leaves: a colouriser that withheld colour from every hard point would score high on
     :func:`colour_agreement` alone.
     """
-    flat = cloud.reshape(-1)
-    names = flat.dtype.names or ()
-    u = np.asarray(flat["u"], np.float64)
-    v = np.asarray(flat["v"], np.float64)
-    gt = np.asarray(flat["gt_label"])
-    height, width = label_mask.shape[:2]
-    cols = np.floor(u + 0.5)
-    lines = np.floor(v + 0.5)
-    inside = np.isfinite(u) & np.isfinite(v) & (gt != NO_LABEL)
-    inside &= (cols >= 0) & (cols < width) & (lines >= 0) & (lines < height)
-    coloured = inside & (np.asarray(flat["visible"]) != 0 if "visible" in names else inside)
+    cols, lines, inside, gt = _labelled_pixels(cloud, label_mask.shape[:2])
+    coloured = inside & visible_mask(cloud)
     index = np.flatnonzero(coloured)
-    correct = np.zeros(flat.shape[0], bool)
-    correct[index] = label_mask[lines[index].astype(np.int64), cols[index].astype(np.int64)] == gt[index]
+    correct = np.zeros(gt.shape[0], bool)
+    correct[index] = label_mask[lines[index], cols[index]] == gt[index]
     return {int(c): (int(np.count_nonzero(inside & (gt == c))), int(np.count_nonzero(coloured & (gt == c))),
                      int(np.count_nonzero(correct & (gt == c)))) for c in np.unique(gt[inside])}
 

@@ -19,9 +19,10 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from weedseg_ros.core.cloud import visible_mask
 from weedseg_ros.core.config import config_from_mapping, flatten_parameters
 from weedseg_ros.core.colourise import ColouriserConfig
-from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict, features_from_cloud
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector
 from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.labels import NO_LABEL
@@ -321,11 +322,8 @@ def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None =
 
 # -- feature tables for training and evaluation -------------------------------------------------------------
 def _visible_rows(cloud: np.ndarray) -> np.ndarray:
-    """Indices of points that took a colour from the image (``visible`` flag, else all)."""
-    names = cloud.dtype.names or ()
-    if "visible" in names:
-        return np.flatnonzero(np.asarray(cloud["visible"]) != 0)
-    return np.arange(cloud.shape[0])
+    """Indices of points that took a colour from the image."""
+    return np.flatnonzero(visible_mask(cloud))
 
 
 def frame_rows(result: FrameResult, max_points: int | None, rng: np.random.Generator) -> np.ndarray:
@@ -364,6 +362,7 @@ def load_feature_table(
     if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
         images = (img for bag in bags for img in recording_images(bag, every=5))
         colour_reference = FeatureExtractor.compute_colour_reference(images)
+    feature_names = FeatureExtractor(feature_config, colour_reference).feature_names
     rng = np.random.default_rng(random_state)
     tables = []
     frame_index = 0
@@ -383,12 +382,11 @@ def load_feature_table(
                 continue
             names = cloud.dtype.names or ()
             selected = cloud[rows]
-            extractor_names = [n for n in names if n.startswith("f_")]
-            X = np.column_stack([np.asarray(selected[n], np.float32) for n in extractor_names])
+            X = features_from_cloud(selected, feature_names)
             gt = np.asarray(selected["gt_label"]) if "gt_label" in names else np.full(rows.size, NO_LABEL, np.uint8)
             xyz = np.column_stack([selected["x"], selected["y"], selected["z"]]).astype(np.float32)
             rgb = unpack_rgb(np.asarray(selected["rgb"], np.float32)) if "rgb" in names else None
-            tables.append(FeatureTable(X=X, feature_names=tuple(extractor_names), gt_label=gt, xyz=xyz,
+            tables.append(FeatureTable(X=X, feature_names=feature_names, gt_label=gt, xyz=xyz,
                                        frame=np.full(rows.size, frame_index, np.int32), rgb=rgb,
                                        colour_reference=colour_reference, feature_config=feature_config))
             frame_index += 1
