@@ -174,12 +174,7 @@ def _bench_sim(seconds: float, seed: int) -> None:
         config = dataclasses.replace(config, robot=dataclasses.replace(config.robot, imu=True))
         sim = Simulator(config)
         frames = list(sim.lidar_frames())
-        truth = []
-        for frame in frames:
-            T = sim.true_poses([sim.lidar_time(frame.index)])[0]
-            roll, pitch, _ = rpy_from_rotation(T[:3, :3])
-            truth.append((roll, pitch, T[2, 3]))
-        truth = np.array(truth)
+        truth = sim.true_roll_pitch_z([sim.lidar_time(frame.index) for frame in frames])
         mount = tuple(config.vlp16.mount if sensor == "vlp16" else config.linescan.mount)
         clouds = [f.cloud if sensor == "vlp16" else f.scan.points for f in frames]
         print(f"simulated {sensor}: {len(frames)} scans over {seconds:g} s of the boxwood field (seed {seed}); "

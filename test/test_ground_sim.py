@@ -18,12 +18,11 @@ def test_vlp16_correction_beats_the_nominal_pose_on_the_simulated_field() -> Non
     errors, nominal = [], []
     for index in range(0, sim.lidar_count, 2):
         frame = sim.lidar_frame(index)
-        T = sim.true_poses([sim.lidar_time(index)])[0]
-        roll, pitch, _ = rpy_from_rotation(T[:3, :3])
+        roll, pitch, z = sim.true_roll_pitch_z([sim.lidar_time(index)])[0]
         levelled, est = corrector.process(frame.cloud, frame.stamp_ns)
         assert est.accepted
-        errors.append((est.roll - roll, est.pitch - pitch, est.z - T[2, 3]))
-        nominal.append((roll, pitch, T[2, 3]))
+        errors.append((est.roll - roll, est.pitch - pitch, est.z - z))
+        nominal.append((roll, pitch, z))
         assert set(frame.cloud.dtype.names) == set(levelled.dtype.names)
     rms = np.sqrt(np.mean(np.square(errors), axis=0))
     rms_nominal = np.sqrt(np.mean(np.square(nominal), axis=0))
@@ -48,12 +47,7 @@ def test_line_scan_on_the_simulated_field_pitch_and_imu() -> None:
     imu_stamps, imu = sim.imu()
     imu_roll, imu_pitch, _ = rpy_from_rotation(quaternion_to_rotation(*imu.quaternion.T))
     frames = list(sim.lidar_frames())
-    truth = []
-    for frame in frames:
-        T = sim.true_poses([sim.lidar_time(frame.index)])[0]
-        roll, pitch, _ = rpy_from_rotation(T[:3, :3])
-        truth.append((roll, pitch, T[2, 3]))
-    truth = np.array(truth)
+    truth = sim.true_roll_pitch_z([sim.lidar_time(frame.index) for frame in frames])
     results = {}
     for mode in ("none", "replace"):
         corrector = PoseCorrector(replace(base, imu_mode=mode))

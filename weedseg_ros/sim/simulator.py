@@ -16,7 +16,7 @@ from typing import Iterator
 
 import numpy as np
 
-from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
+from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, rpy_from_rotation
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.sim.config import SimConfig
 from weedseg_ros.sim.field import Field, generate_field
@@ -110,6 +110,13 @@ class Simulator:
     def true_poses(self, t_s: np.ndarray) -> np.ndarray:
         """True ``T_odom_base_link`` (N, 4, 4) at simulation times [s]."""
         return self.trajectory.poses(np.asarray(t_s, dtype=np.float64))
+
+    def true_roll_pitch_z(self, t_s: np.ndarray) -> np.ndarray:
+        """(N, 3) true roll, pitch [rad] and height [m] of base_link over the field's ground plane at times [s]:
+        what a pose correction should recover."""
+        poses = self.true_poses(t_s)
+        roll, pitch, _ = rpy_from_rotation(poses[:, :3, :3])
+        return np.column_stack([roll, pitch, poses[:, 2, 3]])
 
     def odometry(self) -> tuple[np.ndarray, OdometrySamples]:
         """(stamps_ns, samples) of the wheel odometry over the whole drive."""
