@@ -9,11 +9,13 @@ simulator's true pose (``/sim/true_pose``) instead of the estimated ground corre
 difference is what pose errors cost, the rest comes from the sensors and the colouriser.
 
     python benchmarks/bench_colour_correctness.py [--seconds 4] [--preset boxwood] [--seed 5] [--day 3] [--bag DIR] [--budget]
+        [--range-noise 0.0]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -64,6 +66,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--day", type=int, default=3)
     parser.add_argument("--budget", action="store_true", help="also run with the true pose (oracle)")
+    parser.add_argument("--range-noise", type=float, help="lidar range noise std of the simulated drive (m; default "
+                        "the preset's): 0 separates what the range noise costs from what the pose costs")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         bag = args.bag
@@ -72,12 +76,16 @@ def main() -> None:
             from weedseg_ros.sim.recording import simulate_recording
 
             bag = Path(tmp) / "drive"
-            simulate_recording(sim_config(args.preset, "vlp16", seconds=args.seconds, seed=args.seed, day=args.day),
-                               bag, progress=False)
+            config = sim_config(args.preset, "vlp16", seconds=args.seconds, seed=args.seed, day=args.day)
+            if args.range_noise is not None:
+                config = dataclasses.replace(config, vlp16=dataclasses.replace(config.vlp16, range_noise=args.range_noise))
+            simulate_recording(config, bag, progress=False)
         with_test = correctness(bag, True)
         without = correctness(bag, False)
         oracle = correctness(bag, True, true_pose=True) if args.budget else None
     name = bag.name if args.bag else f"a {args.seconds:.0f} s {args.preset} drive (seed {args.seed}, day {args.day})"
+    if args.range_noise is not None and not args.bag:
+        name += f", range noise {100 * args.range_noise:g} cm"
     print(f"colour correctness on {name}:")
     print(f"  occlusion test on : {100 * with_test[0]:6.2f} % of {with_test[1]} coloured points, "
           f"{100 * with_test[3]:.1f} % of the in-image points coloured "
