@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import rclpy
@@ -129,3 +131,25 @@ def test_model_feature_list_must_match(context, tmp_path):
 def test_bad_feature_parameter(context):
     with pytest.raises(ConfigError, match="parameter 'gray_window'"):
         FeatureExtractorNode(context=context, parameter_overrides=[Parameter("gray_window", value=4)])
+
+
+@pytest.mark.parametrize("depth, expected", [(1, [4]), (10, [0, 1, 2, 3, 4])])
+def test_queue_depth_one_keeps_only_the_newest_cloud_when_behind(context, depth, expected):
+    """``qos.depth: 1`` lets a feature extractor that fell behind skip to the newest cloud (no growing latency)."""
+    node = FeatureExtractorNode(
+        context=context,
+        parameter_overrides=[Parameter("groups", value=["range", "colour"]), Parameter("histogram_matching", value=False),
+                             Parameter("qos.depth", value=depth)],
+    )
+    harness = Harness(context, node)
+    try:
+        out = harness.collect("/weedseg/features", PointCloud2)
+        publisher = harness.publisher("/weedseg/coloured", PointCloud2)
+        for k in range(5):  # a burst while the node is busy (not spinning)
+            publisher.publish(coloured_cloud(T0 + k * MS))
+        time.sleep(0.5)
+        assert harness.spin_until(lambda: len(out) == len(expected))
+        harness.spin_for(0.3)
+        assert [(s.sec * 1_000_000_000 + s.nanosec - T0) // MS for s in (m.header.stamp for m in out)] == expected
+    finally:
+        harness.close()
