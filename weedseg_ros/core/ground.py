@@ -227,6 +227,40 @@ def _least_squares_normal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return centroid, vectors[:, 0], values
 
 
+def _best_refined(
+    points: np.ndarray,
+    normals: np.ndarray,
+    offsets: np.ndarray,
+    config: GroundConfig,
+    rng: np.random.Generator,
+    outlier_span: float | None,
+    *,
+    upward: bool,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """(normal, offset, inlier mask) of the best plausible hypothesis (planes or lines, ``points`` (N, D)).
+
+    Scores the hypotheses together on ``config.score_points`` random points (RANSAC or MLESAC), takes the
+    inliers of the best and, if ``config.refine``, refits by least squares on them twice.  ``upward``: keep
+    the refined normal's last component non-negative (a plane's normal points up).
+    """
+    n, dim = points.shape
+    sample = points if n <= config.score_points else points[rng.choice(n, config.score_points, replace=False)]
+    residuals = np.abs(sample.astype(np.float32) @ normals.T.astype(np.float32) + offsets.astype(np.float32))
+    span = 2.0 * config.ground_window if outlier_span is None else outlier_span
+    best = int(np.argmax(_score(residuals, config, span)))
+    normal, offset = normals[best], float(offsets[best])
+    inliers = np.abs(points @ normal + offset) < config.inlier_threshold
+    for _ in range(2 if config.refine else 0):
+        if np.count_nonzero(inliers) < dim:
+            break
+        centroid, refined, _ = _least_squares_normal(points[inliers])
+        if upward and refined[-1] < 0.0:
+            refined = -refined
+        normal, offset = refined, float(-refined @ centroid)
+        inliers = np.abs(points @ normal + offset) < config.inlier_threshold
+    return normal, offset, inliers
+
+
 def fit_plane(
     points: np.ndarray,
     config: GroundConfig,
@@ -256,20 +290,8 @@ def fit_plane(
     keep = _plausible(roll, pitch, offsets, config)
     if not np.any(keep):
         return None
-    normals, offsets = normals[keep], offsets[keep]
-    sample = points if n <= config.score_points else points[rng.choice(n, config.score_points, replace=False)]
-    residuals = np.abs(sample.astype(np.float32) @ normals.T.astype(np.float32) + offsets.astype(np.float32))
-    span = 2.0 * config.ground_window if outlier_span is None else outlier_span
-    best = int(np.argmax(_score(residuals, config, span)))
-    normal, offset = normals[best], float(offsets[best])
-    inliers = np.abs(points @ normal + offset) < config.inlier_threshold
-    for _ in range(2 if config.refine else 0):
-        if np.count_nonzero(inliers) < 3:
-            break
-        centroid, refined, _ = _least_squares_normal(points[inliers])
-        refined = refined if refined[2] >= 0.0 else -refined
-        normal, offset = refined, float(-refined @ centroid)
-        inliers = np.abs(points @ normal + offset) < config.inlier_threshold
+    normal, offset, inliers = _best_refined(points, normals[keep], offsets[keep], config, rng, outlier_span,
+                                            upward=True)
     spread = math.sqrt(max(_least_squares_normal(points[inliers])[2][1], 0.0)) if inliers.sum() >= 3 else 0.0
     return GroundFit(normal, offset, inliers, int(keep.sum()), spread)
 
@@ -390,20 +412,8 @@ def fit_line(
     keep = _plausible(roll, pitch, np.full(roll.shape, config.nominal_height), config)
     if not np.any(keep):
         return None
-    normals, offsets = normals[keep], offsets[keep]
-    sample = points_xy if n <= config.score_points else points_xy[rng.choice(n, config.score_points, replace=False)]
-    residuals = np.abs(sample.astype(np.float32) @ normals.T.astype(np.float32) + offsets.astype(np.float32))
-    span = 2.0 * config.ground_window if outlier_span is None else outlier_span
-    best = int(np.argmax(_score(residuals, config, span)))
-    normal, offset = normals[best], float(offsets[best])
-    inliers = np.abs(points_xy @ normal + offset) < config.inlier_threshold
-    if config.refine:
-        for _ in range(2):
-            if np.count_nonzero(inliers) < 2:
-                break
-            centroid, refined, _ = _least_squares_normal(points_xy[inliers])
-            normal, offset = refined, float(-refined @ centroid)
-            inliers = np.abs(points_xy @ normal + offset) < config.inlier_threshold
+    normal, offset, inliers = _best_refined(points_xy, normals[keep], offsets[keep], config, rng, outlier_span,
+                                            upward=False)
     return GroundFit(normal, offset, inliers, int(keep.sum()))
 
 
