@@ -88,6 +88,33 @@ def _can_wait(err: PoseUnavailableError) -> bool:
     return bool(getattr(err, "retry_later", False)) or getattr(err, "reason", "") == REASON_EMPTY
 
 
+def _process_waiting(waiting: deque, process: Callable[[Any], Any], wait_queue_size: int, on_drop: DropCallback, *,
+                     describe: Callable[[Any], str], pose_context: str = "") -> list:
+    """Results of ``process`` on the queue's items, in order, until one must keep waiting for odometry.
+
+    The head stays queued (and the rest behind it) while odometry may still arrive for it and waiting is
+    allowed; an item whose pose will never come, or that fails otherwise, is dropped and counted by reason.
+    """
+    results = []
+    while waiting:
+        queued = waiting[0]
+        try:
+            result = process(queued)
+        except PoseUnavailableError as err:
+            if _can_wait(err) and wait_queue_size > 0:
+                break
+            waiting.popleft()
+            on_drop(_pose_reason(err), f"{describe(queued)}: {pose_context}{err}")
+            continue
+        except WeedsegError as err:
+            waiting.popleft()
+            on_drop(drop_reason(err), f"{describe(queued)}: {err}")
+            continue
+        waiting.popleft()
+        results.append(result)
+    return results
+
+
 def drop_reason(error: BaseException) -> str:
     """The diagnostics counter name for a refused input (the most specific error class wins)."""
     from weedseg_ros import errors
@@ -328,24 +355,10 @@ class IntegrationStage:
 
     def _place_waiting(self) -> list[tuple[int, np.ndarray]]:
         """Integrate queued scans in stamp order until one must keep waiting for odometry."""
-        ready = []
-        while self.waiting:
-            stamp_ns, cloud = self.waiting[0]
-            try:
-                integrated = self._integrate(cloud, stamp_ns)
-            except PoseUnavailableError as err:
-                if _can_wait(err) and self.wait.wait_queue_size > 0:
-                    break
-                self.waiting.popleft()
-                self.on_drop(_pose_reason(err), f"scan {stamp_ns}: {err}")
-                continue
-            except WeedsegError as err:
-                self.waiting.popleft()
-                self.on_drop(drop_reason(err), f"scan {stamp_ns}: {err}")
-                continue
-            self.waiting.popleft()
-            ready.append((stamp_ns, integrated))
-        return ready
+        return _process_waiting(
+            self.waiting, lambda queued: (queued[0], self._integrate(queued[1], queued[0])),
+            self.wait.wait_queue_size, self.on_drop, describe=lambda queued: f"scan {queued[0]}",
+        )
 
     def _integrate(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
         """Place one scan with the pose at its stamp (per point with ``point_time_field``)."""
@@ -495,24 +508,10 @@ class ColourisationStage:
     # -- processing -------------------------------------------------------------------------------------------
     def _colourise_waiting(self) -> list[ColouredFrame]:
         """Colour matched sets in order until one must wait for odometry at its image stamp."""
-        ready = []
-        while self.waiting:
-            matched = self.waiting[0]
-            cloud_ns = matched[CLOUD][0]
-            try:
-                ready.append(self._colourise(*matched))
-            except PoseUnavailableError as err:
-                if _can_wait(err) and self.wait.wait_queue_size > 0:
-                    break
-                self.waiting.popleft()
-                self.on_drop(_pose_reason(err), f"cloud {cloud_ns}: no camera pose at the image stamp: {err}")
-                continue
-            except WeedsegError as err:
-                self.waiting.popleft()
-                self.on_drop(drop_reason(err), f"cloud {cloud_ns}: {err}")
-                continue
-            self.waiting.popleft()
-        return ready
+        return _process_waiting(
+            self.waiting, lambda matched: self._colourise(*matched), self.wait.wait_queue_size, self.on_drop,
+            describe=lambda matched: f"cloud {matched[CLOUD][0]}", pose_context="no camera pose at the image stamp: ",
+        )
 
     def camera_pose(self, image_ns: int) -> np.ndarray:
         """``T_cam_odom`` at the image stamp; :class:`PoseUnavailableError` / :class:`InputRejected` if unknown."""
