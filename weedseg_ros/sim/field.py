@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterator
 
 import cv2
 import numpy as np
@@ -350,47 +351,54 @@ def _row_positions(b: _Builder) -> np.ndarray:
     return rows[keep]
 
 
-def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, float]]:
-    """Spherical boxwood plants; returns (x, y, radius) of each for placing touching weeds."""
+def _plant_sites(b: _Builder, rows: np.ndarray, *, start: float, end: float) -> Iterator[tuple[float, float]]:
+    """(x, y) of every crop plant along the rows: nominal spacing with a random phase per row (from ``start``
+    to ``end`` metres short of the field's ends), some plants missing, each position jittered."""
     c = b.config
-    plants = []
     for row in rows:
-        xs_nominal = np.arange(b.x0 + 0.4, b.x0 + c.length - 0.3, c.plant_spacing) + b.rng.uniform(0, c.plant_spacing)
+        xs_nominal = np.arange(b.x0 + start, b.x0 + c.length - end, c.plant_spacing) + b.rng.uniform(0, c.plant_spacing)
         for px in xs_nominal:
             if b.rng.random() < c.missing_plant_probability:
                 continue
             px += b.rng.normal(0, c.plant_jitter)
-            py = row + b.rng.normal(0, c.plant_jitter)
-            radius = float(np.clip(b.rng.normal(c.plant_size, c.plant_size_spread), 0.5 * c.plant_size, 1.5 * c.plant_size)) / 2
-            win = b.window(px, py, radius * 1.12)
-            if win is None:
-                continue
-            ys, xs, WX, WY = win
-            base = float(b.height[ys, xs].mean())
-            # A clipped ball seen from above: a full dome from the ground up (no overhang in 2.5-D), its
-            # flanks steep near the ground as a sphere's are.
-            top_height = radius * b.rng.uniform(1.6, 1.8)
-            zc = base + top_height - radius  # centre of the equivalent sphere
-            d2 = (WX - px) ** 2 + (WY - py) ** 2
-            cluster = b.cluster_noise[ys, xs]
-            leaf = b.leaf_noise[ys, xs]
-            r_eff = radius * (1.0 + 0.04 * np.clip(cluster, -2.5, 2.5))  # at most 1.1 x radius
-            inside = d2 < r_eff**2
-            cap = base + top_height * np.maximum(1.0 - d2 / r_eff**2, 0.0) ** 0.42
-            # Leaf clusters make the surface bumpy; small gaps let rays into the canopy.
-            cap = cap + 0.012 * cluster + 0.004 * leaf - np.where(cluster < -1.7, 0.04, 0.0)
-            h = np.where(inside, cap, np.nan).astype(np.float32)
-            ident = b.new_instance(CROP, "boxwood", px, py, radius, float(np.nanmax(h)) if inside.any() else zc + radius, zc)
-            colour = _instance_colour("boxwood", b.rng, 0.15)
-            shoot = np.asarray(_ALBEDO["boxwood_shoot"], np.float32) * np.float32(np.exp(b.rng.normal(0, 0.1)))
-            shoot_amount = np.clip((cluster - 1.0) * 1.5, 0, 1) * np.clip((cap - zc) / radius * 2, 0, 1)
-            # Inner, shaded leaves near the ground are darker.
-            colour_scale = (0.6 + 0.4 * np.clip((cap - base) / top_height * 1.5, 0, 1))[..., None]
-            tex = np.exp(0.3 * leaf)[..., None]
-            mix = shoot_amount[..., None]
-            alb = (colour[None, None, :] * (1 - mix) + shoot[None, None, :] * mix) * tex * colour_scale
-            b.paint(ys, xs, h, CROP, ident, alb.astype(np.float32), b.soil_reflect_noise(ys, xs, "boxwood", h.shape))
-            plants.append((px, py, radius))
+            yield px, row + b.rng.normal(0, c.plant_jitter)
+
+
+def _build_boxwood(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, float]]:
+    """Spherical boxwood plants; returns (x, y, radius) of each for placing touching weeds."""
+    c = b.config
+    plants = []
+    for px, py in _plant_sites(b, rows, start=0.4, end=0.3):
+        radius = float(np.clip(b.rng.normal(c.plant_size, c.plant_size_spread), 0.5 * c.plant_size, 1.5 * c.plant_size)) / 2
+        win = b.window(px, py, radius * 1.12)
+        if win is None:
+            continue
+        ys, xs, WX, WY = win
+        base = float(b.height[ys, xs].mean())
+        # A clipped ball seen from above: a full dome from the ground up (no overhang in 2.5-D), its
+        # flanks steep near the ground as a sphere's are.
+        top_height = radius * b.rng.uniform(1.6, 1.8)
+        zc = base + top_height - radius  # centre of the equivalent sphere
+        d2 = (WX - px) ** 2 + (WY - py) ** 2
+        cluster = b.cluster_noise[ys, xs]
+        leaf = b.leaf_noise[ys, xs]
+        r_eff = radius * (1.0 + 0.04 * np.clip(cluster, -2.5, 2.5))  # at most 1.1 x radius
+        inside = d2 < r_eff**2
+        cap = base + top_height * np.maximum(1.0 - d2 / r_eff**2, 0.0) ** 0.42
+        # Leaf clusters make the surface bumpy; small gaps let rays into the canopy.
+        cap = cap + 0.012 * cluster + 0.004 * leaf - np.where(cluster < -1.7, 0.04, 0.0)
+        h = np.where(inside, cap, np.nan).astype(np.float32)
+        ident = b.new_instance(CROP, "boxwood", px, py, radius, float(np.nanmax(h)) if inside.any() else zc + radius, zc)
+        colour = _instance_colour("boxwood", b.rng, 0.15)
+        shoot = np.asarray(_ALBEDO["boxwood_shoot"], np.float32) * np.float32(np.exp(b.rng.normal(0, 0.1)))
+        shoot_amount = np.clip((cluster - 1.0) * 1.5, 0, 1) * np.clip((cap - zc) / radius * 2, 0, 1)
+        # Inner, shaded leaves near the ground are darker.
+        colour_scale = (0.6 + 0.4 * np.clip((cap - base) / top_height * 1.5, 0, 1))[..., None]
+        tex = np.exp(0.3 * leaf)[..., None]
+        mix = shoot_amount[..., None]
+        alb = (colour[None, None, :] * (1 - mix) + shoot[None, None, :] * mix) * tex * colour_scale
+        b.paint(ys, xs, h, CROP, ident, alb.astype(np.float32), b.soil_reflect_noise(ys, xs, "boxwood", h.shape))
+        plants.append((px, py, radius))
     return plants
 
 
@@ -431,25 +439,19 @@ def _paint_rosette(b: _Builder, px: float, py: float, n_leaves: int, length: flo
 def _build_sugarbeet(b: _Builder, rows: np.ndarray) -> list[tuple[float, float, float]]:
     c = b.config
     plants = []
-    for row in rows:
-        xs_nominal = np.arange(b.x0 + 0.2, b.x0 + c.length - 0.2, c.plant_spacing) + b.rng.uniform(0, c.plant_spacing)
-        for px in xs_nominal:
-            if b.rng.random() < c.missing_plant_probability:
-                continue
-            px += b.rng.normal(0, c.plant_jitter)
-            py = row + b.rng.normal(0, c.plant_jitter)
-            large = b.rng.random() < c.large_plant_fraction
-            spread = c.plant_size_spread / max(c.plant_size, 1e-3)
-            diameter = c.plant_size * (1.0 if large else 0.35) * float(np.exp(b.rng.normal(0, spread)))
-            radius = max(diameter / 2, 0.015)
-            n_leaves = int(b.rng.integers(6, 12) if large else b.rng.integers(2, 6))
-            leaf_height = radius * b.rng.uniform(0.5, 0.9)
-            ident = b.new_instance(CROP, "sugarbeet", px, py, radius, 0.0)
-            colour = _instance_colour("sugarbeet", b.rng, 0.15)
-            top = _paint_rosette(b, px, py, n_leaves, radius, b.rng.uniform(0.45, 0.65), leaf_height, CROP,
-                                 "sugarbeet", colour, ident, b.rng, midrib=0.35)
-            b.instances[ident - 1] = b.instances[ident - 1][:6] + (top, float("nan"))
-            plants.append((px, py, radius))
+    for px, py in _plant_sites(b, rows, start=0.2, end=0.2):
+        large = b.rng.random() < c.large_plant_fraction
+        spread = c.plant_size_spread / max(c.plant_size, 1e-3)
+        diameter = c.plant_size * (1.0 if large else 0.35) * float(np.exp(b.rng.normal(0, spread)))
+        radius = max(diameter / 2, 0.015)
+        n_leaves = int(b.rng.integers(6, 12) if large else b.rng.integers(2, 6))
+        leaf_height = radius * b.rng.uniform(0.5, 0.9)
+        ident = b.new_instance(CROP, "sugarbeet", px, py, radius, 0.0)
+        colour = _instance_colour("sugarbeet", b.rng, 0.15)
+        top = _paint_rosette(b, px, py, n_leaves, radius, b.rng.uniform(0.45, 0.65), leaf_height, CROP,
+                             "sugarbeet", colour, ident, b.rng, midrib=0.35)
+        b.instances[ident - 1] = b.instances[ident - 1][:6] + (top, float("nan"))
+        plants.append((px, py, radius))
     return plants
 
 
