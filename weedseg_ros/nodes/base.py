@@ -337,18 +337,40 @@ def require_frame(frame_id: str, expected: str, what: str) -> None:
         raise InputRejected("wrong_frame", f"{what} is in frame {frame_id!r}, expected {expected!r}")
 
 
-class _Window:
-    """Counters over the current diagnostics period plus totals since start."""
+class _Counts:
+    """Messages received / published, drops and events by key, processed messages and their processing time;
+    kept twice by :class:`NodeDiagnostics`: over the current period and since start."""
 
     def __init__(self) -> None:
         self.received: dict[str, int] = {}
         self.published: dict[str, int] = {}
         self.drops: dict[str, int] = {}
         self.events: dict[str, int] = {}
-        self.ok = 0
+        self.processed = 0
         self.time_sum = 0.0
         self.time_max = 0.0
-        self.timed = 0
+
+    def add(self, kind: str, key: str) -> int:
+        """Count one under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events')."""
+        table = getattr(self, kind)
+        table[key] = table.get(key, 0) + 1
+        return table[key]
+
+    def add_processed(self, seconds: float) -> None:
+        self.processed += 1
+        self.time_sum += seconds
+        self.time_max = max(self.time_max, seconds)
+
+    def copy(self) -> "_Counts":
+        copied = _Counts()
+        copied.received, copied.published = dict(self.received), dict(self.published)
+        copied.drops, copied.events = dict(self.drops), dict(self.events)
+        copied.processed, copied.time_sum, copied.time_max = self.processed, self.time_sum, self.time_max
+        return copied
+
+
+def _mean_time(counts: _Counts) -> float:
+    return counts.time_sum / counts.processed if counts.processed else 0.0
 
 
 class NodeDiagnostics:
@@ -358,22 +380,47 @@ class NodeDiagnostics:
         self._node = node
         self._config = config
         self._lock = threading.Lock()
-        self._window = _Window()
+        self._window = _Counts()
+        self._total = _Counts()
         self._window_start = time.monotonic()
         self._started = self._window_start
         self._last_input: dict[str, float] = {}
         self._expected: list[str] = []
-        self.drops_total: dict[str, int] = {}
-        self.events_total: dict[str, int] = {}
-        self.received_total: dict[str, int] = {}
-        self.published_total: dict[str, int] = {}
-        self.processed_total = 0
-        self._time_total = 0.0
-        self._time_max_total = 0.0
         self._loggers: dict[str, Any] = {}
         self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
         self._group = MutuallyExclusiveCallbackGroup()
         self._timer = node.create_timer(config.period, self.publish, callback_group=self._group)
+
+    @property
+    def drops_total(self) -> dict[str, int]:
+        """Drops by reason since start."""
+        return self._total.drops
+
+    @property
+    def events_total(self) -> dict[str, int]:
+        """Events by reason since start."""
+        return self._total.events
+
+    @property
+    def received_total(self) -> dict[str, int]:
+        """Messages received by input since start."""
+        return self._total.received
+
+    @property
+    def published_total(self) -> dict[str, int]:
+        """Messages published by topic since start."""
+        return self._total.published
+
+    @property
+    def processed_total(self) -> int:
+        """Messages handled successfully since start."""
+        return self._total.processed
+
+    def _count(self, kind: str, key: str) -> int:
+        """Count one in the period and in the totals; the total count."""
+        with self._lock:
+            self._window.add(kind, key)
+            return self._total.add(kind, key)
 
     # counting ------------------------------------------------------------------------------------
     def expect_input(self, name: str) -> None:
@@ -383,33 +430,20 @@ class NodeDiagnostics:
 
     def received(self, name: str) -> None:
         """Count one message received on input ``name``."""
-        with self._lock:
-            self._window.received[name] = self._window.received.get(name, 0) + 1
-            self.received_total[name] = self.received_total.get(name, 0) + 1
+        with self._lock:  # status() copies _last_input under the lock
+            self._window.add("received", name)
+            self._total.add("received", name)
             self._last_input[name] = time.monotonic()
 
     def processed(self, seconds: float) -> None:
         """Count one successfully handled message and its processing time."""
         with self._lock:
-            window = self._window
-            window.ok += 1
-            window.timed += 1
-            window.time_sum += seconds
-            window.time_max = max(window.time_max, seconds)
-            self.processed_total += 1
-            self._time_total += seconds
-            self._time_max_total = max(self._time_max_total, seconds)
+            self._window.add_processed(seconds)
+            self._total.add_processed(seconds)
 
     def published(self, topic: str) -> None:
         """Count one message published on ``topic``."""
-        with self._lock:
-            self._window.published[topic] = self._window.published.get(topic, 0) + 1
-            self.published_total[topic] = self.published_total.get(topic, 0) + 1
-
-    def _count_drop(self, reason: str) -> None:
-        with self._lock:
-            self._window.drops[reason] = self._window.drops.get(reason, 0) + 1
-            self.drops_total[reason] = self.drops_total.get(reason, 0) + 1
+        self._count("published", topic)
 
     def _logger(self, reason: str) -> Any:
         # One child logger per reason: rclpy throttles per call site *and* logger, so reasons do not
@@ -422,8 +456,7 @@ class NodeDiagnostics:
 
     def drop(self, reason: str, message: str) -> None:
         """Count a dropped input under ``reason`` and log ``message`` (throttled per reason)."""
-        self._count_drop(reason)
-        count = self.drops_total[reason]
+        count = self._count("drops", reason)
         self._logger(reason).warning(
             f"dropped ({reason}, {count} so far): {message}", throttle_duration_sec=self._config.log_throttle
         )
@@ -433,15 +466,12 @@ class NodeDiagnostics:
 
         E.g. a rejected ground estimate (the last good one was used), a clock jump, an odometry jump.
         """
-        with self._lock:
-            self._window.events[reason] = self._window.events.get(reason, 0) + 1
-            self.events_total[reason] = self.events_total.get(reason, 0) + 1
-            count = self.events_total[reason]
+        count = self._count("events", reason)
         self._logger(reason).warning(f"{message} ({reason}, {count} so far)", throttle_duration_sec=self._config.log_throttle)
 
     def internal_error(self, where: str, error: BaseException) -> None:
         """Count a bug hit while handling ``where`` and log it with its traceback (throttled)."""
-        self._count_drop("internal_error")
+        self._count("drops", "internal_error")
         text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
         self._logger("internal_error").error(
             f"internal error while handling {where} (message dropped, node keeps running; please report):\n{text}",
@@ -453,16 +483,11 @@ class NodeDiagnostics:
         """The status of the period since the last call (resets the period counters)."""
         now = time.monotonic()
         with self._lock:
-            window, self._window = self._window, _Window()
+            window, self._window = self._window, _Counts()
             elapsed = max(now - self._window_start, 1e-9)
             self._window_start = now
             last_input = dict(self._last_input)
-            drops_total = dict(self.drops_total)
-            events_total = dict(self.events_total)
-            published_total = dict(self.published_total)
-            processed_total = self.processed_total
-            time_mean_total = self._time_total / processed_total if processed_total else 0.0
-            time_max_total = self._time_max_total
+            total = self._total.copy()
         level, problems = DiagnosticStatus.OK, []
         window_drops = sum(window.drops.values())
         if window_drops:
@@ -480,23 +505,22 @@ class NodeDiagnostics:
             if silent > self._config.stale_after:
                 level = max(level, DiagnosticStatus.WARN)
                 problems.append(f"no message on {name} for {silent:.1f} s")
-        if window.drops.get("internal_error") or (window_drops and not window.ok):
+        if window.drops.get("internal_error") or (window_drops and not window.processed):
             level = DiagnosticStatus.ERROR
         values = [KeyValue(key=f"rate {name} [Hz]", value=f"{window.received.get(name, 0) / elapsed:.2f}")
                   for name in sorted(set(self._expected) | set(window.received))]
         values += [KeyValue(key=f"published {topic} [Hz]", value=f"{n / elapsed:.2f}") for topic, n in sorted(window.published.items())]
-        mean_ms = 1000.0 * window.time_sum / window.timed if window.timed else 0.0
         values += [
-            KeyValue(key="processing time mean [ms]", value=f"{mean_ms:.3f}"),
+            KeyValue(key="processing time mean [ms]", value=f"{1000.0 * _mean_time(window):.3f}"),
             KeyValue(key="processing time max [ms]", value=f"{1000.0 * window.time_max:.3f}"),
-            KeyValue(key="processing time mean since start [ms]", value=f"{1000.0 * time_mean_total:.3f}"),
-            KeyValue(key="processing time max since start [ms]", value=f"{1000.0 * time_max_total:.3f}"),
-            KeyValue(key="processed since start", value=str(processed_total)),
-            KeyValue(key="dropped since start", value=str(sum(drops_total.values()))),
+            KeyValue(key="processing time mean since start [ms]", value=f"{1000.0 * _mean_time(total):.3f}"),
+            KeyValue(key="processing time max since start [ms]", value=f"{1000.0 * total.time_max:.3f}"),
+            KeyValue(key="processed since start", value=str(total.processed)),
+            KeyValue(key="dropped since start", value=str(sum(total.drops.values()))),
         ]
-        values += [KeyValue(key=f"drops {reason}", value=str(n)) for reason, n in sorted(drops_total.items())]
-        values += [KeyValue(key=f"events {reason}", value=str(n)) for reason, n in sorted(events_total.items())]
-        values += [KeyValue(key=f"published since start {t}", value=str(n)) for t, n in sorted(published_total.items())]
+        values += [KeyValue(key=f"drops {reason}", value=str(n)) for reason, n in sorted(total.drops.items())]
+        values += [KeyValue(key=f"events {reason}", value=str(n)) for reason, n in sorted(total.events.items())]
+        values += [KeyValue(key=f"published since start {t}", value=str(n)) for t, n in sorted(total.published.items())]
         return DiagnosticStatus(
             level=level,
             name=f"weedseg_ros: {self._node.get_fully_qualified_name()}",
