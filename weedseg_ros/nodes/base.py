@@ -564,6 +564,14 @@ class WeedsegNode(Node):
         """QoS of outputs and of inputs from other weedseg nodes (``qos.output_reliability``, ``qos.depth``)."""
         return reliability_profile(self.qos_config.output_reliability, self.qos_config.depth, sensor=False)
 
+    def subscribe(self, msg_type: type, topic: str, callback: Callable[[Any], None], qos: QoSProfile, *,
+                  expected: bool = True) -> Any:
+        """Subscribe :meth:`guarded` ``callback`` to ``topic``; an ``expected`` input's silence makes the status WARN."""
+        subscription = self.create_subscription(msg_type, topic, self.guarded(topic, callback), qos)
+        if expected:
+            self.diagnostics.expect_input(topic)
+        return subscription
+
     def guarded(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
         """Wrap a subscription callback: count the input, time it, turn exceptions into counted drops.
 

@@ -67,11 +67,10 @@ class ClassifierNode(WeedsegNode):
         # The classified cloud is RELIABLE whatever qos.output_reliability says (the consumer must see every cloud).
         reliable = QoSProfile(depth=self.qos_config.depth, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_classified = self.create_publisher(PointCloud2, "/weedseg/classified", reliable)
-        self.create_subscription(PointCloud2, "/weedseg/features", self.guarded("/weedseg/features", self.on_features), self.output_qos())
-        self.diagnostics.expect_input("/weedseg/features")
+        self.subscribe(PointCloud2, "/weedseg/features", self.on_features, self.output_qos())
         if self.config.publish_overlay:
             self.pub_overlay = self.create_publisher(Image, "/weedseg/overlay", self.output_qos())
-            self.create_subscription(Image, "/weedseg/coloured/image", self.guarded("/weedseg/coloured/image", self.on_image), self.output_qos())
+            self.subscribe(Image, "/weedseg/coloured/image", self.on_image, self.output_qos(), expected=False)
         self.get_logger().info(
             f"model {self.config.model_path}: {self.model.kind}, classes {list(self.model.class_names)}, "
             f"{len(self.model.feature_names)} features"

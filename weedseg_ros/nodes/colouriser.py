@@ -63,13 +63,11 @@ class ColouriserNode(WeedsegNode):
         )
         self.pub_cloud = self.create_publisher(PointCloud2, "/weedseg/coloured", self.output_qos())
         self.pub_image = self.create_publisher(Image, "/weedseg/coloured/image", self.output_qos())
-        self.create_subscription(PointCloud2, TOPIC_CLOUD, self.guarded(TOPIC_CLOUD, self.on_cloud), self.output_qos())
-        self.create_subscription(Image, TOPIC_IMAGE, self.guarded(TOPIC_IMAGE, self.on_image), self.sensor_qos())
-        self.create_subscription(CameraInfo, TOPIC_INFO, self.guarded(TOPIC_INFO, self.on_camera_info), self.sensor_qos())
-        self.create_subscription(Odometry, "/odom", self.guarded("/odom", self.on_odometry), self.sensor_qos())
-        self.create_subscription(PoseStamped, "/weedseg/ground", self.guarded("/weedseg/ground", self.on_ground), self.output_qos())
-        for name in (TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO, "/odom", "/weedseg/ground"):
-            self.diagnostics.expect_input(name)
+        self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos())
+        self.subscribe(Image, TOPIC_IMAGE, self.on_image, self.sensor_qos())
+        self.subscribe(CameraInfo, TOPIC_INFO, self.on_camera_info, self.sensor_qos())
+        self.subscribe(Odometry, "/odom", self.on_odometry, self.sensor_qos())
+        self.subscribe(PoseStamped, "/weedseg/ground", self.on_ground, self.output_qos())
 
     @property
     def history(self) -> Any:

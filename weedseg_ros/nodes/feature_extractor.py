@@ -57,11 +57,9 @@ class FeatureExtractorNode(WeedsegNode):
         self.needs_image = bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         self.pub_features = self.create_publisher(PointCloud2, "/weedseg/features", self.output_qos())
-        self.create_subscription(PointCloud2, "/weedseg/coloured", self.guarded("/weedseg/coloured", self.on_cloud), self.output_qos())
-        self.diagnostics.expect_input("/weedseg/coloured")
+        self.subscribe(PointCloud2, "/weedseg/coloured", self.on_cloud, self.output_qos())
         if self.needs_image:
-            self.create_subscription(Image, "/weedseg/coloured/image", self.guarded("/weedseg/coloured/image", self.on_image), self.output_qos())
-            self.diagnostics.expect_input("/weedseg/coloured/image")
+            self.subscribe(Image, "/weedseg/coloured/image", self.on_image, self.output_qos())
         self.get_logger().info(f"{len(self.extractor.feature_names)} features: groups {list(self.extractor.groups)}")
 
     def on_cloud(self, msg: PointCloud2) -> None:

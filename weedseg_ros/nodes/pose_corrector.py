@@ -41,14 +41,12 @@ class PoseCorrectorNode(WeedsegNode):
         self.pub_ground = self.create_publisher(PoseStamped, "/weedseg/ground", self.output_qos())
         if self.config.sensor == "linescan":
             self.scan_topic = "/scan"
-            self.create_subscription(LaserScan, self.scan_topic, self.guarded(self.scan_topic, self.on_laserscan), self.sensor_qos())
+            self.subscribe(LaserScan, self.scan_topic, self.on_laserscan, self.sensor_qos())
         else:
             self.scan_topic = "/lidar/points"
-            self.create_subscription(PointCloud2, self.scan_topic, self.guarded(self.scan_topic, self.on_cloud), self.sensor_qos())
-        self.diagnostics.expect_input(self.scan_topic)
+            self.subscribe(PointCloud2, self.scan_topic, self.on_cloud, self.sensor_qos())
         if self.config.imu_mode != "none":
-            self.create_subscription(Imu, "/imu", self.guarded("/imu", self.on_imu), self.sensor_qos())
-            self.diagnostics.expect_input("/imu")
+            self.subscribe(Imu, "/imu", self.on_imu, self.sensor_qos())
 
     def on_cloud(self, msg: PointCloud2) -> None:
         """A 3-D lidar scan."""

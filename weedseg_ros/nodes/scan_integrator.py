@@ -38,10 +38,8 @@ class ScanIntegratorNode(WeedsegNode):
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event,
         )
         self.pub_integrated = self.create_publisher(PointCloud2, "/weedseg/integrated", self.output_qos())
-        self.create_subscription(PointCloud2, "/weedseg/levelled", self.guarded("/weedseg/levelled", self.on_scan), self.output_qos())
-        self.create_subscription(Odometry, "/odom", self.guarded("/odom", self.on_odometry), self.sensor_qos())
-        self.diagnostics.expect_input("/weedseg/levelled")
-        self.diagnostics.expect_input("/odom")
+        self.subscribe(PointCloud2, "/weedseg/levelled", self.on_scan, self.output_qos())
+        self.subscribe(Odometry, "/odom", self.on_odometry, self.sensor_qos())
 
     @property
     def history(self) -> Any:
