@@ -23,6 +23,8 @@ from weedseg_ros.tools.graph import NodeProcesses
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "config" / "weedseg.yaml"
 INPUT_TOPICS = ("/lidar/points", "/odom", "/camera/image_raw", "/camera/camera_info")
+# /odom has two subscribers in these graphs (scan integrator, colouriser): the replay waits for both.
+WAIT_TOPICS = ("/lidar/points", "/odom=2", "/camera/image_raw", "/camera/camera_info")
 RATE = 0.5
 
 
@@ -102,7 +104,7 @@ class Listener:
 def replay(bag: Path, topics: tuple[str, ...]) -> subprocess.CompletedProcess:
     """``weedseg_ros replay`` in its own process, waiting for the graph to subscribe first."""
     cmd = [sys.executable, "-m", "weedseg_ros.tools.replay", str(bag), "--rate", str(RATE),
-           "--wait-for-subscribers", "60", "--topics", *topics, "--wait-topic", *INPUT_TOPICS]
+           "--wait-for-subscribers", "60", "--topics", *topics, "--wait-topic", *WAIT_TOPICS]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ))
 
 

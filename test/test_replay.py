@@ -29,6 +29,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from weedseg_ros.bag import BagReader, BagWriter
+from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.time import stamp_to_ns
 from weedseg_ros.tools import cli, replay
 from weedseg_ros.tools.replay import ReplayOptions, Replayer
@@ -302,6 +303,33 @@ def write_bad_type_recording(path: Path) -> None:
     meta.write_text(meta.read_text().replace("nav_msgs/msg/Odometry", "no_such_pkg/msg/Thing"))
 
 
+def test_wait_topic_count_waits_for_every_subscriber_of_a_shared_topic(tmp_path: Path, collector: Collector) -> None:
+    """``/odom=2``: one matched subscriber is not enough; topics not listed are not waited for."""
+    bag_dir = tmp_path / "field"
+    write_field_recording(bag_dir)
+    collector.subscribe(ODOM, Odometry, RELIABLE)
+    options = ReplayOptions(wait_for_subscribers_s=30, wait_topics=replay.parse_wait_topics([f"{ODOM}=2"]), settle_s=0.0)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("wait_count_replay", context=context)
+        with BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
+            assert len(replayer.topics) > 1  # the other topics have no subscriber at all
+            assert not replayer.wait_for_subscribers(2.0, threading.Event())
+            collector.subscribe(ODOM, Odometry, RELIABLE, key="second")
+            assert replayer.wait_for_subscribers(30.0, threading.Event())
+            assert replayer.matched_subscribers()[ODOM] == 2
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert replay.parse_wait_topics(["/a", "/b=3"]) == {"/a": 1, "/b": 3}
+    for bad in ("/odom=0", "/odom=x", "odom", "/odom="):
+        with pytest.raises(ConfigError, match="must look like"):
+            replay.parse_wait_topics([bad])
+    with pytest.raises(ConfigError, match=">= 1"):
+        ReplayOptions(wait_for_subscribers_s=1, wait_topics={ODOM: 0})
+
+
 def test_bad_inputs_exit_2_with_a_clear_message(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     good = tmp_path / "good"
     write_field_recording(good)
@@ -328,6 +356,7 @@ def test_bad_inputs_exit_2_with_a_clear_message(tmp_path: Path, capsys: pytest.C
         ([str(good), "--start-offset", "99"], "past the end"),
         ([str(good), "--wait-topic", ODOM], "needs --wait-for-subscribers"),
         ([str(good), "--wait-for-subscribers", "1", "--wait-topic", "/other"], "not replayed"),
+        ([str(good), "--wait-for-subscribers", "1", "--wait-topic", f"{ODOM}=0"], "must look like /topic or /topic=N"),
         ([str(good), "--remap", f"{CLOUD}:=/same", f"{IMAGE}:=/same"], "one name"),
     ]
     for argv, text in cases:

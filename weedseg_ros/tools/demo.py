@@ -187,7 +187,9 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
         with BagReader(test_bag) as reader:
             inputs = tuple(t for t in (lidar_topic, "/odom", "/camera/image_raw", "/camera/camera_info")
                            if t in reader.topics)
-            options = ReplayOptions(rate=args.rate, wait_for_subscribers_s=30.0, topics=inputs, wait_topics=inputs)
+            # /odom feeds both the scan integrator and the colouriser: wait for both to match.
+            wait_topics = {t: 2 if t == "/odom" else 1 for t in inputs}
+            options = ReplayOptions(rate=args.rate, wait_for_subscribers_s=30.0, topics=inputs, wait_topics=wait_topics)
             replayer = Replayer(node, reader, options)
             with replayer:
                 replay = replayer.run(on_publish=on_publish)

@@ -39,6 +39,7 @@ __all__ = [
     "add_arguments",
     "main",
     "parse_remaps",
+    "parse_wait_topics",
     "replay_bag",
     "run",
 ]
@@ -60,7 +61,7 @@ class ReplayOptions:
     qos_override: str | None = None  # "reliable" | "best_effort"
     depth: int = 1000
     wait_for_subscribers_s: float = 0.0
-    wait_topics: tuple[str, ...] = ()
+    wait_topics: dict[str, int] = field(default_factory=dict)  # output topic -> subscribers to wait for
     settle_s: float = 0.5
     ack_timeout_s: float = 5.0
     linger_s: float = 0.3
@@ -78,6 +79,8 @@ class ReplayOptions:
             raise ConfigError(f"max loops must be >= 0, got {self.max_loops}")
         if self.wait_topics and not self.wait_for_subscribers_s > 0:
             raise ConfigError("--wait-topic needs --wait-for-subscribers SECONDS (how long to wait)")
+        if bad := {t: n for t, n in self.wait_topics.items() if isinstance(n, bool) or not isinstance(n, int) or n < 1}:
+            raise ConfigError(f"subscribers to wait for must be integers >= 1, got {bad}")
         for name in ("wait_for_subscribers_s", "settle_s", "ack_timeout_s", "linger_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -129,6 +132,17 @@ class ReplayResult:
         data["messages"] = self.messages
         data["achieved_rate"] = self.achieved_rate
         return data
+
+
+def parse_wait_topics(items: Sequence[str]) -> dict[str, int]:
+    """``["/a", "/b=2", ...]`` -> ``{"/a": 1, "/b": 2}`` (subscribers to wait for); ConfigError on anything else."""
+    wanted: dict[str, int] = {}
+    for item in items:
+        topic, sep, count = item.partition("=")
+        if not topic.startswith("/") or (sep and not (count.isdigit() and int(count) >= 1)):
+            raise ConfigError(f"--wait-topic {item!r} must look like /topic or /topic=N (N >= 1 subscribers)")
+        wanted[topic] = int(count) if sep else 1
+    return wanted
 
 
 def parse_remaps(items: Sequence[str]) -> dict[str, str]:
@@ -219,15 +233,19 @@ class Replayer:
         return {self.output[t]: p.get_subscription_count() for t, p in self._publishers.items()}
 
     def wait_for_subscribers(self, timeout_s: float, stop: threading.Event) -> bool:
-        """Wait (bounded) until every waited-on topic has a matched subscriber; then let discovery settle.
+        """Wait (bounded) until every waited-on topic has its matched subscribers; then let discovery settle.
+
+        Without ``wait_topics``: one subscriber on every topic.  A topic that several nodes subscribe needs its
+        count (``/odom=2``): seeing the first subscriber match says nothing of the others.
 
         Matching is seen from the publisher's side first; the extra ``settle_s`` gives the subscriber's
         side time to match too, so the first best-effort messages are not discarded as unknown-writer data.
         """
-        wanted = [t for t in self.topics if not self.options.wait_topics or self.output[t] in self.options.wait_topics]
+        wanted = {t: self.options.wait_topics.get(self.output[t], 0) if self.options.wait_topics else 1
+                  for t in self.topics}
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
-            if all(self._publishers[t].get_subscription_count() > 0 for t in wanted):
+            if all(self._publishers[t].get_subscription_count() >= n for t, n in wanted.items()):
                 stop.wait(self.options.settle_s)
                 return True
             if time.monotonic() >= deadline:
@@ -251,8 +269,9 @@ class Replayer:
         if options.wait_for_subscribers_s > 0:
             if not self.wait_for_subscribers(options.wait_for_subscribers_s, stop):
                 matched = self.matched_subscribers()
-                missing = [t for t, n in matched.items() if n == 0]
-                self.node.get_logger().warning(f"starting without subscribers on {missing}")
+                wanted = self.options.wait_topics or dict.fromkeys(matched, 1)
+                missing = {t: f"{matched[t]}/{n}" for t, n in wanted.items() if matched[t] < n}
+                self.node.get_logger().warning(f"starting before all subscribers matched (matched/wanted): {missing}")
         matched = self.matched_subscribers()
         counts = {self.output[t]: 0 for t in self.topics}
         clock_messages = 0
@@ -349,7 +368,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                         help="wait up to S seconds for every topic (or each --wait-topic) to have a subscriber")
     parser.add_argument("--wait-topic", nargs="*", default=[], metavar="TOPIC",
-                        help="with --wait-for-subscribers: wait only for these (output) topics")
+                        help="with --wait-for-subscribers: wait only for these (output) topics; TOPIC=N waits for "
+                             "N subscribers (a topic several nodes subscribe)")
     parser.add_argument("--settle", type=float, default=0.5, metavar="S",
                         help="pause after subscribers matched, for discovery to complete (default 0.5)")
     parser.add_argument("--ack-timeout", type=float, default=5.0, metavar="S",
@@ -371,7 +391,7 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
         qos_override=args.qos_override,
         depth=args.depth,
         wait_for_subscribers_s=args.wait_for_subscribers,
-        wait_topics=tuple(args.wait_topic),
+        wait_topics=parse_wait_topics(args.wait_topic),
         settle_s=args.settle,
         ack_timeout_s=args.ack_timeout,
     )
