@@ -68,6 +68,32 @@ def test_scan_is_added_only_when_moved_or_turned_enough() -> None:
     assert integrator.stats["not moved"] == 3 and len(integrator) == 3
 
 
+def test_standing_still_with_decay_keeps_the_newest_scan_in_the_output() -> None:
+    """The scan the "only when moved" test compares against may decay in the same call: the new one is added."""
+    integrator = ScanIntegrator(replace(WIDE, decay_time=1.0, min_move_distance=0.1, max_scans=50))
+    sizes, reasons = [], []
+    for k in range(25):  # 2.5 s standing still at 10 Hz
+        out = integrator.add(_scan(5, seed=k, scan_id=k), (1000 + 100 * k) * MS, planar_transform(0.0, 0.0, 0.0))
+        sizes.append(out.size)
+        reasons.append(integrator.last_report.reason)
+    assert min(sizes) == 5 and len(integrator) == 1
+    assert reasons.count("added") == 3 and reasons[11] == "added" and reasons[22] == "added"  # k = 0, 11, 22
+
+
+def test_a_new_field_layout_restarts_the_buffer_instead_of_refusing_every_later_scan() -> None:
+    integrator = ScanIntegrator(replace(WIDE, max_scans=10))
+    for k in range(3):
+        integrator.add(_scan(seed=k, scan_id=k), (k + 1) * 100 * MS, np.eye(4))
+    wider = np.zeros(50, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4"), ("ambient", "u2")])
+    wider["x"] = 1.0
+    out = integrator.add(wider, 400 * MS, np.eye(4))
+    report = integrator.last_report
+    assert report.added and report.cleared and report.layout_changed and report.scans == 1
+    assert out.size == 50 and "ambient" in out.dtype.names and integrator.stats["layout changes"] == 1
+    out = integrator.add(wider, 500 * MS, np.eye(4))
+    assert out.size == 100 and not integrator.last_report.layout_changed
+
+
 def test_crop_window_around_the_current_pose() -> None:
     config = IntegratorConfig(x_min=-0.5, x_max=1.0, y_min=-0.25, y_max=0.5, crop_z=True, z_min=0.1, z_max=0.4)
     integrator = ScanIntegrator(config)
@@ -133,8 +159,7 @@ def test_every_field_is_preserved_nan_dropped_and_organized_input_flattened() ->
     np.testing.assert_allclose(out["y"], -1.0 + flat["x"][finite], atol=1e-5)
     np.testing.assert_allclose(out["z"], flat["z"][finite], atol=1e-6)
     other = np.zeros(5, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
-    with pytest.raises(PointCloudFormatError):
-        integrator.insert(other, 20 * MS, pose)
+    assert integrator.insert(other, 20 * MS, pose).layout_changed  # see the layout test below
 
 
 def test_voxel_downsampling_keeps_the_newest_real_point_per_voxel() -> None:

@@ -113,6 +113,32 @@ def test_duplicate_and_out_of_order_stamps_raise_but_a_clock_jump_clears() -> No
     assert not history.add(25 * MS, _pose(0.02)).clock_jumped_back
 
 
+def test_a_lone_far_future_stamp_is_removed_without_wiping_the_history() -> None:
+    history = _history(loop_threshold_ns=100 * MS)  # 20 samples, 20..400 ms
+    glitched = history.add(3_600_000 * MS, _pose(0.41))  # one message stamped an hour ahead
+    assert not glitched.clock_jumped_back and len(history) == 21  # held as a suspect: nothing aged out
+    result = history.add(420 * MS, _pose(0.42))  # the next one continues the old timeline
+    assert result.glitch_discarded_ns == 3_600_000 * MS and not result.clock_jumped_back
+    assert history.glitches == 1 and history.clock_jumps == 0 and history.newest_ns == 420 * MS
+    assert len(history) == 21
+    np.testing.assert_allclose(history.at(410 * MS), _pose(0.41), atol=1e-9)
+
+
+def test_a_real_forward_clock_jump_ages_the_old_samples_out() -> None:
+    history = _history(loop_threshold_ns=100 * MS)
+    history.add(60_000 * MS, _pose(60.0))
+    result = history.add(60_020 * MS, _pose(60.02))  # the clock stays ahead: the jump was real
+    assert result.glitch_discarded_ns is None and not result.clock_jumped_back
+    assert len(history) == 2 and history.oldest_ns == 60_000 * MS
+
+
+def test_a_backward_jump_after_a_forward_one_beyond_the_old_samples_is_a_clock_jump() -> None:
+    history = _history(loop_threshold_ns=100 * MS)
+    history.add(60_000 * MS, _pose(60.0))
+    result = history.add(10 * MS, _pose(0.01))  # older than everything: a loop, not a glitch
+    assert result.clock_jumped_back and result.glitch_discarded_ns is None and len(history) == 1
+
+
 def test_old_samples_are_pruned_and_buffer_grows_past_its_capacity() -> None:
     history = PoseHistory(100 * MS)
     for i in range(1, 1001):

@@ -62,8 +62,9 @@ class IntegratorConfig:
 
 @dataclasses.dataclass(frozen=True)
 class AddReport:
-    """What :meth:`ScanIntegrator.insert` did: ``added`` or skipped (``reason`` 'not moved'), whether a
-    backward clock jump ``cleared`` the buffer first, how many scans were ``evicted``, and the buffer size."""
+    """What :meth:`ScanIntegrator.insert` did: ``added`` or skipped (``reason`` 'not moved'), whether the
+    buffer was ``cleared`` first (a backward clock jump, or ``layout_changed``: the scan's fields differ from
+    the buffered scans'), how many scans were ``evicted``, and the buffer size."""
 
     added: bool
     reason: str
@@ -71,6 +72,7 @@ class AddReport:
     evicted: int
     scans: int
     points: int
+    layout_changed: bool = False
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -165,7 +167,7 @@ class ScanIntegrator:
         self._scans: list[_Scan] = []  # oldest first
         self._dtype: np.dtype | None = None
         self.last_report: AddReport | None = None
-        self.stats: dict[str, int] = {"added": 0, "not moved": 0, "cleared": 0, "evicted": 0}
+        self.stats: dict[str, int] = {"added": 0, "not moved": 0, "cleared": 0, "evicted": 0, "layout changes": 0}
 
     def __len__(self) -> int:
         return len(self._scans)
@@ -220,7 +222,10 @@ class ScanIntegrator:
         ``history`` each point is placed with the pose interpolated at its own time, anchored to ``T_odom_fp``
         (``T_odom_fp @ H(stamp)^-1 @ H(t_i)``), which removes the motion during a sweep; without one the times
         only set the points' ages.  A :class:`PoseUnavailableError` from the history propagates (nothing is
-        added).  A stamp older than the newest buffered scan is a clock jump: the buffer is cleared first.
+        added).  A stamp older than the newest buffered scan is a clock jump, and a scan with other fields
+        than the buffered ones (a driver restarted with another point type) starts a new layout: either way
+        the buffer is cleared first.  Scans beyond ``decay_time`` are evicted before the "only add when
+        moved" test, so a standing robot always keeps its newest scan.
         """
         stamp = _as_stamp(stamp_ns)
         pose = check_transform(T_odom_fp)
@@ -237,18 +242,22 @@ class ScanIntegrator:
             self.stats["cleared"] += 1
             cleared = True
         flat = cloud_fp.reshape(-1)
-        if self._dtype is not None and flat.dtype != self._dtype:
-            raise PointCloudFormatError(f"scan fields {flat.dtype} differ from the buffered scans' {self._dtype}")
         times = None
         if point_times is not None:
             times = np.asarray(point_times)
             if times.dtype.kind not in "iu" or times.size != flat.size:
                 raise StampError(f"point_times must be {flat.size} integer ns stamps, got {times.dtype} x {times.size}")
             times = times.reshape(-1).astype(np.int64)
+        layout_changed = self._dtype is not None and flat.dtype != self._dtype
+        if layout_changed:
+            self.clear()
+            self.stats["layout changes"] += 1
+            cleared = True
+        evicted = self._evict(stamp)
         if not self._moved(pose):
-            evicted = self._evict(stamp)
             self.stats["not moved"] += 1
-            self.last_report = AddReport(False, "not moved", cleared, evicted, len(self._scans), self.point_count)
+            self.last_report = AddReport(False, "not moved", cleared, evicted, len(self._scans), self.point_count,
+                                         layout_changed)
             return self.last_report
 
         finite = cloudlib.finite_mask(flat)
@@ -278,9 +287,10 @@ class ScanIntegrator:
             order = np.argsort(keys, kind="stable")
         self._scans.append(_Scan(stamp, pose, np.ascontiguousarray(points.T), extras, times, keys, order, lower,
                                  upper))
-        evicted = self._evict(stamp)
+        evicted += self._evict(stamp)
         self.stats["added"] += 1
-        self.last_report = AddReport(True, "added", cleared, evicted, len(self._scans), self.point_count)
+        self.last_report = AddReport(True, "added", cleared, evicted, len(self._scans), self.point_count,
+                                     layout_changed)
         return self.last_report
 
     def add(

@@ -11,6 +11,12 @@ A stamp that goes backwards by more than ``loop_threshold_ns`` is a clock jump (
 simulator reset): the history is cleared and the jump is reported in the :class:`PoseAddResult`.  Smaller
 backward steps and duplicate stamps are out-of-order messages and raise :class:`StampError`.  A large step
 between consecutive poses (wheel slip, relocalisation) is reported as an odometry jump.
+
+A sample stamped more than ``loop_threshold_ns`` after the newest is held as a suspect: the history before it
+is kept until the next sample shows which it was.  If that next sample falls back between the two, the
+suspect was a single glitched stamp (a driver or clock fault): it is removed and reported
+(``glitch_discarded_ns``) instead of wiping the history as a clock jump would.  If the next sample follows it,
+the clock really jumped forward and the old samples age out as usual.
 """
 
 from __future__ import annotations
@@ -72,12 +78,15 @@ class PoseAddResult:
     ``clock_jumped_back``: the stamp went back by more than the loop threshold and the history was cleared
     first.  ``odometry_jump``: the step from the previous pose exceeded a jump threshold (reported only).
     ``step_translation`` (m) and ``step_rotation`` (rad) are that step (0 for the first sample).
+    ``glitch_discarded_ns``: the stamp of a lone far-future sample this one showed to be a glitch (it was
+    removed; see the module docstring), else None.
     """
 
     clock_jumped_back: bool
     odometry_jump: bool
     step_translation: float
     step_rotation: float
+    glitch_discarded_ns: int | None = None
 
 
 class PoseHistory:
@@ -118,6 +127,8 @@ class PoseHistory:
         self._end = 0
         self.clock_jumps = 0
         self.odometry_jumps = 0
+        self.glitches = 0
+        self._suspect = False  # the newest sample jumped forward by more than loop_threshold_ns
 
     # -- buffer ---------------------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -141,6 +152,7 @@ class PoseHistory:
     def clear(self) -> None:
         """Forget every sample (counters are kept)."""
         self._start = self._end = 0
+        self._suspect = False
 
     def _append(self, stamp: int, pose: np.ndarray) -> None:
         if self._end == self._stamps.shape[0]:
@@ -163,7 +175,15 @@ class PoseHistory:
         if pose.shape != (4, 4):
             raise StampError(f"add() takes one 4x4 pose, got shape {pose.shape}")
         jumped_back = False
+        glitch = None
         newest = self.newest_ns
+        if (self._suspect and newest is not None and newest - stamp > self.loop_threshold_ns
+                and len(self) >= 2 and stamp > int(self._stamps[self._end - 2])):
+            glitch = newest  # the far-future sample was a lone glitch: forget it, keep the history
+            self._end -= 1
+            self._suspect = False
+            self.glitches += 1
+            newest = self.newest_ns
         if newest is not None and stamp <= newest:
             if newest - stamp > self.loop_threshold_ns:
                 self.clear()
@@ -183,11 +203,13 @@ class PoseHistory:
                 self.jump_rotation > 0 and step_r > self.jump_rotation
             )
             self.odometry_jumps += int(jump)
+        self._suspect = newest is not None and stamp - newest > self.loop_threshold_ns
         self._append(stamp, pose)
-        cutoff = stamp - self.max_age_ns
-        live = self._stamps[self._start:self._end]
-        self._start += int(np.searchsorted(live, cutoff, side="left"))
-        return PoseAddResult(jumped_back, jump, step_t, step_r)
+        if not self._suspect:  # a suspect must not age out the history it may turn out to belong after
+            cutoff = stamp - self.max_age_ns
+            live = self._stamps[self._start:self._end]
+            self._start += int(np.searchsorted(live, cutoff, side="left"))
+        return PoseAddResult(jumped_back, jump, step_t, step_r, glitch)
 
     # -- queries --------------------------------------------------------------------------------------------
     def _brackets(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -32,10 +32,17 @@ from weedseg_ros.core.ground import GroundEstimate, PoseCorrector
 from weedseg_ros.core.integrator import ScanIntegrator, IntegratorConfig, point_stamps
 from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel
-from weedseg_ros.core.odometry import REASON_EMPTY, REASON_GAP, REASON_NEWER, REASON_OLDER, PoseHistory
+from weedseg_ros.core.odometry import (
+    REASON_EMPTY,
+    REASON_GAP,
+    REASON_NEWER,
+    REASON_OLDER,
+    PoseAddResult,
+    PoseHistory,
+)
 from weedseg_ros.core.smoothing import SmoothingConfig, smooth_labels
 from weedseg_ros.core.sync import ApproximateTimePolicy
-from weedseg_ros.core.transforms import interpolate_transform, invert_transform
+from weedseg_ros.core.transforms import interpolate_transform, invert_transform, planar_transform, yaw_from_rotation
 from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PoseUnavailableError, WeedsegError
 
 __all__ = [
@@ -113,6 +120,41 @@ def _process_waiting(waiting: deque, process: Callable[[Any], Any], wait_queue_s
         waiting.popleft()
         results.append(result)
     return results
+
+
+def _discard_waiting(waiting: deque, on_drop: DropCallback, describe: Callable[[Any], str]) -> None:
+    """Drop every queued item after a clock jump, each counted: their poses belong to the old timeline."""
+    while waiting:
+        on_drop("clock_jumped_back", f"{describe(waiting.popleft())} waiting for odometry discarded after a clock jump")
+
+
+#: Odometry tilted more than this [rad] or off the datum by more than this [m] is reported as not planar.
+_PLANAR_TILT, _PLANAR_Z = 1e-3, 0.01
+
+
+def _planar_odometry(stamp_ns: int, T_odom_base: np.ndarray, on_warning: WarningCallback) -> np.ndarray:
+    """``T_odom_footprint``: x, y and yaw of the odometry pose; z, roll and pitch are the pose corrector's.
+
+    Levelled scans are in base_footprint, so a 6-DoF odometry (an EKF fusing an IMU in 3-D mode) would tilt them
+    a second time; its roll, pitch and z are dropped, and reported (``odometry_not_planar``).
+    """
+    T = np.asarray(T_odom_base, dtype=np.float64)
+    tilt = float(np.arccos(np.clip(T[2, 2], -1.0, 1.0)))
+    if tilt > _PLANAR_TILT or abs(float(T[2, 3])) > _PLANAR_Z:
+        on_warning("odometry_not_planar",
+                   f"odometry {stamp_ns} is tilted {np.degrees(tilt):.2f} deg / z {T[2, 3]:.3f} m: using x, y, yaw only "
+                   "(roll, pitch and z come from the pose corrector)")
+    return planar_transform(T[0, 3], T[1, 3], float(yaw_from_rotation(T[:3, :3])))
+
+
+def _add_odometry_sample(history: PoseHistory, stamp_ns: int, T_odom_base: np.ndarray, on_drop: DropCallback,
+                         on_warning: WarningCallback) -> PoseAddResult:
+    """Add a planar odometry pose to a stage's history; a glitched stamp it reveals is counted as a drop."""
+    result = history.add(stamp_ns, _planar_odometry(stamp_ns, T_odom_base, on_warning))
+    if result.glitch_discarded_ns is not None:
+        on_drop("odometry_stamp_glitch",
+                f"odometry {result.glitch_discarded_ns} lay far after its neighbours (clock fault): removed")
+    return result
 
 
 def drop_reason(error: BaseException) -> str:
@@ -320,14 +362,12 @@ class IntegrationStage:
 
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add an odometry pose, then place the scans that were waiting for it."""
-        result = self.history.add(stamp_ns, T_odom_base)
+        result = _add_odometry_sample(self.history, stamp_ns, T_odom_base, self.on_drop, self.on_warning)
         if result.clock_jumped_back:
             self.on_warning("clock_jump", "odometry clock jumped back (bag loop / simulator reset): integration restarted")
             self.integrator = ScanIntegrator(self.integrator_config)
             self.newest_scan_ns = None  # the replayed scans repeat old stamps: not out of order
-            for stamp, _ in self.waiting:
-                self.on_drop("clock_jumped_back", f"scan {stamp} waiting for odometry discarded after a clock jump")
-            self.waiting.clear()
+            _discard_waiting(self.waiting, self.on_drop, self._describe)
         if result.odometry_jump:
             self.on_warning("odometry_jump", f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad")
         return self._place_waiting()
@@ -336,9 +376,11 @@ class IntegrationStage:
         """Place a scan now, or queue it until odometry reaches its stamp."""
         if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
             if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
-                # A bag loop or simulator reset: the integrator clears its buffer on the older stamp.
+                # A bag loop or simulator reset: the integrator clears its buffer on the older stamp, and the
+                # odometry so far belongs to the old timeline (it could place this scan with a pose of then).
                 self.on_warning("clock_jump", "scan clock jumped back: integration restarts")
-                self.waiting.clear()
+                self.history.clear()
+                _discard_waiting(self.waiting, self.on_drop, self._describe)
             else:
                 raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
         self.newest_scan_ns = stamp_ns
@@ -357,17 +399,25 @@ class IntegrationStage:
         """Integrate queued scans in stamp order until one must keep waiting for odometry."""
         return _process_waiting(
             self.waiting, lambda queued: (queued[0], self._integrate(queued[1], queued[0])),
-            self.wait.wait_queue_size, self.on_drop, describe=lambda queued: f"scan {queued[0]}",
+            self.wait.wait_queue_size, self.on_drop, describe=self._describe,
         )
+
+    @staticmethod
+    def _describe(queued: tuple[int, np.ndarray]) -> str:
+        return f"scan {queued[0]}"
 
     def _integrate(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
         """Place one scan with the pose at its stamp (per point with ``point_time_field``)."""
         T_odom_fp = self.history.at(stamp_ns)
         if not self.wait.point_time_field:
-            return self.integrator.add(cloud, stamp_ns, T_odom_fp)
-        times = point_stamps(cloud, self.wait.point_time_field, stamp_ns,
-                             unit=self.wait.point_time_unit, relative=self.wait.point_time_relative)
-        return self.integrator.add(cloud, stamp_ns, T_odom_fp, times, self.history)
+            integrated = self.integrator.add(cloud, stamp_ns, T_odom_fp)
+        else:
+            times = point_stamps(cloud, self.wait.point_time_field, stamp_ns,
+                                 unit=self.wait.point_time_unit, relative=self.wait.point_time_relative)
+            integrated = self.integrator.add(cloud, stamp_ns, T_odom_fp, times, self.history)
+        if self.integrator.last_report.layout_changed:
+            self.on_warning("layout_changed", f"scan {stamp_ns} has other fields than the buffered scans: buffer restarted")
+        return integrated
 
 
 # -- stage 3: colourisation ----------------------------------------------------------------------------------
@@ -440,9 +490,9 @@ class ColourisationStage:
 
     # -- inputs ---------------------------------------------------------------------------------------------
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[ColouredFrame]:
-        if self.history.add(stamp_ns, T_odom_base).clock_jumped_back:
+        if _add_odometry_sample(self.history, stamp_ns, T_odom_base, self.on_drop, self.on_warning).clock_jumped_back:
             self.on_warning("clock_jump", "odometry clock jumped back: waiting sets discarded")
-            self.waiting.clear()
+            _discard_waiting(self.waiting, self.on_drop, self._describe)
         return self._colourise_waiting()
 
     @property
@@ -497,6 +547,8 @@ class ColourisationStage:
             self.on_warning("clock_jump", f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
             self.policy.reset()
             self.newest = [None, None, None]
+            self.history.clear()  # the old timeline's odometry must not give a pose of the new one
+            _discard_waiting(self.waiting, self.on_drop, self._describe)
         self.newest[index] = stamp_ns if newest is None else max(newest, stamp_ns)
         for matched in self.policy.add(index, stamp_ns, (stamp_ns, item)):
             self.waiting.append(matched)
@@ -510,8 +562,12 @@ class ColourisationStage:
         """Colour matched sets in order until one must wait for odometry at its image stamp."""
         return _process_waiting(
             self.waiting, lambda matched: self._colourise(*matched), self.wait.wait_queue_size, self.on_drop,
-            describe=lambda matched: f"cloud {matched[CLOUD][0]}", pose_context="no camera pose at the image stamp: ",
+            describe=self._describe, pose_context="no camera pose at the image stamp: ",
         )
+
+    @staticmethod
+    def _describe(matched: tuple[tuple[int, Any], ...]) -> str:
+        return f"cloud {matched[CLOUD][0]}"
 
     def camera_pose(self, image_ns: int) -> np.ndarray:
         """``T_cam_odom`` at the image stamp; :class:`PoseUnavailableError` / :class:`InputRejected` if unknown."""

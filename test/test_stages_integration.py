@@ -1,0 +1,121 @@
+"""IntegrationStage / ColourisationStage odometry handling: clock jumps, glitched stamps, 6-DoF odometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from weedseg_ros.core.colourise import ColouriserConfig
+from weedseg_ros.core.integrator import IntegratorConfig
+from weedseg_ros.core.stages import (
+    ColourisationStage,
+    ColourisationWaitConfig,
+    IntegrationStage,
+    IntegrationWaitConfig,
+    OdometryConfig,
+    SyncConfig,
+)
+from weedseg_ros.core.transforms import make_transform, planar_transform, rotation_from_rpy
+
+MS = 1_000_000
+S0 = 1_700_000_000 * 1_000_000_000
+WIDE = IntegratorConfig(x_min=-100.0, x_max=100.0, y_min=-100.0, y_max=100.0)
+
+
+class Events:
+    """Collects a stage's drops and warnings by reason."""
+
+    def __init__(self) -> None:
+        self.drops: list[str] = []
+        self.warnings: list[str] = []
+
+    def drop(self, reason: str, detail: str) -> None:
+        self.drops.append(reason)
+
+    def warn(self, reason: str, text: str) -> None:
+        self.warnings.append(reason)
+
+
+def _stage(events: Events, **integrator) -> IntegrationStage:
+    config = IntegratorConfig(**{**WIDE.__dict__, **integrator})
+    return IntegrationStage(config, OdometryConfig(), IntegrationWaitConfig(point_time_field=""),
+                            on_drop=events.drop, on_warning=events.warn)
+
+
+def _cloud(xs=(1.0, 2.0, 3.0)) -> np.ndarray:
+    cloud = np.zeros(len(xs), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    cloud["x"] = xs
+    return cloud
+
+
+def test_a_scan_after_a_clock_jump_waits_for_the_new_timelines_odometry() -> None:
+    events = Events()
+    stage = _stage(events)
+    for k in range(251):  # run 1: driving +x at 1 m/s for 5 s
+        stage.add_odometry(S0 + k * 20 * MS, planar_transform(k * 0.02, 0.0, 0.0))
+    for k in range(1, 50):
+        stage.add_scan(S0 + k * 100 * MS, _cloud())
+    for k in range(51, 54):  # beyond the odometry: waiting
+        assert stage.add_scan(S0 + k * 100 * MS, _cloud()) == []
+    # A simulator reset to t = 0.5 s arrives before any odometry of the new run: it must not be placed with run 1's
+    # pose at 0.5 s (x = 0.5); the three waiting scans are dropped and counted.
+    assert stage.add_scan(S0 + 500 * MS, _cloud()) == []
+    assert events.warnings == ["clock_jump"] and events.drops == ["clock_jumped_back"] * 3
+    ready = []
+    for k in range(20, 30):  # run 2: standing at the origin
+        ready += stage.add_odometry(S0 + k * 20 * MS, planar_transform(0.0, 0.0, 0.0))
+    assert [stamp for stamp, _ in ready] == [S0 + 500 * MS]
+    np.testing.assert_allclose(np.sort(ready[0][1]["x"]), [1.0, 2.0, 3.0], atol=1e-6)
+
+
+def test_a_glitched_odometry_stamp_is_counted_and_keeps_the_buffer() -> None:
+    events = Events()
+    stage = _stage(events, max_scans=50)
+    sizes = []
+    for k in range(30):
+        if k == 20:  # one odometry message stamped an hour ahead
+            stage.add_odometry(S0 + 3600 * 1000 * MS, planar_transform(0.0, 0.0, 0.0))
+        for j in range(5):
+            stage.add_odometry(S0 + (k * 100 + j * 20) * MS, planar_transform(0.0, 0.0, 0.0))
+        out = stage.add_scan(S0 + k * 100 * MS + 10 * MS, _cloud([0.5]))
+        sizes.append(out[-1][1].size if out else 0)
+    assert sizes == list(range(1, 31))  # no scan lost, nothing restarted
+    assert events.drops == ["odometry_stamp_glitch"] and "clock_jump" not in events.warnings
+
+
+def test_six_dof_odometry_is_used_planar_and_reported() -> None:
+    events = Events()
+    stage = _stage(events)
+    tilted = make_transform(rotation_from_rpy(0.0, math.radians(-5.0), 0.3), np.array([1.0, 2.0, 0.3]))
+    stage.add_odometry(S0, tilted)
+    stage.add_odometry(S0 + 20 * MS, tilted)
+    [(_, out)] = stage.add_scan(S0 + 10 * MS, _cloud([6.0]))
+    # A levelled ground point 6 m ahead stays on the ground: the pose corrector already took out pitch and z.
+    np.testing.assert_allclose([out["x"][0], out["y"][0], out["z"][0]],
+                               [1.0 + 6.0 * math.cos(0.3), 2.0 + 6.0 * math.sin(0.3), 0.0], atol=1e-5)
+    assert events.warnings == ["odometry_not_planar"] * 2
+    stage.add_odometry(S0 + 40 * MS, planar_transform(1.0, 2.0, 0.3))
+    assert events.warnings == ["odometry_not_planar"] * 2  # planar odometry is not reported
+
+
+def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on_a_clock_jump() -> None:
+    events = Events()
+
+    def unused(item):
+        raise AssertionError("decode called")
+
+    stage = ColourisationStage(
+        ColouriserConfig(), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
+        decode_cloud=unused, decode_image=unused, decode_camera=unused, on_drop=events.drop, on_warning=events.warn)
+    for k in range(100):
+        stage.add_odometry(S0 + k * 20 * MS, planar_transform(k * 0.02, 0.0, 0.0))
+    stage.add_ground(S0, np.eye(4))
+    for k in range(20, 24):  # sets whose image is newer than the odometry wait for it
+        for index in range(3):
+            stage._add(index, S0 + k * 100 * MS, object())
+    waiting = len(stage.waiting)
+    assert waiting >= 1
+    stage.add_cloud(S0 + 100 * MS, object())  # the cloud clock jumps back by 2.2 s
+    assert "clock_jump" in events.warnings and len(stage.history) == 0
+    assert events.drops.count("clock_jumped_back") == waiting and not stage.waiting
