@@ -133,6 +133,50 @@ def test_mono_to_rgb() -> None:
             image_to_rgb(array_to_image(_random_pixels(data_encoding, np.random.default_rng(0)), data_encoding, "c", 0))
 
 
+def test_sixteen_bit_colour_and_bayer_encodings_scale_to_eight_bits() -> None:
+    rgb = np.random.default_rng(3).integers(0, 256, (4, 6, 3), dtype=np.uint8)
+    wide = rgb.astype(np.uint16) * 257  # 8-bit value v is 16-bit v * 257: scales back exactly
+    alpha = np.full((4, 6, 1), 65535, np.uint16)
+    cases = {
+        "rgb16": wide,
+        "bgr16": wide[..., ::-1],
+        "rgba16": np.concatenate([wide, alpha], 2),
+        "bgra16": np.concatenate([wide[..., ::-1], alpha], 2),
+    }
+    for encoding, pixels in cases.items():
+        out = image_to_rgb(array_to_image(np.ascontiguousarray(pixels), encoding, "c", 0))
+        np.testing.assert_array_equal(out, rgb, err_msg=encoding)
+    for pattern in sorted(BAYER_PATTERNS):
+        mosaic = rgb_to_bayer(rgb, pattern)
+        out16 = image_to_rgb(array_to_image(mosaic.astype(np.uint16) * 257, f"bayer_{pattern}16", "c", 0))
+        np.testing.assert_array_equal(out16, image_to_rgb(array_to_image(mosaic, f"bayer_{pattern}8", "c", 0)))
+
+
+def _bt601_yuv(rgb: np.ndarray) -> np.ndarray:
+    """Video-range BT.601 Y, U, V of RGB pixels (Y in 16..235), what UVC cameras send in YUV 4:2:2."""
+    r, g, b = (rgb[..., i].astype(np.float64) for i in range(3))
+    return np.stack([16.0 + 0.257 * r + 0.504 * g + 0.098 * b,
+                     128.0 - 0.148 * r - 0.291 * g + 0.439 * b,
+                     128.0 + 0.439 * r - 0.368 * g - 0.071 * b], -1)
+
+
+@pytest.mark.parametrize("encoding", ["yuv422", "yuv422_yuy2"])
+def test_yuv422_pixel_pairs_decode_to_their_colours(encoding: str) -> None:
+    colours = np.array([[200, 30, 40], [20, 180, 60], [30, 60, 210], [128, 128, 128]], np.uint8)
+    rgb = np.repeat(np.repeat(colours[None], 2, axis=1), 3, axis=0)  # 3 rows of 4 flat pixel pairs
+    yuv = np.clip(np.rint(_bt601_yuv(rgb)), 0, 255).astype(np.uint8)
+    packed = np.empty((3, 8, 2), np.uint8)
+    packed[..., 0 if encoding == "yuv422_yuy2" else 1] = yuv[..., 0]  # YUYV: Y at even bytes; UYVY: at odd
+    chroma = packed[..., 1 if encoding == "yuv422_yuy2" else 0]
+    chroma[:, 0::2], chroma[:, 1::2] = yuv[:, 0::2, 1], yuv[:, 0::2, 2]  # U on the pair's first pixel, V on the second
+    out = image_to_rgb(array_to_image(packed, encoding, "c", 0))
+    assert out.shape == (3, 8, 3)
+    np.testing.assert_allclose(out.astype(int), rgb.astype(int), atol=3)
+    odd = _message(encoding, 1, 3, 6, bytes(6))
+    with pytest.raises(ImageFormatError, match="even width"):
+        image_to_rgb(odd)
+
+
 def _patches() -> tuple[np.ndarray, dict[str, tuple[slice, slice]]]:
     """A 32x48 RGB image of flat red, green, blue and orange 16x12 patches (interior = 4 px from edges)."""
     colours = {"red": (220, 10, 10), "green": (10, 220, 10), "blue": (10, 10, 220), "orange": (240, 150, 30)}
@@ -187,7 +231,7 @@ def _valid_rgb_message() -> Image:
 @pytest.mark.parametrize(
     "change",
     [
-        {"encoding": "yuv422"},
+        {"encoding": "nv12"},
         {"encoding": "RGB8"},
         {"width": 0},
         {"height": 0},

@@ -211,6 +211,21 @@ def test_guarded_callback_counts_and_diagnostics_published(context):
         listener.destroy_node()
 
 
+def test_unmatched_inputs_are_counted_without_a_warning(context):
+    node = WeedsegNode("unmatched", context=context, parameter_overrides=[Parameter("diagnostics.stale_after", value=100.0)])
+    try:
+        node.diagnostics.processed(0.001)
+        for _ in range(20):  # a 30 Hz camera's images passed over for a 10 Hz lidar
+            node.diagnostics.unmatched("sync_superseded", "image not matched")
+        status = node.diagnostics.status()
+        assert status.level == DiagnosticStatus.OK and status.message == "ok"
+        values = {kv.key: kv.value for kv in status.values}
+        assert values["unmatched sync_superseded"] == "20" and values["dropped since start"] == "0"
+        assert node.diagnostics.unmatched_total == {"sync_superseded": 20} and node.diagnostics.drops_total == {}
+    finally:
+        node.destroy_node()
+
+
 def test_stale_input_warns(context):
     node = WeedsegNode("stale", context=context, parameter_overrides=[Parameter("diagnostics.stale_after", value=0.1)])
     try:

@@ -111,10 +111,14 @@ def test_colours_points_restamps_image_and_drops_bad_sets(context):
         # Good sets afterwards.
         publish_set(harness, T0 + 650 * MS)
         publish_set(harness, T0 + 850 * MS)
-        assert harness.spin_until(lambda: len(coloured) >= 2 and len(images) >= 2), (len(coloured), drops)
+        # A bad image or camera info is refused on arrival, so it cannot take its cloud down with it: the cloud
+        # of the truncated image (460 ms) is matched with the next good image and camera info instead.
+        assert harness.spin_until(lambda: len(coloured) >= 3 and len(images) >= 3), (len(coloured), drops)
         assert drops.get("camera_info_size_mismatch") == 1, drops
         assert drops.get("malformed_image") == 1, drops
         assert drops.get("bad_camera_info") == 1, drops
+        assert not any(reason.startswith("sync_") for reason in drops), drops  # passed-over inputs are no drops
+        assert node.diagnostics.unmatched_total.get("sync_superseded", 0) >= 1
 
         first = coloured[0]
         assert first.header.frame_id == "odom"
@@ -130,7 +134,7 @@ def test_colours_points_restamps_image_and_drops_bad_sets(context):
         assert images[0].header.stamp == ns_to_stamp(T0 + 60 * MS)
         assert images[0].header.frame_id == "camera_optical"
         assert bytes(images[0].data) == bytes(image(T0).data)
-        assert coloured[1].header.stamp == ns_to_stamp(T0 + 660 * MS)
+        assert [m.header.stamp for m in coloured[1:3]] == [ns_to_stamp(T0 + 460 * MS), ns_to_stamp(T0 + 660 * MS)]
     finally:
         harness.close()
 

@@ -10,7 +10,8 @@ image waiting for its cloud) are passed as opaque ``item`` objects with a ``deco
 construction, so a node can hold the message and decode it only when it is used.  Inputs a stage refuses
 raise :class:`~weedseg_ros.errors.InputRejected` (or another :class:`~weedseg_ros.errors.WeedsegError`);
 inputs it discards later are reported through ``on_drop(reason, detail)``, warnings through
-``on_warning(reason, text)`` (reason: a short counter name such as ``clock_jump``).
+``on_warning(reason, text)`` (reason: a short counter name such as ``clock_jump``), and inputs left unused by
+design (an image the approximate-time policy passed over for a better one) through ``on_unmatched``.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from weedseg_ros.core.odometry import (
     PoseHistory,
 )
 from weedseg_ros.core.smoothing import SmoothingConfig, smooth_labels
-from weedseg_ros.core.sync import ApproximateTimePolicy
+from weedseg_ros.core.sync import DROP_SUPERSEDED, ApproximateTimePolicy
 from weedseg_ros.core.transforms import interpolate_transform, invert_transform, planar_transform, yaw_from_rotation
 from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PoseUnavailableError, WeedsegError
 
@@ -333,9 +334,9 @@ class PoseStage:
         if cloud.size == 0:
             raise MessageFormatError("scan holds no points")
         levelled, estimate = self.corrector.process(cloud, stamp_ns)
-        if not estimate.accepted:
-            self.on_drop(f"ground_{estimate.reason}",
-                         f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")
+        if not estimate.accepted:  # the scan is still levelled and published (with the last good estimate)
+            self.on_warning(f"ground_{estimate.reason.replace(' ', '_')}",
+                            f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")
         return levelled, estimate
 
 
@@ -450,15 +451,18 @@ class ColourisationStage:
     so the newest correction is then of a scan that started after the image.  A matched set whose image
     is newer than the odometry waits (``wait_queue_size``) for it.
 
-    Items are opaque; ``decode_cloud(item) -> structured array``, ``decode_image(item) -> (rgb, width,
-    height)`` and ``decode_camera(item) -> PinholeCamera`` turn them into arrays when a set is used.
+    Items are opaque; ``decode_cloud(item) -> structured array`` and ``decode_image(item) -> (rgb, width,
+    height)`` turn them into arrays when a set is used.  Camera infos are decoded on arrival
+    (``decode_camera(item) -> PinholeCamera``) and images checked on arrival (``check_image(item)``, raising
+    like ``decode_image``), so a bad one is refused before matching and cannot take a good cloud down with it.
     """
 
     def __init__(self, colouriser_config: ColouriserConfig, sync: SyncConfig, odometry: OdometryConfig,
                  wait: ColourisationWaitConfig, T_base_cam: np.ndarray, *,
                  decode_cloud: Callable[[Any], np.ndarray], decode_image: Callable[[Any], tuple[np.ndarray, int, int]],
-                 decode_camera: Callable[[Any], PinholeCamera],
-                 on_drop: DropCallback = _ignore_drop, on_warning: WarningCallback = _ignore_warning) -> None:
+                 decode_camera: Callable[[Any], PinholeCamera], check_image: Callable[[Any], None] | None = None,
+                 on_drop: DropCallback = _ignore_drop, on_warning: WarningCallback = _ignore_warning,
+                 on_unmatched: DropCallback = _ignore_drop) -> None:
         self.colouriser = Colouriser(colouriser_config)
         self.sync = sync
         self.wait = wait
@@ -466,8 +470,10 @@ class ColourisationStage:
         self.decode_cloud = decode_cloud
         self.decode_image = decode_image
         self.decode_camera = decode_camera
+        self.check_image = check_image
         self.on_drop = on_drop
         self.on_warning = on_warning
+        self.on_unmatched = on_unmatched
         self.history = odometry.history()
         self.grounds: deque[tuple[int, np.ndarray]] = deque(maxlen=max(int(wait.ground_history_size), 1))
         self.policy = self._new_policy()
@@ -486,7 +492,9 @@ class ColourisationStage:
         )
 
     def _on_sync_drop(self, index: int, stamp_ns: int, item: Any, reason: str) -> None:
-        self.on_drop(f"sync_{reason}", f"{_INPUT_NAMES[index]} {stamp_ns} not matched ({reason})")
+        # 'superseded' is the policy working as designed (inputs at different rates); the rest lose data.
+        report = self.on_unmatched if reason == DROP_SUPERSEDED else self.on_drop
+        report(f"sync_{reason}", f"{_INPUT_NAMES[index]} {stamp_ns} not matched ({reason})")
 
     # -- inputs ---------------------------------------------------------------------------------------------
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[ColouredFrame]:
@@ -536,10 +544,12 @@ class ColourisationStage:
         return self._add(CLOUD, stamp_ns, item)
 
     def add_image(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
+        if self.check_image is not None:
+            self.check_image(item)
         return self._add(IMAGE, stamp_ns, item)
 
     def add_camera_info(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
-        return self._add(INFO, stamp_ns, item)
+        return self._add(INFO, stamp_ns, self.decode_camera(item))
 
     def _add(self, index: int, stamp_ns: int, item: Any) -> list[ColouredFrame]:
         newest = self.newest[index]
@@ -576,9 +586,8 @@ class ColourisationStage:
         return invert_transform(T_odom_base @ self.T_base_cam)
 
     def _colourise(self, cloud_in: tuple[int, Any], image_in: tuple[int, Any], info_in: tuple[int, Any]) -> ColouredFrame:
-        (cloud_ns, cloud_item), (image_ns, image_item), (_, info_item) = cloud_in, image_in, info_in
+        (cloud_ns, cloud_item), (image_ns, image_item), (_, camera) = cloud_in, image_in, info_in
         T_cam_odom = self.camera_pose(image_ns)
-        camera = self.decode_camera(info_item)
         rgb, width, height = self.decode_image(image_item)
         if camera.image_size != (width, height):
             raise InputRejected(

@@ -6,6 +6,9 @@ order.  For little-endian data (``is_bigendian`` 0, what every x86/ARM driver se
 zero-copy view of ``msg.data`` (read-only for ``bytes`` / read-only buffers); big-endian 16/32-bit data is
 byte-swapped into a copy.  ``copy=True`` always gives an independent writable array.
 
+16-bit colour and Bayer encodings are scaled to 8 bits ([0, 65535] -> [0, 255]) before conversion; YUV 4:2:2
+(``yuv422`` = UYVY, ``yuv422_yuy2`` = YUYV, what usb_cam and many UVC cameras send) is converted with OpenCV.
+
 Bayer images are demosaiced with OpenCV.  OpenCV names a Bayer pattern after the 2x2 block starting at the
 *second* row and column, so ROS ``bayer_rggb8`` is OpenCV ``BayerBG`` (and bggr -> RG, gbrg -> GR,
 grbg -> GB); the test suite checks with synthetic red/green/blue patches that every pattern decodes to the
@@ -37,6 +40,8 @@ __all__ = [
     "encoding_info",
     "image_to_array",
     "image_to_rgb",
+    "check_colour_image",
+    "image_to_rgb_sized",
     "array_to_image",
     "rgb_to_bayer",
     "demosaic",
@@ -49,7 +54,7 @@ class EncodingInfo:
 
     dtype: np.dtype  # little-endian scalar type of one channel
     channels: int
-    colour: str  # "rgb", "bgr", "rgba", "bgra", "mono", "bayer_<pattern>" or "data" (depth/float, no colour)
+    colour: str  # "rgb", "bgr", "rgba", "bgra", "mono", "bayer_<pattern>", "uyvy", "yuyv" or "data" (no colour)
 
     @property
     def bytes_per_pixel(self) -> int:
@@ -72,7 +77,18 @@ ENCODINGS: dict[str, EncodingInfo] = {
     "bayer_bggr8": EncodingInfo(_U8, 1, "bayer_bggr"),
     "bayer_gbrg8": EncodingInfo(_U8, 1, "bayer_gbrg"),
     "bayer_grbg8": EncodingInfo(_U8, 1, "bayer_grbg"),
+    "rgb16": EncodingInfo(_U16, 3, "rgb"),
+    "bgr16": EncodingInfo(_U16, 3, "bgr"),
+    "rgba16": EncodingInfo(_U16, 4, "rgba"),
+    "bgra16": EncodingInfo(_U16, 4, "bgra"),
+    "bayer_rggb16": EncodingInfo(_U16, 1, "bayer_rggb"),
+    "bayer_bggr16": EncodingInfo(_U16, 1, "bayer_bggr"),
+    "bayer_gbrg16": EncodingInfo(_U16, 1, "bayer_gbrg"),
+    "bayer_grbg16": EncodingInfo(_U16, 1, "bayer_grbg"),
+    "yuv422": EncodingInfo(_U8, 2, "uyvy"),
+    "yuv422_yuy2": EncodingInfo(_U8, 2, "yuyv"),
 }
+_YUV_TO_RGB = {"uyvy": cv2.COLOR_YUV2RGB_UYVY, "yuyv": cv2.COLOR_YUV2RGB_YUY2}
 
 #: Bayer pattern -> (row, column) of R, G on R's row, G on B's row, B inside the 2x2 cell.
 BAYER_PATTERNS: dict[str, dict[str, tuple[int, int]]] = {
@@ -164,19 +180,39 @@ def rgb_to_bayer(rgb: np.ndarray, pattern: str = "rggb") -> np.ndarray:
     return out
 
 
-def _mono16_to_8(values: np.ndarray) -> np.ndarray:
+def _16_to_8(values: np.ndarray) -> np.ndarray:
     """Scale the full 16-bit range onto 8 bits with rounding (0 -> 0, 65535 -> 255)."""
     return ((values.astype(np.uint32) * 255 + 32767) // 65535).astype(np.uint8)
 
 
-def image_to_rgb(msg: Any, *, demosaic_method: str = "bilinear") -> np.ndarray:
-    """(H, W, 3) uint8 RGB (contiguous, writable) of any colour, Bayer or mono Image.
+def check_colour_image(msg: Any) -> None:
+    """Raise :class:`ImageFormatError` unless :func:`image_to_rgb` can render ``msg`` (cheap: no conversion).
 
-    mono16 is scaled from [0, 65535] to [0, 255]; depth/float encodings (16UC1, 32FC1) have no colour and
-    raise :class:`ImageFormatError`.
+    Lets a node refuse a bad image on arrival, before it is matched with (and would take down) a good cloud.
     """
+    image_to_array(msg)
+    colour = ENCODINGS[msg.encoding].colour
+    if colour == "data":
+        raise ImageFormatError(f"encoding {msg.encoding!r} holds data, not colour; it has no RGB rendering")
+    if colour in _YUV_TO_RGB and int(msg.width) % 2:
+        raise ImageFormatError(f"a {msg.encoding} image needs an even width (pixel pairs share U, V), got {msg.width}")
+    if colour.startswith("bayer_") and (int(msg.width) < 2 or int(msg.height) < 2):
+        raise ImageFormatError(f"a Bayer mosaic needs at least 2x2 pixels, got {msg.width}x{msg.height}")
+
+
+def image_to_rgb(msg: Any, *, demosaic_method: str = "bilinear") -> np.ndarray:
+    """(H, W, 3) uint8 RGB (contiguous, writable) of any colour, Bayer, YUV 4:2:2 or mono Image.
+
+    16-bit encodings are scaled from [0, 65535] to [0, 255]; depth/float encodings (16UC1, 32FC1) have no
+    colour and raise :class:`ImageFormatError`.
+    """
+    check_colour_image(msg)
     pixels = image_to_array(msg)
     colour = ENCODINGS[msg.encoding].colour
+    if pixels.dtype == np.uint16:
+        pixels = _16_to_8(pixels)
+    if colour in _YUV_TO_RGB:
+        return cv2.cvtColor(np.ascontiguousarray(pixels), _YUV_TO_RGB[colour])
     if colour == "rgb":
         return np.array(pixels, copy=True, order="C")  # never alias (possibly read-only) message memory
     if colour == "bgr":
@@ -186,11 +222,13 @@ def image_to_rgb(msg: Any, *, demosaic_method: str = "bilinear") -> np.ndarray:
     if colour == "bgra":
         return np.ascontiguousarray(pixels[..., 2::-1])
     if colour == "mono":
-        mono = pixels if pixels.dtype == np.uint8 else _mono16_to_8(pixels)
-        return np.repeat(mono[:, :, None], 3, axis=2)
-    if colour.startswith("bayer_"):
-        return demosaic(pixels, colour[len("bayer_"):], method=demosaic_method)
-    raise ImageFormatError(f"encoding {msg.encoding!r} holds data, not colour; it has no RGB rendering")
+        return np.repeat(pixels[:, :, None], 3, axis=2)
+    return demosaic(pixels, colour[len("bayer_"):], method=demosaic_method)  # the only kind left
+
+
+def image_to_rgb_sized(msg: Any) -> tuple[np.ndarray, int, int]:
+    """``(rgb, width, height)`` of an Image: what the colourisation stage decodes a matched image into."""
+    return image_to_rgb(msg), int(msg.width), int(msg.height)
 
 
 def array_to_image(

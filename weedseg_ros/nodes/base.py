@@ -338,20 +338,21 @@ def require_frame(frame_id: str, expected: str, what: str) -> None:
 
 
 class _Counts:
-    """Messages received / published, drops and events by key, processed messages and their processing time;
-    kept twice by :class:`NodeDiagnostics`: over the current period and since start."""
+    """Messages received / published, drops, events and unmatched inputs by key, processed messages and their
+    processing time; kept twice by :class:`NodeDiagnostics`: over the current period and since start."""
 
     def __init__(self) -> None:
         self.received: dict[str, int] = {}
         self.published: dict[str, int] = {}
         self.drops: dict[str, int] = {}
         self.events: dict[str, int] = {}
+        self.unmatched: dict[str, int] = {}
         self.processed = 0
         self.time_sum = 0.0
         self.time_max = 0.0
 
     def add(self, kind: str, key: str) -> int:
-        """Count one under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events')."""
+        """Count one under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events', 'unmatched')."""
         table = getattr(self, kind)
         table[key] = table.get(key, 0) + 1
         return table[key]
@@ -364,7 +365,7 @@ class _Counts:
     def copy(self) -> "_Counts":
         copied = _Counts()
         copied.received, copied.published = dict(self.received), dict(self.published)
-        copied.drops, copied.events = dict(self.drops), dict(self.events)
+        copied.drops, copied.events, copied.unmatched = dict(self.drops), dict(self.events), dict(self.unmatched)
         copied.processed, copied.time_sum, copied.time_max = self.processed, self.time_sum, self.time_max
         return copied
 
@@ -400,6 +401,11 @@ class NodeDiagnostics:
     def events_total(self) -> dict[str, int]:
         """Events by reason since start."""
         return self._total.events
+
+    @property
+    def unmatched_total(self) -> dict[str, int]:
+        """Inputs left unused by design, by reason, since start."""
+        return self._total.unmatched
 
     @property
     def received_total(self) -> dict[str, int]:
@@ -469,6 +475,11 @@ class NodeDiagnostics:
         count = self._count("events", reason)
         self._logger(reason).warning(f"{message} ({reason}, {count} so far)", throttle_duration_sec=self._config.log_throttle)
 
+    def unmatched(self, reason: str, message: str) -> None:
+        """Count an input left unused by design (no log, no WARN): e.g. a 30 Hz camera's images that the
+        approximate-time policy passes over for a 10 Hz lidar."""
+        self._count("unmatched", reason)
+
     def internal_error(self, where: str, error: BaseException) -> None:
         """Count a bug hit while handling ``where`` and log it with its traceback (throttled)."""
         self._count("drops", "internal_error")
@@ -520,6 +531,7 @@ class NodeDiagnostics:
         ]
         values += [KeyValue(key=f"drops {reason}", value=str(n)) for reason, n in sorted(total.drops.items())]
         values += [KeyValue(key=f"events {reason}", value=str(n)) for reason, n in sorted(total.events.items())]
+        values += [KeyValue(key=f"unmatched {reason}", value=str(n)) for reason, n in sorted(total.unmatched.items())]
         values += [KeyValue(key=f"published since start {t}", value=str(n)) for t, n in sorted(total.published.items())]
         return DiagnosticStatus(
             level=level,

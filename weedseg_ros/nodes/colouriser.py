@@ -30,16 +30,12 @@ from weedseg_ros.core.stages import ColouredFrame, ColourisationStage, Colourisa
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.msgs.camera_info import camera_info_to_model
 from weedseg_ros.msgs.geometry import pose_to_matrix
-from weedseg_ros.msgs.image import image_to_rgb
+from weedseg_ros.msgs.image import check_colour_image, image_to_rgb_sized
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
 from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
 
 TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO = "/weedseg/integrated", "/camera/image_raw", "/camera/camera_info"
-
-
-def _decode_image(msg: Image) -> tuple[Any, int, int]:
-    return image_to_rgb(msg), int(msg.width), int(msg.height)
 
 
 def _decode_cloud(msg: PointCloud2) -> Any:
@@ -58,8 +54,9 @@ class ColouriserNode(WeedsegNode):
         self.stage = ColourisationStage(
             self.colouriser_config, self.sync_config, self.odometry_config, self.wait_config,
             extrinsic_from_xyzrpy(self.frames.camera_to_base),
-            decode_cloud=_decode_cloud, decode_image=_decode_image, decode_camera=camera_info_to_model,
-            on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event,
+            decode_cloud=_decode_cloud, decode_image=image_to_rgb_sized, decode_camera=camera_info_to_model,
+            check_image=check_colour_image,
+            on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event, on_unmatched=self.diagnostics.unmatched,
         )
         self.pub_cloud = self.create_publisher(PointCloud2, "/weedseg/coloured", self.output_qos())
         self.pub_image = self.create_publisher(Image, "/weedseg/coloured/image", self.output_qos())

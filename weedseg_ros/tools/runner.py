@@ -141,10 +141,11 @@ class OfflineGraph:
                  feature_config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None,
                  extract_features: bool = True, frame_stride: int = 1) -> None:
         from weedseg_ros.msgs.camera_info import camera_info_to_model
-        from weedseg_ros.msgs.image import image_to_rgb
+        from weedseg_ros.msgs.image import check_colour_image, image_to_rgb_sized
         from weedseg_ros.nodes.base import FramesConfig
 
         self.drops: dict[str, int] = {}
+        self.unmatched: dict[str, int] = {}  # inputs left unused by design (see core.stages)
         self.warnings: list[str] = []
         frames = params.config("pose_corrector", FramesConfig)
         self.frames = frames
@@ -165,9 +166,8 @@ class OfflineGraph:
             params.config("colouriser", ColourisationWaitConfig),
             extrinsic_from_xyzrpy(camera_frames.camera_to_base),
             decode_cloud=lambda cloud: cloud,
-            decode_image=lambda msg: (image_to_rgb(msg), int(msg.width), int(msg.height)),
-            decode_camera=camera_info_to_model,
-            on_drop=self._drop, on_warning=self._warn,
+            decode_image=image_to_rgb_sized, decode_camera=camera_info_to_model, check_image=check_colour_image,
+            on_drop=self._drop, on_warning=self._warn, on_unmatched=self._unmatched,
         )
         self.model = model
         if feature_config is None:
@@ -196,6 +196,9 @@ class OfflineGraph:
 
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
+
+    def _unmatched(self, reason: str, detail: str) -> None:
+        self.unmatched[reason] = self.unmatched.get(reason, 0) + 1
 
     def _warn(self, reason: str, text: str) -> None:
         self.warnings.append(f"{reason}: {text}")
