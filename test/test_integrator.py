@@ -244,6 +244,9 @@ def test_empty_buffer_and_bad_input() -> None:
     assert empty.size == 0 and empty.dtype.names == ("x", "y", "z", "age")
     with pytest.raises(PointCloudFormatError):
         integrator.insert(np.zeros((4, 3)), 1, np.eye(4))
+    for odd in ([("x", "f4", (2,)), ("y", "f4"), ("z", "f4")], [("x", "f4"), ("y", "f4"), ("z", "S4")]):
+        with pytest.raises(PointCloudFormatError, match="one int or float per point"):
+            integrator.insert(np.zeros(4, dtype=odd), 1, np.eye(4))
     with pytest.raises(StampError):
         integrator.insert(_scan(), -3, np.eye(4))
     with pytest.raises(ConfigError):

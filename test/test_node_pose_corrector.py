@@ -77,11 +77,14 @@ def test_cloud_in_levelled_and_ground_out_and_bad_input_survived(context):
         # No z field.
         no_z = np.zeros(10, dtype=[("x", "<f4"), ("y", "<f4")])
         harness.deliver(node, "/lidar/points", array_to_cloud(no_z, "velodyne", T0 + 200_000_000))
+        # Two values per point in y (PointField count 2).
+        pairs = np.zeros(10, dtype=[("x", "<f4"), ("y", "<f4", (2,)), ("z", "<f4")])
+        harness.deliver(node, "/lidar/points", array_to_cloud(pairs, "velodyne", T0 + 250_000_000))
         # Out of order (older than the first scan).
         harness.deliver(node, "/lidar/points", array_to_cloud(ground_cloud(seed=3), "velodyne", T0 - 1000))
         drops = node.diagnostics.drops_total
-        assert harness.spin_until(lambda: sum(drops.values()) >= 4), drops
-        assert drops.get("malformed_cloud") == 2
+        assert harness.spin_until(lambda: sum(drops.values()) >= 5), drops
+        assert drops.get("malformed_cloud") == 3 and "internal_error" not in drops, drops
         assert drops.get("bad_stamp") == 1
         assert drops.get("out_of_order") == 1
 
@@ -95,7 +98,7 @@ def test_cloud_in_levelled_and_ground_out_and_bad_input_survived(context):
                 for status in array_msg.status:
                     if status.name.endswith("/pose_corrector"):
                         values = {kv.key: kv.value for kv in status.values}
-                        if values.get("drops malformed_cloud") == "2":
+                        if values.get("drops malformed_cloud") == "3":
                             return True
             return False
 

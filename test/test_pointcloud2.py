@@ -369,6 +369,11 @@ def test_empty_clouds():
     empty = pc2.array_to_cloud(np.zeros(0, dtype=pc2.cloud_dtype(driver_msg("livox"))), "l", 0)
     assert (empty.width, empty.height, len(empty.data), empty.point_step) == (0, 1, 0, 26)
     assert pc2.cloud_to_array(empty).dtype.itemsize == 26
+    # A field offset beyond the (empty) data is no reason to fail when there is no point to read.
+    short = PointCloud2(height=1, width=0, point_step=22, row_step=3,
+                        fields=[PointField(name="rgb", offset=18, datatype=pc2.FLOAT32, count=1)])
+    short.data = array.array("B", bytes(3))
+    assert pc2.cloud_field(short, "rgb").shape == (0,) and pc2.cloud_rgb(short).shape == (0, 3)
 
 
 def test_cloud_fields_and_dtype_helpers():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from weedseg_ros.core.colourise import ColouriserConfig
 from weedseg_ros.core.integrator import IntegratorConfig
@@ -119,3 +120,25 @@ def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on
     stage.add_cloud(S0 + 100 * MS, object())  # the cloud clock jumps back by 2.2 s
     assert "clock_jump" in events.warnings and len(stage.history) == 0
     assert events.drops.count("clock_jumped_back") == waiting and not stage.waiting
+
+
+def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_go_on() -> None:
+    events = Events()
+    stage = _stage(events)
+    for k in range(3):
+        assert stage.add_scan(S0 + k * 100 * MS, _cloud()) == []  # all wait for odometry
+    placed = stage._integrate
+    calls = []
+
+    def buggy_once(cloud, stamp_ns):
+        calls.append(stamp_ns)
+        if len(calls) == 1:
+            raise KeyError("a bug")
+        return placed(cloud, stamp_ns)
+
+    stage._integrate = buggy_once
+    with pytest.raises(KeyError):
+        stage.add_odometry(S0, planar_transform(0.0, 0.0, 0.0))
+    assert [stamp for stamp, _ in stage.waiting] == [S0 + 100 * MS, S0 + 200 * MS]  # the failing head is gone
+    ready = stage.add_odometry(S0 + 300 * MS, planar_transform(0.0, 0.0, 0.0))
+    assert [stamp for stamp, _ in ready] == [S0 + 100 * MS, S0 + 200 * MS]

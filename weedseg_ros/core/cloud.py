@@ -33,11 +33,14 @@ XYZ = ("x", "y", "z")
 
 
 def require_xyz(cloud: np.ndarray) -> None:
-    """Raise :class:`PointCloudFormatError` unless ``cloud`` is a structured array with x, y, z."""
+    """Raise :class:`PointCloudFormatError` unless ``cloud`` is a structured array with scalar numeric x, y, z."""
     names = cloud.dtype.names or ()
     missing = [n for n in XYZ if n not in names]
     if missing:
         raise PointCloudFormatError(f"cloud has no field(s) {', '.join(missing)} (fields: {list(names)})")
+    odd = [f"{n} {cloud.dtype[n]}" for n in XYZ if cloud.dtype[n].shape != () or cloud.dtype[n].kind not in "iuf"]
+    if odd:  # e.g. a PointField count > 1: one coordinate per point is what every consumer assumes
+        raise PointCloudFormatError(f"coordinates must be one int or float per point, got {', '.join(odd)}")
 
 
 def xyz(cloud: np.ndarray, dtype: type = np.float64) -> np.ndarray:

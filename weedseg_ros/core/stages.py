@@ -118,6 +118,9 @@ def _process_waiting(waiting: deque, process: Callable[[Any], Any], wait_queue_s
             waiting.popleft()
             on_drop(drop_reason(err), f"{describe(queued)}: {err}")
             continue
+        except Exception:
+            waiting.popleft()  # a bug: the caller reports it once; the items behind must not stall on it
+            raise
         waiting.popleft()
         results.append(result)
     return results

@@ -229,6 +229,8 @@ class _Layout:
 
     def view(self, dtype: np.dtype, offset: int = 0) -> np.ndarray:
         """(height, width) strided view of the data (shares memory)."""
+        if self.height * self.width == 0:  # no point: numpy would check the offset against the empty buffer
+            return np.empty((self.height, self.width), dtype=dtype)
         return np.ndarray(
             (self.height, self.width),
             dtype=dtype,
@@ -376,10 +378,7 @@ def cloud_xyz(msg_or_array: Any, dtype: Any = np.float32) -> np.ndarray:
     """Coordinates as a new ``(N, 3)`` array (row-major over organized clouds; NaN points kept)."""
     if not _is_message(msg_or_array):
         cloud = msg_or_array
-        core_cloud.require_xyz(cloud)
-        for name in core_cloud.XYZ:
-            if cloud.dtype[name].shape != ():
-                raise PointCloudFormatError(f"coordinate field {name!r} is a subarray {cloud.dtype[name]}")
+        core_cloud.require_xyz(cloud)  # also refuses subarray (count > 1) coordinates
         with np.errstate(invalid="ignore", over="ignore"):
             return core_cloud.xyz(cloud, dtype=dtype)
     return _xyz_from_layout(_layout(msg_or_array), dtype)
