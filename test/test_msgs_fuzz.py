@@ -118,7 +118,8 @@ def test_fuzz_image() -> None:
         try:
             rgb = image_to_rgb(msg)
         except ImageFormatError:
-            assert info.colour == "data" or (info.colour.startswith("bayer") and min(msg.width, msg.height) < 2)
+            assert (info.colour == "data" or (info.colour.startswith("bayer") and min(msg.width, msg.height) < 2)
+                    or (info.colour in ("uyvy", "yuyv") and msg.width % 2 == 1))
         else:
             assert rgb.shape == (msg.height, msg.width, 3) and rgb.dtype == np.uint8
         successes += 1
