@@ -112,6 +112,15 @@ def test_original_colour_and_kept_features(context, model_path):
         cloud = cloud_to_array(classified[0])
         assert cloud["rgb"].view(np.uint32).tolist() == [0x111111, 0x222222, 0x333333]
         assert set(FEATURES) <= set(cloud.dtype.names)
+        # An input 'rgb' held as UINT32 (0xAARRGGBB) comes out as RViz FLOAT32 bits, not as a converted value.
+        words = cloud_to_array(feature_cloud(T0 + 1))
+        words = words.astype([(n, "<u4" if n == "rgb" else words.dtype[n]) for n in words.dtype.names])
+        words["rgb"] = [0xFF804020, 0x20C020, 0xC02020]
+        harness.publish("/weedseg/features", array_to_cloud(words, "odom", T0 + 100))
+        assert harness.spin_until(lambda: len(classified) == 2)
+        cloud = cloud_to_array(classified[1])
+        assert cloud.dtype["rgb"] == np.float32
+        assert cloud["rgb"].view(np.uint32).tolist() == [0x804020, 0x20C020, 0xC02020]
     finally:
         harness.close()
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from weedseg_ros.core.camera import PinholeCamera
 from weedseg_ros.core.cloud import drop_fields, with_fields, xyz
-from weedseg_ros.core.colour import pack_rgb_float
+from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
 from weedseg_ros.core.colourise import Colouriser, ColouriserConfig
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import features_from_cloud
@@ -660,7 +660,7 @@ class ClassificationStage:
         if self.config.colour_mode == "original":
             if "rgb" not in names:
                 raise InputRejected("no_rgb_field", "colour_mode 'original' needs an rgb field in the feature cloud")
-            rgb = np.asarray(flat["rgb"], np.float32)
+            rgb = pack_rgb_float(unpack_rgb(flat["rgb"]))  # FLOAT32 0x00RRGGBB from any packed form (bits, not values)
         else:
             rgb = pack_rgb_float(self.colours[labels])
         base = flat if self.config.keep_features else drop_fields(flat, self.feature_names)
