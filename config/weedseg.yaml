@@ -41,6 +41,8 @@ pose_corrector:
     imu_mode: "none"  # IMU roll/pitch: 'none', 'replace' the lidar's, or 'fuse' (weighted mean) (one of: none, replace, fuse)
     imu_weight: 0.5  # weight of the IMU in 'fuse' mode (in [0.0, 1.0])
     imu_max_age: 0.1  # IMU sample used only if within this time of the scan stamp (s) (in [0.0, 10.0])
+    imu_frame: "base_link"  # frame_id the IMU messages carry (others are dropped as wrong_frame)
+    imu_to_base: [0.0, 0.0, 0.0]  # IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's attitude is turned into base_link's with it (each value in [-3.141592653589793, 3.141592653589793])
     random_state: 0  # seed of the hypothesis sampler (in [0, inf])
 
 scan_integrator:

@@ -24,7 +24,7 @@ from weedseg_ros.core.ground import (
     roll_pitch_from_normal,
 )
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
-from weedseg_ros.errors import ConfigError, MessageFormatError, PointCloudFormatError, StampError
+from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PointCloudFormatError, StampError
 
 DEG = math.pi / 180
 CONFIG_3D = GroundConfig(lidar_to_base=MOUNT, nominal_height=NOMINAL_HEIGHT)
@@ -247,6 +247,20 @@ def test_imu_replace_and_fuse_modes() -> None:
         ignore.update_imu(stamp, math.nan, 0.0)
     with pytest.raises(StampError):
         ignore.update_imu(-1, 0.0, 0.0)
+
+
+def test_imu_disorder_is_refused_a_loop_restarts_and_a_scan_clock_jump_keeps_the_new_samples() -> None:
+    corrector = PoseCorrector(replace(CONFIG_3D, imu_mode="replace"))
+    for k in range(5):
+        corrector.update_imu(10_000_000_000 + k * 10_000_000, 0.01, 0.02)
+    for late in (10_040_000_000, 10_035_000_000):  # repeated, 5 ms back
+        with pytest.raises(InputRejected) as info:
+            corrector.update_imu(late, 0.0, 0.0)
+        assert info.value.reason == "out_of_order"
+    corrector.update_imu(1_000_000_000, 0.03, 0.04)  # 9 s back: the bag looped
+    corrector.reset(clear_imu=False)  # what the pose stage does when the scans jump back too
+    _, est = corrector.process(vlp16_scan(0.0, 0.0, 0.3, seed=3), 1_000_000_000)
+    assert est.reason == REASON_IMU and (est.roll, est.pitch) == (0.03, 0.04)
 
 
 def test_imu_replace_makes_line_scan_height_measurable() -> None:

@@ -151,6 +151,11 @@ def test_calibration_must_have_six_values(context):
         WeedsegNode("bad_calibration", context=context, parameter_overrides=[Parameter("camera_to_base", value=[0.0, 1.0])])
 
 
+def test_frame_ids_with_a_leading_slash_are_refused(context):
+    with pytest.raises(ConfigError, match="leading '/'"):
+        WeedsegNode("slashed", context=context, parameter_overrides=[Parameter("odom_frame", value="/odom")])
+
+
 def test_drop_reasons():
     assert drop_reason(StampError("x")) == "bad_stamp"
     assert drop_reason(PointCloudFormatError("x")) == "malformed_cloud"

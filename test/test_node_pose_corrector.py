@@ -14,6 +14,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2
 
 from test_node_harness import Harness
+from weedseg_ros.core.transforms import rotation_from_rpy, rotation_to_quaternion, rpy_from_rotation
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
@@ -150,26 +151,37 @@ def test_line_scan_mode(context):
         harness.close()
 
 
+def _imu(frame: str, stamp_ns: int, R_ref_imu: np.ndarray) -> Imu:
+    msg = Imu()
+    msg.header.frame_id = frame
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    x, y, z, w = rotation_to_quaternion(R_ref_imu)
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = float(x), float(y), float(z), float(w)
+    return msg
+
+
 def test_imu_input(context):
-    node = make_node(context, Parameter("imu_mode", value="replace"))
+    # The IMU is mounted turned 90 deg about z (its x axis along base_link's y): base_link's pitch is its roll.
+    node = make_node(context, Parameter("imu_mode", value="replace"), Parameter("imu_frame", value="imu"),
+                     Parameter("imu_to_base", value=[0.0, 0.0, math.pi / 2]))
     harness = Harness(context, node)
     try:
         ground = harness.collect("/weedseg/ground", PoseStamped)
-        roll = 0.05
-        imu = Imu()
-        imu.header.frame_id = "imu"
-        imu.header.stamp = ns_to_stamp(T0)
-        imu.orientation.x, imu.orientation.w = math.sin(roll / 2), math.cos(roll / 2)
-        harness.deliver(node, "/imu", imu)
-        no_orientation = Imu()
-        no_orientation.header.stamp = ns_to_stamp(T0 + 1)
+        pitch = 0.05
+        R_ref_imu = rotation_from_rpy(0.0, pitch, 0.0) @ rotation_from_rpy(0.0, 0.0, math.pi / 2)
+        harness.deliver(node, "/imu", _imu("imu", T0, R_ref_imu))
+        no_orientation = _imu("imu", T0 + 1, np.eye(3))
         no_orientation.orientation_covariance[0] = -1.0
         harness.deliver(node, "/imu", no_orientation)
-        assert harness.spin_until(lambda: node.diagnostics.drops_total.get("bad_transform") == 1)
+        harness.deliver(node, "/imu", _imu("base_link", T0 + 2, np.eye(3)))  # not the configured IMU frame
+        harness.deliver(node, "/imu", _imu("imu", T0 - 5_000_000, np.eye(3)))  # 5 ms back: out of order
+        drops = node.diagnostics.drops_total
+        assert harness.spin_until(lambda: sum(drops.values()) == 3), drops
+        assert drops == {"bad_transform": 1, "wrong_frame": 1, "out_of_order": 1}, drops
         harness.deliver(node, "/lidar/points", array_to_cloud(ground_cloud(), "velodyne", T0 + 1000))
         assert harness.spin_until(lambda: ground)
-        T = pose_to_matrix(ground[0].pose)
-        assert math.atan2(T[2, 1], T[2, 2]) == pytest.approx(roll, abs=1e-6)
+        roll_out, pitch_out, _ = rpy_from_rotation(pose_to_matrix(ground[0].pose)[:3, :3])
+        assert roll_out == pytest.approx(0.0, abs=1e-6) and pitch_out == pytest.approx(pitch, abs=1e-6)
     finally:
         harness.close()
 

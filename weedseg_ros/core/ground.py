@@ -34,8 +34,8 @@ import numpy as np
 
 from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, make_transform, rotation_from_rpy
-from weedseg_ros.errors import ConfigError, MessageFormatError, PointCloudFormatError, StampError
+from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, make_transform, rotation_from_rpy, rpy_from_rotation
+from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PointCloudFormatError, StampError
 
 __all__ = [
     "GroundConfig",
@@ -54,6 +54,7 @@ __all__ = [
 # Reason keys of GroundEstimate.reason (stable strings, counted in PoseCorrector.stats).
 REASON_OK = "ok"
 REASON_IMU = "imu"
+_IMU_LOOP_NS = 1_000_000_000  # an IMU stamp this much older than the newest is a bag loop, not disorder
 REASON_FUSED = "fused"
 REASON_NOMINAL = "nominal"
 
@@ -111,11 +112,18 @@ class GroundConfig:
     imu_weight: float = param(0.5, "weight of the IMU in 'fuse' mode", min=0.0, max=1.0)
     imu_max_age: float = param(0.1, "IMU sample used only if within this time of the scan stamp (s)", min=0.0,
                                max=10.0)
+    imu_frame: str = param("base_link", "frame_id the IMU messages carry (others are dropped as wrong_frame)")
+    imu_to_base: tuple = param((0.0, 0.0, 0.0), "IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's "
+                               "attitude is turned into base_link's with it", min=-math.pi, max=math.pi)
     random_state: int = param(0, "seed of the hypothesis sampler", min=0)
 
     def __post_init__(self) -> None:
         validate(self)
         extrinsic_from_xyzrpy(self.lidar_to_base)  # raises ConfigError on a wrong length
+        if not self.imu_frame.strip() or self.imu_frame.startswith("/"):
+            raise ConfigError(f"GroundConfig.imu_frame={self.imu_frame!r} must be a frame id without a leading '/'")
+        if len(self.imu_to_base) != 3:
+            raise ConfigError(f"GroundConfig.imu_to_base must be [roll, pitch, yaw], got {list(self.imu_to_base)}")
         if self.max_range <= self.min_range:
             raise ConfigError(f"GroundConfig.max_range={self.max_range} must exceed min_range={self.min_range}")
 
@@ -460,14 +468,16 @@ class PoseCorrector:
         self.stats: dict[str, int] = {}
         self.reset()
 
-    def reset(self) -> None:
-        """Forget every estimate, the height average and IMU samples (e.g. after a clock jump); keep stats."""
+    def reset(self, *, clear_imu: bool = True) -> None:
+        """Forget every estimate, the height average and (unless ``clear_imu`` is False) the IMU samples; keep
+        stats.  After a scan clock jump the IMU buffer has already restarted on its own clock: keep it."""
         self._good: tuple[float, float, float] | None = None
         self._last_accepted = False
         self._height_weighted_sum = 0.0  # sum of k_t * h_t (exponentially forgotten after height_average_scans)
         self._height_weight = 0.0  # sum of k_t
         self._height_count = 0
-        self._imu.clear()
+        if clear_imu:
+            self._imu.clear()
 
     @property
     def nominal(self) -> tuple[float, float, float]:
@@ -490,15 +500,26 @@ class PoseCorrector:
 
         The IMU measures attitude w.r.t. gravity, the lidar w.r.t. the observed ground: they agree on a level
         field, so 'replace'/'fuse' suit level fields (or a trusted IMU).  The sample nearest a scan's stamp and
-        within ``imu_max_age`` is used.  A stamp older than the newest (bag loop) clears the buffer first.
+        within ``imu_max_age`` is used.  A stamp more than a second older than the newest (bag loop) clears the
+        buffer first; a smaller step back or a repeated stamp is refused (``out_of_order``), the buffer kept.
         """
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
             raise StampError(f"IMU stamp {stamp_ns!r} must be a non-negative integer (ns)")
         if not (math.isfinite(roll) and math.isfinite(pitch)):
             raise MessageFormatError(f"IMU roll/pitch ({roll}, {pitch}) is not finite")
-        if self._imu and stamp_ns < self._imu[-1][0]:
+        if self._imu and stamp_ns <= self._imu[-1][0]:
+            newest = self._imu[-1][0]
+            if newest - stamp_ns <= _IMU_LOOP_NS:
+                raise InputRejected("out_of_order", f"IMU stamp {stamp_ns} is not newer than the previous {newest}")
             self._imu.clear()
         self._imu.append((int(stamp_ns), float(roll), float(pitch)))
+
+    def update_imu_orientation(self, stamp_ns: int, R_ref_imu: np.ndarray) -> None:
+        """Store the attitude of an IMU orientation (``R_ref_imu``, gravity-aligned reference): base_link's
+        roll/pitch from it with the ``imu_to_base`` mounting, then :meth:`update_imu`."""
+        R_base_imu = rotation_from_rpy(*self.config.imu_to_base)
+        roll, pitch, _ = rpy_from_rotation(np.asarray(R_ref_imu, dtype=np.float64) @ R_base_imu.T)
+        self.update_imu(stamp_ns, float(roll), float(pitch))
 
     def _imu_at(self, stamp_ns: int) -> tuple[float, float] | None:
         if self.config.imu_mode == "none" or not self._imu:

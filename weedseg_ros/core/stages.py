@@ -330,7 +330,7 @@ class PoseStage:
         if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
             if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
                 self.on_warning("clock_jump", "scan clock jumped back (bag loop / simulator reset): ground estimate reset")
-                self.corrector.reset()
+                self.corrector.reset(clear_imu=False)  # the IMU buffer restarts on its own clock jump
             else:
                 raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
         self.newest_scan_ns = stamp_ns

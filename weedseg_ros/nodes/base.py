@@ -283,8 +283,11 @@ class FramesConfig:
     def __post_init__(self) -> None:
         validate(self)
         for name in ("odom_frame", "base_frame", "footprint_frame"):
-            if not getattr(self, name).strip():
+            frame = getattr(self, name)
+            if not frame.strip():
                 raise ConfigError(f"FramesConfig.{name} must not be empty")
+            if frame.startswith("/"):  # tf2 refuses such frame ids; incoming ones are compared without it
+                raise ConfigError(f"FramesConfig.{name}={frame!r}: ROS 2 frame ids have no leading '/'")
         for name in ("lidar_to_base", "camera_to_base"):
             value = getattr(self, name)
             if len(value) != 6 or not all(math.isfinite(v) for v in value):

@@ -1,7 +1,7 @@
 """pose_corrector node: lidar scans -> levelled cloud in base_footprint + the ground pose of base_link.
 
 Subscribes ``/lidar/points`` (PointCloud2, ``sensor: cloud3d``) or ``/scan`` (LaserScan, ``sensor: linescan``)
-and, when ``imu_mode`` is not ``none``, ``/imu`` (sensor_msgs/Imu, orientation of base_link).  Each scan goes
+and, when ``imu_mode`` is not ``none``, ``/imu`` (sensor_msgs/Imu in ``imu_frame``, mounted ``imu_to_base``).  Each scan goes
 through ``core.stages.PoseStage`` (``core.ground.PoseCorrector`` + stamp order / clock-jump handling); publishes
 
 * ``/weedseg/levelled`` (PointCloud2 in ``footprint_frame``, every input field kept, finite points only);
@@ -21,12 +21,11 @@ from sensor_msgs.msg import Imu, LaserScan, PointCloud2
 
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector
 from weedseg_ros.core.stages import PoseStage
-from weedseg_ros.core.transforms import rpy_from_rotation
 from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose
 from weedseg_ros.msgs.laserscan import scan_to_cloud
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, run_node
+from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
 
 
 class PoseCorrectorNode(WeedsegNode):
@@ -60,9 +59,8 @@ class PoseCorrectorNode(WeedsegNode):
 
     def on_imu(self, msg: Imu) -> None:
         """An IMU orientation: its roll/pitch are used per ``imu_mode``."""
-        stamp_ns = header_stamp_ns(msg, "IMU")
-        roll, pitch, _ = rpy_from_rotation(imu_to_rotation(msg))
-        self.corrector.update_imu(stamp_ns, float(roll), float(pitch))
+        require_frame(msg.header.frame_id, self.config.imu_frame, "IMU")
+        self.corrector.update_imu_orientation(header_stamp_ns(msg, "IMU"), imu_to_rotation(msg))
 
     def _process(self, cloud: Any, stamp_ns: int) -> None:
         levelled, estimate = self.stage.process(cloud, stamp_ns)

@@ -40,7 +40,7 @@ from weedseg_ros.core.stages import (
     PoseStage,
     SyncConfig,
 )
-from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, rpy_from_rotation
+from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 
 __all__ = [
@@ -231,8 +231,7 @@ class OfflineGraph:
         if topic == TOPIC_INFO:
             return self._finish(self.colourisation.add_camera_info(stamp_ns, msg))
         if topic == TOPIC_IMU:
-            roll, pitch, _ = rpy_from_rotation(imu_to_rotation(msg))
-            self.pose.corrector.update_imu(stamp_ns, float(roll), float(pitch))
+            self.pose.corrector.update_imu_orientation(stamp_ns, imu_to_rotation(msg))
             return []
         if topic == TOPIC_CLOUD and self.sensor != "linescan":
             scan = np.array(cloud_to_array(msg, keep_organized=True), copy=True)
