@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, boxwood_rows, line_scan, vlp16_scan
+from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, T_footprint_lidar, boxwood_rows, line_scan, vlp16_scan
 
 from weedseg_ros.core.config import replace
 from weedseg_ros.core.ground import (
+    MIN_HEIGHT_SLOPE,
     REASON_FUSED,
     REASON_IMU,
     REASON_NOMINAL,
@@ -19,6 +20,7 @@ from weedseg_ros.core.ground import (
     fit_plane,
     footprint_from_base,
     height_for_zero_pitch,
+    nominal_height_slope,
     normal_from_roll_pitch,
     roll_pitch_from_line,
     roll_pitch_from_normal,
@@ -311,3 +313,49 @@ def test_a_scan_fits_the_same_whatever_came_before():
     again = after_others.process(ground, 3_000_000_000)[1]
     assert alone.accepted and again.accepted
     assert (alone.roll, alone.pitch, alone.z) == (again.roll, again.pitch, again.z)
+
+
+def _raised_bed_scan(roll: float, pitch: float, z: float, *, seed: int, bed_height: float = 0.25) -> np.ndarray:
+    """A line scan whose line crosses a flat raised bed (top ``bed_height`` over the soil) for footprint y > -0.3."""
+    rng = np.random.default_rng(seed)
+    angle = np.linspace(-np.deg2rad(60), np.deg2rad(60), 541)
+    d_lidar = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], -1)
+    T = T_footprint_lidar(roll, pitch, z, LINE_MOUNT)
+    origin, d = T[:3, 3], d_lidar @ T[:3, :3].T
+    down = np.minimum(d[:, 2], -1e-9)
+    to_bed = (bed_height - origin[2]) / down
+    on_bed = origin[1] + to_bed * d[:, 1] > -0.3
+    dist = np.where(on_bed, to_bed, -origin[2] / down) + rng.normal(0.0, 0.003, angle.size)
+    ok = (dist > 0) & (dist < 20)
+    cloud = np.zeros(int(ok.sum()), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    cloud["x"], cloud["y"] = d_lidar[ok, 0] * dist[ok], d_lidar[ok, 1] * dist[ok]
+    return cloud
+
+
+def test_rejected_line_scans_do_not_pull_the_long_run_height() -> None:
+    corrector = PoseCorrector(CONFIG_LINE)
+    rng = np.random.default_rng(0)
+    bed_reasons = set()
+    for i in range(150):
+        roll, pitch = rng.normal(0.0, DEG, 2)
+        if i % 3 == 0:
+            _, est = corrector.process(_raised_bed_scan(roll, pitch, NOMINAL_HEIGHT, seed=i), i + 1)
+            bed_reasons.add(est.reason)
+        else:
+            corrector.process(line_scan(roll, pitch, NOMINAL_HEIGHT, seed=i), i + 1)
+    assert REASON_OK not in bed_reasons  # every bed scan was rejected ...
+    assert corrector.average_height == pytest.approx(NOMINAL_HEIGHT, abs=0.01)  # ... and left the height alone
+    _, level = corrector.process(line_scan(0.0, 0.0, NOMINAL_HEIGHT, seed=999), 10_000)
+    assert level.reason == REASON_OK and abs(level.pitch) < 0.3 * DEG
+
+
+@pytest.mark.parametrize("yaw_deg, ok", [(0.0, True), (180.0, True), (75.0, True), (85.0, False), (90.0, False)])
+def test_a_line_scanner_turned_sideways_is_refused_at_configuration(yaw_deg: float, ok: bool) -> None:
+    yaw = math.radians(yaw_deg)
+    mount = (0.4 * math.cos(yaw), 0.4 * math.sin(yaw), 0.9, 0.0, 0.6, yaw)
+    if ok:
+        assert abs(nominal_height_slope(extrinsic_from_xyzrpy(mount), NOMINAL_HEIGHT)) >= MIN_HEIGHT_SLOPE
+        GroundConfig(sensor="linescan", lidar_to_base=mount, nominal_height=NOMINAL_HEIGHT)
+    else:
+        with pytest.raises(ConfigError, match="height cannot be learnt"):
+            GroundConfig(sensor="linescan", lidar_to_base=mount, nominal_height=NOMINAL_HEIGHT)

@@ -59,6 +59,10 @@ REASON_FUSED = "fused"
 REASON_NOMINAL = "nominal"
 
 _EPS = 1e-9
+#: Line scan: least |d pitch / d height| (rad/m) of the nominal ground line.  Below it a scan plane turned
+#: sideways hardly sees height, the long-run height average diverges (its weights cross zero), and a 1 deg
+#: pitch error would scatter the implied height by more than 17 cm.
+MIN_HEIGHT_SLOPE = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +124,13 @@ class GroundConfig:
     def __post_init__(self) -> None:
         validate(self)
         extrinsic_from_xyzrpy(self.lidar_to_base)  # raises ConfigError on a wrong length
+        if self.sensor == "linescan":
+            slope = nominal_height_slope(extrinsic_from_xyzrpy(self.lidar_to_base), self.nominal_height)
+            if not abs(slope) >= MIN_HEIGHT_SLOPE:
+                raise ConfigError(
+                    f"GroundConfig.lidar_to_base={list(self.lidar_to_base)}: at the nominal pose the ground line's "
+                    f"pitch changes by only {slope:.3f} rad per metre of height (need >= {MIN_HEIGHT_SLOPE}), so the "
+                    "height cannot be learnt from the line; point the scanner forward- or backward-down")
         if not self.imu_frame.strip() or self.imu_frame.startswith("/"):
             raise ConfigError(f"GroundConfig.imu_frame={self.imu_frame!r} must be a frame id without a leading '/'")
         if len(self.imu_to_base) != 3:
@@ -391,6 +402,18 @@ def height_for_zero_pitch(
     return h1, slope
 
 
+def nominal_height_slope(T_base_lidar: np.ndarray, nominal_height: float) -> float:
+    """``k = d pitch / d h`` of the ground line a line scanner sees at the nominal pose (level, at
+    ``nominal_height``); NaN if the scan plane does not cut the level ground."""
+    R, t = T_base_lidar[:3, :3], T_base_lidar[:3, 3]
+    normal = R.T @ np.array([0.0, 0.0, 1.0])  # the ground normal in the lidar frame; its line in the scan plane:
+    norm = float(np.hypot(normal[0], normal[1]))
+    if norm < _EPS:
+        return math.nan
+    return height_for_zero_pitch(normal[:2] / norm, (float(t[2]) + nominal_height) / norm, T_base_lidar,
+                                 nominal_height)[1]
+
+
 def fit_line(
     points_xy: np.ndarray,
     config: GroundConfig,
@@ -464,6 +487,8 @@ class PoseCorrector:
         # Re-seeded per scan from (random_state, stamp) in process(): a scan's hypotheses do not depend on how
         # many scans came before, so a node that missed a message (or restarted) fits like the offline runner.
         self._rng = np.random.default_rng(config.random_state)
+        self._nominal_slope = (nominal_height_slope(self.T_base_lidar, config.nominal_height)
+                               if config.sensor == "linescan" else math.nan)
         self._imu: deque[tuple[int, float, float]] = deque(maxlen=512)
         self.stats: dict[str, int] = {}
         self.reset()
@@ -583,25 +608,34 @@ class PoseCorrector:
         inlier_base = points_base[fit.inliers]
         implied, slope = height_for_zero_pitch(fit.normal, fit.offset, self.T_base_lidar, self.average_height)
         # h_t scatters by pitch_t / k_t around the true height: gate it by the plausible pitch, not the height
-        # band alone (a tight gate would truncate the scatter asymmetrically and bias the average).
-        if count >= config.min_inliers and math.isfinite(implied) and math.isfinite(slope) and abs(slope) > _EPS and (
+        # band alone (a tight gate would truncate the scatter asymmetrically and bias the average).  A slope of
+        # the other sign than the nominal line's is a wrong line (the weights must not cross zero).
+        average = (self._height_weighted_sum, self._height_weight, self._height_count)
+        if count >= config.min_inliers and math.isfinite(implied) and math.isfinite(slope) and (
+                slope * self._nominal_slope > 0.0) and (
                 abs(implied - config.nominal_height) <= config.height_band + config.max_pitch / abs(slope)):
             # k-weighted running mean over ~height_average_scans scans (plain sum first, then exponential)
-            if self._height_count == 0:  # the nominal height enters as height_prior_scans scans of this slope
-                self._height_weight = config.height_prior_scans * slope
-                self._height_weighted_sum = self._height_weight * config.nominal_height
-            keep = 1.0 - 1.0 / config.height_average_scans if self._height_count >= config.height_average_scans else 1.0
-            self._height_weighted_sum = keep * self._height_weighted_sum + slope * implied
-            self._height_weight = keep * self._height_weight + slope
-            self._height_count += 1
+            weighted_sum, weight, scans = average
+            if scans == 0:  # the nominal height enters as height_prior_scans scans of this slope
+                weight = config.height_prior_scans * slope
+                weighted_sum = weight * config.nominal_height
+            keep = 1.0 - 1.0 / config.height_average_scans if scans >= config.height_average_scans else 1.0
+            self._height_weighted_sum = keep * weighted_sum + slope * implied
+            self._height_weight = keep * weight + slope
+            self._height_count = scans + 1
         height = self.average_height
         roll, pitch, valid = roll_pitch_from_line(fit.normal, fit.offset, height, self.T_base_lidar)
         if not bool(valid):
-            return _Measurement(inlier_count=count, reason="no line solution",
-                                detail=f"line at {abs(fit.offset):.2f} m has no pose at height {height:.3f} m")
-        measurement = _Measurement(float(roll), float(pitch), height, count, count / points_xy.shape[0],
-                                   inlier_points_base=inlier_base)
-        return self._check(measurement, self._below_fraction(in_range, normal_from_roll_pitch(roll, pitch), height))
+            measurement = _Measurement(inlier_count=count, reason="no line solution",
+                                       detail=f"line at {abs(fit.offset):.2f} m has no pose at height {height:.3f} m")
+        else:
+            measurement = self._check(
+                _Measurement(float(roll), float(pitch), height, count, count / points_xy.shape[0],
+                             inlier_points_base=inlier_base),
+                self._below_fraction(in_range, normal_from_roll_pitch(roll, pitch), height))
+        if not measurement.ok:  # a rejected line (a raised bed, a hedge top) must not pull the long-run height
+            self._height_weighted_sum, self._height_weight, self._height_count = average
+        return measurement
 
     def _below_fraction(self, points_base: np.ndarray, normal: np.ndarray, offset: float) -> float:
         """Fraction of in-range points more than ``below_margin`` under the plane ``normal . p + offset = 0``."""
