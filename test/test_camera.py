@@ -41,7 +41,8 @@ def test_raw_projection_matches_opencv(model: str) -> None:
     projectable = np.isfinite(uv[:, 0])
     assert projectable.sum() > 10000
     np.testing.assert_allclose(uv[projectable], reference[projectable], atol=1e-6)
-    inside = (reference[:, 0] >= 0) & (reference[:, 0] < WIDTH) & (reference[:, 1] >= 0) & (reference[:, 1] < HEIGHT)
+    inside = ((reference[:, 0] >= -0.5) & (reference[:, 0] < WIDTH - 0.5)
+              & (reference[:, 1] >= -0.5) & (reference[:, 1] < HEIGHT - 0.5))
     np.testing.assert_array_equal(valid, inside & projectable)
     assert 0 < valid.sum() < len(points)
 
@@ -56,10 +57,12 @@ def test_no_distortion_is_plain_pinhole() -> None:
 
 
 def test_image_borders_are_half_open() -> None:
+    """Pixel centres are at integers: the image covers u in [-0.5, width - 0.5), v in [-0.5, height - 0.5)."""
     cam = PinholeCamera.from_intrinsics(100, 50, 100.0, 100.0, 0.0, 0.0)
-    # u = 100 * x / z exactly at 0, 99.999 and 100.
-    points = np.array([[0.0, 0.0, 1.0], [0.99999, 0.0, 1.0], [1.0, 0.0, 1.0], [-1e-9, 0.0, 1.0], [0.0, 0.5, 1.0]])
-    assert cam.project(points)[1].tolist() == [True, True, False, False, False]
+    # u = 100 * x / z at -0.5, -0.4 (inside pixel 0), 99.49, 99.5 (past the last pixel), -0.51; v = 49.6 (outside).
+    points = np.array([[-0.005, 0.0, 1.0], [-0.004, 0.0, 1.0], [0.9949, 0.0, 1.0], [0.995, 0.0, 1.0],
+                       [-0.0051, 0.0, 1.0], [0.0, 0.496, 1.0]])
+    assert cam.project(points)[1].tolist() == [True, True, True, False, False, False]
 
 
 def test_fold_back_points_are_rejected() -> None:
@@ -114,7 +117,7 @@ def test_binning_and_roi_follow_image_geometry(rectified: bool) -> None:
     np.testing.assert_allclose(uv_bin, uv_full / [2.0, 4.0], atol=1e-9)
     uv_roi, valid_roi = roi.project(points, rectified=rectified)
     np.testing.assert_allclose(uv_roi, uv_full - [100.0, 40.0], atol=1e-9)
-    expected = (uv_roi[:, 0] >= 0) & (uv_roi[:, 0] < 640) & (uv_roi[:, 1] >= 0) & (uv_roi[:, 1] < 480)
+    expected = (uv_roi[:, 0] >= -0.5) & (uv_roi[:, 0] < 639.5) & (uv_roi[:, 1] >= -0.5) & (uv_roi[:, 1] < 479.5)
     np.testing.assert_array_equal(valid_roi, expected)
     np.testing.assert_allclose(both.project(points, rectified=rectified)[0], (uv_full - [100.0, 40.0]) / 2.0, atol=1e-9)
     assert valid_bin.sum() > 0 and valid_roi.sum() < valid_bin.sum()
@@ -199,6 +202,8 @@ K_OK = [[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]
         dict(D=(0.1, 0.2, 0.0)),
         dict(D=(0.1,) * 5, distortion_model="equidistant"),
         dict(D=(0.1,) * 5, distortion_model="rational_polynomial"),
+        dict(D=(0.1,) * 4 + (0.0,) * 7 + (0.01,), distortion_model="plumb_bob"),  # a thin-prism term
+        dict(D=(0.1,) * 14, distortion_model="rational_polynomial"),  # thin prism and tilt
         dict(D=(np.inf, 0, 0, 0, 0)),
         dict(D=(0.1, 0, 0, 0, 0), distortion_model=""),
         dict(width=0),
@@ -221,6 +226,27 @@ def test_bad_camera_info_raises(kwargs: dict) -> None:
     args.update(kwargs)
     with pytest.raises(CameraInfoError):
         PinholeCamera(**args)
+
+
+def test_coefficient_counts_opencv_accepts_are_normalised_and_project_like_opencv() -> None:
+    k1, k2, p1, p2, k3, k4, k5, k6 = MODELS["rational_polynomial"]
+    cases = [
+        ("plumb_bob", (k1, k2, p1, p2), "plumb_bob", (k1, k2, p1, p2, 0.0)),
+        ("plumb_bob", (k1, k2, p1, p2, k3, 0.0, 0.0, 0.0), "plumb_bob", (k1, k2, p1, p2, k3)),
+        ("plumb_bob", (k1, k2, p1, p2, k3, k4, k5, k6), "rational_polynomial", (k1, k2, p1, p2, k3, k4, k5, k6)),
+        ("rational_polynomial", (k1, k2, p1, p2, k3, k4, k5, k6) + (0.0,) * 6, "rational_polynomial",
+         (k1, k2, p1, p2, k3, k4, k5, k6)),
+        ("rational_polynomial", (k1, k2, p1, p2, k3, k4, k5, k6) + (0.0,) * 4, "rational_polynomial",
+         (k1, k2, p1, p2, k3, k4, k5, k6)),
+    ]
+    points = _points(2000)
+    for model, given, expected_model, expected_D in cases:
+        cam = PinholeCamera(width=WIDTH, height=HEIGHT, K=np.array([[FX, 0, CX], [0, FY, CY], [0, 0, 1]]), D=given,
+                            distortion_model=model)
+        assert (cam.distortion_model, cam.D) == (expected_model, expected_D), (model, len(given))
+        uv, valid = cam.project(points)
+        reference, _ = cv2.projectPoints(points, np.zeros(3), np.zeros(3), cam.K, np.asarray(given, np.float64))
+        np.testing.assert_allclose(uv[valid], reference.reshape(-1, 2)[valid], atol=1e-6)
 
 
 def test_zero_P_only_fails_for_rectified_projection() -> None:

@@ -226,7 +226,8 @@ def test_visible_points_get_the_colour_of_their_own_surface(scene):
     assert np.mean(np.all(rgb[ball] == BALL_RGB, axis=1)) > 0.98  # the rest sit on the limb's pixels
     # Away from the ball's silhouette every in-image ground point is visible (no false occlusion) ...
     distance = silhouette_distance_px(image, out["u"], out["v"])
-    in_image = np.isfinite(out["u"]) & (out["u"] >= 0) & (out["u"] < WIDTH) & (out["v"] >= 0) & (out["v"] < HEIGHT)
+    in_image = (np.isfinite(out["u"]) & (out["u"] >= -0.5) & (out["u"] < WIDTH - 0.5)
+                & (out["v"] >= -0.5) & (out["v"] < HEIGHT - 0.5))
     far_ground = ~is_ball & in_image & (distance > 2 * ColouriserConfig().max_splat_px)
     assert far_ground.sum() > 20000 and np.all(visible[far_ground])
     # ... and the ball's front, except at grazing view angles on its limb, is visible.

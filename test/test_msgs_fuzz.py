@@ -162,8 +162,8 @@ def test_fuzz_camera_info() -> None:
                 continue
             width, height = cam.image_size
             inside = uv[valid]
-            assert np.all(np.isfinite(inside)) and np.all(inside >= 0)
-            assert np.all(inside[:, 0] < width) and np.all(inside[:, 1] < height)
+            assert np.all(np.isfinite(inside)) and np.all(inside >= -0.5)
+            assert np.all(inside[:, 0] < width - 0.5) and np.all(inside[:, 1] < height - 0.5)
             assert np.all(points[valid, 2] > 0) or rectified
         successes += 1
     assert 0 < successes < VARIANTS

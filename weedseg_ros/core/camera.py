@@ -63,6 +63,27 @@ def _non_negative_int(value: Any, name: str) -> int:
     return int(value)
 
 
+def _standard_coefficients(model: str, D: tuple[float, ...]) -> tuple[str, tuple[float, ...]]:
+    """(model, D) with the coefficient count this module implements, from what OpenCV / image_geometry accept.
+
+    plumb_bob with 4 (k1, k2, p1, p2: k3 = 0); plumb_bob or rational_polynomial with 8, 12 or 14 (OpenCV's
+    order k1, k2, p1, p2, k3, k4, k5, k6, s1..s4, tx, ty) as long as the thin-prism and tilt terms beyond the
+    eighth are zero; equidistant exactly 4.  Anything else raises :class:`CameraInfoError`.
+    """
+    if model == "plumb_bob" and len(D) == 4:
+        return model, D + (0.0,)
+    if model in ("plumb_bob", "rational_polynomial") and len(D) in (8, 12, 14):
+        if any(D[8:]):
+            raise CameraInfoError(f"{model} with {len(D)} coefficients: thin-prism / tilt terms {D[8:]} are not supported")
+        rational = D[:8]
+        if model == "plumb_bob" and not any(rational[5:]):
+            return model, rational[:5]
+        return "rational_polynomial", rational
+    if len(D) != DISTORTION_MODELS[model]:
+        raise CameraInfoError(f"{model} takes {DISTORTION_MODELS[model]} coefficients, got {len(D)}")
+    return model, D
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class PinholeCamera:
     """Immutable camera model; ``project`` maps 3-D points (camera optical frame) to image pixels."""
@@ -101,8 +122,8 @@ class PinholeCamera:
             model, D = "plumb_bob", ()
         elif model not in DISTORTION_MODELS:
             raise CameraInfoError(f"unknown distortion model {model!r} (supported: {sorted(DISTORTION_MODELS)})")
-        elif D and len(D) != DISTORTION_MODELS[model]:
-            raise CameraInfoError(f"{model} takes {DISTORTION_MODELS[model]} coefficients, got {len(D)}")
+        elif D:
+            model, D = _standard_coefficients(model, D)
         R = np.eye(3) if self.R is None else _matrix(self.R, (3, 3), "R")
         if not np.any(R):
             R = np.eye(3)  # several drivers publish an all-zero R for a monocular camera
@@ -339,7 +360,8 @@ class PinholeCamera:
                 u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
                 v = K[1, 1] * yd + K[1, 2]
             width, height = self.image_size
-            valid = front & (u >= 0.0) & (u < width) & (v >= 0.0) & (v < height)
+            # Pixel centres are at integers, so the image spans [-0.5, width - 0.5) x [-0.5, height - 0.5).
+            valid = front & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
         uv = np.stack([np.where(front, u, np.nan), np.where(front, v, np.nan)], axis=1)
         return uv, valid
 
