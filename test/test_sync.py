@@ -325,3 +325,14 @@ def test_lidar_10hz_with_camera_30hz_pairs_each_scan_with_its_nearest_frame():
     emitted = [s for _, index, stamp in arrivals for s in policy.add(index, stamp, stamp)]
     assert emitted == [(scan, min(frames, key=lambda f: abs(f - scan))) for scan in scans]
     assert policy.stats["dropped_by_reason"] == {"superseded": 104}
+
+
+def test_age_penalty_truncates_to_whole_nanoseconds_as_rclcpp_duration_does():
+    # a(0 s) A(6 s) b(11 s), age_penalty 0.2.  On b, the set (b, A) [start 6 s, end 11 s] replaces the candidate
+    # (a, A) [0 s, 6 s] iff (11 - 6) s * 1.2 < 6 s - 0 s.  The double 1.2 is 1.19999999999999995559..., and C++
+    # truncates the product to 5999999999 ns (< 6 s): (b, A) wins and is final (a is superseded).  An exactly
+    # rounded 6e9 would keep (a, A) instead.
+    policy = ApproximateTimePolicy(2, 10, age_penalty=0.2)
+    S = 10**9
+    assert policy.add(0, 0, "a") == [] and policy.add(1, 6 * S, "A") == []
+    assert policy.add(0, 11 * S, "b") == [("b", "A")]

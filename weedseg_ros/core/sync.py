@@ -32,7 +32,9 @@ messages per input.
 
 from __future__ import annotations
 
+import math
 from collections import deque
+from fractions import Fraction
 from typing import Any, Callable, Sequence
 
 from weedseg_ros.errors import ConfigError, StampError
@@ -130,6 +132,7 @@ class ApproximateTimePolicy:
         self.queue_size = queue_size
         self.max_interval_ns = max_interval_ns
         self.age_penalty = float(age_penalty)
+        self._age_scale = Fraction(1.0 + self.age_penalty)  # the double C++ multiplies by, exactly
         self.lower_bounds_ns = tuple(bounds)
         self.on_drop = on_drop
         self.out_of_order = out_of_order
@@ -286,9 +289,17 @@ class ApproximateTimePolicy:
             self._restore_past(index)
             self._queues[index].popleft()
 
-    def _aged(self, end_time: int | float) -> float:
-        """How much a set ending at ``end_time`` is penalised against the candidate's end."""
-        return (end_time - self._candidate_end) * (1.0 + self.age_penalty)
+    def _aged(self, end_time: int | float) -> int | float:
+        """How much a set ending at ``end_time`` is penalised against the candidate's end.
+
+        As C++ (``rclcpp::Duration * double``): the product of the ns difference and ``1 + age_penalty`` (as a
+        double) truncated to whole ns, computed exactly, so ties break as upstream does (e.g. 5 s * 1.2 is
+        5999999999 ns there, not 6 s).
+        """
+        difference = end_time - self._candidate_end
+        if isinstance(difference, int):
+            return math.trunc(Fraction(difference) * self._age_scale)
+        return difference * (1.0 + self.age_penalty)
 
     def _virtual_times(self) -> list[int]:
         """Head stamps; an empty input gets the earliest stamp it could still deliver (>= pivot time)."""
