@@ -80,6 +80,19 @@ def test_standing_still_with_decay_keeps_the_newest_scan_in_the_output() -> None
     assert reasons.count("added") == 3 and reasons[11] == "added" and reasons[22] == "added"  # k = 0, 11, 22
 
 
+def test_an_empty_or_all_nan_scan_takes_no_buffer_slot() -> None:
+    integrator = ScanIntegrator(replace(WIDE, max_scans=2))
+    integrator.add(_scan(seed=0, scan_id=0), 100 * MS, np.eye(4))
+    integrator.add(_scan(seed=1, scan_id=1), 200 * MS, np.eye(4))
+    blinded = _scan(seed=2, scan_id=2)
+    blinded["x"] = np.nan
+    for k, scan in enumerate((blinded, _scan(seed=3)[:0])):
+        out = integrator.add(scan, (300 + 100 * k) * MS, np.eye(4))
+        assert integrator.last_report.reason == "empty" and not integrator.last_report.added
+        assert sorted(set(out["ring"].tolist())) == [0, 1]  # both good scans are still there
+    assert integrator.stats["empty"] == 2
+
+
 def test_a_new_field_layout_restarts_the_buffer_instead_of_refusing_every_later_scan() -> None:
     integrator = ScanIntegrator(replace(WIDE, max_scans=10))
     for k in range(3):

@@ -62,7 +62,8 @@ class IntegratorConfig:
 
 @dataclasses.dataclass(frozen=True)
 class AddReport:
-    """What :meth:`ScanIntegrator.insert` did: ``added`` or skipped (``reason`` 'not moved'), whether the
+    """What :meth:`ScanIntegrator.insert` did: ``added`` or skipped (``reason`` 'not moved', or 'empty': no
+    finite point, so it takes no buffer slot), whether the
     buffer was ``cleared`` first (a backward clock jump, or ``layout_changed``: the scan's fields differ from
     the buffered scans'), how many scans were ``evicted``, and the buffer size."""
 
@@ -261,6 +262,11 @@ class ScanIntegrator:
             return self.last_report
 
         finite = cloudlib.finite_mask(flat)
+        if not np.any(finite):  # an empty or all-NaN scan (a blinded lidar) must not push a good scan out
+            self.stats["empty"] = self.stats.get("empty", 0) + 1
+            self.last_report = AddReport(False, "empty", cleared, evicted, len(self._scans), self.point_count,
+                                         layout_changed)
+            return self.last_report
         fields = flat[finite]
         local = cloudlib.xyz(fields)
         if times is not None:
