@@ -156,3 +156,13 @@ def test_no_ground_pose_drops_with_reason(context):
 def test_bad_sync_parameter(context):
     with pytest.raises(ConfigError, match="parameter 'sync.lower_bounds'"):
         ColouriserNode(context=context, parameter_overrides=[Parameter("sync.lower_bounds", value=[0.0])])
+
+
+def test_rectified_projection_on_the_raw_image_topic_is_warned_about(context, capfd):
+    node = ColouriserNode(context=context, parameter_overrides=[Parameter("rectified", value=True)])
+    node.destroy_node()
+    assert "remap it to the rectified topic" in capfd.readouterr().err
+    remapped = ColouriserNode(context=context, parameter_overrides=[Parameter("rectified", value=True)],
+                              cli_args=["--ros-args", "-r", "/camera/image_raw:=/camera/image_rect_color"])
+    remapped.destroy_node()
+    assert "remap it to the rectified topic" not in capfd.readouterr().err

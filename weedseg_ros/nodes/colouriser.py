@@ -61,7 +61,11 @@ class ColouriserNode(WeedsegNode):
         self.pub_cloud = self.create_publisher(PointCloud2, "/weedseg/coloured", self.output_qos())
         self.pub_image = self.create_publisher(Image, "/weedseg/coloured/image", self.output_qos())
         self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos())
-        self.subscribe(Image, TOPIC_IMAGE, self.on_image, self.sensor_qos())
+        image_subscription = self.subscribe(Image, TOPIC_IMAGE, self.on_image, self.sensor_qos())
+        if self.colouriser_config.rectified and image_subscription.topic_name.endswith("image_raw"):
+            self.get_logger().warning(
+                f"rectified: true projects onto the rectified image, but {image_subscription.topic_name} is the raw "
+                "one: remap it to the rectified topic (e.g. image_raw:=image_rect_color)")
         self.subscribe(CameraInfo, TOPIC_INFO, self.on_camera_info, self.sensor_qos())
         self.subscribe(Odometry, "/odom", self.on_odometry, self.sensor_qos())
         self.subscribe(PoseStamped, "/weedseg/ground", self.on_ground, self.output_qos())
