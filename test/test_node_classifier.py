@@ -94,6 +94,15 @@ def test_classifies_and_draws_overlay(context, model_path):
         assert harness.spin_until(lambda: node.diagnostics.drops_total.get("missing_features") == 1)
         harness.publish("/weedseg/features", feature_cloud(T0 + 2000))
         assert harness.spin_until(lambda: len(classified) == 2)
+
+        # A frame with no visible point (e.g. the lidar saw nothing in the camera's view) gets a plain overlay.
+        hidden = cloud_to_array(feature_cloud(T0 + 3000))
+        hidden["visible"] = 0
+        harness.publish("/weedseg/features", array_to_cloud(hidden, "odom", T0 + 3000))
+        harness.publish("/weedseg/coloured/image", array_to_image(pixels, "bgr8", "camera_optical", T0 + 3000))
+        assert harness.spin_until(lambda: len(overlay) == 2)
+        assert np.all(image_to_rgb(overlay[1]) == 40)
+        assert "internal_error" not in node.diagnostics.drops_total
     finally:
         harness.close()
 

@@ -624,8 +624,9 @@ def draw_overlay(image: np.ndarray, u: np.ndarray, v: np.ndarray, visible: np.nd
     rows = np.floor(v[ok] + 0.5).astype(np.int64)
     point_colours = colours_table[labels[ok]]
     offsets = np.arange(-radius, radius + 1)
-    rows = (rows[:, None, None] + offsets[None, :, None]).repeat(offsets.size, axis=2).reshape(rows.size, -1)
-    cols = (cols[:, None, None] + offsets[None, None, :]).repeat(offsets.size, axis=1).reshape(cols.size, -1)
+    square = offsets.size * offsets.size  # pixels per point (explicit: reshape(0, -1) is ambiguous)
+    rows = (rows[:, None, None] + offsets[None, :, None]).repeat(offsets.size, axis=2).reshape(rows.size, square)
+    cols = (cols[:, None, None] + offsets[None, None, :]).repeat(offsets.size, axis=1).reshape(cols.size, square)
     inside = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
     point = np.nonzero(inside)[0]
     out[rows[inside], cols[inside]] = point_colours[point]
