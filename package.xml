@@ -26,8 +26,12 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- rosbags (bag tools) and open3d (offline reference only) come from pip: python3-rosbags-pip -->
-  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- For `ros2 launch weedseg_ros weedseg.launch.py`. -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <!-- Not rosdep keys (rosdep would refuse the whole install): rosbags, for the bag tools only (replay, record,
+       simulate, train, run-offline, evaluate), and open3d, an offline reference only, come from pip; see the
+       README. The five on-robot nodes need neither. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
