@@ -252,14 +252,17 @@ def test_run_nodes_start_up_failure_exits_non_zero(capsys):
     assert not rclpy.ok()
 
 
-def test_run_nodes_clean_shutdown():
+def test_run_nodes_clean_shutdown(capfd):
     def factory():
         node = WeedsegNode("stopper")
+        node.subscribe(String, "/in", lambda msg: None, node.sensor_qos())
+        node.create_publisher(String, "/out", 10)
         node.create_timer(0.05, lambda: rclpy.try_shutdown())
         return node
 
-    assert run_nodes([factory], args=[]) == 0
+    assert run_nodes([factory], args=["stopper", "--ros-args", "-r", "/in:=/remapped"]) == 0
     assert not rclpy.ok()
+    assert "ready: subscribed to /remapped; publishing /out" in capfd.readouterr().err
 
 
 def test_run_nodes_unparsable_parameter_file(tmp_path, capsys):

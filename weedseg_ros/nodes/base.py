@@ -635,6 +635,12 @@ class WeedsegNode(Node):
         if unknown:
             self.get_logger().warning(f"ignoring unknown parameter(s) {unknown}: check the parameter file")
 
+    def log_ready(self) -> None:
+        """One start-up line with the (remapped) topics, so a wrong remap shows at once."""
+        inputs = sorted({s.topic_name for s in self.subscriptions})
+        outputs = sorted({p.topic_name for p in self.publishers} - {"/rosout", "/parameter_events", "/diagnostics"})
+        self.get_logger().info(f"ready: subscribed to {', '.join(inputs)}; publishing {', '.join(outputs)}")
+
 
 # --------------------------------------------------------------------------------------------------
 # main()
@@ -703,6 +709,7 @@ def run_nodes(
         for node in nodes:
             if isinstance(node, WeedsegNode):
                 node.warn_unknown_parameters()
+                node.log_ready()
             executor.add_node(node)
         try:
             executor.spin()
