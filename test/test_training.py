@@ -18,6 +18,7 @@ from weedseg_ros.tools.training import (
     parse_grid,
     resolve_labels,
     stratified_subsample,
+    track_blocks,
     train_gmm,
     train_kmeans,
     train_model,
@@ -293,3 +294,34 @@ def test_class_weight_spec_and_a_heavier_crop_weight_spares_the_crop():
         predicted, _ = result.classifier.predict(X[:600].astype(np.float32))
         crop_as_weed[spec] = np.mean(predicted == WEED)
     assert crop_as_weed["soil=1,crop=5,weed=1"] < 0.5 * crop_as_weed["balanced"]
+
+
+def test_grid_search_folds_keep_a_points_copies_together_so_the_cv_score_is_not_memorisation():
+    """Each physical point is in 10 consecutive frames (as in the integrated clouds) with a lasting offset of its
+    own and a weak class signal.  Row-wise folds validate on copies of training rows; blocks along the track do
+    not, and their CV score matches the accuracy on later, unseen frames."""
+    rng = np.random.default_rng(0)
+    n_points, features, lifetime, new_per_frame = 3000, 8, 10, 30
+    y_point = rng.integers(0, 3, n_points)
+    signal = np.zeros((n_points, features))
+    signal[:, 0] = 0.35 * y_point
+    offset = rng.normal(size=(n_points, features))
+    birth = np.arange(n_points) // new_per_frame
+    x_point = 0.04 * birth + rng.uniform(0.0, 0.3, n_points)  # 4 cm of travel per frame
+    point = np.repeat(np.arange(n_points), lifetime)
+    frame = (birth[:, None] + np.arange(lifetime)).reshape(-1)
+    X = signal[point] + offset[point] + 0.05 * rng.normal(size=(point.size, features))
+    y = y_point[point].astype(np.uint8)
+    xyz = np.column_stack([x_point[point], np.zeros((point.size, 2))])
+    train, later = frame < 60, frame >= 70
+    grid = {"C": (1.0, 100.0), "gamma_factor": (0.3, 3.0)}
+    scores = {}
+    for name, groups in (("rows", None), ("blocks", track_blocks(xyz[train], 1.0))):
+        result = train_svm(X[train], y[train], grid, cv=3, max_points=4000, groups=groups)
+        predicted, _ = result.classifier.predict(X[later].astype(np.float32))
+        recall = [np.mean(predicted[y[later] == c] == c) for c in range(3)]
+        scores[name] = (result.summary["cv_score"], float(np.mean(recall)), result.summary["cv_grouped"])
+    (row_cv, row_heldout, row_grouped), (block_cv, block_heldout, block_grouped) = scores["rows"], scores["blocks"]
+    assert not row_grouped and block_grouped
+    assert row_cv > row_heldout + 0.25  # memorisation: far above what unseen frames give
+    assert abs(block_cv - block_heldout) < 0.1, scores

@@ -205,8 +205,9 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     table = _table(rng, n=400)
     seen = {}
 
-    def load_feature_table(bags, feature_config, colour_reference=None, max_frames=None):
-        seen.update(bags=bags, config=feature_config, reference=colour_reference, max_frames=max_frames)
+    def load_feature_table(bags, feature_config, colour_reference=None, max_frames=None, random_state=0):
+        seen.update(bags=bags, config=feature_config, reference=colour_reference, max_frames=max_frames,
+                    random_state=random_state)
         return table
 
     fake = types.ModuleType("weedseg_ros.tools.runner")
@@ -214,9 +215,9 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     monkeypatch.setitem(sys.modules, "weedseg_ros.tools.runner", fake)
     out = tmp_path / "m.npz"
     code = train.main(["--bag", "a", "--bag", "b", "--features", "range,colour,gray", "--model", "kmeans",
-                       "--out", str(out), "--max-frames", "7", "--labels", "gt"])
+                       "--out", str(out), "--max-frames", "7", "--labels", "gt", "--random-state", "4"])
     assert code == 0
-    assert seen["bags"] == ["a", "b"] and seen["max_frames"] == 7
+    assert seen["bags"] == ["a", "b"] and seen["max_frames"] == 7 and seen["random_state"] == 4
     assert seen["config"].resolved_groups == GROUPS
     assert load_model(out).kind == "kmeans"
     assert evaluate.main(["--bag", "c", "--model", str(out), "--report", str(tmp_path / "rep")]) == 0

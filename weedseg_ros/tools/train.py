@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-points", type=int, default=20000, metavar="N",
                         help="stratified subsample of the training points (default 20000)")
     parser.add_argument("--cv", type=int, default=3, metavar="K", help="cross-validation folds of the SVM grid search")
+    parser.add_argument("--cv-block", type=float, default=1.0, metavar="M",
+                        help="the folds hold whole blocks of M metres along the track (a lidar point is in ~10 "
+                             "consecutive clouds, a plant in many points: row-wise folds would be optimistic)")
     parser.add_argument("--grid", default=None, metavar="SPEC",
                         help='SVM grid, e.g. "C=1,10,100;gamma_factor=0.3,1,3" (gamma = factor / n_features)')
     parser.add_argument("--random-state", type=int, default=0, metavar="S", help="seed for subsampling and fits")
@@ -69,7 +72,8 @@ def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_re
         from weedseg_ros.tools.runner import load_feature_table
     except ImportError as err:
         raise ConfigError(f"reading bags needs weedseg_ros.tools.runner.load_feature_table ({err})") from err
-    return load_feature_table(list(args.bag), config, colour_reference=colour_reference, max_frames=args.max_frames)
+    return load_feature_table(list(args.bag), config, colour_reference=colour_reference, max_frames=args.max_frames,
+                              random_state=getattr(args, "random_state", 0))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -89,11 +93,11 @@ def run(args: argparse.Namespace) -> int:
     model = train_model(
         table, labels, args.model, grid=grid, cv=args.cv, random_state=args.random_state,
         max_points=args.max_points, label_source=args.labels, feature_config=feature_config, n_jobs=args.jobs,
-        class_weight=parse_class_weight(args.class_weight),
+        class_weight=parse_class_weight(args.class_weight), cv_block=args.cv_block,
     )
     path = save_model(args.out, model)
     summary = model.metadata["training"]
-    shown = {k: summary[k] for k in ("kind", "n_train", "class_counts", "best_params", "cv_score",
+    shown = {k: summary[k] for k in ("kind", "n_train", "class_counts", "best_params", "cv_score", "cv_grouped",
                                      "support_vector_fraction", "training_accuracy") if k in summary}
     print(f"wrote {path} ({len(model.feature_names)} features)")
     print(json.dumps(shown, indent=2))

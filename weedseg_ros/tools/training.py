@@ -241,14 +241,20 @@ def stratified_subsample(y: np.ndarray, max_points: int | None, random_state: in
 
 
 def _training_data(
-    X: np.ndarray, y: np.ndarray, max_points: int | None, random_state: int
-) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    X: np.ndarray, y: np.ndarray, max_points: int | None, random_state: int, groups: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, Any]]:
+    """(X, y, groups, info) of the trainable rows, subsampled per class to ``max_points``."""
     mask = trainable_mask(X, y)
     X_ok, y_ok = np.asarray(X, np.float64)[mask], np.asarray(y)[mask].astype(np.uint8)
     if X_ok.shape[0] == 0:
         raise TrainingDataError("no trainable rows (labels SOIL/CROP/WEED with finite features)")
     rows = stratified_subsample(y_ok, max_points, random_state)
     X_ok, y_ok = X_ok[rows], y_ok[rows]
+    if groups is not None:
+        groups = np.asarray(groups)
+        if groups.shape != (np.asarray(y).shape[0],):
+            raise TrainingDataError(f"groups must hold one value per row, got shape {groups.shape}")
+        groups = groups[mask][rows]
     classes, counts = np.unique(y_ok, return_counts=True)
     if classes.size < 2:
         raise TrainingDataError(f"training needs at least two classes, got only {[CLASS_NAMES[int(c)] for c in classes]}")
@@ -258,7 +264,21 @@ def _training_data(
         "n_train": int(y_ok.shape[0]),
         "class_counts": {CLASS_NAMES[int(c)]: int(k) for c, k in zip(classes, counts)},
     }
-    return X_ok, y_ok, info
+    return X_ok, y_ok, groups, info
+
+
+def track_blocks(xyz: np.ndarray, block: float) -> np.ndarray:
+    """Cross-validation groups: blocks of ``block`` metres along the track (odom x).
+
+    Each lidar point is in ~10 consecutive integrated clouds and a plant spans many points: folds split by row
+    would validate on copies of training points.  Blocks along the drive keep a point's copies and (for blocks
+    wider than a plant) most of a plant together.  Rows of several drives in one block share a group, which
+    only makes the groups coarser.
+    """
+    if not block > 0.0:
+        raise ConfigError(f"cross-validation block {block!r} must be a positive length in metres")
+    x = np.asarray(xyz, np.float64)[:, 0]
+    return np.floor(np.where(np.isfinite(x), x, 0.0) / block).astype(np.int64)
 
 
 def parse_grid(text: str | None) -> dict[str, tuple[float, ...]]:
@@ -340,19 +360,23 @@ def train_svm(
     scoring: str = "balanced_accuracy",
     n_jobs: int | None = None,
     class_weight: str | Mapping[int, float] = "balanced",
+    groups: np.ndarray | None = None,
 ) -> TrainingResult:
     """RBF SVM with grid search over C and gamma; ``cv < 2`` or a one-point grid fits the first setting.
 
     ``class_weight``: ``"balanced"`` (inverse class frequency) or per-class-code weights, e.g. a heavier CROP
     weight makes calling crop weed costlier (paper 000's asymmetric cost: the manipulator must not treat crop).
+    ``groups`` (one per row, e.g. :func:`track_blocks`): folds never split a group, so a point's copies in
+    consecutive clouds are not validated against themselves; without them the folds split rows and the CV
+    score is optimistic (``summary['cv_grouped']`` says which).
     """
-    from sklearn.model_selection import GridSearchCV, StratifiedKFold
+    from sklearn.model_selection import GridSearchCV, StratifiedGroupKFold, StratifiedKFold
     from sklearn.pipeline import Pipeline
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import SVC
 
     started = time.perf_counter()
-    X_train, y_train, info = _training_data(X, y, max_points, random_state)
+    X_train, y_train, groups_train, info = _training_data(X, y, max_points, random_state, groups)
     grid = dict(parse_grid(None) if grid is None else grid)
     n_features = X_train.shape[1]
     gammas = tuple(grid["gamma"]) if "gamma" in grid else tuple(f / n_features for f in grid["gamma_factor"])
@@ -364,13 +388,18 @@ def train_svm(
     ])
     smallest_class = min(info["class_counts"].values())
     folds = min(int(cv), smallest_class)
+    grouped = groups_train is not None
+    if grouped:
+        folds = min(folds, int(np.unique(groups_train).size))
     cv_score = None
     if folds >= 2 and len(gammas) * len(c_values) > 1:
+        splitter = (StratifiedGroupKFold(folds, shuffle=True, random_state=random_state) if grouped
+                    else StratifiedKFold(folds, shuffle=True, random_state=random_state))
         search = GridSearchCV(
             pipeline, {"svc__C": list(c_values), "svc__gamma": list(gammas)}, scoring=scoring,
-            cv=StratifiedKFold(folds, shuffle=True, random_state=random_state), n_jobs=n_jobs, refit=True,
+            cv=splitter, n_jobs=n_jobs, refit=True,
         )
-        search.fit(X_train, y_train)
+        search.fit(X_train, y_train, groups=groups_train)
         fitted = search.best_estimator_
         cv_score = float(search.best_score_)
         best = {"C": float(search.best_params_["svc__C"]), "gamma": float(search.best_params_["svc__gamma"])}
@@ -390,6 +419,7 @@ def train_svm(
         "cv_scoring": scoring,
         "class_weight": class_weight if isinstance(class_weight, str) else {CLASS_NAMES[int(k)]: float(v) for k, v in class_weight.items()},
         "cv_score": cv_score,
+        "cv_grouped": bool(grouped and cv_score is not None),
         "n_support_vectors": n_sv,
         "support_vector_fraction": n_sv / info["n_train"],
         "training_accuracy": float(np.mean(train_labels == y_train)),
@@ -433,7 +463,7 @@ class _Unsupervised:
         from sklearn.preprocessing import StandardScaler
 
         started = time.perf_counter()
-        X_train, y_train, info = _training_data(X, y, max_points, random_state)
+        X_train, y_train, _, info = _training_data(X, y, max_points, random_state)
         classes, counts = np.unique(y_train, return_counts=True)
         k = int(k) if k is not None else classes.size
         if k < 1 or k > X_train.shape[0]:
@@ -599,11 +629,15 @@ def train_model(
     feature_config: FeatureConfig | None = None,
     n_jobs: int | None = None,
     class_weight: str | Mapping[int, float] = "balanced",
+    cv_block: float = 1.0,
 ) -> TrainedModel:
-    """Train ``kind`` (svm | gmm | kmeans) on a table and bundle it with its feature list and reference."""
+    """Train ``kind`` (svm | gmm | kmeans) on a table and bundle it with its feature list and reference.
+
+    The SVM's grid search validates on blocks of ``cv_block`` metres along the track (see :func:`track_blocks`).
+    """
     if kind == "svm":
         result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points, n_jobs=n_jobs,
-                           class_weight=class_weight)
+                           class_weight=class_weight, groups=track_blocks(table.xyz, cv_block))
     elif kind == "gmm":
         result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points)
     elif kind == "kmeans":
