@@ -1,6 +1,7 @@
 """weedseg_all: the five weedseg nodes in one process on a MultiThreadedExecutor.
 
-    weedseg_all --ros-args --params-file config/weedseg.yaml -p classifier:model_path:=model.npz
+    weedseg_all --ros-args --params-file config/weedseg.yaml
+        -p feature_extractor:model_path:=model.npz -p classifier:model_path:=model.npz   (one line)
 
 (or ``ros2 run weedseg_ros weedseg_all --ros-args --params-file ...``).  Each node keeps its own name, so the
 parameter file's sections (``pose_corrector: ros__parameters: ...``) apply exactly as with five processes,

@@ -54,6 +54,9 @@ class FeatureExtractorNode(WeedsegNode):
             check_features(model, self.extractor.feature_names, feature_config=self.feature_config)
         else:
             self.extractor = FeatureExtractor(self.feature_config)
+            self.get_logger().warning(
+                "no model_path: features use this node's parameters and no colour reference (no histogram "
+                "matching); give it the classifier's model file so they are what the model was trained on")
         self.needs_image = bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         self.pub_features = self.create_publisher(PointCloud2, "/weedseg/features", self.output_qos())
