@@ -157,21 +157,50 @@ def save_model(path: str | os.PathLike, model: TrainedModel, metadata: Mapping[s
     return path
 
 
+#: Limits on what a model file may unpack to (a trained SVM of 5k support vectors x 46 features is ~1 MB): a
+#: deflated member of zeros grows ~1000-fold, so the sizes are checked before anything is inflated.
+MAX_MEMBERS = 64
+MAX_MEMBER_BYTES = 256 * 1024 * 1024
+MAX_TOTAL_BYTES = 512 * 1024 * 1024
+
+
+def _check_members(archive: zipfile.ZipFile, path: Path) -> None:
+    """Refuse archives whose member count or uncompressed sizes exceed the limits, or non-array members."""
+    members = archive.infolist()
+    if len(members) > MAX_MEMBERS:
+        raise ModelFileError(f"model file {path} has {len(members)} members (at most {MAX_MEMBERS})")
+    total = 0
+    for member in members:
+        if not member.filename.endswith(".npy"):
+            raise ModelFileError(f"model file {path}: member {member.filename!r} is not a .npy array")
+        if member.file_size > MAX_MEMBER_BYTES:
+            raise ModelFileError(f"model file {path}: member {member.filename!r} unpacks to {member.file_size} bytes "
+                                 f"(at most {MAX_MEMBER_BYTES})")
+        total += member.file_size
+    if total > MAX_TOTAL_BYTES:
+        raise ModelFileError(f"model file {path} unpacks to {total} bytes (at most {MAX_TOTAL_BYTES})")
+
+
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    """All arrays of the npz (pickle refused), or ModelFileError for unreadable/corrupt files."""
+    """All arrays of the npz (pickle refused, sizes bounded), or ModelFileError for unreadable/corrupt files."""
     if not path.is_file():
         raise ModelFileError(f"model file {path} does not exist")
     try:
         with zipfile.ZipFile(path) as archive:  # np.load reads members without checking their CRC
+            _check_members(archive, path)
             damaged = archive.testzip()
         if damaged is not None:
             raise ModelFileError(f"model file {path}: member {damaged!r} fails its CRC check (corrupt)")
         with np.load(path, allow_pickle=False) as npz:
-            return {name: npz[name] for name in npz.files}
+            arrays = {name: npz[name] for name in npz.files}
+        raw = [name for name, value in arrays.items() if not isinstance(value, np.ndarray)]
+        if raw:
+            raise ModelFileError(f"model file {path}: member(s) {raw} are not .npy arrays")
+        return arrays
     except ModelFileError:
         raise
-    except ValueError as err:  # object arrays need pickle -> refused
-        raise ModelFileError(f"model file {path} holds object (pickled) arrays, refused: {err}") from err
+    except ValueError as err:  # object arrays need pickle -> refused; or a damaged .npy header
+        raise ModelFileError(f"model file {path} holds an unreadable or object (pickled) array, refused: {err}") from err
     except (zipfile.BadZipFile, EOFError, OSError, KeyError, zipfile.LargeZipFile) as err:
         raise ModelFileError(f"model file {path} is corrupt or truncated: {err}") from err
     except Exception as err:  # zlib.error and friends from a damaged member
@@ -197,6 +226,10 @@ def _parse_header(raw: np.ndarray | None, path: Path) -> dict[str, Any]:
             raise ModelFileError(f"model file {path}: header field {key!r} is missing or not a {kind.__name__}")
     if header["kind"] not in CLASSIFIER_KINDS:
         raise ModelFileError(f"model file {path}: unknown classifier kind {header['kind']!r}")
+    if not all(isinstance(c, int) and not isinstance(c, bool) for c in header["class_codes"]):
+        raise ModelFileError(f"model file {path}: header class_codes {header['class_codes']!r} must be integers")
+    if not all(isinstance(n, str) for n in header["feature_names"] + header["arrays"]):
+        raise ModelFileError(f"model file {path}: header feature_names / arrays must be strings")
     return header
 
 
@@ -205,6 +238,10 @@ def load_model(path: str | os.PathLike) -> TrainedModel:
     path = Path(path)
     arrays = _read_arrays(path)
     header = _parse_header(arrays.pop(_META_KEY, None), path)
+    expected = {f"{_CLF_PREFIX}{name}" for name in header["arrays"]} | {_COLOUR_KEY}
+    unexpected = sorted(set(arrays) - expected)
+    if unexpected:
+        raise ModelFileError(f"model file {path}: unexpected member(s) {unexpected} (not named by its header)")
     for name, array in arrays.items():
         if array.dtype.kind not in _ALLOWED_KINDS:
             raise ModelFileError(f"model file {path}: array {name!r} has non-numeric dtype {array.dtype}")
