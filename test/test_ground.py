@@ -255,10 +255,13 @@ def test_imu_disorder_is_refused_a_loop_restarts_and_a_scan_clock_jump_keeps_the
     corrector = PoseCorrector(replace(CONFIG_3D, imu_mode="replace"))
     for k in range(5):
         corrector.update_imu(10_000_000_000 + k * 10_000_000, 0.01, 0.02)
-    for late in (10_040_000_000, 10_035_000_000):  # repeated, 5 ms back
-        with pytest.raises(InputRejected) as info:
-            corrector.update_imu(late, 0.0, 0.0)
-        assert info.value.reason == "out_of_order"
+    corrector.update_imu(10_040_000_000, 0.01, 0.02)  # a repeated stamp (a driver stamping a batch) is kept
+    with pytest.raises(InputRejected) as info:
+        corrector.update_imu(10_035_000_000, 0.0, 0.0)  # 5 ms back
+    assert info.value.reason == "out_of_order"
+    with pytest.raises(InputRejected) as info:
+        corrector.update_imu_orientation(10_050_000_000, np.eye(3), "imu_link")  # imu_frame is base_link
+    assert info.value.reason == "wrong_frame"
     corrector.update_imu(1_000_000_000, 0.03, 0.04)  # 9 s back: the bag looped
     corrector.reset(clear_imu=False)  # what the pose stage does when the scans jump back too
     _, est = corrector.process(vlp16_scan(0.0, 0.0, 0.3, seed=3), 1_000_000_000)

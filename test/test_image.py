@@ -152,26 +152,30 @@ def test_sixteen_bit_colour_and_bayer_encodings_scale_to_eight_bits() -> None:
         np.testing.assert_array_equal(out16, image_to_rgb(array_to_image(mosaic, f"bayer_{pattern}8", "c", 0)))
 
 
-def _bt601_yuv(rgb: np.ndarray) -> np.ndarray:
-    """Video-range BT.601 Y, U, V of RGB pixels (Y in 16..235), what UVC cameras send in YUV 4:2:2."""
-    r, g, b = (rgb[..., i].astype(np.float64) for i in range(3))
-    return np.stack([16.0 + 0.257 * r + 0.504 * g + 0.098 * b,
-                     128.0 - 0.148 * r - 0.291 * g + 0.439 * b,
-                     128.0 + 0.439 * r - 0.368 * g - 0.071 * b], -1)
+def _bt601_rgb(y: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """RGB of video-range BT.601 Y, U, V (Y in 16..235), what UVC cameras send in YUV 4:2:2."""
+    y, u, v = (np.asarray(c, np.float64) for c in (y, u, v))
+    luma = 1.164 * (y - 16.0)
+    rgb = np.stack([luma + 1.596 * (v - 128.0), luma - 0.813 * (v - 128.0) - 0.391 * (u - 128.0),
+                    luma + 2.018 * (u - 128.0)], -1)
+    return np.clip(np.rint(rgb), 0, 255)
 
 
 @pytest.mark.parametrize("encoding", ["yuv422", "yuv422_yuy2"])
 def test_yuv422_pixel_pairs_decode_to_their_colours(encoding: str) -> None:
-    colours = np.array([[200, 30, 40], [20, 180, 60], [30, 60, 210], [128, 128, 128]], np.uint8)
-    rgb = np.repeat(np.repeat(colours[None], 2, axis=1), 3, axis=0)  # 3 rows of 4 flat pixel pairs
-    yuv = np.clip(np.rint(_bt601_yuv(rgb)), 0, 255).astype(np.uint8)
-    packed = np.empty((3, 8, 2), np.uint8)
-    packed[..., 0 if encoding == "yuv422_yuy2" else 1] = yuv[..., 0]  # YUYV: Y at even bytes; UYVY: at odd
-    chroma = packed[..., 1 if encoding == "yuv422_yuy2" else 0]
-    chroma[:, 0::2], chroma[:, 1::2] = yuv[:, 0::2, 1], yuv[:, 0::2, 2]  # U on the pair's first pixel, V on the second
+    rng = np.random.default_rng(4)
+    height, width = 3, 8
+    luma = rng.integers(40, 200, (height, width)).astype(np.uint8)  # every pixel its own Y ...
+    u = rng.integers(90, 170, (height, width // 2)).astype(np.uint8)  # ... each pixel pair one U and one V
+    v = rng.integers(90, 170, (height, width // 2)).astype(np.uint8)
+    packed = np.empty((height, width, 2), np.uint8)
+    y_byte = 0 if encoding == "yuv422_yuy2" else 1  # YUYV: Y at even bytes; UYVY (yuv422): at odd ones
+    packed[..., y_byte] = luma
+    packed[:, 0::2, 1 - y_byte], packed[:, 1::2, 1 - y_byte] = u, v  # U with a pair's first pixel, V its second
     out = image_to_rgb(array_to_image(packed, encoding, "c", 0))
-    assert out.shape == (3, 8, 3)
-    np.testing.assert_allclose(out.astype(int), rgb.astype(int), atol=3)
+    assert out.shape == (height, width, 3) and out.dtype == np.uint8
+    expected = _bt601_rgb(luma, np.repeat(u, 2, axis=1), np.repeat(v, 2, axis=1))
+    np.testing.assert_allclose(out.astype(int), expected.astype(int), atol=2)
     odd = _message(encoding, 1, 3, 6, bytes(6))
     with pytest.raises(ImageFormatError, match="even width"):
         image_to_rgb(odd)

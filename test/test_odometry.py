@@ -132,6 +132,13 @@ def test_a_real_forward_clock_jump_ages_the_old_samples_out() -> None:
     assert len(history) == 2 and history.oldest_ns == 60_000 * MS
 
 
+def test_slow_odometry_still_ages_out() -> None:
+    history = PoseHistory(10_000 * MS, loop_threshold_ns=1000 * MS)
+    for k in range(200):  # 0.5 Hz: every step is "far ahead" of the previous sample
+        history.add(k * 2000 * MS, _pose(2.0 * k))
+    assert len(history) <= 7 and history.newest_ns == 398_000 * MS
+
+
 def test_a_backward_jump_after_a_forward_one_beyond_the_old_samples_is_a_clock_jump() -> None:
     history = _history(loop_threshold_ns=100 * MS)
     history.add(60_000 * MS, _pose(60.0))

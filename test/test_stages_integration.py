@@ -73,15 +73,20 @@ def test_a_scan_after_a_clock_jump_waits_for_the_new_timelines_odometry() -> Non
 def test_a_glitched_odometry_stamp_is_counted_and_keeps_the_buffer() -> None:
     events = Events()
     stage = _stage(events, max_scans=50)
-    sizes = []
-    for k in range(30):
-        if k == 20:  # one odometry message stamped an hour ahead
-            stage.add_odometry(S0 + 3600 * 1000 * MS, planar_transform(0.0, 0.0, 0.0))
+    sizes, newest_x = [], []
+    for k in range(30):  # driving +x at 1 m/s
+        if k == 20:  # one odometry message stamped an hour ahead, with a pose far away
+            stage.add_odometry(S0 + 3600 * 1000 * MS, planar_transform(100.0, 0.0, 0.0))
         for j in range(5):
-            stage.add_odometry(S0 + (k * 100 + j * 20) * MS, planar_transform(0.0, 0.0, 0.0))
+            t = (k * 100 + j * 20) / 1000
+            stage.add_odometry(S0 + int(round(t * 1e9)), planar_transform(t, 0.0, 0.0))
         out = stage.add_scan(S0 + k * 100 * MS + 10 * MS, _cloud([0.5]))
         sizes.append(out[-1][1].size if out else 0)
+        if out:
+            cloud = out[-1][1]
+            newest_x.append(float(cloud["x"][np.argmin(cloud["age"])]))
     assert sizes == list(range(1, 31))  # no scan lost, nothing restarted
+    np.testing.assert_allclose(newest_x, 0.5 + 0.1 * np.arange(30) + 0.01, atol=1e-5)  # each at its own pose
     assert events.drops == ["odometry_stamp_glitch"] and "clock_jump" not in events.warnings
 
 
@@ -95,9 +100,8 @@ def test_six_dof_odometry_is_used_planar_and_reported() -> None:
     # A levelled ground point 6 m ahead stays on the ground: the pose corrector already took out pitch and z.
     np.testing.assert_allclose([out["x"][0], out["y"][0], out["z"][0]],
                                [1.0 + 6.0 * math.cos(0.3), 2.0 + 6.0 * math.sin(0.3), 0.0], atol=1e-5)
-    assert events.warnings == ["odometry_not_planar"] * 2
-    stage.add_odometry(S0 + 40 * MS, planar_transform(1.0, 2.0, 0.3))
-    assert events.warnings == ["odometry_not_planar"] * 2  # planar odometry is not reported
+    stage.add_odometry(S0 + 40 * MS, tilted)
+    assert events.warnings == ["odometry_not_planar"]  # a property of the source: reported once, not per message
 
 
 def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on_a_clock_jump() -> None:
@@ -120,6 +124,10 @@ def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on
     stage.add_cloud(S0 + 100 * MS, object())  # the cloud clock jumps back by 2.2 s
     assert "clock_jump" in events.warnings and len(stage.history) == 0
     assert events.drops.count("clock_jumped_back") == waiting and not stage.waiting
+    for k in range(2, 6):  # the new timeline goes on: no further jumps on any input
+        for index in range(3):
+            stage._add(index, S0 + k * 100 * MS, object())
+    assert events.warnings.count("clock_jump") == 1
 
 
 def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_go_on() -> None:

@@ -526,22 +526,26 @@ class PoseCorrector:
         The IMU measures attitude w.r.t. gravity, the lidar w.r.t. the observed ground: they agree on a level
         field, so 'replace'/'fuse' suit level fields (or a trusted IMU).  The sample nearest a scan's stamp and
         within ``imu_max_age`` is used.  A stamp more than a second older than the newest (bag loop) clears the
-        buffer first; a smaller step back or a repeated stamp is refused (``out_of_order``), the buffer kept.
+        buffer first; a smaller step back is refused (``out_of_order``), the buffer kept (a repeated stamp, as
+        drivers give a batch, is kept).
         """
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
             raise StampError(f"IMU stamp {stamp_ns!r} must be a non-negative integer (ns)")
         if not (math.isfinite(roll) and math.isfinite(pitch)):
             raise MessageFormatError(f"IMU roll/pitch ({roll}, {pitch}) is not finite")
-        if self._imu and stamp_ns <= self._imu[-1][0]:
+        if self._imu and stamp_ns < self._imu[-1][0]:
             newest = self._imu[-1][0]
             if newest - stamp_ns <= _IMU_LOOP_NS:
-                raise InputRejected("out_of_order", f"IMU stamp {stamp_ns} is not newer than the previous {newest}")
+                raise InputRejected("out_of_order", f"IMU stamp {stamp_ns} is older than the previous {newest}")
             self._imu.clear()
         self._imu.append((int(stamp_ns), float(roll), float(pitch)))
 
-    def update_imu_orientation(self, stamp_ns: int, R_ref_imu: np.ndarray) -> None:
-        """Store the attitude of an IMU orientation (``R_ref_imu``, gravity-aligned reference): base_link's
-        roll/pitch from it with the ``imu_to_base`` mounting, then :meth:`update_imu`."""
+    def update_imu_orientation(self, stamp_ns: int, R_ref_imu: np.ndarray, frame_id: str) -> None:
+        """Store the attitude of an IMU orientation (``R_ref_imu``, gravity-aligned reference, reported in
+        ``frame_id``, which must be ``imu_frame``): base_link's roll/pitch from it with the ``imu_to_base``
+        mounting, then :meth:`update_imu`."""
+        if str(frame_id).lstrip("/") != self.config.imu_frame:
+            raise InputRejected("wrong_frame", f"IMU is in frame {frame_id!r}, expected imu_frame {self.config.imu_frame!r}")
         R_base_imu = rotation_from_rpy(*self.config.imu_to_base)
         roll, pitch, _ = rpy_from_rotation(np.asarray(R_ref_imu, dtype=np.float64) @ R_base_imu.T)
         self.update_imu(stamp_ns, float(roll), float(pitch))

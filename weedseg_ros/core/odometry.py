@@ -205,10 +205,11 @@ class PoseHistory:
             self.odometry_jumps += int(jump)
         self._suspect = newest is not None and stamp - newest > self.loop_threshold_ns
         self._append(stamp, pose)
-        if not self._suspect:  # a suspect must not age out the history it may turn out to belong after
-            cutoff = stamp - self.max_age_ns
-            live = self._stamps[self._start:self._end]
-            self._start += int(np.searchsorted(live, cutoff, side="left"))
+        # A suspect must not age out the history it may turn out to be a glitch of: age relative to the sample
+        # before it (with slow odometry every sample is a suspect, and the history must still age).
+        cutoff = (newest if self._suspect else stamp) - self.max_age_ns
+        live = self._stamps[self._start:self._end]
+        self._start += int(np.searchsorted(live, cutoff, side="left"))
         return PoseAddResult(jumped_back, jump, step_t, step_r, glitch)
 
     # -- queries --------------------------------------------------------------------------------------------

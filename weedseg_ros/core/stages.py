@@ -136,29 +136,38 @@ def _discard_waiting(waiting: deque, on_drop: DropCallback, describe: Callable[[
 _PLANAR_TILT, _PLANAR_Z = 1e-3, 0.01
 
 
-def _planar_odometry(stamp_ns: int, T_odom_base: np.ndarray, on_warning: WarningCallback) -> np.ndarray:
-    """``T_odom_footprint``: x, y and yaw of the odometry pose; z, roll and pitch are the pose corrector's.
+class _OdometryInput:
+    """A stage's odometry intake: planar projection (reported once), then its :class:`PoseHistory`.
 
-    Levelled scans are in base_footprint, so a 6-DoF odometry (an EKF fusing an IMU in 3-D mode) would tilt them
-    a second time; its roll, pitch and z are dropped, and reported (``odometry_not_planar``).
+    Levelled scans are in base_footprint, so a 6-DoF odometry (an EKF fusing an IMU in 3-D mode) would tilt
+    them a second time: only its x, y and yaw are used (``T_odom_footprint``), and the first tilted or lifted
+    pose is reported (``odometry_not_planar``, once: it is a property of the odometry source, not of a
+    message).  ``planar = False`` keeps full 6-DoF poses (the true-pose oracle of the error budget, which
+    bypasses the ground correction).  A glitched stamp the history reveals is counted as a drop.
     """
-    T = np.asarray(T_odom_base, dtype=np.float64)
-    tilt = float(np.arccos(np.clip(T[2, 2], -1.0, 1.0)))
-    if tilt > _PLANAR_TILT or abs(float(T[2, 3])) > _PLANAR_Z:
-        on_warning("odometry_not_planar",
-                   f"odometry {stamp_ns} is tilted {np.degrees(tilt):.2f} deg / z {T[2, 3]:.3f} m: using x, y, yaw only "
-                   "(roll, pitch and z come from the pose corrector)")
-    return planar_transform(T[0, 3], T[1, 3], float(yaw_from_rotation(T[:3, :3])))
 
+    def __init__(self, history: PoseHistory, on_drop: DropCallback, on_warning: WarningCallback) -> None:
+        self.history = history
+        self.on_drop = on_drop
+        self.on_warning = on_warning
+        self.planar = True
+        self.reported_not_planar = False
 
-def _add_odometry_sample(history: PoseHistory, stamp_ns: int, T_odom_base: np.ndarray, on_drop: DropCallback,
-                         on_warning: WarningCallback) -> PoseAddResult:
-    """Add a planar odometry pose to a stage's history; a glitched stamp it reveals is counted as a drop."""
-    result = history.add(stamp_ns, _planar_odometry(stamp_ns, T_odom_base, on_warning))
-    if result.glitch_discarded_ns is not None:
-        on_drop("odometry_stamp_glitch",
-                f"odometry {result.glitch_discarded_ns} lay far after its neighbours (clock fault): removed")
-    return result
+    def add(self, stamp_ns: int, T_odom_base: np.ndarray) -> PoseAddResult:
+        T = np.asarray(T_odom_base, dtype=np.float64)
+        if self.planar:
+            tilt = float(np.arccos(np.clip(T[2, 2], -1.0, 1.0)))
+            if (tilt > _PLANAR_TILT or abs(float(T[2, 3])) > _PLANAR_Z) and not self.reported_not_planar:
+                self.reported_not_planar = True
+                self.on_warning("odometry_not_planar",
+                                f"odometry {stamp_ns} is tilted {np.degrees(tilt):.2f} deg / z {T[2, 3]:.3f} m: using "
+                                "x, y, yaw only (roll, pitch and z come from the pose corrector); reported once")
+            T = planar_transform(T[0, 3], T[1, 3], float(yaw_from_rotation(T[:3, :3])))
+        result = self.history.add(stamp_ns, T)
+        if result.glitch_discarded_ns is not None:
+            self.on_drop("odometry_stamp_glitch",
+                         f"odometry {result.glitch_discarded_ns} lay far after its neighbours (clock fault): removed")
+        return result
 
 
 def drop_reason(error: BaseException) -> str:
@@ -361,12 +370,13 @@ class IntegrationStage:
         self.on_warning = on_warning
         self.integrator = ScanIntegrator(integrator_config)
         self.history = odometry.history()
+        self.odometry = _OdometryInput(self.history, on_drop, on_warning)
         self.waiting: deque[tuple[int, np.ndarray]] = deque()
         self.newest_scan_ns: int | None = None
 
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add an odometry pose, then place the scans that were waiting for it."""
-        result = _add_odometry_sample(self.history, stamp_ns, T_odom_base, self.on_drop, self.on_warning)
+        result = self.odometry.add(stamp_ns, T_odom_base)
         if result.clock_jumped_back:
             self.on_warning("clock_jump", "odometry clock jumped back (bag loop / simulator reset): integration restarted")
             self.integrator = ScanIntegrator(self.integrator_config)
@@ -478,6 +488,7 @@ class ColourisationStage:
         self.on_warning = on_warning
         self.on_unmatched = on_unmatched
         self.history = odometry.history()
+        self.odometry = _OdometryInput(self.history, on_drop, on_warning)
         self.grounds: deque[tuple[int, np.ndarray]] = deque(maxlen=max(int(wait.ground_history_size), 1))
         self.policy = self._new_policy()
         self.newest: list[int | None] = [None, None, None]
@@ -501,7 +512,7 @@ class ColourisationStage:
 
     # -- inputs ---------------------------------------------------------------------------------------------
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[ColouredFrame]:
-        if _add_odometry_sample(self.history, stamp_ns, T_odom_base, self.on_drop, self.on_warning).clock_jumped_back:
+        if self.odometry.add(stamp_ns, T_odom_base).clock_jumped_back:
             self.on_warning("clock_jump", "odometry clock jumped back: waiting sets discarded")
             _discard_waiting(self.waiting, self.on_drop, self._describe)
         return self._colourise_waiting()
@@ -560,6 +571,7 @@ class ColourisationStage:
             self.on_warning("clock_jump", f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
             self.policy.reset()
             self.newest = [None, None, None]
+            newest = None  # the new timeline starts here (keeping the old maximum made every later stamp a jump)
             self.history.clear()  # the old timeline's odometry must not give a pose of the new one
             _discard_waiting(self.waiting, self.on_drop, self._describe)
         self.newest[index] = stamp_ns if newest is None else max(newest, stamp_ns)

@@ -25,7 +25,7 @@ from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose
 from weedseg_ros.msgs.laserscan import scan_to_cloud
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
+from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, run_node
 
 
 class PoseCorrectorNode(WeedsegNode):
@@ -59,8 +59,7 @@ class PoseCorrectorNode(WeedsegNode):
 
     def on_imu(self, msg: Imu) -> None:
         """An IMU orientation: its roll/pitch are used per ``imu_mode``."""
-        require_frame(msg.header.frame_id, self.config.imu_frame, "IMU")
-        self.corrector.update_imu_orientation(header_stamp_ns(msg, "IMU"), imu_to_rotation(msg))
+        self.corrector.update_imu_orientation(header_stamp_ns(msg, "IMU"), imu_to_rotation(msg), msg.header.frame_id)
 
     def _process(self, cloud: Any, stamp_ns: int) -> None:
         levelled, estimate = self.stage.process(cloud, stamp_ns)

@@ -104,6 +104,7 @@ def run_with_true_pose(bag_dir: str | Path, graph):
         raise BagError("run_with_true_pose supports the 3-D lidar graph only")
     T_base_lidar = graph.pose.corrector.T_base_lidar
     identity = np.eye(4)
+    graph.integration.odometry.planar = graph.colourisation.odometry.planar = False  # the true pose is 6-DoF
     with BagReader(bag_dir) as reader:
         if TRUE_POSE_TOPIC not in reader.topics:
             raise BagError(f"{bag_dir} has no {TRUE_POSE_TOPIC}: not a simulated recording")

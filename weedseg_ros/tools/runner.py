@@ -231,7 +231,7 @@ class OfflineGraph:
         if topic == TOPIC_INFO:
             return self._finish(self.colourisation.add_camera_info(stamp_ns, msg))
         if topic == TOPIC_IMU:
-            self.pose.corrector.update_imu_orientation(stamp_ns, imu_to_rotation(msg))
+            self.pose.corrector.update_imu_orientation(stamp_ns, imu_to_rotation(msg), msg.header.frame_id)
             return []
         if topic == TOPIC_CLOUD and self.sensor != "linescan":
             scan = np.array(cloud_to_array(msg, keep_organized=True), copy=True)
