@@ -297,7 +297,12 @@ def run_recording(
         if not topics:
             raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph.sensor)}")
         for message in reader.messages(topics):
-            for result in graph.feed(message.topic, reader.decode(message)):
+            try:
+                decoded = reader.decode(message)
+            except BagError as err:  # one damaged message is a drop, as it would be for a node
+                graph._drop("undecodable_message", str(err))
+                continue
+            for result in graph.feed(message.topic, decoded):
                 yield result
                 produced += 1
                 if max_frames is not None and produced >= max_frames:

@@ -1,0 +1,54 @@
+"""The offline runner over a recording with a damaged message: counted as a drop, the run goes on."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from weedseg_ros.bag import BagReader, BagWriter
+from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files, run_recording
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory) -> Path:
+    from weedseg_ros.sim.config import sim_config
+    from weedseg_ros.sim.recording import simulate_recording
+
+    bag = tmp_path_factory.mktemp("runner") / "drive"
+    simulate_recording(sim_config("boxwood", "vlp16", seconds=1.5, seed=3, day=1), bag, progress=False)
+    return bag
+
+
+def _copy_with_one_truncated(source: Path, target: Path, topic: str, index: int) -> None:
+    """``source`` rewritten to ``target`` with the ``index``-th message of ``topic`` cut to 40 bytes."""
+    with BagReader(source) as reader, BagWriter(target) as writer:
+        for name, msgtype in reader.topics.items():
+            writer.add_topic(name, msgtype, list(reader.offered_qos[name]) or "reliable")
+        seen = 0
+        for message in reader.messages():
+            raw = message.raw
+            if message.topic == topic:
+                if seen == index:
+                    raw = raw[:40]
+                seen += 1
+            writer.write_raw(message.topic, message.stamp_ns, raw)
+    for extra in source.iterdir():  # calibration.yaml and the simulator's config travel with the recording
+        if extra.suffix in (".yaml", ".json") and extra.name != "metadata.yaml":
+            shutil.copy(extra, target / extra.name)
+
+
+def _frames(bag: Path) -> tuple[list[int], dict[str, int]]:
+    graph = OfflineGraph(GraphParameters.from_files(recording_param_files(bag)), extract_features=False)
+    stamps = [result.stamp_ns for result in run_recording(bag, graph=graph)]
+    return stamps, graph.drops
+
+
+def test_a_damaged_message_is_a_drop_and_the_run_goes_on(drive: Path, tmp_path: Path) -> None:
+    damaged = tmp_path / "damaged"
+    _copy_with_one_truncated(drive, damaged, "/odom", 40)
+    intact_frames, _ = _frames(drive)
+    frames, drops = _frames(damaged)
+    assert drops.get("undecodable_message") == 1
+    assert len(intact_frames) >= 5 and frames == intact_frames  # one odometry sample less changes nothing here
