@@ -372,3 +372,61 @@ def test_module_entry_point_exit_code(tmp_path: Path) -> None:
     assert code == 2 and "does not exist" in err
     code, out, err = finish(start_tool("weedseg_ros.tools.replay", "--help"), timeout=60)
     assert code == 0 and "--qos-override" in out and "--wait-for-subscribers" in out
+
+
+def _in_process(options: ReplayOptions, bag_dir: Path, name: str, stop_after_s: float | None = None):
+    """Run a Replayer in its own context; (result or the raised exception, skipped topics)."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node(name, context=context)
+        try:
+            with BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
+                stop = threading.Event()
+                if stop_after_s is not None:
+                    timer = threading.Timer(stop_after_s, stop.set)
+                    timer.daemon = True
+                    timer.start()
+                try:
+                    return replayer.run(stop), replayer.skipped
+                except Exception as err:  # noqa: BLE001 - the test inspects it
+                    return err, replayer.skipped
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_topics_of_types_not_installed_are_skipped_unless_asked_for(tmp_path: Path) -> None:
+    from std_msgs.msg import String
+
+    bag_dir = tmp_path / "vendor"
+    with BagWriter(bag_dir) as bag:
+        bag.add_topic(ODOM, "nav_msgs/msg/Odometry")
+        bag.add_topic("/vendor/yield", "std_msgs/msg/String")
+        for i in range(5):
+            bag.write(ODOM, BASE_NS + i * 10_000_000, odom_msg(i))
+            bag.write("/vendor/yield", BASE_NS + i * 10_000_000 + 1, String(data="x"))
+    meta = bag_dir / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("std_msgs/msg/String", "agro_msgs/msg/Yield"))
+    result, skipped = _in_process(ReplayOptions(rate=10.0), bag_dir, "vendor_replay")
+    assert list(skipped) == ["/vendor/yield"] and "agro_msgs" in skipped["/vendor/yield"]
+    assert result.counts == {ODOM: 5}
+    assert replay.main([str(bag_dir), "--topics", "/vendor/yield"]) == 2  # asked for by name: an error
+
+
+def test_a_start_offset_past_the_selected_topics_is_an_error_not_an_endless_loop(tmp_path: Path) -> None:
+    from std_msgs.msg import String
+
+    bag_dir = tmp_path / "short_odom"
+    with BagWriter(bag_dir) as bag:
+        bag.add_topic(ODOM, "nav_msgs/msg/Odometry")
+        bag.add_topic("/late", "std_msgs/msg/String")
+        for i in range(10):
+            bag.write(ODOM, BASE_NS + i * 10_000_000, odom_msg(i))  # /odom ends at 0.09 s ...
+        bag.write("/late", BASE_NS + 5_000_000_000, String(data="x"))  # ... the recording at 5 s
+    options = ReplayOptions(topics=(ODOM,), start_offset_s=2.0, loop=True)
+    started = time.monotonic()
+    outcome, _ = _in_process(options, bag_dir, "offset_replay", stop_after_s=10.0)
+    assert isinstance(outcome, Exception) and "no message of ['/odom'] at or after the start offset" in str(outcome)
+    assert time.monotonic() - started < 5.0

@@ -169,7 +169,21 @@ class Replayer:
         self.node = node
         self.reader = reader
         self.options = options or ReplayOptions()
-        self.topics = reader.select_topics(self.options.topics)
+        selected = reader.select_topics(self.options.topics)
+        #: topics left out because their message type is not installed (only without an explicit --topics,
+        #: as ros2 bag play does; a topic asked for by name must be replayable)
+        self.skipped: dict[str, str] = {}
+        if self.options.topics is None:
+            for topic in selected:
+                try:
+                    message_class(reader.topics[topic])
+                except BagError as err:
+                    self.skipped[topic] = str(err)
+            if self.skipped:
+                node.get_logger().warning(f"not replaying {sorted(self.skipped)}: {'; '.join(self.skipped.values())}")
+        self.topics = [t for t in selected if t not in self.skipped]
+        if not self.topics:
+            raise BagError(f"no topic of {reader.path} can be replayed: {'; '.join(self.skipped.values())}")
         if reader.message_count == 0 or not any(reader.message_counts[t] for t in self.topics):
             raise BagError(f"recording {reader.path} holds no messages on {self.topics}")
         if unknown := sorted(set(self.options.remap) - set(reader.topics)):
@@ -285,8 +299,8 @@ class Replayer:
             loop_first: int | None = None
             last_stamp = None
             for message in self.reader.messages(self.topics, start_ns=self.start_ns):
-                if loop_first is None:
-                    loop_first = message.stamp_ns
+                if loop_first is None:  # the schedule starts at the first message read (opening may take time)
+                    loop_first, loop_start = message.stamp_ns, time.monotonic()
                 due = loop_start + (message.stamp_ns - loop_first) / NS_PER_SEC / options.rate
                 delay = due - time.monotonic()
                 if delay > 0 and stop.wait(delay):
@@ -302,12 +316,17 @@ class Replayer:
                 if on_publish is not None:
                     on_publish(message)
                 last_stamp = message.stamp_ns
+            if loop_first is None and not stop.is_set():
+                raise BagError(f"no message of {self.topics} at or after the start offset "
+                               f"{options.start_offset_s} s of {self.reader.path}")
             if loop_first is not None and last_stamp is not None:
                 span_ns += last_stamp - loop_first
             if stop.is_set():
                 break
             loops += 1
             if not options.loop or (options.max_loops and loops >= options.max_loops):
+                break
+            if last_stamp == loop_first and stop.wait(1.0 / options.rate):  # a zero-span loop: one pass per second
                 break
         wall_s = time.monotonic() - wall_start
         unacknowledged = self._wait_for_acknowledgements()
@@ -452,8 +471,9 @@ def run(args: argparse.Namespace) -> int:
         options = options_from_args(args)
         stop = threading.Event()
         with BagReader(args.bag) as reader, stop_on_signals(stop):
-            # Validate topics/types before touching DDS, so bad input fails fast with a clear message.
-            for topic in reader.select_topics(options.topics):
+            # Validate topics/types before touching DDS, so bad input fails fast with a clear message (without
+            # --topics, topics of types that are not installed are skipped with a warning instead).
+            for topic in reader.select_topics(options.topics) if options.topics is not None else ():
                 message_class(reader.topics[topic])
             with ros_node("weedseg_replay") as node, Replayer(node, reader, options) as replayer:
                 result = replayer.run(stop)
