@@ -159,6 +159,24 @@ def test_topic_and_time_filters(tmp_path: Path) -> None:
             bag.messages([ODOM, "/nope"])
 
 
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_a_qos_edited_in_metadata_still_reads_and_replays_with_the_edit(tmp_path: Path, storage: str) -> None:
+    """Teams edit a topic's offered QoS in metadata.yaml to change how it replays: its messages must still come."""
+    path = tmp_path / "rec"
+    write_sample(path, storage)
+    with BagReader(path) as bag:
+        before = [m.raw for m in bag.messages([ODOM])]
+        assert bag.qos[ODOM].reliability == ReliabilityPolicy.RELIABLE
+    meta = path / "metadata.yaml"
+    text = meta.read_text()
+    head, odom, tail = text.partition(f"name: {ODOM}")
+    assert odom and "reliability: reliable" in tail
+    meta.write_text(head + odom + tail.replace("reliability: reliable", "reliability: best_effort", 1))
+    with BagReader(path) as bag:
+        assert bag.qos[ODOM].reliability == ReliabilityPolicy.BEST_EFFORT
+        assert [m.raw for m in bag.messages([ODOM])] == before
+
+
 def test_metadata_matches_ros2_bag_record_jazzy(tmp_path: Path) -> None:
     path = tmp_path / "rec"
     write_sample(path, "mcap")

@@ -641,8 +641,10 @@ class BagReader(_OpenedInWith):
             with Reader(self.path) as reader:
                 connections = [c for c in reader.connections if c.topic in selected]
                 storages = getattr(reader.storage, "storages", None)
-                if storages and len(storages) > 1 and reader.compression_mode != "message":
-                    # rosbags reads split files one after the other; merge them by stamp instead.
+                if storages and reader.compression_mode != "message":
+                    # Read each storage file ourselves: rosbags reads split files one after the other (merge
+                    # them by stamp instead) and matches metadata.yaml to the file by QoS too (a topic whose
+                    # QoS a user edited in metadata.yaml would yield nothing); map by topic and type.
                     streams = [self._file_stream(s, connections, start_ns, stop_ns) for s in storages]
                     source: Iterable[tuple[Any, int, bytes]] = heapq.merge(*streams, key=lambda item: item[1])
                 else:
