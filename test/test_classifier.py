@@ -230,3 +230,30 @@ def test_gmm_unknown_threshold_uses_the_class_posterior():
     np.testing.assert_array_equal(labels, [SOIL, UNKNOWN, CROP])
     assert conf[1] == pytest.approx(0.5, abs=1e-6)
     assert conf[0] == pytest.approx(1.0 / (1.0 + np.exp(-6.0)), rel=1e-5)  # log-odds 2 * 3 * 1 for unit vars
+
+
+def test_svm_decision_values_match_sklearn_where_large_c_terms_cancel():
+    """C = 100 with a small gamma: kernel values ~1 and thousands of +-C dual terms; the sums must not drift."""
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    from weedseg_ros.tools.training import export_svm
+
+    rng = np.random.default_rng(1)
+    features, n = 46, 3000
+    y = rng.integers(0, 3, n)
+    X = rng.normal(size=(n, features))
+    X[:, :4] += 0.5 * y[:, None]
+    scaler = StandardScaler().fit(X)
+    svc = SVC(kernel="rbf", C=100.0, gamma=0.3 / features, decision_function_shape="ovo").fit(scaler.transform(X), y)
+    ours = export_svm(scaler, svc)
+    test = rng.normal(size=(10000, features))
+    test[:, :4] += 0.5 * rng.integers(0, 3, 10000)[:, None]
+    test = test.astype(np.float32)
+    reference = svc.decision_function(scaler.transform(test.astype(np.float64)))
+    error = np.abs(ours.decision_function(test) - reference)
+    near = np.abs(reference) < 0.05
+    assert near.sum() > 100 and np.max(error[near]) < 1e-3  # near a boundary: float64 sums (float32: ~4e-3)
+    assert np.max(error) < 5e-2
+    labels, _ = ours.predict(test)
+    assert np.count_nonzero(labels != svc.predict(scaler.transform(test.astype(np.float64)))) <= 1
