@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import types
@@ -119,6 +120,14 @@ def test_plots_and_report(tmp_path):
     assert plot_feature_boxplots(table.X, table.feature_names, table.gt_label, tmp_path / "box.png").exists()
     with pytest.raises(ModelFileError):
         evaluate_table(model, table.columns(table.feature_names[:2]), tmp_path / "bad")
+    assert "before the plant-object vote" in report  # says what it scores
+    # The same feature names computed with other parameters, or from images matched to another reference.
+    other = dataclasses.replace(table, feature_config=FeatureConfig(groups=GROUPS, k_neighbours=64))
+    with pytest.raises(ModelFileError, match="k_neighbours"):
+        evaluate_table(model, other, tmp_path / "bad")
+    matched = dataclasses.replace(table, colour_reference=np.ones((3, 256)) / 256)
+    with pytest.raises(ModelFileError, match="colour reference"):
+        evaluate_table(model, matched, tmp_path / "bad")
 
 
 # ---------------------------------------------------------------------------------------------- selection
@@ -158,6 +167,10 @@ def test_selection_with_the_svm_scorer_finds_the_informative_group():
     table = _table(rng, n=600)
     train_rows, test_rows = split_train_test(table.frame, table.gt_label)
     assert set(table.frame[train_rows]).isdisjoint(table.frame[test_rows])
+    assert set(table.frame[train_rows]) == {0, 1} and set(table.frame[test_rows]) == {3, 4, 5}  # frame 2: the gap
+    many = np.repeat(np.arange(100), 3)
+    train_many, test_many = split_train_test(many, np.tile([SOIL, CROP, WEED], 100))
+    assert many[train_many].max() == 39 and many[test_many].min() == 50  # 10 frames of gap (points shared)
     scorer = select_features.make_svm_scorer(10.0, 1.0, max_points=400)
     per_group = per_group_scores(table, table.gt_label, scorer, train_rows, test_rows, GROUPS)
     assert per_group["colour"] > 0.9 > per_group["range"] > per_group["gray"]

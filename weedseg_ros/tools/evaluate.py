@@ -21,7 +21,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, CROP, NO_LABEL, SOIL, UNKNOWN, WEED
-from weedseg_ros.errors import ConfigError, TrainingDataError
+from weedseg_ros.errors import ConfigError, ModelFileError, TrainingDataError
 from weedseg_ros.tools.cli import console_main
 
 __all__ = [
@@ -87,7 +87,10 @@ def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, 
         tp = cm[i, i]
         precision = _rate(tp, cm[:, i].sum())
         recall = _rate(tp, cm[i].sum())
-        f1 = None if not precision or not recall else 2 * precision * recall / (precision + recall)
+        if precision is None or recall is None:  # no prediction of / no true point of the class
+            f1 = None
+        else:
+            f1 = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
         per_class[CLASS_NAMES[code]] = {
             "precision": precision, "recall": recall, "f1": f1, "support": int(cm[i].sum()),
         }
@@ -250,6 +253,8 @@ def write_report(path: str | Path, metrics: Mapping[str, Any], t_tests: Sequence
         lines += ["## Model", ""] + [f"- {k}: {v}" for k, v in model_info.items()] + [""]
     lines += [
         "## Summary", "",
+        "Per-point predictions of the classifier, before the plant-object vote that the classifier node applies",
+        "(`component_radius`): what reaches the manipulator is scored by `make demo` on whole clouds.", "",
         f"- points evaluated: {metrics['n_evaluated']}",
         f"- accuracy: {_fmt(metrics['accuracy'])}",
         f"- MCC: {_fmt(metrics['mcc'])}",
@@ -282,7 +287,13 @@ def evaluate_table(model: Any, table: Any, out_dir: str | Path, *, report_name: 
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    check_features(model, table.feature_names)
+    # Same names computed with other parameters, or from images matched to another reference, are other features.
+    check_features(model, table.feature_names, feature_config=table.feature_config)
+    image_features = any(not name.startswith("f_range_") for name in model.feature_names)
+    if image_features and ((table.colour_reference is None) != (model.colour_reference is None) or (
+            table.colour_reference is not None and not np.array_equal(table.colour_reference, model.colour_reference))):
+        raise ModelFileError("the table's colour reference (histogram matching) is not the model's: its colour and "
+                             "texture features are not what the model was trained on")
     labels, confidence = model.classifier.predict(table.X, unknown_below=unknown_below)
     metrics = classification_metrics(table.gt_label, labels)
     metrics["mean_confidence"] = float(np.mean(confidence)) if confidence.size else None

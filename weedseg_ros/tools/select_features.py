@@ -46,8 +46,13 @@ Scorer = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], float]
 
 
 def split_train_test(frame: np.ndarray, labels: np.ndarray, test_fraction: float = 0.5,
-                     random_state: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Train / test row indices among labelled rows: later frames for testing, or a stratified random split."""
+                     random_state: int = 0, *, gap_frames: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Train / test row indices among labelled rows: later frames for testing, or a stratified random split.
+
+    ``gap_frames`` frames between the two parts are left out (fewer when that would leave less than half the
+    training frames): a lidar point is in ~10 consecutive integrated clouds (``max_scans``), so frames on either
+    side of the cut share points.
+    """
     if not 0.0 < test_fraction < 1.0:
         raise ConfigError(f"test_fraction={test_fraction} must be in (0, 1)")
     frame = np.asarray(frame)
@@ -57,8 +62,10 @@ def split_train_test(frame: np.ndarray, labels: np.ndarray, test_fraction: float
     if frames.size >= 2:
         n_test = max(1, int(round(frames.size * test_fraction)))
         test_frames = frames[frames.size - n_test :]
+        gap = min(gap_frames, (frames.size - n_test) // 2)
+        train_frames = frames[: max(frames.size - n_test - gap, 0)]
         is_test = np.isin(frame[labelled], test_frames)
-        train, test = labelled[~is_test], labelled[is_test]
+        train, test = labelled[np.isin(frame[labelled], train_frames)], labelled[is_test]
         if np.unique(labels[train]).size >= 2 and test.size:
             return train, test
     rng = np.random.default_rng(random_state)
