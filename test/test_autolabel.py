@@ -7,7 +7,7 @@ import pytest
 
 from weedseg_ros.core.autolabel import agreement_rule, auto_labels, plant_clusters_by_tgi
 from weedseg_ros.core.labels import CROP, SOIL, WEED
-from weedseg_ros.errors import ConfigError
+from weedseg_ros.errors import ConfigError, TrainingDataError
 
 
 def test_plant_is_the_cluster_with_the_higher_mean_tgi():
@@ -17,6 +17,8 @@ def test_plant_is_the_cluster_with_the_higher_mean_tgi():
     # the cluster numbering does not matter
     np.testing.assert_array_equal(plant_clusters_by_tgi(1 - ids, tgi), [True, True, False, False, False])
     assert not plant_clusters_by_tgi(ids, np.full(5, np.nan)).any()
+    with pytest.raises(TrainingDataError, match="one colour cluster"):  # all one colour: no "greener" cluster
+        plant_clusters_by_tgi(np.zeros(5, int), tgi)
 
 
 def test_agreement_rule_by_hand():

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from weedseg_ros.core.labels import CLASS_NAMES, CROP, SOIL
-from weedseg_ros.errors import ConfigError
+from weedseg_ros.errors import ConfigError, TrainingDataError
 
 __all__ = ["plant_clusters_by_tgi", "agreement_rule", "auto_labels", "GMM_PROBABILITY_THRESHOLD"]
 
@@ -39,6 +39,9 @@ def plant_clusters_by_tgi(cluster_ids: np.ndarray, tgi: np.ndarray) -> np.ndarra
     clusters = np.unique(ids[finite])
     if clusters.size == 0:
         return np.zeros(ids.shape, bool)
+    if clusters.size == 1:  # "the greener cluster" means nothing: every point would be called plant
+        raise TrainingDataError("the clustering found one colour cluster only: automatic labels need plants and "
+                                "soil in view (or hand / ground-truth labels)")
     means = np.array([tgi[finite & (ids == c)].mean() for c in clusters])  # a loop over clusters (2), not points
     return ids == clusters[int(np.argmax(means))]
 
