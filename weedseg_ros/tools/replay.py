@@ -287,6 +287,10 @@ class Replayer:
                 missing = {t: f"{matched[t]}/{n}" for t, n in wanted.items() if matched[t] < n}
                 self.node.get_logger().warning(f"starting before all subscribers matched (matched/wanted): {missing}")
         matched = self.matched_subscribers()
+        if options.wait_for_subscribers_s <= 0 and (unmatched := sorted(t for t, n in matched.items() if n == 0)):
+            self.node.get_logger().warning(
+                f"no subscriber matched yet on {unmatched}: what is published before discovery completes (even to "
+                "nodes already running) is lost; --wait-for-subscribers SECONDS waits for them")
         counts = {self.output[t]: 0 for t in self.topics}
         clock_messages = 0
         loops = 0
