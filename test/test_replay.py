@@ -397,7 +397,7 @@ def _in_process(options: ReplayOptions, bag_dir: Path, name: str, stop_after_s: 
         rclpy.try_shutdown(context=context)
 
 
-def test_topics_of_types_not_installed_are_skipped_unless_asked_for(tmp_path: Path) -> None:
+def test_topics_of_types_not_installed_are_skipped_unless_asked_for(tmp_path: Path, capfd) -> None:
     from std_msgs.msg import String
 
     bag_dir = tmp_path / "vendor"
@@ -412,6 +412,8 @@ def test_topics_of_types_not_installed_are_skipped_unless_asked_for(tmp_path: Pa
     result, skipped = _in_process(ReplayOptions(rate=10.0), bag_dir, "vendor_replay")
     assert list(skipped) == ["/vendor/yield"] and "agro_msgs" in skipped["/vendor/yield"]
     assert result.counts == {ODOM: 5}
+    err = capfd.readouterr().err
+    assert "not replaying ['/vendor/yield']" in err and "no subscriber matched yet on ['/odom']" in err
     assert replay.main([str(bag_dir), "--topics", "/vendor/yield"]) == 2  # asked for by name: an error
 
 
