@@ -207,7 +207,7 @@ def test_replay_process_delivers_every_message_with_clock_and_rate(tmp_path: Pat
     clock_box = collector.subscribe("/clock", Clock, RELIABLE)
     summary_file = tmp_path / "summary.json"
     process = start_tool(
-        "weedseg_ros.tools.replay", str(bag_dir), "--rate", "2", "--clock",
+        "weedseg_ros.tools.replay", str(bag_dir), "--rate", "2", "--clock", "--clock-rate", "0",
         "--wait-for-subscribers", "60", "--settle", "1.0", "--summary-json", str(summary_file),
     )
     code, out, err = finish(process)
@@ -432,3 +432,40 @@ def test_a_start_offset_past_the_selected_topics_is_an_error_not_an_endless_loop
     outcome, _ = _in_process(options, bag_dir, "offset_replay", stop_after_s=10.0)
     assert isinstance(outcome, Exception) and "no message of ['/odom'] at or after the start offset" in str(outcome)
     assert time.monotonic() - started < 5.0
+
+
+def test_clock_ticks_through_a_gap_between_messages(tmp_path: Path) -> None:
+    """use_sim_time timers must not freeze while the recording has no message: /clock ticks at --clock-rate."""
+    bag_dir = tmp_path / "gap"
+    with BagWriter(bag_dir) as bag:
+        bag.add_topic(ODOM, "nav_msgs/msg/Odometry")
+        bag.write(ODOM, BASE_NS, odom_msg(0))
+        bag.write(ODOM, BASE_NS + 1_000_000_000, odom_msg(1))  # 1 s without a message
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    ticks: list[int] = []
+    try:
+        node = rclpy.create_node("clock_replay", context=context)
+        listener = rclpy.create_node("clock_listener", context=context)
+        listener.create_subscription(Clock, "/clock", lambda m: ticks.append(stamp_to_ns(m.clock)),
+                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        listener.create_subscription(Odometry, ODOM, lambda m: None, QoSProfile(depth=10))  # what the replay waits for
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(listener)
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
+        options = ReplayOptions(rate=2.0, clock=True, clock_rate=20.0, wait_for_subscribers_s=30, settle_s=0.5)
+        with BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
+            result = replayer.run()
+        deadline = time.monotonic() + 10
+        while len(ticks) < result.clock_messages and time.monotonic() < deadline:
+            time.sleep(0.05)
+        executor.shutdown()
+        node.destroy_node()
+        listener.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert result.counts == {ODOM: 2}
+    assert 7 <= result.clock_messages - 2 <= 11  # 0.5 s of wall time at 20 Hz between the two messages
+    assert ticks[0] == BASE_NS and ticks[-1] == BASE_NS + 1_000_000_000 and ticks == sorted(ticks)
+    assert len(ticks) == result.clock_messages

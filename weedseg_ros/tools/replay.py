@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -55,6 +56,7 @@ class ReplayOptions:
     loop: bool = False
     max_loops: int = 0  # 0 = no limit (only meaningful with loop)
     clock: bool = False
+    clock_rate: float = 40.0  # with clock: also tick /clock at this wall rate between messages (0: only at them)
     topics: tuple[str, ...] | None = None
     remap: dict[str, str] = field(default_factory=dict)
     start_offset_s: float = 0.0
@@ -77,6 +79,8 @@ class ReplayOptions:
             raise ConfigError(f"history depth must be >= 1, got {self.depth}")
         if self.max_loops < 0:
             raise ConfigError(f"max loops must be >= 0, got {self.max_loops}")
+        if not 0.0 <= self.clock_rate <= 1000.0:
+            raise ConfigError(f"clock rate must be in [0, 1000] Hz, got {self.clock_rate}")
         if self.wait_topics and not self.wait_for_subscribers_s > 0:
             raise ConfigError("--wait-topic needs --wait-for-subscribers SECONDS (how long to wait)")
         if bad := {t: n for t, n in self.wait_topics.items() if isinstance(n, bool) or not isinstance(n, int) or n < 1}:
@@ -267,6 +271,31 @@ class Replayer:
             stop.wait(0.02)
         return False
 
+    def _tick_clock(self, loop_start: float, loop_first: int, due: float,
+                    stop: threading.Event) -> tuple[int, bool]:
+        """Wait until ``due`` (wall, monotonic); with ``--clock`` publish /clock every 1/clock_rate meanwhile,
+        at the recording time the schedule has reached (so use_sim_time timers run through gaps).  Returns
+        (ticks published, whether ``stop`` was set)."""
+        from rosgraph_msgs.msg import Clock
+
+        from weedseg_ros.msgs.time import ns_to_stamp
+
+        rate_hz = self.options.clock_rate if self._clock_publisher is not None else 0.0
+        period = 1.0 / rate_hz if rate_hz > 0 else math.inf
+        ticks = 0
+        while True:
+            remaining = due - time.monotonic()
+            if remaining <= 0:
+                return ticks, False
+            if stop.wait(min(period, remaining)):
+                return ticks, True
+            now = time.monotonic()
+            if rate_hz > 0 and now < due:
+                clock = Clock()
+                clock.clock = ns_to_stamp(loop_first + int((now - loop_start) * self.options.rate * NS_PER_SEC))
+                self._clock_publisher.publish(clock)
+                ticks += 1
+
     def run(
         self,
         stop: threading.Event | None = None,
@@ -307,8 +336,11 @@ class Replayer:
                     loop_first, loop_start = message.stamp_ns, time.monotonic()
                 due = loop_start + (message.stamp_ns - loop_first) / NS_PER_SEC / options.rate
                 delay = due - time.monotonic()
-                if delay > 0 and stop.wait(delay):
-                    break
+                if delay > 0:
+                    ticks, stopped = self._tick_clock(loop_start, loop_first, due, stop)
+                    clock_messages += ticks
+                    if stopped:
+                        break
                 max_lateness = max(max_lateness, time.monotonic() - due)
                 if self._clock_publisher is not None:
                     clock = Clock()
@@ -380,7 +412,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
     parser.add_argument("--loop", action="store_true", help="replay again and again until interrupted")
     parser.add_argument("--max-loops", type=int, default=0, help="with --loop: stop after this many loops")
-    parser.add_argument("--clock", action="store_true", help="publish /clock at the message stamps (use_sim_time)")
+    parser.add_argument("--clock", action="store_true",
+                        help="publish /clock (use_sim_time): at every message stamp and, between messages, "
+                             "ticking at --clock-rate")
+    parser.add_argument("--clock-rate", type=float, default=40.0, metavar="HZ",
+                        help="with --clock: /clock ticks per wall second between messages (default 40, as ros2 bag "
+                             "play; 0: only at the message stamps)")
     parser.add_argument("--topics", nargs="*", default=None, metavar="TOPIC", help="replay only these topics")
     parser.add_argument("--remap", nargs="*", default=[], metavar="FROM:=TO", help="publish FROM under the name TO")
     parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
@@ -408,6 +445,7 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
         loop=args.loop,
         max_loops=args.max_loops,
         clock=args.clock,
+        clock_rate=args.clock_rate,
         topics=None if args.topics is None else tuple(args.topics),
         remap=parse_remaps(args.remap),
         start_offset_s=args.start_offset,
