@@ -231,6 +231,18 @@ def test_unmatched_inputs_are_counted_without_a_warning(context):
         node.destroy_node()
 
 
+def test_publishing_on_a_destroyed_publisher_while_stopping_is_no_internal_error(context):
+    node = WeedsegNode("stopping", context=context)
+    try:
+        publisher = node.create_publisher(String, "/out", 10)
+        callback = node.guarded("/in", lambda msg: node.publish(publisher, msg))
+        node.destroy_publisher(publisher)  # what node teardown does while a callback may still run
+        callback(String(data="late"))
+        assert node.diagnostics.drops_total == {} and node.diagnostics.processed_total == 0
+    finally:
+        node.destroy_node()
+
+
 def test_stale_input_warns(context):
     node = WeedsegNode("stale", context=context, parameter_overrides=[Parameter("diagnostics.stale_after", value=0.1)])
     try:

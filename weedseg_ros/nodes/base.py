@@ -591,8 +591,9 @@ class WeedsegNode(Node):
         """Wrap a subscription callback: count the input, time it, turn exceptions into counted drops.
 
         A :class:`WeedsegError` means the message is bad: it is dropped, counted under
-        :func:`drop_reason` and logged throttled.  Any other exception is a bug: it is logged with its
-        traceback and counted as ``internal_error``.  Neither propagates, so the executor keeps spinning.
+        :func:`drop_reason` and logged throttled.  An rclpy ``InvalidHandle`` (a publisher destroyed while the
+        callback ran: Ctrl-C) is the node stopping, not a bug.  Any other exception is a bug: it is logged with
+        its traceback and counted as ``internal_error``.  None propagates, so the executor keeps spinning.
         """
 
         def wrapper(msg: Any) -> None:
@@ -602,6 +603,8 @@ class WeedsegNode(Node):
                 callback(msg)
             except WeedsegError as err:
                 self.diagnostics.drop(drop_reason(err), f"{input_name}: {err}")
+            except _rclpy.InvalidHandle:  # a publisher destroyed under a running callback: the node is stopping
+                self.get_logger().debug(f"{input_name}: not published, the node is shutting down")
             except Exception as err:  # noqa: BLE001 - documented: a bug must not stop the executor
                 self.diagnostics.internal_error(input_name, err)
             else:
