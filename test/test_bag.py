@@ -375,6 +375,15 @@ def test_reader_errors_name_the_problem(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="neither"):
         BagReader(tmp_path / "notes.txt").open()
 
+    killed = tmp_path / "killed"  # a recording stopped before it wrote metadata.yaml
+    write_sample(killed, "sqlite3")
+    (killed / "metadata.yaml").unlink()
+    with pytest.raises(BagError, match=r"pass one of them .*killed\.db3") as info:
+        BagReader(killed).open()
+    single = Path(str(info.value).split("pass one of them (")[1].split(")")[0])
+    with BagReader(single) as reader:  # the storage file alone reads
+        assert reader.message_count > 0
+
     garbled = tmp_path / "garbled"
     write_sample(garbled, "sqlite3")
     (garbled / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n  : :")

@@ -533,7 +533,12 @@ class BagReader(_OpenedInWith):
         if not path.exists():
             raise BagError(f"recording {path} does not exist")
         if path.is_dir() and not (path / "metadata.yaml").is_file():
-            raise BagError(f"{path} is not a rosbag2 directory (no metadata.yaml)")
+            storage_files = sorted(p.name for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
+            hint = ""
+            if storage_files:  # a recording killed before it wrote its metadata
+                hint = (f"; it holds {storage_files}: pass one of them ({path / storage_files[0]}) to read it "
+                        "without metadata")
+            raise BagError(f"{path} is not a rosbag2 directory (no metadata.yaml){hint}")
         if path.is_file() and path.suffix not in (".db3", ".mcap"):
             raise BagError(f"{path} is neither a rosbag2 directory nor a .db3/.mcap file")
         try:
