@@ -10,7 +10,15 @@ import pytest
 
 from weedseg_ros.core.classifier import GmmClassifier, KMeansClassifier, SvmClassifier
 from weedseg_ros.core.labels import CROP, SOIL, WEED
-from weedseg_ros.core.model_file import FORMAT_VERSION, TrainedModel, check_features, load_model, save_model
+from weedseg_ros.core.model_file import (
+    FORMAT_VERSION,
+    TrainedModel,
+    check_features,
+    check_fingerprint,
+    feature_fingerprint,
+    load_model,
+    save_model,
+)
 from weedseg_ros.errors import ModelFileError
 
 CODES = np.array([SOIL, CROP, WEED], np.uint8)
@@ -194,3 +202,25 @@ def test_check_features_compares_feature_parameters_when_given():
     with pytest.raises(ModelFileError, match="k_neighbours"):
         check_features(model, NAMES, feature_config={"k_neighbours": 8})
     check_features(_model(), NAMES, feature_config=trained_with)  # model records only groups/k: k=16 agrees
+
+
+def test_the_extractors_feature_description_is_checked_against_the_model():
+    from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_to_dict
+
+    config = FeatureConfig(groups=("range", "colour"))
+    names = FeatureExtractor(config).feature_names
+    reference = np.full((3, 256), 1.0 / 256)
+    model = TrainedModel(classifier=KMeansClassifier(np.zeros((2, len(names))), np.array([SOIL, CROP], np.uint8)),
+                         feature_names=names,
+                         feature_config=feature_config_to_dict(config), colour_reference=reference)
+    same = json.loads(json.dumps(feature_fingerprint(names, config, reference)))  # as it travels
+    check_fingerprint(model, same)
+    with pytest.raises(ModelFileError, match="k_neighbours"):
+        check_fingerprint(model, feature_fingerprint(names, FeatureConfig(groups=("range", "colour"), k_neighbours=64),
+                                                     reference))
+    with pytest.raises(ModelFileError, match="colour reference"):
+        check_fingerprint(model, feature_fingerprint(names, config, None))
+    with pytest.raises(ModelFileError, match="missing"):
+        check_fingerprint(model, feature_fingerprint(names[:-1], config, reference))
+    with pytest.raises(ModelFileError, match="feature description"):
+        check_fingerprint(model, {"format": "something else"})

@@ -154,3 +154,33 @@ def test_console_script_exits_non_zero_on_a_bad_model(tmp_path):
     )
     assert result.returncode == 1
     assert "start-up failed" in result.stderr and str(missing) in result.stderr
+
+
+def test_features_announced_with_other_parameters_are_refused_until_they_match(context, model_path):
+    import json
+
+    from std_msgs.msg import String
+
+    from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
+    from weedseg_ros.core.model_file import feature_fingerprint
+    from weedseg_ros.nodes.base import TOPIC_FEATURE_DESCRIPTION, latched_qos
+
+    node = ClassifierNode(context=context, parameter_overrides=overrides(model_path, Parameter("publish_overlay", value=False)))
+    harness = Harness(context, node)
+    try:
+        classified = harness.collect("/weedseg/classified", PointCloud2)
+        announce = harness.publisher(TOPIC_FEATURE_DESCRIPTION, String, latched_qos())
+        config = FeatureConfig(groups=("colour",))
+        names = FeatureExtractor(config).feature_names
+        wider = FeatureConfig(groups=("range", "colour"))  # an extractor configured with other groups
+        announce.publish(String(data=json.dumps(feature_fingerprint(FeatureExtractor(wider).feature_names, wider, None))))
+        assert harness.spin_until(lambda: node.feature_mismatch is not None)
+        harness.publish("/weedseg/features", feature_cloud(T0))
+        assert harness.spin_until(lambda: node.diagnostics.drops_total.get("feature_mismatch") == 1)
+        assert classified == []
+        announce.publish(String(data=json.dumps(feature_fingerprint(names, config, None))))
+        assert harness.spin_until(lambda: node.feature_mismatch is None)
+        harness.publish("/weedseg/features", feature_cloud(T0 + 1000))
+        assert harness.spin_until(lambda: len(classified) == 1)
+    finally:
+        harness.close()

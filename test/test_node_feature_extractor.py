@@ -153,3 +153,22 @@ def test_queue_depth_one_keeps_only_the_newest_cloud_when_behind(context, depth,
         assert [(s.sec * 1_000_000_000 + s.nanosec - T0) // MS for s in (m.header.stamp for m in out)] == expected
     finally:
         harness.close()
+
+
+def test_the_feature_description_is_latched_for_late_subscribers(context):
+    import json
+
+    from std_msgs.msg import String
+
+    from weedseg_ros.core.model_file import feature_fingerprint
+    from weedseg_ros.nodes.base import TOPIC_FEATURE_DESCRIPTION, latched_qos
+
+    node = FeatureExtractorNode(context=context, parameter_overrides=[Parameter("groups", value=["range", "colour"])])
+    harness = Harness(context, node)
+    try:
+        described = harness.collect(TOPIC_FEATURE_DESCRIPTION, String, latched_qos())  # subscribes after the publish
+        assert harness.spin_until(lambda: len(described) == 1)
+        assert json.loads(described[0].data) == json.loads(json.dumps(
+            feature_fingerprint(node.extractor.feature_names, node.feature_config, None)))
+    finally:
+        harness.close()

@@ -17,6 +17,7 @@ inconsistent shapes, object or string arrays -- raises :class:`ModelFileError` n
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import platform
@@ -30,7 +31,10 @@ from weedseg_ros.core.classifier import CLASSIFIER_KINDS, Classifier, classifier
 from weedseg_ros.core.labels import CLASS_NAMES
 from weedseg_ros.errors import ModelFileError
 
-__all__ = ["TrainedModel", "save_model", "load_model", "check_features", "library_versions", "FORMAT_VERSION"]
+__all__ = [
+    "TrainedModel", "save_model", "load_model", "check_features", "library_versions", "FORMAT_VERSION",
+    "feature_fingerprint", "check_fingerprint",
+]
 
 FORMAT_NAME = "weedseg_ros.model"
 FORMAT_VERSION = 1
@@ -325,3 +329,42 @@ def check_features(
     ]
     if differing:
         raise ModelFileError(f"feature parameters differ from the model's: {', '.join(differing)}")
+
+
+# -- what the feature extractor computes, announced to the classifier -------------------------------------------
+FINGERPRINT_FORMAT = "weedseg_ros.features/1"
+
+
+def _reference_digest(colour_reference: np.ndarray | None) -> str | None:
+    if colour_reference is None:
+        return None
+    return hashlib.sha1(np.ascontiguousarray(colour_reference, dtype=np.float64).tobytes()).hexdigest()
+
+
+def feature_fingerprint(feature_names: Sequence[str], feature_config: Any,
+                        colour_reference: np.ndarray | None) -> dict[str, Any]:
+    """JSON-able description of the features an extractor computes: names, parameters, colour reference digest.
+
+    The feature extractor node publishes it (latched) so that the classifier can check it against its model:
+    the same feature names computed with other parameters or from differently matched images are other features.
+    """
+    return {
+        "format": FINGERPRINT_FORMAT,
+        "feature_names": [str(n) for n in feature_names],
+        "feature_config": {k: list(v) if isinstance(v, tuple) else v for k, v in _config_dict(feature_config).items()},
+        "colour_reference_sha1": _reference_digest(colour_reference),
+    }
+
+
+def check_fingerprint(model: TrainedModel, fingerprint: Any) -> None:
+    """Raise :class:`ModelFileError` unless the announced features are the ones ``model`` was trained on."""
+    if not isinstance(fingerprint, Mapping) or fingerprint.get("format") != FINGERPRINT_FORMAT:
+        raise ModelFileError(f"not a {FINGERPRINT_FORMAT} feature description: {str(fingerprint)[:200]}")
+    names, config = fingerprint.get("feature_names"), fingerprint.get("feature_config")
+    if not isinstance(names, list) or not isinstance(config, Mapping):
+        raise ModelFileError("feature description lacks feature_names / feature_config")
+    check_features(model, names, feature_config=dict(config))
+    image_features = any(not str(n).startswith("f_range_") for n in names)
+    if image_features and fingerprint.get("colour_reference_sha1") != _reference_digest(model.colour_reference):
+        raise ModelFileError("the extractor's colour reference (histogram matching) is not the model's: give it the "
+                             "same model_path")

@@ -36,7 +36,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from weedseg_ros.core.config import param, param_spec, validate
 from weedseg_ros.core.stages import drop_reason
@@ -332,6 +332,15 @@ def header_stamp_ns(msg: Any, what: str = "message") -> int:
     if stamp <= 0:
         raise StampError(f"{what} has a zero stamp (the driver does not set header.stamp)")
     return stamp
+
+
+#: Latched JSON description of the features the extractor computes (core.model_file.feature_fingerprint).
+TOPIC_FEATURE_DESCRIPTION = "/weedseg/features/description"
+
+
+def latched_qos() -> QoSProfile:
+    """Reliable, transient-local, depth 1: a late subscriber still gets the last message (a description)."""
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def require_frame(frame_id: str, expected: str, what: str) -> None:

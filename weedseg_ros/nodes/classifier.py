@@ -5,7 +5,9 @@ features configured here (the ``FeatureConfig`` fields, as for the feature extra
 order; a missing/corrupt file or a mismatch ends the node with exit code 1 and one clear message.
 
 Subscribes ``/weedseg/features`` (PointCloud2) and, for the overlay, ``/weedseg/coloured/image`` (the camera
-image restamped with the cloud's stamp).  Publishes
+image restamped with the cloud's stamp).  The extractor's latched ``/weedseg/features/description`` is checked
+against the model too: while it announces other features (parameters, colour reference) than the model was
+trained on, feature clouds are dropped (``feature_mismatch``) and the mismatch is logged.  Publishes
 
 * ``/weedseg/classified`` (PointCloud2, RELIABLE): x, y, z, ``rgb`` (class colour, or the point's own colour
   with ``colour_mode: original``), ``label`` UINT8 (``core/labels.py``), ``confidence`` FLOAT32, and every
@@ -17,22 +19,32 @@ image restamped with the cloud's stamp).  Publishes
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from typing import Any
 
 import numpy as np
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
-from weedseg_ros.core.model_file import check_features, load_model
+from weedseg_ros.core.model_file import check_features, check_fingerprint, load_model
 from weedseg_ros.core.smoothing import SmoothingConfig
 from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, ExactStampPairs
-from weedseg_ros.errors import ConfigError, WeedsegError
+from weedseg_ros.errors import ConfigError, InputRejected, ModelFileError, WeedsegError
 from weedseg_ros.msgs.image import array_to_image, image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, drop_reason, header_stamp_ns, run_node
+from weedseg_ros.nodes.base import (
+    TOPIC_FEATURE_DESCRIPTION,
+    WeedsegNode,
+    declare_config,
+    drop_reason,
+    header_stamp_ns,
+    latched_qos,
+    run_node,
+)
 
 CLASSIFIED, IMAGE = 0, 1
 
@@ -68,6 +80,9 @@ class ClassifierNode(WeedsegNode):
         reliable = QoSProfile(depth=self.qos_config.depth, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_classified = self.create_publisher(PointCloud2, "/weedseg/classified", reliable)
         self.subscribe(PointCloud2, "/weedseg/features", self.on_features, self.output_qos())
+        #: why the extractor's features are not the model's (None: they are, or no description came yet)
+        self.feature_mismatch: str | None = None
+        self.subscribe(String, TOPIC_FEATURE_DESCRIPTION, self.on_feature_description, latched_qos(), expected=False)
         if self.config.publish_overlay:
             self.pub_overlay = self.create_publisher(Image, "/weedseg/overlay", self.output_qos())
             self.subscribe(Image, "/weedseg/coloured/image", self.on_image, self.output_qos(), expected=False)
@@ -76,7 +91,21 @@ class ClassifierNode(WeedsegNode):
             f"{len(self.model.feature_names)} features"
         )
 
+    def on_feature_description(self, msg: String) -> None:
+        """The extractor's announced features: refuse its clouds while they are not what the model expects."""
+        try:
+            check_fingerprint(self.model, json.loads(msg.data))
+        except json.JSONDecodeError as err:
+            raise InputRejected("bad_feature_description", f"feature description is not JSON: {err}") from err
+        except ModelFileError as err:
+            self.feature_mismatch = str(err)
+            self.get_logger().error(f"the feature extractor computes other features than the model's: {err}")
+            return
+        self.feature_mismatch = None
+
     def on_features(self, msg: PointCloud2) -> None:
+        if self.feature_mismatch is not None:
+            raise InputRejected("feature_mismatch", f"features are not the model's: {self.feature_mismatch}")
         stamp_ns = header_stamp_ns(msg, "feature cloud")
         classified, _ = self.stage.classify(cloud_to_array(msg, keep_organized=True))
         self.publish(self.pub_classified, array_to_cloud(classified, msg.header.frame_id, stamp_ns))

@@ -6,24 +6,35 @@ colouriser with the cloud's stamp) and pairs them by exact stamp in a small keye
 from the cloud's rgb without histogram matching) the image is not subscribed at all.  Features are computed
 by ``core.features.FeatureExtractor`` (parameters: the ``FeatureConfig`` fields).  With ``model_path`` set, the
 model's colour reference is used for histogram matching and the configured features must equal the model's
-(start-up fails otherwise).  Publishes ``/weedseg/features`` (same frame and stamp as the input cloud).
+(start-up fails otherwise).  Publishes ``/weedseg/features`` (same frame and stamp as the input cloud) and,
+latched, ``/weedseg/features/description`` (std_msgs/String, JSON: feature names, parameters and colour
+reference digest), which the classifier checks against its model.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from typing import Any
 
 from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import TEXTURE_GROUPS, FeatureConfig, FeatureExtractor
-from weedseg_ros.core.model_file import check_features, load_model
+from weedseg_ros.core.model_file import check_features, feature_fingerprint, load_model
 from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.core.stages import ExactStampPairs
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, run_node
+from weedseg_ros.nodes.base import (
+    TOPIC_FEATURE_DESCRIPTION,
+    WeedsegNode,
+    declare_config,
+    header_stamp_ns,
+    latched_qos,
+    run_node,
+)
 
 CLOUD, IMAGE = 0, 1
 
@@ -60,6 +71,10 @@ class FeatureExtractorNode(WeedsegNode):
         self.needs_image = bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         self.pub_features = self.create_publisher(PointCloud2, "/weedseg/features", self.output_qos())
+        # What these features are (names, parameters, colour reference), latched for the classifier to check.
+        self.pub_description = self.create_publisher(String, TOPIC_FEATURE_DESCRIPTION, latched_qos())
+        description = feature_fingerprint(self.extractor.feature_names, self.feature_config, colour_reference)
+        self.pub_description.publish(String(data=json.dumps(description, sort_keys=True)))
         self.subscribe(PointCloud2, "/weedseg/coloured", self.on_cloud, self.output_qos())
         if self.needs_image:
             self.subscribe(Image, "/weedseg/coloured/image", self.on_image, self.output_qos())
