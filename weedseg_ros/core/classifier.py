@@ -8,8 +8,9 @@ reproduces scikit-learn's predictions:
   tie-breaking (the lowest class index wins a tied vote).  The kernel is evaluated with matrix products in
   float32 (``||x||^2 + ||s||^2 - 2 x.s``, clamped at 0, float32 ``exp``: float64 ``exp`` is ~10x slower on the
   target CPU) and weighted per class pair in float32; points whose decision value lies within the float32
-  error bound of a boundary are summed again in float64 (with a large C the signed sums cancel).  Labels then
-  differ from scikit-learn's only for points within ~1e-4 of a boundary (about 1 in 20000 at C = 100).
+  error bound of a boundary are summed again in float64 (with a large C the signed sums cancel).  What is left is
+  the float32 kernel: labels differ from scikit-learn's only for points very near a boundary (none of 20000 at
+  C <= 100 in the tests, 8 of 20000 within ~1e-3 of one at C = 1000 and a small gamma).
 * :class:`GmmClassifier` -- Gaussian mixture (``full`` or ``diag`` covariances given by their precision
   Cholesky factors, as scikit-learn stores them) with a component -> class map.
 * :class:`KMeansClassifier` -- nearest centre with a centre -> class map.
@@ -219,10 +220,11 @@ class SvmClassifier(_ArrayClassifier):
         self._weights64 = weights
         self._weights = weights.astype(np.float32)
         self._weights_t = np.ascontiguousarray(self._weights.T)
-        # Bound on the float32 error of a pair's weighted kernel sum: unit round-off x sum |w| (kernel <= 1) x
-        # 4 sqrt(n_sv) (a random walk of the rounding errors, 4 sigma).  Rows nearer a boundary than this are
-        # recomputed in float64 (see _decisions).
-        self._float32_margin = (np.finfo(np.float32).eps / 2) * np.abs(weights).sum(axis=0) * 4.0 * math.sqrt(n_sv)
+        self._abs_weights_t = np.abs(self._weights_t)
+        # Bound on the float32 error of a row's weighted kernel sum, per unit of sum_s |w_s| K_s: unit round-off x
+        # sqrt(n_sv) / 4.  Measured errors reach 3.4-5.4 x round-off x that sum for 5k-10k support vectors
+        # (C = 1 .. 1000); the bound is 4-5 times that.  Rows nearer a boundary are summed again in float64.
+        self._float32_margin = (np.finfo(np.float32).eps / 2) * math.sqrt(n_sv) / 4.0
         sv_sq_norms = np.einsum("ij,ij->i", sv, sv)
         self._sv_augmented_t = np.ascontiguousarray(
             np.hstack([2.0 * gamma * sv, -gamma * sv_sq_norms[:, None], np.ones((n_sv, 1))]).T.astype(np.float32)
@@ -256,19 +258,23 @@ class SvmClassifier(_ArrayClassifier):
         exponent = augmented @ self._sv_augmented_t
         np.minimum(exponent, 0.0, out=exponent)
         np.exp(exponent, out=exponent)
-        if self._weights.shape[1] > _MAX_GEMV_PAIRS:
+        pairs = self._weights.shape[1]
+        if pairs > _MAX_GEMV_PAIRS:
             out = (exponent @ self._weights).astype(np.float64) + self.intercept
+            magnitude = exponent @ self._abs_weights_t.T
         else:
             # One matrix-vector product per pair: a (n, n_sv) @ (n_sv, 3) GEMM is a poor fit for BLAS (thread
             # start-up dominates, ~10x slower than three GEMV calls on a loaded 2-core machine).
-            out = np.empty((n, self._weights.shape[1]), np.float64)
-            for p in range(self._weights.shape[1]):
+            out = np.empty((n, pairs), np.float64)
+            magnitude = np.empty((n, pairs), np.float32)
+            for p in range(pairs):
                 out[:, p] = exponent @ self._weights_t[p]
+                magnitude[:, p] = exponent @ self._abs_weights_t[p]
             out += self.intercept
         # With a large C and a small gamma thousands of +-C terms (kernel ~ 1) cancel and the float32 sums move
-        # decision values by up to ~1e-2: rows that near a boundary are summed again in float64, so the labels
-        # are float64's.
-        near = np.flatnonzero(np.any(np.abs(out) < self._float32_margin, axis=1))
+        # decision values by up to ~1e-2: rows within the float32 error bound of a boundary are summed again in
+        # float64, so their labels are float64's.
+        near = np.flatnonzero(np.any(np.abs(out) < self._float32_margin * magnitude, axis=1))
         if near.size:
             out[near] = exponent[near].astype(np.float64) @ self._weights64 + self.intercept
         return out
