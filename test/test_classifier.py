@@ -251,9 +251,8 @@ def test_svm_decision_values_match_sklearn_where_large_c_terms_cancel():
     test[:, :4] += 0.5 * rng.integers(0, 3, 10000)[:, None]
     test = test.astype(np.float32)
     reference = svc.decision_function(scaler.transform(test.astype(np.float64)))
-    error = np.abs(ours.decision_function(test) - reference)
-    near = np.abs(reference) < 0.05
-    assert near.sum() > 100 and np.max(error[near]) < 1e-3  # near a boundary: float64 sums (float32: ~4e-3)
-    assert np.max(error) < 5e-2
+    decisions = ours.decision_function(test)
+    assert np.max(np.abs(decisions - reference)) < 1e-2  # float32 sums away from the boundaries
+    assert np.count_nonzero(np.sign(decisions) != np.sign(reference)) == 0  # float32 sums alone: 9 sign flips
     labels, _ = ours.predict(test)
-    assert np.count_nonzero(labels != svc.predict(scaler.transform(test.astype(np.float64)))) <= 1
+    assert np.count_nonzero(labels != svc.predict(scaler.transform(test.astype(np.float64)))) == 0  # alone: 7
