@@ -233,14 +233,22 @@ def test_unmatched_inputs_are_counted_without_a_warning(context):
 
 def test_publishing_on_a_destroyed_publisher_while_stopping_is_no_internal_error(context):
     node = WeedsegNode("stopping", context=context)
+    publisher = node.create_publisher(String, "/out", 10)
+    callback = node.guarded("/in", lambda msg: node.publish(publisher, msg))
+    diagnostics = node.diagnostics
+    node.destroy_node()  # teardown while a callback may still run
+    callback(String(data="late"))
+    assert diagnostics.drops_total == {} and diagnostics.processed_total == 0
+    # A publisher destroyed while the node lives on is a bug, and said so.
+    alive = WeedsegNode("alive", context=context)
     try:
-        publisher = node.create_publisher(String, "/out", 10)
-        callback = node.guarded("/in", lambda msg: node.publish(publisher, msg))
-        node.destroy_publisher(publisher)  # what node teardown does while a callback may still run
-        callback(String(data="late"))
-        assert node.diagnostics.drops_total == {} and node.diagnostics.processed_total == 0
+        publisher = alive.create_publisher(String, "/out", 10)
+        callback = alive.guarded("/in", lambda msg: alive.publish(publisher, msg))
+        alive.destroy_publisher(publisher)
+        callback(String(data="lost"))
+        assert alive.diagnostics.drops_total == {"internal_error": 1}
     finally:
-        node.destroy_node()
+        alive.destroy_node()
 
 
 def test_stale_input_warns(context):

@@ -600,8 +600,8 @@ class WeedsegNode(Node):
         """Wrap a subscription callback: count the input, time it, turn exceptions into counted drops.
 
         A :class:`WeedsegError` means the message is bad: it is dropped, counted under
-        :func:`drop_reason` and logged throttled.  An rclpy ``InvalidHandle`` (a publisher destroyed while the
-        callback ran: Ctrl-C) is the node stopping, not a bug.  Any other exception is a bug: it is logged with
+        :func:`drop_reason` and logged throttled.  An rclpy ``InvalidHandle`` while the node or its context is
+        being destroyed (a publisher gone under a running callback: Ctrl-C) is the node stopping, not a bug.  Any other exception is a bug: it is logged with
         its traceback and counted as ``internal_error``.  None propagates, so the executor keeps spinning.
         """
 
@@ -612,14 +612,27 @@ class WeedsegNode(Node):
                 callback(msg)
             except WeedsegError as err:
                 self.diagnostics.drop(drop_reason(err), f"{input_name}: {err}")
-            except _rclpy.InvalidHandle:  # a publisher destroyed under a running callback: the node is stopping
-                self.get_logger().debug(f"{input_name}: not published, the node is shutting down")
+            except _rclpy.InvalidHandle as err:
+                if self._stopping():  # a publisher destroyed under a running callback by the node's teardown
+                    self.get_logger().debug(f"{input_name}: not published, the node is shutting down")
+                else:
+                    self.diagnostics.internal_error(input_name, err)
             except Exception as err:  # noqa: BLE001 - documented: a bug must not stop the executor
                 self.diagnostics.internal_error(input_name, err)
             else:
                 self.diagnostics.processed(time.perf_counter() - start)
 
         return wrapper
+
+    def _stopping(self) -> bool:
+        """The context is shutting down or this node's destruction was requested."""
+        if not self.context.ok():
+            return True
+        try:
+            with self.handle:
+                return False
+        except _rclpy.InvalidHandle:
+            return True
 
     def odometry_pose(self, msg: Any) -> tuple[int, Any]:
         """``(stamp_ns, T_odom_base)`` of an Odometry message, checked to be ``odom_frame -> base_frame``.
