@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from sklearn.preprocessing import StandardScaler
@@ -17,6 +19,7 @@ from weedseg_ros.tools.training import (
     fit_auto_labels,
     parse_grid,
     resolve_labels,
+    cv_groups,
     stratified_subsample,
     track_blocks,
     train_gmm,
@@ -325,3 +328,27 @@ def test_grid_search_folds_keep_a_points_copies_together_so_the_cv_score_is_not_
     assert not row_grouped and block_grouped
     assert row_cv > row_heldout + 0.25  # memorisation: far above what unseen frames give
     assert abs(block_cv - block_heldout) < 0.1, scores
+
+
+def test_cv_groups_follow_the_drive_whatever_its_direction_and_fall_back_when_too_few():
+    rng = np.random.default_rng(2)
+    n = 3000
+    labels = rng.choice([SOIL, CROP, WEED], n).astype(np.uint8)
+    frame = np.repeat(np.arange(100), n // 100)
+    along = 0.04 * frame + rng.uniform(0.0, 0.3, n)  # 4 m of drive
+    X = rng.normal(size=(n, 3)).astype(np.float32)
+
+    def table(x, y):
+        return FeatureTable(X=X, feature_names=("f_a", "f_b", "f_c"), gt_label=labels,
+                            xyz=np.column_stack([x, y, np.zeros(n)]), frame=frame)
+
+    for name, x, y in (("along x", along, rng.uniform(-1, 1, n)), ("along y", rng.uniform(-1, 1, n), along),
+                       ("diagonal", along * 0.7, along * 0.7 + rng.uniform(-0.5, 0.5, n))):
+        groups, how = cv_groups(table(x, y), labels, 3, 1.0)
+        assert how == "track" and np.unique(groups).size >= 4, name
+    standing = table(rng.uniform(-0.2, 0.2, n), rng.uniform(-0.2, 0.2, n))  # the robot did not move
+    groups, how = cv_groups(standing, labels, 3, 1.0)
+    assert how == "frames" and np.unique(groups).size == 5
+    one_frame = dataclasses.replace(standing, frame=np.zeros(n, int))
+    assert cv_groups(one_frame, labels, 3, 1.0) == (None, "rows")
+    assert track_blocks(np.full((4, 3), np.nan), 1.0).tolist() == [0, 0, 0, 0]

@@ -268,17 +268,37 @@ def _training_data(
 
 
 def track_blocks(xyz: np.ndarray, block: float) -> np.ndarray:
-    """Cross-validation groups: blocks of ``block`` metres along the track (odom x).
+    """Cross-validation groups: blocks of ``block`` metres along the track.
 
     Each lidar point is in ~10 consecutive integrated clouds and a plant spans many points: folds split by row
     would validate on copies of training points.  Blocks along the drive keep a point's copies and (for blocks
-    wider than a plant) most of a plant together.  Rows of several drives in one block share a group, which
-    only makes the groups coarser.
+    wider than a plant) most of a plant together.  "Along the track" is the main direction of the points in
+    the odom x-y plane (a drive along y, or odom aligned to the compass, works too).  Rows of several drives in
+    one block share a group, which only makes the groups coarser.
     """
     if not block > 0.0:
         raise ConfigError(f"cross-validation block {block!r} must be a positive length in metres")
-    x = np.asarray(xyz, np.float64)[:, 0]
-    return np.floor(np.where(np.isfinite(x), x, 0.0) / block).astype(np.int64)
+    xy = np.asarray(xyz, np.float64)[:, :2]
+    finite = np.all(np.isfinite(xy), axis=1)
+    along = np.zeros(xy.shape[0])
+    if np.count_nonzero(finite) >= 2:
+        centred = xy[finite] - xy[finite].mean(axis=0)
+        axis = np.linalg.eigh(centred.T @ centred)[1][:, -1]  # the direction of the largest spread
+        along[finite] = centred @ axis
+    return np.floor(along / block).astype(np.int64)
+
+
+def cv_groups(table: FeatureTable, labels: np.ndarray, folds: int, block: float) -> tuple[np.ndarray | None, str]:
+    """Groups for the SVM's cross-validation and how they were made: ``track`` blocks (see
+    :func:`track_blocks`) when every class lies in at least ``folds`` of them, else blocks of 20 frames (twice an
+    integrated cloud's length), else none ("rows": the folds then split rows and the CV score is optimistic)."""
+    trainable = trainable_mask(table.X, labels)
+    y = np.asarray(labels)[trainable]
+    for how, groups in (("track", track_blocks(table.xyz, block)), ("frames", np.asarray(table.frame) // 20)):
+        kept = groups[trainable]
+        if y.size and all(np.unique(kept[y == c]).size >= folds for c in np.unique(y)):
+            return groups, how
+    return None, "rows"
 
 
 def parse_grid(text: str | None) -> dict[str, tuple[float, ...]]:
@@ -402,6 +422,9 @@ def train_svm(
         search.fit(X_train, y_train, groups=groups_train)
         fitted = search.best_estimator_
         cv_score = float(search.best_score_)
+        if not np.isfinite(cv_score):
+            raise TrainingDataError("the grid search's cross-validation gave no score (a class was missing from a "
+                                    "validation fold): use fewer folds (--cv) or smaller blocks (--cv-block)")
         best = {"C": float(search.best_params_["svc__C"]), "gamma": float(search.best_params_["svc__gamma"])}
     else:
         best = {"C": float(c_values[0]), "gamma": float(gammas[0])}
@@ -636,8 +659,10 @@ def train_model(
     The SVM's grid search validates on blocks of ``cv_block`` metres along the track (see :func:`track_blocks`).
     """
     if kind == "svm":
+        groups, grouping = cv_groups(table, labels, max(int(cv), 2), cv_block)
         result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points, n_jobs=n_jobs,
-                           class_weight=class_weight, groups=track_blocks(table.xyz, cv_block))
+                           class_weight=class_weight, groups=groups)
+        result.summary["cv_grouping"] = grouping
     elif kind == "gmm":
         result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points)
     elif kind == "kmeans":
