@@ -255,7 +255,9 @@ def test_imu_disorder_is_refused_a_loop_restarts_and_a_scan_clock_jump_keeps_the
     corrector = PoseCorrector(replace(CONFIG_3D, imu_mode="replace"))
     for k in range(5):
         corrector.update_imu(10_000_000_000 + k * 10_000_000, 0.01, 0.02)
-    corrector.update_imu(10_040_000_000, 0.01, 0.02)  # a repeated stamp (a driver stamping a batch) is kept
+    corrector.update_imu(10_040_000_000, 0.015, 0.025)  # a repeated stamp (a driver stamping a batch) is kept ...
+    _, est = corrector.process(vlp16_scan(0.0, 0.0, 0.3, seed=4), 10_040_000_000)
+    assert (est.roll, est.pitch) == (0.015, 0.025)  # ... and the newest sample of the stamp is the one used
     with pytest.raises(InputRejected) as info:
         corrector.update_imu(10_035_000_000, 0.0, 0.0)  # 5 ms back
     assert info.value.reason == "out_of_order"

@@ -220,6 +220,10 @@ def test_the_extractors_feature_description_is_checked_against_the_model():
                                                      reference))
     with pytest.raises(ModelFileError, match="colour reference"):
         check_fingerprint(model, feature_fingerprint(names, config, None))
+    unmatched = FeatureConfig(groups=("range", "colour"), histogram_matching=False)  # the reference is not used
+    unmatched_model = TrainedModel(classifier=model.classifier, feature_names=names,
+                                   feature_config=feature_config_to_dict(unmatched), colour_reference=reference)
+    check_fingerprint(unmatched_model, feature_fingerprint(names, unmatched, None))
     with pytest.raises(ModelFileError, match="missing"):
         check_fingerprint(model, feature_fingerprint(names[:-1], config, reference))
     with pytest.raises(ModelFileError, match="feature description"):

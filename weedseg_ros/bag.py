@@ -537,7 +537,8 @@ class BagReader(_OpenedInWith):
             hint = ""
             if storage_files:  # a recording killed before it wrote its metadata
                 hint = (f"; it holds {storage_files}: pass one of them ({path / storage_files[0]}) to read it "
-                        "without metadata")
+                        "without metadata (a split recording then reads only that part; an .mcap left by a "
+                        "killed recorder may first need `mcap recover`)")
             raise BagError(f"{path} is not a rosbag2 directory (no metadata.yaml){hint}")
         if path.is_file() and path.suffix not in (".db3", ".mcap"):
             raise BagError(f"{path} is neither a rosbag2 directory nor a .db3/.mcap file")

@@ -554,7 +554,8 @@ class PoseCorrector:
         if self.config.imu_mode == "none" or not self._imu:
             return None
         stamps = np.fromiter((s for s, _, _ in self._imu), dtype=np.int64, count=len(self._imu))
-        nearest = int(np.argmin(np.abs(stamps - stamp_ns)))
+        distance = np.abs(stamps - stamp_ns)[::-1]  # newest first: of samples sharing a stamp, the last one wins
+        nearest = len(stamps) - 1 - int(np.argmin(distance))
         if abs(int(stamps[nearest]) - stamp_ns) > self.config.imu_max_age * 1e9:
             return None
         _, roll, pitch = self._imu[nearest]

@@ -33,7 +33,7 @@ from weedseg_ros.errors import ModelFileError
 
 __all__ = [
     "TrainedModel", "save_model", "load_model", "check_features", "library_versions", "FORMAT_VERSION",
-    "feature_fingerprint", "check_fingerprint",
+    "feature_fingerprint", "check_fingerprint", "check_colour_reference", "reference_digest",
 ]
 
 FORMAT_NAME = "weedseg_ros.model"
@@ -335,7 +335,8 @@ def check_features(
 FINGERPRINT_FORMAT = "weedseg_ros.features/1"
 
 
-def _reference_digest(colour_reference: np.ndarray | None) -> str | None:
+def reference_digest(colour_reference: np.ndarray | None) -> str | None:
+    """SHA-1 of a colour reference (histogram) as float64 bytes; None for none."""
     if colour_reference is None:
         return None
     return hashlib.sha1(np.ascontiguousarray(colour_reference, dtype=np.float64).tobytes()).hexdigest()
@@ -352,8 +353,22 @@ def feature_fingerprint(feature_names: Sequence[str], feature_config: Any,
         "format": FINGERPRINT_FORMAT,
         "feature_names": [str(n) for n in feature_names],
         "feature_config": {k: list(v) if isinstance(v, tuple) else v for k, v in _config_dict(feature_config).items()},
-        "colour_reference_sha1": _reference_digest(colour_reference),
+        "colour_reference_sha1": reference_digest(colour_reference),
     }
+
+
+def check_colour_reference(model: TrainedModel, feature_names: Sequence[str], feature_config: Any,
+                           digest: str | None) -> None:
+    """Raise :class:`ModelFileError` unless features were computed from images matched as the model's were.
+
+    ``digest``: :func:`reference_digest` of the colour reference the features were computed with (None: none).
+    It matters only when there are image features (colour, texture) and histogram matching is on.
+    """
+    image_features = any(not str(n).startswith("f_range_") for n in feature_names)
+    matching = bool(_config_dict(feature_config).get("histogram_matching", True)) if feature_config is not None else True
+    if image_features and matching and digest != reference_digest(model.colour_reference):
+        raise ModelFileError("the features' colour reference (histogram matching) is not the model's: colour and "
+                             "texture features are then not what the model was trained on (give the same model_path)")
 
 
 def check_fingerprint(model: TrainedModel, fingerprint: Any) -> None:
@@ -364,7 +379,4 @@ def check_fingerprint(model: TrainedModel, fingerprint: Any) -> None:
     if not isinstance(names, list) or not isinstance(config, Mapping):
         raise ModelFileError("feature description lacks feature_names / feature_config")
     check_features(model, names, feature_config=dict(config))
-    image_features = any(not str(n).startswith("f_range_") for n in names)
-    if image_features and fingerprint.get("colour_reference_sha1") != _reference_digest(model.colour_reference):
-        raise ModelFileError("the extractor's colour reference (histogram matching) is not the model's: give it the "
-                             "same model_path")
+    check_colour_reference(model, names, dict(config), fingerprint.get("colour_reference_sha1"))

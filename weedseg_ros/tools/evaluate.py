@@ -21,7 +21,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, CROP, NO_LABEL, SOIL, UNKNOWN, WEED
-from weedseg_ros.errors import ConfigError, ModelFileError, TrainingDataError
+from weedseg_ros.errors import ConfigError, TrainingDataError
 from weedseg_ros.tools.cli import console_main
 
 __all__ = [
@@ -283,17 +283,13 @@ def write_report(path: str | Path, metrics: Mapping[str, Any], t_tests: Sequence
 def evaluate_table(model: Any, table: Any, out_dir: str | Path, *, report_name: str = "report.md",
                    unknown_below: float = 0.0, boxplot_features: Sequence[str] | None = None) -> dict[str, Any]:
     """Predict ``table`` with a :class:`TrainedModel`, write plots + report into ``out_dir``; return metrics."""
-    from weedseg_ros.core.model_file import check_features
+    from weedseg_ros.core.model_file import check_colour_reference, check_features, reference_digest
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     # Same names computed with other parameters, or from images matched to another reference, are other features.
     check_features(model, table.feature_names, feature_config=table.feature_config)
-    image_features = any(not name.startswith("f_range_") for name in model.feature_names)
-    if image_features and ((table.colour_reference is None) != (model.colour_reference is None) or (
-            table.colour_reference is not None and not np.array_equal(table.colour_reference, model.colour_reference))):
-        raise ModelFileError("the table's colour reference (histogram matching) is not the model's: its colour and "
-                             "texture features are not what the model was trained on")
+    check_colour_reference(model, table.feature_names, table.feature_config, reference_digest(table.colour_reference))
     labels, confidence = model.classifier.predict(table.X, unknown_below=unknown_below)
     metrics = classification_metrics(table.gt_label, labels)
     metrics["mean_confidence"] = float(np.mean(confidence)) if confidence.size else None

@@ -284,7 +284,7 @@ def run_recording(
     frame_stride: int = 1,
 ) -> Iterator[FrameResult]:
     """Frames of ``bag_dir`` processed by the graph's stages, in the order the recording completes them."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag import BagReader, message_class
 
     files = recording_param_files(bag_dir) if param_files is None else list(param_files)
     if graph is None:
@@ -296,6 +296,8 @@ def run_recording(
         topics = [t for t in _graph_topics(graph.sensor) if t in reader.topics]
         if not topics:
             raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph.sensor)}")
+        for topic in topics:  # a type that is not installed is a set-up problem, not one damaged message
+            message_class(reader.topics[topic])
         for message in reader.messages(topics):
             try:
                 decoded = reader.decode(message)
