@@ -52,3 +52,15 @@ def test_a_damaged_message_is_a_drop_and_the_run_goes_on(drive: Path, tmp_path: 
     frames, drops = _frames(damaged)
     assert drops.get("undecodable_message") == 1
     assert len(intact_frames) >= 5 and frames == intact_frames  # one odometry sample less changes nothing here
+
+
+def test_a_message_type_that_is_not_installed_is_named_not_counted_per_message(drive: Path, tmp_path: Path) -> None:
+    from weedseg_ros.errors import BagError
+
+    vendor = tmp_path / "vendor"
+    shutil.copytree(drive, vendor)
+    meta = vendor / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("nav_msgs/msg/Odometry", "agro_msgs/msg/Odometry"))
+    graph = OfflineGraph(GraphParameters.from_files(recording_param_files(vendor)), extract_features=False)
+    with pytest.raises(BagError, match="agro_msgs/msg/Odometry.*not installed"):
+        list(run_recording(vendor, graph=graph))
