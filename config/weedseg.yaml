@@ -20,6 +20,7 @@ pose_corrector:
     method: "mlesac"  # robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood) (one of: ransac, mlesac)
     nominal_height: 0.0  # nominal height of base_link over the ground when level (m) (in [-10.0, 10.0])
     iterations: 256  # hypotheses sampled per scan (scored together, vectorised) (in [1, 100000])
+    max_iterations: 2048  # when the best hypothesis so far leaves an all-ground sample less than 99 % likely (a low ground fraction), more hypotheses are drawn, 'iterations' at a time, up to this many (in [1, 1000000])
     score_points: 1024  # random subsample of prefiltered points used to score hypotheses (in [16, 1000000])
     inlier_threshold: 0.05  # point-to-plane/line distance of an inlier (m); MLESAC sigma = half (in [0.0001, 1.0])
     min_inliers: 50  # minimum inlier count for an estimate to be accepted (in [3, 10000000])

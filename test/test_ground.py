@@ -364,3 +364,25 @@ def test_a_line_scanner_turned_sideways_is_refused_at_configuration(yaw_deg: flo
     else:
         with pytest.raises(ConfigError, match="height cannot be learnt"):
             GroundConfig(sensor="linescan", lidar_to_base=mount, nominal_height=NOMINAL_HEIGHT)
+
+
+def test_more_hypotheses_are_drawn_when_little_of_the_scan_is_ground():
+    """15 % ground among points spread 30 cm around it: 256 hypotheses alone often miss an all-ground triplet."""
+
+    def wrong_planes(config: GroundConfig) -> int:
+        wrong = 0
+        for seed in range(200):
+            rng = np.random.default_rng(seed)
+            n, k = 4000, 600
+            ground = np.c_[rng.uniform(1, 10, k), rng.uniform(-4, 4, k), -0.3 + rng.normal(0, 0.01, k)]
+            clutter = np.c_[rng.uniform(1, 10, n - k), rng.uniform(-4, 4, n - k), -0.3 + rng.uniform(-0.3, 0.3, n - k)]
+            fit = fit_plane(np.vstack([ground, clutter]), config, np.random.default_rng([0, seed]))
+            wrong += fit is None or abs(fit.offset - 0.3) > 0.02 or fit.inliers[:k].mean() < 0.9
+        return wrong
+
+    adaptive = GroundConfig(nominal_height=0.3, method="ransac")
+    assert adaptive.iterations == 256 and adaptive.max_iterations == 2048
+    fixed = GroundConfig(nominal_height=0.3, method="ransac", max_iterations=256)
+    assert wrong_planes(fixed) >= 10 and wrong_planes(adaptive) <= 3
+    with pytest.raises(ConfigError, match="max_iterations"):
+        GroundConfig(iterations=512, max_iterations=256)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
+from typing import Callable
 
 import numpy as np
 
@@ -81,6 +82,9 @@ class GroundConfig:
     nominal_height: float = param(0.0, "nominal height of base_link over the ground when level (m)", min=-10.0,
                                   max=10.0)
     iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000)
+    max_iterations: int = param(
+        2048, "when the best hypothesis so far leaves an all-ground sample less than 99 % likely (a low ground "
+        "fraction), more hypotheses are drawn, 'iterations' at a time, up to this many", min=1, max=1000000)
     score_points: int = param(1024, "random subsample of prefiltered points used to score hypotheses", min=16,
                               max=1000000)
     inlier_threshold: float = param(0.05, "point-to-plane/line distance of an inlier (m); MLESAC sigma = half",
@@ -123,6 +127,8 @@ class GroundConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.max_iterations < self.iterations:
+            raise ConfigError(f"GroundConfig.max_iterations={self.max_iterations} is below iterations={self.iterations}")
         extrinsic_from_xyzrpy(self.lidar_to_base)  # raises ConfigError on a wrong length
         if self.sensor == "linescan":
             slope = nominal_height_slope(extrinsic_from_xyzrpy(self.lidar_to_base), self.nominal_height)
@@ -172,7 +178,7 @@ class GroundFit:
     normal: np.ndarray  # (3,) for a plane, (2,) for a line
     offset: float  # plane n.p + offset = 0
     inliers: np.ndarray  # bool mask over the points passed in
-    hypotheses_valid: int  # hypotheses that passed the plausibility gate
+    hypotheses_valid: int  # hypotheses that passed the plausibility gate (all batches drawn)
     spread: float = math.nan  # plane: std of the inliers along their second principal axis (m)
 
 
@@ -246,6 +252,20 @@ def _least_squares_normal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return centroid, vectors[:, 0], values
 
 
+#: Probability that at least one hypothesis was drawn from ground points only, aimed for by the adaptive count.
+RANSAC_CONFIDENCE = 0.99
+
+
+def _trials_needed(inlier_fraction: float, sample_size: int) -> float:
+    """Hypotheses for a clean (all-inlier) sample with :data:`RANSAC_CONFIDENCE` at this inlier fraction."""
+    clean = inlier_fraction ** sample_size
+    if clean >= 1.0:
+        return 1.0
+    if clean <= 0.0:
+        return math.inf
+    return math.log(1.0 - RANSAC_CONFIDENCE) / math.log1p(-clean)
+
+
 def _best_refined(
     points: np.ndarray,
     normals: np.ndarray,
@@ -255,18 +275,44 @@ def _best_refined(
     outlier_span: float | None,
     *,
     upward: bool,
-) -> tuple[np.ndarray, float, np.ndarray]:
-    """(normal, offset, inlier mask) of the best plausible hypothesis (planes or lines, ``points`` (N, D)).
+    more: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None,
+) -> tuple[np.ndarray, float, np.ndarray, int]:
+    """(normal, offset, inlier mask, hypotheses scored) of the best plausible hypothesis (planes or lines).
 
-    Scores the hypotheses together on ``config.score_points`` random points (RANSAC or MLESAC), takes the
-    inliers of the best and, if ``config.refine``, refits by least squares on them twice.  ``upward``: keep
-    the refined normal's last component non-negative (a plane's normal points up).
+    Scores the hypotheses together on ``config.score_points`` random points of ``points`` (N, D) (RANSAC or
+    MLESAC).  With ``more(k)`` (k more plausible hypotheses, drawn from the same sampler): while 0.7 times the
+    best one's inlier fraction ``w`` leaves a clean sample of D points less likely than
+    :data:`RANSAC_CONFIDENCE` after the hypotheses drawn so far (``log(0.01) / log(1 - (0.7 w)^D)``), another
+    ``iterations`` are drawn, up to ``max_iterations`` (with half the points on the ground the first 256
+    already suffice, and nothing changes).
+    Then takes the inliers of the best and, if ``config.refine``, refits by least squares on them twice.
+    ``upward``: keep the refined normal's last component non-negative (a plane's normal points up).
     """
     n, dim = points.shape
     sample = points if n <= config.score_points else points[rng.choice(n, config.score_points, replace=False)]
-    residuals = np.abs(sample.astype(np.float32) @ normals.T.astype(np.float32) + offsets.astype(np.float32))
+    sample32 = sample.astype(np.float32)
+
+    def residuals_of(hyp_normals: np.ndarray, hyp_offsets: np.ndarray) -> np.ndarray:
+        return np.abs(sample32 @ hyp_normals.T.astype(np.float32) + hyp_offsets.astype(np.float32))
+
+    residuals = residuals_of(normals, offsets)
     span = 2.0 * config.ground_window if outlier_span is None else outlier_span
     best = int(np.argmax(_score(residuals, config, span)))
+    drawn = config.iterations
+    while more is not None and drawn < config.max_iterations:
+        fraction = np.count_nonzero(residuals[:, best] < config.inlier_threshold) / max(sample.shape[0], 1)
+        # 0.7: the best hypothesis so far may be a wrong plane that caught more points than the ground; a
+        # cautious estimate (15 % ground: 2 wrong planes in 200 scans instead of 6 with the plain one, 15 fixed).
+        if _trials_needed(0.7 * fraction, dim) <= drawn:
+            break
+        batch = min(config.iterations, config.max_iterations - drawn)
+        extra_normals, extra_offsets = more(batch)
+        drawn += batch
+        if extra_normals.shape[0]:
+            normals = np.concatenate([normals, extra_normals])
+            offsets = np.concatenate([offsets, extra_offsets])
+            residuals = np.concatenate([residuals, residuals_of(extra_normals, extra_offsets)], axis=1)
+            best = int(np.argmax(_score(residuals, config, span)))
     normal, offset = normals[best], float(offsets[best])
     inliers = np.abs(points @ normal + offset) < config.inlier_threshold
     for _ in range(2 if config.refine else 0):
@@ -277,7 +323,7 @@ def _best_refined(
             refined = -refined
         normal, offset = refined, float(-refined @ centroid)
         inliers = np.abs(points @ normal + offset) < config.inlier_threshold
-    return normal, offset, inliers
+    return normal, offset, inliers, normals.shape[0]
 
 
 def fit_plane(
@@ -289,7 +335,8 @@ def fit_plane(
 ) -> GroundFit | None:
     """Robust ground plane through ``points`` (N, 3, base_link coordinates); None if no plausible hypothesis.
 
-    Draws ``config.iterations`` point triplets at once, turns each into a plane with an upward normal, discards
+    Draws ``config.iterations`` point triplets at once (more when the ground fraction is low, see
+    :func:`_best_refined`), turns each into a plane with an upward normal, discards
     planes whose roll/pitch/height are implausible (this is what keeps the tops of a crop row, or a wall, from
     winning), scores the rest together on ``config.score_points`` random points (RANSAC or MLESAC), then takes
     the inliers of the best and, if ``config.refine``, refits by least squares twice.
@@ -297,22 +344,28 @@ def fit_plane(
     n = points.shape[0]
     if n < 3:
         return None
-    triplets = rng.integers(0, n, size=(config.iterations, 3))
-    a, b, c = points[triplets[:, 0]], points[triplets[:, 1]], points[triplets[:, 2]]
-    normals = np.cross(b - a, c - a)
-    norms = np.linalg.norm(normals, axis=1)
-    ok = norms > _EPS
-    normals = normals[ok] / norms[ok, None]
-    normals *= np.where(normals[:, 2] < 0.0, -1.0, 1.0)[:, None]
-    offsets = -np.einsum("ij,ij->i", normals, a[ok])
-    roll, pitch = roll_pitch_from_normal(normals)
-    keep = _plausible(roll, pitch, offsets, config)
-    if not np.any(keep):
+
+    def hypotheses(count: int) -> tuple[np.ndarray, np.ndarray]:
+        """``count`` triplets -> the plausible planes among them (unit upward normals, offsets)."""
+        triplets = rng.integers(0, n, size=(count, 3))
+        a, b, c = points[triplets[:, 0]], points[triplets[:, 1]], points[triplets[:, 2]]
+        normals = np.cross(b - a, c - a)
+        norms = np.linalg.norm(normals, axis=1)
+        ok = norms > _EPS
+        normals = normals[ok] / norms[ok, None]
+        normals *= np.where(normals[:, 2] < 0.0, -1.0, 1.0)[:, None]
+        offsets = -np.einsum("ij,ij->i", normals, a[ok])
+        roll, pitch = roll_pitch_from_normal(normals)
+        keep = _plausible(roll, pitch, offsets, config)
+        return normals[keep], offsets[keep]
+
+    normals, offsets = hypotheses(config.iterations)
+    if not normals.shape[0]:
         return None
-    normal, offset, inliers = _best_refined(points, normals[keep], offsets[keep], config, rng, outlier_span,
-                                            upward=True)
+    normal, offset, inliers, valid = _best_refined(points, normals, offsets, config, rng, outlier_span,
+                                                   upward=True, more=hypotheses)
     spread = math.sqrt(max(_least_squares_normal(points[inliers])[2][1], 0.0)) if inliers.sum() >= 3 else 0.0
-    return GroundFit(normal, offset, inliers, int(keep.sum()), spread)
+    return GroundFit(normal, offset, inliers, valid, spread)
 
 
 def roll_pitch_from_line(
@@ -432,20 +485,26 @@ def fit_line(
     n = points_xy.shape[0]
     if n < 2:
         return None
-    pairs = rng.integers(0, n, size=(config.iterations, 2))
-    a, b = points_xy[pairs[:, 0]], points_xy[pairs[:, 1]]
-    direction = b - a
-    length = np.linalg.norm(direction, axis=1)
-    ok = length > _EPS
-    normals = np.stack([-direction[ok, 1], direction[ok, 0]], axis=1) / length[ok, None]
-    offsets = -np.einsum("ij,ij->i", normals, a[ok])
-    roll, pitch, _ = roll_pitch_from_line(normals, offsets, height, T_base_lidar)
-    keep = _plausible(roll, pitch, np.full(roll.shape, config.nominal_height), config)
-    if not np.any(keep):
+
+    def hypotheses(count: int) -> tuple[np.ndarray, np.ndarray]:
+        """``count`` point pairs -> the lines among them with a plausible pose at ``height``."""
+        pairs = rng.integers(0, n, size=(count, 2))
+        a, b = points_xy[pairs[:, 0]], points_xy[pairs[:, 1]]
+        direction = b - a
+        length = np.linalg.norm(direction, axis=1)
+        ok = length > _EPS
+        normals = np.stack([-direction[ok, 1], direction[ok, 0]], axis=1) / length[ok, None]
+        offsets = -np.einsum("ij,ij->i", normals, a[ok])
+        roll, pitch, _ = roll_pitch_from_line(normals, offsets, height, T_base_lidar)
+        keep = _plausible(roll, pitch, np.full(roll.shape, config.nominal_height), config)
+        return normals[keep], offsets[keep]
+
+    normals, offsets = hypotheses(config.iterations)
+    if not normals.shape[0]:
         return None
-    normal, offset, inliers = _best_refined(points_xy, normals[keep], offsets[keep], config, rng, outlier_span,
-                                            upward=False)
-    return GroundFit(normal, offset, inliers, int(keep.sum()))
+    normal, offset, inliers, valid = _best_refined(points_xy, normals, offsets, config, rng, outlier_span,
+                                                   upward=False, more=hypotheses)
+    return GroundFit(normal, offset, inliers, valid)
 
 
 # ---------------------------------------------------------------------------------------------------------
