@@ -35,7 +35,14 @@ import numpy as np
 
 from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, make_transform, rotation_from_rpy, rpy_from_rotation
+from weedseg_ros.core.odometry import CLOCK_JUMP_NS
+from weedseg_ros.core.transforms import (
+    extrinsic_from_xyzrpy,
+    make_transform,
+    require_frame,
+    rotation_from_rpy,
+    rpy_from_rotation,
+)
 from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PointCloudFormatError, StampError
 
 __all__ = [
@@ -55,7 +62,6 @@ __all__ = [
 # Reason keys of GroundEstimate.reason (stable strings, counted in PoseCorrector.stats).
 REASON_OK = "ok"
 REASON_IMU = "imu"
-_IMU_LOOP_NS = 1_000_000_000  # an IMU stamp this much older than the newest is a bag loop, not disorder
 REASON_FUSED = "fused"
 REASON_NOMINAL = "nominal"
 
@@ -129,9 +135,9 @@ class GroundConfig:
         validate(self)
         if self.max_iterations < self.iterations:
             raise ConfigError(f"GroundConfig.max_iterations={self.max_iterations} is below iterations={self.iterations}")
-        extrinsic_from_xyzrpy(self.lidar_to_base)  # raises ConfigError on a wrong length
+        T_base_lidar = extrinsic_from_xyzrpy(self.lidar_to_base)  # raises ConfigError on a wrong length
         if self.sensor == "linescan":
-            slope = nominal_height_slope(extrinsic_from_xyzrpy(self.lidar_to_base), self.nominal_height)
+            slope = nominal_height_slope(T_base_lidar, self.nominal_height)
             if not abs(slope) >= MIN_HEIGHT_SLOPE:
                 raise ConfigError(
                     f"GroundConfig.lidar_to_base={list(self.lidar_to_base)}: at the nominal pose the ground line's "
@@ -594,7 +600,7 @@ class PoseCorrector:
             raise MessageFormatError(f"IMU roll/pitch ({roll}, {pitch}) is not finite")
         if self._imu and stamp_ns < self._imu[-1][0]:
             newest = self._imu[-1][0]
-            if newest - stamp_ns <= _IMU_LOOP_NS:
+            if newest - stamp_ns <= CLOCK_JUMP_NS:
                 raise InputRejected("out_of_order", f"IMU stamp {stamp_ns} is older than the previous {newest}")
             self._imu.clear()
         self._imu.append((int(stamp_ns), float(roll), float(pitch)))
@@ -603,8 +609,7 @@ class PoseCorrector:
         """Store the attitude of an IMU orientation (``R_ref_imu``, gravity-aligned reference, reported in
         ``frame_id``, which must be ``imu_frame``): base_link's roll/pitch from it with the ``imu_to_base``
         mounting, then :meth:`update_imu`."""
-        if str(frame_id).lstrip("/") != self.config.imu_frame:
-            raise InputRejected("wrong_frame", f"IMU is in frame {frame_id!r}, expected imu_frame {self.config.imu_frame!r}")
+        require_frame(frame_id, self.config.imu_frame, "IMU (imu_frame)")
         R_base_imu = rotation_from_rpy(*self.config.imu_to_base)
         roll, pitch, _ = rpy_from_rotation(np.asarray(R_ref_imu, dtype=np.float64) @ R_base_imu.T)
         self.update_imu(stamp_ns, float(roll), float(pitch))

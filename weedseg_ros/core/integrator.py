@@ -63,9 +63,9 @@ class IntegratorConfig:
 @dataclasses.dataclass(frozen=True)
 class AddReport:
     """What :meth:`ScanIntegrator.insert` did: ``added`` or skipped (``reason`` 'not moved', or 'empty': no
-    finite point, so it takes no buffer slot), whether the
-    buffer was ``cleared`` first (a backward clock jump, or ``layout_changed``: the scan's fields differ from
-    the buffered scans'), how many scans were ``evicted``, and the buffer size."""
+    finite point, so it takes no buffer slot), whether the buffer was ``cleared`` first (a backward clock jump,
+    or ``layout_changed``: the scan's fields differ from the buffered scans'), how many scans were ``evicted``,
+    and the buffer size."""
 
     added: bool
     reason: str
@@ -168,7 +168,8 @@ class ScanIntegrator:
         self._scans: list[_Scan] = []  # oldest first
         self._dtype: np.dtype | None = None
         self.last_report: AddReport | None = None
-        self.stats: dict[str, int] = {"added": 0, "not moved": 0, "cleared": 0, "evicted": 0, "layout changes": 0}
+        self.stats: dict[str, int] = {"added": 0, "not moved": 0, "empty": 0, "cleared": 0, "evicted": 0,
+                                      "layout changes": 0}
 
     def __len__(self) -> int:
         return len(self._scans)
@@ -263,7 +264,7 @@ class ScanIntegrator:
 
         finite = cloudlib.finite_mask(flat)
         if not np.any(finite):  # an empty or all-NaN scan (a blinded lidar) must not push a good scan out
-            self.stats["empty"] = self.stats.get("empty", 0) + 1
+            self.stats["empty"] += 1
             self.last_report = AddReport(False, "empty", cleared, evicted, len(self._scans), self.point_count,
                                          layout_changed)
             return self.last_report

@@ -30,6 +30,7 @@ from weedseg_ros.core.transforms import check_transform, interpolate_transform, 
 from weedseg_ros.errors import ConfigError, PoseUnavailableError, StampError
 
 __all__ = [
+    "CLOCK_JUMP_NS",
     "PoseHistory",
     "PoseAddResult",
     "REASON_EMPTY",
@@ -37,6 +38,10 @@ __all__ = [
     "REASON_NEWER",
     "REASON_GAP",
 ]
+
+#: A stamp this much older than the newest one seen is a clock jump (bag loop, simulator reset), not disorder:
+#: one threshold for odometry, scans, images and IMU samples alike.
+CLOCK_JUMP_NS = 1_000_000_000
 
 REASON_EMPTY = "empty history"
 REASON_OLDER = "older than history"
@@ -107,7 +112,7 @@ class PoseHistory:
         max_extrapolation_ns: int = 0,
         jump_translation: float = 0.0,
         jump_rotation: float = 0.0,
-        loop_threshold_ns: int = 1_000_000_000,
+        loop_threshold_ns: int = CLOCK_JUMP_NS,
     ) -> None:
         self.max_age_ns = _as_duration(max_age_ns, "max_age_ns")
         self.max_gap_ns = _as_duration(max_gap_ns, "max_gap_ns")

@@ -34,6 +34,7 @@ from weedseg_ros.core.integrator import ScanIntegrator, IntegratorConfig, point_
 from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel
 from weedseg_ros.core.odometry import (
+    CLOCK_JUMP_NS,
     REASON_EMPTY,
     REASON_GAP,
     REASON_NEWER,
@@ -64,8 +65,6 @@ __all__ = [
     "drop_reason",
 ]
 
-#: A stamp this much older than the newest one seen is a clock jump (bag loop, simulator reset), not disorder.
-CLOCK_JUMP_NS = 1_000_000_000
 
 DropCallback = Callable[[str, str], None]
 WarningCallback = Callable[[str, str], None]

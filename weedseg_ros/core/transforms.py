@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from weedseg_ros.errors import ConfigError, TransformError
+from weedseg_ros.errors import ConfigError, InputRejected, TransformError
 
 __all__ = [
     "rotation_from_rpy",
@@ -29,6 +29,7 @@ __all__ = [
     "planar_transform",
     "rotation_angle",
     "check_transform",
+    "require_frame",
 ]
 
 # Below this quaternion norm the direction is numerically meaningless (message filled with zeros).
@@ -242,3 +243,10 @@ def interpolate_transform(T0: np.ndarray, T1: np.ndarray, alpha: float | np.ndar
     q = _slerp(np.broadcast_to(q0, shape + (4,)), np.broadcast_to(q1, shape + (4,)), np.broadcast_to(a, shape))
     t = A[..., :3, 3] + a[..., None] * (B[..., :3, 3] - A[..., :3, 3])
     return make_transform(quaternion_to_rotation(q[..., 0], q[..., 1], q[..., 2], q[..., 3]), t)
+
+
+def require_frame(frame_id: str, expected: str, what: str) -> None:
+    """Raise :class:`InputRejected` (``wrong_frame``) unless ``frame_id`` is ``expected`` (a leading '/', which
+    some ROS 1 era drivers still send, is ignored)."""
+    if str(frame_id).lstrip("/") != expected:
+        raise InputRejected("wrong_frame", f"{what} is in frame {frame_id!r}, expected {expected!r}")

@@ -40,6 +40,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 
 from weedseg_ros.core.config import param, param_spec, validate
 from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError
 from weedseg_ros.msgs.geometry import odometry_to_matrix
@@ -343,12 +344,6 @@ def latched_qos() -> QoSProfile:
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def require_frame(frame_id: str, expected: str, what: str) -> None:
-    """Raise :class:`InputRejected` (``wrong_frame``) unless ``frame_id`` is ``expected``."""
-    if frame_id.lstrip("/") != expected:
-        raise InputRejected("wrong_frame", f"{what} is in frame {frame_id!r}, expected {expected!r}")
-
-
 class _Counts:
     """Messages received / published, drops, events and unmatched inputs by key, processed messages and their
     processing time; kept twice by :class:`NodeDiagnostics`: over the current period and since start."""
@@ -599,10 +594,11 @@ class WeedsegNode(Node):
     def guarded(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
         """Wrap a subscription callback: count the input, time it, turn exceptions into counted drops.
 
-        A :class:`WeedsegError` means the message is bad: it is dropped, counted under
-        :func:`drop_reason` and logged throttled.  An rclpy ``InvalidHandle`` while the node or its context is
-        being destroyed (a publisher gone under a running callback: Ctrl-C) is the node stopping, not a bug.  Any other exception is a bug: it is logged with
-        its traceback and counted as ``internal_error``.  None propagates, so the executor keeps spinning.
+        A :class:`WeedsegError` means the message is bad: it is dropped, counted under :func:`drop_reason` and
+        logged throttled.  An rclpy ``InvalidHandle`` while the node or its context is being destroyed (a
+        publisher gone under a running callback: Ctrl-C) is the node stopping, not a bug.  Any other exception
+        is a bug: it is logged with its traceback and counted as ``internal_error``.  None propagates, so the
+        executor keeps spinning.
         """
 
         def wrapper(msg: Any) -> None:
