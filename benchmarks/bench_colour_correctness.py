@@ -2,8 +2,9 @@
 
 For every coloured point, does its colour come from its own object?  The point's ground-truth class
 (``gt_label``) is compared with the simulator's label mask at the pixel it took its colour from.  The same
-graph stages as the nodes (offline runner) colour a simulated boxwood drive twice: occlusion test on (the
-default) and off.  Goal (issue 4): >= 99 % with the test.  Coverage = coloured / in-image points (the
+graph stages as the nodes (offline runner) colour a simulated boxwood drive three times: occlusion test on
+(the default), off, and on with the pose corrector's range smoothing switched (``range_smoothing_window`` 4
+if it is configured off, else 0).  Goal (issue 4): >= 99 % with the test.  Coverage = coloured / in-image points (the
 occlusion test withholds colour from points it takes for hidden).  ``--budget`` adds the oracle run with the
 simulator's true pose (``/sim/true_pose``) instead of the estimated ground correction + odometry: the
 difference is what pose errors cost, the rest comes from the sensors and the colouriser.
@@ -20,17 +21,22 @@ import tempfile
 import time
 from pathlib import Path
 
+from weedseg_ros.core.ground import GroundConfig
 from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
 from weedseg_ros.tools.gt_checks import class_agreement, label_images, run_with_true_pose
 from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files, run_recording
 
 CLASS_NAMES = {SOIL: "soil", CROP: "crop", WEED: "weed", UNKNOWN: "unknown"}
+RANGE_SMOOTHING_WINDOW = 4  # the setting measured on the simulated VLP-16 drives (README)
 
 
-def correctness(bag: Path, occlusion_test: bool, true_pose: bool = False) -> tuple[float, int, float, float, dict]:
+def correctness(bag: Path, occlusion_test: bool, true_pose: bool = False,
+                range_smoothing_window: int | None = None) -> tuple[float, int, float, float, dict]:
     """(correct fraction, coloured points, s/frame, coverage, {class: (in image, coloured, correct)})."""
-    params = GraphParameters.from_files(recording_param_files(bag),
-                                        {"colouriser": {"occlusion_test": occlusion_test, "drop_invalid": False}})
+    overrides: dict = {"colouriser": {"occlusion_test": occlusion_test, "drop_invalid": False}}
+    if range_smoothing_window is not None:
+        overrides["pose_corrector"] = {"range_smoothing_window": range_smoothing_window}
+    params = GraphParameters.from_files(recording_param_files(bag), overrides)
     graph = OfflineGraph(params, extract_features=False)
     masks = label_images(bag)
     totals: dict[int, list[int]] = {}
@@ -82,6 +88,9 @@ def main() -> None:
             simulate_recording(config, bag, progress=False)
         with_test = correctness(bag, True)
         without = correctness(bag, False)
+        configured = GraphParameters.from_files(recording_param_files(bag)).config("pose_corrector", GroundConfig)
+        other_window = 0 if configured.range_smoothing_window else RANGE_SMOOTHING_WINDOW
+        other = correctness(bag, True, range_smoothing_window=other_window)
         oracle = correctness(bag, True, true_pose=True) if args.budget else None
     name = bag.name if args.bag else f"a {args.seconds:.0f} s {args.preset} drive (seed {args.seed}, day {args.day})"
     if args.range_noise is not None and not args.bag:
@@ -93,6 +102,10 @@ def main() -> None:
     print(f"    per class: {per_class(with_test[4])}")
     print(f"  occlusion test off: {100 * without[0]:6.2f} % of {without[1]} coloured points")
     print(f"  wrong-object colours removed by the test: {100 * (1 - (1 - with_test[0]) / max(1 - without[0], 1e-12)):.1f} %")
+    print(f"  range smoothing window {other_window} instead of {configured.range_smoothing_window} (occlusion test on): "
+          f"{100 * other[0]:6.2f} % of {other[1]} coloured points, {100 * other[3]:.1f} % of the in-image points "
+          f"coloured ({other[1] / max(with_test[1], 1):.2f}x the points coloured)")
+    print(f"    per class: {per_class(other[4])}")
     if oracle is not None:
         print(f"  true pose (oracle): {100 * oracle[0]:6.2f} % of {oracle[1]} coloured points, "
               f"{100 * oracle[3]:.1f} % coloured -> pose errors cost {100 * (oracle[0] - with_test[0]):.2f} points")

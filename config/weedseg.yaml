@@ -19,6 +19,8 @@ pose_corrector:
     sensor: "cloud3d"  # lidar type: 'cloud3d' (plane fit) or 'linescan' (line in the scan plane) (one of: cloud3d, linescan)
     method: "mlesac"  # robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood) (one of: ransac, mlesac)
     nominal_height: 0.0  # nominal height of base_link over the ground when level (m) (in [-10.0, 10.0])
+    range_smoothing_window: 0  # edge-preserving range smoothing along each scan line before the fit and the levelling: neighbours averaged on each side (0 = off; 4 for a VLP-16); see core.range_filter (in [0, 64])
+    range_smoothing_tolerance: 0.04  # neighbours further than this (m) in range from the local surface are not averaged (keeps plant edges); about 1.5x the lidar's range noise (larger ones smooth the relief that tells small weeds) (in [0.0, 10.0])
     iterations: 256  # hypotheses sampled per scan (scored together, vectorised) (in [1, 100000])
     max_iterations: 2048  # when the best hypothesis so far leaves an all-ground sample less than 99 % likely (a low ground fraction), more hypotheses are drawn, 'iterations' at a time, up to this many (in [1, 1000000])
     score_points: 1024  # random subsample of prefiltered points used to score hypotheses (in [16, 1000000])

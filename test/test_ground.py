@@ -74,12 +74,17 @@ def test_plane_recovery_with_plants_nan_and_noise(method: str) -> None:
 
 def test_levelled_cloud_keeps_fields_drops_nan_and_puts_ground_at_zero() -> None:
     cloud = vlp16_scan(3 * DEG, 2 * DEG, 0.33, seed=5)
-    levelled, est = PoseCorrector(CONFIG_3D).process(cloud, 1)
+    raw = PoseCorrector(CONFIG_3D).process(cloud, 1)[0]
+    corrector = PoseCorrector(replace(CONFIG_3D, range_smoothing_window=4))
+    levelled, est = corrector.process(cloud, 1)
     finite = np.isfinite(cloud["x"])
-    assert levelled.shape == (int(finite.sum()),) and levelled.dtype == cloud.dtype
+    assert levelled.shape == raw.shape == (int(finite.sum()),) and levelled.dtype == cloud.dtype
     for name in ("intensity", "ring", "time"):
         np.testing.assert_array_equal(levelled[name], cloud[name][finite])
-    points = np.stack([cloud[n][finite] for n in "xyz"], 1).astype(np.float64)
+    # The points levelled are the range-smoothed ones (the raw ones with the smoothing off, the default).
+    smoothed = corrector.smooth_ranges(cloud)
+    assert not np.allclose(raw["x"], levelled["x"], atol=1e-4)
+    points = np.stack([smoothed[n][finite] for n in "xyz"], 1).astype(np.float64)
     expected = points @ est.T_footprint_lidar[:3, :3].T + est.T_footprint_lidar[:3, 3]
     np.testing.assert_allclose(np.stack([levelled[n] for n in "xyz"], 1), expected, atol=1e-4)
     ground = np.abs(levelled["z"]) < 0.05

@@ -186,6 +186,44 @@ def test_imu_input(context):
         harness.close()
 
 
+def _organized_sweep(seed: int) -> np.ndarray:
+    """A noisy organized VLP-16-like sweep (firings x 16 rings) of the flat ground; upward beams: no return."""
+    firings = 900
+    azimuth = np.radians(np.arange(firings) * 360.0 / firings)
+    elevation = np.radians(np.linspace(-15.0, 15.0, 16))
+    down = -np.sin(elevation)
+    ranges = np.where(down > 0, (LIDAR_HEIGHT + BASE_HEIGHT) / np.where(down > 0, down, 1.0), np.nan)
+    ranges = ranges[None, :] + np.random.default_rng(seed).normal(0.0, 0.025, (firings, 16))
+    cloud = np.zeros((firings, 16), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("ring", "<u2")])
+    cloud["x"] = np.cos(elevation)[None] * np.cos(azimuth)[:, None] * ranges
+    cloud["y"] = np.cos(elevation)[None] * np.sin(azimuth)[:, None] * ranges
+    cloud["z"] = np.sin(elevation)[None] * ranges
+    cloud["ring"] = np.arange(16)[None]
+    return cloud
+
+
+def test_range_smoothing_parameter_reaches_the_core(context):
+    from weedseg_ros.core.ground import GroundConfig, PoseCorrector
+
+    node = make_node(context, Parameter("range_smoothing_window", value=4),
+                     Parameter("range_smoothing_tolerance", value=0.05))
+    harness = Harness(context, node)
+    try:
+        levelled = harness.collect("/weedseg/levelled", PointCloud2)
+        sweep = _organized_sweep(seed=3)
+        harness.deliver(node, "/lidar/points", array_to_cloud(sweep, "velodyne", T0))
+        assert harness.spin_until(lambda: levelled)
+        out = cloud_to_array(levelled[0])
+        config = GroundConfig(lidar_to_base=(0.0, 0.0, LIDAR_HEIGHT, 0.0, 0.0, 0.0), nominal_height=BASE_HEIGHT,
+                              range_smoothing_window=4, range_smoothing_tolerance=0.05)
+        expected, _ = PoseCorrector(config).process(sweep, T0)
+        np.testing.assert_allclose(out["z"], expected["z"], atol=1e-5)
+        raw, _ = PoseCorrector(GroundConfig(lidar_to_base=config.lidar_to_base, nominal_height=BASE_HEIGHT)).process(sweep, T0)
+        assert np.std(out["z"]) < np.std(raw["z"]) / 2  # the floor's height noise, smoothed along the rings
+    finally:
+        harness.close()
+
+
 @pytest.mark.parametrize(
     "override, name",
     [

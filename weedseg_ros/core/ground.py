@@ -21,7 +21,9 @@ and yaw; ``T_footprint_base = [Ry(pitch) Rx(roll) | (0, 0, z)]`` (REP-103 rpy wi
 nominal extrinsic ``lidar_to_base = [x, y, z, roll, pitch, yaw]``.
 
 Organized Velodyne/Ouster clouds mark "no return" with NaN: non-finite points are dropped from the fit *and*
-from the levelled output, which is therefore always a flat (N,) cloud of finite points.
+from the levelled output, which is therefore always a flat (N,) cloud of finite points.  Optionally
+(``range_smoothing_window``) each range is first smoothed along its scan line, edges kept
+(:mod:`weedseg_ros.core.range_filter`): the levelled points then carry less of the lidar's range noise.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from typing import Callable
 import numpy as np
 
 from weedseg_ros.core import cloud as cloudlib
+from weedseg_ros.core import range_filter
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.odometry import CLOCK_JUMP_NS
 from weedseg_ros.core.transforms import (
@@ -87,6 +90,16 @@ class GroundConfig:
                                  min=-100.0, max=100.0)
     nominal_height: float = param(0.0, "nominal height of base_link over the ground when level (m)", min=-10.0,
                                   max=10.0)
+    # Range smoothing is off by default: on the simulated VLP-16 drives a window of 4 colours 13-14 points more
+    # of the in-image points, with colours from the right object as often or more, but the extra points are
+    # the hard ones (weeds touching crop, low foliage): the demo's MCC rises, its accuracy drops 0.2 points.
+    range_smoothing_window: int = param(
+        0, "edge-preserving range smoothing along each scan line before the fit and the levelling: neighbours "
+        "averaged on each side (0 = off; 4 for a VLP-16); see core.range_filter", min=0, max=64)
+    range_smoothing_tolerance: float = param(
+        0.04, "neighbours further than this (m) in range from the local surface are not averaged (keeps "
+        "plant edges); about 1.5x the lidar's range noise (larger ones smooth the relief that tells small "
+        "weeds)", min=0.0, max=10.0)
     iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000)
     max_iterations: int = param(
         2048, "when the best hypothesis so far leaves an all-ground sample less than 99 % likely (a low ground "
@@ -556,6 +569,7 @@ class PoseCorrector:
                                if config.sensor == "linescan" else math.nan)
         self._imu: deque[tuple[int, float, float]] = deque(maxlen=512)
         self.stats: dict[str, int] = {}
+        self.last_range_layout = "off"
         self.reset()
 
     def reset(self, *, clear_imu: bool = True) -> None:
@@ -583,6 +597,15 @@ class PoseCorrector:
 
     def _count(self, key: str) -> None:
         self.stats[key] = self.stats.get(key, 0) + 1
+
+    def smooth_ranges(self, cloud: np.ndarray) -> np.ndarray:
+        """``cloud`` (lidar frame) after the configured range smoothing; its layout is left in
+        ``last_range_layout`` (``'unordered'``: a flat 3-D cloud without ``ring``, left as it was)."""
+        config = self.config
+        smoothed, self.last_range_layout = range_filter.smooth_ranges(
+            cloud, config.range_smoothing_window, config.range_smoothing_tolerance,
+            line_scan=config.sensor == "linescan")
+        return smoothed
 
     # -- IMU ------------------------------------------------------------------------------------------------
     def update_imu(self, stamp_ns: int, roll: float, pitch: float) -> None:
@@ -739,7 +762,8 @@ class PoseCorrector:
 
         ``cloud``: structured array (flat or organized) in the lidar frame with float x, y, z (line scan: the
         scan plane is z = 0 of the lidar frame).  The levelled cloud keeps every field, holds only the finite
-        points (flattened), and has x, y, z mapped lidar -> base_link -> base_footprint.
+        points (flattened), and has x, y, z range-smoothed if configured (:meth:`smooth_ranges`) and mapped lidar
+        -> base_link -> base_footprint.
         """
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
             raise StampError(f"stamp_ns={stamp_ns!r} must be a non-negative integer (ns)")
@@ -747,7 +771,7 @@ class PoseCorrector:
             raise PointCloudFormatError("process() takes a structured numpy array with fields x, y, z")
         cloudlib.require_xyz(cloud)
         self._rng = np.random.default_rng([self.config.random_state, int(stamp_ns)])
-        flat = cloud.reshape(-1)
+        flat = self.smooth_ranges(cloud).reshape(-1)
         finite = cloudlib.finite_mask(flat)
         kept = flat[finite]
         points = cloudlib.xyz(kept)

@@ -345,6 +345,9 @@ class PoseStage:
         if cloud.size == 0:
             raise MessageFormatError("scan holds no points")
         levelled, estimate = self.corrector.process(cloud, stamp_ns)
+        if self.corrector.last_range_layout == "unordered":
+            self.on_warning("range_smoothing_skipped", "flat 3-D scan without a 'ring' field: its scan lines are "
+                            "unknown, ranges not smoothed (organize the cloud or set range_smoothing_window 0)")
         if not estimate.accepted:  # the scan is still levelled and published (with the last good estimate)
             self.on_warning(f"ground_{estimate.reason.replace(' ', '_')}",
                             f"ground estimate of scan {stamp_ns} rejected ({estimate.detail}); using the last good one")

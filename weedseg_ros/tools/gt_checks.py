@@ -89,7 +89,8 @@ def run_with_true_pose(bag_dir: str | Path, graph):
 
     For the error budget of the colourisation only: ``/sim/true_pose`` (6-DoF ``T_odom_base_link``) replaces
     the wheel odometry for the integration and colourisation stages, and the pose stage is bypassed -- each
-    scan goes to base_link through the lidar calibration alone, with an identity ground correction -- so every
+    scan is range-smoothed as the pose stage does and goes to base_link through the lidar calibration alone,
+    with an identity ground correction -- so every
     point is placed with the true pose at its own time and the camera with the true pose at the image stamp.
     What is left wrong then comes from the sensors (range noise, parallax) and the colouriser itself.
     """
@@ -117,7 +118,7 @@ def run_with_true_pose(bag_dir: str | Path, graph):
                 frames = graph.colourisation.add_odometry(stamp_ns, T)
                 yield from graph._integrated(ready) + graph._finish(frames)
             elif message.topic == TOPIC_CLOUD:
-                flat = np.asarray(cloud_to_array(msg)).reshape(-1)
+                flat = graph.pose.corrector.smooth_ranges(np.asarray(cloud_to_array(msg))).reshape(-1)
                 kept = flat[cloudlib.finite_mask(flat)]
                 in_base = cloudlib.with_xyz(kept, cloudlib.transform_points(T_base_lidar, cloudlib.xyz(kept)))
                 graph.colourisation.add_ground(stamp_ns, identity)
