@@ -248,3 +248,28 @@ def same_returns(a: np.ndarray, b: np.ndarray, tolerance: float = 0.01) -> tuple
     ib = nearest[found]
     keep = (a["ring"][ia] == b["ring"][ib]) & (a["time"][ia] == b["time"][ib])
     return ia[keep], ib[keep]
+
+
+def test_true_pose_oracle_runs_the_pose_stage_range_smoothing(drive: Path):
+    """The benchmark's oracle (true pose, no ground fit) smooths ranges as the pose stage would, and colours
+    at least as well as the estimated pose."""
+    from weedseg_ros.tools.gt_checks import colour_agreement, label_images, run_with_true_pose
+    from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files, run_recording
+
+    masks = label_images(drive)
+
+    def score(window: int, oracle: bool) -> tuple[int, float]:
+        params = GraphParameters.from_files(recording_param_files(drive),
+                                            {"pose_corrector": {"range_smoothing_window": window}})
+        graph = OfflineGraph(params, extract_features=False)
+        frames = run_with_true_pose(drive, graph) if oracle else run_recording(drive, graph=graph)
+        checked = correct = 0
+        for result in frames:
+            n, ok = colour_agreement(result.coloured.cloud, masks[result.coloured.image_stamp_ns])
+            checked, correct = checked + n, correct + ok
+        return checked, correct / max(checked, 1)
+
+    estimated, oracle, oracle_raw = score(4, False), score(4, True), score(0, True)
+    assert oracle[1] >= estimated[1] - 0.002 and oracle[1] > 0.98, (oracle, estimated)
+    # Smoothing reached the oracle: fewer noisy points are taken for hidden, so more are coloured.
+    assert oracle[0] > 1.05 * oracle_raw[0], (oracle, oracle_raw)

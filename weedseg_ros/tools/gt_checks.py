@@ -118,7 +118,8 @@ def run_with_true_pose(bag_dir: str | Path, graph):
                 frames = graph.colourisation.add_odometry(stamp_ns, T)
                 yield from graph._integrated(ready) + graph._finish(frames)
             elif message.topic == TOPIC_CLOUD:
-                flat = graph.pose.corrector.smooth_ranges(np.asarray(cloud_to_array(msg))).reshape(-1)
+                scan = np.asarray(cloud_to_array(msg, keep_organized=True))
+                flat = graph.pose.corrector.smooth_ranges(scan).reshape(-1)
                 kept = flat[cloudlib.finite_mask(flat)]
                 in_base = cloudlib.with_xyz(kept, cloudlib.transform_points(T_base_lidar, cloudlib.xyz(kept)))
                 graph.colourisation.add_ground(stamp_ns, identity)
