@@ -187,6 +187,7 @@ def _bench_sim(seconds: float, seed: int) -> None:
         imu_roll, imu_pitch, _ = rpy_from_rotation(quaternion_to_rotation(*imu.quaternion.T))
         variants = [("PoseCorrector mlesac", base), ("PoseCorrector ransac", replace(base, method="ransac")),
                     ("  + smoothing 0.5", replace(base, smoothing=0.5)),
+                    ("  + range smoothing 4", replace(base, range_smoothing_window=4)),
                     ("  + IMU fuse 0.5", replace(base, imu_mode="fuse", imu_weight=0.5)),
                     ("  + IMU replace", replace(base, imu_mode="replace"))]
         ours_ms = None

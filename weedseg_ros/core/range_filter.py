@@ -32,6 +32,7 @@ from weedseg_ros.errors import ConfigError
 __all__ = ["LAYOUTS", "scan_lines", "smooth_ranges"]
 
 LAYOUTS = ("organized", "rings", "line", "unordered", "off")
+_FAR = np.float32(1e30)  # sentinel range of "no return" and of the padding (9 of them still fit in float32)
 
 
 def scan_lines(cloud: np.ndarray, *, line_scan: bool = False) -> tuple[np.ndarray | None, str]:
@@ -85,32 +86,39 @@ def smooth_ranges(cloud: np.ndarray, half_window: int, tolerance: float, *,
     with np.errstate(invalid="ignore", over="ignore"):
         measured = np.sqrt(x * x + y * y + z * z)
         valid = np.isfinite(measured) & (measured > 0.0)
-    # Ranges on the scan lines, padded with NaN by the window on both ends (no wrap-around: the two ends of
-    # a sweep are a sweep period apart); windows is a (lines, samples, 2 h + 1) view of them.
+    # Ranges on the scan lines, padded by the window on both ends (no wrap-around: the two ends of a sweep are
+    # a sweep period apart).  No return and padding hold a far sentinel instead of NaN: never within the
+    # tolerance of a real range, and no NaN arithmetic in the loop.
     on_line = lines >= 0
     taken = lines[on_line]
-    padded = np.full((lines.shape[0], lines.shape[1] + 2 * half_window), np.nan, dtype=np.float32)
-    line_range = padded[:, half_window:padded.shape[1] - half_window]
-    line_range[on_line] = np.where(valid[taken], measured[taken], np.nan)
     samples = lines.shape[1]
-    offsets = range(2 * half_window + 1)
+    padded = np.full((lines.shape[0], samples + 2 * half_window), _FAR, dtype=np.float32)
+    line_range = padded[:, half_window:half_window + samples]
+    line_range[on_line] = np.where(valid[taken], measured[taken], _FAR)
     # Two mean-shift steps: the mean of the window's ranges within ``tolerance`` of the point's own range,
     # then of those within ``tolerance`` of that mean.  The first finds the surface the point lies on (the
     # narrow side of an edge too: a stem, a leaf tip), the second averages that surface without the bias the
-    # noisy own range gives the first.
+    # noisy own range gives the first.  (A point always counts itself in the first step; in the second the
+    # mean it looks around is within the tolerance of at least the value that pulled it there.)
     tolerance = np.float32(tolerance)
+    difference = np.empty_like(line_range)
+    close = np.empty(line_range.shape, dtype=bool)
     smoothed = line_range
-    with np.errstate(invalid="ignore"):
-        for _ in range(2):
-            total = np.zeros_like(line_range)
-            members = np.zeros(line_range.shape, dtype=np.float32)
-            for k in offsets:
-                window = padded[:, k:k + samples]
-                close = np.abs(window - smoothed) <= tolerance
-                total += np.where(close, window, 0.0)
-                members += close
+    for _ in range(2):
+        total = np.zeros_like(line_range)
+        members = np.zeros(line_range.shape, dtype=np.float32)
+        for k in range(2 * half_window + 1):
+            window = padded[:, k:k + samples]
+            np.subtract(window, smoothed, out=difference)
+            np.abs(difference, out=difference)
+            np.less_equal(difference, tolerance, out=close)
+            np.multiply(window, close, out=difference)
+            total += difference
+            members += close
+        with np.errstate(invalid="ignore", divide="ignore"):
             smoothed = total / members
-        scale = np.ones(flat.size, dtype=np.float32)
+    scale = np.ones(flat.size, dtype=np.float32)
+    with np.errstate(invalid="ignore", divide="ignore"):
         scale[taken] = smoothed[on_line] / line_range[on_line]
     scale[~(valid & np.isfinite(scale))] = 1.0
     out = flat.copy()
