@@ -258,7 +258,7 @@ def test_true_pose_oracle_runs_the_pose_stage_range_smoothing(drive: Path):
 
     masks = label_images(drive)
 
-    def score(window: int, oracle: bool) -> tuple[int, float]:
+    def score(window: int, oracle: bool) -> tuple[int, float, str]:
         params = GraphParameters.from_files(recording_param_files(drive),
                                             {"pose_corrector": {"range_smoothing_window": window}})
         graph = OfflineGraph(params, extract_features=False)
@@ -267,9 +267,10 @@ def test_true_pose_oracle_runs_the_pose_stage_range_smoothing(drive: Path):
         for result in frames:
             n, ok = colour_agreement(result.coloured.cloud, masks[result.coloured.image_stamp_ns])
             checked, correct = checked + n, correct + ok
-        return checked, correct / max(checked, 1)
+        return checked, correct / max(checked, 1), graph.pose.corrector.last_range_layout
 
     estimated, oracle, oracle_raw = score(4, False), score(4, True), score(0, True)
+    assert estimated[2] == oracle[2] == "organized"  # the scans were smoothed as the node smooths them
     assert oracle[1] >= estimated[1] - 0.002 and oracle[1] > 0.98, (oracle, estimated)
     # Smoothing reached the oracle: fewer noisy points are taken for hidden, so more are coloured.
     assert oracle[0] > 1.05 * oracle_raw[0], (oracle, oracle_raw)

@@ -6,6 +6,7 @@ import array
 import math
 
 import numpy as np
+import numpy.lib.recfunctions  # noqa: F401  (drop_fields)
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -220,6 +221,13 @@ def test_range_smoothing_parameter_reaches_the_core(context):
         np.testing.assert_allclose(out["z"], expected["z"], atol=1e-5)
         raw, _ = PoseCorrector(GroundConfig(lidar_to_base=config.lidar_to_base, nominal_height=BASE_HEIGHT)).process(sweep, T0)
         assert np.std(out["z"]) < np.std(raw["z"]) / 2  # the floor's height noise, smoothed along the rings
+        # A flat (height 1) cloud without a ring field has no known scan lines: published unsmoothed, and said.
+        no_ring = np.lib.recfunctions.drop_fields(sweep, "ring", usemask=False).reshape(-1)
+        harness.deliver(node, "/lidar/points", array_to_cloud(no_ring, "velodyne", T0 + 100_000_000))
+        assert harness.spin_until(lambda: len(levelled) == 2)
+        assert node.diagnostics.events_total.get("range_smoothing_skipped") == 1
+        unsmoothed, _ = PoseCorrector(GroundConfig(lidar_to_base=config.lidar_to_base, nominal_height=BASE_HEIGHT)).process(no_ring, T0)
+        np.testing.assert_allclose(cloud_to_array(levelled[1])["z"], unsmoothed["z"], atol=1e-5)
     finally:
         harness.close()
 

@@ -89,7 +89,7 @@ def test_range_steps_are_not_blurred():
 
 def test_a_narrow_object_keeps_its_own_range():
     truth = np.full(200, 3.0)
-    truth[100:102] = 2.7  # a stem two beams wide: the window's median is the soil behind it
+    truth[100:102] = 2.7  # a stem two beams wide, among the soil behind it
     cloud = _scan_line(truth, noise=0.005)
     smoothed, _ = smooth_ranges(cloud, 4, 0.06, line_scan=True)
     assert np.all(np.abs(_range(smoothed)[100:102] - 2.7) < 0.015)
@@ -97,15 +97,35 @@ def test_a_narrow_object_keeps_its_own_range():
 
 
 def test_no_returns_neither_move_nor_pull():
-    truth = np.full(60, 3.0)
+    # Real ranges of 3 cm, within the 4 cm tolerance of a "no return" at 0 m: were it averaged in, its
+    # neighbours would move by a third of a centimetre.
+    truth = np.full(60, 0.03)
     cloud = _scan_line(truth, noise=0.0)
     cloud["x"][10], cloud["y"][10], cloud["z"][10] = np.nan, np.nan, np.nan
     cloud["x"][20], cloud["y"][20], cloud["z"][20] = 0.0, 0.0, 0.0  # "no return" as some drivers mark it
     cloud["x"][30] = np.inf
-    smoothed, _ = smooth_ranges(cloud, 4, 0.06, line_scan=True)
+    smoothed, _ = smooth_ranges(cloud, 4, 0.04, line_scan=True)
     assert np.isnan(smoothed["x"][10]) and smoothed["x"][20] == 0.0 and smoothed["x"][30] == np.inf
     good = np.isfinite(_range(cloud)) & (_range(cloud) > 0)
-    np.testing.assert_allclose(_range(smoothed)[good], 3.0, atol=1e-5)
+    np.testing.assert_allclose(_range(smoothed)[good], 0.03, rtol=1e-6)
+
+
+def test_a_range_field_moves_with_the_point_and_integers_are_rounded():
+    truth = np.full(50, 3.0)
+    cloud = _scan_line(truth, noise=0.02, seed=8)
+    with_range = np.zeros(cloud.shape, cloud.dtype.descr + [("range", np.uint32)])
+    for name in cloud.dtype.names:
+        with_range[name] = cloud[name]
+    with_range["range"] = np.rint(_range(cloud) * 1000.0)  # mm, as Ouster's driver gives it
+    smoothed, _ = smooth_ranges(with_range, 4, 0.06, line_scan=True)
+    assert np.abs(smoothed["range"].astype(np.float64) - 1000.0 * _range(smoothed)).max() <= 1.0
+    assert np.abs(smoothed["range"].astype(np.float64) - 1000.0 * _range(cloud)).max() > 10.0
+    # Integer coordinates (mm) with nothing to smooth stay exactly where they were.
+    millimetres = np.zeros(200, [("x", np.int32), ("y", np.int32), ("z", np.int32)])
+    millimetres["x"] = np.arange(200) * 7 - 700
+    millimetres["y"], millimetres["z"] = 3000, -1200
+    same, _ = smooth_ranges(millimetres, 4, 0.04, line_scan=True)
+    np.testing.assert_array_equal(same, millimetres)
 
 
 def test_layouts_give_the_same_scan_lines():
@@ -117,7 +137,8 @@ def test_layouts_give_the_same_scan_lines():
     np.testing.assert_array_equal(transposed.T, reference)
     no_ring = np.lib.recfunctions.drop_fields(organized, "ring", usemask=False)
     without, _ = smooth_ranges(no_ring, 3, 0.06)  # the longer axis is the scan line
-    np.testing.assert_array_equal(without["z"], reference["z"])
+    for name in "xyz":
+        np.testing.assert_array_equal(without[name], reference[name])
     # Flat, shuffled, as a driver that drops "no return" points may hand it over: rings ordered by azimuth.
     # Its lines start at -180 deg, the organized ones at 0 deg: the points by either seam differ.
     order = np.random.default_rng(4).permutation(organized.size)
@@ -129,14 +150,40 @@ def test_layouts_give_the_same_scan_lines():
     assert not np.allclose(flat["z"], organized.reshape(-1)[order]["z"])
 
 
-def test_scan_lines_pads_short_rings():
+def test_flat_rings_are_laid_out_one_after_the_other():
     _, _, organized = _noisy_sweep(firings=90, seed=5)
     flat = organized.reshape(-1)
     flat = flat[~((flat["ring"] == 3) & (np.arange(flat.size) % 3 == 0))]  # ring 3 lost a third of its points
-    lines, layout = scan_lines(flat)
-    assert layout == "rings" and lines.shape == (16, 90)
-    assert np.count_nonzero(lines[3] >= 0) == 60 and np.all(lines[3, 60:] == -1)
-    assert np.all(flat["ring"][lines[lines >= 0]] == np.repeat(np.arange(16), [90] * 3 + [60] + [90] * 12))
+    for cloud in (flat, flat[None, :]):  # a height-1 PointCloud2 is flat
+        lines, layout = scan_lines(cloud, separation=2)
+        assert layout == "rings" and lines.shape == (1, flat.size + 15 * 2)
+        row = lines[0]
+        assert np.count_nonzero(row == -1) == 30 and np.all(np.sort(row[row >= 0]) == np.arange(flat.size))
+        runs = np.split(row, np.flatnonzero(row == -1))
+        runs = [run[run >= 0] for run in runs if np.any(run >= 0)]
+        assert [len(run) for run in runs] == [90] * 3 + [60] + [90] * 12
+        for ring, run in enumerate(runs):  # one ring per run, by increasing azimuth
+            assert np.all(flat["ring"][run] == ring)
+            assert np.all(np.diff(np.arctan2(flat["y"][run], flat["x"][run])) > 0)
+    # More distinct 'ring' values than a lidar has lasers: not laser numbers.
+    odd = flat.copy()
+    odd["ring"] = np.arange(odd.size) % 5000
+    assert scan_lines(odd) == (None, "unordered")
+
+
+def test_organized_scan_lines_follow_the_ring_field():
+    _, _, organized = _noisy_sweep(firings=12, seed=9)  # 12 firings x 16 rings: lines along the shorter axis
+    index = np.arange(organized.size).reshape(organized.shape)
+    odd = organized.copy()
+    odd[5, 7] = np.zeros((), odd.dtype)  # one record zeroed whole by a filter (ring 0 among ring 7)
+    for cloud in (organized, odd):
+        lines, layout = scan_lines(cloud)
+        assert layout == "organized"
+        np.testing.assert_array_equal(lines, index.T)
+        lines, _ = scan_lines(np.ascontiguousarray(cloud.T))  # rings x columns: lines are the rows
+        np.testing.assert_array_equal(lines, index.reshape(cloud.T.shape))
+    square = np.lib.recfunctions.drop_fields(organized[:12, :12], "ring", usemask=False)
+    assert scan_lines(square) == (None, "unordered")  # no ring, no longer axis: cannot tell
 
 
 def test_unordered_and_off_leave_the_cloud_as_it_is():
@@ -167,13 +214,13 @@ def test_pose_corrector_levels_the_smoothed_ranges():
 
 def test_pose_stage_reports_an_unordered_scan():
     _, _, cloud = _noisy_sweep(firings=900)
-    no_ring = np.lib.recfunctions.drop_fields(cloud, "ring", usemask=False).reshape(-1)
+    no_ring = np.lib.recfunctions.drop_fields(cloud, "ring", usemask=False).reshape(1, -1)  # height 1
     warnings = []
     stage = PoseStage(PoseCorrector(GroundConfig(lidar_to_base=(0.0, 0.0, HEIGHT, 0.0, 0.0, 0.0),
                                                  range_smoothing_window=4)),
                       on_warning=lambda reason, text: warnings.append(reason))
     levelled, _ = stage.process(no_ring, 1)
-    assert warnings == ["range_smoothing_skipped"] and levelled.size == no_ring.size
+    assert warnings == ["range_smoothing_skipped"] and levelled.size == np.count_nonzero(np.isfinite(no_ring["x"]))
     stage.process(cloud, 2)
     assert warnings == ["range_smoothing_skipped"]
     off = PoseStage(PoseCorrector(GroundConfig(lidar_to_base=(0.0, 0.0, HEIGHT, 0.0, 0.0, 0.0))),

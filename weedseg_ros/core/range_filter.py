@@ -3,23 +3,27 @@
 A spinning lidar's range noise (VLP-16: about 2-3 cm, one sigma) moves each point along its own beam.  The
 beams of one laser (a ``ring``) sweep the field at fine azimuth steps, so on the ground at a grazing angle the
 noise is mostly a *horizontal* shift: a point on a weed leaf lands 2-3 cm beside it, where the camera sees
-soil.  Neighbours along the scan line see nearly the same range on one surface, so each range is replaced by
-the mean of the ranges, among its ``half_window`` neighbours on each side (and itself), that lie within
-``tolerance`` of the window's median (or of the point's own range, if that is not: the narrow side of an
-edge, a stem).  The median makes the choice of surface robust; the tolerance keeps edges: at the silhouette
-of a plant the range jumps by far more than the noise and the two surfaces are not mixed.  Each point then moves along its beam only (direction, ``ring`` and every other field unchanged), by
-``x, y, z *= smoothed / measured``.
+soil.  Neighbours along the scan line see nearly the same range on one surface, so each range is moved by
+two mean-shift steps over its ``half_window`` neighbours on each side (and itself): first to the mean of
+the ranges within ``tolerance`` of its own range (the surface it lies on, also on the narrow side of an
+edge: a stem, a leaf tip), then to the mean of those within ``tolerance`` of that mean (the surface
+averaged without the pull of the point's own noise).  A range thus moves by at most 2 x ``tolerance``, and
+edges stay sharp: at a plant's silhouette the range jumps by far more than the noise, and the two surfaces
+are not mixed.  Each point moves along its beam only: ``x, y, z`` (and a ``range`` field, if any) are
+scaled by ``smoothed / measured``; direction, ``ring`` and every other field are unchanged.
 
 Scan lines by layout (:func:`scan_lines`):
 
-* organized (2-D) clouds: the axis along which ``ring`` is constant, or, without a ``ring`` field, the longer
-  axis (a scan line always has more samples than there are lasers);
-* flat clouds with a ``ring`` field (drivers that drop "no return" points): each ring ordered by azimuth;
+* organized clouds (2-D, both sides > 1): the axis along which ``ring`` changes least; without ``ring``
+  (or on a tie) the longer axis, as a scan line has more samples than there are lasers;
+* flat clouds (1-D, or height 1 as a PointCloud2 says "unordered") with a ``ring`` field, e.g. drivers that
+  drop "no return" points: each ring ordered by azimuth;
 * a line scan (``line_scan=True``): the flat cloud in its beam order.
 
-A flat 3-D cloud without ``ring`` has no known scan order: it is returned unchanged (layout ``"unordered"``).
-Points with no return (non-finite, or at the origin as some drivers mark it) neither move nor are averaged in.
-Ranges must come in the lidar's own frame (beams from its origin).
+A flat 3-D cloud without ``ring`` (or with more than ``MAX_RINGS`` distinct values: not laser numbers), or a
+square organized cloud without ``ring``, has no known scan order: it is returned unchanged (layout
+``"unordered"``).  Points with no return (non-finite, or at the origin as some drivers mark it) neither move
+nor are averaged in.  Ranges must come in the lidar's own frame (beams from its origin).
 """
 
 from __future__ import annotations
@@ -29,39 +33,54 @@ import numpy as np
 from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.errors import ConfigError
 
-__all__ = ["LAYOUTS", "scan_lines", "smooth_ranges"]
+__all__ = ["LAYOUTS", "MAX_RINGS", "scan_lines", "smooth_ranges"]
 
 LAYOUTS = ("organized", "rings", "line", "unordered", "off")
+MAX_RINGS = 1024  # more distinct 'ring' values than any lidar has lasers: the field holds something else
 _FAR = np.float32(1e30)  # sentinel range of "no return" and of the padding (9 of them still fit in float32)
 
 
-def scan_lines(cloud: np.ndarray, *, line_scan: bool = False) -> tuple[np.ndarray | None, str]:
-    """(index matrix of the scan lines into ``cloud.reshape(-1)``, -1 where a line is shorter; layout).
+def _organized_along_axis0(cloud: np.ndarray) -> bool | None:
+    """Whether an organized cloud's scan lines run along axis 0 (None: cannot tell)."""
+    if "ring" in (cloud.dtype.names or ()):
+        ring = cloud["ring"]
+        changes0 = np.count_nonzero(ring[1:, :] != ring[:-1, :]) / ring[1:, :].size
+        changes1 = np.count_nonzero(ring[:, 1:] != ring[:, :-1]) / ring[:, 1:].size
+        if changes0 != changes1:  # one odd record (a zeroed no-return) does not flip it
+            return changes0 < changes1
+    if cloud.shape[0] == cloud.shape[1]:
+        return None
+    return cloud.shape[0] > cloud.shape[1]
 
-    The matrix is ``None`` for the ``"unordered"`` layout.  See the module docstring for the rules.
+
+def scan_lines(cloud: np.ndarray, *, line_scan: bool = False, separation: int = 1) -> tuple[np.ndarray | None, str]:
+    """(index matrix of the scan lines into ``cloud.reshape(-1)``, -1 for no point; layout).
+
+    Organized: one row per scan line.  Flat with rings: one row, the rings one after the other with
+    ``separation`` -1 entries between them (memory O(points) whatever the number of rings).  ``None`` for
+    the ``"unordered"`` layout.  See the module docstring for the rules.
     """
-    names = cloud.dtype.names or ()
-    if cloud.ndim == 2:
+    if cloud.ndim == 2 and min(cloud.shape) > 1:
+        along_axis0 = _organized_along_axis0(cloud)
+        if along_axis0 is None:
+            return None, "unordered"
         index = np.arange(cloud.size, dtype=np.intp).reshape(cloud.shape)
-        along_axis0 = cloud.shape[0] >= cloud.shape[1]
-        if "ring" in names and min(cloud.shape) > 1:
-            ring = cloud["ring"]
-            along_axis0 = bool(np.all(ring == ring[:1, :]))
         return (index.T if along_axis0 else index), "organized"
     flat = cloud.reshape(-1)
     if line_scan:
         return np.arange(flat.size, dtype=np.intp)[None, :], "line"
-    if "ring" not in names:
+    if "ring" not in (flat.dtype.names or ()):
         return None, "unordered"
     ring = flat["ring"]
     azimuth = np.arctan2(flat["y"].astype(np.float64), flat["x"].astype(np.float64))
     order = np.lexsort((azimuth, ring))
-    rings, starts, counts = np.unique(ring[order], return_index=True, return_counts=True)
-    line = np.repeat(np.arange(rings.size), counts)
-    position = np.arange(order.size) - np.repeat(starts, counts)
-    matrix = np.full((rings.size, int(counts.max(initial=0))), -1, dtype=np.intp)
-    matrix[line, position] = order
-    return matrix, "rings"
+    ring_index = np.cumsum(np.r_[False, ring[order][1:] != ring[order][:-1]])
+    if ring_index.size and ring_index[-1] >= MAX_RINGS:
+        return None, "unordered"
+    position = np.arange(order.size) + ring_index * separation
+    line = np.full(int(position[-1]) + 1 if position.size else 0, -1, dtype=np.intp)
+    line[position] = order
+    return line[None, :], "rings"
 
 
 def smooth_ranges(cloud: np.ndarray, half_window: int, tolerance: float, *,
@@ -78,12 +97,12 @@ def smooth_ranges(cloud: np.ndarray, half_window: int, tolerance: float, *,
     cloudlib.require_xyz(cloud)
     if half_window == 0 or cloud.size == 0:
         return cloud, "off"
-    lines, layout = scan_lines(cloud, line_scan=line_scan)
+    lines, layout = scan_lines(cloud, line_scan=line_scan, separation=half_window)
     if lines is None:
         return cloud, layout
     flat = cloud.reshape(-1)
-    x, y, z = (flat[name].astype(np.float32) for name in "xyz")
     with np.errstate(invalid="ignore", over="ignore"):
+        x, y, z = (flat[name].astype(np.float32) for name in "xyz")
         measured = np.sqrt(x * x + y * y + z * z)
         valid = np.isfinite(measured) & (measured > 0.0)
     # Ranges on the scan lines, padded by the window on both ends (no wrap-around: the two ends of a sweep are
@@ -122,6 +141,16 @@ def smooth_ranges(cloud: np.ndarray, half_window: int, tolerance: float, *,
         scale[taken] = smoothed[on_line] / line_range[on_line]
     scale[~(valid & np.isfinite(scale))] = 1.0
     out = flat.copy()
-    for name, values in zip("xyz", (x, y, z)):
-        out[name] = values * scale
+    for name in ("x", "y", "z", "range"):
+        if name in (out.dtype.names or ()) and (name != "range" or out.dtype[name].kind in "fiu"):
+            out[name] = _scaled(flat[name], scale)
     return out.reshape(cloud.shape), layout
+
+
+def _scaled(values: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``values * scale`` in ``values``' own type (integers rounded and kept in range)."""
+    result = values.astype(np.float64) * scale
+    if values.dtype.kind in "iu":
+        info = np.iinfo(values.dtype)
+        result = np.clip(np.rint(result), info.min, info.max)
+    return result.astype(values.dtype)
