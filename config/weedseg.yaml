@@ -5,7 +5,8 @@
 pose_corrector:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
+    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
     odom_frame: "odom"  # odometry (world) frame
@@ -51,7 +52,8 @@ pose_corrector:
 scan_integrator:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
+    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
     odom_frame: "odom"  # odometry (world) frame
@@ -88,7 +90,8 @@ scan_integrator:
 colouriser:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
+    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
     odom_frame: "odom"  # odometry (world) frame
@@ -126,7 +129,8 @@ colouriser:
 feature_extractor:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
+    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
     odom_frame: "odom"  # odometry (world) frame
@@ -159,7 +163,8 @@ feature_extractor:
 classifier:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (in [1, 10000])
+    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
+    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
     odom_frame: "odom"  # odometry (world) frame

@@ -185,18 +185,25 @@ def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
     assert correct / checked >= 0.97, f"colour correctness {correct / checked:.4f} over {checked} points"
 
 
-def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: Path, model_path: Path):
+@pytest.mark.parametrize("one_process", [False, True], ids=["five_processes", "weedseg_all"])
+def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: Path, model_path: Path, one_process: bool):
     from sensor_msgs.msg import PointCloud2
 
     from weedseg_ros.core.model_file import load_model
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
     from weedseg_ros.msgs.time import stamp_to_ns
-    from weedseg_ros.tools.graph import GRAPH_NODES
+    from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES
     from weedseg_ros.tools.runner import run_recording
 
     listener = Listener({"/weedseg/classified": (PointCloud2, "reliable")})
-    nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
-                          node_parameters={n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")}, env={"OPENBLAS_NUM_THREADS": "1"})
+    model = {"feature_extractor:model_path" if one_process else "model_path": str(model_path)}
+    if one_process:  # the node name is part of the parameter name: one process holds all five nodes
+        model["classifier:model_path"] = str(model_path)
+        nodes = NodeProcesses([ALL_IN_ONE[0]], [PARAMS, drive / "calibration.yaml"], node_parameters={ALL_IN_ONE[0]: model},
+                              env={"OPENBLAS_NUM_THREADS": "1"})
+    else:
+        nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
+                              node_parameters={n: model for n in ("feature_extractor", "classifier")}, env={"OPENBLAS_NUM_THREADS": "1"})
     try:
         with nodes:
             nodes.wait_ready(listener.node, timeout_s=90)

@@ -1,5 +1,5 @@
 """The parameter file, the launch file and weedseg_all: every YAML key declared with its type, the whole graph
-in one process on a MultiThreadedExecutor from lidar/odometry/camera messages to the classified cloud."""
+in one process from lidar/odometry/camera messages to the classified cloud."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ import numpy as np
 import rclpy
 import yaml
 from rcl_interfaces.msg import ParameterType
-from rclpy.executors import MultiThreadedExecutor
 from sensor_msgs.msg import PointCloud2
 
 from test_node_colouriser import CAMERA, R_BASE_CAM, image, odometry
@@ -151,7 +150,7 @@ def test_whole_graph_in_one_process(context, tmp_path):
 
     nodes = [factory() for factory in node_factories(context=context, cli_args=["--ros-args", "--params-file", str(params)])]
     pose_corrector, scan_integrator, colouriser, _, classifier = nodes
-    harness = Harness(context, *nodes, executor=MultiThreadedExecutor(context=context))
+    harness = Harness(context, *nodes)  # weedseg_all's own threads: test_graph_e2e.py (weedseg_all)
     try:
         classified = harness.collect("/weedseg/classified", PointCloud2)
         odom_pub = harness.publisher("/odom", type(odometry(T0)))

@@ -141,9 +141,30 @@ def test_shared_parameters_and_qos(context):
     try:
         assert node.sensor_qos().reliability == ReliabilityPolicy.BEST_EFFORT
         assert node.sensor_qos().depth == 5
+        assert node.state_qos().reliability == ReliabilityPolicy.BEST_EFFORT and node.state_qos().depth == 50
         assert node.output_qos().depth == 10
     finally:
         node.destroy_node()
+
+
+def test_odometry_and_imu_subscriptions_keep_a_deep_queue(context):
+    """Odometry at 50 Hz behind a node busy for a few scans must not be lost: qos.state_depth, not input_depth."""
+    from weedseg_ros.nodes.colouriser import ColouriserNode
+    from weedseg_ros.nodes.pose_corrector import PoseCorrectorNode
+    from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
+
+    nodes = [ScanIntegratorNode(context=context, parameter_overrides=[Parameter("qos.state_depth", value=80)]),
+             ColouriserNode(context=context, parameter_overrides=[Parameter("qos.state_depth", value=80)]),
+             PoseCorrectorNode(context=context, parameter_overrides=[Parameter("qos.state_depth", value=80),
+                                                                     Parameter("imu_mode", value="replace")])]
+    try:
+        depths = {(node.get_name(), sub.topic_name): sub.qos_profile.depth for node in nodes for sub in node.subscriptions}
+        assert depths[("scan_integrator", "/odom")] == depths[("colouriser", "/odom")] == 80
+        assert depths[("pose_corrector", "/imu")] == 80
+        assert depths[("pose_corrector", "/lidar/points")] == depths[("colouriser", "/camera/image_raw")] == 5
+    finally:
+        for node in nodes:
+            node.destroy_node()
 
 
 def test_calibration_must_have_six_values(context):

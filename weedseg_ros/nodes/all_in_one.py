@@ -1,22 +1,27 @@
-"""weedseg_all: the five weedseg nodes in one process on a MultiThreadedExecutor.
+"""weedseg_all: the five weedseg nodes in one process, each on its own executor thread.
 
     weedseg_all --ros-args --params-file config/weedseg.yaml
         -p feature_extractor:model_path:=model.npz -p classifier:model_path:=model.npz   (one line)
 
 (or ``ros2 run weedseg_ros weedseg_all --ros-args --params-file ...``).  Each node keeps its own name, so the
 parameter file's sections (``pose_corrector: ros__parameters: ...``) apply exactly as with five processes,
-and the topics are the same DDS topics.  Callback groups: every node's subscriptions share that node's
-default mutually exclusive group (its core objects are not thread-safe, and messages stay in order), while
-different nodes run in parallel threads; each node's diagnostics timer has a group of its own.  If any node
-fails to start (bad parameter, bad model file) nothing is spun and the exit code is 1.
+and the topics are the same DDS topics.  Threads: every node has a single-threaded executor of its own,
+spun in its own thread (:class:`PerNodeExecutors`), so a node's callbacks run one at a time, in order (its
+core objects are not thread-safe), while different nodes run in parallel.  One rclpy MultiThreadedExecutor
+for all five spent its dispatching thread rebuilding the wait set of every entity of every node for each
+message: on a two-core computer it fell so far behind that lidar and odometry messages overflowed their
+queues (in a replayed drive 25-112 of 120 scans levelled, against 120 with five processes or with this).
+If any node fails to start (bad parameter, bad model file) nothing is spun and the exit code is 1.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 from typing import Any, Callable
 
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
 
 from weedseg_ros.nodes.base import WeedsegNode, run_nodes
 from weedseg_ros.nodes.classifier import ClassifierNode
@@ -40,9 +45,50 @@ def node_factories(**node_kwargs: Any) -> list[Callable[[], WeedsegNode]]:
     return [lambda cls=cls: cls(**node_kwargs) for cls in NODE_CLASSES]
 
 
+class PerNodeExecutors:
+    """Executor-like: one :class:`SingleThreadedExecutor` per added node, each spun in a thread of its own.
+
+    ``spin()`` returns when every executor has stopped (``shutdown()``, or rclpy shut down by Ctrl-C) and
+    re-raises the first error an executor thread died of.
+    """
+
+    def __init__(self) -> None:
+        self.executors: list[SingleThreadedExecutor] = []
+        self._errors: list[BaseException] = []
+
+    def add_node(self, node: Node) -> None:
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        self.executors.append(executor)
+
+    def _spin(self, executor: SingleThreadedExecutor) -> None:
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+        except BaseException as err:  # noqa: BLE001 - handed to the main thread
+            self._errors.append(err)
+            self.shutdown()
+
+    def spin(self) -> None:
+        threads = [threading.Thread(target=self._spin, args=(executor,), name=f"weedseg_all-{i}", daemon=True)
+                   for i, executor in enumerate(self.executors)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            while thread.is_alive():  # short joins: Ctrl-C reaches the main thread
+                thread.join(0.2)
+        if self._errors:
+            raise self._errors[0]
+
+    def shutdown(self) -> None:
+        for executor in self.executors:
+            executor.shutdown(timeout_sec=1.0)
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``weedseg_all``."""
-    return run_nodes(node_factories(), args, executor_factory=MultiThreadedExecutor, program="weedseg_all", description=__doc__)
+    return run_nodes(node_factories(), args, executor_factory=PerNodeExecutors, program="weedseg_all", description=__doc__)
 
 
 if __name__ == "__main__":

@@ -256,7 +256,10 @@ class QosConfig:
     input_reliability: str = param(
         "best_effort", "reliability of sensor inputs (sensor-data profile by default)", choices=_RELIABILITY
     )
-    input_depth: int = param(5, "queue depth of sensor inputs", min=1, max=10000)
+    input_depth: int = param(5, "queue depth of sensor inputs (clouds, images, camera infos)", min=1, max=10000)
+    state_depth: int = param(
+        50, "queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them "
+        "through a busy moment (a lost odometry sample can cost a scan)", min=1, max=10000)
     output_reliability: str = param(
         "reliable", "reliability of outputs and of inputs from other weedseg nodes", choices=_RELIABILITY
     )
@@ -578,6 +581,10 @@ class WeedsegNode(Node):
     def sensor_qos(self) -> QoSProfile:
         """QoS of sensor inputs (``qos.input_reliability``, ``qos.input_depth``)."""
         return reliability_profile(self.qos_config.input_reliability, self.qos_config.input_depth, sensor=True)
+
+    def state_qos(self) -> QoSProfile:
+        """QoS of the odometry and IMU inputs (``qos.input_reliability``, ``qos.state_depth``)."""
+        return reliability_profile(self.qos_config.input_reliability, self.qos_config.state_depth, sensor=True)
 
     def output_qos(self) -> QoSProfile:
         """QoS of outputs and of inputs from other weedseg nodes (``qos.output_reliability``, ``qos.depth``)."""

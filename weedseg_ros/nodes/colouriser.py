@@ -67,7 +67,7 @@ class ColouriserNode(WeedsegNode):
                 f"rectified: true projects onto the rectified image, but {image_subscription.topic_name} is the raw "
                 "one: remap it to the rectified topic (e.g. image_raw:=image_rect_color)")
         self.subscribe(CameraInfo, TOPIC_INFO, self.on_camera_info, self.sensor_qos())
-        self.subscribe(Odometry, "/odom", self.on_odometry, self.sensor_qos())
+        self.subscribe(Odometry, "/odom", self.on_odometry, self.state_qos())
         self.subscribe(PoseStamped, "/weedseg/ground", self.on_ground, self.output_qos())
 
     @property

@@ -45,7 +45,7 @@ class PoseCorrectorNode(WeedsegNode):
             self.scan_topic = "/lidar/points"
             self.subscribe(PointCloud2, self.scan_topic, self.on_cloud, self.sensor_qos())
         if self.config.imu_mode != "none":
-            self.subscribe(Imu, "/imu", self.on_imu, self.sensor_qos())
+            self.subscribe(Imu, "/imu", self.on_imu, self.state_qos())
 
     def on_cloud(self, msg: PointCloud2) -> None:
         """A 3-D lidar scan."""

@@ -39,7 +39,7 @@ class ScanIntegratorNode(WeedsegNode):
         )
         self.pub_integrated = self.create_publisher(PointCloud2, "/weedseg/integrated", self.output_qos())
         self.subscribe(PointCloud2, "/weedseg/levelled", self.on_scan, self.output_qos())
-        self.subscribe(Odometry, "/odom", self.on_odometry, self.sensor_qos())
+        self.subscribe(Odometry, "/odom", self.on_odometry, self.state_qos())
 
     @property
     def history(self) -> Any:

@@ -19,7 +19,7 @@ from typing import Any, Mapping, Sequence
 from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import WeedsegError
 
-__all__ = ["GRAPH_NODES", "NodeProcesses", "GraphStartError", "wait_for_nodes"]
+__all__ = ["ALL_IN_ONE", "GRAPH_NODES", "NodeProcesses", "GraphStartError", "wait_for_nodes"]
 
 #: The five on-robot nodes, in pipeline order: (node name, module).
 GRAPH_NODES = (
@@ -29,6 +29,10 @@ GRAPH_NODES = (
     ("feature_extractor", "weedseg_ros.nodes.feature_extractor"),
     ("classifier", "weedseg_ros.nodes.classifier"),
 )
+
+
+#: The five nodes in one process (``weedseg_all``): a name :class:`NodeProcesses` also takes.
+ALL_IN_ONE = ("weedseg_all", "weedseg_ros.nodes.all_in_one")
 
 
 class GraphStartError(WeedsegError, RuntimeError):
@@ -57,7 +61,7 @@ def wait_for_nodes(node: Any, names: Sequence[str], timeout_s: float, processes:
 
 
 class NodeProcesses:
-    """Context manager running ``nodes`` (subset of :data:`GRAPH_NODES` names) as separate processes.
+    """Context manager running ``nodes`` (subset of :data:`GRAPH_NODES` names, or ``weedseg_all``) as processes.
 
     ``param_files`` are passed in order (later ones win), ``parameters`` as ``-p name:=value`` for every node,
     ``node_parameters`` (``{node: {name: value}}``) only to the node named,
@@ -69,7 +73,7 @@ class NodeProcesses:
                  parameters: Mapping[str, Any] | None = None, env: Mapping[str, str] | None = None,
                  log_dir: str | Path | None = None, extra_env_per_node: Mapping[str, Mapping[str, str]] | None = None,
                  node_parameters: Mapping[str, Mapping[str, Any]] | None = None) -> None:
-        modules = dict(GRAPH_NODES)
+        modules = dict((*GRAPH_NODES, ALL_IN_ONE))
         unknown = [n for n in nodes if n not in modules]
         if unknown:
             raise GraphStartError(f"unknown node(s) {unknown}; the graph has {list(modules)}")
@@ -106,7 +110,9 @@ class NodeProcesses:
 
     def wait_ready(self, node: Any, timeout_s: float = 60.0) -> None:
         """Wait until every started node is in the ROS graph (seen from ``node``)."""
-        wait_for_nodes(node, self.nodes, timeout_s, self.processes)
+        names = [graph_node for name in self.nodes
+                 for graph_node in ([n for n, _ in GRAPH_NODES] if name == ALL_IN_ONE[0] else [name])]
+        wait_for_nodes(node, names, timeout_s, self.processes)
 
     def exited(self) -> dict[str, int]:
         """Nodes that have exited, with their exit codes."""
