@@ -391,3 +391,25 @@ def test_more_hypotheses_are_drawn_when_little_of_the_scan_is_ground():
     assert wrong_planes(fixed) >= 10 and wrong_planes(adaptive) <= 3
     with pytest.raises(ConfigError, match="max_iterations"):
         GroundConfig(iterations=512, max_iterations=256)
+
+
+def test_pose_stage_orders_scans_and_a_malformed_scan_does_not_take_its_stamp() -> None:
+    from weedseg_ros.core.stages import PoseStage
+
+    warnings: list[str] = []
+    stage = PoseStage(PoseCorrector(CONFIG_3D), on_warning=lambda reason, text: warnings.append(reason))
+    good = vlp16_scan(0.0, 0.0, 0.3, seed=2)
+    t = 20_000_000_000
+    stage.process(good, t)
+    with pytest.raises(InputRejected) as info:
+        stage.process(good, t)
+    assert info.value.reason == "out_of_order"
+    no_z = np.zeros(10, dtype=[("x", "<f4"), ("y", "<f4")])
+    with pytest.raises(PointCloudFormatError):
+        stage.process(no_z, t + 100_000_000)
+    stage.process(good, t + 100_000_000)  # the good scan of that stamp is still taken
+    with pytest.raises(MessageFormatError):
+        stage.process(good[:0], 1_000_000_000)  # an empty scan after a bag loop: refused, nothing reset
+    assert warnings == [] and stage.newest_scan_ns == t + 100_000_000
+    stage.process(good, 1_000_000_000)
+    assert warnings == ["clock_jump"] and stage.newest_scan_ns == 1_000_000_000

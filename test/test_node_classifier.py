@@ -62,6 +62,10 @@ def rgb_of(code: int) -> list[int]:
 
 
 def test_classifies_and_draws_overlay(context, model_path):
+    best_effort = ClassifierNode(context=context, parameter_overrides=[*overrides(model_path),
+                                                                       Parameter("qos.output_reliability", value="best_effort")])
+    assert best_effort.pub_classified.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT  # overridable
+    best_effort.destroy_node()
     node = ClassifierNode(context=context, parameter_overrides=overrides(model_path))
     assert node.pub_classified.qos_profile.reliability == ReliabilityPolicy.RELIABLE
     harness = Harness(context, node)

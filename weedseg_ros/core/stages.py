@@ -24,7 +24,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from weedseg_ros.core.camera import PinholeCamera
-from weedseg_ros.core.cloud import drop_fields, with_fields, xyz
+from weedseg_ros.core.cloud import drop_fields, require_xyz, with_fields, xyz
 from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
 from weedseg_ros.core.colourise import Colouriser, ColouriserConfig
 from weedseg_ros.core.config import param, validate
@@ -335,16 +335,19 @@ class PoseStage:
 
     def process(self, cloud: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, GroundEstimate]:
         """The levelled scan (base_footprint) and the ground estimate used for it."""
+        jumped_back = False
         if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
-            if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
-                self.on_warning("clock_jump", "scan clock jumped back (bag loop / simulator reset): ground estimate reset")
-                self.corrector.reset(clear_imu=False)  # the IMU buffer restarts on its own clock jump
-            else:
+            if self.newest_scan_ns - stamp_ns <= CLOCK_JUMP_NS:
                 raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
-        self.newest_scan_ns = stamp_ns
+            jumped_back = True
         if cloud.size == 0:
             raise MessageFormatError("scan holds no points")
+        require_xyz(cloud)
+        if jumped_back:
+            self.on_warning("clock_jump", "scan clock jumped back (bag loop / simulator reset): ground estimate reset")
+            self.corrector.reset(clear_imu=False)  # the IMU buffer restarts on its own clock jump
         levelled, estimate = self.corrector.process(cloud, stamp_ns)
+        self.newest_scan_ns = stamp_ns  # only a scan that was processed: a malformed one does not block its stamp
         if self.corrector.last_range_layout == "unordered":
             self.on_warning("range_smoothing_skipped", "flat 3-D scan without a 'ring' field: its scan lines are "
                             "unknown, ranges not smoothed (organize the cloud or set range_smoothing_window 0)")

@@ -24,7 +24,6 @@ import sys
 from typing import Any
 
 import numpy as np
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
@@ -76,9 +75,9 @@ class ClassifierNode(WeedsegNode):
         self.stage = ClassificationStage(self.model, self.classification_config,
                                          declare_config(self, SmoothingConfig, "smoothing."))
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
-        # The classified cloud is RELIABLE whatever qos.output_reliability says (the consumer must see every cloud).
-        reliable = QoSProfile(depth=self.qos_config.depth, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_classified = self.create_publisher(PointCloud2, "/weedseg/classified", reliable)
+        # Reliable by default (the manipulator must see every cloud); qos.output_reliability overrides it, as
+        # for every output (e.g. best effort for a monitor over a radio link).
+        self.pub_classified = self.create_publisher(PointCloud2, "/weedseg/classified", self.output_qos())
         self.subscribe(PointCloud2, "/weedseg/features", self.on_features, self.output_qos())
         #: why the extractor's features are not the model's (None: they are, or no description came yet)
         self.feature_mismatch: str | None = None
