@@ -218,7 +218,8 @@ def render_parameter_file(context, tmp_dir: Path) -> str:
     lines = [
         "# weedseg_ros parameters: one section per node, every parameter with its default.",
         "# Generated from the nodes' declarations (descriptions as comments); all parameters are read at start-up.",
-        "# Doubles are written with a decimal point (rclpy refuses 1 for a double; the nodes accept it anyway).",
+        "# Doubles are written with a decimal point: rclpy refuses 1 for a double (the nodes accept it anyway), and",
+        "# rcl refuses a list that mixes 0 and 0.3 before any node starts.",
         "",
     ]
     for cls, name in zip(NODE_CLASSES, EXECUTABLES):

@@ -64,3 +64,27 @@ def test_a_message_type_that_is_not_installed_is_named_not_counted_per_message(d
     graph = OfflineGraph(GraphParameters.from_files(recording_param_files(vendor)), extract_features=False)
     with pytest.raises(BagError, match="agro_msgs/msg/Odometry.*not installed"):
         list(run_recording(vendor, graph=graph))
+
+
+def test_a_recording_without_calibration_is_said_and_params_give_it(drive: Path, tmp_path: Path, capsys) -> None:
+    """A ``ros2 bag record`` recording has no calibration.yaml: the tools say so, and ``--params`` (the robot's
+    parameter file) gives the extrinsics to run-offline, train and evaluate alike."""
+    from weedseg_ros.tools import evaluate, runner, train
+
+    plain = tmp_path / "plain"
+    shutil.copytree(drive, plain)
+    (plain / "calibration.yaml").unlink()
+    robot = tmp_path / "my_robot.yaml"
+    robot.write_text((drive / "calibration.yaml").read_text())
+    model = tmp_path / "model.npz"
+    training = ["--bag", str(plain), "--model", "kmeans", "--features", "colour", "--labels", "gt", "--out", str(model),
+                "--max-frames", "6"]
+    assert train.main(training) != 0
+    err = capsys.readouterr().err
+    assert "has no calibration.yaml and no --params" in err and "camera_to_base" in err and "no coloured frame" in err
+    params = ["--params", str(runner.DEFAULT_PARAMS), str(robot)]
+    assert train.main([*training, *params]) == 0 and model.is_file()
+    assert evaluate.main(["--bag", str(plain), *params, "--model", str(model), "--report", str(tmp_path / "report"),
+                          "--max-frames", "6"]) == 0
+    assert runner.main([str(plain), *params, "--max-frames", "3"]) == 0
+    assert "no calibration.yaml" not in capsys.readouterr().err

@@ -218,9 +218,10 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     table = _table(rng, n=400)
     seen = {}
 
-    def load_feature_table(bags, feature_config, colour_reference=None, max_frames=None, random_state=0):
+    def load_feature_table(bags, feature_config, colour_reference=None, max_frames=None, random_state=0,
+                           param_files=None):
         seen.update(bags=bags, config=feature_config, reference=colour_reference, max_frames=max_frames,
-                    random_state=random_state)
+                    random_state=random_state, param_files=param_files)
         return table
 
     fake = types.ModuleType("weedseg_ros.tools.runner")
@@ -231,7 +232,10 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
                        "--out", str(out), "--max-frames", "7", "--labels", "gt", "--random-state", "4"])
     assert code == 0
     assert seen["bags"] == ["a", "b"] and seen["max_frames"] == 7 and seen["random_state"] == 4
+    assert seen["param_files"] is None  # the runner then takes the package's file + each recording's calibration
     assert seen["config"].resolved_groups == GROUPS
     assert load_model(out).kind == "kmeans"
-    assert evaluate.main(["--bag", "c", "--model", str(out), "--report", str(tmp_path / "rep")]) == 0
+    assert evaluate.main(["--bag", "c", "--model", str(out), "--report", str(tmp_path / "rep"),
+                          "--params", "base.yaml", "robot.yaml"]) == 0
     assert seen["bags"] == ["c"] and seen["config"].groups == GROUPS
+    assert seen["param_files"] == ["base.yaml", "robot.yaml"]

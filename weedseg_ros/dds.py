@@ -12,15 +12,15 @@ import os
 from pathlib import Path
 from typing import MutableMapping
 
-__all__ = ["PROFILE_VARIABLES", "profiles_file", "use_package_dds_profile"]
+__all__ = ["PROFILE_VARIABLES", "config_file", "profiles_file", "use_package_dds_profile"]
 
 PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 _NAME = "fastdds.xml"
 
 
-def profiles_file() -> Path | None:
-    """The package's Fast DDS profile: the source tree's ``config/`` or the installed share directory."""
-    source = Path(__file__).resolve().parents[1] / "config" / _NAME
+def config_file(name: str) -> Path | None:
+    """A file of the package's ``config/``: the source tree's, else the installed share directory's (colcon)."""
+    source = Path(__file__).resolve().parents[1] / "config" / name
     if source.is_file():
         return source
     try:
@@ -28,10 +28,15 @@ def profiles_file() -> Path | None:
     except ImportError:
         return None
     try:
-        installed = Path(get_package_share_directory("weedseg_ros")) / "config" / _NAME
+        installed = Path(get_package_share_directory("weedseg_ros")) / "config" / name
     except PackageNotFoundError:
         return None
     return installed if installed.is_file() else None
+
+
+def profiles_file() -> Path | None:
+    """The package's Fast DDS profile (:func:`config_file`)."""
+    return config_file(_NAME)
 
 
 def use_package_dds_profile(env: MutableMapping[str, str] | None = None) -> Path | None:

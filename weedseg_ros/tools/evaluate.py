@@ -22,7 +22,7 @@ import numpy as np
 
 from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, CROP, NO_LABEL, SOIL, UNKNOWN, WEED
 from weedseg_ros.errors import ConfigError, TrainingDataError
-from weedseg_ros.tools.cli import console_main
+from weedseg_ros.tools.cli import add_params_argument, console_main
 
 __all__ = [
     "confusion_matrix",
@@ -324,6 +324,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--bag", action="append", metavar="DIR", help="rosbag2 recording with ground truth")
     source.add_argument("--table", metavar="FILE", help="a saved feature table (.npz) instead of bags")
+    add_params_argument(parser)
     parser.add_argument("--model", required=True, metavar="model.npz", help="model file from 'weedseg_ros train'")
     parser.add_argument("--report", required=True, metavar="OUT", help="output directory, or a .md report path")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use at most N frames per run")

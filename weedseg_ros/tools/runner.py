@@ -41,7 +41,9 @@ from weedseg_ros.core.stages import (
     SyncConfig,
 )
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
+from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
+from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument
 
 __all__ = [
     "DEFAULT_PARAMS",
@@ -51,6 +53,8 @@ __all__ = [
     "OfflineGraph",
     "run_recording",
     "recording_param_files",
+    "param_files_for",
+    "add_params_argument",
     "load_feature_table",
     "add_arguments",
     "run",
@@ -58,7 +62,8 @@ __all__ = [
 ]
 
 NODE_NAMES = ("pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier")
-DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / "config" / "weedseg.yaml"
+#: The package's parameter file: the source tree's ``config/weedseg.yaml``, or the installed one (colcon).
+DEFAULT_PARAMS = config_file("weedseg.yaml")
 
 # Input topics of the graph (the nodes' defaults).
 TOPIC_CLOUD = "/lidar/points"
@@ -116,10 +121,24 @@ class GraphParameters:
 def recording_param_files(bag_dir: str | Path, base: str | Path | None = DEFAULT_PARAMS) -> list[Path]:
     """The graph's parameter file followed by the recording's own ``calibration.yaml`` (if any)."""
     files = [Path(base)] if base is not None and Path(base).is_file() else []
-    calibration = Path(bag_dir) / "calibration.yaml"
+    calibration = Path(bag_dir) / CALIBRATION_FILE
     if calibration.is_file():
         files.append(calibration)
     return files
+
+
+def param_files_for(bag_dir: str | Path, params: Sequence[str | Path] | None) -> list[Path]:
+    """``params`` (``--params``) if given, else :func:`recording_param_files`, warning on stderr when the
+    recording has no calibration: the extrinsics would then be the defaults (zeros) and nothing lands in the
+    camera image."""
+    if params is not None:
+        return [Path(p) for p in params]
+    if not (Path(bag_dir) / CALIBRATION_FILE).is_file():
+        print(f"warning: {bag_dir} has no {CALIBRATION_FILE} and no --params were given: lidar_to_base and "
+              "camera_to_base are the defaults (zeros); give --params my_robot.yaml (your robot's parameter file)",
+              file=sys.stderr)
+    return recording_param_files(bag_dir)
+
 
 
 # -- the graph -------------------------------------------------------------------------------------------
@@ -376,7 +395,7 @@ def load_feature_table(
     tables = []
     frame_index = 0
     for bag in bags:
-        files = recording_param_files(bag) if param_files is None else list(param_files)
+        files = param_files_for(bag, param_files)
         results = run_recording(bag, param_files=files, feature_config=feature_config,
                                 colour_reference=colour_reference, max_frames=max_frames, frame_stride=frame_stride)
         if progress:
@@ -400,7 +419,8 @@ def load_feature_table(
                                        colour_reference=colour_reference, feature_config=feature_config))
             frame_index += 1
     if not tables:
-        raise BagError(f"the graph produced no coloured frame from {[str(b) for b in bags]}")
+        raise BagError(f"the graph produced no coloured frame from {[str(b) for b in bags]} (no point in the "
+                       "camera image: are lidar_to_base and camera_to_base right? see --params)")
     table = FeatureTable.concatenate(tables)
     table.colour_reference = colour_reference
     table.feature_config = feature_config
@@ -410,15 +430,14 @@ def load_feature_table(
 # -- command line ------------------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="rosbag2 recording directory")
-    parser.add_argument("--params", nargs="*", default=None,
-                        help="parameter files (default: config/weedseg.yaml + the recording's calibration.yaml)")
+    add_params_argument(parser)
     parser.add_argument("--model", help="model file: also classify and, with ground truth, report accuracy")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
 
 
 def run(args: argparse.Namespace) -> int:
     model = load_model(args.model) if args.model else None
-    files = args.params if args.params is not None else recording_param_files(args.bag)
+    files = param_files_for(args.bag, args.params)
     graph = OfflineGraph(GraphParameters.from_files(files), model=model)
     frames = correct = labelled = 0
     for result in run_recording(args.bag, graph=graph, max_frames=args.max_frames):

@@ -25,7 +25,7 @@ import numpy as np
 from weedseg_ros.core.features import ALL_GROUPS, FeatureConfig
 from weedseg_ros.core.labels import CROP, SOIL, WEED
 from weedseg_ros.errors import ConfigError, TrainingDataError
-from weedseg_ros.tools.cli import console_main
+from weedseg_ros.tools.cli import add_params_argument, console_main
 
 __all__ = [
     "SELECTION_GROUPS",
@@ -200,6 +200,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--bag", action="append", metavar="DIR", help="rosbag2 recording (repeatable)")
     source.add_argument("--table", metavar="FILE", help="a saved feature table (.npz) instead of bags")
+    add_params_argument(parser)
     parser.add_argument("--labels", default="gt", metavar="gt|auto|FILE", help="training / test labels")
     parser.add_argument("--groups", default=",".join(SELECTION_GROUPS), metavar="GROUPS",
                         help="groups to compare (default: all seven)")

@@ -20,7 +20,7 @@ from typing import Sequence
 from weedseg_ros.core.config import replace
 from weedseg_ros.core.features import FeatureConfig
 from weedseg_ros.errors import ConfigError
-from weedseg_ros.tools.cli import console_main
+from weedseg_ros.tools.cli import add_params_argument, console_main
 
 __all__ = ["add_arguments", "run", "main", "load_table"]
 
@@ -30,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--bag", action="append", metavar="DIR", help="rosbag2 recording (repeatable)")
     source.add_argument("--table", metavar="FILE", help="a saved feature table (.npz) instead of bags")
+    add_params_argument(parser)
     parser.add_argument("--labels", default="gt", metavar="gt|auto|FILE",
                         help="ground truth of the recording, paper-001 automatic labels, or a .npy of class codes")
     parser.add_argument("--model", default="svm", choices=("svm", "gmm", "kmeans"), help="classifier kind")
@@ -73,7 +74,7 @@ def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_re
     except ImportError as err:
         raise ConfigError(f"reading bags needs weedseg_ros.tools.runner.load_feature_table ({err})") from err
     return load_feature_table(list(args.bag), config, colour_reference=colour_reference, max_frames=args.max_frames,
-                              random_state=getattr(args, "random_state", 0))
+                              random_state=getattr(args, "random_state", 0), param_files=getattr(args, "params", None))
 
 
 def run(args: argparse.Namespace) -> int:
