@@ -178,7 +178,7 @@ classifier:
     diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     model_path: ""  # model file written by the training tool (.npz, required)
     publish_overlay: true  # publish /weedseg/overlay (needs /weedseg/coloured/image)
-    pairing_capacity: 5  # classified clouds/images kept while waiting for the same-stamp partner (in [1, 100])
+    pairing_capacity: 30  # classified clouds/images kept while waiting for the same-stamp partner (the images wait out the feature extractor: 3 s at 10 Hz) (in [1, 100])
     colour_mode: "class"  # rgb of the classified cloud: 'class' colours or the 'original' colour (one of: class, original)
     unknown_below: 0.0  # predictions less confident than this become UNKNOWN (in [0.0, 1.0])
     keep_features: false  # keep the feature fields in /weedseg/classified

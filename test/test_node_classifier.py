@@ -106,6 +106,15 @@ def test_classifies_and_draws_overlay(context, model_path):
         harness.publish("/weedseg/coloured/image", array_to_image(pixels, "bgr8", "camera_optical", T0 + 3000))
         assert harness.spin_until(lambda: len(overlay) == 2)
         assert np.all(image_to_rgb(overlay[1]) == 40)
+        # The cloud of T0 + 2000 never got its image: a lost overlay, a drop.
+        assert node.diagnostics.drops_total.get("overlay_unpaired") == 1
+        # An image whose frame the feature extractor skipped is unused by design: counted, no drop, no WARN.
+        harness.publish("/weedseg/coloured/image", array_to_image(pixels, "bgr8", "camera_optical", T0 + 4000))
+        harness.publish("/weedseg/coloured/image", array_to_image(pixels, "bgr8", "camera_optical", T0 + 5000))
+        harness.publish("/weedseg/features", feature_cloud(T0 + 5000))
+        assert harness.spin_until(lambda: len(overlay) == 3)
+        assert node.diagnostics.unmatched_total.get("overlay_image_unused") == 1
+        assert node.diagnostics.drops_total.get("overlay_unpaired") == 1
         assert "internal_error" not in node.diagnostics.drops_total
     finally:
         harness.close()

@@ -288,8 +288,8 @@ class ExactStampPairs:
     """Pairs items of two streams that carry the same stamp (the outputs of one upstream callback).
 
     ``add(index, stamp_ns, item)`` returns ``(pair, evicted)``: ``pair`` is ``(item0, item1)`` once both
-    stamps are in, else None; ``evicted`` counts unmatched items discarded (older than a completed pair,
-    replaced by an equal stamp, or beyond ``capacity`` per stream) -- they can never be paired.
+    stamps are in, else None; ``evicted`` counts, per stream, the unmatched items discarded (older than a
+    completed pair, replaced by an equal stamp, or beyond ``capacity`` per stream) -- they can never be paired.
     """
 
     def __init__(self, capacity: int) -> None:
@@ -301,25 +301,25 @@ class ExactStampPairs:
     def __len__(self) -> int:
         return len(self._pending[0]) + len(self._pending[1])
 
-    def add(self, index: int, stamp_ns: int, item: Any) -> tuple[tuple[Any, Any] | None, int]:
+    def add(self, index: int, stamp_ns: int, item: Any) -> tuple[tuple[Any, Any] | None, tuple[int, int]]:
         """Add ``item`` on stream ``index`` (0 or 1); see the class docstring."""
         mine, other = self._pending[index], self._pending[1 - index]
-        evicted = 0
+        evicted = [0, 0]
         if stamp_ns in other:
             partner = other.pop(stamp_ns)
-            for pending in self._pending:
+            for stream, pending in enumerate(self._pending):
                 stale = [s for s in pending if s < stamp_ns]
                 for s in stale:
                     del pending[s]
-                evicted += len(stale)
-            return ((item, partner) if index == 0 else (partner, item)), evicted
+                evicted[stream] += len(stale)
+            return ((item, partner) if index == 0 else (partner, item)), (evicted[0], evicted[1])
         if stamp_ns in mine:
-            evicted += 1
+            evicted[index] += 1
         mine[stamp_ns] = item
         while len(mine) > self.capacity:
             del mine[min(mine)]
-            evicted += 1
-        return None, evicted
+            evicted[index] += 1
+        return None, (evicted[0], evicted[1])
 
 
 # -- stage 1: pose correction -------------------------------------------------------------------------------

@@ -54,7 +54,9 @@ class ClassifierNodeConfig:
 
     model_path: str = param("", "model file written by the training tool (.npz, required)")
     publish_overlay: bool = param(True, "publish /weedseg/overlay (needs /weedseg/coloured/image)")
-    pairing_capacity: int = param(5, "classified clouds/images kept while waiting for the same-stamp partner", min=1, max=100)
+    pairing_capacity: int = param(
+        30, "classified clouds/images kept while waiting for the same-stamp partner (the images wait out the "
+        "feature extractor: 3 s at 10 Hz)", min=1, max=100)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -115,9 +117,11 @@ class ClassifierNode(WeedsegNode):
         self._pair(IMAGE, header_stamp_ns(msg, "coloured image"), msg)
 
     def _pair(self, index: int, stamp_ns: int, item: Any) -> None:
-        pair, evicted = self.pairs.add(index, stamp_ns, item)
-        for _ in range(evicted):
-            self.diagnostics.drop("overlay_unpaired", "a classified cloud or image never got its same-stamp partner")
+        pair, (clouds_evicted, images_evicted) = self.pairs.add(index, stamp_ns, item)
+        for _ in range(clouds_evicted):
+            self.diagnostics.drop("overlay_unpaired", "a classified cloud's image never came: no overlay for it")
+        for _ in range(images_evicted):  # the colouriser sends every frame's image; the extractor may skip frames
+            self.diagnostics.unmatched("overlay_image_unused", "an image whose cloud was not classified")
         if pair is None:
             return
         classified, image_msg = pair
