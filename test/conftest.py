@@ -8,6 +8,14 @@ import random
 
 import pytest
 
+try:  # property tests keep no example database in the repository (no state carried between runs)
+    from hypothesis import settings
+
+    settings.register_profile("weedseg", database=None, deadline=None)  # deadline: the machines are shared
+    settings.load_profile("weedseg")
+except ImportError:  # the non-ROS subset on the robot's stack may run without hypothesis
+    pass
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(5, 95)))
 

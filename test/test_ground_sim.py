@@ -26,8 +26,9 @@ def test_vlp16_correction_beats_the_nominal_pose_on_the_simulated_field() -> Non
         assert set(frame.cloud.dtype.names) == set(levelled.dtype.names)
     rms = np.sqrt(np.mean(np.square(errors), axis=0))
     rms_nominal = np.sqrt(np.mean(np.square(nominal), axis=0))
-    assert rms[0] < np.radians(0.4) and rms[1] < np.radians(0.4) and rms[2] < 0.012
-    assert np.all(rms < rms_nominal)
+    # Measured 0.12 deg / 0.16 deg / 0.60 cm here; the nominal pose is 0.37 deg / 0.39 deg / 1.16 cm.
+    assert rms[0] < np.radians(0.2) and rms[1] < np.radians(0.25) and rms[2] < 0.008
+    assert np.all(rms < 0.7 * rms_nominal)
 
 
 def test_line_scan_on_the_simulated_field_pitch_and_imu() -> None:
@@ -60,6 +61,7 @@ def test_line_scan_on_the_simulated_field_pitch_and_imu() -> None:
             errors.append(np.array([est.roll, est.pitch, est.z]) - true)
         results[mode] = np.sqrt(np.mean(np.square(errors[len(frames) // 4:]), axis=0))
     nominal = np.sqrt(np.mean(np.square(truth[len(frames) // 4:]), axis=0))
-    assert results["none"][1] < 0.7 * nominal[1] and results["none"][2] < nominal[2]
+    # Measured pitch 0.49 deg against 1.44 deg nominal.
+    assert results["none"][1] < 0.45 * nominal[1] and results["none"][2] < nominal[2]
     assert results["replace"][0] < np.radians(0.3) and results["replace"][1] < np.radians(0.3)
     assert results["replace"][2] < nominal[2]

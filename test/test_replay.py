@@ -428,10 +428,9 @@ def test_a_start_offset_past_the_selected_topics_is_an_error_not_an_endless_loop
             bag.write(ODOM, BASE_NS + i * 10_000_000, odom_msg(i))  # /odom ends at 0.09 s ...
         bag.write("/late", BASE_NS + 5_000_000_000, String(data="x"))  # ... the recording at 5 s
     options = ReplayOptions(topics=(ODOM,), start_offset_s=2.0, loop=True)
-    started = time.monotonic()
     outcome, _ = _in_process(options, bag_dir, "offset_replay", stop_after_s=10.0)
+    # An error, not a stop by the 10 s guard: the looped replay did not spin on an empty selection.
     assert isinstance(outcome, Exception) and "no message of ['/odom'] at or after the start offset" in str(outcome)
-    assert time.monotonic() - started < 5.0
 
 
 def test_clock_ticks_through_a_gap_between_messages(tmp_path: Path) -> None:

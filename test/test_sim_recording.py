@@ -119,6 +119,7 @@ def test_recording_is_deterministic_across_workers_and_storage(tmp_path: Path,
     first, second = read_all(path), read_all(other)
     assert first.keys() == second.keys()
     for topic in first:
+        assert len(first[topic]) == len(second[topic]), topic
         for (t1, m1, _), (t2, m2, _) in zip(first[topic], second[topic]):
             assert t1 == t2 and m1 == m2, topic
     with pytest.raises(BagError):

@@ -150,3 +150,17 @@ def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_
     assert [stamp for stamp, _ in stage.waiting] == [S0 + 100 * MS, S0 + 200 * MS]  # the failing head is gone
     ready = stage.add_odometry(S0 + 300 * MS, planar_transform(0.0, 0.0, 0.0))
     assert [stamp for stamp, _ in ready] == [S0 + 100 * MS, S0 + 200 * MS]
+
+
+def test_exact_stamp_pairs_evict_per_stream():
+    from weedseg_ros.core.stages import ExactStampPairs
+
+    pairs = ExactStampPairs(capacity=2)
+    assert pairs.add(1, 10, "image 10") == (None, (0, 0))
+    assert pairs.add(1, 20, "image 20") == (None, (0, 0))
+    assert pairs.add(1, 30, "image 30") == (None, (0, 1))  # beyond the capacity: the oldest image goes
+    assert pairs.add(0, 5, "cloud 5") == (None, (0, 0))
+    assert pairs.add(0, 5, "cloud 5 again") == (None, (1, 0))  # an equal stamp replaces the waiting one
+    # A completed pair discards what is older on both streams: cloud 5 and image 20 can never pair now.
+    assert pairs.add(0, 30, "cloud 30") == (("cloud 30", "image 30"), (1, 1))
+    assert len(pairs) == 0
