@@ -74,6 +74,18 @@ def test_umbrella_cli_help_and_version():
     assert bad.returncode == 2 and "unknown subcommand" in bad.stderr
 
 
+def test_bag_tools_without_rosbags_say_what_to_install():
+    """On the robot rosbags comes from pip (no rosdep key): without it a bag tool prints one line, no traceback."""
+    code = ("import sys; sys.modules['rosbags'] = None; from weedseg_ros.tools.cli import main; "
+            "sys.exit(main(['replay', 'some_bag']))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                            env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("weedseg_ros replay: error: the bag tools need rosbags (")
+    assert lines[0].endswith("python3 -m pip install --user --break-system-packages rosbags==0.11.9")
+
+
 @pytest.fixture(scope="module")
 def colcon_install(tmp_path_factory) -> Path:
     """Build the package with colcon into a fresh workspace, exactly as on a robot."""

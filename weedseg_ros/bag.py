@@ -36,18 +36,23 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
-from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
-from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
+from weedseg_ros.errors import BagError, MissingDependencyError
 
-from weedseg_ros.errors import BagError
+try:
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+    from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
+    from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
+except ModuleNotFoundError as err:  # not on the robot unless installed: it has no rosdep key
+    raise MissingDependencyError(
+        f"the bag tools need rosbags ({err}): python3 -m pip install --user --break-system-packages rosbags==0.11.9"
+    ) from err
 
 __all__ = [
     "BagMessage",

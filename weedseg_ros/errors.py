@@ -57,6 +57,10 @@ class ModelFileError(WeedsegError, ValueError):
     """A model file is corrupt, truncated, of an unknown version, or does not match the configuration."""
 
 
+class MissingDependencyError(WeedsegError, ImportError):
+    """An optional package that a tool needs (e.g. rosbags for the bag tools) is not installed."""
+
+
 class BagError(WeedsegError, OSError):
     """A recording is missing, corrupt, or holds a topic/type that cannot be handled."""
 

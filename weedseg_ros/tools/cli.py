@@ -74,7 +74,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         top.error(f"unknown subcommand {name!r} (choose from {', '.join(SUBCOMMANDS)})")
     module_name, text = SUBCOMMANDS[name]
-    module = importlib.import_module(module_name)
+    try:
+        module = importlib.import_module(module_name)
+    except WeedsegError as err:  # e.g. a missing optional package: one line, not a traceback
+        print(f"weedseg_ros {name}: error: {err}", file=sys.stderr)
+        return 2
     try:
         return console_main(f"weedseg_ros {name}", text, module.add_arguments, module.run, rest)
     except KeyboardInterrupt:
