@@ -164,3 +164,33 @@ def test_exact_stamp_pairs_evict_per_stream():
     # A completed pair discards what is older on both streams: cloud 5 and image 20 can never pair now.
     assert pairs.add(0, 30, "cloud 30") == (("cloud 30", "image 30"), (1, 1))
     assert len(pairs) == 0
+
+
+def test_classification_stage_applies_the_plant_vote_and_unknown_below():
+    """The stage runs what the classifier node and the offline runner configure: the plant-object vote
+    (``smoothing.component_radius``) and ``unknown_below``."""
+    from weedseg_ros.core.classifier import KMeansClassifier
+    from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
+    from weedseg_ros.core.model_file import TrainedModel
+    from weedseg_ros.core.smoothing import SmoothingConfig
+    from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage
+
+    model = TrainedModel(KMeansClassifier(np.array([[0.0], [1.0], [2.0]]), np.array([SOIL, CROP, WEED])), ("f",))
+    # A crop plant: 20 points 1 cm apart, three of which look like weed; and a separate weed 0.5 m away.
+    cloud = np.zeros(25, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("f", "<f4")])
+    cloud["x"][:20] = np.arange(20) * 0.01
+    cloud["f"][:20] = 1.0
+    cloud["f"][[5, 6, 12]] = 2.0
+    cloud["x"][20:], cloud["f"][20:] = 0.5 + np.arange(5) * 0.01, 2.0
+    voting = ClassificationStage(model, ClassificationConfig(), SmoothingConfig(component_radius=0.03))
+    _, labels = voting.classify(cloud)
+    assert np.all(labels[:20] == CROP) and np.all(labels[20:] == WEED)
+    plain = ClassificationStage(model, ClassificationConfig(), SmoothingConfig(component_radius=0.0))
+    _, labels = plain.classify(cloud)
+    assert np.all(labels[[5, 6, 12]] == WEED)
+    ambiguous = cloud.copy()
+    ambiguous["f"][20:] = 1.5  # midway between crop and weed
+    strict = ClassificationStage(model, ClassificationConfig(unknown_below=0.9), SmoothingConfig(component_radius=0.0))
+    classified, labels = strict.classify(ambiguous)
+    assert np.all(labels[20:] == UNKNOWN) and np.all(labels[:5] == CROP)
+    assert np.all(classified["confidence"][20:] < 0.9)
