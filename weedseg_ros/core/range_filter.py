@@ -141,9 +141,11 @@ def smooth_ranges(cloud: np.ndarray, half_window: int, tolerance: float, *,
         scale[taken] = smoothed[on_line] / line_range[on_line]
     scale[~(valid & np.isfinite(scale))] = 1.0
     out = flat.copy()
-    for name in ("x", "y", "z", "range"):
-        if name in (out.dtype.names or ()) and (name != "range" or out.dtype[name].kind in "fiu"):
-            out[name] = _scaled(flat[name], scale)
+    scaled_fields = ["x", "y", "z"]
+    if "range" in out.dtype.names and out.dtype["range"].kind in "fiu":  # Ouster, LaserScan-derived clouds
+        scaled_fields.append("range")
+    for name in scaled_fields:
+        out[name] = _scaled(flat[name], scale)
     return out.reshape(cloud.shape), layout
 
 

@@ -9,9 +9,10 @@ image restamped with the cloud's stamp).  The extractor's latched ``/weedseg/fea
 against the model too: while it announces other features (parameters, colour reference) than the model was
 trained on, feature clouds are dropped (``feature_mismatch``) and the mismatch is logged.  Publishes
 
-* ``/weedseg/classified`` (PointCloud2, RELIABLE): x, y, z, ``rgb`` (class colour, or the point's own colour
-  with ``colour_mode: original``), ``label`` UINT8 (``core/labels.py``), ``confidence`` FLOAT32, and every
-  other input field except the feature fields (kept with ``keep_features``);
+* ``/weedseg/classified`` (PointCloud2, reliable unless ``qos.output_reliability`` says otherwise): x, y, z,
+  ``rgb`` (class colour, or the point's own colour with ``colour_mode: original``), ``label`` UINT8
+  (``core/labels.py``), ``confidence`` FLOAT32, and every other input field except the feature fields (kept
+  with ``keep_features``);
 * ``/weedseg/overlay`` (Image rgb8): classified points with a pixel (``u``, ``v``) drawn in class colours into
   the same-stamp camera image.
 """

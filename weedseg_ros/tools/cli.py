@@ -62,6 +62,16 @@ def console_main(
         return 2
 
 
+CALIBRATION_FILE = "calibration.yaml"  # a simulated recording's extrinsics, next to its metadata.yaml
+
+
+def add_params_argument(parser: argparse.ArgumentParser) -> None:
+    """``--params FILE ...``: the parameter files of the node graph (later ones win), as the nodes get them."""
+    parser.add_argument("--params", nargs="+", default=None, metavar="FILE",
+                        help=f"parameter files, later ones win (default: config/weedseg.yaml + the recording's "
+                             f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``weedseg_ros`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -88,12 +98,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 if __name__ == "__main__":
     sys.exit(main())
 
-
-CALIBRATION_FILE = "calibration.yaml"  # a simulated recording's extrinsics, next to its metadata.yaml
-
-
-def add_params_argument(parser: argparse.ArgumentParser) -> None:
-    """``--params FILE ...``: the parameter files of the node graph (later ones win), as the nodes get them."""
-    parser.add_argument("--params", nargs="+", default=None, metavar="FILE",
-                        help=f"parameter files, later ones win (default: config/weedseg.yaml + the recording's "
-                             f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot")

@@ -54,7 +54,6 @@ __all__ = [
     "run_recording",
     "recording_param_files",
     "param_files_for",
-    "add_params_argument",
     "load_feature_table",
     "add_arguments",
     "run",
@@ -133,12 +132,12 @@ def param_files_for(bag_dir: str | Path, params: Sequence[str | Path] | None) ->
     camera image."""
     if params is not None:
         return [Path(p) for p in params]
-    if not (Path(bag_dir) / CALIBRATION_FILE).is_file():
+    files = recording_param_files(bag_dir)
+    if Path(bag_dir) / CALIBRATION_FILE not in files:
         print(f"warning: {bag_dir} has no {CALIBRATION_FILE} and no --params were given: lidar_to_base and "
               "camera_to_base are the defaults (zeros); give --params my_robot.yaml (your robot's parameter file)",
               file=sys.stderr)
-    return recording_param_files(bag_dir)
-
+    return files
 
 
 # -- the graph -------------------------------------------------------------------------------------------
@@ -305,8 +304,8 @@ def run_recording(
     """Frames of ``bag_dir`` processed by the graph's stages, in the order the recording completes them."""
     from weedseg_ros.bag import BagReader, message_class
 
-    files = recording_param_files(bag_dir) if param_files is None else list(param_files)
     if graph is None:
+        files = param_files_for(bag_dir, param_files)
         graph = OfflineGraph(GraphParameters.from_files(files, overrides), model=model, feature_config=feature_config,
                              colour_reference=colour_reference, extract_features=extract_features,
                              frame_stride=frame_stride)
@@ -395,8 +394,7 @@ def load_feature_table(
     tables = []
     frame_index = 0
     for bag in bags:
-        files = param_files_for(bag, param_files)
-        results = run_recording(bag, param_files=files, feature_config=feature_config,
+        results = run_recording(bag, param_files=param_files, feature_config=feature_config,
                                 colour_reference=colour_reference, max_frames=max_frames, frame_stride=frame_stride)
         if progress:
             from tqdm import tqdm
