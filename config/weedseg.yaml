@@ -1,9 +1,10 @@
-# weedseg_ros parameters: one section per node, every parameter with its default.
+# weedseg_ros parameters: one section per node, every parameter with its default. '/**/' makes a section
+# apply in any namespace (__ns:=/robot1); write /robot1/<node> for one namespace only.
 # Generated from the nodes' declarations (descriptions as comments); all parameters are read at start-up.
 # Doubles are written with a decimal point: rclpy refuses 1 for a double (the nodes accept it anyway), and
 # rcl refuses a list that mixes 0 and 0.3 before any node starts.
 
-pose_corrector:
+/**/pose_corrector:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
     qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
@@ -50,7 +51,7 @@ pose_corrector:
     imu_to_base: [0.0, 0.0, 0.0]  # IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's attitude is turned into base_link's with it (each value in [-3.141592653589793, 3.141592653589793])
     random_state: 0  # seed of the hypothesis sampler (in [0, inf])
 
-scan_integrator:
+/**/scan_integrator:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
     qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
@@ -88,7 +89,7 @@ scan_integrator:
     odometry.jump_translation: 0.5  # a step between two poses larger than this is reported as a jump [m] (0: off) (in [0.0, 1000.0])
     odometry.jump_rotation: 0.5  # a rotation step larger than this is reported as a jump [rad] (0: off) (in [0.0, 7.0])
 
-colouriser:
+/**/colouriser:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
     qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
@@ -127,7 +128,7 @@ colouriser:
     odometry.jump_translation: 0.5  # a step between two poses larger than this is reported as a jump [m] (0: off) (in [0.0, 1000.0])
     odometry.jump_rotation: 0.5  # a rotation step larger than this is reported as a jump [rad] (0: off) (in [0.0, 7.0])
 
-feature_extractor:
+/**/feature_extractor:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
     qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
@@ -161,7 +162,7 @@ feature_extractor:
     vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
     vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
 
-classifier:
+/**/classifier:
   ros__parameters:
     qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
     qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])

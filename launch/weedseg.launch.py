@@ -1,9 +1,11 @@
 """Start the five weedseg_ros nodes with config/weedseg.yaml (for robots with ``ros2 launch``).
 
-    ros2 launch weedseg_ros weedseg.launch.py [params_file:=/path/to/weedseg.yaml]
+    ros2 launch weedseg_ros weedseg.launch.py [params_file:=/path/to/my_robot.yaml] [namespace:=robot1]
 
-A plain list of nodes; the same graph runs in one process with ``ros2 run weedseg_ros weedseg_all``
-(the tested way to start it).  Topics are the defaults of docs/ARCHITECTURE.md; remap here if needed.
+A plain list of nodes; the same graph runs in one process with ``ros2 run weedseg_ros weedseg_all`` (both
+ways are tested end to end, as processes started from the installed executables).  Topics are relative
+(docs/ARCHITECTURE.md), so ``namespace`` moves the whole graph, inputs included (``/robot1/odom``,
+``/robot1/weedseg/classified``); the parameter file's ``/**/<node>`` sections apply in any namespace.
 """
 
 import os
@@ -18,13 +20,21 @@ from launch_ros.actions import Node
 def generate_launch_description():
     default_params = os.path.join(get_package_share_directory("weedseg_ros"), "config", "weedseg.yaml")
     params = [LaunchConfiguration("params_file")]
-    return LaunchDescription(
-        [
-            DeclareLaunchArgument("params_file", default_value=default_params, description="weedseg parameter file"),
-            Node(package="weedseg_ros", executable="pose_corrector", name="pose_corrector", parameters=params, output="screen"),
-            Node(package="weedseg_ros", executable="scan_integrator", name="scan_integrator", parameters=params, output="screen"),
-            Node(package="weedseg_ros", executable="colouriser", name="colouriser", parameters=params, output="screen"),
-            Node(package="weedseg_ros", executable="feature_extractor", name="feature_extractor", parameters=params, output="screen"),
-            Node(package="weedseg_ros", executable="classifier", name="classifier", parameters=params, output="screen"),
-        ]
-    )
+    namespace = LaunchConfiguration("namespace")
+    arguments = [
+        DeclareLaunchArgument("params_file", default_value=default_params, description="weedseg parameter file"),
+        DeclareLaunchArgument("namespace", default_value="", description="namespace of the nodes and their topics"),
+    ]
+    nodes = [
+        Node(package="weedseg_ros", executable="pose_corrector", name="pose_corrector", namespace=namespace, parameters=params,
+             output="screen"),
+        Node(package="weedseg_ros", executable="scan_integrator", name="scan_integrator", namespace=namespace, parameters=params,
+             output="screen"),
+        Node(package="weedseg_ros", executable="colouriser", name="colouriser", namespace=namespace, parameters=params,
+             output="screen"),
+        Node(package="weedseg_ros", executable="feature_extractor", name="feature_extractor", namespace=namespace, parameters=params,
+             output="screen"),
+        Node(package="weedseg_ros", executable="classifier", name="classifier", namespace=namespace, parameters=params,
+             output="screen"),
+    ]
+    return LaunchDescription(arguments + nodes)

@@ -65,10 +65,10 @@ def model_for(groups: list[str], tmp_path: Path, centres: np.ndarray | None = No
 
 def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
     sections = yaml.safe_load(PARAMS.read_text())
-    assert list(sections) == EXECUTABLES
+    assert list(sections) == [f"/**/{name}" for name in EXECUTABLES]  # every namespace (__ns) takes them
     model = model_for(list(FeatureConfig().groups), tmp_path)
     for cls, name in zip(NODE_CLASSES, EXECUTABLES):
-        values = sections[name]["ros__parameters"]
+        values = sections[f"/**/{name}"]["ros__parameters"]
         cli = ["--ros-args", "--params-file", str(PARAMS)]
         if name == "classifier":
             cli += ["-p", f"model_path:={model}"]
@@ -102,6 +102,8 @@ def test_launch_file_lists_the_five_nodes_with_the_parameter_file():
     assert [ast.literal_eval(k["name"]) for k in keywords] == EXECUTABLES
     assert all(ast.literal_eval(k["package"]) == "weedseg_ros" for k in keywords)
     assert all("parameters" in k for k in keywords)
+    assert all(getattr(k.get("namespace"), "id", None) == "namespace" for k in keywords)  # launch argument
+    assert 'DeclareLaunchArgument("namespace"' in LAUNCH.read_text()
     assert "weedseg.yaml" in LAUNCH.read_text()
     setup = (REPO / "setup.py").read_text()
     for exe in EXECUTABLES:
@@ -140,11 +142,11 @@ def test_whole_graph_in_one_process(context, tmp_path):
     for name, section in sections.items():
         values = section["ros__parameters"]
         values.update(camera_to_base=list(camera_to_base), lidar_to_base=list(lidar_to_base), **{"diagnostics.period": 0.2})
-        if name in ("feature_extractor", "classifier"):
+        if name in ("/**/feature_extractor", "/**/classifier"):
             values.update(groups=["colour"], histogram_matching=False)
-    sections["scan_integrator"]["ros__parameters"]["point_time_field"] = ""  # the synthetic scans have no per-point time
-    sections["colouriser"]["ros__parameters"]["drop_invalid"] = False  # keep (and flag) points outside the image
-    sections["classifier"]["ros__parameters"]["model_path"] = model
+    sections["/**/scan_integrator"]["ros__parameters"]["point_time_field"] = ""  # the synthetic scans have no per-point time
+    sections["/**/colouriser"]["ros__parameters"]["drop_invalid"] = False  # keep (and flag) points outside the image
+    sections["/**/classifier"]["ros__parameters"]["model_path"] = model
     params = tmp_path / "params.yaml"
     params.write_text(yaml.dump(sections, Dumper=_NoAliases))
 
@@ -216,7 +218,8 @@ def render_parameter_file(context, tmp_dir: Path) -> str:
     """config/weedseg.yaml as the nodes declare it: every parameter, its default, its description."""
     model = model_for(list(FeatureConfig().groups), tmp_dir)
     lines = [
-        "# weedseg_ros parameters: one section per node, every parameter with its default.",
+        "# weedseg_ros parameters: one section per node, every parameter with its default. '/**/' makes a section",
+        "# apply in any namespace (__ns:=/robot1); write /robot1/<node> for one namespace only.",
         "# Generated from the nodes' declarations (descriptions as comments); all parameters are read at start-up.",
         "# Doubles are written with a decimal point: rclpy refuses 1 for a double (the nodes accept it anyway), and",
         "# rcl refuses a list that mixes 0 and 0.3 before any node starts.",
@@ -228,7 +231,7 @@ def render_parameter_file(context, tmp_dir: Path) -> str:
         overrides = [Parameter("model_path", value=model)] if name == "classifier" else []
         node = cls(context=context, parameter_overrides=overrides)
         try:
-            lines += [f"{name}:", "  ros__parameters:"]
+            lines += [f"/**/{name}:", "  ros__parameters:"]
             for key in node._parameters:
                 if key in BUILTIN:
                     continue

@@ -134,8 +134,8 @@ def test_cli_writes_linescan_recording_with_calibration(tmp_path: Path, capsys: 
     assert code == 0 and "wrote" in capsys.readouterr().out
     calibration = yaml.safe_load((out / "calibration.yaml").read_text())
     params = calibration["/**"]["ros__parameters"]
-    assert calibration["pose_corrector"]["ros__parameters"]["sensor"] == "linescan"
-    assert calibration["scan_integrator"]["ros__parameters"]["max_scans"] >= 25  # >= 1 s of the 25 Hz scanner
+    assert calibration["/**/pose_corrector"]["ros__parameters"]["sensor"] == "linescan"
+    assert calibration["/**/scan_integrator"]["ros__parameters"]["max_scans"] >= 25  # >= 1 s of the 25 Hz scanner
     assert all(isinstance(v, float) for v in params["lidar_to_base"] + params["camera_to_base"])
     assert len(params["lidar_to_base"]) == 6 and len(params["camera_to_base"]) == 6
     config = config_from_dict(json.loads((out / "sim_config.json").read_text()))

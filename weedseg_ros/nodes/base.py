@@ -339,7 +339,7 @@ def header_stamp_ns(msg: Any, what: str = "message") -> int:
 
 
 #: Latched JSON description of the features the extractor computes (core.model_file.feature_fingerprint).
-TOPIC_FEATURE_DESCRIPTION = "/weedseg/features/description"
+TOPIC_FEATURE_DESCRIPTION = "weedseg/features/description"
 
 
 def latched_qos() -> QoSProfile:
@@ -592,10 +592,15 @@ class WeedsegNode(Node):
 
     def subscribe(self, msg_type: type, topic: str, callback: Callable[[Any], None], qos: QoSProfile, *,
                   expected: bool = True) -> Any:
-        """Subscribe :meth:`guarded` ``callback`` to ``topic``; an ``expected`` input's silence makes the status WARN."""
-        subscription = self.create_subscription(msg_type, topic, self.guarded(topic, callback), qos)
+        """Subscribe :meth:`guarded` ``callback`` to ``topic``; an ``expected`` input's silence makes the status WARN.
+
+        Topics are relative, so ``__ns`` namespaces the graph; diagnostics name an input by the topic it
+        resolves to (namespace and remapping applied), the name ``ros2 topic list`` shows.
+        """
+        name = self.resolve_topic_name(topic)
+        subscription = self.create_subscription(msg_type, topic, self.guarded(name, callback), qos)
         if expected:
-            self.diagnostics.expect_input(topic)
+            self.diagnostics.expect_input(name)
         return subscription
 
     def guarded(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:

@@ -80,14 +80,14 @@ class ClassifierNode(WeedsegNode):
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         # Reliable by default (the manipulator must see every cloud); qos.output_reliability overrides it, as
         # for every output (e.g. best effort for a monitor over a radio link).
-        self.pub_classified = self.create_publisher(PointCloud2, "/weedseg/classified", self.output_qos())
-        self.subscribe(PointCloud2, "/weedseg/features", self.on_features, self.output_qos())
+        self.pub_classified = self.create_publisher(PointCloud2, "weedseg/classified", self.output_qos())
+        self.subscribe(PointCloud2, "weedseg/features", self.on_features, self.output_qos())
         #: why the extractor's features are not the model's (None: they are, or no description came yet)
         self.feature_mismatch: str | None = None
         self.subscribe(String, TOPIC_FEATURE_DESCRIPTION, self.on_feature_description, latched_qos(), expected=False)
         if self.config.publish_overlay:
-            self.pub_overlay = self.create_publisher(Image, "/weedseg/overlay", self.output_qos())
-            self.subscribe(Image, "/weedseg/coloured/image", self.on_image, self.output_qos(), expected=False)
+            self.pub_overlay = self.create_publisher(Image, "weedseg/overlay", self.output_qos())
+            self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos(), expected=False)
         self.get_logger().info(
             f"model {self.config.model_path}: {self.model.kind}, classes {list(self.model.class_names)}, "
             f"{len(self.model.feature_names)} features"

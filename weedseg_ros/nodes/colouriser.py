@@ -35,7 +35,7 @@ from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
 from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
 
-TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO = "/weedseg/integrated", "/camera/image_raw", "/camera/camera_info"
+TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO = "weedseg/integrated", "camera/image_raw", "camera/camera_info"
 
 
 def _decode_cloud(msg: PointCloud2) -> Any:
@@ -58,8 +58,8 @@ class ColouriserNode(WeedsegNode):
             check_image=check_colour_image,
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event, on_unmatched=self.diagnostics.unmatched,
         )
-        self.pub_cloud = self.create_publisher(PointCloud2, "/weedseg/coloured", self.output_qos())
-        self.pub_image = self.create_publisher(Image, "/weedseg/coloured/image", self.output_qos())
+        self.pub_cloud = self.create_publisher(PointCloud2, "weedseg/coloured", self.output_qos())
+        self.pub_image = self.create_publisher(Image, "weedseg/coloured/image", self.output_qos())
         self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos())
         image_subscription = self.subscribe(Image, TOPIC_IMAGE, self.on_image, self.sensor_qos())
         if self.colouriser_config.rectified and image_subscription.topic_name.endswith("image_raw"):
@@ -67,8 +67,8 @@ class ColouriserNode(WeedsegNode):
                 f"rectified: true projects onto the rectified image, but {image_subscription.topic_name} is the raw "
                 "one: remap it to the rectified topic (e.g. image_raw:=image_rect_color)")
         self.subscribe(CameraInfo, TOPIC_INFO, self.on_camera_info, self.sensor_qos())
-        self.subscribe(Odometry, "/odom", self.on_odometry, self.state_qos())
-        self.subscribe(PoseStamped, "/weedseg/ground", self.on_ground, self.output_qos())
+        self.subscribe(Odometry, "odom", self.on_odometry, self.state_qos())
+        self.subscribe(PoseStamped, "weedseg/ground", self.on_ground, self.output_qos())
 
     @property
     def history(self) -> Any:

@@ -70,14 +70,14 @@ class FeatureExtractorNode(WeedsegNode):
                 "matching); give it the classifier's model file so they are what the model was trained on")
         self.needs_image = bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
-        self.pub_features = self.create_publisher(PointCloud2, "/weedseg/features", self.output_qos())
+        self.pub_features = self.create_publisher(PointCloud2, "weedseg/features", self.output_qos())
         # What these features are (names, parameters, colour reference), latched for the classifier to check.
         self.pub_description = self.create_publisher(String, TOPIC_FEATURE_DESCRIPTION, latched_qos())
         description = feature_fingerprint(self.extractor.feature_names, self.feature_config, colour_reference)
         self.pub_description.publish(String(data=json.dumps(description, sort_keys=True)))
-        self.subscribe(PointCloud2, "/weedseg/coloured", self.on_cloud, self.output_qos())
+        self.subscribe(PointCloud2, "weedseg/coloured", self.on_cloud, self.output_qos())
         if self.needs_image:
-            self.subscribe(Image, "/weedseg/coloured/image", self.on_image, self.output_qos())
+            self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos())
         self.get_logger().info(f"{len(self.extractor.feature_names)} features: groups {list(self.extractor.groups)}")
 
     def on_cloud(self, msg: PointCloud2) -> None:

@@ -36,16 +36,16 @@ class PoseCorrectorNode(WeedsegNode):
         self.config = declare_config(self, GroundConfig, shared={"lidar_to_base": self.frames.lidar_to_base})
         self.corrector = PoseCorrector(self.config)
         self.stage = PoseStage(self.corrector, on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event)
-        self.pub_levelled = self.create_publisher(PointCloud2, "/weedseg/levelled", self.output_qos())
-        self.pub_ground = self.create_publisher(PoseStamped, "/weedseg/ground", self.output_qos())
+        self.pub_levelled = self.create_publisher(PointCloud2, "weedseg/levelled", self.output_qos())
+        self.pub_ground = self.create_publisher(PoseStamped, "weedseg/ground", self.output_qos())
         if self.config.sensor == "linescan":
-            self.scan_topic = "/scan"
+            self.scan_topic = "scan"
             self.subscribe(LaserScan, self.scan_topic, self.on_laserscan, self.sensor_qos())
         else:
-            self.scan_topic = "/lidar/points"
+            self.scan_topic = "lidar/points"
             self.subscribe(PointCloud2, self.scan_topic, self.on_cloud, self.sensor_qos())
         if self.config.imu_mode != "none":
-            self.subscribe(Imu, "/imu", self.on_imu, self.state_qos())
+            self.subscribe(Imu, "imu", self.on_imu, self.state_qos())
 
     def on_cloud(self, msg: PointCloud2) -> None:
         """A 3-D lidar scan."""

@@ -37,9 +37,9 @@ class ScanIntegratorNode(WeedsegNode):
             self.integrator_config, self.odometry_config, self.wait_config,
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event,
         )
-        self.pub_integrated = self.create_publisher(PointCloud2, "/weedseg/integrated", self.output_qos())
-        self.subscribe(PointCloud2, "/weedseg/levelled", self.on_scan, self.output_qos())
-        self.subscribe(Odometry, "/odom", self.on_odometry, self.state_qos())
+        self.pub_integrated = self.create_publisher(PointCloud2, "weedseg/integrated", self.output_qos())
+        self.subscribe(PointCloud2, "weedseg/levelled", self.on_scan, self.output_qos())
+        self.subscribe(Odometry, "odom", self.on_odometry, self.state_qos())
 
     @property
     def history(self) -> Any:

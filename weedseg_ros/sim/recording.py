@@ -70,9 +70,10 @@ LINESCAN_INTEGRATED_SCANS = 50
 def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
     """The parameters a node graph needs to process the recording, by parameter-file section.
 
-    ``/**`` (every node): the frames and the sensor mounts; ``pose_corrector``: the lidar kind and the nominal
-    height of base_link (the simulator's base_link lies on the wheel-contact plane); for a line scanner,
-    ``scan_integrator``: enough scans per integrated cloud to cover the camera's view.  What the recording
+    ``/**`` (every node): the frames and the sensor mounts; ``/**/pose_corrector``: the lidar kind and the
+    nominal height of base_link (the simulator's base_link lies on the wheel-contact plane); for a line scanner,
+    ``/**/scan_integrator``: enough scans per integrated cloud to cover the camera's view.  ``/**/`` makes a
+    section apply in any namespace (``__ns``), as config/weedseg.yaml does.  What the recording
     is (preset, seed, day, frames, encoding) is in ``sim_config.json``, not in parameters no node declares.
     """
     config = sim.config
@@ -84,13 +85,13 @@ def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
             "odom_frame": ODOM_FRAME,
             "base_frame": BASE_FRAME,
         },
-        "pose_corrector": {
+        "/**/pose_corrector": {
             "sensor": "cloud3d" if config.sensor == "vlp16" else "linescan",
             "nominal_height": 0.0,
         },
     }
     if config.sensor != "vlp16":
-        sections["scan_integrator"] = {"max_scans": LINESCAN_INTEGRATED_SCANS}
+        sections["/**/scan_integrator"] = {"max_scans": LINESCAN_INTEGRATED_SCANS}
     return sections
 
 

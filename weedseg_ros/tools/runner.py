@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -48,6 +49,7 @@ from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument
 __all__ = [
     "DEFAULT_PARAMS",
     "NODE_NAMES",
+    "section_matches_node",
     "GraphParameters",
     "FrameResult",
     "OfflineGraph",
@@ -74,6 +76,18 @@ TOPIC_IMU = "/imu"
 
 
 # -- parameters --------------------------------------------------------------------------------------------
+def section_matches_node(section: str, node_fqn: str) -> bool:
+    """Whether a parameter file section applies to the node ``node_fqn`` (``/namespace/name``), as in rcl.
+
+    A section is a fully qualified node name, ``/`` prepended if missing (``pose_corrector`` is the node in
+    the root namespace only), where ``/*`` stands for one name token and ``/**`` for any number of them:
+    ``/**`` is every node, ``/**/pose_corrector`` that node in any namespace.
+    """
+    pattern = section if section.startswith("/") else "/" + section
+    regex = re.escape(pattern).replace(r"/\*\*", r"(?:/[^/]+)*").replace(r"/\*", r"/[^/]+")
+    return re.fullmatch(regex, node_fqn) is not None
+
+
 @dataclasses.dataclass(frozen=True)
 class GraphParameters:
     """Flat parameters per node, merged from ROS 2 parameter files in order (later files win)."""
@@ -100,10 +114,9 @@ class GraphParameters:
                 if params is None:
                     continue
                 flat = flatten_parameters(params)
-                key = str(section).strip("/")
-                targets = NODE_NAMES if key in ("**", "*") else [key] if key in per_node else []
-                for name in targets:
-                    per_node[name].update(flat)
+                for name in per_node:
+                    if section_matches_node(str(section), "/" + name):
+                        per_node[name].update(flat)
         for name, values in (overrides or {}).items():
             per_node.setdefault(name, {}).update(values)
         return cls(per_node, tuple(str(f) for f in files))
