@@ -3,8 +3,11 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import random
+import shutil
+import tempfile
 
 import pytest
 
@@ -18,6 +21,9 @@ except ImportError:  # the non-ROS subset on the robot's stack may run without h
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(5, 95)))
+if "ROS_LOG_DIR" not in os.environ:  # rcl's log files (also of node subprocesses) go away with the session
+    os.environ["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="weedseg-test-ros-log-")
+    atexit.register(shutil.rmtree, os.environ["ROS_LOG_DIR"], True)
 
 
 @pytest.fixture(scope="module")
