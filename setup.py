@@ -13,8 +13,8 @@ VERSION = re.search(r'__version__ = "([^"]+)"', (Path(__file__).parent / PACKAGE
 # Console scripts: `ros2 run weedseg_ros <name>` runs install/weedseg_ros/lib/weedseg_ros/<name>.
 CONSOLE_SCRIPTS = [
     "weedseg_ros = weedseg_ros.tools.cli:main",
-    "replay = weedseg_ros.tools.replay:main",
-    "record = weedseg_ros.tools.record:main",
+    "replay = weedseg_ros.tools.cli:replay_main",
+    "record = weedseg_ros.tools.cli:record_main",
     "simulate = weedseg_ros.tools.simulate:main",
     "pose_corrector = weedseg_ros.nodes.pose_corrector:main",
     "scan_integrator = weedseg_ros.nodes.scan_integrator:main",

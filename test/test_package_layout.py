@@ -86,6 +86,20 @@ def test_bag_tools_without_rosbags_say_what_to_install():
     assert lines[0].endswith("python3 -m pip install --user --break-system-packages rosbags==0.11.9")
 
 
+@pytest.mark.parametrize("script", ["replay", "record"])
+def test_standalone_bag_scripts_without_rosbags_say_what_to_install(script):
+    """``ros2 run weedseg_ros replay`` runs the console script of setup.py: the same one line as the umbrella."""
+    entry = dict(console_scripts())[script]
+    module, function = entry.split(":")
+    code = (f"import sys; sys.modules['rosbags'] = None; from {module} import {function}; "
+            f"sys.exit({function}(['some_bag']))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                            env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{script}: error: the bag tools need rosbags ("), result.stderr
+
+
 @pytest.fixture(scope="module")
 def colcon_install(tmp_path_factory) -> Path:
     """Build the package with colcon into a fresh workspace, exactly as on a robot."""

@@ -83,16 +83,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     name, rest = argv[0], argv[1:]
     if name not in SUBCOMMANDS:
         top.error(f"unknown subcommand {name!r} (choose from {', '.join(SUBCOMMANDS)})")
+    return _run_subcommand(name, f"weedseg_ros {name}", rest)
+
+
+def _run_subcommand(name: str, prog: str, argv: Sequence[str]) -> int:
+    """Import subcommand ``name``'s module and run it; an import that fails on a missing optional package
+    (:class:`WeedsegError`) is one line on stderr and exit code 2, not a traceback."""
     module_name, text = SUBCOMMANDS[name]
     try:
         module = importlib.import_module(module_name)
-    except WeedsegError as err:  # e.g. a missing optional package: one line, not a traceback
-        print(f"weedseg_ros {name}: error: {err}", file=sys.stderr)
+    except WeedsegError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
     try:
-        return console_main(f"weedseg_ros {name}", text, module.add_arguments, module.run, rest)
+        return console_main(prog, text, module.add_arguments, module.run, argv)
     except KeyboardInterrupt:
         return 130
+
+
+def _console_script(name: str) -> Callable[[Sequence[str] | None], int]:
+    def script(argv: Sequence[str] | None = None) -> int:
+        return _run_subcommand(name, name, list(sys.argv[1:] if argv is None else argv))
+
+    script.__name__ = script.__qualname__ = f"{name}_main"
+    script.__doc__ = f"Console script ``{name}`` (= ``weedseg_ros {name}``), imported only when run."
+    return script
+
+
+#: The stand-alone console scripts of the bag tools (``ros2 run weedseg_ros replay``): entry points here, not
+#: in their modules, so that a missing rosbags is reported as by ``weedseg_ros <tool>``.
+replay_main = _console_script("replay")
+record_main = _console_script("record")
 
 
 if __name__ == "__main__":
