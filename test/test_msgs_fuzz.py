@@ -239,3 +239,237 @@ def test_mutator_really_breaks_messages(seed: int) -> None:
         except ImageFormatError:
             rejected += 1
     assert rejected > 25
+
+
+# ---------------------------------------------------------------- a valid message after garbage, through a node
+#
+# The converters are called by nodes that keep state (synchroniser queues, odometry history, the newest scan
+# stamp).  Fuzzed messages the converters refuse are fed to the real rclpy node, all stamped like the valid
+# message that follows: each must be dropped and counted, and leave nothing behind that would keep the valid
+# message from being used, or make it come out wrong.
+
+def _ros_copy(variant: NS, msg: object) -> bool:
+    """Copy a (mutated) duck-typed message into the rclpy message ``msg``; False if a value does not fit its
+    ROS type (rclpy refuses it: such a message cannot be sent).  Fields the mutation deleted keep their default.
+
+    rclpy checks field types only when asked (``check_fields``; unchecked, an ill-typed field can crash the
+    serializer), so the checks are switched on for ``msg`` and each sub-message filled."""
+    import array
+
+    msg._check_fields = True
+    for name, value in vars(variant).items():
+        if isinstance(value, NS):
+            if not hasattr(msg, name) or not _ros_copy(value, getattr(msg, name)):
+                return False
+            continue
+        candidates = [value]
+        if isinstance(value, np.ndarray):
+            candidates = [array.array("B", value.tobytes())] if value.dtype == np.uint8 else [value, value.tolist()]
+        for candidate in candidates:
+            try:
+                setattr(msg, name, candidate)
+                break
+            except (AssertionError, TypeError, ValueError, OverflowError, AttributeError):
+                continue
+        else:
+            return False
+    return True
+
+
+def _garbage(make_base, paths, msg_type, refused, rng: np.random.Generator, count: int, prepare=None) -> list:
+    """``count`` rclpy messages of ``msg_type`` mutated from ``make_base()`` for which ``refused(msg)`` holds.
+
+    Each is taken through the wire format, so it is exactly the message a subscriber receives."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    found = []
+    for _ in range(3000):
+        msg = msg_type()
+        if prepare is not None:
+            prepare(msg)
+        if not _ros_copy(_mutate(make_base(), paths, rng), msg):
+            continue
+        msg = deserialize_message(serialize_message(msg), msg_type)
+        if refused(msg):
+            found.append(msg)
+            if len(found) == count:
+                return found
+    raise AssertionError(f"the mutator made only {len(found)} refused {msg_type.__name__} messages")
+
+
+def _raises(function, *errors):
+    def refused(msg) -> bool:
+        try:
+            function(msg)
+        except errors:
+            return True
+        return False
+    return refused
+
+
+def test_colouriser_after_fuzzed_images_and_camera_infos_colours_the_next_valid_set(context):
+    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from rclpy.parameter import Parameter
+
+    from test_node_colouriser import (BASE_HEIGHT, CAMERA_ABOVE_BASE, MS, T0, camera_to_base, ground, image, odometry,
+                                      publish_set)
+    from test_node_harness import Harness
+    from weedseg_ros.msgs.image import check_colour_image
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array, unpack_rgb
+    from weedseg_ros.msgs.time import ns_to_stamp
+    from weedseg_ros.nodes.colouriser import ColouriserNode
+
+    rng = np.random.default_rng(20261214)
+    stamp = T0 + 50 * MS
+    good = image(stamp)
+
+    def image_base() -> NS:
+        return NS(encoding=good.encoding, height=good.height, width=good.width, step=good.step,
+                  is_bigendian=good.is_bigendian, data=np.frombuffer(bytes(good.data), np.uint8).copy())
+
+    images = _garbage(image_base, [("encoding",), ("height",), ("width",), ("step",), ("is_bigendian",), ("data",)],
+                      Image, _raises(check_colour_image, ImageFormatError), rng, 10)
+    info_paths = [("height",), ("width",), ("distortion_model",), ("d",), ("k",), ("r",), ("p",), ("binning_x",),
+                  ("binning_y",), ("roi", "x_offset"), ("roi", "y_offset"), ("roi", "width"), ("roi", "height")]
+    infos = _garbage(lambda: _camera_info(rng), info_paths, CameraInfo, _raises(camera_info_to_model, CameraInfoError),
+                     rng, 10)
+    node = ColouriserNode(context=context, parameter_overrides=[Parameter("camera_to_base", value=camera_to_base()),
+                                                                Parameter("occlusion_test", value=False)])
+    harness = Harness(context, node)
+    try:
+        coloured = harness.collect("/weedseg/coloured", PointCloud2)
+        harness.deliver(node, "/weedseg/ground", ground(T0))
+        for i in range(11):
+            harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+        for topic, msgs in (("/camera/image_raw", images), ("/camera/camera_info", infos)):
+            for msg in msgs:
+                msg.header.frame_id, msg.header.stamp = "camera_optical", ns_to_stamp(stamp)
+                harness.deliver(node, topic, msg)
+        drops = node.diagnostics.drops_total
+        assert drops == {"malformed_image": len(images), "bad_camera_info": len(infos)}, drops
+        publish_set(harness, stamp)  # the valid image and camera info at the garbage's stamp, the cloud 10 ms on
+        publish_set(harness, stamp + 200 * MS)  # completes the first set
+        assert harness.spin_until(lambda: coloured), drops
+        assert coloured[0].header.stamp == ns_to_stamp(stamp + 10 * MS)
+        points = cloud_to_array(coloured[0])
+        rgb = unpack_rgb(points["rgb"])
+        left = points["y"] > 0
+        assert np.all(rgb[left] == [255, 0, 0]) and np.all(rgb[~left] == [0, 255, 0])
+        np.testing.assert_allclose(points["u"], 32.0 - 50.0 * points["y"] / (BASE_HEIGHT + CAMERA_ABOVE_BASE), atol=1e-3)
+        assert drops == {"malformed_image": len(images), "bad_camera_info": len(infos)}, drops
+    finally:
+        harness.close()
+
+
+def test_scan_integrator_after_fuzzed_odometry_places_a_waiting_scan_with_the_next_valid_pose(context):
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import PointCloud2
+
+    from test_node_harness import Harness
+    from test_node_scan_integrator import MS, T0, odometry, scan, x_of_tag
+    from weedseg_ros.msgs.time import ns_to_stamp
+    from weedseg_ros.nodes.base import header_stamp_ns
+    from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
+
+    stamp = T0 + 100 * MS
+    rng = np.random.default_rng(20261215)
+
+    def odometry_base() -> NS:
+        sec, nanosec = divmod(stamp, 10**9)
+        return NS(header=NS(stamp=NS(sec=sec, nanosec=nanosec)),
+                  pose=NS(pose=NS(position=NS(x=0.1, y=0.0, z=0.0), orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0))))
+
+    def prepare(msg) -> None:
+        msg.header.frame_id, msg.child_frame_id = "odom", "base_link"
+
+    def refused(msg) -> bool:
+        return _raises(odometry_to_matrix, TransformError, StampError)(msg) or _raises(header_stamp_ns, StampError)(msg)
+
+    paths = [("header", "stamp", "sec"), ("header", "stamp", "nanosec"), ("pose", "pose", "position", "x"),
+             ("pose", "pose", "position", "y"), ("pose", "pose", "position", "z"), ("pose", "pose", "orientation", "x"),
+             ("pose", "pose", "orientation", "y"), ("pose", "pose", "orientation", "z"),
+             ("pose", "pose", "orientation", "w")]
+    garbage = _garbage(odometry_base, paths, Odometry, refused, rng, 8, prepare)
+    beyond = odometry(stamp, 5.0)  # a nanosec beyond 1e9 (2.1 s): would be a pose 2 s in the future
+    beyond.header.stamp.nanosec = 2**31
+    unstamped = odometry(stamp, 0.1)  # a driver that does not set header.stamp
+    unstamped.header.stamp.sec, unstamped.header.stamp.nanosec = 0, 0
+    garbage += [beyond, unstamped]
+    node = ScanIntegratorNode(context=context)
+    harness = Harness(context, node)
+    try:
+        integrated = harness.collect("/weedseg/integrated", PointCloud2)
+        harness.deliver(node, "/odom", odometry(T0, 0.0))
+        harness.deliver(node, "/weedseg/levelled", scan(T0 + 50 * MS, 7))  # waits for odometry after 50 ms
+        for msg in garbage:
+            harness.deliver(node, "/odom", msg)
+        drops = node.diagnostics.drops_total
+        assert sum(drops.values()) == len(garbage) and set(drops) <= {"bad_transform", "bad_stamp"}, drops
+        assert integrated == [] and len(node.history) == 1
+        harness.deliver(node, "/odom", odometry(stamp, 0.1))
+        assert harness.spin_until(lambda: integrated), drops
+        assert integrated[0].header.stamp == ns_to_stamp(T0 + 50 * MS)
+        np.testing.assert_allclose(x_of_tag(integrated[0], 7), 1.05, atol=1e-5)  # halfway between the valid poses
+        assert sum(drops.values()) == len(garbage), drops
+    finally:
+        harness.close()
+
+
+def test_pose_corrector_after_fuzzed_laser_scans_levels_the_next_valid_scan(context):
+    import math
+
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import LaserScan, PointCloud2
+
+    from test_node_harness import Harness
+    from test_node_pose_corrector import BASE_HEIGHT, LIDAR_HEIGHT, T0, line_scan, make_node
+    from weedseg_ros.core.ground import GroundConfig, PoseCorrector
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.msgs.time import ns_to_stamp
+
+    pitch, stamp = 0.6, T0 + 100_000_000
+    good = line_scan(stamp, pitch)
+    rng = np.random.default_rng(20261216)
+
+    def scan_base() -> NS:
+        return NS(angle_min=good.angle_min, angle_max=good.angle_max, angle_increment=good.angle_increment,
+                  time_increment=1e-4, scan_time=0.1, range_min=good.range_min, range_max=good.range_max,
+                  ranges=np.asarray(good.ranges, np.float32).copy(), intensities=np.zeros(0, np.float32))
+
+    def refused(msg) -> bool:  # refused by the converter, or no valid return to fit (the stage refuses that)
+        try:
+            return scan_to_cloud(msg).size == 0
+        except LaserScanFormatError:
+            return True
+
+    paths = [("angle_min",), ("angle_max",), ("angle_increment",), ("time_increment",), ("scan_time",),
+             ("range_min",), ("range_max",), ("ranges",), ("intensities",)]
+    garbage = _garbage(scan_base, paths, LaserScan, refused, rng, 12)
+    sky = line_scan(stamp, pitch)  # no return at all (pointing at the sky): decodes to an empty scan
+    sky.ranges = [math.inf] * len(sky.ranges)
+    garbage.append(sky)
+    node = make_node(context, Parameter("sensor", value="linescan"), Parameter("min_inliers", value=20),
+                     Parameter("lidar_to_base", value=[0.0, 0.0, LIDAR_HEIGHT, 0.0, pitch, 0.0]))
+    harness = Harness(context, node)
+    try:
+        levelled = harness.collect("/weedseg/levelled", PointCloud2)
+        for msg in garbage:
+            msg.header.frame_id, msg.header.stamp = "laser", ns_to_stamp(stamp)
+            harness.deliver(node, "/scan", msg)
+        drops = node.diagnostics.drops_total
+        assert sum(drops.values()) == len(garbage) and set(drops) <= {"malformed_scan", "malformed_message"}, drops
+        assert drops.get("malformed_message", 0) >= 1  # at least the scan of the sky reached the stage
+        harness.deliver(node, "/scan", good)
+        assert harness.spin_until(lambda: levelled), drops
+        assert levelled[0].header.stamp == ns_to_stamp(stamp)
+        config = GroundConfig(sensor="linescan", min_inliers=20, nominal_height=BASE_HEIGHT,
+                              lidar_to_base=(0.0, 0.0, LIDAR_HEIGHT, 0.0, pitch, 0.0))
+        expected, estimate = PoseCorrector(config).process(scan_to_cloud(good), stamp)
+        assert estimate.accepted
+        out = cloud_to_array(levelled[0])
+        assert out.size == expected.size == len(good.ranges)
+        for name in ("x", "y", "z", "range", "angle"):
+            np.testing.assert_allclose(out[name], expected[name], atol=1e-6, err_msg=name)
+        assert sum(drops.values()) == len(garbage), drops
+    finally:
+        harness.close()

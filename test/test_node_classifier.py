@@ -197,3 +197,38 @@ def test_features_announced_with_other_parameters_are_refused_until_they_match(c
         assert harness.spin_until(lambda: len(classified) == 1)
     finally:
         harness.close()
+
+
+@pytest.mark.parametrize("radius", [0, 2])
+def test_overlay_radius_is_the_half_width_of_the_square_drawn_per_point(context, model_path, radius):
+    """``overlay_radius`` r: each visible point is a (2r+1) x (2r+1) square centred on its rounded pixel; at the
+    image border the square is cut off (not wrapped round to the other side)."""
+    node = ClassifierNode(context=context, parameter_overrides=overrides(model_path, Parameter("overlay_radius", value=radius)))
+    harness = Harness(context, node)
+    try:
+        overlay = harness.collect("/weedseg/overlay", Image)
+        cloud = cloud_to_array(feature_cloud(T0))
+        # soil at (0.4, 0.4) -> pixel (0, 0), the top left corner; crop at (10.4, 3.6) -> (10, 4), inside;
+        # weed at (23.4, 11.4) -> (23, 11), the bottom right corner of the 24 x 12 image
+        cloud["u"] = [0.4, 10.4, 23.4]
+        cloud["v"] = [0.4, 3.6, 11.4]
+        harness.publish("/weedseg/features", array_to_cloud(cloud, "odom", T0))
+        pixels = np.full((12, 24, 3), 40, np.uint8)
+        harness.publish("/weedseg/coloured/image", array_to_image(pixels, "rgb8", "camera_optical", T0))
+        assert harness.spin_until(lambda: overlay)
+        drawn = image_to_rgb(overlay[0])
+        expected = np.full((12, 24, 3), 40, np.uint8)
+        for (col, row), code in zip([(0, 0), (10, 4), (23, 11)], [SOIL, CROP, WEED]):
+            expected[max(row - radius, 0):row + radius + 1, max(col - radius, 0):col + radius + 1] = rgb_of(code)
+        np.testing.assert_array_equal(drawn, expected)
+        # The extents, spelled out: the crop square spans rows 4-r .. 4+r and columns 10-r .. 10+r.
+        crop = np.all(drawn == rgb_of(CROP), axis=2)
+        rows, cols = np.nonzero(crop)
+        assert (rows.min(), rows.max(), cols.min(), cols.max()) == (4 - radius, 4 + radius, 10 - radius, 10 + radius)
+        assert crop.sum() == (2 * radius + 1) ** 2
+        for code, corner in ((SOIL, (slice(0, radius + 1), slice(0, radius + 1))),
+                             (WEED, (slice(11 - radius, 12), slice(23 - radius, 24)))):
+            mask = np.all(drawn == rgb_of(code), axis=2)
+            assert mask.sum() == (radius + 1) ** 2 and mask[corner].all()  # the corner quarter only: nothing wrapped
+    finally:
+        harness.close()

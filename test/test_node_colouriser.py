@@ -166,3 +166,106 @@ def test_rectified_projection_on_the_raw_image_topic_is_warned_about(context, ca
                               cli_args=["--ros-args", "-r", "/camera/image_raw:=/camera/image_rect_color"])
     remapped.destroy_node()
     assert "remap it to the rectified topic" not in capfd.readouterr().err
+
+
+def test_inputs_in_a_wrong_frame_are_dropped_as_wrong_frame_and_good_data_still_goes_through(context):
+    """The integrated cloud must be in odom_frame, the ground pose in footprint_frame and odometry odom -> base_link
+    (a leading '/' of ROS 1 era drivers is ignored); anything else is dropped (``wrong_frame``), never used."""
+    node = ColouriserNode(
+        context=context,
+        parameter_overrides=[Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False)],
+    )
+    harness = Harness(context, node)
+    try:
+        coloured = harness.collect("/weedseg/coloured", PointCloud2)
+        drops = node.diagnostics.drops_total
+        wrong_ground = ground(T0)
+        wrong_ground.header.frame_id = "base_link"
+        harness.deliver(node, "/weedseg/ground", wrong_ground)
+        assert drops == {"wrong_frame": 1} and node.T_footprint_base is None
+        harness.deliver(node, "/weedseg/ground", ground(T0))
+        wrong_odometry = odometry(T0)
+        wrong_odometry.header.frame_id = "map"
+        harness.deliver(node, "/odom", wrong_odometry)
+        assert drops == {"wrong_frame": 2} and len(node.history) == 0
+        for i in range(11):
+            harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+
+        # A set whose cloud is in base_footprint (a levelled scan sent to the wrong topic) ...
+        harness.deliver(node, "/camera/image_raw", image(T0 + 50 * MS))
+        harness.deliver(node, "/camera/camera_info", model_to_camera_info(CAMERA, "camera_optical", T0 + 50 * MS))
+        wrong_cloud = cloud(T0 + 60 * MS)
+        wrong_cloud.header.frame_id = "base_footprint"
+        harness.deliver(node, "/weedseg/integrated", wrong_cloud)
+        assert drops == {"wrong_frame": 3}, drops
+        # ... then good sets: one with a ROS 1 style '/odom' frame id, which is the odom frame.
+        publish_set(harness, T0 + 250 * MS)
+        harness.deliver(node, "/camera/image_raw", image(T0 + 450 * MS))
+        harness.deliver(node, "/camera/camera_info", model_to_camera_info(CAMERA, "camera_optical", T0 + 450 * MS))
+        slashed = cloud(T0 + 460 * MS)
+        slashed.header.frame_id = "/odom"
+        harness.deliver(node, "/weedseg/integrated", slashed)
+        publish_set(harness, T0 + 650 * MS)
+        assert harness.spin_until(lambda: len(coloured) >= 2), (len(coloured), drops)
+        assert [m.header.stamp for m in coloured[:2]] == [ns_to_stamp(T0 + 260 * MS), ns_to_stamp(T0 + 460 * MS)]
+        assert all(m.header.frame_id == "odom" for m in coloured)
+        points = cloud_to_array(coloured[0])
+        rgb = unpack_rgb(points["rgb"])
+        left = points["y"] > 0
+        assert np.all(rgb[left] == [255, 0, 0]) and np.all(rgb[~left] == [0, 255, 0])  # coloured with the good pose
+        # The dropped cloud's image and camera info (50 ms) had no cloud within sync.max_interval: lost with it.
+        assert drops == {"wrong_frame": 3, "sync_interval_too_long": 2}, drops
+    finally:
+        harness.close()
+
+
+def test_sets_beyond_wait_queue_size_waiting_for_odometry_drop_the_oldest_counted(context):
+    """``wait_queue_size`` matched sets may wait for odometry at their image stamp; one more drops the oldest
+    (``odometry_wait_overflow``), and the others are coloured once odometry catches up."""
+    node = ColouriserNode(
+        context=context,
+        parameter_overrides=[Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False),
+                             Parameter("wait_queue_size", value=2)],
+    )
+    harness = Harness(context, node)
+    try:
+        coloured = harness.collect("/weedseg/coloured", PointCloud2)
+        drops = node.diagnostics.drops_total
+        harness.deliver(node, "/weedseg/ground", ground(T0))
+        harness.deliver(node, "/odom", odometry(T0))
+        harness.deliver(node, "/odom", odometry(T0 + 100 * MS))
+
+        def waiting() -> list[int]:
+            return [cloud_ns - T0 for (cloud_ns, _), _, _ in node.stage.waiting]
+
+        # A set completes when the next cloud arrives; its image (150 ms on) is newer than the odometry: it waits.
+        publish_set(harness, T0 + 150 * MS)
+        publish_set(harness, T0 + 250 * MS)
+        publish_set(harness, T0 + 350 * MS)
+        assert waiting() == [160 * MS, 260 * MS] and drops == {}, (waiting(), drops)  # two may wait
+        publish_set(harness, T0 + 450 * MS)
+        assert waiting() == [260 * MS, 360 * MS], waiting()  # a third: the oldest is dropped
+        assert drops == {"odometry_wait_overflow": 1}, drops
+        assert coloured == []
+        for i in range(2, 6):
+            harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+        assert harness.spin_until(lambda: len(coloured) == 2), len(coloured)
+        assert [m.header.stamp for m in coloured] == [ns_to_stamp(T0 + 260 * MS), ns_to_stamp(T0 + 360 * MS)]
+        assert not node.stage.waiting and drops == {"odometry_wait_overflow": 1}, drops
+    finally:
+        harness.close()
+
+
+def test_an_odometry_jump_is_reported_by_the_colouriser_as_by_the_scan_integrator(context):
+    """Its odometry.jump_* parameters were declared but unused: only the scan integrator reported jumps."""
+    node = ColouriserNode(context=context, parameter_overrides=[Parameter("odometry.jump_translation", value=0.5)])
+    harness = Harness(context, node)
+    try:
+        harness.deliver(node, "/odom", odometry(T0))
+        jumped = odometry(T0 + 100 * MS)
+        jumped.pose.pose = matrix_to_pose(planar_transform(ROBOT_X + 2.0, 0.0, 0.0))  # 2 m in 0.1 s
+        harness.deliver(node, "/odom", jumped)
+        assert len(node.history) == 2
+        assert node.diagnostics.events_total.get("odometry_jump") == 1, node.diagnostics.events_total
+    finally:
+        harness.close()

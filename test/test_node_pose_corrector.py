@@ -243,3 +243,43 @@ def test_range_smoothing_parameter_reaches_the_core(context):
 def test_bad_parameters_fail_with_a_clear_message(context, override, name):
     with pytest.raises(ConfigError, match=f"parameter '{name}'"):
         PoseCorrectorNode(context=context, parameter_overrides=[override])
+
+
+def test_rejected_ground_estimates_raise_ground_reason_events_and_accepted_ones_do_not(context):
+    """A scan whose ground fit is rejected is still levelled and published (with the last good estimate, the
+    nominal mounting before the first) and counted as a ``ground_<reason>`` event; an accepted one raises none."""
+    node = make_node(context)
+    harness = Harness(context, node)
+    try:
+        levelled = harness.collect("/weedseg/levelled", PointCloud2)
+        ground = harness.collect("/weedseg/ground", PoseStamped)
+        events = node.diagnostics.events_total
+
+        def no_ground(seed: int) -> np.ndarray:  # every point above the lidar: nothing near the ground
+            cloud = ground_cloud(seed=seed)
+            cloud["z"] = 1.0
+            return cloud
+
+        def sunken(seed: int) -> np.ndarray:  # the ground 0.25 m lower: base_link 0.55 m up, outside height_band
+            cloud = ground_cloud(seed=seed)
+            cloud["z"] -= 0.25
+            return cloud
+
+        scans = [
+            (no_ground(10), {"ground_nominal": 1}),  # no good estimate yet: the nominal mounting is used
+            (ground_cloud(seed=11), {"ground_nominal": 1}),
+            (no_ground(12), {"ground_nominal": 1, "ground_too_few_points": 1}),
+            (ground_cloud(seed=13), {"ground_nominal": 1, "ground_too_few_points": 1}),
+            (sunken(14), {"ground_nominal": 1, "ground_too_few_points": 1, "ground_implausible_height": 1}),
+            (ground_cloud(seed=15), {"ground_nominal": 1, "ground_too_few_points": 1, "ground_implausible_height": 1}),
+        ]
+        for i, (cloud, expected) in enumerate(scans):
+            harness.deliver(node, "/lidar/points", array_to_cloud(cloud, "velodyne", T0 + i * 100_000_000))
+            assert events == expected, (i, events)
+        assert harness.spin_until(lambda: len(levelled) == len(scans) and len(ground) == len(scans))
+        for msg in ground:  # rejected scans keep the last good (or nominal) height, accepted ones measure it
+            assert pose_to_matrix(msg.pose)[2, 3] == pytest.approx(BASE_HEIGHT, abs=0.02)
+        assert node.diagnostics.drops_total == {}
+        assert node.corrector.stats["accepted"] == 3 and node.corrector.stats["rejected"] == 3
+    finally:
+        harness.close()

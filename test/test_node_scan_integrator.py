@@ -173,3 +173,61 @@ def test_console_script_runs_with_the_parameter_file_and_stops_cleanly_on_sigint
             process.kill()
             process.communicate()
         probe.destroy_node()
+
+
+def test_max_wait_drops_a_scan_that_waited_too_long_counted_and_never_placed(context):
+    node = ScanIntegratorNode(context=context, parameter_overrides=[Parameter("max_wait", value=0.15)])
+    harness = Harness(context, node)
+    try:
+        integrated = harness.collect("/weedseg/integrated", PointCloud2)
+        drops = node.diagnostics.drops_total
+        harness.deliver(node, "/odom", odometry(T0, 0.0))
+        harness.deliver(node, "/odom", odometry(T0 + 100 * MS, 0.1))
+        harness.deliver(node, "/weedseg/levelled", scan(T0 + 150 * MS, 1))  # newer than the odometry: waits
+        harness.deliver(node, "/weedseg/levelled", scan(T0 + 250 * MS, 2))  # 100 ms newer: scan 1 still waits
+        assert [stamp for stamp, _ in node.waiting] == [T0 + 150 * MS, T0 + 250 * MS] and drops == {}
+        harness.deliver(node, "/weedseg/levelled", scan(T0 + 350 * MS, 3))  # 200 ms > max_wait newer than scan 1
+        assert drops == {"odometry_wait_timeout": 1}, drops
+        assert [stamp for stamp, _ in node.waiting] == [T0 + 250 * MS, T0 + 350 * MS]
+        harness.deliver(node, "/odom", odometry(T0 + 400 * MS, 0.4))
+        assert harness.spin_until(lambda: len(integrated) == 2)
+        assert [m.header.stamp for m in integrated] == [ns_to_stamp(T0 + 250 * MS), ns_to_stamp(T0 + 350 * MS)]
+        last = integrated[-1]
+        np.testing.assert_allclose(x_of_tag(last, 2), 1.25, atol=1e-5)
+        np.testing.assert_allclose(x_of_tag(last, 3), 1.35, atol=1e-5)
+        assert x_of_tag(last, 1).size == 0  # dropped, not placed with a pose of another time
+        assert drops == {"odometry_wait_timeout": 1}, drops
+    finally:
+        harness.close()
+
+
+def test_odometry_jumps_beyond_jump_translation_or_jump_rotation_are_reported_and_nothing_else(context):
+    """A step between consecutive odometry poses larger than ``odometry.jump_translation`` [m] or
+    ``odometry.jump_rotation`` [rad] is an ``odometry_jump`` event (reported, the pose is still used); smaller
+    steps are not.  The thresholds are set off their defaults (0.5, 0.5), which would judge these steps the
+    other way round, so the parameters are seen to reach the core."""
+    node = ScanIntegratorNode(context=context, parameter_overrides=[
+        Parameter("odometry.jump_translation", value=0.6), Parameter("odometry.jump_rotation", value=0.4)])
+    harness = Harness(context, node)
+    try:
+        events = node.diagnostics.events_total
+
+        def pose(i: int, x: float, yaw: float) -> Odometry:
+            msg = odometry(T0 + i * 100 * MS, 0.0)
+            msg.pose.pose = matrix_to_pose(planar_transform(x, 0.0, yaw))
+            return msg
+
+        harness.deliver(node, "/odom", pose(0, 0.0, 0.0))
+        harness.deliver(node, "/odom", pose(1, 0.55, 0.0))  # 0.55 m: a jump for the default, not for 0.6
+        assert events == {}, events
+        harness.deliver(node, "/odom", pose(2, 1.25, 0.0))  # 0.7 m
+        assert events == {"odometry_jump": 1}, events
+        harness.deliver(node, "/odom", pose(3, 1.25, 0.35))  # 0.35 rad
+        assert events == {"odometry_jump": 1}, events
+        harness.deliver(node, "/odom", pose(4, 1.25, 0.8))  # 0.45 rad: not a jump for the default, one for 0.4
+        assert events == {"odometry_jump": 2}, events
+        harness.deliver(node, "/odom", pose(5, 1.3, 0.8))
+        assert events == {"odometry_jump": 2} and node.diagnostics.drops_total == {}, events
+        assert len(node.history) == 6  # reported only: every pose is kept
+    finally:
+        harness.close()

@@ -203,3 +203,66 @@ def test_fuzz_decoder_gives_reference_result_or_format_error(seed):
     assert outcomes["invalid"] >= VARIANTS // 3 // 4, outcomes
     assert outcomes["xyz"] >= VARIANTS // 3 // 8, outcomes
     assert outcomes["packed_xyz"] >= VARIANTS // 3 // 20, outcomes
+
+
+def _garbage_clouds(rng: np.random.Generator, count: int) -> list[PointCloud2]:
+    """``count`` rclpy PointCloud2 messages with fuzzed layouts the reference rules call invalid."""
+    garbage = []
+    while len(garbage) < count:
+        spec = random_spec(rng)
+        for _ in range(int(rng.integers(1, 3))):
+            mutate(spec, rng)
+        fits_rclpy = all(0 <= spec[k] <= UINT32_MAX for k in ("height", "width", "point_step", "row_step")) and all(
+            0 <= d <= 255 and 0 <= c <= UINT32_MAX for _, _, d, c in spec["fields"])
+        if reference_is_valid(spec) or not fits_rclpy:
+            continue
+        msg = PointCloud2(height=spec["height"], width=spec["width"], point_step=spec["point_step"],
+                          row_step=spec["row_step"], is_bigendian=spec["bigendian"])
+        msg.fields = [PointField(name=n, offset=o, datatype=d, count=c) for n, o, d, c in spec["fields"]]
+        msg.data = array.array("B", spec["data"])
+        garbage.append(msg)
+    return garbage
+
+
+def test_after_fuzzed_garbage_a_valid_cloud_is_still_decoded_and_published_by_a_node(context):
+    """The pose corrector is fed fuzzed malformed clouds, and clouds that decode but cannot be a scan (no
+    points, no z), all with the stamp of the valid cloud that follows: each is dropped, counted, and leaves no
+    state behind -- the valid cloud is levelled and published exactly as the core computes it."""
+    from test_node_harness import Harness
+    from test_node_pose_corrector import BASE_HEIGHT, LIDAR_HEIGHT, ground_cloud, make_node
+    from weedseg_ros.core.ground import GroundConfig, PoseCorrector
+    from weedseg_ros.msgs.time import ns_to_stamp
+
+    stamp = 1_700_000_000_000_000_000
+    garbage = _garbage_clouds(np.random.default_rng(20_261_213), 12)
+    for msg in garbage:
+        with pytest.raises(PointCloudFormatError):
+            pc2.cloud_to_array(msg)
+    empty = pc2.array_to_cloud(np.zeros(0, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")]), "velodyne", stamp)
+    flat = pc2.array_to_cloud(np.zeros(50, dtype=[("x", "<f4"), ("y", "<f4"), ("intensity", "<f4")]), "velodyne", stamp)
+    node = make_node(context)
+    harness = Harness(context, node)
+    try:
+        levelled = harness.collect("/weedseg/levelled", PointCloud2)
+        for msg in garbage:
+            msg.header.frame_id = "velodyne"
+            msg.header.stamp = ns_to_stamp(stamp)
+            harness.deliver(node, "/lidar/points", msg)
+        harness.deliver(node, "/lidar/points", empty)
+        harness.deliver(node, "/lidar/points", flat)
+        drops = node.diagnostics.drops_total
+        assert drops == {"malformed_cloud": len(garbage) + 1, "malformed_message": 1}, drops
+        assert levelled == []
+        good = ground_cloud(seed=5)
+        harness.deliver(node, "/lidar/points", pc2.array_to_cloud(good, "velodyne", stamp))
+        assert harness.spin_until(lambda: levelled), drops
+        assert levelled[0].header.stamp == ns_to_stamp(stamp)
+        config = GroundConfig(lidar_to_base=(0.0, 0.0, LIDAR_HEIGHT, 0.0, 0.0, 0.0), nominal_height=BASE_HEIGHT)
+        expected, _ = PoseCorrector(config).process(good, stamp)
+        out = pc2.cloud_to_array(levelled[0])
+        assert out.dtype.names == expected.dtype.names
+        for name in expected.dtype.names:
+            np.testing.assert_allclose(out[name], expected[name], atol=1e-6, err_msg=name)
+        assert drops == {"malformed_cloud": len(garbage) + 1, "malformed_message": 1}, drops
+    finally:
+        harness.close()

@@ -194,3 +194,35 @@ def test_classification_stage_applies_the_plant_vote_and_unknown_below():
     classified, labels = strict.classify(ambiguous)
     assert np.all(labels[20:] == UNKNOWN) and np.all(labels[:5] == CROP)
     assert np.all(classified["confidence"][20:] < 0.9)
+
+
+def _tagged(tag: int) -> np.ndarray:
+    """One point 1 m ahead of base_footprint whose ``tag`` field names the scan."""
+    cloud = np.zeros(1, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("tag", "u2")])
+    cloud["x"], cloud["tag"] = 1.0, tag
+    return cloud
+
+
+def test_a_scan_waiting_longer_than_max_wait_is_dropped_and_never_placed() -> None:
+    """``max_wait``: a scan waiting for odometry is dropped (``odometry_wait_timeout``) once a scan more than
+    ``max_wait`` newer arrived; the younger ones keep waiting and are placed at their own stamps."""
+    events = Events()
+    stage = IntegrationStage(WIDE, OdometryConfig(max_gap=0.0),
+                             IntegrationWaitConfig(wait_queue_size=10, max_wait=0.25, point_time_field=""),
+                             on_drop=events.drop, on_warning=events.warn)
+    assert stage.add_odometry(S0, planar_transform(0.0, 0.0, 0.0)) == []
+    for tag, ms in ((1, 100), (2, 200), (3, 350)):  # 350: exactly max_wait after scan 1, which still waits
+        assert stage.add_scan(S0 + ms * MS, _tagged(tag)) == []
+    assert [stamp for stamp, _ in stage.waiting] == [S0 + 100 * MS, S0 + 200 * MS, S0 + 350 * MS]
+    assert events.drops == []
+    assert stage.add_scan(S0 + 400 * MS, _tagged(4)) == []  # 300 ms after scan 1: it is given up
+    assert events.drops == ["odometry_wait_timeout"]
+    assert [stamp for stamp, _ in stage.waiting] == [S0 + 200 * MS, S0 + 350 * MS, S0 + 400 * MS]
+    # Odometry catches up (1 m/s along x): the waiting scans are placed with the pose at their own stamps ...
+    ready = stage.add_odometry(S0 + 500 * MS, planar_transform(0.5, 0.0, 0.0))
+    assert [stamp for stamp, _ in ready] == [S0 + 200 * MS, S0 + 350 * MS, S0 + 400 * MS]
+    last = ready[-1][1]
+    np.testing.assert_allclose([float(last["x"][last["tag"] == tag][0]) for tag in (2, 3, 4)], [1.2, 1.35, 1.4], atol=1e-5)
+    # ... and the timed-out scan never is, although odometry for its stamp is there now.
+    assert not np.any(last["tag"] == 1)
+    assert events.drops == ["odometry_wait_timeout"] and events.warnings == []
