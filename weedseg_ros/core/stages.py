@@ -142,7 +142,8 @@ class _OdometryInput:
     them a second time: only its x, y and yaw are used (``T_odom_footprint``), and the first tilted or lifted
     pose is reported (``odometry_not_planar``, once: it is a property of the odometry source, not of a
     message).  ``planar = False`` keeps full 6-DoF poses (the true-pose oracle of the error budget, which
-    bypasses the ground correction).  A glitched stamp the history reveals is counted as a drop.
+    bypasses the ground correction).  A glitched stamp the history reveals is counted as a drop; a step
+    beyond ``odometry.jump_translation`` / ``jump_rotation`` is reported (``odometry_jump``) by every stage.
     """
 
     def __init__(self, history: PoseHistory, on_drop: DropCallback, on_warning: WarningCallback) -> None:
@@ -166,6 +167,8 @@ class _OdometryInput:
         if result.glitch_discarded_ns is not None:
             self.on_drop("odometry_stamp_glitch",
                          f"odometry {result.glitch_discarded_ns} lay far after its neighbours (clock fault): removed")
+        if result.odometry_jump:
+            self.on_warning("odometry_jump", f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad")
         return result
 
 
@@ -387,8 +390,6 @@ class IntegrationStage:
             self.integrator = ScanIntegrator(self.integrator_config)
             self.newest_scan_ns = None  # the replayed scans repeat old stamps: not out of order
             _discard_waiting(self.waiting, self.on_drop, self._describe)
-        if result.odometry_jump:
-            self.on_warning("odometry_jump", f"odometry jump of {result.step_translation:.2f} m / {result.step_rotation:.2f} rad")
         return self._place_waiting()
 
     def add_scan(self, stamp_ns: int, cloud_fp: np.ndarray) -> list[tuple[int, np.ndarray]]:
