@@ -127,6 +127,7 @@
     odometry.max_extrapolation: 0.0  # extrapolate this far beyond the newest/oldest pose [s] (in [0.0, 1.0])
     odometry.jump_translation: 0.5  # a step between two poses larger than this is reported as a jump [m] (0: off) (in [0.0, 1000.0])
     odometry.jump_rotation: 0.5  # a rotation step larger than this is reported as a jump [rad] (0: off) (in [0.0, 7.0])
+    image_transport: "raw"  # camera images as raw Image on the image topic, or 'compressed' (CompressedImage, JPEG or PNG) on <image topic>/compressed, as image_transport publishes and many bags record them (one of: raw, compressed)
 
 /**/feature_extractor:
   ros__parameters:

@@ -295,3 +295,95 @@ def test_bad_arrays_raise() -> None:
         demosaic(np.zeros((4, 4), np.uint8), "rggb", method="magic")
     with pytest.raises(ImageFormatError):
         rgb_to_bayer(np.zeros((4, 4), np.uint8))
+
+
+# -- sensor_msgs/CompressedImage (image_transport 'compressed') -------------------------------------------------
+def _smooth_rgb(height: int = 48, width: int = 64) -> np.ndarray:
+    """Red left, green right, a blue ramp downwards: distinct channels, smooth enough for JPEG."""
+    rgb = np.zeros((height, width, 3), np.uint8)
+    rgb[:, : width // 2, 0] = 220
+    rgb[:, width // 2 :, 1] = 200
+    rgb[:, :, 2] = np.linspace(0, 160, height, dtype=np.uint8)[:, None]
+    return rgb
+
+
+def _wire(msg):
+    from sensor_msgs.msg import CompressedImage
+
+    return deserialize_message(serialize_message(msg), CompressedImage)
+
+
+def test_compressed_png_round_trips_exactly_and_jpeg_closely():
+    from weedseg_ros.msgs.image import compressed_to_rgb, compressed_to_rgb_sized, rgb_to_compressed_image
+
+    rgb = _smooth_rgb()
+    png = _wire(rgb_to_compressed_image(rgb, "camera_optical", 1_700_000_000_123_456_789, image_format="png"))
+    assert png.format == "rgb8; png compressed bgr8" and png.header.frame_id == "camera_optical"
+    assert stamp_to_ns(png.header.stamp) == 1_700_000_000_123_456_789
+    np.testing.assert_array_equal(compressed_to_rgb(png), rgb)
+    decoded, width, height = compressed_to_rgb_sized(png)
+    assert (width, height) == (64, 48) and decoded.flags.c_contiguous
+    jpeg = _wire(rgb_to_compressed_image(rgb, "camera_optical", 1, jpeg_quality=95))
+    assert jpeg.format == "rgb8; jpeg compressed bgr8" and len(jpeg.data) < rgb.nbytes
+    error = np.abs(compressed_to_rgb(jpeg).astype(int) - rgb)
+    assert np.median(error) <= 2 and error[:, 8:24].max() <= 12  # away from the red/green edge
+
+
+def test_compressed_colour_order_follows_the_format_field():
+    """A driver's plain 'jpeg' is standard (BGR in OpenCV); '... compressed rgb8' bytes were written RGB."""
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+
+    from weedseg_ros.msgs.image import compressed_to_rgb
+
+    rgb = _smooth_rgb()
+    ok, as_standard = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    ok2, as_rgb_bytes = cv2.imencode(".png", rgb)
+    assert ok and ok2
+    for fmt, data in (("png", as_standard), ("bgr8; png compressed bgr8", as_standard),
+                      ("rgb8; png compressed rgb8", as_rgb_bytes)):
+        msg = CompressedImage(format=fmt, data=array.array("B", data.tobytes()))
+        np.testing.assert_array_equal(compressed_to_rgb(_wire(msg)), rgb, err_msg=fmt)
+    ok, mono = cv2.imencode(".png", rgb[:, :, 0])
+    grey = compressed_to_rgb(CompressedImage(format="mono8; png compressed mono8", data=array.array("B", mono.tobytes())))
+    assert grey.shape == (48, 64, 3) and np.array_equal(grey[:, :, 0], rgb[:, :, 0]) and np.array_equal(grey[:, :, 1], grey[:, :, 2])
+
+
+@pytest.mark.parametrize("case", ["truncated_jpeg", "truncated_png", "not_an_image", "empty", "depth", "corrupt_body"])
+def test_bad_compressed_images_are_refused_on_arrival_or_decode(case):
+    from sensor_msgs.msg import CompressedImage
+
+    from weedseg_ros.msgs.image import check_compressed_image, compressed_to_rgb, rgb_to_compressed_image
+
+    rgb = _smooth_rgb()
+    jpeg = bytes(rgb_to_compressed_image(rgb, "c", 1).data)
+    png = bytes(rgb_to_compressed_image(rgb, "c", 1, image_format="png").data)
+    data, fmt, on_arrival = {
+        "truncated_jpeg": (jpeg[: len(jpeg) // 2], "rgb8; jpeg compressed bgr8", True),
+        "truncated_png": (png[:-30], "rgb8; png compressed bgr8", True),
+        "not_an_image": (b"GIF89a" + bytes(100), "gif", True),
+        "empty": (b"", "jpeg", True),
+        "depth": (png, "16UC1; compressedDepth png", True),
+        "corrupt_body": (png[:40] + bytes(len(png) - 52) + png[-12:], "png", False),  # signature and IEND intact
+    }[case]
+    msg = CompressedImage(format=fmt, data=array.array("B", data))
+    if on_arrival:
+        with pytest.raises(ImageFormatError):
+            check_compressed_image(msg)
+    else:
+        check_compressed_image(msg)  # the cheap check cannot see it: decoding does
+    with pytest.raises(ImageFormatError):
+        compressed_to_rgb(msg)
+
+
+def test_image_input_names_the_type_check_and_decoder_of_each_transport():
+    from sensor_msgs.msg import CompressedImage
+
+    from weedseg_ros.core.stages import IMAGE_TRANSPORTS
+    from weedseg_ros.msgs.image import check_colour_image, compressed_to_rgb_sized, image_input, image_to_rgb_sized
+
+    assert image_input("raw") == (Image, check_colour_image, image_to_rgb_sized)
+    assert image_input("compressed")[0] is CompressedImage and image_input("compressed")[2] is compressed_to_rgb_sized
+    assert [image_input(t)[0] for t in IMAGE_TRANSPORTS] == [Image, CompressedImage]
+    with pytest.raises(ImageFormatError, match="theora"):
+        image_input("theora")

@@ -126,6 +126,35 @@ def test_fuzz_image() -> None:
     assert 0 < successes < VARIANTS
 
 
+def test_fuzz_compressed_image() -> None:
+    """Damaged JPEG / PNG streams (cut, extended, bytes flipped, odd formats): an RGB image or ImageFormatError."""
+    from weedseg_ros.msgs.image import check_compressed_image, compressed_to_rgb, rgb_to_compressed_image
+
+    rng = np.random.default_rng(20261216)
+    pixels = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    encoded = {kind: np.frombuffer(bytes(rgb_to_compressed_image(pixels, "c", 1, image_format=kind).data), np.uint8)
+               for kind in ("jpeg", "png")}
+    decoded = refused = 0
+    for i in range(VARIANTS):
+        kind = ("jpeg", "png")[i % 2]
+        base = NS(format=f"rgb8; {kind} compressed bgr8", data=encoded[kind].copy())
+        msg = _mutate(base, [("format",), ("data",)], rng)
+        data = getattr(msg, "data", None)
+        if isinstance(data, np.ndarray) and data.dtype == np.uint8 and data.size > 8 and rng.random() < 0.5:
+            flips = rng.integers(8, msg.data.size, int(rng.integers(1, 6)))  # past the signature
+            msg.data = msg.data.copy()
+            msg.data[flips] ^= rng.integers(1, 256, flips.size, dtype=np.uint8)
+        try:
+            check_compressed_image(msg)
+            rgb = compressed_to_rgb(msg)
+        except ImageFormatError:
+            refused += 1
+            continue
+        assert rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.dtype == np.uint8 and min(rgb.shape[:2]) > 0
+        decoded += 1
+    assert decoded > 20 and refused > 20
+
+
 # ---------------------------------------------------------------- CameraInfo
 
 def _camera_info(rng: np.random.Generator) -> NS:

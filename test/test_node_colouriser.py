@@ -269,3 +269,44 @@ def test_an_odometry_jump_is_reported_by_the_colouriser_as_by_the_scan_integrato
         assert node.diagnostics.events_total.get("odometry_jump") == 1, node.diagnostics.events_total
     finally:
         harness.close()
+
+
+def test_compressed_image_transport_colours_from_compressed_images_and_republishes_them_decoded(context):
+    """image_transport 'compressed': CompressedImage on /camera/image_raw/compressed (as bags often hold them)."""
+    from sensor_msgs.msg import CompressedImage
+
+    from weedseg_ros.msgs.image import image_to_rgb, rgb_to_compressed_image
+
+    node = ColouriserNode(context=context, parameter_overrides=[
+        Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False),
+        Parameter("image_transport", value="compressed")])
+    harness = Harness(context, node)
+    try:
+        assert {s.topic_name for s in node.subscriptions} >= {"/camera/image_raw/compressed"}
+        assert "/camera/image_raw" not in {s.topic_name for s in node.subscriptions}
+        assert next(s for s in node.subscriptions if s.topic_name.endswith("compressed")).msg_type is CompressedImage
+        coloured = harness.collect("/weedseg/coloured", PointCloud2)
+        images = harness.collect("/weedseg/coloured/image", Image)
+        harness.deliver(node, "/weedseg/ground", ground(T0))
+        for i in range(11):
+            harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+        pixels = image_to_rgb(image(0))
+        broken = rgb_to_compressed_image(pixels, "camera_optical", T0 + 40 * MS, image_format="png")
+        broken.data = broken.data[:-20]  # cut off: refused on arrival, as a raw image with short data is
+        harness.deliver(node, "/camera/image_raw/compressed", broken)
+        for stamp in (T0 + 50 * MS, T0 + 250 * MS):
+            harness.deliver(node, "/camera/image_raw/compressed",
+                            rgb_to_compressed_image(pixels, "camera_optical", stamp, image_format="png"))
+            harness.deliver(node, "/camera/camera_info", model_to_camera_info(CAMERA, "camera_optical", stamp))
+            harness.deliver(node, "/weedseg/integrated", cloud(stamp + 10 * MS))
+        assert harness.spin_until(lambda: coloured and images)
+        assert node.diagnostics.drops_total == {"malformed_image": 1}
+        points = cloud_to_array(coloured[0])
+        rgb = unpack_rgb(points["rgb"])
+        left = points["y"] > 0
+        assert np.all(rgb[left] == [255, 0, 0]) and np.all(rgb[~left] == [0, 255, 0])
+        assert images[0].encoding == "rgb8" and images[0].header.stamp == coloured[0].header.stamp
+        assert images[0].header.frame_id == "camera_optical"
+        np.testing.assert_array_equal(image_to_rgb(images[0]), pixels)
+    finally:
+        harness.close()

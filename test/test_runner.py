@@ -88,3 +88,54 @@ def test_a_recording_without_calibration_is_said_and_params_give_it(drive: Path,
                           "--max-frames", "6"]) == 0
     assert runner.main([str(plain), *params, "--max-frames", "3"]) == 0
     assert "no calibration.yaml" not in capsys.readouterr().err
+
+
+def _copy_with_compressed_images(source: Path, target: Path, image_format: str) -> None:
+    """``source`` rewritten to ``target`` with /camera/image_raw as image_transport's /camera/image_raw/compressed."""
+    from rclpy.serialization import serialize_message
+
+    from weedseg_ros.msgs.image import image_to_rgb, rgb_to_compressed_image
+    from weedseg_ros.msgs.time import stamp_to_ns
+
+    with BagReader(source) as reader, BagWriter(target) as writer:
+        for name, msgtype in reader.topics.items():
+            if name == "/camera/image_raw":
+                writer.add_topic(name + "/compressed", "sensor_msgs/msg/CompressedImage", "sensor")
+            else:
+                writer.add_topic(name, msgtype, list(reader.offered_qos[name]) or "reliable")
+        for message in reader.messages():
+            if message.topic != "/camera/image_raw":
+                writer.write_raw(message.topic, message.stamp_ns, message.raw)
+                continue
+            image = reader.decode(message)
+            compressed = rgb_to_compressed_image(image_to_rgb(image), image.header.frame_id,
+                                                 stamp_to_ns(image.header.stamp), image_format=image_format)
+            writer.write_raw(message.topic + "/compressed", message.stamp_ns, serialize_message(compressed))
+    for extra in source.iterdir():
+        if extra.suffix in (".yaml", ".json") and extra.name != "metadata.yaml":
+            shutil.copy(extra, target / extra.name)
+
+
+def test_a_recording_of_compressed_images_colours_as_the_raw_one(drive: Path, tmp_path: Path, capsys) -> None:
+    """Robot bags often hold image_transport's compressed images only: with image_transport 'compressed' the
+    graph takes /camera/image_raw/compressed; lossless PNG gives exactly the raw recording's coloured clouds."""
+    import numpy as np
+
+    compressed = tmp_path / "compressed"
+    _copy_with_compressed_images(drive, compressed, "png")
+
+    def coloured(bag: Path, transport: str) -> list:
+        overrides = {"colouriser": {"image_transport": transport}}
+        graph = OfflineGraph(GraphParameters.from_files(recording_param_files(bag), overrides), extract_features=False)
+        return [result.coloured for result in run_recording(bag, graph=graph)]
+
+    raw_frames = coloured(drive, "raw")
+    png_frames = coloured(compressed, "compressed")
+    assert len(raw_frames) >= 5 and len(png_frames) == len(raw_frames)
+    for raw, png in zip(raw_frames, png_frames):
+        assert (png.stamp_ns, png.image_stamp_ns) == (raw.stamp_ns, raw.image_stamp_ns)
+        np.testing.assert_array_equal(png.rgb_image, raw.rgb_image)
+        np.testing.assert_array_equal(png.cloud["rgb"].view(np.uint32), raw.cloud["rgb"].view(np.uint32))
+
+    assert coloured(compressed, "raw") == []  # the raw topic is not there ...
+    assert "set the colouriser's image_transport to compressed" in capsys.readouterr().err  # ... and it says so

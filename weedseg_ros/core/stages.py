@@ -53,6 +53,9 @@ __all__ = [
     "IntegrationWaitConfig",
     "SyncConfig",
     "ColourisationWaitConfig",
+    "IMAGE_TRANSPORTS",
+    "ImageInputConfig",
+    "image_topic",
     "ClassificationConfig",
     "ExactStampPairs",
     "PoseStage",
@@ -253,6 +256,27 @@ class SyncConfig:
         validate(self)
         if len(self.lower_bounds) != 3:
             raise ConfigError("SyncConfig.lower_bounds needs 3 values (cloud, image, camera info)")
+
+
+IMAGE_TRANSPORTS = ("raw", "compressed")
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageInputConfig:
+    """How camera images arrive: raw sensor_msgs/Image, or CompressedImage (JPEG/PNG) on ``<image>/compressed``."""
+
+    image_transport: str = param(
+        "raw", "camera images as raw Image on the image topic, or 'compressed' (CompressedImage, JPEG or PNG) on "
+        "<image topic>/compressed, as image_transport publishes and many bags record them",
+        choices=IMAGE_TRANSPORTS)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def image_topic(base_topic: str, config: ImageInputConfig) -> str:
+    """The topic the images come on: ``base_topic`` itself (raw) or image_transport's ``<base_topic>/compressed``."""
+    return base_topic if config.image_transport == "raw" else f"{base_topic}/{config.image_transport}"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,6 +14,11 @@ Bayer images are demosaiced with OpenCV.  OpenCV names a Bayer pattern after the
 grbg -> GB); the test suite checks with synthetic red/green/blue patches that every pattern decodes to the
 right colour.
 
+sensor_msgs/CompressedImage (what ``image_transport``'s ``compressed`` plugin publishes on ``<image>/compressed``
+and what robot bags often hold instead of raw images) is decoded with OpenCV: JPEG or PNG, colour order from
+the ``format`` field (``"bgr8; jpeg compressed bgr8"``: the bytes are BGR, the usual case; ``"... compressed
+rgb8"``: RGB), ``compressedDepth`` refused (depth, no colour).
+
 Every problem with a message (unknown encoding, zero size, ``step`` shorter than a row, data shorter than
 ``step * height``, non-integer sizes...) raises :class:`~weedseg_ros.errors.ImageFormatError`.  Works on
 rclpy messages (``data`` is ``array.array('B')``) and duck-typed ones such as rosbags' (numpy uint8 ``data``).
@@ -23,11 +28,11 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
-from typing import Any
+from typing import Any, Callable
 
 import cv2
 import numpy as np
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image
 
 from weedseg_ros.errors import ImageFormatError
 from weedseg_ros.msgs.buffer import data_as_uint8, uint8_data
@@ -43,6 +48,11 @@ __all__ = [
     "check_colour_image",
     "image_to_rgb_sized",
     "array_to_image",
+    "check_compressed_image",
+    "compressed_to_rgb",
+    "compressed_to_rgb_sized",
+    "rgb_to_compressed_image",
+    "image_input",
     "rgb_to_bayer",
     "demosaic",
 ]
@@ -261,3 +271,86 @@ def array_to_image(
     msg.step = int(width * info.bytes_per_pixel)
     msg.data = data
     return msg
+
+
+# -- sensor_msgs/CompressedImage ----------------------------------------------------------------------------
+_JPEG_START, _JPEG_END = b"\xff\xd8\xff", b"\xff\xd9"
+_PNG_START, _PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
+
+
+def _format(msg: Any) -> str:
+    return str(getattr(msg, "format", ""))
+
+
+def _compressed_bytes(msg: Any) -> np.ndarray:
+    data = data_as_uint8(getattr(msg, "data", None), ImageFormatError, "compressed image data")
+    fmt = _format(msg)
+    if "compressedDepth" in fmt:
+        raise ImageFormatError(f"compressed image format {fmt!r} is a depth image, not colour")
+    head, tail = bytes(data[:8]), bytes(data[-8:])
+    if head.startswith(_JPEG_START):
+        if not tail.endswith(_JPEG_END):  # trailing padding after EOI is rare; a cut-off image is not
+            raise ImageFormatError(f"compressed image ({data.size} bytes, {fmt!r}) is a truncated JPEG (no end marker)")
+    elif head.startswith(_PNG_START):
+        if not tail.endswith(_PNG_END):
+            raise ImageFormatError(f"compressed image ({data.size} bytes, {fmt!r}) is a truncated PNG (no IEND chunk)")
+    else:
+        raise ImageFormatError(f"compressed image ({data.size} bytes, format {fmt!r}) is neither JPEG nor PNG")
+    return data
+
+
+def check_compressed_image(msg: Any) -> None:
+    """Raise :class:`ImageFormatError` unless ``msg`` holds a whole JPEG or PNG (cheap: signature and end
+    marker, no decoding), so a node refuses a cut-off image on arrival, as :func:`check_colour_image` does."""
+    _compressed_bytes(msg)
+
+
+def compressed_to_rgb(msg: Any) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a CompressedImage (JPEG or PNG; mono images come out grey)."""
+    data = _compressed_bytes(msg)
+    try:
+        decoded = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    except cv2.error as err:  # some OpenCV builds raise on a damaged stream instead of returning None
+        raise ImageFormatError(f"compressed image ({data.size} bytes, format {_format(msg)!r}) does not decode: {err}") from err
+    if decoded is None or decoded.ndim != 3 or decoded.shape[0] == 0 or decoded.shape[1] == 0:
+        raise ImageFormatError(f"compressed image ({data.size} bytes, format {_format(msg)!r}) does not decode")
+    target = _format(msg).rsplit("compressed", 1)[-1].strip() if "compressed" in _format(msg) else ""
+    if target.startswith("rgb"):  # written from RGB bytes: OpenCV read them back in the same order
+        return np.ascontiguousarray(decoded)
+    return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
+
+
+def compressed_to_rgb_sized(msg: Any) -> tuple[np.ndarray, int, int]:
+    """``(rgb, width, height)`` of a CompressedImage (its size is known only once decoded)."""
+    rgb = compressed_to_rgb(msg)
+    return rgb, int(rgb.shape[1]), int(rgb.shape[0])
+
+
+def rgb_to_compressed_image(rgb: np.ndarray, frame_id: str, stamp_ns: int, *, image_format: str = "jpeg",
+                            jpeg_quality: int = 95) -> CompressedImage:
+    """A CompressedImage of an (H, W, 3) uint8 RGB array as image_transport's ``compressed`` plugin writes it
+    (``format`` ``"rgb8; jpeg compressed bgr8"`` or ``"rgb8; png compressed bgr8"``)."""
+    pixels = np.asarray(rgb)
+    if pixels.ndim != 3 or pixels.shape[2] != 3 or pixels.dtype != np.uint8 or 0 in pixels.shape[:2]:
+        raise ImageFormatError(f"expected a non-empty (H, W, 3) uint8 RGB array, got {pixels.dtype} {pixels.shape}")
+    if image_format not in ("jpeg", "png"):
+        raise ImageFormatError(f"image_format must be 'jpeg' or 'png', got {image_format!r}")
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if image_format == "jpeg" else []
+    ok, encoded = cv2.imencode(".jpg" if image_format == "jpeg" else ".png", cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR), params)
+    if not ok:
+        raise ImageFormatError(f"OpenCV could not encode a {pixels.shape[1]}x{pixels.shape[0]} image as {image_format}")
+    msg = CompressedImage()
+    msg.header = make_header(frame_id, stamp_ns, ImageFormatError, "the image")
+    msg.format = f"rgb8; {image_format} compressed bgr8"
+    msg.data = uint8_data(encoded.reshape(-1))
+    return msg
+
+
+def image_input(transport: str) -> tuple[type, Callable[[Any], None], Callable[[Any], tuple[np.ndarray, int, int]]]:
+    """``(message type, arrival check, decoder to (rgb, width, height))`` of an image transport
+    (``core.stages.IMAGE_TRANSPORTS``): what the colouriser node and the offline graph both take images with."""
+    if transport == "raw":
+        return Image, check_colour_image, image_to_rgb_sized
+    if transport == "compressed":
+        return CompressedImage, check_compressed_image, compressed_to_rgb_sized
+    raise ImageFormatError(f"unknown image transport {transport!r} (raw or compressed)")

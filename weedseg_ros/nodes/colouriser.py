@@ -1,6 +1,7 @@
 """colouriser node: integrated cloud + camera image -> coloured cloud (rgb, u, v) and the matched image.
 
-Subscribes ``/weedseg/integrated`` (PointCloud2 in odom), ``/camera/image_raw`` (Image) and
+Subscribes ``/weedseg/integrated`` (PointCloud2 in odom), ``/camera/image_raw`` (Image; with
+``image_transport: compressed`` ``/camera/image_raw/compressed``, CompressedImage JPEG/PNG) and
 ``/camera/camera_info`` (CameraInfo), matched by ``core.sync.ApproximateTimePolicy`` (C++ message_filters
 semantics; parameters ``sync.*``) in ``core.stages.ColourisationStage``, plus ``/odom`` (Odometry) and ``/weedseg/ground`` (PoseStamped, the pose
 correction ``T_footprint_base`` from the pose corrector).
@@ -13,7 +14,7 @@ calibration.  A matched set whose image is newer than the odometry waits (``wait
 
 Publishes ``/weedseg/coloured`` (PointCloud2 in odom with ``rgb``, ``u``, ``v``[, ``visible``]) and
 ``/weedseg/coloured/image`` (the matched image, restamped with the cloud's stamp so the feature extractor
-pairs them exactly).  CameraInfo that does not describe the image's size is dropped (``camera_info_size_mismatch``).
+pairs them exactly; a compressed image is republished decoded, rgb8, as the extractor needs the pixels).  CameraInfo that does not describe the image's size is dropped (``camera_info_size_mismatch``).
 """
 
 from __future__ import annotations
@@ -26,11 +27,19 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from weedseg_ros.core.colourise import ColouriserConfig
-from weedseg_ros.core.stages import ColouredFrame, ColourisationStage, ColourisationWaitConfig, OdometryConfig, SyncConfig
+from weedseg_ros.core.stages import (
+    ColouredFrame,
+    ColourisationStage,
+    ColourisationWaitConfig,
+    ImageInputConfig,
+    OdometryConfig,
+    SyncConfig,
+    image_topic,
+)
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.msgs.camera_info import camera_info_to_model
 from weedseg_ros.msgs.geometry import pose_to_matrix
-from weedseg_ros.msgs.image import check_colour_image, image_to_rgb_sized
+from weedseg_ros.msgs.image import array_to_image, image_input
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
 from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
@@ -51,18 +60,21 @@ class ColouriserNode(WeedsegNode):
         self.colouriser_config = declare_config(self, ColouriserConfig)
         self.sync_config = declare_config(self, SyncConfig, "sync.")
         self.odometry_config = declare_config(self, OdometryConfig, "odometry.")
+        self.image_config = declare_config(self, ImageInputConfig)
+        image_type, check_image, decode_image = image_input(self.image_config.image_transport)
         self.stage = ColourisationStage(
             self.colouriser_config, self.sync_config, self.odometry_config, self.wait_config,
             extrinsic_from_xyzrpy(self.frames.camera_to_base),
-            decode_cloud=_decode_cloud, decode_image=image_to_rgb_sized, decode_camera=camera_info_to_model,
-            check_image=check_colour_image,
+            decode_cloud=_decode_cloud, decode_image=decode_image, decode_camera=camera_info_to_model,
+            check_image=check_image,
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event, on_unmatched=self.diagnostics.unmatched,
         )
         self.pub_cloud = self.create_publisher(PointCloud2, "weedseg/coloured", self.output_qos())
         self.pub_image = self.create_publisher(Image, "weedseg/coloured/image", self.output_qos())
         self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos())
-        image_subscription = self.subscribe(Image, TOPIC_IMAGE, self.on_image, self.sensor_qos())
-        if self.colouriser_config.rectified and image_subscription.topic_name.endswith("image_raw"):
+        image_subscription = self.subscribe(image_type, image_topic(TOPIC_IMAGE, self.image_config), self.on_image,
+                                            self.sensor_qos())
+        if self.colouriser_config.rectified and "image_raw" in image_subscription.topic_name.split("/"):
             self.get_logger().warning(
                 f"rectified: true projects onto the rectified image, but {image_subscription.topic_name} is the raw "
                 "one: remap it to the rectified topic (e.g. image_raw:=image_rect_color)")
@@ -85,7 +97,7 @@ class ColouriserNode(WeedsegNode):
         require_frame(msg.header.frame_id, self.frames.odom_frame, "integrated cloud")
         self._publish(self.stage.add_cloud(header_stamp_ns(msg, "integrated cloud"), msg))
 
-    def on_image(self, msg: Image) -> None:
+    def on_image(self, msg: Any) -> None:
         self._publish(self.stage.add_image(header_stamp_ns(msg, "image"), msg))
 
     def on_camera_info(self, msg: CameraInfo) -> None:
@@ -101,7 +113,11 @@ class ColouriserNode(WeedsegNode):
     def _publish(self, frames: list[ColouredFrame]) -> None:
         for frame in frames:
             self.publish(self.pub_cloud, array_to_cloud(frame.cloud, self.frames.odom_frame, frame.stamp_ns))
-            self.publish(self.pub_image, restamped_image(frame.image_item, frame.stamp_ns))
+            if isinstance(frame.image_item, Image):
+                self.publish(self.pub_image, restamped_image(frame.image_item, frame.stamp_ns))
+            else:  # compressed: the decoded pixels
+                self.publish(self.pub_image, array_to_image(frame.rgb_image, "rgb8", frame.image_item.header.frame_id,
+                                                            frame.stamp_ns))
 
 
 def restamped_image(msg: Image, stamp_ns: int) -> Image:

@@ -37,9 +37,12 @@ from weedseg_ros.core.stages import (
     ColourisationWaitConfig,
     IntegrationStage,
     IntegrationWaitConfig,
+    IMAGE_TRANSPORTS,
+    ImageInputConfig,
     OdometryConfig,
     PoseStage,
     SyncConfig,
+    image_topic,
 )
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
@@ -172,7 +175,7 @@ class OfflineGraph:
                  feature_config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None,
                  extract_features: bool = True, frame_stride: int = 1) -> None:
         from weedseg_ros.msgs.camera_info import camera_info_to_model
-        from weedseg_ros.msgs.image import check_colour_image, image_to_rgb_sized
+        from weedseg_ros.msgs.image import image_input
         from weedseg_ros.nodes.base import FramesConfig
 
         self.drops: dict[str, int] = {}
@@ -190,6 +193,9 @@ class OfflineGraph:
             on_drop=self._drop, on_warning=self._warn,
         )
         camera_frames = params.config("colouriser", FramesConfig)
+        image_config = params.config("colouriser", ImageInputConfig)
+        self.image_topic = image_topic(TOPIC_IMAGE, image_config)
+        _, check_image, decode_image = image_input(image_config.image_transport)
         self.colourisation = ColourisationStage(
             params.config("colouriser", ColouriserConfig),
             params.config("colouriser", SyncConfig, "sync."),
@@ -197,7 +203,7 @@ class OfflineGraph:
             params.config("colouriser", ColourisationWaitConfig),
             extrinsic_from_xyzrpy(camera_frames.camera_to_base),
             decode_cloud=lambda cloud: cloud,
-            decode_image=image_to_rgb_sized, decode_camera=camera_info_to_model, check_image=check_colour_image,
+            decode_image=decode_image, decode_camera=camera_info_to_model, check_image=check_image,
             on_drop=self._drop, on_warning=self._warn, on_unmatched=self._unmatched,
         )
         self.model = model
@@ -257,7 +263,7 @@ class OfflineGraph:
             frames = self.colourisation.add_odometry(stamp_ns, T_odom_base)
             return self._integrated(ready) + self._finish(frames)
         stamp_ns = stamp_to_ns(msg.header.stamp)
-        if topic == TOPIC_IMAGE:
+        if topic == self.image_topic:
             return self._finish(self.colourisation.add_image(stamp_ns, msg))
         if topic == TOPIC_INFO:
             return self._finish(self.colourisation.add_camera_info(stamp_ns, msg))
@@ -296,9 +302,9 @@ class OfflineGraph:
         return results
 
 
-def _graph_topics(sensor: str) -> list[str]:
-    scan_topic = TOPIC_SCAN if sensor == "linescan" else TOPIC_CLOUD
-    return [scan_topic, TOPIC_ODOM, TOPIC_IMAGE, TOPIC_INFO, TOPIC_IMU]
+def _graph_topics(graph: OfflineGraph) -> list[str]:
+    scan_topic = TOPIC_SCAN if graph.sensor == "linescan" else TOPIC_CLOUD
+    return [scan_topic, TOPIC_ODOM, graph.image_topic, TOPIC_INFO, TOPIC_IMU]
 
 
 def run_recording(
@@ -324,9 +330,13 @@ def run_recording(
                              frame_stride=frame_stride)
     produced = 0
     with BagReader(bag_dir) as reader:
-        topics = [t for t in _graph_topics(graph.sensor) if t in reader.topics]
+        topics = [t for t in _graph_topics(graph) if t in reader.topics]
         if not topics:
-            raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph.sensor)}")
+            raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph)}")
+        recorded = recorded_image_transport(reader.topics)
+        if graph.image_topic not in reader.topics and recorded is not None:  # else colour would silently never come
+            print(f"warning: {bag_dir} has its images on {image_topic(TOPIC_IMAGE, ImageInputConfig(recorded))}, not "
+                  f"{graph.image_topic}: set the colouriser's image_transport to {recorded}", file=sys.stderr)
         for topic in topics:  # a type that is not installed is a set-up problem, not one damaged message
             message_class(reader.topics[topic])
         for message in reader.messages(topics):
@@ -342,19 +352,28 @@ def run_recording(
                     return
 
 
+def recorded_image_transport(topics: Iterable[str]) -> str | None:
+    """The image transport of a recording's camera topic (raw first), None if it has neither."""
+    return next((t for t in IMAGE_TRANSPORTS if image_topic(TOPIC_IMAGE, ImageInputConfig(t)) in topics), None)
+
+
 def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None = None) -> Iterator[np.ndarray]:
-    """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``)."""
+    """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``): the raw image topic,
+    else its ``/compressed`` one."""
     from weedseg_ros.bag import BagReader
-    from weedseg_ros.msgs.image import image_to_rgb
+    from weedseg_ros.msgs.image import image_input
 
     with BagReader(bag_dir) as reader:
-        if TOPIC_IMAGE not in reader.topics:
-            raise BagError(f"{bag_dir} has no {TOPIC_IMAGE} topic")
+        transport = recorded_image_transport(reader.topics)
+        if transport is None:
+            raise BagError(f"{bag_dir} has no {TOPIC_IMAGE} topic (nor {TOPIC_IMAGE}/compressed)")
+        topic = image_topic(TOPIC_IMAGE, ImageInputConfig(transport))
+        _, _, decode = image_input(transport)
         count = 0
-        for index, message in enumerate(reader.messages([TOPIC_IMAGE])):
+        for index, message in enumerate(reader.messages([topic])):
             if index % every:
                 continue
-            yield image_to_rgb(reader.decode(message))
+            yield decode(reader.decode(message))[0]
             count += 1
             if limit is not None and count >= limit:
                 return
