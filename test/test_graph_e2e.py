@@ -184,6 +184,29 @@ def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
     assert checked > 10_000
     assert correct / checked >= 0.97, f"colour correctness {correct / checked:.4f} over {checked} points"
 
+    # The same stages offline (no DDS) on the same drive: as correct, and the same colour for the same return.
+    from weedseg_ros.tools.runner import run_recording
+
+    offline = {r.stamp_ns: r.coloured for r in run_recording(drive, extract_features=False)}
+    offline_checked = offline_correct = 0
+    for frame in offline.values():
+        n, ok = colour_agreement(frame.cloud, masks[frame.image_stamp_ns])
+        offline_checked += n
+        offline_correct += ok
+    assert correct / checked >= offline_correct / offline_checked - 0.003, (correct / checked, offline_correct / offline_checked)
+    online = {stamp_to_ns(m.header.stamp): np.array(cloud_to_array(m), copy=True) for m in clouds}
+    common = sorted(set(online) & set(offline))
+    assert len(common) >= 0.8 * len(online), (len(common), len(online))
+    matched = same = total = 0
+    for stamp in common:
+        a, b = online[stamp], offline[stamp].cloud.reshape(-1)
+        ia, ib = same_returns(a, b)
+        total += a.shape[0]
+        matched += ia.size
+        same += int(np.count_nonzero(a["rgb"].view(np.uint32)[ia] == b["rgb"].view(np.uint32)[ib]))
+    assert matched >= 0.95 * total, f"only {matched} of {total} online points were coloured offline too"
+    assert same >= 0.99 * matched, f"online and offline colours agree on {same / matched:.4f} of {matched} points"
+
 
 @pytest.mark.parametrize("one_process", [False, True], ids=["five_processes", "weedseg_all"])
 def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: Path, model_path: Path, one_process: bool):
