@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import rclpy
 import pytest
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import PointCloud2
@@ -57,7 +58,7 @@ def test_namespaced_node_takes_the_parameter_file_and_namespaces_its_topics(cont
         assert harness.spin_until(lambda: ground)
         assert pose_to_matrix(ground[0].pose)[2, 3] == pytest.approx(BASE_HEIGHT, abs=0.02)  # calibration applied
         assert node.diagnostics.received_total == {"/robot1/lidar/points": 1}  # named as resolved
-        assert node.count_publishers("/weedseg/ground") == 0  # nothing in the root namespace
+        assert not {"/weedseg/levelled", "/weedseg/ground", "/lidar/points"} & (published | {s.topic_name for s in node.subscriptions})
     finally:
         harness.close()
 
@@ -89,8 +90,21 @@ def test_remapped_input_is_named_by_its_resolved_topic_in_diagnostics(context):
         ("/**/pose_corr.ctor", "/pose_corrector", False),  # no regular expressions
     ],
 )
-def test_section_matching_follows_rcl(section, node, applies):
+def test_section_matching_follows_rcl(context, tmp_path, section, node, applies):
     assert section_matches_node(section, node) is applies
+    path = tmp_path / "params.yaml"
+    path.write_text(f"{section}:\n  ros__parameters:\n    probe: 1.0\n")
+    namespace, name = node.rsplit("/", 1)
+    try:
+        ros_node = rclpy.node.Node(name, namespace=namespace or "/", context=context, cli_args=["--ros-args", "--params-file", str(path)],
+                                   automatically_declare_parameters_from_overrides=True)
+    except RuntimeError as err:  # RCLInvalidROSArgsError: rcl refuses the section name, so it applies to nothing
+        assert not applies and "params file" in str(err)
+        return
+    try:
+        assert ros_node.has_parameter("probe") is applies  # the table is what rclpy does
+    finally:
+        ros_node.destroy_node()
 
 
 def test_offline_tools_read_namespace_wildcard_sections(tmp_path):
@@ -101,3 +115,44 @@ def test_offline_tools_read_namespace_wildcard_sections(tmp_path):
     defaults = GraphParameters.from_files([PARAMS])
     assert all(defaults.node(name) for name in ("pose_corrector", "classifier")), "weedseg.yaml sections not read"
     assert np.all(np.asarray(defaults.node("colouriser")["camera_to_base"]) == 0.0)
+
+
+PARAMETER_FILES = {
+    # the package file's form, then a calibration that starts with /** (as `weedseg_ros simulate` writes it)
+    "package.yaml": "/**/pose_corrector:\n  ros__parameters:\n    a: 1.0\n    b: 1.0\n    c: 1.0\n"
+                    "/**/colouriser:\n  ros__parameters:\n    a: 1.0\n",
+    "calibration.yaml": "/**:\n  ros__parameters:\n    a: 2.0\n    d: 2.0\n"
+                        "/**/pose_corrector:\n  ros__parameters:\n    b: 2.0\n",
+    # a user's override file: its /** repeats a slot that came first, so it loses to the per-node slots
+    "override.yaml": "/**:\n  ros__parameters:\n    c: 3.0\n"
+                     "pose_corrector:\n  ros__parameters:\n    e: 3.0\n"
+                     "/robot1/pose_corrector:\n  ros__parameters:\n    f: 3.0\n"
+                     "/*/colouriser:\n  ros__parameters:\n    g: 3.0\n"
+                     "robot1:\n  colouriser:\n    ros__parameters:\n      h: 3.0\n",
+    "nested.yaml": "/**:\n  pose_corrector:\n    ros__parameters:\n      a: 4.0\n      i: 4.0\n",
+}
+
+
+@pytest.mark.parametrize("namespace", ["/", "/robot1"])
+@pytest.mark.parametrize("order", [("package.yaml", "calibration.yaml", "override.yaml", "nested.yaml"),
+                                   ("calibration.yaml", "package.yaml"),
+                                   ("override.yaml", "nested.yaml", "package.yaml", "calibration.yaml")])
+def test_offline_tools_merge_parameter_files_exactly_as_rclpy(context, tmp_path, namespace, order):
+    """The offline graph must run with the values the nodes get: compared with rclpy itself, not a table."""
+    import yaml
+
+    files = []
+    for name in order:
+        path = tmp_path / name
+        path.write_text(PARAMETER_FILES[name])
+        assert yaml.safe_load(path.read_text())  # well-formed
+        files.append(str(path))
+    offline = GraphParameters.from_files(files, namespace=namespace)
+    cli = ["--ros-args", "-r", f"__ns:={namespace}"] + [arg for f in files for arg in ("--params-file", f)]
+    for name in ("pose_corrector", "colouriser"):
+        node = rclpy.node.Node(name, context=context, cli_args=cli, automatically_declare_parameters_from_overrides=True)
+        try:
+            online = {key: p.value for key, p in node._parameters.items() if len(key) == 1}
+        finally:
+            node.destroy_node()
+        assert dict(offline.node(name)) == online, (name, namespace, order)

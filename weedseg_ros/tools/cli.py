@@ -66,9 +66,9 @@ CALIBRATION_FILE = "calibration.yaml"  # a simulated recording's extrinsics, nex
 
 
 def add_params_argument(parser: argparse.ArgumentParser) -> None:
-    """``--params FILE ...``: the parameter files of the node graph (later ones win), as the nodes get them."""
+    """``--params FILE ...``: the parameter files of the node graph, as the nodes get them (merged as rcl merges them)."""
     parser.add_argument("--params", nargs="+", default=None, metavar="FILE",
-                        help=f"parameter files, later ones win (default: config/weedseg.yaml + the recording's "
+                        help=f"parameter files, in the order the nodes get them (default: config/weedseg.yaml + the recording's "
                              f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot")
 
 

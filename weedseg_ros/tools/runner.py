@@ -91,19 +91,43 @@ def section_matches_node(section: str, node_fqn: str) -> bool:
     return re.fullmatch(regex, node_fqn) is not None
 
 
+def parameter_file_sections(tree: Mapping[Any, Any], where: str, prefix: str = "") -> Iterator[tuple[str, Mapping]]:
+    """``(section, ros__parameters)`` of a parameter file's YAML, nested node names joined as rcl joins them
+    (``/**: {pose_corrector: {ros__parameters: ...}}`` is section ``/**/pose_corrector``), ``/`` prepended."""
+    for key, body in tree.items():
+        name = f"{prefix}/{str(key).strip('/')}" if prefix else "/" + str(key).lstrip("/")
+        if not isinstance(body, Mapping):
+            continue
+        for inner, value in body.items():
+            if inner == "ros__parameters":
+                if not isinstance(value, Mapping):
+                    raise ConfigError(f"{where}: section {name} has ros__parameters that are not a mapping")
+                yield name, value
+            elif isinstance(value, Mapping):
+                yield from parameter_file_sections({inner: value}, where, name)
+
+
 @dataclasses.dataclass(frozen=True)
 class GraphParameters:
-    """Flat parameters per node, merged from ROS 2 parameter files in order (later files win)."""
+    """Flat parameters per node, merged from ROS 2 parameter files exactly as rcl merges them."""
 
     per_node: Mapping[str, Mapping[str, Any]]
     sources: tuple[str, ...] = ()
 
     @classmethod
-    def from_files(cls, files: Sequence[str | Path], overrides: Mapping[str, Mapping[str, Any]] | None = None) -> GraphParameters:
-        """Read parameter files (``/**`` and per-node ``ros__parameters`` sections), then ``overrides``."""
+    def from_files(cls, files: Sequence[str | Path], overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
+                   namespace: str = "/") -> GraphParameters:
+        """Read parameter files for the graph's nodes in ``namespace``, then ``overrides``.
+
+        As rcl does: each section name (``/**``, ``/**/pose_corrector``, ``/robot1/colouriser``...) is one slot,
+        slots are ordered by where their name first appears over all files, a later file's values overwrite
+        an earlier one's within a slot, and a node takes the matching slots in that order.  So a ``/**`` that
+        first appears after the per-node sections wins over them, one that came first loses to them -- even
+        when a later file repeats a per-node section.
+        """
         import yaml
 
-        per_node: dict[str, dict[str, Any]] = {name: {} for name in NODE_NAMES}
+        slots: dict[str, dict[str, Any]] = {}
         for file in files:
             path = Path(file)
             try:
@@ -112,14 +136,14 @@ class GraphParameters:
                 raise ConfigError(f"cannot read parameter file {path}: {err}") from err
             if not isinstance(tree, Mapping):
                 raise ConfigError(f"parameter file {path} does not hold a mapping of node sections")
-            for section, body in tree.items():
-                params = (body or {}).get("ros__parameters") if isinstance(body, Mapping) else None
-                if params is None:
-                    continue
-                flat = flatten_parameters(params)
-                for name in per_node:
-                    if section_matches_node(str(section), "/" + name):
-                        per_node[name].update(flat)
+            for section, params in parameter_file_sections(tree, str(path)):
+                slots.setdefault(section, {}).update(flatten_parameters(params))
+        prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        per_node: dict[str, dict[str, Any]] = {name: {} for name in NODE_NAMES}
+        for section, values in slots.items():
+            for name in per_node:
+                if section_matches_node(section, f"{prefix}/{name}"):
+                    per_node[name].update(values)
         for name, values in (overrides or {}).items():
             per_node.setdefault(name, {}).update(values)
         return cls(per_node, tuple(str(f) for f in files))
