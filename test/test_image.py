@@ -387,3 +387,64 @@ def test_image_input_names_the_type_check_and_decoder_of_each_transport():
     assert [image_input(t)[0] for t in IMAGE_TRANSPORTS] == [Image, CompressedImage]
     with pytest.raises(ImageFormatError, match="theora"):
         image_input("theora")
+
+
+@pytest.mark.parametrize("pattern", sorted(BAYER_PATTERNS))
+def test_compressed_bayer_mosaic_demosaics_as_the_raw_image(pattern):
+    """compressed_image_transport keeps a Bayer mosaic in PNG ('bayer_rggb8; png compressed ') and, with
+    jpeg_compress_bayer, in JPEG ('... compressed bayer_rggb8'): it must come out in colour, as the raw image does."""
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+
+    from weedseg_ros.msgs.image import compressed_to_rgb
+
+    mosaic = rgb_to_bayer(_smooth_rgb(), pattern)
+    raw = image_to_rgb(array_to_image(mosaic, f"bayer_{pattern}8", "c", 1))
+    ok, png = cv2.imencode(".png", mosaic)
+    msg = CompressedImage(format=f"bayer_{pattern}8; png compressed ", data=array.array("B", png.tobytes()))
+    np.testing.assert_array_equal(compressed_to_rgb(msg), raw)
+    assert raw[10, 5, 0] > 150 and raw[10, 50, 1] > 150  # red left, green right: colour, not grey
+    ok, jpeg = cv2.imencode(".jpg", mosaic, [cv2.IMWRITE_JPEG_QUALITY, 100])
+    msg = CompressedImage(format=f"bayer_{pattern}8; jpeg compressed bayer_{pattern}8", data=array.array("B", jpeg.tobytes()))
+    assert np.median(np.abs(compressed_to_rgb(msg).astype(int) - raw)) <= 4
+
+
+def test_colour_camera_compressed_to_mono_is_refused_not_taken_for_colour():
+    """The compressed plugin's JPEG of a Bayer image is 'bayer_rggb8; jpeg compressed mono8': debayered to grey
+    by the publisher.  Grey points would look like soil to the classifier: a typed error (a counted drop)."""
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+
+    from weedseg_ros.msgs.image import compressed_to_rgb
+
+    ok, grey = cv2.imencode(".jpg", _smooth_rgb()[:, :, 1])
+    for fmt in ("bayer_rggb8; jpeg compressed mono8", "bgr8; jpeg compressed mono8"):
+        with pytest.raises(ImageFormatError, match="no colour"):
+            compressed_to_rgb(CompressedImage(format=fmt, data=array.array("B", grey.tobytes())))
+
+
+def test_compressed_16_bit_png_scales_as_the_raw_image():
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+
+    from weedseg_ros.msgs.image import compressed_to_rgb
+
+    rgb16 = (_smooth_rgb().astype(np.uint16) * 257 + np.arange(48, dtype=np.uint16)[:, None, None]).astype(np.uint16)
+    raw = image_to_rgb(array_to_image(rgb16, "rgb16", "c", 1))
+    ok, png = cv2.imencode(".png", rgb16[:, :, ::-1].copy())
+    msg = CompressedImage(format="rgb16; png compressed bgr16", data=array.array("B", png.tobytes()))
+    np.testing.assert_array_equal(compressed_to_rgb(msg), raw)
+
+
+def test_jpeg_padded_after_its_end_marker_is_accepted_and_a_cut_one_is_not():
+    """Hardware JPEGs passed through by camera drivers often carry padding after the end marker."""
+    from weedseg_ros.msgs.image import check_compressed_image, compressed_to_rgb, rgb_to_compressed_image
+
+    msg = rgb_to_compressed_image(_smooth_rgb(), "c", 1)
+    expected = compressed_to_rgb(msg)
+    msg.data = array.array("B", bytes(msg.data) + bytes(1000))
+    check_compressed_image(msg)
+    np.testing.assert_array_equal(compressed_to_rgb(msg), expected)
+    msg.data = array.array("B", bytes(msg.data)[:-1200])
+    with pytest.raises(ImageFormatError, match="truncated JPEG"):
+        check_compressed_image(msg)

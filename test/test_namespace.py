@@ -75,6 +75,27 @@ def test_remapped_input_is_named_by_its_resolved_topic_in_diagnostics(context):
 
 
 @pytest.mark.parametrize(
+    ("ros_args", "expected"),
+    [
+        ([], "/camera/image_raw/compressed"),
+        (["-r", "__ns:=/robot1"], "/robot1/camera/image_raw/compressed"),
+        (["-r", "camera/image_raw:=/front/image_color"], "/front/image_color/compressed"),  # as image_transport does
+        (["-r", "__ns:=/robot1", "-r", "camera/image_raw:=front/image_color"], "/robot1/front/image_color/compressed"),
+        (["-r", "/camera/image_raw/compressed:=/front/jpeg"], "/front/jpeg"),  # the full name still remaps
+    ],
+)
+def test_compressed_images_follow_the_remapped_and_namespaced_image_topic(context, ros_args, expected):
+    cli = ["--ros-args", *ros_args, "-p", "image_transport:=compressed"]
+    node = ColouriserNode(context=context, cli_args=cli)
+    try:
+        images = [s.topic_name for s in node.subscriptions if s.topic_name.endswith(("compressed", "jpeg"))]
+        assert images == [expected]
+        assert expected in node.diagnostics._expected
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize(
     ("section", "node", "applies"),
     [
         ("/**", "/pose_corrector", True),

@@ -139,3 +139,13 @@ def test_a_recording_of_compressed_images_colours_as_the_raw_one(drive: Path, tm
 
     assert coloured(compressed, "raw") == []  # the raw topic is not there ...
     assert "set the colouriser's image_transport to compressed" in capsys.readouterr().err  # ... and it says so
+
+    from weedseg_ros.errors import BagError
+    from weedseg_ros.tools.runner import recording_images
+
+    raw_images = list(recording_images(drive, every=10))  # (the colour reference of training)
+    assert len(raw_images) >= 2
+    for found in (list(recording_images(compressed, every=10)), list(recording_images(compressed, every=10, transport="compressed"))):
+        assert len(found) == len(raw_images) and all(np.array_equal(a, b) for a, b in zip(found, raw_images))
+    with pytest.raises(BagError, match="no /camera/image_raw topic"):
+        next(recording_images(compressed, transport="raw"))

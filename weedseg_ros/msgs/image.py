@@ -276,6 +276,7 @@ def array_to_image(
 # -- sensor_msgs/CompressedImage ----------------------------------------------------------------------------
 _JPEG_START, _JPEG_END = b"\xff\xd8\xff", b"\xff\xd9"
 _PNG_START, _PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
+_END_MARKER_SEARCH = 4096  # bytes at the end searched for the end marker (drivers may pad after it)
 
 
 def _format(msg: Any) -> str:
@@ -287,12 +288,14 @@ def _compressed_bytes(msg: Any) -> np.ndarray:
     fmt = _format(msg)
     if "compressedDepth" in fmt:
         raise ImageFormatError(f"compressed image format {fmt!r} is a depth image, not colour")
-    head, tail = bytes(data[:8]), bytes(data[-8:])
+    head = bytes(data[:8])
     if head.startswith(_JPEG_START):
-        if not tail.endswith(_JPEG_END):  # trailing padding after EOI is rare; a cut-off image is not
+        # Hardware JPEGs passed through by camera drivers often carry padding after the end marker; a cut-off
+        # stream has no end marker near its end (entropy-coded data never holds FF D9: FF is byte-stuffed).
+        if bytes(data[-_END_MARKER_SEARCH:]).rfind(_JPEG_END) < 0:
             raise ImageFormatError(f"compressed image ({data.size} bytes, {fmt!r}) is a truncated JPEG (no end marker)")
     elif head.startswith(_PNG_START):
-        if not tail.endswith(_PNG_END):
+        if bytes(data[-_END_MARKER_SEARCH:]).rfind(_PNG_END) < 0:
             raise ImageFormatError(f"compressed image ({data.size} bytes, {fmt!r}) is a truncated PNG (no IEND chunk)")
     else:
         raise ImageFormatError(f"compressed image ({data.size} bytes, format {fmt!r}) is neither JPEG nor PNG")
@@ -305,19 +308,52 @@ def check_compressed_image(msg: Any) -> None:
     _compressed_bytes(msg)
 
 
+def _compressed_encodings(fmt: str) -> tuple[str, str]:
+    """``(source encoding, payload encoding)`` of an image_transport ``format`` (``"bayer_rggb8; png compressed "``
+    -> ``("bayer_rggb8", "")``, ``"rgb8; jpeg compressed bgr8"`` -> ``("rgb8", "bgr8")``); ``""`` where not said."""
+    source = fmt.split(";", 1)[0].strip() if ";" in fmt else ""
+    payload = fmt.rsplit("compressed", 1)[-1].strip() if "compressed" in fmt else ""
+    return source, payload
+
+
 def compressed_to_rgb(msg: Any) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of a CompressedImage (JPEG or PNG; mono images come out grey)."""
+    """(H, W, 3) uint8 RGB of a CompressedImage (JPEG or PNG), as :func:`image_to_rgb` renders the raw image.
+
+    Decoded as stored (no EXIF rotation: the pixels must stay where CameraInfo says).  Three channels are BGR
+    unless the payload is ``rgb*``; 16-bit PNGs are scaled to 8 bits; one channel is grey, or a Bayer mosaic
+    (demosaiced) when the source encoding is ``bayer_*`` and the payload is the mosaic (PNG, or JPEG with
+    ``jpeg_compress_bayer``).  A colour or Bayer camera compressed to ``mono8`` (the compressed plugin's JPEG of
+    a Bayer image) has lost its colour: :class:`ImageFormatError`, not a grey image taken for colour.
+    """
     data = _compressed_bytes(msg)
+    fmt = _format(msg)
+    source, payload = _compressed_encodings(fmt)
     try:
-        decoded = cv2.imdecode(data, cv2.IMREAD_COLOR)
+        decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     except cv2.error as err:  # some OpenCV builds raise on a damaged stream instead of returning None
-        raise ImageFormatError(f"compressed image ({data.size} bytes, format {_format(msg)!r}) does not decode: {err}") from err
-    if decoded is None or decoded.ndim != 3 or decoded.shape[0] == 0 or decoded.shape[1] == 0:
-        raise ImageFormatError(f"compressed image ({data.size} bytes, format {_format(msg)!r}) does not decode")
-    target = _format(msg).rsplit("compressed", 1)[-1].strip() if "compressed" in _format(msg) else ""
-    if target.startswith("rgb"):  # written from RGB bytes: OpenCV read them back in the same order
-        return np.ascontiguousarray(decoded)
-    return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
+        raise ImageFormatError(f"compressed image ({data.size} bytes, format {fmt!r}) does not decode: {err}") from err
+    if decoded is None or decoded.ndim not in (2, 3) or decoded.shape[0] == 0 or decoded.shape[1] == 0:
+        raise ImageFormatError(f"compressed image ({data.size} bytes, format {fmt!r}) does not decode")
+    if decoded.dtype == np.uint16:
+        decoded = _16_to_8(decoded)
+    elif decoded.dtype != np.uint8:
+        raise ImageFormatError(f"compressed image ({fmt!r}) holds {decoded.dtype} pixels, not 8/16-bit colour")
+    source_colour = ENCODINGS[source].colour if source in ENCODINGS else "mono"
+    if decoded.ndim == 2 or decoded.shape[2] == 1:
+        grey = np.ascontiguousarray(decoded.reshape(decoded.shape[:2]))
+        if source_colour.startswith("bayer_") and payload in ("", source):
+            if min(grey.shape) < 2:
+                raise ImageFormatError(f"a Bayer mosaic needs at least 2x2 pixels, got {grey.shape[1]}x{grey.shape[0]}")
+            return demosaic(grey, source_colour[len("bayer_"):])
+        if source_colour != "mono":
+            raise ImageFormatError(f"compressed image format {fmt!r}: a {source} camera compressed to one channel has no "
+                                   "colour (publish it raw or as PNG, or enable jpeg_compress_bayer)")
+        return np.repeat(grey[:, :, None], 3, axis=2)
+    if decoded.shape[2] not in (3, 4):
+        raise ImageFormatError(f"compressed image ({fmt!r}) has {decoded.shape[2]} channels")
+    if payload.startswith("rgb"):  # written from RGB bytes: OpenCV read them back in the same order
+        return np.ascontiguousarray(decoded[..., :3])
+    return np.ascontiguousarray(decoded[..., 2::-1])
 
 
 def compressed_to_rgb_sized(msg: Any) -> tuple[np.ndarray, int, int]:

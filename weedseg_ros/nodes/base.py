@@ -682,7 +682,8 @@ class WeedsegNode(Node):
 
 _EPILOG = (
     "ROS arguments follow --ros-args, e.g. --ros-args --params-file config/weedseg.yaml "
-    "-p name:=value -r /topic:=/other; every parameter, its range and default is in config/weedseg.yaml."
+    "-p name:=value -r lidar/points:=/velodyne_points (remap the relative names: they also hold in a "
+    "namespace); every parameter, its range and default is in config/weedseg.yaml."
 )
 
 

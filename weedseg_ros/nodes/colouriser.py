@@ -72,12 +72,14 @@ class ColouriserNode(WeedsegNode):
         self.pub_cloud = self.create_publisher(PointCloud2, "weedseg/coloured", self.output_qos())
         self.pub_image = self.create_publisher(Image, "weedseg/coloured/image", self.output_qos())
         self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos())
-        image_subscription = self.subscribe(image_type, image_topic(TOPIC_IMAGE, self.image_config), self.on_image,
-                                            self.sensor_qos())
+        # image_transport style: the base topic is resolved (namespace, remapping) and the transport appended,
+        # so -r camera/image_raw:=/front/image_color also moves .../compressed
+        images = image_topic(self.resolve_topic_name(TOPIC_IMAGE), self.image_config)
+        image_subscription = self.subscribe(image_type, images, self.on_image, self.sensor_qos())
         if self.colouriser_config.rectified and "image_raw" in image_subscription.topic_name.split("/"):
             self.get_logger().warning(
                 f"rectified: true projects onto the rectified image, but {image_subscription.topic_name} is the raw "
-                "one: remap it to the rectified topic (e.g. image_raw:=image_rect_color)")
+                f"one: remap it to the rectified topic (e.g. -r {TOPIC_IMAGE}:=camera/image_rect_color)")
         self.subscribe(CameraInfo, TOPIC_INFO, self.on_camera_info, self.sensor_qos())
         self.subscribe(Odometry, "odom", self.on_odometry, self.state_qos())
         self.subscribe(PoseStamped, "weedseg/ground", self.on_ground, self.output_qos())

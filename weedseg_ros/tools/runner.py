@@ -381,17 +381,20 @@ def recorded_image_transport(topics: Iterable[str]) -> str | None:
     return next((t for t in IMAGE_TRANSPORTS if image_topic(TOPIC_IMAGE, ImageInputConfig(t)) in topics), None)
 
 
-def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None = None) -> Iterator[np.ndarray]:
-    """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``): the raw image topic,
-    else its ``/compressed`` one."""
+def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None = None,
+                     transport: str | None = None) -> Iterator[np.ndarray]:
+    """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``), from the topic of
+    ``transport`` (the colouriser's ``image_transport``: the images the graph colours with) or, if None, the
+    raw image topic, else its ``/compressed`` one."""
     from weedseg_ros.bag import BagReader
     from weedseg_ros.msgs.image import image_input
 
     with BagReader(bag_dir) as reader:
-        transport = recorded_image_transport(reader.topics)
-        if transport is None:
-            raise BagError(f"{bag_dir} has no {TOPIC_IMAGE} topic (nor {TOPIC_IMAGE}/compressed)")
-        topic = image_topic(TOPIC_IMAGE, ImageInputConfig(transport))
+        transport = transport if transport is not None else recorded_image_transport(reader.topics)
+        topic = None if transport is None else image_topic(TOPIC_IMAGE, ImageInputConfig(transport))
+        if topic not in reader.topics:
+            raise BagError(f"{bag_dir} has no {topic or TOPIC_IMAGE} topic"
+                           + ("" if transport is not None else f" (nor {TOPIC_IMAGE}/compressed)"))
         _, _, decode = image_input(transport)
         count = 0
         for index, message in enumerate(reader.messages([topic])):
@@ -442,15 +445,18 @@ def load_feature_table(
 
     if not bags:
         raise BagError("no recordings given")
+    files = {bag: param_files_for(bag, param_files) for bag in bags}  # said once per recording
+    transports = {bag: GraphParameters.from_files(files[bag]).config("colouriser", ImageInputConfig).image_transport
+                  for bag in bags}
     if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
-        images = (img for bag in bags for img in recording_images(bag, every=5))
+        images = (img for bag in bags for img in recording_images(bag, every=5, transport=transports[bag]))
         colour_reference = FeatureExtractor.compute_colour_reference(images)
     feature_names = FeatureExtractor(feature_config, colour_reference).feature_names
     rng = np.random.default_rng(random_state)
     tables = []
     frame_index = 0
     for bag in bags:
-        results = run_recording(bag, param_files=param_files, feature_config=feature_config,
+        results = run_recording(bag, param_files=files[bag], feature_config=feature_config,
                                 colour_reference=colour_reference, max_frames=max_frames, frame_stride=frame_stride)
         if progress:
             from tqdm import tqdm
