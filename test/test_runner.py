@@ -149,3 +149,39 @@ def test_a_recording_of_compressed_images_colours_as_the_raw_one(drive: Path, tm
         assert len(found) == len(raw_images) and all(np.array_equal(a, b) for a, b in zip(found, raw_images))
     with pytest.raises(BagError, match="no /camera/image_raw topic"):
         next(recording_images(compressed, transport="raw"))
+
+
+def test_a_recording_of_a_namespaced_robot_runs_offline_with_its_namespace(drive: Path, tmp_path: Path, capsys) -> None:
+    """`ros2 bag record -a` on a robot whose graph runs in /robot1 records /robot1/lidar/points, ...: the offline
+    tools take --namespace, as the nodes took __ns (topics and the parameter sections that apply there)."""
+    from weedseg_ros.errors import BagError
+    from weedseg_ros.tools import runner
+
+    robot = tmp_path / "robot1_drive"
+    with BagReader(drive) as reader, BagWriter(robot) as writer:
+        for name, msgtype in reader.topics.items():
+            writer.add_topic("/robot1" + name, msgtype, list(reader.offered_qos[name]) or "reliable")
+        for message in reader.messages():
+            writer.write_raw("/robot1" + message.topic, message.stamp_ns, message.raw)
+    only_here = tmp_path / "robot1.yaml"  # a section for this namespace only: max_scans 5 instead of 10
+    only_here.write_text("/robot1/scan_integrator:\n  ros__parameters:\n    max_scans: 5\n")
+    files = [*recording_param_files(robot), drive / "calibration.yaml", only_here]
+
+    def frames(bag: Path, namespace: str, param_files) -> list:
+        return [(r.stamp_ns, r.coloured.cloud.size) for r in
+                run_recording(bag, param_files=param_files, namespace=namespace, extract_features=False)]
+
+    plain = frames(drive, "/", [*files[:-1], only_here])  # the root namespace: the /robot1 section does not apply
+    assert frames(robot, "/robot1", files[:-1]) == plain
+    fewer = frames(robot, "/robot1", files)
+    assert [s for s, _ in fewer] == [s for s, _ in plain] and sum(n for _, n in fewer) < 0.8 * sum(n for _, n in plain)
+    with pytest.raises(BagError, match="none of the graph's input topics"):
+        frames(robot, "/", files)
+    assert runner.main([str(robot), "--namespace", "/robot1", "--params", *map(str, files[:-1]), "--max-frames", "3"]) == 0
+    assert capsys.readouterr().out.count("frame ") >= 3
+    from weedseg_ros.tools import train
+
+    model = tmp_path / "model.npz"
+    assert train.main(["--bag", str(robot), "--namespace", "robot1", "--params", *map(str, files[:-1]), "--model", "kmeans",
+                       "--features", "colour", "--labels", "gt", "--out", str(model), "--max-frames", "6"]) == 0
+    assert model.is_file()

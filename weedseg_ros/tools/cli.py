@@ -66,10 +66,14 @@ CALIBRATION_FILE = "calibration.yaml"  # a simulated recording's extrinsics, nex
 
 
 def add_params_argument(parser: argparse.ArgumentParser) -> None:
-    """``--params FILE ...``: the parameter files of the node graph, as the nodes get them (merged as rcl merges them)."""
+    """``--params FILE ...`` and ``--namespace NS``: the node graph's parameter files (merged as rcl merges them)
+    and namespace, as the nodes had them."""
     parser.add_argument("--params", nargs="+", default=None, metavar="FILE",
                         help=f"parameter files, in the order the nodes get them (default: config/weedseg.yaml + the recording's "
                              f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot")
+    parser.add_argument("--namespace", default="/", metavar="NS",
+                        help="the namespace the nodes ran in when the recording was made (__ns): its topics "
+                             "(/NS/lidar/points, ...) are read and the parameter sections that apply there")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -78,6 +78,13 @@ TOPIC_INFO = "/camera/camera_info"
 TOPIC_IMU = "/imu"
 
 
+def in_namespace(topic: str, namespace: str = "/") -> str:
+    """``topic`` (one of the TOPIC_* names, as the nodes resolve their relative names in the root namespace)
+    as the nodes resolve it in ``namespace``: ``/lidar/points`` in ``/robot1`` is ``/robot1/lidar/points``."""
+    prefix = namespace.strip("/")
+    return f"/{prefix}{topic}" if prefix else topic
+
+
 # -- parameters --------------------------------------------------------------------------------------------
 def section_matches_node(section: str, node_fqn: str) -> bool:
     """Whether a parameter file section applies to the node ``node_fqn`` (``/namespace/name``), as in rcl.
@@ -113,6 +120,7 @@ class GraphParameters:
 
     per_node: Mapping[str, Mapping[str, Any]]
     sources: tuple[str, ...] = ()
+    namespace: str = "/"  # the nodes' namespace: their topics and the sections that apply
 
     @classmethod
     def from_files(cls, files: Sequence[str | Path], overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
@@ -146,7 +154,7 @@ class GraphParameters:
                     per_node[name].update(values)
         for name, values in (overrides or {}).items():
             per_node.setdefault(name, {}).update(values)
-        return cls(per_node, tuple(str(f) for f in files))
+        return cls(per_node, tuple(str(f) for f in files), namespace)
 
     def node(self, name: str) -> Mapping[str, Any]:
         return self.per_node.get(name, {})
@@ -218,7 +226,11 @@ class OfflineGraph:
         )
         camera_frames = params.config("colouriser", FramesConfig)
         image_config = params.config("colouriser", ImageInputConfig)
-        self.image_topic = image_topic(TOPIC_IMAGE, image_config)
+        self.namespace = params.namespace
+        self.topics = {name: in_namespace(topic, params.namespace) for name, topic in (
+            ("cloud", TOPIC_CLOUD), ("scan", TOPIC_SCAN), ("odom", TOPIC_ODOM), ("image", TOPIC_IMAGE),
+            ("info", TOPIC_INFO), ("imu", TOPIC_IMU))}
+        self.image_topic = image_topic(self.topics["image"], image_config)
         _, check_image, decode_image = image_input(image_config.image_transport)
         self.colourisation = ColourisationStage(
             params.config("colouriser", ColouriserConfig),
@@ -281,7 +293,8 @@ class OfflineGraph:
         from weedseg_ros.msgs.pointcloud2 import cloud_to_array
         from weedseg_ros.msgs.time import stamp_to_ns
 
-        if topic == TOPIC_ODOM:
+        topics = self.topics
+        if topic == topics["odom"]:
             stamp_ns, T_odom_base = odometry_to_matrix(msg)
             ready = self.integration.add_odometry(stamp_ns, T_odom_base)
             frames = self.colourisation.add_odometry(stamp_ns, T_odom_base)
@@ -289,14 +302,14 @@ class OfflineGraph:
         stamp_ns = stamp_to_ns(msg.header.stamp)
         if topic == self.image_topic:
             return self._finish(self.colourisation.add_image(stamp_ns, msg))
-        if topic == TOPIC_INFO:
+        if topic == topics["info"]:
             return self._finish(self.colourisation.add_camera_info(stamp_ns, msg))
-        if topic == TOPIC_IMU:
+        if topic == topics["imu"]:
             self.pose.corrector.update_imu_orientation(stamp_ns, imu_to_rotation(msg), msg.header.frame_id)
             return []
-        if topic == TOPIC_CLOUD and self.sensor != "linescan":
+        if topic == topics["cloud"] and self.sensor != "linescan":
             scan = np.array(cloud_to_array(msg, keep_organized=True), copy=True)
-        elif topic == TOPIC_SCAN and self.sensor == "linescan":
+        elif topic == topics["scan"] and self.sensor == "linescan":
             scan = scan_to_cloud(msg)
         else:
             return []
@@ -327,14 +340,16 @@ class OfflineGraph:
 
 
 def _graph_topics(graph: OfflineGraph) -> list[str]:
-    scan_topic = TOPIC_SCAN if graph.sensor == "linescan" else TOPIC_CLOUD
-    return [scan_topic, TOPIC_ODOM, graph.image_topic, TOPIC_INFO, TOPIC_IMU]
+    topics = graph.topics
+    scan_topic = topics["scan"] if graph.sensor == "linescan" else topics["cloud"]
+    return [scan_topic, topics["odom"], graph.image_topic, topics["info"], topics["imu"]]
 
 
 def run_recording(
     bag_dir: str | Path,
     *,
     param_files: Sequence[str | Path] | None = None,
+    namespace: str = "/",
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
     model: TrainedModel | None = None,
     feature_config: FeatureConfig | None = None,
@@ -349,7 +364,7 @@ def run_recording(
 
     if graph is None:
         files = param_files_for(bag_dir, param_files)
-        graph = OfflineGraph(GraphParameters.from_files(files, overrides), model=model, feature_config=feature_config,
+        graph = OfflineGraph(GraphParameters.from_files(files, overrides, namespace=namespace), model=model, feature_config=feature_config,
                              colour_reference=colour_reference, extract_features=extract_features,
                              frame_stride=frame_stride)
     produced = 0
@@ -357,9 +372,9 @@ def run_recording(
         topics = [t for t in _graph_topics(graph) if t in reader.topics]
         if not topics:
             raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph)}")
-        recorded = recorded_image_transport(reader.topics)
+        recorded = recorded_image_transport(reader.topics, graph.namespace)
         if graph.image_topic not in reader.topics and recorded is not None:  # else colour would silently never come
-            print(f"warning: {bag_dir} has its images on {image_topic(TOPIC_IMAGE, ImageInputConfig(recorded))}, not "
+            print(f"warning: {bag_dir} has its images on {image_topic(graph.topics['image'], ImageInputConfig(recorded))}, not "
                   f"{graph.image_topic}: set the colouriser's image_transport to {recorded}", file=sys.stderr)
         for topic in topics:  # a type that is not installed is a set-up problem, not one damaged message
             message_class(reader.topics[topic])
@@ -376,13 +391,14 @@ def run_recording(
                     return
 
 
-def recorded_image_transport(topics: Iterable[str]) -> str | None:
+def recorded_image_transport(topics: Iterable[str], namespace: str = "/") -> str | None:
     """The image transport of a recording's camera topic (raw first), None if it has neither."""
-    return next((t for t in IMAGE_TRANSPORTS if image_topic(TOPIC_IMAGE, ImageInputConfig(t)) in topics), None)
+    base = in_namespace(TOPIC_IMAGE, namespace)
+    return next((t for t in IMAGE_TRANSPORTS if image_topic(base, ImageInputConfig(t)) in topics), None)
 
 
 def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None = None,
-                     transport: str | None = None) -> Iterator[np.ndarray]:
+                     transport: str | None = None, namespace: str = "/") -> Iterator[np.ndarray]:
     """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``), from the topic of
     ``transport`` (the colouriser's ``image_transport``: the images the graph colours with) or, if None, the
     raw image topic, else its ``/compressed`` one."""
@@ -390,11 +406,11 @@ def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None =
     from weedseg_ros.msgs.image import image_input
 
     with BagReader(bag_dir) as reader:
-        transport = transport if transport is not None else recorded_image_transport(reader.topics)
-        topic = None if transport is None else image_topic(TOPIC_IMAGE, ImageInputConfig(transport))
+        base = in_namespace(TOPIC_IMAGE, namespace)
+        transport = transport if transport is not None else recorded_image_transport(reader.topics, namespace)
+        topic = None if transport is None else image_topic(base, ImageInputConfig(transport))
         if topic not in reader.topics:
-            raise BagError(f"{bag_dir} has no {topic or TOPIC_IMAGE} topic"
-                           + ("" if transport is not None else f" (nor {TOPIC_IMAGE}/compressed)"))
+            raise BagError(f"{bag_dir} has no {topic or base} topic" + ("" if transport is not None else f" (nor {base}/compressed)"))
         _, _, decode = image_input(transport)
         count = 0
         for index, message in enumerate(reader.messages([topic])):
@@ -429,6 +445,7 @@ def load_feature_table(
     *,
     max_points_per_frame: int | None = 3000,
     param_files: Sequence[str | Path] | None = None,
+    namespace: str = "/",
     random_state: int = 0,
     progress: bool = False,
     frame_stride: int = 1,
@@ -446,17 +463,17 @@ def load_feature_table(
     if not bags:
         raise BagError("no recordings given")
     files = {bag: param_files_for(bag, param_files) for bag in bags}  # said once per recording
-    transports = {bag: GraphParameters.from_files(files[bag]).config("colouriser", ImageInputConfig).image_transport
-                  for bag in bags}
+    transports = {bag: GraphParameters.from_files(files[bag], namespace=namespace).config(
+        "colouriser", ImageInputConfig).image_transport for bag in bags}
     if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
-        images = (img for bag in bags for img in recording_images(bag, every=5, transport=transports[bag]))
+        images = (img for bag in bags for img in recording_images(bag, every=5, transport=transports[bag], namespace=namespace))
         colour_reference = FeatureExtractor.compute_colour_reference(images)
     feature_names = FeatureExtractor(feature_config, colour_reference).feature_names
     rng = np.random.default_rng(random_state)
     tables = []
     frame_index = 0
     for bag in bags:
-        results = run_recording(bag, param_files=files[bag], feature_config=feature_config,
+        results = run_recording(bag, param_files=files[bag], namespace=namespace, feature_config=feature_config,
                                 colour_reference=colour_reference, max_frames=max_frames, frame_stride=frame_stride)
         if progress:
             from tqdm import tqdm
@@ -498,7 +515,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     model = load_model(args.model) if args.model else None
     files = param_files_for(args.bag, args.params)
-    graph = OfflineGraph(GraphParameters.from_files(files), model=model)
+    graph = OfflineGraph(GraphParameters.from_files(files, namespace=args.namespace), model=model)
     frames = correct = labelled = 0
     for result in run_recording(args.bag, graph=graph, max_frames=args.max_frames):
         frames += 1

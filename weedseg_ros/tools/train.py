@@ -74,7 +74,8 @@ def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_re
     except ImportError as err:
         raise ConfigError(f"reading bags needs weedseg_ros.tools.runner.load_feature_table ({err})") from err
     return load_feature_table(list(args.bag), config, colour_reference=colour_reference, max_frames=args.max_frames,
-                              random_state=getattr(args, "random_state", 0), param_files=getattr(args, "params", None))
+                              random_state=getattr(args, "random_state", 0), param_files=getattr(args, "params", None),
+                              namespace=getattr(args, "namespace", "/"))
 
 
 def run(args: argparse.Namespace) -> int:
