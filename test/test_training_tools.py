@@ -219,9 +219,9 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     seen = {}
 
     def load_feature_table(bags, feature_config, colour_reference=None, max_frames=None, random_state=0,
-                           param_files=None):
+                           param_files=None, namespace="/"):
         seen.update(bags=bags, config=feature_config, reference=colour_reference, max_frames=max_frames,
-                    random_state=random_state, param_files=param_files)
+                    random_state=random_state, param_files=param_files, namespace=namespace)
         return table
 
     fake = types.ModuleType("weedseg_ros.tools.runner")
@@ -238,4 +238,6 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     assert evaluate.main(["--bag", "c", "--model", str(out), "--report", str(tmp_path / "rep"),
                           "--params", "base.yaml", "robot.yaml"]) == 0
     assert seen["bags"] == ["c"] and seen["config"].groups == GROUPS
-    assert seen["param_files"] == ["base.yaml", "robot.yaml"]
+    assert seen["param_files"] == ["base.yaml", "robot.yaml"] and seen["namespace"] == "/"
+    assert evaluate.main(["--bag", "c", "--model", str(out), "--report", str(tmp_path / "rep2"), "--namespace", "/robot1"]) == 0
+    assert seen["namespace"] == "/robot1"
