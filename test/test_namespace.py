@@ -18,6 +18,7 @@ from sensor_msgs.msg import PointCloud2
 
 from test_node_harness import Harness
 from test_node_pose_corrector import BASE_HEIGHT, LIDAR_HEIGHT, T0, ground_cloud
+from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud
 from weedseg_ros.nodes.colouriser import ColouriserNode
@@ -108,7 +109,12 @@ def test_compressed_images_follow_the_remapped_and_namespaced_image_topic(contex
         ("/*/pose_corrector", "/pose_corrector", False),
         ("/robot1/pose_corrector", "/robot2/pose_corrector", False),
         ("/**/pose_corrector", "/scan_integrator", False),
-        ("/**/pose_corr.ctor", "/pose_corrector", False),  # no regular expressions
+        ("/**/pose_corr.ctor", "/pose_corrector", False),  # no regular expressions: rcl refuses the file
+        ("/**/pose-corrector", "/pose_corrector", False),
+        ("robot1//pose_corrector", "/robot1/pose_corrector", False),
+        ("/robot1/", "/robot1/pose_corrector", False),
+        ("/robot1/**/pose_corrector", "/robot1/a/pose_corrector", True),
+        ("/**/*", "/robot1/pose_corrector", True),
     ],
 )
 def test_section_matching_follows_rcl(context, tmp_path, section, node, applies):
@@ -121,7 +127,10 @@ def test_section_matching_follows_rcl(context, tmp_path, section, node, applies)
                                    automatically_declare_parameters_from_overrides=True)
     except RuntimeError as err:  # RCLInvalidROSArgsError: rcl refuses the section name, so it applies to nothing
         assert not applies and "params file" in str(err)
+        with pytest.raises(ConfigError, match="not a node name"):  # and so do the offline tools
+            GraphParameters.from_files([path])
         return
+    assert GraphParameters.from_files([path], namespace=namespace or "/").node(name).get("probe") == (1.0 if applies else None)
     try:
         assert ros_node.has_parameter("probe") is applies  # the table is what rclpy does
     finally:

@@ -98,11 +98,18 @@ def section_matches_node(section: str, node_fqn: str) -> bool:
     return re.fullmatch(regex, node_fqn) is not None
 
 
+_SECTION_TOKEN = re.compile(r"\*\*?|[A-Za-z_][A-Za-z0-9_]*")  # a node name token, * or ** (as rcl checks them)
+
+
 def parameter_file_sections(tree: Mapping[Any, Any], where: str, prefix: str = "") -> Iterator[tuple[str, Mapping]]:
     """``(section, ros__parameters)`` of a parameter file's YAML, nested node names joined as rcl joins them
     (``/**: {pose_corrector: {ros__parameters: ...}}`` is section ``/**/pose_corrector``), ``/`` prepended."""
     for key, body in tree.items():
-        name = f"{prefix}/{str(key).strip('/')}" if prefix else "/" + str(key).lstrip("/")
+        text = str(key)
+        tokens = (text[1:] if text.startswith("/") and not prefix else text).split("/")
+        if not all(_SECTION_TOKEN.fullmatch(token) for token in tokens):
+            raise ConfigError(f"{where}: {text!r} is not a node name or pattern (rcl refuses the whole file)")
+        name = f"{prefix}/{text}" if prefix else "/" + "/".join(tokens)
         if not isinstance(body, Mapping):
             continue
         for inner, value in body.items():
