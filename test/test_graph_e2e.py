@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -206,6 +207,61 @@ def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
         same += int(np.count_nonzero(a["rgb"].view(np.uint32)[ia] == b["rgb"].view(np.uint32)[ib]))
     assert matched >= 0.95 * total, f"only {matched} of {total} online points were coloured offline too"
     assert same >= 0.99 * matched, f"online and offline colours agree on {same / matched:.4f} of {matched} points"
+
+
+def test_a_namespaced_graph_colours_a_drive_of_compressed_images_replayed_into_its_namespace(tmp_path: Path):
+    """A second robot on the same DDS domain: the three nodes under /robot1 (``__ns``), the camera's images
+    JPEG-compressed (image_transport's ``compressed``, as the simulator's calibration.yaml configures the
+    colouriser for), the recording replayed with ``--namespace /robot1``.  The coloured cloud arrives on
+    /robot1/weedseg/coloured, coloured from the right objects and as the offline runner colours it."""
+    from sensor_msgs.msg import PointCloud2
+
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.msgs.time import stamp_to_ns
+    from weedseg_ros.sim.config import sim_config
+    from weedseg_ros.sim.recording import simulate_recording
+    from weedseg_ros.tools.gt_checks import colour_agreement, label_images
+    from weedseg_ros.tools.runner import run_recording
+
+    config = sim_config("boxwood", "vlp16", seconds=2.0, seed=7, day=2)
+    config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, compression="jpeg"))
+    drive = tmp_path / "jpeg_drive"
+    simulate_recording(config, drive, progress=False)
+    compressed_topic = "/camera/image_raw/compressed"
+    topics = ("/lidar/points", "/odom", compressed_topic, "/camera/camera_info")
+    listener = Listener({"/robot1/weedseg/coloured": (PointCloud2, "reliable")})
+    nodes = NodeProcesses(["pose_corrector", "scan_integrator", "colouriser"], [PARAMS, drive / "calibration.yaml"],
+                          env={"OPENBLAS_NUM_THREADS": "1"}, ros_arguments=["-r", "__ns:=/robot1"])
+    try:
+        with nodes:
+            nodes.wait_ready(listener.node, timeout_s=60)
+            cmd = [sys.executable, "-m", "weedseg_ros.tools.replay", str(drive), "--rate", str(RATE), "--namespace", "/robot1",
+                   "--wait-for-subscribers", "60", "--topics", *topics,
+                   "--wait-topic", "/robot1/lidar/points", "/robot1/odom=2", "/robot1" + compressed_topic]
+            result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ))
+            assert result.returncode == 0, result.stderr
+            wait_quiet(listener, "/robot1/weedseg/coloured")
+            assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}
+            logs = {n: nodes.log(n)[-1500:] for n in nodes.nodes}
+    finally:
+        listener.close()
+
+    clouds = listener.messages["/robot1/weedseg/coloured"]
+    assert len(clouds) >= 0.8 * scan_count(drive), (len(clouds), logs)
+    masks = label_images(drive)
+    offline = {r.stamp_ns: r.coloured for r in run_recording(drive, extract_features=False)}
+    checked = correct = matched = same = total = 0
+    for msg in clouds:
+        cloud = np.array(cloud_to_array(msg), copy=True)
+        frame = offline.get(stamp_to_ns(msg.header.stamp))
+        assert frame is not None, "a coloured cloud the offline runner (same transport) did not produce"
+        n, ok = colour_agreement(cloud, masks[frame.image_stamp_ns])
+        checked, correct = checked + n, correct + ok
+        ia, ib = same_returns(cloud, frame.cloud.reshape(-1))
+        total, matched = total + cloud.shape[0], matched + ia.size
+        same += int(np.count_nonzero(cloud["rgb"].view(np.uint32)[ia] == frame.cloud.reshape(-1)["rgb"].view(np.uint32)[ib]))
+    assert checked > 5_000 and correct / checked >= 0.97, (checked, correct / max(checked, 1))
+    assert matched >= 0.95 * total and same >= 0.99 * matched, (matched, total, same)
 
 
 @pytest.mark.parametrize("one_process", [False, True], ids=["five_processes", "weedseg_all"])

@@ -468,3 +468,21 @@ def test_clock_ticks_through_a_gap_between_messages(tmp_path: Path) -> None:
     assert 7 <= result.clock_messages - 2 <= 11  # 0.5 s of wall time at 20 Hz between the two messages
     assert ticks[0] == BASE_NS and ticks[-1] == BASE_NS + 1_000_000_000 and ticks == sorted(ticks)
     assert len(ticks) == result.clock_messages
+
+
+def test_namespace_prefixes_every_output_topic_after_remapping(tmp_path: Path) -> None:
+    """--namespace /robot1 feeds a graph started with __ns:=/robot1 (whose inputs are /robot1/lidar/points, ...)."""
+    bag_dir = tmp_path / "field"
+    write_field_recording(bag_dir)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("namespace_replay", context=context)
+        options = ReplayOptions(remap={ODOM: "/wheel/odom"}, namespace="robot1")
+        with BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
+            assert replayer.output[ODOM] == "/robot1/wheel/odom"
+            assert {t: o for t, o in replayer.output.items() if t != ODOM} == {t: "/robot1" + t for t in replayer.output if t != ODOM}
+            assert {p.topic_name for p in node.publishers} >= set(replayer.output.values())
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)

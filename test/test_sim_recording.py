@@ -153,3 +153,33 @@ def test_cli_writes_linescan_recording_with_calibration(tmp_path: Path, capsys: 
     assert messages["/camera/image_raw"][0][1].encoding == "rgb8"
     # An existing output directory is refused with a typed error -> exit code 2.
     assert simulate_tool.main(["--out", str(out), "--seconds", "0.5", "--no-progress"]) == 2
+
+
+@pytest.mark.parametrize("compression", ["jpeg", "png"])
+def test_cli_writes_compressed_images_and_configures_the_colouriser_for_them(tmp_path: Path, compression: str) -> None:
+    """--compressed: image_transport's CompressedImage on /camera/image_raw/compressed (no raw topic), the
+    calibration sets the colouriser's image_transport, and the pixels are the rendered colour image."""
+    from weedseg_ros.msgs.image import compressed_to_rgb
+
+    out = tmp_path / compression
+    assert simulate_tool.main(["--seconds", "0.4", "--seed", "2", "--out", str(out), "--compressed", compression,
+                               "--width", "96", "--height", "72", "--no-progress", "--workers", "1"]) == 0
+    calibration = yaml.safe_load((out / "calibration.yaml").read_text())
+    assert calibration["/**/colouriser"]["ros__parameters"] == {"image_transport": "compressed"}
+    raw_out = tmp_path / "raw"
+    assert simulate_tool.main(["--seconds", "0.4", "--seed", "2", "--out", str(raw_out), "--rgb",
+                               "--width", "96", "--height", "72", "--no-progress", "--workers", "1"]) == 0
+    assert "/**/colouriser" not in yaml.safe_load((raw_out / "calibration.yaml").read_text())
+    with Reader(out) as reader, Reader(raw_out) as raw_reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types["/camera/image_raw/compressed"] == "sensor_msgs/msg/CompressedImage"
+        assert "/camera/image_raw" not in types
+        compressed = [deserialize_message(bytes(d), message_class("sensor_msgs/msg/CompressedImage"))
+                      for c, _, d in reader.messages() if c.topic == "/camera/image_raw/compressed"]
+        raw = [deserialize_message(bytes(d), message_class("sensor_msgs/msg/Image"))
+               for c, _, d in raw_reader.messages() if c.topic == "/camera/image_raw"]
+    assert len(compressed) == len(raw) >= 3
+    for msg, reference in zip(compressed, raw):
+        assert msg.format == f"rgb8; {compression} compressed bgr8" and msg.header.stamp == reference.header.stamp
+        error = np.abs(compressed_to_rgb(msg).astype(int) - image_to_rgb(reference))
+        assert error.max() == 0 if compression == "png" else np.median(error) <= 6, np.percentile(error, [50, 90, 99])  # q95 on textured 96 px

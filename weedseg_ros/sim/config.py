@@ -155,6 +155,10 @@ class CameraConfig(_Validated):
     stamp_offset: float = param(0.013, "camera clock offset versus the lidar scan start [s]", min=-0.5, max=0.5)
     stamp_jitter: float = param(0.003, "std of the camera stamp jitter [s]", min=0.0, max=0.05)
     bayer: bool = param(True, "publish bayer_rggb8 (else rgb8)")
+    compression: str = param(
+        "none", "publish the colour image as image_transport's compressed (CompressedImage 'jpeg' or 'png' on "
+        "<image>/compressed, as a camera that debayers on board and a compressed bag give) instead of raw",
+        choices=("none", "jpeg", "png"))
     noise: float = param(2.0, "std of the pixel noise [8-bit levels]", min=0.0, max=30.0)
 
 

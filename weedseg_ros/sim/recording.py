@@ -2,7 +2,7 @@
 
 Topics (all stamps int ns from :class:`~weedseg_ros.sim.simulator.Simulator`):
     /lidar/points (vlp16) or /scan + /sim/scan_points (linescan)    sensor-data QoS (best effort)
-    /camera/image_raw  /camera/camera_info  /sim/label_image        sensor-data QoS
+    /camera/image_raw (or .../compressed)  /camera/camera_info  /sim/label_image    sensor-data QoS
     /imu (optional)                                                 sensor-data QoS
     /odom  /sim/true_pose                                           reliable
 Bag receive times model the transport: a lidar sweep arrives when it is complete, a camera frame a few ms
@@ -72,7 +72,8 @@ def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
 
     ``/**`` (every node): the frames and the sensor mounts; ``/**/pose_corrector``: the lidar kind and the
     nominal height of base_link (the simulator's base_link lies on the wheel-contact plane); for a line scanner,
-    ``/**/scan_integrator``: enough scans per integrated cloud to cover the camera's view.  ``/**/`` makes a
+    ``/**/scan_integrator``: enough scans per integrated cloud to cover the camera's view; for compressed
+    images, ``/**/colouriser``: ``image_transport: compressed``.  ``/**/`` makes a
     section apply in any namespace (``__ns``), as config/weedseg.yaml does.  What the recording
     is (preset, seed, day, frames, encoding) is in ``sim_config.json``, not in parameters no node declares.
     """
@@ -92,7 +93,16 @@ def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
     }
     if config.sensor != "vlp16":
         sections["/**/scan_integrator"] = {"max_scans": LINESCAN_INTEGRATED_SCANS}
+    if config.camera.compression != "none":
+        sections["/**/colouriser"] = {"image_transport": "compressed"}
     return sections
+
+
+def camera_image_topic(config: Any) -> tuple[str, str]:
+    """(topic, message type) of the recording's camera images: raw, or image_transport's ``/compressed``."""
+    if config.camera.compression == "none":
+        return TOPICS["image"], "sensor_msgs/msg/Image"
+    return TOPICS["image"] + "/compressed", "sensor_msgs/msg/CompressedImage"
 
 
 def _yaml_value(value: Any) -> str:
@@ -193,7 +203,10 @@ class _MessageFactory:
         return self.pointcloud2.array_to_cloud(cloud, frame_id, stamp_ns)
 
     def camera_messages(self, stamp_ns: int, rgb: np.ndarray, label: np.ndarray) -> tuple[Any, Any, Any]:
-        if self.sim.config.camera.bayer:
+        compression = self.sim.config.camera.compression
+        if compression != "none":
+            image = self.image.rgb_to_compressed_image(rgb, CAMERA_FRAME, stamp_ns, image_format=compression)
+        elif self.sim.config.camera.bayer:
             image = self.image.array_to_image(self.image.rgb_to_bayer(rgb, "rggb"), "bayer_rggb8", CAMERA_FRAME, stamp_ns)
         else:
             image = self.image.array_to_image(rgb, "rgb8", CAMERA_FRAME, stamp_ns)
@@ -312,7 +325,8 @@ def simulate_recording(
             else:
                 bag.add_topic(TOPICS["scan"], "sensor_msgs/msg/LaserScan", qos="sensor")
                 bag.add_topic(TOPICS["scan_points"], "sensor_msgs/msg/PointCloud2", qos="sensor")
-            bag.add_topic(TOPICS["image"], "sensor_msgs/msg/Image", qos="sensor")
+            image_topic, image_type = camera_image_topic(config)
+            bag.add_topic(image_topic, image_type, qos="sensor")
             bag.add_topic(TOPICS["camera_info"], "sensor_msgs/msg/CameraInfo", qos="sensor")
             bag.add_topic(TOPICS["label_image"], "sensor_msgs/msg/Image", qos="sensor")
             bag.add_topic(TOPICS["odom"], "nav_msgs/msg/Odometry", qos="reliable")
@@ -333,7 +347,7 @@ def simulate_recording(
                 elif kind == 1:
                     stamp, rgb, label = first_camera if k == 0 else next(cameras)
                     image, info, mask = factory.camera_messages(stamp, rgb, label)
-                    bag.write(TOPICS["image"], bag_time, image)
+                    bag.write(image_topic, bag_time, image)
                     bag.write(TOPICS["camera_info"], bag_time, info)
                     bag.write(TOPICS["label_image"], bag_time, mask)
                     if bar is not None:

@@ -65,6 +65,13 @@ def console_main(
 CALIBRATION_FILE = "calibration.yaml"  # a simulated recording's extrinsics, next to its metadata.yaml
 
 
+def in_namespace(topic: str, namespace: str = "/") -> str:
+    """An absolute ``topic`` of the root namespace (``/lidar/points``: a node's relative name resolved there)
+    as it resolves in ``namespace``: ``/robot1/lidar/points`` in ``/robot1``."""
+    prefix = namespace.strip("/")
+    return f"/{prefix}{topic}" if prefix else topic
+
+
 def add_params_argument(parser: argparse.ArgumentParser) -> None:
     """``--params FILE ...`` and ``--namespace NS``: the node graph's parameter files (merged as rcl merges them)
     and namespace, as the nodes had them."""

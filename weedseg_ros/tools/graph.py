@@ -63,8 +63,9 @@ def wait_for_nodes(node: Any, names: Sequence[str], timeout_s: float, processes:
 class NodeProcesses:
     """Context manager running ``nodes`` (subset of :data:`GRAPH_NODES` names, or ``weedseg_all``) as processes.
 
-    ``param_files`` are passed in order (later ones win), ``parameters`` as ``-p name:=value`` for every node,
-    ``node_parameters`` (``{node: {name: value}}``) only to the node named,
+    ``param_files`` are passed in order, ``parameters`` as ``-p name:=value`` for every node,
+    ``node_parameters`` (``{node: {name: value}}``) only to the node named, ``ros_arguments`` after them
+    (``["-r", "__ns:=/robot1"]``),
     ``env`` is merged into the environment (e.g. ``ROS_DOMAIN_ID``).  Logs go to ``log_dir`` (a temporary
     directory by default): ``<node>.log`` holds stdout and stderr.
     """
@@ -72,7 +73,8 @@ class NodeProcesses:
     def __init__(self, nodes: Sequence[str], param_files: Sequence[str | Path] = (), *,
                  parameters: Mapping[str, Any] | None = None, env: Mapping[str, str] | None = None,
                  log_dir: str | Path | None = None, extra_env_per_node: Mapping[str, Mapping[str, str]] | None = None,
-                 node_parameters: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+                 node_parameters: Mapping[str, Mapping[str, Any]] | None = None,
+                 ros_arguments: Sequence[str] = ()) -> None:
         modules = dict((*GRAPH_NODES, ALL_IN_ONE))
         unknown = [n for n in nodes if n not in modules]
         if unknown:
@@ -82,6 +84,7 @@ class NodeProcesses:
         self.param_files = [Path(f) for f in param_files]
         self.parameters = dict(parameters or {})
         self.node_parameters = {name: dict(values) for name, values in (node_parameters or {}).items()}
+        self.ros_arguments = list(ros_arguments)
         self.env = dict(os.environ, **(env or {}))
         use_package_dds_profile(self.env)
         self.extra_env_per_node = dict(extra_env_per_node or {})
@@ -97,7 +100,7 @@ class NodeProcesses:
             cmd += ["--params-file", str(file)]
         for key, value in {**self.parameters, **self.node_parameters.get(name, {})}.items():
             cmd += ["-p", f"{key}:={_ros_value(value)}"]
-        return cmd
+        return cmd + self.ros_arguments
 
     def start(self) -> NodeProcesses:
         self.log_dir.mkdir(parents=True, exist_ok=True)

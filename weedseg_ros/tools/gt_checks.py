@@ -99,7 +99,7 @@ def run_with_true_pose(bag_dir: str | Path, graph):
     from weedseg_ros.msgs.geometry import pose_to_matrix
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
     from weedseg_ros.msgs.time import stamp_to_ns
-    from weedseg_ros.tools.runner import TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO
+    from weedseg_ros.tools.runner import TOPIC_CLOUD, TOPIC_INFO
 
     if graph.sensor == "linescan":
         raise BagError("run_with_true_pose supports the 3-D lidar graph only")
@@ -109,7 +109,7 @@ def run_with_true_pose(bag_dir: str | Path, graph):
     with BagReader(bag_dir) as reader:
         if TRUE_POSE_TOPIC not in reader.topics:
             raise BagError(f"{bag_dir} has no {TRUE_POSE_TOPIC}: not a simulated recording")
-        for message in reader.messages([TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO, TRUE_POSE_TOPIC]):
+        for message in reader.messages([TOPIC_CLOUD, graph.image_topic, TOPIC_INFO, TRUE_POSE_TOPIC]):
             msg = reader.decode(message)
             stamp_ns = stamp_to_ns(msg.header.stamp)
             if message.topic == TRUE_POSE_TOPIC:

@@ -31,7 +31,7 @@ from typing import Any
 from weedseg_ros.bag import BagMessage, BagReader, message_class
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.msgs.time import NS_PER_SEC
-from weedseg_ros.tools.cli import console_main
+from weedseg_ros.tools.cli import console_main, in_namespace
 
 __all__ = [
     "ReplayOptions",
@@ -59,6 +59,7 @@ class ReplayOptions:
     clock_rate: float = 40.0  # with clock: also tick /clock at this wall rate between messages (0: only at them)
     topics: tuple[str, ...] | None = None
     remap: dict[str, str] = field(default_factory=dict)
+    namespace: str = "/"  # published under it (after remapping): the recording of another namespace's graph
     start_offset_s: float = 0.0
     qos_override: str | None = None  # "reliable" | "best_effort"
     depth: int = 1000
@@ -192,7 +193,7 @@ class Replayer:
             raise BagError(f"recording {reader.path} holds no messages on {self.topics}")
         if unknown := sorted(set(self.options.remap) - set(reader.topics)):
             raise BagError(f"remapped topics {unknown} are not in {reader.path}")
-        self.output = {t: self.options.remap.get(t, t) for t in self.topics}
+        self.output = {t: in_namespace(self.options.remap.get(t, t), self.options.namespace) for t in self.topics}
         if len(set(self.output.values())) != len(self.output):
             raise ConfigError(f"remapping makes several topics publish on one name: {self.output}")
         if absent := sorted(set(self.options.wait_topics) - set(self.output.values())):
@@ -420,6 +421,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "play; 0: only at the message stamps)")
     parser.add_argument("--topics", nargs="*", default=None, metavar="TOPIC", help="replay only these topics")
     parser.add_argument("--remap", nargs="*", default=[], metavar="FROM:=TO", help="publish FROM under the name TO")
+    parser.add_argument("--namespace", default="/", metavar="NS",
+                        help="publish every topic under NS (after --remap): /lidar/points as /NS/lidar/points for a "
+                             "graph started with __ns:=/NS")
     parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                         help="skip the first S seconds of the recording")
     parser.add_argument("--qos-override", choices=("reliable", "best_effort"), default=None,
@@ -448,6 +452,7 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
         clock_rate=args.clock_rate,
         topics=None if args.topics is None else tuple(args.topics),
         remap=parse_remaps(args.remap),
+        namespace=args.namespace,
         start_offset_s=args.start_offset,
         qos_override=args.qos_override,
         depth=args.depth,

@@ -47,7 +47,7 @@ from weedseg_ros.core.stages import (
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
-from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument
+from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument, in_namespace
 
 __all__ = [
     "DEFAULT_PARAMS",
@@ -76,13 +76,6 @@ TOPIC_ODOM = "/odom"
 TOPIC_IMAGE = "/camera/image_raw"
 TOPIC_INFO = "/camera/camera_info"
 TOPIC_IMU = "/imu"
-
-
-def in_namespace(topic: str, namespace: str = "/") -> str:
-    """``topic`` (one of the TOPIC_* names, as the nodes resolve their relative names in the root namespace)
-    as the nodes resolve it in ``namespace``: ``/lidar/points`` in ``/robot1`` is ``/robot1/lidar/points``."""
-    prefix = namespace.strip("/")
-    return f"/{prefix}{topic}" if prefix else topic
 
 
 # -- parameters --------------------------------------------------------------------------------------------

@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     colour = parser.add_mutually_exclusive_group()
     colour.add_argument("--bayer", dest="bayer", action="store_true", default=True, help="raw bayer_rggb8 images (default)")
     colour.add_argument("--rgb", dest="bayer", action="store_false", help="rgb8 images")
+    colour.add_argument("--compressed", choices=("jpeg", "png"), default=None,
+                        help="colour images as image_transport's compressed (CompressedImage on /camera/image_raw/compressed)")
     layout = parser.add_mutually_exclusive_group()
     layout.add_argument("--organized", dest="organized", action="store_true", default=True,
                         help="organized VLP-16 cloud, firings x 16 rings with NaN (default, as the driver)")
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     robot_changes = {"imu": bool(args.imu)}
     config = sim_config(args.preset, args.sensor, seconds=args.seconds, seed=args.seed, day=args.day,
                         speed=args.speed)
-    camera_changes = {"bayer": bool(args.bayer)}
+    camera_changes = {"bayer": bool(args.bayer), "compression": args.compressed or "none"}
     for name, value in (("width", args.width), ("height", args.height), ("rate", args.camera_rate)):
         if value is not None:
             camera_changes[name] = value
