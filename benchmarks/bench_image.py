@@ -7,6 +7,9 @@
    assigning the numpy array to ``msg.data`` (rclpy's per-element path).
 3. Project 100k points with :meth:`PinholeCamera.project` (raw with plumb_bob distortion, and rectified)
    against ``cv2.projectPoints`` on the same points.
+4. Decode a 1280x1024 CompressedImage (JPEG q90, PNG) with :func:`compressed_to_rgb` (end-marker check,
+   decode, BGR->RGB) against a bare ``cv2.imdecode`` of the same bytes (the floor), and the raw Bayer decode
+   of item 1 (what the colouriser spends per image with ``image_transport`` raw vs compressed).
 
 Figures are medians over repeats.  Run: ``python benchmarks/bench_image.py [--repeat R]``.
 """
@@ -24,7 +27,13 @@ import numpy as np  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
 from weedseg_ros.core.camera import PinholeCamera  # noqa: E402
-from weedseg_ros.msgs.image import array_to_image, image_to_rgb, rgb_to_bayer  # noqa: E402
+from weedseg_ros.msgs.image import (  # noqa: E402
+    array_to_image,
+    compressed_to_rgb,
+    image_to_rgb,
+    rgb_to_bayer,
+    rgb_to_compressed_image,
+)
 
 from _timing import median_ms  # noqa: E402
 
@@ -109,6 +118,16 @@ def main() -> None:
     t_cv = median_ms(lambda: cv2.projectPoints(points, np.zeros(3), np.zeros(3), K, dist), args.repeat)
     print(f"project 100k points: raw+distortion {t_raw:.2f} ms, rectified {t_rect:.2f} ms, "
           f"cv2.projectPoints {t_cv:.2f} ms (ratio ours/cv2 raw {t_raw / t_cv:.2f}; ours also computes the valid mask)")
+
+    for kind in ("jpeg", "png"):
+        compressed = rgb_to_compressed_image(rgb, "camera", 1, image_format=kind, jpeg_quality=90)
+        data = np.frombuffer(bytes(compressed.data), np.uint8)
+        error = np.abs(compressed_to_rgb(compressed).astype(int) - rgb)
+        t_decode = median_ms(lambda: compressed_to_rgb(compressed), args.repeat)
+        t_floor = median_ms(lambda: cv2.imdecode(data, cv2.IMREAD_UNCHANGED), args.repeat)
+        print(f"{kind} {WIDTH}x{HEIGHT} ({data.size / 1e3:.0f} kB) -> RGB: compressed_to_rgb {t_decode:.2f} ms, bare "
+              f"cv2.imdecode {t_floor:.2f} ms (ratio {t_decode / t_floor:.2f}); raw bayer decode above {t_ours:.2f} ms; "
+              f"median |diff| to the source {np.median(error):.0f}")
 
 
 if __name__ == "__main__":

@@ -99,6 +99,7 @@ ENCODINGS: dict[str, EncodingInfo] = {
     "yuv422_yuy2": EncodingInfo(_U8, 2, "yuyv"),
 }
 _YUV_TO_RGB = {"uyvy": cv2.COLOR_YUV2RGB_UYVY, "yuyv": cv2.COLOR_YUV2RGB_YUY2}
+_TO_RGB = {"bgr": cv2.COLOR_BGR2RGB, "rgba": cv2.COLOR_RGBA2RGB, "bgra": cv2.COLOR_BGRA2RGB}
 
 #: Bayer pattern -> (row, column) of R, G on R's row, G on B's row, B inside the 2x2 cell.
 BAYER_PATTERNS: dict[str, dict[str, tuple[int, int]]] = {
@@ -225,12 +226,8 @@ def image_to_rgb(msg: Any, *, demosaic_method: str = "bilinear") -> np.ndarray:
         return cv2.cvtColor(np.ascontiguousarray(pixels), _YUV_TO_RGB[colour])
     if colour == "rgb":
         return np.array(pixels, copy=True, order="C")  # never alias (possibly read-only) message memory
-    if colour == "bgr":
-        return np.ascontiguousarray(pixels[..., ::-1])
-    if colour == "rgba":
-        return np.ascontiguousarray(pixels[..., :3])
-    if colour == "bgra":
-        return np.ascontiguousarray(pixels[..., 2::-1])
+    if colour in _TO_RGB:  # OpenCV's SIMD conversion: a [..., ::-1] copy is ~40x slower (9 ms for 1280x1024)
+        return cv2.cvtColor(pixels, _TO_RGB[colour])
     if colour == "mono":
         return np.repeat(pixels[:, :, None], 3, axis=2)
     return demosaic(pixels, colour[len("bayer_"):], method=demosaic_method)  # the only kind left
@@ -351,9 +348,10 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
         return np.repeat(grey[:, :, None], 3, axis=2)
     if decoded.shape[2] not in (3, 4):
         raise ImageFormatError(f"compressed image ({fmt!r}) has {decoded.shape[2]} channels")
+    four = decoded.shape[2] == 4
     if payload.startswith("rgb"):  # written from RGB bytes: OpenCV read them back in the same order
-        return np.ascontiguousarray(decoded[..., :3])
-    return np.ascontiguousarray(decoded[..., 2::-1])
+        return cv2.cvtColor(decoded, cv2.COLOR_RGBA2RGB) if four else decoded
+    return cv2.cvtColor(decoded, cv2.COLOR_BGRA2RGB if four else cv2.COLOR_BGR2RGB)  # SIMD, unlike a [..., ::-1] copy
 
 
 def compressed_to_rgb_sized(msg: Any) -> tuple[np.ndarray, int, int]:
