@@ -21,7 +21,7 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.cloud import visible_mask
-from weedseg_ros.core.config import config_from_mapping, flatten_parameters
+from weedseg_ros.core.config import config_from_mapping
 from weedseg_ros.core.colourise import ColouriserConfig
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict, features_from_cloud
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector
@@ -48,11 +48,11 @@ from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument, in_namespace
+from weedseg_ros.tools.params import read_parameter_slots, section_matches_node
 
 __all__ = [
     "DEFAULT_PARAMS",
     "NODE_NAMES",
-    "section_matches_node",
     "GraphParameters",
     "FrameResult",
     "OfflineGraph",
@@ -79,44 +79,9 @@ TOPIC_IMU = "/imu"
 
 
 # -- parameters --------------------------------------------------------------------------------------------
-def section_matches_node(section: str, node_fqn: str) -> bool:
-    """Whether a parameter file section applies to the node ``node_fqn`` (``/namespace/name``), as in rcl.
-
-    A section is a fully qualified node name, ``/`` prepended if missing (``pose_corrector`` is the node in
-    the root namespace only), where ``/*`` stands for one name token and ``/**`` for any number of them:
-    ``/**`` is every node, ``/**/pose_corrector`` that node in any namespace.
-    """
-    pattern = section if section.startswith("/") else "/" + section
-    regex = re.escape(pattern).replace(r"/\*\*", r"(?:/[^/]+)*").replace(r"/\*", r"/[^/]+")
-    return re.fullmatch(regex, node_fqn) is not None
-
-
-_SECTION_TOKEN = re.compile(r"\*\*?|[A-Za-z_][A-Za-z0-9_]*")  # a node name token, * or ** (as rcl checks them)
-
-
-def parameter_file_sections(tree: Mapping[Any, Any], where: str, prefix: str = "") -> Iterator[tuple[str, Mapping]]:
-    """``(section, ros__parameters)`` of a parameter file's YAML, nested node names joined as rcl joins them
-    (``/**: {pose_corrector: {ros__parameters: ...}}`` is section ``/**/pose_corrector``), ``/`` prepended."""
-    for key, body in tree.items():
-        text = str(key)
-        tokens = (text[1:] if text.startswith("/") and not prefix else text).split("/")
-        if not all(_SECTION_TOKEN.fullmatch(token) for token in tokens):
-            raise ConfigError(f"{where}: {text!r} is not a node name or pattern (rcl refuses the whole file)")
-        name = f"{prefix}/{text}" if prefix else "/" + "/".join(tokens)
-        if not isinstance(body, Mapping):
-            continue
-        for inner, value in body.items():
-            if inner == "ros__parameters":
-                if not isinstance(value, Mapping):
-                    raise ConfigError(f"{where}: section {name} has ros__parameters that are not a mapping")
-                yield name, value
-            elif isinstance(value, Mapping):
-                yield from parameter_file_sections({inner: value}, where, name)
-
-
 @dataclasses.dataclass(frozen=True)
 class GraphParameters:
-    """Flat parameters per node, merged from ROS 2 parameter files exactly as rcl merges them."""
+    """Flat parameters per node, merged from ROS 2 parameter files as rcl merges them."""
 
     per_node: Mapping[str, Mapping[str, Any]]
     sources: tuple[str, ...] = ()
@@ -125,27 +90,10 @@ class GraphParameters:
     @classmethod
     def from_files(cls, files: Sequence[str | Path], overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                    namespace: str = "/") -> GraphParameters:
-        """Read parameter files for the graph's nodes in ``namespace``, then ``overrides``.
-
-        As rcl does: each section name (``/**``, ``/**/pose_corrector``, ``/robot1/colouriser``...) is one slot,
-        slots are ordered by where their name first appears over all files, a later file's values overwrite
-        an earlier one's within a slot, and a node takes the matching slots in that order.  So a ``/**`` that
-        first appears after the per-node sections wins over them, one that came first loses to them -- even
-        when a later file repeats a per-node section.
-        """
-        import yaml
-
-        slots: dict[str, dict[str, Any]] = {}
-        for file in files:
-            path = Path(file)
-            try:
-                tree = yaml.safe_load(path.read_text()) or {}
-            except (OSError, yaml.YAMLError) as err:
-                raise ConfigError(f"cannot read parameter file {path}: {err}") from err
-            if not isinstance(tree, Mapping):
-                raise ConfigError(f"parameter file {path} does not hold a mapping of node sections")
-            for section, params in parameter_file_sections(tree, str(path)):
-                slots.setdefault(section, {}).update(flatten_parameters(params))
+        """Read parameter files for the graph's nodes in ``namespace``, then ``overrides``: the values the nodes
+        get from rcl (:mod:`weedseg_ros.tools.params`: slots in first-appearance order, sticky types, rcl's
+        scalar typing; files rcl would refuse raise :class:`ConfigError`)."""
+        slots = read_parameter_slots(files)
         prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
         per_node: dict[str, dict[str, Any]] = {name: {} for name in NODE_NAMES}
         for section, values in slots.items():

@@ -1,0 +1,89 @@
+"""tools/params.py: parameter files read as rcl reads them, each case checked against a real rclpy node."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from rclpy.node import Node
+
+from weedseg_ros.errors import ConfigError
+from weedseg_ros.tools.runner import GraphParameters
+
+P = "  ros__parameters:\n"
+CASES = {
+    # slots: ordered by first appearance over all files; a repeated key merges into its slot
+    "repeated /** in one file merges": (["/**:\n" + P + "    a: 1\n    b: 1\n/**/colouriser:\n" + P + "    a: 5\n"
+                                         "/**:\n" + P + "    a: 2\n"], "/"),
+    "a later /** loses to an earlier node slot": (["/**/colouriser:\n" + P + "    a: 2\n/**:\n" + P + "    a: 1\n",
+                                                   "/**/colouriser:\n" + P + "    a: 3\n/**:\n" + P + "    a: 4\n"], "/"),
+    "names as written are slots": (["colouriser:\n" + P + "    a: 2\n/**:\n" + P + "    a: 1\n/colouriser:\n" + P
+                                    + "    a: 3\n"], "/"),
+    "nested names": (["/**:\n  colouriser:\n" + "  " + P + "      a: 2\nrobot1/:\n  colouriser:\n  " + P
+                      + "      b: 3\n/**/:\n  colouriser:\n  " + P + "      c: 4\n"], "/robot1"),
+    "nested and flat: the same slot": (["/**/colouriser:\n" + P + "    a: 2\n/**:\n" + P + "    a: 1\n",
+                                        "/**:\n  colouriser:\n  " + P + "      a: 3\n"], "/"),
+    "repeated nested parameter maps merge": (["/**:\n" + P + "    sync:\n      x: 1.0\n      y: 1.0\n"
+                                              "    sync:\n      x: 2.0\n"], "/"),
+    # scalars as rcl types them
+    "scalars": (["/**:\n" + P + "    e: 1e-3\n    f: 2E+5\n    n: null\n    i: 0x10\n    s: '5'\n    b: true\n"
+                 "    inf: .inf\n    m:\n      <<: 3\n"], "/"),
+    # files rcl refuses as a whole
+    "alias": (["/**/pose_corrector:\n  ros__parameters: &common {a: 2}\n/**/colouriser:\n  ros__parameters: *common\n"], "/"),
+    "key beside ros__parameters": (["/**:\n  foo: 1\n" + P + "    a: 1\n"], "/"),
+    "node beside ros__parameters": (["/**:\n" + P + "    a: 1\n  colouriser:\n  " + P + "      a: 2\n"], "/"),
+    "scalar section": (["/**: 3\n"], "/"),
+    "mixed list": (["/**:\n" + P + "    a: [0.3, 0, 0.6]\n"], "/"),
+    "bad name": (["/**/pose-corrector:\n" + P + "    a: 1\n"], "/"),
+    "trailing slash on a leaf": (["/**/colouriser/:\n" + P + "    a: 1\n"], "/"),
+}
+
+
+def _write(tmp_path: Path, texts: list[str]) -> list[str]:
+    files = []
+    for i, text in enumerate(texts):
+        path = tmp_path / f"f{i}.yaml"
+        path.write_text(text)
+        files.append(str(path))
+    return files
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_parameter_files_are_read_as_rclpy_reads_them(context, tmp_path, case):
+    texts, namespace = CASES[case]
+    files = _write(tmp_path, texts)
+    cli = ["--ros-args", "-r", f"__ns:={namespace}"] + [arg for f in files for arg in ("--params-file", f)]
+    try:
+        node = Node("colouriser", context=context, cli_args=cli, automatically_declare_parameters_from_overrides=True)
+    except RuntimeError as err:  # rcl refuses the file: the offline tools must refuse it too
+        assert "params file" in str(err)
+        with pytest.raises(ConfigError, match="rcl refuses|aliases|not a mapping"):
+            GraphParameters.from_files(files, namespace=namespace)
+        return
+    try:
+        online = {key: p.value for key, p in node._parameters.items()
+                  if key not in ("use_sim_time", "start_type_description_service")}
+    finally:
+        node.destroy_node()
+    assert online, "the case sets nothing: it could not fail"
+    assert dict(GraphParameters.from_files(files, namespace=namespace).node("colouriser")) == online
+
+
+@pytest.mark.parametrize(("first", "later", "kept"), [("1", "1.5", 1), ("[1, 2]", "[1.5, 2.5]", [1, 2]), ("true", "2", True),
+                                                     ("2", "x", 2)])
+def test_a_later_value_of_another_type_is_refused_offline_as_rcl_ignores_it(context, tmp_path, first, later, kept):
+    """rcl keeps one value per type and rclpy reads bool > int > double > string: the robot silently keeps the
+    first value.  Offline tools must not run with the later one: they refuse, naming the file and the fix."""
+    files = _write(tmp_path, [f"/**:\n{P}    a: {first}\n", f"/**/colouriser:\n{P}    b: 1.0\n/**:\n{P}    a: {later}\n"])
+    node = Node("colouriser", context=context, cli_args=["--ros-args", *[a for f in files for a in ("--params-file", f)]],
+                           automatically_declare_parameters_from_overrides=True)
+    try:
+        assert node.get_parameter("a").value == kept
+    finally:
+        node.destroy_node()
+    with pytest.raises(ConfigError, match=r"f1\.yaml: /\*\* a is written as .* rcl keeps the .* silently ignores it"):
+        GraphParameters.from_files(files)
+    again = tmp_path / "again"
+    again.mkdir()
+    same_type = _write(again, [f"/**:\n{P}    a: {first}\n"])
+    assert GraphParameters.from_files([files[0], *same_type]).node("colouriser")["a"] == kept  # the same type again is fine
