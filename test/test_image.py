@@ -442,9 +442,11 @@ def test_jpeg_padded_after_its_end_marker_is_accepted_and_a_cut_one_is_not():
 
     msg = rgb_to_compressed_image(_smooth_rgb(), "c", 1)
     expected = compressed_to_rgb(msg)
-    msg.data = array.array("B", bytes(msg.data) + bytes(1000))
-    check_compressed_image(msg)
-    np.testing.assert_array_equal(compressed_to_rgb(msg), expected)
-    msg.data = array.array("B", bytes(msg.data)[:-1200])
+    whole = bytes(msg.data)
+    for padding in (bytes(1000), bytes(70_000), b"\xff" * 300 + bytes(5000)):
+        msg.data = array.array("B", whole + padding)
+        check_compressed_image(msg)
+        np.testing.assert_array_equal(compressed_to_rgb(msg), expected)
+    msg.data = array.array("B", whole[:-200] + bytes(1000))
     with pytest.raises(ImageFormatError, match="truncated JPEG"):
         check_compressed_image(msg)

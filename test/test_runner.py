@@ -139,6 +139,15 @@ def test_a_recording_of_compressed_images_colours_as_the_raw_one(drive: Path, tm
 
     assert coloured(compressed, "raw") == []  # the raw topic is not there ...
     assert "set the colouriser's image_transport to compressed" in capsys.readouterr().err  # ... and it says so
+    elsewhere = tmp_path / "front_camera"  # images on a topic of the driver's own: named, not silently ignored
+    with BagReader(drive) as reader, BagWriter(elsewhere) as writer:
+        for name, msgtype in reader.topics.items():
+            writer.add_topic(name.replace("/camera/image_raw", "/front/image_color"), msgtype, list(reader.offered_qos[name]) or "reliable")
+        for message in reader.messages():
+            writer.write_raw(message.topic.replace("/camera/image_raw", "/front/image_color"), message.stamp_ns, message.raw)
+    assert list(run_recording(elsewhere, param_files=recording_param_files(drive), extract_features=False)) == []
+    err = capsys.readouterr().err
+    assert "has no /camera/image_raw, so nothing can be coloured" in err and "/front/image_color" in err
 
     from weedseg_ros.errors import BagError
     from weedseg_ros.tools.runner import recording_images

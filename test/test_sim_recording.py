@@ -166,6 +166,7 @@ def test_cli_writes_compressed_images_and_configures_the_colouriser_for_them(tmp
                                "--width", "96", "--height", "72", "--no-progress", "--workers", "1"]) == 0
     calibration = yaml.safe_load((out / "calibration.yaml").read_text())
     assert calibration["/**/colouriser"]["ros__parameters"] == {"image_transport": "compressed"}
+    assert json.loads((out / "sim_config.json").read_text())["camera"]["bayer"] is False  # what was written
     raw_out = tmp_path / "raw"
     assert simulate_tool.main(["--seconds", "0.4", "--seed", "2", "--out", str(raw_out), "--rgb",
                                "--width", "96", "--height", "72", "--no-progress", "--workers", "1"]) == 0

@@ -273,11 +273,22 @@ def array_to_image(
 # -- sensor_msgs/CompressedImage ----------------------------------------------------------------------------
 _JPEG_START, _JPEG_END = b"\xff\xd8\xff", b"\xff\xd9"
 _PNG_START, _PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
-_END_MARKER_SEARCH = 4096  # bytes at the end searched for the end marker (drivers may pad after it)
 
 
 def _format(msg: Any) -> str:
     return str(getattr(msg, "format", ""))
+
+
+def _content_end(data: np.ndarray, chunk: int = 4096) -> int:
+    """One past the last byte that is not padding (0x00 or 0xFF), searched from the end a chunk at a time."""
+    end = data.size
+    while end > 0:
+        tail = data[max(end - chunk, 0):end]
+        content = np.flatnonzero((tail != 0x00) & (tail != 0xFF))
+        if content.size:
+            return end - tail.size + int(content[-1]) + 1
+        end -= tail.size
+    return 0
 
 
 def _compressed_bytes(msg: Any) -> np.ndarray:
@@ -286,13 +297,14 @@ def _compressed_bytes(msg: Any) -> np.ndarray:
     if "compressedDepth" in fmt:
         raise ImageFormatError(f"compressed image format {fmt!r} is a depth image, not colour")
     head = bytes(data[:8])
+    # Hardware JPEGs passed through by camera drivers often carry padding (0x00 / 0xFF) after the end marker;
+    # without it a whole stream ends in its end marker, a cut-off one does not.
+    end = _content_end(data)
     if head.startswith(_JPEG_START):
-        # Hardware JPEGs passed through by camera drivers often carry padding after the end marker; a cut-off
-        # stream has no end marker near its end (entropy-coded data never holds FF D9: FF is byte-stuffed).
-        if bytes(data[-_END_MARKER_SEARCH:]).rfind(_JPEG_END) < 0:
+        if bytes(data[max(end - len(_JPEG_END), 0):end]) != _JPEG_END:
             raise ImageFormatError(f"compressed image ({data.size} bytes, {fmt!r}) is a truncated JPEG (no end marker)")
     elif head.startswith(_PNG_START):
-        if bytes(data[-_END_MARKER_SEARCH:]).rfind(_PNG_END) < 0:
+        if bytes(data[max(end - len(_PNG_END), 0):end]) != _PNG_END:
             raise ImageFormatError(f"compressed image ({data.size} bytes, {fmt!r}) is a truncated PNG (no IEND chunk)")
     else:
         raise ImageFormatError(f"compressed image ({data.size} bytes, format {fmt!r}) is neither JPEG nor PNG")

@@ -157,7 +157,8 @@ class CameraConfig(_Validated):
     bayer: bool = param(True, "publish bayer_rggb8 (else rgb8)")
     compression: str = param(
         "none", "publish the colour image as image_transport's compressed (CompressedImage 'jpeg' or 'png' on "
-        "<image>/compressed, as a camera that debayers on board and a compressed bag give) instead of raw",
+        "<image>/compressed, as a camera that debayers on board and a compressed bag give) instead of raw "
+        "(bayer is then not used)",
         choices=("none", "jpeg", "png"))
     noise: float = param(2.0, "std of the pixel noise [8-bit levels]", min=0.0, max=30.0)
 

@@ -45,12 +45,15 @@ def _ros_value(value: Any) -> str:
     return str(value)
 
 
-def wait_for_nodes(node: Any, names: Sequence[str], timeout_s: float, processes: Mapping[str, subprocess.Popen] | None = None) -> None:
-    """Block until every node in ``names`` is visible in the graph from ``node``; :class:`GraphStartError`."""
+def wait_for_nodes(node: Any, names: Sequence[str], timeout_s: float, processes: Mapping[str, subprocess.Popen] | None = None,
+                   namespace: str = "/") -> None:
+    """Block until every node in ``names`` (in ``namespace``) is visible in the graph from ``node``;
+    :class:`GraphStartError`.  The namespace counts: another graph's nodes of the same names do not."""
     deadline = time.monotonic() + timeout_s
     missing = set(names)
+    namespace = "/" + namespace.strip("/")
     while time.monotonic() < deadline:
-        missing = set(names) - set(node.get_node_names())
+        missing = set(names) - {name for name, ns in node.get_node_names_and_namespaces() if ns == namespace}
         if not missing:
             return
         for name, process in (processes or {}).items():
@@ -115,7 +118,8 @@ class NodeProcesses:
         """Wait until every started node is in the ROS graph (seen from ``node``)."""
         names = [graph_node for name in self.nodes
                  for graph_node in ([n for n, _ in GRAPH_NODES] if name == ALL_IN_ONE[0] else [name])]
-        wait_for_nodes(node, names, timeout_s, self.processes)
+        namespace = next((arg.split(":=", 1)[1] for arg in self.ros_arguments if arg.startswith("__ns:=")), "/")
+        wait_for_nodes(node, names, timeout_s, self.processes, namespace)
 
     def exited(self) -> dict[str, int]:
         """Nodes that have exited, with their exit codes."""

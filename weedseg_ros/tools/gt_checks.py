@@ -99,25 +99,27 @@ def run_with_true_pose(bag_dir: str | Path, graph):
     from weedseg_ros.msgs.geometry import pose_to_matrix
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
     from weedseg_ros.msgs.time import stamp_to_ns
-    from weedseg_ros.tools.runner import TOPIC_CLOUD, TOPIC_INFO
+    from weedseg_ros.tools.cli import in_namespace
 
     if graph.sensor == "linescan":
         raise BagError("run_with_true_pose supports the 3-D lidar graph only")
     T_base_lidar = graph.pose.corrector.T_base_lidar
     identity = np.eye(4)
     graph.integration.odometry.planar = graph.colourisation.odometry.planar = False  # the true pose is 6-DoF
+    true_pose_topic = in_namespace(TRUE_POSE_TOPIC, graph.namespace)
+    cloud_topic, info_topic = graph.topics["cloud"], graph.topics["info"]
     with BagReader(bag_dir) as reader:
-        if TRUE_POSE_TOPIC not in reader.topics:
-            raise BagError(f"{bag_dir} has no {TRUE_POSE_TOPIC}: not a simulated recording")
-        for message in reader.messages([TOPIC_CLOUD, graph.image_topic, TOPIC_INFO, TRUE_POSE_TOPIC]):
+        if true_pose_topic not in reader.topics:
+            raise BagError(f"{bag_dir} has no {true_pose_topic}: not a simulated recording")
+        for message in reader.messages([cloud_topic, graph.image_topic, info_topic, true_pose_topic]):
             msg = reader.decode(message)
             stamp_ns = stamp_to_ns(msg.header.stamp)
-            if message.topic == TRUE_POSE_TOPIC:
+            if message.topic == true_pose_topic:
                 T = pose_to_matrix(msg.pose)
                 ready = graph.integration.add_odometry(stamp_ns, T)
                 frames = graph.colourisation.add_odometry(stamp_ns, T)
                 yield from graph._integrated(ready) + graph._finish(frames)
-            elif message.topic == TOPIC_CLOUD:
+            elif message.topic == cloud_topic:
                 scan = np.asarray(cloud_to_array(msg, keep_organized=True))
                 flat = graph.pose.corrector.smooth_ranges(scan).reshape(-1)
                 kept = flat[cloudlib.finite_mask(flat)]

@@ -320,10 +320,12 @@ def run_recording(
         topics = [t for t in _graph_topics(graph) if t in reader.topics]
         if not topics:
             raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph)}")
-        recorded = recorded_image_transport(reader.topics, graph.namespace)
-        if graph.image_topic not in reader.topics and recorded is not None:  # else colour would silently never come
-            print(f"warning: {bag_dir} has its images on {image_topic(graph.topics['image'], ImageInputConfig(recorded))}, not "
-                  f"{graph.image_topic}: set the colouriser's image_transport to {recorded}", file=sys.stderr)
+        if graph.image_topic not in reader.topics:  # else colour would silently never come
+            recorded = recorded_image_transport(reader.topics, graph.namespace)
+            hint = (f"it has them on {image_topic(graph.topics['image'], ImageInputConfig(recorded))}: set the "
+                    f"colouriser's image_transport to {recorded}" if recorded is not None else
+                    f"camera topics in it: {sorted(t for t in reader.topics if 'image' in t or 'camera' in t) or 'none'}")
+            print(f"warning: {bag_dir} has no {graph.image_topic}, so nothing can be coloured; {hint}", file=sys.stderr)
         for topic in topics:  # a type that is not installed is a set-up problem, not one damaged message
             message_class(reader.topics[topic])
         for message in reader.messages(topics):

@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     robot_changes = {"imu": bool(args.imu)}
     config = sim_config(args.preset, args.sensor, seconds=args.seconds, seed=args.seed, day=args.day,
                         speed=args.speed)
-    camera_changes = {"bayer": bool(args.bayer), "compression": args.compressed or "none"}
+    camera_changes = {"bayer": bool(args.bayer) and not args.compressed, "compression": args.compressed or "none"}
     for name, value in (("width", args.width), ("height", args.height), ("rate", args.camera_rate)):
         if value is not None:
             camera_changes[name] = value
