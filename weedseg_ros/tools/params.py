@@ -48,7 +48,7 @@ def section_matches_node(section: str, node_fqn: str) -> bool:
 
 
 class _RclLoader(yaml.SafeLoader):
-    """SafeLoader with rcl's scalar typing, merged repeated keys and no aliases."""
+    """SafeLoader with rcl's scalar typing, mappings as their entries (repeated keys kept) and no aliases."""
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         if self.check_event(yaml.AliasEvent):
