@@ -23,7 +23,7 @@ from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud
 from weedseg_ros.nodes.colouriser import ColouriserNode
 from weedseg_ros.nodes.pose_corrector import PoseCorrectorNode
-from weedseg_ros.tools.params import section_matches_node
+from weedseg_ros.params import section_matches_node
 from weedseg_ros.tools.runner import GraphParameters
 
 PARAMS = Path(__file__).resolve().parents[1] / "config" / "weedseg.yaml"

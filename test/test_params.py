@@ -1,7 +1,8 @@
-"""tools/params.py: parameter files read as rcl reads them, each case checked against a real rclpy node."""
+"""weedseg_ros/params.py: parameter files read as rcl reads them, each case checked against a real rclpy node."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -87,3 +88,46 @@ def test_a_later_value_of_another_type_is_refused_offline_as_rcl_ignores_it(cont
     again.mkdir()
     same_type = _write(again, [f"/**:\n{P}    a: {first}\n"])
     assert GraphParameters.from_files([files[0], *same_type]).node("colouriser")["a"] == kept  # the same type again is fine
+
+
+def test_nodes_refuse_at_start_up_what_rcl_would_silently_ignore_or_refuse(tmp_path):
+    """A node given files where a later calibration has another type would run on the earlier one; a mixed
+    list makes rcl fail with a parser message: both stop the node with the offline tools' message and fix."""
+    import os
+    import subprocess
+    import sys
+
+    ints, late, mixed = _write(tmp_path, [f"/**:\n{P}    lidar_to_base: [0, 0, 1, 0, 0, 0]\n",
+                                          f"/**:\n{P}    lidar_to_base: [0.55, 0.0, 1.15, 0.0, 0.61, 0.0]\n",
+                                          f"/**:\n{P}    lidar_to_base: [0.3, 0, 0.6, 0.0, 0.0, 0.0]\n"])
+    repo = Path(__file__).resolve().parents[1]
+    for files, expected in (([ints, late], "rcl keeps the int[] and silently ignores it"), ([mixed], "mixed types")):
+        cmd = [sys.executable, "-m", "weedseg_ros.nodes.pose_corrector", "--ros-args",
+               *[a for f in files for a in ("--params-file", f)]]
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=dict(os.environ, PYTHONPATH=str(repo)))
+        assert result.returncode == 1 and "pose_corrector: start-up failed:" in result.stderr, result.stderr
+        assert expected in result.stderr and "decimal point" in result.stderr
+
+
+def test_a_section_that_misses_the_namespaced_node_is_said_at_start_up(context, tmp_path):
+    from weedseg_ros.params import misplaced_sections
+    from weedseg_ros.tools.graph import NodeProcesses
+
+    bare, anywhere = _write(tmp_path, [f"pose_corrector:\n{P}    nominal_height: 0.2\nother_node:\n{P}    x: 1\n",
+                                       f"/**/pose_corrector:\n{P}    nominal_height: 0.2\n"])
+    assert misplaced_sections([bare], {"pose_corrector": "/pose_corrector"}) == []
+    assert misplaced_sections([anywhere], {"pose_corrector": "/robot1/pose_corrector"}) == []
+    (name, message), = misplaced_sections([bare], {"pose_corrector": "/robot1/pose_corrector"})
+    assert name == "pose_corrector" and "/**/pose_corrector" in message and bare in message
+
+    listener = Node("misplaced_listener", context=context)
+    try:
+        with NodeProcesses(["pose_corrector"], [bare], ros_arguments=["-r", "__ns:=/robot1"]) as nodes:
+            nodes.wait_ready(listener, timeout_s=60)
+            deadline = time.monotonic() + 20
+            while "ready:" not in nodes.log("pose_corrector") and time.monotonic() < deadline:
+                time.sleep(0.1)  # the log line comes just after the node joined the graph
+            log = nodes.log("pose_corrector")
+    finally:
+        listener.destroy_node()
+    assert "section 'pose_corrector' of" in log and "does not apply to this node (/robot1/pose_corrector)" in log, log

@@ -471,7 +471,8 @@ def test_clock_ticks_through_a_gap_between_messages(tmp_path: Path) -> None:
 
 
 def test_namespace_prefixes_every_output_topic_after_remapping(tmp_path: Path) -> None:
-    """--namespace /robot1 feeds a graph started with __ns:=/robot1 (whose inputs are /robot1/lidar/points, ...)."""
+    """--namespace /robot1 feeds a graph started with __ns:=/robot1 (whose inputs are /robot1/lidar/points, ...);
+    the tool's own --remap is not handed to rcl as a ROS remapping of its publishers."""
     bag_dir = tmp_path / "field"
     write_field_recording(bag_dir)
     context = rclpy.Context()
@@ -480,9 +481,21 @@ def test_namespace_prefixes_every_output_topic_after_remapping(tmp_path: Path) -
         node = rclpy.create_node("namespace_replay", context=context)
         options = ReplayOptions(remap={ODOM: "/wheel/odom"}, namespace="robot1")
         with BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
-            assert replayer.output[ODOM] == "/robot1/wheel/odom"
+            assert replayer.output[ODOM] == "/wheel/odom"  # a remap target is used as given
             assert {t: o for t, o in replayer.output.items() if t != ODOM} == {t: "/robot1" + t for t in replayer.output if t != ODOM}
             assert {p.topic_name for p in node.publishers} >= set(replayer.output.values())
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_the_tools_own_arguments_are_not_taken_for_ros_remapping_rules(monkeypatch) -> None:
+    """rclpy.init() without args hands sys.argv to rcl, which reads `--remap /odom:=/x` as an old-style
+    remapping rule of the tool's own node: the replay would then publish /odom on /x a second time over."""
+    from std_msgs.msg import String
+
+    from weedseg_ros.tools.replay import ros_node
+
+    monkeypatch.setattr(sys, "argv", ["replay", "bag", "--remap", "/odom:=/elsewhere"])
+    with ros_node("argv_probe") as node:
+        assert node.create_publisher(String, "/odom", 1).topic_name == "/odom"

@@ -45,6 +45,7 @@ from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError
 from weedseg_ros.msgs.geometry import odometry_to_matrix
 from weedseg_ros.msgs.time import stamp_to_ns
+from weedseg_ros.params import misplaced_sections, params_files_in, read_parameter_slots
 
 __all__ = [
     "declare_config",
@@ -720,12 +721,14 @@ def run_nodes(
     error, an unparsable parameter file) prints ``<program>: start-up failed: <reason>`` on stderr and returns 1.
     """
     try:
-        argv = _parse_command_line(args, program, description)
+        param_files = params_files_in(list(sys.argv if args is None else args))
+        read_parameter_slots(param_files)  # what rcl would refuse or silently ignore, said with the fix (first:
+        argv = _parse_command_line(args, program, description)  # rcl parses the files here already)
         use_package_dds_profile()
         rclpy.init(args=argv)
     except SystemExit as done:  # --help (0) or an unknown argument (2)
         return int(done.code or 0)
-    except _rclpy.RCLError as err:  # e.g. an unparsable --params-file or bad --ros-args
+    except (_rclpy.RCLError, ConfigError) as err:  # e.g. an unparsable --params-file or bad --ros-args
         print(f"{program}: start-up failed: {err}".rstrip(), file=sys.stderr)
         return 1
     nodes: list[Node] = []
@@ -740,7 +743,11 @@ def run_nodes(
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0  # stopped while starting up: a clean stop, not a failure
         executor = executor_factory()
+        misplaced = misplaced_sections(param_files, {n.get_name(): n.get_fully_qualified_name() for n in nodes})
         for node in nodes:
+            for name, message in misplaced:
+                if name == node.get_name():
+                    node.get_logger().warning(message)
             if isinstance(node, WeedsegNode):
                 node.warn_unknown_parameters()
                 node.log_ready()

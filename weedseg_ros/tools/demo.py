@@ -152,7 +152,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
 
     use_package_dds_profile()
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)  # its own arguments are not ROS arguments
     node = rclpy.create_node("weedseg_demo_manipulator", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)

@@ -59,7 +59,7 @@ class ReplayOptions:
     clock_rate: float = 40.0  # with clock: also tick /clock at this wall rate between messages (0: only at them)
     topics: tuple[str, ...] | None = None
     remap: dict[str, str] = field(default_factory=dict)
-    namespace: str = "/"  # published under it (after remapping): the recording of another namespace's graph
+    namespace: str = "/"  # recorded topics are published under it (remap targets as given)
     start_offset_s: float = 0.0
     qos_override: str | None = None  # "reliable" | "best_effort"
     depth: int = 1000
@@ -193,7 +193,9 @@ class Replayer:
             raise BagError(f"recording {reader.path} holds no messages on {self.topics}")
         if unknown := sorted(set(self.options.remap) - set(reader.topics)):
             raise BagError(f"remapped topics {unknown} are not in {reader.path}")
-        self.output = {t: in_namespace(self.options.remap.get(t, t), self.options.namespace) for t in self.topics}
+        # --namespace prefixes the recorded names; a --remap target is taken as given (absolute, as in ROS)
+        self.output = {t: self.options.remap[t] if t in self.options.remap else in_namespace(t, self.options.namespace)
+                       for t in self.topics}
         if len(set(self.output.values())) != len(self.output):
             raise ConfigError(f"remapping makes several topics publish on one name: {self.output}")
         if absent := sorted(set(self.options.wait_topics) - set(self.output.values())):
@@ -422,8 +424,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--topics", nargs="*", default=None, metavar="TOPIC", help="replay only these topics")
     parser.add_argument("--remap", nargs="*", default=[], metavar="FROM:=TO", help="publish FROM under the name TO")
     parser.add_argument("--namespace", default="/", metavar="NS",
-                        help="publish every topic under NS (after --remap): /lidar/points as /NS/lidar/points for a "
-                             "graph started with __ns:=/NS")
+                        help="publish the recorded topics under NS: /lidar/points as /NS/lidar/points for a graph "
+                             "started with __ns:=/NS (a --remap target is used as given)")
     parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                         help="skip the first S seconds of the recording")
     parser.add_argument("--qos-override", choices=("reliable", "best_effort"), default=None,
@@ -493,7 +495,9 @@ def ros_node(name: str) -> Iterator[Any]:
 
     use_package_dds_profile()  # large best-effort clouds survive the shared-memory transport
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    # args=[]: without it rclpy hands sys.argv to rcl, which takes the tool's own `--remap a:=b` for a
+    # (deprecated) ROS remapping rule of this node's publishers
+    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = rclpy.create_node(name, context=context)
         try:

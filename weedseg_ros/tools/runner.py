@@ -48,7 +48,7 @@ from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument, in_namespace
-from weedseg_ros.tools.params import read_parameter_slots, section_matches_node
+from weedseg_ros.params import read_parameter_slots, section_matches_node
 
 __all__ = [
     "DEFAULT_PARAMS",
@@ -91,7 +91,7 @@ class GraphParameters:
     def from_files(cls, files: Sequence[str | Path], overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                    namespace: str = "/") -> GraphParameters:
         """Read parameter files for the graph's nodes in ``namespace``, then ``overrides``: the values the nodes
-        get from rcl (:mod:`weedseg_ros.tools.params`: slots in first-appearance order, sticky types, rcl's
+        get from rcl (:mod:`weedseg_ros.params`: slots in first-appearance order, sticky types, rcl's
         scalar typing; files rcl would refuse raise :class:`ConfigError`)."""
         slots = read_parameter_slots(files)
         prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""

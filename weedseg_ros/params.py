@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import yaml
 
 from weedseg_ros.errors import ConfigError
 
-__all__ = ["section_matches_node", "parameter_file_sections", "load_parameter_file", "read_parameter_slots"]
+__all__ = ["section_matches_node", "parameter_file_sections", "load_parameter_file", "read_parameter_slots",
+           "params_files_in", "misplaced_sections"]
 
 _SECTION_TOKEN = re.compile(r"\*\*?|[A-Za-z_][A-Za-z0-9_]*")  # a node name token, * or ** (as rcl checks them)
 #: rclpy reads a parameter's value from the first of these its variant holds.
@@ -171,3 +172,31 @@ def read_parameter_slots(files: Sequence[str | Path]) -> dict[str, dict[str, Any
                     "in every file (doubles with a decimal point)")
             values[name] = by_kind[kept]
     return out
+
+
+def params_files_in(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths of a command line's ``--ros-args`` blocks, in order."""
+    files, inside = [], False
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def misplaced_sections(files: Sequence[str | Path], nodes: Mapping[str, str]) -> list[tuple[str, str]]:
+    """``(node name, message)`` for each section named after one of ``nodes`` (name -> fully qualified name)
+    that does not reach it: ``colouriser:`` is the root namespace's node, so a graph started in ``/robot1``
+    would silently run without it."""
+    found = []
+    for file in files:
+        for section, _ in parameter_file_sections(load_parameter_file(file), str(file)):
+            name = section.rstrip("/").rsplit("/", 1)[-1]
+            fqn = nodes.get(name)
+            if fqn is not None and not section_matches_node(section, fqn):
+                found.append((name, f"section {section!r} of {file} does not apply to this node ({fqn}): it is for "
+                                    f"{'/' + section.lstrip('/')} only; write /**/{name} (any namespace) or {fqn}"))
+    return found
