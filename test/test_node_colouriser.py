@@ -310,3 +310,23 @@ def test_compressed_image_transport_colours_from_compressed_images_and_republish
         np.testing.assert_array_equal(image_to_rgb(images[0]), pixels)
     finally:
         harness.close()
+
+
+@pytest.mark.parametrize("transport", ["raw", "compressed"])
+def test_images_on_the_other_transport_are_said_with_the_setting_they_need(context, transport):
+    """Configured for one transport while the camera publishes the other: the node says which setting it needs,
+    instead of only camera infos that never match."""
+    from sensor_msgs.msg import CompressedImage
+
+    other = {"raw": ("/camera/image_raw/compressed", CompressedImage), "compressed": ("/camera/image_raw", Image)}
+    node = ColouriserNode(context=context, parameter_overrides=[
+        Parameter("image_transport", value=transport), Parameter("diagnostics.stale_after", value=0.2)])
+    harness = Harness(context, node)
+    try:
+        harness.spin_for(0.5)
+        assert "image_transport_mismatch" not in node.diagnostics.events_total  # nobody publishes either
+        topic, msg_type = other[transport]
+        harness.probe.create_publisher(msg_type, topic, 1)  # a camera driver on the other topic
+        assert harness.spin_until(lambda: node.diagnostics.events_total.get("image_transport_mismatch", 0) >= 1)
+    finally:
+        harness.close()

@@ -184,7 +184,7 @@ def test_a_recording_of_a_namespaced_robot_runs_offline_with_its_namespace(drive
     assert frames(robot, "/robot1", files[:-1]) == plain
     fewer = frames(robot, "/robot1", files)
     assert [s for s, _ in fewer] == [s for s, _ in plain] and sum(n for _, n in fewer) < 0.8 * sum(n for _, n in plain)
-    with pytest.raises(BagError, match="none of the graph's input topics"):
+    with pytest.raises(BagError, match="none of the graph's input topics .* give --namespace /robot1"):
         frames(robot, "/", files)
     assert runner.main([str(robot), "--namespace", "/robot1", "--params", *map(str, files[:-1]), "--max-frames", "3"]) == 0
     assert capsys.readouterr().out.count("frame ") >= 3

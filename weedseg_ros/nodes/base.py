@@ -577,7 +577,8 @@ class WeedsegNode(Node):
         super().__init__(node_name, parameter_overrides=list(parameter_overrides or []), **node_kwargs)
         self.qos_config: QosConfig = declare_config(self, QosConfig, "qos.")
         self.frames: FramesConfig = declare_config(self, FramesConfig)
-        self.diagnostics = NodeDiagnostics(self, declare_config(self, DiagnosticsConfig, "diagnostics."))
+        self.diagnostics_config: DiagnosticsConfig = declare_config(self, DiagnosticsConfig, "diagnostics.")
+        self.diagnostics = NodeDiagnostics(self, self.diagnostics_config)
 
     def sensor_qos(self) -> QoSProfile:
         """QoS of sensor inputs (``qos.input_reliability``, ``qos.input_depth``)."""

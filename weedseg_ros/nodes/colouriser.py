@@ -31,6 +31,7 @@ from weedseg_ros.core.stages import (
     ColouredFrame,
     ColourisationStage,
     ColourisationWaitConfig,
+    IMAGE_TRANSPORTS,
     ImageInputConfig,
     OdometryConfig,
     SyncConfig,
@@ -74,8 +75,13 @@ class ColouriserNode(WeedsegNode):
         self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos())
         # image_transport style: the base topic is resolved (namespace, remapping) and the transport appended,
         # so -r camera/image_raw:=/front/image_color also moves .../compressed
-        images = image_topic(self.resolve_topic_name(TOPIC_IMAGE), self.image_config)
+        base_images = self.resolve_topic_name(TOPIC_IMAGE)
+        images = image_topic(base_images, self.image_config)
         image_subscription = self.subscribe(image_type, images, self.on_image, self.sensor_qos())
+        self.image_topic = image_subscription.topic_name
+        self._other_transports = {t: image_topic(base_images, ImageInputConfig(t)) for t in IMAGE_TRANSPORTS
+                                  if t != self.image_config.image_transport}
+        self.create_timer(self.diagnostics_config.stale_after, self._check_image_transport)
         if self.colouriser_config.rectified and "image_raw" in image_subscription.topic_name.split("/"):
             self.get_logger().warning(
                 f"rectified: true projects onto the rectified image, but {image_subscription.topic_name} is the raw "
@@ -83,6 +89,16 @@ class ColouriserNode(WeedsegNode):
         self.subscribe(CameraInfo, TOPIC_INFO, self.on_camera_info, self.sensor_qos())
         self.subscribe(Odometry, "odom", self.on_odometry, self.state_qos())
         self.subscribe(PoseStamped, "weedseg/ground", self.on_ground, self.output_qos())
+
+    def _check_image_transport(self) -> None:
+        """No image yet, but the camera publishes on the other transport's topic: say which setting it needs
+        (else the only sign is camera infos that never match)."""
+        if self.diagnostics.received_total.get(self.image_topic, 0):
+            return
+        for transport, topic in self._other_transports.items():
+            if self.count_publishers(topic):
+                self.diagnostics.event("image_transport_mismatch", f"no image on {self.image_topic}, but {topic} has "
+                                       f"publishers: set image_transport to {transport} (or remap the image topic)")
 
     @property
     def history(self) -> Any:

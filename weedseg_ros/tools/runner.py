@@ -319,7 +319,11 @@ def run_recording(
     with BagReader(bag_dir) as reader:
         topics = [t for t in _graph_topics(graph) if t in reader.topics]
         if not topics:
-            raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph)}")
+            inputs = (TOPIC_CLOUD, TOPIC_SCAN, TOPIC_ODOM, TOPIC_IMAGE, TOPIC_INFO)
+            namespaces = sorted({t[: -len(i)] for t in reader.topics for i in inputs if t.endswith(i) and len(t) > len(i)})
+            hint = f"; recorded in a namespace? give --namespace {namespaces[0]}" if namespaces else ""
+            raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph)}: it has "
+                           f"{sorted(reader.topics)}{hint}")
         if graph.image_topic not in reader.topics:  # else colour would silently never come
             recorded = recorded_image_transport(reader.topics, graph.namespace)
             hint = (f"it has them on {image_topic(graph.topics['image'], ImageInputConfig(recorded))}: set the "
