@@ -84,6 +84,10 @@ def test_a_later_value_of_another_type_is_refused_offline_as_rcl_ignores_it(cont
         node.destroy_node()
     with pytest.raises(ConfigError, match=r"f1\.yaml: /\*\* a is written as .* rcl keeps the .* silently ignores it"):
         GraphParameters.from_files(files)
+    others = tmp_path / "others"  # the same change in another node's section of a shared robot file: not ours
+    others.mkdir()
+    shared = _write(others, [f"nav_node:\n{P}    a: {first}\n", f"nav_node:\n{P}    a: {later}\n"])
+    assert GraphParameters.from_files(shared).node("colouriser") == {}
     again = tmp_path / "again"
     again.mkdir()
     same_type = _write(again, [f"/**:\n{P}    a: {first}\n"])
@@ -131,3 +135,17 @@ def test_a_section_that_misses_the_namespaced_node_is_said_at_start_up(context, 
     finally:
         listener.destroy_node()
     assert "section 'pose_corrector' of" in log and "does not apply to this node (/robot1/pose_corrector)" in log, log
+
+
+def test_a_type_change_in_another_nodes_section_does_not_stop_ours(context, tmp_path):
+    """A robot-wide file serves other nodes too: what rcl keeps for them is not this node's business."""
+    from weedseg_ros.tools.graph import NodeProcesses
+
+    files = _write(tmp_path, [f"nav_node:\n{P}    a: 1\n", f"nav_node:\n{P}    a: 1.5\n"])
+    listener = Node("shared_file_listener", context=context)
+    try:
+        with NodeProcesses(["pose_corrector"], files) as nodes:
+            nodes.wait_ready(listener, timeout_s=60)
+            assert not nodes.exited()
+    finally:
+        listener.destroy_node()

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import yaml
 
@@ -148,8 +148,13 @@ def _kind(value: Any, where: str, name: str) -> str:
     raise ConfigError(f"{where}: {name} holds a {type(value).__name__}, which is no parameter type")
 
 
-def read_parameter_slots(files: Sequence[str | Path]) -> dict[str, dict[str, Any]]:
-    """Parameter values by slot name, slots in rcl's order, from ``files`` in order (see the module docstring)."""
+def read_parameter_slots(files: Sequence[str | Path], nodes: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
+    """Parameter values by slot name, slots in rcl's order, from ``files`` in order (see the module docstring).
+
+    A type change rcl would silently ignore raises :class:`ConfigError` in the slots that apply to one of
+    ``nodes`` (fully qualified names; None: every slot) -- not in another node's section of a shared robot file.
+    """
+    nodes = None if nodes is None else list(nodes)
     slots: dict[str, dict[str, dict[str, Any]]] = {}  # slot -> parameter -> kind -> newest value of that kind
     last: dict[tuple[str, str], tuple[str, str]] = {}  # the newest write: (kind, file)
     for file in files:
@@ -165,7 +170,8 @@ def read_parameter_slots(files: Sequence[str | Path]) -> dict[str, dict[str, Any
         for name, by_kind in params.items():
             kept = min(by_kind, key=lambda k: _TYPE_ORDER.index(k) if k in _TYPE_ORDER else len(_TYPE_ORDER))
             newest, where = last[(section, name)]
-            if kept != newest and newest != "[]":
+            applies = nodes is None or any(section_matches_node(section, node) for node in nodes)
+            if kept != newest and newest != "[]" and applies:
                 raise ConfigError(
                     f"{where}: {section} {name} is written as {newest} {by_kind[newest]!r} after an earlier "
                     f"{kept} {by_kind[kept]!r}: rcl keeps the {kept} and silently ignores it -- write the same type "

@@ -723,8 +723,8 @@ def run_nodes(
     """
     try:
         param_files = params_files_in(list(sys.argv if args is None else args))
-        read_parameter_slots(param_files)  # what rcl would refuse or silently ignore, said with the fix (first:
-        argv = _parse_command_line(args, program, description)  # rcl parses the files here already)
+        read_parameter_slots(param_files, nodes=())  # what rcl would refuse, said with the fix (before rcl: it
+        argv = _parse_command_line(args, program, description)  # parses the files here already)
         use_package_dds_profile()
         rclpy.init(args=argv)
     except SystemExit as done:  # --help (0) or an unknown argument (2)
@@ -738,6 +738,8 @@ def run_nodes(
         try:
             for factory in node_factories:
                 nodes.append(factory())
+            # a later value of another type than an earlier one for these nodes: rcl kept the earlier one
+            read_parameter_slots(param_files, nodes=[node.get_fully_qualified_name() for node in nodes])
         except (WeedsegError, ParameterException, _rclpy.RCLError) as err:
             print(f"{program}: start-up failed: {err}", file=sys.stderr)
             return 1

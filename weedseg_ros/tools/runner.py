@@ -93,8 +93,8 @@ class GraphParameters:
         """Read parameter files for the graph's nodes in ``namespace``, then ``overrides``: the values the nodes
         get from rcl (:mod:`weedseg_ros.params`: slots in first-appearance order, sticky types, rcl's
         scalar typing; files rcl would refuse raise :class:`ConfigError`)."""
-        slots = read_parameter_slots(files)
         prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        slots = read_parameter_slots(files, nodes=[f"{prefix}/{name}" for name in NODE_NAMES])
         per_node: dict[str, dict[str, Any]] = {name: {} for name in NODE_NAMES}
         for section, values in slots.items():
             for name in per_node:
