@@ -114,14 +114,14 @@ def test_nodes_refuse_at_start_up_what_rcl_would_silently_ignore_or_refuse(tmp_p
 
 
 def test_a_section_that_misses_the_namespaced_node_is_said_at_start_up(context, tmp_path):
-    from weedseg_ros.params import misplaced_sections
+    from weedseg_ros.params import ParameterFiles
     from weedseg_ros.tools.graph import NodeProcesses
 
     bare, anywhere = _write(tmp_path, [f"pose_corrector:\n{P}    nominal_height: 0.2\nother_node:\n{P}    x: 1\n",
                                        f"/**/pose_corrector:\n{P}    nominal_height: 0.2\n"])
-    assert misplaced_sections([bare], {"pose_corrector": "/pose_corrector"}) == []
-    assert misplaced_sections([anywhere], {"pose_corrector": "/robot1/pose_corrector"}) == []
-    (name, message), = misplaced_sections([bare], {"pose_corrector": "/robot1/pose_corrector"})
+    assert ParameterFiles.read([bare]).misplaced({"pose_corrector": "/pose_corrector"}) == []
+    assert ParameterFiles.read([anywhere]).misplaced({"pose_corrector": "/robot1/pose_corrector"}) == []
+    (name, message), = ParameterFiles.read([bare]).misplaced({"pose_corrector": "/robot1/pose_corrector"})
     assert name == "pose_corrector" and "/**/pose_corrector" in message and bare in message
 
     listener = Node("misplaced_listener", context=context)

@@ -20,6 +20,7 @@ difference in reading them would make offline and online results disagree withou
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -28,8 +29,8 @@ import yaml
 
 from weedseg_ros.errors import ConfigError
 
-__all__ = ["section_matches_node", "parameter_file_sections", "load_parameter_file", "read_parameter_slots",
-           "params_files_in", "misplaced_sections"]
+__all__ = ["section_matches_node", "parameter_file_sections", "load_parameter_file", "ParameterFiles",
+           "params_files_in"]
 
 _SECTION_TOKEN = re.compile(r"\*\*?|[A-Za-z_][A-Za-z0-9_]*")  # a node name token, * or ** (as rcl checks them)
 #: rclpy reads a parameter's value from the first of these its variant holds.
@@ -148,36 +149,62 @@ def _kind(value: Any, where: str, name: str) -> str:
     raise ConfigError(f"{where}: {name} holds a {type(value).__name__}, which is no parameter type")
 
 
-def read_parameter_slots(files: Sequence[str | Path], nodes: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
-    """Parameter values by slot name, slots in rcl's order, from ``files`` in order (see the module docstring).
+@dataclasses.dataclass(frozen=True)
+class ParameterFiles:
+    """Parameter files read once: every section in file order as ``(file, slot, [(name, value, kind)])``."""
 
-    A type change rcl would silently ignore raises :class:`ConfigError` in the slots that apply to one of
-    ``nodes`` (fully qualified names; None: every slot) -- not in another node's section of a shared robot file.
-    """
-    nodes = None if nodes is None else list(nodes)
-    slots: dict[str, dict[str, dict[str, Any]]] = {}  # slot -> parameter -> kind -> newest value of that kind
-    last: dict[tuple[str, str], tuple[str, str]] = {}  # the newest write: (kind, file)
-    for file in files:
-        for section, params in parameter_file_sections(load_parameter_file(file), str(file)):
+    sections: tuple[tuple[str, str, tuple[tuple[str, Any, str], ...]], ...]
+
+    @classmethod
+    def read(cls, files: Sequence[str | Path]) -> ParameterFiles:
+        """Read ``files`` in order; :class:`ConfigError` for a file rcl refuses as a whole."""
+        return cls(tuple(
+            (str(file), section, tuple((name, value, _kind(value, str(file), name)) for name, value in params))
+            for file in files for section, params in parameter_file_sections(load_parameter_file(file), str(file))
+        ))
+
+    def slots(self, nodes: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
+        """Parameter values by slot name, slots in rcl's order (see the module docstring).
+
+        A type change rcl would silently ignore raises :class:`ConfigError` in the slots that apply to one of
+        ``nodes`` (fully qualified names; None: every slot) -- not in another node's section of a shared robot
+        file.
+        """
+        nodes = None if nodes is None else list(nodes)
+        slots: dict[str, dict[str, dict[str, Any]]] = {}  # slot -> parameter -> kind -> newest value of that kind
+        last: dict[tuple[str, str], tuple[str, str]] = {}  # the newest write: (kind, file)
+        for file, section, params in self.sections:
             slot = slots.setdefault(section, {})
-            for name, value in params:
-                kind = _kind(value, str(file), name)
+            for name, value, kind in params:
                 slot.setdefault(name, {})[kind] = value
-                last[(section, name)] = (kind, str(file))
-    out: dict[str, dict[str, Any]] = {}
-    for section, params in slots.items():
-        values = out.setdefault(section, {})
-        for name, by_kind in params.items():
-            kept = min(by_kind, key=lambda k: _TYPE_ORDER.index(k) if k in _TYPE_ORDER else len(_TYPE_ORDER))
-            newest, where = last[(section, name)]
+                last[(section, name)] = (kind, file)
+        out: dict[str, dict[str, Any]] = {}
+        for section, params in slots.items():
+            values = out.setdefault(section, {})
             applies = nodes is None or any(section_matches_node(section, node) for node in nodes)
-            if kept != newest and newest != "[]" and applies:
-                raise ConfigError(
-                    f"{where}: {section} {name} is written as {newest} {by_kind[newest]!r} after an earlier "
-                    f"{kept} {by_kind[kept]!r}: rcl keeps the {kept} and silently ignores it -- write the same type "
-                    "in every file (doubles with a decimal point)")
-            values[name] = by_kind[kept]
-    return out
+            for name, by_kind in params.items():
+                kept = min(by_kind, key=lambda k: _TYPE_ORDER.index(k) if k in _TYPE_ORDER else len(_TYPE_ORDER))
+                newest, where = last[(section, name)]
+                if kept != newest and newest != "[]" and applies:
+                    raise ConfigError(
+                        f"{where}: {section} {name} is written as {newest} {by_kind[newest]!r} after an earlier "
+                        f"{kept} {by_kind[kept]!r}: rcl keeps the {kept} and silently ignores it -- write the same "
+                        "type in every file (doubles with a decimal point)")
+                values[name] = by_kind[kept]
+        return out
+
+    def misplaced(self, nodes: Mapping[str, str]) -> list[tuple[str, str]]:
+        """``(node name, message)`` for each section named after one of ``nodes`` (name -> fully qualified
+        name) that does not reach it: ``colouriser:`` is the root namespace's node, so a graph started in
+        ``/robot1`` would silently run without it."""
+        found = []
+        for file, section, _ in self.sections:
+            name = section.rstrip("/").rsplit("/", 1)[-1]
+            fqn = nodes.get(name)
+            if fqn is not None and not section_matches_node(section, fqn):
+                found.append((name, f"section {section!r} of {file} does not apply to this node ({fqn}): it is for "
+                                    f"{'/' + section.lstrip('/')} only; write /**/{name} (any namespace) or {fqn}"))
+        return found
 
 
 def params_files_in(argv: Sequence[str]) -> list[str]:
@@ -191,18 +218,3 @@ def params_files_in(argv: Sequence[str]) -> list[str]:
         elif inside and arg == "--params-file" and i + 1 < len(argv):
             files.append(argv[i + 1])
     return files
-
-
-def misplaced_sections(files: Sequence[str | Path], nodes: Mapping[str, str]) -> list[tuple[str, str]]:
-    """``(node name, message)`` for each section named after one of ``nodes`` (name -> fully qualified name)
-    that does not reach it: ``colouriser:`` is the root namespace's node, so a graph started in ``/robot1``
-    would silently run without it."""
-    found = []
-    for file in files:
-        for section, _ in parameter_file_sections(load_parameter_file(file), str(file)):
-            name = section.rstrip("/").rsplit("/", 1)[-1]
-            fqn = nodes.get(name)
-            if fqn is not None and not section_matches_node(section, fqn):
-                found.append((name, f"section {section!r} of {file} does not apply to this node ({fqn}): it is for "
-                                    f"{'/' + section.lstrip('/')} only; write /**/{name} (any namespace) or {fqn}"))
-    return found

@@ -5,9 +5,10 @@
 
 (or ``ros2 run weedseg_ros weedseg_all --ros-args --params-file ...``).  Each node keeps its own name, so the
 parameter file's sections (``/**/pose_corrector: ros__parameters: ...``) apply exactly as with five
-processes, and the topics are the same DDS topics; ``-r __ns:=/robot1`` namespaces all five.  Threads: every node has a single-threaded executor of its own,
-spun in its own thread (:class:`PerNodeExecutors`), so a node's callbacks run one at a time, in order (its
-core objects are not thread-safe), while different nodes run in parallel.  One rclpy MultiThreadedExecutor
+processes, and the topics are the same DDS topics; ``-r __ns:=/robot1`` namespaces all five.  Threads: every
+node has a single-threaded executor of its own, spun in its own thread (:class:`PerNodeExecutors`), so a
+node's callbacks run one at a time, in order (its core objects are not thread-safe), while different nodes
+run in parallel.  One rclpy MultiThreadedExecutor
 for all five spent its dispatching thread rebuilding the wait set of every entity of every node for each
 message: on a two-core computer it fell so far behind that lidar and odometry messages overflowed their
 queues (in a replayed drive 25-112 of 120 scans levelled, against 120 with five processes or with this).

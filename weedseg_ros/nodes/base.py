@@ -45,7 +45,7 @@ from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError
 from weedseg_ros.msgs.geometry import odometry_to_matrix
 from weedseg_ros.msgs.time import stamp_to_ns
-from weedseg_ros.params import misplaced_sections, params_files_in, read_parameter_slots
+from weedseg_ros.params import ParameterFiles, params_files_in
 
 __all__ = [
     "declare_config",
@@ -722,9 +722,9 @@ def run_nodes(
     error, an unparsable parameter file) prints ``<program>: start-up failed: <reason>`` on stderr and returns 1.
     """
     try:
-        param_files = params_files_in(list(sys.argv if args is None else args))
-        read_parameter_slots(param_files, nodes=())  # what rcl would refuse, said with the fix (before rcl: it
-        argv = _parse_command_line(args, program, description)  # parses the files here already)
+        # read once, before rcl (it parses them in _parse_command_line already): what rcl refuses, with the fix
+        param_files = ParameterFiles.read(params_files_in(list(sys.argv if args is None else args)))
+        argv = _parse_command_line(args, program, description)
         use_package_dds_profile()
         rclpy.init(args=argv)
     except SystemExit as done:  # --help (0) or an unknown argument (2)
@@ -739,14 +739,14 @@ def run_nodes(
             for factory in node_factories:
                 nodes.append(factory())
             # a later value of another type than an earlier one for these nodes: rcl kept the earlier one
-            read_parameter_slots(param_files, nodes=[node.get_fully_qualified_name() for node in nodes])
+            param_files.slots(nodes=[node.get_fully_qualified_name() for node in nodes])
         except (WeedsegError, ParameterException, _rclpy.RCLError) as err:
             print(f"{program}: start-up failed: {err}", file=sys.stderr)
             return 1
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0  # stopped while starting up: a clean stop, not a failure
         executor = executor_factory()
-        misplaced = misplaced_sections(param_files, {n.get_name(): n.get_fully_qualified_name() for n in nodes})
+        misplaced = param_files.misplaced({n.get_name(): n.get_fully_qualified_name() for n in nodes})
         for node in nodes:
             for name, message in misplaced:
                 if name == node.get_name():

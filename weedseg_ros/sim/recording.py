@@ -25,6 +25,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from weedseg_ros.bag import BagWriter
+from weedseg_ros.core.stages import ImageInputConfig, image_topic
 from weedseg_ros.core.transforms import rotation_from_rpy, rotation_to_quaternion
 from weedseg_ros.errors import BagError, ConfigError
 from weedseg_ros.sim.config import SimConfig, config_to_dict
@@ -102,7 +103,7 @@ def camera_image_topic(config: Any) -> tuple[str, str]:
     """(topic, message type) of the recording's camera images: raw, or image_transport's ``/compressed``."""
     if config.camera.compression == "none":
         return TOPICS["image"], "sensor_msgs/msg/Image"
-    return TOPICS["image"] + "/compressed", "sensor_msgs/msg/CompressedImage"
+    return image_topic(TOPICS["image"], ImageInputConfig("compressed")), "sensor_msgs/msg/CompressedImage"
 
 
 def _yaml_value(value: Any) -> str:

@@ -48,7 +48,7 @@ from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument, in_namespace
-from weedseg_ros.params import read_parameter_slots, section_matches_node
+from weedseg_ros.params import ParameterFiles, section_matches_node
 
 __all__ = [
     "DEFAULT_PARAMS",
@@ -76,6 +76,9 @@ TOPIC_ODOM = "/odom"
 TOPIC_IMAGE = "/camera/image_raw"
 TOPIC_INFO = "/camera/camera_info"
 TOPIC_IMU = "/imu"
+#: The graph's inputs as the nodes' relative names resolve in the root namespace (see :func:`in_namespace`).
+GRAPH_INPUTS = {"cloud": TOPIC_CLOUD, "scan": TOPIC_SCAN, "odom": TOPIC_ODOM, "image": TOPIC_IMAGE,
+                "info": TOPIC_INFO, "imu": TOPIC_IMU}
 
 
 # -- parameters --------------------------------------------------------------------------------------------
@@ -93,12 +96,12 @@ class GraphParameters:
         """Read parameter files for the graph's nodes in ``namespace``, then ``overrides``: the values the nodes
         get from rcl (:mod:`weedseg_ros.params`: slots in first-appearance order, sticky types, rcl's
         scalar typing; files rcl would refuse raise :class:`ConfigError`)."""
-        prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
-        slots = read_parameter_slots(files, nodes=[f"{prefix}/{name}" for name in NODE_NAMES])
+        fqns = {name: in_namespace("/" + name, namespace) for name in NODE_NAMES}
+        slots = ParameterFiles.read(files).slots(nodes=fqns.values())
         per_node: dict[str, dict[str, Any]] = {name: {} for name in NODE_NAMES}
         for section, values in slots.items():
-            for name in per_node:
-                if section_matches_node(section, f"{prefix}/{name}"):
+            for name, fqn in fqns.items():
+                if section_matches_node(section, fqn):
                     per_node[name].update(values)
         for name, values in (overrides or {}).items():
             per_node.setdefault(name, {}).update(values)
@@ -175,9 +178,7 @@ class OfflineGraph:
         camera_frames = params.config("colouriser", FramesConfig)
         image_config = params.config("colouriser", ImageInputConfig)
         self.namespace = params.namespace
-        self.topics = {name: in_namespace(topic, params.namespace) for name, topic in (
-            ("cloud", TOPIC_CLOUD), ("scan", TOPIC_SCAN), ("odom", TOPIC_ODOM), ("image", TOPIC_IMAGE),
-            ("info", TOPIC_INFO), ("imu", TOPIC_IMU))}
+        self.topics = {name: in_namespace(topic, params.namespace) for name, topic in GRAPH_INPUTS.items()}
         self.image_topic = image_topic(self.topics["image"], image_config)
         _, check_image, decode_image = image_input(image_config.image_transport)
         self.colourisation = ColourisationStage(
@@ -319,8 +320,8 @@ def run_recording(
     with BagReader(bag_dir) as reader:
         topics = [t for t in _graph_topics(graph) if t in reader.topics]
         if not topics:
-            inputs = (TOPIC_CLOUD, TOPIC_SCAN, TOPIC_ODOM, TOPIC_IMAGE, TOPIC_INFO)
-            namespaces = sorted({t[: -len(i)] for t in reader.topics for i in inputs if t.endswith(i) and len(t) > len(i)})
+            namespaces = sorted({t[: -len(i)] for t in reader.topics for i in GRAPH_INPUTS.values()
+                                 if t.endswith(i) and len(t) > len(i)})
             hint = f"; recorded in a namespace? give --namespace {namespaces[0]}" if namespaces else ""
             raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph)}: it has "
                            f"{sorted(reader.topics)}{hint}")
@@ -416,19 +417,20 @@ def load_feature_table(
 
     if not bags:
         raise BagError("no recordings given")
-    files = {bag: param_files_for(bag, param_files) for bag in bags}  # said once per recording
-    transports = {bag: GraphParameters.from_files(files[bag], namespace=namespace).config(
-        "colouriser", ImageInputConfig).image_transport for bag in bags}
+    params = {bag: GraphParameters.from_files(param_files_for(bag, param_files), namespace=namespace)  # said once each
+              for bag in bags}
     if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
-        images = (img for bag in bags for img in recording_images(bag, every=5, transport=transports[bag], namespace=namespace))
+        images = (img for bag in bags for img in recording_images(
+            bag, every=5, transport=params[bag].config("colouriser", ImageInputConfig).image_transport, namespace=namespace))
         colour_reference = FeatureExtractor.compute_colour_reference(images)
     feature_names = FeatureExtractor(feature_config, colour_reference).feature_names
     rng = np.random.default_rng(random_state)
     tables = []
     frame_index = 0
     for bag in bags:
-        results = run_recording(bag, param_files=files[bag], namespace=namespace, feature_config=feature_config,
-                                colour_reference=colour_reference, max_frames=max_frames, frame_stride=frame_stride)
+        graph = OfflineGraph(params[bag], feature_config=feature_config, colour_reference=colour_reference,
+                             frame_stride=frame_stride)
+        results = run_recording(bag, graph=graph, max_frames=max_frames)
         if progress:
             from tqdm import tqdm
 
