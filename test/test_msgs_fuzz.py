@@ -338,15 +338,13 @@ def _raises(function, *errors):
 
 def test_colouriser_after_fuzzed_images_and_camera_infos_colours_the_next_valid_set(context):
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
-    from rclpy.parameter import Parameter
 
-    from test_node_colouriser import (BASE_HEIGHT, CAMERA_ABOVE_BASE, MS, T0, camera_to_base, ground, image, odometry,
+    from test_node_colouriser import (BASE_HEIGHT, CAMERA_ABOVE_BASE, MS, T0, colouriser, ground, image, odometry,
                                       publish_set)
     from test_node_harness import Harness
     from weedseg_ros.msgs.image import check_colour_image
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array, unpack_rgb
     from weedseg_ros.msgs.time import ns_to_stamp
-    from weedseg_ros.nodes.colouriser import ColouriserNode
 
     rng = np.random.default_rng(20261214)
     stamp = T0 + 50 * MS
@@ -362,8 +360,7 @@ def test_colouriser_after_fuzzed_images_and_camera_infos_colours_the_next_valid_
                   ("binning_y",), ("roi", "x_offset"), ("roi", "y_offset"), ("roi", "width"), ("roi", "height")]
     infos = _garbage(lambda: _camera_info(rng), info_paths, CameraInfo, _raises(camera_info_to_model, CameraInfoError),
                      rng, 10)
-    node = ColouriserNode(context=context, parameter_overrides=[Parameter("camera_to_base", value=camera_to_base()),
-                                                                Parameter("occlusion_test", value=False)])
+    node = colouriser(context)
     harness = Harness(context, node)
     try:
         coloured = harness.collect("/weedseg/coloured", PointCloud2)

@@ -74,6 +74,12 @@ def ground(stamp_ns: int) -> PoseStamped:
     return msg
 
 
+def colouriser(context, *extra: Parameter) -> ColouriserNode:
+    """The node with the test camera's calibration and no occlusion test (the test clouds are a few points)."""
+    return ColouriserNode(context=context, parameter_overrides=[
+        Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False), *extra])
+
+
 def publish_set(harness: Harness, stamp_ns: int, info: CameraInfo | None = None, img: Image | None = None) -> None:
     node = harness.nodes[0]
     harness.deliver(node, "/camera/image_raw", img if img is not None else image(stamp_ns))
@@ -82,10 +88,7 @@ def publish_set(harness: Harness, stamp_ns: int, info: CameraInfo | None = None,
 
 
 def test_colours_points_restamps_image_and_drops_bad_sets(context):
-    node = ColouriserNode(
-        context=context,
-        parameter_overrides=[Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False)],
-    )
+    node = colouriser(context)
     harness = Harness(context, node)
     try:
         coloured = harness.collect("/weedseg/coloured", PointCloud2)
@@ -171,10 +174,7 @@ def test_rectified_projection_on_the_raw_image_topic_is_warned_about(context, ca
 def test_inputs_in_a_wrong_frame_are_dropped_as_wrong_frame_and_good_data_still_goes_through(context):
     """The integrated cloud must be in odom_frame, the ground pose in footprint_frame and odometry odom -> base_link
     (a leading '/' of ROS 1 era drivers is ignored); anything else is dropped (``wrong_frame``), never used."""
-    node = ColouriserNode(
-        context=context,
-        parameter_overrides=[Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False)],
-    )
+    node = colouriser(context)
     harness = Harness(context, node)
     try:
         coloured = harness.collect("/weedseg/coloured", PointCloud2)
@@ -222,11 +222,7 @@ def test_inputs_in_a_wrong_frame_are_dropped_as_wrong_frame_and_good_data_still_
 def test_sets_beyond_wait_queue_size_waiting_for_odometry_drop_the_oldest_counted(context):
     """``wait_queue_size`` matched sets may wait for odometry at their image stamp; one more drops the oldest
     (``odometry_wait_overflow``), and the others are coloured once odometry catches up."""
-    node = ColouriserNode(
-        context=context,
-        parameter_overrides=[Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False),
-                             Parameter("wait_queue_size", value=2)],
-    )
+    node = colouriser(context, Parameter("wait_queue_size", value=2))
     harness = Harness(context, node)
     try:
         coloured = harness.collect("/weedseg/coloured", PointCloud2)
@@ -277,9 +273,7 @@ def test_compressed_image_transport_colours_from_compressed_images_and_republish
 
     from weedseg_ros.msgs.image import image_to_rgb, rgb_to_compressed_image
 
-    node = ColouriserNode(context=context, parameter_overrides=[
-        Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False),
-        Parameter("image_transport", value="compressed")])
+    node = colouriser(context, Parameter("image_transport", value="compressed"))
     harness = Harness(context, node)
     try:
         assert {s.topic_name for s in node.subscriptions} >= {"/camera/image_raw/compressed"}

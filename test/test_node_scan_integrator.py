@@ -48,14 +48,19 @@ def x_of_tag(msg: PointCloud2, tag: int) -> np.ndarray:
     return cloud["x"][cloud["ring"] == tag]
 
 
+def with_odometry_to_100_ms(harness: Harness, node: ScanIntegratorNode) -> tuple[list, dict]:
+    """The integrated clouds to come and the drop counts, after odometry at T0 (x 0) and T0 + 100 ms (x 0.1)."""
+    integrated = harness.collect("/weedseg/integrated", PointCloud2)
+    harness.deliver(node, "/odom", odometry(T0, 0.0))
+    harness.deliver(node, "/odom", odometry(T0 + 100 * MS, 0.1))
+    return integrated, node.diagnostics.drops_total
+
+
 def test_scans_placed_at_their_own_stamp_wait_and_drop_reasons(context):
     node = ScanIntegratorNode(context=context, parameter_overrides=[Parameter("wait_queue_size", value=2)])
     harness = Harness(context, node)
     try:
-        integrated = harness.collect("/weedseg/integrated", PointCloud2)
-        drops = node.diagnostics.drops_total
-        harness.deliver(node, "/odom", odometry(T0, 0.0))
-        harness.deliver(node, "/odom", odometry(T0 + 100 * MS, 0.1))
+        integrated, drops = with_odometry_to_100_ms(harness, node)
         assert harness.spin_until(lambda: len(node.history) == 2)
         harness.publish("/weedseg/levelled", scan(T0 - 50 * MS, 1))  # before the odometry history
         assert harness.spin_until(lambda: drops.get("pose_older_than_history") == 1), drops
@@ -179,10 +184,7 @@ def test_max_wait_drops_a_scan_that_waited_too_long_counted_and_never_placed(con
     node = ScanIntegratorNode(context=context, parameter_overrides=[Parameter("max_wait", value=0.15)])
     harness = Harness(context, node)
     try:
-        integrated = harness.collect("/weedseg/integrated", PointCloud2)
-        drops = node.diagnostics.drops_total
-        harness.deliver(node, "/odom", odometry(T0, 0.0))
-        harness.deliver(node, "/odom", odometry(T0 + 100 * MS, 0.1))
+        integrated, drops = with_odometry_to_100_ms(harness, node)
         harness.deliver(node, "/weedseg/levelled", scan(T0 + 150 * MS, 1))  # newer than the odometry: waits
         harness.deliver(node, "/weedseg/levelled", scan(T0 + 250 * MS, 2))  # 100 ms newer: scan 1 still waits
         assert [stamp for stamp, _ in node.waiting] == [T0 + 150 * MS, T0 + 250 * MS] and drops == {}
