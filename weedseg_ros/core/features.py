@@ -38,11 +38,11 @@ from typing import Any, Iterable, Mapping
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from weedseg_ros.core.cloud import with_fields, xyz
 from weedseg_ros.core.colour import unpack_rgb
 from weedseg_ros.core.config import param, validate
+from weedseg_ros.core.neighbours import NeighbourIndex
 from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
 
 __all__ = [
@@ -77,7 +77,7 @@ _LAWS_MASK = re.compile(r"^([LESRW])5([LESRW])5$")
 _LBP_TOLERANCE = 1.0 / 512.0
 # HOG normaliser floor (gradient energy in gray units per pixel, summed over the window).
 _HOG_EPS = 1e-3
-# Chunks bound memory for any cloud size: k-NN gathers of at most this many neighbour slots, FFT patches.
+# Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches.
 _RANGE_CHUNK_SLOTS = 1 << 20
 _FFT_CHUNK = 4096
 _BORDER = cv2.BORDER_REFLECT_101
@@ -238,38 +238,114 @@ def colour_features(rgb: np.ndarray, vari_min_denominator: float, vari_limit: fl
 # ------------------------------------------------------------------------------------------------ range
 
 
-def range_shape_features(points: np.ndarray, k: int, radius: float) -> np.ndarray:
-    """(N, 3) z std, |n_z|, curvature from the k-NN covariance of finite ``points`` (N, 3); NaN if < 3 nbrs."""
+def range_shape_features(points: np.ndarray, k: int, radius: float, query: np.ndarray | None = None) -> np.ndarray:
+    """(M, 3) float32 z std, |n_z|, curvature of the k-NN neighbourhoods of the ``query`` points.
+
+    ``points`` (N, 3) must be finite (the caller drops the others); the neighbourhoods are taken among all of
+    them, the point itself included.  ``query`` selects the points whose features are returned, as an index
+    array or a boolean mask over ``points`` (default: all, M = N).  With ``radius`` > 0 only neighbours closer
+    than ``radius`` count.  Per neighbourhood (population covariance C, eigenvalues l0 <= l1 <= l2): z std =
+    sqrt(C_zz); |n_z| of the l0 eigenvector (the least-squares normal); curvature l0 / (l0 + l1 + l2).  NaN
+    for fewer than 3 neighbours or C = 0 (all neighbours at one place).  Where l0 = l1 (a line of points) the
+    normal is not defined and |n_z| is that of one normal to the line, chosen deterministically.
+    """
+    points = np.asarray(points, np.float64)
     n = points.shape[0]
-    out = np.full((n, 3), np.nan, np.float32)
-    if n < 3:
+    rows = _query_rows(query, n)
+    out = np.full((rows.size, 3), np.nan, np.float32)
+    if n < 3 or rows.size == 0:
         return out
-    k = min(k, n)
-    tree = cKDTree(points)
-    bound = radius if radius > 0 else np.inf
-    padded = np.vstack([points, np.zeros((1, 3))])  # index n = "no neighbour" from cKDTree
+    index = NeighbourIndex(points)
     chunk = max(1, _RANGE_CHUNK_SLOTS // k)
-    for start in range(0, n, chunk):
-        stop = min(n, start + chunk)
-        _, index = tree.query(points[start:stop], k=k, distance_upper_bound=bound, workers=-1)
-        index = index.reshape(stop - start, k)
-        valid = index < n
-        count = valid.sum(axis=1)
-        weight = valid.astype(np.float64)[:, :, None]
-        neighbours = padded[index]
-        mean = np.sum(neighbours * weight, axis=1) / np.maximum(count, 1)[:, None]
-        centred = (neighbours - mean[:, None, :]) * weight
-        cov = (centred.transpose(0, 2, 1) @ centred) / np.maximum(count, 1)[:, None, None]
-        eigenvalues, eigenvectors = np.linalg.eigh(cov)  # ascending: column 0 is the normal
-        eigenvalues = np.maximum(eigenvalues, 0.0)
-        total = eigenvalues.sum(axis=1)
-        enough = (count >= 3) & (total > 0)
-        block = np.column_stack(
-            [np.sqrt(cov[:, 2, 2]), np.abs(eigenvectors[:, 2, 0]), eigenvalues[:, 0] / np.where(total > 0, total, 1.0)]
-        )
-        block[~enough] = np.nan
-        out[start:stop] = block
+    for start in range(0, rows.size, chunk):
+        part = rows[start : start + chunk]
+        out[start : start + part.size] = _shape_features(points, part, index.query(part, min(k, n), radius))
     return out
+
+
+def _shape_features(points: np.ndarray, rows: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """(M, 3) z std, |n_z|, curvature of ``rows`` from their neighbour indices (M, k) (N = no neighbour)."""
+    n = points.shape[0]
+    out = np.empty((rows.size, 3), np.float32)
+    valid = neighbours < n
+    count = valid.sum(axis=1)
+    # neighbour offsets from the query point (small numbers: no cancellation in the second moments)
+    centre = points[rows]
+    offsets = np.empty(neighbours.shape + (3,))
+    safe = np.where(valid, neighbours, 0)
+    for axis in range(3):
+        offsets[:, :, axis] = np.where(valid, points[safe, axis] - centre[:, axis, None], 0.0)
+    weight = 1.0 / np.maximum(count, 1)
+    mean = (offsets.transpose(0, 2, 1) @ np.ones((neighbours.shape[1], 1)))[:, :, 0] * weight[:, None]
+    cov = (offsets.transpose(0, 2, 1) @ offsets) * weight[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    smallest, total, normal_z = _smallest_eigen(cov)
+    enough = (count >= 3) & (total > 0)
+    out[:, 0] = np.sqrt(np.maximum(cov[:, 2, 2], 0.0))
+    out[:, 1] = normal_z
+    out[:, 2] = smallest / np.where(total > 0, total, 1.0)
+    out[~enough] = np.nan
+    return out
+
+
+def _query_rows(query: np.ndarray | None, n: int) -> np.ndarray:
+    """Index array of a ``query`` given as indices or a boolean mask over ``n`` rows (None = all)."""
+    if query is None:
+        return np.arange(n)
+    query = np.asarray(query)
+    if query.dtype == bool:
+        if query.shape != (n,):
+            raise PointCloudFormatError(f"row mask of shape {query.shape} for {n} points")
+        return np.flatnonzero(query)
+    if query.dtype.kind not in "iu" or query.ndim != 1:
+        raise PointCloudFormatError(f"rows must be a 1-D index array or boolean mask, got {query.dtype} {query.shape}")
+    rows = query.astype(np.int64)
+    if rows.size and (rows.min() < -n or rows.max() >= n):
+        raise PointCloudFormatError(f"row index out of range for {n} points")
+    return np.where(rows < 0, rows + n, rows)
+
+
+def _smallest_eigen(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smallest eigenvalue, trace and |z| of the smallest eigenvector of symmetric 3x3 matrices (M, 3, 3).
+
+    Eigenvalues in closed form (trigonometric solution of the characteristic cubic); the eigenvector is the
+    largest cross product of two rows of C - l0 I, which are orthogonal to it.
+    """
+    a00, a11, a22 = cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]
+    a01, a02, a12 = cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]
+    total = a00 + a11 + a22
+    mean = total / 3.0
+    b00, b11, b22 = a00 - mean, a11 - mean, a22 - mean
+    off = a01 * a01 + a02 * a02 + a12 * a12
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    safe_p = np.where(p > 0, p, 1.0)
+    half_det = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
+    smallest = mean + 2.0 * p * np.cos(np.arccos(half_det) / 3.0 + 2.0 * np.pi / 3.0)
+    smallest = np.clip(smallest, 0.0, None)
+    # rows of C - l0 I
+    r0 = np.stack([a00 - smallest, a01, a02], axis=1)
+    r1 = np.stack([a01, a11 - smallest, a12], axis=1)
+    r2 = np.stack([a02, a12, a22 - smallest], axis=1)
+    crosses = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)  # (M, 3, 3)
+    norms = crosses[:, :, 0] ** 2 + crosses[:, :, 1] ** 2 + crosses[:, :, 2] ** 2
+    best = np.argmax(norms, axis=1)
+    normal = crosses[np.arange(cov.shape[0]), best]
+    length = np.sqrt(norms[np.arange(cov.shape[0]), best])
+    # l0 = l1: the rows span only the line direction (or nothing); take a normal to the longest row
+    degenerate = length <= 1e-12 * np.maximum(total, np.finfo(np.float64).tiny) ** 2
+    if np.any(degenerate):
+        rows = np.stack([r0, r1, r2], axis=1)[degenerate]
+        row_norms = rows[:, :, 0] ** 2 + rows[:, :, 1] ** 2 + rows[:, :, 2] ** 2
+        direction = rows[np.arange(rows.shape[0]), np.argmax(row_norms, axis=1)]
+        axis = np.eye(3)[np.argmin(np.abs(direction), axis=1)]
+        fallback = np.cross(direction, axis)
+        fallback_length = np.sqrt(np.sum(fallback * fallback, axis=1))
+        fallback_z = np.where(fallback_length > 0, np.abs(fallback[:, 2]) / np.where(fallback_length > 0,
+                                                                                      fallback_length, 1.0), 1.0)
+    normal_z = np.abs(normal[:, 2]) / np.where(length > 0, length, 1.0)
+    if np.any(degenerate):
+        normal_z[degenerate] = fallback_z
+    return smallest, total, normal_z
 
 
 # ---------------------------------------------------------------------------------------------- texture
