@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.core.config import replace
@@ -18,7 +19,9 @@ from weedseg_ros.core.features import (
     feature_group,
     features_from_cloud,
     histogram_matching_lut,
+    range_shape_features,
 )
+from weedseg_ros.core.neighbours import knn
 from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
 
 DTYPE = np.dtype([("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4"), ("rgb", "f4"), ("u", "f4"),
@@ -100,6 +103,153 @@ def test_range_missing_values_are_nan():
     assert np.isnan(features["curvature"][6]) and features["height"][6] == 0.0
     assert features["intensity"][5] == 5.0  # intensity is a measurement, kept for every point
     assert np.all(np.isfinite(features["curvature"][:5]))
+
+
+def _reference_shape_features(points: np.ndarray, k: int, radius: float) -> np.ndarray:
+    """The previous implementation: cKDTree k-NN, centred covariance, np.linalg.eigh (and its eigenvalues)."""
+    n = points.shape[0]
+    out = np.full((n, 3), np.nan)
+    eigenvalues = np.zeros((n, 3))
+    if n < 3:
+        return out, eigenvalues
+    k = min(k, n)
+    _, index = cKDTree(points).query(points, k=k, distance_upper_bound=radius if radius > 0 else np.inf)
+    index = index.reshape(n, k)
+    valid = index < n
+    count = valid.sum(axis=1)
+    weight = valid.astype(np.float64)[:, :, None]
+    neighbours = np.vstack([points, np.zeros((1, 3))])[index]
+    mean = np.sum(neighbours * weight, axis=1) / np.maximum(count, 1)[:, None]
+    centred = (neighbours - mean[:, None, :]) * weight
+    cov = (centred.transpose(0, 2, 1) @ centred) / np.maximum(count, 1)[:, None, None]
+    eigenvalues, eigenvectors = np.linalg.eigh(cov)
+    eigenvalues = np.maximum(eigenvalues, 0.0)
+    total = eigenvalues.sum(axis=1)
+    enough = (count >= 3) & (total > 0)
+    out = np.column_stack(
+        [np.sqrt(cov[:, 2, 2]), np.abs(eigenvectors[:, 2, 0]), eigenvalues[:, 0] / np.where(total > 0, total, 1.0)]
+    )
+    out[~enough] = np.nan
+    return out, eigenvalues
+
+
+def _field_cloud(rng: np.random.Generator, n_ground: int = 8000, n_plants: int = 2000) -> np.ndarray:
+    """A field strip: noisy ground plane plus plant blobs (the kind of cloud the integrator hands on)."""
+    ground = np.column_stack([rng.uniform(0, 3, n_ground), rng.uniform(-0.7, 0.7, n_ground),
+                              rng.normal(0, 0.004, n_ground)])
+    centres = rng.uniform([0, -0.7], [3, 0.7], (25, 2))
+    xy = centres[rng.integers(0, 25, n_plants)] + rng.normal(0, 0.03, (n_plants, 2))
+    plants = np.column_stack([xy, np.abs(rng.normal(0.04, 0.03, n_plants))])
+    return rng.permutation(np.vstack([ground, plants])) + [12.0, -4.0, 0.0]  # odom: away from the origin
+
+
+def _assert_same_shape_features(fast: np.ndarray, reference: np.ndarray, eigenvalues: np.ndarray) -> None:
+    """z std and curvature to rel 1e-4 / abs 1e-6, |n_z| to 1e-4 where the normal is defined: where the two
+    smallest eigenvalues (nearly) coincide the normal is any vector of a plane, and a few such rows are skipped."""
+    np.testing.assert_array_equal(np.isnan(fast), np.isnan(reference))
+    ok = ~np.isnan(reference[:, 0])
+    for column in (0, 2):
+        np.testing.assert_allclose(fast[ok, column], reference[ok, column], rtol=1e-4, atol=1e-6)
+    gap = eigenvalues[:, 1] - eigenvalues[:, 0]
+    defined = ok & (gap > 1e-3 * eigenvalues.sum(axis=1))
+    assert defined.sum() >= 0.95 * ok.sum()
+    np.testing.assert_allclose(fast[defined, 1], reference[defined, 1], atol=1e-4)
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.02])
+def test_shape_features_equal_the_reference_implementation(radius):
+    points = _field_cloud(np.random.default_rng(20))
+    reference, eigenvalues = _reference_shape_features(points, 16, radius)
+    fast = range_shape_features(points, 16, radius)
+    assert fast.shape == (points.shape[0], 3) and fast.dtype == np.float32
+    _assert_same_shape_features(fast, reference, eigenvalues)
+    if radius > 0:
+        assert np.isnan(reference[:, 0]).sum() > 0  # the radius leaves some points with < 3 neighbours
+
+
+def test_knn_ranks_near_ties_in_float64():
+    """Neighbours 1e-7 m apart in distance, 1000 m from the cloud's centre (float32 resolves 6e-5 m there):
+    the k nearest are still exactly those of a float64 search."""
+    rng = np.random.default_rng(25)
+    direction = rng.normal(size=(40, 3))
+    ring = 0.1 + 1e-7 * rng.permutation(40)[:, None]
+    centre = np.array([1000.0, 0.0, 0.0])
+    points = np.vstack([centre, centre + ring * direction / np.linalg.norm(direction, axis=1, keepdims=True),
+                        rng.normal(0, 0.1, (20, 3)) - centre])
+    for k in (5, 11, 20, 33):
+        found = knn(points, k, query=np.array([0]))
+        _, expected = cKDTree(points).query(points[:1], k=k)
+        assert set(found[0]) == set(expected[0])
+    radius = knn(points, 50, radius=0.1 + 20.5e-7, query=np.array([0]))
+    assert np.sum(radius < points.shape[0]) == 1 + 21
+
+
+def test_shape_features_of_float32_points_equal_those_of_the_same_values_in_float64():
+    points = _field_cloud(np.random.default_rng(21), 3000, 600).astype(np.float32)
+    np.testing.assert_array_equal(range_shape_features(points, 12, 0.0),
+                                  range_shape_features(points.astype(np.float64), 12, 0.0))
+
+
+def test_shape_features_of_a_query_subset_equal_the_full_rows():
+    rng = np.random.default_rng(22)
+    points = _field_cloud(rng, 5000, 1000)
+    full = range_shape_features(points, 16, 0.0)
+    rows = rng.choice(points.shape[0], 600, replace=False)
+    np.testing.assert_array_equal(range_shape_features(points, 16, 0.0, query=rows), full[rows])
+    mask = np.zeros(points.shape[0], bool)
+    mask[rows] = True
+    np.testing.assert_array_equal(range_shape_features(points, 16, 0.0, query=mask), full[mask])
+    assert range_shape_features(points, 16, 0.0, query=np.array([], np.int64)).shape == (0, 3)
+    with pytest.raises(PointCloudFormatError):
+        range_shape_features(points, 16, 0.0, query=mask[:-1])
+    with pytest.raises(PointCloudFormatError):
+        range_shape_features(points, 16, 0.0, query=np.array([points.shape[0]]))
+
+
+def test_shape_features_degenerate_neighbourhoods():
+    rng = np.random.default_rng(23)
+    # every point twice: the k-th neighbour ties with its duplicate, whose coordinates are the same
+    base = _field_cloud(rng, 1500, 300)
+    doubled = np.vstack([base, base])
+    reference, eigenvalues = _reference_shape_features(doubled, 16, 0.0)
+    _assert_same_shape_features(range_shape_features(doubled, 16, 0.0), reference, eigenvalues)
+    # fewer than 3 points, or k larger than the cloud
+    assert np.all(np.isnan(range_shape_features(base[:2], 16, 0.0)))
+    few = range_shape_features(base[:5], 16, 0.0)
+    reference, eigenvalues = _reference_shape_features(base[:5], 16, 0.0)
+    _assert_same_shape_features(few, reference, eigenvalues)
+    # all neighbours at one place: no covariance, NaN
+    assert np.all(np.isnan(range_shape_features(np.ones((10, 3)), 4, 0.0)))
+    # points on a line: zero curvature and z std of a horizontal line, the normal is some unit normal
+    line = np.column_stack([np.linspace(0, 1, 50), np.linspace(0, 2, 50), np.zeros(50)])
+    features = range_shape_features(line, 6, 0.0)
+    np.testing.assert_allclose(features[:, [0, 2]], 0.0, atol=1e-7)
+    assert np.all((features[:, 1] >= 0) & (features[:, 1] <= 1))
+    # the radius cuts neighbourhoods: an isolated pair has NaN, a cluster of 4 has its 4 points only
+    cluster = np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01], [5, 5, 5], [5.01, 5, 5]], float)
+    features = range_shape_features(cluster, 16, 0.1)
+    assert np.all(np.isnan(features[4:])) and np.all(np.isfinite(features[:4]))
+    np.testing.assert_allclose(features[:4, 0], np.std(cluster[:4, 2]), rtol=1e-6)
+
+
+def test_feature_matrix_of_rows_equals_the_rows_of_the_full_matrix():
+    rng = np.random.default_rng(24)
+    image = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    points = _field_cloud(rng, 1500, 300)
+    n = points.shape[0]
+    uv = np.column_stack([rng.uniform(-5, 68, n), rng.uniform(-5, 52, n)])  # some outside the image
+    cloud = _cloud(points, rgb=rng.integers(0, 256, (n, 3)), uv=uv)
+    cloud["x"][:10] = np.nan  # non-finite points: dropped from every neighbourhood, NaN range features
+    extractor = FeatureExtractor(FeatureConfig(), colour_reference=colour_histogram([image]))
+    full = extractor.feature_matrix(cloud, image)
+    rows = np.concatenate([np.arange(5), rng.choice(np.arange(10, n), 200, replace=False)])
+    np.testing.assert_array_equal(extractor.feature_matrix(cloud, image, rows=rows), full[rows])
+    mask = np.zeros(n, bool)
+    mask[rows] = True
+    np.testing.assert_array_equal(extractor.feature_matrix(cloud, image, rows=mask), full[mask])
+    assert np.all(np.isnan(full[:10, 1:4])) and np.all(np.isfinite(full[10:, 1:4]))
+    with pytest.raises(PointCloudFormatError):
+        extractor.feature_matrix(cloud, image, rows=np.array([0.5]))
 
 
 # ----------------------------------------------------------------------------------------------- colour

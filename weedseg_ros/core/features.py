@@ -268,13 +268,16 @@ def _shape_features(points: np.ndarray, rows: np.ndarray, neighbours: np.ndarray
     n = points.shape[0]
     out = np.empty((rows.size, 3), np.float32)
     valid = neighbours < n
-    count = valid.sum(axis=1)
+    count = np.count_nonzero(valid, axis=1)
     # neighbour offsets from the query point (small numbers: no cancellation in the second moments)
-    centre = points[rows]
+    complete = bool(np.all(valid))
+    safe = neighbours if complete else np.where(valid, neighbours, 0)
     offsets = np.empty(neighbours.shape + (3,))
-    safe = np.where(valid, neighbours, 0)
     for axis in range(3):
-        offsets[:, :, axis] = np.where(valid, points[safe, axis] - centre[:, axis, None], 0.0)
+        column = np.ascontiguousarray(points[:, axis])
+        offsets[:, :, axis] = np.take(column, safe) - column[rows][:, None]
+    if not complete:
+        offsets[~valid] = 0.0  # absent neighbours add nothing to the sums
     weight = 1.0 / np.maximum(count, 1)
     mean = (offsets.transpose(0, 2, 1) @ np.ones((neighbours.shape[1], 1)))[:, :, 0] * weight[:, None]
     cov = (offsets.transpose(0, 2, 1) @ offsets) * weight[:, None, None] - mean[:, :, None] * mean[:, None, :]
@@ -322,29 +325,33 @@ def _smallest_eigen(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     half_det = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
     smallest = mean + 2.0 * p * np.cos(np.arccos(half_det) / 3.0 + 2.0 * np.pi / 3.0)
     smallest = np.clip(smallest, 0.0, None)
-    # rows of C - l0 I
-    r0 = np.stack([a00 - smallest, a01, a02], axis=1)
-    r1 = np.stack([a01, a11 - smallest, a12], axis=1)
-    r2 = np.stack([a02, a12, a22 - smallest], axis=1)
-    crosses = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)  # (M, 3, 3)
-    norms = crosses[:, :, 0] ** 2 + crosses[:, :, 1] ** 2 + crosses[:, :, 2] ** 2
-    best = np.argmax(norms, axis=1)
-    normal = crosses[np.arange(cov.shape[0]), best]
-    length = np.sqrt(norms[np.arange(cov.shape[0]), best])
+    # rows of C - l0 I, each orthogonal to the eigenvector; their cross products are parallel to it
+    d0, d1, d2 = a00 - smallest, a11 - smallest, a22 - smallest
+    rows = ((d0, a01, a02), (a01, d1, a12), (a02, a12, d2))
+    best = best_norm = None
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        (x0, y0, z0), (x1, y1, z1) = rows[i], rows[j]
+        cross = (y0 * z1 - z0 * y1, z0 * x1 - x0 * z1, x0 * y1 - y0 * x1)
+        norm = cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2]
+        if best is None:
+            best, best_norm = cross, norm
+        else:
+            larger = norm > best_norm
+            best = tuple(np.where(larger, c, b) for c, b in zip(cross, best))
+            best_norm = np.where(larger, norm, best_norm)
+    length = np.sqrt(best_norm)
+    normal_z = np.abs(best[2]) / np.where(length > 0, length, 1.0)
     # l0 = l1: the rows span only the line direction (or nothing); take a normal to the longest row
-    degenerate = length <= 1e-12 * np.maximum(total, np.finfo(np.float64).tiny) ** 2
+    degenerate = length <= 1e-12 * total * total
     if np.any(degenerate):
-        rows = np.stack([r0, r1, r2], axis=1)[degenerate]
-        row_norms = rows[:, :, 0] ** 2 + rows[:, :, 1] ** 2 + rows[:, :, 2] ** 2
-        direction = rows[np.arange(rows.shape[0]), np.argmax(row_norms, axis=1)]
-        axis = np.eye(3)[np.argmin(np.abs(direction), axis=1)]
-        fallback = np.cross(direction, axis)
+        stacked = np.stack([np.stack(row, axis=1) for row in rows], axis=1)[degenerate]  # (D, 3 rows, 3)
+        row_norms = np.sum(stacked * stacked, axis=2)
+        direction = stacked[np.arange(stacked.shape[0]), np.argmax(row_norms, axis=1)]
+        fallback = np.cross(direction, np.eye(3)[np.argmin(np.abs(direction), axis=1)])
         fallback_length = np.sqrt(np.sum(fallback * fallback, axis=1))
-        fallback_z = np.where(fallback_length > 0, np.abs(fallback[:, 2]) / np.where(fallback_length > 0,
-                                                                                      fallback_length, 1.0), 1.0)
-    normal_z = np.abs(normal[:, 2]) / np.where(length > 0, length, 1.0)
-    if np.any(degenerate):
-        normal_z[degenerate] = fallback_z
+        normal_z[degenerate] = np.where(
+            fallback_length > 0, np.abs(fallback[:, 2]) / np.where(fallback_length > 0, fallback_length, 1.0), 1.0
+        )
     return smallest, total, normal_z
 
 
@@ -529,11 +536,21 @@ class FeatureExtractor:
         matrix = self.feature_matrix(cloud, rgb_image)
         return with_fields(cloud, {name: matrix[:, i].reshape(cloud.shape) for i, name in enumerate(self._names)})
 
-    def feature_matrix(self, cloud: np.ndarray, rgb_image: np.ndarray | None = None) -> np.ndarray:
-        """The features of the (flattened) cloud as an (N, F) float32 matrix in :attr:`feature_names` order."""
+    def feature_matrix(
+        self, cloud: np.ndarray, rgb_image: np.ndarray | None = None, rows: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The features of the (flattened) cloud as an (N, F) float32 matrix in :attr:`feature_names` order.
+
+        ``rows`` (an index array or a boolean mask over the flattened cloud) computes the features of those
+        points only, as an (len(rows), F) matrix equal to the same rows of the full matrix: the range
+        neighbourhoods are still taken among all finite points of the cloud, colour and texture are per point
+        (texture filters the whole image and samples it at the rows' pixels only).
+        """
         if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
             raise PointCloudFormatError("cloud must be a numpy structured array")
-        flat = cloud.reshape(-1)
+        whole = cloud.reshape(-1)
+        selected = None if rows is None else _query_rows(rows, whole.shape[0])
+        flat = whole if selected is None else whole[selected]
         image = None if rgb_image is None else _check_rgb_image(rgb_image)
         needs_texture = any(g in TEXTURE_GROUPS for g in self._groups)
         if image is None and (needs_texture or ("colour" in self._groups and self.matching_active)):
@@ -547,7 +564,7 @@ class FeatureExtractor:
         needs_pixels = needs_texture or ("colour" in self._groups and "rgb" not in (flat.dtype.names or ()))
         pixel = self._pixels(flat, image) if image is not None and needs_pixels else None
         if "range" in self._groups:
-            columns.append(self._range(flat))
+            columns.append(self._range(whole, selected))
         if "colour" in self._groups:
             columns.append(self._colour(flat, image, lut, pixel))
         if needs_texture:
@@ -558,16 +575,22 @@ class FeatureExtractor:
 
     # --- per group -------------------------------------------------------------------------------------
 
-    def _range(self, flat: np.ndarray) -> np.ndarray:
+    def _range(self, flat: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Range features of ``rows`` of ``flat`` (default: all), neighbourhoods among all its finite points."""
         names = flat.dtype.names
         if "intensity" not in names:
             raise PointCloudFormatError("range features need an 'intensity' field")
         points = xyz(flat)
-        finite = np.all(np.isfinite(points), axis=1)
-        out = np.full((flat.shape[0], len(RANGE_NAMES)), np.nan, np.float32)
-        out[:, 0] = np.where(finite, flat["z"], np.nan)
-        out[finite, 1:4] = range_shape_features(points[finite], self.config.k_neighbours, self.config.radius)
-        out[:, 4] = flat["intensity"]
+        finite = np.isfinite(points[:, 0]) & np.isfinite(points[:, 1]) & np.isfinite(points[:, 2])
+        rows = np.arange(flat.shape[0]) if rows is None else rows
+        out = np.full((rows.size, len(RANGE_NAMES)), np.nan, np.float32)
+        finite_rows = finite[rows]
+        out[:, 0] = np.where(finite_rows, flat["z"][rows], np.nan)
+        position = np.cumsum(finite) - 1  # row -> its index among the finite points
+        out[finite_rows, 1:4] = range_shape_features(
+            points[finite], self.config.k_neighbours, self.config.radius, position[rows[finite_rows]]
+        )
+        out[:, 4] = flat["intensity"][rows]
         return out
 
     @staticmethod
