@@ -1,0 +1,158 @@
+"""Benchmark of the k-NN shape features (core/features.range_shape_features) and of a frame's feature matrix.
+
+1. On one synthetic integrated field cloud (noisy ground plane plus plant blobs, ~30k points, in odom away
+   from the origin) and k = 16: ours, the previous implementation (cKDTree, per-chunk gather, np.linalg.eigh,
+   kept below as the baseline) and Open3D's ``PointCloud.estimate_covariances(KDTreeSearchParamKNN(16))``
+   (its own k-d tree build included, as ours), interleaved medians of wall time; ratios.  Then the query
+   subset API: the features of 3k points among the 30k, in microseconds per queried point.
+2. ``FeatureExtractor.feature_matrix`` for the default config on a 640x480 image and a 12k-point coloured
+   cloud, split by group (range / colour / texture), and its cost for 10 % of the rows.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_features.py [--points 30000] [--repeat 9]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from _timing import interleaved_median_ms  # noqa: E402
+
+from weedseg_ros.core.colour import pack_rgb_float  # noqa: E402
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, colour_histogram, range_shape_features  # noqa: E402
+
+K = 16
+_CHUNK_SLOTS = 1 << 20
+
+
+def previous_shape_features(points: np.ndarray, k: int, radius: float) -> np.ndarray:
+    """The implementation this one replaces (baseline)."""
+    n = points.shape[0]
+    out = np.full((n, 3), np.nan, np.float32)
+    if n < 3:
+        return out
+    k = min(k, n)
+    tree = cKDTree(points)
+    bound = radius if radius > 0 else np.inf
+    padded = np.vstack([points, np.zeros((1, 3))])
+    chunk = max(1, _CHUNK_SLOTS // k)
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        _, index = tree.query(points[start:stop], k=k, distance_upper_bound=bound, workers=-1)
+        index = index.reshape(stop - start, k)
+        valid = index < n
+        count = valid.sum(axis=1)
+        weight = valid.astype(np.float64)[:, :, None]
+        neighbours = padded[index]
+        mean = np.sum(neighbours * weight, axis=1) / np.maximum(count, 1)[:, None]
+        centred = (neighbours - mean[:, None, :]) * weight
+        cov = (centred.transpose(0, 2, 1) @ centred) / np.maximum(count, 1)[:, None, None]
+        eigenvalues, eigenvectors = np.linalg.eigh(cov)
+        eigenvalues = np.maximum(eigenvalues, 0.0)
+        total = eigenvalues.sum(axis=1)
+        enough = (count >= 3) & (total > 0)
+        block = np.column_stack(
+            [np.sqrt(cov[:, 2, 2]), np.abs(eigenvectors[:, 2, 0]), eigenvalues[:, 0] / np.where(total > 0, total, 1.0)]
+        )
+        block[~enough] = np.nan
+        out[start:stop] = block
+    return out
+
+
+def field_cloud(n: int, seed: int = 0) -> np.ndarray:
+    """~n points: 80 % a 4 m x 2 m ground strip (5 mm noise), 20 % in 40 plant blobs; odom offset (12, -4)."""
+    rng = np.random.default_rng(seed)
+    n_ground = int(0.8 * n)
+    ground = np.column_stack([rng.uniform(0, 4, n_ground), rng.uniform(-1, 1, n_ground), rng.normal(0, 0.005, n_ground)])
+    centres = rng.uniform([0, -1], [4, 1], (40, 2))
+    xy = centres[rng.integers(0, 40, n - n_ground)] + rng.normal(0, 0.04, (n - n_ground, 2))
+    plants = np.column_stack([xy, np.abs(rng.normal(0.05, 0.04, n - n_ground))])
+    return rng.permutation(np.vstack([ground, plants])) + [12.0, -4.0, 0.0]
+
+
+def shape_benchmark(n: int, repeat: int) -> None:
+    points = field_cloud(n)
+    print(f"shape features: {n} points (ground + plant blobs), k = {K}, radius 0; median of {repeat} interleaved runs")
+    functions = {
+        "ours": lambda: range_shape_features(points, K, 0.0),
+        "previous (cKDTree + eigh)": lambda: previous_shape_features(points, K, 0.0),
+    }
+    try:
+        import open3d as o3d
+
+        def open3d_covariances() -> object:
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+            cloud.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(K))
+            return cloud
+
+        functions["Open3D estimate_covariances"] = open3d_covariances
+    except ImportError as err:
+        print(f"  (Open3D not importable: {err}; its row is skipped)")
+    ours, previous = range_shape_features(points, K, 0.0), previous_shape_features(points, K, 0.0)
+    differs = ~np.isclose(ours, previous, rtol=1e-4, atol=1e-4, equal_nan=True)
+    print(f"  ours vs previous: {int(np.sum(np.any(differs[:, [0, 2]], axis=1)))} rows differ in z std/curvature, "
+          f"{int(np.sum(differs[:, 1]))} in |n_z| (where l0 ~ l1 the normal is undefined)")
+    times = interleaved_median_ms(functions, repeat)
+    for name, ms in times.items():
+        print(f"  {name:<30} {ms:8.1f} ms   ours x{ms / times['ours']:5.2f} faster")
+
+    rng = np.random.default_rng(1)
+    query = rng.choice(n, n // 10, replace=False)
+    subset = interleaved_median_ms(
+        {"subset": lambda: range_shape_features(points, K, 0.0, query=query), "full": functions["ours"]}, repeat
+    )
+    print(f"  subset: {query.size} queried of {n}: {subset['subset']:.1f} ms = "
+          f"{1e3 * subset['subset'] / query.size:.2f} us per queried point (full cloud {subset['full']:.1f} ms = "
+          f"{1e3 * subset['full'] / n:.2f} us per point)")
+
+
+def frame_benchmark(repeat: int) -> None:
+    rng = np.random.default_rng(2)
+    height, width, n = 480, 640, 12000
+    image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    points = field_cloud(n, seed=3)
+    dtype = np.dtype([(name, "f4") for name in ("x", "y", "z", "intensity", "rgb", "u", "v")])
+    cloud = np.zeros(n, dtype)
+    cloud["x"], cloud["y"], cloud["z"] = points.T
+    cloud["intensity"] = rng.uniform(0, 100, n)
+    cloud["u"], cloud["v"] = rng.uniform(-20, width + 20, n), rng.uniform(-20, height + 20, n)
+    cloud["rgb"] = pack_rgb_float(rng.integers(0, 256, (n, 3)))
+    reference = colour_histogram([image])
+    full = FeatureExtractor(FeatureConfig(), colour_reference=reference)
+    groups = {
+        "range": ("range",), "colour": ("colour",), "texture (gray, hog, fourier, laws, lbp)": ("texture",),
+    }
+    functions = {"all groups (default config)": lambda: full.feature_matrix(cloud, image)}
+    for label, selected in groups.items():
+        extractor = FeatureExtractor(FeatureConfig(groups=selected), colour_reference=reference)
+        functions[label] = lambda e=extractor: e.feature_matrix(cloud, image)
+    rows = rng.choice(n, n // 10, replace=False)
+    functions[f"all groups, {rows.size} rows"] = lambda: full.feature_matrix(cloud, image, rows=rows)
+    for group in ("gray", "hog", "fourier", "laws", "lbp"):
+        extractor = FeatureExtractor(FeatureConfig(groups=(group,)), colour_reference=reference)
+        functions[f"  texture: {group}"] = lambda e=extractor: e.feature_matrix(cloud, image)
+    print(f"\nfeature_matrix: {width}x{height} image, {n}-point coloured cloud, {len(full.feature_names)} features; "
+          f"median of {repeat} interleaved runs")
+    times = interleaved_median_ms(functions, repeat)
+    total = times["all groups (default config)"]
+    for name, ms in times.items():
+        print(f"  {name:<42} {ms:8.1f} ms  ({100 * ms / total:5.1f} % of all groups)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=30000)
+    parser.add_argument("--repeat", type=int, default=9)
+    args = parser.parse_args()
+    shape_benchmark(args.points, args.repeat)
+    frame_benchmark(max(3, args.repeat // 2))
+
+
+if __name__ == "__main__":
+    main()
