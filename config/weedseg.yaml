@@ -11,6 +11,7 @@
     qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
     odom_frame: "odom"  # odometry (world) frame
     base_frame: "base_link"  # robot body frame
     footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
@@ -58,6 +59,7 @@
     qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
     odom_frame: "odom"  # odometry (world) frame
     base_frame: "base_link"  # robot body frame
     footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
@@ -96,6 +98,7 @@
     qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
     odom_frame: "odom"  # odometry (world) frame
     base_frame: "base_link"  # robot body frame
     footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
@@ -136,6 +139,7 @@
     qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
     odom_frame: "odom"  # odometry (world) frame
     base_frame: "base_link"  # robot body frame
     footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
@@ -162,6 +166,8 @@
     histogram_matching: true  # match each image's histogram to the model's colour reference
     vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
     vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
+    observation.min_margin: 0.0  # a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; a point never seen so far inside stays unclassified) (in [0.0, 10000.0])
+    observation.better_margin: 16.0  # observed once more when a later image has it this far inside [px]: a better view, with whole texture windows; 0 = the first view only (in [0.0, 10000.0])
 
 /**/classifier:
   ros__parameters:
@@ -170,6 +176,7 @@
     qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
     qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
     qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
     odom_frame: "odom"  # odometry (world) frame
     base_frame: "base_link"  # robot body frame
     footprint_frame: "base_footprint"  # base_link projected onto the levelled ground

@@ -298,7 +298,7 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
     for msg in listener.messages["/weedseg/classified"]:
         assert msg.header.frame_id == "odom"
         cloud = np.array(cloud_to_array(msg), copy=True)
-        assert {"x", "y", "z", "rgb", "label", "confidence", "gt_label", "ring", "intensity"} <= set(cloud.dtype.names)
+        assert {"x", "y", "z", "rgb", "label", "confidence", "n_obs", "point_id", "gt_label", "ring", "intensity"} <= set(cloud.dtype.names)
         assert cloud["rgb"].dtype == np.float32 and cloud["label"].dtype == np.uint8
         assert not any(n.startswith("f_") for n in cloud.dtype.names)  # features are not in the manipulator's topic
         online[stamp_to_ns(msg.header.stamp)] = cloud

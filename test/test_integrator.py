@@ -160,7 +160,7 @@ def test_every_field_is_preserved_nan_dropped_and_organized_input_flattened() ->
     integrator = ScanIntegrator(WIDE)
     pose = planar_transform(2.0, -1.0, np.pi / 2)
     out = integrator.add(cloud, 10 * MS, pose)
-    assert out.dtype.names == ("x", "y", "z", "intensity", "ring", "time", "age")
+    assert out.dtype.names == ("x", "y", "z", "intensity", "ring", "time", "age", "point_id")
     assert [out.dtype[n] for n in ("intensity", "ring", "time")] == [np.float32, np.uint16, np.float32]
     flat = cloud.reshape(-1)
     finite = np.isfinite(flat["x"]) & np.isfinite(flat["z"])
@@ -254,7 +254,7 @@ def test_point_stamps_units_and_errors() -> None:
 def test_empty_buffer_and_bad_input() -> None:
     integrator = ScanIntegrator(WIDE)
     empty = integrator.integrated(np.eye(4), 5)
-    assert empty.size == 0 and empty.dtype.names == ("x", "y", "z", "age")
+    assert empty.size == 0 and empty.dtype.names == ("x", "y", "z", "age", "point_id")
     with pytest.raises(PointCloudFormatError):
         integrator.insert(np.zeros((4, 3)), 1, np.eye(4))
     for odd in ([("x", "f4", (2,)), ("y", "f4"), ("z", "f4")], [("x", "f4"), ("y", "f4"), ("z", "S4")]):
@@ -284,3 +284,29 @@ def test_crop_is_exact_for_a_tilted_query_pose() -> None:
     inside = (local[:, 0] >= -0.5) & (local[:, 0] <= 1.0) & (local[:, 1] >= -0.5) & (local[:, 1] <= 0.5)
     assert out.size == int(inside.sum()) > 0
     np.testing.assert_array_equal(np.sort(out["intensity"]), np.sort(cloud["intensity"][inside]))
+
+
+def test_point_ids_are_given_once_and_travel_with_their_points() -> None:
+    """Each added point gets the next id; a point keeps its id in every integrated cloud it is in, and ids
+    keep counting over a cleared buffer (a layout change) so they never repeat while points live."""
+    integrator = ScanIntegrator(WIDE)
+    first = integrator.add(_scan(5), 10 * MS, np.eye(4))
+    assert first["point_id"].dtype == np.uint32
+    assert sorted(first["point_id"]) == [0, 1, 2, 3, 4]
+    second = integrator.add(_scan(5, seed=1), 20 * MS, planar_transform(0.1, 0.0, 0.0))
+    newest, older = second[:5], second[5:]
+    assert sorted(newest["point_id"]) == [5, 6, 7, 8, 9]
+    for pid in first["point_id"]:  # the same point: the same id, the same position
+        row_first = first[first["point_id"] == pid]
+        row_now = older[older["point_id"] == pid]
+        assert row_now.size == 1 and row_now["x"][0] == row_first["x"][0]
+    integrator.clear()
+    third = integrator.add(_scan(3), 30 * MS, np.eye(4))
+    assert sorted(third["point_id"]) == [10, 11, 12]
+
+
+def test_point_ids_wrap_at_32_bits() -> None:
+    integrator = ScanIntegrator(WIDE)
+    integrator._next_id = (1 << 32) - 2
+    out = integrator.add(_scan(4), 10 * MS, np.eye(4))
+    assert sorted(out["point_id"].tolist()) == [0, 1, (1 << 32) - 2, (1 << 32) - 1]

@@ -232,3 +232,41 @@ def test_overlay_radius_is_the_half_width_of_the_square_drawn_per_point(context,
             assert mask.sum() == (radius + 1) ** 2 and mask[corner].all()  # the corner quarter only: nothing wrapped
     finally:
         harness.close()
+
+
+def test_observations_are_fused_into_the_coloured_buffer_which_is_what_is_published(context, model_path):
+    """Feature clouds with point ids (the observed points) pair with the frame's coloured buffer: every buffer
+    point is published with its fused label and n_obs, a point keeps its label in the frames after it was
+    observed, and a point never observed is UNKNOWN."""
+    from weedseg_ros.core.labels import UNKNOWN
+
+    node = ClassifierNode(context=context, parameter_overrides=overrides(model_path, Parameter("publish_overlay", value=False),
+                                                                         Parameter("smoothing.component_radius", value=0.0)))
+    harness = Harness(context, node)
+
+    def with_ids(cloud: np.ndarray, ids: list[int]) -> np.ndarray:
+        from weedseg_ros.core.cloud import with_fields
+
+        return with_fields(cloud, {"point_id": np.array(ids, np.uint32)})
+
+    features = cloud_to_array(feature_cloud(T0))
+    buffer = np.array(features[[name for name in features.dtype.names if not name.startswith("f_")]], copy=True)
+    try:
+        classified = harness.collect("/weedseg/classified", PointCloud2)
+        # frame 1: the buffer holds points 10, 11, 12 and 13; the image observed 10, 11 and 12
+        buffer1 = np.concatenate([with_ids(buffer, [10, 11, 12]), with_ids(buffer[:1], [13])])
+        harness.publish("/weedseg/coloured", array_to_cloud(buffer1, "odom", T0))
+        harness.publish("/weedseg/features", array_to_cloud(with_ids(features, [10, 11, 12]), "odom", T0))
+        assert harness.spin_until(lambda: len(classified) == 1)
+        first = cloud_to_array(classified[0])
+        assert first["point_id"].tolist() == [10, 11, 12, 13]
+        assert first["label"].tolist() == [SOIL, CROP, WEED, UNKNOWN] and first["n_obs"].tolist() == [1, 1, 1, 0]
+        # frame 2: nothing new observed; 10 left the buffer; 11..13 keep what they had
+        harness.publish("/weedseg/features", array_to_cloud(with_ids(features[:0], []), "odom", T0 + 100_000_000))
+        harness.publish("/weedseg/coloured", array_to_cloud(buffer1[1:], "odom", T0 + 100_000_000))
+        assert harness.spin_until(lambda: len(classified) == 2)
+        second = cloud_to_array(classified[1])
+        assert second["point_id"].tolist() == [11, 12, 13] and second["label"].tolist() == [CROP, WEED, UNKNOWN]
+        assert not any(name.startswith("f_") for name in second.dtype.names)
+    finally:
+        harness.close()

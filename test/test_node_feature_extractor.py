@@ -133,24 +133,29 @@ def test_bad_feature_parameter(context):
         FeatureExtractorNode(context=context, parameter_overrides=[Parameter("gray_window", value=4)])
 
 
-@pytest.mark.parametrize("depth, expected", [(1, [4]), (10, [0, 1, 2, 3, 4])])
-def test_queue_depth_one_keeps_only_the_newest_cloud_when_behind(context, depth, expected):
-    """``qos.depth: 1`` lets a feature extractor that fell behind skip to the newest cloud (no growing latency)."""
+@pytest.mark.parametrize("newest_only, expected", [(True, [4]), (False, [0, 1, 2, 3, 4])])
+def test_a_busy_extractor_skips_to_the_newest_cloud_and_counts_the_skipped(context, newest_only, expected):
+    """``qos.newest_only`` (default) lets a feature extractor that fell behind skip to the newest cloud (no
+    growing latency), each skipped cloud counted as ``skipped_while_busy``; off, it works off its queue."""
     node = FeatureExtractorNode(
         context=context,
         parameter_overrides=[Parameter("groups", value=["range", "colour"]), Parameter("histogram_matching", value=False),
-                             Parameter("qos.depth", value=depth)],
+                             Parameter("qos.newest_only", value=newest_only)],
     )
     harness = Harness(context, node)
     try:
         out = harness.collect("/weedseg/features", PointCloud2)
         publisher = harness.publisher("/weedseg/coloured", PointCloud2)
+        publisher.publish(coloured_cloud(T0 - MS))  # the first message: the sequence starts
+        assert harness.spin_until(lambda: len(out) == 1)
+        out.clear()
         for k in range(5):  # a burst while the node is busy (not spinning)
             publisher.publish(coloured_cloud(T0 + k * MS))
         time.sleep(0.5)
         assert harness.spin_until(lambda: len(out) == len(expected))
         harness.spin_for(0.3)
         assert [(s.sec * 1_000_000_000 + s.nanosec - T0) // MS for s in (m.header.stamp for m in out)] == expected
+        assert node.diagnostics.drops_total.get("skipped_while_busy", 0) == 5 - len(expected)
     finally:
         harness.close()
 

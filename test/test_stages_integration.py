@@ -226,3 +226,33 @@ def test_a_scan_waiting_longer_than_max_wait_is_dropped_and_never_placed() -> No
     # ... and the timed-out scan never is, although odometry for its stamp is there now.
     assert not np.any(last["tag"] == 1)
     assert events.drops == ["odometry_wait_timeout"] and events.warnings == []
+
+
+def test_the_coloured_cloud_keeps_the_points_an_earlier_image_saw_and_drops_the_never_seen() -> None:
+    """With drop_invalid a point seen once stays in the coloured cloud (visible 0) while it is in the buffer,
+    so the classified cloud keeps its label after it left the image; a cloud without ids keeps what is visible."""
+
+    def unused(item):
+        raise AssertionError("decode called")
+
+    def coloured(point_ids, visible):
+        cloud = np.zeros(len(point_ids), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("point_id", "u4"),
+                                                ("visible", "u1")])
+        cloud["point_id"], cloud["visible"] = point_ids, visible
+        return cloud
+
+    stage = ColourisationStage(
+        ColouriserConfig(drop_invalid=True), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
+        decode_cloud=unused, decode_image=unused, decode_camera=unused)
+    first = stage._keep_seen(coloured([1, 2, 3], [1, 0, 0]))
+    assert first["point_id"].tolist() == [1] and first["visible"].tolist() == [1]
+    second = stage._keep_seen(coloured([1, 2, 3, 4], [0, 1, 0, 0]))
+    assert second["point_id"].tolist() == [1, 2] and second["visible"].tolist() == [0, 1]
+    plain = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("visible", "u1")])
+    plain["visible"] = [1, 0, 1]
+    kept = stage._keep_seen(plain)
+    assert kept.size == 2 and "visible" not in kept.dtype.names
+    everything = ColourisationStage(
+        ColouriserConfig(drop_invalid=False), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
+        decode_cloud=unused, decode_image=unused, decode_camera=unused)
+    assert everything._keep_seen(coloured([1, 2], [0, 0])).size == 2

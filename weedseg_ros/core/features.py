@@ -531,10 +531,19 @@ class FeatureExtractor:
         }
         return [f"f_{group}_{name}" for group in self._groups for name in per_group[group]]
 
-    def extract(self, cloud: np.ndarray, rgb_image: np.ndarray | None = None) -> np.ndarray:
-        """``cloud`` (all fields kept) plus one FLOAT32 field per feature (existing ones overwritten)."""
-        matrix = self.feature_matrix(cloud, rgb_image)
-        return with_fields(cloud, {name: matrix[:, i].reshape(cloud.shape) for i, name in enumerate(self._names)})
+    def extract(self, cloud: np.ndarray, rgb_image: np.ndarray | None = None, *,
+                rows: np.ndarray | None = None) -> np.ndarray:
+        """``cloud`` (all fields kept) plus one FLOAT32 field per feature (existing ones overwritten).
+
+        ``rows`` (an index array or a boolean mask over the flattened cloud): only those rows are returned,
+        flat, with their features (:meth:`feature_matrix` ``rows``); range neighbourhoods still use the whole
+        cloud.
+        """
+        matrix = self.feature_matrix(cloud, rgb_image, rows=rows)
+        if rows is None:
+            return with_fields(cloud, {name: matrix[:, i].reshape(cloud.shape) for i, name in enumerate(self._names)})
+        selected = cloud.reshape(-1)[_query_rows(rows, cloud.size)]
+        return with_fields(selected, {name: matrix[:, i] for i, name in enumerate(self._names)})
 
     def feature_matrix(
         self, cloud: np.ndarray, rgb_image: np.ndarray | None = None, rows: np.ndarray | None = None

@@ -5,7 +5,9 @@ scans (already levelled into ``base_footprint`` by the pose corrector) are place
 odometry pose and kept in a ring buffer.  :meth:`ScanIntegrator.integrated` returns the buffered points that
 fall in a crop window around the *current* pose, concatenated, with every input field preserved plus a
 per-point float32 field ``age`` (seconds from the point's stamp to the query stamp; negative for points
-stamped after it, e.g. later in the current sweep).  Each scan is transformed to odom once, when added;
+stamped after it, e.g. later in the current sweep) and a UINT32 ``point_id`` (given when the point is added,
+counting up over every point the integrator takes; unique while the point lives in the buffer, so downstream
+stages keep per-point state by it: ``core/point_state.py``).  Each scan is transformed to odom once, when added;
 queries only evaluate vectorised crop masks (and skip whole scans whose bounding box misses the window).
 Non-finite points are dropped when a scan is added; the output is always flat (N,).
 """
@@ -20,12 +22,15 @@ import numpy as np
 from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.odometry import PoseHistory
+from weedseg_ros.core.point_state import POINT_ID_FIELD
 from weedseg_ros.core.transforms import check_transform, invert_transform, rotation_angle
 from weedseg_ros.errors import ConfigError, PointCloudFormatError, StampError
 
 __all__ = ["IntegratorConfig", "ScanIntegrator", "AddReport", "point_stamps", "voxel_representatives"]
 
 AGE_FIELD = "age"
+#: Fields the integrator writes itself (an input field of the same name is replaced).
+_GENERATED_FIELDS = (AGE_FIELD, POINT_ID_FIELD)
 # Voxel indices are packed into one int64 key, 21 bits per axis (+-2^20 voxels around the origin).
 _VOXEL_BITS = 21
 _VOXEL_LIMIT = 1 << (_VOXEL_BITS - 1)
@@ -85,6 +90,7 @@ class _Scan:
     point_stamps: np.ndarray | None  # (N,) int64 ns, or None = all at stamp_ns
     voxel_keys: np.ndarray | None  # (N,) int64 packed voxel index (only when voxel_size > 0)
     voxel_order: np.ndarray | None  # (N,) stable argsort of voxel_keys
+    ids: np.ndarray  # (N,) uint32 point ids
     lower: np.ndarray  # (3,) bounding box in odom
     upper: np.ndarray
 
@@ -167,6 +173,7 @@ class ScanIntegrator:
         self.config = config
         self._scans: list[_Scan] = []  # oldest first
         self._dtype: np.dtype | None = None
+        self._next_id = 0  # point_id of the next point added (uint32, wrapping)
         self.last_report: AddReport | None = None
         self.stats: dict[str, int] = {"added": 0, "not moved": 0, "empty": 0, "cleared": 0, "evicted": 0,
                                       "layout changes": 0}
@@ -292,7 +299,9 @@ class ScanIntegrator:
         if self.config.voxel_size > 0.0:
             keys = _voxel_keys(points, self.config.voxel_size)
             order = np.argsort(keys, kind="stable")
-        self._scans.append(_Scan(stamp, pose, np.ascontiguousarray(points.T), extras, times, keys, order, lower,
+        ids = ((self._next_id + np.arange(points.shape[0], dtype=np.uint64)) % (1 << 32)).astype(np.uint32)
+        self._next_id = (self._next_id + points.shape[0]) % (1 << 32)
+        self._scans.append(_Scan(stamp, pose, np.ascontiguousarray(points.T), extras, times, keys, order, ids, lower,
                                  upper))
         evicted += self._evict(stamp)
         self.stats["added"] += 1
@@ -314,14 +323,15 @@ class ScanIntegrator:
 
     # -- querying -------------------------------------------------------------------------------------------
     def _output_dtype(self) -> np.dtype:
-        """Packed output dtype: x, y, z (input types), the other fields in input order, float32 ``age``."""
+        """Packed output dtype: x, y, z (input types), the other fields in input order, float32 ``age``, uint32
+        ``point_id``."""
         dtype = self._dtype if self._dtype is not None else np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
-        names = list(cloudlib.XYZ) + [n for n in dtype.names if n not in cloudlib.XYZ and n != AGE_FIELD]
-        return np.dtype([(n, dtype.fields[n][0]) for n in names] + [(AGE_FIELD, np.float32)])
+        names = list(cloudlib.XYZ) + [n for n in dtype.names if n not in cloudlib.XYZ and n not in _GENERATED_FIELDS]
+        return np.dtype([(n, dtype.fields[n][0]) for n in names] + [(AGE_FIELD, np.float32), (POINT_ID_FIELD, np.uint32)])
 
     def _extras(self, fields: np.ndarray) -> np.ndarray:
         """The non-xyz fields of ``fields`` packed into one void item per point (copied once, at insert)."""
-        names = [n for n in fields.dtype.names if n not in cloudlib.XYZ and n != AGE_FIELD]
+        names = [n for n in fields.dtype.names if n not in cloudlib.XYZ and n not in _GENERATED_FIELDS]
         packed = np.empty(fields.shape[0], dtype=np.dtype([(n, fields.dtype.fields[n][0]) for n in names]))
         for name in names:
             packed[name] = fields[name]
@@ -331,7 +341,7 @@ class ScanIntegrator:
         """Buffered points (odom frame) inside the crop window around ``T_odom_fp_now``, newest scan first.
 
         Scans older than ``decay_time`` before ``stamp_ns_now`` are evicted first.  Fields: every input field
-        plus float32 ``age`` (s).  With ``voxel_size`` > 0 one point per voxel (the newest) is kept.  An empty
+        plus float32 ``age`` (s) and uint32 ``point_id``.  With ``voxel_size`` > 0 one point per voxel (the newest) is kept.  An empty
         buffer gives an empty cloud (x, y, z, age if no scan was ever seen).
         """
         now = _as_stamp(stamp_ns_now, "stamp_ns_now")
@@ -366,7 +376,7 @@ class ScanIntegrator:
                 chunks.append((scan, index))
         total = sum(index.size for _, index in chunks)
         out = np.empty(total, dtype=out_dtype)
-        extra_bytes = out_dtype.itemsize - sum(out_dtype.fields[n][0].itemsize for n in (*cloudlib.XYZ, AGE_FIELD))
+        extra_bytes = out_dtype.itemsize - sum(out_dtype.fields[n][0].itemsize for n in (*cloudlib.XYZ, *_GENERATED_FIELDS))
         extra_view = None
         if extra_bytes:
             offset = out_dtype.fields[out_dtype.names[3]][1]
@@ -384,6 +394,7 @@ class ScanIntegrator:
                 out[AGE_FIELD][start:end] = np.float32((now - scan.stamp_ns) * 1e-9)
             else:
                 out[AGE_FIELD][start:end] = ((now - scan.point_stamps[index]) * 1e-9).astype(np.float32)
+            out[POINT_ID_FIELD][start:end] = scan.ids[index]
             if keys is not None:
                 keys.append(scan.voxel_keys[index])
             start = end

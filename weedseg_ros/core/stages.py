@@ -24,15 +24,24 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from weedseg_ros.core.camera import PinholeCamera
-from weedseg_ros.core.cloud import drop_fields, require_xyz, with_fields, xyz
+from weedseg_ros.core.cloud import drop_fields, require_xyz, visible_mask, with_fields, xyz
 from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
 from weedseg_ros.core.colourise import Colouriser, ColouriserConfig
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.features import features_from_cloud
+from weedseg_ros.core.features import TEXTURE_GROUPS, FeatureExtractor, features_from_cloud
 from weedseg_ros.core.ground import GroundEstimate, PoseCorrector
 from weedseg_ros.core.integrator import ScanIntegrator, IntegratorConfig, point_stamps
 from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel
+from weedseg_ros.core.point_state import (
+    N_OBS_FIELD,
+    LabelFusion,
+    ObservationConfig,
+    ObservationTracker,
+    SeenPoints,
+    pixel_margin,
+    point_ids,
+)
 from weedseg_ros.core.odometry import (
     CLOCK_JUMP_NS,
     REASON_EMPTY,
@@ -63,6 +72,7 @@ __all__ = [
     "ColouredFrame",
     "ColourisationStage",
     "ClassificationStage",
+    "FeatureStage",
     "class_colour_table",
     "draw_overlay",
     "drop_reason",
@@ -494,6 +504,11 @@ class ColourisationStage:
     so the newest correction is then of a scan that started after the image.  A matched set whose image
     is newer than the odometry waits (``wait_queue_size``) for it.
 
+    With ``drop_invalid`` the coloured cloud keeps the points this image sees and, by ``point_id``, those an
+    earlier image saw (:class:`~weedseg_ros.core.point_state.SeenPoints`), with this image's ``visible`` flag:
+    what the camera has seen of the buffer, so the classified cloud keeps a point's label after it left the
+    image.
+
     Items are opaque; ``decode_cloud(item) -> structured array`` and ``decode_image(item) -> (rgb, width,
     height)`` turn them into arrays when a set is used.  Camera infos are decoded on arrival
     (``decode_camera(item) -> PinholeCamera``) and images checked on arrival (``check_image(item)``, raising
@@ -506,7 +521,10 @@ class ColourisationStage:
                  decode_camera: Callable[[Any], PinholeCamera], check_image: Callable[[Any], None] | None = None,
                  on_drop: DropCallback = _ignore_drop, on_warning: WarningCallback = _ignore_warning,
                  on_unmatched: DropCallback = _ignore_drop) -> None:
-        self.colouriser = Colouriser(colouriser_config)
+        self.drop_invalid = colouriser_config.drop_invalid
+        # The stage drops the unseen points itself: it keeps those an earlier image saw too (SeenPoints).
+        self.colouriser = Colouriser(dataclasses.replace(colouriser_config, drop_invalid=False))
+        self.seen = SeenPoints()
         self.sync = sync
         self.wait = wait
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
@@ -603,6 +621,7 @@ class ColourisationStage:
             self.newest = [None, None, None]
             newest = None  # the new timeline starts here (keeping the old maximum made every later stamp a jump)
             self.history.clear()  # the old timeline's odometry must not give a pose of the new one
+            self.seen.reset()  # the integrator restarted: its point ids start again
             _discard_waiting(self.waiting, self.on_drop, self._describe)
         self.newest[index] = stamp_ns if newest is None else max(newest, stamp_ns)
         for matched in self.policy.add(index, stamp_ns, (stamp_ns, item)):
@@ -641,7 +660,68 @@ class ColourisationStage:
             )
         cloud = self.decode_cloud(cloud_item)
         coloured = self.colouriser.colourise(cloud, rgb, camera, T_cam_odom)
-        return ColouredFrame(cloud_ns, coloured, rgb, image_item, image_ns, T_cam_odom)
+        return ColouredFrame(cloud_ns, self._keep_seen(coloured), rgb, image_item, image_ns, T_cam_odom)
+
+    def _keep_seen(self, coloured: np.ndarray) -> np.ndarray:
+        """With ``drop_invalid``: the points seen now or (by ``point_id``) by an earlier image, flat, with the
+        ``visible`` flag of this image; without ids the points seen now, without the flag (all are visible)."""
+        if not self.drop_invalid:
+            return coloured
+        flat = coloured.reshape(-1)
+        visible = flat["visible"] != 0
+        ids = point_ids(flat)
+        if ids is None:
+            return drop_fields(flat[visible], ["visible"])
+        return flat[self.seen.update(ids, visible)]
+
+
+# -- stage 4: features --------------------------------------------------------------------------------------
+class FeatureStage:
+    """Features of the points each coloured frame observes (:class:`ObservationTracker`, by ``point_id``).
+
+    :meth:`process` returns the feature cloud: the observed rows of the coloured buffer, every field kept,
+    plus the feature fields.  The k-NN neighbourhoods use the whole buffer, so each frame costs the points its
+    image observes, not the buffer.  A frame this stage never sees (skipped while busy) observes nothing: its
+    points are observed by the next frame that sees them.  A cloud without ``point_id`` is featured whole
+    (every frame independent).  A frame stamped more than ``CLOCK_JUMP_NS`` before the newest resets the
+    observations (``on_warning`` ``clock_jump``): the integrator restarted, and its point ids with it.
+    """
+
+    def __init__(self, extractor: FeatureExtractor, observation: ObservationConfig | None = None, *,
+                 on_warning: WarningCallback = _ignore_warning) -> None:
+        self.extractor = extractor
+        self.observations = ObservationTracker(observation)
+        self.on_warning = on_warning
+        self.newest_ns: int | None = None
+
+    @property
+    def needs_image(self) -> bool:
+        """Whether :meth:`process` needs the frame's image: texture features or histogram-matched colour.
+        Without one, a point's first visible view is the view it is observed by."""
+        return bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
+
+    def process(self, coloured: np.ndarray, rgb_image: np.ndarray | None, stamp_ns: int | None = None) -> np.ndarray:
+        """The feature cloud of one coloured frame (flat when ``point_id`` is present); give ``rgb_image``
+        exactly when :attr:`needs_image` (the view rule then measures the pixel margin)."""
+        flat = coloured.reshape(-1)
+        ids = point_ids(flat)
+        if ids is None:
+            return self.extractor.extract(coloured, rgb_image)
+        if stamp_ns is not None:
+            if self.newest_ns is not None and self.newest_ns - stamp_ns > CLOCK_JUMP_NS:
+                self.on_warning("clock_jump", "coloured frames' clock jumped back: observations reset")
+                self.observations.reset()
+                self.newest_ns = None
+            self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
+        visible = visible_mask(flat)
+        names = flat.dtype.names or ()
+        if rgb_image is not None and "u" in names and "v" in names:
+            height, width = np.asarray(rgb_image).shape[:2]
+            margin = pixel_margin(flat["u"], flat["v"], visible, width, height)
+        else:  # no image to measure a view by: the first visible view is the one
+            margin = np.where(visible, np.float32(np.inf), np.float32(np.nan))
+        rows = np.flatnonzero(self.observations.select(ids, margin))
+        return self.extractor.extract(flat, rgb_image, rows=rows)
 
 
 # -- stage 5: classification ---------------------------------------------------------------------------------
@@ -676,29 +756,62 @@ def draw_overlay(image: np.ndarray, u: np.ndarray, v: np.ndarray, visible: np.nd
 
 
 class ClassificationStage:
-    """Labels a feature cloud with a trained model, smooths the labels over the plants (``smoothing``) and
-    builds the classified cloud and the overlay."""
+    """Labels a frame's observations with a trained model, fuses them per point, smooths the labels over the
+    plants (``smoothing``) and builds the classified cloud and the overlay.
 
-    def __init__(self, model: TrainedModel, config: ClassificationConfig, smoothing: SmoothingConfig | None = None) -> None:
+    :meth:`classify` takes the feature cloud (the rows the colouriser marked ``observed``, with their
+    ``point_id`` and feature fields) and the frame's whole coloured buffer.  Each observation is classified
+    once and added to :class:`~weedseg_ros.core.point_state.LabelFusion`; the classified cloud is the buffer,
+    every point with its fused label, ``confidence`` and ``n_obs``.  A feature cloud without ``point_id``, or
+    no buffer, is classified on its own (each frame independent; the classified cloud is the feature cloud).
+    A frame stamped more than ``CLOCK_JUMP_NS`` before the newest resets the fusion (``on_warning``
+    ``clock_jump``): the integrator restarted, and its point ids with it.
+    """
+
+    def __init__(self, model: TrainedModel, config: ClassificationConfig, smoothing: SmoothingConfig | None = None,
+                 *, on_warning: WarningCallback = _ignore_warning) -> None:
         self.model = model
         self.config = config
         self.smoothing = smoothing if smoothing is not None else SmoothingConfig()
         self.feature_names = tuple(model.feature_names)
         self.colours = class_colour_table()
+        self.fusion = LabelFusion()
+        self.on_warning = on_warning
+        self.newest_ns: int | None = None
 
-    def classify(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(classified_cloud, labels)``: x, y, z, ``rgb``, ``label`` UINT8, ``confidence`` FLOAT32 + pass-through.
-
-        The feature fields are dropped unless ``keep_features``; an organized input stays organized.
-        """
+    def _predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         names = features.dtype.names or ()
         missing = [n for n in self.feature_names if n not in names]
         if missing:
             raise InputRejected("missing_features", f"feature cloud lacks {len(missing)} model feature(s), e.g. {missing[:3]}")
-        flat = features.reshape(-1)
-        labels, confidence = self.model.classifier.predict(
-            features_from_cloud(flat, self.feature_names), unknown_below=self.config.unknown_below
-        )
+        return self.model.classifier.predict(features_from_cloud(features.reshape(-1), self.feature_names),
+                                             unknown_below=self.config.unknown_below)
+
+    def classify(self, features: np.ndarray, buffer: np.ndarray | None = None,
+                 stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(classified_cloud, labels)``: x, y, z, ``rgb``, ``label`` UINT8, ``confidence`` FLOAT32, ``n_obs``
+        UINT16 (fused path) + pass-through fields.
+
+        The feature fields are dropped unless ``keep_features`` (fused path: the features of this frame's
+        observations, NaN for the other points); an organized input stays organized.
+        """
+        labels, confidence = self._predict(features)
+        observation_ids = point_ids(features)
+        if buffer is None or observation_ids is None:
+            out_shape, base = features.shape, features.reshape(-1)
+            n_obs = None
+            extra = {}
+        else:
+            self._check_clock(stamp_ns)
+            buffer_ids = point_ids(buffer)
+            if buffer_ids is None:
+                raise InputRejected("no_point_ids", "the coloured cloud has no point_id field: observations cannot be fused")
+            self.fusion.add(observation_ids, labels, confidence)
+            labels, confidence, n_obs = self.fusion.fused(buffer_ids)
+            out_shape, base = buffer.shape, buffer.reshape(-1)
+            extra = self._observed_features(features, observation_ids, buffer_ids) if self.config.keep_features else {}
+        flat = base
+        names = flat.dtype.names or ()
         labels, confidence = smooth_labels(xyz(flat), labels, confidence, self.smoothing)
         if self.config.colour_mode == "original":
             if "rgb" not in names:
@@ -706,14 +819,40 @@ class ClassificationStage:
             rgb = pack_rgb_float(unpack_rgb(flat["rgb"]))  # FLOAT32 0x00RRGGBB from any packed form (bits, not values)
         else:
             rgb = pack_rgb_float(self.colours[labels])
-        base = flat if self.config.keep_features else drop_fields(flat, self.feature_names)
+        base = flat if self.config.keep_features else drop_fields(flat, [n for n in self.feature_names if n in names])
         if "rgb" in (base.dtype.names or ()) and base.dtype["rgb"] != np.float32:
             base = drop_fields(base, ["rgb"])
-        classified = with_fields(base, {"rgb": rgb, "label": labels.astype(np.uint8),
-                                        "confidence": confidence.astype(np.float32)})
-        if features.ndim == 2:
-            classified = classified.reshape(features.shape)
+        added = {"rgb": rgb, "label": labels.astype(np.uint8), "confidence": confidence.astype(np.float32)}
+        if n_obs is not None:
+            added[N_OBS_FIELD] = n_obs
+        classified = with_fields(base, {**added, **extra})
+        if len(out_shape) == 2:
+            classified = classified.reshape(out_shape)
         return classified, labels
+
+    def _check_clock(self, stamp_ns: int | None) -> None:
+        if stamp_ns is None:
+            return
+        if self.newest_ns is not None and self.newest_ns - stamp_ns > CLOCK_JUMP_NS:
+            self.on_warning("clock_jump", "classified frames' clock jumped back: fused labels reset")
+            self.fusion.reset()
+            self.newest_ns = None
+        self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
+
+    def _observed_features(self, features: np.ndarray, observation_ids: np.ndarray,
+                           buffer_ids: np.ndarray) -> dict[str, np.ndarray]:
+        """The observations' feature columns on the buffer's rows (NaN for points not observed now)."""
+        order = np.argsort(observation_ids, kind="stable")
+        sorted_ids = observation_ids[order]
+        position = np.minimum(np.searchsorted(sorted_ids, buffer_ids), max(sorted_ids.size - 1, 0))
+        found = sorted_ids[position] == buffer_ids if sorted_ids.size else np.zeros(buffer_ids.size, bool)
+        flat = features.reshape(-1)
+        out = {}
+        for name in self.feature_names:
+            column = np.full(buffer_ids.size, np.nan, np.float32)
+            column[found] = np.asarray(flat[name], np.float32)[order[position[found]]]
+            out[name] = column
+        return out
 
     def overlay(self, classified: np.ndarray, rgb_image: np.ndarray) -> np.ndarray:
         """The camera image with the classified points drawn in class colours (needs ``u``, ``v``)."""

@@ -265,6 +265,10 @@ class QosConfig:
         "reliable", "reliability of outputs and of inputs from other weedseg nodes", choices=_RELIABILITY
     )
     depth: int = param(10, "queue depth of outputs and of inputs from other weedseg nodes", min=1, max=10000)
+    newest_only: bool = param(
+        True, "heavy inputs (the integrated and coloured clouds and their images) keep only the newest message "
+        "while the node is busy, so latency cannot grow; each message skipped so is counted "
+        "(drops skipped_while_busy)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -362,10 +366,10 @@ class _Counts:
         self.time_sum = 0.0
         self.time_max = 0.0
 
-    def add(self, kind: str, key: str) -> int:
-        """Count one under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events', 'unmatched')."""
+    def add(self, kind: str, key: str, count: int = 1) -> int:
+        """Count ``count`` under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events', 'unmatched')."""
         table = getattr(self, kind)
-        table[key] = table.get(key, 0) + 1
+        table[key] = table.get(key, 0) + count
         return table[key]
 
     def add_processed(self, seconds: float) -> None:
@@ -433,11 +437,11 @@ class NodeDiagnostics:
         """Messages handled successfully since start."""
         return self._total.processed
 
-    def _count(self, kind: str, key: str) -> int:
-        """Count one in the period and in the totals; the total count."""
+    def _count(self, kind: str, key: str, count: int = 1) -> int:
+        """Count ``count`` in the period and in the totals; the total count."""
         with self._lock:
-            self._window.add(kind, key)
-            return self._total.add(kind, key)
+            self._window.add(kind, key, count)
+            return self._total.add(kind, key, count)
 
     # counting ------------------------------------------------------------------------------------
     def expect_input(self, name: str) -> None:
@@ -471,9 +475,9 @@ class NodeDiagnostics:
             self._loggers[reason] = logger
         return logger
 
-    def drop(self, reason: str, message: str) -> None:
-        """Count a dropped input under ``reason`` and log ``message`` (throttled per reason)."""
-        count = self._count("drops", reason)
+    def drop(self, reason: str, message: str, count: int = 1) -> None:
+        """Count ``count`` dropped inputs under ``reason`` and log ``message`` (throttled per reason)."""
+        count = self._count("drops", reason, count)
         self._logger(reason).warning(
             f"dropped ({reason}, {count} so far): {message}", throttle_duration_sec=self._config.log_throttle
         )
@@ -593,14 +597,21 @@ class WeedsegNode(Node):
         return reliability_profile(self.qos_config.output_reliability, self.qos_config.depth, sensor=False)
 
     def subscribe(self, msg_type: type, topic: str, callback: Callable[[Any], None], qos: QoSProfile, *,
-                  expected: bool = True) -> Any:
+                  expected: bool = True, heavy: bool = False) -> Any:
         """Subscribe :meth:`guarded` ``callback`` to ``topic``; an ``expected`` input's silence makes the status WARN.
 
         Topics are relative, so ``__ns`` namespaces the graph; diagnostics name an input by the topic it
-        resolves to (namespace and remapping applied), the name ``ros2 topic list`` shows.
+        resolves to (namespace and remapping applied), the name ``ros2 topic list`` shows.  A ``heavy`` input
+        keeps only the newest message while the node is busy (queue depth 1) when ``qos.newest_only`` is set;
+        the messages it skips are counted from the gaps in the publisher's sequence numbers (one publisher
+        per heavy input is assumed: another one restarts the count).
         """
         name = self.resolve_topic_name(topic)
-        subscription = self.create_subscription(msg_type, topic, self.guarded(name, callback), qos)
+        guarded = self.guarded(name, callback)
+        if heavy and self.qos_config.newest_only:
+            qos = QoSProfile(history=qos.history, depth=1, reliability=qos.reliability, durability=qos.durability)
+            guarded = self._counting_skips(name, guarded)
+        subscription = self.create_subscription(msg_type, topic, guarded, qos)
         if expected:
             self.diagnostics.expect_input(name)
         return subscription
@@ -633,6 +644,22 @@ class WeedsegNode(Node):
                 self.diagnostics.processed(time.perf_counter() - start)
 
         return wrapper
+
+    def _counting_skips(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any, Any], None]:
+        """``callback`` behind a counter of the messages a depth-1 queue replaced by newer ones."""
+        last: list[int | None] = [None]
+
+        def with_info(msg: Any, info: Any) -> None:
+            sequence = info.get("publication_sequence_number") if isinstance(info, Mapping) else None
+            if isinstance(sequence, int):
+                previous, last[0] = last[0], sequence
+                if previous is not None and sequence > previous + 1:
+                    skipped = sequence - previous - 1
+                    self.diagnostics.drop("skipped_while_busy", f"{input_name}: {skipped} older message(s) replaced "
+                                          "by a newer one while the node was busy", count=skipped)
+            callback(msg)
+
+        return with_info
 
     def _stopping(self) -> bool:
         """The context is shutting down or this node's destruction was requested."""

@@ -4,15 +4,19 @@ At start-up loads the safe model file ``model_path`` (``core.model_file.load_mod
 features configured here (the ``FeatureConfig`` fields, as for the feature extractor) are the model's, in
 order; a missing/corrupt file or a mismatch ends the node with exit code 1 and one clear message.
 
-Subscribes ``/weedseg/features`` (PointCloud2) and, for the overlay, ``/weedseg/coloured/image`` (the camera
-image restamped with the cloud's stamp).  The extractor's latched ``/weedseg/features/description`` is checked
+Subscribes ``/weedseg/features`` (PointCloud2: the points the frame's image observed, with their features),
+``/weedseg/coloured`` (the frame's whole coloured buffer, paired by exact stamp with its features) and, for
+the overlay, ``/weedseg/coloured/image`` (the camera image restamped with the cloud's stamp).  Each
+observation is classified once and fused into its point's label (``core.point_state.LabelFusion``); the
+classified cloud is the whole buffer.  A feature cloud without ``point_id`` is classified on its own.  The extractor's latched ``/weedseg/features/description`` is checked
 against the model too: while it announces other features (parameters, colour reference) than the model was
 trained on, feature clouds are dropped (``feature_mismatch``) and the mismatch is logged.  Publishes
 
 * ``/weedseg/classified`` (PointCloud2, reliable unless ``qos.output_reliability`` says otherwise): x, y, z,
   ``rgb`` (class colour, or the point's own colour with ``colour_mode: original``), ``label`` UINT8
-  (``core/labels.py``), ``confidence`` FLOAT32, and every other input field except the feature fields (kept
-  with ``keep_features``);
+  (``core/labels.py``), ``confidence`` FLOAT32, ``n_obs`` UINT16 (observations fused), ``point_id`` UINT32
+  and every other field of the coloured buffer (the feature fields of this frame's observations with
+  ``keep_features``);
 * ``/weedseg/overlay`` (Image rgb8): classified points with a pixel (``u``, ``v``) drawn in class colours into
   the same-stamp camera image.
 """
@@ -31,6 +35,7 @@ from std_msgs.msg import String
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
 from weedseg_ros.core.model_file import check_features, check_fingerprint, load_model
+from weedseg_ros.core.point_state import point_ids
 from weedseg_ros.core.smoothing import SmoothingConfig
 from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, ExactStampPairs
 from weedseg_ros.errors import ConfigError, InputRejected, ModelFileError, WeedsegError
@@ -47,6 +52,7 @@ from weedseg_ros.nodes.base import (
 )
 
 CLASSIFIED, IMAGE = 0, 1
+FEATURES, BUFFER = 0, 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,12 +82,15 @@ class ClassifierNode(WeedsegNode):
         self.model = load_model(self.config.model_path)
         check_features(self.model, FeatureExtractor(self.feature_config).feature_names, feature_config=self.feature_config)
         self.stage = ClassificationStage(self.model, self.classification_config,
-                                         declare_config(self, SmoothingConfig, "smoothing."))
+                                         declare_config(self, SmoothingConfig, "smoothing."),
+                                         on_warning=self.diagnostics.event)
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
+        self.buffers = ExactStampPairs(self.config.pairing_capacity)
         # Reliable by default (the manipulator must see every cloud); qos.output_reliability overrides it, as
         # for every output (e.g. best effort for a monitor over a radio link).
         self.pub_classified = self.create_publisher(PointCloud2, "weedseg/classified", self.output_qos())
         self.subscribe(PointCloud2, "weedseg/features", self.on_features, self.output_qos())
+        self.subscribe(PointCloud2, "weedseg/coloured", self.on_buffer, self.output_qos())
         #: why the extractor's features are not the model's (None: they are, or no description came yet)
         self.feature_mismatch: str | None = None
         self.subscribe(String, TOPIC_FEATURE_DESCRIPTION, self.on_feature_description, latched_qos(), expected=False)
@@ -109,8 +118,29 @@ class ClassifierNode(WeedsegNode):
         if self.feature_mismatch is not None:
             raise InputRejected("feature_mismatch", f"features are not the model's: {self.feature_mismatch}")
         stamp_ns = header_stamp_ns(msg, "feature cloud")
-        classified, _ = self.stage.classify(cloud_to_array(msg, keep_organized=True))
-        self.publish(self.pub_classified, array_to_cloud(classified, msg.header.frame_id, stamp_ns))
+        features = cloud_to_array(msg, keep_organized=True)
+        if point_ids(features) is None:  # no point identity: this frame on its own
+            self._classify(stamp_ns, features, None, msg.header.frame_id)
+            return
+        self._pair_buffer(FEATURES, stamp_ns, (features, msg.header.frame_id))
+
+    def on_buffer(self, msg: PointCloud2) -> None:
+        self._pair_buffer(BUFFER, header_stamp_ns(msg, "coloured cloud"), msg)
+
+    def _pair_buffer(self, index: int, stamp_ns: int, item: Any) -> None:
+        pair, (features_evicted, buffers_evicted) = self.buffers.add(index, stamp_ns, item)
+        if features_evicted:
+            self.diagnostics.drop("features_unpaired", "a frame's features never got its coloured cloud",
+                                  count=features_evicted)
+        for _ in range(buffers_evicted):  # the extractor counts the frames it skipped; nothing of them came here
+            self.diagnostics.unmatched("coloured_without_features", "a coloured cloud whose frame was not featured")
+        if pair is not None:
+            (features, frame_id), buffer_msg = pair
+            self._classify(stamp_ns, features, cloud_to_array(buffer_msg, keep_organized=True), frame_id)
+
+    def _classify(self, stamp_ns: int, features: Any, buffer: Any, frame_id: str) -> None:
+        classified, _ = self.stage.classify(features, buffer, stamp_ns)
+        self.publish(self.pub_classified, array_to_cloud(classified, frame_id, stamp_ns))
         if self.config.publish_overlay:
             self._pair(CLASSIFIED, stamp_ns, classified)
 

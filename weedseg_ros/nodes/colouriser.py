@@ -72,7 +72,7 @@ class ColouriserNode(WeedsegNode):
         )
         self.pub_cloud = self.create_publisher(PointCloud2, "weedseg/coloured", self.output_qos())
         self.pub_image = self.create_publisher(Image, "weedseg/coloured/image", self.output_qos())
-        self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos())
+        self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos(), heavy=True)
         # image_transport style: the base topic is resolved (namespace, remapping) and the transport appended,
         # so -r camera/image_raw:=/front/image_color also moves .../compressed
         base_images = self.resolve_topic_name(TOPIC_IMAGE)

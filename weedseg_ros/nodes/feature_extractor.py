@@ -1,4 +1,4 @@
-"""feature_extractor node: coloured cloud + its image -> cloud with one FLOAT32 field per feature.
+"""feature_extractor node: coloured cloud + its image -> the observed points with one FLOAT32 field per feature.
 
 Subscribes ``/weedseg/coloured`` (PointCloud2) and ``/weedseg/coloured/image`` (Image, restamped by the
 colouriser with the cloud's stamp) and pairs them by exact stamp in a small keyed buffer
@@ -8,7 +8,10 @@ by ``core.features.FeatureExtractor`` (parameters: the ``FeatureConfig`` fields)
 model's colour reference is used for histogram matching and the configured features must equal the model's
 (start-up fails otherwise).  Publishes ``/weedseg/features`` (same frame and stamp as the input cloud) and,
 latched, ``/weedseg/features/description`` (std_msgs/String, JSON: feature names, parameters and colour
-reference digest), which the classifier checks against its model.
+reference digest), which the classifier checks against its model.  Only the points this frame's image
+observes (``core.stages.FeatureStage``, ``core.point_state.ObservationTracker``: parameters
+``observation.*``) are featured and published, every field kept: each frame costs the points its image
+observes, while the k-NN neighbourhoods use the whole coloured buffer.
 """
 
 from __future__ import annotations
@@ -22,11 +25,12 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.features import TEXTURE_GROUPS, FeatureConfig, FeatureExtractor
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
 from weedseg_ros.core.model_file import check_features, feature_fingerprint, load_model
 from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.core.stages import ExactStampPairs
+from weedseg_ros.core.point_state import ObservationConfig
+from weedseg_ros.core.stages import ExactStampPairs, FeatureStage
 from weedseg_ros.nodes.base import (
     TOPIC_FEATURE_DESCRIPTION,
     WeedsegNode,
@@ -68,16 +72,18 @@ class FeatureExtractorNode(WeedsegNode):
             self.get_logger().warning(
                 "no model_path: features use this node's parameters and no colour reference (no histogram "
                 "matching); give it the classifier's model file so they are what the model was trained on")
-        self.needs_image = bool(set(self.extractor.groups) & set(TEXTURE_GROUPS)) or self.extractor.matching_active
+        self.stage = FeatureStage(self.extractor, declare_config(self, ObservationConfig, "observation."),
+                                  on_warning=self.diagnostics.event)
+        self.needs_image = self.stage.needs_image
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         self.pub_features = self.create_publisher(PointCloud2, "weedseg/features", self.output_qos())
         # What these features are (names, parameters, colour reference), latched for the classifier to check.
         self.pub_description = self.create_publisher(String, TOPIC_FEATURE_DESCRIPTION, latched_qos())
         description = feature_fingerprint(self.extractor.feature_names, self.feature_config, colour_reference)
         self.pub_description.publish(String(data=json.dumps(description, sort_keys=True)))
-        self.subscribe(PointCloud2, "weedseg/coloured", self.on_cloud, self.output_qos())
+        self.subscribe(PointCloud2, "weedseg/coloured", self.on_cloud, self.output_qos(), heavy=True)
         if self.needs_image:
-            self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos())
+            self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos(), heavy=True)
         self.get_logger().info(f"{len(self.extractor.feature_names)} features: groups {list(self.extractor.groups)}")
 
     def on_cloud(self, msg: PointCloud2) -> None:
@@ -101,7 +107,7 @@ class FeatureExtractorNode(WeedsegNode):
         stamp_ns = header_stamp_ns(cloud_msg, "coloured cloud")
         rgb = None if image_msg is None else image_to_rgb(image_msg)
         cloud = cloud_to_array(cloud_msg, keep_organized=True)
-        features = self.extractor.extract(cloud, rgb)
+        features = self.stage.process(cloud, rgb, stamp_ns)
         self.publish(self.pub_features, array_to_cloud(features, cloud_msg.header.frame_id, stamp_ns))
 
 

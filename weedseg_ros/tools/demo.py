@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-days", default="1,3", help="days (light, soil moisture) of the training drives")
     parser.add_argument("--test-seed", type=int, default=22)
     parser.add_argument("--test-day", type=int, default=2)
-    parser.add_argument("--rate", type=float, default=0.5, help="replay rate of the test drive into the nodes")
+    parser.add_argument("--rate", type=float, default=1.0, help="replay rate of the test drive into the nodes")
     parser.add_argument("--max-points", type=int, default=24000, help="training points (stratified subsample)")
     # C and gamma from a grid search on two validation drives (seeds 33/44, days 3/4), not on the test drive;
     # crop weighted 5x so that calling crop weed is costly (paper 000: the manipulator must spare the crop).
@@ -136,14 +136,31 @@ def _subscribe(node: Any, collector: ClassifiedCollector) -> None:
     node.create_subscription(DiagnosticArray, "/diagnostics", collector.on_diagnostics, QoSProfile(depth=50))
 
 
-def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: Path) -> dict[str, Any]:
-    """Five node processes, the test drive replayed into them; what arrived and when."""
+def process_usage(pid: int) -> tuple[float, float]:
+    """``(cpu_s, rss_mib)`` of a running process from /proc (user + system time; resident set); NaN if gone."""
+    import os
+
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            fields = stat.read().rsplit(")", 1)[1].split()
+        with open(f"/proc/{pid}/statm") as statm:
+            pages = int(statm.read().split()[1])
+    except (OSError, IndexError, ValueError):
+        return float("nan"), float("nan")
+    ticks = os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / ticks, pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: Path, *,
+              one_process: bool = False) -> dict[str, Any]:
+    """The node processes (five, or ``weedseg_all`` with ``one_process``), the test drive replayed into them at
+    ``args.rate``; what arrived and when, and each process's CPU seconds over the replay and resident memory."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     from weedseg_ros.bag import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
-    from weedseg_ros.tools.graph import GRAPH_NODES, NodeProcesses
+    from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES, NodeProcesses
     from weedseg_ros.tools.replay import ReplayOptions, Replayer
 
     collector = ClassifiedCollector()
@@ -166,10 +183,15 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
 
     spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
-    names = [name for name, _ in GRAPH_NODES]
     files = [REPO_CONFIG, test_bag / "calibration.yaml"]
     env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    nodes = NodeProcesses(names, files, node_parameters={n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")}, env=env, log_dir=out / "logs")
+    if one_process:  # one process holds all the nodes: the node name is part of the parameter name
+        names = [ALL_IN_ONE[0]]
+        parameters = {ALL_IN_ONE[0]: {f"{n}:model_path": str(model_path) for n in ("feature_extractor", "classifier")}}
+    else:
+        names = [name for name, _ in GRAPH_NODES]
+        parameters = {n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")}
+    nodes = NodeProcesses(names, files, node_parameters=parameters, env=env, log_dir=out / "logs")
     result: dict[str, Any] = {}
     try:
         nodes.start()
@@ -192,6 +214,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
             options = ReplayOptions(rate=args.rate, wait_for_subscribers_s=30.0, topics=inputs, wait_topics=wait_topics)
             replayer = Replayer(node, reader, options)
             with replayer:
+                cpu_before = {n: process_usage(p.pid)[0] for n, p in nodes.processes.items()}
                 replay = replayer.run(on_publish=on_publish)
         # Let the pipeline drain: stop once nothing new arrived for a few seconds.
         last_count, quiet_since = -1, time.monotonic()
@@ -204,7 +227,9 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
                 break
             time.sleep(0.2)
         time.sleep(1.5)  # one more diagnostics period
-        result = {"replay": replay, "published": dict(published), "exited": nodes.exited()}
+        usage = {n: process_usage(p.pid) for n, p in nodes.processes.items()}
+        result = {"replay": replay, "published": dict(published), "exited": nodes.exited(),
+                  "cpu_s": {n: usage[n][0] - cpu_before[n] for n in usage}, "rss_mib": {n: usage[n][1] for n in usage}}
     finally:
         codes = nodes.stop()
         spinning.clear()
@@ -219,11 +244,14 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
 
 # -- step 4: scoring and the report -------------------------------------------------------------------------
 def score_online(collector: ClassifiedCollector) -> dict[str, Any]:
-    """Ground truth vs label of every visible point of every classified cloud that arrived."""
+    """Ground truth vs label of every visible point of every classified cloud that arrived (``metrics``) and of
+    every lidar return once, with the last label a cloud gave it, over the returns observed at least once
+    (``per_return``: what a controller that keeps each point's newest label acts on)."""
     from weedseg_ros.core.cloud import visible_mask
     from weedseg_ros.tools.evaluate import classification_metrics
 
     truth, predicted, newest_xyz, newest_labels = [], [], [], []
+    ids, id_truth, id_labels = [], [], []
     for _, _, cloud in collector.clouds:
         names = cloud.dtype.names or ()
         if "gt_label" not in names:
@@ -234,10 +262,22 @@ def score_online(collector: ClassifiedCollector) -> dict[str, Any]:
         newest = rows & (np.asarray(cloud["age"]) < NEWEST_SCAN_AGE_S) if "age" in names else rows
         newest_xyz.append(np.column_stack([cloud["x"][newest], cloud["y"][newest], cloud["z"][newest]]))
         newest_labels.append(np.asarray(cloud["label"])[newest])
+        if "point_id" in names and "n_obs" in names:
+            observed = np.asarray(cloud["n_obs"]) > 0
+            ids.append(np.asarray(cloud["point_id"])[observed])
+            id_truth.append(np.asarray(cloud["gt_label"])[observed])
+            id_labels.append(np.asarray(cloud["label"])[observed])
     if not truth:
         raise WeedsegError("no classified cloud arrived: see the node logs")
     metrics = classification_metrics(np.concatenate(truth), np.concatenate(predicted))
-    return {"metrics": metrics, "top_xyz": np.vstack(newest_xyz), "top_labels": np.concatenate(newest_labels)}
+    per_return = None
+    if ids:
+        # the last cloud's label of each return: unique over the reversed concatenation keeps the newest
+        all_ids = np.concatenate(ids)[::-1]
+        _, last = np.unique(all_ids, return_index=True)
+        per_return = classification_metrics(np.concatenate(id_truth)[::-1][last], np.concatenate(id_labels)[::-1][last])
+    return {"metrics": metrics, "per_return": per_return, "top_xyz": np.vstack(newest_xyz),
+            "top_labels": np.concatenate(newest_labels)}
 
 
 def latencies(collector: ClassifiedCollector, published: dict[int, float]) -> dict[str, float]:
@@ -317,6 +357,14 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
         f"- **crop -> weed rate: {_fmt(m['crop_to_weed_rate'])}** (crop points called weed), weed -> crop "
         f"{_fmt(m['weed_to_crop_rate'])}",
         f"- offline runner on the same drive (same stages, no DDS): accuracy {_fmt(facts['offline_accuracy'])}",
+    ]
+    per_return = facts["online"].get("per_return")
+    if per_return is not None:
+        lines.append(f"- every lidar return once, with the newest label it got ({per_return['n_evaluated']} returns "
+                     f"observed at least once): accuracy {_fmt(per_return['accuracy'])}, MCC {_fmt(per_return['mcc'])}, "
+                     f"crop -> weed {_fmt(per_return['crop_to_weed_rate'])}, weed -> crop "
+                     f"{_fmt(per_return['weed_to_crop_rate'])}")
+    lines += [
         "", "| class | precision | recall | support |", "|---|---|---|---|",
     ]
     for name, row in m["per_class"].items():
@@ -425,10 +473,14 @@ def run(args: argparse.Namespace) -> int:
     (out / "summary.json").write_text(json.dumps({
         "accuracy": m["accuracy"], "mcc": m["mcc"], "crop_to_weed_rate": m["crop_to_weed_rate"],
         "offline_accuracy": offline_accuracy, "clouds_received": len(collector.clouds),
-        "latency": facts["latency"], "wall_s": facts["wall_s"]}, indent=2))
+        "per_return": {k: online["per_return"][k] for k in ("accuracy", "mcc", "crop_to_weed_rate", "n_evaluated")}
+        if online["per_return"] else None,
+        "scans_replayed": len(graph["published"]), "latency": facts["latency"], "wall_s": facts["wall_s"]}, indent=2))
+    lat = facts["latency"]
     print(f"[demo] accuracy {m['accuracy']:.4f}  MCC {m['mcc']:.4f}  crop->weed {_fmt(m['crop_to_weed_rate'])}  "
-          f"(offline {offline_accuracy:.4f}); {len(collector.clouds)} classified clouds; "
-          f"wall {facts['wall_s']:.0f} s")
+          f"(offline {offline_accuracy:.4f}); {len(collector.clouds)} classified clouds of {len(graph['published'])} "
+          f"scans; latency p50 {1e3 * lat.get('median_s', float('nan')):.0f} ms p95 "
+          f"{1e3 * lat.get('p95_s', float('nan')):.0f} ms; wall {facts['wall_s']:.0f} s")
     print(f"[demo] report: {report}")
     return 0
 

@@ -28,6 +28,7 @@ from weedseg_ros.core.ground import GroundConfig, PoseCorrector
 from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel, check_features, load_model
+from weedseg_ros.core.point_state import ObservationConfig
 from weedseg_ros.core.smoothing import SmoothingConfig
 from weedseg_ros.core.stages import (
     ClassificationConfig,
@@ -35,6 +36,7 @@ from weedseg_ros.core.stages import (
     ColouredFrame,
     ColourisationStage,
     ColourisationWaitConfig,
+    FeatureStage,
     IntegrationStage,
     IntegrationWaitConfig,
     IMAGE_TRANSPORTS,
@@ -142,7 +144,8 @@ def param_files_for(bag_dir: str | Path, params: Sequence[str | Path] | None) ->
 # -- the graph -------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class FrameResult:
-    """One processed integrated cloud: coloured, with features and (given a model) classified."""
+    """One processed integrated cloud: coloured (the whole buffer), the features of the points its image
+    observed and (given a model) the classified buffer."""
 
     stamp_ns: int
     coloured: ColouredFrame
@@ -200,19 +203,22 @@ class OfflineGraph:
         if colour_reference is None and model is not None:
             colour_reference = model.colour_reference
         self.extractor = FeatureExtractor(feature_config, colour_reference) if extract_features else None
+        self.features = None if self.extractor is None else FeatureStage(
+            self.extractor, params.config("feature_extractor", ObservationConfig, "observation."), on_warning=self._warn)
         self.classification = None
         if model is not None:
             if self.extractor is None:
                 raise ConfigError("classifying needs the features: extract_features=False is not possible with a model")
             check_features(model, self.extractor.feature_names)
             self.classification = ClassificationStage(model, params.config("classifier", ClassificationConfig),
-                                                      params.config("classifier", SmoothingConfig, "smoothing."))
+                                                      params.config("classifier", SmoothingConfig, "smoothing."),
+                                                      on_warning=self._warn)
         self.last_ground = (0.0, 0.0, 0.0)
         if frame_stride < 1:
             raise ConfigError(f"frame_stride={frame_stride} must be >= 1")
-        # Consecutive integrated clouds share most of their points: a training table needs only every n-th frame.
-        # Every message still goes through the stages (their state must see every scan), only the features and
-        # the classification of the other frames are skipped, and those frames are not returned.
+        # A training table needs only every n-th frame.  Every message still goes through the stages up to the
+        # colouriser (their state must see every scan); the other frames are not featured, classified nor
+        # returned, as frames a busy feature extractor skips: their points are observed by a later frame.
         self.frame_stride = frame_stride
         self.frames_seen = 0
 
@@ -280,10 +286,11 @@ class OfflineGraph:
             if (self.frames_seen - 1) % self.frame_stride:
                 continue
             features = classified = None
-            if self.extractor is not None:
-                features = self.extractor.extract(frame.cloud, frame.rgb_image)
+            if self.features is not None:
+                rgb = frame.rgb_image if self.features.needs_image else None  # as the node subscribes it
+                features = self.features.process(frame.cloud, rgb, frame.stamp_ns)
                 if self.classification is not None:
-                    classified, _ = self.classification.classify(features)
+                    classified, _ = self.classification.classify(features, frame.cloud, frame.stamp_ns)
             results.append(FrameResult(frame.stamp_ns, frame, features, classified, self.last_ground))
         return results
 
