@@ -1,8 +1,8 @@
 """Benchmark of the k-NN shape features (core/features.range_shape_features) and of a frame's feature matrix.
 
 1. On one synthetic integrated field cloud (noisy ground plane plus plant blobs, ~30k points, in odom away
-   from the origin) and k = 16: ours, the previous implementation (cKDTree, per-chunk gather, np.linalg.eigh,
-   kept below as the baseline) and Open3D's ``PointCloud.estimate_covariances(KDTreeSearchParamKNN(16))``
+   from the origin) and k = 16: ours, the previous implementation (cKDTree, gather, np.linalg.eigh; kept in
+   test/test_features.py as the reference) and Open3D's ``PointCloud.estimate_covariances(KDTreeSearchParamKNN(16))``
    (its own k-d tree build included, as ours), interleaved medians of wall time; ratios.  Then the query
    subset API: the features of 3k points among the 30k, in microseconds per queried point.
 2. ``FeatureExtractor.feature_matrix`` for the default config on a 640x480 image and a 12k-point coloured
@@ -18,58 +18,36 @@ import os
 import sys
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "test"))
 
 from _timing import interleaved_median_ms  # noqa: E402
+from test_features import _reference_shape_features  # noqa: E402
 
 from weedseg_ros.core.colour import pack_rgb_float  # noqa: E402
-from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, colour_histogram, range_shape_features  # noqa: E402
+from weedseg_ros.core.features import (  # noqa: E402
+    FeatureConfig,
+    FeatureExtractor,
+    colour_histogram,
+    range_shape_features,
+)
 
 K = 16
-_CHUNK_SLOTS = 1 << 20
 
 
 def previous_shape_features(points: np.ndarray, k: int, radius: float) -> np.ndarray:
-    """The implementation this one replaces (baseline)."""
-    n = points.shape[0]
-    out = np.full((n, 3), np.nan, np.float32)
-    if n < 3:
-        return out
-    k = min(k, n)
-    tree = cKDTree(points)
-    bound = radius if radius > 0 else np.inf
-    padded = np.vstack([points, np.zeros((1, 3))])
-    chunk = max(1, _CHUNK_SLOTS // k)
-    for start in range(0, n, chunk):
-        stop = min(n, start + chunk)
-        _, index = tree.query(points[start:stop], k=k, distance_upper_bound=bound, workers=-1)
-        index = index.reshape(stop - start, k)
-        valid = index < n
-        count = valid.sum(axis=1)
-        weight = valid.astype(np.float64)[:, :, None]
-        neighbours = padded[index]
-        mean = np.sum(neighbours * weight, axis=1) / np.maximum(count, 1)[:, None]
-        centred = (neighbours - mean[:, None, :]) * weight
-        cov = (centred.transpose(0, 2, 1) @ centred) / np.maximum(count, 1)[:, None, None]
-        eigenvalues, eigenvectors = np.linalg.eigh(cov)
-        eigenvalues = np.maximum(eigenvalues, 0.0)
-        total = eigenvalues.sum(axis=1)
-        enough = (count >= 3) & (total > 0)
-        block = np.column_stack(
-            [np.sqrt(cov[:, 2, 2]), np.abs(eigenvectors[:, 2, 0]), eigenvalues[:, 0] / np.where(total > 0, total, 1.0)]
-        )
-        block[~enough] = np.nan
-        out[start:stop] = block
-    return out
+    """The implementation this one replaces (baseline; kept in the tests as the reference)."""
+    return _reference_shape_features(points, k, radius)[0]
 
 
 def field_cloud(n: int, seed: int = 0) -> np.ndarray:
     """~n points: 80 % a 4 m x 2 m ground strip (5 mm noise), 20 % in 40 plant blobs; odom offset (12, -4)."""
     rng = np.random.default_rng(seed)
     n_ground = int(0.8 * n)
-    ground = np.column_stack([rng.uniform(0, 4, n_ground), rng.uniform(-1, 1, n_ground), rng.normal(0, 0.005, n_ground)])
+    ground = np.column_stack(
+        [rng.uniform(0, 4, n_ground), rng.uniform(-1, 1, n_ground), rng.normal(0, 0.005, n_ground)]
+    )
     centres = rng.uniform([0, -1], [4, 1], (40, 2))
     xy = centres[rng.integers(0, 40, n - n_ground)] + rng.normal(0, 0.04, (n - n_ground, 2))
     plants = np.column_stack([xy, np.abs(rng.normal(0.05, 0.04, n - n_ground))])
