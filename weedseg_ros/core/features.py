@@ -300,7 +300,9 @@ def _query_rows(query: np.ndarray | None, n: int) -> np.ndarray:
             raise PointCloudFormatError(f"row mask of shape {query.shape} for {n} points")
         return np.flatnonzero(query)
     if query.dtype.kind not in "iu" or query.ndim != 1:
-        raise PointCloudFormatError(f"rows must be a 1-D index array or boolean mask, got {query.dtype} {query.shape}")
+        raise PointCloudFormatError(
+            f"rows must be a 1-D index array or a boolean mask, got {query.dtype} {query.shape}"
+        )
     rows = query.astype(np.int64)
     if rows.size and (rows.min() < -n or rows.max() >= n):
         raise PointCloudFormatError(f"row index out of range for {n} points")
