@@ -1,4 +1,5 @@
-"""Checks against a simulated recording's ground truth (the ``gt_label`` point field, ``/sim/label_image``).
+"""Checks against a simulated recording's ground truth (the ``gt_label`` point field, ``/sim/label_image``,
+``/sim/scan_points``).
 
 Only the evaluation tools use these: nothing on the robot reads ground truth.
 """
@@ -8,17 +9,110 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
+import dataclasses
+
 import numpy as np
 
 from weedseg_ros.core.cloud import visible_mask
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.errors import BagError
 
-__all__ = ["LABEL_IMAGE_TOPIC", "TRUE_POSE_TOPIC", "label_images", "colour_agreement", "class_agreement",
-           "run_with_true_pose"]
+__all__ = ["LABEL_IMAGE_TOPIC", "TRUE_POSE_TOPIC", "SCAN_POINTS_TOPIC", "ScanGroundTruth", "label_images",
+           "colour_agreement", "class_agreement", "run_with_true_pose"]
 
 LABEL_IMAGE_TOPIC = "/sim/label_image"
 TRUE_POSE_TOPIC = "/sim/true_pose"
+SCAN_POINTS_TOPIC = "/sim/scan_points"
+#: A line-scan return matches its ground-truth beam only if their ranges agree this closely (m): the two
+#: topics carry the same float32 range, so a larger difference means the beam or the scan was not the one.
+_RANGE_MATCH_M = 1e-3
+#: A point stamp (cloud stamp - age) may lie this much before its scan's stamp (float32 age rounding).
+_STAMP_SLACK_NS = 1_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class ScanGroundTruth:
+    """The simulator's ground truth of a line-scan recording, per scan and beam.
+
+    A LaserScan carries no labels, so the simulator writes ``/sim/scan_points`` next to every ``/scan``: the
+    same stamp, one point per beam in beam order (NaN where there is no return) with ``gt_label`` and
+    ``gt_instance``.  A return of the scan (a ``scan_to_cloud`` point, fields ``angle`` and ``range``) is
+    looked up by its scan's stamp and its beam index ``rint((angle - angle_min) / angle_increment)``, and
+    keeps the label only where the ranges agree (else NO_LABEL).
+
+    stamps    int64 (S,) ascending scan stamps
+    label     uint8 (S, B), instance uint16 (S, B), range float32 (S, B) (NaN: no return)
+    angle_min, angle_increment  of the recording's ``/scan`` messages (rad)
+    """
+
+    stamps: np.ndarray
+    label: np.ndarray
+    instance: np.ndarray
+    range: np.ndarray
+    angle_min: float
+    angle_increment: float
+
+    @classmethod
+    def from_bag(cls, bag_dir: str | Path, namespace: str = "/") -> "ScanGroundTruth | None":
+        """Read ``/sim/scan_points`` (and the beam geometry of ``/scan``) in ``namespace``; None if the
+        recording has no ``/sim/scan_points`` (not a simulated line-scan drive)."""
+        from weedseg_ros.bag import BagReader
+        from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+        from weedseg_ros.msgs.time import stamp_to_ns
+        from weedseg_ros.tools.cli import in_namespace
+
+        points_topic, scan_topic = in_namespace(SCAN_POINTS_TOPIC, namespace), in_namespace("/scan", namespace)
+        with BagReader(bag_dir) as reader:
+            if points_topic not in reader.topics or scan_topic not in reader.topics:
+                return None
+            first_scan = next((reader.decode(m) for m in reader.messages([scan_topic])), None)
+            stamps, rows = [], []
+            for message in reader.messages([points_topic]):
+                msg = reader.decode(message)
+                stamps.append(stamp_to_ns(msg.header.stamp))
+                rows.append(np.array(cloud_to_array(msg), copy=True).reshape(-1))
+        if first_scan is None or not rows:
+            return None
+        beams = max(r.shape[0] for r in rows)
+        label = np.full((len(rows), beams), NO_LABEL, np.uint8)
+        instance = np.zeros((len(rows), beams), np.uint16)
+        ranges = np.full((len(rows), beams), np.nan, np.float32)
+        for k, row in enumerate(rows):  # one row per scan, each filled whole
+            n = row.shape[0]
+            label[k, :n], instance[k, :n] = row["gt_label"], row["gt_instance"]
+            ranges[k, :n] = np.hypot(row["x"].astype(np.float64), row["y"].astype(np.float64))
+        order = np.argsort(np.asarray(stamps, np.int64), kind="stable")
+        return cls(np.asarray(stamps, np.int64)[order], label[order], instance[order], ranges[order],
+                   float(first_scan.angle_min), float(first_scan.angle_increment))
+
+    def _lookup(self, scan_index: np.ndarray, angle: np.ndarray, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(gt_label, gt_instance) of returns of scans ``scan_index`` (-1: none) at ``angle`` with ``ranges``."""
+        beams = np.rint((np.asarray(angle, np.float64) - self.angle_min) / self.angle_increment)
+        ok = (scan_index >= 0) & (beams >= 0) & (beams < self.label.shape[1])
+        s, b = np.where(ok, scan_index, 0), np.where(ok, beams, 0).astype(np.int64)
+        with np.errstate(invalid="ignore"):
+            ok &= np.abs(self.range[s, b] - np.asarray(ranges, np.float64)) <= _RANGE_MATCH_M
+        return (np.where(ok, self.label[s, b], NO_LABEL).astype(np.uint8),
+                np.where(ok, self.instance[s, b], 0).astype(np.uint16))
+
+    def attach_to_scan(self, scan: np.ndarray, stamp_ns: int) -> np.ndarray:
+        """``scan`` (a ``scan_to_cloud`` cloud of the scan stamped ``stamp_ns``) with ``gt_label`` and
+        ``gt_instance`` fields (NO_LABEL / 0 where the recording has no ground truth for the return)."""
+        from weedseg_ros.core.cloud import with_fields
+
+        k = int(np.searchsorted(self.stamps, stamp_ns))
+        index = k if k < self.stamps.size and self.stamps[k] == stamp_ns else -1
+        label, instance = self._lookup(np.full(scan.shape, index), scan["angle"], scan["range"])
+        return with_fields(scan, {"gt_label": label, "gt_instance": instance})
+
+    def labels_of_cloud(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
+        """``gt_label`` of every point of an integrated (or classified) cloud stamped ``stamp_ns``: each point's
+        scan from its ``age``: the last scan stamped before ``stamp_ns - age`` (a point's stamp lies within its
+        scan's sweep, before the next scan's stamp)."""
+        flat = cloud.reshape(-1)
+        point_stamps = int(stamp_ns) - np.rint(np.asarray(flat["age"], np.float64) * 1e9).astype(np.int64)
+        index = np.searchsorted(self.stamps, point_stamps + _STAMP_SLACK_NS, side="right") - 1
+        return self._lookup(index, flat["angle"], flat["range"])[0]
 
 
 def label_images(bag_dir: str | Path) -> dict[int, np.ndarray]:

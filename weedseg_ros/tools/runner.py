@@ -215,6 +215,9 @@ class OfflineGraph:
         # the classification of the other frames are skipped, and those frames are not returned.
         self.frame_stride = frame_stride
         self.frames_seen = 0
+        # A simulated line-scan recording's ground truth (run_recording sets it): a LaserScan has no labels, so
+        # they are joined to each scan's returns here, at the graph's door, and travel through every stage.
+        self.scan_truth = None
 
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
@@ -260,6 +263,8 @@ class OfflineGraph:
             scan = np.array(cloud_to_array(msg, keep_organized=True), copy=True)
         elif topic == topics["scan"] and self.sensor == "linescan":
             scan = scan_to_cloud(msg)
+            if self.scan_truth is not None:
+                scan = self.scan_truth.attach_to_scan(scan, stamp_ns)
         else:
             return []
         levelled, estimate = self.pose.process(scan, stamp_ns)
@@ -316,6 +321,10 @@ def run_recording(
         graph = OfflineGraph(GraphParameters.from_files(files, overrides, namespace=namespace), model=model, feature_config=feature_config,
                              colour_reference=colour_reference, extract_features=extract_features,
                              frame_stride=frame_stride)
+    if graph.sensor == "linescan":
+        from weedseg_ros.tools.gt_checks import ScanGroundTruth
+
+        graph.scan_truth = ScanGroundTruth.from_bag(bag_dir, graph.namespace)
     produced = 0
     with BagReader(bag_dir) as reader:
         topics = [t for t in _graph_topics(graph) if t in reader.topics]
