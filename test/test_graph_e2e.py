@@ -27,6 +27,9 @@ INPUT_TOPICS = ("/lidar/points", "/odom", "/camera/image_raw", "/camera/camera_i
 # /odom has two subscribers in these graphs (scan integrator, colouriser): the replay waits for both.
 WAIT_TOPICS = ("/lidar/points", "/odom=2", "/camera/image_raw", "/camera/camera_info")
 RATE = 0.5
+#: A line scanner's integrated cloud (2 s of scans) is coloured with every camera frame, ~0.2 s of features
+#: each on a loaded two-core machine: replayed slower, so the feature extractor's queue does not overflow.
+LINESCAN_RATE = 0.25
 
 
 @pytest.fixture(scope="module")
@@ -102,10 +105,11 @@ class Listener:
         rclpy.try_shutdown(context=self.context)
 
 
-def replay(bag: Path, topics: tuple[str, ...]) -> subprocess.CompletedProcess:
+def replay(bag: Path, topics: tuple[str, ...], wait_topics: tuple[str, ...] = WAIT_TOPICS,
+           rate: float = RATE) -> subprocess.CompletedProcess:
     """``weedseg_ros replay`` in its own process, waiting for the graph to subscribe first."""
-    cmd = [sys.executable, "-m", "weedseg_ros.tools.replay", str(bag), "--rate", str(RATE),
-           "--wait-for-subscribers", "60", "--topics", *topics, "--wait-topic", *WAIT_TOPICS]
+    cmd = [sys.executable, "-m", "weedseg_ros.tools.replay", str(bag), "--rate", str(rate),
+           "--wait-for-subscribers", "60", "--topics", *topics, "--wait-topic", *wait_topics]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ))
 
 
@@ -130,11 +134,11 @@ def recorded_images(bag: Path) -> dict[bytes, int]:
         return {bytes(msg.data): stamp_to_ns(msg.header.stamp) for msg in images}
 
 
-def scan_count(bag: Path) -> int:
+def scan_count(bag: Path, topic: str = "/lidar/points") -> int:
     from weedseg_ros.bag import BagReader
 
     with BagReader(bag) as reader:
-        return sum(1 for _ in reader.messages(["/lidar/points"]))
+        return sum(1 for _ in reader.messages([topic]))
 
 
 def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
@@ -323,7 +327,8 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
 
 def same_returns(a: np.ndarray, b: np.ndarray, tolerance: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """Indices of points of ``a`` and ``b`` that are the same lidar return: nearest within ``tolerance``,
-    with the same ``ring`` and ``time`` (the lidar's own fields, carried through every node unchanged)."""
+    with the same ``ring`` (a line scan's beam ``angle``) and ``time`` (the lidar's own fields, carried through
+    every node unchanged)."""
     from scipy.spatial import cKDTree
 
     xyz_a = np.column_stack([a["x"], a["y"], a["z"]]).astype(np.float64)
@@ -332,8 +337,75 @@ def same_returns(a: np.ndarray, b: np.ndarray, tolerance: float = 0.01) -> tuple
     found = np.isfinite(distance)
     ia = np.flatnonzero(found)
     ib = nearest[found]
-    keep = (a["ring"][ia] == b["ring"][ib]) & (a["time"][ia] == b["time"][ib])
+    beam = "ring" if "ring" in (a.dtype.names or ()) else "angle"
+    keep = (a[beam][ia] == b[beam][ib]) & (a["time"][ia] == b["time"][ib])
     return ia[keep], ib[keep]
+
+
+def test_five_nodes_classify_a_replayed_line_scan_drive_like_the_offline_runner(tmp_path: Path):
+    """Paper 000's set-up: LaserScans of an inclined line scanner (+ IMU) into the five node processes, a
+    model trained on the drive by the offline runner; the classified clouds agree with the runner's point by
+    point and, scored with the simulator's per-beam ground truth, are mostly right."""
+    import dataclasses
+
+    from sensor_msgs.msg import PointCloud2
+
+    from weedseg_ros.core.features import FeatureConfig
+    from weedseg_ros.core.model_file import load_model, save_model
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.msgs.time import stamp_to_ns
+    from weedseg_ros.sim.config import sim_config
+    from weedseg_ros.sim.recording import simulate_recording
+    from weedseg_ros.tools.graph import GRAPH_NODES
+    from weedseg_ros.tools.gt_checks import ScanGroundTruth
+    from weedseg_ros.tools.runner import GraphParameters, load_feature_table, recording_param_files, run_recording
+    from weedseg_ros.tools.training import train_model
+
+    config = sim_config("boxwood", "linescan", seconds=2.5, seed=7, day=2)
+    config = dataclasses.replace(config, robot=dataclasses.replace(config.robot, imu=True))
+    drive = tmp_path / "linescan_drive"
+    simulate_recording(config, drive, progress=False)
+    features = GraphParameters.from_files(recording_param_files(drive)).config("feature_extractor", FeatureConfig)
+    table = load_feature_table([drive], features, max_points_per_frame=600)
+    model_path = save_model(tmp_path / "model.npz", train_model(
+        table, table.gt_label, "svm", grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0, max_points=3000))
+
+    listener = Listener({"/weedseg/classified": (PointCloud2, "reliable")})
+    nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
+                          node_parameters={n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")},
+                          env={"OPENBLAS_NUM_THREADS": "1"})
+    try:
+        with nodes:
+            nodes.wait_ready(listener.node, timeout_s=90)
+            result = replay(drive, ("/scan", "/imu", "/odom", "/camera/image_raw", "/camera/camera_info"),
+                            ("/scan", "/odom=2", "/camera/image_raw", "/camera/camera_info"), rate=LINESCAN_RATE)
+            assert result.returncode == 0, result.stderr
+            wait_quiet(listener, "/weedseg/classified", quiet_s=10.0)
+            assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}
+            logs = {n: nodes.log(n)[-1500:] for n in nodes.nodes}
+    finally:
+        listener.close()
+
+    online = {}
+    for msg in listener.messages["/weedseg/classified"]:
+        cloud = np.array(cloud_to_array(msg), copy=True)
+        assert {"x", "y", "z", "rgb", "label", "confidence", "angle", "range", "time", "age"} <= set(cloud.dtype.names)
+        online[stamp_to_ns(msg.header.stamp)] = cloud
+    offline = {r.stamp_ns: r.classified for r in run_recording(drive, model=load_model(model_path))}
+    assert len(online) >= 0.7 * len(offline) > 0, (len(online), len(offline), logs)
+    truth = ScanGroundTruth.from_bag(drive)
+    matched = same = total = scored = correct = 0
+    for stamp in sorted(set(online) & set(offline)):
+        a, b = online[stamp], offline[stamp].reshape(-1)
+        ia, ib = same_returns(a, b)
+        total, matched = total + a.shape[0], matched + ia.size
+        same += int(np.count_nonzero(a["label"][ia] == b["label"][ib]))
+        gt = truth.labels_of_cloud(a, stamp)
+        known = gt <= 2
+        scored, correct = scored + int(known.sum()), correct + int(np.count_nonzero(a["label"][known] == gt[known]))
+    assert matched >= 0.95 * total, f"only {matched} of {total} online points were classified offline too"
+    assert same >= 0.99 * matched, f"online and offline labels agree on {same / matched:.4f} of {matched} points"
+    assert scored >= 0.95 * total and correct / scored > 0.9, (scored, total, correct / max(scored, 1))
 
 
 def test_true_pose_oracle_runs_the_pose_stage_range_smoothing(drive: Path):
@@ -360,3 +432,4 @@ def test_true_pose_oracle_runs_the_pose_stage_range_smoothing(drive: Path):
     assert oracle[1] >= estimated[1] - 0.002 and oracle[1] > 0.98, (oracle, estimated)
     # Smoothing reached the oracle: fewer noisy points are taken for hidden, so more are coloured.
     assert oracle[0] > 1.05 * oracle_raw[0], (oracle, oracle_raw)
+
