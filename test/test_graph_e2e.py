@@ -378,7 +378,7 @@ def test_five_nodes_classify_a_replayed_line_scan_drive_like_the_offline_runner(
         with nodes:
             nodes.wait_ready(listener.node, timeout_s=90)
             result = replay(drive, ("/scan", "/imu", "/odom", "/camera/image_raw", "/camera/camera_info"),
-                            ("/scan", "/odom=2", "/camera/image_raw", "/camera/camera_info"), rate=LINESCAN_RATE)
+                            ("/scan", "/imu", "/odom=2", "/camera/image_raw", "/camera/camera_info"), rate=LINESCAN_RATE)
             assert result.returncode == 0, result.stderr
             wait_quiet(listener, "/weedseg/classified", quiet_s=10.0)
             assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}

@@ -135,6 +135,7 @@ def test_cli_writes_linescan_recording_with_calibration(tmp_path: Path, capsys: 
     calibration = yaml.safe_load((out / "calibration.yaml").read_text())
     params = calibration["/**"]["ros__parameters"]
     assert calibration["/**/pose_corrector"]["ros__parameters"]["sensor"] == "linescan"
+    assert calibration["/**/pose_corrector"]["ros__parameters"]["imu_mode"] == "replace"  # the drive has an IMU
     assert calibration["/**/scan_integrator"]["ros__parameters"]["max_scans"] >= 25  # >= 1 s of the 25 Hz scanner
     assert all(isinstance(v, float) for v in params["lidar_to_base"] + params["camera_to_base"])
     assert len(params["lidar_to_base"]) == 6 and len(params["camera_to_base"]) == 6
@@ -166,6 +167,7 @@ def test_cli_writes_compressed_images_and_configures_the_colouriser_for_them(tmp
                                "--width", "96", "--height", "72", "--no-progress", "--workers", "1"]) == 0
     calibration = yaml.safe_load((out / "calibration.yaml").read_text())
     assert calibration["/**/colouriser"]["ros__parameters"] == {"image_transport": "compressed"}
+    assert "imu_mode" not in calibration["/**/pose_corrector"]["ros__parameters"]  # no IMU: the ground fit's roll/pitch
     assert json.loads((out / "sim_config.json").read_text())["camera"]["bayer"] is False  # what was written
     raw_out = tmp_path / "raw"
     assert simulate_tool.main(["--seconds", "0.4", "--seed", "2", "--out", str(raw_out), "--rgb",

@@ -71,8 +71,9 @@ LINESCAN_INTEGRATED_SCANS = 50
 def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
     """The parameters a node graph needs to process the recording, by parameter-file section.
 
-    ``/**`` (every node): the frames and the sensor mounts; ``/**/pose_corrector``: the lidar kind and the
-    nominal height of base_link (the simulator's base_link lies on the wheel-contact plane); for a line scanner,
+    ``/**`` (every node): the frames and the sensor mounts; ``/**/pose_corrector``: the lidar kind, the
+    nominal height of base_link (the simulator's base_link lies on the wheel-contact plane) and, when the drive
+    has an IMU (in base_link), ``imu_mode: replace`` (its roll/pitch, not the ground fit's); for a line scanner,
     ``/**/scan_integrator``: enough scans per integrated cloud to cover the camera's view; for compressed
     images, ``/**/colouriser``: ``image_transport: compressed``.  ``/**/`` makes a
     section apply in any namespace (``__ns``), as config/weedseg.yaml does.  What the recording
@@ -92,6 +93,8 @@ def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
             "nominal_height": 0.0,
         },
     }
+    if config.robot.imu:
+        sections["/**/pose_corrector"]["imu_mode"] = "replace"
     if config.sensor != "vlp16":
         sections["/**/scan_integrator"] = {"max_scans": LINESCAN_INTEGRATED_SCANS}
     if config.camera.compression != "none":
