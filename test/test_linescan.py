@@ -86,3 +86,35 @@ def test_train_and_evaluate_a_line_scan_drive(drive: Path, table, tmp_path: Path
     auto = train.main(["--bag", str(drive), "--labels", "auto", "--model", "svm", "--out", str(tmp_path / "auto.npz"),
                        "--grid", "C=10;gamma_factor=1", "--cv", "0", "--max-points", "3000"])
     assert auto == 0 and load_model(tmp_path / "auto.npz").metadata["training"]["label_source"] == "auto"
+
+
+def test_the_demo_says_the_imu_gave_roll_and_pitch_where_the_recording_has_one(drive: Path):
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.tools.demo import REPO_CONFIG, roll_pitch_source
+    from weedseg_ros.tools.runner import GraphParameters, recording_param_files
+
+    params = GraphParameters.from_files(recording_param_files(drive, REPO_CONFIG))
+    with BagReader(drive) as reader:
+        assert roll_pitch_source(params, reader.topics).startswith("the IMU (/imu, imu_mode replace")
+        without_imu = {t: v for t, v in reader.topics.items() if t != "/imu"}
+    text = roll_pitch_source(params, without_imu)
+    assert text.startswith("the ground line") and "has no /imu" in text and "geometric limit" in text
+    no_imu = GraphParameters.from_files(recording_param_files(drive, REPO_CONFIG), {"pose_corrector": {"imu_mode": "none"}})
+    assert "has no /imu" not in roll_pitch_source(no_imu, without_imu)
+
+
+def test_the_imu_gives_the_line_scan_robot_its_roll_and_pitch(drive: Path):
+    """The recording's calibration turns the IMU on (imu_mode replace): roll/pitch within 0.3 deg RMS of the
+    true pose; the ground line alone cannot see the roll the wheels set on the ridged field."""
+    from weedseg_ros.tools.gt_checks import ground_pose_errors
+    from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files
+
+    def rms(overrides):
+        graph = OfflineGraph(GraphParameters.from_files(recording_param_files(drive), overrides), extract_features=False)
+        errors = ground_pose_errors(drive, graph)
+        assert errors.shape == (62, 3)  # every scan of 2.5 s at 25 Hz
+        return np.degrees(np.sqrt(np.mean(errors[:, :2] ** 2, axis=0)))
+
+    with_imu, without = rms(None), rms({"pose_corrector": {"imu_mode": "none"}})
+    assert np.all(with_imu < 0.3), with_imu
+    assert without[0] > 2 * with_imu[0], (without, with_imu)

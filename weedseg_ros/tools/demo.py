@@ -1,6 +1,8 @@
 """``weedseg_ros demo`` (``make demo``): the whole job on the built-in simulated field, end to end.
 
-1. Simulates a training drive and a test drive on different days with different plants (two processes).
+1. Simulates the training drives and a test drive on different days with different plants (in parallel), a
+   line-scan robot with an IMU by default (its roll/pitch replace the ground line's, as the recording's
+   calibration says).
 2. Trains the SVM on the training drive's features (the offline runner: the nodes' own stages), with a grid
    search, and compares the feature groups as paper 000 does (iterative selection, per-group accuracy).
 3. Starts the five on-robot nodes as separate processes, replays the test recording into them over DDS and
@@ -43,7 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-days", default="1,3", help="days (light, soil moisture) of the training drives")
     parser.add_argument("--test-seed", type=int, default=22)
     parser.add_argument("--test-day", type=int, default=2)
-    parser.add_argument("--rate", type=float, default=0.5, help="replay rate of the test drive into the nodes")
+    parser.add_argument("--rate", type=float, default=None,
+                        help="replay rate of the test drive into the nodes (default 0.5; 0.25 for the line scanner, "
+                             "whose integrated cloud is coloured and classified with every camera frame)")
+    parser.add_argument("--imu", action=argparse.BooleanOptionalAction, default=None,
+                        help="simulate an IMU, whose roll/pitch the pose corrector then uses (default: for the line "
+                             "scanner, whose ground line cannot tell the chassis roll on a rough field)")
     parser.add_argument("--max-points", type=int, default=24000, help="training points (stratified subsample)")
     # C and gamma from a grid search on two validation drives (seeds 33/44, days 3/4), not on the test drive;
     # crop weighted 5x so that calling crop weed is costly (paper 000: the manipulator must spare the crop).
@@ -54,6 +61,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-feature-groups", action="store_true", help="skip the feature-group comparison")
     parser.add_argument("--reuse", action="store_true", help="reuse recordings and model already in --out")
     parser.add_argument("--random-state", type=int, default=0)
+
+
+#: Paper 000's result on boxwood (line scanner + camera, SVM on its selected feature groups).
+PAPER_000 = {"accuracy": 0.9541, "crop_to_weed_rate": 0.0039}
+
+
+def replay_rate(args: argparse.Namespace) -> float:
+    """``--rate``, or the sensor's default."""
+    return float(args.rate) if args.rate is not None else (0.25 if args.sensor == "linescan" else 0.5)
+
+
+def simulated_imu(args: argparse.Namespace) -> bool:
+    """``--imu``, or the sensor's default (on for the line scanner)."""
+    return bool(args.imu) if args.imu is not None else args.sensor == "linescan"
 
 
 # -- step 1: recordings -------------------------------------------------------------------------------------
@@ -83,6 +104,7 @@ def simulate_drives(args: argparse.Namespace, out: Path) -> dict[str, Path]:
             shutil.rmtree(paths[name])
         cmd = [sys.executable, "-m", "weedseg_ros.tools.simulate", "--preset", args.preset, "--sensor", args.sensor,
                "--seconds", str(args.seconds), "--seed", str(seed), "--day", str(day), "--out", str(paths[name])]
+        cmd += ["--imu"] if simulated_imu(args) else []
         log = open(out / f"simulate_{name}.log", "w")  # noqa: SIM115 - closed below
         processes[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log)
     for name, (process, log) in processes.items():
@@ -185,17 +207,18 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
                 published[scan_stamp[message.stamp_ns]] = time.monotonic()
 
         with BagReader(test_bag) as reader:
-            inputs = tuple(t for t in (lidar_topic, "/odom", "/camera/image_raw", "/camera/camera_info")
+            inputs = tuple(t for t in (lidar_topic, "/imu", "/odom", "/camera/image_raw", "/camera/camera_info")
                            if t in reader.topics)
             # /odom feeds both the scan integrator and the colouriser: wait for both to match.
             wait_topics = {t: 2 if t == "/odom" else 1 for t in inputs}
-            options = ReplayOptions(rate=args.rate, wait_for_subscribers_s=30.0, topics=inputs, wait_topics=wait_topics)
+            options = ReplayOptions(rate=replay_rate(args), wait_for_subscribers_s=30.0, topics=inputs,
+                                    wait_topics=wait_topics)
             replayer = Replayer(node, reader, options)
             with replayer:
                 replay = replayer.run(on_publish=on_publish)
         # Let the pipeline drain: stop once nothing new arrived for a few seconds.
         last_count, quiet_since = -1, time.monotonic()
-        while time.monotonic() - quiet_since < 4.0 / max(args.rate, 0.1) + 2.0:
+        while time.monotonic() - quiet_since < 4.0 / max(replay_rate(args), 0.1) + 2.0:
             with collector.lock:
                 count = len(collector.clouds)
             if count != last_count:
@@ -218,18 +241,24 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
 
 
 # -- step 4: scoring and the report -------------------------------------------------------------------------
-def score_online(collector: ClassifiedCollector) -> dict[str, Any]:
-    """Ground truth vs label of every visible point of every classified cloud that arrived."""
+def score_online(collector: ClassifiedCollector, scan_truth: Any = None) -> dict[str, Any]:
+    """Ground truth vs label of every visible point of every classified cloud that arrived.  The ground truth
+    is the clouds' ``gt_label`` field, or for clouds of line scans (a LaserScan carries none) the recording's
+    per-beam table ``scan_truth`` (:class:`~weedseg_ros.tools.gt_checks.ScanGroundTruth`)."""
     from weedseg_ros.core.cloud import visible_mask
     from weedseg_ros.tools.evaluate import classification_metrics
 
     truth, predicted, newest_xyz, newest_labels = [], [], [], []
-    for _, _, cloud in collector.clouds:
+    for stamp_ns, _, cloud in collector.clouds:
         names = cloud.dtype.names or ()
-        if "gt_label" not in names:
+        if "gt_label" in names:
+            gt = np.asarray(cloud["gt_label"])
+        elif scan_truth is not None:
+            gt = scan_truth.labels_of_cloud(cloud, stamp_ns)
+        else:
             raise WeedsegError("the classified cloud carries no gt_label: the recording has no ground truth")
         rows = visible_mask(cloud)
-        truth.append(np.asarray(cloud["gt_label"])[rows])
+        truth.append(gt[rows])
         predicted.append(np.asarray(cloud["label"])[rows])
         newest = rows & (np.asarray(cloud["age"]) < NEWEST_SCAN_AGE_S) if "age" in names else rows
         newest_xyz.append(np.column_stack([cloud["x"][newest], cloud["y"][newest], cloud["z"][newest]]))
@@ -292,12 +321,53 @@ def compare_feature_groups(train_table: Any, test_table: Any, out: Path, random_
     return rows, chart
 
 
+def roll_pitch_source(params: Any, recorded_topics: Any) -> str:
+    """Where the pose corrector's roll/pitch came from on a recording (its ``imu_mode``, the recording's /imu)."""
+    node = params.node("pose_corrector")
+    mode, sensor = str(node.get("imu_mode", "none")), str(node.get("sensor", "cloud3d"))
+    fit = "the ground line in the scan plane" if sensor == "linescan" else "the ground plane fit"
+    if mode != "none" and "/imu" in recorded_topics:
+        how = "replacing" if mode == "replace" else f"fused (IMU weight {node.get('imu_weight')}) with"
+        return f"the IMU (/imu, imu_mode {mode}: {how} {fit}'s; height z from {fit})"
+    limit = (" (without an IMU the chassis roll on a rough field is a known geometric limit: one line a metre ahead "
+             "does not see the roll the wheels set)" if sensor == "linescan" else "")
+    missing = f" (imu_mode {mode}, but the recording has no /imu)" if mode != "none" else ""
+    return f"{fit}{missing}{limit}"
+
+
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2%}"
+
+
 def _fmt(value: Any, digits: int = 4) -> str:
     if value is None:
         return "n/a"
     if isinstance(value, float):
         return f"{value:.{digits}f}"
     return str(value)
+
+
+def paper_000_section(facts: dict[str, Any]) -> list[str]:
+    """Paper 000's experiment next to its figures: each feature group alone and the iterative selection
+    (trained on the training drives, scored on held-out points), the model's held-out accuracy and crop -> weed
+    rate through the nodes, and the support-vector fraction (paper 000's estimate of the expected error)."""
+    m = facts["online"]["metrics"]
+    lines = ["## Paper 000's experiment", "",
+             f"Paper 000 (line scanner + camera over boxwood): accuracy {PAPER_000['accuracy']:.2%}, boxwood -> weed "
+             f"{PAPER_000['crop_to_weed_rate']:.2%}.  This run ({facts['sensor']}): held-out accuracy through the nodes "
+             f"{_percent(m['accuracy'])}, crop -> weed {_percent(m['crop_to_weed_rate'])}, "
+             f"support-vector fraction {_fmt(facts['sv_fraction'])}.", ""]
+    if facts.get("feature_groups"):
+        best = max((row for row in facts["feature_groups"] if not row[0].endswith(" alone")), key=lambda r: r[1],
+                   default=None)
+        lines += ["Feature groups (paper 000, Fig. 5/6), fixed C / gamma, held-out points:", "",
+                  "| feature set | accuracy |", "|---|---|"]
+        lines += [f"| {name} | {_fmt(acc)} |" for name, acc in facts["feature_groups"]]
+        if best is not None:
+            lines += ["", f"Best selection: {best[0]} ({best[1]:.2%}; paper 000 {PAPER_000['accuracy']:.2%})."]
+    else:
+        lines.append("(feature-group comparison skipped: --no-feature-groups)")
+    return lines + [""]
 
 
 def write_report(out: Path, facts: dict[str, Any]) -> Path:
@@ -309,6 +379,9 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
         "# weedseg_ros demo report", "",
         f"Simulated {facts['preset']} field, {facts['sensor']} + camera; training drives (seed, day) {facts['train_runs']}, "
         f"held-out test drive seed {facts['test_seed']} day {facts['test_day']} (other plants, other light).",
+        "", f"Roll/pitch of base_link: {facts['roll_pitch_source']}; RMS error against the simulator's true pose "
+        f"on the test drive (the pose stage offline): roll {facts['pose_rms']['roll_deg']:.2f} deg, pitch "
+        f"{facts['pose_rms']['pitch_deg']:.2f} deg, z {facts['pose_rms']['z_cm']:.2f} cm.",
         "", "## Held-out test drive, through the five nodes over DDS", "",
         f"- classified clouds received on /weedseg/classified: {facts['clouds_received']} "
         f"(scans replayed: {facts['scans_replayed']}, frame {', '.join(sorted(facts['frame_ids']))})",
@@ -338,11 +411,7 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
               f"class weights {facts['class_weight']}; labels smoothed over plant objects (smoothing.*)",
               f"- training points {facts['n_train']}, support-vector fraction {_fmt(facts['sv_fraction'])} "
               "(paper 000's estimate of the expected error)", ""]
-    if facts.get("feature_groups"):
-        lines += ["## Feature groups (paper 000, Fig. 5/6)", "", "| feature set | accuracy |", "|---|---|"]
-        for name, acc in facts["feature_groups"]:
-            lines.append(f"| {name} | {_fmt(acc)} |")
-        lines.append("")
+    lines += paper_000_section(facts)
     lines += ["## Pictures", ""] + [f"![{title}]({Path(p).name})" for title, p in facts["plots"].items()]
     lines += ["", f"Wall time of the whole demo: {facts['wall_s']:.0f} s.", ""]
     path = out / "report.md"
@@ -391,7 +460,7 @@ def run(args: argparse.Namespace) -> int:
         feature_groups, chart = compare_feature_groups(train_table, test_table, out, args.random_state)
         plots["feature-group comparison (paper 000, Fig. 5/6)"] = chart
 
-    print(f"[demo] 3/4 five nodes over DDS, replaying the test drive at rate {args.rate} ...", flush=True)
+    print(f"[demo] 3/4 five nodes over DDS, replaying the test drive at rate {replay_rate(args)} ...", flush=True)
     graph = run_graph(args, out, bags["test"], model_path)
     collector: ClassifiedCollector = graph["collector"]
     bad_exits = {n: c for n, c in graph["exit_codes"].items() if c not in (0, -2, 130)}
@@ -399,7 +468,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"[demo] warning: node exit codes {bad_exits}; logs in {out / 'logs'}", file=sys.stderr)
 
     print("[demo] 4/4 scoring and report ...", flush=True)
-    online = score_online(collector)
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.tools.gt_checks import ScanGroundTruth, ground_pose_errors
+    from weedseg_ros.tools.runner import OfflineGraph
+
+    online = score_online(collector, ScanGroundTruth.from_bag(bags["test"]) if args.sensor == "linescan" else None)
+    test_params = GraphParameters.from_files(recording_param_files(bags["test"], REPO_CONFIG))
+    with BagReader(bags["test"]) as reader:
+        source = roll_pitch_source(test_params, reader.topics)
+    pose_errors = ground_pose_errors(bags["test"], OfflineGraph(test_params, extract_features=False))
+    pose_rms = dict(zip(("roll_deg", "pitch_deg", "z_cm"), (np.sqrt(np.mean(pose_errors ** 2, axis=0))
+                                                             * (180.0 / np.pi, 180.0 / np.pi, 100.0)).tolist()))
     plots["classified top view (newest scan of every cloud)"] = plot_top_view(
         online["top_xyz"], online["top_labels"], out / "classified_top_view.png", "classified field (online)")
     plots["confusion matrix"] = plot_confusion_matrix(online["metrics"], out / "confusion_matrix.png")
@@ -410,7 +489,8 @@ def run(args: argparse.Namespace) -> int:
     summary = model.metadata.get("training", {})
     facts = {
         "preset": args.preset, "sensor": args.sensor, "train_runs": training_runs(args),
-        "test_seed": args.test_seed, "test_day": args.test_day, "rate": args.rate,
+        "test_seed": args.test_seed, "test_day": args.test_day, "rate": replay_rate(args),
+        "roll_pitch_source": source, "pose_rms": pose_rms,
         "online": online, "offline_accuracy": offline_accuracy,
         "clouds_received": len(collector.clouds), "scans_replayed": len(graph["published"]),
         "frame_ids": collector.frame_ids, "latency": latencies(collector, graph["published"]),
@@ -425,6 +505,7 @@ def run(args: argparse.Namespace) -> int:
     (out / "summary.json").write_text(json.dumps({
         "accuracy": m["accuracy"], "mcc": m["mcc"], "crop_to_weed_rate": m["crop_to_weed_rate"],
         "offline_accuracy": offline_accuracy, "clouds_received": len(collector.clouds),
+        "support_vector_fraction": facts["sv_fraction"], "roll_pitch_source": source, "pose_rms": pose_rms,
         "latency": facts["latency"], "wall_s": facts["wall_s"]}, indent=2))
     print(f"[demo] accuracy {m['accuracy']:.4f}  MCC {m['mcc']:.4f}  crop->weed {_fmt(m['crop_to_weed_rate'])}  "
           f"(offline {offline_accuracy:.4f}); {len(collector.clouds)} classified clouds; "

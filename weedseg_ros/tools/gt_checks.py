@@ -6,10 +6,9 @@ Only the evaluation tools use these: nothing on the robot reads ground truth.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Mapping
-
-import dataclasses
 
 import numpy as np
 
@@ -18,7 +17,7 @@ from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.errors import BagError
 
 __all__ = ["LABEL_IMAGE_TOPIC", "TRUE_POSE_TOPIC", "SCAN_POINTS_TOPIC", "ScanGroundTruth", "label_images",
-           "colour_agreement", "class_agreement", "run_with_true_pose"]
+           "colour_agreement", "class_agreement", "run_with_true_pose", "ground_pose_errors"]
 
 LABEL_IMAGE_TOPIC = "/sim/label_image"
 TRUE_POSE_TOPIC = "/sim/true_pose"
@@ -222,6 +221,46 @@ def run_with_true_pose(bag_dir: str | Path, graph):
                 yield from graph._integrated(graph.integration.add_scan(stamp_ns, in_base))
             else:
                 yield from graph.feed(message.topic, msg)
+
+
+def ground_pose_errors(bag_dir: str | Path, graph) -> np.ndarray:
+    """(N, 3) error of the pose stage's roll, pitch [rad] and z [m] for every scan of a simulated recording,
+    against ``/sim/true_pose`` (``T_odom_base_link``, interpolated to the scan stamp; its roll, pitch and
+    height are those of base_link over the field's level ground plane).  Only the graph's pose stage runs
+    (the IMU fed as the graph feeds it); scans before the first or after the last true pose are left out."""
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.core.transforms import rpy_from_rotation
+    from weedseg_ros.msgs.geometry import pose_to_matrix
+    from weedseg_ros.msgs.time import stamp_to_ns
+    from weedseg_ros.tools.cli import in_namespace
+
+    true_pose_topic = in_namespace(TRUE_POSE_TOPIC, graph.namespace)
+    scan_topic = graph.topics["scan" if graph.sensor == "linescan" else "cloud"]
+    true_stamps, true_poses, estimates = [], [], []
+    with BagReader(bag_dir) as reader:
+        if true_pose_topic not in reader.topics:
+            raise BagError(f"{bag_dir} has no {true_pose_topic}: not a simulated recording")
+        for message in reader.messages([scan_topic, graph.topics["imu"], true_pose_topic]):
+            msg = reader.decode(message)
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            if message.topic == true_pose_topic:
+                true_stamps.append(stamp_ns)
+                true_poses.append(pose_to_matrix(msg.pose))
+            elif message.topic == scan_topic:
+                _, estimate = graph.pose.process(graph.decode_scan(scan_topic, msg, stamp_ns), stamp_ns)
+                estimates.append((stamp_ns, estimate.roll, estimate.pitch, estimate.z))
+            else:
+                graph.feed(message.topic, msg)
+    if not true_stamps or not estimates:
+        raise BagError(f"{bag_dir} holds no scans or no true poses")
+    order = np.argsort(true_stamps)
+    t_true = np.asarray(true_stamps, np.float64)[order]
+    poses = np.asarray(true_poses)[order]
+    roll, pitch, _ = rpy_from_rotation(poses[:, :3, :3])
+    est = np.asarray(estimates, np.float64)
+    est = est[(est[:, 0] >= t_true[0]) & (est[:, 0] <= t_true[-1])]
+    truth = np.column_stack([np.interp(est[:, 0], t_true, v) for v in (roll, pitch, poses[:, 2, 3])])
+    return est[:, 1:] - truth
 
 
 def agreement_over_frames(frames: Mapping[int, np.ndarray], image_stamps: Mapping[int, int],

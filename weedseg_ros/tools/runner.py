@@ -241,8 +241,6 @@ class OfflineGraph:
 
     def _feed(self, topic: str, msg: Any) -> list[FrameResult]:
         from weedseg_ros.msgs.geometry import imu_to_rotation, odometry_to_matrix
-        from weedseg_ros.msgs.laserscan import scan_to_cloud
-        from weedseg_ros.msgs.pointcloud2 import cloud_to_array
         from weedseg_ros.msgs.time import stamp_to_ns
 
         topics = self.topics
@@ -259,18 +257,26 @@ class OfflineGraph:
         if topic == topics["imu"]:
             self.pose.corrector.update_imu_orientation(stamp_ns, imu_to_rotation(msg), msg.header.frame_id)
             return []
-        if topic == topics["cloud"] and self.sensor != "linescan":
-            scan = np.array(cloud_to_array(msg, keep_organized=True), copy=True)
-        elif topic == topics["scan"] and self.sensor == "linescan":
-            scan = scan_to_cloud(msg)
-            if self.scan_truth is not None:
-                scan = self.scan_truth.attach_to_scan(scan, stamp_ns)
-        else:
+        scan = self.decode_scan(topic, msg, stamp_ns)
+        if scan is None:
             return []
         levelled, estimate = self.pose.process(scan, stamp_ns)
         self.last_ground = (float(estimate.roll), float(estimate.pitch), float(estimate.z))
         self.colourisation.add_ground(stamp_ns, estimate.T_footprint_base)
         return self._integrated(self.integration.add_scan(stamp_ns, levelled))
+
+    def decode_scan(self, topic: str, msg: Any, stamp_ns: int) -> np.ndarray | None:
+        """The pose stage's input from a message of the lidar topic (a 3-D cloud, or a LaserScan's returns with
+        the recording's ground truth when it has some), None for any other topic."""
+        from weedseg_ros.msgs.laserscan import scan_to_cloud
+        from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+
+        if topic == self.topics["cloud"] and self.sensor != "linescan":
+            return np.array(cloud_to_array(msg, keep_organized=True), copy=True)
+        if topic == self.topics["scan"] and self.sensor == "linescan":
+            scan = scan_to_cloud(msg)
+            return scan if self.scan_truth is None else self.scan_truth.attach_to_scan(scan, stamp_ns)
+        return None
 
     def _integrated(self, ready: Iterable[tuple[int, np.ndarray]]) -> list[FrameResult]:
         frames = []
