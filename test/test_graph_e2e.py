@@ -141,6 +141,37 @@ def scan_count(bag: Path, topic: str = "/lidar/points") -> int:
         return sum(1 for _ in reader.messages([topic]))
 
 
+def classified_clouds(nodes: NodeProcesses, drive: Path, topics: tuple[str, ...] = INPUT_TOPICS,
+                      wait_topics: tuple[str, ...] = WAIT_TOPICS, rate: float = RATE) -> tuple[list, dict[str, str]]:
+    """The /weedseg/classified messages of ``nodes`` fed the replayed ``drive``, and the nodes' log tails."""
+    from sensor_msgs.msg import PointCloud2
+
+    listener = Listener({"/weedseg/classified": (PointCloud2, "reliable")})
+    try:
+        with nodes:
+            nodes.wait_ready(listener.node, timeout_s=90)
+            result = replay(drive, topics, wait_topics, rate)
+            assert result.returncode == 0, result.stderr
+            wait_quiet(listener, "/weedseg/classified", quiet_s=10.0)
+            assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}
+            logs = {n: nodes.log(n)[-1500:] for n in nodes.nodes}
+    finally:
+        listener.close()
+    return listener.messages["/weedseg/classified"], logs
+
+
+def label_agreement(online: dict[int, np.ndarray], offline: dict[int, np.ndarray]) -> tuple[int, int, int]:
+    """(online points, of them the same return offline, of those with the same label) over common stamps."""
+    matched = same = total = 0
+    for stamp in sorted(set(online) & set(offline)):
+        a, b = online[stamp], offline[stamp].reshape(-1)
+        ia, ib = same_returns(a, b)
+        total += a.shape[0]
+        matched += ia.size
+        same += int(np.count_nonzero(a["label"][ia] == b["label"][ib]))
+    return total, matched, same
+
+
 def test_three_nodes_colour_the_replayed_drive_correctly(drive: Path):
     from sensor_msgs.msg import Image, PointCloud2
 
@@ -270,15 +301,12 @@ def test_a_namespaced_graph_colours_a_drive_of_compressed_images_replayed_into_i
 
 @pytest.mark.parametrize("one_process", [False, True], ids=["five_processes", "weedseg_all"])
 def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: Path, model_path: Path, one_process: bool):
-    from sensor_msgs.msg import PointCloud2
-
     from weedseg_ros.core.model_file import load_model
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
     from weedseg_ros.msgs.time import stamp_to_ns
     from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES
     from weedseg_ros.tools.runner import run_recording
 
-    listener = Listener({"/weedseg/classified": (PointCloud2, "reliable")})
     model = {"feature_extractor:model_path" if one_process else "model_path": str(model_path)}
     if one_process:  # the node name is part of the parameter name: one process holds all five nodes
         model["classifier:model_path"] = str(model_path)
@@ -287,19 +315,9 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
     else:
         nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
                               node_parameters={n: model for n in ("feature_extractor", "classifier")}, env={"OPENBLAS_NUM_THREADS": "1"})
-    try:
-        with nodes:
-            nodes.wait_ready(listener.node, timeout_s=90)
-            result = replay(drive, INPUT_TOPICS)
-            assert result.returncode == 0, result.stderr
-            wait_quiet(listener, "/weedseg/classified", quiet_s=10.0)
-            assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}
-            logs = {n: nodes.log(n)[-1500:] for n in nodes.nodes}
-    finally:
-        listener.close()
-
+    messages, logs = classified_clouds(nodes, drive)
     online = {}
-    for msg in listener.messages["/weedseg/classified"]:
+    for msg in messages:
         assert msg.header.frame_id == "odom"
         cloud = np.array(cloud_to_array(msg), copy=True)
         assert {"x", "y", "z", "rgb", "label", "confidence", "gt_label", "ring", "intensity"} <= set(cloud.dtype.names)
@@ -314,13 +332,7 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
     assert len(common) >= 0.7 * len(online)
     # The same lidar return (same ring and firing time, within 1 cm: the ground estimates of online and
     # offline may differ where a message was lost on the way) must get the same label.
-    matched = same = total = 0
-    for stamp in common:
-        a, b = online[stamp], offline[stamp].reshape(-1)
-        ia, ib = same_returns(a, b)
-        total += a.shape[0]
-        matched += ia.size
-        same += int(np.count_nonzero(a["label"][ia] == b["label"][ib]))
+    total, matched, same = label_agreement(online, offline)
     assert matched >= 0.95 * total, f"only {matched} of {total} online points were classified offline too"
     assert same >= 0.99 * matched, f"online and offline labels agree on {same / matched:.4f} of {matched} points"
 
@@ -348,8 +360,6 @@ def test_five_nodes_classify_a_replayed_line_scan_drive_like_the_offline_runner(
     point and, scored with the simulator's per-beam ground truth, are mostly right."""
     import dataclasses
 
-    from sensor_msgs.msg import PointCloud2
-
     from weedseg_ros.core.features import FeatureConfig
     from weedseg_ros.core.model_file import load_model, save_model
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
@@ -370,42 +380,29 @@ def test_five_nodes_classify_a_replayed_line_scan_drive_like_the_offline_runner(
     model_path = save_model(tmp_path / "model.npz", train_model(
         table, table.gt_label, "svm", grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0, max_points=3000))
 
-    listener = Listener({"/weedseg/classified": (PointCloud2, "reliable")})
     nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
                           node_parameters={n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")},
                           env={"OPENBLAS_NUM_THREADS": "1"})
-    try:
-        with nodes:
-            nodes.wait_ready(listener.node, timeout_s=90)
-            result = replay(drive, ("/scan", "/imu", "/odom", "/camera/image_raw", "/camera/camera_info"),
-                            ("/scan", "/imu", "/odom=2", "/camera/image_raw", "/camera/camera_info"), rate=LINESCAN_RATE)
-            assert result.returncode == 0, result.stderr
-            wait_quiet(listener, "/weedseg/classified", quiet_s=10.0)
-            assert not nodes.exited(), {n: nodes.log(n)[-2000:] for n in nodes.exited()}
-            logs = {n: nodes.log(n)[-1500:] for n in nodes.nodes}
-    finally:
-        listener.close()
-
+    messages, logs = classified_clouds(nodes, drive, ("/scan", "/imu", "/odom", "/camera/image_raw", "/camera/camera_info"),
+                                       ("/scan", "/imu", "/odom=2", "/camera/image_raw", "/camera/camera_info"), LINESCAN_RATE)
     online = {}
-    for msg in listener.messages["/weedseg/classified"]:
+    for msg in messages:
         cloud = np.array(cloud_to_array(msg), copy=True)
         assert {"x", "y", "z", "rgb", "label", "confidence", "angle", "range", "time", "age"} <= set(cloud.dtype.names)
         online[stamp_to_ns(msg.header.stamp)] = cloud
     offline = {r.stamp_ns: r.classified for r in run_recording(drive, model=load_model(model_path))}
     assert len(online) >= 0.7 * len(offline) > 0, (len(online), len(offline), logs)
+    total, matched, same = label_agreement(online, offline)
     truth = ScanGroundTruth.from_bag(drive)
-    matched = same = total = scored = correct = 0
-    for stamp in sorted(set(online) & set(offline)):
-        a, b = online[stamp], offline[stamp].reshape(-1)
-        ia, ib = same_returns(a, b)
-        total, matched = total + a.shape[0], matched + ia.size
-        same += int(np.count_nonzero(a["label"][ia] == b["label"][ib]))
-        gt = truth.labels_of_cloud(a, stamp)
+    scored = correct = 0
+    for stamp, cloud in online.items():
+        gt = truth.labels_of_cloud(cloud, stamp)
         known = gt <= 2
-        scored, correct = scored + int(known.sum()), correct + int(np.count_nonzero(a["label"][known] == gt[known]))
+        scored, correct = scored + int(known.sum()), correct + int(np.count_nonzero(cloud["label"][known] == gt[known]))
     assert matched >= 0.95 * total, f"only {matched} of {total} online points were classified offline too"
     assert same >= 0.99 * matched, f"online and offline labels agree on {same / matched:.4f} of {matched} points"
-    assert scored >= 0.95 * total and correct / scored > 0.9, (scored, total, correct / max(scored, 1))
+    points = sum(cloud.shape[0] for cloud in online.values())
+    assert scored >= 0.95 * points and correct / scored > 0.9, (scored, points, correct / max(scored, 1))
 
 
 def test_true_pose_oracle_runs_the_pose_stage_range_smoothing(drive: Path):
