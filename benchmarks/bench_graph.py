@@ -34,7 +34,7 @@ from weedseg_ros.tools import demo  # noqa: E402
 
 def simulate(out: Path, seconds: float) -> dict[str, Path]:
     args = argparse.Namespace(preset="boxwood", sensor="vlp16", seconds=seconds, train_seeds="11", train_days="1",
-                              test_seed=22, test_day=2, reuse=True)
+                              test_seed=22, test_day=2, reuse=True, imu=None)
     return demo.simulate_drives(args, out)
 
 
