@@ -231,28 +231,33 @@ def test_a_scan_waiting_longer_than_max_wait_is_dropped_and_never_placed() -> No
 def test_the_coloured_cloud_keeps_the_points_an_earlier_image_saw_and_drops_the_never_seen() -> None:
     """With drop_invalid a point seen once stays in the coloured cloud (visible 0) while it is in the buffer,
     so the classified cloud keeps its label after it left the image; a cloud without ids keeps what is visible."""
+    from weedseg_ros.core.camera import PinholeCamera
+
+    camera = PinholeCamera.from_intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5)
+    image = np.zeros((480, 640, 3), np.uint8)
+
+    def frame(stage, point_ids, in_view):
+        """Points 1 m in front of the camera (optical frame = odom), in the image where ``in_view``."""
+        cloud = np.zeros(len(point_ids), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("point_id", "u4")])
+        cloud["point_id"] = point_ids
+        cloud["x"] = np.where(in_view, 0.0, 5.0)  # 5 m sideways at 1 m depth: outside the image
+        cloud["z"] = 1.0
+        return stage.colouriser.colourise(cloud, image, camera, np.eye(4), select=stage_select(stage, cloud))
+
+    def stage_select(stage, cloud):
+        return lambda visible: stage.seen.update(cloud["point_id"], visible)
 
     def unused(item):
         raise AssertionError("decode called")
 
-    def coloured(point_ids, visible):
-        cloud = np.zeros(len(point_ids), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("point_id", "u4"),
-                                                ("visible", "u1")])
-        cloud["point_id"], cloud["visible"] = point_ids, visible
-        return cloud
-
     stage = ColourisationStage(
-        ColouriserConfig(drop_invalid=True), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
-        decode_cloud=unused, decode_image=unused, decode_camera=unused)
-    first = stage._keep_seen(coloured([1, 2, 3], [1, 0, 0]))
+        ColouriserConfig(drop_invalid=True, occlusion_test=False), SyncConfig(), OdometryConfig(),
+        ColourisationWaitConfig(), np.eye(4), decode_cloud=unused, decode_image=unused, decode_camera=unused)
+    first = frame(stage, [1, 2, 3], [True, False, False])
     assert first["point_id"].tolist() == [1] and first["visible"].tolist() == [1]
-    second = stage._keep_seen(coloured([1, 2, 3, 4], [0, 1, 0, 0]))
+    second = frame(stage, [1, 2, 3, 4], [False, True, False, False])
     assert second["point_id"].tolist() == [1, 2] and second["visible"].tolist() == [0, 1]
-    plain = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("visible", "u1")])
-    plain["visible"] = [1, 0, 1]
-    kept = stage._keep_seen(plain)
+    plain = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    plain["x"], plain["z"] = [0.0, 5.0, 0.0], 1.0
+    kept = stage.colouriser.colourise(plain, image, camera, np.eye(4))  # no ids: drop_invalid as it was
     assert kept.size == 2 and "visible" not in kept.dtype.names
-    everything = ColourisationStage(
-        ColouriserConfig(drop_invalid=False), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
-        decode_cloud=unused, decode_image=unused, decode_camera=unused)
-    assert everything._keep_seen(coloured([1, 2], [0, 0])).size == 2

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -151,8 +152,14 @@ class Colouriser:
         rgb_image: np.ndarray,
         camera: PinholeCamera,
         T_cam_odom: np.ndarray,
+        *,
+        select: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> np.ndarray:
-        """Cloud with ``rgb``, ``u``, ``v`` (and ``visible``) added; counts are left in ``last_stats``."""
+        """Cloud with ``rgb``, ``u``, ``v`` (and ``visible``) added; counts are left in ``last_stats``.
+
+        ``select(visible) -> row mask``, given, chooses the points to keep (flat, with the ``visible`` flag)
+        instead of ``drop_invalid``: e.g. the points seen now or by an earlier image.
+        """
         cfg = self.config
         require_xyz(cloud_odom)
         image = _check_image(rgb_image, camera)
@@ -196,7 +203,12 @@ class Colouriser:
         )
 
         fields = {"rgb": rgb, "u": uv[:, 0].astype(np.float32), "v": uv[:, 1].astype(np.float32)}
-        if not cfg.drop_invalid:
+        if select is not None:
+            keep = np.asarray(select(visible), bool)
+            fields["visible"] = visible.astype(np.uint8)
+            base = flat[keep]
+            fields = {name: values[keep] for name, values in fields.items()}
+        elif not cfg.drop_invalid:
             fields["visible"] = visible.astype(np.uint8)
             base = cloud_odom
         else:

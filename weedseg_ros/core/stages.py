@@ -521,9 +521,7 @@ class ColourisationStage:
                  decode_camera: Callable[[Any], PinholeCamera], check_image: Callable[[Any], None] | None = None,
                  on_drop: DropCallback = _ignore_drop, on_warning: WarningCallback = _ignore_warning,
                  on_unmatched: DropCallback = _ignore_drop) -> None:
-        self.drop_invalid = colouriser_config.drop_invalid
-        # The stage drops the unseen points itself: it keeps those an earlier image saw too (SeenPoints).
-        self.colouriser = Colouriser(dataclasses.replace(colouriser_config, drop_invalid=False))
+        self.colouriser = Colouriser(colouriser_config)
         self.seen = SeenPoints()
         self.sync = sync
         self.wait = wait
@@ -659,20 +657,10 @@ class ColourisationStage:
                 f"camera info describes a {camera.image_size[0]}x{camera.image_size[1]} image, the image is {width}x{height}",
             )
         cloud = self.decode_cloud(cloud_item)
-        coloured = self.colouriser.colourise(cloud, rgb, camera, T_cam_odom)
-        return ColouredFrame(cloud_ns, self._keep_seen(coloured), rgb, image_item, image_ns, T_cam_odom)
-
-    def _keep_seen(self, coloured: np.ndarray) -> np.ndarray:
-        """With ``drop_invalid``: the points seen now or (by ``point_id``) by an earlier image, flat, with the
-        ``visible`` flag of this image; without ids the points seen now, without the flag (all are visible)."""
-        if not self.drop_invalid:
-            return coloured
-        flat = coloured.reshape(-1)
-        visible = flat["visible"] != 0
-        ids = point_ids(flat)
-        if ids is None:
-            return drop_fields(flat[visible], ["visible"])
-        return flat[self.seen.update(ids, visible)]
+        ids = point_ids(cloud) if self.colouriser.config.drop_invalid else None
+        select = None if ids is None else (lambda visible: self.seen.update(ids, visible))
+        coloured = self.colouriser.colourise(cloud, rgb, camera, T_cam_odom, select=select)
+        return ColouredFrame(cloud_ns, coloured, rgb, image_item, image_ns, T_cam_odom)
 
 
 # -- stage 4: features --------------------------------------------------------------------------------------
