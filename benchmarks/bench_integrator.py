@@ -7,7 +7,12 @@ odom and crops it with numpy (``cloud.concatenate`` of ``with_xyz`` copies), whi
 per-scan bounding boxes save.  Prints median / 90th percentile wall and CPU times and ratios.
 Target: <= 10 ms per scan (insert + integrated).
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_integrator.py [--scans 60]
+Per-point times: ``insert`` of a 30k-point scan whose points all have their own time (Velodyne-like, spread
+over 0.1 s; odometry at 50 Hz), vectorised placement against the per-distinct-time reference (one 4x4 pose per
+distinct time, ``test_integrator.PerTimeIntegrator``) and against the same scan without the time field,
+interleaved in one run.  Target: <= 3 ms per scan.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_integrator.py [--scans 60] [--inserts 60]
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "test"))
 
 from _timing import WallCpuTimer  # noqa: E402
-from test_ground_scene import MOUNT, NOMINAL_HEIGHT, vlp16_scan  # noqa: E402
+from test_ground_scene import MOUNT, NOMINAL_HEIGHT, VELODYNE_DTYPE, vlp16_scan  # noqa: E402
+from test_integrator import PerTimeIntegrator  # noqa: E402
 
 from weedseg_ros.core import cloud as cloudlib  # noqa: E402
 from weedseg_ros.core.config import replace  # noqa: E402
@@ -70,9 +76,55 @@ def _time(label: str, run, scans: int, baseline: float | None = None) -> float:
     return cpu_med
 
 
+def _timed_points_scan(n: int, seed: int = 0) -> np.ndarray:
+    """Velodyne-layout scan of ``n`` ground/plant points, every one with its own ``time`` in [0, 0.1 s)."""
+    rng = np.random.default_rng(seed)
+    cloud = np.zeros(n, dtype=VELODYNE_DTYPE)
+    azimuth, distance = rng.uniform(-np.pi, np.pi, n), rng.uniform(1.0, 20.0, n)
+    cloud["x"], cloud["y"] = distance * np.cos(azimuth), distance * np.sin(azimuth)
+    cloud["z"] = rng.uniform(-0.05, 0.6, n)
+    cloud["intensity"] = rng.uniform(0.0, 100.0, n)
+    cloud["ring"] = np.arange(n) % 16
+    cloud["time"] = np.arange(n) * (0.1 / n)  # firing order: rising, all distinct
+    return cloud
+
+
+def bench_point_times(inserts: int, n: int = 30_000) -> None:
+    """Median CPU ms of insert per scan: vectorised per-point poses, per-distinct-time reference, no times."""
+    cloud = _timed_points_scan(n)
+    offsets = np.rint(cloud["time"].astype(np.float64) * 1e9).astype(np.int64)
+    history = PoseHistory(10 ** 12)
+    for k in range(5 * inserts + 10):  # 50 Hz, driving 1 m/s while turning 0.3 rad/s
+        history.add(k * 20_000_000, planar_transform(0.02 * k, 0.004 * k, 0.006 * k))
+    config = IntegratorConfig(max_scans=10)
+    runs = {"vectorised per-point poses": (ScanIntegrator(config), True),
+            "per-distinct-time reference": (PerTimeIntegrator(config), True),
+            "no time field": (ScanIntegrator(config), False)}
+    timers = {label: WallCpuTimer() for label in runs}
+    for i in range(inserts):  # interleaved: a load change hits all three alike
+        stamp = (i + 1) * SCAN_NS
+        pose = history.at(stamp)
+        for label, (integrator, timed) in runs.items():
+            with timers[label]:
+                integrator.insert(cloud, stamp, pose, point_times=stamp + offsets if timed else None,
+                                  history=history if timed else None)
+    skip = min(5, inserts // 2)
+    cpu = {label: float(np.median(timer.cpu[skip:]) * 1e3) for label, timer in timers.items()}
+    wall = {label: float(np.median(timer.wall[skip:]) * 1e3) for label, timer in timers.items()}
+    print(f"\ninsert of a {n}-point scan, {np.unique(offsets).size} distinct point times over 0.1 s, "
+          f"odometry 50 Hz ({inserts} scans, medians)")
+    reference = cpu["per-distinct-time reference"]
+    for label in runs:
+        print(f"  {label:<30} cpu {cpu[label]:6.2f} ms  wall {wall[label]:6.2f} ms  "
+              f"x{reference / cpu[label]:5.2f} vs the per-distinct-time reference")
+    print(f"  per-point time cost over the no-time insert: {cpu['vectorised per-point poses'] - cpu['no time field']:.2f}"
+          f" ms (reference {reference - cpu['no time field']:.2f} ms); target <= 3 ms per scan")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", type=int, default=60)
+    parser.add_argument("--inserts", type=int, default=60)
     args = parser.parse_args()
     corrector = PoseCorrector(GroundConfig(lidar_to_base=MOUNT, nominal_height=NOMINAL_HEIGHT))
     levelled = [corrector.process(vlp16_scan(0.01, -0.01, 0.3, seed=i), (i + 1) * SCAN_NS)[0] for i in range(8)]
@@ -104,6 +156,7 @@ def main() -> None:
         return integrator.add(cloud, stamp, history.at(stamp), point_times=times, history=history)
 
     _time("  per-point poses from a 100 Hz PoseHistory", per_point, args.scans, naive)
+    bench_point_times(args.inserts)
 
 
 if __name__ == "__main__":

@@ -14,11 +14,34 @@ from weedseg_ros.core.integrator import (
     voxel_representatives,
 )
 from weedseg_ros.core.odometry import PoseHistory
-from weedseg_ros.core.transforms import planar_transform
+from weedseg_ros.core.transforms import invert_transform, planar_transform
 from weedseg_ros.errors import ConfigError, PointCloudFormatError, PoseUnavailableError, StampError
 
 MS = 1_000_000
 WIDE = IntegratorConfig(x_min=-100.0, x_max=100.0, y_min=-100.0, y_max=100.0)
+
+
+def per_time_placement(local: np.ndarray, stamp: int, pose: np.ndarray, times: np.ndarray | None,
+                       history: PoseHistory | None) -> np.ndarray:
+    """Reference for ``ScanIntegrator._placed``: one 4x4 pose per distinct point time (``at_many``), applied
+    per point (the integrator's placement before it was vectorised)."""
+    if times is None or history is None:
+        return local @ pose[:3, :3].T + pose[:3, 3]
+    anchor = pose @ invert_transform(history.at(stamp))
+    distinct, which = np.unique(times, return_inverse=True)
+    poses = anchor @ history.at_many(distinct)  # (U, 4, 4) T_odom_fp at each distinct point time
+    which = which.reshape(-1)
+    points = np.empty_like(local)
+    for axis in range(3):
+        rows = poses[which, axis]  # (N, 4)
+        points[:, axis] = rows[:, 0] * local[:, 0] + rows[:, 1] * local[:, 1] + rows[:, 2] * local[:, 2] + rows[:, 3]
+    return points
+
+
+class PerTimeIntegrator(ScanIntegrator):
+    """The integrator with the per-distinct-time reference placement (tests and benchmarks/bench_integrator)."""
+
+    _placed = staticmethod(per_time_placement)
 
 
 def _scan(n: int = 50, *, seed: int = 0, scan_id: int = 0) -> np.ndarray:

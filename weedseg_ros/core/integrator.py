@@ -20,7 +20,7 @@ import numpy as np
 from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.odometry import PoseHistory
-from weedseg_ros.core.transforms import check_transform, invert_transform, rotation_angle
+from weedseg_ros.core.transforms import check_transform, interpolate_points, invert_transform, rotation_angle
 from weedseg_ros.errors import ConfigError, PointCloudFormatError, StampError
 
 __all__ = ["IntegratorConfig", "ScanIntegrator", "AddReport", "point_stamps", "voxel_representatives"]
@@ -210,6 +210,17 @@ class ScanIntegrator:
         self.stats["evicted"] += evicted
         return evicted
 
+    @staticmethod
+    def _placed(local: np.ndarray, stamp: int, pose: np.ndarray, times: np.ndarray | None,
+                history: PoseHistory | None) -> np.ndarray:
+        """Points ``local`` (N, 3, base_footprint) in odom: each at its own time's pose (anchored to ``pose``,
+        see :meth:`insert`) when both ``times`` and ``history`` are given, else all at ``pose``."""
+        if times is None or history is None:
+            return cloudlib.transform_points(pose, local)
+        anchor = pose @ invert_transform(history.at(stamp))
+        brackets = history.brackets(times)
+        return interpolate_points(brackets.start, brackets.end, brackets.pair, brackets.alpha, local, anchor)
+
     def insert(
         self,
         cloud_fp: np.ndarray,
@@ -272,18 +283,7 @@ class ScanIntegrator:
         local = cloudlib.xyz(fields)
         if times is not None:
             times = times[finite]
-        if times is not None and history is not None:
-            anchor = pose @ invert_transform(history.at(stamp))
-            distinct, which = np.unique(times, return_inverse=True)  # drivers stamp whole firings alike
-            poses = anchor @ history.at_many(distinct)  # (U, 4, 4) T_odom_fp at each distinct point time
-            which = which.reshape(-1)
-            points = np.empty_like(local)
-            for axis in range(3):
-                rows = poses[which, axis]  # (N, 4)
-                points[:, axis] = (rows[:, 0] * local[:, 0] + rows[:, 1] * local[:, 1] + rows[:, 2] * local[:, 2]
-                                   + rows[:, 3])
-        else:
-            points = cloudlib.transform_points(pose, local)
+        points = self._placed(local, stamp, pose, times, history)
         lower = points.min(axis=0) if points.shape[0] else np.zeros(3)
         upper = points.max(axis=0) if points.shape[0] else np.zeros(3)
         self._dtype = flat.dtype

@@ -33,6 +33,7 @@ __all__ = [
     "CLOCK_JUMP_NS",
     "PoseHistory",
     "PoseAddResult",
+    "PoseBrackets",
     "REASON_EMPTY",
     "REASON_OLDER",
     "REASON_NEWER",
@@ -92,6 +93,34 @@ class PoseAddResult:
     step_translation: float
     step_rotation: float
     glitch_discarded_ns: int | None = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PoseBrackets:
+    """Where many stamps fall in a :class:`PoseHistory` (:meth:`PoseHistory.brackets`).
+
+    The pose at stamp ``i`` is ``interpolate_transform(start[pair[i]], end[pair[i]], alpha[i])``, exactly what
+    :meth:`PoseHistory.at` returns for it; ``start``/``end`` (P, 4, 4) are the consecutive sample pairs the
+    stamps fall between (P is small: the samples a scan's time span covers), ``pair`` (N,) intp, ``alpha`` (N,)
+    float64 (outside [0, 1] only within the extrapolation window).  A one-sample history gives one pair of
+    that sample with itself.  :func:`weedseg_ros.core.transforms.interpolate_points` applies them to points.
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    pair: np.ndarray
+    alpha: np.ndarray
+
+
+def _stamp_array(stamps_ns: Sequence[int] | np.ndarray) -> np.ndarray:
+    """Query stamps as a flat int64 array, or :class:`StampError` (non-integer or negative)."""
+    stamps = np.asarray(stamps_ns)
+    if stamps.dtype.kind not in "iu":
+        raise StampError(f"stamps must be integer nanoseconds, got dtype {stamps.dtype}")
+    stamps = stamps.astype(np.int64).reshape(-1)
+    if stamps.size and int(stamps.min()) < 0:
+        raise StampError(f"stamps must be non-negative, got {int(stamps.min())}")
+    return stamps
 
 
 class PoseHistory:
@@ -219,7 +248,7 @@ class PoseHistory:
 
     # -- queries --------------------------------------------------------------------------------------------
     def _brackets(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Lower/upper sample index, alpha and failure-reason code (-1 = ok) for each stamp."""
+        """Lower/upper sample index, alpha and failure-reason code (-1 = ok) for each of (at least one) stamps."""
         live = self._stamps[self._start:self._end]
         n = live.shape[0]
         if n == 0:
@@ -231,13 +260,21 @@ class PoseHistory:
             reason[~ok & (stamps > live[0])] = _REASON_ORDER.index(REASON_NEWER)
             zeros = np.zeros(stamps.shape, dtype=np.intp)
             return zeros, zeros, np.zeros(stamps.shape), reason
-        upper = np.clip(np.searchsorted(live, stamps, side="left"), 1, n - 1)
+        earliest, latest = int(stamps.min()), int(stamps.max())
+        # Searching only the samples around [earliest, latest] gives the same brackets as searching them all.
+        first = min(max(int(np.searchsorted(live, earliest, side="left")) - 1, 0), n - 2)
+        last = min(max(int(np.searchsorted(live, latest, side="left")), 1), n - 1)
+        window = live[first:last + 1]
+        upper = np.clip(np.searchsorted(window, stamps, side="left"), 1, window.shape[0] - 1)
+        t0, t1 = window[upper - 1], window[upper]
+        upper += first
         lower = upper - 1
-        t0, t1 = live[lower], live[upper]
         alpha = (stamps - t0).astype(np.float64) / (t1 - t0).astype(np.float64)
-        reason[stamps < live[0] - self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_OLDER)
-        reason[stamps > live[-1] + self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_NEWER)
-        if self.max_gap_ns > 0:
+        if earliest < live[0] - self.max_extrapolation_ns:
+            reason[stamps < live[0] - self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_OLDER)
+        if latest > live[-1] + self.max_extrapolation_ns:
+            reason[stamps > live[-1] + self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_NEWER)
+        if self.max_gap_ns > 0 and np.any(np.diff(window) > self.max_gap_ns):
             inside = (stamps > live[0]) & (stamps < live[-1]) & (stamps != t0) & (stamps != t1)
             reason[inside & ((t1 - t0) > self.max_gap_ns)] = _REASON_ORDER.index(REASON_GAP)
         return lower, upper, alpha, reason
@@ -247,7 +284,7 @@ class PoseHistory:
         if not np.any(bad):
             return
         worst = int(reason[bad].min())
-        example = int(stamps[bad][np.argmax(reason[bad] == worst)])
+        example = int(stamps[reason == worst].min())
         raise _unavailable(
             _REASON_ORDER[worst],
             f"stamp {example} (history {self.oldest_ns}..{self.newest_ns}, {int(bad.sum())} of {bad.size} stamps)",
@@ -263,12 +300,7 @@ class PoseHistory:
         Raises :class:`PoseUnavailableError` if any stamp cannot be served (``reason`` = the least
         recoverable failure among them).
         """
-        stamps = np.asarray(stamps_ns)
-        if stamps.dtype.kind not in "iu":
-            raise StampError(f"stamps must be integer nanoseconds, got dtype {stamps.dtype}")
-        stamps = stamps.astype(np.int64).reshape(-1)
-        if stamps.size and int(stamps.min()) < 0:
-            raise StampError(f"stamps must be non-negative, got {int(stamps.min())}")
+        stamps = _stamp_array(stamps_ns)
         if stamps.size == 0:
             return np.zeros((0, 4, 4))
         unique, inverse = np.unique(stamps, return_inverse=True)
@@ -280,6 +312,23 @@ class PoseHistory:
         else:
             out = interpolate_transform(poses[lower], poses[upper], alpha)
         return np.ascontiguousarray(out[inverse.reshape(-1)])
+
+    def brackets(self, stamps_ns: Sequence[int] | np.ndarray) -> PoseBrackets:
+        """The sample pairs and fractions of many stamps (per-point times), see :class:`PoseBrackets`.
+
+        Nothing is sorted or deduplicated: cost is linear in the stamps.  Raises :class:`PoseUnavailableError`
+        exactly when :meth:`at_many` would for the same stamps, with the same ``reason``.
+        """
+        stamps = _stamp_array(stamps_ns)
+        if stamps.size == 0:
+            return PoseBrackets(np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), np.zeros(0, dtype=np.intp), np.zeros(0))
+        lower, _, alpha, reason = self._brackets(stamps)
+        self._raise_for(stamps, reason)
+        poses = self._poses[self._start:self._end]
+        if len(self) == 1:
+            return PoseBrackets(poses[:1].copy(), poses[:1].copy(), lower, alpha)
+        first, last = int(lower.min()), int(lower.max())
+        return PoseBrackets(poses[first:last + 1].copy(), poses[first + 1:last + 2].copy(), lower - first, alpha)
 
     def available(self, stamp_ns: int) -> str | None:
         """None if :meth:`at` would succeed for ``stamp_ns``, else the reason it would fail."""

@@ -10,6 +10,7 @@ extrinsic and a trajectory of thousands of poses.  Bad input raises :class:`Tran
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -25,6 +26,7 @@ __all__ = [
     "invert_transform",
     "extrinsic_from_xyzrpy",
     "interpolate_transform",
+    "interpolate_points",
     "yaw_from_rotation",
     "planar_transform",
     "rotation_angle",
@@ -243,6 +245,100 @@ def interpolate_transform(T0: np.ndarray, T1: np.ndarray, alpha: float | np.ndar
     q = _slerp(np.broadcast_to(q0, shape + (4,)), np.broadcast_to(q1, shape + (4,)), np.broadcast_to(a, shape))
     t = A[..., :3, 3] + a[..., None] * (B[..., :3, 3] - A[..., :3, 3])
     return make_transform(quaternion_to_rotation(q[..., 0], q[..., 1], q[..., 2], q[..., 3]), t)
+
+
+# Below this |angle| (rad) sine and versine come from their Taylor series (error < 1e-19), else from np.sin/cos.
+_SERIES_ANGLE = 0.25
+_SIN_SERIES = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(6, -1, -1))  # x^13 .. x^1 (over x)
+_VERSINE_SERIES = tuple(-((-1.0) ** k) / math.factorial(2 * k) for k in range(7, 0, -1))  # x^14 .. x^2 (over x^2)
+
+
+def _sine_versine(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sin(theta)`` and ``1 - cos(theta)`` (float64, without the cancellation of ``1 - cos`` near 0)."""
+    if theta.size == 0 or float(np.max(np.abs(theta))) > _SERIES_ANGLE:
+        return np.sin(theta), 2.0 * np.sin(0.5 * theta) ** 2
+    square = theta * theta
+    sine = np.full_like(theta, _SIN_SERIES[0])
+    for coefficient in _SIN_SERIES[1:]:
+        sine *= square
+        sine += coefficient
+    sine *= theta
+    versine = np.full_like(theta, _VERSINE_SERIES[0])
+    for coefficient in _VERSINE_SERIES[1:]:
+        versine *= square
+        versine += coefficient
+    versine *= square
+    return sine, versine
+
+
+def interpolate_points(
+    T0: np.ndarray,
+    T1: np.ndarray,
+    pair: np.ndarray,
+    alpha: np.ndarray,
+    points: np.ndarray,
+    anchor: np.ndarray | None = None,
+) -> np.ndarray:
+    """Point ``i`` mapped by ``anchor @ interpolate_transform(T0[pair[i]], T1[pair[i]], alpha[i])``, (N, 3).
+
+    ``T0``/``T1`` (P, 4, 4) are a few pose pairs, ``pair`` (N,) picks each point's pair and ``alpha`` (N,) its
+    fraction (outside [0, 1] extrapolates), ``points`` is (N, 3); ``anchor`` (4, 4) defaults to the identity.
+    The rotation is the quaternion slerp of :func:`interpolate_transform`, computed without a matrix per
+    point: each pair's relative rotation ``R0^T R1`` (shorter arc) becomes an axis and an angle once, and each
+    point is turned by ``alpha`` times that angle about that axis (Rodrigues), then by ``anchor @ R0``;
+    translations are interpolated linearly.  Float64 throughout.
+    """
+    A = _finite_array(T0, "T0", (4, 4)).reshape(-1, 4, 4)
+    B = _finite_array(T1, "T1", (4, 4)).reshape(-1, 4, 4)
+    p = _finite_array(points, "points", (3,))
+    a = _finite_array(alpha, "alpha").reshape(-1)
+    index = np.asarray(pair).reshape(-1)
+    if A.shape != B.shape or p.ndim != 2 or index.shape != a.shape or a.shape[0] != p.shape[0]:
+        raise TransformError(f"interpolate_points: T0 {A.shape}, T1 {B.shape}, pair {index.shape}, alpha "
+                             f"{a.shape} and points {p.shape} do not match")
+    if index.dtype.kind not in "iu" or (index.size and (index.min() < 0 or index.max() >= A.shape[0])):
+        raise TransformError(f"interpolate_points: pair must index the {A.shape[0]} pose pairs")
+    M = np.eye(4) if anchor is None else _finite_array(anchor, "anchor", (4, 4))
+    q0, q1 = np.split(rotation_to_quaternion(np.concatenate([A[:, :3, :3], B[:, :3, :3]])), 2)
+    # Relative rotation conj(q0) * q1 on the shorter arc (the sign _slerp picks), as unit axis and angle.
+    dot = np.sum(q0 * q1, axis=-1)
+    q1 = np.where(dot[:, None] < 0.0, -q1, q1)
+    relative = q0[:, 3:] * q1[:, :3] - q1[:, 3:] * q0[:, :3] - np.cross(q0[:, :3], q1[:, :3])
+    length = np.linalg.norm(relative, axis=-1)
+    angle = 2.0 * np.arctan2(length, np.abs(dot))
+    axis = np.where(length[:, None] > 0.0, relative / np.where(length > 0.0, length, 1.0)[:, None], (0.0, 0.0, 1.0))
+    rotation = M[:3, :3] @ quaternion_to_rotation(q0[:, 0], q0[:, 1], q0[:, 2], q0[:, 3])  # (P, 3, 3)
+    offset = A[:, :3, 3] @ M[:3, :3].T + M[:3, 3]
+    step = (B[:, :3, 3] - A[:, :3, 3]) @ M[:3, :3].T
+    # Per pair: angle, axis (3), anchor @ R0 (9), offset (3), step (3), one contiguous row each.
+    table = np.concatenate([angle[None], axis.T, rotation.reshape(-1, 9).T, offset.T, step.T])
+    (theta, kx, ky, kz, *rest) = (np.take(row, index) for row in table)
+    theta *= a
+    sine, versine = _sine_versine(theta)
+    cosine = 1.0 - versine
+    x, y, z = (np.ascontiguousarray(p[:, j]) for j in range(3))
+    along = kx * x
+    along += ky * y
+    along += kz * z
+    along *= versine
+    turned = []
+    for c, u, v, ku, kv, k in ((x, y, z, ky, kz, kx), (y, z, x, kz, kx, ky), (z, x, y, kx, ky, kz)):
+        cross = ku * v
+        cross -= kv * u
+        cross *= sine
+        cross += cosine * c
+        cross += along * k
+        turned.append(cross)
+    out = np.empty((p.shape[0], 3), dtype=np.float64)
+    for row in range(3):
+        r0, r1, r2 = rest[3 * row:3 * row + 3]
+        value = r0 * turned[0]
+        value += r1 * turned[1]
+        value += r2 * turned[2]
+        value += rest[9 + row]
+        value += a * rest[12 + row]
+        out[:, row] = value
+    return out
 
 
 def require_frame(frame_id: str, expected: str, what: str) -> None:
