@@ -13,8 +13,8 @@ from weedseg_ros.core.integrator import (
     point_stamps,
     voxel_representatives,
 )
-from weedseg_ros.core.odometry import PoseHistory
-from weedseg_ros.core.transforms import invert_transform, planar_transform
+from weedseg_ros.core.odometry import REASON_GAP, REASON_NEWER, REASON_OLDER, PoseHistory
+from weedseg_ros.core.transforms import invert_transform, make_transform, planar_transform, rotation_from_rpy
 from weedseg_ros.errors import ConfigError, PointCloudFormatError, PoseUnavailableError, StampError
 
 MS = 1_000_000
@@ -258,6 +258,103 @@ def test_per_point_times_with_history_remove_the_motion_during_a_sweep() -> None
     assert len(integrator) == 0
     with pytest.raises(StampError):
         integrator.insert(cloud, stamp, T_scan, point_times=times[:10], history=history)
+
+
+def _odometry(kind: str, seed: int, *, n: int = 16, step_ms: int = 20, first_ms: int = 0, **kwargs) -> PoseHistory:
+    """Samples every ``step_ms`` from ``first_ms``: 'wild' 6-DoF (independent random rotations, turns up to 180 degrees
+    between samples), 'smooth' 6-DoF (a random walk in roll, pitch and yaw) or 'planar' (x, y, yaw)."""
+    rng = np.random.default_rng(seed)
+    history = PoseHistory(10_000 * MS, **kwargs)
+    rpy = rng.uniform(-np.pi, np.pi, 3)
+    xyz = rng.uniform(-50.0, 50.0, 3)
+    for k in range(n):
+        if kind == "wild":
+            rpy = rng.uniform(-np.pi, np.pi, 3)
+            xyz = rng.uniform(-50.0, 50.0, 3)
+        else:
+            rpy = rpy + (rng.normal(0.0, 0.05, 3) if kind == "smooth" else (0.0, 0.0, 0.02))
+            xyz = xyz + rng.normal(0.0, 0.05, 3)
+        if kind == "planar":
+            rpy[:2] = xyz[2] = 0.0
+        history.add((first_ms + k * step_ms) * MS, make_transform(rotation_from_rpy(*rpy), xyz))
+    return history
+
+
+def _timed_scan(n: int, stamp: int, times: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A scan (points up to 30 m) and its per-point stamps over [stamp, stamp + 100 ms]: 'distinct' (every
+    point its own time, shuffled as in a column-major organized cloud), 'firings' (16 points per time) or
+    'samples' (many points exactly at odometry sample stamps, the bracket boundaries)."""
+    rng = np.random.default_rng(seed)
+    cloud = _scan(n, seed=seed)
+    cloud["x"], cloud["y"] = rng.uniform(-30.0, 30.0, n), rng.uniform(-30.0, 30.0, n)
+    offsets = {"distinct": rng.permutation(np.linspace(0, 100 * MS, n).astype(np.int64)),
+               "firings": np.repeat(np.arange(0, n, 16) * (100 * MS // n), 16)[:n],
+               "samples": rng.choice(np.arange(0, 101, 20) * MS, n)}[times]
+    return cloud, stamp + offsets
+
+
+def _placements(cloud: np.ndarray, stamp: int, times: np.ndarray, history: PoseHistory) -> tuple[np.ndarray, ...]:
+    local = np.stack([cloud[n] for n in "xyz"], 1).astype(np.float64)
+    pose = planar_transform(3.0, -2.0, 0.7)  # anchor: the scan's pose differs from the history's
+    return (ScanIntegrator._placed(local, stamp, pose, times, history),
+            per_time_placement(local, stamp, pose, times, history))
+
+
+@pytest.mark.parametrize("kind", ["wild", "smooth", "planar"])
+@pytest.mark.parametrize("times", ["distinct", "firings", "samples"])
+def test_vectorised_per_point_poses_equal_the_per_time_reference(kind: str, times: str) -> None:
+    history = _odometry(kind, seed=len(kind) + len(times))
+    stamp = 100 * MS
+    cloud, stamps = _timed_scan(10_000, stamp, times, seed=len(times))  # several blocks, the last one partial
+    vectorised, reference = _placements(cloud, stamp, stamps, history)
+    assert np.abs(vectorised - reference).max() <= 1e-9
+    at_stamp = _placements(cloud, stamp, np.full_like(stamps, stamp), history)[1]
+    assert np.ptp(np.linalg.norm(reference - at_stamp, axis=1)) > 0.1  # the points really move with their times
+    outs = [integrator.add(cloud, stamp, planar_transform(3.0, -2.0, 0.7), point_times=stamps, history=history)
+            for integrator in (ScanIntegrator(WIDE), PerTimeIntegrator(WIDE))]
+    for name in "xyz":
+        np.testing.assert_allclose(outs[0][name], outs[1][name], rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(outs[0]["intensity"], outs[1]["intensity"])
+
+
+@pytest.mark.parametrize("kind", ["wild", "planar"])
+def test_per_point_poses_extrapolated_and_from_a_single_sample_equal_the_reference(kind: str) -> None:
+    history = _odometry(kind, seed=3, n=8, max_extrapolation_ns=40 * MS)  # samples 0..140 ms
+    cloud, stamps = _timed_scan(3000, 60 * MS, "distinct", seed=5)  # up to 20 ms beyond the newest sample
+    vectorised, reference = _placements(cloud, 60 * MS, stamps, history)
+    assert np.abs(vectorised - reference).max() <= 1e-9
+    single = PoseHistory(10_000 * MS)
+    single.add(60 * MS, history.at(40 * MS))
+    vectorised, reference = _placements(cloud, 60 * MS, np.full_like(stamps, 60 * MS), single)
+    assert np.abs(vectorised - reference).max() <= 1e-9
+    with pytest.raises(PoseUnavailableError) as err:
+        _placements(cloud, 60 * MS, stamps, single)
+    assert err.value.reason == REASON_NEWER
+
+
+@pytest.mark.parametrize("late_ms, early_ms, reason", [(10, 0, REASON_NEWER), (0, 10, REASON_OLDER),
+                                                       (10, 10, REASON_OLDER), (0, 0, REASON_GAP)])
+def test_per_point_poses_fail_with_the_reference_reason_and_add_nothing(late_ms, early_ms, reason) -> None:
+    history = _odometry("smooth", seed=1, n=10, first_ms=60, max_gap_ns=30 * MS)  # samples 60..240 ms
+    if reason == REASON_GAP:
+        gapped = PoseHistory(10_000 * MS, max_gap_ns=30 * MS)
+        for stamp in history.stamps:
+            if not 120 * MS < stamp < 180 * MS:  # a 60 ms hole inside the scan
+                gapped.add(int(stamp), history.at(int(stamp)))
+        history = gapped
+    cloud, stamps = _timed_scan(2000, 100 * MS, "distinct", seed=2)
+    if late_ms:
+        stamps[5] = (240 + late_ms) * MS
+    if early_ms:
+        stamps[7] = (60 - early_ms) * MS
+    errors = []
+    for integrator in (ScanIntegrator(WIDE), PerTimeIntegrator(WIDE)):
+        with pytest.raises(PoseUnavailableError) as err:
+            integrator.insert(cloud, 100 * MS, history.at(100 * MS), point_times=stamps, history=history)
+        errors.append(err.value)
+        assert len(integrator) == 0
+    assert errors[0].reason == errors[1].reason == reason
+    assert errors[0].retry_later == errors[1].retry_later == (reason == REASON_NEWER)
 
 
 def test_point_stamps_units_and_errors() -> None:

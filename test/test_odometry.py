@@ -14,7 +14,7 @@ from weedseg_ros.core.odometry import (
     REASON_OLDER,
     PoseHistory,
 )
-from weedseg_ros.core.transforms import planar_transform, yaw_from_rotation
+from weedseg_ros.core.transforms import interpolate_transform, planar_transform, yaw_from_rotation
 from weedseg_ros.errors import ConfigError, PoseUnavailableError, StampError, TransformError
 
 MS = 1_000_000
@@ -220,5 +220,79 @@ def test_at_many_agrees_with_at_for_arbitrary_histories(steps, queries, max_gap,
             history.at_many(stamps)
         return
     np.testing.assert_allclose(history.at_many(stamps), np.stack(single), atol=1e-12)
+    np.testing.assert_allclose(_bracketed(history, stamps), np.stack(single), atol=1e-12)
     for query, pose in zip(stamps, single):  # constant velocity: interpolation is exact
         np.testing.assert_allclose(pose[:3, 3], _pose(query * 1e-9)[:3, 3], atol=1e-9)
+
+
+def _bracketed(history: PoseHistory, stamps: np.ndarray) -> np.ndarray:
+    """The poses PoseHistory.brackets describes, one 4x4 per stamp."""
+    brackets = history.brackets(stamps)
+    assert brackets.pair.shape == brackets.alpha.shape == (np.size(stamps),)
+    assert brackets.start.shape == brackets.end.shape and brackets.start.shape[0] <= len(history)
+    return interpolate_transform(brackets.start[brackets.pair], brackets.end[brackets.pair], brackets.alpha)
+
+
+def _reason(call) -> str | None:
+    try:
+        call()
+    except PoseUnavailableError as err:
+        return err.reason
+    return None
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    steps=st.lists(st.integers(1, 80), min_size=1, max_size=25),
+    queries=st.lists(st.integers(0, 1200), min_size=1, max_size=40),
+    max_gap=st.sampled_from([0, 30, 60]),
+    extrapolation=st.sampled_from([0, 15]),
+)
+def test_brackets_describe_the_poses_of_at_many_and_fail_alike(steps, queries, max_gap, extrapolation) -> None:
+    history = PoseHistory(10_000 * MS, max_gap_ns=max_gap * MS, max_extrapolation_ns=extrapolation * MS)
+    stamp = 0
+    for step in steps:
+        stamp += step * MS
+        history.add(stamp, _pose(stamp * 1e-9))
+    stamps = np.array(queries, dtype=np.int64) * MS
+    stamps[: len(steps)] = np.cumsum(steps)[: stamps.size] * MS  # exact sample stamps too (bracket boundaries)
+    reason = _reason(lambda: history.at_many(stamps))
+    assert _reason(lambda: history.brackets(stamps)) == reason
+    if reason is None:
+        np.testing.assert_allclose(_bracketed(history, stamps), history.at_many(stamps), atol=1e-12)
+
+
+def test_brackets_of_one_sample_empty_history_and_no_stamps() -> None:
+    history = PoseHistory(1000 * MS)
+    assert _reason(lambda: history.brackets([5])) == REASON_EMPTY
+    assert history.brackets(np.zeros(0, dtype=np.int64)).pair.shape == (0,)
+    history.add(50 * MS, _pose(0.05))
+    np.testing.assert_allclose(_bracketed(history, np.full(3, 50 * MS)), np.stack([_pose(0.05)] * 3), atol=1e-15)
+    brackets = history.brackets(np.full(3, 50 * MS))
+    np.testing.assert_array_equal(brackets.start, brackets.end)  # the sample paired with itself
+    assert _reason(lambda: history.brackets([50 * MS, 51 * MS])) == REASON_NEWER
+    assert _reason(lambda: history.brackets([49 * MS, 51 * MS])) == REASON_OLDER
+    with pytest.raises(StampError):
+        history.brackets(np.array([0.5]))
+    with pytest.raises(StampError):
+        history.brackets([50 * MS, -1])
+
+
+def test_brackets_extrapolate_exactly_as_far_as_at_many() -> None:
+    history = _history(max_extrapolation_ns=15 * MS)  # samples 20..400 ms
+    for stamps, reason in (([5 * MS, 415 * MS], None), ([5 * MS - 1, 200 * MS], REASON_OLDER),
+                           ([415 * MS + 1, 30 * MS], REASON_NEWER)):
+        stamps = np.array(stamps, dtype=np.int64)
+        assert _reason(lambda: history.brackets(stamps)) == _reason(lambda: history.at_many(stamps)) == reason
+    stamps = np.array([5, 415, 17, 400], dtype=np.int64) * MS
+    np.testing.assert_allclose(_bracketed(history, stamps), history.at_many(stamps), atol=1e-12)
+    np.testing.assert_allclose(history.brackets(stamps).alpha, [-0.75, 1.75, -0.15, 1.0], atol=1e-12)
+
+
+def test_brackets_span_only_the_samples_the_stamps_fall_between() -> None:
+    history = _history(n=50)  # samples every 20 ms from 20 ms to 1 s
+    brackets = history.brackets(np.array([505, 430, 401, 440, 500], dtype=np.int64) * MS)
+    np.testing.assert_allclose(brackets.start[:, 0, 3], SPEED * np.arange(0.4, 0.51, 0.02), atol=1e-12)
+    np.testing.assert_allclose(brackets.end[:, 0, 3], SPEED * np.arange(0.42, 0.53, 0.02), atol=1e-12)
+    np.testing.assert_array_equal(brackets.pair, [5, 1, 0, 1, 4])  # a sample stamp ends the pair before it
+    np.testing.assert_allclose(brackets.alpha, [0.25, 0.5, 0.05, 1.0, 1.0], atol=1e-15)

@@ -284,16 +284,16 @@ class ScanIntegrator:
         if times is not None:
             times = times[finite]
         points = self._placed(local, stamp, pose, times, history)
-        lower = points.min(axis=0) if points.shape[0] else np.zeros(3)
-        upper = points.max(axis=0) if points.shape[0] else np.zeros(3)
+        rows = np.ascontiguousarray(points.T)  # (3, N): a reduction along rows is many times faster than axis 0
+        lower = rows.min(axis=1) if points.shape[0] else np.zeros(3)
+        upper = rows.max(axis=1) if points.shape[0] else np.zeros(3)
         self._dtype = flat.dtype
         extras = self._extras(fields)
         keys = order = None
         if self.config.voxel_size > 0.0:
             keys = _voxel_keys(points, self.config.voxel_size)
             order = np.argsort(keys, kind="stable")
-        self._scans.append(_Scan(stamp, pose, np.ascontiguousarray(points.T), extras, times, keys, order, lower,
-                                 upper))
+        self._scans.append(_Scan(stamp, pose, rows, extras, times, keys, order, lower, upper))
         evicted += self._evict(stamp)
         self.stats["added"] += 1
         self.last_report = AddReport(True, "added", cleared, evicted, len(self._scans), self.point_count,

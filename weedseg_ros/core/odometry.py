@@ -247,8 +247,9 @@ class PoseHistory:
         return PoseAddResult(jumped_back, jump, step_t, step_r, glitch)
 
     # -- queries --------------------------------------------------------------------------------------------
-    def _brackets(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Lower/upper sample index, alpha and failure-reason code (-1 = ok) for each of (at least one) stamps."""
+    def _brackets(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each of (one or more) stamps: the index of the sample before it (interpolation runs from there
+        to the next one; 0 for a one-sample history), the fraction alpha, and a failure-reason code (-1 = ok)."""
         live = self._stamps[self._start:self._end]
         n = live.shape[0]
         if n == 0:
@@ -258,26 +259,28 @@ class PoseHistory:
             ok = stamps == live[0]
             reason[~ok & (stamps < live[0])] = _REASON_ORDER.index(REASON_OLDER)
             reason[~ok & (stamps > live[0])] = _REASON_ORDER.index(REASON_NEWER)
-            zeros = np.zeros(stamps.shape, dtype=np.intp)
-            return zeros, zeros, np.zeros(stamps.shape), reason
+            return np.zeros(stamps.shape, dtype=np.intp), np.zeros(stamps.shape), reason
         earliest, latest = int(stamps.min()), int(stamps.max())
         # Searching only the samples around [earliest, latest] gives the same brackets as searching them all.
         first = min(max(int(np.searchsorted(live, earliest, side="left")) - 1, 0), n - 2)
         last = min(max(int(np.searchsorted(live, latest, side="left")), 1), n - 1)
         window = live[first:last + 1]
-        upper = np.clip(np.searchsorted(window, stamps, side="left"), 1, window.shape[0] - 1)
-        t0, t1 = window[upper - 1], window[upper]
-        upper += first
-        lower = upper - 1
-        alpha = (stamps - t0).astype(np.float64) / (t1 - t0).astype(np.float64)
+        lower = np.searchsorted(window, stamps, side="left")
+        np.clip(lower, 1, window.shape[0] - 1, out=lower)
+        lower -= 1
+        offset = np.take(window, lower)  # t0, then stamp - t0
+        np.subtract(stamps, offset, out=offset)
+        span = np.take(np.diff(window), lower)  # t1 - t0
+        alpha = np.true_divide(offset, span)  # both as float64
         if earliest < live[0] - self.max_extrapolation_ns:
             reason[stamps < live[0] - self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_OLDER)
         if latest > live[-1] + self.max_extrapolation_ns:
             reason[stamps > live[-1] + self.max_extrapolation_ns] = _REASON_ORDER.index(REASON_NEWER)
         if self.max_gap_ns > 0 and np.any(np.diff(window) > self.max_gap_ns):
-            inside = (stamps > live[0]) & (stamps < live[-1]) & (stamps != t0) & (stamps != t1)
-            reason[inside & ((t1 - t0) > self.max_gap_ns)] = _REASON_ORDER.index(REASON_GAP)
-        return lower, upper, alpha, reason
+            inside = (stamps > live[0]) & (stamps < live[-1]) & (offset != 0) & (offset != span)
+            reason[inside & (span > self.max_gap_ns)] = _REASON_ORDER.index(REASON_GAP)
+        lower += first
+        return lower, alpha, reason
 
     def _raise_for(self, stamps: np.ndarray, reason: np.ndarray) -> None:
         bad = reason >= 0
@@ -304,13 +307,13 @@ class PoseHistory:
         if stamps.size == 0:
             return np.zeros((0, 4, 4))
         unique, inverse = np.unique(stamps, return_inverse=True)
-        lower, upper, alpha, reason = self._brackets(unique)
+        lower, alpha, reason = self._brackets(unique)
         self._raise_for(unique, reason)
         poses = self._poses[self._start:self._end]
         if len(self) == 1:
             out = np.broadcast_to(poses[0], (unique.size, 4, 4))
         else:
-            out = interpolate_transform(poses[lower], poses[upper], alpha)
+            out = interpolate_transform(poses[lower], poses[lower + 1], alpha)
         return np.ascontiguousarray(out[inverse.reshape(-1)])
 
     def brackets(self, stamps_ns: Sequence[int] | np.ndarray) -> PoseBrackets:
@@ -322,13 +325,14 @@ class PoseHistory:
         stamps = _stamp_array(stamps_ns)
         if stamps.size == 0:
             return PoseBrackets(np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), np.zeros(0, dtype=np.intp), np.zeros(0))
-        lower, _, alpha, reason = self._brackets(stamps)
+        lower, alpha, reason = self._brackets(stamps)
         self._raise_for(stamps, reason)
         poses = self._poses[self._start:self._end]
         if len(self) == 1:
             return PoseBrackets(poses[:1].copy(), poses[:1].copy(), lower, alpha)
         first, last = int(lower.min()), int(lower.max())
-        return PoseBrackets(poses[first:last + 1].copy(), poses[first + 1:last + 2].copy(), lower - first, alpha)
+        lower -= first
+        return PoseBrackets(poses[first:last + 1].copy(), poses[first + 1:last + 2].copy(), lower, alpha)
 
     def available(self, stamp_ns: int) -> str | None:
         """None if :meth:`at` would succeed for ``stamp_ns``, else the reason it would fail."""

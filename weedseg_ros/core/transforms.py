@@ -247,28 +247,44 @@ def interpolate_transform(T0: np.ndarray, T1: np.ndarray, alpha: float | np.ndar
     return make_transform(quaternion_to_rotation(q[..., 0], q[..., 1], q[..., 2], q[..., 3]), t)
 
 
-# Below this |angle| (rad) sine and versine come from their Taylor series (error < 1e-19), else from np.sin/cos.
+# Below this |angle| (rad) sine and versine come from their Taylor series, else from np.sin.
 _SERIES_ANGLE = 0.25
-_SIN_SERIES = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(6, -1, -1))  # x^13 .. x^1 (over x)
-_VERSINE_SERIES = tuple(-((-1.0) ** k) / math.factorial(2 * k) for k in range(7, 0, -1))  # x^14 .. x^2 (over x^2)
+# A series stops at the first term whose bound on what follows is below this (absolute, |angle| <= 0.25).
+_SERIES_TOLERANCE = 1e-18
+# Points per block of interpolate_points: its work rows (~0.4 MB) stay in cache and are reused block to block.
+_BLOCK = 4096
 
 
-def _sine_versine(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``sin(theta)`` and ``1 - cos(theta)`` (float64, without the cancellation of ``1 - cos`` near 0)."""
-    if theta.size == 0 or float(np.max(np.abs(theta))) > _SERIES_ANGLE:
-        return np.sin(theta), 2.0 * np.sin(0.5 * theta) ** 2
-    square = theta * theta
-    sine = np.full_like(theta, _SIN_SERIES[0])
-    for coefficient in _SIN_SERIES[1:]:
-        sine *= square
-        sine += coefficient
-    sine *= theta
-    versine = np.full_like(theta, _VERSINE_SERIES[0])
-    for coefficient in _VERSINE_SERIES[1:]:
-        versine *= square
-        versine += coefficient
-    versine *= square
-    return sine, versine
+def _series_terms(largest: float, first_power: int) -> tuple[float, ...]:
+    """Taylor coefficients of sin (``first_power`` 1) or versine (2), highest power first, for |x| <= largest."""
+    terms = []
+    power = first_power
+    while True:
+        terms.append((-1.0) ** ((power - first_power) // 2) / math.factorial(power))
+        power += 2
+        if largest ** power / math.factorial(power) < _SERIES_TOLERANCE:
+            return tuple(reversed(terms))
+
+
+def _sine_versine(theta: np.ndarray, sine: np.ndarray, versine: np.ndarray, square: np.ndarray) -> None:
+    """``sin(theta)`` into ``sine`` and ``1 - cos(theta)`` into ``versine`` (no cancellation near 0), float64;
+    ``square`` is scratch space.  All four have the same shape."""
+    largest = float(np.max(np.abs(theta))) if theta.size else 0.0
+    if largest > _SERIES_ANGLE:
+        np.sin(theta, out=sine)
+        np.multiply(theta, 0.5, out=versine)
+        np.sin(versine, out=versine)
+        np.square(versine, out=versine)
+        versine *= 2.0
+        return
+    np.square(theta, out=square)
+    for out, first_power in ((sine, 1), (versine, 2)):
+        terms = _series_terms(largest, first_power)
+        out.fill(terms[0])
+        for coefficient in terms[1:]:
+            out *= square
+            out += coefficient
+        out *= theta if first_power == 1 else square
 
 
 def interpolate_points(
@@ -286,7 +302,8 @@ def interpolate_points(
     The rotation is the quaternion slerp of :func:`interpolate_transform`, computed without a matrix per
     point: each pair's relative rotation ``R0^T R1`` (shorter arc) becomes an axis and an angle once, and each
     point is turned by ``alpha`` times that angle about that axis (Rodrigues), then by ``anchor @ R0``;
-    translations are interpolated linearly.  Float64 throughout.
+    translations are interpolated linearly.  Float64 throughout; points are processed in blocks that reuse
+    one small set of work arrays.  The result is the transposed view of a C-contiguous (3, N) array.
     """
     A = _finite_array(T0, "T0", (4, 4)).reshape(-1, 4, 4)
     B = _finite_array(T1, "T1", (4, 4)).reshape(-1, 4, 4)
@@ -310,35 +327,55 @@ def interpolate_points(
     rotation = M[:3, :3] @ quaternion_to_rotation(q0[:, 0], q0[:, 1], q0[:, 2], q0[:, 3])  # (P, 3, 3)
     offset = A[:, :3, 3] @ M[:3, :3].T + M[:3, 3]
     step = (B[:, :3, 3] - A[:, :3, 3]) @ M[:3, :3].T
-    # Per pair: angle, axis (3), anchor @ R0 (9), offset (3), step (3), one contiguous row each.
+    # Per pair, one contiguous row each: angle, axis (3), (anchor @ R0) row by row (9), offset (3), step (3).
     table = np.concatenate([angle[None], axis.T, rotation.reshape(-1, 9).T, offset.T, step.T])
-    (theta, kx, ky, kz, *rest) = (np.take(row, index) for row in table)
-    theta *= a
-    sine, versine = _sine_versine(theta)
-    cosine = 1.0 - versine
-    x, y, z = (np.ascontiguousarray(p[:, j]) for j in range(3))
-    along = kx * x
-    along += ky * y
-    along += kz * z
-    along *= versine
-    turned = []
-    for c, u, v, ku, kv, k in ((x, y, z, ky, kz, kx), (y, z, x, kz, kx, ky), (z, x, y, kx, ky, kz)):
-        cross = ku * v
-        cross -= kv * u
-        cross *= sine
-        cross += cosine * c
-        cross += along * k
-        turned.append(cross)
-    out = np.empty((p.shape[0], 3), dtype=np.float64)
-    for row in range(3):
-        r0, r1, r2 = rest[3 * row:3 * row + 3]
-        value = r0 * turned[0]
-        value += r1 * turned[1]
-        value += r2 * turned[2]
-        value += rest[9 + row]
-        value += a * rest[12 + row]
-        out[:, row] = value
-    return out
+    rows = np.empty((3, p.shape[0]), dtype=np.float64)
+    work = np.empty((12, min(p.shape[0], _BLOCK)), dtype=np.float64)
+    for start in range(0, p.shape[0], _BLOCK):
+        stop = min(start + _BLOCK, p.shape[0])
+        _turn_block(table, index[start:stop], a[start:stop], p[start:stop], rows[:, start:stop],
+                    work[:, :stop - start])
+    return rows.T
+
+
+def _turn_block(table: np.ndarray, index: np.ndarray, alpha: np.ndarray, points: np.ndarray, out: np.ndarray,
+                work: np.ndarray) -> None:
+    """One block of :func:`interpolate_points`, written into ``out`` (3, B) with ``work`` (12, B) as scratch."""
+    cosine, sine, versine, kx, ky, kz, along, tx, ty, tz, gathered, scratch = work
+    np.take(table[0], index, out=cosine)
+    cosine *= alpha  # the angle, until the sine and versine are known
+    _sine_versine(cosine, sine, versine, scratch)
+    np.subtract(1.0, versine, out=cosine)
+    for row, k in zip(table[1:4], (kx, ky, kz)):
+        np.take(row, index, out=k)
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    np.multiply(kx, x, out=along)
+    for k, c in ((ky, y), (kz, z)):
+        np.multiply(k, c, out=scratch)
+        along += scratch
+    along *= versine  # (1 - cos) (k . p)
+    # turned = cos p + sin (k x p) + (1 - cos)(k . p) k
+    for turned, c, u, v, ku, kv, k in ((tx, x, y, z, ky, kz, kx), (ty, y, z, x, kz, kx, ky),
+                                       (tz, z, x, y, kx, ky, kz)):
+        np.multiply(ku, v, out=turned)
+        np.multiply(kv, u, out=scratch)
+        turned -= scratch
+        turned *= sine
+        np.multiply(cosine, c, out=scratch)
+        turned += scratch
+        np.multiply(along, k, out=scratch)
+        turned += scratch
+    # out = (anchor @ R0) turned + offset + alpha step
+    for axis in range(3):
+        np.take(table[13 + axis], index, out=scratch)
+        np.take(table[16 + axis], index, out=gathered)
+        gathered *= alpha
+        scratch += gathered
+        for column, turned in enumerate((tx, ty, tz)):
+            np.take(table[4 + 3 * axis + column], index, out=gathered)
+            gathered *= turned
+            scratch += gathered
+        out[axis] = scratch
 
 
 def require_frame(frame_id: str, expected: str, what: str) -> None:
