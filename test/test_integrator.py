@@ -262,7 +262,8 @@ def test_per_point_times_with_history_remove_the_motion_during_a_sweep() -> None
 
 def _odometry(kind: str, seed: int, *, n: int = 16, step_ms: int = 20, first_ms: int = 0, **kwargs) -> PoseHistory:
     """Samples every ``step_ms`` from ``first_ms``: 'wild' 6-DoF (independent random rotations, turns up to 180 degrees
-    between samples), 'smooth' 6-DoF (a random walk in roll, pitch and yaw) or 'planar' (x, y, yaw)."""
+    between samples), 'smooth' 6-DoF (a random walk in roll, pitch and yaw) or 'planar' (x, y, yaw; turning
+    both ways)."""
     rng = np.random.default_rng(seed)
     history = PoseHistory(10_000 * MS, **kwargs)
     rpy = rng.uniform(-np.pi, np.pi, 3)
@@ -272,7 +273,7 @@ def _odometry(kind: str, seed: int, *, n: int = 16, step_ms: int = 20, first_ms:
             rpy = rng.uniform(-np.pi, np.pi, 3)
             xyz = rng.uniform(-50.0, 50.0, 3)
         else:
-            rpy = rpy + (rng.normal(0.0, 0.05, 3) if kind == "smooth" else (0.0, 0.0, 0.02))
+            rpy = rpy + (rng.normal(0.0, 0.05, 3) if kind == "smooth" else (0.0, 0.0, rng.uniform(-0.05, 0.05)))
             xyz = xyz + rng.normal(0.0, 0.05, 3)
         if kind == "planar":
             rpy[:2] = xyz[2] = 0.0

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from weedseg_ros.core.transforms import (
     check_transform,
     extrinsic_from_xyzrpy,
+    interpolate_points,
     interpolate_transform,
     invert_transform,
     make_transform,
@@ -131,6 +132,26 @@ def test_interpolation_matches_scipy_slerp() -> None:
     assert interpolate_transform(T0, T0, 0.3) == pytest.approx(T0)
     with pytest.raises(TransformError):
         interpolate_transform(T0, T1, np.nan)
+
+
+@pytest.mark.parametrize("turn", [np.pi, 0.2, 0.0])  # up to 180 degrees between a pair's poses, or none
+def test_interpolate_points_applies_the_interpolated_transforms(turn: float) -> None:
+    rng = np.random.default_rng(int(turn * 10))
+    rotations = Rotation.random(5, random_state=1)
+    T0 = make_transform(rotations.as_matrix(), rng.uniform(-9, 9, (5, 3)))
+    T1 = make_transform((rotations * Rotation.from_rotvec(rng.normal(size=(5, 3)) * turn / 2)).as_matrix(),
+                        rng.uniform(-9, 9, (5, 3)))
+    pair, alpha = rng.integers(0, 5, 5000), rng.uniform(-0.2, 1.2, 5000)
+    points, anchor = rng.uniform(-40, 40, (5000, 3)), extrinsic_from_xyzrpy([1, 2, 3, 0.3, -0.2, 2.0])
+    poses = anchor @ interpolate_transform(T0[pair], T1[pair], alpha)
+    expected = np.einsum("nij,nj->ni", poses[:, :3, :3], points) + poses[:, :3, 3]
+    np.testing.assert_allclose(interpolate_points(T0, T1, pair, alpha, points, anchor), expected, rtol=0, atol=1e-10)
+    assert interpolate_points(T0, T1, pair[:0], alpha[:0], points[:0]).shape == (0, 3)
+    for bad in ((T0, T1[:4], pair, alpha, points), (T0, T1, pair + 1, alpha, points),
+                (T0, T1, pair, alpha[:10], points), (T0, T1, pair * 1.0, alpha, points),
+                (T0, T1, pair, np.full_like(alpha, np.nan), points)):
+        with pytest.raises(TransformError):
+            interpolate_points(*bad)
 
 
 def test_interpolation_takes_short_way_round() -> None:

@@ -269,7 +269,7 @@ def _series_terms(largest: float, first_power: int) -> tuple[float, ...]:
 def _sine_versine(theta: np.ndarray, sine: np.ndarray, versine: np.ndarray, square: np.ndarray) -> None:
     """``sin(theta)`` into ``sine`` and ``1 - cos(theta)`` into ``versine`` (no cancellation near 0), float64;
     ``square`` is scratch space.  All four have the same shape."""
-    largest = float(np.max(np.abs(theta))) if theta.size else 0.0
+    largest = max(float(theta.max()), -float(theta.min())) if theta.size else 0.0
     if largest > _SERIES_ANGLE:
         np.sin(theta, out=sine)
         np.multiply(theta, 0.5, out=versine)
@@ -327,53 +327,66 @@ def interpolate_points(
     rotation = M[:3, :3] @ quaternion_to_rotation(q0[:, 0], q0[:, 1], q0[:, 2], q0[:, 3])  # (P, 3, 3)
     offset = A[:, :3, 3] @ M[:3, :3].T + M[:3, 3]
     step = (B[:, :3, 3] - A[:, :3, 3]) @ M[:3, :3].T
+    # About z only (planar odometry: the axes are exactly +-z), each point turns in x-y by the signed angle.
+    planar = not np.any(axis[:, :2])
+    if planar:
+        angle = angle * axis[:, 2]
     # Per pair, one contiguous row each: angle, axis (3), (anchor @ R0) row by row (9), offset (3), step (3).
     table = np.concatenate([angle[None], axis.T, rotation.reshape(-1, 9).T, offset.T, step.T])
     rows = np.empty((3, p.shape[0]), dtype=np.float64)
-    work = np.empty((12, min(p.shape[0], _BLOCK)), dtype=np.float64)
+    work = np.empty((table.shape[0] + 8, min(p.shape[0], _BLOCK)))
     for start in range(0, p.shape[0], _BLOCK):
         stop = min(start + _BLOCK, p.shape[0])
-        _turn_block(table, index[start:stop], a[start:stop], p[start:stop], rows[:, start:stop],
-                    work[:, :stop - start])
+        block = work[:, :stop - start]
+        for j, (coefficient, row) in enumerate(zip(table, block)):
+            if not (planar and 1 <= j <= 3):  # the axis is only read by the general rotation
+                np.take(coefficient, index[start:stop], out=row, mode="clip")  # "clip": unbuffered, pair checked
+        _turn_block(a[start:stop], p[start:stop], rows[:, start:stop], block, planar)
     return rows.T
 
 
-def _turn_block(table: np.ndarray, index: np.ndarray, alpha: np.ndarray, points: np.ndarray, out: np.ndarray,
-                work: np.ndarray) -> None:
-    """One block of :func:`interpolate_points`, written into ``out`` (3, B) with ``work`` (12, B) as scratch."""
-    cosine, sine, versine, kx, ky, kz, along, tx, ty, tz, gathered, scratch = work
-    np.take(table[0], index, out=cosine)
-    cosine *= alpha  # the angle, until the sine and versine are known
-    _sine_versine(cosine, sine, versine, scratch)
-    np.subtract(1.0, versine, out=cosine)
-    for row, k in zip(table[1:4], (kx, ky, kz)):
-        np.take(row, index, out=k)
+def _turn_block(alpha: np.ndarray, points: np.ndarray, out: np.ndarray, work: np.ndarray, planar: bool) -> None:
+    """One block of :func:`interpolate_points` into ``out`` (3, B); ``work`` (27, B) holds each point's pair
+    coefficients (angle, axis, rotation, offset, step: 19 rows) and scratch rows."""
+    theta, kx, ky, kz = work[:4]
+    rotation, offset, step = work[4:13], work[13:16], work[16:19]
+    sine, versine, along, tx, ty, tz, gathered, scratch = work[19:]
+    theta *= alpha
+    _sine_versine(theta, sine, versine, scratch)
+    cosine = np.subtract(1.0, versine, out=theta)
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    np.multiply(kx, x, out=along)
-    for k, c in ((ky, y), (kz, z)):
-        np.multiply(k, c, out=scratch)
-        along += scratch
-    along *= versine  # (1 - cos) (k . p)
-    # turned = cos p + sin (k x p) + (1 - cos)(k . p) k
-    for turned, c, u, v, ku, kv, k in ((tx, x, y, z, ky, kz, kx), (ty, y, z, x, kz, kx, ky),
-                                       (tz, z, x, y, kx, ky, kz)):
-        np.multiply(ku, v, out=turned)
-        np.multiply(kv, u, out=scratch)
-        turned -= scratch
-        turned *= sine
-        np.multiply(cosine, c, out=scratch)
-        turned += scratch
-        np.multiply(along, k, out=scratch)
-        turned += scratch
+    if planar:
+        for turned, c, u, sign in ((tx, x, y, -1.0), (ty, y, x, 1.0)):  # cos c -+ sin u
+            np.multiply(sine, u, out=scratch)
+            np.multiply(cosine, c, out=turned)
+            if sign > 0:
+                turned += scratch
+            else:
+                turned -= scratch
+        tz = z
+    else:
+        np.multiply(kx, x, out=along)
+        for k, c in ((ky, y), (kz, z)):
+            np.multiply(k, c, out=scratch)
+            along += scratch
+        along *= versine  # (1 - cos) (k . p)
+        # turned = cos p + sin (k x p) + (1 - cos)(k . p) k
+        for turned, c, u, v, ku, kv, k in ((tx, x, y, z, ky, kz, kx), (ty, y, z, x, kz, kx, ky),
+                                           (tz, z, x, y, kx, ky, kz)):
+            np.multiply(ku, v, out=turned)
+            np.multiply(kv, u, out=scratch)
+            turned -= scratch
+            turned *= sine
+            np.multiply(cosine, c, out=scratch)
+            turned += scratch
+            np.multiply(along, k, out=scratch)
+            turned += scratch
     # out = (anchor @ R0) turned + offset + alpha step
     for axis in range(3):
-        np.take(table[13 + axis], index, out=scratch)
-        np.take(table[16 + axis], index, out=gathered)
-        gathered *= alpha
-        scratch += gathered
+        np.multiply(step[axis], alpha, out=scratch)
+        scratch += offset[axis]
         for column, turned in enumerate((tx, ty, tz)):
-            np.take(table[4 + 3 * axis + column], index, out=gathered)
-            gathered *= turned
+            np.multiply(rotation[3 * axis + column], turned, out=gathered)
             scratch += gathered
         out[axis] = scratch
 
