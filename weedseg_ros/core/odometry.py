@@ -2,7 +2,8 @@
 
 :class:`PoseHistory` buffers ``T_odom_base`` samples in stamp order and answers "where was the robot at time
 t" by interpolating between the two bracketing samples (slerp rotation, lerp translation, see
-:func:`weedseg_ros.core.transforms.interpolate_transform`).  When it cannot answer it raises
+:func:`weedseg_ros.core.transforms.interpolate_transform`); for many per-point times, :meth:`PoseHistory.brackets`
+gives the sample pairs and fractions instead of a 4x4 per stamp.  When it cannot answer it raises
 :class:`PoseUnavailableError` whose ``reason`` is one of :data:`REASON_EMPTY`, :data:`REASON_OLDER`,
 :data:`REASON_NEWER` or :data:`REASON_GAP`, and whose ``retry_later`` is True only for :data:`REASON_NEWER`
 (odometry for that stamp has not arrived yet, so waiting can help; for the other reasons it never will).
