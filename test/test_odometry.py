@@ -194,20 +194,24 @@ def test_bad_input_is_rejected_with_typed_errors() -> None:
     assert history.at_many(np.zeros(0, dtype=np.int64)).shape == (0, 4, 4)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     steps=st.lists(st.integers(1, 80), min_size=1, max_size=25),
-    queries=st.lists(st.integers(0, 1200), min_size=1, max_size=30),
+    queries=st.lists(st.integers(0, 1200), min_size=1, max_size=40),
     max_gap=st.sampled_from([0, 30, 60]),
     extrapolation=st.sampled_from([0, 15]),
+    on_samples=st.booleans(),
 )
-def test_at_many_agrees_with_at_for_arbitrary_histories(steps, queries, max_gap, extrapolation) -> None:
+def test_at_many_and_brackets_agree_with_at_for_arbitrary_histories(steps, queries, max_gap, extrapolation,
+                                                                    on_samples) -> None:
     history = PoseHistory(10_000 * MS, max_gap_ns=max_gap * MS, max_extrapolation_ns=extrapolation * MS)
     stamp = 0
     for step in steps:
         stamp += step * MS
         history.add(stamp, _pose(stamp * 1e-9))
     stamps = np.array(queries, dtype=np.int64) * MS
+    if on_samples:  # exact sample stamps too (bracket boundaries)
+        stamps[: len(steps)] = np.cumsum(steps)[: stamps.size] * MS
     single = []
     for query in stamps:
         try:
@@ -216,8 +220,8 @@ def test_at_many_agrees_with_at_for_arbitrary_histories(steps, queries, max_gap,
             single.append(err.reason)
     failures = [s for s in single if isinstance(s, str)]
     if failures:
-        with pytest.raises(PoseUnavailableError):
-            history.at_many(stamps)
+        reason = _reason(lambda: history.at_many(stamps))
+        assert reason in failures and _reason(lambda: history.brackets(stamps)) == reason
         return
     np.testing.assert_allclose(history.at_many(stamps), np.stack(single), atol=1e-12)
     np.testing.assert_allclose(_bracketed(history, stamps), np.stack(single), atol=1e-12)
@@ -239,27 +243,6 @@ def _reason(call) -> str | None:
     except PoseUnavailableError as err:
         return err.reason
     return None
-
-
-@settings(max_examples=80, deadline=None)
-@given(
-    steps=st.lists(st.integers(1, 80), min_size=1, max_size=25),
-    queries=st.lists(st.integers(0, 1200), min_size=1, max_size=40),
-    max_gap=st.sampled_from([0, 30, 60]),
-    extrapolation=st.sampled_from([0, 15]),
-)
-def test_brackets_describe_the_poses_of_at_many_and_fail_alike(steps, queries, max_gap, extrapolation) -> None:
-    history = PoseHistory(10_000 * MS, max_gap_ns=max_gap * MS, max_extrapolation_ns=extrapolation * MS)
-    stamp = 0
-    for step in steps:
-        stamp += step * MS
-        history.add(stamp, _pose(stamp * 1e-9))
-    stamps = np.array(queries, dtype=np.int64) * MS
-    stamps[: len(steps)] = np.cumsum(steps)[: stamps.size] * MS  # exact sample stamps too (bracket boundaries)
-    reason = _reason(lambda: history.at_many(stamps))
-    assert _reason(lambda: history.brackets(stamps)) == reason
-    if reason is None:
-        np.testing.assert_allclose(_bracketed(history, stamps), history.at_many(stamps), atol=1e-12)
 
 
 def test_brackets_of_one_sample_empty_history_and_no_stamps() -> None:
