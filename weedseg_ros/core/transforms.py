@@ -11,7 +11,7 @@ extrinsic and a trajectory of thousands of poses.  Bad input raises :class:`Tran
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -251,8 +251,10 @@ def interpolate_transform(T0: np.ndarray, T1: np.ndarray, alpha: float | np.ndar
 _SERIES_ANGLE = 0.25
 # A series stops at the first term whose bound on what follows is below this (absolute, |angle| <= 0.25).
 _SERIES_TOLERANCE = 1e-18
-# Points per block of interpolate_points: its work rows (~0.4 MB) stay in cache and are reused block to block.
+# Points per block of interpolate_points: its work rows (~0.9 MB) stay in cache and are reused block to block.
 _BLOCK = 4096
+# Mean points per run of one pose pair from which interpolate_points takes each run's coefficients as numbers.
+_MIN_RUN = 512
 
 
 def _series_terms(largest: float, first_power: int) -> tuple[float, ...]:
@@ -333,25 +335,48 @@ def interpolate_points(
         angle = angle * axis[:, 2]
     # Per pair, one contiguous row each: angle, axis (3), (anchor @ R0) row by row (9), offset (3), step (3).
     table = np.concatenate([angle[None], axis.T, rotation.reshape(-1, 9).T, offset.T, step.T])
-    rows = np.empty((3, p.shape[0]), dtype=np.float64)
-    work = np.empty((table.shape[0] + 8, min(p.shape[0], _BLOCK)))
-    for start in range(0, p.shape[0], _BLOCK):
-        stop = min(start + _BLOCK, p.shape[0])
-        block = work[:, :stop - start]
-        for j, (coefficient, row) in enumerate(zip(table, block)):
-            if not (planar and 1 <= j <= 3):  # the axis is only read by the general rotation
-                np.take(coefficient, index[start:stop], out=row, mode="clip")  # "clip": unbuffered, pair checked
-        _turn_block(a[start:stop], p[start:stop], rows[:, start:stop], block, planar)
+    n = p.shape[0]
+    rows = np.empty((3, n), dtype=np.float64)
+    work = np.empty((9, min(n, _BLOCK)))
+    for start, stop, coefficients in _blocks(table, index, planar):
+        _turn_block(coefficients, a[start:stop], p[start:stop], rows[:, start:stop], work[:, :stop - start], planar)
     return rows.T
 
 
-def _turn_block(alpha: np.ndarray, points: np.ndarray, out: np.ndarray, work: np.ndarray, planar: bool) -> None:
-    """One block of :func:`interpolate_points` into ``out`` (3, B); ``work`` (27, B) holds each point's pair
-    coefficients (angle, axis, rotation, offset, step: 19 rows) and scratch rows."""
-    theta, kx, ky, kz = work[:4]
-    rotation, offset, step = work[4:13], work[13:16], work[16:19]
-    sine, versine, along, tx, ty, tz, gathered, scratch = work[19:]
-    theta *= alpha
+def _blocks(table: np.ndarray, index: np.ndarray, planar: bool) -> Iterator[tuple[int, int, Sequence]]:
+    """(start, stop, coefficients) of the blocks of :func:`interpolate_points`, at most ``_BLOCK`` points each.
+
+    Where the points come in long runs of one pair (a scan in time order) the blocks follow the runs and the
+    coefficients are that pair's 19 numbers; otherwise they are 19 rows gathered per point (a view of one
+    buffer, overwritten by the next block).
+    """
+    n = index.shape[0]
+    starts = np.flatnonzero(index[1:] != index[:-1]) + 1
+    if starts.size + 1 <= n // _MIN_RUN:
+        bounds = np.concatenate([[0], starts, [n]]).tolist()
+        for first, last in zip(bounds[:-1], bounds[1:]):
+            coefficients = table[:, index[first]].tolist()
+            for start in range(first, last, _BLOCK):
+                yield start, min(start + _BLOCK, last), coefficients
+        return
+    gathered = np.empty((table.shape[0], min(n, _BLOCK)))
+    for start in range(0, n, _BLOCK):
+        stop = min(start + _BLOCK, n)
+        coefficients = gathered[:, :stop - start]
+        for j, (coefficient, row) in enumerate(zip(table, coefficients)):
+            if not (planar and 1 <= j <= 3):  # the axis is only read by the general rotation
+                np.take(coefficient, index[start:stop], out=row, mode="clip")  # "clip": unbuffered, pair checked
+        yield start, stop, coefficients
+
+
+def _turn_block(coefficients: Sequence, alpha: np.ndarray, points: np.ndarray, out: np.ndarray, work: np.ndarray,
+                planar: bool) -> None:
+    """One block of :func:`interpolate_points` into ``out`` (3, B): ``coefficients`` are the 19 pair
+    coefficients (angle, axis, rotation, offset, step), as numbers or as rows (B,); ``work`` (9, B) is scratch."""
+    angle, kx, ky, kz = coefficients[:4]
+    rotation, offset, step = coefficients[4:13], coefficients[13:16], coefficients[16:19]
+    theta, sine, versine, along, tx, ty, tz, gathered, scratch = work
+    np.multiply(angle, alpha, out=theta)
     _sine_versine(theta, sine, versine, scratch)
     cosine = np.subtract(1.0, versine, out=theta)
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
