@@ -8,9 +8,10 @@ per-scan bounding boxes save.  Prints median / 90th percentile wall and CPU time
 Target: <= 10 ms per scan (insert + integrated).
 
 Per-point times: ``insert`` of a 30k-point scan whose points all have their own time (Velodyne-like, spread
-over 0.1 s; odometry at 50 Hz), vectorised placement against the per-distinct-time reference (one 4x4 pose per
-distinct time, ``test_integrator.PerTimeIntegrator``) and against the same scan without the time field,
-interleaved in one run.  Target: <= 3 ms per scan.
+over 0.1 s; odometry at 50 Hz), vectorised placement (points in time order, and shuffled as in a column-major
+organized cloud) against the per-distinct-time reference (one 4x4 pose per distinct time,
+``test_integrator.PerTimeIntegrator``) and against the same scan without the time field, interleaved in one
+run.  Target: <= 3 ms per scan.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_integrator.py [--scans 60] [--inserts 60]
 """
@@ -90,24 +91,27 @@ def _timed_points_scan(n: int, seed: int = 0) -> np.ndarray:
 
 
 def bench_point_times(inserts: int, n: int = 30_000) -> None:
-    """Median CPU ms of insert per scan: vectorised per-point poses, per-distinct-time reference, no times."""
+    """Median CPU ms of insert per scan: vectorised per-point poses (points in time order, and shuffled),
+    the per-distinct-time reference, no time field."""
     cloud = _timed_points_scan(n)
     offsets = np.rint(cloud["time"].astype(np.float64) * 1e9).astype(np.int64)
     history = PoseHistory(10 ** 12)
     for k in range(5 * inserts + 10):  # 50 Hz, driving 1 m/s while turning 0.3 rad/s
         history.add(k * 20_000_000, planar_transform(0.02 * k, 0.004 * k, 0.006 * k))
+    shuffled = np.random.default_rng(1).permutation(n)  # points out of time order (column-major organized)
     config = IntegratorConfig(max_scans=10)
-    runs = {"vectorised per-point poses": (ScanIntegrator(config), True),
-            "per-distinct-time reference": (PerTimeIntegrator(config), True),
-            "no time field": (ScanIntegrator(config), False)}
+    runs = {"vectorised per-point poses": (ScanIntegrator(config), slice(None)),
+            "  points out of time order": (ScanIntegrator(config), shuffled),
+            "per-distinct-time reference": (PerTimeIntegrator(config), slice(None)),
+            "no time field": (ScanIntegrator(config), None)}
     timers = {label: WallCpuTimer() for label in runs}
-    for i in range(inserts):  # interleaved: a load change hits all three alike
+    for i in range(inserts):  # interleaved: a load change hits all alike
         stamp = (i + 1) * SCAN_NS
         pose = history.at(stamp)
-        for label, (integrator, timed) in runs.items():
+        for label, (integrator, order) in runs.items():
+            scan, times = (cloud, None) if order is None else (cloud[order], stamp + offsets[order])
             with timers[label]:
-                integrator.insert(cloud, stamp, pose, point_times=stamp + offsets if timed else None,
-                                  history=history if timed else None)
+                integrator.insert(scan, stamp, pose, point_times=times, history=None if order is None else history)
     skip = min(5, inserts // 2)
     cpu = {label: float(np.median(timer.cpu[skip:]) * 1e3) for label, timer in timers.items()}
     wall = {label: float(np.median(timer.wall[skip:]) * 1e3) for label, timer in timers.items()}
