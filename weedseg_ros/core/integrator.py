@@ -23,7 +23,7 @@ from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.odometry import PoseHistory
 from weedseg_ros.core.point_state import POINT_ID_FIELD
-from weedseg_ros.core.transforms import check_transform, invert_transform, rotation_angle
+from weedseg_ros.core.transforms import check_transform, interpolate_points, invert_transform, rotation_angle
 from weedseg_ros.errors import ConfigError, PointCloudFormatError, StampError
 
 __all__ = ["IntegratorConfig", "ScanIntegrator", "AddReport", "point_stamps", "voxel_representatives"]
@@ -217,6 +217,17 @@ class ScanIntegrator:
         self.stats["evicted"] += evicted
         return evicted
 
+    @staticmethod
+    def _placed(local: np.ndarray, stamp: int, pose: np.ndarray, times: np.ndarray | None,
+                history: PoseHistory | None) -> np.ndarray:
+        """Points ``local`` (N, 3, base_footprint) in odom: each at its own time's pose (anchored to ``pose``,
+        see :meth:`insert`) when both ``times`` and ``history`` are given, else all at ``pose``."""
+        if times is None or history is None:
+            return cloudlib.transform_points(pose, local)
+        anchor = pose @ invert_transform(history.at(stamp))
+        brackets = history.brackets(times)
+        return interpolate_points(brackets.start, brackets.end, brackets.pair, brackets.alpha, local, anchor)
+
     def insert(
         self,
         cloud_fp: np.ndarray,
@@ -279,30 +290,20 @@ class ScanIntegrator:
         local = cloudlib.xyz(fields)
         if times is not None:
             times = times[finite]
-        if times is not None and history is not None:
-            anchor = pose @ invert_transform(history.at(stamp))
-            distinct, which = np.unique(times, return_inverse=True)  # drivers stamp whole firings alike
-            poses = anchor @ history.at_many(distinct)  # (U, 4, 4) T_odom_fp at each distinct point time
-            which = which.reshape(-1)
-            points = np.empty_like(local)
-            for axis in range(3):
-                rows = poses[which, axis]  # (N, 4)
-                points[:, axis] = (rows[:, 0] * local[:, 0] + rows[:, 1] * local[:, 1] + rows[:, 2] * local[:, 2]
-                                   + rows[:, 3])
-        else:
-            points = cloudlib.transform_points(pose, local)
-        lower = points.min(axis=0) if points.shape[0] else np.zeros(3)
-        upper = points.max(axis=0) if points.shape[0] else np.zeros(3)
+        points = self._placed(local, stamp, pose, times, history)
+        rows = np.ascontiguousarray(points.T)  # (3, N): a reduction along rows is many times faster than axis 0
+        lower = rows.min(axis=1) if points.shape[0] else np.zeros(3)
+        upper = rows.max(axis=1) if points.shape[0] else np.zeros(3)
         self._dtype = flat.dtype
         extras = self._extras(fields)
         keys = order = None
         if self.config.voxel_size > 0.0:
             keys = _voxel_keys(points, self.config.voxel_size)
             order = np.argsort(keys, kind="stable")
-        ids = ((self._next_id + np.arange(points.shape[0], dtype=np.uint64)) % (1 << 32)).astype(np.uint32)
-        self._next_id = (self._next_id + points.shape[0]) % (1 << 32)
-        self._scans.append(_Scan(stamp, pose, np.ascontiguousarray(points.T), extras, times, keys, order, ids, lower,
-                                 upper))
+        count = rows.shape[1]
+        ids = ((self._next_id + np.arange(count, dtype=np.uint64)) % (1 << 32)).astype(np.uint32)
+        self._next_id = (self._next_id + count) % (1 << 32)
+        self._scans.append(_Scan(stamp, pose, rows, extras, times, keys, order, ids, lower, upper))
         evicted += self._evict(stamp)
         self.stats["added"] += 1
         self.last_report = AddReport(True, "added", cleared, evicted, len(self._scans), self.point_count,

@@ -10,7 +10,8 @@ extrinsic and a trajectory of thousands of poses.  Bad input raises :class:`Tran
 
 from __future__ import annotations
 
-from typing import Sequence
+import math
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -25,6 +26,7 @@ __all__ = [
     "invert_transform",
     "extrinsic_from_xyzrpy",
     "interpolate_transform",
+    "interpolate_points",
     "yaw_from_rotation",
     "planar_transform",
     "rotation_angle",
@@ -243,6 +245,175 @@ def interpolate_transform(T0: np.ndarray, T1: np.ndarray, alpha: float | np.ndar
     q = _slerp(np.broadcast_to(q0, shape + (4,)), np.broadcast_to(q1, shape + (4,)), np.broadcast_to(a, shape))
     t = A[..., :3, 3] + a[..., None] * (B[..., :3, 3] - A[..., :3, 3])
     return make_transform(quaternion_to_rotation(q[..., 0], q[..., 1], q[..., 2], q[..., 3]), t)
+
+
+# Below this |angle| (rad) sine and versine come from their Taylor series, else from np.sin.
+_SERIES_ANGLE = 0.25
+# A series stops at the first term whose bound on what follows is below this (absolute, |angle| <= 0.25).
+_SERIES_TOLERANCE = 1e-18
+# Points per block of interpolate_points: its work rows (~0.9 MB) stay in cache and are reused block to block.
+_BLOCK = 4096
+# Mean points per run of one pose pair from which interpolate_points takes each run's coefficients as numbers.
+_MIN_RUN = 512
+
+
+def _series_terms(largest: float, first_power: int) -> tuple[float, ...]:
+    """Taylor coefficients of sin (``first_power`` 1) or versine (2), highest power first, for |x| <= largest."""
+    terms = []
+    power = first_power
+    while True:
+        terms.append((-1.0) ** ((power - first_power) // 2) / math.factorial(power))
+        power += 2
+        if largest ** power / math.factorial(power) < _SERIES_TOLERANCE:
+            return tuple(reversed(terms))
+
+
+def _sine_versine(theta: np.ndarray, sine: np.ndarray, versine: np.ndarray, square: np.ndarray) -> None:
+    """``sin(theta)`` into ``sine`` and ``1 - cos(theta)`` into ``versine`` (no cancellation near 0), float64;
+    ``square`` is scratch space.  All four have the same shape."""
+    largest = max(float(theta.max()), -float(theta.min())) if theta.size else 0.0
+    if largest > _SERIES_ANGLE:
+        np.sin(theta, out=sine)
+        np.multiply(theta, 0.5, out=versine)
+        np.sin(versine, out=versine)
+        np.square(versine, out=versine)
+        versine *= 2.0
+        return
+    np.square(theta, out=square)
+    for out, first_power in ((sine, 1), (versine, 2)):
+        terms = _series_terms(largest, first_power)
+        out.fill(terms[0])
+        for coefficient in terms[1:]:
+            out *= square
+            out += coefficient
+        out *= theta if first_power == 1 else square
+
+
+def interpolate_points(
+    T0: np.ndarray,
+    T1: np.ndarray,
+    pair: np.ndarray,
+    alpha: np.ndarray,
+    points: np.ndarray,
+    anchor: np.ndarray | None = None,
+) -> np.ndarray:
+    """Point ``i`` mapped by ``anchor @ interpolate_transform(T0[pair[i]], T1[pair[i]], alpha[i])``, (N, 3).
+
+    ``T0``/``T1`` (P, 4, 4) are a few pose pairs, ``pair`` (N,) picks each point's pair and ``alpha`` (N,) its
+    fraction (outside [0, 1] extrapolates), ``points`` is (N, 3); ``anchor`` (4, 4) defaults to the identity.
+    The rotation is the quaternion slerp of :func:`interpolate_transform`, computed without a matrix per
+    point: each pair's relative rotation ``R0^T R1`` (shorter arc) becomes an axis and an angle once, and each
+    point is turned by ``alpha`` times that angle about that axis (Rodrigues), then by ``anchor @ R0``;
+    translations are interpolated linearly.  Float64 throughout; points are processed in blocks that reuse
+    one small set of work arrays.  The result is the transposed view of a C-contiguous (3, N) array.
+    """
+    A = _finite_array(T0, "T0", (4, 4)).reshape(-1, 4, 4)
+    B = _finite_array(T1, "T1", (4, 4)).reshape(-1, 4, 4)
+    p = _finite_array(points, "points", (3,))
+    a = _finite_array(alpha, "alpha").reshape(-1)
+    index = np.asarray(pair).reshape(-1)
+    if A.shape != B.shape or p.ndim != 2 or index.shape != a.shape or a.shape[0] != p.shape[0]:
+        raise TransformError(f"interpolate_points: T0 {A.shape}, T1 {B.shape}, pair {index.shape}, alpha "
+                             f"{a.shape} and points {p.shape} do not match")
+    if index.dtype.kind not in "iu" or (index.size and (index.min() < 0 or index.max() >= A.shape[0])):
+        raise TransformError(f"interpolate_points: pair must index the {A.shape[0]} pose pairs")
+    M = np.eye(4) if anchor is None else _finite_array(anchor, "anchor", (4, 4))
+    q0, q1 = np.split(rotation_to_quaternion(np.concatenate([A[:, :3, :3], B[:, :3, :3]])), 2)
+    # Relative rotation conj(q0) * q1 on the shorter arc (the sign _slerp picks), as unit axis and angle.
+    dot = np.sum(q0 * q1, axis=-1)
+    q1 = np.where(dot[:, None] < 0.0, -q1, q1)
+    relative = q0[:, 3:] * q1[:, :3] - q1[:, 3:] * q0[:, :3] - np.cross(q0[:, :3], q1[:, :3])
+    length = np.linalg.norm(relative, axis=-1)
+    angle = 2.0 * np.arctan2(length, np.abs(dot))
+    axis = np.where(length[:, None] > 0.0, relative / np.where(length > 0.0, length, 1.0)[:, None], (0.0, 0.0, 1.0))
+    rotation = M[:3, :3] @ quaternion_to_rotation(q0[:, 0], q0[:, 1], q0[:, 2], q0[:, 3])  # (P, 3, 3)
+    offset = A[:, :3, 3] @ M[:3, :3].T + M[:3, 3]
+    step = (B[:, :3, 3] - A[:, :3, 3]) @ M[:3, :3].T
+    # About z only (planar odometry: the axes are exactly +-z), each point turns in x-y by the signed angle.
+    planar = not np.any(axis[:, :2])
+    if planar:
+        angle = angle * axis[:, 2]
+    # Per pair, one contiguous row each: angle, axis (3), (anchor @ R0) row by row (9), offset (3), step (3).
+    table = np.concatenate([angle[None], axis.T, rotation.reshape(-1, 9).T, offset.T, step.T])
+    n = p.shape[0]
+    rows = np.empty((3, n), dtype=np.float64)
+    work = np.empty((9, min(n, _BLOCK)))
+    for start, stop, coefficients in _blocks(table, index, planar):
+        _turn_block(coefficients, a[start:stop], p[start:stop], rows[:, start:stop], work[:, :stop - start], planar)
+    return rows.T
+
+
+def _blocks(table: np.ndarray, index: np.ndarray, planar: bool) -> Iterator[tuple[int, int, Sequence]]:
+    """(start, stop, coefficients) of the blocks of :func:`interpolate_points`, at most ``_BLOCK`` points each.
+
+    Where the points come in long runs of one pair (a scan in time order) the blocks follow the runs and the
+    coefficients are that pair's 19 numbers; otherwise they are 19 rows gathered per point (a view of one
+    buffer, overwritten by the next block).
+    """
+    n = index.shape[0]
+    starts = np.flatnonzero(index[1:] != index[:-1]) + 1
+    if starts.size + 1 <= n // _MIN_RUN:
+        bounds = np.concatenate([[0], starts, [n]]).tolist()
+        for first, last in zip(bounds[:-1], bounds[1:]):
+            coefficients = table[:, index[first]].tolist()
+            for start in range(first, last, _BLOCK):
+                yield start, min(start + _BLOCK, last), coefficients
+        return
+    gathered = np.empty((table.shape[0], min(n, _BLOCK)))
+    for start in range(0, n, _BLOCK):
+        stop = min(start + _BLOCK, n)
+        coefficients = gathered[:, :stop - start]
+        for j, (coefficient, row) in enumerate(zip(table, coefficients)):
+            if not (planar and 1 <= j <= 3):  # the axis is only read by the general rotation
+                np.take(coefficient, index[start:stop], out=row, mode="clip")  # "clip": unbuffered, pair checked
+        yield start, stop, coefficients
+
+
+def _turn_block(coefficients: Sequence, alpha: np.ndarray, points: np.ndarray, out: np.ndarray, work: np.ndarray,
+                planar: bool) -> None:
+    """One block of :func:`interpolate_points` into ``out`` (3, B): ``coefficients`` are the 19 pair
+    coefficients (angle, axis, rotation, offset, step), as numbers or as rows (B,); ``work`` (9, B) is scratch."""
+    angle, kx, ky, kz = coefficients[:4]
+    rotation, offset, step = coefficients[4:13], coefficients[13:16], coefficients[16:19]
+    theta, sine, versine, along, tx, ty, tz, gathered, scratch = work
+    np.multiply(angle, alpha, out=theta)
+    _sine_versine(theta, sine, versine, scratch)
+    cosine = np.subtract(1.0, versine, out=theta)
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    if planar:
+        for turned, c, u, sign in ((tx, x, y, -1.0), (ty, y, x, 1.0)):  # cos c -+ sin u
+            np.multiply(sine, u, out=scratch)
+            np.multiply(cosine, c, out=turned)
+            if sign > 0:
+                turned += scratch
+            else:
+                turned -= scratch
+        tz = z
+    else:
+        np.multiply(kx, x, out=along)
+        for k, c in ((ky, y), (kz, z)):
+            np.multiply(k, c, out=scratch)
+            along += scratch
+        along *= versine  # (1 - cos) (k . p)
+        # turned = cos p + sin (k x p) + (1 - cos)(k . p) k
+        for turned, c, u, v, ku, kv, k in ((tx, x, y, z, ky, kz, kx), (ty, y, z, x, kz, kx, ky),
+                                           (tz, z, x, y, kx, ky, kz)):
+            np.multiply(ku, v, out=turned)
+            np.multiply(kv, u, out=scratch)
+            turned -= scratch
+            turned *= sine
+            np.multiply(cosine, c, out=scratch)
+            turned += scratch
+            np.multiply(along, k, out=scratch)
+            turned += scratch
+    # out = (anchor @ R0) turned + offset + alpha step
+    for axis in range(3):
+        np.multiply(step[axis], alpha, out=scratch)
+        scratch += offset[axis]
+        for column, turned in enumerate((tx, ty, tz)):
+            np.multiply(rotation[3 * axis + column], turned, out=gathered)
+            scratch += gathered
+        out[axis] = scratch
 
 
 def require_frame(frame_id: str, expected: str, what: str) -> None:
