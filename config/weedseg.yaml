@@ -68,9 +68,10 @@
     diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     wait_queue_size: 10  # scans newer than the odometry that may wait for it (in [0, 1000])
     max_wait: 1.0  # a waiting scan is dropped once a scan this much newer arrived [s] (in [0.0, 60.0])
-    point_time_field: "time"  # per-point time field for motion compensation during the sweep ('' = off; velodyne and the line-scan conversion 'time' [s], ouster 't' [ns]); a scan without it is refused, never placed unmoved
-    point_time_unit: "s"  # unit of the per-point time field (one of: s, ns)
-    point_time_relative: true  # the per-point time counts from the scan stamp (else it is absolute)
+    point_time_field: "auto"  # per-point time field for motion compensation during the sweep: 'auto' recognises the supported drivers' fields (velodyne and the line-scan conversion 'time', ouster 't', nebula 'time_stamp', livox and hesai 'timestamp'), their units and whether they count from the scan stamp, and places a scan with none of them at its stamp (said once); a field name is read with point_time_unit / point_time_relative and a scan without it is refused; '' = off
+    point_time_unit: "s"  # unit of a named point_time_field (not used by 'auto') (one of: s, ns)
+    point_time_relative: true  # a named point_time_field counts from the scan stamp, else it is absolute (not used by 'auto')
+    point_time_span: 1.0  # per-point times further than this from the scan stamp are impossible (a wrong unit): the scan is dropped as point_time_units [s]; above the sweep period of the lidar (in [0.001, 60.0])
     max_scans: 10  # scans kept in the ring buffer (oldest evicted first) (in [1, 100000])
     decay_time: 0.0  # scans older than this w.r.t. the newest stamp are evicted (s, 0 = off) (in [0.0, 1000000.0])
     voxel_size: 0.0  # edge of the downsampling voxel (m, 0 = off); newest point per voxel is kept (in [0.0, 100.0])

@@ -10,12 +10,12 @@ from weedseg_ros.core.config import replace
 from weedseg_ros.core.integrator import (
     IntegratorConfig,
     ScanIntegrator,
-    point_stamps,
+    resolve_point_stamps,
     voxel_representatives,
 )
 from weedseg_ros.core.odometry import PoseHistory
 from weedseg_ros.core.transforms import planar_transform
-from weedseg_ros.errors import ConfigError, PointCloudFormatError, PoseUnavailableError, StampError
+from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError, PoseUnavailableError, StampError
 
 MS = 1_000_000
 WIDE = IntegratorConfig(x_min=-100.0, x_max=100.0, y_min=-100.0, y_max=100.0)
@@ -218,7 +218,7 @@ def test_per_point_times_with_history_remove_the_motion_during_a_sweep() -> None
     n = 200
     cloud = np.zeros(n, dtype=VELODYNE_DTYPE)
     cloud["time"] = np.linspace(0.0, sweep, n)
-    times = point_stamps(cloud, "time", stamp)
+    times, _ = resolve_point_stamps(cloud, stamp, 10 ** 9)
     robot_x = speed * times * 1e-9
     cloud["x"] = 5.0 - robot_x  # wall seen from the robot's pose at each point's own time
     cloud["y"] = np.linspace(-1, 1, n)
@@ -237,18 +237,83 @@ def test_per_point_times_with_history_remove_the_motion_during_a_sweep() -> None
         integrator.insert(cloud, stamp, T_scan, point_times=times[:10], history=history)
 
 
-def test_point_stamps_units_and_errors() -> None:
+def test_named_point_time_fields_are_read_as_set_and_refused_when_impossible() -> None:
     cloud = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("t", "u4"), ("timestamp", "f8")])
     cloud["t"] = [0, 1000, 2_000_000]
     cloud["timestamp"] = [1.5, 1.25, 2.0]
-    np.testing.assert_array_equal(point_stamps(cloud, "t", 10 ** 9, unit="ns"),
-                                  [10 ** 9, 10 ** 9 + 1000, 1_002_000_000])
-    np.testing.assert_array_equal(point_stamps(cloud, "timestamp", 0, relative=False),
-                                  [1_500_000_000, 1_250_000_000, 2_000_000_000])
-    with pytest.raises(PointCloudFormatError):
-        point_stamps(cloud, "time", 0)
+    times, how = resolve_point_stamps(cloud, 10 ** 9, 10 ** 9, field="t", unit="ns")
+    np.testing.assert_array_equal(times, [10 ** 9, 10 ** 9 + 1000, 1_002_000_000])
+    assert (how.field, how.unit, how.relative) == ("t", "ns", True)
+    times, _ = resolve_point_stamps(cloud, 1_400_000_000, 10 ** 9, field="timestamp", relative=False)
+    np.testing.assert_array_equal(times, [1_500_000_000, 1_250_000_000, 2_000_000_000])
+    with pytest.raises(InputRejected) as err:  # the same absolute seconds taken as relative: 2 s after the stamp
+        resolve_point_stamps(cloud, 1_400_000_000, 10 ** 9, field="timestamp")
+    assert err.value.reason == "point_time_units" and "'timestamp'" in str(err.value)
+    with pytest.raises(PointCloudFormatError):  # a named field the cloud lacks: refused, never placed unmoved
+        resolve_point_stamps(cloud, 0, 10 ** 9, field="time")
     with pytest.raises(ConfigError):
-        point_stamps(cloud, "t", 0, unit="ms")
+        resolve_point_stamps(cloud, 0, 10 ** 9, field="t", unit="ms")
+
+
+S0 = 1_700_000_000 * 10 ** 9 + 123_456_789  # a header stamp of a real clock (ns since the epoch)
+SPAN = 10 ** 9
+
+
+def _driver_clouds(offsets_s: np.ndarray, stamp_ns: int) -> dict[str, np.ndarray]:
+    """One sweep in the time field of each supported driver (the layouts' types), from per-point offsets [s]."""
+    xyz = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    clouds = {
+        "velodyne": np.zeros(offsets_s.size, xyz + [("ring", "<u2"), ("time", "<f4")]),
+        "ouster": np.zeros(offsets_s.size, xyz + [("t", "<u4")]),
+        "nebula": np.zeros(offsets_s.size, xyz + [("time_stamp", "<u4")]),
+        "livox": np.zeros(offsets_s.size, xyz + [("timestamp", "<f8")]),
+        "hesai": np.zeros(offsets_s.size, xyz + [("ring", "<u2"), ("timestamp", "<f8")]),
+    }
+    offsets_ns = np.rint(offsets_s * 1e9)
+    clouds["velodyne"]["time"] = offsets_s
+    clouds["ouster"]["t"] = offsets_ns
+    clouds["nebula"]["time_stamp"] = offsets_ns
+    clouds["livox"]["timestamp"] = stamp_ns + offsets_ns  # livox_ros_driver2: absolute ns
+    clouds["hesai"]["timestamp"] = (stamp_ns + offsets_ns) / 1e9  # Hesai ROS 2.0: absolute s
+    return clouds
+
+
+@pytest.mark.parametrize("stamp_ns", [S0, 50 * MS])  # a real clock, and a simulation clock just after 0
+def test_auto_reads_every_supported_drivers_time_field_to_the_same_stamps(stamp_ns: int) -> None:
+    offsets = np.linspace(0.0, 0.0999, 7)
+    expected = stamp_ns + np.rint(offsets * 1e9).astype(np.int64)
+    readings = {}
+    for driver, cloud in _driver_clouds(offsets, stamp_ns).items():
+        times, how = resolve_point_stamps(cloud, stamp_ns, SPAN)
+        # float32 seconds carry ~4 ns at 0.1 s; float64 absolute ns ~256 ns, absolute s ~240 ns at 1.7e9 s
+        np.testing.assert_allclose(times, expected, rtol=0, atol=300, err_msg=driver)
+        readings[driver] = (how.field, how.unit, how.relative)
+    assert readings == {"velodyne": ("time", "s", True), "ouster": ("t", "ns", True),
+                        "nebula": ("time_stamp", "ns", True), "livox": ("timestamp", "ns", False),
+                        "hesai": ("timestamp", "s", False)}
+
+
+def test_auto_without_a_known_field_gives_none_and_impossible_times_a_reason_of_their_own() -> None:
+    bare = np.zeros(4, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4")])
+    assert resolve_point_stamps(bare, S0, SPAN) == (None, None)
+    clouds = _driver_clouds(np.linspace(0.0, 0.1, 5), S0)
+    wrong = {
+        "velodyne": ("time", clouds["velodyne"]["time"] * 1000.0),  # milliseconds: 100 "s" into the sweep
+        "ouster": ("t", clouds["ouster"]["t"].astype(np.float64) * 20),  # 2 s "sweep"
+        "livox": ("timestamp", clouds["livox"]["timestamp"] - 3600e9),  # a clock an hour off the header
+        "hesai": ("timestamp", clouds["hesai"]["timestamp"] * 1e3),  # milliseconds since the epoch
+    }
+    for driver, (field, values) in wrong.items():
+        cloud = clouds[driver]
+        cloud[field] = values
+        with pytest.raises(InputRejected) as err:
+            resolve_point_stamps(cloud, S0, SPAN)
+        assert err.value.reason == "point_time_units", driver
+    nan = clouds["nebula"].astype([("x", "f4"), ("y", "f4"), ("z", "f4"), ("time_stamp", "f4")])
+    nan["time_stamp"][2] = np.nan
+    with pytest.raises(InputRejected) as err:
+        resolve_point_stamps(nan, S0, SPAN)
+    assert err.value.reason == "point_time_invalid"
 
 
 def test_empty_buffer_and_bad_input() -> None:

@@ -226,3 +226,56 @@ def test_a_scan_waiting_longer_than_max_wait_is_dropped_and_never_placed() -> No
     # ... and the timed-out scan never is, although odometry for its stamp is there now.
     assert not np.any(last["tag"] == 1)
     assert events.drops == ["odometry_wait_timeout"] and events.warnings == []
+
+
+def _drive_odometry(stage: IntegrationStage, speed: float = 2.0) -> None:
+    for k in range(60):  # driving +x at ``speed`` for 1.2 s
+        stage.add_odometry(S0 + k * 20 * MS, planar_transform(speed * k * 0.02, 0.0, 0.0))
+
+
+def test_the_default_point_time_field_reads_each_driver_and_says_once_when_a_scan_has_none() -> None:
+    """``point_time_field: auto``: a velodyne ``time`` [s], an ouster ``t`` [ns] and a livox ``timestamp`` (absolute
+    ns) sweep of a wall at x = 5 seen while driving at 2 m/s all come out on the wall; a cloud with no time field
+    is placed at its stamp, said once; before, the default ``time`` refused the ouster and livox scans."""
+    n = 100
+    offsets = np.linspace(0.0, 0.099, n)
+    xyz = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    layouts = {"time": "<f4", "t": "<u4", "timestamp": "<f8"}
+    for k, (field, kind) in enumerate(layouts.items()):
+        events = Events()
+        stage = IntegrationStage(WIDE, OdometryConfig(), IntegrationWaitConfig(), on_drop=events.drop,
+                                 on_warning=events.warn)
+        _drive_odometry(stage)
+        stamp = S0 + (100 + k * 200) * MS
+        cloud = np.zeros(n, xyz + [(field, kind)])
+        cloud["x"] = 5.0 - 2.0 * ((stamp - S0) * 1e-9 + offsets)  # the wall from the robot at each point's time
+        cloud[field] = {"time": offsets, "t": np.rint(offsets * 1e9), "timestamp": stamp + np.rint(offsets * 1e9)}[field]
+        [(_, placed)] = stage.add_scan(stamp, cloud)
+        np.testing.assert_allclose(placed["x"], 5.0, atol=1e-5, err_msg=field)
+        assert events.drops == [] and events.warnings == [], field
+    events = Events()
+    stage = IntegrationStage(WIDE, OdometryConfig(), IntegrationWaitConfig(), on_drop=events.drop, on_warning=events.warn)
+    _drive_odometry(stage)
+    for k in range(3):
+        [(_, placed)] = stage.add_scan(S0 + (100 + 100 * k) * MS, _cloud())
+        newest = placed[placed["age"] == 0.0]  # at the pose of its header stamp
+        np.testing.assert_allclose(np.sort(newest["x"]), np.array([1.0, 2.0, 3.0]) + 0.2 * (k + 1), atol=1e-6)
+    assert events.warnings == ["no_point_time"] and events.drops == []
+
+
+def test_a_time_field_in_impossible_units_is_dropped_as_such_not_blamed_on_odometry() -> None:
+    """A livox ``timestamp`` (absolute) read as relative, as an explicit ``point_time_relative: true`` says, put
+    every point ~1.7e9 s in the future: each scan waited for odometry and went as ``odometry_wait_overflow``.
+    It is a ``point_time_units`` drop now, and so is a velodyne ``time`` in milliseconds under ``auto``."""
+    explicit = IntegrationWaitConfig(point_time_field="timestamp", point_time_unit="ns", point_time_relative=True)
+    for wait, field, scale in ((explicit, "timestamp", None), (IntegrationWaitConfig(), "time", 1e3)):
+        events = Events()
+        stage = IntegrationStage(WIDE, OdometryConfig(), wait, on_drop=events.drop, on_warning=events.warn)
+        _drive_odometry(stage)
+        for k in range(1, 5):
+            stamp = S0 + k * 100 * MS
+            cloud = np.zeros(10, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), (field, "<f8")])
+            offsets = np.linspace(0.0, 0.09, 10)
+            cloud[field] = stamp + np.rint(offsets * 1e9) if scale is None else offsets * scale
+            assert stage.add_scan(stamp, cloud) == []
+        assert events.drops == ["point_time_units"] * 4, (field, events.drops)

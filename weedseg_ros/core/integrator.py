@@ -21,9 +21,10 @@ from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.odometry import PoseHistory
 from weedseg_ros.core.transforms import check_transform, invert_transform, rotation_angle
-from weedseg_ros.errors import ConfigError, PointCloudFormatError, StampError
+from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError, StampError
 
-__all__ = ["IntegratorConfig", "ScanIntegrator", "AddReport", "point_stamps", "voxel_representatives"]
+__all__ = ["IntegratorConfig", "ScanIntegrator", "AddReport", "voxel_representatives",
+           "AUTO_POINT_TIME", "PointTimeFormat", "KNOWN_POINT_TIME_FIELDS", "resolve_point_stamps"]
 
 AGE_FIELD = "age"
 # Voxel indices are packed into one int64 key, 21 bits per axis (+-2^20 voxels around the origin).
@@ -99,21 +100,95 @@ def _as_stamp(value: object, what: str = "stamp_ns") -> int:
     return int(value)
 
 
-def point_stamps(cloud: np.ndarray, field: str, stamp_ns: int, *, unit: str = "s", relative: bool = True) -> np.ndarray:
-    """Per-point absolute stamps (int64 ns, shape of ``cloud``) from a driver's time field.
+#: ``point_time_field`` value that recognises the field of the known drivers (:data:`KNOWN_POINT_TIME_FIELDS`).
+AUTO_POINT_TIME = "auto"
 
-    ``unit`` 's' or 'ns'; ``relative``: the field counts from ``stamp_ns`` (velodyne ``time`` [s], ouster
-    ``t`` [ns]) rather than being absolute (livox/hesai ``timestamp``).
+
+@dataclasses.dataclass(frozen=True)
+class PointTimeFormat:
+    """How a cloud's per-point time field reads: ``unit`` 's' or 'ns', ``relative`` to the scan stamp or absolute."""
+
+    field: str
+    unit: str
+    relative: bool
+
+    def describe(self) -> str:
+        return f"{self.field!r} [{self.unit}, {'from the scan stamp' if self.relative else 'absolute'}]"
+
+
+#: The per-point time fields of the supported drivers, in the order ``auto`` looks for them, with the drivers
+#: that write them (README "Supported lidar drivers").  The unit, and relative or absolute, are read from the
+#: field's type and magnitude (:func:`resolve_point_stamps`), so one name serves drivers that disagree on them.
+KNOWN_POINT_TIME_FIELDS: tuple[tuple[str, str], ...] = (
+    ("time", "velodyne_pointcloud: FLOAT32 s from the scan stamp; the line-scan conversion"),
+    ("t", "ouster-ros: UINT32 ns from the scan start"),
+    ("time_stamp", "nebula (Autoware PointXYZIRCAEDT): UINT32 ns from the cloud stamp"),
+    ("timestamp", "livox_ros_driver2: FLOAT64 absolute ns; Hesai ROS 2.0: FLOAT64 absolute s"),
+)
+
+# Readings a field's type allows, most likely first: an integer field holds ns from the scan stamp (a
+# UINT32 cannot hold absolute ns); a float field seconds from the scan stamp, or absolute seconds or ns.
+_INTEGER_READINGS = (("ns", True),)
+_FLOAT_READINGS = (("s", True), ("s", False), ("ns", False))
+
+
+def _stamps(values: np.ndarray, unit: str, relative: bool, stamp_ns: int) -> np.ndarray:
+    """``values`` read as ``unit`` from ``stamp_ns`` (``relative``) or from the epoch, as float64 ns."""
+    scaled = values * 1e9 if unit == "s" else values
+    return scaled + float(stamp_ns) if relative else scaled
+
+
+def resolve_point_stamps(cloud: np.ndarray, stamp_ns: int, span_ns: int, *, field: str = AUTO_POINT_TIME,
+                         unit: str = "s", relative: bool = True) -> tuple[np.ndarray | None, PointTimeFormat | None]:
+    """Per-point absolute stamps (int64 ns, one per point of the flattened ``cloud``) and how they were read.
+
+    ``field`` ``auto`` takes the first of :data:`KNOWN_POINT_TIME_FIELDS` the cloud has and reads it the way its
+    type allows (integers: ns from the stamp; floats: s from the stamp, absolute s or absolute ns) that puts every
+    point within ``span_ns`` of the scan stamp ``stamp_ns`` (relative times beyond a sweep, or absolute ones far
+    from the header, fit none; of several, the one nearest the stamp); a cloud with none of the fields gives
+    ``(None, None)``: the caller places it at its stamp.  A named ``field`` is read with ``unit`` and
+    ``relative`` as given (:class:`PointCloudFormatError` if the cloud lacks it).  Times that fit no reading, or
+    the given one, raise :class:`InputRejected` ``point_time_units``; non-finite ones ``point_time_invalid``.
     """
-    if field not in (cloud.dtype.names or ()):
-        raise PointCloudFormatError(f"cloud has no time field {field!r} (fields: {list(cloud.dtype.names or ())})")
-    if unit not in ("s", "ns"):
-        raise ConfigError(f"point time unit must be 's' or 'ns', got {unit!r}")
-    values = cloud[field].astype(np.float64) * (1e9 if unit == "s" else 1.0)
+    stamp = _as_stamp(stamp_ns)
+    names = cloud.dtype.names or ()
+    if field == AUTO_POINT_TIME:
+        field = next((name for name, _ in KNOWN_POINT_TIME_FIELDS if name in names), "")
+        if not field:
+            return None, None
+        readings = _INTEGER_READINGS if cloud.dtype[field].kind in "iu" else _FLOAT_READINGS
+    else:
+        if field not in names:
+            raise PointCloudFormatError(f"cloud has no time field {field!r} (fields: {list(names)})")
+        if unit not in ("s", "ns"):
+            raise ConfigError(f"point time unit must be 's' or 'ns', got {unit!r}")
+        readings = ((unit, relative),)
+    if cloud.dtype[field].shape != () or cloud.dtype[field].kind not in "iuf":
+        raise InputRejected("point_time_invalid", f"time field {field!r} is {cloud.dtype[field]}, not one number per point")
+    values = cloud[field].reshape(-1).astype(np.float64)
+    if values.size == 0:
+        return np.zeros(0, np.int64), PointTimeFormat(field, *readings[0])
     if not np.all(np.isfinite(values)):
-        raise PointCloudFormatError(f"time field {field!r} has non-finite values")
-    stamps = np.rint(values).astype(np.int64)
-    return stamps + _as_stamp(stamp_ns) if relative else stamps
+        raise InputRejected("point_time_invalid", f"time field {field!r} has non-finite values")
+    low, high = float(values.min()), float(values.max())
+    # The readings that keep every point within the span; of several (a clock near 0 s, where absolute seconds
+    # look like offsets), the one whose first or last point is nearest the stamp (drivers stamp a sweep's start
+    # or end), the type's likelier reading on a tie.
+    fitting = []
+    for rank, (reading_unit, reading_relative) in enumerate(readings):
+        first, last = _stamps(np.array([low, high]), reading_unit, reading_relative, stamp)
+        if first >= stamp - span_ns and last <= stamp + span_ns:
+            fitting.append((min(abs(first - stamp), abs(last - stamp)), rank, reading_unit, reading_relative))
+    if fitting:
+        _, _, reading_unit, reading_relative = min(fitting)
+        stamps = np.rint(_stamps(values, reading_unit, False, stamp)).astype(np.int64)  # offsets exact in int64
+        return (stamps + stamp if reading_relative else stamps), PointTimeFormat(field, reading_unit, reading_relative)
+    tried = " or ".join(PointTimeFormat(field, u, r).describe() for u, r in readings)
+    raise InputRejected(
+        "point_time_units",
+        f"time field {field!r} ({cloud.dtype[field]}) spans {low:.9g} .. {high:.9g}: read as {tried}, it puts points "
+        f"more than {span_ns / 1e9:g} s from the scan stamp {stamp / 1e9:.9f} s (wrong unit? see point_time_unit, "
+        "point_time_relative, point_time_span)")
 
 
 def _voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -220,7 +295,7 @@ class ScanIntegrator:
     ) -> AddReport:
         """Place one scan (base_footprint, flat or organized) in odom and buffer it; see :class:`AddReport`.
 
-        ``point_times``: per-point absolute stamps (int64 ns, one per point, see :func:`point_stamps`).  With a
+        ``point_times``: per-point absolute stamps (int64 ns, one per point, see :func:`resolve_point_stamps`).  With a
         ``history`` each point is placed with the pose interpolated at its own time, anchored to ``T_odom_fp``
         (``T_odom_fp @ H(stamp)^-1 @ H(t_i)``), which removes the motion during a sweep; without one the times
         only set the points' ages.  A :class:`PoseUnavailableError` from the history propagates (nothing is

@@ -30,7 +30,13 @@ from weedseg_ros.core.colourise import Colouriser, ColouriserConfig
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import features_from_cloud
 from weedseg_ros.core.ground import GroundEstimate, PoseCorrector
-from weedseg_ros.core.integrator import ScanIntegrator, IntegratorConfig, point_stamps
+from weedseg_ros.core.integrator import (
+    AUTO_POINT_TIME,
+    KNOWN_POINT_TIME_FIELDS,
+    IntegratorConfig,
+    ScanIntegrator,
+    resolve_point_stamps,
+)
 from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel
 from weedseg_ros.core.odometry import (
@@ -232,10 +238,17 @@ class IntegrationWaitConfig:
     wait_queue_size: int = param(10, "scans newer than the odometry that may wait for it", min=0, max=1000)
     max_wait: float = param(1.0, "a waiting scan is dropped once a scan this much newer arrived [s]", min=0.0, max=60.0)
     point_time_field: str = param(
-        "time", "per-point time field for motion compensation during the sweep ('' = off; velodyne and the "
-        "line-scan conversion 'time' [s], ouster 't' [ns]); a scan without it is refused, never placed unmoved")
-    point_time_unit: str = param("s", "unit of the per-point time field", choices=("s", "ns"))
-    point_time_relative: bool = param(True, "the per-point time counts from the scan stamp (else it is absolute)")
+        AUTO_POINT_TIME, "per-point time field for motion compensation during the sweep: 'auto' recognises the supported "
+        "drivers' fields (velodyne and the line-scan conversion 'time', ouster 't', nebula 'time_stamp', livox and "
+        "hesai 'timestamp'), their units and whether they count from the scan stamp, and places a scan with none "
+        "of them at its stamp (said once); a field name is read with point_time_unit / point_time_relative and a "
+        "scan without it is refused; '' = off")
+    point_time_unit: str = param("s", "unit of a named point_time_field (not used by 'auto')", choices=("s", "ns"))
+    point_time_relative: bool = param(
+        True, "a named point_time_field counts from the scan stamp, else it is absolute (not used by 'auto')")
+    point_time_span: float = param(
+        1.0, "per-point times further than this from the scan stamp are impossible (a wrong unit): the scan is "
+        "dropped as point_time_units [s]; above the sweep period of the lidar", min=0.001, max=60.0)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -405,6 +418,7 @@ class IntegrationStage:
         self.odometry = _OdometryInput(self.history, on_drop, on_warning)
         self.waiting: deque[tuple[int, np.ndarray]] = deque()
         self.newest_scan_ns: int | None = None
+        self.reported_no_point_time = False
 
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add an odometry pose, then place the scans that were waiting for it."""
@@ -450,14 +464,36 @@ class IntegrationStage:
     def _describe(queued: tuple[int, np.ndarray]) -> str:
         return f"scan {queued[0]}"
 
+    def point_times(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray | None:
+        """The scan's per-point stamps (int64 ns) per ``point_time_field``, or None: placed at its stamp.
+
+        With ``auto`` and none of the known fields, the first such scan is reported (``no_point_time``, once);
+        times in an impossible unit raise :class:`InputRejected` (``point_time_units``, see
+        :func:`~weedseg_ros.core.integrator.resolve_point_stamps`).
+        """
+        wait = self.wait
+        if not wait.point_time_field:
+            return None
+        times, _ = resolve_point_stamps(cloud, stamp_ns, int(round(wait.point_time_span * 1e9)),
+                                        field=wait.point_time_field, unit=wait.point_time_unit,
+                                        relative=wait.point_time_relative)
+        if times is None and not self.reported_no_point_time:
+            self.reported_no_point_time = True
+            looked_for = ", ".join(f"'{name}'" for name, _ in KNOWN_POINT_TIME_FIELDS)
+            self.on_warning("no_point_time",
+                            f"scan {stamp_ns} has none of the per-point time fields {looked_for} (fields: "
+                            f"{list(cloud.dtype.names or ())}): scans are placed at their header stamp, without motion "
+                            "compensation during the sweep; name the field in point_time_field (with point_time_unit "
+                            "and point_time_relative), or set it to '' to say so; reported once")
+        return times
+
     def _integrate(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
         """Place one scan with the pose at its stamp (per point with ``point_time_field``)."""
+        times = self.point_times(cloud, stamp_ns)  # before the pose: a scan in a wrong unit is refused as such
         T_odom_fp = self.history.at(stamp_ns)
-        if not self.wait.point_time_field:
+        if times is None:
             integrated = self.integrator.add(cloud, stamp_ns, T_odom_fp)
         else:
-            times = point_stamps(cloud, self.wait.point_time_field, stamp_ns,
-                                 unit=self.wait.point_time_unit, relative=self.wait.point_time_relative)
             integrated = self.integrator.add(cloud, stamp_ns, T_odom_fp, times, self.history)
         if self.integrator.last_report.layout_changed:
             self.on_warning("layout_changed", f"scan {stamp_ns} has other fields than the buffered scans: buffer restarted")
