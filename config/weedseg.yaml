@@ -50,6 +50,7 @@
     imu_frame: "base_link"  # frame_id the IMU messages carry (others are dropped as wrong_frame)
     imu_to_base: [0.0, 0.0, 0.0]  # IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's attitude is turned into base_link's with it (each value in [-3.141592653589793, 3.141592653589793])
     random_state: 0  # seed of the hypothesis sampler (in [0, inf])
+    coordinate_scale: 1.0  # the lidar's x, y, z are multiplied by this into metres (0.001 for a cloud in millimetres); integer coordinates (INT16 / INT32 fields) become float32 first, so levelled ones are never truncated (in [1e-09, 1000000.0])
 
 /**/scan_integrator:
   ros__parameters:

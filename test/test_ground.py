@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, T_footprint_lidar, boxwood_rows, line_scan, vlp16_scan
 
+from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import replace
 from weedseg_ros.core.ground import (
     MIN_HEIGHT_SLOPE,
@@ -413,3 +414,31 @@ def test_pose_stage_orders_scans_and_a_malformed_scan_does_not_take_its_stamp() 
     assert warnings == [] and stage.newest_scan_ns == t + 100_000_000
     stage.process(good, 1_000_000_000)
     assert warnings == ["clock_jump"] and stage.newest_scan_ns == 1_000_000_000
+
+
+def test_integer_coordinates_are_levelled_as_floats_never_truncated() -> None:
+    """An INT16 cloud in millimetres (coordinate_scale 0.001), or in whole metres, levels as its float twin; the
+    levelled coordinates are float32, not written back into the integer fields (3.25 -> 3, -0.27 -> 0)."""
+    cloud = vlp16_scan(3 * DEG, 2 * DEG, 0.33, seed=5).reshape(-1)
+    cloud = cloud[np.isfinite(cloud["x"])]
+    fields = [(n, "<i2" if n in "xyz" else cloud.dtype.fields[n][0]) for n in cloud.dtype.names]
+    millimetres = np.empty(cloud.shape, fields)
+    metres = cloud.copy()
+    for name in cloud.dtype.names:
+        millimetres[name] = np.rint(cloud[name] * 1000.0) if name in "xyz" else cloud[name]
+        if name in "xyz":
+            metres[name] = millimetres[name] / np.float32(1000.0)  # the values the integer cloud holds
+    expected, expected_estimate = PoseCorrector(CONFIG_3D).process(metres, 1)
+    levelled, estimate = PoseCorrector(replace(CONFIG_3D, coordinate_scale=0.001)).process(millimetres, 1)
+    assert [levelled.dtype[n] for n in "xyz"] == [np.dtype(np.float32)] * 3
+    assert levelled.dtype.names == cloud.dtype.names and np.array_equal(levelled["ring"], cloud["ring"])
+    assert estimate.roll == pytest.approx(expected_estimate.roll, abs=1e-6)
+    for name in "xyz":
+        np.testing.assert_allclose(levelled[name], expected[name], atol=1e-5)
+    whole = millimetres.copy()
+    for name in "xyz":
+        whole[name] = np.rint(millimetres[name] / 1000.0)
+    levelled, _ = PoseCorrector(CONFIG_3D).process(whole, 1)
+    assert np.count_nonzero(levelled["z"] != np.rint(levelled["z"])) > 0.9 * levelled.size  # not truncated
+    with pytest.raises(PointCloudFormatError, match="truncate"):
+        cloudlib.with_xyz(whole, np.zeros((whole.size, 3)))

@@ -349,3 +349,12 @@ def test_crop_is_exact_for_a_tilted_query_pose() -> None:
     inside = (local[:, 0] >= -0.5) & (local[:, 0] <= 1.0) & (local[:, 1] >= -0.5) & (local[:, 1] <= 0.5)
     assert out.size == int(inside.sum()) > 0
     np.testing.assert_array_equal(np.sort(out["intensity"]), np.sort(cloud["intensity"][inside]))
+
+
+def test_integer_coordinates_come_out_as_float_odom_coordinates() -> None:
+    cloud = np.zeros(3, dtype=[("x", "<i2"), ("y", "<i2"), ("z", "<i2"), ("ring", "<u2")])
+    cloud["x"], cloud["ring"] = [1, 2, 3], [4, 5, 6]
+    out = ScanIntegrator(WIDE).add(cloud, 10 * MS, planar_transform(0.25, -0.5, 0.0))
+    assert out.dtype["x"] == np.float32 and out.dtype["ring"] == np.uint16
+    np.testing.assert_allclose(np.sort(out["x"]), [1.25, 2.25, 3.25])
+    np.testing.assert_allclose(out["y"], -0.5)

@@ -22,6 +22,7 @@ __all__ = [
     "finite_mask",
     "visible_mask",
     "with_xyz",
+    "float_coordinates",
     "with_fields",
     "drop_fields",
     "concatenate",
@@ -69,8 +70,15 @@ def visible_mask(cloud: np.ndarray) -> np.ndarray:
 
 
 def with_xyz(cloud: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """A copy of ``cloud`` (all fields kept) with coordinates replaced by ``points`` (N, 3)."""
+    """A copy of ``cloud`` (all fields kept) with coordinates replaced by ``points`` (N, 3).
+
+    The coordinate fields must be float (see :func:`float_coordinates`): new coordinates are never truncated.
+    """
     require_xyz(cloud)
+    integer = [f"{n} {cloud.dtype[n]}" for n in XYZ if cloud.dtype[n].kind != "f"]
+    if integer:
+        raise PointCloudFormatError(f"integer coordinates ({', '.join(integer)}) would truncate the new ones: "
+                                    "convert them with float_coordinates first")
     points = np.asarray(points)
     if points.shape != (cloud.size, 3):
         raise PointCloudFormatError(f"points of shape {points.shape} do not fit a cloud of {cloud.size} points")
@@ -78,6 +86,28 @@ def with_xyz(cloud: np.ndarray, points: np.ndarray) -> np.ndarray:
     flat = out.reshape(-1)
     for i, name in enumerate(XYZ):
         flat[name] = points[:, i]
+    return out
+
+
+def float_coordinates(cloud: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """``cloud`` with float x, y, z multiplied by ``scale`` (e.g. 0.001 for millimetres), other fields as they are.
+
+    Integer coordinates (an INT16 / INT32 cloud) become float32, float ones keep their type; the result is
+    ``cloud`` itself when the coordinates are float already and ``scale`` is 1, else a packed copy (the fields in
+    their order, coordinates widened where they were narrower).
+    """
+    require_xyz(cloud)
+    names = cloud.dtype.names
+    integer = any(cloud.dtype[n].kind != "f" for n in XYZ)
+    if not integer and scale == 1.0:
+        return cloud
+    float_type = {n: cloud.dtype[n] if cloud.dtype[n].kind == "f" else np.dtype(np.float32) for n in XYZ}
+    out = np.empty(cloud.shape, dtype=[(n, float_type[n] if n in XYZ else cloud.dtype.fields[n][0]) for n in names])
+    for name in names:
+        if name in XYZ:
+            out[name] = cloud[name].astype(float_type[name]) * float_type[name].type(scale)
+        else:
+            out[name] = cloud[name]
     return out
 
 

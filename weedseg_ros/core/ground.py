@@ -143,6 +143,10 @@ class GroundConfig:
     imu_to_base: tuple = param((0.0, 0.0, 0.0), "IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's "
                                "attitude is turned into base_link's with it", min=-math.pi, max=math.pi)
     random_state: int = param(0, "seed of the hypothesis sampler", min=0)
+    coordinate_scale: float = param(
+        1.0, "the lidar's x, y, z are multiplied by this into metres (0.001 for a cloud in millimetres); integer "
+        "coordinates (INT16 / INT32 fields) become float32 first, so levelled ones are never truncated",
+        min=1e-9, max=1e6)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -760,16 +764,17 @@ class PoseCorrector:
     def process(self, cloud: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, GroundEstimate]:
         """Estimate the ground pose for one scan and return (levelled cloud in base_footprint, estimate).
 
-        ``cloud``: structured array (flat or organized) in the lidar frame with float x, y, z (line scan: the
-        scan plane is z = 0 of the lidar frame).  The levelled cloud keeps every field, holds only the finite
-        points (flattened), and has x, y, z range-smoothed if configured (:meth:`smooth_ranges`) and mapped lidar
-        -> base_link -> base_footprint.
+        ``cloud``: structured array (flat or organized) in the lidar frame with numeric x, y, z, in metres once
+        multiplied by ``coordinate_scale`` (line scan: the scan plane is z = 0 of the lidar frame).  The levelled
+        cloud keeps every field, has float x, y, z (integer ones become float32), holds only the finite points
+        (flattened), and has x, y, z range-smoothed if configured (:meth:`smooth_ranges`) and mapped lidar ->
+        base_link -> base_footprint.
         """
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
             raise StampError(f"stamp_ns={stamp_ns!r} must be a non-negative integer (ns)")
         if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
             raise PointCloudFormatError("process() takes a structured numpy array with fields x, y, z")
-        cloudlib.require_xyz(cloud)
+        cloud = cloudlib.float_coordinates(cloud, self.config.coordinate_scale)
         self._rng = np.random.default_rng([self.config.random_state, int(stamp_ns)])
         flat = self.smooth_ranges(cloud).reshape(-1)
         finite = cloudlib.finite_mask(flat)

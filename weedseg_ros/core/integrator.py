@@ -389,10 +389,12 @@ class ScanIntegrator:
 
     # -- querying -------------------------------------------------------------------------------------------
     def _output_dtype(self) -> np.dtype:
-        """Packed output dtype: x, y, z (input types), the other fields in input order, float32 ``age``."""
+        """Packed output dtype: x, y, z (input types; float32 for integer ones: odom coordinates are never
+        truncated), the other fields in input order, float32 ``age``."""
         dtype = self._dtype if self._dtype is not None else np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
-        names = list(cloudlib.XYZ) + [n for n in dtype.names if n not in cloudlib.XYZ and n != AGE_FIELD]
-        return np.dtype([(n, dtype.fields[n][0]) for n in names] + [(AGE_FIELD, np.float32)])
+        coordinates = [(n, dtype[n] if dtype[n].kind == "f" else np.dtype("<f4")) for n in cloudlib.XYZ]
+        names = [n for n in dtype.names if n not in cloudlib.XYZ and n != AGE_FIELD]
+        return np.dtype(coordinates + [(n, dtype.fields[n][0]) for n in names] + [(AGE_FIELD, np.float32)])
 
     def _extras(self, fields: np.ndarray) -> np.ndarray:
         """The non-xyz fields of ``fields`` packed into one void item per point (copied once, at insert)."""
