@@ -14,7 +14,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from test_node_harness import Harness
 from weedseg_ros.core.camera import PinholeCamera
-from weedseg_ros.core.transforms import make_transform, planar_transform, rpy_from_rotation
+from weedseg_ros.core.transforms import make_transform, planar_transform, rotation_from_rpy, rpy_from_rotation
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.camera_info import model_to_camera_info
 from weedseg_ros.msgs.geometry import matrix_to_pose
@@ -169,6 +169,31 @@ def test_rectified_projection_on_the_raw_image_topic_is_warned_about(context, ca
                               cli_args=["--ros-args", "-r", "/camera/image_raw:=/camera/image_rect_color"])
     remapped.destroy_node()
     assert "remap it to the rectified topic" not in capfd.readouterr().err
+
+
+def test_a_camera_info_with_a_rectification_r_is_said_once_naming_rectified(context, capfd):
+    """A stereo / KITTI-style CameraInfo whose R is not identity, with ``rectified: false``: the raw projection uses
+    K and D only, so the colours may be off by R; the node says so once (event + log) and still colours."""
+    stereo = PinholeCamera(width=WIDTH, height=HEIGHT, K=CAMERA.K, D=CAMERA.D, distortion_model="plumb_bob",
+                           R=make_transform(rotation_from_rpy(0.0, 0.01, 0.005), (0, 0, 0))[:3, :3], P=CAMERA.P)
+    for rectified, expected in ((False, {"camera_rectification_ignored": 1}), (True, {})):
+        node = colouriser(context, Parameter("rectified", value=rectified))
+        harness = Harness(context, node)
+        try:
+            coloured = harness.collect("/weedseg/coloured", PointCloud2)
+            harness.deliver(node, "/weedseg/ground", ground(T0))
+            for i in range(8):
+                harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+            for k in range(3):
+                stamp = T0 + (50 + 200 * k) * MS
+                publish_set(harness, stamp, info=model_to_camera_info(stereo, "camera_optical", stamp))
+            assert harness.spin_until(lambda: len(coloured) >= 2), node.diagnostics.drops_total
+            events = {k: v for k, v in node.diagnostics.events_total.items() if k.startswith("camera_")}
+            assert events == expected, events
+            logged = capfd.readouterr().err
+            assert ("rectified is false" in logged and "set rectified: true" in logged) == (not rectified), logged
+        finally:
+            harness.close()
 
 
 def test_inputs_in_a_wrong_frame_are_dropped_as_wrong_frame_and_good_data_still_goes_through(context):

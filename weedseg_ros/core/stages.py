@@ -50,7 +50,13 @@ from weedseg_ros.core.odometry import (
 )
 from weedseg_ros.core.smoothing import SmoothingConfig, smooth_labels
 from weedseg_ros.core.sync import DROP_SUPERSEDED, ApproximateTimePolicy
-from weedseg_ros.core.transforms import interpolate_transform, invert_transform, planar_transform, yaw_from_rotation
+from weedseg_ros.core.transforms import (
+    interpolate_transform,
+    invert_transform,
+    planar_transform,
+    rotation_angle,
+    yaw_from_rotation,
+)
 from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PoseUnavailableError, WeedsegError
 
 __all__ = [
@@ -502,6 +508,8 @@ class IntegrationStage:
 
 # -- stage 3: colourisation ----------------------------------------------------------------------------------
 CLOUD, IMAGE, INFO = 0, 1, 2
+#: A CameraInfo R further than this [deg] from identity is a rectification the raw projection would ignore.
+_RECTIFICATION_TOLERANCE_DEG = 0.01
 _INPUT_NAMES = ("cloud", "image", "camera info")
 
 
@@ -559,6 +567,7 @@ class ColourisationStage:
         self.policy = self._new_policy()
         self.newest: list[int | None] = [None, None, None]
         self.waiting: deque[tuple[tuple[int, Any], tuple[int, Any], tuple[int, Any]]] = deque()
+        self.reported_rectification = False
 
     def _new_policy(self) -> ApproximateTimePolicy:
         cfg = self.sync
@@ -629,7 +638,24 @@ class ColourisationStage:
         return self._add(IMAGE, stamp_ns, item)
 
     def add_camera_info(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
-        return self._add(INFO, stamp_ns, self.decode_camera(item))
+        camera = self.decode_camera(item)
+        self._check_rectification(camera)
+        return self._add(INFO, stamp_ns, camera)
+
+    def _check_rectification(self, camera: PinholeCamera) -> None:
+        """A camera with a rectification R (stereo, KITTI) while ``rectified`` is false: said once
+        (``camera_rectification_ignored``): the raw projection uses K and D only, so an extrinsic of the rectified
+        camera (KITTI's) or rectified images land the points off by R."""
+        if self.colouriser.config.rectified or self.reported_rectification:
+            return
+        angle = float(np.degrees(rotation_angle(camera.R)))
+        if angle > _RECTIFICATION_TOLERANCE_DEG:
+            self.reported_rectification = True
+            self.on_warning("camera_rectification_ignored",
+                            f"camera info has a rectification R {angle:.2f} deg from identity, but the colouriser's "
+                            "parameter rectified is false: points are projected into the raw image with K and D and R "
+                            "is not used; if the images are rectified (image_rect) or camera_to_base is the rectified "
+                            "camera's pose (KITTI), set rectified: true; reported once")
 
     def _add(self, index: int, stamp_ns: int, item: Any) -> list[ColouredFrame]:
         newest = self.newest[index]
