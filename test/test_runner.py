@@ -194,3 +194,48 @@ def test_a_recording_of_a_namespaced_robot_runs_offline_with_its_namespace(drive
     assert train.main(["--bag", str(robot), "--namespace", "robot1", "--params", *map(str, files[:-1]), "--model", "kmeans",
                        "--features", "colour", "--labels", "gt", "--out", str(model), "--max-frames", "6"]) == 0
     assert model.is_file()
+
+
+def _renamed(source: Path, target: Path, names: dict[str, str]) -> Path:
+    """``source`` with its topics renamed (``names``: old -> new), its calibration kept."""
+    with BagReader(source) as reader, BagWriter(target) as writer:
+        for name, msgtype in reader.topics.items():
+            writer.add_topic(names.get(name, name), msgtype, list(reader.offered_qos[name]) or "reliable")
+        for message in reader.messages():
+            writer.write_raw(names.get(message.topic, message.topic), message.stamp_ns, message.raw)
+    shutil.copy(source / "calibration.yaml", target / "calibration.yaml")
+    return target
+
+
+def test_a_drivers_topic_names_are_said_with_the_remap_that_reads_them_and_remap_reads_them(drive: Path, tmp_path: Path,
+                                                                                           capsys) -> None:
+    """The velodyne driver publishes /velodyne_points: run-offline said "0 frames; drops none".  It names the
+    missing input and the recorded topic of its type with the --remap to give, and run-offline, train and
+    evaluate take --remap as replay does."""
+    from weedseg_ros.errors import BagError
+    from weedseg_ros.tools import evaluate, runner, train
+
+    bag = _renamed(drive, tmp_path / "velodyne_driver", {"/lidar/points": "/velodyne_points", "/odom": "/wheel/odom"})
+    with pytest.raises(BagError) as err:
+        list(run_recording(bag, extract_features=False))
+    text = str(err.value)
+    assert "/velodyne_points (sensor_msgs/msg/PointCloud2): give --remap /velodyne_points:=/lidar/points" in text
+    assert "/wheel/odom (nav_msgs/msg/Odometry): give --remap /wheel/odom:=/odom" in text
+    assert "/camera/camera_info" not in text  # recorded under its graph name: not missing
+    assert runner.main([str(bag), "--max-frames", "2"]) == 2
+    assert "give --remap /velodyne_points:=/lidar/points" in capsys.readouterr().err
+
+    remap = {"/velodyne_points": "/lidar/points", "/wheel/odom": "/odom"}
+    remapped = [(r.stamp_ns, r.coloured.cloud.size) for r in run_recording(bag, remap=remap, extract_features=False)]
+    original = [(r.stamp_ns, r.coloured.cloud.size) for r in run_recording(drive, extract_features=False)]
+    assert len(original) >= 5 and remapped == original
+    args = ["--remap", "/velodyne_points:=/lidar/points", "/wheel/odom:=/odom"]
+    assert runner.main([str(bag), *args, "--max-frames", "3"]) == 0
+    assert capsys.readouterr().out.count("frame ") >= 3
+    model = tmp_path / "model.npz"
+    assert train.main(["--bag", str(bag), *args, "--model", "kmeans", "--features", "colour", "--labels", "gt",
+                       "--out", str(model), "--max-frames", "6"]) == 0
+    assert evaluate.main(["--bag", str(bag), *args, "--model", str(model), "--report", str(tmp_path / "report"),
+                          "--max-frames", "4"]) == 0
+    with pytest.raises(BagError, match="not in"):
+        list(run_recording(bag, remap={"/nothing": "/lidar/points"}, extract_features=False))

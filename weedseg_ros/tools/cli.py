@@ -13,7 +13,7 @@ import sys
 from typing import Any, Callable, Sequence
 
 from weedseg_ros import __version__
-from weedseg_ros.errors import WeedsegError
+from weedseg_ros.errors import ConfigError, WeedsegError
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -72,15 +72,30 @@ def in_namespace(topic: str, namespace: str = "/") -> str:
     return f"/{prefix}{topic}" if prefix else topic
 
 
+def parse_remaps(items: Sequence[str]) -> dict[str, str]:
+    """``["/a:=/b", ...]`` -> ``{"/a": "/b"}``; ConfigError on anything else."""
+    remaps: dict[str, str] = {}
+    for item in items:
+        source, sep, target = item.partition(":=")
+        if not sep or not source.startswith("/") or not target.startswith("/"):
+            raise ConfigError(f"remap {item!r} must look like /from:=/to (absolute topic names)")
+        remaps[source] = target
+    return remaps
+
+
 def add_params_argument(parser: argparse.ArgumentParser) -> None:
-    """``--params FILE ...`` and ``--namespace NS``: the node graph's parameter files (merged as rcl merges them)
-    and namespace, as the nodes had them."""
+    """``--params FILE ...``, ``--namespace NS`` and ``--remap FROM:=TO ...``: the node graph's parameter files
+    (merged as rcl merges them) and namespace, as the nodes had them, and the recorded topics to read as the
+    graph's inputs (a driver's ``/velodyne_points`` as ``/lidar/points``), as ``replay --remap`` publishes them."""
     parser.add_argument("--params", nargs="+", default=None, metavar="FILE",
                         help=f"parameter files, in the order the nodes get them (default: config/weedseg.yaml + the recording's "
                              f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot")
     parser.add_argument("--namespace", default="/", metavar="NS",
                         help="the namespace the nodes ran in when the recording was made (__ns): its topics "
                              "(/NS/lidar/points, ...) are read and the parameter sections that apply there")
+    parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO",
+                        help="read the recorded topic FROM as the graph's input TO, e.g. "
+                             "/velodyne_points:=/lidar/points (TO is used as given, --namespace does not prefix it)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -31,7 +31,7 @@ from typing import Any
 from weedseg_ros.bag import BagMessage, BagReader, message_class
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.msgs.time import NS_PER_SEC
-from weedseg_ros.tools.cli import console_main, in_namespace
+from weedseg_ros.tools.cli import console_main, in_namespace, parse_remaps
 
 __all__ = [
     "ReplayOptions",
@@ -148,17 +148,6 @@ def parse_wait_topics(items: Sequence[str]) -> dict[str, int]:
             raise ConfigError(f"--wait-topic {item!r} must look like /topic or /topic=N (N >= 1 subscribers)")
         wanted[topic] = int(count) if sep else 1
     return wanted
-
-
-def parse_remaps(items: Sequence[str]) -> dict[str, str]:
-    """``["/a:=/b", ...]`` -> ``{"/a": "/b"}``; ConfigError on anything else."""
-    remaps: dict[str, str] = {}
-    for item in items:
-        source, sep, target = item.partition(":=")
-        if not sep or not source.startswith("/") or not target.startswith("/"):
-            raise ConfigError(f"remap {item!r} must look like /from:=/to (absolute topic names)")
-        remaps[source] = target
-    return remaps
 
 
 class Replayer:

@@ -47,7 +47,7 @@ from weedseg_ros.core.stages import (
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
-from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument, in_namespace
+from weedseg_ros.tools.cli import CALIBRATION_FILE, add_params_argument, in_namespace, parse_remaps
 from weedseg_ros.params import ParameterFiles, section_matches_node
 
 __all__ = [
@@ -79,6 +79,10 @@ TOPIC_IMU = "/imu"
 #: The graph's inputs as the nodes' relative names resolve in the root namespace (see :func:`in_namespace`).
 GRAPH_INPUTS = {"cloud": TOPIC_CLOUD, "scan": TOPIC_SCAN, "odom": TOPIC_ODOM, "image": TOPIC_IMAGE,
                 "info": TOPIC_INFO, "imu": TOPIC_IMU}
+#: Their message types (the image's is the raw transport's; ``compressed`` takes CompressedImage).
+GRAPH_INPUT_TYPES = {"cloud": "sensor_msgs/msg/PointCloud2", "scan": "sensor_msgs/msg/LaserScan",
+                     "odom": "nav_msgs/msg/Odometry", "image": "sensor_msgs/msg/Image",
+                     "info": "sensor_msgs/msg/CameraInfo", "imu": "sensor_msgs/msg/Imu"}
 
 
 # -- parameters --------------------------------------------------------------------------------------------
@@ -294,6 +298,24 @@ def _graph_topics(graph: OfflineGraph) -> list[str]:
     return [scan_topic, topics["odom"], graph.image_topic, topics["info"], topics["imu"]]
 
 
+def _missing_inputs(graph: OfflineGraph, recorded: Mapping[str, str], as_graph: Mapping[str, str]) -> list[str]:
+    """For each input no frame can do without (the scan, odometry, camera info) that ``as_graph`` (recorded
+    topic -> the graph name it is read as) does not give: the input, and the recorded topics of its message type
+    (``recorded``: topic -> type) with the ``--remap`` that reads them as it."""
+    read = set(as_graph.values())
+    outputs = in_namespace("/weedseg/", graph.namespace)
+    lines = []
+    for name in ("scan" if graph.sensor == "linescan" else "cloud", "odom", "info"):
+        topic, msgtype = graph.topics[name], GRAPH_INPUT_TYPES[name]
+        if topic in read:
+            continue
+        candidates = [t for t, kind in recorded.items()
+                      if kind == msgtype and as_graph[t] not in _graph_topics(graph) and not t.startswith(outputs)]
+        hint = "; ".join(f"{t} ({msgtype}): give --remap {t}:={topic}" for t in candidates)
+        lines.append(f"{topic} ({msgtype}): " + (hint or f"no {msgtype} topic recorded"))
+    return lines
+
+
 def run_recording(
     bag_dir: str | Path,
     *,
@@ -307,8 +329,14 @@ def run_recording(
     max_frames: int | None = None,
     graph: OfflineGraph | None = None,
     frame_stride: int = 1,
+    remap: Mapping[str, str] | None = None,
 ) -> Iterator[FrameResult]:
-    """Frames of ``bag_dir`` processed by the graph's stages, in the order the recording completes them."""
+    """Frames of ``bag_dir`` processed by the graph's stages, in the order the recording completes them.
+
+    ``remap`` (``--remap``): recorded topic -> the graph input it is read as (a driver's ``/velodyne_points`` as
+    ``/lidar/points``).  A recording that lacks the scan, odometry or camera info input raises
+    :class:`BagError` naming them and the recorded topics of their types.
+    """
     from weedseg_ros.bag import BagReader, message_class
 
     if graph is None:
@@ -317,16 +345,26 @@ def run_recording(
                              colour_reference=colour_reference, extract_features=extract_features,
                              frame_stride=frame_stride)
     produced = 0
+    remap = dict(remap or {})
     with BagReader(bag_dir) as reader:
-        topics = [t for t in _graph_topics(graph) if t in reader.topics]
+        if unknown := sorted(set(remap) - set(reader.topics)):
+            raise BagError(f"remapped topics {unknown} are not in {bag_dir} (it has {sorted(reader.topics)})")
+        as_graph = {t: remap.get(t, t) for t in reader.topics}  # recorded name -> the name the graph reads it as
+        wanted = _graph_topics(graph)
+        topics = [t for t in reader.topics if as_graph[t] in wanted]
+        if len({as_graph[t] for t in topics}) < len(topics):
+            raise ConfigError(f"remapping makes several recorded topics one graph input: "
+                              f"{ {t: as_graph[t] for t in topics} }")
+        namespaces = sorted({t[: -len(i)] for t in reader.topics for i in GRAPH_INPUTS.values()
+                             if t.endswith(i) and len(t) > len(i)})
+        hint = f"; recorded in a namespace? give --namespace {namespaces[0]}" if namespaces else ""
         if not topics:
-            namespaces = sorted({t[: -len(i)] for t in reader.topics for i in GRAPH_INPUTS.values()
-                                 if t.endswith(i) and len(t) > len(i)})
-            hint = f"; recorded in a namespace? give --namespace {namespaces[0]}" if namespaces else ""
-            raise BagError(f"{bag_dir} holds none of the graph's input topics {_graph_topics(graph)}: it has "
-                           f"{sorted(reader.topics)}{hint}")
-        if graph.image_topic not in reader.topics:  # else colour would silently never come
-            recorded = recorded_image_transport(reader.topics, graph.namespace)
+            raise BagError(f"{bag_dir} holds none of the graph's input topics {wanted}: it has "
+                           f"{sorted(reader.topics)}{hint}; " + "; ".join(_missing_inputs(graph, reader.topics, as_graph)))
+        if missing := _missing_inputs(graph, reader.topics, as_graph):
+            raise BagError(f"{bag_dir} lacks graph input(s), so no frame can come: " + "; ".join(missing) + hint)
+        if graph.image_topic not in as_graph.values():  # else colour would silently never come
+            recorded = recorded_image_transport(as_graph.values(), graph.namespace)
             hint = (f"it has them on {image_topic(graph.topics['image'], ImageInputConfig(recorded))}: set the "
                     f"colouriser's image_transport to {recorded}" if recorded is not None else
                     f"camera topics in it: {sorted(t for t in reader.topics if 'image' in t or 'camera' in t) or 'none'}")
@@ -339,7 +377,7 @@ def run_recording(
             except BagError as err:  # one damaged message is a drop, as it would be for a node
                 graph._drop("undecodable_message", str(err))
                 continue
-            for result in graph.feed(message.topic, decoded):
+            for result in graph.feed(as_graph[message.topic], decoded):
                 yield result
                 produced += 1
                 if max_frames is not None and produced >= max_frames:
@@ -353,22 +391,24 @@ def recorded_image_transport(topics: Iterable[str], namespace: str = "/") -> str
 
 
 def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None = None,
-                     transport: str | None = None, namespace: str = "/") -> Iterator[np.ndarray]:
+                     transport: str | None = None, namespace: str = "/",
+                     remap: Mapping[str, str] | None = None) -> Iterator[np.ndarray]:
     """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``), from the topic of
     ``transport`` (the colouriser's ``image_transport``: the images the graph colours with) or, if None, the
-    raw image topic, else its ``/compressed`` one."""
+    raw image topic, else its ``/compressed`` one; ``remap`` as in :func:`run_recording`."""
     from weedseg_ros.bag import BagReader
     from weedseg_ros.msgs.image import image_input
 
     with BagReader(bag_dir) as reader:
+        recorded = {(remap or {}).get(t, t): t for t in reader.topics}  # the graph's name -> the recorded one
         base = in_namespace(TOPIC_IMAGE, namespace)
-        transport = transport if transport is not None else recorded_image_transport(reader.topics, namespace)
+        transport = transport if transport is not None else recorded_image_transport(recorded, namespace)
         topic = None if transport is None else image_topic(base, ImageInputConfig(transport))
-        if topic not in reader.topics:
+        if topic not in recorded:
             raise BagError(f"{bag_dir} has no {topic or base} topic" + ("" if transport is not None else f" (nor {base}/compressed)"))
         _, _, decode = image_input(transport)
         count = 0
-        for index, message in enumerate(reader.messages([topic])):
+        for index, message in enumerate(reader.messages([recorded[topic]])):
             if index % every:
                 continue
             yield decode(reader.decode(message))[0]
@@ -404,13 +444,14 @@ def load_feature_table(
     random_state: int = 0,
     progress: bool = False,
     frame_stride: int = 1,
+    remap: Mapping[str, str] | None = None,
 ):
     """Features of the visible points of every frame the graph produces from ``bags``, as a FeatureTable.
 
     With histogram matching on and no ``colour_reference`` given, the reference is computed from the
     recordings' own images first (the training recordings define it; it is then stored with the model).
     ``max_points_per_frame`` subsamples each frame and ``frame_stride`` takes every n-th frame only
-    (consecutive integrated clouds share most points).
+    (consecutive integrated clouds share most points); ``remap`` as in :func:`run_recording`.
     """
     from weedseg_ros.core.colour import unpack_rgb
     from weedseg_ros.tools.training import FeatureTable
@@ -421,7 +462,8 @@ def load_feature_table(
               for bag in bags}
     if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
         images = (img for bag in bags for img in recording_images(
-            bag, every=5, transport=params[bag].config("colouriser", ImageInputConfig).image_transport, namespace=namespace))
+            bag, every=5, transport=params[bag].config("colouriser", ImageInputConfig).image_transport, namespace=namespace,
+            remap=remap))
         colour_reference = FeatureExtractor.compute_colour_reference(images)
     feature_names = FeatureExtractor(feature_config, colour_reference).feature_names
     rng = np.random.default_rng(random_state)
@@ -430,7 +472,7 @@ def load_feature_table(
     for bag in bags:
         graph = OfflineGraph(params[bag], feature_config=feature_config, colour_reference=colour_reference,
                              frame_stride=frame_stride)
-        results = run_recording(bag, graph=graph, max_frames=max_frames)
+        results = run_recording(bag, graph=graph, max_frames=max_frames, remap=remap)
         if progress:
             from tqdm import tqdm
 
@@ -473,7 +515,7 @@ def run(args: argparse.Namespace) -> int:
     files = param_files_for(args.bag, args.params)
     graph = OfflineGraph(GraphParameters.from_files(files, namespace=args.namespace), model=model)
     frames = correct = labelled = 0
-    for result in run_recording(args.bag, graph=graph, max_frames=args.max_frames):
+    for result in run_recording(args.bag, graph=graph, max_frames=args.max_frames, remap=parse_remaps(args.remap)):
         frames += 1
         cloud = (result.classified if result.classified is not None else result.coloured.cloud).reshape(-1)
         rows = _visible_rows(cloud)

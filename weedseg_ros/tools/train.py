@@ -20,7 +20,7 @@ from typing import Sequence
 from weedseg_ros.core.config import replace
 from weedseg_ros.core.features import FeatureConfig
 from weedseg_ros.errors import ConfigError
-from weedseg_ros.tools.cli import add_params_argument, console_main
+from weedseg_ros.tools.cli import add_params_argument, console_main, parse_remaps
 
 __all__ = ["add_arguments", "run", "main", "load_table"]
 
@@ -75,7 +75,7 @@ def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_re
         raise ConfigError(f"reading bags needs weedseg_ros.tools.runner.load_feature_table ({err})") from err
     return load_feature_table(list(args.bag), config, colour_reference=colour_reference, max_frames=args.max_frames,
                               random_state=getattr(args, "random_state", 0), param_files=getattr(args, "params", None),
-                              namespace=getattr(args, "namespace", "/"))
+                              namespace=getattr(args, "namespace", "/"), remap=parse_remaps(getattr(args, "remap", [])))
 
 
 def run(args: argparse.Namespace) -> int:
