@@ -207,3 +207,52 @@ def test_every_driver_layout_colours_the_drive_as_the_velodyne_one(name: str, dr
         visible = np.count_nonzero(frame.cloud["visible"]) if "visible" in frame.cloud.dtype.names else frame.cloud.size
         wanted = np.count_nonzero(want.cloud["visible"]) if "visible" in want.cloud.dtype.names else want.cloud.size
         assert visible > 0 and abs(visible - wanted) <= (0.001 * wanted if name == "ouster" else 0), (name, visible, wanted)
+
+
+def test_an_ouster_recording_through_the_real_nodes_integrates_as_offline(drive: Path, tmp_path: Path, context):
+    """The ouster layout (``t`` UINT32 ns, organized beams x columns) into the pose_corrector and scan_integrator
+    nodes with the defaults plus calibration: every scan integrated, no drop, the offline runner's clouds."""
+    from nav_msgs.msg import Odometry
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import PointCloud2
+    from test_node_harness import Harness
+
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.nodes.pose_corrector import PoseCorrectorNode
+    from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
+
+    bag = re_encode(drive, tmp_path / "ouster", ouster)
+    graph = OfflineGraph(GraphParameters.from_files(recording_param_files(bag)), extract_features=False)
+    offline: list[tuple[int, np.ndarray]] = []
+    def recorded(method):
+        def call(*args):
+            ready = method(*args)
+            offline.extend(ready)
+            return ready
+        return call
+
+    for name in ("add_scan", "add_odometry"):
+        setattr(graph.integration, name, recorded(getattr(graph.integration, name)))
+    list(run_recording(bag, graph=graph))
+    assert len(offline) >= 10 and graph.drops == {}
+
+    lidar_to_base = GraphParameters.from_files(recording_param_files(bag)).node("pose_corrector")["lidar_to_base"]
+    pose = PoseCorrectorNode(context=context, parameter_overrides=[Parameter("lidar_to_base", value=list(lidar_to_base))])
+    integrator = ScanIntegratorNode(context=context)
+    harness = Harness(context, pose, integrator)
+    try:
+        integrated = harness.collect("/weedseg/integrated", PointCloud2)
+        with BagReader(bag) as reader:
+            for message in reader.messages([CLOUD_TOPIC, "/odom"]):
+                node = pose if message.topic == CLOUD_TOPIC else integrator
+                harness.deliver(node, message.topic, reader.decode(message))
+        assert harness.spin_until(lambda: len(integrated) >= len(offline)), (len(integrated), len(offline))
+        assert pose.diagnostics.drops_total == {} and integrator.diagnostics.drops_total == {}
+        assert not any(reason.startswith(("no_point_time", "point_time")) for reason in integrator.diagnostics.events_total)
+        for msg, (stamp, cloud) in zip(integrated, offline):
+            out = cloud_to_array(msg)
+            assert out.size == cloud.size and "t" in out.dtype.names
+            for axis in ("x", "y", "z", "age"):
+                np.testing.assert_array_equal(out[axis], cloud[axis], err_msg=f"{stamp} {axis}")
+    finally:
+        harness.close()
