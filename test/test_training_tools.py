@@ -219,9 +219,9 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     seen = {}
 
     def load_feature_table(bags, feature_config, colour_reference=None, max_frames=None, random_state=0,
-                           param_files=None, namespace="/"):
+                           param_files=None, namespace="/", remap=None):
         seen.update(bags=bags, config=feature_config, reference=colour_reference, max_frames=max_frames,
-                    random_state=random_state, param_files=param_files, namespace=namespace)
+                    random_state=random_state, param_files=param_files, namespace=namespace, remap=remap)
         return table
 
     fake = types.ModuleType("weedseg_ros.tools.runner")
@@ -233,6 +233,7 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     assert code == 0
     assert seen["bags"] == ["a", "b"] and seen["max_frames"] == 7 and seen["random_state"] == 4
     assert seen["param_files"] is None  # the runner then takes the package's file + each recording's calibration
+    assert seen["remap"] == {}
     assert seen["config"].resolved_groups == GROUPS
     assert load_model(out).kind == "kmeans"
     assert evaluate.main(["--bag", "c", "--model", str(out), "--report", str(tmp_path / "rep"),
