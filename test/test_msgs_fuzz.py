@@ -339,7 +339,7 @@ def _raises(function, *errors):
 def test_colouriser_after_fuzzed_images_and_camera_infos_colours_the_next_valid_set(context):
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-    from test_node_colouriser import (BASE_HEIGHT, CAMERA_ABOVE_BASE, MS, T0, colouriser, ground, image, odometry,
+    from test_node_colouriser import (BASE_HEIGHT, CAMERA_ABOVE_BASE, MS, T0, colouriser, ground_and_odometry, image,
                                       publish_set)
     from test_node_harness import Harness
     from weedseg_ros.msgs.image import check_colour_image
@@ -364,9 +364,7 @@ def test_colouriser_after_fuzzed_images_and_camera_infos_colours_the_next_valid_
     harness = Harness(context, node)
     try:
         coloured = harness.collect("/weedseg/coloured", PointCloud2)
-        harness.deliver(node, "/weedseg/ground", ground(T0))
-        for i in range(11):
-            harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+        ground_and_odometry(harness)
         for topic, msgs in (("/camera/image_raw", images), ("/camera/camera_info", infos)):
             for msg in msgs:
                 msg.header.frame_id, msg.header.stamp = "camera_optical", ns_to_stamp(stamp)

@@ -80,6 +80,14 @@ def colouriser(context, *extra: Parameter) -> ColouriserNode:
         Parameter("camera_to_base", value=camera_to_base()), Parameter("occlusion_test", value=False), *extra])
 
 
+def ground_and_odometry(harness: Harness, poses: int = 11) -> None:
+    """The ground pose at T0 and ``poses`` odometry poses 100 ms apart from T0, into the harness's colouriser."""
+    node = harness.nodes[0]
+    harness.deliver(node, "/weedseg/ground", ground(T0))
+    for i in range(poses):
+        harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+
+
 def publish_set(harness: Harness, stamp_ns: int, info: CameraInfo | None = None, img: Image | None = None) -> None:
     node = harness.nodes[0]
     harness.deliver(node, "/camera/image_raw", img if img is not None else image(stamp_ns))
@@ -94,9 +102,7 @@ def test_colours_points_restamps_image_and_drops_bad_sets(context):
         coloured = harness.collect("/weedseg/coloured", PointCloud2)
         images = harness.collect("/weedseg/coloured/image", Image)
         drops = node.diagnostics.drops_total
-        harness.deliver(node, "/weedseg/ground", ground(T0))
-        for i in range(11):
-            harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+        ground_and_odometry(harness)
 
         publish_set(harness, T0 + 50 * MS)
         # A set whose camera info describes another image size.
@@ -181,9 +187,7 @@ def test_a_camera_info_with_a_rectification_r_is_said_once_naming_rectified(cont
         harness = Harness(context, node)
         try:
             coloured = harness.collect("/weedseg/coloured", PointCloud2)
-            harness.deliver(node, "/weedseg/ground", ground(T0))
-            for i in range(8):
-                harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+            ground_and_odometry(harness, 8)
             for k in range(3):
                 stamp = T0 + (50 + 200 * k) * MS
                 publish_set(harness, stamp, info=model_to_camera_info(stereo, "camera_optical", stamp))
@@ -306,9 +310,7 @@ def test_compressed_image_transport_colours_from_compressed_images_and_republish
         assert next(s for s in node.subscriptions if s.topic_name.endswith("compressed")).msg_type is CompressedImage
         coloured = harness.collect("/weedseg/coloured", PointCloud2)
         images = harness.collect("/weedseg/coloured/image", Image)
-        harness.deliver(node, "/weedseg/ground", ground(T0))
-        for i in range(11):
-            harness.deliver(node, "/odom", odometry(T0 + i * 100 * MS))
+        ground_and_odometry(harness)
         pixels = image_to_rgb(image(0))
         broken = rgb_to_compressed_image(pixels, "camera_optical", T0 + 40 * MS, image_format="png")
         broken.data = broken.data[:-20]  # cut off: refused on arrival, as a raw image with short data is
