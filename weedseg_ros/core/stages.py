@@ -30,7 +30,13 @@ from weedseg_ros.core.colourise import Colouriser, ColouriserConfig
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import TEXTURE_GROUPS, FeatureExtractor, features_from_cloud
 from weedseg_ros.core.ground import GroundEstimate, PoseCorrector
-from weedseg_ros.core.integrator import ScanIntegrator, IntegratorConfig, point_stamps
+from weedseg_ros.core.integrator import (
+    AUTO_POINT_TIME,
+    KNOWN_POINT_TIME_FIELDS,
+    IntegratorConfig,
+    ScanIntegrator,
+    resolve_point_stamps,
+)
 from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel
 from weedseg_ros.core.point_state import (
@@ -53,7 +59,13 @@ from weedseg_ros.core.odometry import (
 )
 from weedseg_ros.core.smoothing import SmoothingConfig, smooth_labels
 from weedseg_ros.core.sync import DROP_SUPERSEDED, ApproximateTimePolicy
-from weedseg_ros.core.transforms import interpolate_transform, invert_transform, planar_transform, yaw_from_rotation
+from weedseg_ros.core.transforms import (
+    interpolate_transform,
+    invert_transform,
+    planar_transform,
+    rotation_angle,
+    yaw_from_rotation,
+)
 from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, PoseUnavailableError, WeedsegError
 
 __all__ = [
@@ -242,10 +254,17 @@ class IntegrationWaitConfig:
     wait_queue_size: int = param(10, "scans newer than the odometry that may wait for it", min=0, max=1000)
     max_wait: float = param(1.0, "a waiting scan is dropped once a scan this much newer arrived [s]", min=0.0, max=60.0)
     point_time_field: str = param(
-        "time", "per-point time field for motion compensation during the sweep ('' = off; velodyne and the "
-        "line-scan conversion 'time' [s], ouster 't' [ns]); a scan without it is refused, never placed unmoved")
-    point_time_unit: str = param("s", "unit of the per-point time field", choices=("s", "ns"))
-    point_time_relative: bool = param(True, "the per-point time counts from the scan stamp (else it is absolute)")
+        AUTO_POINT_TIME, "per-point time field for motion compensation during the sweep: 'auto' recognises the supported "
+        "drivers' fields (velodyne and the line-scan conversion 'time', ouster 't', nebula 'time_stamp', livox and "
+        "hesai 'timestamp'), their units and whether they count from the scan stamp, and places a scan with none "
+        "of them at its stamp (said once); a field name is read with point_time_unit / point_time_relative and a "
+        "scan without it is refused; '' = off")
+    point_time_unit: str = param("s", "unit of a named point_time_field (not used by 'auto')", choices=("s", "ns"))
+    point_time_relative: bool = param(
+        True, "a named point_time_field counts from the scan stamp, else it is absolute (not used by 'auto')")
+    point_time_span: float = param(
+        1.0, "per-point times further than this from the scan stamp are impossible (a wrong unit): the scan is "
+        "dropped as point_time_units [s]; above the sweep period of the lidar", min=0.001, max=60.0)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -415,6 +434,7 @@ class IntegrationStage:
         self.odometry = _OdometryInput(self.history, on_drop, on_warning)
         self.waiting: deque[tuple[int, np.ndarray]] = deque()
         self.newest_scan_ns: int | None = None
+        self.reported_no_point_time = False
 
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add an odometry pose, then place the scans that were waiting for it."""
@@ -460,14 +480,36 @@ class IntegrationStage:
     def _describe(queued: tuple[int, np.ndarray]) -> str:
         return f"scan {queued[0]}"
 
+    def point_times(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray | None:
+        """The scan's per-point stamps (int64 ns) per ``point_time_field``, or None: placed at its stamp.
+
+        With ``auto`` and none of the known fields, the first such scan is reported (``no_point_time``, once);
+        times in an impossible unit raise :class:`InputRejected` (``point_time_units``, see
+        :func:`~weedseg_ros.core.integrator.resolve_point_stamps`).
+        """
+        wait = self.wait
+        if not wait.point_time_field:
+            return None
+        times, _ = resolve_point_stamps(cloud, stamp_ns, int(round(wait.point_time_span * 1e9)),
+                                        field=wait.point_time_field, unit=wait.point_time_unit,
+                                        relative=wait.point_time_relative)
+        if times is None and not self.reported_no_point_time:
+            self.reported_no_point_time = True
+            looked_for = ", ".join(f"'{name}'" for name, _ in KNOWN_POINT_TIME_FIELDS)
+            self.on_warning("no_point_time",
+                            f"scan {stamp_ns} has none of the per-point time fields {looked_for} (fields: "
+                            f"{list(cloud.dtype.names or ())}): scans are placed at their header stamp, without motion "
+                            "compensation during the sweep; name the field in point_time_field (with point_time_unit "
+                            "and point_time_relative), or set it to '' to say so; reported once")
+        return times
+
     def _integrate(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
         """Place one scan with the pose at its stamp (per point with ``point_time_field``)."""
+        times = self.point_times(cloud, stamp_ns)  # before the pose: a scan in a wrong unit is refused as such
         T_odom_fp = self.history.at(stamp_ns)
-        if not self.wait.point_time_field:
+        if times is None:
             integrated = self.integrator.add(cloud, stamp_ns, T_odom_fp)
         else:
-            times = point_stamps(cloud, self.wait.point_time_field, stamp_ns,
-                                 unit=self.wait.point_time_unit, relative=self.wait.point_time_relative)
             integrated = self.integrator.add(cloud, stamp_ns, T_odom_fp, times, self.history)
         if self.integrator.last_report.layout_changed:
             self.on_warning("layout_changed", f"scan {stamp_ns} has other fields than the buffered scans: buffer restarted")
@@ -476,6 +518,8 @@ class IntegrationStage:
 
 # -- stage 3: colourisation ----------------------------------------------------------------------------------
 CLOUD, IMAGE, INFO = 0, 1, 2
+#: A CameraInfo R further than this [deg] from identity is a rectification the raw projection would ignore.
+_RECTIFICATION_TOLERANCE_DEG = 0.01
 _INPUT_NAMES = ("cloud", "image", "camera info")
 
 
@@ -539,6 +583,7 @@ class ColourisationStage:
         self.policy = self._new_policy()
         self.newest: list[int | None] = [None, None, None]
         self.waiting: deque[tuple[tuple[int, Any], tuple[int, Any], tuple[int, Any]]] = deque()
+        self.reported_rectification = False
 
     def _new_policy(self) -> ApproximateTimePolicy:
         cfg = self.sync
@@ -609,7 +654,24 @@ class ColourisationStage:
         return self._add(IMAGE, stamp_ns, item)
 
     def add_camera_info(self, stamp_ns: int, item: Any) -> list[ColouredFrame]:
-        return self._add(INFO, stamp_ns, self.decode_camera(item))
+        camera = self.decode_camera(item)
+        self._check_rectification(camera)
+        return self._add(INFO, stamp_ns, camera)
+
+    def _check_rectification(self, camera: PinholeCamera) -> None:
+        """A camera with a rectification R (stereo, KITTI) while ``rectified`` is false: said once
+        (``camera_rectification_ignored``): the raw projection uses K and D only, so an extrinsic of the rectified
+        camera (KITTI's) or rectified images land the points off by R."""
+        if self.colouriser.config.rectified or self.reported_rectification:
+            return
+        angle = float(np.degrees(rotation_angle(camera.R)))
+        if angle > _RECTIFICATION_TOLERANCE_DEG:
+            self.reported_rectification = True
+            self.on_warning("camera_rectification_ignored",
+                            f"camera info has a rectification R {angle:.2f} deg from identity, but the colouriser's "
+                            "parameter rectified is false: points are projected into the raw image with K and D and R "
+                            "is not used; if the images are rectified (image_rect) or camera_to_base is the rectified "
+                            "camera's pose (KITTI), set rectified: true; reported once")
 
     def _add(self, index: int, stamp_ns: int, item: Any) -> list[ColouredFrame]:
         newest = self.newest[index]
