@@ -27,6 +27,10 @@ INPUT_TOPICS = ("/lidar/points", "/odom", "/camera/image_raw", "/camera/camera_i
 # /odom has two subscribers in these graphs (scan integrator, colouriser): the replay waits for both.
 WAIT_TOPICS = ("/lidar/points", "/odom=2", "/camera/image_raw", "/camera/camera_info")
 RATE = 0.5
+# Every frame processed, as the offline runner processes them: a node that skips to the newest message while
+# busy (qos.newest_only, the default; tested on its own) observes the skipped frames' points in a later frame,
+# so its per-point labels are right but not the runner's, point by point.
+EVERY_FRAME = {"qos.newest_only": False}
 #: A line scanner's integrated cloud (2 s of scans) is coloured with every camera frame, ~0.2 s of features
 #: each on a loaded two-core machine: replayed slower, so the feature extractor's queue does not overflow.
 LINESCAN_RATE = 0.25
@@ -311,9 +315,9 @@ def test_five_nodes_classify_the_replayed_drive_like_the_offline_runner(drive: P
     if one_process:  # the node name is part of the parameter name: one process holds all five nodes
         model["classifier:model_path"] = str(model_path)
         nodes = NodeProcesses([ALL_IN_ONE[0]], [PARAMS, drive / "calibration.yaml"], node_parameters={ALL_IN_ONE[0]: model},
-                              env={"OPENBLAS_NUM_THREADS": "1"})
+                              parameters=EVERY_FRAME, env={"OPENBLAS_NUM_THREADS": "1"})
     else:
-        nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
+        nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"], parameters=EVERY_FRAME,
                               node_parameters={n: model for n in ("feature_extractor", "classifier")}, env={"OPENBLAS_NUM_THREADS": "1"})
     messages, logs = classified_clouds(nodes, drive)
     online = {}
@@ -380,7 +384,7 @@ def test_five_nodes_classify_a_replayed_line_scan_drive_like_the_offline_runner(
     model_path = save_model(tmp_path / "model.npz", train_model(
         table, table.gt_label, "svm", grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0, max_points=3000))
 
-    nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"],
+    nodes = NodeProcesses([n for n, _ in GRAPH_NODES], [PARAMS, drive / "calibration.yaml"], parameters=EVERY_FRAME,
                           node_parameters={n: {"model_path": str(model_path)} for n in ("feature_extractor", "classifier")},
                           env={"OPENBLAS_NUM_THREADS": "1"})
     messages, logs = classified_clouds(nodes, drive, ("/scan", "/imu", "/odom", "/camera/image_raw", "/camera/camera_info"),
