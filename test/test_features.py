@@ -9,7 +9,14 @@ from scipy.spatial import cKDTree
 
 from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.core.config import replace
+from weedseg_ros.core import features as texture
 from weedseg_ros.core.features import (
+    _BORDER,
+    _FFT_CHUNK,
+    _HOG_EPS,
+    _LAWS_MASK,
+    _LAWS_VECTORS,
+    _LBP_TOLERANCE,
     FeatureConfig,
     FeatureExtractor,
     colour_features,
@@ -18,6 +25,7 @@ from weedseg_ros.core.features import (
     feature_config_to_dict,
     feature_group,
     features_from_cloud,
+    _fourier_ring_weights,
     histogram_matching_lut,
     range_shape_features,
 )
@@ -317,6 +325,192 @@ def test_colour_features_use_the_matched_colours_and_the_image_when_rgb_is_absen
 
 
 # ---------------------------------------------------------------------------------------------- texture
+
+
+# The previous whole-image implementations of the texture groups (the references the per-sample ones equal):
+# every per-pixel map filtered over the whole image, then sampled at the pixels.
+
+
+def _reference_box(image: np.ndarray, window: int) -> np.ndarray:
+    return cv2.boxFilter(image, cv2.CV_32F, (window, window), normalize=True, borderType=_BORDER)
+
+
+def _reference_gray(gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    mean = _reference_box(gray, window)
+    mean_sq = _reference_box(gray * gray, window)
+    var = np.maximum(mean_sq - mean * mean, 0.0)
+    return np.column_stack([mean[rows, cols], var[rows, cols]])
+
+
+def _reference_hog(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Orientation histogram: gradient magnitude split linearly between the two nearest of ``bins`` over [0, pi)."""
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, borderType=_BORDER)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, borderType=_BORDER)
+    magnitude = np.sqrt(gx * gx + gy * gy)
+    position = (np.mod(np.arctan2(gy, gx), np.pi) / (np.pi / bins) - 0.5).astype(np.float32)
+    lower = np.floor(position)
+    frac = position - lower
+    lower = np.mod(lower.astype(np.int32), bins)
+    upper = np.mod(lower + 1, bins)
+    hist = np.empty((rows.size, bins), np.float32)
+    for b in range(bins):  # a loop over orientation maps, each filtered over the whole image
+        energy = magnitude * ((lower == b) * (1.0 - frac) + (upper == b) * frac)
+        hist[:, b] = _reference_box(energy.astype(np.float32), window)[rows, cols]
+    norm = np.sqrt(np.sum(hist * hist, axis=1, keepdims=True) + _HOG_EPS**2)
+    return hist / norm
+
+
+def _reference_fourier(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Share of the patch's spectral energy in each radial frequency ring (all 0 for a flat patch)."""
+    before = window // 2
+    padded = cv2.copyMakeBorder(gray, before, window - 1 - before, before, window - 1 - before, _BORDER)
+    patches_view = np.lib.stride_tricks.sliding_window_view(padded, (window, window))
+    hann = np.outer(np.hanning(window), np.hanning(window)).astype(np.float32)
+    ring, weights = _fourier_ring_weights(window, bins)
+    one_hot = np.zeros((ring.size, bins), np.float64)
+    inside = ring.reshape(-1) >= 0
+    one_hot[np.flatnonzero(inside), ring.reshape(-1)[inside]] = weights.reshape(-1)[inside]
+    out = np.empty((rows.size, bins), np.float32)
+    for start in range(0, rows.size, _FFT_CHUNK):
+        stop = min(rows.size, start + _FFT_CHUNK)
+        patches = patches_view[rows[start:stop], cols[start:stop]].astype(np.float32)
+        patches -= patches.mean(axis=(1, 2), keepdims=True)
+        spectrum = np.fft.rfft2(patches * hann)
+        power = (spectrum.real**2 + spectrum.imag**2).reshape(stop - start, -1)
+        energy = power @ one_hot
+        total = energy.sum(axis=1, keepdims=True)
+        out[start:stop] = np.where(total > 1e-12, energy / np.where(total > 1e-12, total, 1.0), 0.0)
+    return out
+
+
+def _reference_laws(
+    gray: np.ndarray, window: int, masks: tuple[str, ...], rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
+    """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response|."""
+    detail = gray - _reference_box(gray, window)
+    out = np.empty((rows.size, len(masks)), np.float32)
+    for m, mask in enumerate(masks):
+        a, b = _LAWS_MASK.match(mask.upper()).groups()
+        pairs = {(a, b), (b, a)}
+        energy = np.zeros(rows.size, np.float32)
+        for horizontal, vertical in pairs:
+            response = cv2.sepFilter2D(
+                detail, cv2.CV_32F, _LAWS_VECTORS[horizontal], _LAWS_VECTORS[vertical], borderType=_BORDER
+            )
+            energy += _reference_box(np.abs(response), window)[rows, cols]
+        out[:, m] = energy / len(pairs)
+    return out
+
+
+def _reference_lbp(
+    gray: np.ndarray, window: int, radius: float, points: int, rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
+    """Histogram of rotation-invariant uniform LBP codes (0..P = number of set bits, P+1 = non-uniform)."""
+    height, width = gray.shape
+    grid_x, grid_y = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    angles = 2.0 * np.pi * np.arange(points) / points
+    bits = np.empty((points, height, width), bool)
+    for p, angle in enumerate(angles):  # a loop over the P circle samples, each a whole-image remap
+        neighbour = cv2.remap(
+            gray,
+            grid_x + np.float32(radius * np.cos(angle)),
+            grid_y - np.float32(radius * np.sin(angle)),
+            cv2.INTER_LINEAR,
+            borderMode=_BORDER,
+        )
+        bits[p] = neighbour >= gray - _LBP_TOLERANCE
+    ones = bits.sum(axis=0)
+    transitions = np.sum(bits != np.roll(bits, 1, axis=0), axis=0)
+    codes = np.where(transitions <= 2, ones, points + 1)
+    out = np.empty((rows.size, points + 2), np.float32)
+    for code in range(points + 2):
+        out[:, code] = _reference_box((codes == code).astype(np.float32), window)[rows, cols]
+    return out
+
+
+def _texture_gray(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A gray image as the extractor makes it: noise, a smooth blob field, a flat block and two ramps."""
+    image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    image[: height // 2] = cv2.GaussianBlur(image[: height // 2], (0, 0), 2.0)
+    image[height // 3 : height // 3 + 12, : width // 3] = 90  # flat: zero spectrum, LBP ties
+    image[-6:, :, :] = np.linspace(0, 255, width).astype(np.uint8)[:, None]
+    image[-12:-6, :, :] = np.linspace(255, 0, width).astype(np.uint8)[:, None]  # gradient angle pi
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+
+
+def _sample_pixels(rng: np.random.Generator, shape: tuple[int, int], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pixel of the image border (corners included) plus ``n`` distinct random pixels."""
+    height, width = shape
+    border = np.zeros(shape, bool)
+    border[[0, -1], :] = border[:, [0, -1]] = True
+    border[[1, -2], :] = border[:, [1, -2]] = True
+    chosen = np.zeros(height * width, bool)
+    chosen[rng.choice(height * width, n, replace=False)] = True
+    pixel = np.flatnonzero(chosen | border.reshape(-1))
+    return pixel // width, pixel % width
+
+
+TEXTURE_CASES = [  # (group, parameters after the gray image, as texture._<group>_features takes them)
+    ("gray", (3,)), ("gray", (15,)), ("gray", (31,)),
+    ("hog", (3, 8)), ("hog", (15, 8)), ("hog", (9, 2)), ("hog", (21, 13)),
+    ("fourier", (16, 6)), ("fourier", (4, 1)), ("fourier", (7, 3)), ("fourier", (23, 9)), ("fourier", (32, 32)),
+    ("laws", (15, FeatureConfig().laws_masks)), ("laws", (5, ("L5L5", "W5W5", "E5W5", "W5R5"))),
+    ("laws", (21, ("S5W5", "L5E5"))),
+    ("lbp", (15, 1.0, 8)), ("lbp", (3, 1.0, 4)), ("lbp", (9, 1.5, 12)), ("lbp", (15, 2.5, 16)), ("lbp", (7, 3.0, 24)),
+]
+
+
+@pytest.mark.parametrize("group, params", TEXTURE_CASES, ids=lambda v: str(v).replace(" ", ""))
+@pytest.mark.parametrize("shape", [(61, 83), (20, 13)])
+def test_texture_groups_equal_the_whole_image_reference_at_every_pixel(group, params, shape):
+    """Per-sample windows == whole-image filtering sampled at the pixels, image border rows/columns included
+    (windows wider than the image reflect more than once)."""
+    rng = np.random.default_rng(30 + len(TEXTURE_CASES) * shape[1] + TEXTURE_CASES.index((group, params)))
+    gray = _texture_gray(rng, *shape)
+    rows, cols = _sample_pixels(rng, shape, min(300, shape[0] * shape[1] // 2))
+    fast = getattr(texture, f"_{group}_features")(gray, *params, rows, cols)
+    reference = globals()[f"_reference_{group}"](gray, *params, rows, cols)
+    assert fast.shape == reference.shape == (rows.size, reference.shape[1]) and fast.dtype == np.float32
+    np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("window", [4, 16, 32])  # power-of-two patches: the flat mean is exact
+def test_fourier_of_a_flat_patch_is_zero_and_of_a_nearly_flat_one_the_reference(window):
+    rng = np.random.default_rng(33)
+    gray = rng.integers(0, 256, (90, 90)).astype(np.float32) / 255.0
+    gray[20:60, 20:60] = 90 / 255.0
+    gray[22, 22] = 91 / 255.0  # one gray level up: patches holding it are nearly flat
+    rows, cols = np.mgrid[20:45, 20:45].reshape(2, -1)
+    fast = texture._fourier_features(gray, window, 6, rows, cols)
+    reference = _reference_fourier(gray, window, 6, rows, cols)
+    np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-5)
+    flat = np.all(reference == 0, axis=1)
+    assert 0 < flat.sum() < flat.size
+    assert np.all(fast[flat] == 0) and np.allclose(fast[~flat].sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_texture_of_a_pixel_subset_equals_the_same_pixels_of_the_whole_image_set():
+    rng = np.random.default_rng(31)
+    gray = _texture_gray(rng, 70, 90)
+    every = np.arange(gray.size)
+    rows, cols = every // 90, every % 90
+    some = rng.choice(gray.size, 250, replace=False)
+    for group, params in TEXTURE_CASES:
+        function = getattr(texture, f"_{group}_features")
+        np.testing.assert_array_equal(function(gray, *params, rows[some], cols[some]),
+                                      function(gray, *params, rows, cols)[some])
+        assert function(gray, *params, rows[:0], cols[:0]).shape[0] == 0
+
+
+def test_window_chunks_do_not_change_the_texture(monkeypatch):
+    rng = np.random.default_rng(32)
+    gray = _texture_gray(rng, 40, 50)
+    rows, cols = _sample_pixels(rng, gray.shape, 500)
+    whole = {case: getattr(texture, f"_{case[0]}_features")(gray, *case[1], rows, cols) for case in TEXTURE_CASES}
+    monkeypatch.setattr(texture, "_WINDOW_CHUNK_SLOTS", 1000)
+    monkeypatch.setattr(texture, "_FFT_CHUNK", 7)
+    for (group, params), expected in whole.items():
+        np.testing.assert_array_equal(getattr(texture, f"_{group}_features")(gray, *params, rows, cols), expected)
 
 
 def _texture_image(rng: np.random.Generator, size: int = 160) -> np.ndarray:

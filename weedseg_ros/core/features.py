@@ -33,11 +33,13 @@ NaN to ``UNKNOWN`` with confidence 0 and training drops such rows, so a NaN neve
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 from typing import Any, Iterable, Mapping
 
 import cv2
 import numpy as np
+import scipy.fft
 
 from weedseg_ros.core.cloud import with_fields, xyz
 from weedseg_ros.core.colour import unpack_rgb
@@ -77,9 +79,10 @@ _LAWS_MASK = re.compile(r"^([LESRW])5([LESRW])5$")
 _LBP_TOLERANCE = 1.0 / 512.0
 # HOG normaliser floor (gradient energy in gray units per pixel, summed over the window).
 _HOG_EPS = 1e-3
-# Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches.
+# Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches, gathered window pixels.
 _RANGE_CHUNK_SLOTS = 1 << 20
 _FFT_CHUNK = 4096
+_WINDOW_CHUNK_SLOTS = 1 << 21
 _BORDER = cv2.BORDER_REFLECT_101
 
 
@@ -358,17 +361,73 @@ def _smallest_eigen(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------- texture
+#
+# Every group equals the whole-image filtering it describes (cv2.BORDER_REFLECT_101 at the image borders, for
+# the per-pixel maps and for the windows alike) sampled at the pixels asked for, but only the samples' windows
+# are reduced: cheap per-pixel maps (gray, gradients, LBP codes, Laws responses) are computed for the image,
+# window means and histograms per sampled pixel from its gathered window of reflected pixel indices (the many
+# Laws maps from integral images of their reflected borders), Fourier patches by a batched FFT.
 
 
 def _box(image: np.ndarray, window: int) -> np.ndarray:
     return cv2.boxFilter(image, cv2.CV_32F, (window, window), normalize=True, borderType=_BORDER)
 
 
+def _reflect(index: np.ndarray, size: int) -> np.ndarray:
+    """Integer positions mapped into ``0..size-1`` as BORDER_REFLECT_101 does (repeatedly: period 2 (size - 1))."""
+    if size == 1:
+        return np.zeros_like(index)
+    period = 2 * (size - 1)
+    folded = np.mod(index, period)
+    return np.where(folded < size, folded, period - folded)
+
+
+def _window_index(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, ...], window: int) -> np.ndarray:
+    """(N, window^2) flat indices of the pixels of the odd ``window`` centred on each (row, col), reflected."""
+    height, width = shape[:2]
+    offsets = np.arange(window) - window // 2
+    window_rows = _reflect(rows[:, None] + offsets, height)
+    window_cols = _reflect(cols[:, None] + offsets, width)
+    return (window_rows[:, :, None] * width + window_cols[:, None, :]).reshape(rows.size, window * window)
+
+
+def _window_parts(n: int, window: int) -> Iterable[slice]:
+    """Slices of ``n`` samples, each part gathering at most about _WINDOW_CHUNK_SLOTS window pixels."""
+    step = max(1, _WINDOW_CHUNK_SLOTS // (window * window))
+    return (slice(start, min(n, start + step)) for start in range(0, n, step))
+
+
+def _window_histogram(
+    maps: list[tuple[np.ndarray, np.ndarray | None]], bins: int, rows: np.ndarray, cols: np.ndarray, window: int
+) -> np.ndarray:
+    """(N, bins) float64 window means of per-bin weight: for each (label map, weight map or None = 1) pair of
+    image-shaped maps, every pixel of a sample's window adds its weight to the bin (0..bins-1) of its label."""
+    shape = maps[0][0].shape
+    flat = [(labels.reshape(-1), None if weights is None else weights.reshape(-1)) for labels, weights in maps]
+    out = np.empty((rows.size, bins), np.float64)
+    for part in _window_parts(rows.size, window):
+        index = _window_index(rows[part], cols[part], shape, window)
+        count = index.shape[0]
+        base = np.arange(0, count * bins, bins)[:, None]
+        energy = np.zeros(count * bins, np.float64)
+        for labels, weights in flat:
+            keys = (base + labels[index]).reshape(-1)
+            energy += np.bincount(keys, None if weights is None else weights[index].reshape(-1), count * bins)
+        out[part] = energy.reshape(count, bins)
+    return out / (window * window)
+
+
 def _gray_features(gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    mean = _box(gray, window)
-    mean_sq = _box(gray * gray, window)
-    var = np.maximum(mean_sq - mean * mean, 0.0)
-    return np.column_stack([mean[rows, cols], var[rows, cols]])
+    """Window mean and (population) variance of the gray value."""
+    flat = gray.reshape(-1)
+    out = np.empty((rows.size, 2), np.float32)
+    for part in _window_parts(rows.size, window):
+        values = flat[_window_index(rows[part], cols[part], gray.shape, window)]
+        mean = values.mean(axis=1, dtype=np.float64)
+        mean_sq = np.einsum("ij,ij->i", values, values, dtype=np.float64) / (window * window)
+        out[part, 0] = mean
+        out[part, 1] = np.maximum(mean_sq - mean * mean, 0.0)
+    return out
 
 
 def _hog_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -376,17 +435,18 @@ def _hog_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, co
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, borderType=_BORDER)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, borderType=_BORDER)
     magnitude = np.sqrt(gx * gx + gy * gy)
-    position = (np.mod(np.arctan2(gy, gx), np.pi) / (np.pi / bins) - 0.5).astype(np.float32)
+    angle = np.arctan2(gy, gx)  # float32 in [-pi, pi]; folded into [0, pi) as np.mod(angle, pi) does
+    half_turn = np.float32(np.pi)
+    folded = np.where(angle < 0, angle + half_turn, np.where(angle == half_turn, np.float32(0.0), angle))
+    position = (folded / (np.pi / bins) - 0.5).astype(np.float32)
     lower = np.floor(position)
     frac = position - lower
     lower = np.mod(lower.astype(np.int32), bins)
     upper = np.mod(lower + 1, bins)
-    hist = np.empty((rows.size, bins), np.float32)
-    for b in range(bins):  # a loop over orientation maps, each filtered over the whole image
-        energy = magnitude * ((lower == b) * (1.0 - frac) + (upper == b) * frac)
-        hist[:, b] = _box(energy.astype(np.float32), window)[rows, cols]
+    maps = [(lower, magnitude * (1.0 - frac)), (upper, magnitude * frac)]
+    hist = _window_histogram(maps, bins, rows, cols, window)
     norm = np.sqrt(np.sum(hist * hist, axis=1, keepdims=True) + _HOG_EPS**2)
-    return hist / norm
+    return (hist / norm).astype(np.float32)
 
 
 def _fourier_ring_weights(window: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
@@ -403,24 +463,38 @@ def _fourier_ring_weights(window: int, bins: int) -> tuple[np.ndarray, np.ndarra
     return ring, weights
 
 
+@functools.lru_cache(maxsize=8)
+def _fourier_rings(window: int, bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The ring projection of the rfft2 power: coefficient order (sorted by ring, DC left out), their
+    multiplicity weights in that order, the first position of each non-empty ring and those rings."""
+    ring, weights = _fourier_ring_weights(window, bins)
+    ring, weights = ring.reshape(-1), weights.reshape(-1)
+    order = np.flatnonzero(ring >= 0)
+    order = order[np.argsort(ring[order], kind="stable")]
+    present, starts = np.unique(ring[order], return_index=True)
+    arrays = (order, weights[order], starts, present)
+    for array in arrays:
+        array.setflags(write=False)
+    return arrays
+
+
 def _fourier_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Share of the patch's spectral energy in each radial frequency ring (all 0 for a flat patch)."""
     before = window // 2
     padded = cv2.copyMakeBorder(gray, before, window - 1 - before, before, window - 1 - before, _BORDER)
     patches_view = np.lib.stride_tricks.sliding_window_view(padded, (window, window))
     hann = np.outer(np.hanning(window), np.hanning(window)).astype(np.float32)
-    ring, weights = _fourier_ring_weights(window, bins)
-    one_hot = np.zeros((ring.size, bins), np.float64)
-    inside = ring.reshape(-1) >= 0
-    one_hot[np.flatnonzero(inside), ring.reshape(-1)[inside]] = weights.reshape(-1)[inside]
+    order, weights, starts, present = _fourier_rings(window, bins)
     out = np.empty((rows.size, bins), np.float32)
     for start in range(0, rows.size, _FFT_CHUNK):
         stop = min(rows.size, start + _FFT_CHUNK)
         patches = patches_view[rows[start:stop], cols[start:stop]].astype(np.float32)
         patches -= patches.mean(axis=(1, 2), keepdims=True)
-        spectrum = np.fft.rfft2(patches * hann)
-        power = (spectrum.real**2 + spectrum.imag**2).reshape(stop - start, -1)
-        energy = power @ one_hot
+        patches *= hann
+        spectrum = scipy.fft.rfft2(patches, workers=1).reshape(stop - start, -1)[:, order]
+        power = spectrum.real * spectrum.real + spectrum.imag * spectrum.imag
+        energy = np.zeros((stop - start, bins), np.float64)
+        energy[:, present] = np.add.reduceat(power * weights, starts, axis=1)  # in a fixed order per patch
         total = energy.sum(axis=1, keepdims=True)
         out[start:stop] = np.where(total > 1e-12, energy / np.where(total > 1e-12, total, 1.0), 0.0)
     return out
@@ -431,29 +505,35 @@ def _laws_features(
 ) -> np.ndarray:
     """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response|."""
     detail = gray - _box(gray, window)
+    half = window // 2
+    # window sums from the integral image of the reflected |response|: 4 corners per sample
+    top, left = rows, cols
+    bottom, right = rows + window, cols + window
     out = np.empty((rows.size, len(masks)), np.float32)
     for m, mask in enumerate(masks):
         a, b = _LAWS_MASK.match(mask.upper()).groups()
         pairs = {(a, b), (b, a)}
-        energy = np.zeros(rows.size, np.float32)
+        energy = np.zeros(rows.size, np.float64)
         for horizontal, vertical in pairs:
             response = cv2.sepFilter2D(
                 detail, cv2.CV_32F, _LAWS_VECTORS[horizontal], _LAWS_VECTORS[vertical], borderType=_BORDER
             )
-            energy += _box(np.abs(response), window)[rows, cols]
-        out[:, m] = energy / len(pairs)
+            reflected = cv2.copyMakeBorder(np.abs(response), half, half, half, half, _BORDER)
+            table = cv2.integral(reflected, sdepth=cv2.CV_64F)
+            energy += table[bottom, right] - table[top, right] - table[bottom, left] + table[top, left]
+        out[:, m] = energy / (len(pairs) * window * window)
     return out
 
 
-def _lbp_features(
-    gray: np.ndarray, window: int, radius: float, points: int, rows: np.ndarray, cols: np.ndarray
-) -> np.ndarray:
-    """Histogram of rotation-invariant uniform LBP codes (0..P = number of set bits, P+1 = non-uniform)."""
+def _lbp_codes(gray: np.ndarray, radius: float, points: int) -> np.ndarray:
+    """Rotation-invariant uniform LBP code of every pixel (0..P = number of set bits, P+1 = non-uniform)."""
     height, width = gray.shape
     grid_x, grid_y = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
-    angles = 2.0 * np.pi * np.arange(points) / points
-    bits = np.empty((points, height, width), bool)
-    for p, angle in enumerate(angles):  # a loop over the P circle samples, each a whole-image remap
+    threshold = gray - _LBP_TOLERANCE
+    ones = np.zeros((height, width), np.uint8)
+    transitions = np.zeros((height, width), np.uint8)
+    first = previous = None
+    for angle in 2.0 * np.pi * np.arange(points) / points:
         neighbour = cv2.remap(
             gray,
             grid_x + np.float32(radius * np.cos(angle)),
@@ -461,14 +541,23 @@ def _lbp_features(
             cv2.INTER_LINEAR,
             borderMode=_BORDER,
         )
-        bits[p] = neighbour >= gray - _LBP_TOLERANCE
-    ones = bits.sum(axis=0)
-    transitions = np.sum(bits != np.roll(bits, 1, axis=0), axis=0)
-    codes = np.where(transitions <= 2, ones, points + 1)
-    out = np.empty((rows.size, points + 2), np.float32)
-    for code in range(points + 2):
-        out[:, code] = _box((codes == code).astype(np.float32), window)[rows, cols]
-    return out
+        bit = neighbour >= threshold
+        ones += bit
+        if previous is None:
+            first = bit
+        else:
+            transitions += bit != previous
+        previous = bit
+    transitions += previous != first
+    return np.where(transitions <= 2, ones, np.uint8(points + 1))
+
+
+def _lbp_features(
+    gray: np.ndarray, window: int, radius: float, points: int, rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
+    """Histogram of rotation-invariant uniform LBP codes (0..P = number of set bits, P+1 = non-uniform)."""
+    codes = _lbp_codes(gray, radius, points)
+    return _window_histogram([(codes, None)], points + 2, rows, cols, window).astype(np.float32)
 
 
 # -------------------------------------------------------------------------------------------- extractor
