@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["median_ms", "interleaved_median_ms", "best_wall_s", "best_cpu_s", "WallCpuTimer"]
+__all__ = ["median_ms", "interleaved_median_ms", "interleaved_wall_cpu_ms", "best_wall_s", "best_cpu_s", "WallCpuTimer"]
 
 
 def interleaved_median_ms(functions: dict[str, Callable[[], object]], repeat: int) -> dict[str, float]:
@@ -26,6 +26,27 @@ def interleaved_median_ms(functions: dict[str, Callable[[], object]], repeat: in
             function()
             times[name].append(time.perf_counter() - start)
     return {name: 1e3 * float(np.median(values)) for name, values in times.items()}
+
+
+def interleaved_wall_cpu_ms(
+    functions: dict[object, Callable[[], object]], repeat: int
+) -> dict[object, tuple[float, float]]:
+    """(median wall ms, least process-CPU ms) per function, in interleaved rounds after one warm-up call each.
+
+    On a loaded machine the wall time mostly measures the others' jobs; the least CPU time of the runs is the
+    work itself (all threads: a multi-threaded OpenCV call is charged for every core it uses).
+    """
+    for function in functions.values():
+        function()  # warm-up
+    wall: dict[object, list[float]] = {name: [] for name in functions}
+    cpu: dict[object, list[float]] = {name: [] for name in functions}
+    for _ in range(repeat):
+        for name, function in functions.items():
+            with WallCpuTimer() as timer:
+                function()
+            wall[name] += timer.wall
+            cpu[name] += timer.cpu
+    return {name: (1e3 * float(np.median(wall[name])), 1e3 * min(cpu[name])) for name in functions}
 
 
 def median_ms(func: Callable[[], object], repeat: int) -> float:

@@ -7,8 +7,11 @@
    subset API: the features of 3k points among the 30k, in microseconds per queried point.
 2. ``FeatureExtractor.feature_matrix`` for the default config on a 640x480 image and a 12k-point coloured
    cloud, split by group (range / colour / texture), and its cost for 10 % of the rows.
+3. The texture groups (gray, hog, fourier, laws, lbp at the default windows) on a 640x480 image for 1.5k and
+   12k distinct sampled pixels: ours (per sampled pixel) vs the previous whole-image filtering (kept in
+   test/test_features.py as the references), interleaved medians, ratios, and the largest difference.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_features.py [--points 30000] [--repeat 9]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_features.py [--points 30000] [--repeat 9] [--only texture]
 """
 
 from __future__ import annotations
@@ -17,14 +20,23 @@ import argparse
 import os
 import sys
 
+import cv2
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "test"))
 
-from _timing import interleaved_median_ms  # noqa: E402
-from test_features import _reference_shape_features  # noqa: E402
+from _timing import interleaved_median_ms, interleaved_wall_cpu_ms  # noqa: E402
+from test_features import (  # noqa: E402
+    _reference_fourier,
+    _reference_gray,
+    _reference_hog,
+    _reference_laws,
+    _reference_lbp,
+    _reference_shape_features,
+)
 
+from weedseg_ros.core import features as texture  # noqa: E402
 from weedseg_ros.core.colour import pack_rgb_float  # noqa: E402
 from weedseg_ros.core.features import (  # noqa: E402
     FeatureConfig,
@@ -123,13 +135,58 @@ def frame_benchmark(repeat: int) -> None:
         print(f"  {name:<42} {ms:8.1f} ms  ({100 * ms / total:5.1f} % of all groups)")
 
 
+def texture_benchmark(repeat: int, sample_counts: tuple[int, ...] = (1500, 12000)) -> None:
+    cfg = FeatureConfig()
+    parameters = {
+        "gray": (cfg.gray_window,),
+        "hog": (cfg.hog_window, cfg.hog_bins),
+        "fourier": (cfg.fourier_window, cfg.fourier_bins),
+        "laws": (cfg.laws_window, cfg.laws_masks),
+        "lbp": (cfg.lbp_window, cfg.lbp_radius, cfg.lbp_points),
+    }
+    references = {"gray": _reference_gray, "hog": _reference_hog, "fourier": _reference_fourier,
+                  "laws": _reference_laws, "lbp": _reference_lbp}
+    rng = np.random.default_rng(4)
+    height, width = 480, 640
+    image = cv2.GaussianBlur(rng.integers(0, 256, (height, width, 3), dtype=np.uint8), (0, 0), 1.0)
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    print(f"\ntexture groups on a {width}x{height} image, default windows; {repeat} interleaved runs: median wall ms "
+          "and least process CPU ms (the work itself on a loaded machine; OpenCV's threads all charged)")
+    for count in sample_counts:
+        pixel = np.sort(rng.choice(height * width, count, replace=False))
+        rows, cols = pixel // width, pixel % width
+        functions = {}
+        for group, params in parameters.items():
+            ours = getattr(texture, f"_{group}_features")
+            functions[(group, "ours")] = lambda f=ours, p=params: f(gray, *p, rows, cols)
+            functions[(group, "previous")] = lambda f=references[group], p=params: f(gray, *p, rows, cols)
+        times = interleaved_wall_cpu_ms(functions, repeat)
+        print(f"  {count} sampled pixels   ours wall / cpu   previous wall / cpu   ours x faster (wall / cpu)"
+              "   max |ours - previous|")
+        totals = np.zeros((2, 2))
+        for group in parameters:
+            difference = np.max(np.abs(functions[(group, "ours")]() - functions[(group, "previous")]()))
+            ours, previous = np.array(times[(group, "ours")]), np.array(times[(group, "previous")])
+            totals += [ours, previous]
+            print(f"    {group:<8} {ours[0]:12.1f} / {ours[1]:5.1f} ms {previous[0]:10.1f} / {previous[1]:5.1f} ms"
+                  f" {previous[0] / ours[0]:12.1f} / {previous[1] / ours[1]:4.1f} {difference:18.1e}")
+        (ours_wall, ours_cpu), (previous_wall, previous_cpu) = totals
+        print(f"    {'all five':<8} {ours_wall:12.1f} / {ours_cpu:5.1f} ms {previous_wall:10.1f} / {previous_cpu:5.1f} ms"
+              f" {previous_wall / ours_wall:12.1f} / {previous_cpu / ours_cpu:4.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=30000)
     parser.add_argument("--repeat", type=int, default=9)
+    parser.add_argument("--only", choices=("shape", "frame", "texture"), help="run one part only")
     args = parser.parse_args()
-    shape_benchmark(args.points, args.repeat)
-    frame_benchmark(max(3, args.repeat // 2))
+    if args.only in (None, "shape"):
+        shape_benchmark(args.points, args.repeat)
+    if args.only in (None, "frame"):
+        frame_benchmark(max(3, args.repeat // 2))
+    if args.only in (None, "texture"):
+        texture_benchmark(args.repeat)
 
 
 if __name__ == "__main__":

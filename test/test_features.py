@@ -452,7 +452,7 @@ def _sample_pixels(rng: np.random.Generator, shape: tuple[int, int], n: int) -> 
 
 TEXTURE_CASES = [  # (group, parameters after the gray image, as texture._<group>_features takes them)
     ("gray", (3,)), ("gray", (15,)), ("gray", (31,)),
-    ("hog", (3, 8)), ("hog", (15, 8)), ("hog", (9, 2)), ("hog", (21, 13)),
+    ("hog", (3, 8)), ("hog", (15, 8)), ("hog", (9, 2)), ("hog", (21, 13)), ("hog", (5, 36)),
     ("fourier", (16, 6)), ("fourier", (4, 1)), ("fourier", (7, 3)), ("fourier", (23, 9)), ("fourier", (32, 32)),
     ("laws", (15, FeatureConfig().laws_masks)), ("laws", (5, ("L5L5", "W5W5", "E5W5", "W5R5"))),
     ("laws", (21, ("S5W5", "L5E5"))),

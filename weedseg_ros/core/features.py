@@ -77,6 +77,8 @@ _LAWS_MASK = re.compile(r"^([LESRW])5([LESRW])5$")
 # A neighbour counts as "not darker" than the centre down to this gray difference (gray in [0, 1]): bilinear
 # interpolation of a flat region is not exactly flat in float32, and a zero threshold would turn it into noise.
 _LBP_TOLERANCE = 1.0 / 512.0
+# A circle sample this close to a whole-pixel offset [px] is read as that pixel (no interpolation).
+_LBP_WHOLE_PIXEL = 1e-6
 # HOG normaliser floor (gradient energy in gray units per pixel, summed over the window).
 _HOG_EPS = 1e-3
 # Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches, gathered window pixels.
@@ -398,55 +400,68 @@ def _window_parts(n: int, window: int) -> Iterable[slice]:
 
 
 def _window_histogram(
-    maps: list[tuple[np.ndarray, np.ndarray | None]], bins: int, rows: np.ndarray, cols: np.ndarray, window: int
-) -> np.ndarray:
-    """(N, bins) float64 window means of per-bin weight: for each (label map, weight map or None = 1) pair of
-    image-shaped maps, every pixel of a sample's window adds its weight to the bin (0..bins-1) of its label."""
-    shape = maps[0][0].shape
-    flat = [(labels.reshape(-1), None if weights is None else weights.reshape(-1)) for labels, weights in maps]
-    out = np.empty((rows.size, bins), np.float64)
+    labels: np.ndarray, weights: list[np.ndarray | None], bins: int, rows: np.ndarray, cols: np.ndarray, window: int
+) -> list[np.ndarray]:
+    """Per weight map (None = 1): (N, bins) float64 window means of the weight per bin, every pixel of a
+    sample's window adding its weight to the bin (0..bins-1) its label names (maps of the image's shape)."""
+    flat_labels = labels.reshape(-1)
+    flat_weights = [None if w is None else w.reshape(-1) for w in weights]
+    out = [np.empty((rows.size, bins), np.float64) for _ in weights]
     for part in _window_parts(rows.size, window):
-        index = _window_index(rows[part], cols[part], shape, window)
+        index = _window_index(rows[part], cols[part], labels.shape, window)
         count = index.shape[0]
-        base = np.arange(0, count * bins, bins)[:, None]
-        energy = np.zeros(count * bins, np.float64)
-        for labels, weights in flat:
-            keys = (base + labels[index]).reshape(-1)
-            energy += np.bincount(keys, None if weights is None else weights[index].reshape(-1), count * bins)
-        out[part] = energy.reshape(count, bins)
-    return out / (window * window)
+        keys = (np.arange(0, count * bins, bins)[:, None] + flat_labels[index]).reshape(-1)
+        for histogram, flat in zip(out, flat_weights):
+            sums = np.bincount(keys, None if flat is None else flat[index].reshape(-1), count * bins)
+            histogram[part] = sums.reshape(count, bins)
+    return [histogram / (window * window) for histogram in out]
+
+
+def _window_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
+    """Window sums at (rows, cols) from the integral image of the map padded by window // 2 on every side."""
+    bottom, right = rows + window, cols + window
+    return integral[bottom, right] - integral[rows, right] - integral[bottom, cols] + integral[rows, cols]
 
 
 def _gray_features(gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Window mean and (population) variance of the gray value."""
-    flat = gray.reshape(-1)
-    out = np.empty((rows.size, 2), np.float32)
-    for part in _window_parts(rows.size, window):
-        values = flat[_window_index(rows[part], cols[part], gray.shape, window)]
-        mean = values.mean(axis=1, dtype=np.float64)
-        mean_sq = np.einsum("ij,ij->i", values, values, dtype=np.float64) / (window * window)
-        out[part, 0] = mean
-        out[part, 1] = np.maximum(mean_sq - mean * mean, 0.0)
-    return out
+    half = window // 2
+    sums, squares = cv2.integral2(cv2.copyMakeBorder(gray, half, half, half, half, _BORDER), sdepth=cv2.CV_64F,
+                                  sqdepth=cv2.CV_64F)
+    mean = _window_sums(sums, rows, cols, window) / (window * window)
+    mean_sq = _window_sums(squares, rows, cols, window) / (window * window)
+    return np.column_stack([mean, np.maximum(mean_sq - mean * mean, 0.0)]).astype(np.float32)
 
 
 def _hog_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Orientation histogram: gradient magnitude split linearly between the two nearest of ``bins`` over [0, pi)."""
+    """Orientation histogram: gradient magnitude split linearly between the two nearest of ``bins`` over [0, pi).
+
+    The bin position of a gradient is ``angle / (pi / bins) - 1/2`` modulo ``bins`` (bin centres at
+    ``(b + 1/2) pi / bins``); the split is continuous in the position, so bin edges are no special case.
+    """
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, borderType=_BORDER)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, borderType=_BORDER)
-    magnitude = np.sqrt(gx * gx + gy * gy)
-    angle = np.arctan2(gy, gx)  # float32 in [-pi, pi]; folded into [0, pi) as np.mod(angle, pi) does
-    half_turn = np.float32(np.pi)
-    folded = np.where(angle < 0, angle + half_turn, np.where(angle == half_turn, np.float32(0.0), angle))
-    position = (folded / (np.pi / bins) - 0.5).astype(np.float32)
-    lower = np.floor(position)
-    frac = position - lower
-    lower = np.mod(lower.astype(np.int32), bins)
-    upper = np.mod(lower + 1, bins)
-    maps = [(lower, magnitude * (1.0 - frac)), (upper, magnitude * frac)]
-    hist = _window_histogram(maps, bins, rows, cols, window)
+    magnitude = np.sqrt(gx * gx + gy * gy)  # (cv2.magnitude depends on the buffers' alignment)
+    position = np.arctan2(gy, gx)  # [-pi, pi]
+    position *= np.float32(bins / np.pi)
+    position -= np.float32(0.5)  # in [-bins - 1/2, bins - 1/2]
+    below = np.floor(position)
+    at_next = magnitude * (position - below)  # the share of the next bin (cyclically)
+    at_lower = magnitude - at_next
+    below += np.float32(bins + 1)  # 0..2 bins
+    lower = cv2.LUT(below.astype(np.uint8), _hog_bin_table(bins))  # (below - bins - 1) mod bins
+    hist_lower, hist_next = _window_histogram(lower, [at_lower, at_next], bins, rows, cols, window)
+    hist = hist_lower + np.roll(hist_next, 1, axis=1)
     norm = np.sqrt(np.sum(hist * hist, axis=1, keepdims=True) + _HOG_EPS**2)
     return (hist / norm).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _hog_bin_table(bins: int) -> np.ndarray:
+    """cv2.LUT table: offset floor position 0..2 bins -> its bin (floor - bins - 1) mod bins."""
+    table = np.mod(np.arange(256) - bins - 1, bins).astype(np.uint8)
+    table.setflags(write=False)
+    return table
 
 
 def _fourier_ring_weights(window: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
@@ -503,53 +518,65 @@ def _fourier_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray
 def _laws_features(
     gray: np.ndarray, window: int, masks: tuple[str, ...], rows: np.ndarray, cols: np.ndarray
 ) -> np.ndarray:
-    """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response|."""
+    """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response| (the mean
+    of the XY and YX masks' energies, as one window mean of the sum of their |responses|)."""
     detail = gray - _box(gray, window)
-    half = window // 2
-    # window sums from the integral image of the reflected |response|: 4 corners per sample
-    top, left = rows, cols
-    bottom, right = rows + window, cols + window
+    response, energy = np.empty_like(detail), np.empty_like(detail)
     out = np.empty((rows.size, len(masks)), np.float32)
     for m, mask in enumerate(masks):
         a, b = _LAWS_MASK.match(mask.upper()).groups()
-        pairs = {(a, b), (b, a)}
-        energy = np.zeros(rows.size, np.float64)
-        for horizontal, vertical in pairs:
-            response = cv2.sepFilter2D(
-                detail, cv2.CV_32F, _LAWS_VECTORS[horizontal], _LAWS_VECTORS[vertical], borderType=_BORDER
-            )
-            reflected = cv2.copyMakeBorder(np.abs(response), half, half, half, half, _BORDER)
-            table = cv2.integral(reflected, sdepth=cv2.CV_64F)
-            energy += table[bottom, right] - table[top, right] - table[bottom, left] + table[top, left]
-        out[:, m] = energy / (len(pairs) * window * window)
+        pairs = sorted({(a, b), (b, a)})
+        for p, (horizontal, vertical) in enumerate(pairs):
+            target = energy if p == 0 else response
+            cv2.sepFilter2D(detail, cv2.CV_32F, _LAWS_VECTORS[horizontal], _LAWS_VECTORS[vertical],
+                            dst=target, borderType=_BORDER)
+            np.abs(target, out=target)
+            if p:
+                energy += response
+        out[:, m] = _box(energy, window)[rows, cols] / len(pairs)
     return out
 
 
 def _lbp_codes(gray: np.ndarray, radius: float, points: int) -> np.ndarray:
-    """Rotation-invariant uniform LBP code of every pixel (0..P = number of set bits, P+1 = non-uniform)."""
+    """Rotation-invariant uniform LBP code of every pixel (0..P = number of set bits, P+1 = non-uniform).
+
+    Neighbour ``p`` is ``gray`` bilinearly interpolated (cv2.remap) at the offset ``radius (cos, -sin)`` of
+    angle ``2 pi p / P``; an offset within 1e-6 px of whole pixels in both axes (the axis points: cos(pi/2) is
+    6e-17) is taken as that shift of the reflected image.  On gray levels k / 255 the two differ by far less
+    than the distance of any neighbour to the threshold, so the codes are those of bilinear sampling.
+    """
     height, width = gray.shape
-    grid_x, grid_y = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    margin = int(np.ceil(radius))
+    reflected = cv2.copyMakeBorder(gray, margin, margin, margin, margin, _BORDER)
+    grid_x = np.arange(width, dtype=np.float32)
+    grid_y = np.arange(height, dtype=np.float32)[:, None]
+    map_x, map_y, sampled = (np.empty((height, width), np.float32) for _ in range(3))
     threshold = gray - _LBP_TOLERANCE
     ones = np.zeros((height, width), np.uint8)
     transitions = np.zeros((height, width), np.uint8)
-    first = previous = None
-    for angle in 2.0 * np.pi * np.arange(points) / points:
-        neighbour = cv2.remap(
-            gray,
-            grid_x + np.float32(radius * np.cos(angle)),
-            grid_y - np.float32(radius * np.sin(angle)),
-            cv2.INTER_LINEAR,
-            borderMode=_BORDER,
-        )
-        bit = neighbour >= threshold
-        ones += bit
-        if previous is None:
-            first = bit
+    bit, previous, first, changed = (np.empty((height, width), bool) for _ in range(4))
+    for p, angle in enumerate(2.0 * np.pi * np.arange(points) / points):
+        dx, dy = np.float32(radius * np.cos(angle)), np.float32(radius * np.sin(angle))
+        shift_x, shift_y = int(np.rint(dx)), int(np.rint(dy))
+        if abs(dx - shift_x) <= _LBP_WHOLE_PIXEL and abs(dy - shift_y) <= _LBP_WHOLE_PIXEL:
+            top, left = margin - shift_y, margin + shift_x
+            neighbour = reflected[top : top + height, left : left + width]
         else:
-            transitions += bit != previous
-        previous = bit
-    transitions += previous != first
-    return np.where(transitions <= 2, ones, np.uint8(points + 1))
+            np.add(grid_x, dx, out=map_x)
+            np.subtract(grid_y, dy, out=map_y)
+            neighbour = cv2.remap(gray, map_x, map_y, cv2.INTER_LINEAR, dst=sampled, borderMode=_BORDER)
+        np.greater_equal(neighbour, threshold, out=bit)
+        ones += bit
+        if p == 0:
+            first[...] = bit
+        else:
+            np.not_equal(bit, previous, out=changed)
+            transitions += changed
+        bit, previous = previous, bit
+    np.not_equal(previous, first, out=changed)
+    transitions += changed
+    non_uniform = transitions > 2
+    return ones + non_uniform * (np.uint8(points + 1) - ones)
 
 
 def _lbp_features(
@@ -557,7 +584,7 @@ def _lbp_features(
 ) -> np.ndarray:
     """Histogram of rotation-invariant uniform LBP codes (0..P = number of set bits, P+1 = non-uniform)."""
     codes = _lbp_codes(gray, radius, points)
-    return _window_histogram([(codes, None)], points + 2, rows, cols, window).astype(np.float32)
+    return _window_histogram(codes, [None], points + 2, rows, cols, window)[0].astype(np.float32)
 
 
 # -------------------------------------------------------------------------------------------- extractor
