@@ -12,7 +12,6 @@ from weedseg_ros.core.config import replace
 from weedseg_ros.core import features as texture
 from weedseg_ros.core.features import (
     _BORDER,
-    _FFT_CHUNK,
     _HOG_EPS,
     _LAWS_MASK,
     _LAWS_VECTORS,
@@ -331,6 +330,9 @@ def test_colour_features_use_the_matched_colours_and_the_image_when_rgb_is_absen
 # every per-pixel map filtered over the whole image, then sampled at the pixels.
 
 
+_REFERENCE_FFT_CHUNK = 4096
+
+
 def _reference_box(image: np.ndarray, window: int) -> np.ndarray:
     return cv2.boxFilter(image, cv2.CV_32F, (window, window), normalize=True, borderType=_BORDER)
 
@@ -371,8 +373,8 @@ def _reference_fourier(gray: np.ndarray, window: int, bins: int, rows: np.ndarra
     inside = ring.reshape(-1) >= 0
     one_hot[np.flatnonzero(inside), ring.reshape(-1)[inside]] = weights.reshape(-1)[inside]
     out = np.empty((rows.size, bins), np.float32)
-    for start in range(0, rows.size, _FFT_CHUNK):
-        stop = min(rows.size, start + _FFT_CHUNK)
+    for start in range(0, rows.size, _REFERENCE_FFT_CHUNK):
+        stop = min(rows.size, start + _REFERENCE_FFT_CHUNK)
         patches = patches_view[rows[start:stop], cols[start:stop]].astype(np.float32)
         patches -= patches.mean(axis=(1, 2), keepdims=True)
         spectrum = np.fft.rfft2(patches * hann)

@@ -16,13 +16,19 @@ Groups (paper 000 section 2.3, paper 001 section IV-C):
   black pixel), ``ExG = 2g - r - b``, ``TGI = G - 0.39 R - 0.61 B`` and ``VARI = (G - R) / (G + R - B)``
   on channels scaled to [0, 1].  VARI guard: where ``|G + R - B| < vari_min_denominator`` VARI is 0 (no
   usable signal), elsewhere it is clipped to ``+-vari_limit`` (near-zero denominators explode).
-* texture, in a window around each point's pixel of the matched gray image, all by whole-image filtering
-  and sampling at the points' pixels (no per-point windows): ``gray`` (mean, variance, box filters),
-  ``hog`` (L2-normalised histogram of gradient orientation energy, per-orientation maps box-filtered),
-  ``fourier`` (distribution of the Hann-windowed patch's spectral energy over radial frequency rings,
-  batched patches at the sampled pixels + batched FFT), ``laws`` (Laws' texture energy of 5x5 masks,
-  symmetric pairs averaged for rotation invariance), ``lbp`` (histogram of rotation-invariant uniform local
-  binary patterns, per-code indicator maps box-filtered).  ``texture`` selects all five.
+* texture, in a window around each point's pixel of the matched gray image: ``gray`` (mean, variance),
+  ``hog`` (L2-normalised histogram of gradient orientation energy: the magnitude of the central-difference
+  gradient split linearly between the two nearest of ``hog_bins`` orientation bins over [0, pi)),
+  ``fourier`` (distribution of the Hann-windowed, mean-removed patch's spectral energy over radial frequency
+  rings), ``laws`` (Laws' texture energy of 5x5 masks of the image minus its window mean, symmetric pairs
+  averaged for rotation invariance), ``lbp`` (histogram of rotation-invariant uniform local binary patterns,
+  circle samples bilinearly interpolated; a sample within 1e-6 px of a whole-pixel offset, as the axis
+  samples of radius 1, is read as that pixel).  ``texture`` selects all five.
+  Contract: each group equals filtering the whole image with its per-pixel maps and window means (every
+  filter with cv2.BORDER_REFLECT_101 at the image borders, also for windows wider than the image) and
+  sampling at the points' pixels, to float32 rounding.  The orientation and LBP histograms and the patch
+  spectra are computed per distinct sampled pixel (cost in proportion to their number); the per-pixel maps
+  and the gray / Laws window means are whole-image passes.
 
 Missing values: a feature that cannot be computed is NaN -- colour and texture for points without a pixel
 (``u``/``v`` NaN or outside the image, ``visible`` 0, ``rgb`` NaN), range shape features for points with
@@ -81,10 +87,11 @@ _LBP_TOLERANCE = 1.0 / 512.0
 _LBP_WHOLE_PIXEL = 1e-6
 # HOG normaliser floor (gradient energy in gray units per pixel, summed over the window).
 _HOG_EPS = 1e-3
-# Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches, gathered window pixels.
+# Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches, gathered window pixels
+# (the texture chunks small enough to stay in cache).
 _RANGE_CHUNK_SLOTS = 1 << 20
-_FFT_CHUNK = 4096
-_WINDOW_CHUNK_SLOTS = 1 << 21
+_FFT_CHUNK = 256
+_WINDOW_CHUNK_SLOTS = 1 << 16
 _BORDER = cv2.BORDER_REFLECT_101
 
 
@@ -365,10 +372,11 @@ def _smallest_eigen(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
 # ---------------------------------------------------------------------------------------------- texture
 #
 # Every group equals the whole-image filtering it describes (cv2.BORDER_REFLECT_101 at the image borders, for
-# the per-pixel maps and for the windows alike) sampled at the pixels asked for, but only the samples' windows
-# are reduced: cheap per-pixel maps (gray, gradients, LBP codes, Laws responses) are computed for the image,
-# window means and histograms per sampled pixel from its gathered window of reflected pixel indices (the many
-# Laws maps from integral images of their reflected borders), Fourier patches by a batched FFT.
+# the per-pixel maps and for the windows alike) sampled at the pixels asked for.  The per-pixel maps (gradients,
+# LBP codes, Laws responses) are whole-image passes of a few vectorised operations each; the histograms are
+# reduced per sampled pixel from its gathered window of reflected pixel indices (bincount), the Fourier
+# spectra per sampled patch (batched FFT); gray and Laws window means, one map per feature, come from an
+# integral image or a box filter of the map.
 
 
 def _box(image: np.ndarray, window: int) -> np.ndarray:
@@ -441,13 +449,16 @@ def _hog_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, co
     """
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, borderType=_BORDER)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, borderType=_BORDER)
-    magnitude = np.sqrt(gx * gx + gy * gy)  # (cv2.magnitude depends on the buffers' alignment)
-    position = np.arctan2(gy, gx)  # [-pi, pi]
+    magnitude = gx * gx  # in place from here on: whole-image temporaries cost more than the arithmetic
+    scratch = gy * gy
+    magnitude += scratch
+    np.sqrt(magnitude, out=magnitude)  # (not cv2.magnitude: its result depends on the buffers' alignment)
+    position = np.arctan2(gy, gx, out=scratch)  # [-pi, pi]
     position *= np.float32(bins / np.pi)
     position -= np.float32(0.5)  # in [-bins - 1/2, bins - 1/2]
-    below = np.floor(position)
-    at_next = magnitude * (position - below)  # the share of the next bin (cyclically)
-    at_lower = magnitude - at_next
+    below = np.floor(position, out=gx)
+    at_next = np.multiply(magnitude, np.subtract(position, below, out=position), out=position)  # the next bin's share
+    at_lower = np.subtract(magnitude, at_next, out=magnitude)
     below += np.float32(bins + 1)  # 0..2 bins
     lower = cv2.LUT(below.astype(np.uint8), _hog_bin_table(bins))  # (below - bins - 1) mod bins
     hist_lower, hist_next = _window_histogram(lower, [at_lower, at_next], bins, rows, cols, window)
@@ -503,7 +514,7 @@ def _fourier_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray
     out = np.empty((rows.size, bins), np.float32)
     for start in range(0, rows.size, _FFT_CHUNK):
         stop = min(rows.size, start + _FFT_CHUNK)
-        patches = patches_view[rows[start:stop], cols[start:stop]].astype(np.float32)
+        patches = patches_view[rows[start:stop], cols[start:stop]]  # a float32 copy
         patches -= patches.mean(axis=(1, 2), keepdims=True)
         patches *= hann
         spectrum = scipy.fft.rfft2(patches, workers=1).reshape(stop - start, -1)[:, order]
@@ -521,7 +532,7 @@ def _laws_features(
     """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response| (the mean
     of the XY and YX masks' energies, as one window mean of the sum of their |responses|)."""
     detail = gray - _box(gray, window)
-    response, energy = np.empty_like(detail), np.empty_like(detail)
+    response, energy, mean = (np.empty_like(detail) for _ in range(3))
     out = np.empty((rows.size, len(masks)), np.float32)
     for m, mask in enumerate(masks):
         a, b = _LAWS_MASK.match(mask.upper()).groups()
@@ -533,7 +544,8 @@ def _laws_features(
             np.abs(target, out=target)
             if p:
                 energy += response
-        out[:, m] = _box(energy, window)[rows, cols] / len(pairs)
+        cv2.boxFilter(energy, cv2.CV_32F, (window, window), dst=mean, normalize=True, borderType=_BORDER)
+        out[:, m] = mean[rows, cols] / len(pairs)
     return out
 
 
@@ -662,7 +674,7 @@ class FeatureExtractor:
         ``rows`` (an index array or a boolean mask over the flattened cloud) computes the features of those
         points only, as an (len(rows), F) matrix equal to the same rows of the full matrix: the range
         neighbourhoods are still taken among all finite points of the cloud, colour and texture are per point
-        (texture filters the whole image and samples it at the rows' pixels only).
+        (texture windows are reduced at the rows' pixels only).
         """
         if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
             raise PointCloudFormatError("cloud must be a numpy structured array")
