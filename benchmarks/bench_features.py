@@ -8,8 +8,10 @@
 2. ``FeatureExtractor.feature_matrix`` for the default config on a 640x480 image and a 12k-point coloured
    cloud, split by group (range / colour / texture), and its cost for 10 % of the rows.
 3. The texture groups (gray, hog, fourier, laws, lbp at the default windows) on a 640x480 image for 1.5k and
-   12k distinct sampled pixels: ours (per sampled pixel) vs the previous whole-image filtering (kept in
-   test/test_features.py as the references), interleaved medians, ratios, and the largest difference.
+   12k distinct sampled pixels: ours (histograms and spectra per sampled pixel, work arrays kept between
+   calls as the extractor keeps them) vs the previous whole-image filtering (kept in test/test_features.py as
+   the references), then the texture-only feature_matrix with each; interleaved runs, ratios, and the
+   largest difference.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_features.py [--points 30000] [--repeat 9] [--only texture]
 """
@@ -17,8 +19,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
+from typing import Iterator
 
 import cv2
 import numpy as np
@@ -150,29 +154,61 @@ def texture_benchmark(repeat: int, sample_counts: tuple[int, ...] = (1500, 12000
     height, width = 480, 640
     image = cv2.GaussianBlur(rng.integers(0, 256, (height, width, 3), dtype=np.uint8), (0, 0), 1.0)
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    every = rng.choice(height * width, max(sample_counts), replace=False)  # distinct pixels
+    cloud = np.zeros(every.size, np.dtype([(name, "f4") for name in ("x", "y", "z", "intensity", "u", "v")]))
+    cloud["u"], cloud["v"] = every % width, every // width
+    extractor = FeatureExtractor(FeatureConfig(groups=("texture",)))
+    work = texture._Workspace().start(gray.shape)  # ours as in the extractor: work arrays kept between calls
     print(f"\ntexture groups on a {width}x{height} image, default windows; {repeat} interleaved runs: median wall ms "
-          "and least process CPU ms (the work itself on a loaded machine; OpenCV's threads all charged)")
+          "and least process CPU ms (the work itself on a loaded machine; OpenCV's threads all charged);\n"
+          "  extract = FeatureExtractor(groups=('texture',)).feature_matrix(cloud, image, rows=the first N of 12k "
+          "points), gray conversion included")
     for count in sample_counts:
-        pixel = np.sort(rng.choice(height * width, count, replace=False))
+        pixel = np.sort(every[:count])
         rows, cols = pixel // width, pixel % width
         functions = {}
         for group, params in parameters.items():
             ours = getattr(texture, f"_{group}_features")
-            functions[(group, "ours")] = lambda f=ours, p=params: f(gray, *p, rows, cols)
+            functions[(group, "ours")] = lambda f=ours, p=params: f(gray, *p, rows, cols, work)
             functions[(group, "previous")] = lambda f=references[group], p=params: f(gray, *p, rows, cols)
+        selected = np.arange(count)
+        functions[("extractor", "ours")] = lambda: extractor.feature_matrix(cloud, image, rows=selected)
+
+        def previous_extractor() -> np.ndarray:
+            previous = {f"_{group}_features": lambda *args, f=function: f(*args[:-1])  # (no work arrays)
+                        for group, function in references.items()}
+            with _module_functions(previous):
+                return extractor.feature_matrix(cloud, image, rows=selected)
+
+        functions[("extractor", "previous")] = previous_extractor
         times = interleaved_wall_cpu_ms(functions, repeat)
         print(f"  {count} sampled pixels   ours wall / cpu   previous wall / cpu   ours x faster (wall / cpu)"
               "   max |ours - previous|")
         totals = np.zeros((2, 2))
-        for group in parameters:
-            difference = np.max(np.abs(functions[(group, "ours")]() - functions[(group, "previous")]()))
+        for group in (*parameters, "extractor"):
+            difference = np.nanmax(np.abs(functions[(group, "ours")]() - functions[(group, "previous")]()))
             ours, previous = np.array(times[(group, "ours")]), np.array(times[(group, "previous")])
+            if group == "extractor":
+                (ours_wall, ours_cpu), (previous_wall, previous_cpu) = totals
+                print(f"    {'all five':<8} {ours_wall:12.1f} / {ours_cpu:5.1f} ms {previous_wall:10.1f} / "
+                      f"{previous_cpu:5.1f} ms {previous_wall / ours_wall:12.1f} / {previous_cpu / ours_cpu:4.1f}")
+                group = "extract"
             totals += [ours, previous]
             print(f"    {group:<8} {ours[0]:12.1f} / {ours[1]:5.1f} ms {previous[0]:10.1f} / {previous[1]:5.1f} ms"
                   f" {previous[0] / ours[0]:12.1f} / {previous[1] / ours[1]:4.1f} {difference:18.1e}")
-        (ours_wall, ours_cpu), (previous_wall, previous_cpu) = totals
-        print(f"    {'all five':<8} {ours_wall:12.1f} / {ours_cpu:5.1f} ms {previous_wall:10.1f} / {previous_cpu:5.1f} ms"
-              f" {previous_wall / ours_wall:12.1f} / {previous_cpu / ours_cpu:4.1f}")
+
+
+@contextlib.contextmanager
+def _module_functions(replacements: dict[str, object]) -> Iterator[None]:
+    """The texture module's functions ``replacements`` swapped in for the duration (the previous ones)."""
+    saved = {name: getattr(texture, name) for name in replacements}
+    try:
+        for name, function in replacements.items():
+            setattr(texture, name, function)
+        yield
+    finally:
+        for name, function in saved.items():
+            setattr(texture, name, function)
 
 
 def main() -> None:

@@ -515,6 +515,21 @@ def test_window_chunks_do_not_change_the_texture(monkeypatch):
         np.testing.assert_array_equal(getattr(texture, f"_{group}_features")(gray, *params, rows, cols), expected)
 
 
+def test_texture_work_arrays_kept_from_image_to_image_change_nothing():
+    """One extractor over images of two sizes, in turn: each frame's texture equals a fresh extractor's."""
+    rng = np.random.default_rng(34)
+    config = FeatureConfig(groups=("texture",), histogram_matching=False, lbp_radius=1.5, lbp_points=12)
+    kept = FeatureExtractor(config)
+    for height, width in ((40, 56), (40, 56), (33, 47), (40, 56)):
+        image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+        image[: height // 2] = cv2.GaussianBlur(image[: height // 2], (0, 0), 1.5)
+        n = 300
+        uv = np.column_stack([rng.uniform(-0.5, width - 0.5, n), rng.uniform(-0.5, height - 0.5, n)])
+        cloud = _cloud(rng.uniform(0, 1, (n, 3)), uv=uv)
+        fresh = FeatureExtractor(config).feature_matrix(cloud, image)
+        np.testing.assert_array_equal(kept.feature_matrix(cloud, image), fresh)
+
+
 def _texture_image(rng: np.random.Generator, size: int = 160) -> np.ndarray:
     """Left half: elongated, oriented grass-like stripes; right half: isotropic blotches of similar contrast."""
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)

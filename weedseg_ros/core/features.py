@@ -379,6 +379,35 @@ def _smallest_eigen(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
 # integral image or a box filter of the map.
 
 
+class _Workspace:
+    """Whole-image work arrays kept from one image to the next, so their memory is not allocated (and faulted
+    in by the kernel) again for every frame.  Arrays are keyed by a name (or a numbered slot per dtype) and
+    their shape; all are dropped when the image shape changes.  Not thread-safe: one per extractor."""
+
+    def __init__(self) -> None:
+        self._shape: tuple[int, ...] | None = None
+        self._arrays: dict[tuple[object, tuple[int, ...], str], np.ndarray] = {}
+
+    def array(self, name: object, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        """The work array ``name`` of that shape and dtype (contents undefined)."""
+        key = (name, tuple(shape), np.dtype(dtype).str)
+        found = self._arrays.get(key)
+        if found is None:
+            found = self._arrays[key] = np.empty(shape, dtype)
+        return found
+
+    def maps(self, shape: tuple[int, ...], dtype: Any, count: int) -> list[np.ndarray]:
+        """``count`` distinct work arrays (slots 0..count-1 of ``dtype``, shared by the groups in turn)."""
+        return [self.array(("slot", k), shape, dtype) for k in range(count)]
+
+    def start(self, shape: tuple[int, ...]) -> "_Workspace":
+        """Begin an image of ``shape``: a new shape drops the arrays of the previous one."""
+        if shape != self._shape:
+            self._arrays.clear()
+            self._shape = shape
+        return self
+
+
 def _box(image: np.ndarray, window: int) -> np.ndarray:
     return cv2.boxFilter(image, cv2.CV_32F, (window, window), normalize=True, borderType=_BORDER)
 
@@ -431,36 +460,48 @@ def _window_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, windo
     return integral[bottom, right] - integral[rows, right] - integral[bottom, cols] + integral[rows, cols]
 
 
-def _gray_features(gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def _gray_features(
+    gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray, work: _Workspace | None = None
+) -> np.ndarray:
     """Window mean and (population) variance of the gray value."""
+    work = _Workspace() if work is None else work
     half = window // 2
-    sums, squares = cv2.integral2(cv2.copyMakeBorder(gray, half, half, half, half, _BORDER), sdepth=cv2.CV_64F,
-                                  sqdepth=cv2.CV_64F)
+    height, width = gray.shape
+    reflected = work.array("reflected", (height + 2 * half, width + 2 * half), np.float32)
+    cv2.copyMakeBorder(gray, half, half, half, half, _BORDER, dst=reflected)
+    table_shape = (height + 2 * half + 1, width + 2 * half + 1)
+    sums, squares = work.array("sums", table_shape, np.float64), work.array("squares", table_shape, np.float64)
+    cv2.integral2(reflected, sums, squares, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
     mean = _window_sums(sums, rows, cols, window) / (window * window)
     mean_sq = _window_sums(squares, rows, cols, window) / (window * window)
     return np.column_stack([mean, np.maximum(mean_sq - mean * mean, 0.0)]).astype(np.float32)
 
 
-def _hog_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def _hog_features(
+    gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray, work: _Workspace | None = None
+) -> np.ndarray:
     """Orientation histogram: gradient magnitude split linearly between the two nearest of ``bins`` over [0, pi).
 
     The bin position of a gradient is ``angle / (pi / bins) - 1/2`` modulo ``bins`` (bin centres at
     ``(b + 1/2) pi / bins``); the split is continuous in the position, so bin edges are no special case.
     """
-    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, borderType=_BORDER)
-    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, borderType=_BORDER)
-    magnitude = gx * gx  # in place from here on: whole-image temporaries cost more than the arithmetic
-    scratch = gy * gy
-    magnitude += scratch
+    work = _Workspace() if work is None else work
+    gx, gy, magnitude, position = work.maps(gray.shape, np.float32, 4)
+    cv2.Sobel(gray, cv2.CV_32F, 1, 0, dst=gx, ksize=1, borderType=_BORDER)
+    cv2.Sobel(gray, cv2.CV_32F, 0, 1, dst=gy, ksize=1, borderType=_BORDER)
+    np.multiply(gx, gx, out=magnitude)
+    magnitude += np.multiply(gy, gy, out=position)
     np.sqrt(magnitude, out=magnitude)  # (not cv2.magnitude: its result depends on the buffers' alignment)
-    position = np.arctan2(gy, gx, out=scratch)  # [-pi, pi]
+    np.arctan2(gy, gx, out=position)  # [-pi, pi]
     position *= np.float32(bins / np.pi)
     position -= np.float32(0.5)  # in [-bins - 1/2, bins - 1/2]
     below = np.floor(position, out=gx)
     at_next = np.multiply(magnitude, np.subtract(position, below, out=position), out=position)  # the next bin's share
     at_lower = np.subtract(magnitude, at_next, out=magnitude)
     below += np.float32(bins + 1)  # 0..2 bins
-    lower = cv2.LUT(below.astype(np.uint8), _hog_bin_table(bins))  # (below - bins - 1) mod bins
+    offset, lower = work.maps(gray.shape, np.uint8, 2)
+    offset[...] = below
+    cv2.LUT(offset, _hog_bin_table(bins), dst=lower)  # (below - bins - 1) mod bins
     hist_lower, hist_next = _window_histogram(lower, [at_lower, at_next], bins, rows, cols, window)
     hist = hist_lower + np.roll(hist_next, 1, axis=1)
     norm = np.sqrt(np.sum(hist * hist, axis=1, keepdims=True) + _HOG_EPS**2)
@@ -504,10 +545,15 @@ def _fourier_rings(window: int, bins: int) -> tuple[np.ndarray, np.ndarray, np.n
     return arrays
 
 
-def _fourier_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def _fourier_features(
+    gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray, work: _Workspace | None = None
+) -> np.ndarray:
     """Share of the patch's spectral energy in each radial frequency ring (all 0 for a flat patch)."""
-    before = window // 2
-    padded = cv2.copyMakeBorder(gray, before, window - 1 - before, before, window - 1 - before, _BORDER)
+    work = _Workspace() if work is None else work
+    before, after = window // 2, window - 1 - window // 2
+    height, width = gray.shape
+    padded = work.array("reflected", (height + window - 1, width + window - 1), np.float32)
+    cv2.copyMakeBorder(gray, before, after, before, after, _BORDER, dst=padded)
     patches_view = np.lib.stride_tricks.sliding_window_view(padded, (window, window))
     hann = np.outer(np.hanning(window), np.hanning(window)).astype(np.float32)
     order, weights, starts, present = _fourier_rings(window, bins)
@@ -527,12 +573,19 @@ def _fourier_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray
 
 
 def _laws_features(
-    gray: np.ndarray, window: int, masks: tuple[str, ...], rows: np.ndarray, cols: np.ndarray
+    gray: np.ndarray,
+    window: int,
+    masks: tuple[str, ...],
+    rows: np.ndarray,
+    cols: np.ndarray,
+    work: _Workspace | None = None,
 ) -> np.ndarray:
     """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response| (the mean
     of the XY and YX masks' energies, as one window mean of the sum of their |responses|)."""
-    detail = gray - _box(gray, window)
-    response, energy, mean = (np.empty_like(detail) for _ in range(3))
+    work = _Workspace() if work is None else work
+    detail, response, energy, mean = work.maps(gray.shape, np.float32, 4)
+    cv2.boxFilter(gray, cv2.CV_32F, (window, window), dst=mean, normalize=True, borderType=_BORDER)
+    np.subtract(gray, mean, out=detail)
     out = np.empty((rows.size, len(masks)), np.float32)
     for m, mask in enumerate(masks):
         a, b = _LAWS_MASK.match(mask.upper()).groups()
@@ -549,7 +602,7 @@ def _laws_features(
     return out
 
 
-def _lbp_codes(gray: np.ndarray, radius: float, points: int) -> np.ndarray:
+def _lbp_codes(gray: np.ndarray, radius: float, points: int, work: _Workspace) -> np.ndarray:
     """Rotation-invariant uniform LBP code of every pixel (0..P = number of set bits, P+1 = non-uniform).
 
     Neighbour ``p`` is ``gray`` bilinearly interpolated (cv2.remap) at the offset ``radius (cos, -sin)`` of
@@ -559,14 +612,16 @@ def _lbp_codes(gray: np.ndarray, radius: float, points: int) -> np.ndarray:
     """
     height, width = gray.shape
     margin = int(np.ceil(radius))
-    reflected = cv2.copyMakeBorder(gray, margin, margin, margin, margin, _BORDER)
+    reflected = work.array("reflected", (height + 2 * margin, width + 2 * margin), np.float32)
+    cv2.copyMakeBorder(gray, margin, margin, margin, margin, _BORDER, dst=reflected)
     grid_x = np.arange(width, dtype=np.float32)
     grid_y = np.arange(height, dtype=np.float32)[:, None]
-    map_x, map_y, sampled = (np.empty((height, width), np.float32) for _ in range(3))
-    threshold = gray - _LBP_TOLERANCE
-    ones = np.zeros((height, width), np.uint8)
-    transitions = np.zeros((height, width), np.uint8)
-    bit, previous, first, changed = (np.empty((height, width), bool) for _ in range(4))
+    map_x, map_y, sampled, threshold = work.maps(gray.shape, np.float32, 4)
+    np.subtract(gray, _LBP_TOLERANCE, out=threshold)
+    ones, transitions, spare, codes = work.maps(gray.shape, np.uint8, 4)
+    ones.fill(0)
+    transitions.fill(0)
+    bit, previous, first, changed = work.maps(gray.shape, bool, 4)
     for p, angle in enumerate(2.0 * np.pi * np.arange(points) / points):
         dx, dy = np.float32(radius * np.cos(angle)), np.float32(radius * np.sin(angle))
         shift_x, shift_y = int(np.rint(dx)), int(np.rint(dy))
@@ -587,15 +642,22 @@ def _lbp_codes(gray: np.ndarray, radius: float, points: int) -> np.ndarray:
         bit, previous = previous, bit
     np.not_equal(previous, first, out=changed)
     transitions += changed
-    non_uniform = transitions > 2
-    return ones + non_uniform * (np.uint8(points + 1) - ones)
+    non_uniform = np.greater(transitions, 2, out=changed)
+    np.multiply(np.subtract(np.uint8(points + 1), ones, out=spare), non_uniform, out=spare)
+    return np.add(ones, spare, out=codes)
 
 
 def _lbp_features(
-    gray: np.ndarray, window: int, radius: float, points: int, rows: np.ndarray, cols: np.ndarray
+    gray: np.ndarray,
+    window: int,
+    radius: float,
+    points: int,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    work: _Workspace | None = None,
 ) -> np.ndarray:
     """Histogram of rotation-invariant uniform LBP codes (0..P = number of set bits, P+1 = non-uniform)."""
-    codes = _lbp_codes(gray, radius, points)
+    codes = _lbp_codes(gray, radius, points, _Workspace() if work is None else work)
     return _window_histogram(codes, [None], points + 2, rows, cols, window)[0].astype(np.float32)
 
 
@@ -621,7 +683,8 @@ class FeatureExtractor:
 
     ``colour_reference`` is the (3, 256) histogram the images are matched to (from
     :meth:`compute_colour_reference` on the training images, stored in the model file).  Without a reference,
-    or with ``histogram_matching`` off, images are used as they are.
+    or with ``histogram_matching`` off, images are used as they are.  Not thread-safe (it keeps the texture
+    work arrays from one image to the next): one extractor per thread.
     """
 
     def __init__(self, config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None) -> None:
@@ -629,6 +692,7 @@ class FeatureExtractor:
         self.colour_reference = None if colour_reference is None else _check_reference(colour_reference)
         self._groups = self.config.resolved_groups
         self._names = tuple(self._group_names())
+        self._workspace = _Workspace()  # the texture maps' memory, kept from frame to frame
 
     @staticmethod
     def compute_colour_reference(images: Iterable[np.ndarray]) -> np.ndarray:
@@ -765,22 +829,25 @@ class FeatureExtractor:
     def _texture(self, image: np.ndarray, pixel: np.ndarray, n: int) -> np.ndarray:
         cfg = self.config
         height, width = image.shape[:2]
-        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        work = self._workspace.start((height, width))
+        gray = work.array("gray", (height, width), np.float32)
+        gray[...] = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY, dst=work.array("gray8", (height, width), np.uint8))
+        gray /= 255.0
         has = pixel >= 0
         unique_pixels, inverse = np.unique(pixel[has], return_inverse=True)
         rows, cols = unique_pixels // width, unique_pixels % width
         blocks = []
         for group in self._groups:
             if group == "gray":
-                blocks.append(_gray_features(gray, cfg.gray_window, rows, cols))
+                blocks.append(_gray_features(gray, cfg.gray_window, rows, cols, work))
             elif group == "hog":
-                blocks.append(_hog_features(gray, cfg.hog_window, cfg.hog_bins, rows, cols))
+                blocks.append(_hog_features(gray, cfg.hog_window, cfg.hog_bins, rows, cols, work))
             elif group == "fourier":
-                blocks.append(_fourier_features(gray, cfg.fourier_window, cfg.fourier_bins, rows, cols))
+                blocks.append(_fourier_features(gray, cfg.fourier_window, cfg.fourier_bins, rows, cols, work))
             elif group == "laws":
-                blocks.append(_laws_features(gray, cfg.laws_window, cfg.laws_masks, rows, cols))
+                blocks.append(_laws_features(gray, cfg.laws_window, cfg.laws_masks, rows, cols, work))
             elif group == "lbp":
-                blocks.append(_lbp_features(gray, cfg.lbp_window, cfg.lbp_radius, cfg.lbp_points, rows, cols))
+                blocks.append(_lbp_features(gray, cfg.lbp_window, cfg.lbp_radius, cfg.lbp_points, rows, cols, work))
         per_pixel = np.hstack(blocks)
         out = np.full((n, per_pixel.shape[1]), np.nan, np.float32)
         out[has] = per_pixel[inverse.reshape(-1)]
