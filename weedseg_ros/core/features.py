@@ -416,9 +416,10 @@ def _reflect(index: np.ndarray, size: int) -> np.ndarray:
     """Integer positions mapped into ``0..size-1`` as BORDER_REFLECT_101 does (repeatedly: period 2 (size - 1))."""
     if size == 1:
         return np.zeros_like(index)
-    period = 2 * (size - 1)
-    folded = np.mod(index, period)
-    return np.where(folded < size, folded, period - folded)
+    last = size - 1
+    if index.size and (index.min() < -last or index.max() > 2 * last):  # reflected more than once
+        index = np.mod(index, 2 * last)
+    return last - np.abs(last - np.abs(index))
 
 
 def _window_index(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, ...], window: int) -> np.ndarray:
