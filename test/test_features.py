@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from weedseg_ros.core import features as texture
 from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.core.config import replace
-from weedseg_ros.core import features as texture
 from weedseg_ros.core.features import (
     _BORDER,
     _HOG_EPS,
@@ -23,8 +23,8 @@ from weedseg_ros.core.features import (
     feature_config_from_dict,
     feature_config_to_dict,
     feature_group,
-    features_from_cloud,
     _fourier_ring_weights,
+    features_from_cloud,
     histogram_matching_lut,
     range_shape_features,
 )
