@@ -408,10 +408,6 @@ class _Workspace:
         return self
 
 
-def _box(image: np.ndarray, window: int) -> np.ndarray:
-    return cv2.boxFilter(image, cv2.CV_32F, (window, window), normalize=True, borderType=_BORDER)
-
-
 def _reflect(index: np.ndarray, size: int) -> np.ndarray:
     """Integer positions mapped into ``0..size-1`` as BORDER_REFLECT_101 does (repeatedly: period 2 (size - 1))."""
     if size == 1:
