@@ -16,13 +16,19 @@ Groups (paper 000 section 2.3, paper 001 section IV-C):
   black pixel), ``ExG = 2g - r - b``, ``TGI = G - 0.39 R - 0.61 B`` and ``VARI = (G - R) / (G + R - B)``
   on channels scaled to [0, 1].  VARI guard: where ``|G + R - B| < vari_min_denominator`` VARI is 0 (no
   usable signal), elsewhere it is clipped to ``+-vari_limit`` (near-zero denominators explode).
-* texture, in a window around each point's pixel of the matched gray image, all by whole-image filtering
-  and sampling at the points' pixels (no per-point windows): ``gray`` (mean, variance, box filters),
-  ``hog`` (L2-normalised histogram of gradient orientation energy, per-orientation maps box-filtered),
-  ``fourier`` (distribution of the Hann-windowed patch's spectral energy over radial frequency rings,
-  batched patches at the sampled pixels + batched FFT), ``laws`` (Laws' texture energy of 5x5 masks,
-  symmetric pairs averaged for rotation invariance), ``lbp`` (histogram of rotation-invariant uniform local
-  binary patterns, per-code indicator maps box-filtered).  ``texture`` selects all five.
+* texture, in a window around each point's pixel of the matched gray image: ``gray`` (mean, variance),
+  ``hog`` (L2-normalised histogram of gradient orientation energy: the magnitude of the central-difference
+  gradient split linearly between the two nearest of ``hog_bins`` orientation bins over [0, pi)),
+  ``fourier`` (distribution of the Hann-windowed, mean-removed patch's spectral energy over radial frequency
+  rings), ``laws`` (Laws' texture energy of 5x5 masks of the image minus its window mean, symmetric pairs
+  averaged for rotation invariance), ``lbp`` (histogram of rotation-invariant uniform local binary patterns,
+  circle samples bilinearly interpolated; a sample within 1e-6 px of a whole-pixel offset, as the axis
+  samples of radius 1, is read as that pixel).  ``texture`` selects all five.
+  Contract: each group equals filtering the whole image with its per-pixel maps and window means (every
+  filter with cv2.BORDER_REFLECT_101 at the image borders, also for windows wider than the image) and
+  sampling at the points' pixels, to float32 rounding.  The orientation and LBP histograms and the patch
+  spectra are computed per distinct sampled pixel (cost in proportion to their number); the per-pixel maps
+  and the gray / Laws window means are whole-image passes.
 
 Missing values: a feature that cannot be computed is NaN -- colour and texture for points without a pixel
 (``u``/``v`` NaN or outside the image, ``visible`` 0, ``rgb`` NaN), range shape features for points with
@@ -33,11 +39,13 @@ NaN to ``UNKNOWN`` with confidence 0 and training drops such rows, so a NaN neve
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 from typing import Any, Iterable, Mapping
 
 import cv2
 import numpy as np
+import scipy.fft
 
 from weedseg_ros.core.cloud import with_fields, xyz
 from weedseg_ros.core.colour import unpack_rgb
@@ -75,11 +83,15 @@ _LAWS_MASK = re.compile(r"^([LESRW])5([LESRW])5$")
 # A neighbour counts as "not darker" than the centre down to this gray difference (gray in [0, 1]): bilinear
 # interpolation of a flat region is not exactly flat in float32, and a zero threshold would turn it into noise.
 _LBP_TOLERANCE = 1.0 / 512.0
+# A circle sample this close to a whole-pixel offset [px] is read as that pixel (no interpolation).
+_LBP_WHOLE_PIXEL = 1e-6
 # HOG normaliser floor (gradient energy in gray units per pixel, summed over the window).
 _HOG_EPS = 1e-3
-# Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches.
+# Chunks bound memory for any cloud / image size: k-NN neighbour slots, FFT patches, gathered window pixels
+# (the texture chunks small enough to stay in cache).
 _RANGE_CHUNK_SLOTS = 1 << 20
-_FFT_CHUNK = 4096
+_FFT_CHUNK = 256
+_WINDOW_CHUNK_SLOTS = 1 << 16
 _BORDER = cv2.BORDER_REFLECT_101
 
 
@@ -358,35 +370,147 @@ def _smallest_eigen(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------- texture
+#
+# Every group equals the whole-image filtering it describes (cv2.BORDER_REFLECT_101 at the image borders, for
+# the per-pixel maps and for the windows alike) sampled at the pixels asked for.  The per-pixel maps (gradients,
+# LBP codes, Laws responses) are whole-image passes of a few vectorised operations each; the histograms are
+# reduced per sampled pixel from its gathered window of reflected pixel indices (bincount), the Fourier
+# spectra per sampled patch (batched FFT); gray and Laws window means, one map per feature, come from an
+# integral image or a box filter of the map.
 
 
-def _box(image: np.ndarray, window: int) -> np.ndarray:
-    return cv2.boxFilter(image, cv2.CV_32F, (window, window), normalize=True, borderType=_BORDER)
+class _Workspace:
+    """Whole-image work arrays kept from one image to the next, so their memory is not allocated (and faulted
+    in by the kernel) again for every frame.  Arrays are keyed by a name (or a numbered slot per dtype) and
+    their shape; all are dropped when the image shape changes.  Not thread-safe: one per extractor."""
+
+    def __init__(self) -> None:
+        self._shape: tuple[int, ...] | None = None
+        self._arrays: dict[tuple[object, tuple[int, ...], str], np.ndarray] = {}
+
+    def array(self, name: object, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        """The work array ``name`` of that shape and dtype (contents undefined)."""
+        key = (name, tuple(shape), np.dtype(dtype).str)
+        found = self._arrays.get(key)
+        if found is None:
+            found = self._arrays[key] = np.empty(shape, dtype)
+        return found
+
+    def maps(self, shape: tuple[int, ...], dtype: Any, count: int) -> list[np.ndarray]:
+        """``count`` distinct work arrays (slots 0..count-1 of ``dtype``, shared by the groups in turn)."""
+        return [self.array(("slot", k), shape, dtype) for k in range(count)]
+
+    def start(self, shape: tuple[int, ...]) -> "_Workspace":
+        """Begin an image of ``shape``: a new shape drops the arrays of the previous one."""
+        if shape != self._shape:
+            self._arrays.clear()
+            self._shape = shape
+        return self
 
 
-def _gray_features(gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    mean = _box(gray, window)
-    mean_sq = _box(gray * gray, window)
-    var = np.maximum(mean_sq - mean * mean, 0.0)
-    return np.column_stack([mean[rows, cols], var[rows, cols]])
+def _reflect(index: np.ndarray, size: int) -> np.ndarray:
+    """Integer positions mapped into ``0..size-1`` as BORDER_REFLECT_101 does (repeatedly: period 2 (size - 1))."""
+    if size == 1:
+        return np.zeros_like(index)
+    last = size - 1
+    if index.size and (index.min() < -last or index.max() > 2 * last):  # reflected more than once
+        index = np.mod(index, 2 * last)
+    return last - np.abs(last - np.abs(index))
 
 
-def _hog_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Orientation histogram: gradient magnitude split linearly between the two nearest of ``bins`` over [0, pi)."""
-    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, borderType=_BORDER)
-    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, borderType=_BORDER)
-    magnitude = np.sqrt(gx * gx + gy * gy)
-    position = (np.mod(np.arctan2(gy, gx), np.pi) / (np.pi / bins) - 0.5).astype(np.float32)
-    lower = np.floor(position)
-    frac = position - lower
-    lower = np.mod(lower.astype(np.int32), bins)
-    upper = np.mod(lower + 1, bins)
-    hist = np.empty((rows.size, bins), np.float32)
-    for b in range(bins):  # a loop over orientation maps, each filtered over the whole image
-        energy = magnitude * ((lower == b) * (1.0 - frac) + (upper == b) * frac)
-        hist[:, b] = _box(energy.astype(np.float32), window)[rows, cols]
+def _window_index(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, ...], window: int) -> np.ndarray:
+    """(N, window^2) flat indices of the pixels of the odd ``window`` centred on each (row, col), reflected."""
+    height, width = shape[:2]
+    offsets = np.arange(window) - window // 2
+    window_rows = _reflect(rows[:, None] + offsets, height)
+    window_cols = _reflect(cols[:, None] + offsets, width)
+    return (window_rows[:, :, None] * width + window_cols[:, None, :]).reshape(rows.size, window * window)
+
+
+def _window_parts(n: int, window: int) -> Iterable[slice]:
+    """Slices of ``n`` samples, each part gathering at most about _WINDOW_CHUNK_SLOTS window pixels."""
+    step = max(1, _WINDOW_CHUNK_SLOTS // (window * window))
+    return (slice(start, min(n, start + step)) for start in range(0, n, step))
+
+
+def _window_histogram(
+    labels: np.ndarray, weights: list[np.ndarray | None], bins: int, rows: np.ndarray, cols: np.ndarray, window: int
+) -> list[np.ndarray]:
+    """Per weight map (None = 1): (N, bins) float64 window means of the weight per bin, every pixel of a
+    sample's window adding its weight to the bin (0..bins-1) its label names (maps of the image's shape)."""
+    flat_labels = labels.reshape(-1)
+    flat_weights = [None if w is None else w.reshape(-1) for w in weights]
+    out = [np.empty((rows.size, bins), np.float64) for _ in weights]
+    for part in _window_parts(rows.size, window):
+        index = _window_index(rows[part], cols[part], labels.shape, window)
+        count = index.shape[0]
+        keys = (np.arange(0, count * bins, bins)[:, None] + flat_labels[index]).reshape(-1)
+        for histogram, flat in zip(out, flat_weights):
+            sums = np.bincount(keys, None if flat is None else flat[index].reshape(-1), count * bins)
+            histogram[part] = sums.reshape(count, bins)
+    return [histogram / (window * window) for histogram in out]
+
+
+def _window_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
+    """Window sums at (rows, cols) from the integral image of the map padded by window // 2 on every side."""
+    bottom, right = rows + window, cols + window
+    return integral[bottom, right] - integral[rows, right] - integral[bottom, cols] + integral[rows, cols]
+
+
+def _gray_features(
+    gray: np.ndarray, window: int, rows: np.ndarray, cols: np.ndarray, work: _Workspace | None = None
+) -> np.ndarray:
+    """Window mean and (population) variance of the gray value."""
+    work = _Workspace() if work is None else work
+    half = window // 2
+    height, width = gray.shape
+    reflected = work.array("reflected", (height + 2 * half, width + 2 * half), np.float32)
+    cv2.copyMakeBorder(gray, half, half, half, half, _BORDER, dst=reflected)
+    table_shape = (height + 2 * half + 1, width + 2 * half + 1)
+    sums, squares = work.array("sums", table_shape, np.float64), work.array("squares", table_shape, np.float64)
+    cv2.integral2(reflected, sums, squares, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
+    mean = _window_sums(sums, rows, cols, window) / (window * window)
+    mean_sq = _window_sums(squares, rows, cols, window) / (window * window)
+    return np.column_stack([mean, np.maximum(mean_sq - mean * mean, 0.0)]).astype(np.float32)
+
+
+def _hog_features(
+    gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray, work: _Workspace | None = None
+) -> np.ndarray:
+    """Orientation histogram: gradient magnitude split linearly between the two nearest of ``bins`` over [0, pi).
+
+    The bin position of a gradient is ``angle / (pi / bins) - 1/2`` modulo ``bins`` (bin centres at
+    ``(b + 1/2) pi / bins``); the split is continuous in the position, so bin edges are no special case.
+    """
+    work = _Workspace() if work is None else work
+    gx, gy, magnitude, position = work.maps(gray.shape, np.float32, 4)
+    cv2.Sobel(gray, cv2.CV_32F, 1, 0, dst=gx, ksize=1, borderType=_BORDER)
+    cv2.Sobel(gray, cv2.CV_32F, 0, 1, dst=gy, ksize=1, borderType=_BORDER)
+    np.multiply(gx, gx, out=magnitude)
+    magnitude += np.multiply(gy, gy, out=position)
+    np.sqrt(magnitude, out=magnitude)  # (not cv2.magnitude: its result depends on the buffers' alignment)
+    np.arctan2(gy, gx, out=position)  # [-pi, pi]
+    position *= np.float32(bins / np.pi)
+    position -= np.float32(0.5)  # in [-bins - 1/2, bins - 1/2]
+    below = np.floor(position, out=gx)
+    at_next = np.multiply(magnitude, np.subtract(position, below, out=position), out=position)  # the next bin's share
+    at_lower = np.subtract(magnitude, at_next, out=magnitude)
+    below += np.float32(bins + 1)  # 0..2 bins
+    offset, lower = work.maps(gray.shape, np.uint8, 2)
+    offset[...] = below
+    cv2.LUT(offset, _hog_bin_table(bins), dst=lower)  # (below - bins - 1) mod bins
+    hist_lower, hist_next = _window_histogram(lower, [at_lower, at_next], bins, rows, cols, window)
+    hist = hist_lower + np.roll(hist_next, 1, axis=1)
     norm = np.sqrt(np.sum(hist * hist, axis=1, keepdims=True) + _HOG_EPS**2)
-    return hist / norm
+    return (hist / norm).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _hog_bin_table(bins: int) -> np.ndarray:
+    """cv2.LUT table: offset floor position 0..2 bins -> its bin (floor - bins - 1) mod bins."""
+    table = np.mod(np.arange(256) - bins - 1, bins).astype(np.uint8)
+    table.setflags(write=False)
+    return table
 
 
 def _fourier_ring_weights(window: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
@@ -403,72 +527,135 @@ def _fourier_ring_weights(window: int, bins: int) -> tuple[np.ndarray, np.ndarra
     return ring, weights
 
 
-def _fourier_features(gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+@functools.lru_cache(maxsize=8)
+def _fourier_rings(window: int, bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The ring projection of the rfft2 power: coefficient order (sorted by ring, DC left out), their
+    multiplicity weights in that order, the first position of each non-empty ring and those rings."""
+    ring, weights = _fourier_ring_weights(window, bins)
+    ring, weights = ring.reshape(-1), weights.reshape(-1)
+    order = np.flatnonzero(ring >= 0)
+    order = order[np.argsort(ring[order], kind="stable")]
+    present, starts = np.unique(ring[order], return_index=True)
+    arrays = (order, weights[order], starts, present)
+    for array in arrays:
+        array.setflags(write=False)
+    return arrays
+
+
+def _fourier_features(
+    gray: np.ndarray, window: int, bins: int, rows: np.ndarray, cols: np.ndarray, work: _Workspace | None = None
+) -> np.ndarray:
     """Share of the patch's spectral energy in each radial frequency ring (all 0 for a flat patch)."""
-    before = window // 2
-    padded = cv2.copyMakeBorder(gray, before, window - 1 - before, before, window - 1 - before, _BORDER)
+    work = _Workspace() if work is None else work
+    before, after = window // 2, window - 1 - window // 2
+    height, width = gray.shape
+    padded = work.array("reflected", (height + window - 1, width + window - 1), np.float32)
+    cv2.copyMakeBorder(gray, before, after, before, after, _BORDER, dst=padded)
     patches_view = np.lib.stride_tricks.sliding_window_view(padded, (window, window))
     hann = np.outer(np.hanning(window), np.hanning(window)).astype(np.float32)
-    ring, weights = _fourier_ring_weights(window, bins)
-    one_hot = np.zeros((ring.size, bins), np.float64)
-    inside = ring.reshape(-1) >= 0
-    one_hot[np.flatnonzero(inside), ring.reshape(-1)[inside]] = weights.reshape(-1)[inside]
+    order, weights, starts, present = _fourier_rings(window, bins)
     out = np.empty((rows.size, bins), np.float32)
     for start in range(0, rows.size, _FFT_CHUNK):
         stop = min(rows.size, start + _FFT_CHUNK)
-        patches = patches_view[rows[start:stop], cols[start:stop]].astype(np.float32)
+        patches = patches_view[rows[start:stop], cols[start:stop]]  # a float32 copy
         patches -= patches.mean(axis=(1, 2), keepdims=True)
-        spectrum = np.fft.rfft2(patches * hann)
-        power = (spectrum.real**2 + spectrum.imag**2).reshape(stop - start, -1)
-        energy = power @ one_hot
+        patches *= hann
+        spectrum = scipy.fft.rfft2(patches, workers=1).reshape(stop - start, -1)[:, order]
+        power = spectrum.real * spectrum.real + spectrum.imag * spectrum.imag
+        energy = np.zeros((stop - start, bins), np.float64)
+        energy[:, present] = np.add.reduceat(power * weights, starts, axis=1)  # in a fixed order per patch
         total = energy.sum(axis=1, keepdims=True)
         out[start:stop] = np.where(total > 1e-12, energy / np.where(total > 1e-12, total, 1.0), 0.0)
     return out
 
 
 def _laws_features(
-    gray: np.ndarray, window: int, masks: tuple[str, ...], rows: np.ndarray, cols: np.ndarray
+    gray: np.ndarray,
+    window: int,
+    masks: tuple[str, ...],
+    rows: np.ndarray,
+    cols: np.ndarray,
+    work: _Workspace | None = None,
 ) -> np.ndarray:
-    """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response|."""
-    detail = gray - _box(gray, window)
+    """Laws' texture energy: mean-removed image, 5x5 separable masks, windowed mean of |response| (the mean
+    of the XY and YX masks' energies, as one window mean of the sum of their |responses|)."""
+    work = _Workspace() if work is None else work
+    detail, response, energy, mean = work.maps(gray.shape, np.float32, 4)
+    cv2.boxFilter(gray, cv2.CV_32F, (window, window), dst=mean, normalize=True, borderType=_BORDER)
+    np.subtract(gray, mean, out=detail)
     out = np.empty((rows.size, len(masks)), np.float32)
     for m, mask in enumerate(masks):
         a, b = _LAWS_MASK.match(mask.upper()).groups()
-        pairs = {(a, b), (b, a)}
-        energy = np.zeros(rows.size, np.float32)
-        for horizontal, vertical in pairs:
-            response = cv2.sepFilter2D(
-                detail, cv2.CV_32F, _LAWS_VECTORS[horizontal], _LAWS_VECTORS[vertical], borderType=_BORDER
-            )
-            energy += _box(np.abs(response), window)[rows, cols]
-        out[:, m] = energy / len(pairs)
+        pairs = sorted({(a, b), (b, a)})
+        for p, (horizontal, vertical) in enumerate(pairs):
+            target = energy if p == 0 else response
+            cv2.sepFilter2D(detail, cv2.CV_32F, _LAWS_VECTORS[horizontal], _LAWS_VECTORS[vertical],
+                            dst=target, borderType=_BORDER)
+            np.abs(target, out=target)
+            if p:
+                energy += response
+        cv2.boxFilter(energy, cv2.CV_32F, (window, window), dst=mean, normalize=True, borderType=_BORDER)
+        out[:, m] = mean[rows, cols] / len(pairs)
     return out
+
+
+def _lbp_codes(gray: np.ndarray, radius: float, points: int, work: _Workspace) -> np.ndarray:
+    """Rotation-invariant uniform LBP code of every pixel (0..P = number of set bits, P+1 = non-uniform).
+
+    Neighbour ``p`` is ``gray`` bilinearly interpolated (cv2.remap) at the offset ``radius (cos, -sin)`` of
+    angle ``2 pi p / P``; an offset within 1e-6 px of whole pixels in both axes (the axis points: cos(pi/2) is
+    6e-17) is taken as that shift of the reflected image.  On gray levels k / 255 the two differ by far less
+    than the distance of any neighbour to the threshold, so the codes are those of bilinear sampling.
+    """
+    height, width = gray.shape
+    margin = int(np.ceil(radius))
+    reflected = work.array("reflected", (height + 2 * margin, width + 2 * margin), np.float32)
+    cv2.copyMakeBorder(gray, margin, margin, margin, margin, _BORDER, dst=reflected)
+    grid_x = np.arange(width, dtype=np.float32)
+    grid_y = np.arange(height, dtype=np.float32)[:, None]
+    map_x, map_y, sampled, threshold = work.maps(gray.shape, np.float32, 4)
+    np.subtract(gray, _LBP_TOLERANCE, out=threshold)
+    ones, transitions, spare, codes = work.maps(gray.shape, np.uint8, 4)
+    ones.fill(0)
+    transitions.fill(0)
+    bit, previous, first, changed = work.maps(gray.shape, bool, 4)
+    for p, angle in enumerate(2.0 * np.pi * np.arange(points) / points):
+        dx, dy = np.float32(radius * np.cos(angle)), np.float32(radius * np.sin(angle))
+        shift_x, shift_y = int(np.rint(dx)), int(np.rint(dy))
+        if abs(dx - shift_x) <= _LBP_WHOLE_PIXEL and abs(dy - shift_y) <= _LBP_WHOLE_PIXEL:
+            top, left = margin - shift_y, margin + shift_x
+            neighbour = reflected[top : top + height, left : left + width]
+        else:
+            np.add(grid_x, dx, out=map_x)
+            np.subtract(grid_y, dy, out=map_y)
+            neighbour = cv2.remap(gray, map_x, map_y, cv2.INTER_LINEAR, dst=sampled, borderMode=_BORDER)
+        np.greater_equal(neighbour, threshold, out=bit)
+        ones += bit
+        if p == 0:
+            first[...] = bit
+        else:
+            np.not_equal(bit, previous, out=changed)
+            transitions += changed
+        bit, previous = previous, bit
+    np.not_equal(previous, first, out=changed)
+    transitions += changed
+    non_uniform = np.greater(transitions, 2, out=changed)
+    np.multiply(np.subtract(np.uint8(points + 1), ones, out=spare), non_uniform, out=spare)
+    return np.add(ones, spare, out=codes)
 
 
 def _lbp_features(
-    gray: np.ndarray, window: int, radius: float, points: int, rows: np.ndarray, cols: np.ndarray
+    gray: np.ndarray,
+    window: int,
+    radius: float,
+    points: int,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    work: _Workspace | None = None,
 ) -> np.ndarray:
     """Histogram of rotation-invariant uniform LBP codes (0..P = number of set bits, P+1 = non-uniform)."""
-    height, width = gray.shape
-    grid_x, grid_y = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
-    angles = 2.0 * np.pi * np.arange(points) / points
-    bits = np.empty((points, height, width), bool)
-    for p, angle in enumerate(angles):  # a loop over the P circle samples, each a whole-image remap
-        neighbour = cv2.remap(
-            gray,
-            grid_x + np.float32(radius * np.cos(angle)),
-            grid_y - np.float32(radius * np.sin(angle)),
-            cv2.INTER_LINEAR,
-            borderMode=_BORDER,
-        )
-        bits[p] = neighbour >= gray - _LBP_TOLERANCE
-    ones = bits.sum(axis=0)
-    transitions = np.sum(bits != np.roll(bits, 1, axis=0), axis=0)
-    codes = np.where(transitions <= 2, ones, points + 1)
-    out = np.empty((rows.size, points + 2), np.float32)
-    for code in range(points + 2):
-        out[:, code] = _box((codes == code).astype(np.float32), window)[rows, cols]
-    return out
+    codes = _lbp_codes(gray, radius, points, _Workspace() if work is None else work)
+    return _window_histogram(codes, [None], points + 2, rows, cols, window)[0].astype(np.float32)
 
 
 # -------------------------------------------------------------------------------------------- extractor
@@ -493,7 +680,8 @@ class FeatureExtractor:
 
     ``colour_reference`` is the (3, 256) histogram the images are matched to (from
     :meth:`compute_colour_reference` on the training images, stored in the model file).  Without a reference,
-    or with ``histogram_matching`` off, images are used as they are.
+    or with ``histogram_matching`` off, images are used as they are.  Not thread-safe (it keeps the texture
+    work arrays from one image to the next): one extractor per thread.
     """
 
     def __init__(self, config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None) -> None:
@@ -501,6 +689,7 @@ class FeatureExtractor:
         self.colour_reference = None if colour_reference is None else _check_reference(colour_reference)
         self._groups = self.config.resolved_groups
         self._names = tuple(self._group_names())
+        self._workspace = _Workspace()  # the texture maps' memory, kept from frame to frame
 
     @staticmethod
     def compute_colour_reference(images: Iterable[np.ndarray]) -> np.ndarray:
@@ -555,7 +744,7 @@ class FeatureExtractor:
         ``rows`` (an index array or a boolean mask over the flattened cloud) computes the features of those
         points only, as an (len(rows), F) matrix equal to the same rows of the full matrix: the range
         neighbourhoods are still taken among all finite points of the cloud, colour and texture are per point
-        (texture filters the whole image and samples it at the rows' pixels only).
+        (texture windows are reduced at the rows' pixels only).
         """
         if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
             raise PointCloudFormatError("cloud must be a numpy structured array")
@@ -646,22 +835,25 @@ class FeatureExtractor:
     def _texture(self, image: np.ndarray, pixel: np.ndarray, n: int) -> np.ndarray:
         cfg = self.config
         height, width = image.shape[:2]
-        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        work = self._workspace.start((height, width))
+        gray = work.array("gray", (height, width), np.float32)
+        gray[...] = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY, dst=work.array("gray8", (height, width), np.uint8))
+        gray /= 255.0
         has = pixel >= 0
         unique_pixels, inverse = np.unique(pixel[has], return_inverse=True)
         rows, cols = unique_pixels // width, unique_pixels % width
         blocks = []
         for group in self._groups:
             if group == "gray":
-                blocks.append(_gray_features(gray, cfg.gray_window, rows, cols))
+                blocks.append(_gray_features(gray, cfg.gray_window, rows, cols, work))
             elif group == "hog":
-                blocks.append(_hog_features(gray, cfg.hog_window, cfg.hog_bins, rows, cols))
+                blocks.append(_hog_features(gray, cfg.hog_window, cfg.hog_bins, rows, cols, work))
             elif group == "fourier":
-                blocks.append(_fourier_features(gray, cfg.fourier_window, cfg.fourier_bins, rows, cols))
+                blocks.append(_fourier_features(gray, cfg.fourier_window, cfg.fourier_bins, rows, cols, work))
             elif group == "laws":
-                blocks.append(_laws_features(gray, cfg.laws_window, cfg.laws_masks, rows, cols))
+                blocks.append(_laws_features(gray, cfg.laws_window, cfg.laws_masks, rows, cols, work))
             elif group == "lbp":
-                blocks.append(_lbp_features(gray, cfg.lbp_window, cfg.lbp_radius, cfg.lbp_points, rows, cols))
+                blocks.append(_lbp_features(gray, cfg.lbp_window, cfg.lbp_radius, cfg.lbp_points, rows, cols, work))
         per_pixel = np.hstack(blocks)
         out = np.full((n, per_pixel.shape[1]), np.nan, np.float32)
         out[has] = per_pixel[inverse.reshape(-1)]
