@@ -4,7 +4,8 @@
    from the origin) and k = 16: ours, the previous implementation (cKDTree, gather, np.linalg.eigh; kept in
    test/test_features.py as the reference) and Open3D's ``PointCloud.estimate_covariances(KDTreeSearchParamKNN(16))``
    (its own k-d tree build included, as ours), interleaved medians of wall time; ratios.  Then the query
-   subset API: the features of 3k points among the 30k, in microseconds per queried point.
+   subset API: the features of 3k points among the 30k, in microseconds per queried point, which is a frame
+   of the graph (the points an image observes, the buffer as neighbourhood), against Open3D on the buffer.
 2. ``FeatureExtractor.feature_matrix`` for the default config on a 640x480 image and a 12k-point coloured
    cloud, split by group (range / colour / texture), and its cost for 10 % of the rows.
 3. The texture groups (gray, hog, fourier, laws, lbp at the default windows) on a 640x480 image for 1.5k and
@@ -104,6 +105,12 @@ def shape_benchmark(n: int, repeat: int) -> None:
     print(f"  subset: {query.size} queried of {n}: {subset['subset']:.1f} ms = "
           f"{1e3 * subset['subset'] / query.size:.2f} us per queried point (full cloud {subset['full']:.1f} ms = "
           f"{1e3 * subset['full'] / n:.2f} us per point)")
+    if "Open3D estimate_covariances" in times:
+        # A frame of the graph needs the covariances of the points its image observes (about a tenth of the
+        # buffer), with the whole buffer as neighbourhood; Open3D has no subset: it estimates the whole buffer.
+        print(f"  per frame ({query.size} new points in a {n}-point buffer): ours {subset['subset']:.1f} ms, Open3D "
+              f"(whole buffer) {times['Open3D estimate_covariances']:.1f} ms: ours "
+              f"x{times['Open3D estimate_covariances'] / subset['subset']:.2f} faster")
 
 
 def frame_benchmark(repeat: int) -> None:
