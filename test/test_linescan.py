@@ -118,3 +118,17 @@ def test_the_imu_gives_the_line_scan_robot_its_roll_and_pitch(drive: Path):
     with_imu, without = rms(None), rms({"pose_corrector": {"imu_mode": "none"}})
     assert np.all(with_imu < 0.3), with_imu
     assert without[0] > 2 * with_imu[0], (without, with_imu)
+
+
+def test_pose_errors_of_a_recording_without_an_imu(tmp_path: Path):
+    """A drive without /imu (the VLP-16 demo's) is scored too: the IMU topic is optional."""
+    from weedseg_ros.sim.config import sim_config
+    from weedseg_ros.sim.recording import simulate_recording
+    from weedseg_ros.tools.gt_checks import ground_pose_errors
+    from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files
+
+    drive = tmp_path / "vlp16"
+    simulate_recording(sim_config("boxwood", "vlp16", seconds=0.5, seed=3, day=1), drive, progress=False)
+    graph = OfflineGraph(GraphParameters.from_files(recording_param_files(drive)), extract_features=False)
+    errors = ground_pose_errors(drive, graph)
+    assert errors.shape[0] >= 4 and np.all(np.isfinite(errors))

@@ -240,7 +240,8 @@ def ground_pose_errors(bag_dir: str | Path, graph) -> np.ndarray:
     with BagReader(bag_dir) as reader:
         if true_pose_topic not in reader.topics:
             raise BagError(f"{bag_dir} has no {true_pose_topic}: not a simulated recording")
-        for message in reader.messages([scan_topic, graph.topics["imu"], true_pose_topic]):
+        topics = [t for t in (scan_topic, graph.topics["imu"], true_pose_topic) if t in reader.topics]  # IMU optional
+        for message in reader.messages(topics):
             msg = reader.decode(message)
             stamp_ns = stamp_to_ns(msg.header.stamp)
             if message.topic == true_pose_topic:
