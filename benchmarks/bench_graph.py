@@ -86,9 +86,11 @@ def run_graphs(test_bag: Path, model: Path, out: Path, rates: list[float]) -> li
             print(f"{name:15s} rate {rate:.1f}: {figures['classified']}/{figures['replayed']} scans classified "
                   f"({100 * share:.1f} %), latency median {lat.get('median', float('nan')):.0f} / p95 "
                   f"{lat.get('p95', float('nan')):.0f} / max {lat.get('max', float('nan')):.0f} ms", flush=True)
-            for node in figures["cpu_ms_per_frame"]:
-                print(f"    {node:18s} CPU {figures['cpu_ms_per_frame'][node]:6.1f} ms/frame, RSS "
-                      f"{figures['rss_mib'][node]:6.0f} MiB, drops {figures['drops'].get(node, 'n/a')}")
+            for process in figures["cpu_ms_per_frame"]:
+                print(f"    process {process:18s} CPU {figures['cpu_ms_per_frame'][process]:6.1f} ms/frame, RSS "
+                      f"{figures['rss_mib'][process]:6.0f} MiB")
+            for node, drops in figures["drops"].items():
+                print(f"    node {node:21s} drops {drops}")
     return rows
 
 

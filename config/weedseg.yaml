@@ -126,7 +126,7 @@
     sync.queue_size: 10  # messages kept per input while looking for the best set (in [1, 1000])
     sync.max_interval: 0.2  # largest stamp spread of a matched set [s] (0: no limit) (in [0.0, 60.0])
     sync.age_penalty: 0.1  # penalty per second of lateness of a later candidate set (in [0.0, 100.0])
-    sync.lower_bounds: [0.0, 0.0, 0.0]  # least time between two messages of the cloud, image, camera info inputs [s] (each value in [0.0, 60.0])
+    sync.lower_bounds: [0.04, 0.01, 0.01]  # least time between two messages of the cloud, image, camera info inputs [s] (1 / the highest rate each can have: the defaults hold for lidars up to 25 Hz and cameras up to 100 Hz); with them a set is sent as soon as no later message can beat it, with 0 it waits for the next message of every input (one sensor period of latency) (each value in [0.0, 60.0])
     odometry.max_age: 10.0  # how long odometry poses are kept [s] (in [0.1, 3600.0])
     odometry.max_gap: 0.5  # never interpolate between poses further apart than this [s] (0: no limit) (in [0.0, 3600.0])
     odometry.max_extrapolation: 0.0  # extrapolate this far beyond the newest/oldest pose [s] (in [0.0, 1.0])

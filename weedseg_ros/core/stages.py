@@ -278,7 +278,10 @@ class SyncConfig:
     max_interval: float = param(0.2, "largest stamp spread of a matched set [s] (0: no limit)", min=0.0, max=60.0)
     age_penalty: float = param(0.1, "penalty per second of lateness of a later candidate set", min=0.0, max=100.0)
     lower_bounds: tuple[float, ...] = param(
-        (0.0, 0.0, 0.0), "least time between two messages of the cloud, image, camera info inputs [s]", min=0.0, max=60.0
+        (0.04, 0.01, 0.01), "least time between two messages of the cloud, image, camera info inputs [s] (1 / the "
+        "highest rate each can have: the defaults hold for lidars up to 25 Hz and cameras up to 100 Hz); with them a "
+        "set is sent as soon as no later message can beat it, with 0 it waits for the next message of every input "
+        "(one sensor period of latency)", min=0.0, max=60.0
     )
 
     def __post_init__(self) -> None:

@@ -25,6 +25,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from weedseg_ros.bag import BagWriter
+from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.stages import ImageInputConfig, image_topic
 from weedseg_ros.core.transforms import rotation_from_rpy, rotation_to_quaternion
 from weedseg_ros.errors import BagError, ConfigError
@@ -66,6 +67,29 @@ class RecordingSummary:
 
 #: Line scans per integrated cloud: 2 s of a 25 Hz scanner (the VLP-16 default of 10 sweeps is 1 s).
 LINESCAN_INTEGRATED_SCANS = 50
+#: Margin [m] around the camera's ground footprint in the VLP-16 robot's crop window.
+CROP_MARGIN = 0.25
+
+
+def camera_crop_window(sim: Simulator) -> dict[str, float]:
+    """The scan integrator's crop window for the simulated VLP-16 robot: the camera's view of flat ground
+    (its border pixels' rays met with the wheel-contact plane, base_link z = 0) plus ``CROP_MARGIN``, and behind
+    it the way the robot drives while a point stays in the buffer (the manipulator's zone).  Points outside it
+    are never coloured, so keeping them would cost every frame and change nothing."""
+    rays = sim.camera.pixel_rays()
+    border = np.concatenate([rays[0], rays[-1], rays[:, 0], rays[:, -1]])
+    border = border[np.all(np.isfinite(border), axis=1)]
+    directions = border @ sim.T_base_camera[:3, :3].T
+    origin = sim.T_base_camera[:3, 3]
+    down = directions[:, 2] < -1e-6
+    ground = origin[:2] + directions[down, :2] * (-origin[2] / directions[down, 2])[:, None]
+    if ground.shape[0] < 4:
+        raise ConfigError("the simulated camera does not look at the ground: no crop window")
+    lo, hi = ground.min(axis=0), ground.max(axis=0)
+    buffer_s = IntegratorConfig().max_scans / sim.lidar_rate
+    behind = sim.config.robot.speed * buffer_s
+    return {"x_min": float(lo[0] - CROP_MARGIN - behind), "x_max": float(hi[0] + CROP_MARGIN),
+            "y_min": float(lo[1] - CROP_MARGIN), "y_max": float(hi[1] + CROP_MARGIN)}
 
 
 def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
@@ -73,8 +97,10 @@ def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
 
     ``/**`` (every node): the frames and the sensor mounts; ``/**/pose_corrector``: the lidar kind, the
     nominal height of base_link (the simulator's base_link lies on the wheel-contact plane) and, when the drive
-    has an IMU (in base_link), ``imu_mode: replace`` (its roll/pitch, not the ground fit's); for a line scanner,
-    ``/**/scan_integrator``: enough scans per integrated cloud to cover the camera's view; for compressed
+    has an IMU (in base_link), ``imu_mode: replace`` (its roll/pitch, not the ground fit's); ``/**/scan_integrator``:
+    for a line scanner enough scans per integrated cloud to cover the camera's view, for the VLP-16 the crop
+    window of :func:`camera_crop_window`; ``/**/colouriser``: for a line scanner the clouds' lower bound of the
+    approximate-time policy from the scan rate; for compressed
     images, ``/**/colouriser``: ``image_transport: compressed``.  ``/**/`` makes a
     section apply in any namespace (``__ns``), as config/weedseg.yaml does.  What the recording
     is (preset, seed, day, frames, encoding) is in ``sim_config.json``, not in parameters no node declares.
@@ -97,8 +123,12 @@ def calibration_parameters(sim: Simulator) -> dict[str, dict[str, Any]]:
         sections["/**/pose_corrector"]["imu_mode"] = "replace"
     if config.sensor != "vlp16":
         sections["/**/scan_integrator"] = {"max_scans": LINESCAN_INTEGRATED_SCANS}
+        # an integrated cloud per line scan (25-50 Hz): the colouriser's lower bound for clouds follows the rate
+        sections["/**/colouriser"] = {"sync.lower_bounds": [0.5 / sim.lidar_rate, 0.01, 0.01]}
+    else:
+        sections["/**/scan_integrator"] = camera_crop_window(sim)
     if config.camera.compression != "none":
-        sections["/**/colouriser"] = {"image_transport": "compressed"}
+        sections.setdefault("/**/colouriser", {})["image_transport"] = "compressed"
     return sections
 
 
