@@ -1,0 +1,293 @@
+"""core.plant_map without ROS: voxel fusion, point-id replacement, plants, ids, crop protection, memory, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
+from weedseg_ros.core.plant_map import PLANT_DTYPE, PlantMap, PlantMapConfig, plants_cloud, treatable_weeds
+from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError
+
+S = 1_000_000_000
+T0 = 1_700_000_000 * S
+VS = 0.01
+
+
+def cloud(xyz, label, confidence=0.9, **extra) -> np.ndarray:
+    xyz = np.atleast_2d(np.asarray(xyz, np.float64))
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("label", "u1"), ("confidence", "<f4")]
+    fields += [(name, np.asarray(values).dtype.str) for name, values in extra.items()]
+    out = np.zeros(xyz.shape[0], fields)
+    out["x"], out["y"], out["z"] = xyz.T
+    out["label"], out["confidence"] = label, confidence
+    for name, values in extra.items():
+        out[name] = values
+    return out
+
+
+def disc(cx, cy, radius, z=0.02, step=VS) -> np.ndarray:
+    """Points on a grid inside a disc (one per voxel column at ``step`` = the voxel size), at height z."""
+    n = int(round(radius / step))
+    g = np.arange(-n, n + 1) * step
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    inside = X**2 + Y**2 <= radius**2 + 1e-12
+    pts = np.column_stack([X[inside] + cx, Y[inside] + cy, np.full(int(inside.sum()), z)])
+    return pts + step / 2  # voxel centres, away from the cell borders
+
+
+def config(**changes) -> PlantMapConfig:
+    base = dict(voxel_size=VS, link_distance=0.02, min_plant_voxels=3, min_target_confidence=0.5)
+    base.update(changes)
+    return PlantMapConfig(**base)
+
+
+# -- voxel fusion ---------------------------------------------------------------------------------------------
+def test_voxel_seen_as_crop_three_times_and_weed_once_is_crop_with_its_confidence():
+    m = PlantMap(config())
+    for k, label in enumerate([CROP, WEED, CROP, CROP]):
+        m.update(cloud([[0.105, 0.205, 0.005]], label, 0.8), T0 + k * S // 10)
+    voxels = m.voxels()
+    assert voxels.size == 1
+    assert voxels["label"][0] == CROP
+    assert voxels["confidence"][0] == pytest.approx(0.75)
+    assert voxels["n_obs"][0] == 4
+    assert (voxels["x"][0], voxels["y"][0], voxels["z"][0]) == pytest.approx((0.105, 0.205, 0.005), abs=1e-6)
+
+
+def test_evidence_is_weighted_by_confidence_and_rgb_is_averaged():
+    m = PlantMap(config())
+    rgb = np.array([0x102030, 0x302010], np.uint32).view(np.float32)
+    m.update(cloud([[0.005, 0.005, 0.005]] * 2, [CROP, WEED], [0.3, 0.9], rgb=rgb), T0)
+    voxel = m.voxels()[0]
+    assert voxel["label"] == WEED and voxel["confidence"] == pytest.approx(0.75)
+    assert np.uint32(voxel["rgb"].view(np.uint32)) == 0x202020
+
+
+def test_point_id_replaces_a_returns_contribution_without_it_every_cloud_counts():
+    with_ids, without = PlantMap(config()), PlantMap(config())
+    point = [[0.005, 0.005, 0.005]]
+    for k in range(10):  # one return in ten consecutive clouds, crop nine times, weed in the newest
+        label = WEED if k == 9 else CROP
+        with_ids.update(cloud(point, label, 0.9, point_id=np.array([7], np.uint32), n_obs=np.array([k + 1], np.uint16)), T0 + k * S)
+        without.update(cloud(point, label, 0.9), T0 + k * S)
+    v = with_ids.voxels()[0]
+    assert v["label"] == WEED and v["confidence"] == pytest.approx(1.0) and v["n_obs"] == 10  # its newest fused label
+    w = without.voxels()[0]
+    assert w["label"] == CROP and w["confidence"] == pytest.approx(0.9) and w["n_obs"] == 10
+    # a return that left the buffer keeps its last contribution; a new id adds to it
+    with_ids.update(cloud(point, CROP, 0.9, point_id=np.array([8], np.uint32), n_obs=np.array([1], np.uint16)), T0 + 20 * S)
+    v = with_ids.voxels()[0]
+    assert v["n_obs"] == 11 and v["confidence"] == pytest.approx(0.5)
+    assert with_ids.n_records == 1
+
+
+def test_unobserved_and_invisible_points_add_nothing():
+    m = PlantMap(config())
+    m.update(cloud([[0.0, 0.0, 0.0], [0.5, 0.5, 0.0]], CROP, n_obs=np.array([0, 2], np.uint16)), T0)
+    assert m.voxels().size == 1 and m.voxels()["n_obs"][0] == 2
+    m2 = PlantMap(config())
+    m2.update(cloud([[0.0, 0.0, 0.0], [0.5, 0.5, 0.0]], CROP, visible=np.array([0, 1], np.uint8)), T0)
+    assert m2.voxels().size == 1
+    m3 = PlantMap(config())
+    pts = [[np.nan, 0.0, 0.0], [0.1, 0.1, 0.0], [0.2, 0.2, 0.0]]
+    m3.update(cloud(pts, [CROP, 255, UNKNOWN], [0.9, 0.9, 0.9]), T0)
+    assert m3.voxels()["label"].tolist() == [UNKNOWN]
+
+
+def test_a_point_id_that_becomes_unobserved_takes_its_contribution_back():
+    m = PlantMap(config())
+    p = [[0.005, 0.005, 0.005]]
+    m.update(cloud(p, CROP, point_id=np.array([1], np.uint32), n_obs=np.array([1], np.uint16)), T0)
+    m.update(cloud(p, CROP, point_id=np.array([1], np.uint32), n_obs=np.array([0], np.uint16)), T0 + S)
+    assert m.voxels().size == 0
+
+
+# -- plants -----------------------------------------------------------------------------------------------------
+def test_clustering_separates_plants_and_measures_them():
+    m = PlantMap(config())
+    crop = disc(0.0, 0.0, 0.08, z=0.10)
+    weed = disc(0.30, 0.0, 0.02, z=0.03)
+    soil = disc(0.15, 0.0, 0.04, z=0.0)
+    stem = np.array([[0.005, 0.005, 0.005]])  # the crop's lowest voxel
+    pts = np.vstack([crop, weed, soil, stem])
+    labels = np.r_[np.full(len(crop), CROP), np.full(len(weed), WEED), np.full(len(soil), SOIL), CROP]
+    plants = m.update(cloud(pts, labels), T0)
+    assert plants.size == 2
+    c, w = plants[plants["label"] == CROP][0], plants[plants["label"] == WEED][0]
+    assert (c["x"], c["y"]) == pytest.approx((0.005, 0.005), abs=0.003)
+    assert c["radius"] == pytest.approx(0.085, abs=0.011)
+    assert c["height"] == pytest.approx(0.11, abs=0.011) and c["z"] == pytest.approx(0.0, abs=1e-9)
+    assert c["n_points"] == len(crop) + 1 and c["confidence"] == pytest.approx(1.0)
+    assert (w["x"], w["y"]) == pytest.approx((0.305, 0.005), abs=0.003)
+    assert w["radius"] == pytest.approx(0.025, abs=0.011)
+    assert c["first_seen"] == T0 and c["last_seen"] == T0
+
+
+def test_a_plant_is_voted_as_a_whole_and_small_specks_are_no_plants():
+    m = PlantMap(config(min_plant_voxels=4))
+    bush = disc(0.0, 0.0, 0.05)
+    labels = np.full(len(bush), CROP)
+    labels[:5] = WEED  # weed-looking foliage on the crop plant
+    speck = np.array([[0.5, 0.5, 0.0], [0.51, 0.5, 0.0]]) + 0.005
+    plants = m.update(cloud(np.vstack([bush, speck]), np.r_[labels, WEED, WEED]), T0)
+    assert plants.size == 1 and plants["label"][0] == CROP
+    assert plants["confidence"][0] == pytest.approx(1 - 5 / len(bush), abs=1e-6)
+    assert plants["treatable"][0] == 0
+
+
+def test_link_distance_bridges_a_one_voxel_gap():
+    row = np.array([[x, 0.005, 0.005] for x in (0.005, 0.015, 0.035, 0.045)])  # gap at x=0.025
+    assert m_plants(row, link_distance=0.02).size == 1
+    assert m_plants(row, link_distance=0.01, min_plant_voxels=2).size == 2
+
+
+def m_plants(points, **changes):
+    return PlantMap(config(**changes)).update(cloud(points, CROP), T0)
+
+
+# -- crop protection --------------------------------------------------------------------------------------------
+def plant_rows(*rows):
+    out = np.zeros(len(rows), PLANT_DTYPE)
+    for i, (ident, label, x, y, radius, conf) in enumerate(rows):
+        out[i]["id"], out[i]["label"], out[i]["x"], out[i]["y"] = ident, label, x, y
+        out[i]["radius"], out[i]["confidence"] = radius, conf
+    return out
+
+
+@pytest.mark.parametrize(("offset", "treatable"), [(0.01, 1), (-0.01, 0)])
+def test_protection_rule_by_construction(offset, treatable):
+    protect, crop_r, weed_r = 0.05, 0.10, 0.02
+    x = crop_r + protect + weed_r + offset  # weed centre 1 cm outside / inside the protected zone
+    plants = plant_rows((1, CROP, 0.0, 0.0, crop_r, 1.0), (2, WEED, x, 0.0, weed_r, 0.9), (3, WEED, -2.0, 0.0, weed_r, 0.9))
+    out = treatable_weeds(plants, protect, 0.5)
+    assert out["treatable"].tolist() == [0, treatable, 1]
+    assert out["distance_to_crop"][1] == pytest.approx(x - crop_r, abs=1e-6)
+    assert out["distance_to_crop"][0] == np.inf  # the only crop plant is itself
+    assert treatable_weeds(plants, protect, 0.95)["treatable"].tolist() == [0, 0, 0]  # too unsure to strike
+
+
+@pytest.mark.parametrize(("offset", "treatable"), [(0.01, 1), (-0.01, 0)])
+def test_protection_rule_on_mapped_plants(offset, treatable):
+    protect = 0.05
+    crop = disc(0.0, 0.0, 0.06)
+    c = PlantMap(config()).update(cloud(crop, CROP), T0)[0]
+    probe = disc(0.0, 0.0, 0.015)
+    w0 = PlantMap(config()).update(cloud(probe, WEED), T0)[0]
+    target = c["x"] + c["radius"] + protect + w0["radius"] + offset  # weed centre 1 cm outside / inside
+    weed = probe + [np.round((target - w0["x"]) / VS) * VS, 0.0, 0.0]  # moved by whole voxels
+    plants = PlantMap(config(crop_protection_radius=protect)).update(
+        cloud(np.vstack([crop, weed]), np.r_[np.full(len(crop), CROP), np.full(len(weed), WEED)]), T0)
+    w = plants[plants["label"] == WEED][0]
+    margin = float(w["distance_to_crop"]) - (protect + float(w["radius"]))
+    assert abs(margin - offset) <= VS / 2 + 1e-6
+    assert w["treatable"] == treatable
+
+
+# -- ids -------------------------------------------------------------------------------------------------------
+def field_view(centres, x_from, x_to):
+    """The plants' voxels the robot sees in a window [x_from, x_to) along x."""
+    pts = np.vstack([disc(cx, cy, r) for cx, cy, r, _ in centres])
+    labels = np.concatenate([np.full(len(disc(cx, cy, r)), lab) for cx, cy, r, lab in centres])
+    inside = (pts[:, 0] >= x_from) & (pts[:, 0] < x_to)
+    return cloud(pts[inside], labels[inside])
+
+
+def test_ids_are_stable_while_the_robot_drives_over_the_plants():
+    centres = [(0.2, 0.0, 0.05, CROP), (0.45, 0.2, 0.03, WEED), (0.7, -0.1, 0.06, CROP), (1.0, 0.1, 0.02, WEED)]
+    m = PlantMap(config(window_radius=0.8))
+    ids: dict[int, set[int]] = {}
+    for k in range(30):  # a 0.6 m camera window moving 4 cm per cloud
+        front = 0.04 * k
+        plants = m.update(field_view(centres, front - 0.6, front), T0 + k * S // 10)
+        for p in plants:
+            true = int(np.argmin([np.hypot(p["x"] - cx, p["y"] - cy) for cx, cy, _, _ in centres]))
+            ids.setdefault(true, set()).add(int(p["id"]))
+    assert sorted(ids) == [0, 1, 2, 3]
+    # a plant seen first in part keeps its id while more of it comes into view and its centre moves
+    assert all(len(v) == 1 for v in ids.values()), ids
+    assert len(set().union(*ids.values())) == 4
+
+
+def test_a_plant_that_vanishes_longer_than_the_timeout_comes_back_with_a_new_id():
+    m = PlantMap(config(track_timeout=1.0, forget_after=0.5))
+    first = m.update(cloud(disc(0, 0, 0.03), CROP), T0)
+    m.update(cloud(disc(2, 0, 0.03), SOIL), T0 + S)  # the plant's voxels are forgotten
+    assert m.plants.size == 0
+    again = m.update(cloud(disc(0, 0, 0.03), CROP), T0 + 3 * S)
+    assert again["id"][0] > first["id"][0]
+
+
+# -- memory -----------------------------------------------------------------------------------------------------
+def test_memory_is_bounded_by_the_window_the_age_and_max_voxels():
+    m = PlantMap(config(window_radius=0.5, min_plant_voxels=1))
+    sizes = []
+    for k in range(60):  # 6 m of field, 10 cm per cloud, 600 voxels per cloud
+        g = np.arange(0.0, 0.1, VS) + 0.1 * k
+        X, Y = np.meshgrid(g, np.arange(-0.3, 0.3, 0.01), indexing="ij")
+        pts = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)]) + 0.005
+        ids = np.arange(k * X.size, (k + 1) * X.size, dtype=np.uint32)
+        m.update(cloud(pts, CROP, point_id=ids, n_obs=np.ones(X.size, np.uint16)), T0 + k * S // 10)
+        sizes.append(m.n_voxels)
+        assert m.n_records == X.size
+    assert max(sizes[20:]) <= 1.01 * min(sizes[20:]) and max(sizes) < 0.2 * 60 * 600  # steady: the window only
+    vox = m.voxels()
+    assert np.hypot(vox["x"] - 5.95, vox["y"]).max() <= 0.5 + VS
+    capped = PlantMap(config(max_voxels=500))
+    capped.update(cloud(disc(0, 0, 0.2), CROP), T0)
+    capped.update(cloud(disc(1, 0, 0.05), WEED), T0 + S)
+    assert capped.n_voxels == 500 and (capped.voxels()["label"] == WEED).sum() == len(disc(1, 0, 0.05))
+    aged = PlantMap(config(forget_after=1.0))
+    aged.update(cloud(disc(0, 0, 0.05), CROP), T0)
+    aged.update(cloud(disc(0.2, 0, 0.05), CROP), T0 + 2 * S)
+    assert aged.n_voxels == len(disc(0.2, 0, 0.05))
+
+
+# -- bad input ---------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("bad", [
+    np.zeros(3, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("confidence", "<f4")]),  # no label
+    np.zeros(3, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("label", "u1")]),  # no confidence
+    np.zeros(3, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("label", "<f4"), ("confidence", "<f4")]),  # float label
+    np.zeros(3, [("x", "<f4"), ("y", "<f4"), ("label", "u1"), ("confidence", "<f4")]),  # no z
+    cloud([[0, 0, 0], [1, 1, 1]], CROP, point_id=np.array([3, 3], np.uint32)),  # repeated ids
+    np.zeros((3, 4), np.float32),  # not a structured array
+])
+def test_malformed_clouds_raise_typed_errors_and_leave_the_map_unchanged(bad):
+    m = PlantMap(config())
+    m.update(cloud(disc(0, 0, 0.03), CROP), T0)
+    before = m.voxels()
+    with pytest.raises(PointCloudFormatError):
+        m.update(bad, T0 + S)
+    assert np.array_equal(m.voxels(), before) and m.newest_ns == T0
+
+
+def test_stamps_out_of_order_are_refused_and_a_clock_jump_restarts_the_map():
+    warnings = []
+    m = PlantMap(config(), on_warning=lambda reason, text: warnings.append(reason))
+    m.update(cloud(disc(0, 0, 0.03), CROP), T0 + 10 * S)
+    with pytest.raises(InputRejected) as err:
+        m.update(cloud(disc(0, 0, 0.03), CROP), T0 + 10 * S)
+    assert err.value.reason == "out_of_order"
+    first_id = int(m.plants["id"][0])
+    far = cloud([[1e6, 0, 0]], CROP)
+    with pytest.raises(InputRejected, match="cannot be mapped"):
+        PlantMap(config(voxel_size=0.005, link_distance=0.005)).update(far, T0)
+    m.update(cloud(disc(0, 0, 0.03), WEED), T0)  # 10 s back: a bag loop
+    assert warnings == ["clock_jump"] and (m.voxels()["label"] == WEED).all()
+    assert m.plants["id"][0] > first_id  # ids are never reused
+
+
+def test_config_is_validated():
+    with pytest.raises(ConfigError):
+        PlantMapConfig(voxel_size=0.0)
+    with pytest.raises(ConfigError):
+        PlantMapConfig(voxel_size=0.02, link_distance=0.01)
+
+
+def test_plants_cloud_has_the_published_fields_in_seconds():
+    m = PlantMap(config())
+    m.update(cloud(disc(0, 0, 0.03), CROP), T0)
+    rows = plants_cloud(m.plants)
+    assert rows.dtype.names == ("x", "y", "z", "radius", "height", "label", "confidence", "id", "n_points",
+                                "first_seen", "last_seen", "treatable", "distance_to_crop")
+    assert rows["first_seen"][0] == pytest.approx(T0 / 1e9)

@@ -1,0 +1,480 @@
+"""The fused field map, its plants and the weed targets a manipulator acts on (numpy/scipy only).
+
+Input: classified clouds in ``odom`` (``/weedseg/classified``): float ``x, y, z``, ``label`` (unsigned integer,
+``core/labels.py``), ``confidence`` (float in [0, 1]) and optionally ``rgb`` (packed), ``point_id`` (unique
+per lidar return while it lives in the integration buffer), ``n_obs`` (camera observations its label rests
+on; 0 = never observed) and ``visible``.
+
+**Voxel map.** Every observed point (``n_obs > 0`` when the field exists, else ``visible != 0`` when that
+exists, else every point; finite coordinates and confidence; label SOIL/CROP/WEED/UNKNOWN) adds the evidence
+``max(confidence, 0.01)`` to its class in the voxel (edge ``voxel_size``) that contains it, plus its colour and
+``n_obs`` (1 without the field).  A voxel's label is the class of most evidence (a tie goes to the lower code:
+crop before weed), its confidence that class's share of the evidence, its ``n_obs`` the sum over its points,
+its colour the mean of their ``rgb`` (the camera colour when the classifier publishes ``colour_mode:
+original``, the class colours otherwise).  With ``point_id`` a return's contribution is *replaced* when it
+comes again in a later cloud (it counts once, with its newest label); a return absent from a cloud has left
+the buffer and its last contribution stays.  Without ``point_id`` every cloud adds its points again, so a
+return that sits in ten consecutive clouds counts ten times (labels are then a vote over the clouds).
+Memory is bounded: voxels farther than ``window_radius`` (ground plane) from the newest cloud's centre, or
+not updated for ``forget_after`` seconds, are forgotten, and at most ``max_voxels`` (the most recently
+updated) are kept.
+
+**Plants.** The CROP and WEED voxels are clustered in the ground plane: columns (voxels of one x, y cell)
+whose centres are at most ``link_distance`` apart are linked, connected components with at least
+``min_plant_voxels`` voxels are plants (no height gate: the lidar sees plants from above, one surface per
+column).  Crop and weed voxels cluster together and the plant's class is the vote of its voxels' crop vs
+weed evidence (ties: crop), its confidence the winning share -- so weed-looking foliage on a crop plant
+makes it no weed target, and a weed touching a crop plant becomes part of that crop plant.  Per plant:
+``x, y`` the mean of its column centres (the stem of a rosette or a bush seen from above), ``z`` its lowest
+voxel's floor, ``radius`` the farthest column centre from (x, y) plus half a voxel, ``height`` its vertical
+extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
+
+**Ids.** Plants are associated with the previous update's tracks by position (optimal assignment, centres
+at most ``association_distance`` apart); an unmatched plant gets a new id (increasing from 1, never reused),
+a track unmatched for ``track_timeout`` seconds is closed.  ``first_seen`` is the stamp the id was created.
+
+**Weed targets.** A weed plant is ``treatable`` when its confidence is at least ``min_target_confidence``
+and its centre lies at least ``crop_protection_radius`` + its own radius from every crop plant's extent (a
+disc of the crop's radius around its centre); ``distance_to_crop`` is that centre-to-extent distance of the
+nearest crop plant (+inf without any).
+
+Stamps are int nanoseconds; a cloud not newer than the previous one is refused (``out_of_order``) unless it
+is more than a second older (a clock jump: the map restarts, reported through ``on_warning``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from weedseg_ros.core.cloud import require_xyz
+from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
+from weedseg_ros.core.config import param, validate
+from weedseg_ros.core.labels import CROP, UNKNOWN, WEED
+from weedseg_ros.core.odometry import CLOCK_JUMP_NS
+from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError
+
+__all__ = ["PlantMapConfig", "PlantMap", "PLANT_DTYPE", "VOXEL_DTYPE", "plants_cloud", "treatable_weeds",
+           "protection"]
+
+N_CLASSES = UNKNOWN + 1  # evidence columns: SOIL, CROP, WEED, UNKNOWN
+_BITS = 21
+_OFFSET = 1 << (_BITS - 1)
+_MASK = (1 << _BITS) - 1
+_MIN_WEIGHT = 0.01
+_NS = 1_000_000_000
+
+#: One plant (core form: stamps int ns).
+PLANT_DTYPE = np.dtype([
+    ("id", np.uint32), ("x", np.float64), ("y", np.float64), ("z", np.float64), ("radius", np.float32),
+    ("height", np.float32), ("label", np.uint8), ("confidence", np.float32), ("n_points", np.uint32),
+    ("first_seen", np.int64), ("last_seen", np.int64), ("treatable", np.uint8), ("distance_to_crop", np.float32),
+])
+#: One voxel of the map as published: centre, label, confidence, n_obs, mean colour (packed FLOAT32 rgb).
+VOXEL_DTYPE = np.dtype([("x", np.float32), ("y", np.float32), ("z", np.float32), ("rgb", np.float32),
+                        ("label", np.uint8), ("confidence", np.float32), ("n_obs", np.uint32)])
+#: One plant as published (``/weedseg/plants``): stamps as FLOAT64 seconds (PointCloud2 has no INT64).
+PLANT_CLOUD_DTYPE = np.dtype([
+    ("x", np.float32), ("y", np.float32), ("z", np.float32), ("radius", np.float32), ("height", np.float32),
+    ("label", np.uint8), ("confidence", np.float32), ("id", np.uint32), ("n_points", np.uint32),
+    ("first_seen", np.float64), ("last_seen", np.float64), ("treatable", np.uint8), ("distance_to_crop", np.float32),
+])
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantMapConfig:
+    """The fused voxel map, plant clustering, ids and crop protection of the plant mapper."""
+
+    voxel_size: float = param(0.015, "edge of the map's voxels [m]", min=0.005, max=0.1)
+    window_radius: float = param(
+        4.0, "voxels farther than this from the newest cloud's centre (ground plane) are forgotten [m]", min=0.2, max=1000.0)
+    forget_after: float = param(60.0, "voxels without new evidence for this long are forgotten [s]", min=0.1, max=86400.0)
+    max_voxels: int = param(400_000, "at most this many voxels are kept (the most recently updated)", min=100, max=50_000_000)
+    link_distance: float = param(
+        0.03, "plant columns whose centres are at most this far apart belong to one plant [m]", min=0.005, max=0.5)
+    min_plant_voxels: int = param(3, "fewer crop/weed voxels than this are not a plant", min=1, max=100_000)
+    association_distance: float = param(
+        0.05, "a plant keeps the id of the previous update's plant whose centre is at most this far [m]", min=0.001, max=1.0)
+    track_timeout: float = param(2.0, "an id not matched for this long is closed [s]", min=0.0, max=3600.0)
+    crop_protection_radius: float = param(
+        0.05, "a weed is treatable only if its centre is this far plus its own radius from every crop plant's "
+        "extent [m]", min=0.0, max=2.0)
+    min_target_confidence: float = param(0.6, "weed plants less confident than this are never treatable", min=0.0, max=1.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.link_distance < self.voxel_size:
+            raise ConfigError(f"PlantMapConfig.link_distance={self.link_distance} must be at least voxel_size "
+                              f"{self.voxel_size} (neighbouring columns would not link)")
+
+
+WarningCallback = Callable[[str, str], None]
+
+
+def _ignore_warning(reason: str, text: str) -> None:
+    """Default ``on_warning``."""
+
+
+def _pack(cells: np.ndarray) -> np.ndarray:
+    """(N, 3) int64 voxel indices -> int64 keys (21 bits per axis, offset binary)."""
+    c = cells + _OFFSET
+    return (c[:, 0] << (2 * _BITS)) | (c[:, 1] << _BITS) | c[:, 2]
+
+
+def _unpack(keys: np.ndarray) -> np.ndarray:
+    """int64 keys -> (N, 3) int64 voxel indices."""
+    out = np.empty((keys.shape[0], 3), np.int64)
+    out[:, 0] = (keys >> (2 * _BITS)) - _OFFSET
+    out[:, 1] = ((keys >> _BITS) & _MASK) - _OFFSET
+    out[:, 2] = (keys & _MASK) - _OFFSET
+    return out
+
+
+@dataclasses.dataclass
+class _Contributions:
+    """Per-point contributions of one cloud (only the points that count), sorted by point id when given."""
+
+    keys: np.ndarray  # int64
+    cls: np.ndarray  # int64 class code
+    weight: np.ndarray  # float64
+    rgb: np.ndarray  # (n, 3) float64
+    n_obs: np.ndarray  # int64
+    point_id: np.ndarray | None  # uint32 or None
+
+    def take(self, rows: np.ndarray) -> _Contributions:
+        return _Contributions(self.keys[rows], self.cls[rows], self.weight[rows], self.rgb[rows], self.n_obs[rows],
+                              None if self.point_id is None else self.point_id[rows])
+
+    @staticmethod
+    def empty() -> _Contributions:
+        return _Contributions(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)),
+                              np.zeros(0, np.int64), np.zeros(0, np.uint32))
+
+
+def _field(flat: np.ndarray, name: str, kinds: str, what: str) -> np.ndarray | None:
+    names = flat.dtype.names or ()
+    if name not in names:
+        return None
+    dtype = flat.dtype[name]
+    if dtype.shape != () or dtype.kind not in kinds:
+        raise PointCloudFormatError(f"field {name!r} must be one {what} per point, got {dtype}")
+    return np.asarray(flat[name])
+
+
+class PlantMap:
+    """The voxel map in odom, its plants with stable ids and the weed targets (see the module docstring).
+
+    :meth:`update` adds one classified cloud and returns the plants (``PLANT_DTYPE``, ordered by id);
+    :meth:`voxels` is the map (``VOXEL_DTYPE``).  Not thread-safe.
+    """
+
+    def __init__(self, config: PlantMapConfig | None = None, *, on_warning: WarningCallback = _ignore_warning) -> None:
+        self.config = config if config is not None else PlantMapConfig()
+        self.on_warning = on_warning
+        self._next_id = 1
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the map, the tracks and the point records (ids keep increasing)."""
+        self._keys = np.zeros(0, np.int64)
+        self._evidence = np.zeros((0, N_CLASSES))
+        self._rgb = np.zeros((0, 3))
+        self._count = np.zeros(0, np.int64)
+        self._n_obs = np.zeros(0, np.int64)
+        self._last = np.zeros(0, np.int64)
+        self._records = _Contributions.empty()
+        self._tracks = np.zeros(0, PLANT_DTYPE)  # last position of every open id; last_seen = last matched
+        self.newest_ns: int | None = None
+        self.plants = np.zeros(0, PLANT_DTYPE)
+
+    @property
+    def n_voxels(self) -> int:
+        return int(self._keys.shape[0])
+
+    @property
+    def n_records(self) -> int:
+        """Point contributions remembered for replacement (the returns of the newest cloud with ``point_id``)."""
+        return int(self._records.keys.shape[0])
+
+    # -- input ------------------------------------------------------------------------------------------------
+    def _contributions(self, cloud: np.ndarray) -> _Contributions:
+        if not isinstance(cloud, np.ndarray) or cloud.dtype.names is None:
+            raise PointCloudFormatError("a classified cloud must be a structured array")
+        require_xyz(cloud)
+        flat = cloud.reshape(-1)
+        label = _field(flat, "label", "u", "unsigned integer")
+        confidence = _field(flat, "confidence", "f", "float")
+        if label is None or confidence is None:
+            raise PointCloudFormatError(f"a classified cloud needs fields label and confidence (fields: {list(flat.dtype.names)})")
+        n_obs = _field(flat, "n_obs", "ui", "integer")
+        point_id = _field(flat, "point_id", "ui", "integer")
+        visible = _field(flat, "visible", "uib", "integer")
+        points = np.column_stack([np.asarray(flat[n], np.float64) for n in ("x", "y", "z")])
+        keep = np.isfinite(points).all(axis=1) & np.isfinite(confidence) & (label < N_CLASSES)
+        if n_obs is not None:
+            keep &= n_obs > 0
+        elif visible is not None:
+            keep &= visible != 0
+        cells = np.floor(points[keep] / self.config.voxel_size).astype(np.int64)
+        if cells.size and np.abs(cells).max() >= _OFFSET:
+            raise InputRejected("out_of_map_range", f"points farther than {_OFFSET * self.config.voxel_size:.0f} m "
+                                "from the odom origin cannot be mapped at this voxel size")
+        rgb = np.zeros((cells.shape[0], 3))
+        if "rgb" in flat.dtype.names:
+            rgb = unpack_rgb(np.asarray(flat["rgb"])[keep]).astype(np.float64)
+        ids = None
+        if point_id is not None:
+            ids = point_id.astype(np.uint32)
+            if np.unique(ids).size != ids.size:
+                raise PointCloudFormatError("point_id repeats within one cloud (it must be unique per return)")
+            ids = ids[keep]
+        contributions = _Contributions(
+            keys=_pack(cells), cls=label[keep].astype(np.int64),
+            weight=np.maximum(np.clip(confidence[keep].astype(np.float64), 0.0, 1.0), _MIN_WEIGHT),
+            rgb=rgb, n_obs=np.ones(cells.shape[0], np.int64) if n_obs is None else n_obs[keep].astype(np.int64),
+            point_id=ids)
+        if ids is not None:
+            contributions = contributions.take(np.argsort(ids, kind="stable"))
+        return contributions
+
+    def _check_stamp(self, stamp_ns: int) -> None:
+        if self.newest_ns is not None and stamp_ns <= self.newest_ns:
+            if self.newest_ns - stamp_ns <= CLOCK_JUMP_NS:
+                raise InputRejected("out_of_order", f"classified cloud {stamp_ns} is not newer than {self.newest_ns}")
+            self.on_warning("clock_jump", "classified clouds jumped back in time (bag loop / simulator reset): map restarts")
+            self.reset()
+
+    def update(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
+        """Add one classified cloud (odom) stamped ``stamp_ns``; the plants after it.
+
+        Raises :class:`PointCloudFormatError` for a cloud without coordinates, ``label`` or ``confidence`` (or
+        with repeated ``point_id``), :class:`InputRejected` for an out-of-order stamp or unmappable points; the
+        map is unchanged then.
+        """
+        stamp_ns = int(stamp_ns)
+        new = self._contributions(cloud)
+        self._check_stamp(stamp_ns)
+        old = _Contributions.empty()
+        if new.point_id is not None:
+            # ``cloud`` may hold ids that do not count now (unobserved): their earlier contribution goes as well
+            all_ids = np.asarray(cloud.reshape(-1)["point_id"]).astype(np.uint32)
+            rec_ids = self._records.point_id
+            pos = np.searchsorted(rec_ids, all_ids)
+            pos_c = np.minimum(pos, max(rec_ids.size - 1, 0))
+            found = (pos < rec_ids.size) & (rec_ids[pos_c] == all_ids) if rec_ids.size else np.zeros(all_ids.size, bool)
+            old = self._records.take(pos_c[found])
+            self._records = new
+        elif self._records.keys.size:
+            self._records = _Contributions.empty()  # a cloud without ids: nothing is replaced any more
+        self._apply(new, old, stamp_ns)
+        self.newest_ns = stamp_ns
+        centre = _unpack(new.keys)[:, :2].mean(axis=0) * self.config.voxel_size if new.keys.size else None
+        self._forget(stamp_ns, centre)
+        self.plants = self._track(self._extract(), stamp_ns)
+        return self.plants
+
+    def _apply(self, new: _Contributions, old: _Contributions, stamp_ns: int) -> None:
+        """Add ``new`` and subtract ``old`` contributions, voxel by voxel."""
+        if new.keys.size == 0 and old.keys.size == 0:
+            return
+        keys = np.concatenate([new.keys, old.keys])
+        sign = np.concatenate([np.ones(new.keys.size), -np.ones(old.keys.size)])
+        cls = np.concatenate([new.cls, old.cls])
+        weight = np.concatenate([new.weight, old.weight]) * sign
+        rgb = np.concatenate([new.rgb, old.rgb]) * sign[:, None]
+        n_obs = np.concatenate([new.n_obs, old.n_obs]) * sign
+        unique, inverse = np.unique(keys, return_inverse=True)
+        n = unique.size
+        evidence = np.bincount(inverse * N_CLASSES + cls, weights=weight, minlength=n * N_CLASSES).reshape(n, N_CLASSES)
+        rgb_sum = np.column_stack([np.bincount(inverse, weights=rgb[:, c], minlength=n) for c in range(3)])
+        count = np.rint(np.bincount(inverse, weights=sign, minlength=n)).astype(np.int64)
+        obs = np.rint(np.bincount(inverse, weights=n_obs, minlength=n)).astype(np.int64)
+        touched = np.bincount(inverse[: new.keys.size], minlength=n) > 0
+        pos = np.searchsorted(self._keys, unique)
+        pos_c = np.minimum(pos, max(self._keys.size - 1, 0))
+        exists = (pos < self._keys.size) & (self._keys[pos_c] == unique) if self._keys.size else np.zeros(n, bool)
+        rows = pos_c[exists]
+        self._evidence[rows] += evidence[exists]
+        self._rgb[rows] += rgb_sum[exists]
+        self._count[rows] += count[exists]
+        self._n_obs[rows] += obs[exists]
+        self._last[rows[touched[exists]]] = stamp_ns
+        fresh = ~exists
+        if fresh.any():
+            self._keys = np.concatenate([self._keys, unique[fresh]])
+            self._evidence = np.concatenate([self._evidence, evidence[fresh]])
+            self._rgb = np.concatenate([self._rgb, rgb_sum[fresh]])
+            self._count = np.concatenate([self._count, count[fresh]])
+            self._n_obs = np.concatenate([self._n_obs, obs[fresh]])
+            self._last = np.concatenate([self._last, np.full(int(fresh.sum()), stamp_ns, np.int64)])
+            self._select(np.argsort(self._keys, kind="stable"))
+        np.maximum(self._evidence, 0.0, out=self._evidence)  # rounding after a replacement
+
+    def _select(self, rows: np.ndarray) -> None:
+        self._keys, self._evidence, self._rgb = self._keys[rows], self._evidence[rows], self._rgb[rows]
+        self._count, self._n_obs, self._last = self._count[rows], self._n_obs[rows], self._last[rows]
+
+    def _forget(self, stamp_ns: int, centre: np.ndarray | None) -> None:
+        config = self.config
+        keep = (self._count > 0) & (self._evidence.sum(axis=1) > 0)
+        keep &= stamp_ns - self._last <= int(config.forget_after * _NS)
+        if centre is not None:
+            xy = (_unpack(self._keys)[:, :2] + 0.5) * config.voxel_size
+            keep &= ((xy - centre) ** 2).sum(axis=1) <= config.window_radius**2
+        rows = np.flatnonzero(keep)
+        if rows.size > config.max_voxels:  # the most recently updated; ties by key order (deterministic)
+            newest = np.argsort(-self._last[rows], kind="stable")[: config.max_voxels]
+            rows = np.sort(rows[newest])
+        if rows.size != self._keys.size:
+            self._select(rows)
+            if self._records.keys.size:  # a forgotten voxel's returns come again as new ones
+                pos = np.minimum(np.searchsorted(self._keys, self._records.keys), max(self._keys.size - 1, 0))
+                alive = (self._keys[pos] == self._records.keys) if self._keys.size else np.zeros(self._records.keys.size, bool)
+                self._records = self._records.take(np.flatnonzero(alive))
+
+    # -- output -----------------------------------------------------------------------------------------------
+    def _labels(self) -> tuple[np.ndarray, np.ndarray]:
+        total = self._evidence.sum(axis=1)
+        label = np.argmax(self._evidence, axis=1)
+        best = self._evidence[np.arange(label.size), label]
+        return label.astype(np.uint8), np.where(total > 0, best / np.maximum(total, 1e-300), 0.0)
+
+    def voxels(self) -> np.ndarray:
+        """The map: one ``VOXEL_DTYPE`` row per voxel (centre, label, confidence, n_obs, mean colour), by key."""
+        out = np.zeros(self._keys.size, VOXEL_DTYPE)
+        centre = (_unpack(self._keys) + 0.5) * self.config.voxel_size
+        for i, name in enumerate(("x", "y", "z")):
+            out[name] = centre[:, i]
+        out["label"], out["confidence"] = self._labels()
+        out["n_obs"] = np.clip(self._n_obs, 0, np.iinfo(np.uint32).max)
+        mean = self._rgb / np.maximum(self._count, 1)[:, None]
+        out["rgb"] = pack_rgb_float(np.clip(np.rint(mean), 0, 255).astype(np.uint8))
+        return out
+
+    def _extract(self) -> np.ndarray:
+        """The plants of the current map (ids unset), see the module docstring."""
+        config = self.config
+        label, _ = self._labels()
+        plant = np.flatnonzero((label == CROP) | (label == WEED))
+        if plant.size == 0:
+            return np.zeros(0, PLANT_DTYPE)
+        cells = _unpack(self._keys[plant])
+        col_keys = _pack(np.column_stack([cells[:, 0], cells[:, 1], np.zeros(plant.size, np.int64)]))
+        columns, col_of = np.unique(col_keys, return_inverse=True)
+        col_cells = _unpack(columns)[:, :2]
+        # links between columns within link_distance (half of the offsets: each pair once)
+        reach = int(np.floor(config.link_distance / config.voxel_size + 1e-9))
+        d = np.arange(-reach, reach + 1)
+        dx, dy = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+        half = ((dx > 0) | ((dx == 0) & (dy > 0))) & (dx * dx + dy * dy <= reach * reach)
+        rows, cols = [], []
+        for ox, oy in zip(dx[half], dy[half]):
+            target = _pack(np.column_stack([col_cells[:, 0] + ox, col_cells[:, 1] + oy, np.zeros(columns.size, np.int64)]))
+            pos = np.minimum(np.searchsorted(columns, target), columns.size - 1)
+            hit = columns[pos] == target
+            rows.append(np.flatnonzero(hit))
+            cols.append(pos[hit])
+        i = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        j = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+        graph = coo_matrix((np.ones(i.size, np.int8), (i, j)), shape=(columns.size, columns.size))
+        n_comp, comp_of_col = connected_components(graph, directed=False)
+        comp = comp_of_col[col_of]  # per plant voxel
+        n_vox = np.bincount(comp, minlength=n_comp)
+        ok = n_vox >= config.min_plant_voxels
+        if not ok.any():
+            return np.zeros(0, PLANT_DTYPE)
+        vs = config.voxel_size
+        crop_ev = np.bincount(comp, weights=self._evidence[plant, CROP], minlength=n_comp)
+        weed_ev = np.bincount(comp, weights=self._evidence[plant, WEED], minlength=n_comp)
+        col_xy = (col_cells + 0.5) * vs
+        n_col = np.bincount(comp_of_col, minlength=n_comp)
+        cx = np.bincount(comp_of_col, weights=col_xy[:, 0], minlength=n_comp) / np.maximum(n_col, 1)
+        cy = np.bincount(comp_of_col, weights=col_xy[:, 1], minlength=n_comp) / np.maximum(n_col, 1)
+        reach_col = np.hypot(col_xy[:, 0] - cx[comp_of_col], col_xy[:, 1] - cy[comp_of_col])
+        radius = np.zeros(n_comp)
+        np.maximum.at(radius, comp_of_col, reach_col)
+        z_low = np.full(n_comp, np.inf)
+        np.minimum.at(z_low, comp, cells[:, 2])
+        z_high = np.full(n_comp, -np.inf)
+        np.maximum.at(z_high, comp, cells[:, 2])
+        last = np.zeros(n_comp, np.int64)
+        np.maximum.at(last, comp, self._last[plant])
+        n_points = np.bincount(comp, weights=self._count[plant], minlength=n_comp)
+        out = np.zeros(int(ok.sum()), PLANT_DTYPE)
+        out["x"], out["y"] = cx[ok], cy[ok]
+        out["z"] = z_low[ok] * vs
+        out["radius"] = radius[ok] + vs / 2
+        out["height"] = (z_high[ok] - z_low[ok] + 1) * vs
+        is_crop = crop_ev[ok] >= weed_ev[ok]
+        out["label"] = np.where(is_crop, CROP, WEED)
+        total = np.maximum(crop_ev[ok] + weed_ev[ok], 1e-300)
+        out["confidence"] = np.where(is_crop, crop_ev[ok], weed_ev[ok]) / total
+        out["n_points"] = np.clip(n_points[ok], 0, np.iinfo(np.uint32).max)
+        out["last_seen"] = last[ok]
+        return out
+
+    def _track(self, plants: np.ndarray, stamp_ns: int) -> np.ndarray:
+        """Give ``plants`` the ids of the tracks they continue, new ids to the others; update the tracks."""
+        config = self.config
+        tracks = self._tracks
+        tracks = tracks[stamp_ns - tracks["last_seen"] <= int(config.track_timeout * _NS)]
+        matched_track = np.full(plants.size, -1, np.int64)
+        if plants.size and tracks.size:
+            dist = np.hypot(plants["x"][:, None] - tracks["x"][None, :], plants["y"][:, None] - tracks["y"][None, :])
+            gate = config.association_distance
+            cost = np.where(dist <= gate, dist, gate * 1e3 + 1.0)
+            rows, cols = linear_sum_assignment(cost)
+            good = dist[rows, cols] <= gate
+            matched_track[rows[good]] = cols[good]
+        new = matched_track < 0
+        has = ~new
+        plants["id"][has] = tracks["id"][matched_track[has]]
+        plants["first_seen"][has] = tracks["first_seen"][matched_track[has]]
+        plants["id"][new] = np.arange(self._next_id, self._next_id + int(new.sum()), dtype=np.uint32)
+        plants["first_seen"][new] = stamp_ns
+        self._next_id += int(new.sum())
+        kept = np.ones(tracks.size, bool)
+        kept[matched_track[has]] = False
+        current = plants.copy()
+        current["last_seen"] = stamp_ns  # a track's last_seen: its last match
+        self._tracks = np.concatenate([tracks[kept], current])
+        plants = plants[np.argsort(plants["id"], kind="stable")]
+        return treatable_weeds(plants, config.crop_protection_radius, config.min_target_confidence)
+
+
+def protection(plants: np.ndarray) -> np.ndarray:
+    """Distance of every plant's centre to the nearest crop plant's extent (centre distance minus the crop's
+    radius; +inf without a crop plant; a crop plant's own extent is left out)."""
+    crop = plants[plants["label"] == CROP]
+    if crop.size == 0 or plants.size == 0:
+        return np.full(plants.size, np.inf)
+    d = np.hypot(plants["x"][:, None] - crop["x"][None, :], plants["y"][:, None] - crop["y"][None, :])
+    d = d - crop["radius"][None, :].astype(np.float64)
+    d[plants["id"][:, None] == crop["id"][None, :]] = np.inf
+    return d.min(axis=1)
+
+
+def treatable_weeds(plants: np.ndarray, crop_protection_radius: float, min_target_confidence: float) -> np.ndarray:
+    """``plants`` with ``distance_to_crop`` and ``treatable`` set (the crop-protection rule of the module docstring)."""
+    out = plants.copy()
+    out["distance_to_crop"] = protection(out)
+    weed = out["label"] == WEED
+    clear = out["distance_to_crop"].astype(np.float64) >= crop_protection_radius + out["radius"].astype(np.float64)
+    out["treatable"] = (weed & clear & (out["confidence"] >= min_target_confidence)).astype(np.uint8)
+    return out
+
+
+def plants_cloud(plants: np.ndarray) -> np.ndarray:
+    """Plants (``PLANT_DTYPE``) as the ``/weedseg/plants`` cloud rows (``PLANT_CLOUD_DTYPE``, seconds)."""
+    out = np.zeros(plants.size, PLANT_CLOUD_DTYPE)
+    for name in PLANT_CLOUD_DTYPE.names:
+        if name in ("first_seen", "last_seen"):
+            out[name] = plants[name] / 1e9
+        else:
+            out[name] = plants[name]
+    return out
