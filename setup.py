@@ -21,6 +21,7 @@ CONSOLE_SCRIPTS = [
     "colouriser = weedseg_ros.nodes.colouriser:main",
     "feature_extractor = weedseg_ros.nodes.feature_extractor:main",
     "classifier = weedseg_ros.nodes.classifier:main",
+    "plant_mapper = weedseg_ros.nodes.plant_mapper:main",
     "weedseg_all = weedseg_ros.nodes.all_in_one:main",
 ]
 

@@ -205,3 +205,31 @@
     smoothing.knn_radius: 0.05  # neighbours farther than this do not vote in the k-NN step [m]; 0 = no limit (in [0.0, 5.0])
     smoothing.component_radius: 0.03  # CROP/WEED points closer than this belong to one plant object [m]; 0 = no component vote (in [0.0, 1.0])
     smoothing.weed_share: 0.5  # a plant object is WEED only if WEED holds at least this share of its confidence-weighted votes (in [0.0, 1.0])
+
+/**/plant_mapper:
+  ros__parameters:
+    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
+    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
+    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
+    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
+    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
+    odom_frame: "odom"  # odometry (world) frame
+    base_frame: "base_link"  # robot body frame
+    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
+    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
+    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
+    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
+    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
+    map_period: 1.0  # period of /weedseg/map [s] (in [0.05, 3600.0])
+    publish_markers: true  # publish /weedseg/plants/markers for RViz
+    voxel_size: 0.015  # edge of the map's voxels [m] (in [0.005, 0.1])
+    window_radius: 4.0  # voxels farther than this from the newest cloud's centre (ground plane) are forgotten [m] (in [0.2, 1000.0])
+    forget_after: 60.0  # voxels without new evidence for this long are forgotten [s] (in [0.1, 86400.0])
+    max_voxels: 400000  # at most this many voxels are kept (the most recently updated) (in [100, 50000000])
+    link_distance: 0.03  # plant columns whose centres are at most this far apart belong to one plant [m] (in [0.005, 0.5])
+    min_plant_voxels: 3  # fewer crop/weed voxels than this are not a plant (in [1, 100000])
+    association_distance: 0.05  # a plant keeps the id of the previous update's plant whose centre is at most this far [m] (in [0.001, 1.0])
+    track_timeout: 2.0  # an id not matched for this long is closed [s] (in [0.0, 3600.0])
+    crop_protection_radius: 0.05  # a weed is treatable only if its centre is this far plus its own radius from every crop plant's extent [m] (in [0.0, 2.0])
+    min_target_confidence: 0.6  # weed plants less confident than this are never treatable (in [0.0, 1.0])

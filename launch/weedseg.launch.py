@@ -1,4 +1,4 @@
-"""Start the five weedseg_ros nodes with config/weedseg.yaml (for robots with ``ros2 launch``).
+"""Start the six weedseg_ros nodes with config/weedseg.yaml (for robots with ``ros2 launch``).
 
     ros2 launch weedseg_ros weedseg.launch.py [params_file:=/path/to/my_robot.yaml] [namespace:=robot1]
 
@@ -35,6 +35,8 @@ def generate_launch_description():
         Node(package="weedseg_ros", executable="feature_extractor", name="feature_extractor", namespace=namespace, parameters=params,
              output="screen"),
         Node(package="weedseg_ros", executable="classifier", name="classifier", namespace=namespace, parameters=params,
+             output="screen"),
+        Node(package="weedseg_ros", executable="plant_mapper", name="plant_mapper", namespace=namespace, parameters=params,
              output="screen"),
     ]
     return LaunchDescription(arguments + nodes)

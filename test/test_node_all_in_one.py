@@ -30,7 +30,7 @@ from weedseg_ros.nodes.all_in_one import NODE_CLASSES, node_factories
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "config" / "weedseg.yaml"
 LAUNCH = REPO / "launch" / "weedseg.launch.py"
-EXECUTABLES = ["pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier"]
+EXECUTABLES = ["pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier", "plant_mapper"]
 BUILTIN = {"use_sim_time", "start_type_description_service"}
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
@@ -94,7 +94,7 @@ def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
             node.destroy_node()
 
 
-def test_launch_file_lists_the_five_nodes_with_the_parameter_file():
+def test_launch_file_lists_the_six_nodes_with_the_parameter_file():
     tree = ast.parse(LAUNCH.read_text())
     calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", None) == "Node"]
     keywords = [{k.arg: k.value for k in call.keywords} for call in calls]
@@ -151,10 +151,11 @@ def test_whole_graph_in_one_process(context, tmp_path):
     params.write_text(yaml.dump(sections, Dumper=_NoAliases))
 
     nodes = [factory() for factory in node_factories(context=context, cli_args=["--ros-args", "--params-file", str(params)])]
-    pose_corrector, scan_integrator, colouriser, _, classifier = nodes
+    pose_corrector, scan_integrator, colouriser, _, classifier, plant_mapper = nodes
     harness = Harness(context, *nodes)  # weedseg_all's own threads: test_graph_e2e.py (weedseg_all)
     try:
         classified = harness.collect("/weedseg/classified", PointCloud2)
+        plants = harness.collect("/weedseg/plants", PointCloud2)
         odom_pub = harness.publisher("/odom", type(odometry(T0)))
         for i in range(21):
             odom_pub.publish(odometry(T0 + i * 100 * MS))
@@ -182,6 +183,8 @@ def test_whole_graph_in_one_process(context, tmp_path):
         assert np.all(cloud["label"][visible] == CROP)
         assert np.all(cloud["label"][~visible] == UNKNOWN)
         assert classifier.diagnostics.drops_total.get("internal_error", 0) == 0
+        assert harness.spin_until(lambda: len(plants) >= 2)  # the plant mapper maps the classified clouds
+        assert plant_mapper.diagnostics.drops_total == {} and plant_mapper.plant_map.n_voxels > 0
         assert all(n.diagnostics.drops_total.get("internal_error", 0) == 0 for n in nodes)
     finally:
         harness.close()

@@ -21,17 +21,18 @@ from weedseg_ros.errors import WeedsegError
 
 __all__ = ["ALL_IN_ONE", "GRAPH_NODES", "NodeProcesses", "GraphStartError", "wait_for_nodes"]
 
-#: The five on-robot nodes, in pipeline order: (node name, module).
+#: The six on-robot nodes, in pipeline order: (node name, module).
 GRAPH_NODES = (
     ("pose_corrector", "weedseg_ros.nodes.pose_corrector"),
     ("scan_integrator", "weedseg_ros.nodes.scan_integrator"),
     ("colouriser", "weedseg_ros.nodes.colouriser"),
     ("feature_extractor", "weedseg_ros.nodes.feature_extractor"),
     ("classifier", "weedseg_ros.nodes.classifier"),
+    ("plant_mapper", "weedseg_ros.nodes.plant_mapper"),
 )
 
 
-#: The five nodes in one process (``weedseg_all``): a name :class:`NodeProcesses` also takes.
+#: The six nodes in one process (``weedseg_all``): a name :class:`NodeProcesses` also takes.
 ALL_IN_ONE = ("weedseg_all", "weedseg_ros.nodes.all_in_one")
 
 

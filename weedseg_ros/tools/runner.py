@@ -28,6 +28,7 @@ from weedseg_ros.core.ground import GroundConfig, PoseCorrector
 from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel, check_features, load_model
+from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig
 from weedseg_ros.core.smoothing import SmoothingConfig
 from weedseg_ros.core.stages import (
     ClassificationConfig,
@@ -65,7 +66,7 @@ __all__ = [
     "main",
 ]
 
-NODE_NAMES = ("pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier")
+NODE_NAMES = ("pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier", "plant_mapper")
 #: The package's parameter file: the source tree's ``config/weedseg.yaml``, or the installed one (colcon).
 DEFAULT_PARAMS = config_file("weedseg.yaml")
 
@@ -149,10 +150,11 @@ class FrameResult:
     features: np.ndarray | None
     classified: np.ndarray | None
     ground_rpy_z: tuple[float, float, float]
+    plants: np.ndarray | None = None  # the plant mapper's plants after this frame (core.plant_map.PLANT_DTYPE)
 
 
 class OfflineGraph:
-    """The five nodes' stages wired as the topics wire the nodes, fed decoded messages one at a time."""
+    """The six nodes' stages wired as the topics wire the nodes, fed decoded messages one at a time."""
 
     def __init__(self, params: GraphParameters, *, model: TrainedModel | None = None,
                  feature_config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None,
@@ -207,6 +209,8 @@ class OfflineGraph:
             check_features(model, self.extractor.feature_names)
             self.classification = ClassificationStage(model, params.config("classifier", ClassificationConfig),
                                                       params.config("classifier", SmoothingConfig, "smoothing."))
+        #: the plant mapper's core (the node's): fed every classified frame
+        self.plant_map = PlantMap(params.config("plant_mapper", PlantMapConfig), on_warning=self._warn)
         self.last_ground = (0.0, 0.0, 0.0)
         if frame_stride < 1:
             raise ConfigError(f"frame_stride={frame_stride} must be >= 1")
@@ -284,8 +288,22 @@ class OfflineGraph:
                 features = self.extractor.extract(frame.cloud, frame.rgb_image)
                 if self.classification is not None:
                     classified, _ = self.classification.classify(features)
-            results.append(FrameResult(frame.stamp_ns, frame, features, classified, self.last_ground))
+            results.append(FrameResult(frame.stamp_ns, frame, features, classified, self.last_ground,
+                                       self._map(classified, frame.stamp_ns)))
         return results
+
+
+    def _map(self, classified: np.ndarray | None, stamp_ns: int) -> np.ndarray | None:
+        """The plant mapper's plants after ``classified`` (a refused cloud is a drop, as in the node)."""
+        from weedseg_ros.core.stages import drop_reason
+
+        if classified is None:
+            return None
+        try:
+            return self.plant_map.update(classified, stamp_ns)
+        except WeedsegError as err:
+            self._drop(drop_reason(err), f"plant mapper: {err}")
+            return self.plant_map.plants
 
 
 def _graph_topics(graph: OfflineGraph) -> list[str]:
