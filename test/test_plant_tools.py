@@ -1,0 +1,81 @@
+"""export-map writers and the plant-level score, on synthetic maps and a synthetic truth (no recording)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from test_plant_map import cloud, disc
+from weedseg_ros.core.labels import CROP, SOIL, WEED
+from weedseg_ros.core.plant_map import PLANT_DTYPE, PlantMap, PlantMapConfig
+from weedseg_ros.sim.field import INSTANCE_DTYPE
+from weedseg_ros.tools.export_map import plot_map, write_pcd, write_ply
+from weedseg_ros.tools.plants import MappedDrive, SimulatedTruth, score_plants
+
+T0 = 1_700_000_000_000_000_000
+S = 1_000_000_000
+
+
+def mapped():
+    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02))
+    pts = np.vstack([disc(0, 0, 0.06), disc(0.4, 0, 0.02), disc(0.2, 0.2, 0.03)])
+    labels = np.r_[np.full(len(disc(0, 0, 0.06)), CROP), np.full(len(disc(0.4, 0, 0.02)), WEED), np.full(len(disc(0.2, 0.2, 0.03)), SOIL)]
+    m.update(cloud(pts, labels), T0)
+    return m
+
+
+def test_ply_and_pcd_hold_every_voxel_in_class_colours(tmp_path):
+    m = mapped()
+    voxels = m.voxels()
+    ply = write_ply(tmp_path / "map.ply", voxels).read_bytes()
+    head, body = ply.split(b"end_header\n")
+    assert f"element vertex {voxels.size}".encode() in head
+    rows = np.frombuffer(body, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+                                ("label", "u1"), ("confidence", "<f4"), ("n_obs", "<u4")])
+    assert rows.size == voxels.size and np.array_equal(rows["label"], voxels["label"])
+    assert (rows["red"][rows["label"] == WEED] == 255).all() and (rows["green"][rows["label"] == CROP] == 200).all()
+    pcd = write_pcd(tmp_path / "map.pcd", voxels).read_bytes()
+    head, body = pcd.split(b"DATA binary\n")
+    assert f"POINTS {voxels.size}".encode() in head
+    assert len(body) == voxels.size * (4 * 4 + 1 + 4 + 4)
+    picture = plot_map(tmp_path / "top.png", voxels, m.plants, 0.05)
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def truth_table(rows):
+    out = np.zeros(len(rows), INSTANCE_DTYPE)
+    for i, (ident, label, x, y, r) in enumerate(rows):
+        out[i]["id"], out[i]["label"], out[i]["x"], out[i]["y"], out[i]["radius"] = ident, label, x, y, r
+    return out
+
+
+def plants(rows):
+    out = np.zeros(len(rows), PLANT_DTYPE)
+    for i, (ident, label, x, y, r, treatable) in enumerate(rows):
+        out[i]["id"], out[i]["label"], out[i]["x"], out[i]["y"], out[i]["radius"] = ident, label, x, y, r
+        out[i]["treatable"] = treatable
+    return out
+
+
+def test_score_plants_counts_found_false_strikes_crop_hits_and_id_switches():
+    # odometry 1 m ahead of the truth in x: the true centres are moved into odom before matching
+    truth = SimulatedTruth(
+        truth_table([(1, CROP, 0.0, 0.0, 0.1), (2, WEED, 0.5, 0.0, 0.02), (3, WEED, 1.0, 0.0, 0.02),
+                     (4, WEED, 0.14, 0.0, 0.02), (5, CROP, 2.0, 0.0, 0.1), (6, WEED, 3.0, 0.0, 0.02)]),
+        np.array([T0, T0 + 10 * S]), np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), np.zeros((2, 3)))
+    frames = [
+        plants([(10, CROP, 1.0, 0.0, 0.1, 0), (11, WEED, 1.51, 0.0, 0.02, 1), (12, WEED, 2.0, 0.0, 0.02, 1)]),
+        plants([(10, CROP, 1.0, 0.0, 0.1, 0), (13, WEED, 1.52, 0.0, 0.02, 1), (12, WEED, 2.0, 0.0, 0.02, 1),
+                (14, WEED, 3.0, 0.05, 0.02, 1), (15, WEED, 3.5, 0.5, 0.02, 1)]),
+    ]
+    counts = {1: 50, 2: 50, 3: 50, 4: 50, 5: 50}  # weed 6 never seen
+    drive = MappedDrive([T0, T0 + S], frames, np.zeros(0), counts, 0.05, {})
+    s = score_plants(drive, truth)
+    assert s["treatable_weeds"] == 2  # weeds 2 and 3; weed 4 touches crop 1
+    assert s["treatable_weeds_found"] == 2 and s["treatable_found_rate"] == 1.0
+    assert s["targets"] == 5 and s["false_strikes"] == 2  # ids 14 and 15 are on no weed
+    assert s["crop_plants"] == 2 and s["crop_plants_hit"] == 1  # target 14 is inside crop 5's protection zone
+    assert s["target_error_median_m"] == pytest.approx(0.005)  # weed 2: 1 cm (id 11), weed 3: 0 cm
+    assert s["id_switches_per_plant"] == pytest.approx(1 / 4)  # weed 2 had ids 11 then 13
+    assert s["weeds_seen"] == 3 and s["weeds_found_any"] == 2
+    assert {r["gt_id"] for r in s["table"]} == {1, 2, 3, 4, 5}

@@ -1,0 +1,132 @@
+"""``weedseg_ros export-map BAG --model M --out DIR``: the fused field map of a recording, for viewers and GIS.
+
+The offline runner (the nodes' stages and the plant mapper's core) maps the whole recording (nothing is
+forgotten: ``tools.plants.WHOLE_DRIVE``) and writes into ``DIR``:
+
+* ``map.ply`` (binary little-endian: x, y, z float32, red, green, blue uchar in the class colours, label uchar,
+  confidence float32, n_obs uint32) and ``map.pcd`` (PCL binary: x, y, z, rgb packed float, label, confidence,
+  n_obs), voxel centres in odom;
+* ``top_view.png``: the map from above in class colours with every plant's last state (circle of its
+  radius and id) and the weed targets (crosses), crop protection zones dashed;
+* ``plants.csv``: the plants' last states (the ``/weedseg/plants`` fields).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
+from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, CROP, NO_LABEL
+from weedseg_ros.core.plant_map import plants_cloud
+from weedseg_ros.tools.cli import add_params_argument, console_main
+
+__all__ = ["write_ply", "write_pcd", "plot_map", "add_arguments", "run", "main"]
+
+
+def _class_rgb(labels: np.ndarray) -> np.ndarray:
+    table = np.array([CLASS_COLOURS.get(code, CLASS_COLOURS[NO_LABEL]) for code in range(256)], np.uint32)
+    return unpack_rgb(table[np.asarray(labels, np.uint8)])
+
+
+def write_ply(path: str | Path, voxels: np.ndarray) -> Path:
+    """Voxels (``VOXEL_DTYPE``) as a binary PLY in class colours."""
+    rgb = _class_rgb(voxels["label"])
+    rows = np.zeros(voxels.size, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
+                                  ("blue", "u1"), ("label", "u1"), ("confidence", "<f4"), ("n_obs", "<u4")])
+    for name in ("x", "y", "z", "label", "confidence", "n_obs"):
+        rows[name] = voxels[name]
+    rows["red"], rows["green"], rows["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    types = {("f", 4): "float", ("u", 1): "uchar", ("u", 4): "uint"}
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {rows.size}"]
+    header += [f"property {types[rows.dtype[n].kind, rows.dtype[n].itemsize]} {n}" for n in rows.dtype.names]
+    Path(path).write_bytes(("\n".join(header + ["end_header"]) + "\n").encode() + rows.tobytes())
+    return Path(path)
+
+
+def write_pcd(path: str | Path, voxels: np.ndarray) -> Path:
+    """Voxels as a PCL binary PCD (rgb: the class colour packed into a float, as PCL and RViz read it)."""
+    rows = np.zeros(voxels.size, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4"), ("label", "u1"),
+                                  ("confidence", "<f4"), ("n_obs", "<u4")])
+    for name in ("x", "y", "z", "label", "confidence", "n_obs"):
+        rows[name] = voxels[name]
+    rows["rgb"] = pack_rgb_float(_class_rgb(voxels["label"]))
+    header = ["# .PCD v0.7 - weedseg_ros field map", "VERSION 0.7", "FIELDS x y z rgb label confidence n_obs",
+              "SIZE 4 4 4 4 1 4 4", "TYPE F F F F U F U", "COUNT 1 1 1 1 1 1 1", f"WIDTH {rows.size}", "HEIGHT 1",
+              "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {rows.size}", "DATA binary"]
+    Path(path).write_bytes(("\n".join(header) + "\n").encode() + rows.tobytes())
+    return Path(path)
+
+
+def plot_map(path: str | Path, voxels: np.ndarray, plants: np.ndarray, crop_protection_radius: float,
+             title: str = "field map") -> Path:
+    """Top view: voxels in class colours (the top voxel of each column drawn last), plants and targets."""
+    from weedseg_ros.tools.evaluate import _hex, _pyplot
+
+    plt = _pyplot()
+    order = np.argsort(voxels["z"], kind="stable")
+    v = voxels[order]
+    extent = max(float(np.ptp(v["x"])) if v.size else 1.0, 1.0)
+    fig, ax = plt.subplots(figsize=(min(4 + 3 * extent, 30), 5))
+    colours = np.array([_hex(int(c)) for c in range(4)] + [_hex(NO_LABEL)])
+    ax.scatter(v["x"], v["y"], s=1.5, c=colours[np.minimum(v["label"], 4)], marker="s", linewidths=0)
+    for p in plants:
+        colour = _hex(int(p["label"]))
+        ax.add_patch(plt.Circle((p["x"], p["y"]), float(p["radius"]), fill=False, color=colour, lw=0.8))
+        if p["label"] == CROP and crop_protection_radius > 0:
+            ax.add_patch(plt.Circle((p["x"], p["y"]), float(p["radius"]) + crop_protection_radius, fill=False,
+                                    color=colour, lw=0.5, ls="--"))
+        ax.annotate(str(int(p["id"])), (p["x"], p["y"]), fontsize=5, ha="center", va="bottom")
+    targets = plants[plants["treatable"] != 0]
+    ax.scatter(targets["x"], targets["y"], marker="x", s=30, c="black", linewidths=1.2, label="weed targets")
+    handles = [plt.Line2D([], [], ls="", marker="s", color=_hex(c), label=CLASS_NAMES[c]) for c in range(4)]
+    ax.legend(handles=handles + [plt.Line2D([], [], ls="", marker="x", color="black", label="weed target")],
+              loc="upper right", fontsize=7)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (odom)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return Path(path)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", help="rosbag2 recording directory")
+    add_params_argument(parser)
+    parser.add_argument("--model", required=True, metavar="model.npz", help="model file from 'weedseg_ros train'")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+
+
+def run(args: argparse.Namespace) -> int:
+    from weedseg_ros.core.model_file import load_model
+    from weedseg_ros.tools.plants import WHOLE_DRIVE, map_recording
+
+    drive = map_recording(args.bag, load_model(args.model), param_files=args.params, namespace=args.namespace,
+                          plant_mapper=WHOLE_DRIVE, max_frames=args.max_frames)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plants, _ = drive.last_states()
+    write_ply(out / "map.ply", drive.voxels)
+    write_pcd(out / "map.pcd", drive.voxels)
+    plot_map(out / "top_view.png", drive.voxels, plants, drive.crop_protection_radius, title=f"field map of {Path(args.bag).name}")
+    rows = plants_cloud(plants)
+    lines = [",".join(rows.dtype.names)] + [",".join(str(v) for v in row.tolist()) for row in rows]
+    (out / "plants.csv").write_text("\n".join(lines) + "\n")
+    print(f"{drive.voxels.size} voxels, {plants.size} plants, {int(plants['treatable'].sum())} weed targets -> {out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point (also reachable as ``weedseg_ros export-map``)."""
+    return console_main("weedseg_ros export-map", __doc__.splitlines()[0], add_arguments, run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

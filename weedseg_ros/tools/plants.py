@@ -1,0 +1,226 @@
+"""Plants of a recording (the offline runner's plant mapper) and their plant-level score against the simulator.
+
+:func:`map_recording` runs the graph over a recording with a model and keeps, per frame, the plants the
+plant mapper reports (the node's core, so what the node would publish).  :func:`simulated_truth` reads a
+simulated recording's plant table (``sim_config.json`` -> the field model) and the odometry drift
+(``/odom`` vs ``/sim/true_pose``: the true plant centres are in the field frame, the map in odom, and
+:func:`score_plants` moves them into odom with the drift at each frame's stamp).
+
+Plant-level figures (``score_plants``), over the plants the camera saw (at least ``min_points`` classified
+returns with the plant's ``gt_instance``):
+
+* treatable weed plants: true weeds whose centre is ``crop_protection_radius`` + their radius clear of every
+  true crop plant's disc; *found* when a target (a reported plant's last state with ``treatable``) lies within
+  ``match_distance`` of the true centre; the position error of found targets;
+* false strikes: targets within ``match_distance`` (or the weed's radius) of no true weed's centre;
+* crop plants hit: true crop plants with a target inside their radius + ``crop_protection_radius``;
+* id switches: the distinct ids matched to one true plant over the drive, minus one, per plant (a report is
+  matched to the nearest true plant whose centre is within max(``match_distance``, its radius));
+* all weeds (touching crop included): true weeds with a reported weed plant within ``match_distance``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from weedseg_ros.core.labels import CROP, WEED
+from weedseg_ros.core.plant_map import PLANT_DTYPE
+from weedseg_ros.errors import BagError
+
+__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE"]
+
+#: plant_mapper parameters that keep the whole drive in the map (export): nothing is forgotten.
+WHOLE_DRIVE = {"window_radius": 1000.0, "forget_after": 86400.0, "max_voxels": 50_000_000}
+
+
+@dataclasses.dataclass
+class MappedDrive:
+    """What the plant mapper reported over a recording."""
+
+    stamps: list[int]
+    plants: list[np.ndarray]  # per frame, PLANT_DTYPE
+    voxels: np.ndarray  # the final map (core.plant_map.VOXEL_DTYPE)
+    instance_points: dict[int, int]  # gt_instance -> classified returns seen (summed over frames)
+    crop_protection_radius: float
+    drops: dict[str, int]
+
+    def last_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every id's last reported state (``PLANT_DTYPE``) and the stamp of that frame."""
+        last: dict[int, tuple[int, np.ndarray]] = {}
+        for stamp, plants in zip(self.stamps, self.plants):
+            for row in plants:
+                last[int(row["id"])] = (stamp, row)
+        rows = np.array([r for _, r in last.values()], PLANT_DTYPE) if last else np.zeros(0, PLANT_DTYPE)
+        return rows, np.array([s for s, _ in last.values()], np.int64)
+
+
+def map_recording(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | Path] | None = None,
+                  namespace: str = "/", plant_mapper: Mapping[str, Any] | None = None,
+                  max_frames: int | None = None) -> MappedDrive:
+    """Run the graph with ``model`` over ``bag_dir``; ``plant_mapper`` overrides that node's parameters."""
+    from weedseg_ros.core.plant_map import PlantMapConfig  # noqa: F401 - the config the overrides are for
+    from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, param_files_for, run_recording
+
+    files = param_files_for(bag_dir, param_files)
+    overrides = {"plant_mapper": dict(plant_mapper)} if plant_mapper else None
+    graph = OfflineGraph(GraphParameters.from_files(files, overrides, namespace=namespace), model=model)
+    stamps, plants, counts = [], [], {}
+    for result in run_recording(bag_dir, graph=graph, max_frames=max_frames):
+        stamps.append(result.stamp_ns)
+        plants.append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
+        cloud = result.classified.reshape(-1)
+        if "gt_instance" in (cloud.dtype.names or ()):
+            observed = cloud["n_obs"] > 0 if "n_obs" in cloud.dtype.names else (
+                cloud["visible"] != 0 if "visible" in cloud.dtype.names else np.ones(cloud.size, bool))
+            ids, n = np.unique(np.asarray(cloud["gt_instance"])[observed], return_counts=True)
+            for i, k in zip(ids.tolist(), n.tolist()):
+                counts[i] = counts.get(i, 0) + k
+    if not stamps:
+        raise BagError(f"the graph classified no frame of {bag_dir}")
+    return MappedDrive(stamps, plants, graph.plant_map.voxels(), counts,
+                       graph.plant_map.config.crop_protection_radius, dict(graph.drops))
+
+
+@dataclasses.dataclass
+class SimulatedTruth:
+    """The simulated field's plants (field frame) and the odometry drift over the drive."""
+
+    instances: np.ndarray  # sim.field.INSTANCE_DTYPE
+    stamps: np.ndarray  # int64 ns, where both odometry and the true pose are known
+    odom_xyyaw: np.ndarray  # (n, 3)
+    true_xyyaw: np.ndarray  # (n, 3)
+
+    def to_odom(self, stamp_ns: int, xy: np.ndarray) -> np.ndarray:
+        """Field-frame points (n, 2) in odom at ``stamp_ns``: ``T_odom_base(t) @ inv(T_field_base(t))`` (planar)."""
+        k = int(np.clip(np.searchsorted(self.stamps, stamp_ns), 0, self.stamps.size - 1))
+        ox, oy, oyaw = self.odom_xyyaw[k]
+        tx, ty, tyaw = self.true_xyyaw[k]
+        d = np.asarray(xy, np.float64) - [tx, ty]
+        c, s = np.cos(-tyaw), np.sin(-tyaw)
+        body = np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
+        c, s = np.cos(oyaw), np.sin(oyaw)
+        return np.column_stack([c * body[:, 0] - s * body[:, 1] + ox, s * body[:, 0] + c * body[:, 1] + oy])
+
+
+def _yaw(T: np.ndarray) -> float:
+    return float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
+    """The plant table and drift of a simulated recording (:class:`BagError` for a recording of a real field)."""
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.msgs.geometry import odometry_to_matrix, pose_to_matrix
+    from weedseg_ros.msgs.time import stamp_to_ns
+    from weedseg_ros.sim.config import config_from_dict
+    from weedseg_ros.sim.field import generate_field
+
+    sim_json = Path(bag_dir) / "sim_config.json"
+    if not sim_json.is_file():
+        raise BagError(f"{bag_dir} has no sim_config.json: plant-level scores need a simulated recording")
+    field = generate_field(config_from_dict(json.loads(sim_json.read_text())).field)
+    odom: dict[int, tuple[float, float, float]] = {}
+    true: dict[int, tuple[float, float, float]] = {}
+    with BagReader(bag_dir) as reader:
+        for message in reader.messages(["/odom", "/sim/true_pose"]):
+            msg = reader.decode(message)
+            if message.topic == "/odom":
+                stamp, T = odometry_to_matrix(msg)
+                odom[stamp] = (T[0, 3], T[1, 3], _yaw(T))
+            else:
+                T = pose_to_matrix(msg)
+                true[stamp_to_ns(msg.header.stamp)] = (T[0, 3], T[1, 3], _yaw(T))
+    common = np.array(sorted(set(odom) & set(true)), np.int64)
+    if common.size == 0:
+        raise BagError(f"{bag_dir} has no /odom and /sim/true_pose at the same stamps")
+    return SimulatedTruth(field.instances, common, np.array([odom[s] for s in common.tolist()]),
+                          np.array([true[s] for s in common.tolist()]))
+
+
+def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: float = 0.03,
+                 min_points: int = 10) -> dict[str, Any]:
+    """The plant-level figures of the module docstring, and a per-plant table (list of dicts)."""
+    inst = truth.instances
+    plant = np.isin(inst["label"], (CROP, WEED))
+    seen = np.array([drive.instance_points.get(int(i), 0) >= min_points for i in inst["id"]])
+    crops, weeds = inst[plant & (inst["label"] == CROP)], inst[plant & (inst["label"] == WEED)]
+    protect = drive.crop_protection_radius
+    if crops.size:
+        clear = np.hypot(weeds["x"][:, None] - crops["x"][None, :], weeds["y"][:, None] - crops["y"][None, :]) - crops["radius"][None, :]
+        truly_treatable = clear.min(axis=1) >= protect + weeds["radius"]
+    else:
+        truly_treatable = np.ones(weeds.size, bool)
+    seen_weed = seen[plant & (inst["label"] == WEED)]
+    seen_crop = seen[plant & (inst["label"] == CROP)]
+    gt = inst[plant]
+    ids_of: dict[int, set[int]] = {}
+    for stamp, plants in zip(drive.stamps, drive.plants):
+        if plants.size == 0:
+            continue
+        centres = truth.to_odom(stamp, np.column_stack([gt["x"], gt["y"]]))
+        d = np.hypot(plants["x"][:, None] - centres[None, :, 0], plants["y"][:, None] - centres[None, :, 1])
+        nearest = np.argmin(d, axis=1)
+        ok = d[np.arange(plants.size), nearest] <= np.maximum(match_distance, gt["radius"][nearest])
+        for i, pid in zip(nearest[ok].tolist(), plants["id"][ok].tolist()):
+            ids_of.setdefault(int(gt["id"][i]), set()).add(int(pid))
+    last, last_stamp = drive.last_states()
+    targets, target_stamp = last[last["treatable"] != 0], last_stamp[last["treatable"] != 0]
+    weed_reports, weed_stamp = last[last["label"] == WEED], last_stamp[last["label"] == WEED]
+
+    def distances(rows: np.ndarray, stamps: np.ndarray, table: np.ndarray) -> np.ndarray:
+        """(rows, table) distances, each row against the truth moved into odom at its own stamp."""
+        out = np.full((rows.size, table.size), np.inf)
+        for k in range(rows.size):
+            c = truth.to_odom(int(stamps[k]), np.column_stack([table["x"], table["y"]]))
+            out[k] = np.hypot(rows["x"][k] - c[:, 0], rows["y"][k] - c[:, 1])
+        return out
+
+    dt = distances(targets, target_stamp, weeds)  # targets x weeds
+    hit_weed = (dt <= np.maximum(match_distance, weeds["radius"])[None, :]).any(axis=1) if weeds.size else np.zeros(targets.size, bool)
+    near = dt <= match_distance
+    found = near.any(axis=0) if targets.size else np.zeros(weeds.size, bool)
+    errors = dt.min(axis=0)[found] if targets.size else np.zeros(0)
+    dc = distances(targets, target_stamp, crops)
+    crop_hit = (dc <= (crops["radius"] + protect)[None, :]).any(axis=0) if targets.size else np.zeros(crops.size, bool)
+    dw = distances(weed_reports, weed_stamp, weeds)
+    any_found = (dw <= match_distance).any(axis=0) if weed_reports.size else np.zeros(weeds.size, bool)
+    eligible = truly_treatable & seen_weed
+    switches = [len(ids_of.get(int(i), ())) - 1 for i in gt["id"][seen[plant]] if ids_of.get(int(i))]
+    table = []
+    for k, w in enumerate(weeds):
+        if seen_weed[k]:
+            table.append({"gt_id": int(w["id"]), "class": "weed", "x": float(w["x"]), "y": float(w["y"]),
+                          "radius": float(w["radius"]), "treatable_truth": bool(truly_treatable[k]),
+                          "ids": sorted(ids_of.get(int(w["id"]), ())), "target": bool(found[k]),
+                          "error_m": float(dt[:, k].min()) if found[k] else None})
+    for k, c in enumerate(crops):
+        if seen_crop[k]:
+            table.append({"gt_id": int(c["id"]), "class": "crop", "x": float(c["x"]), "y": float(c["y"]),
+                          "radius": float(c["radius"]), "treatable_truth": False,
+                          "ids": sorted(ids_of.get(int(c["id"]), ())), "target": bool(crop_hit[k]), "error_m": None})
+
+    def share(a: int, b: int) -> float | None:
+        return a / b if b else None
+
+    return {
+        "treatable_weeds": int(eligible.sum()),
+        "treatable_weeds_found": int((found & eligible).sum()),
+        "treatable_found_rate": share(int((found & eligible).sum()), int(eligible.sum())),
+        "targets": int(targets.size),
+        "false_strikes": int((~hit_weed).sum()),
+        "false_strike_rate": share(int((~hit_weed).sum()), int(targets.size)),
+        "crop_plants": int(seen_crop.sum()),
+        "crop_plants_hit": int((crop_hit & seen_crop).sum()),
+        "crop_hit_rate": share(int((crop_hit & seen_crop).sum()), int(seen_crop.sum())),
+        "target_error_median_m": float(np.median(errors[eligible[found]])) if (found & eligible).any() else None,
+        "id_switches_per_plant": float(np.mean(switches)) if switches else None,
+        "weeds_seen": int(seen_weed.sum()),
+        "weeds_found_any": int((any_found & seen_weed).sum()),
+        "weeds_found_any_rate": share(int((any_found & seen_weed).sum()), int(seen_weed.sum())),
+        "reported_plants": int(last.size),
+        "table": table,
+    }
