@@ -47,7 +47,7 @@ def test_publishes_plants_targets_markers_and_map_equal_to_the_core(context):
             assert harness.spin_until(lambda: len(plants_msgs) > k and len(targets) > k)
             got = cloud_to_array(plants_msgs[k])
             assert np.array_equal(got, plants_cloud(expected))  # the node publishes the core's plants, bit for bit
-        assert harness.spin_until(lambda: maps and cloud_to_array(maps[-1]).size == core.n_voxels)
+        assert harness.spin_until(lambda: maps and maps[-1].header.stamp.nanosec == (T0 + 2 * S // 10) % S)  # the newest
         assert np.array_equal(cloud_to_array(maps[-1]), core.voxels())
         assert maps[-1].header.frame_id == "odom"
         plants = cloud_to_array(plants_msgs[-1])
@@ -95,3 +95,18 @@ def test_offline_runner_builds_the_nodes_plant_map_from_the_same_parameter_file(
             voxel_size=0.02, crop_protection_radius=0.08, min_plant_voxels=5)
     finally:
         node.destroy_node()
+
+
+def test_the_example_listener_reads_the_plants_cloud():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "weed_target_listener.py"
+    spec = importlib.util.spec_from_file_location("weed_target_listener", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02))
+    m.update(scene(0), T0)
+    rows = module.plants_array(array_to_cloud(plants_cloud(m.plants), "odom", T0))
+    assert rows.size == 2 and np.array_equal(rows["id"], m.plants["id"])
+    assert rows["treatable"].tolist() == m.plants["treatable"].tolist() and rows["x"].tolist() == plants_cloud(m.plants)["x"].tolist()
