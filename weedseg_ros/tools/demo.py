@@ -5,7 +5,7 @@
    calibration says).
 2. Trains the SVM on the training drive's features (the offline runner: the nodes' own stages), with a grid
    search, and compares the feature groups as paper 000 does (iterative selection, per-group accuracy).
-3. Starts the five on-robot nodes as separate processes, replays the test recording into them over DDS and
+3. Starts the on-robot nodes as separate processes, replays the test recording into them over DDS and
    listens on ``/weedseg/classified`` as a manipulator controller would.
 4. Scores what arrived against the simulator's ground truth and writes ``OUT/report.md`` with PNGs
    (classified top view, overlay frame, confusion matrix, feature-group chart), printing a short summary.
@@ -175,7 +175,7 @@ def process_usage(pid: int) -> tuple[float, float]:
 
 def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: Path, *,
               one_process: bool = False) -> dict[str, Any]:
-    """The node processes (five, or ``weedseg_all`` with ``one_process``), the test drive replayed into them at
+    """The node processes (one per graph node, or ``weedseg_all`` with ``one_process``), the test drive replayed into them at
     :func:`replay_rate`; what arrived and when, and each process's CPU seconds over the replay and resident memory."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -413,6 +413,7 @@ def paper_000_section(facts: dict[str, Any]) -> list[str]:
 def write_report(out: Path, facts: dict[str, Any]) -> Path:
     """The demo's Markdown report."""
     from weedseg_ros.tools.evaluate import confusion_markdown
+    from weedseg_ros.tools.graph import GRAPH_NODES
 
     m = facts["online"]["metrics"]
     lines = [
@@ -422,7 +423,7 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
         "", f"Roll/pitch of base_link: {facts['roll_pitch_source']}; RMS error against the simulator's true pose "
         f"on the test drive (the pose stage offline): roll {facts['pose_rms']['roll_deg']:.2f} deg, pitch "
         f"{facts['pose_rms']['pitch_deg']:.2f} deg, z {facts['pose_rms']['z_cm']:.2f} cm.",
-        "", "## Held-out test drive, through the five nodes over DDS", "",
+        "", "## Held-out test drive, through the node processes over DDS", "",
         f"- classified clouds received on /weedseg/classified: {facts['clouds_received']} "
         f"(scans replayed: {facts['scans_replayed']}, frame {', '.join(sorted(facts['frame_ids']))})",
         f"- points scored (visible, with ground truth soil/crop/weed): {m['n_evaluated']}",
@@ -449,7 +450,7 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
               + (f"median {lat['median_s'] * 1000:.0f} ms, p95 {lat['p95_s'] * 1000:.0f} ms, max {lat['max_s'] * 1000:.0f} ms"
                  if lat else "n/a")]
     lines += ["", "| node | processing mean [ms] | max [ms] | published | drops |", "|---|---|---|---|---|"]
-    order = ["pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier"]
+    order = [name for name, _ in GRAPH_NODES]
     for name in sorted(facts["node_diagnostics"], key=lambda n: order.index(n) if n in order else 99):
         row = facts["node_diagnostics"][name]
         lines.append(f"| {name} | {row['mean_ms']} | {row['max_ms']} | {row['published']} | {row['drops']} |")
@@ -508,7 +509,7 @@ def run(args: argparse.Namespace) -> int:
         feature_groups, chart = compare_feature_groups(train_table, test_table, out, args.random_state)
         plots["feature-group comparison (paper 000, Fig. 5/6)"] = chart
 
-    print(f"[demo] 3/4 five nodes over DDS, replaying the test drive at rate {replay_rate(args)} ...", flush=True)
+    print(f"[demo] 3/4 the node processes over DDS, replaying the test drive at rate {replay_rate(args)} ...", flush=True)
     graph = run_graph(args, out, bags["test"], model_path)
     collector: ClassifiedCollector = graph["collector"]
     bad_exits = {n: c for n, c in graph["exit_codes"].items() if c not in (0, -2, 130)}
