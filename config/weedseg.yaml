@@ -169,7 +169,7 @@
     vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
     vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
     observation.min_margin: 0.0  # a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; a point never seen so far inside stays unclassified) (in [0.0, 10000.0])
-    observation.better_margin: 16.0  # observed once more when a later image has it this far inside [px]: a better view, with whole texture windows; 0 = the first view only (in [0.0, 10000.0])
+    observation.better_margin: 0.0  # observed once more when a later image has it this far inside [px] (e.g. 16: a view with whole texture windows; costs about a fifth more work per frame); 0 = the first view only (in [0.0, 10000.0])
 
 /**/classifier:
   ros__parameters:

@@ -6,10 +6,11 @@ buffer); with it the graph does per-point work once per *observation* instead of
 
 * :class:`ObservationTracker` (feature extractor) decides which points of a coloured buffer this image
   observes: a visible point whose pixel lies at least ``min_margin`` px inside the image (default 0: at
-  first sight) is observed the first time it is seen so, and once more when a later image has it at least
-  ``better_margin`` px inside (default 16: a better view, whose texture windows lie whole in the image).  So a point is observed at most twice, and each frame costs its newly seen points.  The feature
-  extractor computes features for those rows only (its neighbourhoods still use the whole buffer) and
-  publishes them; the classifier classifies those rows only.
+  first sight) is observed the first time it is seen so, and, with ``better_margin`` > 0 (default 0: off),
+  once more when a later image has it at least that far inside (a better view, e.g. with whole texture
+  windows).  So a point is observed once (at most twice), and each frame costs its newly seen points.  The
+  feature extractor computes features for those rows only (its neighbourhoods still use the whole buffer)
+  and publishes them; the classifier classifies those rows only.
 * :class:`LabelFusion` (classifier) keeps, per point, the confidence-weighted votes of its observations:
   evidence ``e_c = sum of the confidences of the observations labelled c`` for c in SOIL, CROP, WEED.  The
   fused label is ``argmax e_c`` (the lower class code wins a tie: SOIL before CROP before WEED, as the
@@ -66,8 +67,8 @@ class ObservationConfig:
         0.0, "a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; "
         "a point never seen so far inside stays unclassified)", min=0.0, max=10000.0)
     better_margin: float = param(
-        16.0, "observed once more when a later image has it this far inside [px]: a better view, with whole "
-        "texture windows; 0 = the first view only", min=0.0, max=10000.0)
+        0.0, "observed once more when a later image has it this far inside [px] (e.g. 16: a view with whole "
+        "texture windows; costs about a fifth more work per frame); 0 = the first view only", min=0.0, max=10000.0)
 
     def __post_init__(self) -> None:
         validate(self)
