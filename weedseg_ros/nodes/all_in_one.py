@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from typing import Any, Callable
 
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from weedseg_ros.nodes.base import WeedsegNode, run_nodes
+from weedseg_ros.nodes.base import WeedsegNode, run_nodes, spin_until_stopped
 from weedseg_ros.nodes.classifier import ClassifierNode
 from weedseg_ros.nodes.colouriser import ColouriserNode
 from weedseg_ros.nodes.feature_extractor import FeatureExtractorNode
@@ -39,6 +40,18 @@ NODE_CLASSES: tuple[type[WeedsegNode], ...] = (
     FeatureExtractorNode,
     ClassifierNode,
 )
+
+
+#: How long a stop waits for the executor threads (a callback in progress finishes first).
+_STOP_TIMEOUT_S = 10.0
+
+
+def _join(threads: list[threading.Thread], timeout_s: float | None = None) -> None:
+    """Join ``threads`` in short steps (so Ctrl-C reaches the main thread), at most ``timeout_s`` in all."""
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    for thread in threads:
+        while thread.is_alive() and (deadline is None or time.monotonic() < deadline):
+            thread.join(0.2)
 
 
 def node_factories(**node_kwargs: Any) -> list[Callable[[], WeedsegNode]]:
@@ -57,6 +70,11 @@ class PerNodeExecutors:
         self.executors: list[SingleThreadedExecutor] = []
         self._errors: list[BaseException] = []
 
+    @property
+    def context(self) -> Any:
+        """The context the nodes' executors wait on (the first node's)."""
+        return self.executors[0].context
+
     def add_node(self, node: Node) -> None:
         executor = SingleThreadedExecutor(context=node.context)
         executor.add_node(node)
@@ -64,21 +82,25 @@ class PerNodeExecutors:
 
     def _spin(self, executor: SingleThreadedExecutor) -> None:
         try:
-            executor.spin()
-        except ExternalShutdownException:
-            pass
+            spin_until_stopped(executor)
         except BaseException as err:  # noqa: BLE001 - handed to the main thread
             self._errors.append(err)
             self.shutdown()
 
     def spin(self) -> None:
+        """Spin every executor in its thread until all have stopped.  On Ctrl-C (``KeyboardInterrupt`` in the
+        main thread) the executors are shut down and their threads waited for before it is re-raised: the
+        caller destroys the nodes next, which must not happen under a callback or a wait set still running."""
         threads = [threading.Thread(target=self._spin, args=(executor,), name=f"weedseg_all-{i}", daemon=True)
                    for i, executor in enumerate(self.executors)]
         for thread in threads:
             thread.start()
-        for thread in threads:
-            while thread.is_alive():  # short joins: Ctrl-C reaches the main thread
-                thread.join(0.2)
+        try:
+            _join(threads)
+        except KeyboardInterrupt:
+            self.shutdown()
+            _join(threads, timeout_s=_STOP_TIMEOUT_S)
+            raise
         if self._errors:
             raise self._errors[0]
 

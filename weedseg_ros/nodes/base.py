@@ -36,6 +36,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import uninstall_signal_handlers
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from weedseg_ros.core.config import param, param_spec, validate
@@ -58,6 +59,7 @@ __all__ = [
     "WeedsegNode",
     "run_node",
     "run_nodes",
+    "spin_until_stopped",
     "header_stamp_ns",
     "require_frame",
 ]
@@ -621,7 +623,8 @@ class WeedsegNode(Node):
 
         A :class:`WeedsegError` means the message is bad: it is dropped, counted under :func:`drop_reason` and
         logged throttled.  An rclpy ``InvalidHandle`` while the node or its context is being destroyed (a
-        publisher gone under a running callback: Ctrl-C) is the node stopping, not a bug.  Any other exception
+        publisher gone under a running callback: Ctrl-C), or an ``RCLError`` once the context is shut down (a
+        publish after SIGINT/SIGTERM), is the node stopping, not a bug.  Any other exception
         is a bug: it is logged with its traceback and counted as ``internal_error``.  None propagates, so the
         executor keeps spinning.
         """
@@ -633,8 +636,9 @@ class WeedsegNode(Node):
                 callback(msg)
             except WeedsegError as err:
                 self.diagnostics.drop(drop_reason(err), f"{input_name}: {err}")
-            except _rclpy.InvalidHandle as err:
-                if self._stopping():  # a publisher destroyed under a running callback by the node's teardown
+            except (_rclpy.InvalidHandle, _rclpy.RCLError) as err:
+                # a publisher destroyed, or its context shut down (SIGINT/SIGTERM), under a running callback
+                if self._stopping():
                     self.get_logger().debug(f"{input_name}: not published, the node is shutting down")
                 else:
                     self.diagnostics.internal_error(input_name, err)
@@ -732,6 +736,19 @@ def _parse_command_line(args: Sequence[str] | None, program: str, description: s
     return argv
 
 
+def spin_until_stopped(executor: Any) -> None:
+    """``executor.spin()`` until it is shut down or its context is (SIGINT / SIGTERM: rclpy's signal handler
+    shuts the context down from a thread of its own).  An ``RCLError`` raised because the context became
+    invalid while the executor was building its wait set is that stop too; with a valid context it is raised."""
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+    except _rclpy.RCLError:
+        if executor.context.ok():
+            raise
+
+
 def run_nodes(
     node_factories: Iterable[Callable[[], Node]],
     args: Sequence[str] | None = None,
@@ -783,8 +800,8 @@ def run_nodes(
                 node.log_ready()
             executor.add_node(node)
         try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
+            spin_until_stopped(executor)
+        except KeyboardInterrupt:
             pass
         return 0
     finally:
@@ -793,6 +810,7 @@ def run_nodes(
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        uninstall_signal_handlers()  # rclpy.shutdown() would; try_shutdown() leaves its signal thread running
 
 
 def run_node(node_class: Callable[[], Node], args: Sequence[str] | None = None) -> int:
