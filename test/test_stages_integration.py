@@ -62,7 +62,7 @@ def test_a_scan_after_a_clock_jump_waits_for_the_new_timelines_odometry() -> Non
     # A simulator reset to t = 0.5 s arrives before any odometry of the new run: it must not be placed with run 1's
     # pose at 0.5 s (x = 0.5); the three waiting scans are dropped and counted.
     assert stage.add_scan(S0 + 500 * MS, _cloud()) == []
-    assert events.warnings == ["clock_jump"] and events.drops == ["clock_jumped_back"] * 3
+    assert events.warnings == ["clock_jump"] and events.drops == ["clock_jumped"] * 3
     ready = []
     for k in range(20, 30):  # run 2: standing at the origin
         ready += stage.add_odometry(S0 + k * 20 * MS, planar_transform(0.0, 0.0, 0.0))
@@ -123,7 +123,7 @@ def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on
     assert waiting >= 1
     stage.add_cloud(S0 + 100 * MS, object())  # the cloud clock jumps back by 2.2 s
     assert "clock_jump" in events.warnings and len(stage.history) == 0
-    assert events.drops.count("clock_jumped_back") == waiting and not stage.waiting
+    assert events.drops.count("clock_jumped") == waiting and not stage.waiting
     for k in range(2, 6):  # the new timeline goes on: no further jumps on any input
         for index in range(3):
             stage._add(index, S0 + k * 100 * MS, object())

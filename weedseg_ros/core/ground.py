@@ -38,7 +38,7 @@ import numpy as np
 from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core import range_filter
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.odometry import CLOCK_JUMP_NS
+from weedseg_ros.core.clock import clock_jump
 from weedseg_ros.core.transforms import (
     extrinsic_from_xyzrpy,
     make_transform,
@@ -613,7 +613,7 @@ class PoseCorrector:
 
         The IMU measures attitude w.r.t. gravity, the lidar w.r.t. the observed ground: they agree on a level
         field, so 'replace'/'fuse' suit level fields (or a trusted IMU).  The sample nearest a scan's stamp and
-        within ``imu_max_age`` is used.  A stamp more than a second older than the newest (bag loop) clears the
+        within ``imu_max_age`` is used.  A clock jump either way (:mod:`weedseg_ros.core.clock`) clears the
         buffer first; a smaller step back is refused (``out_of_order``), the buffer kept (a repeated stamp, as
         drivers give a batch, is kept).
         """
@@ -621,11 +621,12 @@ class PoseCorrector:
             raise StampError(f"IMU stamp {stamp_ns!r} must be a non-negative integer (ns)")
         if not (math.isfinite(roll) and math.isfinite(pitch)):
             raise MessageFormatError(f"IMU roll/pitch ({roll}, {pitch}) is not finite")
-        if self._imu and stamp_ns < self._imu[-1][0]:
+        if self._imu:
             newest = self._imu[-1][0]
-            if newest - stamp_ns <= CLOCK_JUMP_NS:
+            if clock_jump(newest, stamp_ns) is not None:
+                self._imu.clear()
+            elif stamp_ns < newest:
                 raise InputRejected("out_of_order", f"IMU stamp {stamp_ns} is older than the previous {newest}")
-            self._imu.clear()
         self._imu.append((int(stamp_ns), float(roll), float(pitch)))
 
     def update_imu_orientation(self, stamp_ns: int, R_ref_imu: np.ndarray, frame_id: str) -> None:

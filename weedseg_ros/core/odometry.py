@@ -26,6 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
+from weedseg_ros.core.clock import CLOCK_JUMP_AHEAD_NS, CLOCK_JUMP_NS
 from weedseg_ros.core.transforms import check_transform, interpolate_transform, rotation_angle
 from weedseg_ros.errors import ConfigError, PoseUnavailableError, StampError
 
@@ -39,9 +40,6 @@ __all__ = [
     "REASON_GAP",
 ]
 
-#: A stamp this much older than the newest one seen is a clock jump (bag loop, simulator reset), not disorder:
-#: one threshold for odometry, scans, images and IMU samples alike.
-CLOCK_JUMP_NS = 1_000_000_000
 
 REASON_EMPTY = "empty history"
 REASON_OLDER = "older than history"
@@ -84,7 +82,8 @@ class PoseAddResult:
     first.  ``odometry_jump``: the step from the previous pose exceeded a jump threshold (reported only).
     ``step_translation`` (m) and ``step_rotation`` (rad) are that step (0 for the first sample).
     ``glitch_discarded_ns``: the stamp of a lone far-future sample this one showed to be a glitch (it was
-    removed; see the module docstring), else None.
+    removed; see the module docstring), else None.  ``clock_jumped_ahead``: this sample confirmed a jump ahead
+    of more than ``CLOCK_JUMP_AHEAD_NS`` (the samples before the jump were removed).
     """
 
     clock_jumped_back: bool
@@ -92,6 +91,7 @@ class PoseAddResult:
     step_translation: float
     step_rotation: float
     glitch_discarded_ns: int | None = None
+    clock_jumped_ahead: bool = False
 
 
 class PoseHistory:
@@ -134,6 +134,7 @@ class PoseHistory:
         self.odometry_jumps = 0
         self.glitches = 0
         self._suspect = False  # the newest sample jumped forward by more than loop_threshold_ns
+        self._suspect_step_ns = 0  # by how much
 
     # -- buffer ---------------------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -158,6 +159,21 @@ class PoseHistory:
         """Forget every sample (counters are kept)."""
         self._start = self._end = 0
         self._suspect = False
+
+    def keep_timeline(self, stamp_ns: int) -> None:
+        """Keep only the samples of ``stamp_ns``'s timeline: another input jumped to it, and this history may hold
+        samples of the new timeline already.  A history whose newest sample is more than ``CLOCK_JUMP_NS``
+        after the stamp is all of the old timeline (a new one after a jump back would have restarted it):
+        cleared; else the samples more than ``CLOCK_JUMP_NS`` before the stamp go (those before a jump ahead)."""
+        stamp = int(stamp_ns)
+        newest = self.newest_ns
+        if newest is None or newest - stamp > CLOCK_JUMP_NS:
+            self.clear()
+            return
+        live = self._stamps[self._start:self._end]
+        self._start += int(np.searchsorted(live, stamp - CLOCK_JUMP_NS, side="left"))
+        if len(self) < 2:
+            self._suspect = False
 
     def _append(self, stamp: int, pose: np.ndarray) -> None:
         if self._end == self._stamps.shape[0]:
@@ -198,6 +214,11 @@ class PoseHistory:
                 raise StampError(f"duplicate odometry stamp {stamp}")
             else:
                 raise StampError(f"odometry stamp {stamp} is {newest - stamp} ns older than the newest {newest}")
+        jumped_ahead = False
+        if self._suspect and newest is not None and stamp > newest and self._suspect_step_ns > CLOCK_JUMP_AHEAD_NS:
+            jumped_ahead = True  # confirmed: the samples before the suspect belong to the old timeline
+            self._start = self._end - 1
+            self.clock_jumps += 1
         step_t = step_r = 0.0
         jump = False
         if len(self):
@@ -209,13 +230,14 @@ class PoseHistory:
             )
             self.odometry_jumps += int(jump)
         self._suspect = newest is not None and stamp - newest > self.loop_threshold_ns
+        self._suspect_step_ns = stamp - newest if self._suspect else 0
         self._append(stamp, pose)
         # A suspect must not age out the history it may turn out to be a glitch of: age relative to the sample
         # before it (with slow odometry every sample is a suspect, and the history must still age).
         cutoff = (newest if self._suspect else stamp) - self.max_age_ns
         live = self._stamps[self._start:self._end]
         self._start += int(np.searchsorted(live, cutoff, side="left"))
-        return PoseAddResult(jumped_back, jump, step_t, step_r, glitch)
+        return PoseAddResult(jumped_back, jump, step_t, step_r, glitch, jumped_ahead)
 
     # -- queries --------------------------------------------------------------------------------------------
     def _brackets(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

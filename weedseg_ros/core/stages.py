@@ -42,8 +42,8 @@ from weedseg_ros.core.point_state import (
     pixel_margin,
     point_ids,
 )
+from weedseg_ros.core.clock import CLOCK_JUMP_AHEAD_NS, CLOCK_JUMP_NS, StreamClock, clock_jump, same_timeline  # noqa: F401 - re-exported
 from weedseg_ros.core.odometry import (
-    CLOCK_JUMP_NS,
     REASON_EMPTY,
     REASON_GAP,
     REASON_NEWER,
@@ -58,6 +58,7 @@ from weedseg_ros.errors import ConfigError, InputRejected, MessageFormatError, P
 
 __all__ = [
     "CLOCK_JUMP_NS",
+    "CLOCK_JUMP_AHEAD_NS",
     "OdometryConfig",
     "IntegrationWaitConfig",
     "SyncConfig",
@@ -138,10 +139,16 @@ def _process_waiting(waiting: deque, process: Callable[[Any], Any], wait_queue_s
     return results
 
 
-def _discard_waiting(waiting: deque, on_drop: DropCallback, describe: Callable[[Any], str]) -> None:
-    """Drop every queued item after a clock jump, each counted: their poses belong to the old timeline."""
-    while waiting:
-        on_drop("clock_jumped_back", f"{describe(waiting.popleft())} waiting for odometry discarded after a clock jump")
+def _discard_waiting(waiting: deque, on_drop: DropCallback, describe: Callable[[Any], str],
+                     stamp_of: Callable[[Any], int], new_timeline_ns: int) -> None:
+    """After a clock jump to ``new_timeline_ns``, drop the queued items of the old timeline, each counted; those
+    of the new one (:func:`~weedseg_ros.core.clock.same_timeline`: they may have arrived first) stay."""
+    kept = [item for item in waiting if same_timeline(new_timeline_ns, stamp_of(item))]
+    for item in waiting:
+        if not same_timeline(new_timeline_ns, stamp_of(item)):
+            on_drop("clock_jumped", f"{describe(item)} waiting for odometry discarded after a clock jump")
+    waiting.clear()
+    waiting.extend(kept)
 
 
 #: Odometry tilted more than this [rad] or off the datum by more than this [m] is reported as not planar.
@@ -361,7 +368,8 @@ class ExactStampPairs:
 
 # -- stage 1: pose correction -------------------------------------------------------------------------------
 class PoseStage:
-    """:class:`PoseCorrector` over a stream of scans: refuses disorder, resets on a clock jump."""
+    """:class:`PoseCorrector` over a stream of scans: refuses disorder, resets on a clock jump either way
+    (:mod:`weedseg_ros.core.clock`)."""
 
     def __init__(self, corrector: PoseCorrector, *, on_drop: DropCallback = _ignore_drop,
                  on_warning: WarningCallback = _ignore_warning) -> None:
@@ -372,16 +380,15 @@ class PoseStage:
 
     def process(self, cloud: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, GroundEstimate]:
         """The levelled scan (base_footprint) and the ground estimate used for it."""
-        jumped_back = False
-        if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
-            if self.newest_scan_ns - stamp_ns <= CLOCK_JUMP_NS:
-                raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
-            jumped_back = True
+        jump = clock_jump(self.newest_scan_ns, stamp_ns)
+        if jump is None and self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
+            raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
         if cloud.size == 0:
             raise MessageFormatError("scan holds no points")
         require_xyz(cloud)
-        if jumped_back:
-            self.on_warning("clock_jump", "scan clock jumped back (bag loop / simulator reset): ground estimate reset")
+        if jump is not None:
+            self.on_warning("clock_jump", f"scan clock jumped {jump} (bag loop / simulator reset / another clock): "
+                            "ground estimate reset")
             self.corrector.reset(clear_imu=False)  # the IMU buffer restarts on its own clock jump
         levelled, estimate = self.corrector.process(cloud, stamp_ns)
         self.newest_scan_ns = stamp_ns  # only a scan that was processed: a malformed one does not block its stamp
@@ -401,7 +408,9 @@ class IntegrationStage:
     A scan newer than the newest odometry waits (``wait_queue_size``, at most ``max_wait`` seconds of stamp
     time behind the newest scan) until odometry catches up; it is then placed, or dropped with its reason --
     never placed with the pose of another time.  ``add_scan`` and ``add_odometry`` return the integrated
-    clouds ``(stamp_ns, cloud_odom)`` that became ready, oldest first.
+    clouds ``(stamp_ns, cloud_odom)`` that became ready, oldest first.  A clock jump of the scans or of the
+    odometry (either way, :mod:`weedseg_ros.core.clock`) restarts the integration: the buffer, and what is
+    not of the new timeline in the odometry history and the waiting queue.
     """
 
     def __init__(self, integrator_config: IntegratorConfig, odometry: OdometryConfig, wait: IntegrationWaitConfig,
@@ -419,24 +428,30 @@ class IntegrationStage:
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add an odometry pose, then place the scans that were waiting for it."""
         result = self.odometry.add(stamp_ns, T_odom_base)
-        if result.clock_jumped_back:
-            self.on_warning("clock_jump", "odometry clock jumped back (bag loop / simulator reset): integration restarted")
-            self.integrator = ScanIntegrator(self.integrator_config)
-            self.newest_scan_ns = None  # the replayed scans repeat old stamps: not out of order
-            _discard_waiting(self.waiting, self.on_drop, self._describe)
+        if result.clock_jumped_back or result.clock_jumped_ahead:
+            jump = "back" if result.clock_jumped_back else "ahead"
+            self.on_warning("clock_jump", f"odometry clock jumped {jump} (bag loop / simulator reset / another "
+                            "clock): integration restarted")
+            self._restart(stamp_ns)
         return self._place_waiting()
+
+    def _restart(self, new_timeline_ns: int) -> None:
+        self.integrator = ScanIntegrator(self.integrator_config)
+        waiting = [queued[0] for queued in self.waiting if same_timeline(new_timeline_ns, queued[0])]
+        self.newest_scan_ns = waiting[-1] if waiting else None  # the new timeline's scans: not out of order
+        _discard_waiting(self.waiting, self.on_drop, self._describe, lambda queued: queued[0], new_timeline_ns)
 
     def add_scan(self, stamp_ns: int, cloud_fp: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Place a scan now, or queue it until odometry reaches its stamp."""
-        if self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
-            if self.newest_scan_ns - stamp_ns > CLOCK_JUMP_NS:
-                # A bag loop or simulator reset: the integrator clears its buffer on the older stamp, and the
-                # odometry so far belongs to the old timeline (it could place this scan with a pose of then).
-                self.on_warning("clock_jump", "scan clock jumped back: integration restarts")
-                self.history.clear()
-                _discard_waiting(self.waiting, self.on_drop, self._describe)
-            else:
-                raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
+        jump = clock_jump(self.newest_scan_ns, stamp_ns)
+        if jump is not None:
+            # The odometry of the old timeline could place this scan with a pose of then: only the new
+            # timeline's samples (they may have come first) stay, and the buffer restarts.
+            self.on_warning("clock_jump", f"scan clock jumped {jump}: integration restarts")
+            self.history.keep_timeline(stamp_ns)
+            self._restart(stamp_ns)
+        elif self.newest_scan_ns is not None and stamp_ns <= self.newest_scan_ns:
+            raise InputRejected("out_of_order", f"scan stamp {stamp_ns} is not newer than the previous {self.newest_scan_ns}")
         self.newest_scan_ns = stamp_ns
         self.waiting.append((stamp_ns, cloud_fp))
         max_wait_ns = int(round(self.wait.max_wait * 1e9))
@@ -539,7 +554,7 @@ class ColourisationStage:
         self.odometry = _OdometryInput(self.history, on_drop, on_warning)
         self.grounds: deque[tuple[int, np.ndarray]] = deque(maxlen=max(int(wait.ground_history_size), 1))
         self.policy = self._new_policy()
-        self.newest: list[int | None] = [None, None, None]
+        self.clocks = [StreamClock(), StreamClock(), StreamClock()]
         self.waiting: deque[tuple[tuple[int, Any], tuple[int, Any], tuple[int, Any]]] = deque()
 
     def _new_policy(self) -> ApproximateTimePolicy:
@@ -560,9 +575,10 @@ class ColourisationStage:
 
     # -- inputs ---------------------------------------------------------------------------------------------
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[ColouredFrame]:
-        if self.odometry.add(stamp_ns, T_odom_base).clock_jumped_back:
-            self.on_warning("clock_jump", "odometry clock jumped back: waiting sets discarded")
-            _discard_waiting(self.waiting, self.on_drop, self._describe)
+        result = self.odometry.add(stamp_ns, T_odom_base)
+        if result.clock_jumped_back or result.clock_jumped_ahead:
+            self.on_warning("clock_jump", "odometry clock jumped: waiting sets of the old timeline discarded")
+            _discard_waiting(self.waiting, self.on_drop, self._describe, self._stamp_of, stamp_ns)
         return self._colourise_waiting()
 
     @property
@@ -573,17 +589,17 @@ class ColourisationStage:
     def add_ground(self, stamp_ns: int, T_footprint_base: np.ndarray) -> None:
         """A scan's pose correction (base_footprint -> base_link) from the pose corrector, by scan stamp.
 
-        Corrections arrive in stamp order; an older stamp than the newest is a clock jump when more than
-        ``CLOCK_JUMP_NS`` older (the history restarts), else it is ignored (late); an equal one replaces it.
+        Corrections arrive in stamp order; a clock jump either way (:mod:`weedseg_ros.core.clock`) restarts the
+        history, another older stamp is ignored (late); an equal one replaces it.
         """
         T = np.asarray(T_footprint_base, dtype=np.float64)
-        if self.grounds and stamp_ns <= self.grounds[-1][0]:
+        if self.grounds:
             newest = self.grounds[-1][0]
-            if stamp_ns == newest:
-                self.grounds.pop()
-            elif newest - stamp_ns > CLOCK_JUMP_NS:
+            if clock_jump(newest, stamp_ns) is not None:
                 self.grounds.clear()
-            else:
+            elif stamp_ns == newest:
+                self.grounds.pop()
+            elif stamp_ns < newest:
                 return
         self.grounds.append((int(stamp_ns), T))
 
@@ -614,16 +630,16 @@ class ColourisationStage:
         return self._add(INFO, stamp_ns, self.decode_camera(item))
 
     def _add(self, index: int, stamp_ns: int, item: Any) -> list[ColouredFrame]:
-        newest = self.newest[index]
-        if newest is not None and newest - stamp_ns > CLOCK_JUMP_NS:
-            self.on_warning("clock_jump", f"{_INPUT_NAMES[index]} clock jumped back: synchroniser reset")
+        jump = self.clocks[index].jump(stamp_ns)
+        if jump is not None:
+            self.on_warning("clock_jump", f"{_INPUT_NAMES[index]} clock jumped {jump}: synchroniser reset")
             self.policy.reset()
-            self.newest = [None, None, None]
-            newest = None  # the new timeline starts here (keeping the old maximum made every later stamp a jump)
-            self.history.clear()  # the old timeline's odometry must not give a pose of the new one
+            for clock in self.clocks:  # the new timeline starts here (an old maximum would make every later stamp a jump)
+                clock.reset()
+            self.history.keep_timeline(stamp_ns)  # the old timeline's odometry must not give a pose of the new one
             self.seen.reset()  # the integrator restarted: its point ids start again
-            _discard_waiting(self.waiting, self.on_drop, self._describe)
-        self.newest[index] = stamp_ns if newest is None else max(newest, stamp_ns)
+            _discard_waiting(self.waiting, self.on_drop, self._describe, self._stamp_of, stamp_ns)
+        self.clocks[index].observe(stamp_ns)
         for matched in self.policy.add(index, stamp_ns, (stamp_ns, item)):
             self.waiting.append(matched)
             while len(self.waiting) > max(self.wait.wait_queue_size, 1):
@@ -642,6 +658,10 @@ class ColourisationStage:
     @staticmethod
     def _describe(matched: tuple[tuple[int, Any], ...]) -> str:
         return f"cloud {matched[CLOUD][0]}"
+
+    @staticmethod
+    def _stamp_of(matched: tuple[tuple[int, Any], ...]) -> int:
+        return matched[IMAGE][0]  # the stamp its camera pose is wanted at
 
     def camera_pose(self, image_ns: int) -> np.ndarray:
         """``T_cam_odom`` at the image stamp; :class:`PoseUnavailableError` / :class:`InputRejected` if unknown."""
@@ -683,8 +703,8 @@ class FeatureStage:
     plus the feature fields.  The k-NN neighbourhoods use the whole buffer, so each frame costs the points its
     image observes, not the buffer.  A frame this stage never sees (skipped while busy) observes nothing: its
     points are observed by the next frame that sees them.  A cloud without ``point_id`` is featured whole
-    (every frame independent).  A frame stamped more than ``CLOCK_JUMP_NS`` before the newest resets the
-    observations (``on_warning`` ``clock_jump``): the integrator restarted, and its point ids with it.
+    (every frame independent).  A clock jump of the frames either way (:mod:`weedseg_ros.core.clock`) resets
+    the observations (``on_warning`` ``clock_jump``): the integrator restarted, and its point ids with it.
     """
 
     def __init__(self, extractor: FeatureExtractor, observation: ObservationConfig | None = None, *,
@@ -692,7 +712,7 @@ class FeatureStage:
         self.extractor = extractor
         self.observations = ObservationTracker(observation)
         self.on_warning = on_warning
-        self.newest_ns: int | None = None
+        self.clock = StreamClock()
 
     @property
     def needs_image(self) -> bool:
@@ -707,12 +727,9 @@ class FeatureStage:
         ids = point_ids(flat)
         if ids is None:
             return self.extractor.extract(coloured, rgb_image)
-        if stamp_ns is not None:
-            if self.newest_ns is not None and self.newest_ns - stamp_ns > CLOCK_JUMP_NS:
-                self.on_warning("clock_jump", "coloured frames' clock jumped back: observations reset")
-                self.observations.reset()
-                self.newest_ns = None
-            self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
+        if stamp_ns is not None and (jump := self.clock.observe(stamp_ns)) is not None:
+            self.on_warning("clock_jump", f"coloured frames' clock jumped {jump}: observations reset")
+            self.observations.reset()
         visible = visible_mask(flat)
         names = flat.dtype.names or ()
         if rgb_image is not None and "u" in names and "v" in names:
@@ -764,7 +781,7 @@ class ClassificationStage:
     once and added to :class:`~weedseg_ros.core.point_state.LabelFusion`; the classified cloud is the buffer,
     every point with its fused label, ``confidence`` and ``n_obs``.  A feature cloud without ``point_id``, or
     no buffer, is classified on its own (each frame independent; the classified cloud is the feature cloud).
-    A frame stamped more than ``CLOCK_JUMP_NS`` before the newest resets the fusion (``on_warning``
+    A clock jump of the frames either way (:mod:`weedseg_ros.core.clock`) resets the fusion (``on_warning``
     ``clock_jump``): the integrator restarted, and its point ids with it.
     """
 
@@ -777,7 +794,7 @@ class ClassificationStage:
         self.colours = class_colour_table()
         self.fusion = LabelFusion()
         self.on_warning = on_warning
-        self.newest_ns: int | None = None
+        self.clock = StreamClock()
 
     def _predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         names = features.dtype.names or ()
@@ -831,13 +848,9 @@ class ClassificationStage:
         return classified, labels
 
     def _check_clock(self, stamp_ns: int | None) -> None:
-        if stamp_ns is None:
-            return
-        if self.newest_ns is not None and self.newest_ns - stamp_ns > CLOCK_JUMP_NS:
-            self.on_warning("clock_jump", "classified frames' clock jumped back: fused labels reset")
+        if stamp_ns is not None and (jump := self.clock.observe(stamp_ns)) is not None:
+            self.on_warning("clock_jump", f"classified frames' clock jumped {jump}: fused labels reset")
             self.fusion.reset()
-            self.newest_ns = None
-        self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
 
     def _observed_features(self, features: np.ndarray, observation_ids: np.ndarray,
                            buffer_ids: np.ndarray) -> dict[str, np.ndarray]:

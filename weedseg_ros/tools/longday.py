@@ -162,7 +162,7 @@ class Probe:
         now = time.monotonic()
         with self.lock:
             for status in msg.status:
-                name = status.name.split(": ", 1)[-1]
+                name = status.name.split(": ", 1)[-1].rsplit("/", 1)[-1]
                 self.status[name] = {kv.key: kv.value for kv in status.values}
                 self.levels.append((now, name, int.from_bytes(status.level, "little") if isinstance(status.level, bytes)
                                     else int(status.level), status.message))
@@ -246,6 +246,79 @@ def replay(probe: Probe, bag: Path, rate: float, *, seconds: float | None = None
                     timer.cancel()
 
 
+# -- clock jumps ------------------------------------------------------------------------------------------
+#: The drive restamped this far back: stamps near zero after the drive's ~1.7e9 s (garbage of another clock).
+PAST_SHIFT_NS = -1_700_000_000 * 1_000_000_000
+#: ... and this far ahead (builtin_interfaces/Time holds int32 seconds: up to 2038).
+FUTURE_SHIFT_NS = 300_000_000 * 1_000_000_000
+
+
+def shifted_copy(source: Path, target: Path, shift_ns: int, topics: Sequence[str] = INPUT_TOPICS) -> Path:
+    """``source``'s ``topics`` rewritten to ``target`` with every header stamp (and log time) moved by ``shift_ns``."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from weedseg_ros.bag import BagReader, BagWriter, message_class
+    from weedseg_ros.msgs.time import ns_to_stamp, stamp_to_ns
+
+    if (target / "metadata.yaml").exists():
+        return target
+    with BagReader(source) as reader, BagWriter(target) as writer:
+        names = [t for t in topics if t in reader.topics]
+        for name in names:
+            writer.add_topic(name, reader.topics[name], list(reader.offered_qos[name]) or "reliable")
+        for message in reader.messages(names):
+            cls = message_class(reader.topics[message.topic])
+            msg = deserialize_message(message.raw, cls)
+            msg.header.stamp = ns_to_stamp(stamp_to_ns(msg.header.stamp) + shift_ns)
+            writer.write_raw(message.topic, message.stamp_ns + shift_ns, serialize_message(msg))
+    return target
+
+
+def _pass(probe: Probe, bag: Path, rate: float, lo_ns: int, hi_ns: int, quiet_s: float) -> dict[str, int]:
+    """Replay ``bag`` once; the distinct stamps within ``[lo_ns, hi_ns]`` each output received during the pass."""
+    before = {topic: probe.total(topic) for topic in probe.outputs}
+    replay(probe, bag, rate)
+    probe.wait_quiet(probe.outputs[-1], quiet_s)
+    counts = {}
+    with probe.lock:
+        for topic in probe.outputs:
+            counts[topic] = len({s for s, _ in probe.stamps[topic][before[topic]:] if lo_ns <= s <= hi_ns})
+    return counts
+
+
+def check_clock_jump(drive: Drive, rate: float = 0.5, out: Path | None = None, one_process: bool = False) -> dict[str, Any]:
+    """Over DDS: the drive; the drive restamped ~1.7e9 s earlier (garbage of another clock); the drive (a jump
+    ahead of 1.7e9 s); the drive restamped 3e8 s later; the drive (a jump back).  Scans of the drive that
+    come out integrated and classified in each valid pass; lost = first pass - pass; goal <= 2."""
+    work = out or Path(drive.bag).parent
+    past = shifted_copy(drive.bag, work / "drive_past", PAST_SHIFT_NS)
+    future = shifted_copy(drive.bag, work / "drive_future", FUTURE_SHIFT_NS)
+    lo, hi = drive.scan_stamps[0], drive.scan_stamps[-1]
+    quiet = 4.0 / rate
+    with running_graph(drive, one_process) as (nodes, probe):
+        first = _pass(probe, drive.bag, rate, lo, hi, quiet)
+        _pass(probe, past, rate, lo, hi, quiet)
+        ahead = _pass(probe, drive.bag, rate, lo, hi, quiet)
+        _pass(probe, future, rate, lo, hi, quiet)
+        back = _pass(probe, drive.bag, rate, lo, hi, quiet)
+        time.sleep(1.5)
+        events = {name: probe.value(name, "events clock_jump") for name in _node_names(nodes)}
+        alive = not nodes.exited()
+    figures: dict[str, Any] = {"scans": len(drive.scan_stamps)}
+    for topic in probe.outputs:
+        key = topic.rsplit("/", 1)[-1]
+        figures[f"{key}_first"] = first[topic]
+        figures[f"{key}_lost_after_jump_ahead"] = first[topic] - ahead[topic]
+        figures[f"{key}_lost_after_jump_back"] = first[topic] - back[topic]
+    figures["clock_jump_events"] = events
+    figures["ok"] = alive and all(v <= 2 for k, v in figures.items() if k.endswith(("_ahead", "_back")))
+    return figures
+
+
+def _node_names(nodes: NodeProcesses) -> list[str]:
+    return [n for n, _ in GRAPH_NODES] if ALL_IN_ONE[0] in nodes.nodes else list(nodes.nodes)
+
+
 # -- shutdown ---------------------------------------------------------------------------------------------
 _TRACEBACK = ("Traceback (most recent call last)", "RCLError", "Exception in thread")
 
@@ -302,7 +375,7 @@ def check_shutdown(drive: Drive, rounds: int = 10, rate: float = 0.5, out: Path 
 
 
 # -- command line -----------------------------------------------------------------------------------------
-CHECKS: dict[str, Callable[..., dict[str, Any]]] = {"shutdown": check_shutdown}
+CHECKS: dict[str, Callable[..., dict[str, Any]]] = {"clock-jump": check_clock_jump, "shutdown": check_shutdown}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
