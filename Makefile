@@ -9,12 +9,13 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= $(shell echo $$(( ($$$$ % 90) + 5 )))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: all bootstrap test demo bench clean help
+.PHONY: all bootstrap test demo bench soak clean help
 
 help:
 	@echo "make demo   - simulate a field, train, run the five nodes over DDS, write demo_out/report.md"
 	@echo "make test   - run the test suite (bootstraps .venv on first use)"
 	@echo "make bench  - run the benchmarks (ratios against baselines measured in the same run)"
+	@echo "make soak   - a long day over DDS: clock jumps, shutdown, fuzz, overload, 10-min soak (~25 min)"
 
 bootstrap: $(STAMP)
 
@@ -44,5 +45,9 @@ demo: bootstrap
 bench: bootstrap
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
+# The long-day checks at full size (tools/longday.py; the tests run them smaller): figures printed, exit 1 on a miss.
+soak: bootstrap
+	$(PY) -m weedseg_ros.tools.longday all --out longday_out
+
 clean:
-	rm -rf build install log demo_out .pytest_cache *.egg-info
+	rm -rf build install log demo_out longday_out .pytest_cache *.egg-info

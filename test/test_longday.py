@@ -34,3 +34,27 @@ def test_scans_lost_after_clock_jumps_both_ways_over_dds(drive: longday.Drive, t
         assert figures[f"{key}_lost_after_jump_ahead"] <= 2, figures
         assert figures[f"{key}_lost_after_jump_back"] <= 2, figures
     assert figures["clock_jump_events"]["scan_integrator"] >= 2, figures
+
+
+def test_fuzzed_messages_into_the_running_graph_are_each_dropped_with_a_reason(drive: longday.Drive):
+    """400 malformed clouds, images, camera infos and odometry messages (sizes, types, NaN/inf, huge dimensions,
+    bad stamps, wrong frames) over DDS into the running graph, between two passes of the drive."""
+    figures = longday.check_fuzz(drive, count=400, rate=0.3)
+    print(figures)
+    assert not figures["exited"] and not any(figures["internal_errors"].values()), figures
+    for name, books in figures["per_node"].items():
+        assert books["received"] > 0 and books["processed"] == 0 and books["dropped"] == books["received"], (name, figures)
+    assert all(lost <= 2 for lost in figures["lost_after_fuzz"].values()), figures
+
+
+def test_an_overloaded_graph_keeps_running_counts_what_it_skips_and_recovers(drive: longday.Drive):
+    """15 s of the drive looped at 3x into the five processes, then 1x: every process alive, memory within 20 %
+    of its value after the first loop, every message between the nodes received or counted as skipped, and
+    the time until the latency is back at the 1x baseline measured (``make soak`` holds it to 2 s)."""
+    figures = longday.check_overload(drive, seconds=15.0, recovery_window_s=10.0)
+    print(figures)
+    assert not figures["exited"] and figures["loops"] >= 5, figures
+    assert all(abs(g) <= 20.0 for g in figures["rss_growth_percent"].values()), figures
+    assert all(abs(u) <= 2 for u in figures["uncounted_between_nodes"].values()), figures
+    assert any("skipped_while_busy" in drops for drops in figures["drops_during_overload"].values()), figures
+    assert figures["recovery_s"] is not None, figures

@@ -378,6 +378,10 @@ class PoseStage:
         self.on_warning = on_warning
         self.newest_scan_ns: int | None = None
 
+    def queue_lengths(self) -> dict[str, int]:
+        """What the stage holds between messages, by name (diagnostics: none may grow without bound)."""
+        return {"imu_samples": len(self.corrector._imu)}
+
     def process(self, cloud: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, GroundEstimate]:
         """The levelled scan (base_footprint) and the ground estimate used for it."""
         jump = clock_jump(self.newest_scan_ns, stamp_ns)
@@ -424,6 +428,11 @@ class IntegrationStage:
         self.odometry = _OdometryInput(self.history, on_drop, on_warning)
         self.waiting: deque[tuple[int, np.ndarray]] = deque()
         self.newest_scan_ns: int | None = None
+
+    def queue_lengths(self) -> dict[str, int]:
+        """What the stage holds between messages, by name (diagnostics: none may grow without bound)."""
+        return {"scans_waiting": len(self.waiting), "odometry_samples": len(self.history),
+                "buffered_scans": len(self.integrator)}
 
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add an odometry pose, then place the scans that were waiting for it."""
@@ -573,6 +582,13 @@ class ColourisationStage:
         report = self.on_unmatched if reason == DROP_SUPERSEDED else self.on_drop
         report(f"sync_{reason}", f"{_INPUT_NAMES[index]} {stamp_ns} not matched ({reason})")
 
+    def queue_lengths(self) -> dict[str, int]:
+        """What the stage holds between messages, by name (diagnostics: none may grow without bound)."""
+        queued = self.policy.stats["queued"]
+        return {"sets_waiting": len(self.waiting), "odometry_samples": len(self.history), "grounds": len(self.grounds),
+                **{f"sync_{name.replace(' ', '_')}": int(n) for name, n in zip(_INPUT_NAMES, queued)},
+                "seen_points": len(self.seen)}
+
     # -- inputs ---------------------------------------------------------------------------------------------
     def add_odometry(self, stamp_ns: int, T_odom_base: np.ndarray) -> list[ColouredFrame]:
         result = self.odometry.add(stamp_ns, T_odom_base)
@@ -714,6 +730,10 @@ class FeatureStage:
         self.on_warning = on_warning
         self.clock = StreamClock()
 
+    def queue_lengths(self) -> dict[str, int]:
+        """What the stage holds between messages, by name (diagnostics: none may grow without bound)."""
+        return {"observed_points": len(self.observations)}
+
     @property
     def needs_image(self) -> bool:
         """Whether :meth:`process` needs the frame's image: texture features or histogram-matched colour.
@@ -795,6 +815,10 @@ class ClassificationStage:
         self.fusion = LabelFusion()
         self.on_warning = on_warning
         self.clock = StreamClock()
+
+    def queue_lengths(self) -> dict[str, int]:
+        """What the stage holds between messages, by name (diagnostics: none may grow without bound)."""
+        return {"fused_points": len(self.fusion)}
 
     def _predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         names = features.dtype.names or ()

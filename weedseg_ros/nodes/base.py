@@ -364,12 +364,14 @@ class _Counts:
         self.drops: dict[str, int] = {}
         self.events: dict[str, int] = {}
         self.unmatched: dict[str, int] = {}
+        self.skipped: dict[str, int] = {}  # by input: messages its queue replaced while the node was busy
         self.processed = 0
         self.time_sum = 0.0
         self.time_max = 0.0
 
     def add(self, kind: str, key: str, count: int = 1) -> int:
-        """Count ``count`` under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events', 'unmatched')."""
+        """Count ``count`` under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events', 'unmatched',
+        'skipped')."""
         table = getattr(self, kind)
         table[key] = table.get(key, 0) + count
         return table[key]
@@ -383,6 +385,7 @@ class _Counts:
         copied = _Counts()
         copied.received, copied.published = dict(self.received), dict(self.published)
         copied.drops, copied.events, copied.unmatched = dict(self.drops), dict(self.events), dict(self.unmatched)
+        copied.skipped = dict(self.skipped)
         copied.processed, copied.time_sum, copied.time_max = self.processed, self.time_sum, self.time_max
         return copied
 
@@ -457,6 +460,10 @@ class NodeDiagnostics:
             self._window.add("received", name)
             self._total.add("received", name)
             self._last_input[name] = time.monotonic()
+
+    def skipped(self, name: str, count: int) -> None:
+        """Count ``count`` messages of input ``name`` its queue replaced by newer ones (also a drop, by reason)."""
+        self._count("skipped", name, count)
 
     def processed(self, seconds: float) -> None:
         """Count one successfully handled message and its processing time."""
@@ -550,6 +557,11 @@ class NodeDiagnostics:
         values += [KeyValue(key=f"events {reason}", value=str(n)) for reason, n in sorted(total.events.items())]
         values += [KeyValue(key=f"unmatched {reason}", value=str(n)) for reason, n in sorted(total.unmatched.items())]
         values += [KeyValue(key=f"published since start {t}", value=str(n)) for t, n in sorted(total.published.items())]
+        values += [KeyValue(key=f"received since start {name}", value=str(n)) for name, n in sorted(total.received.items())]
+        values += [KeyValue(key=f"skipped since start {name}", value=str(n)) for name, n in sorted(total.skipped.items())]
+        queue_lengths = getattr(self._node, "queue_lengths", None)
+        if callable(queue_lengths):
+            values += [KeyValue(key=f"queue {name}", value=str(n)) for name, n in sorted(queue_lengths().items())]
         return DiagnosticStatus(
             level=level,
             name=f"weedseg_ros: {self._node.get_fully_qualified_name()}",
@@ -604,15 +616,15 @@ class WeedsegNode(Node):
 
         Topics are relative, so ``__ns`` namespaces the graph; diagnostics name an input by the topic it
         resolves to (namespace and remapping applied), the name ``ros2 topic list`` shows.  A ``heavy`` input
-        keeps only the newest message while the node is busy (queue depth 1) when ``qos.newest_only`` is set;
-        the messages it skips are counted from the gaps in the publisher's sequence numbers (one publisher
-        per heavy input is assumed: another one restarts the count).
+        keeps only the newest message while the node is busy (queue depth 1) when ``qos.newest_only`` is set.
+        On every input the messages the queue replaced by newer ones (a busy node: a full queue of depth 1
+        or ``qos.*depth``) are counted as ``skipped_while_busy`` from the gaps in the publisher's sequence
+        numbers (one publisher per input is assumed: a new one restarts the count).
         """
         name = self.resolve_topic_name(topic)
-        guarded = self.guarded(name, callback)
+        guarded = self._counting_skips(name, self.guarded(name, callback))
         if heavy and self.qos_config.newest_only:
             qos = QoSProfile(history=qos.history, depth=1, reliability=qos.reliability, durability=qos.durability)
-            guarded = self._counting_skips(name, guarded)
         subscription = self.create_subscription(msg_type, topic, guarded, qos)
         if expected:
             self.diagnostics.expect_input(name)
@@ -650,7 +662,7 @@ class WeedsegNode(Node):
         return wrapper
 
     def _counting_skips(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any, Any], None]:
-        """``callback`` behind a counter of the messages a depth-1 queue replaced by newer ones."""
+        """``callback`` behind a counter of the messages the queue replaced by newer ones."""
         last: list[int | None] = [None]
 
         def with_info(msg: Any, info: Any) -> None:
@@ -659,6 +671,7 @@ class WeedsegNode(Node):
                 previous, last[0] = last[0], sequence
                 if previous is not None and sequence > previous + 1:
                     skipped = sequence - previous - 1
+                    self.diagnostics.skipped(input_name, skipped)
                     self.diagnostics.drop("skipped_while_busy", f"{input_name}: {skipped} older message(s) replaced "
                                           "by a newer one while the node was busy", count=skipped)
             callback(msg)
@@ -674,6 +687,12 @@ class WeedsegNode(Node):
                 return False
         except _rclpy.InvalidHandle:
             return True
+
+    def queue_lengths(self) -> dict[str, int]:
+        """What the node holds between messages, by name (``queue <name>`` in its diagnostics): its stage's
+        :meth:`queue_lengths` (nodes with queues of their own add them)."""
+        stage = getattr(self, "stage", None)
+        return dict(stage.queue_lengths()) if stage is not None and hasattr(stage, "queue_lengths") else {}
 
     def odometry_pose(self, msg: Any) -> tuple[int, Any]:
         """``(stamp_ns, T_odom_base)`` of an Odometry message, checked to be ``odom_frame -> base_frame``.

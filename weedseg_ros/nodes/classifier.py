@@ -102,6 +102,9 @@ class ClassifierNode(WeedsegNode):
             f"{len(self.model.feature_names)} features"
         )
 
+    def queue_lengths(self) -> dict[str, int]:
+        return {**super().queue_lengths(), **{"overlay_pairs": len(self.pairs), "buffer_pairs": len(self.buffers)}}
+
     def on_feature_description(self, msg: String) -> None:
         """The extractor's announced features: refuse its clouds while they are not what the model expects."""
         try:

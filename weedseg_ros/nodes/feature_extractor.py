@@ -86,6 +86,9 @@ class FeatureExtractorNode(WeedsegNode):
             self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos(), heavy=True)
         self.get_logger().info(f"{len(self.extractor.feature_names)} features: groups {list(self.extractor.groups)}")
 
+    def queue_lengths(self) -> dict[str, int]:
+        return {**super().queue_lengths(), **{"pairs": len(self.pairs)}}
+
     def on_cloud(self, msg: PointCloud2) -> None:
         stamp_ns = header_stamp_ns(msg, "coloured cloud")
         if not self.needs_image:

@@ -319,6 +319,421 @@ def _node_names(nodes: NodeProcesses) -> list[str]:
     return [n for n, _ in GRAPH_NODES] if ALL_IN_ONE[0] in nodes.nodes else list(nodes.nodes)
 
 
+# -- fuzz -----------------------------------------------------------------------------------------------------
+_HUGE = (0, 1, 3, 7, 2**16, 2**31 - 1, 2**32 - 1)
+
+
+def _zero_stamp(msg: Any, rng: np.random.Generator) -> None:
+    msg.header.stamp.sec = int(rng.choice([0, -1, -(2**31)]))
+    msg.header.stamp.nanosec = 0
+
+
+def _cut_data(msg: Any, rng: np.random.Generator) -> None:
+    data = bytes(msg.data)
+    msg.data = data[: int(rng.integers(0, max(len(data), 1)))] if rng.random() < 0.7 else data + bytes(int(rng.integers(1, 999)))
+
+
+def _cloud_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
+    from sensor_msgs.msg import PointField
+
+    def dims(msg, rng):
+        setattr(msg, str(rng.choice(["height", "width", "point_step", "row_step"])), int(rng.choice(_HUGE)))
+
+    def field_type(msg, rng):
+        field = msg.fields[int(rng.integers(0, len(msg.fields)))]
+        field.datatype = int(rng.choice([0, 9, 200, 255]))
+
+    def field_place(msg, rng):
+        field = msg.fields[int(rng.integers(0, len(msg.fields)))]
+        if rng.random() < 0.5:
+            field.offset = int(rng.choice(_HUGE))
+        else:
+            field.count = int(rng.choice([0, 2**16, 2**31]))
+
+    def no_z(msg, rng):
+        msg.fields = [f for f in msg.fields if f.name != "z"]
+
+    def duplicate(msg, rng):
+        msg.fields = list(msg.fields) + [PointField(name="x", offset=0, datatype=8, count=1)]
+
+    return [dims, field_type, field_place, no_z, duplicate, _cut_data, _zero_stamp]
+
+
+def _image_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
+    def dims(msg, rng):
+        setattr(msg, str(rng.choice(["height", "width", "step"])), int(rng.choice(_HUGE)))
+
+    def encoding(msg, rng):
+        msg.encoding = str(rng.choice(["", "rgb9", "bayer_xyz8", "32FC9", "yuv422", "16UC3", "jpeg"]))
+
+    return [dims, encoding, _cut_data, _zero_stamp]
+
+
+def _camera_info_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
+    def k(msg, rng):
+        values = list(msg.k)
+        values[int(rng.choice([0, 2, 4, 5, 8]))] = float(rng.choice([np.nan, np.inf, -np.inf, 0.0, -1.0]))
+        msg.k = values
+
+    def distortion(msg, rng):
+        if rng.random() < 0.5:
+            msg.distortion_model = str(rng.choice(["", "fisheye9", "plumb_bobby"]))
+        else:
+            msg.d = [float(v) for v in rng.choice([np.nan, np.inf, 1e308], size=int(rng.integers(1, 15)))]
+
+    def size(msg, rng):
+        setattr(msg, str(rng.choice(["height", "width"])), int(rng.choice([0, 2**31 - 1, 2**32 - 1])))
+
+    def p(msg, rng):
+        values = list(msg.p)
+        values[int(rng.integers(0, 12))] = float(rng.choice([np.nan, np.inf]))
+        msg.p = values
+
+    return [k, distortion, size, p, _zero_stamp]
+
+
+def _odometry_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
+    def quaternion(msg, rng):
+        q = msg.pose.pose.orientation
+        setattr(q, str(rng.choice(["x", "y", "z", "w"])), float(rng.choice([np.nan, np.inf, 1e300])))
+        if rng.random() < 0.5:
+            q.x = q.y = q.z = q.w = 0.0
+
+    def position(msg, rng):
+        setattr(msg.pose.pose.position, str(rng.choice(["x", "y", "z"])), float(rng.choice([np.nan, np.inf, -np.inf])))
+
+    def frames(msg, rng):
+        if rng.random() < 0.5:
+            msg.header.frame_id = str(rng.choice(["", "map", "/odom", "odom ", "base_link"]))
+        else:
+            msg.child_frame_id = str(rng.choice(["", "base_footprint", "odom", "/base_link"]))
+
+    return [quaternion, position, frames, _zero_stamp]
+
+
+def _refused_by_nodes(topic: str) -> Callable[[Any], bool]:
+    """Whether the node taking ``topic`` refuses the message at its door (the converters and checks they call)."""
+    from weedseg_ros.core.transforms import require_frame
+    from weedseg_ros.errors import WeedsegError
+    from weedseg_ros.msgs.camera_info import camera_info_to_model
+    from weedseg_ros.msgs.geometry import odometry_to_matrix
+    from weedseg_ros.msgs.image import image_input
+    from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+    from weedseg_ros.nodes.base import header_stamp_ns
+
+    _, check_image, decode_image = image_input("raw")
+
+    def odometry(msg):
+        require_frame(msg.header.frame_id, "odom", "odometry")
+        require_frame(msg.child_frame_id or "", "base_link", "odometry child frame")
+        odometry_to_matrix(msg)
+
+    decode = {"/lidar/points": lambda m: cloud_to_array(m, keep_organized=True), "/odom": odometry,
+              "/camera/image_raw": lambda m: (check_image(m), decode_image(m)),
+              "/camera/camera_info": camera_info_to_model}[topic]
+
+    def refused(msg) -> bool:
+        try:
+            header_stamp_ns(msg)
+            decode(msg)
+        except (WeedsegError, ValueError, OverflowError):
+            return True
+        return False
+
+    return refused
+
+
+def fuzz_messages(bag: Path, count: int, seed: int = 14) -> list[tuple[str, Any]]:
+    """``count`` malformed messages for the graph's inputs, mutated (1-3 times) from the drive's own messages,
+    each taken through the wire format and refused by the node that takes it (:func:`_refused_by_nodes`)."""
+    import copy
+
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from weedseg_ros.bag import BagReader
+
+    rng = np.random.default_rng(seed)
+    mutations = {"/lidar/points": _cloud_mutations(), "/camera/image_raw": _image_mutations(),
+                 "/camera/camera_info": _camera_info_mutations(), "/odom": _odometry_mutations()}
+    with BagReader(bag) as reader:
+        bases = {t: [reader.decode(m) for m in reader.messages([t])][:5] for t in mutations}
+    refused = {t: _refused_by_nodes(t) for t in mutations}
+    topics = list(mutations)
+    out: list[tuple[str, Any]] = []
+    attempts = 0
+    while len(out) < count:
+        attempts += 1
+        if attempts > 20 * count:
+            raise RuntimeError(f"the mutator made only {len(out)} refused messages in {attempts} attempts")
+        topic = topics[len(out) % len(topics)]
+        msg = copy.deepcopy(bases[topic][int(rng.integers(0, len(bases[topic])))])
+        for _ in range(int(rng.integers(1, 4))):
+            mutations[topic][int(rng.integers(0, len(mutations[topic])))](msg, rng)
+        try:
+            wire = serialize_message(msg)
+        except Exception:  # noqa: BLE001 - a value rclpy cannot send (out of its type's range): not a message
+            continue
+        msg = deserialize_message(wire, type(msg))
+        if refused[topic](msg):
+            out.append((topic, wire))
+    return out
+
+
+_GRAPH_INPUT_OF = {"pose_corrector": ("/lidar/points",), "scan_integrator": ("/odom",),
+                   "colouriser": ("/odom", "/camera/image_raw", "/camera/camera_info")}
+
+
+def _books(probe: Probe, nodes: Sequence[str]) -> dict[str, dict[str, float]]:
+    """Per node: messages received on its graph inputs, processed, dropped by reason (diagnostics totals)."""
+    books = {}
+    for name in nodes:
+        received = probe.prefixed(name, "received since start ")
+        books[name] = {"received": sum(received.get(t, 0.0) for t in _GRAPH_INPUT_OF.get(name, ())),
+                       "processed": probe.value(name, "processed since start"),
+                       **{f"drop {k}": v for k, v in probe.prefixed(name, "drops ").items()}}
+    return books
+
+
+def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | None = None,
+               one_process: bool = False, per_second: float = 400.0) -> dict[str, Any]:
+    """The drive (first pass); ``count`` malformed messages published into the running graph; the drive again.
+    Goals: no process exits, no ``internal_error``, every fuzz message a node received dropped with a reason
+    and none processed, the drive after the fuzz classified within 2 scans of the first pass."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from weedseg_ros.bag import BagReader, message_class
+
+    garbage = fuzz_messages(drive.bag, count)
+    lo, hi = drive.scan_stamps[0], drive.scan_stamps[-1]
+    quiet = 4.0 / rate
+    with running_graph(drive, one_process) as (nodes, probe):
+        names = _node_names(nodes)
+        first = _pass(probe, drive.bag, rate, lo, hi, quiet)
+        time.sleep(2.5)  # a diagnostics period after the pass
+        before = _books(probe, names)
+        with BagReader(drive.bag) as reader:
+            types = {t: message_class(reader.topics[t]) for t in INPUT_TOPICS}
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        publishers = {t: probe.node.create_publisher(types[t], t, qos) for t in types}
+        time.sleep(2.0)  # discovery
+        started = time.monotonic()
+        for k, (topic, wire) in enumerate(garbage):
+            publishers[topic].publish(wire)
+            delay = started + (k + 1) / per_second - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        fuzz_s = time.monotonic() - started
+        time.sleep(4.0)  # the nodes work through their queues; then a diagnostics period
+        after = _books(probe, names)
+        for publisher in publishers.values():
+            probe.node.destroy_publisher(publisher)
+        second = _pass(probe, drive.bag, rate, lo, hi, quiet)
+        exited = nodes.exited()
+        internal = {n: probe.value(n, "drops internal_error") for n in names}
+    books = {}
+    for name in _GRAPH_INPUT_OF:
+        delta = {k: after[name].get(k, 0.0) - before[name].get(k, 0.0) for k in after[name]}
+        reasons = {k[5:]: int(v) for k, v in delta.items() if k.startswith("drop ") and v > 0 and k != "drop skipped_while_busy"}
+        books[name] = {"received": int(delta["received"]), "processed": int(delta["processed"]),
+                       "dropped": sum(reasons.values()), "reasons": reasons}
+    lost = {t.rsplit("/", 1)[-1]: first[t] - second[t] for t in probe.outputs}
+    figures = {"fuzz_messages": len(garbage), "fuzz_s": round(fuzz_s, 1), "per_node": books, "exited": exited,
+               "internal_errors": internal, "first_pass": {t.rsplit("/", 1)[-1]: n for t, n in first.items()},
+               "lost_after_fuzz": lost}
+    figures["ok"] = (not exited and not any(internal.values()) and all(v <= 2 for v in lost.values())
+                     and all(b["processed"] == 0 and b["dropped"] == b["received"] > 0 for b in books.values()))
+    return figures
+
+
+# -- overload and soak ----------------------------------------------------------------------------------------
+class _Looping:
+    """A looped replay in a thread, with the wall time each scan stamp was last published and the loop starts."""
+
+    def __init__(self, probe: Probe, bag: Path, rate: float) -> None:
+        self.published: dict[int, float] = {}
+        self.loop_starts: list[float] = []
+        self.scans = 0
+        self._last: int | None = None
+        self._stop = threading.Event()
+        self._stamps = _scan_stamp_of_log_time(bag)
+        self._thread = threading.Thread(target=replay, args=(probe, bag, rate),
+                                        kwargs={"loop": True, "stop": self._stop, "on_publish": self._on_publish},
+                                        daemon=True)
+
+    def _on_publish(self, message: Any) -> None:
+        if message.topic != LIDAR:
+            return
+        stamp = self._stamps[message.stamp_ns]
+        now = time.monotonic()
+        if self._last is None or stamp < self._last:
+            self.loop_starts.append(now)
+        self._last = stamp
+        self.published[stamp] = now
+        self.scans += 1
+
+    def __enter__(self) -> _Looping:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=60.0)
+
+
+def _scan_stamp_of_log_time(bag: Path) -> dict[int, int]:
+    from weedseg_ros.bag import BagReader
+    from weedseg_ros.msgs.time import stamp_to_ns
+
+    with BagReader(bag) as reader:
+        return {m.stamp_ns: stamp_to_ns(reader.decode(m).header.stamp) for m in reader.messages([LIDAR])}
+
+
+def _rss(nodes: NodeProcesses) -> dict[str, float]:
+    from weedseg_ros.tools.demo import process_usage
+
+    return {name: process_usage(process.pid)[1] for name, process in nodes.processes.items()}
+
+
+def _latencies(probe: Probe, looping: _Looping, since: float, topic: str = "/weedseg/classified") -> list[tuple[float, float]]:
+    """``(arrival, latency)`` of the outputs that arrived after ``since`` (latency from the scan's newest publication)."""
+    with probe.lock:
+        arrivals = [(a, s) for s, a in probe.stamps[topic] if a >= since]
+    return [(a, a - looping.published[s]) for a, s in arrivals if s in looping.published and looping.published[s] <= a]
+
+
+def _edge_books(probe: Probe, names: Sequence[str]) -> dict[str, dict[str, float]]:
+    """Per node: messages of the other weedseg nodes published to it, received, and skipped while busy."""
+    published: dict[str, float] = {}
+    for name in names:
+        for topic, n in probe.prefixed(name, "published since start ").items():
+            published[topic] = published.get(topic, 0.0) + n
+    books = {}
+    for name in names:
+        received = {t: n for t, n in probe.prefixed(name, "received since start ").items() if t.startswith("/weedseg/")}
+        skipped = probe.prefixed(name, "skipped since start ")
+        books[name] = {"published_to": sum(published.get(t, 0.0) for t in received), "received": sum(received.values()),
+                       "skipped_while_busy": sum(skipped.get(t, 0.0) for t in received)}
+    return books
+
+
+def check_overload(drive: Drive, seconds: float = 60.0, rate: float = 3.0, out: Path | None = None,
+                   one_process: bool = False, recovery_window_s: float = 15.0) -> dict[str, Any]:
+    """The drive at 1x (the baseline latency), then looped at ``rate`` for ``seconds``, then at 1x again.
+    Goals: no process exits; each process's RSS within 20 % of its value after the first overload loop; the
+    messages between the nodes all received or counted as skipped; the graph back at its 1x latency within 2 s
+    of the overload's end (recovery: from the switch to the first classified output from which on every
+    output from which on 90 % of the outputs have a latency within 1.5x the baseline's 90th percentile + 0.2 s,
+    as the baseline itself has by construction)."""
+    with running_graph(drive, one_process, None if out is None else out / "overload_logs") as (nodes, probe):
+        names = _node_names(nodes)
+        started = time.monotonic()
+        with _Looping(probe, drive.bag, 1.0) as baseline:
+            while len(baseline.loop_starts) < 2 and time.monotonic() - started < 120:
+                time.sleep(0.1)
+        time.sleep(2.0)
+        base = [lat for _, lat in _latencies(probe, baseline, started)]
+        bound = 1.5 * float(np.percentile(base, 90)) + 0.2 if base else float("nan")
+        rss_samples: list[tuple[float, dict[str, float]]] = []
+        rss_after_first: dict[str, float] | None = None
+        before = _books(probe, names)
+        overload_start = time.monotonic()
+        with _Looping(probe, drive.bag, rate) as loading:
+            while time.monotonic() - overload_start < seconds and not nodes.exited():
+                time.sleep(1.0)
+                rss = _rss(nodes)
+                rss_samples.append((time.monotonic() - overload_start, rss))
+                if rss_after_first is None and len(loading.loop_starts) >= 2:
+                    rss_after_first = rss
+            loops = len(loading.loop_starts)
+            scans_loaded = loading.scans
+        switch = time.monotonic()
+        with _Looping(probe, drive.bag, 1.0) as recovery:
+            time.sleep(recovery_window_s)
+        time.sleep(2.0)
+        after = _books(probe, names)
+        edges = _edge_books(probe, names)
+        exited = nodes.exited()
+        lat = _latencies(probe, recovery, switch)
+        recovered_at = None
+        for k, (arrival, latency) in enumerate(lat):
+            rest = [l2 <= bound for _, l2 in lat[k:]]
+            if latency <= bound and sum(rest) >= 0.9 * len(rest):
+                recovered_at = arrival - switch
+                break
+        tail = [a for a, _ in lat if recovered_at is not None and a - switch >= recovered_at]
+        rate_after = (len(tail) - 1) / (tail[-1] - tail[0]) if len(tail) > 2 else 0.0
+    last_rss = rss_samples[-1][1] if rss_samples else {}
+    first_rss = rss_after_first or (rss_samples[0][1] if rss_samples else {})
+    growth = {n: round(100.0 * (last_rss[n] - first_rss[n]) / first_rss[n], 1) for n in last_rss if first_rss.get(n)}
+    skipped = {n: {k[5:]: int(after[n].get(k, 0) - before[n].get(k, 0)) for k in after[n]
+                   if k.startswith("drop ") and after[n].get(k, 0) > before[n].get(k, 0)} for n in names}
+    uncounted = {n: int(b["published_to"] - b["received"] - b["skipped_while_busy"]) for n, b in edges.items()
+                 if b["published_to"]}
+    scan_period = float(np.median(np.diff(drive.scan_stamps))) / 1e9
+    figures = {"overload_s": round(time.monotonic() - overload_start - recovery_window_s - 2.0, 1), "rate": rate,
+               "loops": loops, "scans_published": scans_loaded, "exited": exited,
+               "rss_mib_after_first_loop": {n: round(v, 1) for n, v in first_rss.items()},
+               "rss_mib_end": {n: round(v, 1) for n, v in last_rss.items()}, "rss_growth_percent": growth,
+               "drops_during_overload": skipped, "uncounted_between_nodes": uncounted,
+               "baseline_latency_p90_s": round(float(np.percentile(base, 90)), 3) if base else None,
+               "latency_bound_s": round(bound, 3), "recovery_s": None if recovered_at is None else round(recovered_at, 2),
+               "classified_hz_after_recovery": round(rate_after, 2), "scan_hz": round(1.0 / scan_period, 2)}
+    figures["ok"] = (not exited and all(abs(g) <= 20.0 for g in growth.values()) and recovered_at is not None
+                     and recovered_at <= 2.0 and all(abs(u) <= 2 for u in uncounted.values()))
+    return figures
+
+
+def _slope_mib_per_min(samples: list[tuple[float, float]]) -> float:
+    t = np.array([s for s, _ in samples]) / 60.0
+    v = np.array([m for _, m in samples])
+    return float(np.polyfit(t, v, 1)[0]) if t.size >= 3 else float("nan")
+
+
+def check_soak(drive: Drive, seconds: float = 600.0, rate: float = 1.0, out: Path | None = None,
+               one_process: bool = False, sample_s: float = 5.0) -> dict[str, Any]:
+    """The drive looped at ``rate`` for ``seconds``: memory slope per process [MiB/min] after the first loop,
+    every ``queue *`` the nodes report (largest value in the first and in the last third), and the diagnostics
+    that were not OK outside the loop points (1 s before to 5 s after a loop starts)."""
+    with running_graph(drive, one_process, None if out is None else out / "soak_logs") as (nodes, probe):
+        names = _node_names(nodes)
+        rss: dict[str, list[tuple[float, float]]] = {}
+        queues: dict[str, list[tuple[float, float]]] = {}
+        start = time.monotonic()
+        with _Looping(probe, drive.bag, rate) as looping:
+            while time.monotonic() - start < seconds and not nodes.exited():
+                time.sleep(sample_s)
+                now = time.monotonic() - start
+                if len(looping.loop_starts) >= 2:
+                    for name, value in _rss(nodes).items():
+                        rss.setdefault(name, []).append((now, value))
+                for name in names:
+                    for queue, value in probe.prefixed(name, "queue ").items():
+                        queues.setdefault(f"{name}.{queue}", []).append((now, value))
+            loop_starts = list(looping.loop_starts)
+            scans = looping.scans
+        exited = nodes.exited()
+        with probe.lock:
+            levels = [entry for entry in probe.levels if start <= entry[0]]
+    outside = [(round(t - start, 1), n, lvl, msg) for t, n, lvl, msg in levels
+               if lvl != 0 and not any(-1.0 <= t - loop <= 5.0 for loop in loop_starts)]
+    third = seconds / 3.0
+    queue_growth = {}
+    for name, samples in queues.items():
+        early = [v for t, v in samples if t <= third]
+        late = [v for t, v in samples if t >= 2 * third]
+        if early and late:
+            queue_growth[name] = (max(early), max(late))
+    growing = {n: v for n, v in queue_growth.items() if v[1] > max(1.2 * v[0], v[0] + 2)}
+    slopes = {n: round(_slope_mib_per_min(v), 3) for n, v in rss.items()}
+    figures = {"soak_s": round(time.monotonic() - start, 1), "rate": rate, "loops": len(loop_starts), "scans": scans,
+               "exited": exited, "rss_mib_first": {n: round(v[0][1], 1) for n, v in rss.items() if v},
+               "rss_mib_last": {n: round(v[-1][1], 1) for n, v in rss.items() if v}, "rss_slope_mib_per_min": slopes,
+               "queues_max_first_last_third": queue_growth, "queues_growing": growing,
+               "statuses": len(levels), "not_ok_outside_loop_points": len(outside), "not_ok_examples": outside[:5]}
+    figures["ok"] = not exited and not growing and not outside and all(abs(v) < 1.0 for v in slopes.values())
+    return figures
+
+
 # -- shutdown ---------------------------------------------------------------------------------------------
 _TRACEBACK = ("Traceback (most recent call last)", "RCLError", "Exception in thread")
 
@@ -375,7 +790,8 @@ def check_shutdown(drive: Drive, rounds: int = 10, rate: float = 0.5, out: Path 
 
 
 # -- command line -----------------------------------------------------------------------------------------
-CHECKS: dict[str, Callable[..., dict[str, Any]]] = {"clock-jump": check_clock_jump, "shutdown": check_shutdown}
+CHECKS: dict[str, Callable[..., dict[str, Any]]] = {"clock-jump": check_clock_jump, "shutdown": check_shutdown,
+                                                   "fuzz": check_fuzz, "overload": check_overload, "soak": check_soak}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -384,13 +800,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("checks", nargs="+", choices=[*CHECKS, "all"])
     parser.add_argument("--out", type=Path, default=Path("longday_out"), help="drive, model and logs")
     parser.add_argument("--rounds", type=int, default=10, help="shutdown: stops of each kind of graph")
+    parser.add_argument("--count", type=int, default=5000, help="fuzz: malformed messages")
+    parser.add_argument("--overload-seconds", type=float, default=60.0, help="overload: seconds at 3x")
+    parser.add_argument("--soak-seconds", type=float, default=600.0, help="soak: seconds at 1x")
     args = parser.parse_args(argv)
     drive = prepare_drive(args.out)
     names = list(CHECKS) if "all" in args.checks else args.checks
     ok = True
     for name in names:
         started = time.monotonic()
-        kwargs = {"rounds": args.rounds} if name == "shutdown" else {}
+        kwargs = {"shutdown": {"rounds": args.rounds}, "fuzz": {"count": args.count},
+                  "overload": {"seconds": args.overload_seconds}, "soak": {"seconds": args.soak_seconds}}.get(name, {})
         figures = CHECKS[name](drive, out=args.out, **kwargs)
         figures["wall_s"] = round(time.monotonic() - started, 1)
         print(f"{name}: {json.dumps(figures, default=float)}", flush=True)
