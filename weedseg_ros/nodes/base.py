@@ -36,6 +36,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import uninstall_signal_handlers
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from weedseg_ros.core.config import param, param_spec, validate
@@ -58,6 +59,7 @@ __all__ = [
     "WeedsegNode",
     "run_node",
     "run_nodes",
+    "spin_until_stopped",
     "header_stamp_ns",
     "require_frame",
 ]
@@ -362,12 +364,14 @@ class _Counts:
         self.drops: dict[str, int] = {}
         self.events: dict[str, int] = {}
         self.unmatched: dict[str, int] = {}
+        self.skipped: dict[str, int] = {}  # by input: messages its queue replaced while the node was busy
         self.processed = 0
         self.time_sum = 0.0
         self.time_max = 0.0
 
     def add(self, kind: str, key: str, count: int = 1) -> int:
-        """Count ``count`` under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events', 'unmatched')."""
+        """Count ``count`` under ``key`` in the ``kind`` table ('received', 'published', 'drops', 'events', 'unmatched',
+        'skipped')."""
         table = getattr(self, kind)
         table[key] = table.get(key, 0) + count
         return table[key]
@@ -381,6 +385,7 @@ class _Counts:
         copied = _Counts()
         copied.received, copied.published = dict(self.received), dict(self.published)
         copied.drops, copied.events, copied.unmatched = dict(self.drops), dict(self.events), dict(self.unmatched)
+        copied.skipped = dict(self.skipped)
         copied.processed, copied.time_sum, copied.time_max = self.processed, self.time_sum, self.time_max
         return copied
 
@@ -455,6 +460,10 @@ class NodeDiagnostics:
             self._window.add("received", name)
             self._total.add("received", name)
             self._last_input[name] = time.monotonic()
+
+    def skipped(self, name: str, count: int) -> None:
+        """Count ``count`` messages of input ``name`` its queue replaced by newer ones (also a drop, by reason)."""
+        self._count("skipped", name, count)
 
     def processed(self, seconds: float) -> None:
         """Count one successfully handled message and its processing time."""
@@ -548,6 +557,11 @@ class NodeDiagnostics:
         values += [KeyValue(key=f"events {reason}", value=str(n)) for reason, n in sorted(total.events.items())]
         values += [KeyValue(key=f"unmatched {reason}", value=str(n)) for reason, n in sorted(total.unmatched.items())]
         values += [KeyValue(key=f"published since start {t}", value=str(n)) for t, n in sorted(total.published.items())]
+        values += [KeyValue(key=f"received since start {name}", value=str(n)) for name, n in sorted(total.received.items())]
+        values += [KeyValue(key=f"skipped since start {name}", value=str(n)) for name, n in sorted(total.skipped.items())]
+        queue_lengths = getattr(self._node, "queue_lengths", None)
+        if callable(queue_lengths):
+            values += [KeyValue(key=f"queue {name}", value=str(n)) for name, n in sorted(queue_lengths().items())]
         return DiagnosticStatus(
             level=level,
             name=f"weedseg_ros: {self._node.get_fully_qualified_name()}",
@@ -602,15 +616,15 @@ class WeedsegNode(Node):
 
         Topics are relative, so ``__ns`` namespaces the graph; diagnostics name an input by the topic it
         resolves to (namespace and remapping applied), the name ``ros2 topic list`` shows.  A ``heavy`` input
-        keeps only the newest message while the node is busy (queue depth 1) when ``qos.newest_only`` is set;
-        the messages it skips are counted from the gaps in the publisher's sequence numbers (one publisher
-        per heavy input is assumed: another one restarts the count).
+        keeps only the newest message while the node is busy (queue depth 1) when ``qos.newest_only`` is set.
+        On every input the messages the queue replaced by newer ones (a busy node: a full queue of depth 1
+        or ``qos.*depth``) are counted as ``skipped_while_busy`` from the gaps in the publisher's sequence
+        numbers (one publisher per input is assumed: a new one restarts the count).
         """
         name = self.resolve_topic_name(topic)
-        guarded = self.guarded(name, callback)
+        guarded = self._counting_skips(name, self.guarded(name, callback))
         if heavy and self.qos_config.newest_only:
             qos = QoSProfile(history=qos.history, depth=1, reliability=qos.reliability, durability=qos.durability)
-            guarded = self._counting_skips(name, guarded)
         subscription = self.create_subscription(msg_type, topic, guarded, qos)
         if expected:
             self.diagnostics.expect_input(name)
@@ -621,7 +635,8 @@ class WeedsegNode(Node):
 
         A :class:`WeedsegError` means the message is bad: it is dropped, counted under :func:`drop_reason` and
         logged throttled.  An rclpy ``InvalidHandle`` while the node or its context is being destroyed (a
-        publisher gone under a running callback: Ctrl-C) is the node stopping, not a bug.  Any other exception
+        publisher gone under a running callback: Ctrl-C), or an ``RCLError`` once the context is shut down (a
+        publish after SIGINT/SIGTERM), is the node stopping, not a bug.  Any other exception
         is a bug: it is logged with its traceback and counted as ``internal_error``.  None propagates, so the
         executor keeps spinning.
         """
@@ -633,8 +648,9 @@ class WeedsegNode(Node):
                 callback(msg)
             except WeedsegError as err:
                 self.diagnostics.drop(drop_reason(err), f"{input_name}: {err}")
-            except _rclpy.InvalidHandle as err:
-                if self._stopping():  # a publisher destroyed under a running callback by the node's teardown
+            except (_rclpy.InvalidHandle, _rclpy.RCLError) as err:
+                # a publisher destroyed, or its context shut down (SIGINT/SIGTERM), under a running callback
+                if self._stopping():
                     self.get_logger().debug(f"{input_name}: not published, the node is shutting down")
                 else:
                     self.diagnostics.internal_error(input_name, err)
@@ -646,7 +662,7 @@ class WeedsegNode(Node):
         return wrapper
 
     def _counting_skips(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any, Any], None]:
-        """``callback`` behind a counter of the messages a depth-1 queue replaced by newer ones."""
+        """``callback`` behind a counter of the messages the queue replaced by newer ones."""
         last: list[int | None] = [None]
 
         def with_info(msg: Any, info: Any) -> None:
@@ -655,6 +671,7 @@ class WeedsegNode(Node):
                 previous, last[0] = last[0], sequence
                 if previous is not None and sequence > previous + 1:
                     skipped = sequence - previous - 1
+                    self.diagnostics.skipped(input_name, skipped)
                     self.diagnostics.drop("skipped_while_busy", f"{input_name}: {skipped} older message(s) replaced "
                                           "by a newer one while the node was busy", count=skipped)
             callback(msg)
@@ -670,6 +687,12 @@ class WeedsegNode(Node):
                 return False
         except _rclpy.InvalidHandle:
             return True
+
+    def queue_lengths(self) -> dict[str, int]:
+        """What the node holds between messages, by name (``queue <name>`` in its diagnostics): its stage's
+        :meth:`queue_lengths` (nodes with queues of their own add them)."""
+        stage = getattr(self, "stage", None)
+        return dict(stage.queue_lengths()) if stage is not None and hasattr(stage, "queue_lengths") else {}
 
     def odometry_pose(self, msg: Any) -> tuple[int, Any]:
         """``(stamp_ns, T_odom_base)`` of an Odometry message, checked to be ``odom_frame -> base_frame``.
@@ -732,6 +755,19 @@ def _parse_command_line(args: Sequence[str] | None, program: str, description: s
     return argv
 
 
+def spin_until_stopped(executor: Any) -> None:
+    """``executor.spin()`` until it is shut down or its context is (SIGINT / SIGTERM: rclpy's signal handler
+    shuts the context down from a thread of its own).  An ``RCLError`` raised because the context became
+    invalid while the executor was building its wait set is that stop too; with a valid context it is raised."""
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+    except _rclpy.RCLError:
+        if executor.context.ok():
+            raise
+
+
 def run_nodes(
     node_factories: Iterable[Callable[[], Node]],
     args: Sequence[str] | None = None,
@@ -783,8 +819,8 @@ def run_nodes(
                 node.log_ready()
             executor.add_node(node)
         try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
+            spin_until_stopped(executor)
+        except KeyboardInterrupt:
             pass
         return 0
     finally:
@@ -793,6 +829,7 @@ def run_nodes(
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        uninstall_signal_handlers()  # rclpy.shutdown() would; try_shutdown() leaves its signal thread running
 
 
 def run_node(node_class: Callable[[], Node], args: Sequence[str] | None = None) -> int:
