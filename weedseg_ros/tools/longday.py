@@ -729,7 +729,9 @@ def check_soak(drive: Drive, seconds: float = 600.0, rate: float = 1.0, out: Pat
                "exited": exited, "rss_mib_first": {n: round(v[0][1], 1) for n, v in rss.items() if v},
                "rss_mib_last": {n: round(v[-1][1], 1) for n, v in rss.items() if v}, "rss_slope_mib_per_min": slopes,
                "queues_max_first_last_third": queue_growth, "queues_growing": growing,
-               "statuses": len(levels), "not_ok_outside_loop_points": len(outside), "not_ok_examples": outside[:5]}
+               "statuses": len(levels), "not_ok_total": sum(1 for entry in levels if entry[2] != 0),
+               "loop_windows_cover_percent": round(min(100.0, 100.0 * 6.0 * len(loop_starts) / max(seconds, 1e-9)), 1),
+               "not_ok_outside_loop_points": len(outside), "not_ok_examples": outside[:5]}
     figures["ok"] = not exited and not growing and not outside and all(abs(v) < 1.0 for v in slopes.values())
     return figures
 
