@@ -78,7 +78,7 @@ def run_graphs(test_bag: Path, model: Path, out: Path, rates: list[float]) -> li
             name = "weedseg_all" if one_process else "five processes"
             log_dir = out / f"{'all' if one_process else 'five'}_{rate}"
             log_dir.mkdir(parents=True, exist_ok=True)
-            result = demo.run_graph(args, log_dir, test_bag, model, one_process=one_process)
+            result = demo.run_graph(args, log_dir, test_bag, model, one_process=one_process, overlay=False)
             figures = graph_figures(result)
             rows.append((name, rate, figures))
             lat = figures["latency_ms"]

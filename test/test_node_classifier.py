@@ -270,3 +270,21 @@ def test_observations_are_fused_into_the_coloured_buffer_which_is_what_is_publis
         assert not any(name.startswith("f_") for name in second.dtype.names)
     finally:
         harness.close()
+
+
+def test_the_overlay_is_drawn_only_while_someone_watches_it(context, model_path):
+    node = ClassifierNode(context=context, parameter_overrides=overrides(model_path))
+    harness = Harness(context, node)
+    try:
+        classified = harness.collect("/weedseg/classified", PointCloud2)
+        harness.publish("/weedseg/features", feature_cloud(T0))
+        assert harness.spin_until(lambda: classified)
+        assert len(node.pairs) == 0  # nobody subscribes /weedseg/overlay: the classified cloud waits for no image
+        overlay = harness.collect("/weedseg/overlay", Image)
+        assert harness.spin_until(lambda: node.pub_overlay.get_subscription_count() > 0)
+        harness.publish("/weedseg/features", feature_cloud(T0 + 1000))
+        harness.publish("/weedseg/coloured/image", array_to_image(np.full((12, 24, 3), 40, np.uint8), "bgr8",
+                                                                  "camera_optical", T0 + 1000))
+        assert harness.spin_until(lambda: overlay)
+    finally:
+        harness.close()

@@ -18,7 +18,7 @@ trained on, feature clouds are dropped (``feature_mismatch``) and the mismatch i
   and every other field of the coloured buffer (the feature fields of this frame's observations with
   ``keep_features``);
 * ``/weedseg/overlay`` (Image rgb8): classified points with a pixel (``u``, ``v``) drawn in class colours into
-  the same-stamp camera image.
+  the same-stamp camera image, while someone subscribes to it (drawing costs the classifier a fifth of its time).
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ class ClassifierNode(WeedsegNode):
     def _classify(self, stamp_ns: int, features: Any, buffer: Any, frame_id: str) -> None:
         classified, _ = self.stage.classify(features, buffer, stamp_ns)
         self.publish(self.pub_classified, array_to_cloud(classified, frame_id, stamp_ns))
-        if self.config.publish_overlay:
+        if self.config.publish_overlay and self.pub_overlay.get_subscription_count() > 0:  # drawn when watched
             self._pair(CLASSIFIED, stamp_ns, classified)
 
     def on_image(self, msg: Image) -> None:

@@ -147,14 +147,15 @@ class ClassifiedCollector:
                 self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
 
 
-def _subscribe(node: Any, collector: ClassifiedCollector) -> None:
+def _subscribe(node: Any, collector: ClassifiedCollector, overlay: bool = True) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image, PointCloud2
 
     reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(PointCloud2, "/weedseg/classified", collector.on_classified, reliable)
-    node.create_subscription(Image, "/weedseg/overlay", collector.on_overlay, QoSProfile(depth=5))
+    if overlay:  # the classifier draws it only while someone subscribes
+        node.create_subscription(Image, "/weedseg/overlay", collector.on_overlay, QoSProfile(depth=5))
     node.create_subscription(DiagnosticArray, "/diagnostics", collector.on_diagnostics, QoSProfile(depth=50))
 
 
@@ -174,9 +175,10 @@ def process_usage(pid: int) -> tuple[float, float]:
 
 
 def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: Path, *,
-              one_process: bool = False) -> dict[str, Any]:
+              one_process: bool = False, overlay: bool = True) -> dict[str, Any]:
     """The node processes (one per graph node, or ``weedseg_all`` with ``one_process``), the test drive replayed into them at
-    :func:`replay_rate`; what arrived and when, and each process's CPU seconds over the replay and resident memory."""
+    :func:`replay_rate`; what arrived and when, and each process's CPU seconds over the replay and resident memory.
+    ``overlay``: also subscribe the overlay image (for the report), as an operator watching it would."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -195,7 +197,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     node = rclpy.create_node("weedseg_demo_manipulator", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    _subscribe(node, collector)
+    _subscribe(node, collector, overlay)
     spinning = threading.Event()
     spinning.set()
 
