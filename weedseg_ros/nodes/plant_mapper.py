@@ -102,7 +102,8 @@ class PlantMapperNode(WeedsegNode):
         self.pub_targets = self.create_publisher(PoseArray, "weedseg/weed_targets", qos)
         self.pub_markers = self.create_publisher(MarkerArray, "weedseg/plants/markers", qos) if self.config.publish_markers else None
         self.pub_map = self.create_publisher(PointCloud2, "weedseg/map", qos)
-        self.subscribe(PointCloud2, "weedseg/classified", self.on_classified, qos)
+        # heavy: each classified cloud carries every point's newest label, so while busy the newest supersedes
+        self.subscribe(PointCloud2, "weedseg/classified", self.on_classified, qos, heavy=True)
         self._map_changed = False
         self.map_timer = self.create_timer(self.config.map_period, self.publish_map)
 
