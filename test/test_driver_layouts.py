@@ -236,9 +236,11 @@ def test_an_ouster_recording_through_the_real_nodes_integrates_as_offline(drive:
     list(run_recording(bag, graph=graph))
     assert len(offline) >= 10 and graph.drops == {}
 
-    lidar_to_base = GraphParameters.from_files(recording_param_files(bag)).node("pose_corrector")["lidar_to_base"]
+    params = GraphParameters.from_files(recording_param_files(bag))
+    lidar_to_base = params.node("pose_corrector")["lidar_to_base"]
     pose = PoseCorrectorNode(context=context, parameter_overrides=[Parameter("lidar_to_base", value=list(lidar_to_base))])
-    integrator = ScanIntegratorNode(context=context)
+    window = {name: params.node("scan_integrator")[name] for name in ("x_min", "x_max", "y_min", "y_max")}
+    integrator = ScanIntegratorNode(context=context, parameter_overrides=[Parameter(n, value=v) for n, v in window.items()])
     harness = Harness(context, pose, integrator)
     try:
         integrated = harness.collect("/weedseg/integrated", PointCloud2)

@@ -16,11 +16,13 @@ def drive(tmp_path_factory) -> longday.Drive:
 
 
 def test_sigint_and_sigterm_stop_every_executable_cleanly_under_traffic(drive: longday.Drive, tmp_path: Path):
-    """weedseg_all and the five node processes, stopped 3 times each (SIGINT and SIGTERM) while a drive is
-    replayed into them: exit 0, no traceback in their output, within 5 s."""
+    """weedseg_all and every node process, stopped 3 times each (SIGINT and SIGTERM) while a drive is replayed
+    into them: exit 0, no traceback in their output, within 5 s."""
+    from weedseg_ros.tools.graph import GRAPH_NODES
+
     figures = longday.check_shutdown(drive, rounds=3, out=tmp_path)
     print(figures)
-    assert figures["stops"] == 18 and figures["failures"] == 0, figures
+    assert figures["stops"] == 3 * (len(GRAPH_NODES) + 1) and figures["failures"] == 0, figures
     assert figures["exit_s_max"] <= 5.0, figures
 
 
