@@ -234,6 +234,7 @@
     map_period: 1.0  # period of /weedseg/map [s] (in [0.05, 3600.0])
     publish_markers: true  # publish /weedseg/plants/markers for RViz
     voxel_size: 0.015  # edge of the map's voxels [m] (in [0.005, 0.1])
+    update_period: 0.2  # a classified cloud stamped less than this after the last one used is passed over: its points come again in the next clouds with their newest labels (a point stays in the buffer ~1 s) [s]; 0 = every cloud (in [0.0, 10.0])
     window_radius: 4.0  # voxels farther than this from the newest cloud's centre (ground plane) are forgotten [m] (in [0.2, 1000.0])
     forget_after: 60.0  # voxels without new evidence for this long are forgotten [s] (in [0.1, 86400.0])
     max_voxels: 400000  # at most this many voxels are kept (the most recently updated) (in [100, 50000000])

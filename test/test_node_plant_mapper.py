@@ -20,7 +20,8 @@ from weedseg_ros.tools.runner import GraphParameters, OfflineGraph
 
 T0 = 1_700_000_000_000_000_000
 S = 1_000_000_000
-PARAMS = [Parameter("voxel_size", value=0.01), Parameter("link_distance", value=0.02), Parameter("map_period", value=0.1)]
+PARAMS = [Parameter("voxel_size", value=0.01), Parameter("link_distance", value=0.02), Parameter("map_period", value=0.1),
+          Parameter("update_period", value=0.0)]
 
 
 def scene(k: int) -> np.ndarray:
@@ -40,7 +41,7 @@ def test_publishes_plants_targets_markers_and_map_equal_to_the_core(context):
         targets = harness.collect("/weedseg/weed_targets", PoseArray)
         markers = harness.collect("/weedseg/plants/markers", MarkerArray)
         maps = harness.collect("/weedseg/map", PointCloud2)
-        core = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02))
+        core = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, update_period=0.0))
         for k in range(3):
             harness.publish("/weedseg/classified", array_to_cloud(scene(k), "odom", T0 + k * S // 10))
             expected = core.update(scene(k), T0 + k * S // 10)

@@ -37,7 +37,7 @@ def disc(cx, cy, radius, z=0.02, step=VS) -> np.ndarray:
 
 
 def config(**changes) -> PlantMapConfig:
-    base = dict(voxel_size=VS, link_distance=0.02, min_plant_voxels=3, min_target_confidence=0.5)
+    base = dict(voxel_size=VS, link_distance=0.02, min_plant_voxels=3, min_target_confidence=0.5, update_period=0.0)
     base.update(changes)
     return PlantMapConfig(**base)
 
@@ -291,3 +291,16 @@ def test_plants_cloud_has_the_published_fields_in_seconds():
     assert rows.dtype.names == ("x", "y", "z", "radius", "height", "label", "confidence", "id", "n_points",
                                 "first_seen", "last_seen", "treatable", "distance_to_crop")
     assert rows["first_seen"][0] == pytest.approx(T0 / 1e9)
+
+
+def test_clouds_within_the_update_period_are_passed_over() -> None:
+    """Each classified cloud carries every point's newest label: the map uses one every update_period."""
+    m = PlantMap(config(update_period=0.2))
+    used = []
+    for k in range(10):  # 10 Hz for 1 s: the clouds of 0, 0.2, 0.4, 0.6 and 0.8 s are used
+        m.update(cloud([[0.105, 0.205, 0.005]], CROP, 0.8), T0 + k * S // 10)
+        used.append(m.updated)
+    assert used == [True, False] * 5
+    assert m.voxels()["n_obs"][0] == 5
+    with pytest.raises(InputRejected):  # an older stamp is still refused, not passed over
+        m.update(cloud([[0.105, 0.205, 0.005]], CROP, 0.8), T0)

@@ -91,6 +91,10 @@ class PlantMapConfig:
     """The fused voxel map, plant clustering, ids and crop protection of the plant mapper."""
 
     voxel_size: float = param(0.015, "edge of the map's voxels [m]", min=0.005, max=0.1)
+    update_period: float = param(
+        0.2, "a classified cloud stamped less than this after the last one used is passed over: its points come "
+        "again in the next clouds with their newest labels (a point stays in the buffer ~1 s) [s]; 0 = every cloud",
+        min=0.0, max=10.0)
     window_radius: float = param(
         4.0, "voxels farther than this from the newest cloud's centre (ground plane) are forgotten [m]", min=0.2, max=1000.0)
     forget_after: float = param(60.0, "voxels without new evidence for this long are forgotten [s]", min=0.1, max=86400.0)
@@ -190,6 +194,7 @@ class PlantMap:
         self._records = _Contributions.empty()
         self._tracks = np.zeros(0, PLANT_DTYPE)  # last position of every open id; last_seen = last matched
         self.newest_ns: int | None = None
+        self.updated = False  # whether the last update() used its cloud
         self.plants = np.zeros(0, PLANT_DTYPE)
 
     @property
@@ -250,15 +255,21 @@ class PlantMap:
             self.reset()
 
     def update(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
-        """Add one classified cloud (odom) stamped ``stamp_ns``; the plants after it.
+        """Add one classified cloud (odom) stamped ``stamp_ns``; the plants after it.  A cloud within
+        ``update_period`` of the last one used is passed over (``updated`` False; the plants are unchanged).
 
         Raises :class:`PointCloudFormatError` for a cloud without coordinates, ``label`` or ``confidence`` (or
         with repeated ``point_id``), :class:`InputRejected` for an out-of-order stamp or unmappable points; the
         map is unchanged then.
         """
         stamp_ns = int(stamp_ns)
-        new = self._contributions(cloud)
         self._check_stamp(stamp_ns)
+        period_ns = int(round(self.config.update_period * 1e9))
+        if self.newest_ns is not None and stamp_ns - self.newest_ns < period_ns:
+            self.updated = False
+            return self.plants
+        new = self._contributions(cloud)
+        self.updated = True
         old = _Contributions.empty()
         if new.point_id is not None:
             # ``cloud`` may hold ids that do not count now (unobserved): their earlier contribution goes as well

@@ -112,6 +112,9 @@ class PlantMapperNode(WeedsegNode):
         require_frame(msg.header.frame_id, frame, "classified cloud")
         stamp_ns = header_stamp_ns(msg, "classified cloud")
         plants = self.plant_map.update(cloud_to_array(msg), stamp_ns)
+        if not self.plant_map.updated:  # within update_period of the last cloud used: its points come again
+            self.diagnostics.unmatched("classified_passed_over", "a classified cloud within update_period")
+            return
         self._map_changed = True
         self.publish(self.pub_plants, array_to_cloud(plants_cloud(plants), frame, stamp_ns))
         self.publish(self.pub_targets, weed_targets(plants, frame, stamp_ns))
