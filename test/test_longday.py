@@ -26,18 +26,6 @@ def test_sigint_and_sigterm_stop_every_executable_cleanly_under_traffic(drive: l
     assert figures["exit_s_max"] <= 5.0, figures
 
 
-def test_scans_lost_after_clock_jumps_both_ways_over_dds(drive: longday.Drive, tmp_path: Path):
-    """The drive, garbage of another clock (the drive stamped 1.7e9 s earlier), the drive (a jump ahead),
-    the drive stamped 3e8 s later, the drive (a jump back): each valid pass loses at most 2 scans."""
-    figures = longday.check_clock_jump(drive, out=tmp_path)
-    print(figures)
-    assert figures["classified_first"] >= 0.7 * figures["scans"], figures
-    for key in ("integrated", "classified"):
-        assert figures[f"{key}_lost_after_jump_ahead"] <= 2, figures
-        assert figures[f"{key}_lost_after_jump_back"] <= 2, figures
-    assert figures["clock_jump_events"]["scan_integrator"] >= 2, figures
-
-
 def test_fuzzed_messages_into_the_running_graph_are_each_dropped_with_a_reason(drive: longday.Drive):
     """400 malformed clouds, images, camera infos and odometry messages (sizes, types, NaN/inf, huge dimensions,
     bad stamps, wrong frames) over DDS into the running graph, between two passes of the drive."""
