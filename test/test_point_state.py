@@ -243,3 +243,20 @@ def test_seen_points_keep_what_an_earlier_image_saw_while_it_is_in_the_buffer() 
     assert not seen.update(ids(2), np.array([False])).any()
     with pytest.raises(PointCloudFormatError):
         seen.update(ids(1, 2), np.array([True]))
+
+
+def test_keep_features_puts_this_frames_observations_on_their_buffer_rows() -> None:
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False))
+    features = FeatureStage(extractor)
+    classification = ClassificationStage(colour_model(), ClassificationConfig(keep_features=True),
+                                         SmoothingConfig(component_radius=0.0))
+    u = np.full(6, 100.0, np.float32)
+    u[:3] = np.nan  # points 5, 4, 3 are not in this image
+    buffer = coloured_buffer(np.array([5, 4, 3, 2, 1, 0], np.uint32), u, np.full(6, 100.0, np.float32),
+                             np.tile([[40, 200, 40]], (6, 1)).astype(np.uint8))
+    observed = features.process(buffer, None, 1 * S)
+    classified, _ = classification.classify(observed, buffer, 1 * S)
+    exg = classified["f_colour_exg"]
+    assert np.all(np.isnan(exg[:3])) and np.all(np.isfinite(exg[3:]))
+    order = np.argsort(observed["point_id"])
+    np.testing.assert_array_equal(exg[3:][::-1], observed["f_colour_exg"][order])

@@ -57,6 +57,7 @@ from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.labels import CROP, UNKNOWN, WEED
 from weedseg_ros.core.odometry import CLOCK_JUMP_NS
+from weedseg_ros.core.point_state import lookup_ids
 from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError
 
 __all__ = ["PlantMapConfig", "PlantMap", "PLANT_DTYPE", "VOXEL_DTYPE", "plants_cloud", "treatable_weeds",
@@ -274,11 +275,8 @@ class PlantMap:
         if new.point_id is not None:
             # ``cloud`` may hold ids that do not count now (unobserved): their earlier contribution goes as well
             all_ids = np.asarray(cloud.reshape(-1)["point_id"]).astype(np.uint32)
-            rec_ids = self._records.point_id
-            pos = np.searchsorted(rec_ids, all_ids)
-            pos_c = np.minimum(pos, max(rec_ids.size - 1, 0))
-            found = (pos < rec_ids.size) & (rec_ids[pos_c] == all_ids) if rec_ids.size else np.zeros(all_ids.size, bool)
-            old = self._records.take(pos_c[found])
+            found, position = lookup_ids(self._records.point_id, all_ids)
+            old = self._records.take(position[found])
             self._records = new
         elif self._records.keys.size:
             self._records = _Contributions.empty()  # a cloud without ids: nothing is replaced any more

@@ -46,6 +46,7 @@ __all__ = [
     "SeenPoints",
     "LabelFusion",
     "pixel_margin",
+    "lookup_ids",
     "point_ids",
 ]
 
@@ -97,19 +98,14 @@ def pixel_margin(u: np.ndarray, v: np.ndarray, visible: np.ndarray, width: int, 
     return np.where(np.asarray(visible, bool) & np.isfinite(margin), margin, np.float32(np.nan)).astype(np.float32)
 
 
-def _lookup(known_ids: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(found, position)``: whether each of ``ids`` is in the sorted ``known_ids`` and where."""
+def lookup_ids(known_ids: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(found, position)``: whether each of ``ids`` is in the sorted ``known_ids`` and where (``position`` is
+    only meaningful where ``found``)."""
     if known_ids.size == 0:
         return np.zeros(ids.shape[0], bool), np.zeros(ids.shape[0], np.intp)
     position = np.searchsorted(known_ids, ids)
     clipped = np.minimum(position, known_ids.size - 1)
     return known_ids[clipped] == ids, clipped
-
-
-def _sorted_unique(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted ids and, for each input row, the index of its id in them (repeated ids share one entry)."""
-    unique, inverse = np.unique(ids, return_inverse=True)
-    return unique, inverse.reshape(-1)
 
 
 class SeenPoints:
@@ -136,7 +132,7 @@ class SeenPoints:
         visible = np.asarray(visible, bool).reshape(-1)
         if visible.shape != ids.shape:
             raise PointCloudFormatError(f"{ids.size} point ids but {visible.size} visibility flags")
-        found, _ = _lookup(self._ids, ids)
+        found, _ = lookup_ids(self._ids, ids)
         seen = found | visible
         self._ids = np.unique(ids[seen])
         return seen
@@ -168,7 +164,7 @@ class ObservationTracker:
         if margin.shape != ids.shape:
             raise PointCloudFormatError(f"{ids.size} point ids but {margin.size} margins")
         cfg = self.config
-        found, position = _lookup(self._ids, ids)
+        found, position = lookup_ids(self._ids, ids)
         best = np.full(ids.size, np.nan, np.float32)
         best[found] = self._best[position[found]]
         with np.errstate(invalid="ignore"):
@@ -178,7 +174,8 @@ class ObservationTracker:
                 else np.zeros(ids.size, bool)
         observed = first | better
         best = np.where(observed, margin, best)
-        unique, inverse = _sorted_unique(ids)
+        unique, inverse = np.unique(ids, return_inverse=True)  # a repeated id has one entry
+        inverse = inverse.reshape(-1)
         kept = np.full(unique.size, np.nan, np.float32)
         with np.errstate(invalid="ignore"):  # a repeated id keeps its best margin
             np.fmax.at(kept, inverse, best)
@@ -223,7 +220,7 @@ class LabelFusion:
             self._ids = merged[order]
             self._evidence = np.concatenate([self._evidence, np.zeros((new_ids.size, FUSED_CLASSES.size), np.float32)])[order]
             self._n_obs = np.concatenate([self._n_obs, np.zeros(new_ids.size, np.uint16)])[order]
-        _, position = _lookup(self._ids, ids)
+        _, position = lookup_ids(self._ids, ids)
         np.add.at(self._evidence, (position, column), confidence)
         counts = np.bincount(position, minlength=self._ids.size)
         self._n_obs = np.minimum(self._n_obs.astype(np.int64) + counts, _N_OBS_MAX).astype(np.uint16)
@@ -232,7 +229,7 @@ class LabelFusion:
         """``(labels uint8, confidence float32, n_obs uint16)`` for the buffer's ``ids``; the state then holds
         only the points of ``ids`` (the others left the buffer)."""
         ids = np.asarray(ids, np.uint32).reshape(-1)
-        found, position = _lookup(self._ids, ids)
+        found, position = lookup_ids(self._ids, ids)
         n = ids.size
         labels = np.full(n, UNKNOWN, np.uint8)
         confidence = np.zeros(n, np.float32)

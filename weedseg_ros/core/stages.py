@@ -45,6 +45,7 @@ from weedseg_ros.core.point_state import (
     ObservationConfig,
     ObservationTracker,
     SeenPoints,
+    lookup_ids,
     pixel_margin,
     point_ids,
 )
@@ -933,9 +934,7 @@ class ClassificationStage:
                            buffer_ids: np.ndarray) -> dict[str, np.ndarray]:
         """The observations' feature columns on the buffer's rows (NaN for points not observed now)."""
         order = np.argsort(observation_ids, kind="stable")
-        sorted_ids = observation_ids[order]
-        position = np.minimum(np.searchsorted(sorted_ids, buffer_ids), max(sorted_ids.size - 1, 0))
-        found = sorted_ids[position] == buffer_ids if sorted_ids.size else np.zeros(buffer_ids.size, bool)
+        found, position = lookup_ids(observation_ids[order], buffer_ids)
         flat = features.reshape(-1)
         out = {}
         for name in self.feature_names:
