@@ -636,6 +636,7 @@ def check_overload(drive: Drive, seconds: float = 60.0, rate: float = 3.0, out: 
         rss_samples: list[tuple[float, dict[str, float]]] = []
         rss_after_first: dict[str, float] | None = None
         before = _books(probe, names)
+        edges_before = _edge_books(probe, names)
         overload_start = time.monotonic()
         with _Looping(probe, drive.bag, rate) as loading:
             while time.monotonic() - overload_start < seconds and not nodes.exited():
@@ -667,8 +668,10 @@ def check_overload(drive: Drive, seconds: float = 60.0, rate: float = 3.0, out: 
     growth = {n: round(100.0 * (last_rss[n] - first_rss[n]) / first_rss[n], 1) for n in last_rss if first_rss.get(n)}
     skipped = {n: {k[5:]: int(after[n].get(k, 0) - before[n].get(k, 0)) for k in after[n]
                    if k.startswith("drop ") and after[n].get(k, 0) > before[n].get(k, 0)} for n in names}
-    uncounted = {n: int(b["published_to"] - b["received"] - b["skipped_while_busy"]) for n, b in edges.items()
-                 if b["published_to"]}
+    # counted from the end of the baseline: what discovery lost while the processes were starting is not overload
+    uncounted = {n: int(sum(sign * (b[k] - edges_before[n][k]) for k, sign in
+                            (("published_to", 1), ("received", -1), ("skipped_while_busy", -1))))
+                 for n, b in edges.items() if b["published_to"] - edges_before[n]["published_to"]}
     scan_period = float(np.median(np.diff(drive.scan_stamps))) / 1e9
     figures = {"overload_s": round(time.monotonic() - overload_start - recovery_window_s - 2.0, 1), "rate": rate,
                "loops": loops, "scans_published": scans_loaded, "exited": exited,
