@@ -392,7 +392,7 @@ def test_scan_integrator_after_fuzzed_odometry_places_a_waiting_scan_with_the_ne
     from test_node_harness import Harness
     from test_node_scan_integrator import MS, T0, odometry, scan, x_of_tag
     from weedseg_ros.msgs.time import ns_to_stamp
-    from weedseg_ros.nodes.base import header_stamp_ns
+    from weedseg_ros.nodes.node import header_stamp_ns
     from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
 
     stamp = T0 + 100 * MS

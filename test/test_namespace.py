@@ -183,7 +183,7 @@ def test_offline_tools_merge_parameter_files_exactly_as_rclpy(context, tmp_path,
     for name in ("pose_corrector", "colouriser"):
         node = rclpy.node.Node(name, context=context, cli_args=cli, automatically_declare_parameters_from_overrides=True)
         try:
-            online = {key: p.value for key, p in node._parameters.items() if len(key) == 1}
+            online = {key: p.value for key, p in ((n, node.get_parameter(n)) for n in node.list_parameters([], 0).names) if len(key) == 1}
         finally:
             node.destroy_node()
         assert dict(offline.node(name)) == online, (name, namespace, order)

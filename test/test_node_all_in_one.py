@@ -76,7 +76,7 @@ def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
         try:
             assert node.get_name() == name
             assert node.unknown_parameters() == [], f"{name}: keys in the YAML no node declares"
-            declared = {p for p in node._parameters if p not in BUILTIN}
+            declared = {p for p in node.list_parameters([], 0).names if p not in BUILTIN}
             assert declared == set(values), f"{name}: declared but not in the YAML: {sorted(declared - set(values))}"
             for key, value in values.items():
                 descriptor = node.describe_parameter(key)
@@ -235,7 +235,7 @@ def render_parameter_file(context, tmp_dir: Path) -> str:
         node = cls(context=context, parameter_overrides=overrides)
         try:
             lines += [f"/**/{name}:", "  ros__parameters:"]
-            for key in node._parameters:
+            for key in node.list_parameters([], 0).names:
                 if key in BUILTIN:
                     continue
                 descriptor = node.describe_parameter(key)

@@ -1,4 +1,4 @@
-"""nodes/base.py with real rclpy: parameters from config dataclasses, QoS, guarded callbacks, diagnostics."""
+"""nodes/parameters.py, node.py, diagnostics.py, run.py with real rclpy: parameters from config dataclasses, QoS, guarded callbacks, diagnostics."""
 
 from __future__ import annotations
 
@@ -17,13 +17,11 @@ from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.errors import ConfigError, PointCloudFormatError, StampError
-from weedseg_ros.nodes.base import (
-    InputRejected,
-    WeedsegNode,
-    declare_config,
-    drop_reason,
-    run_nodes,
-)
+from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.errors import InputRejected
+from weedseg_ros.nodes.node import WeedsegNode
+from weedseg_ros.nodes.parameters import declare_config
+from weedseg_ros.nodes.run import run_nodes
 
 
 @dataclasses.dataclass(frozen=True)

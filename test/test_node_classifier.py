@@ -176,7 +176,7 @@ def test_features_announced_with_other_parameters_are_refused_until_they_match(c
 
     from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
     from weedseg_ros.core.model_file import feature_fingerprint
-    from weedseg_ros.nodes.base import TOPIC_FEATURE_DESCRIPTION, latched_qos
+    from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, latched_qos
 
     node = ClassifierNode(context=context, parameter_overrides=overrides(model_path, Parameter("publish_overlay", value=False)))
     harness = Harness(context, node)

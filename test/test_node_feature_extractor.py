@@ -166,7 +166,7 @@ def test_the_feature_description_is_latched_for_late_subscribers(context):
     from std_msgs.msg import String
 
     from weedseg_ros.core.model_file import feature_fingerprint
-    from weedseg_ros.nodes.base import TOPIC_FEATURE_DESCRIPTION, latched_qos
+    from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, latched_qos
 
     node = FeatureExtractorNode(context=context, parameter_overrides=[Parameter("groups", value=["range", "colour"])])
     harness = Harness(context, node)

@@ -62,7 +62,7 @@ def test_parameter_files_are_read_as_rclpy_reads_them(context, tmp_path, case):
             GraphParameters.from_files(files, namespace=namespace)
         return
     try:
-        online = {key: p.value for key, p in node._parameters.items()
+        online = {key: p.value for key, p in ((n, node.get_parameter(n)) for n in node.list_parameters([], 0).names)
                   if key not in ("use_sim_time", "start_type_description_service")}
     finally:
         node.destroy_node()

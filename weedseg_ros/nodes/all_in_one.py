@@ -25,7 +25,9 @@ from typing import Any, Callable
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from weedseg_ros.nodes.base import WeedsegNode, run_nodes, spin_until_stopped
+from weedseg_ros.nodes.node import WeedsegNode
+
+from weedseg_ros.nodes.run import run_nodes, spin_until_stopped
 from weedseg_ros.nodes.classifier import ClassifierNode
 from weedseg_ros.nodes.colouriser import ColouriserNode
 from weedseg_ros.nodes.feature_extractor import FeatureExtractorNode

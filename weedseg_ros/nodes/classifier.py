@@ -41,15 +41,10 @@ from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, E
 from weedseg_ros.errors import ConfigError, InputRejected, ModelFileError, WeedsegError
 from weedseg_ros.msgs.image import array_to_image, image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.nodes.base import (
-    TOPIC_FEATURE_DESCRIPTION,
-    WeedsegNode,
-    declare_config,
-    drop_reason,
-    header_stamp_ns,
-    latched_qos,
-    run_node,
-)
+from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, WeedsegNode, header_stamp_ns, latched_qos
+from weedseg_ros.nodes.parameters import declare_config
+from weedseg_ros.nodes.run import run_node
 
 CLASSIFIED, IMAGE = 0, 1
 FEATURES, BUFFER = 0, 1

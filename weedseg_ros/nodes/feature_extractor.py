@@ -31,14 +31,9 @@ from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.core.point_state import ObservationConfig
 from weedseg_ros.core.stages import ExactStampPairs, FeatureStage
-from weedseg_ros.nodes.base import (
-    TOPIC_FEATURE_DESCRIPTION,
-    WeedsegNode,
-    declare_config,
-    header_stamp_ns,
-    latched_qos,
-    run_node,
-)
+from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, WeedsegNode, header_stamp_ns, latched_qos
+from weedseg_ros.nodes.parameters import declare_config
+from weedseg_ros.nodes.run import run_node
 
 CLOUD, IMAGE = 0, 1
 

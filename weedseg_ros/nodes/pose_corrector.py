@@ -25,7 +25,9 @@ from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose
 from weedseg_ros.msgs.laserscan import scan_to_cloud
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, run_node
+from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
+from weedseg_ros.nodes.parameters import declare_config
+from weedseg_ros.nodes.run import run_node
 
 
 class PoseCorrectorNode(WeedsegNode):

@@ -419,7 +419,7 @@ def _refused_by_nodes(topic: str) -> Callable[[Any], bool]:
     from weedseg_ros.msgs.geometry import odometry_to_matrix
     from weedseg_ros.msgs.image import image_input
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
-    from weedseg_ros.nodes.base import header_stamp_ns
+    from weedseg_ros.nodes.node import header_stamp_ns
 
     _, check_image, decode_image = image_input("raw")
 

@@ -168,7 +168,7 @@ class OfflineGraph:
                  extract_features: bool = True, frame_stride: int = 1) -> None:
         from weedseg_ros.msgs.camera_info import camera_info_to_model
         from weedseg_ros.msgs.image import image_input
-        from weedseg_ros.nodes.base import FramesConfig
+        from weedseg_ros.nodes.node import FramesConfig
 
         self.drops: dict[str, int] = {}
         self.unmatched: dict[str, int] = {}  # inputs left unused by design (see core.stages)
