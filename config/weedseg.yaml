@@ -150,24 +150,8 @@
     diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
     diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
     diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
-    model_path: ""  # model file whose colour reference and feature list are used ('' = none)
+    model_path: ""  # model file (.npz) written by the training tool: its feature settings and colour reference are used (required; give the classifier's)
     pairing_capacity: 5  # clouds/images kept per stream while waiting for the same-stamp partner (in [1, 100])
-    groups: ["range", "colour", "texture"]  # feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups
-    k_neighbours: 16  # k of the k-NN neighbourhood for z std, normal and curvature (in [3, 512])
-    radius: 0.0  # neighbours farther than this are ignored [m]; 0 = no limit (in [0.0, 10.0])
-    gray_window: 15  # window of gray mean/variance [px, odd] (in [3, 127])
-    hog_window: 15  # window of the orientation histogram [px, odd] (in [3, 127])
-    hog_bins: 8  # orientation bins over [0, pi) (in [2, 36])
-    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 64])
-    fourier_bins: 6  # radial frequency rings of the Fourier histogram (in [1, 32])
-    laws_window: 15  # window of Laws' texture energy (and of its mean removal) [px, odd] (in [5, 127])
-    laws_masks: ["L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"]  # Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged
-    lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
-    lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
-    lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])
-    histogram_matching: true  # match each image's histogram to the model's colour reference
-    vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
-    vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
     observation.min_margin: 0.0  # a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; a point never seen so far inside stays unclassified) (in [0.0, 10000.0])
     observation.better_margin: 0.0  # observed once more when a later image has it this far inside [px] (e.g. 16: a view with whole texture windows; costs about a fifth more work per frame); 0 = the first view only (in [0.0, 10000.0])
 
@@ -194,22 +178,6 @@
     unknown_below: 0.0  # predictions less confident than this become UNKNOWN (in [0.0, 1.0])
     keep_features: false  # keep the feature fields in /weedseg/classified
     overlay_radius: 1  # half-width of the square drawn per point in the overlay [px] (in [0, 20])
-    groups: ["range", "colour", "texture"]  # feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups
-    k_neighbours: 16  # k of the k-NN neighbourhood for z std, normal and curvature (in [3, 512])
-    radius: 0.0  # neighbours farther than this are ignored [m]; 0 = no limit (in [0.0, 10.0])
-    gray_window: 15  # window of gray mean/variance [px, odd] (in [3, 127])
-    hog_window: 15  # window of the orientation histogram [px, odd] (in [3, 127])
-    hog_bins: 8  # orientation bins over [0, pi) (in [2, 36])
-    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 64])
-    fourier_bins: 6  # radial frequency rings of the Fourier histogram (in [1, 32])
-    laws_window: 15  # window of Laws' texture energy (and of its mean removal) [px, odd] (in [5, 127])
-    laws_masks: ["L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"]  # Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged
-    lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
-    lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
-    lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])
-    histogram_matching: true  # match each image's histogram to the model's colour reference
-    vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
-    vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
     smoothing.knn_neighbours: 0  # k of the confidence-weighted k-NN majority vote (the point itself included); 0 = off (in [0, 256])
     smoothing.knn_radius: 0.05  # neighbours farther than this do not vote in the k-NN step [m]; 0 = no limit (in [0.0, 5.0])
     smoothing.component_radius: 0.03  # CROP/WEED points closer than this belong to one plant object [m]; 0 = no component vote (in [0.0, 1.0])

@@ -228,3 +228,22 @@ def test_the_extractors_feature_description_is_checked_against_the_model():
         check_fingerprint(model, feature_fingerprint(names[:-1], config, reference))
     with pytest.raises(ModelFileError, match="feature description"):
         check_fingerprint(model, {"format": "something else"})
+
+
+def test_the_model_file_owns_the_feature_settings(tmp_path):
+    from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_to_dict
+    from weedseg_ros.core.model_file import model_feature_config
+
+    config = FeatureConfig(groups=("range", "gray"), gray_window=15, k_neighbours=8)
+    names = FeatureExtractor(config).feature_names
+    model = TrainedModel(classifier=KMeansClassifier(np.zeros((2, len(names))), np.array([SOIL, CROP], np.uint8)),
+                         feature_names=names, feature_config=feature_config_to_dict(config))
+    assert model_feature_config(load_model(save_model(tmp_path / "m.npz", model))) == config  # through the file
+    with pytest.raises(ModelFileError, match="records no feature settings"):
+        model_feature_config(TrainedModel(classifier=model.classifier, feature_names=names))
+    with pytest.raises(ModelFileError, match="no FeatureConfig"):
+        model_feature_config(TrainedModel(classifier=model.classifier, feature_names=names,
+                                          feature_config={**model.feature_config, "window": 3}))
+    with pytest.raises(ModelFileError, match="do not match the model"):  # settings that give other features
+        model_feature_config(TrainedModel(classifier=model.classifier, feature_names=names,
+                                          feature_config={**model.feature_config, "groups": ["range"]}))

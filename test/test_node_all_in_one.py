@@ -19,7 +19,7 @@ from test_node_colouriser import CAMERA, R_BASE_CAM, image, odometry
 from test_node_harness import Harness
 from test_node_pose_corrector import ground_cloud
 from weedseg_ros.core.classifier import KMeansClassifier
-from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_to_dict
 from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN
 from weedseg_ros.core.model_file import TrainedModel, save_model
 from weedseg_ros.core.transforms import rpy_from_rotation
@@ -56,11 +56,15 @@ _ARRAY_ELEMENT = {
 }
 
 
-def model_for(groups: list[str], tmp_path: Path, centres: np.ndarray | None = None, classes=(SOIL, CROP)) -> str:
-    names = FeatureExtractor(FeatureConfig(groups=tuple(groups))).feature_names
+def model_for(groups: list[str], tmp_path: Path, centres: np.ndarray | None = None, classes=(SOIL, CROP),
+              **settings) -> str:
+    """A model file over the features of ``groups`` (and the other FeatureConfig ``settings``), recorded in it."""
+    config = FeatureConfig(groups=tuple(groups), **settings)
+    names = FeatureExtractor(config).feature_names
     if centres is None:
         centres = np.stack([np.zeros(len(names)), np.ones(len(names))])
-    return str(save_model(tmp_path / "model.npz", TrainedModel(KMeansClassifier(centres, np.array(classes)), names)))
+    model = TrainedModel(KMeansClassifier(centres, np.array(classes)), names, feature_config_to_dict(config))
+    return str(save_model(tmp_path / "model.npz", model))
 
 
 def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
@@ -70,7 +74,7 @@ def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
     for cls, name in zip(NODE_CLASSES, EXECUTABLES):
         values = sections[f"/**/{name}"]["ros__parameters"]
         cli = ["--ros-args", "--params-file", str(PARAMS)]
-        if name == "classifier":
+        if name in ("feature_extractor", "classifier"):
             cli += ["-p", f"model_path:={model}"]
         node = cls(context=context, cli_args=cli)
         try:
@@ -138,15 +142,14 @@ def test_whole_graph_in_one_process(context, tmp_path):
     lidar_to_base = [0.0, 0.0, 0.6, 0.0, 0.0, 0.0]
     # Colour features only; a green image: visible points are crop, points outside the image unknown.
     centres = np.array([[0.4, 0.35, 0.25, -0.05, 0.0, 0.0], [0.0, 1.0, 0.0, 2.0, 1.0, 1.0]])
-    model = model_for(["colour"], tmp_path, centres)
+    model = model_for(["colour"], tmp_path, centres, histogram_matching=False)
     for name, section in sections.items():
         values = section["ros__parameters"]
         values.update(camera_to_base=list(camera_to_base), lidar_to_base=list(lidar_to_base), **{"diagnostics.period": 0.2})
-        if name in ("/**/feature_extractor", "/**/classifier"):
-            values.update(groups=["colour"], histogram_matching=False)
     sections["/**/scan_integrator"]["ros__parameters"]["point_time_field"] = ""  # the synthetic scans have no per-point time
     sections["/**/colouriser"]["ros__parameters"]["drop_invalid"] = False  # keep (and flag) points outside the image
     sections["/**/classifier"]["ros__parameters"]["model_path"] = model
+    sections["/**/feature_extractor"]["ros__parameters"]["model_path"] = model
     params = tmp_path / "params.yaml"
     params.write_text(yaml.dump(sections, Dumper=_NoAliases))
 
@@ -231,7 +234,7 @@ def render_parameter_file(context, tmp_dir: Path) -> str:
     for cls, name in zip(NODE_CLASSES, EXECUTABLES):
         from rclpy.parameter import Parameter
 
-        overrides = [Parameter("model_path", value=model)] if name == "classifier" else []
+        overrides = [Parameter("model_path", value=model)] if name in ("feature_extractor", "classifier") else []
         node = cls(context=context, parameter_overrides=overrides)
         try:
             lines += [f"/**/{name}:", "  ros__parameters:"]

@@ -38,7 +38,7 @@ def model_path(tmp_path):
 
 
 def overrides(model_path: str, *extra: Parameter) -> list[Parameter]:
-    return [Parameter("model_path", value=model_path), Parameter("groups", value=["colour"]), *extra]
+    return [Parameter("model_path", value=model_path), *extra]
 
 
 def feature_cloud(stamp_ns: int) -> PointCloud2:
@@ -154,8 +154,12 @@ def test_start_up_refusals(context, model_path, tmp_path):
     corrupt.write_bytes(Path(model_path).read_bytes()[:200])
     with pytest.raises(ModelFileError):
         ClassifierNode(context=context, parameter_overrides=overrides(str(corrupt)))
-    with pytest.raises(ModelFileError, match="do not match the model"):
-        ClassifierNode(context=context, parameter_overrides=[Parameter("model_path", value=model_path), Parameter("groups", value=["range"])])
+    # feature settings are the model's: given ones (for the training tools) are neither declared nor typos
+    node = ClassifierNode(context=context, parameter_overrides=overrides(model_path, Parameter("groups", value=["range"])))
+    try:
+        assert not node.has_parameter("groups") and node.unknown_parameters() == []
+    finally:
+        node.destroy_node()
 
 
 def test_console_script_exits_non_zero_on_a_bad_model(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -12,6 +13,7 @@ from sensor_msgs.msg import Image, PointCloud2
 
 from test_node_harness import Harness
 from weedseg_ros.core.classifier import KMeansClassifier
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_to_dict
 from weedseg_ros.core.model_file import TrainedModel, save_model
 from weedseg_ros.errors import ConfigError, ModelFileError
 from weedseg_ros.msgs.image import array_to_image
@@ -49,10 +51,20 @@ def camera_image(stamp_ns: int) -> Image:
     return array_to_image(pixels, "rgb8", "camera_optical", stamp_ns)
 
 
-def test_range_and_colour_without_image(context):
+def trained_on(tmp_path, *, colour_reference=None, **settings) -> str:
+    """A model file trained on the features of ``FeatureConfig(**settings)`` (recorded in the file)."""
+    config = FeatureConfig(**settings)
+    names = FeatureExtractor(config).feature_names
+    model = dataclasses.replace(kmeans_model(names), feature_config=feature_config_to_dict(config),
+                                colour_reference=colour_reference)
+    return str(save_model(tmp_path / f"model_{len(list(tmp_path.iterdir()))}.npz", model))
+
+
+def test_range_and_colour_without_image(context, tmp_path):
     node = FeatureExtractorNode(
         context=context,
-        parameter_overrides=[Parameter("groups", value=["range", "colour"]), Parameter("histogram_matching", value=False)],
+        parameter_overrides=[Parameter("model_path", value=trained_on(tmp_path, groups=("range", "colour"),
+                                                                     histogram_matching=False))],
     )
     assert not node.needs_image
     harness = Harness(context, node)
@@ -76,10 +88,11 @@ def test_range_and_colour_without_image(context):
         harness.close()
 
 
-def test_texture_pairs_cloud_and_image_by_exact_stamp(context):
+def test_texture_pairs_cloud_and_image_by_exact_stamp(context, tmp_path):
     node = FeatureExtractorNode(
         context=context,
-        parameter_overrides=[Parameter("groups", value=["colour", "gray"]), Parameter("histogram_matching", value=False)],
+        parameter_overrides=[Parameter("model_path", value=trained_on(tmp_path, groups=("colour", "gray"),
+                                                                     histogram_matching=False))],
     )
     assert node.needs_image
     harness = Harness(context, node)
@@ -113,33 +126,40 @@ def kmeans_model(feature_names: list[str]) -> TrainedModel:
     return TrainedModel(KMeansClassifier(centres, np.array([0, 1])), tuple(feature_names))
 
 
-def test_model_feature_list_must_match(context, tmp_path):
-    path = save_model(tmp_path / "model.npz", kmeans_model(COLOUR_NAMES[:3]))
+def test_the_model_file_owns_the_feature_settings(context, tmp_path):
+    """The features are computed with the model's settings; the node declares none of them, and given ones
+    (for the training tools) change nothing."""
+    path = trained_on(tmp_path, groups=("colour", "gray"), gray_window=9, histogram_matching=False)
+    node = FeatureExtractorNode(context=context, parameter_overrides=[
+        Parameter("model_path", value=path), Parameter("groups", value=["range"]), Parameter("gray_window", value=5)])
+    try:
+        assert node.feature_config == FeatureConfig(groups=("colour", "gray"), gray_window=9, histogram_matching=False)
+        assert not node.has_parameter("groups") and not node.has_parameter("gray_window")
+        assert node.unknown_parameters() == []  # training-only names are no typos
+    finally:
+        node.destroy_node()
+
+
+def test_start_up_refusals(context, tmp_path):
+    with pytest.raises(ConfigError, match="parameter 'model_path'"):
+        FeatureExtractorNode(context=context)
+    unrecorded = save_model(tmp_path / "unrecorded.npz", kmeans_model(COLOUR_NAMES))  # no feature settings
+    with pytest.raises(ModelFileError, match="records no feature settings"):
+        FeatureExtractorNode(context=context, parameter_overrides=[Parameter("model_path", value=str(unrecorded))])
+    wrong = dataclasses.replace(kmeans_model(COLOUR_NAMES[:3]), feature_config={"groups": ["colour"]})
     with pytest.raises(ModelFileError, match="do not match the model"):
-        FeatureExtractorNode(
-            context=context, parameter_overrides=[Parameter("groups", value=["colour"]), Parameter("model_path", value=str(path))]
-        )
-    good = save_model(tmp_path / "good.npz", kmeans_model(COLOUR_NAMES))
-    node = FeatureExtractorNode(
-        context=context,
-        parameter_overrides=[Parameter("groups", value=["colour"]), Parameter("model_path", value=str(good)),
-                             Parameter("histogram_matching", value=False)],
-    )
-    node.destroy_node()
-
-
-def test_bad_feature_parameter(context):
-    with pytest.raises(ConfigError, match="parameter 'gray_window'"):
-        FeatureExtractorNode(context=context, parameter_overrides=[Parameter("gray_window", value=4)])
+        FeatureExtractorNode(context=context, parameter_overrides=[
+            Parameter("model_path", value=str(save_model(tmp_path / "wrong.npz", wrong)))])
 
 
 @pytest.mark.parametrize("newest_only, expected", [(True, [4]), (False, [0, 1, 2, 3, 4])])
-def test_a_busy_extractor_skips_to_the_newest_cloud_and_counts_the_skipped(context, newest_only, expected):
+def test_a_busy_extractor_skips_to_the_newest_cloud_and_counts_the_skipped(context, tmp_path, newest_only, expected):
     """``qos.newest_only`` (default) lets a feature extractor that fell behind skip to the newest cloud (no
     growing latency), each skipped cloud counted as ``skipped_while_busy``; off, it works off its queue."""
     node = FeatureExtractorNode(
         context=context,
-        parameter_overrides=[Parameter("groups", value=["range", "colour"]), Parameter("histogram_matching", value=False),
+        parameter_overrides=[Parameter("model_path", value=trained_on(tmp_path, groups=("range", "colour"),
+                                                                     histogram_matching=False)),
                              Parameter("qos.newest_only", value=newest_only)],
     )
     harness = Harness(context, node)
@@ -160,7 +180,7 @@ def test_a_busy_extractor_skips_to_the_newest_cloud_and_counts_the_skipped(conte
         harness.close()
 
 
-def test_the_feature_description_is_latched_for_late_subscribers(context):
+def test_the_feature_description_is_latched_for_late_subscribers(context, tmp_path):
     import json
 
     from std_msgs.msg import String
@@ -168,12 +188,14 @@ def test_the_feature_description_is_latched_for_late_subscribers(context):
     from weedseg_ros.core.model_file import feature_fingerprint
     from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, latched_qos
 
-    node = FeatureExtractorNode(context=context, parameter_overrides=[Parameter("groups", value=["range", "colour"])])
+    reference = np.full((3, 256), 1.0 / 256)
+    node = FeatureExtractorNode(context=context, parameter_overrides=[
+        Parameter("model_path", value=trained_on(tmp_path, groups=("range", "colour"), colour_reference=reference))])
     harness = Harness(context, node)
     try:
         described = harness.collect(TOPIC_FEATURE_DESCRIPTION, String, latched_qos())  # subscribes after the publish
         assert harness.spin_until(lambda: len(described) == 1)
         assert json.loads(described[0].data) == json.loads(json.dumps(
-            feature_fingerprint(node.extractor.feature_names, node.feature_config, None)))
+            feature_fingerprint(node.extractor.feature_names, node.feature_config, reference)))
     finally:
         harness.close()

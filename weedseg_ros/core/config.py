@@ -25,6 +25,7 @@ class ParamSpec:
     min: float | None = None
     max: float | None = None
     choices: tuple[Any, ...] | None = None
+    advanced: bool = False
 
 
 def param(
@@ -34,9 +35,14 @@ def param(
     min: float | None = None,  # noqa: A002 - mirrors the ROS descriptor wording
     max: float | None = None,  # noqa: A002
     choices: Sequence[Any] | None = None,
+    advanced: bool = False,
 ) -> Any:
-    """Declare a config field with its description and allowed values."""
-    spec = ParamSpec(description, min, max, tuple(choices) if choices is not None else None)
+    """Declare a config field with its description and allowed values.
+
+    ``advanced``: an expert setting (an algorithm's internals, a queue size) whose default suits every robot;
+    it is still a parameter, listed in ``config/advanced.yaml`` rather than in the user's ``config/weedseg.yaml``.
+    """
+    spec = ParamSpec(description, min, max, tuple(choices) if choices is not None else None, advanced)
     if isinstance(default, (list, dict)):
         raise TypeError("use a tuple for sequence defaults so the config stays immutable")
     return dataclasses.field(default=default, metadata={"weedseg": spec})

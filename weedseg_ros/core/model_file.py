@@ -28,12 +28,13 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.classifier import CLASSIFIER_KINDS, Classifier, classifier_from_arrays
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict
 from weedseg_ros.core.labels import CLASS_NAMES
-from weedseg_ros.errors import ModelFileError
+from weedseg_ros.errors import ConfigError, ModelFileError
 
 __all__ = [
     "TrainedModel", "save_model", "load_model", "check_features", "library_versions", "FORMAT_VERSION",
-    "feature_fingerprint", "check_fingerprint", "check_colour_reference", "reference_digest",
+    "feature_fingerprint", "check_fingerprint", "check_colour_reference", "reference_digest", "model_feature_config",
 ]
 
 FORMAT_NAME = "weedseg_ros.model"
@@ -329,6 +330,21 @@ def check_features(
     ]
     if differing:
         raise ModelFileError(f"feature parameters differ from the model's: {', '.join(differing)}")
+
+
+def model_feature_config(model: TrainedModel) -> FeatureConfig:
+    """The :class:`FeatureConfig` ``model`` was trained with: the feature settings a
+    node computes its features with.  :class:`ModelFileError` when the file records none, or settings that are
+    no FeatureConfig or do not give the model's feature names in order."""
+    if not model.feature_config:
+        raise ModelFileError("the model file records no feature settings (feature_config): train it again with the "
+                             "training tool, which stores them")
+    try:
+        config = feature_config_from_dict(model.feature_config)
+    except ConfigError as err:
+        raise ModelFileError(f"the model file's feature settings are no FeatureConfig: {err}") from err
+    check_features(model, FeatureExtractor(config).feature_names)
+    return config
 
 
 # -- what the feature extractor computes, announced to the classifier -------------------------------------------

@@ -25,14 +25,13 @@ from typing import Any, Callable
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from weedseg_ros.nodes.node import WeedsegNode
-
-from weedseg_ros.nodes.run import run_nodes, spin_until_stopped
 from weedseg_ros.nodes.classifier import ClassifierNode
 from weedseg_ros.nodes.colouriser import ColouriserNode
 from weedseg_ros.nodes.feature_extractor import FeatureExtractorNode
+from weedseg_ros.nodes.node import WeedsegNode
 from weedseg_ros.nodes.plant_mapper import PlantMapperNode
 from weedseg_ros.nodes.pose_corrector import PoseCorrectorNode
+from weedseg_ros.nodes.run import run_nodes, spin_until_stopped
 from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
 
 #: The pipeline in data-flow order.

@@ -1,8 +1,7 @@
 """classifier node: feature cloud -> classified cloud (label, confidence, class colour) and an overlay image.
 
-At start-up loads the safe model file ``model_path`` (``core.model_file.load_model``) and checks that the
-features configured here (the ``FeatureConfig`` fields, as for the feature extractor) are the model's, in
-order; a missing/corrupt file or a mismatch ends the node with exit code 1 and one clear message.
+At start-up loads the safe model file ``model_path`` (``core.model_file.load_model``); a missing or corrupt
+file ends the node with exit code 1 and one clear message.  The model file owns the feature settings.
 
 Subscribes ``/weedseg/features`` (PointCloud2: the points the frame's image observed, with their features),
 ``/weedseg/coloured`` (the frame's whole coloured buffer, paired by exact stamp with its features) and, for
@@ -33,15 +32,14 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
-from weedseg_ros.core.model_file import check_features, check_fingerprint, load_model
+from weedseg_ros.core.features import FeatureConfig
+from weedseg_ros.core.model_file import check_fingerprint, load_model
 from weedseg_ros.core.point_state import point_ids
 from weedseg_ros.core.smoothing import SmoothingConfig
-from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, ExactStampPairs
+from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, ExactStampPairs, drop_reason
 from weedseg_ros.errors import ConfigError, InputRejected, ModelFileError, WeedsegError
 from weedseg_ros.msgs.image import array_to_image, image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.core.stages import drop_reason
 from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, WeedsegNode, header_stamp_ns, latched_qos
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node
@@ -69,13 +67,14 @@ class ClassifierNodeConfig:
 class ClassifierNode(WeedsegNode):
     """Labels every point crop / weed / soil / unknown with the trained model."""
 
+    #: the feature settings are the model file's: given as parameters they are for the training tools only
+    TRAINING_ONLY = frozenset(f.name for f in dataclasses.fields(FeatureConfig))
+
     def __init__(self, *, node_name: str = "classifier", **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         self.config = declare_config(self, ClassifierNodeConfig)
         self.classification_config = declare_config(self, ClassificationConfig)
-        self.feature_config = declare_config(self, FeatureConfig)
         self.model = load_model(self.config.model_path)
-        check_features(self.model, FeatureExtractor(self.feature_config).feature_names, feature_config=self.feature_config)
         self.stage = ClassificationStage(self.model, self.classification_config,
                                          declare_config(self, SmoothingConfig, "smoothing."),
                                          on_warning=self.diagnostics.event)

@@ -37,13 +37,12 @@ from weedseg_ros.core.stages import (
     SyncConfig,
     image_topic,
 )
-from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
+from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, require_frame
 from weedseg_ros.msgs.camera_info import camera_info_to_model
 from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.image import array_to_image, image_input
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node

@@ -2,11 +2,12 @@
 
 Subscribes ``/weedseg/coloured`` (PointCloud2) and ``/weedseg/coloured/image`` (Image, restamped by the
 colouriser with the cloud's stamp) and pairs them by exact stamp in a small keyed buffer
-(``pairing_capacity`` per stream).  When the configured groups need no image (``range`` only, or ``colour``
-from the cloud's rgb without histogram matching) the image is not subscribed at all.  Features are computed
-by ``core.features.FeatureExtractor`` (parameters: the ``FeatureConfig`` fields).  With ``model_path`` set, the
-model's colour reference is used for histogram matching and the configured features must equal the model's
-(start-up fails otherwise).  Publishes ``/weedseg/features`` (same frame and stamp as the input cloud) and,
+(``pairing_capacity`` per stream).  The model file ``model_path`` (required) owns the feature settings: the
+features are computed by ``core.features.FeatureExtractor`` with the ``FeatureConfig`` and colour reference
+(histogram matching) the model was trained with, so they are the model's by construction; a model file that
+records no feature settings ends the node at start-up.  When the model's groups need no image (``range``
+only, or ``colour`` from the cloud's rgb without histogram matching) the image is not subscribed at all.
+Publishes ``/weedseg/features`` (same frame and stamp as the input cloud) and,
 latched, ``/weedseg/features/description`` (std_msgs/String, JSON: feature names, parameters and colour
 reference digest), which the classifier checks against its model.  Only the points this frame's image
 observes (``core.stages.FeatureStage``, ``core.point_state.ObservationTracker``: parameters
@@ -26,11 +27,12 @@ from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
-from weedseg_ros.core.model_file import check_features, feature_fingerprint, load_model
-from weedseg_ros.msgs.image import image_to_rgb
-from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
+from weedseg_ros.core.model_file import feature_fingerprint, load_model, model_feature_config
 from weedseg_ros.core.point_state import ObservationConfig
 from weedseg_ros.core.stages import ExactStampPairs, FeatureStage
+from weedseg_ros.errors import ConfigError
+from weedseg_ros.msgs.image import image_to_rgb
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, WeedsegNode, header_stamp_ns, latched_qos
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node
@@ -40,33 +42,32 @@ CLOUD, IMAGE = 0, 1
 
 @dataclasses.dataclass(frozen=True)
 class FeatureExtractorNodeConfig:
-    """Parameters of the node itself (the features are configured by ``FeatureConfig``)."""
+    """Parameters of the node (the feature settings are the model file's)."""
 
-    model_path: str = param("", "model file whose colour reference and feature list are used ('' = none)")
-    pairing_capacity: int = param(5, "clouds/images kept per stream while waiting for the same-stamp partner", min=1, max=100)
+    model_path: str = param("", "model file (.npz) written by the training tool: its feature settings and colour "
+                            "reference are used (required; give the classifier's)")
+    pairing_capacity: int = param(5, "clouds/images kept per stream while waiting for the same-stamp partner", min=1,
+                                  max=100, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)
+        if not self.model_path.strip():
+            raise ConfigError("FeatureExtractorNodeConfig.model_path is empty: give the model file to use")
 
 
 class FeatureExtractorNode(WeedsegNode):
     """Computes per-point range, colour and texture features."""
 
+    #: the feature settings are the model file's: given as parameters they are for the training tools only
+    TRAINING_ONLY = frozenset(f.name for f in dataclasses.fields(FeatureConfig))
+
     def __init__(self, *, node_name: str = "feature_extractor", **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         self.config = declare_config(self, FeatureExtractorNodeConfig)
-        self.feature_config = declare_config(self, FeatureConfig)
-        colour_reference = None
-        if self.config.model_path:
-            model = load_model(self.config.model_path)
-            colour_reference = model.colour_reference
-            self.extractor = FeatureExtractor(self.feature_config, colour_reference)
-            check_features(model, self.extractor.feature_names, feature_config=self.feature_config)
-        else:
-            self.extractor = FeatureExtractor(self.feature_config)
-            self.get_logger().warning(
-                "no model_path: features use this node's parameters and no colour reference (no histogram "
-                "matching); give it the classifier's model file so they are what the model was trained on")
+        model = load_model(self.config.model_path)
+        self.feature_config = model_feature_config(model)
+        colour_reference = model.colour_reference
+        self.extractor = FeatureExtractor(self.feature_config, colour_reference)
         self.stage = FeatureStage(self.extractor, declare_config(self, ObservationConfig, "observation."),
                                   on_warning=self.diagnostics.event)
         self.needs_image = self.stage.needs_image

@@ -126,10 +126,14 @@ _RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"}
 class WeedsegNode(Node):
     """An rclpy node with the shared weedseg parameters (``qos.*``, frames, ``diagnostics.*``).
 
+    ``TRAINING_ONLY``: names a parameter file may hold for the training tools, which this node does not use.
+
     ``parameter_overrides`` (list of :class:`rclpy.parameter.Parameter`) and any other
     :class:`rclpy.node.Node` keyword (``cli_args``, ``namespace``, ``context``...) are passed through, so tests and
     the all-in-one process build nodes with their own parameters.
     """
+
+    TRAINING_ONLY: frozenset[str] = frozenset()
 
     def __init__(self, node_name: str, *, parameter_overrides: Sequence[Parameter] | None = None, **node_kwargs: Any) -> None:
         super().__init__(node_name, parameter_overrides=list(parameter_overrides or []),
@@ -256,14 +260,21 @@ class WeedsegNode(Node):
         self.diagnostics.published(publisher.topic_name)
 
     def unknown_parameters(self) -> list[str]:
-        """Overrides given to this node that match no declared parameter (typos in the parameter file)."""
-        return sorted(name for name in self._given_names if not self.has_parameter(name))
+        """Names given to this node that it does not declare (typos in the parameter file), but for
+        :attr:`TRAINING_ONLY` ones."""
+        return sorted(name for name in self._given_names if not self.has_parameter(name)
+                      and name not in self.TRAINING_ONLY)
 
     def warn_unknown_parameters(self) -> None:
-        """Log a warning naming every override that this node does not declare."""
+        """Log a warning naming every given name that this node does not declare, and which given names are
+        for the training tools only."""
         unknown = self.unknown_parameters()
         if unknown:
             self.get_logger().warning(f"ignoring unknown parameter(s) {unknown}: check the parameter file")
+        training = sorted(set(self._given_names) & self.TRAINING_ONLY)
+        if training:
+            self.get_logger().info(f"parameter(s) {training} are for the training tools: this node uses the model "
+                                   "file's feature settings (model_path)")
 
     def log_ready(self) -> None:
         """One start-up line with the (remapped) topics, so a wrong remap shows at once."""

@@ -30,9 +30,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES
 from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig, plants_cloud
+from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node

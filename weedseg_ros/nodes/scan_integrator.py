@@ -21,8 +21,8 @@ from sensor_msgs.msg import PointCloud2
 
 from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.stages import IntegrationStage, IntegrationWaitConfig, OdometryConfig
-from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.core.transforms import require_frame
+from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node
