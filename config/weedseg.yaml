@@ -1,80 +1,31 @@
-# weedseg_ros parameters: one section per node, every parameter with its default. '/**/' makes a section
-# apply in any namespace (__ns:=/robot1); write /robot1/<node> for one namespace only.
-# Generated from the nodes' declarations (descriptions as comments); all parameters are read at start-up.
-# Doubles are written with a decimal point: rclpy refuses 1 for a double (the nodes accept it anyway), and
-# rcl refuses a list that mixes 0 and 0.3 before any node starts.
+# weedseg_ros parameters a user may need to set; generated from the nodes' declarations (descriptions as
+# comments), read at start-up.  '/**/<node>' is that node in any namespace (__ns:=/robot1); '/**' (last) is
+# the robot's frames and calibration, QoS and diagnostics, each node reading the ones it uses.  It comes last
+# because rcl files '-p name:=value' under '/**' and applies sections in the order they first appear: so a -p
+# on the command line wins over every section here.  Expert settings keep their defaults in code and are
+# listed in config/advanced.yaml (give it after this file to change one).  Doubles are written with a decimal
+# point (rcl refuses a list that mixes 0 and 0.3).
 
 /**/pose_corrector:
   ros__parameters:
-    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
-    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
-    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
-    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
-    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
-    odom_frame: "odom"  # odometry (world) frame
-    base_frame: "base_link"  # robot body frame
-    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
-    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
-    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
-    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     sensor: "cloud3d"  # lidar type: 'cloud3d' (plane fit) or 'linescan' (line in the scan plane) (one of: cloud3d, linescan)
-    method: "mlesac"  # robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood) (one of: ransac, mlesac)
     nominal_height: 0.0  # nominal height of base_link over the ground when level (m) (in [-10.0, 10.0])
     range_smoothing_window: 0  # edge-preserving range smoothing along each scan line before the fit and the levelling: neighbours averaged on each side (0 = off; 4 for a VLP-16); see core.range_filter (in [0, 64])
-    range_smoothing_tolerance: 0.04  # neighbours further than this (m) in range from the local surface are not averaged (keeps plant edges); about 1.5x the lidar's range noise (larger ones smooth the relief that tells small weeds) (in [0.0, 10.0])
-    iterations: 256  # hypotheses sampled per scan (scored together, vectorised) (in [1, 100000])
-    max_iterations: 2048  # when the best hypothesis so far leaves an all-ground sample less than 99 % likely (a low ground fraction), more hypotheses are drawn, 'iterations' at a time, up to this many (in [1, 1000000])
-    score_points: 1024  # random subsample of prefiltered points used to score hypotheses (in [16, 1000000])
-    inlier_threshold: 0.05  # point-to-plane/line distance of an inlier (m); MLESAC sigma = half (in [0.0001, 1.0])
-    min_inliers: 50  # minimum inlier count for an estimate to be accepted (in [3, 10000000])
-    min_inlier_fraction: 0.15  # minimum inliers / prefiltered points for acceptance (in [0.0, 1.0])
     max_roll: 0.2  # largest plausible |roll| of base_link w.r.t. the ground (rad) (in [0.0, 1.5])
     max_pitch: 0.2  # largest plausible |pitch| of base_link w.r.t. the ground (rad) (in [0.0, 1.5])
     height_band: 0.15  # plausible |z - nominal_height| (m) (in [0.0, 10.0])
     min_range: 0.5  # points closer to the lidar are not used for the fit (m) (in [0.0, 1000.0])
     max_range: 10.0  # points farther from the lidar are not used for the fit (m) (in [0.01, 1000.0])
-    ground_window: 0.3  # prefilter: |height above the expected ground| allowed at the robot (m) (in [0.01, 10.0])
-    tracking_slope: 0.05  # prefilter widening per metre of horizontal distance while tracking the last good estimate (tan of an angle); the nominal prefilter uses max_roll/max_pitch instead (in [0.0, 2.0])
-    below_margin: 0.1  # a point this far below the fitted ground counts as 'below ground' (m) (in [0.0, 10.0])
-    max_below_fraction: 0.05  # reject a fit with more in-range points below the ground than this (a plane cutting through the true ground has many) (in [0.0, 1.0])
-    min_inlier_spread: 0.5  # 3-D: minimum std of the inliers along their second principal axis (m); a plane cutting the true ground in a strip has little (in [0.0, 100.0])
-    refine: true  # refine the best hypothesis by least squares (eigen-decomposition) on its inliers
     smoothing: 0.0  # exponential smoothing of roll/pitch/z: new = s*old + (1-s)*measured (0 = none) (in [0.0, 0.999])
-    height_average_scans: 200  # line scan: scans in the long-run average of the implied height (in [1, 10000000])
-    height_prior_scans: 10  # line scan: weight of the nominal height in that average, in scans (steadies the first scans; forgotten like any scan) (in [0, 10000000])
     imu_mode: "none"  # IMU roll/pitch: 'none', 'replace' the lidar's, or 'fuse' (weighted mean) (one of: none, replace, fuse)
     imu_weight: 0.5  # weight of the IMU in 'fuse' mode (in [0.0, 1.0])
-    imu_max_age: 0.1  # IMU sample used only if within this time of the scan stamp (s) (in [0.0, 10.0])
-    imu_frame: "base_link"  # frame_id the IMU messages carry (others are dropped as wrong_frame)
-    imu_to_base: [0.0, 0.0, 0.0]  # IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's attitude is turned into base_link's with it (each value in [-3.141592653589793, 3.141592653589793])
-    random_state: 0  # seed of the hypothesis sampler (in [0, inf])
     coordinate_scale: 1.0  # the lidar's x, y, z are multiplied by this into metres (0.001 for a cloud in millimetres); integer coordinates (INT16 / INT32 fields) become float32 first, so levelled ones are never truncated (in [1e-09, 1000000.0])
 
 /**/scan_integrator:
   ros__parameters:
-    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
-    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
-    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
-    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
-    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
-    odom_frame: "odom"  # odometry (world) frame
-    base_frame: "base_link"  # robot body frame
-    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
-    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
-    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
-    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
-    wait_queue_size: 10  # scans newer than the odometry that may wait for it (in [0, 1000])
-    max_wait: 1.0  # a waiting scan is dropped once a scan this much newer arrived [s] (in [0.0, 60.0])
     point_time_field: "auto"  # per-point time field for motion compensation during the sweep: 'auto' recognises the supported drivers' fields (velodyne and the line-scan conversion 'time', ouster 't', nebula 'time_stamp', livox and hesai 'timestamp'), their units and whether they count from the scan stamp, and places a scan with none of them at its stamp (said once); a field name is read with point_time_unit / point_time_relative and a scan without it is refused; '' = off
     point_time_unit: "s"  # unit of a named point_time_field (not used by 'auto') (one of: s, ns)
     point_time_relative: true  # a named point_time_field counts from the scan stamp, else it is absolute (not used by 'auto')
-    point_time_span: 1.0  # per-point times further than this from the scan stamp are impossible (a wrong unit): the scan is dropped as point_time_units [s]; above the sweep period of the lidar (in [0.001, 60.0])
     max_scans: 10  # scans kept in the ring buffer (oldest evicted first) (in [1, 100000])
     decay_time: 0.0  # scans older than this w.r.t. the newest stamp are evicted (s, 0 = off) (in [0.0, 1000000.0])
     voxel_size: 0.0  # edge of the downsampling voxel (m, 0 = off); newest point per voxel is kept (in [0.0, 100.0])
@@ -87,128 +38,47 @@
     crop_z: false  # also crop by base_footprint z in [z_min, z_max]
     z_min: -1.0  # crop window, base_footprint z minimum (m), used if crop_z (in [-10000.0, 10000.0])
     z_max: 3.0  # crop window, base_footprint z maximum (m), used if crop_z (in [-10000.0, 10000.0])
-    odometry.max_age: 10.0  # how long odometry poses are kept [s] (in [0.1, 3600.0])
-    odometry.max_gap: 0.5  # never interpolate between poses further apart than this [s] (0: no limit) (in [0.0, 3600.0])
-    odometry.max_extrapolation: 0.0  # extrapolate this far beyond the newest/oldest pose [s] (in [0.0, 1.0])
-    odometry.jump_translation: 0.5  # a step between two poses larger than this is reported as a jump [m] (0: off) (in [0.0, 1000.0])
-    odometry.jump_rotation: 0.5  # a rotation step larger than this is reported as a jump [rad] (0: off) (in [0.0, 7.0])
 
 /**/colouriser:
   ros__parameters:
-    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
-    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
-    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
-    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
-    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
-    odom_frame: "odom"  # odometry (world) frame
-    base_frame: "base_link"  # robot body frame
-    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
-    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
-    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
-    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
-    wait_queue_size: 5  # matched sets whose image is newer than the odometry that may wait (in [0, 100])
     ground_time_offset: 0.05  # a scan's ground correction is taken to hold this long after the scan stamp [s]: a plane fit over a whole 3-D lidar sweep describes the middle of the sweep (half the sweep period, 0.05 for a 10 Hz VLP-16; about 0 for a line scan); the camera's correction is interpolated between the two nearest ones (in [0.0, 1.0])
-    ground_history_size: 20  # ground corrections kept to interpolate the one at an image stamp (the set waits for its next cloud, so the newest correction is usually of a scan after the image) (in [1, 1000])
     rectified: false  # project onto the rectified image (R, P) instead of the raw distorted image (K, D)
     occlusion_test: true  # z-buffer test: points hidden behind nearer points get no colour
-    zbuffer_cell_px: 2  # z-buffer cell size in pixels (coarser is faster) (in [1, 64])
-    splat_radius_m: 0.012  # radius (m) each point covers when it occludes; about half the largest point gap on a surface (in [0.0, 1.0])
-    min_splat_px: 2  # smallest occluding half-width in pixels (far points) (in [0, 256])
-    max_splat_px: 24  # largest occluding half-width in pixels (near points) (in [0, 256])
-    depth_tolerance_rel: 0.03  # visible if depth <= local min depth * (1 + rel) + abs: the relative part (in [0.0, 10.0])
-    depth_tolerance_abs: 0.03  # the absolute part (m) of the depth tolerance (in [0.0, 100.0])
     drop_invalid: true  # drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field): a point without a colour cannot be classified by colour and texture
-    min_depth: 0.05  # points nearer than this (m, along the optical axis) are ignored (in [0.0, inf])
-    sampling: "nearest"  # image sampling at the projected point (one of: nearest, bilinear)
-    sync.queue_size: 10  # messages kept per input while looking for the best set (in [1, 1000])
     sync.max_interval: 0.2  # largest stamp spread of a matched set [s] (0: no limit) (in [0.0, 60.0])
-    sync.age_penalty: 0.1  # penalty per second of lateness of a later candidate set (in [0.0, 100.0])
-    sync.lower_bounds: [0.04, 0.01, 0.01]  # least time between two messages of the cloud, image, camera info inputs [s] (1 / the highest rate each can have: the defaults hold for lidars up to 25 Hz and cameras up to 100 Hz); with them a set is sent as soon as no later message can beat it, with 0 it waits for the next message of every input (one sensor period of latency) (each value in [0.0, 60.0])
-    odometry.max_age: 10.0  # how long odometry poses are kept [s] (in [0.1, 3600.0])
-    odometry.max_gap: 0.5  # never interpolate between poses further apart than this [s] (0: no limit) (in [0.0, 3600.0])
-    odometry.max_extrapolation: 0.0  # extrapolate this far beyond the newest/oldest pose [s] (in [0.0, 1.0])
-    odometry.jump_translation: 0.5  # a step between two poses larger than this is reported as a jump [m] (0: off) (in [0.0, 1000.0])
-    odometry.jump_rotation: 0.5  # a rotation step larger than this is reported as a jump [rad] (0: off) (in [0.0, 7.0])
     image_transport: "raw"  # camera images as raw Image on the image topic, or 'compressed' (CompressedImage, JPEG or PNG) on <image topic>/compressed, as image_transport publishes and many bags record them (one of: raw, compressed)
 
 /**/feature_extractor:
   ros__parameters:
-    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
-    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
-    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
-    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
-    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
-    odom_frame: "odom"  # odometry (world) frame
-    base_frame: "base_link"  # robot body frame
-    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
-    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
-    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
-    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     model_path: ""  # model file (.npz) written by the training tool: its feature settings and colour reference are used (required; give the classifier's)
-    pairing_capacity: 5  # clouds/images kept per stream while waiting for the same-stamp partner (in [1, 100])
-    observation.min_margin: 0.0  # a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; a point never seen so far inside stays unclassified) (in [0.0, 10000.0])
-    observation.better_margin: 0.0  # observed once more when a later image has it this far inside [px] (e.g. 16: a view with whole texture windows; costs about a fifth more work per frame); 0 = the first view only (in [0.0, 10000.0])
 
 /**/classifier:
   ros__parameters:
-    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
-    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
-    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
-    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
-    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
-    odom_frame: "odom"  # odometry (world) frame
-    base_frame: "base_link"  # robot body frame
-    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
-    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
-    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
-    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     model_path: ""  # model file written by the training tool (.npz, required)
     publish_overlay: true  # publish /weedseg/overlay (needs /weedseg/coloured/image)
-    pairing_capacity: 30  # classified clouds/images kept while waiting for the same-stamp partner (the images wait out the feature extractor: 3 s at 10 Hz) (in [1, 100])
     colour_mode: "class"  # rgb of the classified cloud: 'class' colours or the 'original' colour (one of: class, original)
     unknown_below: 0.0  # predictions less confident than this become UNKNOWN (in [0.0, 1.0])
     keep_features: false  # keep the feature fields in /weedseg/classified
-    overlay_radius: 1  # half-width of the square drawn per point in the overlay [px] (in [0, 20])
-    smoothing.knn_neighbours: 0  # k of the confidence-weighted k-NN majority vote (the point itself included); 0 = off (in [0, 256])
-    smoothing.knn_radius: 0.05  # neighbours farther than this do not vote in the k-NN step [m]; 0 = no limit (in [0.0, 5.0])
-    smoothing.component_radius: 0.03  # CROP/WEED points closer than this belong to one plant object [m]; 0 = no component vote (in [0.0, 1.0])
-    smoothing.weed_share: 0.5  # a plant object is WEED only if WEED holds at least this share of its confidence-weighted votes (in [0.0, 1.0])
 
 /**/plant_mapper:
   ros__parameters:
-    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
-    qos.input_depth: 5  # queue depth of sensor inputs (clouds, images, camera infos) (in [1, 10000])
-    qos.state_depth: 50  # queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them through a busy moment (a lost odometry sample can cost a scan) (in [1, 10000])
-    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
-    qos.depth: 10  # queue depth of outputs and of inputs from other weedseg nodes (in [1, 10000])
-    qos.newest_only: true  # heavy inputs (the integrated and coloured clouds and their images) keep only the newest message while the node is busy, so latency cannot grow; each message skipped so is counted (drops skipped_while_busy)
-    odom_frame: "odom"  # odometry (world) frame
-    base_frame: "base_link"  # robot body frame
-    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
-    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]
-    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])
-    diagnostics.log_throttle: 5.0  # minimum interval between two log lines of the same drop reason [s] (in [0.0, 3600.0])
-    diagnostics.stale_after: 3.0  # an input silent for this long makes the status WARN [s] (in [0.1, 3600.0])
     map_period: 1.0  # period of /weedseg/map [s] (in [0.05, 3600.0])
     publish_markers: true  # publish /weedseg/plants/markers for RViz
     voxel_size: 0.015  # edge of the map's voxels [m] (in [0.005, 0.1])
-    update_period: 0.2  # a classified cloud stamped less than this after the last one used is passed over: its points come again in the next clouds with their newest labels (a point stays in the buffer ~1 s) [s]; 0 = every cloud (in [0.0, 10.0])
     window_radius: 4.0  # voxels farther than this from the newest cloud's centre (ground plane) are forgotten [m] (in [0.2, 1000.0])
     forget_after: 60.0  # voxels without new evidence for this long are forgotten [s] (in [0.1, 86400.0])
-    max_voxels: 400000  # at most this many voxels are kept (the most recently updated) (in [100, 50000000])
-    link_distance: 0.03  # plant columns whose centres are at most this far apart belong to one plant [m] (in [0.005, 0.5])
-    min_plant_voxels: 3  # fewer crop/weed voxels than this are not a plant (in [1, 100000])
-    association_distance: 0.05  # a plant keeps the id of the previous update's plant whose centre is at most this far [m] (in [0.001, 1.0])
-    track_timeout: 2.0  # an id not matched for this long is closed [s] (in [0.0, 3600.0])
     crop_protection_radius: 0.05  # a weed is treatable only if its centre is this far plus its own radius from every crop plant's extent [m] (in [0.0, 2.0])
     min_target_confidence: 0.6  # weed plants less confident than this are never treatable (in [0.0, 1.0])
+
+/**:
+  ros__parameters:
+    odom_frame: "odom"  # odometry (world) frame
+    base_frame: "base_link"  # robot body frame
+    footprint_frame: "base_footprint"  # base_link projected onto the levelled ground
+    lidar_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad] (the calibration) (each value in [-100.0, 100.0])
+    imu_frame: "base_link"  # frame_id the IMU messages carry (others are dropped as wrong_frame)
+    imu_to_base: [0.0, 0.0, 0.0]  # IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's attitude is turned into base_link's with it (each value in [-3.141592653589793, 3.141592653589793])
+    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad] (the calibration)
+    qos.input_reliability: "best_effort"  # reliability of sensor inputs (sensor-data profile by default) (one of: best_effort, reliable)
+    qos.output_reliability: "reliable"  # reliability of outputs and of inputs from other weedseg nodes (one of: best_effort, reliable)
+    diagnostics.period: 1.0  # period of the /diagnostics status [s] (in [0.05, 60.0])

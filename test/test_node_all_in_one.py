@@ -29,6 +29,7 @@ from weedseg_ros.nodes.all_in_one import NODE_CLASSES, node_factories
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "config" / "weedseg.yaml"
+ADVANCED = REPO / "config" / "advanced.yaml"
 LAUNCH = REPO / "launch" / "weedseg.launch.py"
 EXECUTABLES = ["pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier", "plant_mapper"]
 BUILTIN = {"use_sim_time", "start_type_description_service"}
@@ -67,21 +68,29 @@ def model_for(groups: list[str], tmp_path: Path, centres: np.ndarray | None = No
     return str(save_model(tmp_path / "model.npz", model))
 
 
-def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
-    sections = yaml.safe_load(PARAMS.read_text())
-    assert list(sections) == [f"/**/{name}" for name in EXECUTABLES]  # every namespace (__ns) takes them
+def test_parameter_files_hold_every_parameter_with_its_type(context, tmp_path):
+    """Each node given both files declares exactly its own entries and the /** ones it uses, with the files'
+    types and values; nothing in them is unknown to the node that reads it."""
+    files = [yaml.safe_load(path.read_text()) for path in (PARAMS, ADVANCED)]
+    for sections in files:
+        assert list(sections) == [f"/**/{name}" for name in EXECUTABLES] + ["/**"]  # every namespace (__ns)
+    shared = {**files[0]["/**"]["ros__parameters"], **files[1]["/**"]["ros__parameters"]}
     model = model_for(list(FeatureConfig().groups), tmp_path)
+    declared_somewhere = set()
     for cls, name in zip(NODE_CLASSES, EXECUTABLES):
-        values = sections[f"/**/{name}"]["ros__parameters"]
-        cli = ["--ros-args", "--params-file", str(PARAMS)]
+        own = {**files[0][f"/**/{name}"]["ros__parameters"], **files[1][f"/**/{name}"]["ros__parameters"]}
+        cli = ["--ros-args", "--params-file", str(PARAMS), "--params-file", str(ADVANCED)]
         if name in ("feature_extractor", "classifier"):
             cli += ["-p", f"model_path:={model}"]
         node = cls(context=context, cli_args=cli)
         try:
             assert node.get_name() == name
-            assert node.unknown_parameters() == [], f"{name}: keys in the YAML no node declares"
+            assert node.unknown_parameters() == [], f"{name}: keys in the files no node declares"
             declared = {p for p in node.list_parameters([], 0).names if p not in BUILTIN}
-            assert declared == set(values), f"{name}: declared but not in the YAML: {sorted(declared - set(values))}"
+            declared_somewhere |= declared
+            values = {**{k: v for k, v in shared.items() if k in declared},
+                      **{k: v for k, v in own.items() if k not in node.TRAINING_ONLY}}
+            assert declared == set(values), f"{name}: declared but in no file: {sorted(declared - set(values))}"
             for key, value in values.items():
                 descriptor = node.describe_parameter(key)
                 if descriptor.type in _PY_TYPES:
@@ -96,6 +105,7 @@ def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
                     assert (list(loaded) if isinstance(value, list) else loaded) == value, f"{name}.{key}"
         finally:
             node.destroy_node()
+    assert set(shared) <= declared_somewhere
 
 
 def test_launch_file_lists_the_six_nodes_with_the_parameter_file():
@@ -143,9 +153,8 @@ def test_whole_graph_in_one_process(context, tmp_path):
     # Colour features only; a green image: visible points are crop, points outside the image unknown.
     centres = np.array([[0.4, 0.35, 0.25, -0.05, 0.0, 0.0], [0.0, 1.0, 0.0, 2.0, 1.0, 1.0]])
     model = model_for(["colour"], tmp_path, centres, histogram_matching=False)
-    for name, section in sections.items():
-        values = section["ros__parameters"]
-        values.update(camera_to_base=list(camera_to_base), lidar_to_base=list(lidar_to_base), **{"diagnostics.period": 0.2})
+    sections["/**"]["ros__parameters"].update(camera_to_base=list(camera_to_base), lidar_to_base=list(lidar_to_base),
+                                              **{"diagnostics.period": 0.2})  # once, for the whole graph
     sections["/**/scan_integrator"]["ros__parameters"]["point_time_field"] = ""  # the synthetic scans have no per-point time
     sections["/**/colouriser"]["ros__parameters"]["drop_invalid"] = False  # keep (and flag) points outside the image
     sections["/**/classifier"]["ros__parameters"]["model_path"] = model
@@ -220,24 +229,37 @@ def _yaml_value(value, ptype: int) -> str:
     return str(value)
 
 
-def render_parameter_file(context, tmp_dir: Path) -> str:
-    """config/weedseg.yaml as the nodes declare it: every parameter, its default, its description."""
-    model = model_for(list(FeatureConfig().groups), tmp_dir)
-    lines = [
-        "# weedseg_ros parameters: one section per node, every parameter with its default. '/**/' makes a section",
-        "# apply in any namespace (__ns:=/robot1); write /robot1/<node> for one namespace only.",
-        "# Generated from the nodes' declarations (descriptions as comments); all parameters are read at start-up.",
-        "# Doubles are written with a decimal point: rclpy refuses 1 for a double (the nodes accept it anyway), and",
-        "# rcl refuses a list that mixes 0 and 0.3 before any node starts.",
-        "",
-    ]
-    for cls, name in zip(NODE_CLASSES, EXECUTABLES):
-        from rclpy.parameter import Parameter
+USER_HEADER = [
+    "# weedseg_ros parameters a user may need to set; generated from the nodes' declarations (descriptions as",
+    "# comments), read at start-up.  '/**/<node>' is that node in any namespace (__ns:=/robot1); '/**' (last) is",
+    "# the robot's frames and calibration, QoS and diagnostics, each node reading the ones it uses.  It comes last",
+    "# because rcl files '-p name:=value' under '/**' and applies sections in the order they first appear: so a -p",
+    "# on the command line wins over every section here.  Expert settings keep their defaults in code and are",
+    "# listed in config/advanced.yaml (give it after this file to change one).  Doubles are written with a decimal",
+    "# point (rcl refuses a list that mixes 0 and 0.3).",
+]
+ADVANCED_HEADER = [
+    "# weedseg_ros expert settings: algorithm internals, queue sizes, sync and odometry-history internals.  Their",
+    "# defaults (written here, generated from the nodes' declarations) suit every robot we know; change one by giving",
+    "# this file, or a file of your own with just that entry, after config/weedseg.yaml:",
+    "#   --ros-args --params-file config/weedseg.yaml --params-file config/advanced.yaml",
+    "# The feature settings at the end are for the training tools only: the nodes take them from the model file.",
+]
 
+
+def _declarations(context, tmp_dir: Path) -> list[tuple[str, list[tuple[str, str, str, bool]]]]:
+    """Per node: ``(name, yaml value, comment, advanced)`` of every parameter it declares, in declaration order."""
+    from rclpy.parameter import Parameter
+
+    from weedseg_ros.nodes.parameters import advanced_parameters
+
+    model = model_for(list(FeatureConfig().groups), tmp_dir)
+    out = []
+    for cls, name in zip(NODE_CLASSES, EXECUTABLES):
         overrides = [Parameter("model_path", value=model)] if name in ("feature_extractor", "classifier") else []
         node = cls(context=context, parameter_overrides=overrides)
         try:
-            lines += [f"/**/{name}:", "  ros__parameters:"]
+            advanced, entries = advanced_parameters(node), []
             for key in node.list_parameters([], 0).names:
                 if key in BUILTIN:
                     continue
@@ -246,29 +268,110 @@ def render_parameter_file(context, tmp_dir: Path) -> str:
                 comment = descriptor.description
                 if descriptor.additional_constraints:
                     comment += f" ({descriptor.additional_constraints})"
-                lines.append(f"    {key}: {_yaml_value(value, descriptor.type)}  # {comment}")
-            lines.append("")
+                entries.append((key, _yaml_value(value, descriptor.type), comment, key in advanced))
+            out.append((name, entries))
         finally:
             node.destroy_node()
-    return "\n".join(lines)
+    return out
 
 
-def test_parameter_file_is_the_rendered_declarations(context, tmp_path):
-    assert PARAMS.read_text() == render_parameter_file(context, tmp_path), (
-        "config/weedseg.yaml is stale: regenerate it with  PYTHONPATH=. .venv/bin/python test/test_node_all_in_one.py --write"
-    )
+def graph_wide(declarations) -> dict[str, tuple[str, str, bool]]:
+    """The ``/**`` entries: the calibration and what every node declares, each with its one default."""
+    from weedseg_ros.nodes.node import CALIBRATION
+
+    seen: dict[str, list[tuple[str, str, bool]]] = {}
+    for _, entries in declarations:
+        for key, value, comment, advanced in entries:
+            seen.setdefault(key, []).append((value, comment, advanced))
+    shared = {key: found for key, found in seen.items() if key in CALIBRATION or len(found) == len(declarations)}
+    for key, found in shared.items():
+        assert len(set(found)) == 1, f"{key} is declared with {len(set(found))} different defaults: {set(found)}"
+    return {key: found[0] for key, found in sorted(shared.items(), key=lambda item: item[0] not in CALIBRATION)}
+
+
+def render_parameter_files(context, tmp_dir: Path) -> tuple[str, str]:
+    """config/weedseg.yaml and config/advanced.yaml as the nodes declare them."""
+    declarations = _declarations(context, tmp_dir)
+    shared = graph_wide(declarations)
+    files = []
+    for header, wanted in ((USER_HEADER, False), (ADVANCED_HEADER, True)):
+        lines = list(header)
+        for name, entries in declarations:
+            lines += ["", f"/**/{name}:", "  ros__parameters:"]
+            lines += [f"    {key}: {value}  # {comment}" for key, value, comment, advanced in entries
+                      if advanced == wanted and key not in shared]
+            if wanted and name == "feature_extractor":
+                lines += _training_only_feature_settings()
+        lines += ["", "/**:", "  ros__parameters:"]  # last: see USER_HEADER
+        lines += [f"    {key}: {value}  # {comment}" for key, (value, comment, advanced) in shared.items()
+                  if advanced == wanted]
+        files.append("\n".join(lines) + "\n")
+    return files[0], files[1]
+
+
+def _training_only_feature_settings() -> list[str]:
+    """The FeatureConfig fields with their defaults, for the training tools (the nodes use the model's)."""
+    import dataclasses
+
+    from weedseg_ros.core.config import param_spec
+    from weedseg_ros.nodes.parameters import _descriptor, _parameter_type
+
+    lines = ["    # training only (weedseg_ros train / demo): the feature settings a model is trained with"]
+    for field in dataclasses.fields(FeatureConfig):
+        ptype = _parameter_type(field, FeatureConfig.__annotations__.get(field.name))
+        descriptor = _descriptor(field.name, ptype, field)
+        comment = param_spec(field).description
+        if descriptor.additional_constraints:
+            comment += f" ({descriptor.additional_constraints})"
+        lines.append(f"    {field.name}: {_yaml_value(field.default, ptype.value)}  # {comment}")
+    return lines
+
+
+def test_parameter_files_are_the_rendered_declarations(context, tmp_path):
+    user, advanced = render_parameter_files(context, tmp_path)
+    hint = "regenerate them with  PYTHONPATH=. .venv/bin/python test/test_node_all_in_one.py --write"
+    assert PARAMS.read_text() == user, f"config/weedseg.yaml is stale: {hint}"
+    assert ADVANCED.read_text() == advanced, f"config/advanced.yaml is stale: {hint}"
+
+
+def test_a_value_on_the_command_line_wins_over_the_files(context):
+    """rcl files '-p name:=value' under '/**' and applies sections in first-appearance order: the files' '/**'
+    sections come last so that the command line still wins over their node sections."""
+    from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
+
+    node = ScanIntegratorNode(context=context, cli_args=[
+        "--ros-args", "--params-file", str(PARAMS), "--params-file", str(ADVANCED),
+        "-p", "max_scans:=20", "-p", "wait_queue_size:=3", "-p", "odom_frame:=map"])
+    try:
+        assert (node.integrator_config.max_scans, node.wait_config.wait_queue_size) == (20, 3)
+        assert node.frames.odom_frame == "map"
+    finally:
+        node.destroy_node()
+
+
+def test_the_users_parameter_file_is_short():
+    """The user's file holds what a user may need to set (calibration, sensors, crop window, model, map), in at
+    most 60 entries; expert settings are in config/advanced.yaml."""
+    sections = yaml.safe_load(PARAMS.read_text())
+    entries = sum(len(section["ros__parameters"]) for section in sections.values())
+    assert entries <= 60, f"config/weedseg.yaml holds {entries} entries"
+    assert "lidar_to_base" in sections["/**"]["ros__parameters"]
+    assert not {"iterations", "score_points", "wait_queue_size"} & set(sections["/**/pose_corrector"]["ros__parameters"])
 
 
 if __name__ == "__main__":
     import tempfile
 
     if sys.argv[1:] != ["--write"]:
-        sys.exit("usage: test_node_all_in_one.py --write   (rewrites config/weedseg.yaml from the node declarations)")
+        sys.exit("usage: test_node_all_in_one.py --write   (rewrites config/weedseg.yaml and config/advanced.yaml from "
+                 "the node declarations)")
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            PARAMS.write_text(render_parameter_file(ctx, Path(tmp)))
+            user, advanced = render_parameter_files(ctx, Path(tmp))
+        PARAMS.write_text(user)
+        ADVANCED.write_text(advanced)
     finally:
         rclpy.try_shutdown(context=ctx)
-    print(f"wrote {PARAMS}")
+    print(f"wrote {PARAMS} and {ADVANCED}")

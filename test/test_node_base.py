@@ -16,10 +16,9 @@ from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.errors import ConfigError, PointCloudFormatError, StampError
 from weedseg_ros.core.stages import drop_reason
-from weedseg_ros.errors import InputRejected
-from weedseg_ros.nodes.node import WeedsegNode
+from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError, StampError
+from weedseg_ros.nodes.node import CALIBRATION, FramesConfig, WeedsegNode
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_nodes
 
@@ -131,8 +130,7 @@ def test_shared_parameters_and_qos(context):
     try:
         assert node.sensor_qos().reliability == ReliabilityPolicy.RELIABLE
         assert node.output_qos().reliability == ReliabilityPolicy.RELIABLE
-        assert node.frames.odom_frame == "odom"
-        assert node.frames.lidar_to_base == (0.0,) * 6
+        assert not any(node.has_parameter(name) for name in CALIBRATION)  # declared by the nodes that use them
     finally:
         node.destroy_node()
     node = WeedsegNode("shared_default", context=context)
@@ -166,13 +164,37 @@ def test_odometry_and_imu_subscriptions_keep_a_deep_queue(context):
 
 
 def test_calibration_must_have_six_values(context):
+    from weedseg_ros.nodes.colouriser import ColouriserNode
+    from weedseg_ros.nodes.pose_corrector import PoseCorrectorNode
+
     with pytest.raises(ConfigError, match="parameter 'camera_to_base'"):
-        WeedsegNode("bad_calibration", context=context, parameter_overrides=[Parameter("camera_to_base", value=[0.0, 1.0])])
+        ColouriserNode(context=context, parameter_overrides=[Parameter("camera_to_base", value=[0.0, 1.0])])
+    with pytest.raises(ConfigError, match="parameter 'lidar_to_base'"):
+        PoseCorrectorNode(context=context, parameter_overrides=[Parameter("lidar_to_base", value=[0.0, 1.0])])
 
 
 def test_frame_ids_with_a_leading_slash_are_refused(context):
-    with pytest.raises(ConfigError, match="leading '/'"):
-        WeedsegNode("slashed", context=context, parameter_overrides=[Parameter("odom_frame", value="/odom")])
+    node = make_node(context, overrides=[Parameter("odom_frame", value="/odom")])
+    try:
+        with pytest.raises(ConfigError, match="leading '/'"):
+            declare_config(node, FramesConfig)
+    finally:
+        node.destroy_node()
+
+
+def test_given_names_no_parameter_takes_are_reported_but_the_calibration_of_other_nodes(context):
+    """One /** section holds the robot's calibration for the graph: a node that uses none of it (the plant
+    mapper has no lidar) does not call it unknown; a typo is."""
+    from weedseg_ros.nodes.plant_mapper import PlantMapperNode
+
+    node = PlantMapperNode(context=context, parameter_overrides=[
+        Parameter("lidar_to_base", value=[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), Parameter("odom_frame", value="map"),
+        Parameter("map_perod", value=2.0)])
+    try:
+        assert node.frames.odom_frame == "map" and not node.has_parameter("lidar_to_base")
+        assert node.unknown_parameters() == ["map_perod"]
+    finally:
+        node.destroy_node()
 
 
 def test_drop_reasons():

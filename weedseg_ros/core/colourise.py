@@ -41,7 +41,7 @@ from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.transforms import check_transform
 from weedseg_ros.errors import ConfigError, ImageFormatError, TransformError
 
-__all__ = ["ColouriserConfig", "ColouriseStats", "Colouriser", "SAMPLING_MODES"]
+__all__ = ["CameraMountConfig", "ColouriserConfig", "ColouriseStats", "Colouriser", "SAMPLING_MODES"]
 
 SAMPLING_MODES = ("nearest", "bilinear")
 ADDED_FIELDS = {"rgb": np.float32, "u": np.float32, "v": np.float32, "visible": np.uint8}
@@ -55,24 +55,24 @@ class ColouriserConfig:
         False, "project onto the rectified image (R, P) instead of the raw distorted image (K, D)"
     )
     occlusion_test: bool = param(True, "z-buffer test: points hidden behind nearer points get no colour")
-    zbuffer_cell_px: int = param(2, "z-buffer cell size in pixels (coarser is faster)", min=1, max=64)
+    zbuffer_cell_px: int = param(2, "z-buffer cell size in pixels (coarser is faster)", min=1, max=64, advanced=True)
     splat_radius_m: float = param(
         0.012,
         "radius (m) each point covers when it occludes; about half the largest point gap on a surface",
-        min=0.0, max=1.0,
+        min=0.0, max=1.0, advanced=True
     )
-    min_splat_px: int = param(2, "smallest occluding half-width in pixels (far points)", min=0, max=256)
-    max_splat_px: int = param(24, "largest occluding half-width in pixels (near points)", min=0, max=256)
+    min_splat_px: int = param(2, "smallest occluding half-width in pixels (far points)", min=0, max=256, advanced=True)
+    max_splat_px: int = param(24, "largest occluding half-width in pixels (near points)", min=0, max=256, advanced=True)
     depth_tolerance_rel: float = param(
-        0.03, "visible if depth <= local min depth * (1 + rel) + abs: the relative part", min=0.0, max=10.0
+        0.03, "visible if depth <= local min depth * (1 + rel) + abs: the relative part", min=0.0, max=10.0, advanced=True
     )
-    depth_tolerance_abs: float = param(0.03, "the absolute part (m) of the depth tolerance", min=0.0, max=100.0)
+    depth_tolerance_abs: float = param(0.03, "the absolute part (m) of the depth tolerance", min=0.0, max=100.0, advanced=True)
     drop_invalid: bool = param(
         True, "drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field): "
         "a point without a colour cannot be classified by colour and texture"
     )
-    min_depth: float = param(0.05, "points nearer than this (m, along the optical axis) are ignored", min=0.0)
-    sampling: str = param("nearest", "image sampling at the projected point", choices=SAMPLING_MODES)
+    min_depth: float = param(0.05, "points nearer than this (m, along the optical axis) are ignored", min=0.0, advanced=True)
+    sampling: str = param("nearest", "image sampling at the projected point", choices=SAMPLING_MODES, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -80,6 +80,21 @@ class ColouriserConfig:
             raise ConfigError(
                 f"ColouriserConfig.min_splat_px={self.min_splat_px} exceeds max_splat_px={self.max_splat_px}"
             )
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraMountConfig:
+    """Where the camera sits on the robot: the ``T_base_cam`` of the colourisation."""
+
+    camera_to_base: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        "camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad] (the calibration)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if len(self.camera_to_base) != 6:
+            raise ConfigError(f"CameraMountConfig.camera_to_base={list(self.camera_to_base)} must be 6 numbers "
+                              "[x, y, z, roll, pitch, yaw]")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -82,11 +82,9 @@ class GroundConfig:
     sensor: str = param("cloud3d", "lidar type: 'cloud3d' (plane fit) or 'linescan' (line in the scan plane)",
                         choices=("cloud3d", "linescan"))
     method: str = param("mlesac", "robust estimator: 'ransac' (inlier count) or 'mlesac' (mixture likelihood)",
-                        choices=("ransac", "mlesac"))
-    # Defaults: the project's simulated robot (VLP-16 1.15 m up, tilted down 0.61 rad; base_link on the
-    # wheel-contact plane, so at height 0 over level ground).
-    lidar_to_base: tuple = param((0.55, 0.0, 1.15, 0.0, 0.61, 0.0),
-                                 "nominal lidar -> base_link extrinsic [x, y, z, roll, pitch, yaw] (m, rad)",
+                        choices=("ransac", "mlesac"), advanced=True)
+    lidar_to_base: tuple = param((0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                                 "lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad] (the calibration)",
                                  min=-100.0, max=100.0)
     nominal_height: float = param(0.0, "nominal height of base_link over the ground when level (m)", min=-10.0,
                                   max=10.0)
@@ -99,50 +97,50 @@ class GroundConfig:
     range_smoothing_tolerance: float = param(
         0.04, "neighbours further than this (m) in range from the local surface are not averaged (keeps "
         "plant edges); about 1.5x the lidar's range noise (larger ones smooth the relief that tells small "
-        "weeds)", min=0.0, max=10.0)
-    iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000)
+        "weeds)", min=0.0, max=10.0, advanced=True)
+    iterations: int = param(256, "hypotheses sampled per scan (scored together, vectorised)", min=1, max=100000, advanced=True)
     max_iterations: int = param(
         2048, "when the best hypothesis so far leaves an all-ground sample less than 99 % likely (a low ground "
-        "fraction), more hypotheses are drawn, 'iterations' at a time, up to this many", min=1, max=1000000)
+        "fraction), more hypotheses are drawn, 'iterations' at a time, up to this many", min=1, max=1000000, advanced=True)
     score_points: int = param(1024, "random subsample of prefiltered points used to score hypotheses", min=16,
-                              max=1000000)
+                              max=1000000, advanced=True)
     inlier_threshold: float = param(0.05, "point-to-plane/line distance of an inlier (m); MLESAC sigma = half",
-                                    min=1e-4, max=1.0)
-    min_inliers: int = param(50, "minimum inlier count for an estimate to be accepted", min=3, max=10000000)
-    min_inlier_fraction: float = param(0.15, "minimum inliers / prefiltered points for acceptance", min=0.0, max=1.0)
+                                    min=1e-4, max=1.0, advanced=True)
+    min_inliers: int = param(50, "minimum inlier count for an estimate to be accepted", min=3, max=10000000, advanced=True)
+    min_inlier_fraction: float = param(0.15, "minimum inliers / prefiltered points for acceptance", min=0.0, max=1.0, advanced=True)
     max_roll: float = param(0.2, "largest plausible |roll| of base_link w.r.t. the ground (rad)", min=0.0, max=1.5)
     max_pitch: float = param(0.2, "largest plausible |pitch| of base_link w.r.t. the ground (rad)", min=0.0, max=1.5)
     height_band: float = param(0.15, "plausible |z - nominal_height| (m)", min=0.0, max=10.0)
     min_range: float = param(0.5, "points closer to the lidar are not used for the fit (m)", min=0.0, max=1000.0)
     max_range: float = param(10.0, "points farther from the lidar are not used for the fit (m)", min=0.01, max=1000.0)
     ground_window: float = param(0.3, "prefilter: |height above the expected ground| allowed at the robot (m)",
-                                 min=0.01, max=10.0)
+                                 min=0.01, max=10.0, advanced=True)
     tracking_slope: float = param(0.05, "prefilter widening per metre of horizontal distance while tracking the "
                                         "last good estimate (tan of an angle); the nominal prefilter uses "
-                                        "max_roll/max_pitch instead", min=0.0, max=2.0)
+                                        "max_roll/max_pitch instead", min=0.0, max=2.0, advanced=True)
     below_margin: float = param(0.1, "a point this far below the fitted ground counts as 'below ground' (m)",
-                                min=0.0, max=10.0)
+                                min=0.0, max=10.0, advanced=True)
     max_below_fraction: float = param(0.05, "reject a fit with more in-range points below the ground than this "
-                                            "(a plane cutting through the true ground has many)", min=0.0, max=1.0)
+                                            "(a plane cutting through the true ground has many)", min=0.0, max=1.0, advanced=True)
     min_inlier_spread: float = param(0.5, "3-D: minimum std of the inliers along their second principal axis (m); "
                                           "a plane cutting the true ground in a strip has little", min=0.0,
-                                     max=100.0)
-    refine: bool = param(True, "refine the best hypothesis by least squares (eigen-decomposition) on its inliers")
+                                     max=100.0, advanced=True)
+    refine: bool = param(True, "refine the best hypothesis by least squares (eigen-decomposition) on its inliers", advanced=True)
     smoothing: float = param(0.0, "exponential smoothing of roll/pitch/z: new = s*old + (1-s)*measured (0 = none)",
                              min=0.0, max=0.999)
     height_average_scans: int = param(200, "line scan: scans in the long-run average of the implied height",
-                                      min=1, max=10000000)
+                                      min=1, max=10000000, advanced=True)
     height_prior_scans: int = param(10, "line scan: weight of the nominal height in that average, in scans "
-                                        "(steadies the first scans; forgotten like any scan)", min=0, max=10000000)
+                                        "(steadies the first scans; forgotten like any scan)", min=0, max=10000000, advanced=True)
     imu_mode: str = param("none", "IMU roll/pitch: 'none', 'replace' the lidar's, or 'fuse' (weighted mean)",
                           choices=("none", "replace", "fuse"))
     imu_weight: float = param(0.5, "weight of the IMU in 'fuse' mode", min=0.0, max=1.0)
     imu_max_age: float = param(0.1, "IMU sample used only if within this time of the scan stamp (s)", min=0.0,
-                               max=10.0)
+                               max=10.0, advanced=True)
     imu_frame: str = param("base_link", "frame_id the IMU messages carry (others are dropped as wrong_frame)")
     imu_to_base: tuple = param((0.0, 0.0, 0.0), "IMU orientation in base_link: roll, pitch, yaw (rad); the IMU's "
                                "attitude is turned into base_link's with it", min=-math.pi, max=math.pi)
-    random_state: int = param(0, "seed of the hypothesis sampler", min=0)
+    random_state: int = param(0, "seed of the hypothesis sampler", min=0, advanced=True)
     coordinate_scale: float = param(
         1.0, "the lidar's x, y, z are multiplied by this into metres (0.001 for a cloud in millimetres); integer "
         "coordinates (INT16 / INT32 fields) become float32 first, so levelled ones are never truncated",
@@ -152,7 +150,10 @@ class GroundConfig:
         validate(self)
         if self.max_iterations < self.iterations:
             raise ConfigError(f"GroundConfig.max_iterations={self.max_iterations} is below iterations={self.iterations}")
-        T_base_lidar = extrinsic_from_xyzrpy(self.lidar_to_base)  # raises ConfigError on a wrong length
+        if len(self.lidar_to_base) != 6:
+            raise ConfigError(f"GroundConfig.lidar_to_base={list(self.lidar_to_base)} must be 6 numbers "
+                              "[x, y, z, roll, pitch, yaw]")
+        T_base_lidar = extrinsic_from_xyzrpy(self.lidar_to_base)
         if self.sensor == "linescan":
             slope = nominal_height_slope(T_base_lidar, self.nominal_height)
             if not abs(slope) >= MIN_HEIGHT_SLOPE:

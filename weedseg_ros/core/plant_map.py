@@ -95,17 +95,17 @@ class PlantMapConfig:
     update_period: float = param(
         0.2, "a classified cloud stamped less than this after the last one used is passed over: its points come "
         "again in the next clouds with their newest labels (a point stays in the buffer ~1 s) [s]; 0 = every cloud",
-        min=0.0, max=10.0)
+        min=0.0, max=10.0, advanced=True)
     window_radius: float = param(
         4.0, "voxels farther than this from the newest cloud's centre (ground plane) are forgotten [m]", min=0.2, max=1000.0)
     forget_after: float = param(60.0, "voxels without new evidence for this long are forgotten [s]", min=0.1, max=86400.0)
-    max_voxels: int = param(400_000, "at most this many voxels are kept (the most recently updated)", min=100, max=50_000_000)
+    max_voxels: int = param(400_000, "at most this many voxels are kept (the most recently updated)", min=100, max=50_000_000, advanced=True)
     link_distance: float = param(
-        0.03, "plant columns whose centres are at most this far apart belong to one plant [m]", min=0.005, max=0.5)
-    min_plant_voxels: int = param(3, "fewer crop/weed voxels than this are not a plant", min=1, max=100_000)
+        0.03, "plant columns whose centres are at most this far apart belong to one plant [m]", min=0.005, max=0.5, advanced=True)
+    min_plant_voxels: int = param(3, "fewer crop/weed voxels than this are not a plant", min=1, max=100_000, advanced=True)
     association_distance: float = param(
-        0.05, "a plant keeps the id of the previous update's plant whose centre is at most this far [m]", min=0.001, max=1.0)
-    track_timeout: float = param(2.0, "an id not matched for this long is closed [s]", min=0.0, max=3600.0)
+        0.05, "a plant keeps the id of the previous update's plant whose centre is at most this far [m]", min=0.001, max=1.0, advanced=True)
+    track_timeout: float = param(2.0, "an id not matched for this long is closed [s]", min=0.0, max=3600.0, advanced=True)
     crop_protection_radius: float = param(
         0.05, "a weed is treatable only if its centre is this far plus its own radius from every crop plant's "
         "extent [m]", min=0.0, max=2.0)

@@ -66,10 +66,10 @@ class ObservationConfig:
 
     min_margin: float = param(
         0.0, "a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; "
-        "a point never seen so far inside stays unclassified)", min=0.0, max=10000.0)
+        "a point never seen so far inside stays unclassified)", min=0.0, max=10000.0, advanced=True)
     better_margin: float = param(
         0.0, "observed once more when a later image has it this far inside [px] (e.g. 16: a view with whole "
-        "texture windows; costs about a fifth more work per frame); 0 = the first view only", min=0.0, max=10000.0)
+        "texture windows; costs about a fifth more work per frame); 0 = the first view only", min=0.0, max=10000.0, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -53,17 +53,17 @@ class SmoothingConfig:
     """Spatial smoothing of the classified cloud (both steps off = labels unchanged)."""
 
     knn_neighbours: int = param(
-        0, "k of the confidence-weighted k-NN majority vote (the point itself included); 0 = off", min=0, max=256
+        0, "k of the confidence-weighted k-NN majority vote (the point itself included); 0 = off", min=0, max=256, advanced=True
     )
     knn_radius: float = param(0.05, "neighbours farther than this do not vote in the k-NN step [m]; 0 = no limit",
-                              min=0.0, max=5.0)
+                              min=0.0, max=5.0, advanced=True)
     component_radius: float = param(
         0.03, "CROP/WEED points closer than this belong to one plant object [m]; 0 = no component vote",
-        min=0.0, max=1.0,
+        min=0.0, max=1.0, advanced=True
     )
     weed_share: float = param(
         0.5, "a plant object is WEED only if WEED holds at least this share of its confidence-weighted votes",
-        min=0.0, max=1.0,
+        min=0.0, max=1.0, advanced=True
     )
 
     def __post_init__(self) -> None:

@@ -235,11 +235,11 @@ def drop_reason(error: BaseException) -> str:
 class OdometryConfig:
     """The odometry history of a stage (parameters ``odometry.*``, passed to :class:`PoseHistory`)."""
 
-    max_age: float = param(10.0, "how long odometry poses are kept [s]", min=0.1, max=3600.0)
-    max_gap: float = param(0.5, "never interpolate between poses further apart than this [s] (0: no limit)", min=0.0, max=3600.0)
-    max_extrapolation: float = param(0.0, "extrapolate this far beyond the newest/oldest pose [s]", min=0.0, max=1.0)
-    jump_translation: float = param(0.5, "a step between two poses larger than this is reported as a jump [m] (0: off)", min=0.0, max=1000.0)
-    jump_rotation: float = param(0.5, "a rotation step larger than this is reported as a jump [rad] (0: off)", min=0.0, max=7.0)
+    max_age: float = param(10.0, "how long odometry poses are kept [s]", min=0.1, max=3600.0, advanced=True)
+    max_gap: float = param(0.5, "never interpolate between poses further apart than this [s] (0: no limit)", min=0.0, max=3600.0, advanced=True)
+    max_extrapolation: float = param(0.0, "extrapolate this far beyond the newest/oldest pose [s]", min=0.0, max=1.0, advanced=True)
+    jump_translation: float = param(0.5, "a step between two poses larger than this is reported as a jump [m] (0: off)", min=0.0, max=1000.0, advanced=True)
+    jump_rotation: float = param(0.5, "a rotation step larger than this is reported as a jump [rad] (0: off)", min=0.0, max=7.0, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -259,8 +259,8 @@ class OdometryConfig:
 class IntegrationWaitConfig:
     """How the scan integrator waits for odometry, and per-point motion compensation."""
 
-    wait_queue_size: int = param(10, "scans newer than the odometry that may wait for it", min=0, max=1000)
-    max_wait: float = param(1.0, "a waiting scan is dropped once a scan this much newer arrived [s]", min=0.0, max=60.0)
+    wait_queue_size: int = param(10, "scans newer than the odometry that may wait for it", min=0, max=1000, advanced=True)
+    max_wait: float = param(1.0, "a waiting scan is dropped once a scan this much newer arrived [s]", min=0.0, max=60.0, advanced=True)
     point_time_field: str = param(
         AUTO_POINT_TIME, "per-point time field for motion compensation during the sweep: 'auto' recognises the supported "
         "drivers' fields (velodyne and the line-scan conversion 'time', ouster 't', nebula 'time_stamp', livox and "
@@ -272,7 +272,7 @@ class IntegrationWaitConfig:
         True, "a named point_time_field counts from the scan stamp, else it is absolute (not used by 'auto')")
     point_time_span: float = param(
         1.0, "per-point times further than this from the scan stamp are impossible (a wrong unit): the scan is "
-        "dropped as point_time_units [s]; above the sweep period of the lidar", min=0.001, max=60.0)
+        "dropped as point_time_units [s]; above the sweep period of the lidar", min=0.001, max=60.0, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -282,14 +282,14 @@ class IntegrationWaitConfig:
 class SyncConfig:
     """Approximate-time matching of cloud, image and camera info (parameters ``sync.*``)."""
 
-    queue_size: int = param(10, "messages kept per input while looking for the best set", min=1, max=1000)
+    queue_size: int = param(10, "messages kept per input while looking for the best set", min=1, max=1000, advanced=True)
     max_interval: float = param(0.2, "largest stamp spread of a matched set [s] (0: no limit)", min=0.0, max=60.0)
-    age_penalty: float = param(0.1, "penalty per second of lateness of a later candidate set", min=0.0, max=100.0)
+    age_penalty: float = param(0.1, "penalty per second of lateness of a later candidate set", min=0.0, max=100.0, advanced=True)
     lower_bounds: tuple[float, ...] = param(
         (0.04, 0.01, 0.01), "least time between two messages of the cloud, image, camera info inputs [s] (1 / the "
         "highest rate each can have: the defaults hold for lidars up to 25 Hz and cameras up to 100 Hz); with them a "
         "set is sent as soon as no later message can beat it, with 0 it waits for the next message of every input "
-        "(one sensor period of latency)", min=0.0, max=60.0
+        "(one sensor period of latency)", min=0.0, max=60.0, advanced=True
     )
 
     def __post_init__(self) -> None:
@@ -323,7 +323,7 @@ def image_topic(base_topic: str, config: ImageInputConfig) -> str:
 class ColourisationWaitConfig:
     """How many matched sets may wait for odometry at their image stamp, and the ground correction's timing."""
 
-    wait_queue_size: int = param(5, "matched sets whose image is newer than the odometry that may wait", min=0, max=100)
+    wait_queue_size: int = param(5, "matched sets whose image is newer than the odometry that may wait", min=0, max=100, advanced=True)
     ground_time_offset: float = param(
         0.05, "a scan's ground correction is taken to hold this long after the scan stamp [s]: a plane fit over a "
         "whole 3-D lidar sweep describes the middle of the sweep (half the sweep period, 0.05 for a 10 Hz VLP-16; "
@@ -331,7 +331,7 @@ class ColourisationWaitConfig:
         min=0.0, max=1.0)
     ground_history_size: int = param(
         20, "ground corrections kept to interpolate the one at an image stamp (the set waits for its next cloud, "
-        "so the newest correction is usually of a scan after the image)", min=1, max=1000)
+        "so the newest correction is usually of a scan after the image)", min=1, max=1000, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -344,7 +344,7 @@ class ClassificationConfig:
     colour_mode: str = param("class", "rgb of the classified cloud: 'class' colours or the 'original' colour", choices=("class", "original"))
     unknown_below: float = param(0.0, "predictions less confident than this become UNKNOWN", min=0.0, max=1.0)
     keep_features: bool = param(False, "keep the feature fields in /weedseg/classified")
-    overlay_radius: int = param(1, "half-width of the square drawn per point in the overlay [px]", min=0, max=20)
+    overlay_radius: int = param(1, "half-width of the square drawn per point in the overlay [px]", min=0, max=20, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)

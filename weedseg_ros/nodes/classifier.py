@@ -56,7 +56,7 @@ class ClassifierNodeConfig:
     publish_overlay: bool = param(True, "publish /weedseg/overlay (needs /weedseg/coloured/image)")
     pairing_capacity: int = param(
         30, "classified clouds/images kept while waiting for the same-stamp partner (the images wait out the "
-        "feature extractor: 3 s at 10 Hz)", min=1, max=100)
+        "feature extractor: 3 s at 10 Hz)", min=1, max=100, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)

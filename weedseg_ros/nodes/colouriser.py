@@ -26,7 +26,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from weedseg_ros.core.colourise import ColouriserConfig
+from weedseg_ros.core.colourise import CameraMountConfig, ColouriserConfig
 from weedseg_ros.core.stages import (
     ColouredFrame,
     ColourisationStage,
@@ -43,7 +43,7 @@ from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.image import array_to_image, image_input
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
+from weedseg_ros.nodes.node import FramesConfig, WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node
 
@@ -59,6 +59,8 @@ class ColouriserNode(WeedsegNode):
 
     def __init__(self, *, node_name: str = "colouriser", **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
+        self.frames = declare_config(self, FramesConfig)
+        self.mount = declare_config(self, CameraMountConfig)
         self.wait_config = declare_config(self, ColourisationWaitConfig)
         self.colouriser_config = declare_config(self, ColouriserConfig)
         self.sync_config = declare_config(self, SyncConfig, "sync.")
@@ -67,7 +69,7 @@ class ColouriserNode(WeedsegNode):
         image_type, check_image, decode_image = image_input(self.image_config.image_transport)
         self.stage = ColourisationStage(
             self.colouriser_config, self.sync_config, self.odometry_config, self.wait_config,
-            extrinsic_from_xyzrpy(self.frames.camera_to_base),
+            extrinsic_from_xyzrpy(self.mount.camera_to_base),
             decode_cloud=_decode_cloud, decode_image=decode_image, decode_camera=camera_info_to_model,
             check_image=check_image,
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event, on_unmatched=self.diagnostics.unmatched,

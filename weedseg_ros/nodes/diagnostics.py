@@ -27,8 +27,8 @@ class DiagnosticsConfig:
     """How a node reports on ``/diagnostics`` and in its log (parameters ``diagnostics.*``)."""
 
     period: float = param(1.0, "period of the /diagnostics status [s]", min=0.05, max=60.0)
-    log_throttle: float = param(5.0, "minimum interval between two log lines of the same drop reason [s]", min=0.0, max=3600.0)
-    stale_after: float = param(3.0, "an input silent for this long makes the status WARN [s]", min=0.1, max=3600.0)
+    log_throttle: float = param(5.0, "minimum interval between two log lines of the same drop reason [s]", min=0.0, max=3600.0, advanced=True)
+    stale_after: float = param(3.0, "an input silent for this long makes the status WARN [s]", min=0.1, max=3600.0, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -9,7 +9,6 @@ never stops the node (or, in the all-in-one process, every node).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Any, Callable, Mapping, Sequence
 
@@ -27,7 +26,7 @@ from weedseg_ros.msgs.time import stamp_to_ns
 from weedseg_ros.nodes.diagnostics import DiagnosticsConfig, NodeDiagnostics
 from weedseg_ros.nodes.parameters import declare_config
 
-__all__ = ["QosConfig", "FramesConfig", "WeedsegNode", "reliability_profile", "header_stamp_ns",
+__all__ = ["QosConfig", "FramesConfig", "CALIBRATION", "WeedsegNode", "reliability_profile", "header_stamp_ns",
            "TOPIC_FEATURE_DESCRIPTION", "latched_qos"]
 
 
@@ -41,18 +40,18 @@ class QosConfig:
     input_reliability: str = param(
         "best_effort", "reliability of sensor inputs (sensor-data profile by default)", choices=_RELIABILITY
     )
-    input_depth: int = param(5, "queue depth of sensor inputs (clouds, images, camera infos)", min=1, max=10000)
+    input_depth: int = param(5, "queue depth of sensor inputs (clouds, images, camera infos)", min=1, max=10000, advanced=True)
     state_depth: int = param(
         50, "queue depth of the odometry and IMU inputs: small messages at 50-200 Hz, a deep queue keeps them "
-        "through a busy moment (a lost odometry sample can cost a scan)", min=1, max=10000)
+        "through a busy moment (a lost odometry sample can cost a scan)", min=1, max=10000, advanced=True)
     output_reliability: str = param(
         "reliable", "reliability of outputs and of inputs from other weedseg nodes", choices=_RELIABILITY
     )
-    depth: int = param(10, "queue depth of outputs and of inputs from other weedseg nodes", min=1, max=10000)
+    depth: int = param(10, "queue depth of outputs and of inputs from other weedseg nodes", min=1, max=10000, advanced=True)
     newest_only: bool = param(
         True, "heavy inputs (the integrated and coloured clouds and their images) keep only the newest message "
         "while the node is busy, so latency cannot grow; each message skipped so is counted "
-        "(drops skipped_while_busy)")
+        "(drops skipped_while_busy)", advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -60,18 +59,11 @@ class QosConfig:
 
 @dataclasses.dataclass(frozen=True)
 class FramesConfig:
-    """Frame names and calibration shared by all nodes (no tf2 here: extrinsics are parameters)."""
+    """The frame names of the nodes that place or check data in frames."""
 
     odom_frame: str = param("odom", "odometry (world) frame")
     base_frame: str = param("base_link", "robot body frame")
     footprint_frame: str = param("base_footprint", "base_link projected onto the levelled ground")
-    lidar_to_base: tuple[float, ...] = param(
-        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "lidar pose in base_link: x, y, z [m], roll, pitch, yaw [rad]"
-    )
-    camera_to_base: tuple[float, ...] = param(
-        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-        "camera optical frame pose in base_link: x, y, z [m], roll, pitch, yaw [rad]",
-    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -81,10 +73,12 @@ class FramesConfig:
                 raise ConfigError(f"FramesConfig.{name} must not be empty")
             if frame.startswith("/"):  # tf2 refuses such frame ids; incoming ones are compared without it
                 raise ConfigError(f"FramesConfig.{name}={frame!r}: ROS 2 frame ids have no leading '/'")
-        for name in ("lidar_to_base", "camera_to_base"):
-            value = getattr(self, name)
-            if len(value) != 6 or not all(math.isfinite(v) for v in value):
-                raise ConfigError(f"FramesConfig.{name}={value!r} must be 6 finite numbers [x, y, z, roll, pitch, yaw]")
+
+
+#: The robot's frames and calibration (no tf2 here: extrinsics are parameters): one ``/**`` section of the
+#: parameter file holds them for the whole graph; each node declares the ones it uses and passes over the others.
+CALIBRATION = frozenset({f.name for f in dataclasses.fields(FramesConfig)}
+                        | {"lidar_to_base", "camera_to_base", "imu_frame", "imu_to_base"})
 
 
 def reliability_profile(reliability: str, depth: int, *, sensor: bool) -> QoSProfile:
@@ -124,7 +118,7 @@ _RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"}
 
 
 class WeedsegNode(Node):
-    """An rclpy node with the shared weedseg parameters (``qos.*``, frames, ``diagnostics.*``).
+    """An rclpy node with the shared weedseg parameters (``qos.*``, ``diagnostics.*``).
 
     ``TRAINING_ONLY``: names a parameter file may hold for the training tools, which this node does not use.
 
@@ -144,7 +138,6 @@ class WeedsegNode(Node):
         for name in self._given_names:
             self.undeclare_parameter(name)
         self.qos_config: QosConfig = declare_config(self, QosConfig, "qos.")
-        self.frames: FramesConfig = declare_config(self, FramesConfig)
         self.diagnostics_config: DiagnosticsConfig = declare_config(self, DiagnosticsConfig, "diagnostics.")
         self.diagnostics = NodeDiagnostics(self, self.diagnostics_config)
 
@@ -260,10 +253,10 @@ class WeedsegNode(Node):
         self.diagnostics.published(publisher.topic_name)
 
     def unknown_parameters(self) -> list[str]:
-        """Names given to this node that it does not declare (typos in the parameter file), but for
-        :attr:`TRAINING_ONLY` ones."""
+        """Names given to this node that it does not declare (typos in the parameter file), but for the
+        :data:`CALIBRATION` of other nodes and :attr:`TRAINING_ONLY` ones."""
         return sorted(name for name in self._given_names if not self.has_parameter(name)
-                      and name not in self.TRAINING_ONLY)
+                      and name not in self.TRAINING_ONLY and name not in CALIBRATION)
 
     def warn_unknown_parameters(self) -> None:
         """Log a warning naming every given name that this node does not declare, and which given names are

@@ -13,6 +13,7 @@ import math
 import sys
 import types
 import typing
+import weakref
 from typing import Any, Mapping, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -23,7 +24,7 @@ from rclpy.parameter import Parameter
 from weedseg_ros.core.config import param_spec
 from weedseg_ros.errors import ConfigError
 
-__all__ = ["declare_config"]
+__all__ = ["declare_config", "advanced_parameters"]
 
 ConfigT = TypeVar("ConfigT")
 
@@ -140,6 +141,16 @@ def _coerce(value: Any, ptype: Parameter.Type) -> Any:
     return value
 
 
+#: The parameters each node declared from ``advanced`` config fields.
+_ADVANCED: weakref.WeakKeyDictionary[Node, set[str]] = weakref.WeakKeyDictionary()
+
+
+def advanced_parameters(node: Node) -> frozenset[str]:
+    """The parameters ``node`` declared from fields marked ``advanced`` (expert settings:
+    ``config/advanced.yaml`` lists them, ``config/weedseg.yaml`` does not)."""
+    return frozenset(_ADVANCED.get(node, ()))
+
+
 def _parameter_value(node: Node, name: str, default: Any) -> Any:
     """The declared value, or ``default`` for a typed parameter that was declared without a value."""
     try:
@@ -205,6 +216,8 @@ def declare_config(
             raise ConfigError(
                 f"node '{node.get_name()}': parameter '{name}' ({ptype.name.lower()}{constraints}) was rejected: {err}"
             ) from err
+        if param_spec(field).advanced:
+            _ADVANCED.setdefault(node, set()).add(name)
         value = _parameter_value(node, name, None if default is dataclasses.MISSING else default)
         if value is None and default is dataclasses.MISSING:
             raise ConfigError(f"node '{node.get_name()}': parameter '{name}' is required and was not given")

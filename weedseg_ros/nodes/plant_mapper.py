@@ -33,7 +33,7 @@ from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig, plants_cloud
 from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
+from weedseg_ros.nodes.node import FramesConfig, WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node
 
@@ -97,6 +97,7 @@ class PlantMapperNode(WeedsegNode):
 
     def __init__(self, *, node_name: str = "plant_mapper", **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
+        self.frames = declare_config(self, FramesConfig)
         self.config = declare_config(self, PlantMapperNodeConfig)
         self.map_config = declare_config(self, PlantMapConfig)
         self.plant_map = PlantMap(self.map_config, on_warning=self.diagnostics.event)

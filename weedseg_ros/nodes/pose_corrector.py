@@ -8,7 +8,7 @@ through ``core.stages.PoseStage`` (``core.ground.PoseCorrector`` + stamp order /
 * ``/weedseg/ground`` (PoseStamped in ``footprint_frame``): the pose of ``base_frame`` w.r.t. the ground,
   i.e. ``T_footprint_base`` (roll, pitch, z; x = y = yaw = 0).  The colouriser composes it with odometry.
 
-The lidar mounting is the shared ``lidar_to_base`` calibration parameter.
+The lidar mounting is the ``lidar_to_base`` calibration parameter.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose
 from weedseg_ros.msgs.laserscan import scan_to_cloud
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
+from weedseg_ros.nodes.node import FramesConfig, WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node
 
@@ -35,7 +35,8 @@ class PoseCorrectorNode(WeedsegNode):
 
     def __init__(self, *, node_name: str = "pose_corrector", **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = declare_config(self, GroundConfig, shared={"lidar_to_base": self.frames.lidar_to_base})
+        self.frames = declare_config(self, FramesConfig)
+        self.config = declare_config(self, GroundConfig)
         self.corrector = PoseCorrector(self.config)
         self.stage = PoseStage(self.corrector, on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event)
         self.pub_levelled = self.create_publisher(PointCloud2, "weedseg/levelled", self.output_qos())

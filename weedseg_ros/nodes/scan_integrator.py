@@ -23,7 +23,7 @@ from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.stages import IntegrationStage, IntegrationWaitConfig, OdometryConfig
 from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
+from weedseg_ros.nodes.node import FramesConfig, WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.parameters import declare_config
 from weedseg_ros.nodes.run import run_node
 
@@ -33,6 +33,7 @@ class ScanIntegratorNode(WeedsegNode):
 
     def __init__(self, *, node_name: str = "scan_integrator", **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
+        self.frames = declare_config(self, FramesConfig)
         self.wait_config = declare_config(self, IntegrationWaitConfig)
         self.integrator_config = declare_config(self, IntegratorConfig)
         self.odometry_config = declare_config(self, OdometryConfig, "odometry.")

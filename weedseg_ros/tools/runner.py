@@ -22,7 +22,7 @@ import numpy as np
 
 from weedseg_ros.core.cloud import visible_mask
 from weedseg_ros.core.config import config_from_mapping
-from weedseg_ros.core.colourise import ColouriserConfig
+from weedseg_ros.core.colourise import CameraMountConfig, ColouriserConfig
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict, features_from_cloud
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector
 from weedseg_ros.core.integrator import IntegratorConfig
@@ -175,7 +175,7 @@ class OfflineGraph:
         self.warnings: list[str] = []
         frames = params.config("pose_corrector", FramesConfig)
         self.frames = frames
-        ground = params.config("pose_corrector", GroundConfig, shared={"lidar_to_base": frames.lidar_to_base})
+        ground = params.config("pose_corrector", GroundConfig)
         self.sensor = ground.sensor
         self.pose = PoseStage(PoseCorrector(ground), on_drop=self._drop, on_warning=self._warn)
         self.integration = IntegrationStage(
@@ -184,7 +184,6 @@ class OfflineGraph:
             params.config("scan_integrator", IntegrationWaitConfig),
             on_drop=self._drop, on_warning=self._warn,
         )
-        camera_frames = params.config("colouriser", FramesConfig)
         image_config = params.config("colouriser", ImageInputConfig)
         self.namespace = params.namespace
         self.topics = {name: in_namespace(topic, params.namespace) for name, topic in GRAPH_INPUTS.items()}
@@ -195,7 +194,7 @@ class OfflineGraph:
             params.config("colouriser", SyncConfig, "sync."),
             params.config("colouriser", OdometryConfig, "odometry."),
             params.config("colouriser", ColourisationWaitConfig),
-            extrinsic_from_xyzrpy(camera_frames.camera_to_base),
+            extrinsic_from_xyzrpy(params.config("colouriser", CameraMountConfig).camera_to_base),
             decode_cloud=lambda cloud: cloud,
             decode_image=decode_image, decode_camera=camera_info_to_model, check_image=check_image,
             on_drop=self._drop, on_warning=self._warn, on_unmatched=self._unmatched,
