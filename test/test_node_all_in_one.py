@@ -312,13 +312,15 @@ def render_parameter_files(context, tmp_dir: Path) -> tuple[str, str]:
 def _training_only_feature_settings() -> list[str]:
     """The FeatureConfig fields with their defaults, for the training tools (the nodes use the model's)."""
     import dataclasses
+    import typing
 
     from weedseg_ros.core.config import param_spec
     from weedseg_ros.nodes.parameters import _descriptor, _parameter_type
 
     lines = ["    # training only (weedseg_ros train / demo): the feature settings a model is trained with"]
+    hints = typing.get_type_hints(FeatureConfig)
     for field in dataclasses.fields(FeatureConfig):
-        ptype = _parameter_type(field, FeatureConfig.__annotations__.get(field.name))
+        ptype = _parameter_type(field, hints[field.name])
         descriptor = _descriptor(field.name, ptype, field)
         comment = param_spec(field).description
         if descriptor.additional_constraints:

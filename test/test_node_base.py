@@ -197,6 +197,19 @@ def test_given_names_no_parameter_takes_are_reported_but_the_calibration_of_othe
         node.destroy_node()
 
 
+def test_no_private_rclpy_api():
+    """rclpy's underscore names (its pybind module, a node's override and parameter dicts) change between
+    releases without notice: the package uses the public API only."""
+    import re
+    from pathlib import Path
+
+    private = re.compile(r"implementation_singleton|\b_rclpy\b|\._parameter_overrides|\._parameters\b|_rclpy_pybind11")
+    package = Path(__file__).resolve().parents[1] / "weedseg_ros"
+    found = [f"{path.relative_to(package)}:{n}" for path in sorted(package.rglob("*.py"))
+             for n, line in enumerate(path.read_text().splitlines(), 1) if private.search(line)]
+    assert found == []
+
+
 def test_drop_reasons():
     assert drop_reason(StampError("x")) == "bad_stamp"
     assert drop_reason(PointCloudFormatError("x")) == "malformed_cloud"
