@@ -104,13 +104,12 @@ def config_from_mapping(
     values: Mapping[str, Any],
     prefix: str = "",
     *,
-    shared: Mapping[str, Any] | None = None,
     where: str = "",
 ) -> Any:
     """Build ``config_class`` from flat parameter ``values`` named ``f"{prefix}{field}"``.
 
     The offline twin of the node shells' parameter declaration: the same names (nested config dataclasses
-    as ``f"{prefix}{field}."``), the same ``shared`` fields, the same validation; missing names keep their
+    as ``f"{prefix}{field}."``), the same validation; missing names keep their
     defaults, lists become tuples.  :class:`ConfigError` names the parameter (and ``where`` it came from).
     """
     import typing
@@ -121,9 +120,6 @@ def config_from_mapping(
         if not field.init:
             continue
         name = f"{prefix}{field.name}"
-        if shared and field.name in shared:
-            kwargs[field.name] = shared[field.name]
-            continue
         annotation = hints.get(field.name)
         if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
             kwargs[field.name] = config_from_mapping(annotation, values, f"{name}.", where=where)

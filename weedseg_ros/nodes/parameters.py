@@ -14,7 +14,7 @@ import sys
 import types
 import typing
 import weakref
-from typing import Any, Mapping, TypeVar
+from typing import Any, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
@@ -164,16 +164,14 @@ def _parameter_value(node: Node, name: str, default: Any) -> Any:
     return value
 
 
-def declare_config(
-    node: Node, config_class: type[ConfigT], prefix: str = "", *, shared: Mapping[str, Any] | None = None
-) -> ConfigT:
+def declare_config(node: Node, config_class: type[ConfigT], prefix: str = "") -> ConfigT:
     """Declare one read-only ROS parameter per field of ``config_class`` and return the validated config.
 
     Parameter ``f"{prefix}{field}"`` gets the field's default, its description and range (descriptor),
     tuples become typed arrays (an empty default is declared by type, never as ``[]``), nested config
-    dataclasses become ``f"{prefix}{field}."`` sub-parameters.  Fields named in ``shared`` are not declared
-    again but take the given value (e.g. the calibration every node declares once).  Raises :class:`ConfigError` naming the
-    parameter when a value has the wrong type or is out of range.
+    dataclasses become ``f"{prefix}{field}."`` sub-parameters; fields marked ``advanced`` are recorded
+    (:func:`advanced_parameters`).  Raises :class:`ConfigError` naming the parameter when a value has the wrong
+    type or is out of range.
     """
     if not dataclasses.is_dataclass(config_class):
         raise TypeError(f"{config_class!r} is not a config dataclass")
@@ -185,9 +183,6 @@ def declare_config(
             continue
         name = f"{prefix}{field.name}"
         names[field.name] = name
-        if shared and field.name in shared:
-            values[field.name] = shared[field.name]
-            continue
         annotation = _strip_optional(hints.get(field.name, Any))
         if dataclasses.is_dataclass(annotation):
             values[field.name] = declare_config(node, annotation, f"{name}.")

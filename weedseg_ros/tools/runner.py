@@ -117,9 +117,9 @@ class GraphParameters:
     def node(self, name: str) -> Mapping[str, Any]:
         return self.per_node.get(name, {})
 
-    def config(self, node: str, config_class: type, prefix: str = "", *, shared: Mapping[str, Any] | None = None) -> Any:
+    def config(self, node: str, config_class: type, prefix: str = "") -> Any:
         """``config_class`` from ``node``'s parameters, exactly as the node declares it."""
-        return config_from_mapping(config_class, self.node(node), prefix, shared=shared,
+        return config_from_mapping(config_class, self.node(node), prefix,
                                    where=f"node {node}, files {', '.join(self.sources) or '(defaults)'}")
 
 
