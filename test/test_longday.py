@@ -37,6 +37,27 @@ def test_fuzzed_messages_into_the_running_graph_are_each_dropped_with_a_reason(d
     assert all(lost <= 2 for lost in figures["lost_after_fuzz"].values()), figures
 
 
+@pytest.fixture(scope="module")
+def line_scan_drive(tmp_path_factory) -> longday.Drive:
+    return longday.prepare_drive(tmp_path_factory.mktemp("longday_linescan"), sensor="linescan", imu=True,
+                                 compression="jpeg")
+
+
+def test_fuzzed_laser_scans_imu_and_compressed_images_are_each_dropped_with_a_reason(line_scan_drive: longday.Drive):
+    """The inputs of the line-scan robot (LaserScan, Imu, CompressedImage, with camera info and odometry)
+    fuzzed over DDS into the graph running the line-scan drive: as for the VLP-16 graph."""
+    figures = longday.check_fuzz(line_scan_drive, count=300, rate=0.3)
+    print(figures)
+    assert not figures["exited"] and not any(figures["internal_errors"].values()), figures
+    fuzzed = {"/scan", "/imu", "/camera/image_raw/compressed", "/camera/camera_info", "/odom"}
+    received = {t for books in figures["per_node"].values() for t, n in books["received_by_input"].items() if n > 0}
+    assert received == fuzzed, figures
+    for name, books in figures["per_node"].items():
+        assert books["processed"] == 0 and books["dropped"] == books["received"] > 0, (name, figures)
+    assert figures["first_pass"]["integrated"] >= len(line_scan_drive.scan_stamps) - 2, figures
+    assert all(lost <= 2 for lost in figures["lost_after_fuzz"].values()), figures
+
+
 def test_an_overloaded_graph_keeps_running_counts_what_it_skips_and_recovers(drive: longday.Drive):
     """15 s of the drive looped at 3x into the five processes, then 1x: every process alive, memory within 20 %
     of its value after the first loop, every message between the nodes received or counted as skipped, and

@@ -12,7 +12,8 @@ Checks (each returns a dict of figures with ``ok``):
   valid pass that come out of the graph, against the first pass.
 * ``shutdown``: SIGINT / SIGTERM to ``weedseg_all`` and to each node process, repeatedly, under traffic:
   exit codes, tracebacks in stderr, seconds to exit.
-* ``fuzz``: malformed messages of every input type published into the running graph, then the valid drive:
+* ``fuzz``: malformed messages of every input type published into the running graph (the VLP-16 drive's, then
+  the line-scan drive's with an IMU and compressed images), then the valid drive:
   processes alive, every fuzz message each node received dropped with a reason (none processed, none an
   ``internal_error``), the valid drive's scans against a pass before the fuzz.
 * ``overload``: the drive looped at 3x for a while: processes alive, resident memory against the value after
@@ -43,9 +44,13 @@ from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES, NodeProcesses
 __all__ = ["Drive", "prepare_drive", "Probe", "running_graph", "check_shutdown", "main"]
 
 REPO = Path(__file__).resolve().parents[2]
-INPUT_TOPICS = ("/lidar/points", "/odom", "/camera/image_raw", "/camera/camera_info")
-WAIT_TOPICS = {"/lidar/points": 1, "/odom": 2, "/camera/image_raw": 1, "/camera/camera_info": 1}
-LIDAR = "/lidar/points"
+#: The graph inputs a drive may hold (a replay sends those the bag has): VLP-16 or line scan, raw or compressed
+#: images, with or without an IMU.
+INPUT_TOPICS = ("/lidar/points", "/scan", "/imu", "/odom", "/camera/image_raw", "/camera/image_raw/compressed",
+                "/camera/camera_info")
+WAIT_TOPICS = {"/lidar/points": 1, "/scan": 1, "/imu": 1, "/odom": 2, "/camera/image_raw": 1,
+               "/camera/image_raw/compressed": 1, "/camera/camera_info": 1}
+SCAN_TOPICS = {"vlp16": "/lidar/points", "linescan": "/scan"}
 #: Environment of the node processes: one BLAS thread each (the machine has few cores).
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
@@ -59,20 +64,25 @@ class Drive:
     model: Path
     scan_stamps: tuple[int, ...]  # header stamps of the drive's scans, in order
     params: tuple[Path, ...]
+    scan_topic: str = SCAN_TOPICS["vlp16"]
 
     @property
     def span_s(self) -> float:
         return (self.scan_stamps[-1] - self.scan_stamps[0]) / 1e9
 
 
-def prepare_drive(out: Path, seconds: float = 3.0, seed: int = 7) -> Drive:
-    """The drive and model in ``out`` (made once, reused while present)."""
+def prepare_drive(out: Path, seconds: float = 3.0, seed: int = 7, *, sensor: str = "vlp16", imu: bool = False,
+                  compression: str = "none") -> Drive:
+    """The drive (``sensor`` of :data:`SCAN_TOPICS`, optionally with an IMU and compressed images) and its model
+    in ``out`` (made once, reused while present)."""
     from weedseg_ros.bag import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
 
     out.mkdir(parents=True, exist_ok=True)
-    bag = out / f"drive_{seconds:g}s_{seed}"
-    model = out / f"model_{seconds:g}s_{seed}.npz"
+    variant = "".join(f"_{v}" for v, on in ((sensor, sensor != "vlp16"), ("imu", imu), (compression, compression != "none"))
+                      if on)
+    bag = out / f"drive_{seconds:g}s_{seed}{variant}"
+    model = out / f"model_{seconds:g}s_{seed}{variant}.npz"
     if not (bag / "metadata.yaml").exists():
         from weedseg_ros.sim.config import sim_config
         from weedseg_ros.sim.recording import simulate_recording
@@ -81,7 +91,12 @@ def prepare_drive(out: Path, seconds: float = 3.0, seed: int = 7) -> Drive:
             import shutil
 
             shutil.rmtree(bag)
-        simulate_recording(sim_config("boxwood", "vlp16", seconds=seconds, seed=seed, day=2), bag, progress=False)
+        import dataclasses
+
+        config = sim_config("boxwood", sensor, seconds=seconds, seed=seed, day=2)
+        config = dataclasses.replace(config, robot=dataclasses.replace(config.robot, imu=imu),
+                                     camera=dataclasses.replace(config.camera, compression=compression))
+        simulate_recording(config, bag, progress=False)
     if not model.exists():
         from weedseg_ros.core.features import FeatureConfig
         from weedseg_ros.core.model_file import save_model
@@ -94,19 +109,28 @@ def prepare_drive(out: Path, seconds: float = 3.0, seed: int = 7) -> Drive:
                               max_points=3000)
         save_model(model, trained)
     with BagReader(bag) as reader:
-        stamps = tuple(stamp_to_ns(reader.decode(m).header.stamp) for m in reader.messages([LIDAR]))
-    return Drive(bag, model, stamps, (REPO / "config" / "weedseg.yaml", bag / "calibration.yaml"))
+        stamps = tuple(stamp_to_ns(reader.decode(m).header.stamp) for m in reader.messages([SCAN_TOPICS[sensor]]))
+    return Drive(bag, model, stamps, (REPO / "config" / "weedseg.yaml", bag / "calibration.yaml"), SCAN_TOPICS[sensor])
 
 
-def node_processes(drive: Drive, one_process: bool, log_dir: Path | None = None) -> NodeProcesses:
-    """The graph with the drive's model: the five node processes, or ``weedseg_all``."""
+#: Node parameters that make every node take every message (no skipping while busy): for checks that compare
+#: two passes of a drive, so that what a busy machine skips does not count as lost.
+EVERY_MESSAGE = {"qos.newest_only": False}
+
+
+def node_processes(drive: Drive, one_process: bool, log_dir: Path | None = None,
+                   parameters: dict[str, Any] | None = None) -> NodeProcesses:
+    """The graph with the drive's model (and ``parameters`` for every node): the five node processes, or
+    ``weedseg_all``."""
     if one_process:
         names = [ALL_IN_ONE[0]]
-        parameters = {ALL_IN_ONE[0]: {f"{n}:model_path": str(drive.model) for n in ("feature_extractor", "classifier")}}
+        per_node = {ALL_IN_ONE[0]: {f"{n}:model_path": str(drive.model) for n in ("feature_extractor", "classifier")}}
     else:
         names = [name for name, _ in GRAPH_NODES]
-        parameters = {n: {"model_path": str(drive.model)} for n in ("feature_extractor", "classifier")}
-    return NodeProcesses(names, drive.params, node_parameters=parameters, env=NODE_ENV, log_dir=log_dir)
+        per_node = {n: {"model_path": str(drive.model)} for n in ("feature_extractor", "classifier")}
+    every_node = dict(parameters or {})
+    return NodeProcesses(names, drive.params, parameters=every_node, node_parameters=per_node, env=NODE_ENV,
+                         log_dir=log_dir)
 
 
 # -- the probe: publishes into the graph, listens to its outputs and diagnostics ----------------------------
@@ -212,10 +236,11 @@ class Probe:
 
 
 @contextmanager
-def running_graph(drive: Drive, one_process: bool = False, log_dir: Path | None = None) -> Iterator[tuple[NodeProcesses, Probe]]:
+def running_graph(drive: Drive, one_process: bool = False, log_dir: Path | None = None,
+                  parameters: dict[str, Any] | None = None) -> Iterator[tuple[NodeProcesses, Probe]]:
     """The graph's processes, ready, with a :class:`Probe` in this process; stopped (and the probe closed) after."""
     probe = Probe().start()
-    nodes = node_processes(drive, one_process, log_dir)
+    nodes = node_processes(drive, one_process, log_dir, parameters)
     try:
         with nodes:
             nodes.wait_ready(probe.node, timeout_s=120.0)
@@ -295,7 +320,7 @@ def check_clock_jump(drive: Drive, rate: float = 0.5, out: Path | None = None, o
     future = shifted_copy(drive.bag, work / "drive_future", FUTURE_SHIFT_NS)
     lo, hi = drive.scan_stamps[0], drive.scan_stamps[-1]
     quiet = 4.0 / rate
-    with running_graph(drive, one_process) as (nodes, probe):
+    with running_graph(drive, one_process, parameters=EVERY_MESSAGE) as (nodes, probe):
         first = _pass(probe, drive.bag, rate, lo, hi, quiet)
         _pass(probe, past, rate, lo, hi, quiet)
         ahead = _pass(probe, drive.bag, rate, lo, hi, quiet)
@@ -411,25 +436,91 @@ def _odometry_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
     return [quaternion, position, frames, _zero_stamp]
 
 
+def _laserscan_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
+    def angles(msg, rng):
+        setattr(msg, str(rng.choice(["angle_min", "angle_max", "angle_increment"])),
+                float(rng.choice([np.nan, np.inf, 0.0, 1e9, -1e9])))
+
+    def ranges(msg, rng):
+        values = list(msg.ranges)
+        msg.ranges = values[: int(rng.integers(0, max(len(values) - 1, 1)))] if rng.random() < 0.7 else values * 2
+
+    def limits(msg, rng):
+        if rng.random() < 0.5:
+            msg.range_min, msg.range_max = msg.range_max + 1.0, msg.range_min
+        else:
+            setattr(msg, str(rng.choice(["range_min", "range_max", "time_increment"])), float(rng.choice([np.nan, -1.0, np.inf])))
+
+    def intensities(msg, rng):
+        msg.intensities = [1.0] * int(rng.choice([1, 3, len(msg.ranges) + 5]))
+
+    return [angles, ranges, limits, intensities, _zero_stamp]
+
+
+def _imu_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
+    def orientation(msg, rng):
+        q = msg.orientation
+        setattr(q, str(rng.choice(["x", "y", "z", "w"])), float(rng.choice([np.nan, np.inf, 1e300])))
+        if rng.random() < 0.5:
+            q.x = q.y = q.z = q.w = 0.0
+
+    def no_orientation(msg, rng):
+        covariance = list(msg.orientation_covariance)
+        covariance[0] = -1.0
+        msg.orientation_covariance = covariance
+
+    def frame(msg, rng):
+        msg.header.frame_id = str(rng.choice(["", "imu_link", "/base_link", "odom"]))
+
+    return [orientation, no_orientation, frame, _zero_stamp]
+
+
+def _compressed_image_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
+    def image_format(msg, rng):
+        msg.format = str(rng.choice(["", "bmp", "rgb8; tiff compressed bgr8", "32FC1; compressedDepth png", "jpeg2000"]))
+
+    def garbage(msg, rng):
+        msg.data = rng.integers(0, 256, int(rng.integers(0, 4096)), dtype=np.uint8).tobytes()
+
+    def cut(msg, rng):
+        data = bytes(msg.data)
+        msg.data = data[: int(rng.integers(0, max(len(data) // 4, 1)))]
+
+    return [image_format, garbage, cut, _zero_stamp]
+
+
+_MUTATIONS: dict[str, Callable[[], list[Callable[[Any, np.random.Generator], None]]]] = {
+    "/lidar/points": _cloud_mutations, "/scan": _laserscan_mutations, "/imu": _imu_mutations,
+    "/camera/image_raw": _image_mutations, "/camera/image_raw/compressed": _compressed_image_mutations,
+    "/camera/camera_info": _camera_info_mutations, "/odom": _odometry_mutations}
+
+
 def _refused_by_nodes(topic: str) -> Callable[[Any], bool]:
     """Whether the node taking ``topic`` refuses the message at its door (the converters and checks they call)."""
     from weedseg_ros.core.transforms import require_frame
     from weedseg_ros.errors import WeedsegError
     from weedseg_ros.msgs.camera_info import camera_info_to_model
-    from weedseg_ros.msgs.geometry import odometry_to_matrix
+    from weedseg_ros.msgs.geometry import imu_to_rotation, odometry_to_matrix
     from weedseg_ros.msgs.image import image_input
+    from weedseg_ros.msgs.laserscan import scan_to_cloud
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
     from weedseg_ros.nodes.base import header_stamp_ns
 
     _, check_image, decode_image = image_input("raw")
+    _, check_compressed, decode_compressed = image_input("compressed")
 
     def odometry(msg):
         require_frame(msg.header.frame_id, "odom", "odometry")
         require_frame(msg.child_frame_id or "", "base_link", "odometry child frame")
         odometry_to_matrix(msg)
 
-    decode = {"/lidar/points": lambda m: cloud_to_array(m, keep_organized=True), "/odom": odometry,
-              "/camera/image_raw": lambda m: (check_image(m), decode_image(m)),
+    def imu(msg):
+        require_frame(msg.header.frame_id, "base_link", "IMU (imu_frame)")
+        imu_to_rotation(msg)
+
+    decode = {"/lidar/points": lambda m: cloud_to_array(m, keep_organized=True), "/scan": scan_to_cloud, "/imu": imu,
+              "/odom": odometry, "/camera/image_raw": lambda m: (check_image(m), decode_image(m)),
+              "/camera/image_raw/compressed": lambda m: (check_compressed(m), decode_compressed(m)),
               "/camera/camera_info": camera_info_to_model}[topic]
 
     def refused(msg) -> bool:
@@ -453,9 +544,8 @@ def fuzz_messages(bag: Path, count: int, seed: int = 14) -> list[tuple[str, Any]
     from weedseg_ros.bag import BagReader
 
     rng = np.random.default_rng(seed)
-    mutations = {"/lidar/points": _cloud_mutations(), "/camera/image_raw": _image_mutations(),
-                 "/camera/camera_info": _camera_info_mutations(), "/odom": _odometry_mutations()}
     with BagReader(bag) as reader:
+        mutations = {t: make() for t, make in _MUTATIONS.items() if t in reader.topics}
         bases = {t: [reader.decode(m) for m in reader.messages([t])][:5] for t in mutations}
     refused = {t: _refused_by_nodes(t) for t in mutations}
     topics = list(mutations)
@@ -479,8 +569,8 @@ def fuzz_messages(bag: Path, count: int, seed: int = 14) -> list[tuple[str, Any]
     return out
 
 
-_GRAPH_INPUT_OF = {"pose_corrector": ("/lidar/points",), "scan_integrator": ("/odom",),
-                   "colouriser": ("/odom", "/camera/image_raw", "/camera/camera_info")}
+_GRAPH_INPUT_OF = {"pose_corrector": ("/lidar/points", "/scan", "/imu"), "scan_integrator": ("/odom",),
+                   "colouriser": ("/odom", "/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info")}
 
 
 def _books(probe: Probe, nodes: Sequence[str]) -> dict[str, dict[str, float]]:
@@ -489,6 +579,7 @@ def _books(probe: Probe, nodes: Sequence[str]) -> dict[str, dict[str, float]]:
     for name in nodes:
         received = probe.prefixed(name, "received since start ")
         books[name] = {"received": sum(received.get(t, 0.0) for t in _GRAPH_INPUT_OF.get(name, ())),
+                       "received by input": {t: received[t] for t in _GRAPH_INPUT_OF.get(name, ()) if t in received},
                        "processed": probe.value(name, "processed since start"),
                        **{f"drop {k}": v for k, v in probe.prefixed(name, "drops ").items()}}
     return books
@@ -497,6 +588,7 @@ def _books(probe: Probe, nodes: Sequence[str]) -> dict[str, dict[str, float]]:
 def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | None = None,
                one_process: bool = False, per_second: float = 400.0) -> dict[str, Any]:
     """The drive (first pass); ``count`` malformed messages published into the running graph; the drive again.
+    The nodes take every message (:data:`EVERY_MESSAGE`), so the passes differ by what the fuzz did only.
     Goals: no process exits, no ``internal_error``, every fuzz message a node received dropped with a reason
     and none processed, the drive after the fuzz classified within 2 scans of the first pass."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -506,13 +598,13 @@ def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | N
     garbage = fuzz_messages(drive.bag, count)
     lo, hi = drive.scan_stamps[0], drive.scan_stamps[-1]
     quiet = 4.0 / rate
-    with running_graph(drive, one_process) as (nodes, probe):
+    with running_graph(drive, one_process, parameters=EVERY_MESSAGE) as (nodes, probe):
         names = _node_names(nodes)
         first = _pass(probe, drive.bag, rate, lo, hi, quiet)
         time.sleep(2.5)  # a diagnostics period after the pass
         before = _books(probe, names)
         with BagReader(drive.bag) as reader:
-            types = {t: message_class(reader.topics[t]) for t in INPUT_TOPICS}
+            types = {t: message_class(reader.topics[t]) for t in INPUT_TOPICS if t in reader.topics}
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         publishers = {t: probe.node.create_publisher(types[t], t, qos) for t in types}
         time.sleep(2.0)  # discovery
@@ -532,10 +624,12 @@ def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | N
         internal = {n: probe.value(n, "drops internal_error") for n in names}
     books = {}
     for name in _GRAPH_INPUT_OF:
-        delta = {k: after[name].get(k, 0.0) - before[name].get(k, 0.0) for k in after[name]}
+        delta = {k: after[name].get(k, 0.0) - before[name].get(k, 0.0) for k in after[name] if k != "received by input"}
         reasons = {k[5:]: int(v) for k, v in delta.items() if k.startswith("drop ") and v > 0 and k != "drop skipped_while_busy"}
-        books[name] = {"received": int(delta["received"]), "processed": int(delta["processed"]),
-                       "dropped": sum(reasons.values()), "reasons": reasons}
+        by_input = {t: int(n - before[name]["received by input"].get(t, 0.0))
+                    for t, n in after[name]["received by input"].items()}
+        books[name] = {"received": int(delta["received"]), "received_by_input": by_input,
+                       "processed": int(delta["processed"]), "dropped": sum(reasons.values()), "reasons": reasons}
     lost = {t.rsplit("/", 1)[-1]: first[t] - second[t] for t in probe.outputs}
     figures = {"fuzz_messages": len(garbage), "fuzz_s": round(fuzz_s, 1), "per_node": books, "exited": exited,
                "internal_errors": internal, "first_pass": {t.rsplit("/", 1)[-1]: n for t, n in first.items()},
@@ -549,19 +643,20 @@ def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | N
 class _Looping:
     """A looped replay in a thread, with the wall time each scan stamp was last published and the loop starts."""
 
-    def __init__(self, probe: Probe, bag: Path, rate: float) -> None:
+    def __init__(self, probe: Probe, drive: Drive, rate: float) -> None:
         self.published: dict[int, float] = {}
         self.loop_starts: list[float] = []
         self.scans = 0
         self._last: int | None = None
         self._stop = threading.Event()
-        self._stamps = _scan_stamp_of_log_time(bag)
-        self._thread = threading.Thread(target=replay, args=(probe, bag, rate),
+        self._scan_topic = drive.scan_topic
+        self._stamps = _scan_stamp_of_log_time(drive)
+        self._thread = threading.Thread(target=replay, args=(probe, drive.bag, rate),
                                         kwargs={"loop": True, "stop": self._stop, "on_publish": self._on_publish},
                                         daemon=True)
 
     def _on_publish(self, message: Any) -> None:
-        if message.topic != LIDAR:
+        if message.topic != self._scan_topic:
             return
         stamp = self._stamps[message.stamp_ns]
         now = time.monotonic()
@@ -580,12 +675,12 @@ class _Looping:
         self._thread.join(timeout=60.0)
 
 
-def _scan_stamp_of_log_time(bag: Path) -> dict[int, int]:
+def _scan_stamp_of_log_time(drive: Drive) -> dict[int, int]:
     from weedseg_ros.bag import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
 
-    with BagReader(bag) as reader:
-        return {m.stamp_ns: stamp_to_ns(reader.decode(m).header.stamp) for m in reader.messages([LIDAR])}
+    with BagReader(drive.bag) as reader:
+        return {m.stamp_ns: stamp_to_ns(reader.decode(m).header.stamp) for m in reader.messages([drive.scan_topic])}
 
 
 def _rss(nodes: NodeProcesses) -> dict[str, float]:
@@ -627,7 +722,7 @@ def check_overload(drive: Drive, seconds: float = 60.0, rate: float = 3.0, out: 
     with running_graph(drive, one_process, None if out is None else out / "overload_logs") as (nodes, probe):
         names = _node_names(nodes)
         started = time.monotonic()
-        with _Looping(probe, drive.bag, 1.0) as baseline:
+        with _Looping(probe, drive, 1.0) as baseline:
             while len(baseline.loop_starts) < 2 and time.monotonic() - started < 120:
                 time.sleep(0.1)
         time.sleep(2.0)
@@ -638,7 +733,7 @@ def check_overload(drive: Drive, seconds: float = 60.0, rate: float = 3.0, out: 
         before = _books(probe, names)
         edges_before = _edge_books(probe, names)
         overload_start = time.monotonic()
-        with _Looping(probe, drive.bag, rate) as loading:
+        with _Looping(probe, drive, rate) as loading:
             while time.monotonic() - overload_start < seconds and not nodes.exited():
                 time.sleep(1.0)
                 rss = _rss(nodes)
@@ -648,7 +743,7 @@ def check_overload(drive: Drive, seconds: float = 60.0, rate: float = 3.0, out: 
             loops = len(loading.loop_starts)
             scans_loaded = loading.scans
         switch = time.monotonic()
-        with _Looping(probe, drive.bag, 1.0) as recovery:
+        with _Looping(probe, drive, 1.0) as recovery:
             time.sleep(recovery_window_s)
         time.sleep(2.0)
         after = _books(probe, names)
@@ -702,7 +797,7 @@ def check_soak(drive: Drive, seconds: float = 600.0, rate: float = 1.0, out: Pat
         rss: dict[str, list[tuple[float, float]]] = {}
         queues: dict[str, list[tuple[float, float]]] = {}
         start = time.monotonic()
-        with _Looping(probe, drive.bag, rate) as looping:
+        with _Looping(probe, drive, rate) as looping:
             while time.monotonic() - start < seconds and not nodes.exited():
                 time.sleep(sample_s)
                 now = time.monotonic() - start
@@ -808,18 +903,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--count", type=int, default=5000, help="fuzz: malformed messages")
     parser.add_argument("--overload-seconds", type=float, default=60.0, help="overload: seconds at 3x")
     parser.add_argument("--soak-seconds", type=float, default=600.0, help="soak: seconds at 1x")
+    parser.add_argument("--drive-seconds", type=float, default=3.0,
+                        help="length of the simulated drive of clock-jump, shutdown and fuzz")
+    parser.add_argument("--loop-drive-seconds", type=float, default=20.0,
+                        help="length of the drive that overload and soak loop: longer than the 6 s a loop point "
+                             "excuses, so the soak's diagnostics are checked between the loop points")
     args = parser.parse_args(argv)
-    drive = prepare_drive(args.out)
     names = list(CHECKS) if "all" in args.checks else args.checks
+    drive = prepare_drive(args.out, args.drive_seconds)
+    loop_drive = prepare_drive(args.out, args.loop_drive_seconds) if {"overload", "soak"} & set(names) else drive
     ok = True
     for name in names:
-        started = time.monotonic()
         kwargs = {"shutdown": {"rounds": args.rounds}, "fuzz": {"count": args.count},
                   "overload": {"seconds": args.overload_seconds}, "soak": {"seconds": args.soak_seconds}}.get(name, {})
-        figures = CHECKS[name](drive, out=args.out, **kwargs)
-        figures["wall_s"] = round(time.monotonic() - started, 1)
-        print(f"{name}: {json.dumps(figures, default=float)}", flush=True)
-        ok = ok and bool(figures["ok"])
+        runs = [("", loop_drive if name in ("overload", "soak") else drive)]
+        if name == "fuzz":  # the line-scan robot's inputs too: LaserScan, Imu, CompressedImage
+            runs.append((" (line scan, imu, compressed)", prepare_drive(args.out, args.drive_seconds, sensor="linescan",
+                                                                         imu=True, compression="jpeg")))
+        for label, run_drive in runs:
+            started = time.monotonic()
+            figures = CHECKS[name](run_drive, out=args.out, **kwargs)
+            figures["wall_s"] = round(time.monotonic() - started, 1)
+            print(f"{name}{label}: {json.dumps(figures, default=float)}", flush=True)
+            ok = ok and bool(figures["ok"])
     return 0 if ok else 1
 
 
