@@ -27,6 +27,7 @@ from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.tools.training import export_svm
 
 from _timing import best_cpu_s, best_wall_s
+from _record import recorded  # noqa: E402
 
 
 def _problem(rng: np.random.Generator, n: int, n_features: int) -> tuple[np.ndarray, np.ndarray]:
@@ -162,4 +163,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

@@ -25,6 +25,7 @@ from weedseg_ros.core.ground import GroundConfig
 from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
 from weedseg_ros.tools.gt_checks import class_agreement, label_images, run_with_true_pose
 from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files, run_recording
+from _record import recorded  # noqa: E402
 
 CLASS_NAMES = {SOIL: "soil", CROP: "crop", WEED: "weed", UNKNOWN: "unknown"}
 RANGE_SMOOTHING_WINDOW = 4  # the setting measured on the simulated VLP-16 drives (README)
@@ -113,4 +114,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

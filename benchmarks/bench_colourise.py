@@ -25,6 +25,7 @@ from weedseg_ros.core.colourise import Colouriser, ColouriserConfig  # noqa: E40
 from weedseg_ros.core.transforms import invert_transform, make_transform, rotation_from_rpy  # noqa: E402
 
 from _timing import interleaved_median_ms  # noqa: E402
+from _record import recorded  # noqa: E402
 
 WIDTH, HEIGHT = 640, 480
 BALLS = ((0.0, 0.1, 0.18), (-0.35, -0.05, 0.12), (0.3, -0.15, 0.22))  # (x, y, radius), resting on z=0
@@ -117,4 +118,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

@@ -31,6 +31,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "test"))
 
+from _record import recorded  # noqa: E402
 from _timing import interleaved_median_ms, interleaved_wall_cpu_ms  # noqa: E402
 from test_features import (  # noqa: E402
     _reference_fourier,
@@ -233,4 +234,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

@@ -30,6 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from weedseg_ros.tools import demo  # noqa: E402
+from _record import recorded  # noqa: E402
 
 
 def simulate(out: Path, seconds: float) -> dict[str, Path]:
@@ -161,4 +162,5 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    with recorded(__file__):
+        sys.exit(main())

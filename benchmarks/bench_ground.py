@@ -35,6 +35,7 @@ from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, line_scan, vlp1
 from weedseg_ros.core.config import replace  # noqa: E402
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector, roll_pitch_from_normal  # noqa: E402
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy  # noqa: E402
+from _record import recorded  # noqa: E402
 
 DEG = 180.0 / math.pi
 
@@ -218,4 +219,5 @@ def _bench_sim(seconds: float, seed: int) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

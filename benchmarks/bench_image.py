@@ -36,6 +36,7 @@ from weedseg_ros.msgs.image import (  # noqa: E402
 )
 
 from _timing import median_ms  # noqa: E402
+from _record import recorded  # noqa: E402
 
 WIDTH, HEIGHT = 1280, 1024
 
@@ -131,4 +132,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

@@ -39,6 +39,7 @@ from weedseg_ros.core.ground import GroundConfig, PoseCorrector  # noqa: E402
 from weedseg_ros.core.integrator import IntegratorConfig, ScanIntegrator  # noqa: E402
 from weedseg_ros.core.odometry import PoseHistory  # noqa: E402
 from weedseg_ros.core.transforms import invert_transform, planar_transform  # noqa: E402
+from _record import recorded  # noqa: E402
 
 SCAN_NS = 100_000_000
 
@@ -164,4 +165,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

@@ -26,6 +26,7 @@ from sensor_msgs.msg import PointCloud2  # noqa: E402
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array, cloud_xyz, pack_rgb  # noqa: E402
 
 from _timing import median_ms  # noqa: E402
+from _record import recorded  # noqa: E402
 
 VELODYNE = np.dtype(
     {
@@ -130,4 +131,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

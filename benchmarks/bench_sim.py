@@ -31,6 +31,7 @@ from weedseg_ros.sim.recording import _MessageFactory, simulate_recording
 from weedseg_ros.sim.simulator import Simulator
 
 from _timing import best_cpu_s
+from _record import recorded  # noqa: E402
 
 
 def uniform_march(height: np.ndarray, x0: float, y0: float, cell: float, origins: np.ndarray,
@@ -155,4 +156,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()
