@@ -79,3 +79,20 @@ def test_score_plants_counts_found_false_strikes_crop_hits_and_id_switches():
     assert s["id_switches_per_plant"] == pytest.approx(1 / 4)  # weed 2 had ids 11 then 13
     assert s["weeds_seen"] == 3 and s["weeds_found_any"] == 2
     assert {r["gt_id"] for r in s["table"]} == {1, 2, 3, 4, 5}
+
+
+def test_score_plants_moves_the_truth_into_odom_at_each_reports_newest_evidence():
+    # odometry gains 1 cm/s on the truth in x; a weed observed (last_seen) at T0 stays in the reports for 5 s:
+    # the map holds it where odometry placed it at T0, so it is scored against the truth at T0, not at T0 + 5 s
+    truth = SimulatedTruth(truth_table([(1, WEED, 0.5, 0.0, 0.02)]), T0 + np.arange(11) * S,
+                           np.column_stack([np.arange(11) * 0.01, np.zeros(11), np.zeros(11)]), np.zeros((11, 3)))
+    frames = []
+    for k in range(6):
+        row = plants([(7, WEED, 0.501, 0.0, 0.02, 1)])
+        row["last_seen"] = T0
+        frames.append(row)
+    drive = MappedDrive([T0 + k * S for k in range(6)], frames, np.zeros(0), {1: 50}, 0.05, {})
+    s = score_plants(drive, truth)
+    assert s["treatable_weeds_found"] == 1 and s["false_strikes"] == 0
+    assert s["target_error_median_m"] == pytest.approx(0.001)
+    assert s["id_switches_per_plant"] == 0.0

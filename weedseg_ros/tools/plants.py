@@ -4,7 +4,9 @@
 plant mapper reports (the node's core, so what the node would publish).  :func:`simulated_truth` reads a
 simulated recording's plant table (``sim_config.json`` -> the field model) and the odometry drift
 (``/odom`` vs ``/sim/true_pose``: the true plant centres are in the field frame, the map in odom, and
-:func:`score_plants` moves them into odom with the drift at each frame's stamp).
+:func:`score_plants` moves them into odom with the drift at each report's ``last_seen``, the stamp of the
+plant's newest evidence: odometry placed the plant in odom then, and the drift it gathers after the plant
+left the sensors is the controller's dead reckoning, not a mapping error).
 
 Plant-level figures (``score_plants``), over the plants the camera saw (at least ``min_points`` classified
 returns with the plant's ``gt_instance``):
@@ -141,6 +143,21 @@ def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
                           np.array([true[s] for s in common.tolist()]))
 
 
+def _distances(truth: SimulatedTruth, rows: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(rows, table) ground-plane distances of reported plants to true plants, each report against the truth
+    moved into odom at the report's ``last_seen`` (its newest evidence: where odometry placed it)."""
+    out = np.full((rows.size, table.size), np.inf)
+    if rows.size == 0 or table.size == 0:
+        return out
+    xy = np.column_stack([table["x"], table["y"]])
+    stamps = rows["last_seen"].astype(np.int64)
+    for stamp in np.unique(stamps).tolist():
+        k = np.flatnonzero(stamps == stamp)
+        c = truth.to_odom(int(stamp), xy)
+        out[k] = np.hypot(rows["x"][k, None] - c[None, :, 0], rows["y"][k, None] - c[None, :, 1])
+    return out
+
+
 def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: float = 0.03,
                  min_points: int = 10) -> dict[str, Any]:
     """The plant-level figures of the module docstring, and a per-plant table (list of dicts)."""
@@ -158,35 +175,24 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
     seen_crop = seen[plant & (inst["label"] == CROP)]
     gt = inst[plant]
     ids_of: dict[int, set[int]] = {}
-    for stamp, plants in zip(drive.stamps, drive.plants):
+    for plants in drive.plants:
         if plants.size == 0:
             continue
-        centres = truth.to_odom(stamp, np.column_stack([gt["x"], gt["y"]]))
-        d = np.hypot(plants["x"][:, None] - centres[None, :, 0], plants["y"][:, None] - centres[None, :, 1])
+        d = _distances(truth, plants, gt)
         nearest = np.argmin(d, axis=1)
         ok = d[np.arange(plants.size), nearest] <= np.maximum(match_distance, gt["radius"][nearest])
         for i, pid in zip(nearest[ok].tolist(), plants["id"][ok].tolist()):
             ids_of.setdefault(int(gt["id"][i]), set()).add(int(pid))
-    last, last_stamp = drive.last_states()
-    targets, target_stamp = last[last["treatable"] != 0], last_stamp[last["treatable"] != 0]
-    weed_reports, weed_stamp = last[last["label"] == WEED], last_stamp[last["label"] == WEED]
-
-    def distances(rows: np.ndarray, stamps: np.ndarray, table: np.ndarray) -> np.ndarray:
-        """(rows, table) distances, each row against the truth moved into odom at its own stamp."""
-        out = np.full((rows.size, table.size), np.inf)
-        for k in range(rows.size):
-            c = truth.to_odom(int(stamps[k]), np.column_stack([table["x"], table["y"]]))
-            out[k] = np.hypot(rows["x"][k] - c[:, 0], rows["y"][k] - c[:, 1])
-        return out
-
-    dt = distances(targets, target_stamp, weeds)  # targets x weeds
+    last, _ = drive.last_states()
+    targets, weed_reports = last[last["treatable"] != 0], last[last["label"] == WEED]
+    dt = _distances(truth, targets, weeds)  # targets x weeds
     hit_weed = (dt <= np.maximum(match_distance, weeds["radius"])[None, :]).any(axis=1) if weeds.size else np.zeros(targets.size, bool)
     near = dt <= match_distance
     found = near.any(axis=0) if targets.size else np.zeros(weeds.size, bool)
     errors = dt.min(axis=0)[found] if targets.size else np.zeros(0)
-    dc = distances(targets, target_stamp, crops)
+    dc = _distances(truth, targets, crops)
     crop_hit = (dc <= (crops["radius"] + protect)[None, :]).any(axis=0) if targets.size else np.zeros(crops.size, bool)
-    dw = distances(weed_reports, weed_stamp, weeds)
+    dw = _distances(truth, weed_reports, weeds)
     any_found = (dw <= match_distance).any(axis=0) if weed_reports.size else np.zeros(weeds.size, bool)
     eligible = truly_treatable & seen_weed
     switches = [len(ids_of.get(int(i), ())) - 1 for i in gt["id"][seen[plant]] if ids_of.get(int(i))]
