@@ -242,5 +242,6 @@
     min_plant_voxels: 3  # fewer crop/weed voxels than this are not a plant (in [1, 100000])
     association_distance: 0.05  # a plant keeps the id of the previous update's plant whose centre is at most this far [m] (in [0.001, 1.0])
     track_timeout: 2.0  # an id not matched for this long is closed [s] (in [0.0, 3600.0])
+    confirm_updates: 4  # a plant is reported once it was found in this many updates (one plant per update; its id from the first); fragments seen once never are; 1 = at once (in [1, 1000])
     crop_protection_radius: 0.05  # a weed is treatable only if its centre is this far plus its own radius from every crop plant's extent [m] (in [0.0, 2.0])
     min_target_confidence: 0.6  # weed plants less confident than this are never treatable (in [0.0, 1.0])

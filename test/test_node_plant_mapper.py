@@ -21,7 +21,7 @@ from weedseg_ros.tools.runner import GraphParameters, OfflineGraph
 T0 = 1_700_000_000_000_000_000
 S = 1_000_000_000
 PARAMS = [Parameter("voxel_size", value=0.01), Parameter("link_distance", value=0.02), Parameter("map_period", value=0.1),
-          Parameter("update_period", value=0.0)]
+          Parameter("update_period", value=0.0), Parameter("confirm_updates", value=1)]
 
 
 def scene(k: int) -> np.ndarray:
@@ -41,7 +41,7 @@ def test_publishes_plants_targets_markers_and_map_equal_to_the_core(context):
         targets = harness.collect("/weedseg/weed_targets", PoseArray)
         markers = harness.collect("/weedseg/plants/markers", MarkerArray)
         maps = harness.collect("/weedseg/map", PointCloud2)
-        core = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, update_period=0.0))
+        core = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, update_period=0.0, confirm_updates=1))
         for k in range(3):
             harness.publish("/weedseg/classified", array_to_cloud(scene(k), "odom", T0 + k * S // 10))
             expected = core.update(scene(k), T0 + k * S // 10)
@@ -106,7 +106,7 @@ def test_the_example_listener_reads_the_plants_cloud():
     spec = importlib.util.spec_from_file_location("weed_target_listener", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02))
+    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, confirm_updates=1))
     m.update(scene(0), T0)
     rows = module.plants_array(array_to_cloud(plants_cloud(m.plants), "odom", T0))
     assert rows.size == 2 and np.array_equal(rows["id"], m.plants["id"])

@@ -37,7 +37,8 @@ def disc(cx, cy, radius, z=0.02, step=VS) -> np.ndarray:
 
 
 def config(**changes) -> PlantMapConfig:
-    base = dict(voxel_size=VS, link_distance=0.02, min_plant_voxels=3, min_target_confidence=0.5, update_period=0.0)
+    base = dict(voxel_size=VS, link_distance=0.02, min_plant_voxels=3, min_target_confidence=0.5, update_period=0.0,
+                confirm_updates=1)
     base.update(changes)
     return PlantMapConfig(**base)
 
@@ -207,6 +208,36 @@ def test_ids_are_stable_while_the_robot_drives_over_the_plants():
     # a plant seen first in part keeps its id while more of it comes into view and its centre moves
     assert all(len(v) == 1 for v in ids.values()), ids
     assert len(set().union(*ids.values())) == 4
+
+
+def test_a_large_plant_keeps_its_id_while_its_centre_moves_more_than_the_association_distance():
+    # a 15 cm crop plant comes into view 12 cm per update: its centre moves ~6 cm > association_distance (5 cm)
+    m = PlantMap(config(window_radius=2.0, association_distance=0.05))
+    ids = set()
+    for k in range(1, 5):
+        plants = m.update(field_view([(0.5, 0.0, 0.15, CROP)], 0.0, 0.35 + 0.12 * k), T0 + k * S // 10)
+        assert plants.size == 1
+        ids.add(int(plants["id"][0]))
+    assert len(ids) == 1
+
+
+def test_a_plant_is_reported_once_confirmed_and_fragments_seen_once_never_are():
+    m = PlantMap(config(confirm_updates=3))
+    crop, weed, speck = disc(0, 0, 0.04), disc(0.3, 0, 0.02), disc(0.6, 0.3, 0.02)
+    scene = [cloud(np.vstack([crop, weed]), np.r_[np.full(len(crop), CROP), np.full(len(weed), WEED)]),
+             cloud(np.vstack([crop, weed, speck]), np.r_[np.full(len(crop), CROP), np.full(len(weed) + len(speck), WEED)])]
+    assert m.update(scene[0], T0).size == 0  # found once
+    assert m.update(scene[1], T0 + S // 10).size == 0  # twice (and the speck once)
+    m.update(cloud(disc(0.6, 0.3, 0.02), SOIL), T0 + S // 5 - 1)  # the speck's voxels become soil: it is gone
+    third = m.update(scene[0], T0 + S // 5 + S // 10)
+    assert sorted(third["label"].tolist()) == [CROP, WEED]  # the third time: both reported, the speck never
+    assert (third["first_seen"] == T0).all() and third["id"].tolist() == [1, 2]
+    # an unconfirmed crop plant protects already: a new crop next to the confirmed weed makes it no target
+    assert third["treatable"][third["label"] == WEED][0] == 1
+    near = disc(0.3, 0.09, 0.03)
+    later = m.update(cloud(np.vstack([crop, weed, near]), np.r_[np.full(len(crop), CROP), np.full(len(weed), WEED),
+                                                                 np.full(len(near), CROP)]), T0 + S)
+    assert CROP in later["label"] and later.size == 2 and later["treatable"][later["label"] == WEED][0] == 0
 
 
 def test_a_plant_that_vanishes_longer_than_the_timeout_comes_back_with_a_new_id():

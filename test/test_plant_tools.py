@@ -17,7 +17,7 @@ S = 1_000_000_000
 
 
 def mapped():
-    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02))
+    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, confirm_updates=1))
     pts = np.vstack([disc(0, 0, 0.06), disc(0.4, 0, 0.02), disc(0.2, 0.2, 0.03)])
     labels = np.r_[np.full(len(disc(0, 0, 0.06)), CROP), np.full(len(disc(0.4, 0, 0.02)), WEED), np.full(len(disc(0.2, 0.2, 0.03)), SOIL)]
     m.update(cloud(pts, labels), T0)

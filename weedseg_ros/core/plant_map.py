@@ -30,8 +30,11 @@ voxel's floor, ``radius`` the farthest column centre from (x, y) plus half a vox
 extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
 
 **Ids.** Plants are associated with the previous update's tracks by position (optimal assignment, centres
-at most ``association_distance`` apart); an unmatched plant gets a new id (increasing from 1, never reused),
-a track unmatched for ``track_timeout`` seconds is closed.  ``first_seen`` is the stamp the id was created.
+at most ``association_distance`` or the smaller of the two radii apart: a plant coming into view moves its
+centre by up to its radius); an unmatched plant gets a new id (increasing from 1, never reused), a track
+unmatched for ``track_timeout`` seconds is closed.  ``first_seen`` is the stamp the id was created.  A plant
+is reported once its track was found in ``confirm_updates`` updates, so a fragment seen once never gets a
+reported id; every plant, confirmed or not, protects (a new crop plant makes the weeds near it no targets).
 
 **Weed targets.** A weed plant is ``treatable`` when its confidence is at least ``min_target_confidence``
 and its centre lies at least ``crop_protection_radius`` + its own radius from every crop plant's extent (a
@@ -106,6 +109,9 @@ class PlantMapConfig:
     association_distance: float = param(
         0.05, "a plant keeps the id of the previous update's plant whose centre is at most this far [m]", min=0.001, max=1.0)
     track_timeout: float = param(2.0, "an id not matched for this long is closed [s]", min=0.0, max=3600.0)
+    confirm_updates: int = param(
+        4, "a plant is reported once it was found in this many updates (one plant per update; its id from the "
+        "first); fragments seen once never are; 1 = at once", min=1, max=1000)
     crop_protection_radius: float = param(
         0.05, "a weed is treatable only if its centre is this far plus its own radius from every crop plant's "
         "extent [m]", min=0.0, max=2.0)
@@ -194,6 +200,7 @@ class PlantMap:
         self._last = np.zeros(0, np.int64)
         self._records = _Contributions.empty()
         self._tracks = np.zeros(0, PLANT_DTYPE)  # last position of every open id; last_seen = last matched
+        self._hits = np.zeros(0, np.int64)  # updates each open id was found in
         self.newest_ns: int | None = None
         self.updated = False  # whether the last update() used its cloud
         self.plants = np.zeros(0, PLANT_DTYPE)
@@ -430,15 +437,16 @@ class PlantMap:
     def _track(self, plants: np.ndarray, stamp_ns: int) -> np.ndarray:
         """Give ``plants`` the ids of the tracks they continue, new ids to the others; update the tracks."""
         config = self.config
-        tracks = self._tracks
-        tracks = tracks[stamp_ns - tracks["last_seen"] <= int(config.track_timeout * _NS)]
+        alive = stamp_ns - self._tracks["last_seen"] <= int(config.track_timeout * _NS)
+        tracks, hits = self._tracks[alive], self._hits[alive]
         matched_track = np.full(plants.size, -1, np.int64)
         if plants.size and tracks.size:
             dist = np.hypot(plants["x"][:, None] - tracks["x"][None, :], plants["y"][:, None] - tracks["y"][None, :])
-            gate = config.association_distance
-            cost = np.where(dist <= gate, dist, gate * 1e3 + 1.0)
+            # a plant growing into view moves its centre by up to its radius: the gate is at least the smaller radius
+            gate = np.maximum(config.association_distance, np.minimum(plants["radius"][:, None], tracks["radius"][None, :]))
+            cost = np.where(dist <= gate, dist, 1e6)
             rows, cols = linear_sum_assignment(cost)
-            good = dist[rows, cols] <= gate
+            good = dist[rows, cols] <= gate[rows, cols]
             matched_track[rows[good]] = cols[good]
         new = matched_track < 0
         has = ~new
@@ -451,9 +459,14 @@ class PlantMap:
         kept[matched_track[has]] = False
         current = plants.copy()
         current["last_seen"] = stamp_ns  # a track's last_seen: its last match
+        current_hits = np.ones(plants.size, np.int64)
+        current_hits[has] += hits[matched_track[has]]
         self._tracks = np.concatenate([tracks[kept], current])
-        plants = plants[np.argsort(plants["id"], kind="stable")]
-        return treatable_weeds(plants, config.crop_protection_radius, config.min_target_confidence)
+        self._hits = np.concatenate([hits[kept], current_hits])
+        order = np.argsort(plants["id"], kind="stable")
+        # every plant protects (an unconfirmed crop plant too); only confirmed ones are reported
+        plants = treatable_weeds(plants[order], config.crop_protection_radius, config.min_target_confidence)
+        return plants[current_hits[order] >= config.confirm_updates]
 
 
 def protection(plants: np.ndarray) -> np.ndarray:
