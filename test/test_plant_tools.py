@@ -96,3 +96,34 @@ def test_score_plants_moves_the_truth_into_odom_at_each_reports_newest_evidence(
     assert s["treatable_weeds_found"] == 1 and s["false_strikes"] == 0
     assert s["target_error_median_m"] == pytest.approx(0.001)
     assert s["id_switches_per_plant"] == 0.0
+
+
+def test_the_published_plants_cloud_scores_like_the_core_plants():
+    from weedseg_ros.core.plant_map import plants_cloud
+    from weedseg_ros.tools.plants import plants_from_cloud, published_drive
+
+    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, confirm_updates=1, update_period=0.0))
+    weed = disc(0.4, 0, 0.02)
+    frames, stamps, messages = [], [], []
+    for k in range(3):
+        plants = m.update(cloud(np.vstack([disc(0, 0, 0.06), weed]), np.r_[np.full(len(disc(0, 0, 0.06)), CROP),
+                                                                            np.full(len(weed), WEED)]), T0 + k * S)
+        frames.append(plants.copy())
+        stamps.append(T0 + k * S)
+        messages.append((T0 + k * S, plants_cloud(plants)))
+    back = plants_from_cloud(messages[-1][1])
+    assert np.array_equal(back["id"], frames[-1]["id"]) and np.array_equal(back["last_seen"], frames[-1]["last_seen"])
+    assert np.allclose(back["x"], frames[-1]["x"], atol=1e-6) and np.array_equal(back["treatable"], frames[-1]["treatable"])
+    classified = cloud(weed, WEED, gt_instance=np.full(len(weed), 2, np.uint16))
+    truth = SimulatedTruth(truth_table([(1, CROP, 0.0, 0.0, 0.06), (2, WEED, 0.4, 0.0, 0.02)]), np.array([T0, T0 + 10 * S]),
+                           np.zeros((2, 3)), np.zeros((2, 3)))
+    published = published_drive(messages[::-1], [classified] * 3, 0.05)  # arrival order does not matter
+    assert published.stamps == stamps and published.instance_points == {2: 3 * len(weed)}
+    core = MappedDrive(stamps, frames, np.zeros(0), {2: 3 * len(weed)}, 0.05, {})
+    got, expected = score_plants(published, truth), score_plants(core, truth)
+    assert got["treatable_weeds_found"] == expected["treatable_weeds_found"] == 1
+    for key, value in expected.items():
+        if key == "table":
+            assert [{**r, "error_m": pytest.approx(r["error_m"], abs=1e-6)} for r in value] == got[key]
+        else:
+            assert got[key] == (value if value is None else pytest.approx(value, abs=1e-6)), key

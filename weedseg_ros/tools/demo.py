@@ -121,6 +121,7 @@ class ClassifiedCollector:
     """Keeps what a manipulator controller gets on /weedseg/classified (plus the overlay and diagnostics)."""
 
     clouds: list[tuple[int, float, np.ndarray]] = field(default_factory=list)  # (stamp_ns, received wall, cloud)
+    plants: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (stamp_ns, /weedseg/plants rows)
     last_overlay: np.ndarray | None = None
     diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
     frame_ids: set[str] = field(default_factory=set)
@@ -134,6 +135,14 @@ class ClassifiedCollector:
         with self.lock:
             self.clouds.append((stamp_to_ns(msg.header.stamp), time.monotonic(), cloud))
             self.frame_ids.add(msg.header.frame_id)
+
+    def on_plants(self, msg: Any) -> None:
+        from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+        from weedseg_ros.msgs.time import stamp_to_ns
+
+        rows = np.array(cloud_to_array(msg), copy=True)
+        with self.lock:
+            self.plants.append((stamp_to_ns(msg.header.stamp), rows))
 
     def on_overlay(self, msg: Any) -> None:
         from weedseg_ros.msgs.image import image_to_rgb
@@ -154,6 +163,7 @@ def _subscribe(node: Any, collector: ClassifiedCollector, overlay: bool = True) 
 
     reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(PointCloud2, "/weedseg/classified", collector.on_classified, reliable)
+    node.create_subscription(PointCloud2, "/weedseg/plants", collector.on_plants, reliable)
     if overlay:  # the classifier draws it only while someone subscribes
         node.create_subscription(Image, "/weedseg/overlay", collector.on_overlay, QoSProfile(depth=5))
     node.create_subscription(DiagnosticArray, "/diagnostics", collector.on_diagnostics, QoSProfile(depth=50))
@@ -412,6 +422,38 @@ def paper_000_section(facts: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
+def plant_scores(collector: ClassifiedCollector, params: Any, test_bag: Path) -> dict[str, Any] | None:
+    """The plant-level figures (:func:`weedseg_ros.tools.plants.score_plants`) of what the plant mapper published
+    on /weedseg/plants over DDS; None when nothing arrived."""
+    from weedseg_ros.core.plant_map import PlantMapConfig
+    from weedseg_ros.tools.plants import published_drive, score_plants, simulated_truth
+
+    if not collector.plants:
+        return None
+    radius = params.config("plant_mapper", PlantMapConfig).crop_protection_radius
+    drive = published_drive(collector.plants, [cloud for _, _, cloud in collector.clouds], radius)
+    return score_plants(drive, simulated_truth(test_bag))
+
+
+def plants_section(score: dict[str, Any] | None) -> list[str]:
+    """The report's plant-level section (figures and the per-plant table)."""
+    if score is None:
+        return ["## Plants and weed targets", "", "(no /weedseg/plants message arrived)", ""]
+    lines = ["## Plants and weed targets (what /weedseg/plants published over DDS)", "",
+             f"- treatable weed plants found (a target within 3 cm of the true centre): {score['treatable_weeds_found']}/"
+             f"{score['treatable_weeds']} ({_percent(score['treatable_found_rate'])}); median target error "
+             f"{_fmt(score['target_error_median_m'])} m",
+             f"- false strikes (targets on no weed): {score['false_strikes']}/{score['targets']} "
+             f"({_percent(score['false_strike_rate'])}); crop plants with a target in their protection radius: "
+             f"{score['crop_plants_hit']}/{score['crop_plants']} ({_percent(score['crop_hit_rate'])})",
+             f"- id switches per plant: {_fmt(score['id_switches_per_plant'])}; all weeds (touching crop included) with a "
+             f"weed plant reported: {score['weeds_found_any']}/{score['weeds_seen']}", "",
+             "| gt id | class | x | y | radius | treatable (truth) | ids | target | error [m] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['gt_id']} | {r['class']} | {r['x']:.3f} | {r['y']:.3f} | {r['radius']:.3f} | {r['treatable_truth']} | "
+              f"{r['ids']} | {r['target']} | {_fmt(r['error_m'])} |" for r in score["table"]]
+    return lines + [""]
+
+
 def write_report(out: Path, facts: dict[str, Any]) -> Path:
     """The demo's Markdown report."""
     from weedseg_ros.tools.evaluate import confusion_markdown
@@ -456,7 +498,8 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
     for name in sorted(facts["node_diagnostics"], key=lambda n: order.index(n) if n in order else 99):
         row = facts["node_diagnostics"][name]
         lines.append(f"| {name} | {row['mean_ms']} | {row['max_ms']} | {row['published']} | {row['drops']} |")
-    lines += ["", "## Model", "",
+    lines += [""] + plants_section(facts.get("plants"))
+    lines += ["## Model", "",
               f"- SVM (RBF, one-vs-one), {facts['n_features']} features; grid {facts['grid']} "
               f"({facts['cv']}-fold CV when it has several points); C, gamma {facts['best_params']}; "
               f"class weights {facts['class_weight']}; labels smoothed over plant objects (smoothing.*)",
@@ -527,6 +570,7 @@ def run(args: argparse.Namespace) -> int:
     test_params = GraphParameters.from_files(recording_param_files(bags["test"], REPO_CONFIG))
     with BagReader(bags["test"]) as reader:
         source = roll_pitch_source(test_params, reader.topics)
+    plants = plant_scores(collector, test_params, bags["test"])
     pose_errors = ground_pose_errors(bags["test"], OfflineGraph(test_params, extract_features=False))
     pose_rms = dict(zip(("roll_deg", "pitch_deg", "z_cm"), (np.sqrt(np.mean(pose_errors ** 2, axis=0))
                                                              * (180.0 / np.pi, 180.0 / np.pi, 100.0)).tolist()))
@@ -549,7 +593,7 @@ def run(args: argparse.Namespace) -> int:
         "grid": args.grid, "cv": args.cv, "best_params": summary.get("best_params"),
         "class_weight": args.class_weight,
         "n_train": summary.get("n_train"), "sv_fraction": summary.get("support_vector_fraction"),
-        "feature_groups": feature_groups, "plots": plots, "wall_s": time.monotonic() - started,
+        "feature_groups": feature_groups, "plots": plots, "wall_s": time.monotonic() - started, "plants": plants,
     }
     report = write_report(out, facts)
     m = online["metrics"]
@@ -559,12 +603,17 @@ def run(args: argparse.Namespace) -> int:
         "support_vector_fraction": facts["sv_fraction"], "roll_pitch_source": source, "pose_rms": pose_rms,
         "per_return": {k: online["per_return"][k] for k in ("accuracy", "mcc", "crop_to_weed_rate", "n_evaluated")}
         if online["per_return"] else None,
-        "scans_replayed": len(graph["published"]), "latency": facts["latency"], "wall_s": facts["wall_s"]}, indent=2))
+        "scans_replayed": len(graph["published"]), "latency": facts["latency"], "wall_s": facts["wall_s"],
+        "plants": {k: v for k, v in plants.items() if k != "table"} if plants else None}, indent=2))
     lat = facts["latency"]
     print(f"[demo] accuracy {m['accuracy']:.4f}  MCC {m['mcc']:.4f}  crop->weed {_fmt(m['crop_to_weed_rate'])}  "
           f"(offline {offline_accuracy:.4f}); {len(collector.clouds)} classified clouds of {len(graph['published'])} "
           f"scans; latency p50 {1e3 * lat.get('median_s', float('nan')):.0f} ms p95 "
           f"{1e3 * lat.get('p95_s', float('nan')):.0f} ms; wall {facts['wall_s']:.0f} s")
+    if plants:
+        print(f"[demo] plants (/weedseg/plants): treatable weeds found {plants['treatable_weeds_found']}/"
+              f"{plants['treatable_weeds']}, false strikes {plants['false_strikes']}/{plants['targets']}, crop plants hit "
+              f"{plants['crop_plants_hit']}/{plants['crop_plants']}, id switches per plant {_fmt(plants['id_switches_per_plant'])}")
     print(f"[demo] report: {report}")
     return 0
 

@@ -31,10 +31,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.labels import CROP, WEED
-from weedseg_ros.core.plant_map import PLANT_DTYPE
+from weedseg_ros.core.plant_map import PLANT_DTYPE, VOXEL_DTYPE
 from weedseg_ros.errors import BagError
 
-__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE"]
+__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE",
+           "published_drive", "plants_from_cloud", "count_instances"]
 
 #: plant_mapper parameters that keep the whole drive in the map (export): nothing is forgotten.
 WHOLE_DRIVE = {"window_radius": 1000.0, "forget_after": 86400.0, "max_voxels": 50_000_000}
@@ -75,17 +76,48 @@ def map_recording(bag_dir: str | Path, model: Any, *, param_files: Sequence[str 
     for result in run_recording(bag_dir, graph=graph, max_frames=max_frames):
         stamps.append(result.stamp_ns)
         plants.append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
-        cloud = result.classified.reshape(-1)
-        if "gt_instance" in (cloud.dtype.names or ()):
-            observed = cloud["n_obs"] > 0 if "n_obs" in cloud.dtype.names else (
-                cloud["visible"] != 0 if "visible" in cloud.dtype.names else np.ones(cloud.size, bool))
-            ids, n = np.unique(np.asarray(cloud["gt_instance"])[observed], return_counts=True)
-            for i, k in zip(ids.tolist(), n.tolist()):
-                counts[i] = counts.get(i, 0) + k
+        count_instances(result.classified, counts)
     if not stamps:
         raise BagError(f"the graph classified no frame of {bag_dir}")
     return MappedDrive(stamps, plants, graph.plant_map.voxels(), counts,
                        graph.plant_map.config.crop_protection_radius, dict(graph.drops))
+
+
+def count_instances(classified: np.ndarray, counts: dict[int, int]) -> None:
+    """Add a classified cloud's observed returns per ``gt_instance`` to ``counts`` (nothing without the field)."""
+    cloud = classified.reshape(-1)
+    names = cloud.dtype.names or ()
+    if "gt_instance" not in names:
+        return
+    observed = cloud["n_obs"] > 0 if "n_obs" in names else (
+        cloud["visible"] != 0 if "visible" in names else np.ones(cloud.size, bool))
+    ids, n = np.unique(np.asarray(cloud["gt_instance"])[observed], return_counts=True)
+    for i, k in zip(ids.tolist(), n.tolist()):
+        counts[i] = counts.get(i, 0) + k
+
+
+def plants_from_cloud(rows: np.ndarray) -> np.ndarray:
+    """``/weedseg/plants`` rows (``PLANT_CLOUD_DTYPE``, stamps in seconds) in the core form (``PLANT_DTYPE``, ns)."""
+    rows = rows.reshape(-1)
+    out = np.zeros(rows.size, PLANT_DTYPE)
+    for name in PLANT_DTYPE.names:
+        if name in ("first_seen", "last_seen"):
+            out[name] = np.rint(np.asarray(rows[name], np.float64) * 1e9).astype(np.int64)
+        else:
+            out[name] = rows[name]
+    return out
+
+
+def published_drive(plant_clouds: Sequence[tuple[int, np.ndarray]], classified: Sequence[np.ndarray],
+                    crop_protection_radius: float) -> MappedDrive:
+    """What a subscriber received: ``(stamp_ns, /weedseg/plants rows)`` per message and the classified clouds
+    (their observed returns per ``gt_instance``) as a :class:`MappedDrive` (no voxels) for :func:`score_plants`."""
+    counts: dict[int, int] = {}
+    for cloud in classified:
+        count_instances(cloud, counts)
+    ordered = sorted(plant_clouds, key=lambda item: item[0])
+    return MappedDrive([s for s, _ in ordered], [plants_from_cloud(rows) for _, rows in ordered],
+                       np.zeros(0, VOXEL_DTYPE), counts, crop_protection_radius, {})
 
 
 @dataclasses.dataclass
