@@ -4,7 +4,9 @@
 plant mapper reports (the node's core, so what the node would publish).  :func:`simulated_truth` reads a
 simulated recording's plant table (``sim_config.json`` -> the field model) and the odometry drift
 (``/odom`` vs ``/sim/true_pose``: the true plant centres are in the field frame, the map in odom, and
-:func:`score_plants` moves them into odom with the drift at each frame's stamp).
+:func:`score_plants` moves them into odom with the drift at each report's ``last_seen``, the stamp of the
+plant's newest evidence: odometry placed the plant in odom then, and the drift it gathers after the plant
+left the sensors is the controller's dead reckoning, not a mapping error).
 
 Plant-level figures (``score_plants``), over the plants the camera saw (at least ``min_points`` classified
 returns with the plant's ``gt_instance``):
@@ -29,10 +31,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.labels import CROP, WEED
-from weedseg_ros.core.plant_map import PLANT_DTYPE
+from weedseg_ros.core.plant_map import PLANT_DTYPE, VOXEL_DTYPE
 from weedseg_ros.errors import BagError
 
-__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE"]
+__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE",
+           "published_drive", "plants_from_cloud", "count_instances"]
 
 #: plant_mapper parameters that keep the whole drive in the map (export): nothing is forgotten.
 WHOLE_DRIVE = {"window_radius": 1000.0, "forget_after": 86400.0, "max_voxels": 50_000_000}
@@ -73,17 +76,48 @@ def map_recording(bag_dir: str | Path, model: Any, *, param_files: Sequence[str 
     for result in run_recording(bag_dir, graph=graph, max_frames=max_frames):
         stamps.append(result.stamp_ns)
         plants.append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
-        cloud = result.classified.reshape(-1)
-        if "gt_instance" in (cloud.dtype.names or ()):
-            observed = cloud["n_obs"] > 0 if "n_obs" in cloud.dtype.names else (
-                cloud["visible"] != 0 if "visible" in cloud.dtype.names else np.ones(cloud.size, bool))
-            ids, n = np.unique(np.asarray(cloud["gt_instance"])[observed], return_counts=True)
-            for i, k in zip(ids.tolist(), n.tolist()):
-                counts[i] = counts.get(i, 0) + k
+        count_instances(result.classified, counts)
     if not stamps:
         raise BagError(f"the graph classified no frame of {bag_dir}")
     return MappedDrive(stamps, plants, graph.plant_map.voxels(), counts,
                        graph.plant_map.config.crop_protection_radius, dict(graph.drops))
+
+
+def count_instances(classified: np.ndarray, counts: dict[int, int]) -> None:
+    """Add a classified cloud's observed returns per ``gt_instance`` to ``counts`` (nothing without the field)."""
+    cloud = classified.reshape(-1)
+    names = cloud.dtype.names or ()
+    if "gt_instance" not in names:
+        return
+    observed = cloud["n_obs"] > 0 if "n_obs" in names else (
+        cloud["visible"] != 0 if "visible" in names else np.ones(cloud.size, bool))
+    ids, n = np.unique(np.asarray(cloud["gt_instance"])[observed], return_counts=True)
+    for i, k in zip(ids.tolist(), n.tolist()):
+        counts[i] = counts.get(i, 0) + k
+
+
+def plants_from_cloud(rows: np.ndarray) -> np.ndarray:
+    """``/weedseg/plants`` rows (``PLANT_CLOUD_DTYPE``, stamps in seconds) in the core form (``PLANT_DTYPE``, ns)."""
+    rows = rows.reshape(-1)
+    out = np.zeros(rows.size, PLANT_DTYPE)
+    for name in PLANT_DTYPE.names:
+        if name in ("first_seen", "last_seen"):
+            out[name] = np.rint(np.asarray(rows[name], np.float64) * 1e9).astype(np.int64)
+        else:
+            out[name] = rows[name]
+    return out
+
+
+def published_drive(plant_clouds: Sequence[tuple[int, np.ndarray]], classified: Sequence[np.ndarray],
+                    crop_protection_radius: float) -> MappedDrive:
+    """What a subscriber received: ``(stamp_ns, /weedseg/plants rows)`` per message and the classified clouds
+    (their observed returns per ``gt_instance``) as a :class:`MappedDrive` (no voxels) for :func:`score_plants`."""
+    counts: dict[int, int] = {}
+    for cloud in classified:
+        count_instances(cloud, counts)
+    ordered = sorted(plant_clouds, key=lambda item: item[0])
+    return MappedDrive([s for s, _ in ordered], [plants_from_cloud(rows) for _, rows in ordered],
+                       np.zeros(0, VOXEL_DTYPE), counts, crop_protection_radius, {})
 
 
 @dataclasses.dataclass
@@ -141,6 +175,21 @@ def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
                           np.array([true[s] for s in common.tolist()]))
 
 
+def _distances(truth: SimulatedTruth, rows: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(rows, table) ground-plane distances of reported plants to true plants, each report against the truth
+    moved into odom at the report's ``last_seen`` (its newest evidence: where odometry placed it)."""
+    out = np.full((rows.size, table.size), np.inf)
+    if rows.size == 0 or table.size == 0:
+        return out
+    xy = np.column_stack([table["x"], table["y"]])
+    stamps = rows["last_seen"].astype(np.int64)
+    for stamp in np.unique(stamps).tolist():
+        k = np.flatnonzero(stamps == stamp)
+        c = truth.to_odom(int(stamp), xy)
+        out[k] = np.hypot(rows["x"][k, None] - c[None, :, 0], rows["y"][k, None] - c[None, :, 1])
+    return out
+
+
 def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: float = 0.03,
                  min_points: int = 10) -> dict[str, Any]:
     """The plant-level figures of the module docstring, and a per-plant table (list of dicts)."""
@@ -158,35 +207,24 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
     seen_crop = seen[plant & (inst["label"] == CROP)]
     gt = inst[plant]
     ids_of: dict[int, set[int]] = {}
-    for stamp, plants in zip(drive.stamps, drive.plants):
+    for plants in drive.plants:
         if plants.size == 0:
             continue
-        centres = truth.to_odom(stamp, np.column_stack([gt["x"], gt["y"]]))
-        d = np.hypot(plants["x"][:, None] - centres[None, :, 0], plants["y"][:, None] - centres[None, :, 1])
+        d = _distances(truth, plants, gt)
         nearest = np.argmin(d, axis=1)
         ok = d[np.arange(plants.size), nearest] <= np.maximum(match_distance, gt["radius"][nearest])
         for i, pid in zip(nearest[ok].tolist(), plants["id"][ok].tolist()):
             ids_of.setdefault(int(gt["id"][i]), set()).add(int(pid))
-    last, last_stamp = drive.last_states()
-    targets, target_stamp = last[last["treatable"] != 0], last_stamp[last["treatable"] != 0]
-    weed_reports, weed_stamp = last[last["label"] == WEED], last_stamp[last["label"] == WEED]
-
-    def distances(rows: np.ndarray, stamps: np.ndarray, table: np.ndarray) -> np.ndarray:
-        """(rows, table) distances, each row against the truth moved into odom at its own stamp."""
-        out = np.full((rows.size, table.size), np.inf)
-        for k in range(rows.size):
-            c = truth.to_odom(int(stamps[k]), np.column_stack([table["x"], table["y"]]))
-            out[k] = np.hypot(rows["x"][k] - c[:, 0], rows["y"][k] - c[:, 1])
-        return out
-
-    dt = distances(targets, target_stamp, weeds)  # targets x weeds
+    last, _ = drive.last_states()
+    targets, weed_reports = last[last["treatable"] != 0], last[last["label"] == WEED]
+    dt = _distances(truth, targets, weeds)  # targets x weeds
     hit_weed = (dt <= np.maximum(match_distance, weeds["radius"])[None, :]).any(axis=1) if weeds.size else np.zeros(targets.size, bool)
     near = dt <= match_distance
     found = near.any(axis=0) if targets.size else np.zeros(weeds.size, bool)
     errors = dt.min(axis=0)[found] if targets.size else np.zeros(0)
-    dc = distances(targets, target_stamp, crops)
+    dc = _distances(truth, targets, crops)
     crop_hit = (dc <= (crops["radius"] + protect)[None, :]).any(axis=0) if targets.size else np.zeros(crops.size, bool)
-    dw = distances(weed_reports, weed_stamp, weeds)
+    dw = _distances(truth, weed_reports, weeds)
     any_found = (dw <= match_distance).any(axis=0) if weed_reports.size else np.zeros(weeds.size, bool)
     eligible = truly_treatable & seen_weed
     switches = [len(ids_of.get(int(i), ())) - 1 for i in gt["id"][seen[plant]] if ids_of.get(int(i))]
