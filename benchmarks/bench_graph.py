@@ -102,7 +102,7 @@ def per_point_costs(test_bag: Path, model_path: Path, max_frames: int = 40) -> d
     model = load_model(model_path)
     graph = OfflineGraph(GraphParameters.from_files(recording_param_files(test_bag, demo.REPO_CONFIG)), model=model,
                          extract_features=True)
-    from weedseg_ros.core.stages import ClassificationStage
+    from weedseg_ros.core.stages.classification import ClassificationStage
 
     timing = ClassificationStage(model, graph.classification.config, graph.classification.smoothing)  # own state
     now_s = before_s = svm_s = 0.0

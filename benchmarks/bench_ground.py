@@ -33,7 +33,8 @@ from _timing import WallCpuTimer  # noqa: E402
 from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, line_scan, vlp16_scan  # noqa: E402
 
 from weedseg_ros.core.config import replace  # noqa: E402
-from weedseg_ros.core.ground import GroundConfig, PoseCorrector, roll_pitch_from_normal  # noqa: E402
+from weedseg_ros.core.ground import GroundConfig, PoseCorrector  # noqa: E402
+from weedseg_ros.core.ground_fit import roll_pitch_from_normal  # noqa: E402
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy  # noqa: E402
 
 DEG = 180.0 / math.pi

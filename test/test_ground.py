@@ -10,14 +10,9 @@ from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, T_footprint_lid
 
 from weedseg_ros.core import cloud as cloudlib
 from weedseg_ros.core.config import replace
-from weedseg_ros.core.ground import (
+from weedseg_ros.core.ground import REASON_FUSED, REASON_IMU, REASON_NOMINAL, REASON_OK, GroundConfig, PoseCorrector
+from weedseg_ros.core.ground_fit import (
     MIN_HEIGHT_SLOPE,
-    REASON_FUSED,
-    REASON_IMU,
-    REASON_NOMINAL,
-    REASON_OK,
-    GroundConfig,
-    PoseCorrector,
     fit_plane,
     footprint_from_base,
     height_for_zero_pitch,
@@ -395,7 +390,7 @@ def test_more_hypotheses_are_drawn_when_little_of_the_scan_is_ground():
 
 
 def test_pose_stage_orders_scans_and_a_malformed_scan_does_not_take_its_stamp() -> None:
-    from weedseg_ros.core.stages import PoseStage
+    from weedseg_ros.core.stages.pose import PoseStage
 
     warnings: list[str] = []
     stage = PoseStage(PoseCorrector(CONFIG_3D), on_warning=lambda reason, text: warnings.append(reason))

@@ -379,7 +379,7 @@ def test_bad_compressed_images_are_refused_on_arrival_or_decode(case):
 def test_image_input_names_the_type_check_and_decoder_of_each_transport():
     from sensor_msgs.msg import CompressedImage
 
-    from weedseg_ros.core.stages import IMAGE_TRANSPORTS
+    from weedseg_ros.core.stages.colourisation import IMAGE_TRANSPORTS
     from weedseg_ros.msgs.image import check_colour_image, compressed_to_rgb_sized, image_input, image_to_rgb_sized
 
     assert image_input("raw") == (Image, check_colour_image, image_to_rgb_sized)

@@ -12,7 +12,8 @@ import pytest
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
 from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
 from weedseg_ros.core.point_state import LabelFusion, ObservationConfig, ObservationTracker, pixel_margin
-from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, FeatureStage
+from weedseg_ros.core.stages.classification import ClassificationConfig, ClassificationStage
+from weedseg_ros.core.stages.features import FeatureStage
 from weedseg_ros.core.smoothing import SmoothingConfig
 from weedseg_ros.errors import ConfigError, PointCloudFormatError
 

@@ -8,7 +8,7 @@ import pytest
 
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector
 from weedseg_ros.core.range_filter import scan_lines, smooth_ranges
-from weedseg_ros.core.stages import PoseStage
+from weedseg_ros.core.stages.pose import PoseStage
 from weedseg_ros.errors import ConfigError
 
 DTYPE = np.dtype([("x", np.float32), ("y", np.float32), ("z", np.float32), ("intensity", np.float32),

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from weedseg_ros.core.colourise import ColouriserConfig
-from weedseg_ros.core.ground import footprint_from_base
-from weedseg_ros.core.stages import ColourisationStage, ColourisationWaitConfig, OdometryConfig, SyncConfig
+from weedseg_ros.core.ground_fit import footprint_from_base
+from weedseg_ros.core.stages.colourisation import ColourisationStage, ColourisationWaitConfig, SyncConfig
+from weedseg_ros.core.stages.odometry import OdometryConfig
 from weedseg_ros.core.transforms import invert_transform, make_transform, rotation_from_rpy
 from weedseg_ros.errors import InputRejected
 
@@ -95,7 +96,9 @@ def test_late_duplicate_and_clock_jump():
     G = [footprint_from_base(0.0, 0.0, z) for z in (0.01, 0.02, 0.03, 0.04)]
     s.add_ground(T0 + NS, G[0])
     s.add_ground(T0 + NS + NS // 10, G[1])
-    s.add_ground(T0 + NS + NS // 20, G[2])  # late (older than the newest): ignored
+    with pytest.raises(InputRejected) as late:  # older than the newest: refused, the history kept
+        s.add_ground(T0 + NS + NS // 20, G[2])
+    assert late.value.reason == "out_of_order"
     assert [stamp for stamp, _ in s.grounds] == [T0 + NS, T0 + NS + NS // 10]
     s.add_ground(T0 + NS + NS // 10, G[2])  # same stamp: replaces
     np.testing.assert_allclose(s.T_footprint_base, G[2])

@@ -9,14 +9,9 @@ import pytest
 
 from weedseg_ros.core.colourise import ColouriserConfig
 from weedseg_ros.core.integrator import IntegratorConfig
-from weedseg_ros.core.stages import (
-    ColourisationStage,
-    ColourisationWaitConfig,
-    IntegrationStage,
-    IntegrationWaitConfig,
-    OdometryConfig,
-    SyncConfig,
-)
+from weedseg_ros.core.stages.colourisation import ColourisationStage, ColourisationWaitConfig, SyncConfig
+from weedseg_ros.core.stages.integration import IntegrationStage, IntegrationWaitConfig
+from weedseg_ros.core.stages.odometry import OdometryConfig
 from weedseg_ros.core.transforms import make_transform, planar_transform, rotation_from_rpy
 
 MS = 1_000_000
@@ -153,7 +148,7 @@ def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_
 
 
 def test_exact_stamp_pairs_evict_per_stream():
-    from weedseg_ros.core.stages import ExactStampPairs
+    from weedseg_ros.core.stages.pairing import ExactStampPairs
 
     pairs = ExactStampPairs(capacity=2)
     assert pairs.add(1, 10, "image 10") == (None, (0, 0))
@@ -173,7 +168,7 @@ def test_classification_stage_applies_the_plant_vote_and_unknown_below():
     from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
     from weedseg_ros.core.model_file import TrainedModel
     from weedseg_ros.core.smoothing import SmoothingConfig
-    from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage
+    from weedseg_ros.core.stages.classification import ClassificationConfig, ClassificationStage
 
     model = TrainedModel(KMeansClassifier(np.array([[0.0], [1.0], [2.0]]), np.array([SOIL, CROP, WEED])), ("f",))
     # A crop plant: 20 points 1 cm apart, three of which look like weed; and a separate weed 0.5 m away.

@@ -8,6 +8,11 @@ tell a jump ahead from a long pause, so the forward threshold is longer than any
 two messages is useful for (odometry ``max_age`` 10 s, sync queues, the ground tracker): after a silence that
 long, starting afresh loses nothing.  Either jump resets the state of the stage that sees it.
 
+Every stamped input of a stage goes through one :class:`StreamClock` and gets the same outcome: a jump either
+way is returned (the stage resets what belongs to the old timeline and reports ``clock_jump``); a smaller step
+back is refused (:class:`~weedseg_ros.errors.InputRejected` ``out_of_order``), and so is a repeated stamp unless
+the stream may repeat one (an IMU batch, a replaced ground correction).
+
 Odometry is the exception that keeps its own confirmation (:class:`~weedseg_ros.core.odometry.PoseHistory`):
 a lone far-future sample between normal ones is a glitch of one stamp, removed; the jump counts once the next
 sample follows it.  When a stage restarts on a jump of another input, it keeps only the odometry of the new
@@ -16,6 +21,8 @@ have arrived first.
 """
 
 from __future__ import annotations
+
+from weedseg_ros.errors import InputRejected
 
 __all__ = ["CLOCK_JUMP_NS", "CLOCK_JUMP_AHEAD_NS", "BACK", "AHEAD", "clock_jump", "same_timeline", "StreamClock"]
 
@@ -45,14 +52,30 @@ def same_timeline(reference_ns: int, stamp_ns: int) -> bool:
 
 
 class StreamClock:
-    """The newest stamp of one input stream under the :func:`clock_jump` rule."""
+    """The newest stamp of one input stream and the one rule for the next (see the module docstring).
 
-    def __init__(self) -> None:
+    ``what`` names the stream in the refusal (``"scan"``, ``"IMU"``); ``repeats``: a stamp equal to the newest
+    is admitted (else refused like an older one).
+    """
+
+    def __init__(self, what: str = "input", *, repeats: bool = False) -> None:
+        self.what = what
+        self.repeats = repeats
         self.newest_ns: int | None = None
 
     def jump(self, stamp_ns: int) -> str | None:
         """How ``stamp_ns`` relates to the stream (nothing is recorded)."""
         return clock_jump(self.newest_ns, stamp_ns)
+
+    def admit(self, stamp_ns: int) -> str | None:
+        """The jump ``stamp_ns`` makes (:data:`BACK`, :data:`AHEAD`, None); :class:`InputRejected`
+        (``out_of_order``) for a smaller step back or a repeat the stream does not allow.  Nothing is recorded:
+        :meth:`observe` the stamp once its input was used."""
+        jump = self.jump(stamp_ns)
+        newest = self.newest_ns
+        if jump is None and newest is not None and (stamp_ns < newest or (stamp_ns == newest and not self.repeats)):
+            raise InputRejected("out_of_order", f"{self.what} stamp {stamp_ns} is not newer than the previous {newest}")
+        return jump
 
     def observe(self, stamp_ns: int) -> str | None:
         """Record ``stamp_ns``; the jump it made (after a jump the stream's newest stamp is ``stamp_ns``)."""

@@ -38,8 +38,9 @@ and its centre lies at least ``crop_protection_radius`` + its own radius from ev
 disc of the crop's radius around its centre); ``distance_to_crop`` is that centre-to-extent distance of the
 nearest crop plant (+inf without any).
 
-Stamps are int nanoseconds; a cloud not newer than the previous one is refused (``out_of_order``) unless it
-is more than a second older (a clock jump: the map restarts, reported through ``on_warning``).
+Stamps are int nanoseconds, in the order of :class:`~weedseg_ros.core.clock.StreamClock`: a cloud not newer
+than the previous one used is refused (``out_of_order``) unless it jumped (a clock jump either way: the map
+restarts, reported through ``on_warning``).
 """
 
 from __future__ import annotations
@@ -52,11 +53,11 @@ from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from weedseg_ros.core.clock import StreamClock
 from weedseg_ros.core.cloud import require_xyz
 from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.labels import CROP, UNKNOWN, WEED
-from weedseg_ros.core.odometry import CLOCK_JUMP_NS
 from weedseg_ros.core.point_state import lookup_ids
 from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError
 
@@ -194,7 +195,7 @@ class PlantMap:
         self._last = np.zeros(0, np.int64)
         self._records = _Contributions.empty()
         self._tracks = np.zeros(0, PLANT_DTYPE)  # last position of every open id; last_seen = last matched
-        self.newest_ns: int | None = None
+        self.clock = StreamClock("classified cloud")
         self.updated = False  # whether the last update() used its cloud
         self.plants = np.zeros(0, PLANT_DTYPE)
 
@@ -248,11 +249,15 @@ class PlantMap:
             contributions = contributions.take(np.argsort(ids, kind="stable"))
         return contributions
 
+    @property
+    def newest_ns(self) -> int | None:
+        """The stamp of the newest cloud used (None before the first, and after a restart)."""
+        return self.clock.newest_ns
+
     def _check_stamp(self, stamp_ns: int) -> None:
-        if self.newest_ns is not None and stamp_ns <= self.newest_ns:
-            if self.newest_ns - stamp_ns <= CLOCK_JUMP_NS:
-                raise InputRejected("out_of_order", f"classified cloud {stamp_ns} is not newer than {self.newest_ns}")
-            self.on_warning("clock_jump", "classified clouds jumped back in time (bag loop / simulator reset): map restarts")
+        if (jump := self.clock.admit(stamp_ns)) is not None:
+            self.on_warning("clock_jump", f"classified clouds' clock jumped {jump} (bag loop / simulator reset / "
+                            "another clock): map restarts")
             self.reset()
 
     def update(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
@@ -281,7 +286,7 @@ class PlantMap:
         elif self._records.keys.size:
             self._records = _Contributions.empty()  # a cloud without ids: nothing is replaced any more
         self._apply(new, old, stamp_ns)
-        self.newest_ns = stamp_ns
+        self.clock.observe(stamp_ns)
         centre = _unpack(new.keys)[:, :2].mean(axis=0) * self.config.voxel_size if new.keys.size else None
         self._forget(stamp_ns, centre)
         self.plants = self._track(self._extract(), stamp_ns)

@@ -394,7 +394,7 @@ def rgb_to_compressed_image(rgb: np.ndarray, frame_id: str, stamp_ns: int, *, im
 
 def image_input(transport: str) -> tuple[type, Callable[[Any], None], Callable[[Any], tuple[np.ndarray, int, int]]]:
     """``(message type, arrival check, decoder to (rgb, width, height))`` of an image transport
-    (``core.stages.IMAGE_TRANSPORTS``): what the colouriser node and the offline graph both take images with."""
+    (``core.stages.colourisation.IMAGE_TRANSPORTS``): what the colouriser node and the offline graph both take images with."""
     if transport == "raw":
         return Image, check_colour_image, image_to_rgb_sized
     if transport == "compressed":

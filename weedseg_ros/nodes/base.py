@@ -40,7 +40,7 @@ from rclpy.signals import uninstall_signal_handlers
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from weedseg_ros.core.config import param, param_spec, validate
-from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.core.stages.reports import drop_reason
 from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import ConfigError, InputRejected, StampError, WeedsegError

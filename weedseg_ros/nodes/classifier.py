@@ -37,7 +37,8 @@ from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
 from weedseg_ros.core.model_file import check_features, check_fingerprint, load_model
 from weedseg_ros.core.point_state import point_ids
 from weedseg_ros.core.smoothing import SmoothingConfig
-from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, ExactStampPairs
+from weedseg_ros.core.stages.classification import ClassificationConfig, ClassificationStage
+from weedseg_ros.core.stages.pairing import ExactStampPairs
 from weedseg_ros.errors import ConfigError, InputRejected, ModelFileError, WeedsegError
 from weedseg_ros.msgs.image import array_to_image, image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array

@@ -27,16 +27,16 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from weedseg_ros.core.colourise import ColouriserConfig
-from weedseg_ros.core.stages import (
+from weedseg_ros.core.stages.colourisation import (
     ColouredFrame,
     ColourisationStage,
     ColourisationWaitConfig,
     IMAGE_TRANSPORTS,
     ImageInputConfig,
-    OdometryConfig,
     SyncConfig,
     image_topic,
 )
+from weedseg_ros.core.stages.odometry import OdometryConfig
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.msgs.camera_info import camera_info_to_model
 from weedseg_ros.msgs.geometry import pose_to_matrix

@@ -30,7 +30,8 @@ from weedseg_ros.core.model_file import check_features, feature_fingerprint, loa
 from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.core.point_state import ObservationConfig
-from weedseg_ros.core.stages import ExactStampPairs, FeatureStage
+from weedseg_ros.core.stages.features import FeatureStage
+from weedseg_ros.core.stages.pairing import ExactStampPairs
 from weedseg_ros.nodes.base import (
     TOPIC_FEATURE_DESCRIPTION,
     WeedsegNode,

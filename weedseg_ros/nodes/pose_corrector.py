@@ -20,7 +20,7 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2
 
 from weedseg_ros.core.ground import GroundConfig, PoseCorrector
-from weedseg_ros.core.stages import PoseStage
+from weedseg_ros.core.stages.pose import PoseStage
 from weedseg_ros.msgs.geometry import imu_to_rotation, matrix_to_pose
 from weedseg_ros.msgs.laserscan import scan_to_cloud
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array

@@ -20,7 +20,8 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2
 
 from weedseg_ros.core.integrator import IntegratorConfig
-from weedseg_ros.core.stages import IntegrationStage, IntegrationWaitConfig, OdometryConfig
+from weedseg_ros.core.stages.integration import IntegrationStage, IntegrationWaitConfig
+from weedseg_ros.core.stages.odometry import OdometryConfig
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
 

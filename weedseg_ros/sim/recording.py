@@ -26,7 +26,7 @@ import numpy as np
 
 from weedseg_ros.bag import BagWriter
 from weedseg_ros.core.integrator import IntegratorConfig
-from weedseg_ros.core.stages import ImageInputConfig, image_topic
+from weedseg_ros.core.stages.colourisation import ImageInputConfig, image_topic
 from weedseg_ros.core.transforms import rotation_from_rpy, rotation_to_quaternion
 from weedseg_ros.errors import BagError, ConfigError
 from weedseg_ros.sim.config import SimConfig, config_to_dict

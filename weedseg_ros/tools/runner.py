@@ -31,22 +31,20 @@ from weedseg_ros.core.model_file import TrainedModel, check_features, load_model
 from weedseg_ros.core.point_state import ObservationConfig
 from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig
 from weedseg_ros.core.smoothing import SmoothingConfig
-from weedseg_ros.core.stages import (
-    ClassificationConfig,
-    ClassificationStage,
+from weedseg_ros.core.stages.classification import ClassificationConfig, ClassificationStage
+from weedseg_ros.core.stages.colourisation import (
     ColouredFrame,
     ColourisationStage,
     ColourisationWaitConfig,
-    FeatureStage,
-    IntegrationStage,
-    IntegrationWaitConfig,
     IMAGE_TRANSPORTS,
     ImageInputConfig,
-    OdometryConfig,
-    PoseStage,
     SyncConfig,
     image_topic,
 )
+from weedseg_ros.core.stages.features import FeatureStage
+from weedseg_ros.core.stages.integration import IntegrationStage, IntegrationWaitConfig
+from weedseg_ros.core.stages.odometry import OdometryConfig
+from weedseg_ros.core.stages.pose import PoseStage
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
@@ -245,7 +243,7 @@ class OfflineGraph:
     # -- inputs (decoded rclpy messages) -------------------------------------------------------------------
     def feed(self, topic: str, msg: Any) -> list[FrameResult]:
         """Process one recorded message; the frames it completed. Bad messages are counted, never raised."""
-        from weedseg_ros.core.stages import drop_reason
+        from weedseg_ros.core.stages.reports import drop_reason
 
         try:
             return self._feed(topic, msg)
@@ -317,7 +315,7 @@ class OfflineGraph:
 
     def _map(self, classified: np.ndarray | None, stamp_ns: int) -> np.ndarray | None:
         """The plant mapper's plants after ``classified`` (a refused cloud is a drop, as in the node)."""
-        from weedseg_ros.core.stages import drop_reason
+        from weedseg_ros.core.stages.reports import drop_reason
 
         if classified is None:
             return None
