@@ -16,16 +16,10 @@ from rosbags.typesys import Stores, get_typestore
 from ruamel.yaml import YAML
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
-from weedseg_ros.bag import (
-    INFINITE_NS,
-    QOS_PRESETS,
-    BagMessage,
-    BagReader,
-    BagWriter,
-    _TypeCatalogue,
-    message_class,
-    msgtype_of,
-)
+from weedseg_ros.bag.qos import INFINITE_NS, QOS_PRESETS
+from weedseg_ros.bag.reader import BagMessage, BagReader
+from weedseg_ros.bag.types import _TypeCatalogue, message_class, msgtype_of
+from weedseg_ros.bag.writer import BagWriter
 from weedseg_ros.errors import BagError
 
 CLOUD = "/lidar/points"

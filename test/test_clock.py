@@ -55,7 +55,7 @@ def test_keep_timeline_clears_an_old_history_and_keeps_a_restarted_one() -> None
 
 @pytest.fixture(scope="module")
 def drive_messages(tmp_path_factory) -> list:
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.sim.config import sim_config
     from weedseg_ros.sim.recording import simulate_recording
 

@@ -130,7 +130,7 @@ def wait_quiet(listener: Listener, topic: str, quiet_s: float = 6.0, limit_s: fl
 
 def recorded_images(bag: Path) -> dict[bytes, int]:
     """The recording's camera images: pixel data -> image stamp (to tell which image coloured a cloud)."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
 
     with BagReader(bag) as reader:
@@ -139,7 +139,7 @@ def recorded_images(bag: Path) -> dict[bytes, int]:
 
 
 def scan_count(bag: Path, topic: str = "/lidar/points") -> int:
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
 
     with BagReader(bag) as reader:
         return sum(1 for _ in reader.messages([topic]))

@@ -89,7 +89,7 @@ def test_train_and_evaluate_a_line_scan_drive(drive: Path, table, tmp_path: Path
 
 
 def test_the_demo_says_the_imu_gave_roll_and_pitch_where_the_recording_has_one(drive: Path):
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.tools.demo import REPO_CONFIG, roll_pitch_source
     from weedseg_ros.tools.runner import GraphParameters, recording_param_files
 

@@ -27,7 +27,8 @@ from test_replay import (
     write_field_recording,
 )
 
-from weedseg_ros.bag import BagReader, BagWriter
+from weedseg_ros.bag.reader import BagReader
+from weedseg_ros.bag.writer import BagWriter
 from weedseg_ros.tools import cli, record
 from weedseg_ros.tools.record import Recorder, RecordOptions, RecordResult
 

@@ -28,7 +28,8 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
-from weedseg_ros.bag import BagReader, BagWriter
+from weedseg_ros.bag.reader import BagReader
+from weedseg_ros.bag.writer import BagWriter
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.time import stamp_to_ns
 from weedseg_ros.tools import cli, replay

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from weedseg_ros.bag import BagReader, BagWriter
+from weedseg_ros.bag.reader import BagReader
+from weedseg_ros.bag.writer import BagWriter
 from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, recording_param_files, run_recording
 
 

@@ -12,7 +12,7 @@ import yaml
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 
-from weedseg_ros.bag import message_class
+from weedseg_ros.bag.types import message_class
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.errors import BagError
 from weedseg_ros.msgs.camera_info import camera_info_to_model

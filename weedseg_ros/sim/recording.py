@@ -24,7 +24,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from weedseg_ros.bag import BagWriter
+from weedseg_ros.bag.writer import BagWriter
 from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.stages.colourisation import ImageInputConfig, image_topic
 from weedseg_ros.core.transforms import rotation_from_rpy, rotation_to_quaternion

@@ -182,7 +182,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
     from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES, NodeProcesses
     from weedseg_ros.tools.replay import ReplayOptions, Replayer
@@ -519,7 +519,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[demo] warning: node exit codes {bad_exits}; logs in {out / 'logs'}", file=sys.stderr)
 
     print("[demo] 4/4 scoring and report ...", flush=True)
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.tools.gt_checks import ScanGroundTruth, ground_pose_errors
     from weedseg_ros.tools.runner import OfflineGraph
 

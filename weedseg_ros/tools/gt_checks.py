@@ -55,7 +55,7 @@ class ScanGroundTruth:
     def from_bag(cls, bag_dir: str | Path, namespace: str = "/") -> "ScanGroundTruth | None":
         """Read ``/sim/scan_points`` (and the beam geometry of ``/scan``) in ``namespace``; None if the
         recording has no ``/sim/scan_points`` (not a simulated line-scan drive)."""
-        from weedseg_ros.bag import BagReader
+        from weedseg_ros.bag.reader import BagReader
         from weedseg_ros.msgs.pointcloud2 import cloud_to_array
         from weedseg_ros.msgs.time import stamp_to_ns
         from weedseg_ros.tools.cli import in_namespace
@@ -116,7 +116,7 @@ class ScanGroundTruth:
 
 def label_images(bag_dir: str | Path) -> dict[int, np.ndarray]:
     """The simulator's per-image class masks (mono8) by image stamp."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.image import image_to_array
     from weedseg_ros.msgs.time import stamp_to_ns
 
@@ -187,7 +187,7 @@ def run_with_true_pose(bag_dir: str | Path, graph):
     point is placed with the true pose at its own time and the camera with the true pose at the image stamp.
     What is left wrong then comes from the sensors (range noise, parallax) and the colouriser itself.
     """
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.core import cloud as cloudlib
     from weedseg_ros.msgs.geometry import pose_to_matrix
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
@@ -228,7 +228,7 @@ def ground_pose_errors(bag_dir: str | Path, graph) -> np.ndarray:
     against ``/sim/true_pose`` (``T_odom_base_link``, interpolated to the scan stamp; its roll, pitch and
     height are those of base_link over the field's level ground plane).  Only the graph's pose stage runs
     (the IMU fed as the graph feeds it); scans before the first or after the last true pose are left out."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.core.transforms import rpy_from_rotation
     from weedseg_ros.msgs.geometry import pose_to_matrix
     from weedseg_ros.msgs.time import stamp_to_ns

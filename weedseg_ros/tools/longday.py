@@ -67,7 +67,7 @@ class Drive:
 
 def prepare_drive(out: Path, seconds: float = 3.0, seed: int = 7) -> Drive:
     """The drive and model in ``out`` (made once, reused while present)."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
 
     out.mkdir(parents=True, exist_ok=True)
@@ -227,7 +227,7 @@ def running_graph(drive: Drive, one_process: bool = False, log_dir: Path | None 
 def replay(probe: Probe, bag: Path, rate: float, *, seconds: float | None = None, loop: bool = False,
            stop: threading.Event | None = None, on_publish: Callable[[Any], None] | None = None) -> Any:
     """Replay ``bag`` from the probe into the graph (waiting for its subscribers); stops after ``seconds``."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.tools.replay import ReplayOptions, Replayer
 
     stop = stop or threading.Event()
@@ -257,7 +257,9 @@ def shifted_copy(source: Path, target: Path, shift_ns: int, topics: Sequence[str
     """``source``'s ``topics`` rewritten to ``target`` with every header stamp (and log time) moved by ``shift_ns``."""
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from weedseg_ros.bag import BagReader, BagWriter, message_class
+    from weedseg_ros.bag.reader import BagReader
+    from weedseg_ros.bag.types import message_class
+    from weedseg_ros.bag.writer import BagWriter
     from weedseg_ros.msgs.time import ns_to_stamp, stamp_to_ns
 
     if (target / "metadata.yaml").exists():
@@ -450,7 +452,7 @@ def fuzz_messages(bag: Path, count: int, seed: int = 14) -> list[tuple[str, Any]
 
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
 
     rng = np.random.default_rng(seed)
     mutations = {"/lidar/points": _cloud_mutations(), "/camera/image_raw": _image_mutations(),
@@ -501,7 +503,8 @@ def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | N
     and none processed, the drive after the fuzz classified within 2 scans of the first pass."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from weedseg_ros.bag import BagReader, message_class
+    from weedseg_ros.bag.reader import BagReader
+    from weedseg_ros.bag.types import message_class
 
     garbage = fuzz_messages(drive.bag, count)
     lo, hi = drive.scan_stamps[0], drive.scan_stamps[-1]
@@ -581,7 +584,7 @@ class _Looping:
 
 
 def _scan_stamp_of_log_time(bag: Path) -> dict[int, int]:
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
 
     with BagReader(bag) as reader:

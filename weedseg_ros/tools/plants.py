@@ -113,7 +113,7 @@ def _yaw(T: np.ndarray) -> float:
 
 def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
     """The plant table and drift of a simulated recording (:class:`BagError` for a recording of a real field)."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.geometry import odometry_to_matrix, pose_to_matrix
     from weedseg_ros.msgs.time import stamp_to_ns
     from weedseg_ros.sim.config import config_from_dict

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from weedseg_ros.bag import STORAGES, BagWriter, message_class
+from weedseg_ros.bag.types import message_class
+from weedseg_ros.bag.writer import STORAGES, BagWriter
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.tools.cli import console_main
 from weedseg_ros.tools.replay import report, ros_node, stop_on_signals

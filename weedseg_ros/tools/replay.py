@@ -4,7 +4,7 @@ Every message is published as the raw CDR bytes stored in the recording (rclpy `
 accepts serialised ``bytes``), so nothing is decoded or re-encoded.  Publication times are scheduled
 against one start instant (``start + (stamp - first_stamp) / rate``), so a late message never shifts the
 ones after it and the replay does not drift.  Each topic is offered the QoS it was recorded with
-(reliability / durability, see :func:`weedseg_ros.bag.replay_qos`) with a deep history, so bursts are not
+(reliability / durability, see :func:`weedseg_ros.bag.qos.replay_qos`) with a deep history, so bursts are not
 dropped from the writer queue; reliable topics are waited on until acknowledged before exiting.
 
 In-process use (the demo)::
@@ -28,7 +28,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from weedseg_ros.bag import BagMessage, BagReader, message_class
+from weedseg_ros.bag.reader import BagMessage, BagReader
+from weedseg_ros.bag.types import message_class
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.msgs.time import NS_PER_SEC
 from weedseg_ros.tools.cli import console_main, in_namespace, parse_remaps

@@ -371,7 +371,8 @@ def run_recording(
     ``/lidar/points``).  A recording that lacks the scan, odometry or camera info input raises
     :class:`BagError` naming them and the recorded topics of their types.
     """
-    from weedseg_ros.bag import BagReader, message_class
+    from weedseg_ros.bag.reader import BagReader
+    from weedseg_ros.bag.types import message_class
 
     if graph is None:
         files = param_files_for(bag_dir, param_files)
@@ -434,7 +435,7 @@ def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None =
     """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``), from the topic of
     ``transport`` (the colouriser's ``image_transport``: the images the graph colours with) or, if None, the
     raw image topic, else its ``/compressed`` one; ``remap`` as in :func:`run_recording`."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.image import image_input
 
     with BagReader(bag_dir) as reader:
