@@ -11,6 +11,7 @@ import pytest
 from weedseg_ros.core.clock import AHEAD, BACK, CLOCK_JUMP_AHEAD_NS, CLOCK_JUMP_NS, StreamClock, clock_jump
 from weedseg_ros.core.odometry import PoseHistory
 from weedseg_ros.core.transforms import planar_transform
+from weedseg_ros.errors import InputRejected
 
 S0 = 1_700_000_000 * 1_000_000_000
 MS = 1_000_000
@@ -25,6 +26,23 @@ def test_a_stream_clock_tells_jumps_both_ways_from_disorder_and_pauses() -> None
     assert clock.observe(10 * MS) == BACK and clock.newest_ns == 10 * MS  # the new timeline starts there
     assert clock.observe(S0) == AHEAD and clock.newest_ns == S0
     assert clock.observe(S0 + 100 * MS) is None
+
+
+def test_admit_returns_a_jump_and_refuses_a_step_back_or_a_repeat_the_stream_does_not_allow() -> None:
+    clock = StreamClock("scan")
+    assert clock.admit(S0) is None and clock.newest_ns is None  # admitting records nothing
+    clock.observe(S0)
+    for stamp in (S0 - 5 * MS, S0):
+        with pytest.raises(InputRejected, match="scan stamp") as refused:
+            clock.admit(stamp)
+        assert refused.value.reason == "out_of_order"
+    assert clock.newest_ns == S0
+    assert clock.admit(S0 - CLOCK_JUMP_NS - 1) == BACK and clock.admit(S0 + CLOCK_JUMP_AHEAD_NS + 1) == AHEAD
+    batch = StreamClock("IMU", repeats=True)
+    batch.observe(S0)
+    assert batch.admit(S0) is None
+    with pytest.raises(InputRejected):
+        batch.admit(S0 - 1)
 
 
 def test_odometry_confirms_a_jump_ahead_and_keeps_only_the_new_timeline() -> None:

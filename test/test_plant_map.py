@@ -277,6 +277,15 @@ def test_stamps_out_of_order_are_refused_and_a_clock_jump_restarts_the_map():
     assert m.plants["id"][0] > first_id  # ids are never reused
 
 
+def test_a_clock_jump_ahead_restarts_the_map_as_one_back_does():
+    warnings = []
+    m = PlantMap(config(), on_warning=lambda reason, text: warnings.append(reason))
+    m.update(cloud(disc(0, 0, 0.03), CROP), T0)
+    m.update(cloud(disc(0, 0, 0.03), WEED), T0 + 61 * S)  # a stream switched to another clock
+    assert warnings == ["clock_jump"] and (m.voxels()["label"] == WEED).all()
+    assert m.newest_ns == T0 + 61 * S
+
+
 def test_config_is_validated():
     with pytest.raises(ConfigError):
         PlantMapConfig(voxel_size=0.0)

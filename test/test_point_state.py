@@ -15,7 +15,7 @@ from weedseg_ros.core.point_state import LabelFusion, ObservationConfig, Observa
 from weedseg_ros.core.stages.classification import ClassificationConfig, ClassificationStage
 from weedseg_ros.core.stages.features import FeatureStage
 from weedseg_ros.core.smoothing import SmoothingConfig
-from weedseg_ros.errors import ConfigError, PointCloudFormatError
+from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError
 
 S = 1_000_000_000
 
@@ -215,6 +215,24 @@ def test_a_clock_jump_resets_the_per_point_state() -> None:
     classified, _ = classification.classify(observed, looped, 10 * S)
     assert classified["label"].tolist() == [SOIL] * 5 and classified["n_obs"].tolist() == [1] * 5
     assert warnings == ["clock_jump", "clock_jump"]
+
+
+def test_a_frame_older_than_the_previous_is_refused_by_the_feature_and_classification_stages() -> None:
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False))
+    features = FeatureStage(extractor)
+    classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
+    image = np.zeros((480, 640, 3), np.uint8)
+    view = np.full(5, 100.0, np.float32)
+    buffer = coloured_buffer(np.arange(5, dtype=np.uint32), view, view, np.full((5, 3), 120, np.uint8))
+    observed = features.process(buffer, image, 10 * S)
+    classification.classify(observed, buffer, 10 * S)
+    late = 10 * S - S // 10  # 0.1 s back: disorder, not a clock jump
+    with pytest.raises(InputRejected) as refused:
+        features.process(buffer, image, late)
+    assert refused.value.reason == "out_of_order"
+    with pytest.raises(InputRejected) as refused:
+        classification.classify(observed, buffer, late)
+    assert refused.value.reason == "out_of_order" and len(classification.fusion) == 5
 
 
 def test_a_feature_cloud_without_point_ids_is_classified_on_its_own() -> None:

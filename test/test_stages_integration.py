@@ -13,6 +13,7 @@ from weedseg_ros.core.stages.colourisation import ColourisationStage, Colourisat
 from weedseg_ros.core.stages.integration import IntegrationStage, IntegrationWaitConfig
 from weedseg_ros.core.stages.odometry import OdometryConfig
 from weedseg_ros.core.transforms import make_transform, planar_transform, rotation_from_rpy
+from weedseg_ros.errors import InputRejected
 
 MS = 1_000_000
 S0 = 1_700_000_000 * 1_000_000_000
@@ -123,6 +124,22 @@ def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on
         for index in range(3):
             stage._add(index, S0 + k * 100 * MS, object())
     assert events.warnings.count("clock_jump") == 1
+
+
+def test_the_colourisation_stage_refuses_an_input_older_than_its_stream() -> None:
+    events = Events()
+
+    def unused(item):
+        raise AssertionError("decode called")
+
+    stage = ColourisationStage(
+        ColouriserConfig(), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
+        decode_cloud=unused, decode_image=unused, decode_camera=unused, on_drop=events.drop, on_warning=events.warn)
+    stage.add_cloud(S0 + 200 * MS, object())
+    stage.add_cloud(S0 + 200 * MS, object())  # an equal stamp is the approximate-time policy's to match
+    with pytest.raises(InputRejected) as refused:
+        stage.add_cloud(S0 + 100 * MS, object())
+    assert refused.value.reason == "out_of_order" and events.drops == [] and events.warnings == []
 
 
 def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_go_on() -> None:
