@@ -100,15 +100,18 @@ def test_six_dof_odometry_is_used_planar_and_reported() -> None:
     assert events.warnings == ["odometry_not_planar"]  # a property of the source: reported once, not per message
 
 
-def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on_a_clock_jump() -> None:
-    events = Events()
-
+def _colourisation_stage(events: Events) -> ColourisationStage:
     def unused(item):
         raise AssertionError("decode called")
 
-    stage = ColourisationStage(
+    return ColourisationStage(
         ColouriserConfig(), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
         decode_cloud=unused, decode_image=unused, decode_camera=unused, on_drop=events.drop, on_warning=events.warn)
+
+
+def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on_a_clock_jump() -> None:
+    events = Events()
+    stage = _colourisation_stage(events)
     for k in range(100):
         stage.add_odometry(S0 + k * 20 * MS, planar_transform(k * 0.02, 0.0, 0.0))
     stage.add_ground(S0, np.eye(4))
@@ -128,13 +131,7 @@ def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on
 
 def test_the_colourisation_stage_refuses_an_input_older_than_its_stream() -> None:
     events = Events()
-
-    def unused(item):
-        raise AssertionError("decode called")
-
-    stage = ColourisationStage(
-        ColouriserConfig(), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
-        decode_cloud=unused, decode_image=unused, decode_camera=unused, on_drop=events.drop, on_warning=events.warn)
+    stage = _colourisation_stage(events)
     stage.add_cloud(S0 + 200 * MS, object())
     stage.add_cloud(S0 + 200 * MS, object())  # an equal stamp is the approximate-time policy's to match
     with pytest.raises(InputRejected) as refused:
