@@ -31,22 +31,20 @@ from weedseg_ros.core.model_file import TrainedModel, check_features, load_model
 from weedseg_ros.core.point_state import ObservationConfig
 from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig
 from weedseg_ros.core.smoothing import SmoothingConfig
-from weedseg_ros.core.stages import (
-    ClassificationConfig,
-    ClassificationStage,
+from weedseg_ros.core.stages.classification import ClassificationConfig, ClassificationStage
+from weedseg_ros.core.stages.colourisation import (
     ColouredFrame,
     ColourisationStage,
     ColourisationWaitConfig,
-    FeatureStage,
-    IntegrationStage,
-    IntegrationWaitConfig,
     IMAGE_TRANSPORTS,
     ImageInputConfig,
-    OdometryConfig,
-    PoseStage,
     SyncConfig,
     image_topic,
 )
+from weedseg_ros.core.stages.features import FeatureStage
+from weedseg_ros.core.stages.integration import IntegrationStage, IntegrationWaitConfig
+from weedseg_ros.core.stages.odometry import OdometryConfig
+from weedseg_ros.core.stages.pose import PoseStage
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.dds import config_file
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
@@ -245,7 +243,7 @@ class OfflineGraph:
     # -- inputs (decoded rclpy messages) -------------------------------------------------------------------
     def feed(self, topic: str, msg: Any) -> list[FrameResult]:
         """Process one recorded message; the frames it completed. Bad messages are counted, never raised."""
-        from weedseg_ros.core.stages import drop_reason
+        from weedseg_ros.core.stages.reports import drop_reason
 
         try:
             return self._feed(topic, msg)
@@ -317,7 +315,7 @@ class OfflineGraph:
 
     def _map(self, classified: np.ndarray | None, stamp_ns: int) -> np.ndarray | None:
         """The plant mapper's plants after ``classified`` (a refused cloud is a drop, as in the node)."""
-        from weedseg_ros.core.stages import drop_reason
+        from weedseg_ros.core.stages.reports import drop_reason
 
         if classified is None:
             return None
@@ -373,7 +371,8 @@ def run_recording(
     ``/lidar/points``).  A recording that lacks the scan, odometry or camera info input raises
     :class:`BagError` naming them and the recorded topics of their types.
     """
-    from weedseg_ros.bag import BagReader, message_class
+    from weedseg_ros.bag.reader import BagReader
+    from weedseg_ros.bag.types import message_class
 
     if graph is None:
         files = param_files_for(bag_dir, param_files)
@@ -436,7 +435,7 @@ def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None =
     """The recording's camera images as RGB arrays (every ``every``-th, at most ``limit``), from the topic of
     ``transport`` (the colouriser's ``image_transport``: the images the graph colours with) or, if None, the
     raw image topic, else its ``/compressed`` one; ``remap`` as in :func:`run_recording`."""
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.image import image_input
 
     with BagReader(bag_dir) as reader:
