@@ -176,13 +176,14 @@ def test_features_announced_with_other_parameters_are_refused_until_they_match(c
 
     from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
     from weedseg_ros.core.model_file import feature_fingerprint
-    from weedseg_ros.nodes.base import TOPIC_FEATURE_DESCRIPTION, latched_qos
+    from weedseg_ros.graph import topic
+    from weedseg_ros.nodes.base import latched_qos
 
     node = ClassifierNode(context=context, parameter_overrides=overrides(model_path, Parameter("publish_overlay", value=False)))
     harness = Harness(context, node)
     try:
         classified = harness.collect("/weedseg/classified", PointCloud2)
-        announce = harness.publisher(TOPIC_FEATURE_DESCRIPTION, String, latched_qos())
+        announce = harness.publisher(topic("feature_description"), String, latched_qos())
         config = FeatureConfig(groups=("colour",))
         names = FeatureExtractor(config).feature_names
         wider = FeatureConfig(groups=("range", "colour"))  # an extractor configured with other groups

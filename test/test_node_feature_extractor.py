@@ -166,12 +166,13 @@ def test_the_feature_description_is_latched_for_late_subscribers(context):
     from std_msgs.msg import String
 
     from weedseg_ros.core.model_file import feature_fingerprint
-    from weedseg_ros.nodes.base import TOPIC_FEATURE_DESCRIPTION, latched_qos
+    from weedseg_ros.graph import topic
+    from weedseg_ros.nodes.base import latched_qos
 
     node = FeatureExtractorNode(context=context, parameter_overrides=[Parameter("groups", value=["range", "colour"])])
     harness = Harness(context, node)
     try:
-        described = harness.collect(TOPIC_FEATURE_DESCRIPTION, String, latched_qos())  # subscribes after the publish
+        described = harness.collect(topic("feature_description"), String, latched_qos())  # subscribes after the publish
         assert harness.spin_until(lambda: len(described) == 1)
         assert json.loads(described[0].data) == json.loads(json.dumps(
             feature_fingerprint(node.extractor.feature_names, node.feature_config, None)))

@@ -23,6 +23,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from weedseg_ros import graph
 from weedseg_ros.core.camera import PinholeCamera
 from weedseg_ros.core.cloud import drop_fields, require_xyz, visible_mask, with_fields, xyz
 from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
@@ -343,7 +344,7 @@ class ClassificationConfig:
 
     colour_mode: str = param("class", "rgb of the classified cloud: 'class' colours or the 'original' colour", choices=("class", "original"))
     unknown_below: float = param(0.0, "predictions less confident than this become UNKNOWN", min=0.0, max=1.0)
-    keep_features: bool = param(False, "keep the feature fields in /weedseg/classified")
+    keep_features: bool = param(False, f"keep the feature fields in {graph.absolute('classified')}")
     overlay_radius: int = param(1, "half-width of the square drawn per point in the overlay [px]", min=0, max=20)
 
     def __post_init__(self) -> None:

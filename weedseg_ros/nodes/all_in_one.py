@@ -1,18 +1,15 @@
-"""weedseg_all: the six weedseg nodes in one process, each on its own executor thread.
+"""weedseg_all: every node of the graph (``weedseg_ros.graph.NODES``) in one process, each on its own executor thread.
 
     weedseg_all --ros-args --params-file config/weedseg.yaml
         -p feature_extractor:model_path:=model.npz -p classifier:model_path:=model.npz   (one line)
 
 (or ``ros2 run weedseg_ros weedseg_all --ros-args --params-file ...``).  Each node keeps its own name, so the
-parameter file's sections (``/**/pose_corrector: ros__parameters: ...``) apply exactly as with six
-processes, and the topics are the same DDS topics; ``-r __ns:=/robot1`` namespaces all six.  Threads: every
+parameter file's sections (``/**/pose_corrector: ros__parameters: ...``) apply exactly as with one process
+per node, and the topics are the same DDS topics; ``-r __ns:=/robot1`` namespaces them all.  Threads: every
 node has a single-threaded executor of its own, spun in its own thread (:class:`PerNodeExecutors`), so a
 node's callbacks run one at a time, in order (its core objects are not thread-safe), while different nodes
-run in parallel.  One rclpy MultiThreadedExecutor
-for all the nodes spent its dispatching thread rebuilding the wait set of every entity of every node for each
-message: on a two-core computer it fell so far behind that lidar and odometry messages overflowed their
-queues (in a replayed drive 25-112 of 120 scans levelled, against 120 with five processes or with this).
-If any node fails to start (bad parameter, bad model file) nothing is spun and the exit code is 1.
+run in parallel.  If any node fails to start (bad parameter, bad model file) nothing is spun and the exit
+code is 1.
 """
 
 from __future__ import annotations
@@ -25,23 +22,11 @@ from typing import Any, Callable
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
+from weedseg_ros import graph
 from weedseg_ros.nodes.base import WeedsegNode, run_nodes, spin_until_stopped
-from weedseg_ros.nodes.classifier import ClassifierNode
-from weedseg_ros.nodes.colouriser import ColouriserNode
-from weedseg_ros.nodes.feature_extractor import FeatureExtractorNode
-from weedseg_ros.nodes.plant_mapper import PlantMapperNode
-from weedseg_ros.nodes.pose_corrector import PoseCorrectorNode
-from weedseg_ros.nodes.scan_integrator import ScanIntegratorNode
 
-#: The pipeline in data-flow order.
-NODE_CLASSES: tuple[type[WeedsegNode], ...] = (
-    PoseCorrectorNode,
-    ScanIntegratorNode,
-    ColouriserNode,
-    FeatureExtractorNode,
-    ClassifierNode,
-    PlantMapperNode,
-)
+#: The graph's node classes in data-flow order.
+NODE_CLASSES: tuple[type[WeedsegNode], ...] = tuple(graph.resolve(spec.shell) for spec in graph.NODES)
 
 
 #: How long a stop waits for the executor threads (a callback in progress finishes first).

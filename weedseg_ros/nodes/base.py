@@ -39,6 +39,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import uninstall_signal_handlers
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, param_spec, validate
 from weedseg_ros.core.stages import drop_reason
 from weedseg_ros.core.transforms import require_frame
@@ -345,10 +346,6 @@ def header_stamp_ns(msg: Any, what: str = "message") -> int:
     return stamp
 
 
-#: Latched JSON description of the features the extractor computes (core.model_file.feature_fingerprint).
-TOPIC_FEATURE_DESCRIPTION = "weedseg/features/description"
-
-
 def latched_qos() -> QoSProfile:
     """Reliable, transient-local, depth 1: a late subscriber still gets the last message (a description)."""
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -408,7 +405,7 @@ class NodeDiagnostics:
         self._last_input: dict[str, float] = {}
         self._expected: list[str] = []
         self._loggers: dict[str, Any] = {}
-        self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+        self._publisher = node.create_publisher(DiagnosticArray, graph.topic("diagnostics"), QoSProfile(depth=10))
         self._group = MutuallyExclusiveCallbackGroup()
         self._timer = node.create_timer(config.period, self.publish, callback_group=self._group)
 
@@ -723,7 +720,7 @@ class WeedsegNode(Node):
     def log_ready(self) -> None:
         """One start-up line with the (remapped) topics, so a wrong remap shows at once."""
         inputs = sorted({s.topic_name for s in self.subscriptions})
-        outputs = sorted({p.topic_name for p in self.publishers} - {"/rosout", "/parameter_events", "/diagnostics"})
+        outputs = sorted({p.topic_name for p in self.publishers} - {"/rosout", "/parameter_events", graph.topic("diagnostics")})
         self.get_logger().info(f"ready: subscribed to {', '.join(inputs)}; publishing {', '.join(outputs)}")
 
 

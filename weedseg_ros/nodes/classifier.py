@@ -4,20 +4,21 @@ At start-up loads the safe model file ``model_path`` (``core.model_file.load_mod
 features configured here (the ``FeatureConfig`` fields, as for the feature extractor) are the model's, in
 order; a missing/corrupt file or a mismatch ends the node with exit code 1 and one clear message.
 
-Subscribes ``/weedseg/features`` (PointCloud2: the points the frame's image observed, with their features),
-``/weedseg/coloured`` (the frame's whole coloured buffer, paired by exact stamp with its features) and, for
-the overlay, ``/weedseg/coloured/image`` (the camera image restamped with the cloud's stamp).  Each
+Inputs and outputs: ``weedseg_ros.graph`` (node ``classifier``).  Subscribes the feature cloud (PointCloud2:
+the points the frame's image observed, with their features), the coloured cloud (the frame's whole coloured
+buffer, paired by exact stamp with its features) and, for the overlay, the coloured image (the camera image
+restamped with the cloud's stamp).  Each
 observation is classified once and fused into its point's label (``core.point_state.LabelFusion``); the
-classified cloud is the whole buffer.  A feature cloud without ``point_id`` is classified on its own.  The extractor's latched ``/weedseg/features/description`` is checked
+classified cloud is the whole buffer.  A feature cloud without ``point_id`` is classified on its own.  The extractor's latched feature description is checked
 against the model too: while it announces other features (parameters, colour reference) than the model was
 trained on, feature clouds are dropped (``feature_mismatch``) and the mismatch is logged.  Publishes
 
-* ``/weedseg/classified`` (PointCloud2, reliable unless ``qos.output_reliability`` says otherwise): x, y, z,
+* ``classified`` (PointCloud2, reliable unless ``qos.output_reliability`` says otherwise): x, y, z,
   ``rgb`` (class colour, or the point's own colour with ``colour_mode: original``), ``label`` UINT8
   (``core/labels.py``), ``confidence`` FLOAT32, ``n_obs`` UINT16 (observations fused), ``point_id`` UINT32
   and every other field of the coloured buffer (the feature fields of this frame's observations with
   ``keep_features``);
-* ``/weedseg/overlay`` (Image rgb8): classified points with a pixel (``u``, ``v``) drawn in class colours into
+* ``overlay`` (Image rgb8): classified points with a pixel (``u``, ``v``) drawn in class colours into
   the same-stamp camera image, while someone subscribes to it (drawing costs the classifier a fifth of its time).
 """
 
@@ -32,26 +33,19 @@ import numpy as np
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
+from weedseg_ros.core.features import FeatureExtractor
 from weedseg_ros.core.model_file import check_features, check_fingerprint, load_model
 from weedseg_ros.core.point_state import point_ids
-from weedseg_ros.core.smoothing import SmoothingConfig
-from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage, ExactStampPairs
+from weedseg_ros.core.stages import CLOUD, IMAGE, ClassificationStage, ExactStampPairs
 from weedseg_ros.errors import ConfigError, InputRejected, ModelFileError, WeedsegError
 from weedseg_ros.msgs.image import array_to_image, image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.nodes.base import (
-    TOPIC_FEATURE_DESCRIPTION,
-    WeedsegNode,
-    declare_config,
-    drop_reason,
-    header_stamp_ns,
-    latched_qos,
-    run_node,
-)
+from weedseg_ros.nodes import ports
+from weedseg_ros.nodes.base import WeedsegNode, drop_reason, header_stamp_ns, run_node
 
-CLASSIFIED, IMAGE = 0, 1
+#: streams of the pairing of a frame's features with its coloured buffer
 FEATURES, BUFFER = 0, 1
 
 
@@ -60,7 +54,8 @@ class ClassifierNodeConfig:
     """Parameters of the classifier node (what the classified cloud holds: ``ClassificationConfig``)."""
 
     model_path: str = param("", "model file written by the training tool (.npz, required)")
-    publish_overlay: bool = param(True, "publish /weedseg/overlay (needs /weedseg/coloured/image)")
+    publish_overlay: bool = param(
+        True, f"publish {graph.absolute('overlay')} (needs {graph.absolute('coloured_image')})")
     pairing_capacity: int = param(
         30, "classified clouds/images kept while waiting for the same-stamp partner (the images wait out the "
         "feature extractor: 3 s at 10 Hz)", min=1, max=100)
@@ -74,29 +69,30 @@ class ClassifierNodeConfig:
 class ClassifierNode(WeedsegNode):
     """Labels every point crop / weed / soil / unknown with the trained model."""
 
-    def __init__(self, *, node_name: str = "classifier", **node_kwargs: Any) -> None:
+    spec = graph.node("classifier")
+
+    def __init__(self, *, node_name: str = spec.name, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = declare_config(self, ClassifierNodeConfig)
-        self.classification_config = declare_config(self, ClassificationConfig)
-        self.feature_config = declare_config(self, FeatureConfig)
+        configs = ports.declare_configs(self, self.frames)
+        self.config, self.classification_config = configs["node"], configs["classification"]
+        self.feature_config = configs["features"]
         self.model = load_model(self.config.model_path)
         check_features(self.model, FeatureExtractor(self.feature_config).feature_names, feature_config=self.feature_config)
-        self.stage = ClassificationStage(self.model, self.classification_config,
-                                         declare_config(self, SmoothingConfig, "smoothing."),
+        self.stage = ClassificationStage(self.model, self.classification_config, configs["smoothing"],
                                          on_warning=self.diagnostics.event)
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
         self.buffers = ExactStampPairs(self.config.pairing_capacity)
         # Reliable by default (the manipulator must see every cloud); qos.output_reliability overrides it, as
         # for every output (e.g. best effort for a monitor over a radio link).
-        self.pub_classified = self.create_publisher(PointCloud2, "weedseg/classified", self.output_qos())
-        self.subscribe(PointCloud2, "weedseg/features", self.on_features, self.output_qos())
-        self.subscribe(PointCloud2, "weedseg/coloured", self.on_buffer, self.output_qos())
+        self.pub_classified = ports.publisher(self, "classified")
+        ports.subscribe(self, "features", self.on_features)
+        ports.subscribe(self, "coloured", self.on_buffer)
         #: why the extractor's features are not the model's (None: they are, or no description came yet)
         self.feature_mismatch: str | None = None
-        self.subscribe(String, TOPIC_FEATURE_DESCRIPTION, self.on_feature_description, latched_qos(), expected=False)
+        ports.subscribe(self, "feature_description", self.on_feature_description)
         if self.config.publish_overlay:
-            self.pub_overlay = self.create_publisher(Image, "weedseg/overlay", self.output_qos())
-            self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos(), expected=False)
+            self.pub_overlay = ports.publisher(self, "overlay")
+            ports.subscribe(self, "coloured_image", self.on_image)
         self.get_logger().info(
             f"model {self.config.model_path}: {self.model.kind}, classes {list(self.model.class_names)}, "
             f"{len(self.model.feature_names)} features"
@@ -145,7 +141,7 @@ class ClassifierNode(WeedsegNode):
         classified, _ = self.stage.classify(features, buffer, stamp_ns)
         self.publish(self.pub_classified, array_to_cloud(classified, frame_id, stamp_ns))
         if self.config.publish_overlay and self.pub_overlay.get_subscription_count() > 0:  # drawn when watched
-            self._pair(CLASSIFIED, stamp_ns, classified)
+            self._pair(CLOUD, stamp_ns, classified)
 
     def on_image(self, msg: Image) -> None:
         self._pair(IMAGE, header_stamp_ns(msg, "coloured image"), msg)

@@ -1,10 +1,10 @@
 """colouriser node: integrated cloud + camera image -> coloured cloud (rgb, u, v) and the matched image.
 
-Subscribes ``/weedseg/integrated`` (PointCloud2 in odom), ``/camera/image_raw`` (Image; with
-``image_transport: compressed`` ``/camera/image_raw/compressed``, CompressedImage JPEG/PNG) and
-``/camera/camera_info`` (CameraInfo), matched by ``core.sync.ApproximateTimePolicy`` (C++ message_filters
-semantics; parameters ``sync.*``) in ``core.stages.ColourisationStage``, plus ``/odom`` (Odometry) and ``/weedseg/ground`` (PoseStamped, the pose
-correction ``T_footprint_base`` from the pose corrector).
+Inputs and outputs: ``weedseg_ros.graph`` (node ``colouriser``).  The integrated cloud (PointCloud2 in odom),
+the camera image (Image; with ``image_transport: compressed`` CompressedImage JPEG/PNG on
+``<image topic>/compressed``) and camera info are matched by ``core.sync.ApproximateTimePolicy`` (C++
+message_filters semantics; parameters ``sync.*``) in ``core.stages.ColourisationStage``; odometry and the
+ground pose (PoseStamped, the pose correction ``T_footprint_base`` from the pose corrector) place the camera.
 
 The camera pose at the image stamp: ``T_cam_odom = inv(T_odom_base(t_img) @ T_base_cam)`` with
 ``T_odom_base(t_img) = T_odom_footprint(t_img) @ T_footprint_base`` -- odometry (x, y, yaw) interpolated at the
@@ -12,8 +12,8 @@ image stamp, composed with the ground correction interpolated at the image stamp
 ``T_base_cam`` the ``camera_to_base``
 calibration.  A matched set whose image is newer than the odometry waits (``wait_queue_size``) for it.
 
-Publishes ``/weedseg/coloured`` (PointCloud2 in odom with ``rgb``, ``u``, ``v``[, ``visible``]) and
-``/weedseg/coloured/image`` (the matched image, restamped with the cloud's stamp so the feature extractor
+Publishes the coloured cloud (PointCloud2 in odom with ``rgb``, ``u``, ``v``[, ``visible``]) and the
+coloured image (the matched image, restamped with the cloud's stamp so the feature extractor
 pairs them exactly; a compressed image is republished decoded, rgb8, as the extractor needs the pixels).  CameraInfo that does not describe the image's size is dropped (``camera_info_size_mismatch``).
 """
 
@@ -26,26 +26,16 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from weedseg_ros.core.colourise import ColouriserConfig
-from weedseg_ros.core.stages import (
-    ColouredFrame,
-    ColourisationStage,
-    ColourisationWaitConfig,
-    IMAGE_TRANSPORTS,
-    ImageInputConfig,
-    OdometryConfig,
-    SyncConfig,
-    image_topic,
-)
+from weedseg_ros import graph
+from weedseg_ros.core.stages import ColouredFrame, ColourisationStage, IMAGE_TRANSPORTS, ImageInputConfig, image_topic
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
 from weedseg_ros.msgs.camera_info import camera_info_to_model
 from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.image import array_to_image, image_input
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
-
-TOPIC_CLOUD, TOPIC_IMAGE, TOPIC_INFO = "weedseg/integrated", "camera/image_raw", "camera/camera_info"
+from weedseg_ros.nodes import ports
+from weedseg_ros.nodes.base import WeedsegNode, header_stamp_ns, require_frame, run_node
 
 
 def _decode_cloud(msg: PointCloud2) -> Any:
@@ -55,13 +45,13 @@ def _decode_cloud(msg: PointCloud2) -> Any:
 class ColouriserNode(WeedsegNode):
     """Colours the integrated cloud with the approximately synchronous camera image."""
 
-    def __init__(self, *, node_name: str = "colouriser", **node_kwargs: Any) -> None:
+    spec = graph.node("colouriser")
+
+    def __init__(self, *, node_name: str = spec.name, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.wait_config = declare_config(self, ColourisationWaitConfig)
-        self.colouriser_config = declare_config(self, ColouriserConfig)
-        self.sync_config = declare_config(self, SyncConfig, "sync.")
-        self.odometry_config = declare_config(self, OdometryConfig, "odometry.")
-        self.image_config = declare_config(self, ImageInputConfig)
+        configs = ports.declare_configs(self, self.frames)
+        self.wait_config, self.colouriser_config = configs["wait"], configs["colouriser"]
+        self.sync_config, self.odometry_config, self.image_config = configs["sync"], configs["odometry"], configs["image"]
         image_type, check_image, decode_image = image_input(self.image_config.image_transport)
         self.stage = ColourisationStage(
             self.colouriser_config, self.sync_config, self.odometry_config, self.wait_config,
@@ -70,14 +60,14 @@ class ColouriserNode(WeedsegNode):
             check_image=check_image,
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event, on_unmatched=self.diagnostics.unmatched,
         )
-        self.pub_cloud = self.create_publisher(PointCloud2, "weedseg/coloured", self.output_qos())
-        self.pub_image = self.create_publisher(Image, "weedseg/coloured/image", self.output_qos())
-        self.subscribe(PointCloud2, TOPIC_CLOUD, self.on_cloud, self.output_qos(), heavy=True)
+        self.pub_cloud = ports.publisher(self, "coloured")
+        self.pub_image = ports.publisher(self, "coloured_image")
+        ports.subscribe(self, "integrated", self.on_cloud)
         # image_transport style: the base topic is resolved (namespace, remapping) and the transport appended,
         # so -r camera/image_raw:=/front/image_color also moves .../compressed
-        base_images = self.resolve_topic_name(TOPIC_IMAGE)
+        base_images = self.resolve_topic_name(graph.topic("image"))
         images = image_topic(base_images, self.image_config)
-        image_subscription = self.subscribe(image_type, images, self.on_image, self.sensor_qos())
+        image_subscription = ports.subscribe(self, "image", self.on_image, topic=images, msg_type=image_type)
         self.image_topic = image_subscription.topic_name
         self._other_transports = {t: image_topic(base_images, ImageInputConfig(t)) for t in IMAGE_TRANSPORTS
                                   if t != self.image_config.image_transport}
@@ -85,10 +75,10 @@ class ColouriserNode(WeedsegNode):
         if self.colouriser_config.rectified and "image_raw" in image_subscription.topic_name.split("/"):
             self.get_logger().warning(
                 f"rectified: true projects onto the rectified image, but {image_subscription.topic_name} is the raw "
-                f"one: remap it to the rectified topic (e.g. -r {TOPIC_IMAGE}:=camera/image_rect_color)")
-        self.subscribe(CameraInfo, TOPIC_INFO, self.on_camera_info, self.sensor_qos())
-        self.subscribe(Odometry, "odom", self.on_odometry, self.state_qos())
-        self.subscribe(PoseStamped, "weedseg/ground", self.on_ground, self.output_qos())
+                f"one: remap it to the rectified topic (e.g. -r {graph.topic('image')}:=camera/image_rect_color)")
+        ports.subscribe(self, "camera_info", self.on_camera_info)
+        ports.subscribe(self, "odom", self.on_odometry)
+        ports.subscribe(self, "ground", self.on_ground)
 
     def _check_image_transport(self) -> None:
         """No image yet, but the camera publishes on the other transport's topic: say which setting it needs
@@ -107,7 +97,7 @@ class ColouriserNode(WeedsegNode):
 
     @property
     def T_footprint_base(self) -> Any:
-        """The newest ground correction received, or None before the first /weedseg/ground."""
+        """The newest ground correction received, or None before the first ground pose."""
         return self.stage.T_footprint_base
 
     # -- inputs ----------------------------------------------------------------------------------------

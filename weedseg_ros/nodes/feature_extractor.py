@@ -1,14 +1,14 @@
 """feature_extractor node: coloured cloud + its image -> the observed points with one FLOAT32 field per feature.
 
-Subscribes ``/weedseg/coloured`` (PointCloud2) and ``/weedseg/coloured/image`` (Image, restamped by the
-colouriser with the cloud's stamp) and pairs them by exact stamp in a small keyed buffer
+Inputs and outputs: ``weedseg_ros.graph`` (node ``feature_extractor``).  Subscribes the coloured cloud
+(PointCloud2) and the coloured image (Image, restamped by the colouriser with the cloud's stamp) and pairs them by exact stamp in a small keyed buffer
 (``pairing_capacity`` per stream).  When the configured groups need no image (``range`` only, or ``colour``
 from the cloud's rgb without histogram matching) the image is not subscribed at all.  Features are computed
 by ``core.features.FeatureExtractor`` (parameters: the ``FeatureConfig`` fields).  With ``model_path`` set, the
 model's colour reference is used for histogram matching and the configured features must equal the model's
-(start-up fails otherwise).  Publishes ``/weedseg/features`` (same frame and stamp as the input cloud) and,
-latched, ``/weedseg/features/description`` (std_msgs/String, JSON: feature names, parameters and colour
-reference digest), which the classifier checks against its model.  Only the points this frame's image
+(start-up fails otherwise).  Publishes the feature cloud (same frame and stamp as the input cloud) and,
+latched, the feature description (std_msgs/String, JSON: feature names, parameters and colour reference
+digest), which the classifier checks against its model.  Only the points this frame's image
 observes (``core.stages.FeatureStage``, ``core.point_state.ObservationTracker``: parameters
 ``observation.*``) are featured and published, every field kept: each frame costs the points its image
 observes, while the k-NN neighbourhoods use the whole coloured buffer.
@@ -24,23 +24,15 @@ from typing import Any
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
+from weedseg_ros.core.features import FeatureExtractor
 from weedseg_ros.core.model_file import check_features, feature_fingerprint, load_model
+from weedseg_ros.core.stages import CLOUD, IMAGE, ExactStampPairs, FeatureStage
 from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.core.point_state import ObservationConfig
-from weedseg_ros.core.stages import ExactStampPairs, FeatureStage
-from weedseg_ros.nodes.base import (
-    TOPIC_FEATURE_DESCRIPTION,
-    WeedsegNode,
-    declare_config,
-    header_stamp_ns,
-    latched_qos,
-    run_node,
-)
-
-CLOUD, IMAGE = 0, 1
+from weedseg_ros.nodes import ports
+from weedseg_ros.nodes.base import WeedsegNode, header_stamp_ns, run_node
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,10 +49,12 @@ class FeatureExtractorNodeConfig:
 class FeatureExtractorNode(WeedsegNode):
     """Computes per-point range, colour and texture features."""
 
-    def __init__(self, *, node_name: str = "feature_extractor", **node_kwargs: Any) -> None:
+    spec = graph.node("feature_extractor")
+
+    def __init__(self, *, node_name: str = spec.name, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = declare_config(self, FeatureExtractorNodeConfig)
-        self.feature_config = declare_config(self, FeatureConfig)
+        configs = ports.declare_configs(self, self.frames)
+        self.config, self.feature_config = configs["node"], configs["features"]
         colour_reference = None
         if self.config.model_path:
             model = load_model(self.config.model_path)
@@ -72,18 +66,17 @@ class FeatureExtractorNode(WeedsegNode):
             self.get_logger().warning(
                 "no model_path: features use this node's parameters and no colour reference (no histogram "
                 "matching); give it the classifier's model file so they are what the model was trained on")
-        self.stage = FeatureStage(self.extractor, declare_config(self, ObservationConfig, "observation."),
-                                  on_warning=self.diagnostics.event)
+        self.stage = FeatureStage(self.extractor, configs["observation"], on_warning=self.diagnostics.event)
         self.needs_image = self.stage.needs_image
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
-        self.pub_features = self.create_publisher(PointCloud2, "weedseg/features", self.output_qos())
+        self.pub_features = ports.publisher(self, "features")
         # What these features are (names, parameters, colour reference), latched for the classifier to check.
-        self.pub_description = self.create_publisher(String, TOPIC_FEATURE_DESCRIPTION, latched_qos())
+        self.pub_description = ports.publisher(self, "feature_description")
         description = feature_fingerprint(self.extractor.feature_names, self.feature_config, colour_reference)
         self.pub_description.publish(String(data=json.dumps(description, sort_keys=True)))
-        self.subscribe(PointCloud2, "weedseg/coloured", self.on_cloud, self.output_qos(), heavy=True)
+        ports.subscribe(self, "coloured", self.on_cloud)
         if self.needs_image:
-            self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos(), heavy=True)
+            ports.subscribe(self, "coloured_image", self.on_image)
         self.get_logger().info(f"{len(self.extractor.feature_names)} features: groups {list(self.extractor.groups)}")
 
     def queue_lengths(self) -> dict[str, int]:

@@ -1,16 +1,16 @@
 """plant_mapper node: classified clouds -> fused field map, plants with stable ids, weed targets.
 
-Subscribes ``/weedseg/classified`` (PointCloud2 in ``odom_frame``: x, y, z, label, confidence, optional rgb,
-point_id, n_obs, visible) and feeds every cloud to ``core.plant_map.PlantMap`` (its docstring has the rules:
+Inputs and outputs: ``weedseg_ros.graph`` (node ``plant_mapper``).  Subscribes the classified cloud
+(PointCloud2 in ``odom_frame``: x, y, z, label, confidence, optional rgb, point_id, n_obs, visible) and feeds every cloud to ``core.plant_map.PlantMap`` (its docstring has the rules:
 evidence per voxel, point_id replacement, clustering, ids, crop protection).  Publishes, stamped with the
 newest cloud's stamp, in ``odom_frame``:
 
-* ``/weedseg/plants`` (PointCloud2, one point per plant, after every cloud): x, y, z (stem foot), radius,
+* ``plants`` (PointCloud2, one point per plant, after every cloud): x, y, z (stem foot), radius,
   height, label, confidence, id, n_points, first_seen / last_seen (FLOAT64 s), treatable, distance_to_crop;
-* ``/weedseg/weed_targets`` (geometry_msgs/PoseArray, after every cloud): the treatable weeds' stem feet;
-* ``/weedseg/plants/markers`` (visualization_msgs/MarkerArray): a cylinder per plant in its class colour and
+* ``weed_targets`` (geometry_msgs/PoseArray, after every cloud): the treatable weeds' stem feet;
+* ``plant_markers`` (visualization_msgs/MarkerArray): a cylinder per plant in its class colour and
   its id as text (the previous set is deleted first);
-* ``/weedseg/map`` (PointCloud2, every ``map_period`` s when it changed): voxel centres with label,
+* ``map`` (PointCloud2, every ``map_period`` s when it changed): voxel centres with label,
   confidence, n_obs and mean rgb.
 
 A cloud in another frame, without label/confidence, out of order or unmappable is a counted drop.
@@ -27,20 +27,22 @@ from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES
-from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig, plants_cloud
+from weedseg_ros.core.plant_map import PlantMap, plants_cloud
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
 from weedseg_ros.msgs.time import ns_to_stamp
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
+from weedseg_ros.nodes import ports
+from weedseg_ros.nodes.base import WeedsegNode, header_stamp_ns, require_frame, run_node
 
 
 @dataclasses.dataclass(frozen=True)
 class PlantMapperNodeConfig:
     """Parameters of the plant mapper node (the map and plants: ``PlantMapConfig``)."""
 
-    map_period: float = param(1.0, "period of /weedseg/map [s]", min=0.05, max=3600.0)
-    publish_markers: bool = param(True, "publish /weedseg/plants/markers for RViz")
+    map_period: float = param(1.0, f"period of {graph.absolute('map')} [s]", min=0.05, max=3600.0)
+    publish_markers: bool = param(True, f"publish {graph.absolute('plant_markers')} for RViz")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -92,18 +94,19 @@ def weed_targets(plants: np.ndarray, frame_id: str, stamp_ns: int) -> PoseArray:
 class PlantMapperNode(WeedsegNode):
     """Accumulates the classified clouds into the map and publishes plants, weed targets and the map."""
 
-    def __init__(self, *, node_name: str = "plant_mapper", **node_kwargs: Any) -> None:
+    spec = graph.node("plant_mapper")
+
+    def __init__(self, *, node_name: str = spec.name, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = declare_config(self, PlantMapperNodeConfig)
-        self.map_config = declare_config(self, PlantMapConfig)
+        configs = ports.declare_configs(self, self.frames)
+        self.config, self.map_config = configs["node"], configs["map"]
         self.plant_map = PlantMap(self.map_config, on_warning=self.diagnostics.event)
-        qos = self.output_qos()
-        self.pub_plants = self.create_publisher(PointCloud2, "weedseg/plants", qos)
-        self.pub_targets = self.create_publisher(PoseArray, "weedseg/weed_targets", qos)
-        self.pub_markers = self.create_publisher(MarkerArray, "weedseg/plants/markers", qos) if self.config.publish_markers else None
-        self.pub_map = self.create_publisher(PointCloud2, "weedseg/map", qos)
+        self.pub_plants = ports.publisher(self, "plants")
+        self.pub_targets = ports.publisher(self, "weed_targets")
+        self.pub_markers = ports.publisher(self, "plant_markers") if self.config.publish_markers else None
+        self.pub_map = ports.publisher(self, "map")
         # heavy: each classified cloud carries every point's newest label, so while busy the newest supersedes
-        self.subscribe(PointCloud2, "weedseg/classified", self.on_classified, qos, heavy=True)
+        ports.subscribe(self, "classified", self.on_classified)
         self._map_changed = False
         self.map_timer = self.create_timer(self.config.map_period, self.publish_map)
 

@@ -1,8 +1,9 @@
 """scan_integrator node: levelled scans + odometry -> integrated cloud in the odom frame.
 
-Subscribes ``/weedseg/levelled`` (PointCloud2 in base_footprint) and ``/odom`` (nav_msgs/Odometry), places
-each scan in odom with the odometry pose interpolated at the scan's own stamp and integrates it
-(``core.stages.IntegrationStage`` over ``PoseHistory`` and ``ScanIntegrator``); publishes ``/weedseg/integrated`` (PointCloud2, odom).
+Inputs and outputs: ``weedseg_ros.graph`` (node ``scan_integrator``).  Takes the levelled scans (PointCloud2
+in base_footprint) and odometry, places each scan in odom with the odometry pose interpolated at the scan's
+own stamp and integrates it (``core.stages.IntegrationStage`` over ``PoseHistory`` and ``ScanIntegrator``);
+publishes the integrated cloud (PointCloud2, odom).
 
 A scan newer than the newest odometry waits in a bounded queue (``wait_queue_size``, at most
 ``max_wait`` seconds of stamp time behind the newest scan) until odometry catches up; it is then placed, or
@@ -19,27 +20,30 @@ import numpy as np
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2
 
-from weedseg_ros.core.integrator import IntegratorConfig
-from weedseg_ros.core.stages import IntegrationStage, IntegrationWaitConfig, OdometryConfig
+from weedseg_ros import graph
+from weedseg_ros.core.stages import IntegrationStage
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.nodes.base import WeedsegNode, declare_config, header_stamp_ns, require_frame, run_node
+from weedseg_ros.nodes import ports
+from weedseg_ros.nodes.base import WeedsegNode, header_stamp_ns, require_frame, run_node
 
 
 class ScanIntegratorNode(WeedsegNode):
     """Places levelled scans in odom at their own stamps and publishes the integrated cloud."""
 
-    def __init__(self, *, node_name: str = "scan_integrator", **node_kwargs: Any) -> None:
+    spec = graph.node("scan_integrator")
+
+    def __init__(self, *, node_name: str = spec.name, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.wait_config = declare_config(self, IntegrationWaitConfig)
-        self.integrator_config = declare_config(self, IntegratorConfig)
-        self.odometry_config = declare_config(self, OdometryConfig, "odometry.")
+        configs = ports.declare_configs(self, self.frames)
+        self.wait_config, self.integrator_config = configs["wait"], configs["integrator"]
+        self.odometry_config = configs["odometry"]
         self.stage = IntegrationStage(
             self.integrator_config, self.odometry_config, self.wait_config,
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event,
         )
-        self.pub_integrated = self.create_publisher(PointCloud2, "weedseg/integrated", self.output_qos())
-        self.subscribe(PointCloud2, "weedseg/levelled", self.on_scan, self.output_qos())
-        self.subscribe(Odometry, "odom", self.on_odometry, self.state_qos())
+        self.pub_integrated = ports.publisher(self, "integrated")
+        ports.subscribe(self, "levelled", self.on_scan)
+        ports.subscribe(self, "odom", self.on_odometry)
 
     @property
     def history(self) -> Any:
