@@ -6,7 +6,8 @@
 Subscribes ``weedseg/plants`` (PointCloud2 in odom, one point per plant; fields in README "For the
 manipulator controller's author") and ``odom`` (nav_msgs/Odometry: where the robot, hence the tool, is).
 The tool's position is given in base_link (``--tool-x/--tool-y``); every plants message prints the
-``--count`` treatable weeds nearest to it with their ids and distances.  Needs only rclpy and numpy.
+``--count`` treatable weeds nearest to it with their ids and distances.  Needs rclpy, numpy and the
+weedseg_ros package (for the graph's topic names, ``weedseg_ros.graph``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import PointCloud2
+
+from weedseg_ros.graph import topic
 
 _NUMPY = {1: "i1", 2: "u1", 3: "<i2", 4: "<u2", 5: "<i4", 6: "<u4", 7: "<f4", 8: "<f8"}
 
@@ -39,8 +42,8 @@ class WeedTargetListener(Node):
         self.tool_xy, self.count = tool_xy, count
         self.pose: tuple[float, float, float] | None = None  # x, y, yaw of base_link in odom
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=50))
-        self.create_subscription(PointCloud2, "weedseg/plants", self.on_plants, reliable)
+        self.create_subscription(Odometry, topic("odom"), self.on_odom, QoSProfile(depth=50))
+        self.create_subscription(PointCloud2, topic("plants"), self.on_plants, reliable)
 
     def on_odom(self, msg: Odometry) -> None:
         q = msg.pose.pose.orientation

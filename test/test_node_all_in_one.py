@@ -94,16 +94,54 @@ def test_parameter_file_holds_every_parameter_with_its_type(context, tmp_path):
             node.destroy_node()
 
 
-def test_launch_file_lists_the_six_nodes_with_the_parameter_file():
-    tree = ast.parse(LAUNCH.read_text())
-    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", None) == "Node"]
-    keywords = [{k.arg: k.value for k in call.keywords} for call in calls]
-    assert [ast.literal_eval(k["executable"]) for k in keywords] == EXECUTABLES
-    assert [ast.literal_eval(k["name"]) for k in keywords] == EXECUTABLES
-    assert all(ast.literal_eval(k["package"]) == "weedseg_ros" for k in keywords)
-    assert all("parameters" in k for k in keywords)
-    assert all(getattr(k.get("namespace"), "id", None) == "namespace" for k in keywords)  # launch argument
-    assert 'DeclareLaunchArgument("namespace"' in LAUNCH.read_text()
+def _launch_nodes() -> tuple[list[dict], list[str]]:
+    """The launch file's Node(...) keyword arguments and declared arguments, from ``generate_launch_description``
+    run against recording stand-ins for ``launch`` / ``launch_ros`` (not installable here)."""
+    import importlib.util
+    import types
+
+    made: list[dict] = []
+    declared: list[str] = []
+    stubs = {name: types.ModuleType(name) for name in
+             ("launch", "launch.actions", "launch.substitutions", "launch_ros", "launch_ros.actions")}
+    stubs["launch"].LaunchDescription = lambda entities: entities
+    stubs["launch.actions"].DeclareLaunchArgument = lambda name, **kw: declared.append(name) or ("arg", name)
+    stubs["launch.substitutions"].LaunchConfiguration = lambda name: ("config", name)
+    stubs["launch_ros.actions"].Node = lambda **kw: made.append(kw) or ("node", kw["name"])
+    saved = {name: sys.modules.get(name) for name in stubs}
+    sys.modules.update(stubs)
+    try:
+        spec = importlib.util.spec_from_file_location("weedseg_launch", LAUNCH)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        import ament_index_python.packages as ament
+
+        original = ament.get_package_share_directory
+        module.get_package_share_directory = lambda package: str(REPO)
+        try:
+            module.generate_launch_description()
+        finally:
+            ament.get_package_share_directory = original
+    finally:
+        for name, previous in saved.items():
+            if previous is None:
+                sys.modules.pop(name, None)
+            else:
+                sys.modules[name] = previous
+    return made, declared
+
+
+def test_launch_file_lists_the_graphs_nodes_with_the_parameter_file():
+    from weedseg_ros.graph import NODE_NAMES
+
+    assert list(NODE_NAMES) == EXECUTABLES
+    nodes, declared = _launch_nodes()
+    assert [k["executable"] for k in nodes] == EXECUTABLES
+    assert [k["name"] for k in nodes] == EXECUTABLES
+    assert all(k["package"] == "weedseg_ros" for k in nodes)
+    assert all(k["parameters"] == [("config", "params_file")] for k in nodes)
+    assert all(k["namespace"] == ("config", "namespace") for k in nodes)  # launch argument
+    assert declared == ["params_file", "namespace"]
     assert "weedseg.yaml" in LAUNCH.read_text()
     setup = (REPO / "setup.py").read_text()
     for exe in EXECUTABLES:

@@ -416,7 +416,7 @@ class BagWriter(_OpenedInWith):
     ) -> None:
         """Declare a topic with its type and offered QoS (preset name, one profile, or one per publisher)."""
         if not isinstance(name, str) or not name.startswith("/"):
-            raise BagError(f"topic name must be an absolute name like '/lidar/points', got {name!r}")
+            raise BagError(f"topic name must be an absolute name like '/velodyne_points', got {name!r}")
         profiles = _resolve_qos(qos)
         msgdef, rihs01 = _CATALOGUE.definition(msgtype)
         with self._lock:

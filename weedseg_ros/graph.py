@@ -23,8 +23,9 @@ import dataclasses
 import importlib
 from typing import Any, Mapping
 
-__all__ = ["Topic", "Input", "Output", "ConfigUse", "NodeSpec", "TOPICS", "SIM_TOPICS", "NODES", "NODE_NAMES",
-           "GRAPH_INPUTS", "ALL_IN_ONE", "node", "topic", "absolute", "resolve", "topic_table", "QOS_CLASSES"]
+__all__ = ["Topic", "Input", "Output", "ConfigUse", "NodeSpec", "QOS_CLASSES", "TOPICS", "SIM_TOPICS", "NODES",
+           "NODE_NAMES", "ALL_IN_ONE", "GRAPH_INPUTS", "GRAPH_OUTPUTS", "node", "topic", "message_type", "absolute",
+           "subscribers", "publishers", "input_subscribers", "resolve", "topic_table"]
 
 QOS_CLASSES = ("sensor", "state", "output", "latched")
 
@@ -122,7 +123,7 @@ TOPICS: dict[str, Topic] = {
     "lidar_points": Topic("lidar/points", _PC2, "3-D lidar scans (any driver layout)"),
     "scan": Topic("scan", "sensor_msgs/msg/LaserScan", "line-scan lidar scans"),
     "imu": Topic("imu", "sensor_msgs/msg/Imu", "IMU orientation in imu_frame (optional)"),
-    "odom": Topic("odom", "nav_msgs/msg/Odometry", "odometry odom -> base_link (x, y, yaw used)"),
+    "odom": Topic("odom", "nav_msgs/msg/Odometry", "odom -> base_link (x, y, yaw used)"),
     "image": Topic("camera/image_raw", _IMAGE, "camera images",
                    transports={"compressed": "sensor_msgs/msg/CompressedImage"}),
     "camera_info": Topic("camera/camera_info", "sensor_msgs/msg/CameraInfo", "camera intrinsics"),
@@ -131,13 +132,18 @@ TOPICS: dict[str, Topic] = {
     "integrated": Topic("weedseg/integrated", _PC2, "the integrated scans in odom, + age, point_id"),
     "coloured": Topic("weedseg/coloured", _PC2, "the buffer's points some image saw, + rgb, u, v, visible"),
     "coloured_image": Topic("weedseg/coloured/image", _IMAGE, "the matched image, restamped with the cloud's stamp"),
-    "features": Topic("weedseg/features", _PC2, "the points this image observes, + f_<group>_<name> FLOAT32"),
+    "features": Topic("weedseg/features", _PC2,
+                      "the points this image observes, every field + one FLOAT32 f_<group>_<name> per feature"),
     "feature_description": Topic("weedseg/features/description", "std_msgs/msg/String",
-                                 "JSON: feature names, parameters, colour reference digest"),
-    "classified": Topic("weedseg/classified", _PC2, "the coloured buffer + label, confidence, n_obs (fused)"),
+                                 "latched JSON: feature names, parameters, colour reference digest"),
+    "classified": Topic("weedseg/classified", _PC2,
+                        "reliable: the coloured buffer + label, confidence, n_obs (each point's fused label), point_id"),
     "overlay": Topic("weedseg/overlay", _IMAGE, "the classes drawn into the camera image"),
-    "plants": Topic("weedseg/plants", _PC2, "one point per plant: x, y, z, radius, height, label, id, treatable..."),
-    "weed_targets": Topic("weedseg/weed_targets", "geometry_msgs/msg/PoseArray", "the treatable weeds' stem feet"),
+    "plants": Topic("weedseg/plants", _PC2,
+                    "odom, one point per plant: x, y, z, radius, height, label, confidence, id, n_points, "
+                    "first_seen, last_seen [s], treatable, distance_to_crop"),
+    "weed_targets": Topic("weedseg/weed_targets", "geometry_msgs/msg/PoseArray",
+                          "odom: the treatable weeds' stem feet"),
     "plant_markers": Topic("weedseg/plants/markers", "visualization_msgs/msg/MarkerArray",
                            "cylinders by class, ids as text"),
     "map": Topic("weedseg/map", _PC2, "odom voxels: label, confidence, n_obs, rgb (every map_period)"),
@@ -215,10 +221,22 @@ NODE_NAMES: tuple[str, ...] = tuple(spec.name for spec in NODES)
 #: The all-in-one executable: every node of :data:`NODES` in one process.
 ALL_IN_ONE = ("weedseg_all", "weedseg_ros.nodes.all_in_one")
 
-#: The graph's external inputs: the topics a node subscribes that no node publishes.
-GRAPH_INPUTS: tuple[str, ...] = tuple(
-    key for key in TOPICS
-    if any(i.topic == key for s in NODES for i in s.inputs) and not any(o.topic == key for s in NODES for o in s.outputs))
+
+
+def subscribers(key: str) -> tuple[str, ...]:
+    """The nodes subscribing topic ``key`` (under any setting), in graph order."""
+    return tuple(spec.name for spec in NODES if any(port.topic == key for port in spec.inputs))
+
+
+def publishers(key: str) -> tuple[str, ...]:
+    """The nodes publishing topic ``key`` (under any setting), in graph order."""
+    return tuple(spec.name for spec in NODES if any(port.topic == key for port in spec.outputs))
+
+
+#: The graph's external inputs (keys of :data:`TOPICS`): the topics a node subscribes that no node publishes.
+GRAPH_INPUTS: tuple[str, ...] = tuple(key for key in TOPICS if subscribers(key) and not publishers(key))
+#: The graph's outputs nobody in the graph subscribes (what a robot's other software reads).
+GRAPH_OUTPUTS: tuple[str, ...] = tuple(key for key in TOPICS if publishers(key) and not subscribers(key))
 
 
 def node(name: str) -> NodeSpec:
@@ -251,6 +269,11 @@ def absolute(key: str, namespace: str = "/", transport: str = "raw") -> str:
     return f"/{prefix}/{name}" if prefix else f"/{name}"
 
 
+def input_subscribers(namespace: str = "/") -> dict[str, int]:
+    """How many nodes subscribe each graph input, by its name in ``namespace`` (what a replay waits for)."""
+    return {absolute(key, namespace): len(subscribers(key)) for key in GRAPH_INPUTS}
+
+
 def resolve(ref: str) -> Any:
     """The object a ``module:Name`` reference names (a config class, a stage)."""
     module, _, name = ref.partition(":")
@@ -261,13 +284,11 @@ def topic_table() -> str:
     """The Markdown topic table of docs/ARCHITECTURE.md: every topic, its type, publisher, subscribers."""
     rows = ["| topic | type | published by | subscribed by | content |", "|---|---|---|---|---|"]
     for key, entry in TOPICS.items():
-        publishers = [s.name for s in NODES if any(o.topic == key for o in s.outputs)]
-        if key == "diagnostics":
-            publishers = ["every node"]
+        by = ["every node"] if key == "diagnostics" else list(publishers(key))
         subscribers = [s.name + (f" ({i.when})" if i.when else "")
                        for s in NODES for i in s.inputs if i.topic == key]
         name = f"`{entry.name}`" + "".join(f" (`{entry.name}/{t}` {v.rsplit('/', 1)[-1]})"
                                            for t, v in entry.transports.items())
-        rows.append(f"| {name} | {entry.type.replace('/msg/', '/')} | {', '.join(publishers) or 'outside (input)'} | "
+        rows.append(f"| {name} | {entry.type.replace('/msg/', '/')} | {', '.join(by) or 'outside (input)'} | "
                     f"{', '.join(subscribers) or '-'} | {entry.doc} |")
     return "\n".join(rows) + "\n"

@@ -310,7 +310,7 @@ class FramesConfig:
 class DiagnosticsConfig:
     """How a node reports on ``/diagnostics`` and in its log (parameters ``diagnostics.*``)."""
 
-    period: float = param(1.0, "period of the /diagnostics status [s]", min=0.05, max=60.0)
+    period: float = param(1.0, f"period of the {graph.topic('diagnostics')} status [s]", min=0.05, max=60.0)
     log_throttle: float = param(5.0, "minimum interval between two log lines of the same drop reason [s]", min=0.0, max=3600.0)
     stale_after: float = param(3.0, "an input silent for this long makes the status WARN [s]", min=0.1, max=3600.0)
 
@@ -731,7 +731,7 @@ class WeedsegNode(Node):
 
 _EPILOG = (
     "ROS arguments follow --ros-args, e.g. --ros-args --params-file config/weedseg.yaml "
-    "-p name:=value -r lidar/points:=/velodyne_points (remap the relative names: they also hold in a "
+    f"-p name:=value -r {graph.topic('lidar_points')}:=/velodyne_points (remap the relative names: they also hold in a "
     "namespace); every parameter, its range and default is in config/weedseg.yaml."
 )
 

@@ -1,7 +1,8 @@
 """plant_mapper node: classified clouds -> fused field map, plants with stable ids, weed targets.
 
 Inputs and outputs: ``weedseg_ros.graph`` (node ``plant_mapper``).  Subscribes the classified cloud
-(PointCloud2 in ``odom_frame``: x, y, z, label, confidence, optional rgb, point_id, n_obs, visible) and feeds every cloud to ``core.plant_map.PlantMap`` (its docstring has the rules:
+(PointCloud2 in ``odom_frame``: x, y, z, label, confidence, optional rgb, point_id, n_obs, visible) and feeds
+every cloud to ``core.plant_map.PlantMap`` (its docstring has the rules:
 evidence per voxel, point_id replacement, clustering, ids, crop protection).  Publishes, stamped with the
 newest cloud's stamp, in ``odom_frame``:
 

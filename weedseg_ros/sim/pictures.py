@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, NO_LABEL
+from weedseg_ros.graph import absolute
 from weedseg_ros.sim.config import sim_config
 from weedseg_ros.sim.simulator import Simulator
 
@@ -41,7 +42,7 @@ def save_pictures(out_dir: str | Path, preset: str = "boxwood", seed: int = 1, d
     axes[0].set_title(f"simulated camera ({preset}, seed {seed}, day {day}; raw published as bayer_rggb8)")
     mask = _colours(frame.image.label.reshape(-1)).reshape(frame.image.label.shape + (3,))
     axes[1].imshow(mask)
-    axes[1].set_title("/sim/label_image: soil brown, crop green, weed red, unknown yellow")
+    axes[1].set_title(f"{absolute('label_image')}: soil brown, crop green, weed red, unknown yellow")
     for ax in axes:
         ax.axis("off")
     fig.tight_layout()

@@ -29,22 +29,17 @@ from weedseg_ros.core.integrator import IntegratorConfig
 from weedseg_ros.core.stages import ImageInputConfig, image_topic
 from weedseg_ros.core.transforms import rotation_from_rpy, rotation_to_quaternion
 from weedseg_ros.errors import BagError, ConfigError
+from weedseg_ros.graph import absolute
 from weedseg_ros.sim.config import SimConfig, config_to_dict
 from weedseg_ros.sim.simulator import CAMERA_FRAME, NS, Simulator
 
 __all__ = ["simulate_recording", "RecordingSummary", "calibration_parameters", "write_calibration", "TOPICS"]
 
-TOPICS = {
-    "points": "/lidar/points",
-    "scan": "/scan",
-    "scan_points": "/sim/scan_points",
-    "image": "/camera/image_raw",
-    "camera_info": "/camera/camera_info",
-    "label_image": "/sim/label_image",
-    "odom": "/odom",
-    "imu": "/imu",
-    "true_pose": "/sim/true_pose",
-}
+#: What the recording holds: the graph's inputs and the simulator's ground truth (``weedseg_ros.graph``)
+TOPICS = {name: absolute(key) for name, key in (
+    ("points", "lidar_points"), ("scan", "scan"), ("scan_points", "scan_points"), ("image", "image"),
+    ("camera_info", "camera_info"), ("label_image", "label_image"), ("odom", "odom"), ("imu", "imu"),
+    ("true_pose", "true_pose"))}
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
 _CAMERA_LATENCY_NS = 5_000_000

@@ -14,6 +14,7 @@ from typing import Any, Callable, Sequence
 
 from weedseg_ros import __version__
 from weedseg_ros.errors import ConfigError, WeedsegError
+from weedseg_ros.graph import absolute
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -93,10 +94,11 @@ def add_params_argument(parser: argparse.ArgumentParser) -> None:
                              f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot")
     parser.add_argument("--namespace", default="/", metavar="NS",
                         help="the namespace the nodes ran in when the recording was made (__ns): its topics "
-                             "(/NS/lidar/points, ...) are read and the parameter sections that apply there")
+                             f"({absolute('lidar_points', '/NS')}, ...) are read and the parameter sections that apply there")
     parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO",
                         help="read the recorded topic FROM as the graph's input TO, e.g. "
-                             "/velodyne_points:=/lidar/points (TO is used as given, --namespace does not prefix it)")
+                             f"/velodyne_points:={absolute('lidar_points')} (TO is used as given, --namespace does not "
+                             "prefix it)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

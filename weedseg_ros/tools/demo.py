@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from weedseg_ros.errors import WeedsegError
+from weedseg_ros.graph import absolute, input_subscribers
 
 __all__ = ["add_arguments", "run", "main", "ClassifiedCollector"]
 
@@ -153,10 +154,10 @@ def _subscribe(node: Any, collector: ClassifiedCollector, overlay: bool = True) 
     from sensor_msgs.msg import Image, PointCloud2
 
     reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-    node.create_subscription(PointCloud2, "/weedseg/classified", collector.on_classified, reliable)
+    node.create_subscription(PointCloud2, absolute("classified"), collector.on_classified, reliable)
     if overlay:  # the classifier draws it only while someone subscribes
-        node.create_subscription(Image, "/weedseg/overlay", collector.on_overlay, QoSProfile(depth=5))
-    node.create_subscription(DiagnosticArray, "/diagnostics", collector.on_diagnostics, QoSProfile(depth=50))
+        node.create_subscription(Image, absolute("overlay"), collector.on_overlay, QoSProfile(depth=5))
+    node.create_subscription(DiagnosticArray, absolute("diagnostics"), collector.on_diagnostics, QoSProfile(depth=50))
 
 
 def process_usage(pid: int) -> tuple[float, float]:
@@ -220,7 +221,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     try:
         nodes.start()
         nodes.wait_ready(node, timeout_s=90.0)
-        lidar_topic = "/scan" if args.sensor == "linescan" else "/lidar/points"
+        lidar_topic = absolute("scan" if args.sensor == "linescan" else "lidar_points")
 
         with BagReader(test_bag) as reader:
             # Clouds carry their scan's header stamp; the replay reports the recording's log time.
@@ -231,10 +232,10 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
                 published[scan_stamp[message.stamp_ns]] = time.monotonic()
 
         with BagReader(test_bag) as reader:
-            inputs = tuple(t for t in (lidar_topic, "/imu", "/odom", "/camera/image_raw", "/camera/camera_info")
+            inputs = tuple(t for t in (lidar_topic, *(absolute(k) for k in ("imu", "odom", "image", "camera_info")))
                            if t in reader.topics)
-            # /odom feeds both the scan integrator and the colouriser: wait for both to match.
-            wait_topics = {t: 2 if t == "/odom" else 1 for t in inputs}
+            # an input several nodes subscribe (odometry): wait for every one of them to match
+            wait_topics = {t: input_subscribers()[t] for t in inputs}
             options = ReplayOptions(rate=replay_rate(args), wait_for_subscribers_s=30.0, topics=inputs,
                                     wait_topics=wait_topics)
             replayer = Replayer(node, reader, options)
@@ -368,12 +369,13 @@ def roll_pitch_source(params: Any, recorded_topics: Any) -> str:
     node = params.node("pose_corrector")
     mode, sensor = str(node.get("imu_mode", "none")), str(node.get("sensor", "cloud3d"))
     fit = "the ground line in the scan plane" if sensor == "linescan" else "the ground plane fit"
-    if mode != "none" and "/imu" in recorded_topics:
+    imu = absolute("imu")
+    if mode != "none" and imu in recorded_topics:
         how = "replacing" if mode == "replace" else f"fused (IMU weight {node.get('imu_weight')}) with"
-        return f"the IMU (/imu, imu_mode {mode}: {how} {fit}'s; height z from {fit})"
+        return f"the IMU ({imu}, imu_mode {mode}: {how} {fit}'s; height z from {fit})"
     limit = (" (without an IMU the chassis roll on a rough field is a known geometric limit: one line a metre ahead "
              "does not see the roll the wheels set)" if sensor == "linescan" else "")
-    missing = f" (imu_mode {mode}, but the recording has no /imu)" if mode != "none" else ""
+    missing = f" (imu_mode {mode}, but the recording has no {imu})" if mode != "none" else ""
     return f"{fit}{missing}{limit}"
 
 
@@ -426,7 +428,7 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
         f"on the test drive (the pose stage offline): roll {facts['pose_rms']['roll_deg']:.2f} deg, pitch "
         f"{facts['pose_rms']['pitch_deg']:.2f} deg, z {facts['pose_rms']['z_cm']:.2f} cm.",
         "", "## Held-out test drive, through the node processes over DDS", "",
-        f"- classified clouds received on /weedseg/classified: {facts['clouds_received']} "
+        f"- classified clouds received on {absolute('classified')}: {facts['clouds_received']} "
         f"(scans replayed: {facts['scans_replayed']}, frame {', '.join(sorted(facts['frame_ids']))})",
         f"- points scored (visible, with ground truth soil/crop/weed): {m['n_evaluated']}",
         f"- **accuracy: {_fmt(m['accuracy'])}**, MCC {_fmt(m['mcc'])}",

@@ -1,7 +1,7 @@
-"""Start the on-robot nodes as separate processes (as ``ros2 launch`` would), for the demo and end-to-end tests.
+"""Start the graph's nodes as separate processes (one per node, as the launch file does), or ``weedseg_all``.
 
-``ros2 launch`` is not installable here, so :class:`NodeProcesses` runs each node's console-script module
-with ``--ros-args --params-file ...``, waits until every node has joined the ROS graph, and stops them with
+:class:`NodeProcesses` runs each node's console-script module (``weedseg_ros.graph.NODES``) with
+``--ros-args --params-file ...``, waits until every node has joined the ROS graph, and stops them with
 SIGINT (then SIGTERM/SIGKILL if they hang), collecting their logs.
 """
 
@@ -16,24 +16,17 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from weedseg_ros import graph
 from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import WeedsegError
 
 __all__ = ["ALL_IN_ONE", "GRAPH_NODES", "NodeProcesses", "GraphStartError", "wait_for_nodes"]
 
-#: The six on-robot nodes, in pipeline order: (node name, module).
-GRAPH_NODES = (
-    ("pose_corrector", "weedseg_ros.nodes.pose_corrector"),
-    ("scan_integrator", "weedseg_ros.nodes.scan_integrator"),
-    ("colouriser", "weedseg_ros.nodes.colouriser"),
-    ("feature_extractor", "weedseg_ros.nodes.feature_extractor"),
-    ("classifier", "weedseg_ros.nodes.classifier"),
-    ("plant_mapper", "weedseg_ros.nodes.plant_mapper"),
-)
+#: The on-robot nodes, in pipeline order: (node name, module).
+GRAPH_NODES: tuple[tuple[str, str], ...] = tuple((spec.name, spec.module) for spec in graph.NODES)
 
-
-#: The six nodes in one process (``weedseg_all``): a name :class:`NodeProcesses` also takes.
-ALL_IN_ONE = ("weedseg_all", "weedseg_ros.nodes.all_in_one")
+#: All nodes in one process (``weedseg_all``): a name :class:`NodeProcesses` also takes.
+ALL_IN_ONE = graph.ALL_IN_ONE
 
 
 class GraphStartError(WeedsegError, RuntimeError):

@@ -12,16 +12,14 @@ from typing import Mapping
 
 import numpy as np
 
+from weedseg_ros import graph as description
 from weedseg_ros.core.cloud import visible_mask
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.errors import BagError
 
-__all__ = ["LABEL_IMAGE_TOPIC", "TRUE_POSE_TOPIC", "SCAN_POINTS_TOPIC", "ScanGroundTruth", "label_images",
+__all__ = ["ScanGroundTruth", "label_images",
            "colour_agreement", "class_agreement", "run_with_true_pose", "ground_pose_errors"]
 
-LABEL_IMAGE_TOPIC = "/sim/label_image"
-TRUE_POSE_TOPIC = "/sim/true_pose"
-SCAN_POINTS_TOPIC = "/sim/scan_points"
 #: A line-scan return matches its ground-truth beam only if their ranges agree this closely (m): the two
 #: topics carry the same float32 range, so a larger difference means the beam or the scan was not the one.
 _RANGE_MATCH_M = 1e-3
@@ -58,9 +56,8 @@ class ScanGroundTruth:
         from weedseg_ros.bag import BagReader
         from weedseg_ros.msgs.pointcloud2 import cloud_to_array
         from weedseg_ros.msgs.time import stamp_to_ns
-        from weedseg_ros.tools.cli import in_namespace
-
-        points_topic, scan_topic = in_namespace(SCAN_POINTS_TOPIC, namespace), in_namespace("/scan", namespace)
+        points_topic = description.absolute("scan_points", namespace)
+        scan_topic = description.absolute("scan", namespace)
         with BagReader(bag_dir) as reader:
             if points_topic not in reader.topics or scan_topic not in reader.topics:
                 return None
@@ -121,10 +118,11 @@ def label_images(bag_dir: str | Path) -> dict[int, np.ndarray]:
     from weedseg_ros.msgs.time import stamp_to_ns
 
     masks = {}
+    label_topic = description.absolute("label_image")
     with BagReader(bag_dir) as reader:
-        if LABEL_IMAGE_TOPIC not in reader.topics:
-            raise BagError(f"{bag_dir} has no {LABEL_IMAGE_TOPIC}: not a simulated recording")
-        for message in reader.messages([LABEL_IMAGE_TOPIC]):
+        if label_topic not in reader.topics:
+            raise BagError(f"{bag_dir} has no {label_topic}: not a simulated recording")
+        for message in reader.messages([label_topic]):
             msg = reader.decode(message)
             masks[stamp_to_ns(msg.header.stamp)] = np.array(image_to_array(msg), copy=True)
     return masks
@@ -192,15 +190,13 @@ def run_with_true_pose(bag_dir: str | Path, graph):
     from weedseg_ros.msgs.geometry import pose_to_matrix
     from weedseg_ros.msgs.pointcloud2 import cloud_to_array
     from weedseg_ros.msgs.time import stamp_to_ns
-    from weedseg_ros.tools.cli import in_namespace
-
     if graph.sensor == "linescan":
         raise BagError("run_with_true_pose supports the 3-D lidar graph only")
     T_base_lidar = graph.pose.corrector.T_base_lidar
     identity = np.eye(4)
     graph.integration.odometry.planar = graph.colourisation.odometry.planar = False  # the true pose is 6-DoF
-    true_pose_topic = in_namespace(TRUE_POSE_TOPIC, graph.namespace)
-    cloud_topic, info_topic = graph.topics["cloud"], graph.topics["info"]
+    true_pose_topic = description.absolute("true_pose", graph.namespace)
+    cloud_topic, info_topic = graph.topics["lidar_points"], graph.topics["camera_info"]
     with BagReader(bag_dir) as reader:
         if true_pose_topic not in reader.topics:
             raise BagError(f"{bag_dir} has no {true_pose_topic}: not a simulated recording")
@@ -232,10 +228,8 @@ def ground_pose_errors(bag_dir: str | Path, graph) -> np.ndarray:
     from weedseg_ros.core.transforms import rpy_from_rotation
     from weedseg_ros.msgs.geometry import pose_to_matrix
     from weedseg_ros.msgs.time import stamp_to_ns
-    from weedseg_ros.tools.cli import in_namespace
-
-    true_pose_topic = in_namespace(TRUE_POSE_TOPIC, graph.namespace)
-    scan_topic = graph.topics["scan" if graph.sensor == "linescan" else "cloud"]
+    true_pose_topic = description.absolute("true_pose", graph.namespace)
+    scan_topic = graph.topics[graph.scan_input]
     true_stamps, true_poses, estimates = [], [], []
     with BagReader(bag_dir) as reader:
         if true_pose_topic not in reader.topics:

@@ -38,14 +38,17 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from weedseg_ros.graph import TOPICS, absolute, input_subscribers, publishers, subscribers
 from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES, NodeProcesses
 
 __all__ = ["Drive", "prepare_drive", "Probe", "running_graph", "check_shutdown", "main"]
 
 REPO = Path(__file__).resolve().parents[2]
-INPUT_TOPICS = ("/lidar/points", "/odom", "/camera/image_raw", "/camera/camera_info")
-WAIT_TOPICS = {"/lidar/points": 1, "/odom": 2, "/camera/image_raw": 1, "/camera/camera_info": 1}
-LIDAR = "/lidar/points"
+#: The drive's inputs (3-D lidar, no IMU) by graph description key, and as topics
+_INPUTS = ("lidar_points", "odom", "image", "camera_info")
+INPUT_TOPICS = tuple(absolute(key) for key in _INPUTS)
+WAIT_TOPICS = {t: input_subscribers()[t] for t in INPUT_TOPICS}
+LIDAR = absolute("lidar_points")
 #: Environment of the node processes: one BLAS thread each (the machine has few cores).
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
@@ -115,7 +118,7 @@ class Probe:
     """An rclpy node in this process: header stamps (and arrival times) of the graph's outputs, the newest
     ``/diagnostics`` status of every node, and the history of their levels."""
 
-    outputs: tuple[str, ...] = ("/weedseg/integrated", "/weedseg/classified")
+    outputs: tuple[str, ...] = (absolute("integrated"), absolute("classified"))
     stamps: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
     status: dict[str, dict[str, str]] = field(default_factory=dict)
     levels: list[tuple[float, str, int, str]] = field(default_factory=list)  # (wall, node, level, message)
@@ -138,7 +141,7 @@ class Probe:
         for topic in self.outputs:
             self.stamps[topic] = []
             self.node.create_subscription(PointCloud2, topic, self._on_output(topic), reliable, raw=True)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, QoSProfile(depth=100))
+        self.node.create_subscription(DiagnosticArray, absolute("diagnostics"), self._on_diagnostics, QoSProfile(depth=100))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._running = True
@@ -404,7 +407,7 @@ def _odometry_mutations() -> list[Callable[[Any, np.random.Generator], None]]:
 
     def frames(msg, rng):
         if rng.random() < 0.5:
-            msg.header.frame_id = str(rng.choice(["", "map", "/odom", "odom ", "base_link"]))
+            msg.header.frame_id = str(rng.choice(["", "map", "/odom", "odom ", "base_link"]))  # not a topic: frames
         else:
             msg.child_frame_id = str(rng.choice(["", "base_footprint", "odom", "/base_link"]))
 
@@ -428,9 +431,9 @@ def _refused_by_nodes(topic: str) -> Callable[[Any], bool]:
         require_frame(msg.child_frame_id or "", "base_link", "odometry child frame")
         odometry_to_matrix(msg)
 
-    decode = {"/lidar/points": lambda m: cloud_to_array(m, keep_organized=True), "/odom": odometry,
-              "/camera/image_raw": lambda m: (check_image(m), decode_image(m)),
-              "/camera/camera_info": camera_info_to_model}[topic]
+    decode = {absolute("lidar_points"): lambda m: cloud_to_array(m, keep_organized=True), absolute("odom"): odometry,
+              absolute("image"): lambda m: (check_image(m), decode_image(m)),
+              absolute("camera_info"): camera_info_to_model}[topic]
 
     def refused(msg) -> bool:
         try:
@@ -453,8 +456,8 @@ def fuzz_messages(bag: Path, count: int, seed: int = 14) -> list[tuple[str, Any]
     from weedseg_ros.bag import BagReader
 
     rng = np.random.default_rng(seed)
-    mutations = {"/lidar/points": _cloud_mutations(), "/camera/image_raw": _image_mutations(),
-                 "/camera/camera_info": _camera_info_mutations(), "/odom": _odometry_mutations()}
+    mutations = {absolute("lidar_points"): _cloud_mutations(), absolute("image"): _image_mutations(),
+                 absolute("camera_info"): _camera_info_mutations(), absolute("odom"): _odometry_mutations()}
     with BagReader(bag) as reader:
         bases = {t: [reader.decode(m) for m in reader.messages([t])][:5] for t in mutations}
     refused = {t: _refused_by_nodes(t) for t in mutations}
@@ -479,8 +482,11 @@ def fuzz_messages(bag: Path, count: int, seed: int = 14) -> list[tuple[str, Any]
     return out
 
 
-_GRAPH_INPUT_OF = {"pose_corrector": ("/lidar/points",), "scan_integrator": ("/odom",),
-                   "colouriser": ("/odom", "/camera/image_raw", "/camera/camera_info")}
+#: the drive's inputs each node subscribes
+_GRAPH_INPUT_OF = {name: tuple(absolute(key) for key in _INPUTS if name in subscribers(key))
+                   for name, _ in GRAPH_NODES if any(name in subscribers(key) for key in _INPUTS)}
+#: the topics the graph's nodes publish
+_NODE_OUTPUTS = frozenset(absolute(key) for key in TOPICS if publishers(key))
 
 
 def _books(probe: Probe, nodes: Sequence[str]) -> dict[str, dict[str, float]]:
@@ -594,7 +600,7 @@ def _rss(nodes: NodeProcesses) -> dict[str, float]:
     return {name: process_usage(process.pid)[1] for name, process in nodes.processes.items()}
 
 
-def _latencies(probe: Probe, looping: _Looping, since: float, topic: str = "/weedseg/classified") -> list[tuple[float, float]]:
+def _latencies(probe: Probe, looping: _Looping, since: float, topic: str = absolute("classified")) -> list[tuple[float, float]]:
     """``(arrival, latency)`` of the outputs that arrived after ``since`` (latency from the scan's newest publication)."""
     with probe.lock:
         arrivals = [(a, s) for s, a in probe.stamps[topic] if a >= since]
@@ -609,7 +615,7 @@ def _edge_books(probe: Probe, names: Sequence[str]) -> dict[str, dict[str, float
             published[topic] = published.get(topic, 0.0) + n
     books = {}
     for name in names:
-        received = {t: n for t, n in probe.prefixed(name, "received since start ").items() if t.startswith("/weedseg/")}
+        received = {t: n for t, n in probe.prefixed(name, "received since start ").items() if t in _NODE_OUTPUTS}
         skipped = probe.prefixed(name, "skipped since start ")
         books[name] = {"published_to": sum(published.get(t, 0.0) for t in received), "received": sum(received.values()),
                        "skipped_while_busy": sum(skipped.get(t, 0.0) for t in received)}

@@ -31,6 +31,7 @@ import numpy as np
 from weedseg_ros.core.labels import CROP, WEED
 from weedseg_ros.core.plant_map import PLANT_DTYPE
 from weedseg_ros.errors import BagError
+from weedseg_ros.graph import absolute
 
 __all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE"]
 
@@ -125,10 +126,11 @@ def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
     field = generate_field(config_from_dict(json.loads(sim_json.read_text())).field)
     odom: dict[int, tuple[float, float, float]] = {}
     true: dict[int, tuple[float, float, float]] = {}
+    odom_topic, true_pose_topic = absolute("odom"), absolute("true_pose")
     with BagReader(bag_dir) as reader:
-        for message in reader.messages(["/odom", "/sim/true_pose"]):
+        for message in reader.messages([odom_topic, true_pose_topic]):
             msg = reader.decode(message)
-            if message.topic == "/odom":
+            if message.topic == odom_topic:
                 stamp, T = odometry_to_matrix(msg)
                 odom[stamp] = (T[0, 3], T[1, 3], _yaw(T))
             else:
@@ -136,7 +138,7 @@ def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
                 true[stamp_to_ns(msg.header.stamp)] = (T[0, 3], T[1, 3], _yaw(T))
     common = np.array(sorted(set(odom) & set(true)), np.int64)
     if common.size == 0:
-        raise BagError(f"{bag_dir} has no /odom and /sim/true_pose at the same stamps")
+        raise BagError(f"{bag_dir} has no {odom_topic} and {true_pose_topic} at the same stamps")
     return SimulatedTruth(field.instances, common, np.array([odom[s] for s in common.tolist()]),
                           np.array([true[s] for s in common.tolist()]))
 

@@ -30,6 +30,7 @@ from typing import Any
 
 from weedseg_ros.bag import BagMessage, BagReader, message_class
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
+from weedseg_ros.graph import absolute
 from weedseg_ros.msgs.time import NS_PER_SEC
 from weedseg_ros.tools.cli import console_main, in_namespace, parse_remaps
 
@@ -413,8 +414,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--topics", nargs="*", default=None, metavar="TOPIC", help="replay only these topics")
     parser.add_argument("--remap", nargs="*", default=[], metavar="FROM:=TO", help="publish FROM under the name TO")
     parser.add_argument("--namespace", default="/", metavar="NS",
-                        help="publish the recorded topics under NS: /lidar/points as /NS/lidar/points for a graph "
-                             "started with __ns:=/NS (a --remap target is used as given)")
+                        help=f"publish the recorded topics under NS: {absolute('lidar_points')} as "
+                             f"{absolute('lidar_points', '/NS')} for a graph started with __ns:=/NS (a --remap target "
+                             "is used as given)")
     parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                         help="skip the first S seconds of the recording")
     parser.add_argument("--qos-override", choices=("reliable", "best_effort"), default=None,

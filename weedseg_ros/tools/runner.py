@@ -1,10 +1,11 @@
 """The offline runner: the node graph's stages driven over a recording in timestamp order, without DDS.
 
-Every node of the graph is a thin shell over a stage in :mod:`weedseg_ros.core.stages` (plus the core
-``PoseCorrector`` / ``FeatureExtractor``); this runner builds the same stages from the same parameter files
-(``config/weedseg.yaml`` sections + a recording's ``calibration.yaml``) and feeds them the recorded messages
-in the order they were logged.  So a model trained on the runner's features sees exactly what the feature
-extractor node computes, and the runner's classified clouds equal the classifier node's (a test checks).
+Every node of the graph is a thin shell over a stage (``weedseg_ros.graph.NODES``: its stage, its configs
+and their prefixes, its topics); this runner builds the same stages in the same order from the same configs
+of the same parameter files (``config/weedseg.yaml`` sections + a recording's ``calibration.yaml``) and
+feeds them the recorded messages of the graph's inputs in the order they were logged.  So a model trained on
+the runner's features sees exactly what the feature extractor node computes, and the runner's classified
+clouds equal the classifier node's (a test checks).
 
 ``weedseg_ros run-offline BAG [--model M]`` prints per-frame counts and, with ground truth, the accuracy.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import re
 import sys
 from pathlib import Path
@@ -20,31 +22,23 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from weedseg_ros import graph as description
 from weedseg_ros.core.cloud import visible_mask
 from weedseg_ros.core.config import config_from_mapping
-from weedseg_ros.core.colourise import ColouriserConfig
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict, features_from_cloud
-from weedseg_ros.core.ground import GroundConfig, PoseCorrector
-from weedseg_ros.core.integrator import IntegratorConfig
+from weedseg_ros.core.ground import PoseCorrector
 from weedseg_ros.core.labels import NO_LABEL
 from weedseg_ros.core.model_file import TrainedModel, check_features, load_model
-from weedseg_ros.core.point_state import ObservationConfig
-from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig
-from weedseg_ros.core.smoothing import SmoothingConfig
+from weedseg_ros.core.plant_map import PlantMap
 from weedseg_ros.core.stages import (
-    ClassificationConfig,
     ClassificationStage,
     ColouredFrame,
     ColourisationStage,
-    ColourisationWaitConfig,
     FeatureStage,
     IntegrationStage,
-    IntegrationWaitConfig,
     IMAGE_TRANSPORTS,
     ImageInputConfig,
-    OdometryConfig,
     PoseStage,
-    SyncConfig,
     image_topic,
 )
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy
@@ -68,24 +62,9 @@ __all__ = [
     "main",
 ]
 
-NODE_NAMES = ("pose_corrector", "scan_integrator", "colouriser", "feature_extractor", "classifier", "plant_mapper")
+NODE_NAMES = description.NODE_NAMES
 #: The package's parameter file: the source tree's ``config/weedseg.yaml``, or the installed one (colcon).
 DEFAULT_PARAMS = config_file("weedseg.yaml")
-
-# Input topics of the graph (the nodes' defaults).
-TOPIC_CLOUD = "/lidar/points"
-TOPIC_SCAN = "/scan"
-TOPIC_ODOM = "/odom"
-TOPIC_IMAGE = "/camera/image_raw"
-TOPIC_INFO = "/camera/camera_info"
-TOPIC_IMU = "/imu"
-#: The graph's inputs as the nodes' relative names resolve in the root namespace (see :func:`in_namespace`).
-GRAPH_INPUTS = {"cloud": TOPIC_CLOUD, "scan": TOPIC_SCAN, "odom": TOPIC_ODOM, "image": TOPIC_IMAGE,
-                "info": TOPIC_INFO, "imu": TOPIC_IMU}
-#: Their message types (the image's is the raw transport's; ``compressed`` takes CompressedImage).
-GRAPH_INPUT_TYPES = {"cloud": "sensor_msgs/msg/PointCloud2", "scan": "sensor_msgs/msg/LaserScan",
-                     "odom": "nav_msgs/msg/Odometry", "image": "sensor_msgs/msg/Image",
-                     "info": "sensor_msgs/msg/CameraInfo", "imu": "sensor_msgs/msg/Imu"}
 
 
 # -- parameters --------------------------------------------------------------------------------------------
@@ -121,6 +100,19 @@ class GraphParameters:
         """``config_class`` from ``node``'s parameters, exactly as the node declares it."""
         return config_from_mapping(config_class, self.node(node), prefix, shared=shared,
                                    where=f"node {node}, files {', '.join(self.sources) or '(defaults)'}")
+
+    def frames(self, node: str) -> Any:
+        """``node``'s FramesConfig (frames and calibration, which every node declares)."""
+        from weedseg_ros.nodes.base import FramesConfig
+
+        return self.config(node, FramesConfig)
+
+    def node_config(self, node: str, key: str) -> Any:
+        """The config ``key`` of ``node``'s graph description (its class, prefix and shared calibration), as the
+        node declares it."""
+        use = description.node(node).config(key)
+        shared = {name: getattr(self.frames(node), name) for name in use.shared} or None
+        return self.config(node, description.resolve(use.cls), use.prefix, shared=shared)
 
 
 def recording_param_files(bag_dir: str | Path, base: str | Path | None = DEFAULT_PARAMS) -> list[Path]:
@@ -168,34 +160,29 @@ class OfflineGraph:
                  extract_features: bool = True, frame_stride: int = 1) -> None:
         from weedseg_ros.msgs.camera_info import camera_info_to_model
         from weedseg_ros.msgs.image import image_input
-        from weedseg_ros.nodes.base import FramesConfig
 
         self.drops: dict[str, int] = {}
         self.unmatched: dict[str, int] = {}  # inputs left unused by design (see core.stages)
         self.warnings: list[str] = []
-        frames = params.config("pose_corrector", FramesConfig)
-        self.frames = frames
-        ground = params.config("pose_corrector", GroundConfig, shared={"lidar_to_base": frames.lidar_to_base})
+        self.frames = params.frames("pose_corrector")
+        ground = params.node_config("pose_corrector", "ground")
         self.sensor = ground.sensor
         self.pose = PoseStage(PoseCorrector(ground), on_drop=self._drop, on_warning=self._warn)
+        integration = functools.partial(params.node_config, "scan_integrator")
         self.integration = IntegrationStage(
-            params.config("scan_integrator", IntegratorConfig),
-            params.config("scan_integrator", OdometryConfig, "odometry."),
-            params.config("scan_integrator", IntegrationWaitConfig),
+            integration("integrator"), integration("odometry"), integration("wait"),
             on_drop=self._drop, on_warning=self._warn,
         )
-        camera_frames = params.config("colouriser", FramesConfig)
-        image_config = params.config("colouriser", ImageInputConfig)
+        colourisation = functools.partial(params.node_config, "colouriser")
+        image_config = colourisation("image")
         self.namespace = params.namespace
-        self.topics = {name: in_namespace(topic, params.namespace) for name, topic in GRAPH_INPUTS.items()}
+        #: the graph's input topics by description key, as they resolve in the namespace
+        self.topics = {key: description.absolute(key, params.namespace) for key in description.GRAPH_INPUTS}
         self.image_topic = image_topic(self.topics["image"], image_config)
         _, check_image, decode_image = image_input(image_config.image_transport)
         self.colourisation = ColourisationStage(
-            params.config("colouriser", ColouriserConfig),
-            params.config("colouriser", SyncConfig, "sync."),
-            params.config("colouriser", OdometryConfig, "odometry."),
-            params.config("colouriser", ColourisationWaitConfig),
-            extrinsic_from_xyzrpy(camera_frames.camera_to_base),
+            colourisation("colouriser"), colourisation("sync"), colourisation("odometry"), colourisation("wait"),
+            extrinsic_from_xyzrpy(params.frames("colouriser").camera_to_base),
             decode_cloud=lambda cloud: cloud,
             decode_image=decode_image, decode_camera=camera_info_to_model, check_image=check_image,
             on_drop=self._drop, on_warning=self._warn, on_unmatched=self._unmatched,
@@ -205,22 +192,26 @@ class OfflineGraph:
             if model is not None and model.feature_config:
                 feature_config = feature_config_from_dict(model.feature_config)
             else:
-                feature_config = params.config("feature_extractor", FeatureConfig)
+                feature_config = params.node_config("feature_extractor", "features")
         if colour_reference is None and model is not None:
             colour_reference = model.colour_reference
         self.extractor = FeatureExtractor(feature_config, colour_reference) if extract_features else None
         self.features = None if self.extractor is None else FeatureStage(
-            self.extractor, params.config("feature_extractor", ObservationConfig, "observation."), on_warning=self._warn)
+            self.extractor, params.node_config("feature_extractor", "observation"), on_warning=self._warn)
         self.classification = None
         if model is not None:
             if self.extractor is None:
                 raise ConfigError("classifying needs the features: extract_features=False is not possible with a model")
             check_features(model, self.extractor.feature_names)
-            self.classification = ClassificationStage(model, params.config("classifier", ClassificationConfig),
-                                                      params.config("classifier", SmoothingConfig, "smoothing."),
+            self.classification = ClassificationStage(model, params.node_config("classifier", "classification"),
+                                                      params.node_config("classifier", "smoothing"),
                                                       on_warning=self._warn)
         #: the plant mapper's core (the node's): fed every classified frame
-        self.plant_map = PlantMap(params.config("plant_mapper", PlantMapConfig), on_warning=self._warn)
+        self.plant_map = PlantMap(params.node_config("plant_mapper", "map"), on_warning=self._warn)
+        #: the stages built, by node, in the graph's order (feature and classification stages only when used)
+        self.stages = {name: stage for name, stage in zip(description.NODE_NAMES, (
+            self.pose, self.integration, self.colourisation, self.features, self.classification, self.plant_map))
+            if stage is not None}
         self.last_ground = (0.0, 0.0, 0.0)
         if frame_stride < 1:
             raise ConfigError(f"frame_stride={frame_stride} must be >= 1")
@@ -232,6 +223,11 @@ class OfflineGraph:
         # A simulated line-scan recording's ground truth (run_recording sets it): a LaserScan has no labels, so
         # they are joined to each scan's returns here, at the graph's door, and travel through every stage.
         self.scan_truth = None
+
+    @property
+    def scan_input(self) -> str:
+        """The graph input the pose corrector reads (description key): the lidar cloud or the line scan."""
+        return "scan" if self.sensor == "linescan" else "lidar_points"
 
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
@@ -266,7 +262,7 @@ class OfflineGraph:
         stamp_ns = stamp_to_ns(msg.header.stamp)
         if topic == self.image_topic:
             return self._finish(self.colourisation.add_image(stamp_ns, msg))
-        if topic == topics["info"]:
+        if topic == topics["camera_info"]:
             return self._finish(self.colourisation.add_camera_info(stamp_ns, msg))
         if topic == topics["imu"]:
             self.pose.corrector.update_imu_orientation(stamp_ns, imu_to_rotation(msg), msg.header.frame_id)
@@ -285,7 +281,7 @@ class OfflineGraph:
         from weedseg_ros.msgs.laserscan import scan_to_cloud
         from weedseg_ros.msgs.pointcloud2 import cloud_to_array
 
-        if topic == self.topics["cloud"] and self.sensor != "linescan":
+        if topic == self.topics["lidar_points"] and self.sensor != "linescan":
             return np.array(cloud_to_array(msg, keep_organized=True), copy=True)
         if topic == self.topics["scan"] and self.sensor == "linescan":
             scan = scan_to_cloud(msg)
@@ -330,8 +326,7 @@ class OfflineGraph:
 
 def _graph_topics(graph: OfflineGraph) -> list[str]:
     topics = graph.topics
-    scan_topic = topics["scan"] if graph.sensor == "linescan" else topics["cloud"]
-    return [scan_topic, topics["odom"], graph.image_topic, topics["info"], topics["imu"]]
+    return [topics[graph.scan_input], topics["odom"], graph.image_topic, topics["camera_info"], topics["imu"]]
 
 
 def _missing_inputs(graph: OfflineGraph, recorded: Mapping[str, str], as_graph: Mapping[str, str]) -> list[str]:
@@ -339,14 +334,14 @@ def _missing_inputs(graph: OfflineGraph, recorded: Mapping[str, str], as_graph: 
     topic -> the graph name it is read as) does not give: the input, and the recorded topics of its message type
     (``recorded``: topic -> type) with the ``--remap`` that reads them as it."""
     read = set(as_graph.values())
-    outputs = in_namespace("/weedseg/", graph.namespace)
+    outputs = {description.absolute(key, graph.namespace) for key in description.TOPICS} - set(graph.topics.values())
     lines = []
-    for name in ("scan" if graph.sensor == "linescan" else "cloud", "odom", "info"):
-        topic, msgtype = graph.topics[name], GRAPH_INPUT_TYPES[name]
+    for name in (graph.scan_input, "odom", "camera_info"):
+        topic, msgtype = graph.topics[name], description.message_type(name)
         if topic in read:
             continue
         candidates = [t for t, kind in recorded.items()
-                      if kind == msgtype and as_graph[t] not in _graph_topics(graph) and not t.startswith(outputs)]
+                      if kind == msgtype and as_graph[t] not in _graph_topics(graph) and t not in outputs]
         hint = "; ".join(f"{t} ({msgtype}): give --remap {t}:={topic}" for t in candidates)
         lines.append(f"{topic} ({msgtype}): " + (hint or f"no {msgtype} topic recorded"))
     return lines
@@ -395,8 +390,8 @@ def run_recording(
         if len({as_graph[t] for t in topics}) < len(topics):
             raise ConfigError(f"remapping makes several recorded topics one graph input: "
                               f"{ {t: as_graph[t] for t in topics} }")
-        namespaces = sorted({t[: -len(i)] for t in reader.topics for i in GRAPH_INPUTS.values()
-                             if t.endswith(i) and len(t) > len(i)})
+        inputs = [description.absolute(key) for key in description.GRAPH_INPUTS]
+        namespaces = sorted({t[: -len(i)] for t in reader.topics for i in inputs if t.endswith(i) and len(t) > len(i)})
         hint = f"; recorded in a namespace? give --namespace {namespaces[0]}" if namespaces else ""
         if not topics:
             raise BagError(f"{bag_dir} holds none of the graph's input topics {wanted}: it has "
@@ -426,7 +421,7 @@ def run_recording(
 
 def recorded_image_transport(topics: Iterable[str], namespace: str = "/") -> str | None:
     """The image transport of a recording's camera topic (raw first), None if it has neither."""
-    base = in_namespace(TOPIC_IMAGE, namespace)
+    base = description.absolute("image", namespace)
     return next((t for t in IMAGE_TRANSPORTS if image_topic(base, ImageInputConfig(t)) in topics), None)
 
 
@@ -441,7 +436,7 @@ def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None =
 
     with BagReader(bag_dir) as reader:
         recorded = {(remap or {}).get(t, t): t for t in reader.topics}  # the graph's name -> the recorded one
-        base = in_namespace(TOPIC_IMAGE, namespace)
+        base = description.absolute("image", namespace)
         transport = transport if transport is not None else recorded_image_transport(recorded, namespace)
         topic = None if transport is None else image_topic(base, ImageInputConfig(transport))
         if topic not in recorded:

@@ -16,6 +16,7 @@ import dataclasses
 import sys
 from typing import Sequence
 
+from weedseg_ros.graph import absolute
 from weedseg_ros.sim.config import PRESETS, sim_config
 
 __all__ = ["add_arguments", "run", "main"]
@@ -34,12 +35,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     colour.add_argument("--bayer", dest="bayer", action="store_true", default=True, help="raw bayer_rggb8 images (default)")
     colour.add_argument("--rgb", dest="bayer", action="store_false", help="rgb8 images")
     colour.add_argument("--compressed", choices=("jpeg", "png"), default=None,
-                        help="colour images as image_transport's compressed (CompressedImage on /camera/image_raw/compressed)")
+                        help="colour images as image_transport's compressed (CompressedImage on "
+                             f"{absolute('image', transport='compressed')})")
     layout = parser.add_mutually_exclusive_group()
     layout.add_argument("--organized", dest="organized", action="store_true", default=True,
                         help="organized VLP-16 cloud, firings x 16 rings with NaN (default, as the driver)")
     layout.add_argument("--flat", dest="organized", action="store_false", help="flat cloud of valid points")
-    parser.add_argument("--imu", action="store_true", help="also simulate /imu (100 Hz)")
+    parser.add_argument("--imu", action="store_true", help=f"also simulate {absolute('imu')} (100 Hz)")
     parser.add_argument("--speed", type=float, default=None, help="robot speed [m/s] (default 0.4)")
     parser.add_argument("--width", type=int, default=None, help="camera image width [px] (default 640)")
     parser.add_argument("--height", type=int, default=None, help="camera image height [px] (default 480)")
