@@ -99,6 +99,15 @@ def test_the_description_is_consistent():
         for use in spec.configs:
             assert graph.resolve(use.cls).__dataclass_fields__, use.cls
         graph.resolve(spec.stage)
+    # the QoS rule: sensors best effort, odometry and IMU their own depth, node to node reliable, the
+    # feature description latched
+    for spec in graph.NODES:
+        for port in spec.inputs:
+            wanted = ("latched" if port.topic == "feature_description" else "state" if port.topic in ("odom", "imu")
+                      else "sensor" if port.topic in graph.GRAPH_INPUTS else "output")
+            assert port.qos == wanted, (spec.name, port.topic)
+        for port in spec.outputs:
+            assert port.qos == ("latched" if port.topic == "feature_description" else "output"), (spec.name, port.topic)
     # every node output but the graph's own outputs is some node's input, and every input is published by a
     # node or is an external input
     assert set(graph.GRAPH_INPUTS) == {"lidar_points", "scan", "imu", "odom", "image", "camera_info"}
@@ -163,6 +172,17 @@ _SETTINGS = {  # parameters that switch every conditional port of the descriptio
 }
 
 
+def _check_endpoint(node, port, endpoint) -> None:
+    """Type and QoS class of a subscription or publisher are its port's."""
+    from weedseg_ros.nodes.ports import qos_profile
+
+    assert endpoint.msg_type.__name__ == graph.message_type(port.topic).rsplit("/", 1)[-1], endpoint.topic_name
+    wanted, got = qos_profile(node, port.qos), endpoint.qos_profile
+    assert (got.reliability, got.durability) == (wanted.reliability, wanted.durability), endpoint.topic_name
+    if not getattr(port, "heavy", False):  # a heavy input's depth is 1 with qos.newest_only
+        assert got.depth == wanted.depth, endpoint.topic_name
+
+
 @pytest.mark.parametrize("switched", [False, True], ids=["defaults", "switched"])
 def test_each_running_nodes_topics_are_its_description(context, tmp_path, switched):
     """Subscriptions and publishers of each node (defaults, then every conditional port switched) are exactly
@@ -194,10 +214,14 @@ def test_each_running_nodes_topics_are_its_description(context, tmp_path, switch
             assert {s.topic_name for s in node.subscriptions} - {"/parameter_events"} == inputs, spec.name
             builtin = {"/rosout", "/parameter_events", graph.absolute("diagnostics")}
             assert {p.topic_name for p in node.publishers} - builtin == outputs, spec.name
-            for sub in node.subscriptions:
-                port = next((p for p in spec.inputs if graph.absolute(p.topic) == sub.topic_name), None)
+            for endpoint, ports in ((s, spec.inputs) for s in node.subscriptions):
+                port = next((p for p in ports if graph.absolute(p.topic) == endpoint.topic_name), None)
                 if port is not None:
-                    assert sub.msg_type.__name__ == graph.message_type(port.topic).rsplit("/", 1)[-1]
+                    _check_endpoint(node, port, endpoint)
+            for endpoint in node.publishers:
+                port = next((p for p in spec.outputs if graph.absolute(p.topic) == endpoint.topic_name), None)
+                if port is not None:
+                    _check_endpoint(node, port, endpoint)
         finally:
             node.destroy_node()
 
