@@ -64,7 +64,7 @@ class ColouriserNode(WeedsegNode):
         self.pub_image = ports.publisher(self, "coloured_image")
         ports.subscribe(self, "integrated", self.on_cloud)
         # image_transport style: the base topic is resolved (namespace, remapping) and the transport appended,
-        # so -r camera/image_raw:=/front/image_color also moves .../compressed
+        # so remapping the image topic (-r <image>:=/front/image_color) also moves .../compressed
         base_images = self.resolve_topic_name(graph.topic("image"))
         images = image_topic(base_images, self.image_config)
         image_subscription = ports.subscribe(self, "image", self.on_image, topic=images, msg_type=image_type)
