@@ -106,7 +106,10 @@ class NodeSpec:
         return _by_topic(self.outputs, key, self.name, "output")
 
     def config(self, key: str) -> ConfigUse:
-        return next(c for c in self.configs if c.key == key)
+        for use in self.configs:
+            if use.key == key:
+                return use
+        raise KeyError(f"node {self.name} has no config {key!r}")
 
 
 def _by_topic(ports: tuple[Any, ...], key: str, node_name: str, kind: str) -> Any:
