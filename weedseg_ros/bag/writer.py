@@ -104,7 +104,7 @@ class BagWriter(OpenedInWith):
     ) -> None:
         """Declare a topic with its type and offered QoS (preset name, one profile, or one per publisher)."""
         if not isinstance(name, str) or not name.startswith("/"):
-            raise BagError(f"topic name must be an absolute name like '/lidar/points', got {name!r}")
+            raise BagError(f"topic name must be an absolute name like '/velodyne_points', got {name!r}")
         profiles = resolve_qos(qos)
         msgdef, rihs01 = CATALOGUE.definition(msgtype)
         with self._lock:

@@ -39,6 +39,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import uninstall_signal_handlers
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, param_spec, validate
 from weedseg_ros.core.stages.reports import drop_reason
 from weedseg_ros.core.transforms import require_frame
@@ -309,7 +310,7 @@ class FramesConfig:
 class DiagnosticsConfig:
     """How a node reports on ``/diagnostics`` and in its log (parameters ``diagnostics.*``)."""
 
-    period: float = param(1.0, "period of the /diagnostics status [s]", min=0.05, max=60.0)
+    period: float = param(1.0, f"period of the {graph.topic('diagnostics')} status [s]", min=0.05, max=60.0)
     log_throttle: float = param(5.0, "minimum interval between two log lines of the same drop reason [s]", min=0.0, max=3600.0)
     stale_after: float = param(3.0, "an input silent for this long makes the status WARN [s]", min=0.1, max=3600.0)
 
@@ -343,10 +344,6 @@ def header_stamp_ns(msg: Any, what: str = "message") -> int:
     if stamp <= 0:
         raise StampError(f"{what} has a zero stamp (the driver does not set header.stamp)")
     return stamp
-
-
-#: Latched JSON description of the features the extractor computes (core.model_file.feature_fingerprint).
-TOPIC_FEATURE_DESCRIPTION = "weedseg/features/description"
 
 
 def latched_qos() -> QoSProfile:
@@ -408,7 +405,7 @@ class NodeDiagnostics:
         self._last_input: dict[str, float] = {}
         self._expected: list[str] = []
         self._loggers: dict[str, Any] = {}
-        self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+        self._publisher = node.create_publisher(DiagnosticArray, graph.topic("diagnostics"), QoSProfile(depth=10))
         self._group = MutuallyExclusiveCallbackGroup()
         self._timer = node.create_timer(config.period, self.publish, callback_group=self._group)
 
@@ -723,7 +720,7 @@ class WeedsegNode(Node):
     def log_ready(self) -> None:
         """One start-up line with the (remapped) topics, so a wrong remap shows at once."""
         inputs = sorted({s.topic_name for s in self.subscriptions})
-        outputs = sorted({p.topic_name for p in self.publishers} - {"/rosout", "/parameter_events", "/diagnostics"})
+        outputs = sorted({p.topic_name for p in self.publishers} - {"/rosout", "/parameter_events", graph.topic("diagnostics")})
         self.get_logger().info(f"ready: subscribed to {', '.join(inputs)}; publishing {', '.join(outputs)}")
 
 
@@ -734,7 +731,7 @@ class WeedsegNode(Node):
 
 _EPILOG = (
     "ROS arguments follow --ros-args, e.g. --ros-args --params-file config/weedseg.yaml "
-    "-p name:=value -r lidar/points:=/velodyne_points (remap the relative names: they also hold in a "
+    f"-p name:=value -r {graph.topic('lidar_points')}:=/velodyne_points (remap the relative names: they also hold in a "
     "namespace); every parameter, its range and default is in config/weedseg.yaml."
 )
 
