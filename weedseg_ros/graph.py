@@ -162,36 +162,36 @@ SIM_TOPICS: dict[str, Topic] = {
 }
 
 _STAGES = "weedseg_ros.core.stages"
-_ODOMETRY = ConfigUse("odometry", f"{_STAGES}:OdometryConfig", "odometry.")
+_ODOMETRY = ConfigUse("odometry", f"{_STAGES}.odometry:OdometryConfig", "odometry.")
 
 #: The on-robot nodes in data-flow order (the order weedseg_all, the launch file and the runner use).
 NODES: tuple[NodeSpec, ...] = (
     NodeSpec(
-        "pose_corrector", f"{_STAGES}:PoseStage",
+        "pose_corrector", f"{_STAGES}.pose:PoseStage",
         (ConfigUse("ground", "weedseg_ros.core.ground:GroundConfig", shared=("lidar_to_base",)),),
         (Input("lidar_points", "sensor", when="sensor: cloud3d"), Input("scan", "sensor", when="sensor: linescan"),
          Input("imu", "state", when="imu_mode: replace or fuse")),
         (Output("levelled"), Output("ground")),
         "ground fit -> roll, pitch, z of base_link; the levelled scan"),
     NodeSpec(
-        "scan_integrator", f"{_STAGES}:IntegrationStage",
-        (ConfigUse("wait", f"{_STAGES}:IntegrationWaitConfig"),
+        "scan_integrator", f"{_STAGES}.integration:IntegrationStage",
+        (ConfigUse("wait", f"{_STAGES}.integration:IntegrationWaitConfig"),
          ConfigUse("integrator", "weedseg_ros.core.integrator:IntegratorConfig"), _ODOMETRY),
         (Input("levelled", "output"), Input("odom", "state")),
         (Output("integrated"),),
         "each scan placed in odom at its own stamp, integrated over max_scans"),
     NodeSpec(
-        "colouriser", f"{_STAGES}:ColourisationStage",
-        (ConfigUse("wait", f"{_STAGES}:ColourisationWaitConfig"),
+        "colouriser", f"{_STAGES}.colourisation:ColourisationStage",
+        (ConfigUse("wait", f"{_STAGES}.colourisation:ColourisationWaitConfig"),
          ConfigUse("colouriser", "weedseg_ros.core.colourise:ColouriserConfig"),
-         ConfigUse("sync", f"{_STAGES}:SyncConfig", "sync."), _ODOMETRY,
-         ConfigUse("image", f"{_STAGES}:ImageInputConfig")),
+         ConfigUse("sync", f"{_STAGES}.colourisation:SyncConfig", "sync."), _ODOMETRY,
+         ConfigUse("image", f"{_STAGES}.colourisation:ImageInputConfig")),
         (Input("integrated", "output", heavy=True), Input("image", "sensor"), Input("camera_info", "sensor"),
          Input("odom", "state"), Input("ground", "output")),
         (Output("coloured"), Output("coloured_image")),
         "approximate-time match of cloud, image, camera info; projection with occlusion test"),
     NodeSpec(
-        "feature_extractor", f"{_STAGES}:FeatureStage",
+        "feature_extractor", f"{_STAGES}.features:FeatureStage",
         (ConfigUse("node", "weedseg_ros.nodes.feature_extractor:FeatureExtractorNodeConfig", offline=False),
          ConfigUse("features", "weedseg_ros.core.features:FeatureConfig"),
          ConfigUse("observation", "weedseg_ros.core.point_state:ObservationConfig", "observation.")),
@@ -200,9 +200,9 @@ NODES: tuple[NodeSpec, ...] = (
         (Output("features"), Output("feature_description", "latched")),
         "range / colour / texture features of the points this image observes"),
     NodeSpec(
-        "classifier", f"{_STAGES}:ClassificationStage",
+        "classifier", f"{_STAGES}.classification:ClassificationStage",
         (ConfigUse("node", "weedseg_ros.nodes.classifier:ClassifierNodeConfig", offline=False),
-         ConfigUse("classification", f"{_STAGES}:ClassificationConfig"),
+         ConfigUse("classification", f"{_STAGES}.classification:ClassificationConfig"),
          ConfigUse("features", "weedseg_ros.core.features:FeatureConfig", offline=False),
          ConfigUse("smoothing", "weedseg_ros.core.smoothing:SmoothingConfig", "smoothing.")),
         (Input("features", "output"), Input("coloured", "output"),

@@ -440,8 +440,8 @@ def plant_scores(collector: ClassifiedCollector, params: Any, test_bag: Path) ->
 def plants_section(score: dict[str, Any] | None) -> list[str]:
     """The report's plant-level section (figures and the per-plant table)."""
     if score is None:
-        return ["## Plants and weed targets", "", "(no /weedseg/plants message arrived)", ""]
-    lines = ["## Plants and weed targets (what /weedseg/plants published over DDS)", "",
+        return ["## Plants and weed targets", "", f"(no {absolute('plants')} message arrived)", ""]
+    lines = [f"## Plants and weed targets (what {absolute('plants')} published over DDS)", "",
              f"- treatable weed plants found (a target within 3 cm of the true centre): {score['treatable_weeds_found']}/"
              f"{score['treatable_weeds']} ({_percent(score['treatable_found_rate'])}); median target error "
              f"{_fmt(score['target_error_median_m'])} m",
@@ -613,7 +613,7 @@ def run(args: argparse.Namespace) -> int:
           f"scans; latency p50 {1e3 * lat.get('median_s', float('nan')):.0f} ms p95 "
           f"{1e3 * lat.get('p95_s', float('nan')):.0f} ms; wall {facts['wall_s']:.0f} s")
     if plants:
-        print(f"[demo] plants (/weedseg/plants): treatable weeds found {plants['treatable_weeds_found']}/"
+        print(f"[demo] plants ({absolute('plants')}): treatable weeds found {plants['treatable_weeds_found']}/"
               f"{plants['treatable_weeds']}, false strikes {plants['false_strikes']}/{plants['targets']}, crop plants hit "
               f"{plants['crop_plants_hit']}/{plants['crop_plants']}, id switches per plant {_fmt(plants['id_switches_per_plant'])}")
     print(f"[demo] report: {report}")
