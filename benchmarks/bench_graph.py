@@ -30,6 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from weedseg_ros.tools import demo  # noqa: E402
+from _record import recorded  # noqa: E402
 
 
 def simulate(out: Path, seconds: float) -> dict[str, Path]:
@@ -102,7 +103,7 @@ def per_point_costs(test_bag: Path, model_path: Path, max_frames: int = 40) -> d
     model = load_model(model_path)
     graph = OfflineGraph(GraphParameters.from_files(recording_param_files(test_bag, demo.REPO_CONFIG)), model=model,
                          extract_features=True)
-    from weedseg_ros.core.stages import ClassificationStage
+    from weedseg_ros.core.stages.classification import ClassificationStage
 
     timing = ClassificationStage(model, graph.classification.config, graph.classification.smoothing)  # own state
     now_s = before_s = svm_s = 0.0
@@ -161,4 +162,5 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    with recorded(__file__):
+        sys.exit(main())

@@ -33,8 +33,10 @@ from _timing import WallCpuTimer  # noqa: E402
 from test_ground_scene import LINE_MOUNT, MOUNT, NOMINAL_HEIGHT, line_scan, vlp16_scan  # noqa: E402
 
 from weedseg_ros.core.config import replace  # noqa: E402
-from weedseg_ros.core.ground import GroundConfig, PoseCorrector, roll_pitch_from_normal  # noqa: E402
+from weedseg_ros.core.ground import GroundConfig, PoseCorrector  # noqa: E402
+from weedseg_ros.core.ground_fit import roll_pitch_from_normal  # noqa: E402
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy  # noqa: E402
+from _record import recorded  # noqa: E402
 
 DEG = 180.0 / math.pi
 
@@ -218,4 +220,5 @@ def _bench_sim(seconds: float, seed: int) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded(__file__):
+        main()

@@ -97,6 +97,7 @@
     min_plant_voxels: 3  # fewer crop/weed voxels than this are not a plant (in [1, 100000])
     association_distance: 0.05  # a plant keeps the id of the previous update's plant whose centre is at most this far [m] (in [0.001, 1.0])
     track_timeout: 2.0  # an id not matched for this long is closed [s] (in [0.0, 3600.0])
+    confirm_updates: 4  # a plant is reported once it was found in this many updates (one plant per update; its id from the first); fragments seen once never are; 1 = at once (in [1, 1000])
 
 /**:
   ros__parameters:

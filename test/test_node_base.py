@@ -16,7 +16,7 @@ from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import String
 
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.core.stages.reports import drop_reason
 from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError, StampError
 from weedseg_ros.nodes.node import CALIBRATION, FramesConfig, WeedsegNode
 from weedseg_ros.nodes.parameters import declare_config

@@ -186,14 +186,15 @@ def test_the_feature_description_is_latched_for_late_subscribers(context, tmp_pa
     from std_msgs.msg import String
 
     from weedseg_ros.core.model_file import feature_fingerprint
-    from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, latched_qos
+    from weedseg_ros.graph import topic
+    from weedseg_ros.nodes.node import latched_qos
 
     reference = np.full((3, 256), 1.0 / 256)
     node = FeatureExtractorNode(context=context, parameter_overrides=[
         Parameter("model_path", value=trained_on(tmp_path, groups=("range", "colour"), colour_reference=reference))])
     harness = Harness(context, node)
     try:
-        described = harness.collect(TOPIC_FEATURE_DESCRIPTION, String, latched_qos())  # subscribes after the publish
+        described = harness.collect(topic("feature_description"), String, latched_qos())  # subscribes after the publish
         assert harness.spin_until(lambda: len(described) == 1)
         assert json.loads(described[0].data) == json.loads(json.dumps(
             feature_fingerprint(node.extractor.feature_names, node.feature_config, reference)))

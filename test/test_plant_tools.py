@@ -17,7 +17,7 @@ S = 1_000_000_000
 
 
 def mapped():
-    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02))
+    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, confirm_updates=1))
     pts = np.vstack([disc(0, 0, 0.06), disc(0.4, 0, 0.02), disc(0.2, 0.2, 0.03)])
     labels = np.r_[np.full(len(disc(0, 0, 0.06)), CROP), np.full(len(disc(0.4, 0, 0.02)), WEED), np.full(len(disc(0.2, 0.2, 0.03)), SOIL)]
     m.update(cloud(pts, labels), T0)
@@ -79,3 +79,51 @@ def test_score_plants_counts_found_false_strikes_crop_hits_and_id_switches():
     assert s["id_switches_per_plant"] == pytest.approx(1 / 4)  # weed 2 had ids 11 then 13
     assert s["weeds_seen"] == 3 and s["weeds_found_any"] == 2
     assert {r["gt_id"] for r in s["table"]} == {1, 2, 3, 4, 5}
+
+
+def test_score_plants_moves_the_truth_into_odom_at_each_reports_newest_evidence():
+    # odometry gains 1 cm/s on the truth in x; a weed observed (last_seen) at T0 stays in the reports for 5 s:
+    # the map holds it where odometry placed it at T0, so it is scored against the truth at T0, not at T0 + 5 s
+    truth = SimulatedTruth(truth_table([(1, WEED, 0.5, 0.0, 0.02)]), T0 + np.arange(11) * S,
+                           np.column_stack([np.arange(11) * 0.01, np.zeros(11), np.zeros(11)]), np.zeros((11, 3)))
+    frames = []
+    for k in range(6):
+        row = plants([(7, WEED, 0.501, 0.0, 0.02, 1)])
+        row["last_seen"] = T0
+        frames.append(row)
+    drive = MappedDrive([T0 + k * S for k in range(6)], frames, np.zeros(0), {1: 50}, 0.05, {})
+    s = score_plants(drive, truth)
+    assert s["treatable_weeds_found"] == 1 and s["false_strikes"] == 0
+    assert s["target_error_median_m"] == pytest.approx(0.001)
+    assert s["id_switches_per_plant"] == 0.0
+
+
+def test_the_published_plants_cloud_scores_like_the_core_plants():
+    from weedseg_ros.core.plant_map import plants_cloud
+    from weedseg_ros.tools.plants import plants_from_cloud, published_drive
+
+    m = PlantMap(PlantMapConfig(voxel_size=0.01, link_distance=0.02, confirm_updates=1, update_period=0.0))
+    weed = disc(0.4, 0, 0.02)
+    frames, stamps, messages = [], [], []
+    for k in range(3):
+        plants = m.update(cloud(np.vstack([disc(0, 0, 0.06), weed]), np.r_[np.full(len(disc(0, 0, 0.06)), CROP),
+                                                                            np.full(len(weed), WEED)]), T0 + k * S)
+        frames.append(plants.copy())
+        stamps.append(T0 + k * S)
+        messages.append((T0 + k * S, plants_cloud(plants)))
+    back = plants_from_cloud(messages[-1][1])
+    assert np.array_equal(back["id"], frames[-1]["id"]) and np.array_equal(back["last_seen"], frames[-1]["last_seen"])
+    assert np.allclose(back["x"], frames[-1]["x"], atol=1e-6) and np.array_equal(back["treatable"], frames[-1]["treatable"])
+    classified = cloud(weed, WEED, gt_instance=np.full(len(weed), 2, np.uint16))
+    truth = SimulatedTruth(truth_table([(1, CROP, 0.0, 0.0, 0.06), (2, WEED, 0.4, 0.0, 0.02)]), np.array([T0, T0 + 10 * S]),
+                           np.zeros((2, 3)), np.zeros((2, 3)))
+    published = published_drive(messages[::-1], [classified] * 3, 0.05)  # arrival order does not matter
+    assert published.stamps == stamps and published.instance_points == {2: 3 * len(weed)}
+    core = MappedDrive(stamps, frames, np.zeros(0), {2: 3 * len(weed)}, 0.05, {})
+    got, expected = score_plants(published, truth), score_plants(core, truth)
+    assert got["treatable_weeds_found"] == expected["treatable_weeds_found"] == 1
+    for key, value in expected.items():
+        if key == "table":
+            assert [{**r, "error_m": pytest.approx(r["error_m"], abs=1e-6)} for r in value] == got[key]
+        else:
+            assert got[key] == (value if value is None else pytest.approx(value, abs=1e-6)), key

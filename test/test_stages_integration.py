@@ -9,15 +9,11 @@ import pytest
 
 from weedseg_ros.core.colourise import ColouriserConfig
 from weedseg_ros.core.integrator import IntegratorConfig
-from weedseg_ros.core.stages import (
-    ColourisationStage,
-    ColourisationWaitConfig,
-    IntegrationStage,
-    IntegrationWaitConfig,
-    OdometryConfig,
-    SyncConfig,
-)
+from weedseg_ros.core.stages.colourisation import ColourisationStage, ColourisationWaitConfig, SyncConfig
+from weedseg_ros.core.stages.integration import IntegrationStage, IntegrationWaitConfig
+from weedseg_ros.core.stages.odometry import OdometryConfig
 from weedseg_ros.core.transforms import make_transform, planar_transform, rotation_from_rpy
+from weedseg_ros.errors import InputRejected
 
 MS = 1_000_000
 S0 = 1_700_000_000 * 1_000_000_000
@@ -104,15 +100,18 @@ def test_six_dof_odometry_is_used_planar_and_reported() -> None:
     assert events.warnings == ["odometry_not_planar"]  # a property of the source: reported once, not per message
 
 
-def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on_a_clock_jump() -> None:
-    events = Events()
-
+def _colourisation_stage(events: Events) -> ColourisationStage:
     def unused(item):
         raise AssertionError("decode called")
 
-    stage = ColourisationStage(
+    return ColourisationStage(
         ColouriserConfig(), SyncConfig(), OdometryConfig(), ColourisationWaitConfig(), np.eye(4),
         decode_cloud=unused, decode_image=unused, decode_camera=unused, on_drop=events.drop, on_warning=events.warn)
+
+
+def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on_a_clock_jump() -> None:
+    events = Events()
+    stage = _colourisation_stage(events)
     for k in range(100):
         stage.add_odometry(S0 + k * 20 * MS, planar_transform(k * 0.02, 0.0, 0.0))
     stage.add_ground(S0, np.eye(4))
@@ -128,6 +127,16 @@ def test_the_colourisation_stage_forgets_old_odometry_and_counts_waiting_sets_on
         for index in range(3):
             stage._add(index, S0 + k * 100 * MS, object())
     assert events.warnings.count("clock_jump") == 1
+
+
+def test_the_colourisation_stage_refuses_an_input_older_than_its_stream() -> None:
+    events = Events()
+    stage = _colourisation_stage(events)
+    stage.add_cloud(S0 + 200 * MS, object())
+    stage.add_cloud(S0 + 200 * MS, object())  # an equal stamp is the approximate-time policy's to match
+    with pytest.raises(InputRejected) as refused:
+        stage.add_cloud(S0 + 100 * MS, object())
+    assert refused.value.reason == "out_of_order" and events.drops == [] and events.warnings == []
 
 
 def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_go_on() -> None:
@@ -153,7 +162,7 @@ def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_
 
 
 def test_exact_stamp_pairs_evict_per_stream():
-    from weedseg_ros.core.stages import ExactStampPairs
+    from weedseg_ros.core.stages.pairing import ExactStampPairs
 
     pairs = ExactStampPairs(capacity=2)
     assert pairs.add(1, 10, "image 10") == (None, (0, 0))
@@ -173,7 +182,7 @@ def test_classification_stage_applies_the_plant_vote_and_unknown_below():
     from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
     from weedseg_ros.core.model_file import TrainedModel
     from weedseg_ros.core.smoothing import SmoothingConfig
-    from weedseg_ros.core.stages import ClassificationConfig, ClassificationStage
+    from weedseg_ros.core.stages.classification import ClassificationConfig, ClassificationStage
 
     model = TrainedModel(KMeansClassifier(np.array([[0.0], [1.0], [2.0]]), np.array([SOIL, CROP, WEED])), ("f",))
     # A crop plant: 20 points 1 cm apart, three of which look like weed; and a separate weed 0.5 m away.

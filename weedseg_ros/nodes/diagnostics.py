@@ -17,6 +17,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, validate
 
 __all__ = ["DiagnosticsConfig", "NodeDiagnostics"]
@@ -26,7 +27,7 @@ __all__ = ["DiagnosticsConfig", "NodeDiagnostics"]
 class DiagnosticsConfig:
     """How a node reports on ``/diagnostics`` and in its log (parameters ``diagnostics.*``)."""
 
-    period: float = param(1.0, "period of the /diagnostics status [s]", min=0.05, max=60.0)
+    period: float = param(1.0, f"period of the {graph.topic('diagnostics')} status [s]", min=0.05, max=60.0)
     log_throttle: float = param(5.0, "minimum interval between two log lines of the same drop reason [s]", min=0.0, max=3600.0, advanced=True)
     stale_after: float = param(3.0, "an input silent for this long makes the status WARN [s]", min=0.1, max=3600.0, advanced=True)
 
@@ -88,7 +89,7 @@ class NodeDiagnostics:
         self._last_input: dict[str, float] = {}
         self._expected: list[str] = []
         self._loggers: dict[str, Any] = {}
-        self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+        self._publisher = node.create_publisher(DiagnosticArray, graph.topic("diagnostics"), QoSProfile(depth=10))
         self._group = MutuallyExclusiveCallbackGroup()
         self._timer = node.create_timer(config.period, self.publish, callback_group=self._group)
 

@@ -1,15 +1,15 @@
 """feature_extractor node: coloured cloud + its image -> the observed points with one FLOAT32 field per feature.
 
-Subscribes ``/weedseg/coloured`` (PointCloud2) and ``/weedseg/coloured/image`` (Image, restamped by the
-colouriser with the cloud's stamp) and pairs them by exact stamp in a small keyed buffer
-(``pairing_capacity`` per stream).  The model file ``model_path`` (required) owns the feature settings: the
-features are computed by ``core.features.FeatureExtractor`` with the ``FeatureConfig`` and colour reference
-(histogram matching) the model was trained with, so they are the model's by construction; a model file that
-records no feature settings ends the node at start-up.  When the model's groups need no image (``range``
-only, or ``colour`` from the cloud's rgb without histogram matching) the image is not subscribed at all.
-Publishes ``/weedseg/features`` (same frame and stamp as the input cloud) and,
-latched, ``/weedseg/features/description`` (std_msgs/String, JSON: feature names, parameters and colour
-reference digest), which the classifier checks against its model.  Only the points this frame's image
+Inputs and outputs: ``weedseg_ros.graph`` (node ``feature_extractor``).  Subscribes the coloured cloud
+(PointCloud2) and the coloured image (Image, restamped by the colouriser with the cloud's stamp) and pairs them
+by exact stamp in a small keyed buffer (``pairing_capacity`` per stream).  The model file ``model_path``
+(required) owns the feature settings: the features are computed by ``core.features.FeatureExtractor`` with the
+``FeatureConfig`` and colour reference (histogram matching) the model was trained with, so they are the model's
+by construction; a model file that records no feature settings ends the node at start-up.  When the model's
+groups need no image (``range`` only, or ``colour`` from the cloud's rgb without histogram matching) the image
+is not subscribed at all.  Publishes the feature cloud (same frame and stamp as the input cloud) and,
+latched, the feature description (std_msgs/String, JSON: feature names, parameters and colour reference
+digest), which the classifier checks against its model.  Only the points this frame's image
 observes (``core.stages.FeatureStage``, ``core.point_state.ObservationTracker``: parameters
 ``observation.*``) are featured and published, every field kept: each frame costs the points its image
 observes, while the k-NN neighbourhoods use the whole coloured buffer.
@@ -25,19 +25,19 @@ from typing import Any
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
 from weedseg_ros.core.model_file import feature_fingerprint, load_model, model_feature_config
-from weedseg_ros.core.point_state import ObservationConfig
-from weedseg_ros.core.stages import ExactStampPairs, FeatureStage
+from weedseg_ros.core.stages.colourisation import CLOUD, IMAGE
+from weedseg_ros.core.stages.features import FeatureStage
+from weedseg_ros.core.stages.pairing import ExactStampPairs
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.image import image_to_rgb
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
-from weedseg_ros.nodes.node import TOPIC_FEATURE_DESCRIPTION, WeedsegNode, header_stamp_ns, latched_qos
-from weedseg_ros.nodes.parameters import declare_config
+from weedseg_ros.nodes import ports
+from weedseg_ros.nodes.node import WeedsegNode, header_stamp_ns
 from weedseg_ros.nodes.run import run_node
-
-CLOUD, IMAGE = 0, 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,28 +58,29 @@ class FeatureExtractorNodeConfig:
 class FeatureExtractorNode(WeedsegNode):
     """Computes per-point range, colour and texture features."""
 
+    spec = graph.node("feature_extractor")
     #: the feature settings are the model file's: given as parameters they are for the training tools only
     TRAINING_ONLY = frozenset(f.name for f in dataclasses.fields(FeatureConfig))
 
-    def __init__(self, *, node_name: str = "feature_extractor", **node_kwargs: Any) -> None:
+    def __init__(self, *, node_name: str = spec.name, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = declare_config(self, FeatureExtractorNodeConfig)
+        configs = ports.declare_configs(self)
+        self.config = configs["node"]
         model = load_model(self.config.model_path)
         self.feature_config = model_feature_config(model)
         colour_reference = model.colour_reference
         self.extractor = FeatureExtractor(self.feature_config, colour_reference)
-        self.stage = FeatureStage(self.extractor, declare_config(self, ObservationConfig, "observation."),
-                                  on_warning=self.diagnostics.event)
+        self.stage = FeatureStage(self.extractor, configs["observation"], on_warning=self.diagnostics.event)
         self.needs_image = self.stage.needs_image
         self.pairs = ExactStampPairs(self.config.pairing_capacity)
-        self.pub_features = self.create_publisher(PointCloud2, "weedseg/features", self.output_qos())
+        self.pub_features = ports.publisher(self, "features")
         # What these features are (names, parameters, colour reference), latched for the classifier to check.
-        self.pub_description = self.create_publisher(String, TOPIC_FEATURE_DESCRIPTION, latched_qos())
+        self.pub_description = ports.publisher(self, "feature_description")
         description = feature_fingerprint(self.extractor.feature_names, self.feature_config, colour_reference)
         self.pub_description.publish(String(data=json.dumps(description, sort_keys=True)))
-        self.subscribe(PointCloud2, "weedseg/coloured", self.on_cloud, self.output_qos(), heavy=True)
+        ports.subscribe(self, "coloured", self.on_cloud)
         if self.needs_image:
-            self.subscribe(Image, "weedseg/coloured/image", self.on_image, self.output_qos(), heavy=True)
+            ports.subscribe(self, "coloured_image", self.on_image)
         self.get_logger().info(f"{len(self.extractor.feature_names)} features: groups {list(self.extractor.groups)}")
 
     def queue_lengths(self) -> dict[str, int]:

@@ -17,8 +17,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
+from weedseg_ros import graph
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.stages import drop_reason
+from weedseg_ros.core.stages.reports import drop_reason
 from weedseg_ros.core.transforms import require_frame
 from weedseg_ros.errors import ConfigError, StampError, WeedsegError
 from weedseg_ros.msgs.geometry import odometry_to_matrix
@@ -27,7 +28,7 @@ from weedseg_ros.nodes.diagnostics import DiagnosticsConfig, NodeDiagnostics
 from weedseg_ros.nodes.parameters import declare_config
 
 __all__ = ["QosConfig", "FramesConfig", "CALIBRATION", "WeedsegNode", "reliability_profile", "header_stamp_ns",
-           "TOPIC_FEATURE_DESCRIPTION", "latched_qos"]
+           "latched_qos"]
 
 
 _RELIABILITY = ("best_effort", "reliable")
@@ -102,10 +103,6 @@ def header_stamp_ns(msg: Any, what: str = "message") -> int:
     if stamp <= 0:
         raise StampError(f"{what} has a zero stamp (the driver does not set header.stamp)")
     return stamp
-
-
-#: Latched JSON description of the features the extractor computes (core.model_file.feature_fingerprint).
-TOPIC_FEATURE_DESCRIPTION = "weedseg/features/description"
 
 
 def latched_qos() -> QoSProfile:
@@ -272,5 +269,5 @@ class WeedsegNode(Node):
     def log_ready(self) -> None:
         """One start-up line with the (remapped) topics, so a wrong remap shows at once."""
         inputs = sorted({s.topic_name for s in self.subscriptions})
-        outputs = sorted({p.topic_name for p in self.publishers} - {"/rosout", "/parameter_events", "/diagnostics"})
+        outputs = sorted({p.topic_name for p in self.publishers} - {"/rosout", "/parameter_events", graph.topic("diagnostics")})
         self.get_logger().info(f"ready: subscribed to {', '.join(inputs)}; publishing {', '.join(outputs)}")

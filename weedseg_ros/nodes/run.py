@@ -16,6 +16,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import uninstall_signal_handlers
 
+from weedseg_ros import graph
 from weedseg_ros.dds import use_package_dds_profile
 from weedseg_ros.errors import ConfigError, WeedsegError
 from weedseg_ros.nodes.node import WeedsegNode
@@ -26,7 +27,7 @@ __all__ = ["run_node", "run_nodes", "spin_until_stopped"]
 
 _EPILOG = (
     "ROS arguments follow --ros-args, e.g. --ros-args --params-file config/weedseg.yaml "
-    "-p name:=value -r lidar/points:=/velodyne_points (remap the relative names: they also hold in a "
+    f"-p name:=value -r {graph.topic('lidar_points')}:=/velodyne_points (remap the relative names: they also hold in a "
     "namespace); every parameter, its range and default is in config/weedseg.yaml."
 )
 

@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from weedseg_ros.errors import WeedsegError
+from weedseg_ros.graph import absolute, input_subscribers
 
 __all__ = ["add_arguments", "run", "main", "ClassifiedCollector"]
 
@@ -121,6 +122,7 @@ class ClassifiedCollector:
     """Keeps what a manipulator controller gets on /weedseg/classified (plus the overlay and diagnostics)."""
 
     clouds: list[tuple[int, float, np.ndarray]] = field(default_factory=list)  # (stamp_ns, received wall, cloud)
+    plants: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (stamp_ns, /weedseg/plants rows)
     last_overlay: np.ndarray | None = None
     diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
     frame_ids: set[str] = field(default_factory=set)
@@ -134,6 +136,14 @@ class ClassifiedCollector:
         with self.lock:
             self.clouds.append((stamp_to_ns(msg.header.stamp), time.monotonic(), cloud))
             self.frame_ids.add(msg.header.frame_id)
+
+    def on_plants(self, msg: Any) -> None:
+        from weedseg_ros.msgs.pointcloud2 import cloud_to_array
+        from weedseg_ros.msgs.time import stamp_to_ns
+
+        rows = np.array(cloud_to_array(msg), copy=True)
+        with self.lock:
+            self.plants.append((stamp_to_ns(msg.header.stamp), rows))
 
     def on_overlay(self, msg: Any) -> None:
         from weedseg_ros.msgs.image import image_to_rgb
@@ -153,10 +163,11 @@ def _subscribe(node: Any, collector: ClassifiedCollector, overlay: bool = True) 
     from sensor_msgs.msg import Image, PointCloud2
 
     reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-    node.create_subscription(PointCloud2, "/weedseg/classified", collector.on_classified, reliable)
+    node.create_subscription(PointCloud2, absolute("classified"), collector.on_classified, reliable)
+    node.create_subscription(PointCloud2, absolute("plants"), collector.on_plants, reliable)
     if overlay:  # the classifier draws it only while someone subscribes
-        node.create_subscription(Image, "/weedseg/overlay", collector.on_overlay, QoSProfile(depth=5))
-    node.create_subscription(DiagnosticArray, "/diagnostics", collector.on_diagnostics, QoSProfile(depth=50))
+        node.create_subscription(Image, absolute("overlay"), collector.on_overlay, QoSProfile(depth=5))
+    node.create_subscription(DiagnosticArray, absolute("diagnostics"), collector.on_diagnostics, QoSProfile(depth=50))
 
 
 def process_usage(pid: int) -> tuple[float, float]:
@@ -182,7 +193,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
     from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES, NodeProcesses
     from weedseg_ros.tools.replay import ReplayOptions, Replayer
@@ -220,7 +231,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     try:
         nodes.start()
         nodes.wait_ready(node, timeout_s=90.0)
-        lidar_topic = "/scan" if args.sensor == "linescan" else "/lidar/points"
+        lidar_topic = absolute("scan" if args.sensor == "linescan" else "lidar_points")
 
         with BagReader(test_bag) as reader:
             # Clouds carry their scan's header stamp; the replay reports the recording's log time.
@@ -231,10 +242,10 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
                 published[scan_stamp[message.stamp_ns]] = time.monotonic()
 
         with BagReader(test_bag) as reader:
-            inputs = tuple(t for t in (lidar_topic, "/imu", "/odom", "/camera/image_raw", "/camera/camera_info")
+            inputs = tuple(t for t in (lidar_topic, *(absolute(k) for k in ("imu", "odom", "image", "camera_info")))
                            if t in reader.topics)
-            # /odom feeds both the scan integrator and the colouriser: wait for both to match.
-            wait_topics = {t: 2 if t == "/odom" else 1 for t in inputs}
+            # an input several nodes subscribe (odometry): wait for every one of them to match
+            wait_topics = {t: input_subscribers()[t] for t in inputs}
             options = ReplayOptions(rate=replay_rate(args), wait_for_subscribers_s=30.0, topics=inputs,
                                     wait_topics=wait_topics)
             replayer = Replayer(node, reader, options)
@@ -368,12 +379,13 @@ def roll_pitch_source(params: Any, recorded_topics: Any) -> str:
     node = params.node("pose_corrector")
     mode, sensor = str(node.get("imu_mode", "none")), str(node.get("sensor", "cloud3d"))
     fit = "the ground line in the scan plane" if sensor == "linescan" else "the ground plane fit"
-    if mode != "none" and "/imu" in recorded_topics:
+    imu = absolute("imu")
+    if mode != "none" and imu in recorded_topics:
         how = "replacing" if mode == "replace" else f"fused (IMU weight {node.get('imu_weight')}) with"
-        return f"the IMU (/imu, imu_mode {mode}: {how} {fit}'s; height z from {fit})"
+        return f"the IMU ({imu}, imu_mode {mode}: {how} {fit}'s; height z from {fit})"
     limit = (" (without an IMU the chassis roll on a rough field is a known geometric limit: one line a metre ahead "
              "does not see the roll the wheels set)" if sensor == "linescan" else "")
-    missing = f" (imu_mode {mode}, but the recording has no /imu)" if mode != "none" else ""
+    missing = f" (imu_mode {mode}, but the recording has no {imu})" if mode != "none" else ""
     return f"{fit}{missing}{limit}"
 
 
@@ -412,6 +424,38 @@ def paper_000_section(facts: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
+def plant_scores(collector: ClassifiedCollector, params: Any, test_bag: Path) -> dict[str, Any] | None:
+    """The plant-level figures (:func:`weedseg_ros.tools.plants.score_plants`) of what the plant mapper published
+    on /weedseg/plants over DDS; None when nothing arrived."""
+    from weedseg_ros.core.plant_map import PlantMapConfig
+    from weedseg_ros.tools.plants import published_drive, score_plants, simulated_truth
+
+    if not collector.plants:
+        return None
+    radius = params.config("plant_mapper", PlantMapConfig).crop_protection_radius
+    drive = published_drive(collector.plants, [cloud for _, _, cloud in collector.clouds], radius)
+    return score_plants(drive, simulated_truth(test_bag))
+
+
+def plants_section(score: dict[str, Any] | None) -> list[str]:
+    """The report's plant-level section (figures and the per-plant table)."""
+    if score is None:
+        return ["## Plants and weed targets", "", f"(no {absolute('plants')} message arrived)", ""]
+    lines = [f"## Plants and weed targets (what {absolute('plants')} published over DDS)", "",
+             f"- treatable weed plants found (a target within 3 cm of the true centre): {score['treatable_weeds_found']}/"
+             f"{score['treatable_weeds']} ({_percent(score['treatable_found_rate'])}); median target error "
+             f"{_fmt(score['target_error_median_m'])} m",
+             f"- false strikes (targets on no weed): {score['false_strikes']}/{score['targets']} "
+             f"({_percent(score['false_strike_rate'])}); crop plants with a target in their protection radius: "
+             f"{score['crop_plants_hit']}/{score['crop_plants']} ({_percent(score['crop_hit_rate'])})",
+             f"- id switches per plant: {_fmt(score['id_switches_per_plant'])}; all weeds (touching crop included) with a "
+             f"weed plant reported: {score['weeds_found_any']}/{score['weeds_seen']}", "",
+             "| gt id | class | x | y | radius | treatable (truth) | ids | target | error [m] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['gt_id']} | {r['class']} | {r['x']:.3f} | {r['y']:.3f} | {r['radius']:.3f} | {r['treatable_truth']} | "
+              f"{r['ids']} | {r['target']} | {_fmt(r['error_m'])} |" for r in score["table"]]
+    return lines + [""]
+
+
 def write_report(out: Path, facts: dict[str, Any]) -> Path:
     """The demo's Markdown report."""
     from weedseg_ros.tools.evaluate import confusion_markdown
@@ -426,7 +470,7 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
         f"on the test drive (the pose stage offline): roll {facts['pose_rms']['roll_deg']:.2f} deg, pitch "
         f"{facts['pose_rms']['pitch_deg']:.2f} deg, z {facts['pose_rms']['z_cm']:.2f} cm.",
         "", "## Held-out test drive, through the node processes over DDS", "",
-        f"- classified clouds received on /weedseg/classified: {facts['clouds_received']} "
+        f"- classified clouds received on {absolute('classified')}: {facts['clouds_received']} "
         f"(scans replayed: {facts['scans_replayed']}, frame {', '.join(sorted(facts['frame_ids']))})",
         f"- points scored (visible, with ground truth soil/crop/weed): {m['n_evaluated']}",
         f"- **accuracy: {_fmt(m['accuracy'])}**, MCC {_fmt(m['mcc'])}",
@@ -456,7 +500,8 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
     for name in sorted(facts["node_diagnostics"], key=lambda n: order.index(n) if n in order else 99):
         row = facts["node_diagnostics"][name]
         lines.append(f"| {name} | {row['mean_ms']} | {row['max_ms']} | {row['published']} | {row['drops']} |")
-    lines += ["", "## Model", "",
+    lines += [""] + plants_section(facts.get("plants"))
+    lines += ["## Model", "",
               f"- SVM (RBF, one-vs-one), {facts['n_features']} features; grid {facts['grid']} "
               f"({facts['cv']}-fold CV when it has several points); C, gamma {facts['best_params']}; "
               f"class weights {facts['class_weight']}; labels smoothed over plant objects (smoothing.*)",
@@ -519,7 +564,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[demo] warning: node exit codes {bad_exits}; logs in {out / 'logs'}", file=sys.stderr)
 
     print("[demo] 4/4 scoring and report ...", flush=True)
-    from weedseg_ros.bag import BagReader
+    from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.tools.gt_checks import ScanGroundTruth, ground_pose_errors
     from weedseg_ros.tools.runner import OfflineGraph
 
@@ -527,6 +572,7 @@ def run(args: argparse.Namespace) -> int:
     test_params = GraphParameters.from_files(recording_param_files(bags["test"], REPO_CONFIG))
     with BagReader(bags["test"]) as reader:
         source = roll_pitch_source(test_params, reader.topics)
+    plants = plant_scores(collector, test_params, bags["test"])
     pose_errors = ground_pose_errors(bags["test"], OfflineGraph(test_params, extract_features=False))
     pose_rms = dict(zip(("roll_deg", "pitch_deg", "z_cm"), (np.sqrt(np.mean(pose_errors ** 2, axis=0))
                                                              * (180.0 / np.pi, 180.0 / np.pi, 100.0)).tolist()))
@@ -549,7 +595,7 @@ def run(args: argparse.Namespace) -> int:
         "grid": args.grid, "cv": args.cv, "best_params": summary.get("best_params"),
         "class_weight": args.class_weight,
         "n_train": summary.get("n_train"), "sv_fraction": summary.get("support_vector_fraction"),
-        "feature_groups": feature_groups, "plots": plots, "wall_s": time.monotonic() - started,
+        "feature_groups": feature_groups, "plots": plots, "wall_s": time.monotonic() - started, "plants": plants,
     }
     report = write_report(out, facts)
     m = online["metrics"]
@@ -559,12 +605,17 @@ def run(args: argparse.Namespace) -> int:
         "support_vector_fraction": facts["sv_fraction"], "roll_pitch_source": source, "pose_rms": pose_rms,
         "per_return": {k: online["per_return"][k] for k in ("accuracy", "mcc", "crop_to_weed_rate", "n_evaluated")}
         if online["per_return"] else None,
-        "scans_replayed": len(graph["published"]), "latency": facts["latency"], "wall_s": facts["wall_s"]}, indent=2))
+        "scans_replayed": len(graph["published"]), "latency": facts["latency"], "wall_s": facts["wall_s"],
+        "plants": {k: v for k, v in plants.items() if k != "table"} if plants else None}, indent=2))
     lat = facts["latency"]
     print(f"[demo] accuracy {m['accuracy']:.4f}  MCC {m['mcc']:.4f}  crop->weed {_fmt(m['crop_to_weed_rate'])}  "
           f"(offline {offline_accuracy:.4f}); {len(collector.clouds)} classified clouds of {len(graph['published'])} "
           f"scans; latency p50 {1e3 * lat.get('median_s', float('nan')):.0f} ms p95 "
           f"{1e3 * lat.get('p95_s', float('nan')):.0f} ms; wall {facts['wall_s']:.0f} s")
+    if plants:
+        print(f"[demo] plants ({absolute('plants')}): treatable weeds found {plants['treatable_weeds_found']}/"
+              f"{plants['treatable_weeds']}, false strikes {plants['false_strikes']}/{plants['targets']}, crop plants hit "
+              f"{plants['crop_plants_hit']}/{plants['crop_plants']}, id switches per plant {_fmt(plants['id_switches_per_plant'])}")
     print(f"[demo] report: {report}")
     return 0
 
