@@ -312,7 +312,8 @@ def test_colour_features_use_the_matched_colours_and_the_image_when_rgb_is_absen
     uv = np.column_stack([rng.uniform(0, 79, 300), rng.uniform(0, 59, 300)])
     pixel_rgb = image[np.floor(uv[:, 1] + 0.5).astype(int), np.floor(uv[:, 0] + 0.5).astype(int)]
     cloud = _cloud(rng.uniform(0, 1, (300, 3)), rgb=pixel_rgb, uv=uv)
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",)), colour_reference=reference)
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="histogram"),
+                                 colour_reference=reference)
     from_field = extractor.feature_matrix(cloud, image)
     lut = histogram_matching_lut(image, reference)
     matched = np.stack([lut[c][pixel_rgb[:, c]] for c in range(3)], axis=1)

@@ -204,7 +204,7 @@ def test_train_model_bundles_and_round_trips_through_the_model_file(tmp_path, ki
     model = train_model(table, table.gt_label, kind, grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0,
                         random_state=0)
     assert model.feature_names == NAMES
-    assert model.feature_config["groups"] == ["range"]
+    assert model.feature_config["groups"] == ["range", "colour", "gray"]  # the groups of its feature names
     assert model.metadata["training"]["kind"] == kind and model.metadata["training"]["n_frames"] == 4
     loaded = load_model(save_model(tmp_path / f"{kind}.npz", model))
     X_test, y_test = _blobs(rng, 1000)

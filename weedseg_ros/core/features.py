@@ -11,8 +11,9 @@ Groups (paper 000 section 2.3, paper 001 section IV-C):
   and curvature ``sigma = l0 / (l0 + l1 + l2)`` of the neighbourhood covariance (paper 001 eq. 4-5);
   lidar intensity.  (Neighbours along a single scan line are collinear: their normal is undefined and
   ``|n_z|`` arbitrary -- compute range features on the integrated cloud, where lines overlap.)
-* ``colour`` -- after histogram matching of the image to a reference histogram (computed from the
-  training images and stored with the model): chromaticities ``r, g, b = R/(R+G+B), ...`` (1/3 each for a
+* ``colour`` -- after normalising the image's colours against a reference histogram (computed from the
+  training images and stored with the model; ``normalisation`` says how, see :mod:`weedseg_ros.core.illumination`:
+  a soil white balance by default): chromaticities ``r, g, b = R/(R+G+B), ...`` (1/3 each for a
   black pixel), ``ExG = 2g - r - b``, ``TGI = G - 0.39 R - 0.61 B`` and ``VARI = (G - R) / (G + R - B)``
   on channels scaled to [0, 1].  VARI guard: where ``|G + R - B| < vari_min_denominator`` VARI is 0 (no
   usable signal), elsewhere it is clipped to ``+-vari_limit`` (near-zero denominators explode).
@@ -50,6 +51,7 @@ import scipy.fft
 from weedseg_ros.core.cloud import with_fields, xyz
 from weedseg_ros.core.colour import unpack_rgb
 from weedseg_ros.core.config import param, validate
+from weedseg_ros.core.illumination import NORMALISATIONS, matching_lut, normalisation_lut, reference_histogram
 from weedseg_ros.core.neighbours import NeighbourIndex
 from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
 
@@ -113,7 +115,7 @@ class FeatureConfig:
     gray_window: int = param(15, "window of gray mean/variance [px, odd]", min=3, max=127)
     hog_window: int = param(15, "window of the orientation histogram [px, odd]", min=3, max=127)
     hog_bins: int = param(8, "orientation bins over [0, pi)", min=2, max=36)
-    fourier_window: int = param(16, "patch size of the Fourier histogram [px]", min=4, max=64)
+    fourier_window: int = param(16, "patch size of the Fourier histogram [px]", min=4, max=256)
     fourier_bins: int = param(6, "radial frequency rings of the Fourier histogram", min=1, max=32)
     laws_window: int = param(15, "window of Laws' texture energy (and of its mean removal) [px, odd]", min=5, max=127)
     laws_masks: tuple = param(
@@ -123,7 +125,13 @@ class FeatureConfig:
     lbp_window: int = param(15, "window of the LBP histogram [px, odd]", min=3, max=127)
     lbp_radius: float = param(1.0, "LBP circle radius [px]", min=1.0, max=8.0)
     lbp_points: int = param(8, "LBP sampling points on the circle (P+2 uniform codes)", min=4, max=24)
-    histogram_matching: bool = param(True, "match each image's histogram to the model's colour reference")
+    histogram_matching: bool = param(
+        True, "normalise each image's colours against the model's colour reference (how: normalisation); "
+        "false = images as they are")
+    normalisation: str = param(
+        "soil_balance", "colour normalisation: soil_balance (white balance on the soil pixels), soil_histogram "
+        "(the soil pixels' histogram matched to the reference soil's) or histogram (the whole image's histogram "
+        "matched: shifts the plants' colours with their cover)", choices=NORMALISATIONS)
     vari_min_denominator: float = param(
         0.02, "VARI is 0 where |G + R - B| (channels in [0, 1]) is below this", min=1e-6, max=1.0
     )
@@ -182,6 +190,8 @@ def feature_config_from_dict(values: Mapping[str, Any]) -> FeatureConfig:
     unknown = sorted(set(values) - known)
     if unknown:
         raise ConfigError(f"unknown FeatureConfig field(s) {unknown}")
+    if "normalisation" not in values:  # recorded before there was a choice: whole-image histogram matching
+        values = dict(values, normalisation="histogram")
     return FeatureConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
@@ -222,13 +232,8 @@ def histogram_matching_lut(image: np.ndarray, reference: np.ndarray) -> np.ndarr
     Classic CDF matching: value v goes to the smallest reference value whose CDF reaches CDF_image(v).
     """
     image = _check_rgb_image(image)
-    ref_cdf = np.cumsum(_check_reference(reference), axis=1)
-    lut = np.empty((3, 256), np.uint8)
-    for c in range(3):
-        hist = np.bincount(image[..., c].reshape(-1), minlength=256).astype(np.float64)
-        src_cdf = np.cumsum(hist) / hist.sum()
-        lut[c] = np.clip(np.searchsorted(ref_cdf[c], src_cdf - 1e-12, side="left"), 0, 255)
-    return lut
+    counts = np.stack([np.bincount(image[..., c].reshape(-1), minlength=256) for c in range(3)]).astype(np.float64)
+    return matching_lut(counts, _check_reference(reference))
 
 
 def colour_features(rgb: np.ndarray, vari_min_denominator: float, vari_limit: float) -> np.ndarray:
@@ -678,9 +683,9 @@ def features_from_cloud(cloud: np.ndarray, names: Iterable[str]) -> np.ndarray:
 class FeatureExtractor:
     """Computes the configured feature groups for a coloured, levelled cloud and its RGB image.
 
-    ``colour_reference`` is the (3, 256) histogram the images are matched to (from
-    :meth:`compute_colour_reference` on the training images, stored in the model file).  Without a reference,
-    or with ``histogram_matching`` off, images are used as they are.  Not thread-safe (it keeps the texture
+    ``colour_reference`` is the (3, 256) histogram the images are normalised against (from
+    :meth:`compute_colour_reference` on the training images with the config's ``normalisation``, stored in the
+    model file).  Without a reference, or with ``histogram_matching`` off, images are used as they are.  Not thread-safe (it keeps the texture
     work arrays from one image to the next): one extractor per thread.
     """
 
@@ -692,9 +697,11 @@ class FeatureExtractor:
         self._workspace = _Workspace()  # the texture maps' memory, kept from frame to frame
 
     @staticmethod
-    def compute_colour_reference(images: Iterable[np.ndarray]) -> np.ndarray:
-        """The (3, 256) reference histogram over the training images (see :func:`colour_histogram`)."""
-        return colour_histogram(images)
+    def compute_colour_reference(images: Iterable[np.ndarray], normalisation: str = "histogram") -> np.ndarray:
+        """The (3, 256) reference histogram of ``normalisation`` over the training images (whole images for
+        ``histogram``, their soil pixels for the soil methods: :func:`~weedseg_ros.core.illumination.
+        reference_histogram`)."""
+        return reference_histogram(images, normalisation)
 
     @property
     def feature_names(self) -> tuple[str, ...]:
@@ -756,7 +763,7 @@ class FeatureExtractor:
         if image is None and (needs_texture or ("colour" in self._groups and self.matching_active)):
             raise ImageFormatError("texture features and histogram-matched colour need the RGB image")
         if image is not None and self.matching_active:
-            lut = histogram_matching_lut(image, self.colour_reference)
+            lut = normalisation_lut(image, self.colour_reference, self.config.normalisation)
             image = np.stack([lut[c][image[..., c]] for c in range(3)], axis=2)
         else:
             lut = None

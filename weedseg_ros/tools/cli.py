@@ -23,6 +23,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run-offline": ("weedseg_ros.tools.runner", "run the node graph's core objects over a recording, no DDS"),
     "train": ("weedseg_ros.tools.train", "train an SVM / GMM / K-means model from recordings"),
     "evaluate": ("weedseg_ros.tools.evaluate", "evaluate a model on a recording and write a report"),
+    "train-images": ("weedseg_ros.tools.train_images", "train a model on an annotated image folder"),
+    "evaluate-images": ("weedseg_ros.tools.evaluate_images", "evaluate a model on an annotated image folder"),
     "export-map": ("weedseg_ros.tools.export_map", "the fused field map of a recording as PLY, PCD and a top view"),
     "select-features": ("weedseg_ros.tools.select_features", "iterative feature-group selection (paper 000)"),
     "demo": ("weedseg_ros.tools.demo", "simulate, train, run the five nodes over DDS and report"),

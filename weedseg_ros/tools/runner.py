@@ -504,7 +504,7 @@ def load_feature_table(
         images = (img for bag in bags for img in recording_images(
             bag, every=5, transport=params[bag].config("colouriser", ImageInputConfig).image_transport, namespace=namespace,
             remap=remap))
-        colour_reference = FeatureExtractor.compute_colour_reference(images)
+        colour_reference = FeatureExtractor.compute_colour_reference(images, feature_config.normalisation)
     feature_names = FeatureExtractor(feature_config, colour_reference).feature_names
     rng = np.random.default_rng(random_state)
     tables = []

@@ -16,6 +16,7 @@ import dataclasses
 import sys
 from typing import Sequence
 
+from weedseg_ros.errors import ConfigError
 from weedseg_ros.sim.config import PRESETS, sim_config
 
 __all__ = ["add_arguments", "run", "main"]
@@ -28,7 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="duration of the drive [s] (default 20)")
     parser.add_argument("--seed", type=int, default=1, help="field seed: which plants and weeds (default 1)")
     parser.add_argument("--day", type=int, default=1, help="day: which illumination (default 1)")
-    parser.add_argument("--out", required=True, help="output recording directory (must not exist)")
+    parser.add_argument("--out", default=None, help="output recording directory (must not exist)")
+    parser.add_argument("--export-images", default=None, metavar="DIR",
+                        help="write the camera frames and their label masks as an annotated image folder "
+                             "(images/, annotations/, masks/, train_test_split.yaml: first half train) instead of "
+                             "or besides the recording")
+    parser.add_argument("--export-every", type=int, default=1, metavar="N", help="export every N-th camera frame")
     parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="rosbag2 storage")
     colour = parser.add_mutually_exclusive_group()
     colour.add_argument("--bayer", dest="bayer", action="store_true", default=True, help="raw bayer_rggb8 images (default)")
@@ -65,6 +71,15 @@ def run(args: argparse.Namespace) -> int:
         camera=dataclasses.replace(config.camera, **camera_changes),
         vlp16=dataclasses.replace(config.vlp16, organized=bool(args.organized)),
     )
+    if args.out is None and args.export_images is None:
+        raise ConfigError("give --out (a recording) and/or --export-images (an image folder)")
+    if args.export_images is not None:
+        from weedseg_ros.sim.image_export import export_image_dataset  # noqa: PLC0415
+
+        ids = export_image_dataset(config, args.export_images, every=args.export_every)
+        print(f"wrote {len(ids)} annotated frames to {args.export_images}")
+    if args.out is None:
+        return 0
     summary = simulate_recording(config, args.out, storage=args.storage, progress=args.progress, workers=args.workers)
     counts = ", ".join(f"{topic} {count}" for topic, count in sorted(summary.message_counts.items()))
     print(f"wrote {summary.bag_dir} ({summary.storage}, {summary.seconds:g} s simulated in "

@@ -30,6 +30,7 @@ import numpy as np
 from weedseg_ros.core.autolabel import GMM_PROBABILITY_THRESHOLD, auto_labels
 from weedseg_ros.core.classifier import Classifier, GmmClassifier, KMeansClassifier, SvmClassifier
 from weedseg_ros.core.features import (
+    ALL_GROUPS,
     FeatureConfig,
     colour_features,
     feature_config_from_dict,
@@ -135,7 +136,10 @@ class FeatureTable:
         if missing:
             raise TrainingDataError(f"table has no feature column(s) {missing}")
         index = [self.feature_names.index(n) for n in names]
-        return dataclasses.replace(self, X=self.X[:, index], feature_names=tuple(names))
+        config = self.feature_config
+        if config is not None and names:
+            config = dataclasses.replace(config, groups=feature_groups(names))
+        return dataclasses.replace(self, X=self.X[:, index], feature_names=tuple(names), feature_config=config)
 
     def group_names(self, groups: Sequence[str]) -> tuple[str, ...]:
         """Feature names of the given groups (``range``, ``colour``, ``gray``, ...), in table order."""
@@ -288,13 +292,30 @@ def track_blocks(xyz: np.ndarray, block: float) -> np.ndarray:
     return np.floor(along / block).astype(np.int64)
 
 
-def cv_groups(table: FeatureTable, labels: np.ndarray, folds: int, block: float) -> tuple[np.ndarray | None, str]:
-    """Groups for the SVM's cross-validation and how they were made: ``track`` blocks (see
-    :func:`track_blocks`) when every class lies in at least ``folds`` of them, else blocks of 20 frames (twice an
-    integrated cloud's length), else none ("rows": the folds then split rows and the CV score is optimistic)."""
+def feature_groups(names: Sequence[str]) -> tuple[str, ...]:
+    """The groups of feature names ``f_<group>_<name>``, in the canonical order of ``ALL_GROUPS``."""
+    present = {feature_group(n) for n in names}
+    return tuple(g for g in ALL_GROUPS if g in present)
+
+
+CV_GROUPINGS = ("track", "image")
+
+
+def cv_groups(table: FeatureTable, labels: np.ndarray, folds: int, block: float,
+              by: str = "track") -> tuple[np.ndarray | None, str]:
+    """Groups for the SVM's cross-validation and how they were made.
+
+    ``by="track"`` (clouds): ``track`` blocks (see :func:`track_blocks`) when every class lies in at least
+    ``folds`` of them, else blocks of 20 frames (twice an integrated cloud's length).  ``by="image"`` (image
+    datasets, one frame per image, no track): each image is a group.  Else none ("rows": the folds then split
+    rows and the CV score is optimistic)."""
+    if by not in CV_GROUPINGS:
+        raise ConfigError(f"cross-validation grouping {by!r} is not one of {CV_GROUPINGS}")
     trainable = trainable_mask(table.X, labels)
     y = np.asarray(labels)[trainable]
-    for how, groups in (("track", track_blocks(table.xyz, block)), ("frames", np.asarray(table.frame) // 20)):
+    candidates = ((("image", np.asarray(table.frame)),) if by == "image" else
+                  (("track", track_blocks(table.xyz, block)), ("frames", np.asarray(table.frame) // 20)))
+    for how, groups in candidates:
         kept = groups[trainable]
         if y.size and all(np.unique(kept[y == c]).size >= folds for c in np.unique(y)):
             return groups, how
@@ -369,6 +390,28 @@ def _class_weight(value: str | Mapping[int, float]) -> str | dict[int, float]:
     return value if isinstance(value, str) else {int(k): float(v) for k, v in value.items()}
 
 
+def _best_point(scores: Mapping[tuple[float, float], float]) -> tuple[tuple[float, float], float]:
+    """The (C, gamma) of the highest finite score (ties: the smallest C, then gamma) and that score (NaN if none)."""
+    finite = {k: v for k, v in scores.items() if np.isfinite(v)}
+    if not finite:
+        return min(scores), float("nan")
+    top = max(finite.values())
+    point = min(k for k, v in finite.items() if v == top)
+    return point, top
+
+
+def _beyond_edge(axis: Sequence[float], value: float, score_at: Any) -> float | None:
+    """The next value beyond ``axis``'s edge (geometric step of the last two) if ``value`` is on that edge and
+    scores strictly better than its inner neighbour (``score_at(v)``: the score at axis value v, the other
+    parameter held), else None: a plateau reaching the edge is not followed."""
+    if len(axis) < 2 or value not in (axis[0], axis[-1]):
+        return None
+    edge, inner = (axis[0], axis[1]) if value == axis[0] else (axis[-1], axis[-2])
+    if not score_at(edge) > score_at(inner):
+        return None
+    return float(edge * edge / inner)
+
+
 def train_svm(
     X: np.ndarray,
     y: np.ndarray,
@@ -381,8 +424,13 @@ def train_svm(
     n_jobs: int | None = None,
     class_weight: str | Mapping[int, float] = "balanced",
     groups: np.ndarray | None = None,
+    grid_extensions: int = 2,
 ) -> TrainingResult:
     """RBF SVM with grid search over C and gamma; ``cv < 2`` or a one-point grid fits the first setting.
+
+    Edge-aware grid: while the best point lies on an edge of an axis of two or more values, that axis grows by
+    one value beyond the edge (the edge times the ratio of its last step), at most ``grid_extensions`` times;
+    ``summary['grid']`` is the grid searched in the end, ``summary['best_on_edge']`` the axes still on an edge.
 
     ``class_weight``: ``"balanced"`` (inverse class frequency) or per-class-code weights, e.g. a heavier CROP
     weight makes calling crop weed costlier (paper 000's asymmetric cost: the manipulator must not treat crop).
@@ -412,23 +460,45 @@ def train_svm(
     if grouped:
         folds = min(folds, int(np.unique(groups_train).size))
     cv_score = None
+    on_edge: list[str] = []
+    extensions = 0
     if folds >= 2 and len(gammas) * len(c_values) > 1:
         splitter = (StratifiedGroupKFold(folds, shuffle=True, random_state=random_state) if grouped
                     else StratifiedKFold(folds, shuffle=True, random_state=random_state))
-        search = GridSearchCV(
-            pipeline, {"svc__C": list(c_values), "svc__gamma": list(gammas)}, scoring=scoring,
-            cv=splitter, n_jobs=n_jobs, refit=True,
-        )
-        search.fit(X_train, y_train, groups=groups_train)
-        fitted = search.best_estimator_
-        cv_score = float(search.best_score_)
+
+        def search(points: Sequence[tuple[float, float]]) -> dict[tuple[float, float], float]:
+            fitted_search = GridSearchCV(
+                pipeline, [{"svc__C": [c], "svc__gamma": [g]} for c, g in points], scoring=scoring,
+                cv=splitter, n_jobs=n_jobs, refit=False,
+            ).fit(X_train, y_train, groups=groups_train)
+            results = fitted_search.cv_results_
+            return {(float(p["svc__C"]), float(p["svc__gamma"])): float(v)
+                    for p, v in zip(results["params"], results["mean_test_score"])}
+
+        c_axis, gamma_axis = sorted(set(c_values)), sorted(set(gammas))
+        scores = search([(c, g) for c in c_axis for g in gamma_axis])
+        while True:
+            (best_c, best_gamma), cv_score = _best_point(scores)
+            grown = {"C": _beyond_edge(c_axis, best_c, lambda c: scores[(c, best_gamma)]),
+                     "gamma": _beyond_edge(gamma_axis, best_gamma, lambda g: scores[(best_c, g)])}
+            on_edge = [name for name, value in grown.items() if value is not None]
+            if not on_edge or extensions >= grid_extensions:
+                break
+            extensions += 1
+            for name, value in grown.items():
+                if value is not None:
+                    axis = c_axis if name == "C" else gamma_axis
+                    axis.append(value)
+                    axis.sort()
+            scores.update(search([(c, g) for c in c_axis for g in gamma_axis if (c, g) not in scores]))
         if not np.isfinite(cv_score):
             raise TrainingDataError("the grid search's cross-validation gave no score (a class was missing from a "
                                     "validation fold): use fewer folds (--cv) or smaller blocks (--cv-block)")
-        best = {"C": float(search.best_params_["svc__C"]), "gamma": float(search.best_params_["svc__gamma"])}
+        c_values, gammas = tuple(c_axis), tuple(gamma_axis)
+        best = {"C": best_c, "gamma": best_gamma}
     else:
         best = {"C": float(c_values[0]), "gamma": float(gammas[0])}
-        fitted = pipeline.set_params(svc__C=best["C"], svc__gamma=best["gamma"]).fit(X_train, y_train)
+    fitted = pipeline.set_params(svc__C=best["C"], svc__gamma=best["gamma"]).fit(X_train, y_train)
     scaler, svc = fitted.named_steps["scale"], fitted.named_steps["svc"]
     classifier = export_svm(scaler, svc)
     n_sv = int(svc.n_support_.sum())
@@ -438,6 +508,8 @@ def train_svm(
         **info,
         "best_params": best,
         "grid": {"C": list(c_values), "gamma": list(gammas)},
+        "grid_extensions": extensions,
+        "best_on_edge": on_edge,
         "cv_folds": folds if cv_score is not None else 0,
         "cv_scoring": scoring,
         "class_weight": class_weight if isinstance(class_weight, str) else {CLASS_NAMES[int(k)]: float(v) for k, v in class_weight.items()},
@@ -653,15 +725,19 @@ def train_model(
     n_jobs: int | None = None,
     class_weight: str | Mapping[int, float] = "balanced",
     cv_block: float = 1.0,
+    cv_grouping: str = "track",
+    grid_extensions: int = 2,
 ) -> TrainedModel:
     """Train ``kind`` (svm | gmm | kmeans) on a table and bundle it with its feature list and reference.
 
-    The SVM's grid search validates on blocks of ``cv_block`` metres along the track (see :func:`track_blocks`).
+    The SVM's grid search validates on blocks of ``cv_block`` metres along the track (see :func:`track_blocks`),
+    or with ``cv_grouping="image"`` on whole frames (images).  The stored feature configuration's groups are
+    those of the table's feature columns.
     """
     if kind == "svm":
-        groups, grouping = cv_groups(table, labels, max(int(cv), 2), cv_block)
+        groups, grouping = cv_groups(table, labels, max(int(cv), 2), cv_block, by=cv_grouping)
         result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points, n_jobs=n_jobs,
-                           class_weight=class_weight, groups=groups)
+                           class_weight=class_weight, groups=groups, grid_extensions=grid_extensions)
         result.summary["cv_grouping"] = grouping
     elif kind == "gmm":
         result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points)
@@ -670,6 +746,8 @@ def train_model(
     else:
         raise ConfigError(f"model kind {kind!r} is not svm, gmm or kmeans")
     config = feature_config if feature_config is not None else table.feature_config
+    if config is not None and table.feature_names:
+        config = dataclasses.replace(config, groups=feature_groups(table.feature_names))
     summary = dict(result.summary, label_source=label_source, n_frames=int(np.unique(table.frame).size))
     return TrainedModel(
         classifier=result.classifier,

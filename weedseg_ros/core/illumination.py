@@ -1,0 +1,137 @@
+"""Per-image colour normalisation against a reference, robust to the share of the image that plants cover.
+
+Every method gives (3, 256) uint8 look-up tables, one per RGB channel, applied to the whole image (and to the
+cloud's ``rgb`` values):
+
+* ``histogram``      -- CDF matching of the whole image onto the reference histogram of whole training images.
+  It assumes every image holds the same mix of soil and plants: where the cover differs, it shifts the plants'
+  colours by the cover.
+* ``soil_histogram`` -- CDF matching of the image's *soil* pixels onto the reference histogram of the training
+  images' soil pixels.
+* ``soil_balance``   -- per-channel gain (a white balance) that takes the mean colour of the image's soil pixels
+  to the reference soil's mean colour.
+
+Soil is what is not vegetation, vegetation being ``ExG = 2g - r - b`` (chromaticities) above the image's Otsu
+threshold of ExG (and above 0: a bare-soil image has no vegetation).  When fewer than ``MIN_SOIL_FRACTION``
+of the pixels are soil, the whole image stands in for the soil.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import cv2
+import numpy as np
+
+from weedseg_ros.errors import ConfigError, ImageFormatError
+
+__all__ = [
+    "NORMALISATIONS",
+    "SOIL_NORMALISATIONS",
+    "MIN_SOIL_FRACTION",
+    "excess_green",
+    "vegetation_mask",
+    "soil_pixels",
+    "channel_histogram",
+    "reference_histogram",
+    "matching_lut",
+    "soil_balance_lut",
+    "normalisation_lut",
+]
+
+NORMALISATIONS = ("histogram", "soil_histogram", "soil_balance")
+SOIL_NORMALISATIONS = ("soil_histogram", "soil_balance")
+MIN_SOIL_FRACTION = 0.05
+# Gains of the soil white balance are kept within [1 / _MAX_GAIN, _MAX_GAIN].
+_MAX_GAIN = 4.0
+
+
+def _rgb(image: object) -> np.ndarray:
+    array = np.asarray(image)
+    if array.ndim != 3 or array.shape[2] != 3 or array.dtype != np.uint8 or array.shape[0] < 1 or array.shape[1] < 1:
+        raise ImageFormatError(f"expected an (H, W, 3) uint8 RGB image, got {array.shape} {array.dtype}")
+    return array
+
+
+def excess_green(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 ExG = 2g - r - b of the chromaticities (0 for a black pixel), in [-1, 2]."""
+    rgb = _rgb(image).astype(np.float32)
+    total = rgb.sum(axis=2)
+    safe = np.where(total > 0, total, np.float32(1.0))
+    return ((2.0 * rgb[..., 1] - rgb[..., 0] - rgb[..., 2]) / safe).astype(np.float32)
+
+
+def vegetation_mask(image: np.ndarray) -> np.ndarray:
+    """(H, W) bool: ExG above its Otsu threshold over the image and above 0."""
+    exg = excess_green(image)
+    scaled = np.clip((exg + 1.0) * (255.0 / 3.0), 0, 255).astype(np.uint8)  # [-1, 2] -> 0..255
+    level, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    threshold = max(float(level) * 3.0 / 255.0 - 1.0, 0.0)
+    return exg > threshold
+
+
+def soil_pixels(image: np.ndarray) -> np.ndarray:
+    """(M, 3) uint8 colours of the image's soil pixels (all pixels when soil is under MIN_SOIL_FRACTION)."""
+    image = _rgb(image)
+    soil = ~vegetation_mask(image)
+    pixels = image.reshape(-1, 3)
+    return pixels[soil.reshape(-1)] if soil.mean() >= MIN_SOIL_FRACTION else pixels
+
+
+def channel_histogram(pixels: np.ndarray) -> np.ndarray:
+    """(3, 256) float64 counts per channel of (M, 3) uint8 colours."""
+    pixels = np.asarray(pixels, np.uint8).reshape(-1, 3)
+    return np.stack([np.bincount(pixels[:, c], minlength=256) for c in range(3)]).astype(np.float64)
+
+
+def reference_histogram(images: Iterable[np.ndarray], normalisation: str) -> np.ndarray:
+    """The (3, 256) normalised reference of ``normalisation`` over ``images``: their whole pixels for
+    ``histogram``, their soil pixels for the soil methods."""
+    _check(normalisation)
+    counts = np.zeros((3, 256), np.float64)
+    n_images = 0
+    for image in images:
+        image = _rgb(image)
+        pixels = soil_pixels(image) if normalisation in SOIL_NORMALISATIONS else image.reshape(-1, 3)
+        counts += channel_histogram(pixels)
+        n_images += 1
+    if n_images == 0:
+        raise ImageFormatError("no images to compute a colour reference from")
+    return counts / counts.sum(axis=1, keepdims=True)
+
+
+def _check(normalisation: str) -> None:
+    if normalisation not in NORMALISATIONS:
+        raise ConfigError(f"normalisation {normalisation!r} is not one of {NORMALISATIONS}")
+
+
+def matching_lut(counts: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(3, 256) uint8 CDF matching of per-channel histogram ``counts`` (3, 256) onto ``reference`` (3, 256):
+    value v goes to the smallest reference value whose CDF reaches the source CDF at v."""
+    ref_cdf = np.cumsum(reference / reference.sum(axis=1, keepdims=True), axis=1)
+    src_cdf = np.cumsum(counts, axis=1) / np.maximum(counts.sum(axis=1, keepdims=True), 1e-12)
+    lut = np.empty((3, 256), np.uint8)
+    for c in range(3):
+        lut[c] = np.clip(np.searchsorted(ref_cdf[c], src_cdf[c] - 1e-12, side="left"), 0, 255)
+    return lut
+
+
+def soil_balance_lut(soil: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(3, 256) uint8 per-channel gains taking the mean of ``soil`` colours (M, 3) to the reference's mean."""
+    levels = np.arange(256, dtype=np.float64)
+    target = (reference / reference.sum(axis=1, keepdims=True)) @ levels
+    mean = np.asarray(soil, np.float64).reshape(-1, 3).mean(axis=0)
+    gain = np.clip(target / np.maximum(mean, 1.0), 1.0 / _MAX_GAIN, _MAX_GAIN)
+    return np.clip(np.rint(gain[:, None] * levels[None, :]), 0, 255).astype(np.uint8)
+
+
+def normalisation_lut(image: np.ndarray, reference: np.ndarray, normalisation: str) -> np.ndarray:
+    """(3, 256) uint8 look-up tables normalising ``image`` by ``normalisation`` against ``reference``."""
+    _check(normalisation)
+    image = _rgb(image)
+    if normalisation == "histogram":
+        return matching_lut(channel_histogram(image.reshape(-1, 3)), reference)
+    soil = soil_pixels(image)
+    if normalisation == "soil_histogram":
+        return matching_lut(channel_histogram(soil), reference)
+    return soil_balance_lut(soil, reference)

@@ -1,0 +1,41 @@
+"""The simulator's camera frames and label masks as an annotated image folder (``core.image_dataset`` layout).
+
+Frame ``k`` becomes ``images/kkkk_image.png`` (the rendered RGB, before Bayer encoding or compression),
+``annotations/kkkk_annotation.png`` (the colour code; pixels that see nothing are white: no label) and
+``masks/kkkk_mask.png``; ``train_test_split.yaml`` puts the first ``train_share`` of the exported frames in
+``train`` and the rest in ``test`` (consecutive frames overlap: a split in time keeps them apart).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from weedseg_ros.core.image_dataset import SPLIT_FILE, write_sample
+from weedseg_ros.errors import ConfigError
+from weedseg_ros.sim.config import SimConfig
+from weedseg_ros.sim.simulator import Simulator
+
+__all__ = ["export_image_dataset"]
+
+
+def export_image_dataset(config: SimConfig, out: str | os.PathLike, *, every: int = 1,
+                         train_share: float = 0.5) -> list[str]:
+    """Render every ``every``-th camera frame of ``config`` into ``out``; return the ids written."""
+    if every < 1 or not 0.0 <= train_share <= 1.0:
+        raise ConfigError(f"every={every} must be >= 1 and train_share={train_share} in [0, 1]")
+    out = Path(out)
+    simulator = Simulator(config)
+    ids = []
+    for index in range(0, simulator.camera_count, every):
+        frame = simulator.camera_frame(index).image
+        image_id = f"{index:04d}"
+        write_sample(out, image_id, frame.rgb, frame.label)
+        ids.append(image_id)
+    n_train = int(np.floor(len(ids) * train_share + 0.5))
+    lines = ["train: [" + ", ".join(f"'{i}'" for i in ids[:n_train]) + "]",
+             "test: [" + ", ".join(f"'{i}'" for i in ids[n_train:]) + "]"]
+    (out / SPLIT_FILE).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return ids

@@ -1,0 +1,151 @@
+"""``weedseg_ros evaluate-images``: a model's pixel and plant-region figures on an annotated image folder.
+
+    weedseg_ros evaluate-images DIR --model model.npz --report OUT [--predictions PRED_DIR] [--ids ID ...]
+                                [--stride N] [--pictures N]
+
+The split file's test ids are evaluated unless ``--ids`` is given.  ``OUT`` (a directory) gets ``report.md``,
+``metrics.json``, the confusion matrix and pictures of the predictions beside the annotation.  Figures:
+3-class pixel accuracy, MCC, confusion, crop -> weed; vegetation vs soil; crop vs weed over the annotated
+vegetation pixels; plant regions; each also after the image-space plant-object vote (connected vegetation
+components take their majority class).  ``--predictions`` writes each image's predicted labels as
+``NNN_annotation.png`` in the annotation colour code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from weedseg_ros.tools.cli import console_main
+
+__all__ = ["add_arguments", "run", "main", "evaluate_dataset"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``weedseg_ros evaluate-images``."""
+    parser.add_argument("dir", metavar="DIR", help="dataset folder (images/, annotations/, optional split)")
+    parser.add_argument("--model", required=True, metavar="model.npz", help="model file (train-images or train)")
+    parser.add_argument("--report", required=True, metavar="OUT", help="output directory of the report")
+    parser.add_argument("--predictions", default=None, metavar="PRED_DIR",
+                        help="write the predicted labels as PRED_DIR/NNN_annotation.png (annotation colour code)")
+    parser.add_argument("--ids", nargs="+", default=None, metavar="ID",
+                        help="evaluate these images (default: the split file's test ids, else all)")
+    parser.add_argument("--stride", type=int, default=1, metavar="N",
+                        help="classify every N-th pixel of every N-th row; its label stands for its N x N block")
+    parser.add_argument("--pictures", type=int, default=6, metavar="N", help="prediction pictures in the report")
+    parser.add_argument("--unknown-below", type=float, default=0.0, metavar="P",
+                        help="predictions less confident than P become UNKNOWN (written gray)")
+    parser.add_argument("--region-vote-predictions", action="store_true",
+                        help="--predictions writes the labels after the plant-object vote")
+
+
+def _side_by_side(rgb: np.ndarray, *codes: np.ndarray) -> np.ndarray:
+    from weedseg_ros.core.image_dataset import encode_annotation
+
+    gap = np.full((rgb.shape[0], 4, 3), 255, np.uint8)
+    parts = [rgb]
+    for labels in codes:
+        parts += [gap, encode_annotation(labels)]
+    return np.hstack(parts)
+
+
+def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
+    """Predict the selected images, write the report (and predictions); return the metrics."""
+    from weedseg_ros.core.features import FeatureExtractor, feature_config_from_dict
+    from weedseg_ros.core.image_dataset import ImageDataset, component_vote_image, encode_annotation, write_rgb
+    from weedseg_ros.core.model_file import check_features, load_model
+    from weedseg_ros.errors import ConfigError
+    from weedseg_ros.tools.evaluate import _fmt, classification_metrics, confusion_markdown, plot_confusion_matrix
+    from weedseg_ros.tools.images import predict_image, region_metrics, vegetation_metrics
+
+    model = load_model(args.model)
+    if not model.feature_config:
+        raise ConfigError(f"model {args.model} records no feature configuration")
+    config = feature_config_from_dict(model.feature_config)
+    extractor = FeatureExtractor(config, model.colour_reference)
+    check_features(model, extractor.feature_names, feature_config=config)
+    dataset = ImageDataset.open(args.dir)
+    ids = dataset.select("test", args.ids)
+    out = Path(args.report)
+    out.mkdir(parents=True, exist_ok=True)
+    truths, raw, voted, costs, pictures = [], [], [], [], []
+    for image_id in ids:
+        rgb, truth = dataset.sample(image_id)
+        labels, confidence, seconds = predict_image(model, extractor, rgb, args.stride, args.unknown_below)
+        smoothed, _ = component_vote_image(labels, confidence)
+        truths.append(truth)
+        raw.append(labels)
+        voted.append(smoothed)
+        costs.append(seconds)
+        print(f"{image_id}: features {seconds['features']:.3f} s, SVM {seconds['classifier']:.3f} s "
+              f"({labels.size // (args.stride * args.stride)} pixels)")
+        if args.predictions:
+            written = smoothed if args.region_vote_predictions else labels
+            write_rgb(Path(args.predictions) / f"{image_id}_annotation.png", encode_annotation(written))
+        if len(pictures) < args.pictures:
+            name = f"prediction_{image_id}.png"
+            write_rgb(out / name, _side_by_side(rgb, truth, labels, smoothed))
+            pictures.append(name)
+    truth_all = np.concatenate([t.reshape(-1) for t in truths])
+    results: dict[str, Any] = {"images": list(ids), "stride": args.stride}
+    for name, predicted in (("pixels", raw), ("pixels_region_vote", voted)):
+        flat = np.concatenate([p.reshape(-1) for p in predicted])
+        results[name] = {**classification_metrics(truth_all, flat), **vegetation_metrics(truth_all, flat)}
+    results["regions"] = region_metrics(truths, raw)
+    results["regions_region_vote"] = region_metrics(truths, voted)
+    pixels = sum(t.size for t in truths) / max(len(truths), 1)
+    results["seconds_per_image"] = {k: float(np.mean([c[k] for c in costs])) for k in ("features", "classifier")}
+    results["megapixels_per_image"] = pixels / 1e6
+    confusion = plot_confusion_matrix(results["pixels"], out / "confusion_matrix.png")
+    summary = model.metadata.get("training", {})
+    chosen = summary.get("image_training", {})
+    lines = [f"# Evaluation of {args.model} on {args.dir}", "",
+             f"{len(ids)} images, every {args.stride}. pixel classified; normalisation "
+             f"{chosen.get('normalisation', 'n/a')}, window {chosen.get('window_px', 'n/a')} px.", "",
+             "| figure | pixels | after the region vote |", "|---|---|---|"]
+    for key, label in (("accuracy", "3-class accuracy"), ("mcc", "MCC"), ("vegetation_soil_accuracy", "vegetation / soil"),
+                       ("crop_weed_accuracy", "crop vs weed (annotated vegetation)"), ("all_weed_baseline", "all-weed baseline"),
+                       ("crop_to_weed_rate", "crop -> weed"), ("weed_to_crop_rate", "weed -> crop")):
+        lines.append(f"| {label} | {_fmt(results['pixels'][key])} | {_fmt(results['pixels_region_vote'][key])} |")
+    lines += ["", "| plant regions | raw | after the region vote |", "|---|---|---|"]
+    for key in ("crop_regions", "weed_regions", "region_accuracy", "crop_regions_called_weed",
+                "weed_regions_called_crop", "regions_called_soil"):
+        lines.append(f"| {key.replace('_', ' ')} | {_fmt(results['regions'][key])} | "
+                     f"{_fmt(results['regions_region_vote'][key])} |")
+    cost = results["seconds_per_image"]
+    lines += ["", f"Cost per image ({results['megapixels_per_image']:.2f} MP): features {cost['features']:.3f} s, "
+              f"SVM {cost['classifier']:.3f} s.", "", "## Confusion (pixels)", ""] + confusion_markdown(results["pixels"])
+    lines += ["", f"![confusion matrix]({confusion.name})", "",
+              "## Predictions (image | annotation | prediction | after the region vote)", ""]
+    lines += [f"![{name}]({name})" for name in pictures]
+    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    (out / "metrics.json").write_text(json.dumps(results, indent=2, default=lambda v: None), encoding="utf-8")
+    return results
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate and print the headline figures."""
+    from weedseg_ros.tools.evaluate import _fmt
+
+    results = evaluate_dataset(args)
+    for name in ("pixels", "pixels_region_vote"):
+        m = results[name]
+        print(f"{name}: accuracy {_fmt(m['accuracy'])}  vegetation/soil {_fmt(m['vegetation_soil_accuracy'])}  "
+              f"crop vs weed {_fmt(m['crop_weed_accuracy'])}  crop->weed {_fmt(m['crop_to_weed_rate'])}")
+    cost = results["seconds_per_image"]
+    print(f"per image: features {cost['features']:.3f} s, SVM {cost['classifier']:.3f} s; report {args.report}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point (also reachable as ``weedseg_ros evaluate-images``)."""
+    return console_main("weedseg_ros evaluate-images", __doc__.split("\n\n")[0], add_arguments, run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
