@@ -158,14 +158,15 @@
     gray_window: 15  # window of gray mean/variance [px, odd] (in [3, 127])
     hog_window: 15  # window of the orientation histogram [px, odd] (in [3, 127])
     hog_bins: 8  # orientation bins over [0, pi) (in [2, 36])
-    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 64])
+    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 256])
     fourier_bins: 6  # radial frequency rings of the Fourier histogram (in [1, 32])
     laws_window: 15  # window of Laws' texture energy (and of its mean removal) [px, odd] (in [5, 127])
     laws_masks: ["L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"]  # Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged
     lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
     lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
     lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])
-    histogram_matching: true  # match each image's histogram to the model's colour reference
+    histogram_matching: true  # normalise each image's colours against the model's colour reference (how: normalisation); false = images as they are
+    normalisation: "soil_balance"  # colour normalisation: soil_balance (white balance on the soil pixels), soil_histogram (the soil pixels' histogram matched to the reference soil's) or histogram (the whole image's histogram matched: shifts the plants' colours with their cover) (one of: histogram, soil_histogram, soil_balance)
     vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
     vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
     observation.min_margin: 0.0  # a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; a point never seen so far inside stays unclassified) (in [0.0, 10000.0])
@@ -200,14 +201,15 @@
     gray_window: 15  # window of gray mean/variance [px, odd] (in [3, 127])
     hog_window: 15  # window of the orientation histogram [px, odd] (in [3, 127])
     hog_bins: 8  # orientation bins over [0, pi) (in [2, 36])
-    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 64])
+    fourier_window: 16  # patch size of the Fourier histogram [px] (in [4, 256])
     fourier_bins: 6  # radial frequency rings of the Fourier histogram (in [1, 32])
     laws_window: 15  # window of Laws' texture energy (and of its mean removal) [px, odd] (in [5, 127])
     laws_masks: ["L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"]  # Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged
     lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
     lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
     lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])
-    histogram_matching: true  # match each image's histogram to the model's colour reference
+    histogram_matching: true  # normalise each image's colours against the model's colour reference (how: normalisation); false = images as they are
+    normalisation: "soil_balance"  # colour normalisation: soil_balance (white balance on the soil pixels), soil_histogram (the soil pixels' histogram matched to the reference soil's) or histogram (the whole image's histogram matched: shifts the plants' colours with their cover) (one of: histogram, soil_histogram, soil_balance)
     vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
     vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
     smoothing.knn_neighbours: 0  # k of the confidence-weighted k-NN majority vote (the point itself included); 0 = off (in [0, 256])

@@ -352,3 +352,47 @@ def test_cv_groups_follow_the_drive_whatever_its_direction_and_fall_back_when_to
     one_frame = dataclasses.replace(standing, frame=np.zeros(n, int))
     assert cv_groups(one_frame, labels, 3, 1.0) == (None, "rows")
     assert track_blocks(np.full((4, 3), np.nan), 1.0).tolist() == [0, 0, 0, 0]
+
+
+def test_a_colour_only_model_stores_its_real_groups_so_an_extractor_rebuilt_from_it_fits():
+    from weedseg_ros.core.features import COLOUR_NAMES, FeatureExtractor, feature_config_from_dict
+    from weedseg_ros.core.model_file import check_features
+
+    rng = np.random.default_rng(11)
+    y = rng.choice([SOIL, CROP, WEED], size=600).astype(np.uint8)
+    X = rng.normal(0, 0.3, (600, len(COLOUR_NAMES))) + y[:, None]
+    names = tuple(f"f_colour_{n}" for n in COLOUR_NAMES)
+    table = FeatureTable(X=X, feature_names=names, gt_label=y, xyz=np.zeros((600, 3)), frame=np.arange(600) % 6,
+                         feature_config=FeatureConfig(groups=("colour", "texture")))
+    for trained_on in (table, table.columns(names)):
+        model = train_model(trained_on, y, "svm", grid={"C": (10.0,), "gamma_factor": (1.0,)}, cv=0)
+        config = feature_config_from_dict(model.feature_config)
+        assert config.resolved_groups == ("colour",)
+        check_features(model, FeatureExtractor(config).feature_names, feature_config=config)
+
+
+def test_cv_groups_of_image_data_are_the_images():
+    rng = np.random.default_rng(12)
+    table = _table(rng, n=900, frames=6)
+    table = dataclasses.replace(table, xyz=np.zeros((900, 3), np.float32))  # pixels: no track to block
+    groups, how = cv_groups(table, table.gt_label, 3, 1.0, by="image")
+    assert how == "image" and np.array_equal(groups, table.frame)
+    model = train_model(table, table.gt_label, "svm", grid=parse_grid("C=1,10;gamma_factor=1"), cv=3,
+                        cv_grouping="image")
+    assert model.metadata["training"]["cv_grouping"] == "image" and model.metadata["training"]["cv_grouped"]
+    with pytest.raises(ConfigError):
+        cv_groups(table, table.gt_label, 3, 1.0, by="pixels")
+
+
+def test_the_grid_grows_past_an_edge_the_score_still_rises_towards_and_not_along_a_plateau():
+    rng = np.random.default_rng(13)
+    X, y = _blobs(rng, 900, spread=0.9)
+    grown = train_svm(X, y, {"C": (0.01, 0.03), "gamma_factor": (1.0,)}, cv=3, grid_extensions=3).summary
+    assert grown["grid_extensions"] == 2 and grown["grid"]["C"] == pytest.approx([0.01, 0.03, 0.09, 0.27])
+    assert grown["best_params"]["C"] == pytest.approx(0.09) and grown["best_on_edge"] == []
+    capped = train_svm(X, y, {"C": (0.01, 0.03), "gamma_factor": (1.0,)}, cv=3, grid_extensions=0).summary
+    assert capped["grid"]["C"] == [0.01, 0.03] and capped["best_on_edge"] == ["C"]
+    assert capped["cv_score"] < grown["cv_score"]
+    X_easy, y_easy = _blobs(rng, 900, spread=0.2)
+    flat = train_svm(X_easy, y_easy, {"C": (10.0, 100.0), "gamma_factor": (1.0,)}, cv=3).summary
+    assert flat["cv_score"] == 1.0 and flat["grid_extensions"] == 0  # a plateau up to the edge is not followed

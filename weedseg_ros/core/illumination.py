@@ -7,7 +7,7 @@ cloud's ``rgb`` values):
   It assumes every image holds the same mix of soil and plants: where the cover differs, it shifts the plants'
   colours by the cover.
 * ``soil_histogram`` -- CDF matching of the image's *soil* pixels onto the reference histogram of the training
-  images' soil pixels.
+  images' soil pixels, between the soil's 1 % and 99 % quantiles; beyond them (plant colours) linear.
 * ``soil_balance``   -- per-channel gain (a white balance) that takes the mean colour of the image's soil pixels
   to the reference soil's mean colour.
 
@@ -42,6 +42,8 @@ __all__ = [
 NORMALISATIONS = ("histogram", "soil_histogram", "soil_balance")
 SOIL_NORMALISATIONS = ("soil_histogram", "soil_balance")
 MIN_SOIL_FRACTION = 0.05
+# The soil histogram is matched between these quantiles and extended linearly beyond them.
+_SOIL_TAILS = 0.01
 # Gains of the soil white balance are kept within [1 / _MAX_GAIN, _MAX_GAIN].
 _MAX_GAIN = 4.0
 
@@ -105,14 +107,26 @@ def _check(normalisation: str) -> None:
         raise ConfigError(f"normalisation {normalisation!r} is not one of {NORMALISATIONS}")
 
 
-def matching_lut(counts: np.ndarray, reference: np.ndarray) -> np.ndarray:
+def matching_lut(counts: np.ndarray, reference: np.ndarray, tails: float = 0.0) -> np.ndarray:
     """(3, 256) uint8 CDF matching of per-channel histogram ``counts`` (3, 256) onto ``reference`` (3, 256):
-    value v goes to the smallest reference value whose CDF reaches the source CDF at v."""
+    value v goes to the smallest reference value whose CDF reaches the source CDF at v.
+
+    ``tails`` > 0: only values between the source's ``tails`` and ``1 - tails`` quantiles are matched; beyond
+    them the map goes on linearly with the matched part's overall slope (the soil's histogram says nothing
+    about the colours of plants, which lie outside it: plain matching would saturate them)."""
     ref_cdf = np.cumsum(reference / reference.sum(axis=1, keepdims=True), axis=1)
     src_cdf = np.cumsum(counts, axis=1) / np.maximum(counts.sum(axis=1, keepdims=True), 1e-12)
+    levels = np.arange(256, dtype=np.float64)
     lut = np.empty((3, 256), np.uint8)
     for c in range(3):
-        lut[c] = np.clip(np.searchsorted(ref_cdf[c], src_cdf[c] - 1e-12, side="left"), 0, 255)
+        matched = np.searchsorted(ref_cdf[c], src_cdf[c] - 1e-12, side="left").astype(np.float64)
+        if tails > 0:
+            low = int(np.searchsorted(src_cdf[c], tails))
+            high = int(np.searchsorted(src_cdf[c], 1.0 - tails))
+            slope = (matched[high] - matched[low]) / (high - low) if high > low else 1.0
+            matched = np.where(levels < low, matched[low] + (levels - low) * slope, matched)
+            matched = np.where(levels > high, matched[high] + (levels - high) * slope, matched)
+        lut[c] = np.clip(np.rint(matched), 0, 255)
     return lut
 
 
@@ -133,5 +147,5 @@ def normalisation_lut(image: np.ndarray, reference: np.ndarray, normalisation: s
         return matching_lut(channel_histogram(image.reshape(-1, 3)), reference)
     soil = soil_pixels(image)
     if normalisation == "soil_histogram":
-        return matching_lut(channel_histogram(soil), reference)
+        return matching_lut(channel_histogram(soil), reference, tails=_SOIL_TAILS)
     return soil_balance_lut(soil, reference)

@@ -60,7 +60,7 @@ def windows_from_mm(windows_mm: Sequence[float], pixel_mm: float) -> tuple[int, 
     """Odd window sizes [px] (3..127) covering ``windows_mm`` on the ground at ``pixel_mm`` per pixel."""
     out = []
     for mm in windows_mm:
-        px = int(np.clip(2 * round(mm / pixel_mm / 2.0) + 1, 3, _MAX_WINDOW))
+        px = int(np.clip(int(round(mm / pixel_mm)) | 1, 3, _MAX_WINDOW))  # an even size goes one up
         if px not in out:
             out.append(px)
     return tuple(out)
