@@ -394,5 +394,11 @@ def test_the_grid_grows_past_an_edge_the_score_still_rises_towards_and_not_along
     assert capped["grid"]["C"] == [0.01, 0.03] and capped["best_on_edge"] == ["C"]
     assert capped["cv_score"] < grown["cv_score"]
     X_easy, y_easy = _blobs(rng, 900, spread=0.2)
-    flat = train_svm(X_easy, y_easy, {"C": (10.0, 100.0), "gamma_factor": (1.0,)}, cv=3).summary
+    flat = train_svm(X_easy, y_easy, {"C": (10.0, 100.0), "gamma_factor": (1.0,)}, cv=3, grid_extensions=2).summary
     assert flat["cv_score"] == 1.0 and flat["grid_extensions"] == 0  # a plateau up to the edge is not followed
+    from weedseg_ros.tools.training import GRID_C_BOUNDS, _beyond_edge
+
+    rising = {300.0: 0.8, 600.0: 0.9}.get
+    assert _beyond_edge([300.0, 600.0], 600.0, rising, GRID_C_BOUNDS) == GRID_C_BOUNDS[1]  # 1200 -> capped
+    assert _beyond_edge([300.0, 1000.0], 1000.0, {300.0: 0.8, 1000.0: 0.9}.get, GRID_C_BOUNDS) is None
+    assert _beyond_edge([300.0, 600.0], 300.0, rising, GRID_C_BOUNDS) is None  # the lower edge scores worse

@@ -67,6 +67,8 @@ def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
     if not model.feature_config:
         raise ConfigError(f"model {args.model} records no feature configuration")
     config = feature_config_from_dict(model.feature_config)
+    if "range" in config.resolved_groups:
+        raise ConfigError(f"model {args.model} uses range features: images have none (train it on colour and texture)")
     extractor = FeatureExtractor(config, model.colour_reference)
     check_features(model, extractor.feature_names, feature_config=config)
     dataset = ImageDataset.open(args.dir)

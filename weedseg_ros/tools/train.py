@@ -99,8 +99,9 @@ def run(args: argparse.Namespace) -> int:
     )
     path = save_model(args.out, model)
     summary = model.metadata["training"]
-    shown = {k: summary[k] for k in ("kind", "n_train", "class_counts", "best_params", "cv_score", "cv_grouping",
-                                     "support_vector_fraction", "training_accuracy") if k in summary}
+    shown = {k: summary[k] for k in ("kind", "n_train", "class_counts", "best_params", "grid", "best_on_edge",
+                                     "cv_score", "cv_grouping", "support_vector_fraction", "training_accuracy")
+             if k in summary}
     print(f"wrote {path} ({len(model.feature_names)} features)")
     print(json.dumps(shown, indent=2))
     return 0

@@ -62,6 +62,9 @@ __all__ = [
 TRAINABLE_CLASSES = (SOIL, CROP, WEED)
 # C values, and gamma as multiples of 1/n_features (the 'scale' value for standardised features).
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {"C": (1.0, 10.0, 100.0), "gamma_factor": (0.3, 1.0, 3.0)}
+# How far the edge-aware grid may grow: C, and gamma as multiples of 1/n_features (large C makes fits slow).
+GRID_C_BOUNDS = (1e-3, 1e3)
+GRID_GAMMA_FACTOR_BOUNDS = (1e-3, 30.0)
 
 
 @dataclasses.dataclass
@@ -400,16 +403,17 @@ def _best_point(scores: Mapping[tuple[float, float], float]) -> tuple[tuple[floa
     return point, top
 
 
-def _beyond_edge(axis: Sequence[float], value: float, score_at: Any) -> float | None:
-    """The next value beyond ``axis``'s edge (geometric step of the last two) if ``value`` is on that edge and
-    scores strictly better than its inner neighbour (``score_at(v)``: the score at axis value v, the other
-    parameter held), else None: a plateau reaching the edge is not followed."""
+def _beyond_edge(axis: Sequence[float], value: float, score_at: Any, bounds: tuple[float, float]) -> float | None:
+    """The next value beyond ``axis``'s edge (geometric step of the last two, kept within ``bounds``) if
+    ``value`` is on that edge and scores strictly better than its inner neighbour (``score_at(v)``: the score
+    at axis value v, the other parameter held), else None: a plateau reaching the edge is not followed."""
     if len(axis) < 2 or value not in (axis[0], axis[-1]):
         return None
     edge, inner = (axis[0], axis[1]) if value == axis[0] else (axis[-1], axis[-2])
     if not score_at(edge) > score_at(inner):
         return None
-    return float(edge * edge / inner)
+    beyond = float(np.clip(edge * edge / inner, *bounds))
+    return None if beyond == edge else beyond
 
 
 def train_svm(
@@ -424,12 +428,13 @@ def train_svm(
     n_jobs: int | None = None,
     class_weight: str | Mapping[int, float] = "balanced",
     groups: np.ndarray | None = None,
-    grid_extensions: int = 2,
+    grid_extensions: int = 0,
 ) -> TrainingResult:
     """RBF SVM with grid search over C and gamma; ``cv < 2`` or a one-point grid fits the first setting.
 
     Edge-aware grid: while the best point lies on an edge of an axis of two or more values, that axis grows by
-    one value beyond the edge (the edge times the ratio of its last step), at most ``grid_extensions`` times;
+    one value beyond the edge (the edge times the ratio of its last step, within ``GRID_C_BOUNDS`` and
+    ``GRID_GAMMA_FACTOR_BOUNDS``), at most ``grid_extensions`` times (:func:`train_model`: 2 by default);
     ``summary['grid']`` is the grid searched in the end, ``summary['best_on_edge']`` the axes still on an edge.
 
     ``class_weight``: ``"balanced"`` (inverse class frequency) or per-class-code weights, e.g. a heavier CROP
@@ -479,8 +484,9 @@ def train_svm(
         scores = search([(c, g) for c in c_axis for g in gamma_axis])
         while True:
             (best_c, best_gamma), cv_score = _best_point(scores)
-            grown = {"C": _beyond_edge(c_axis, best_c, lambda c: scores[(c, best_gamma)]),
-                     "gamma": _beyond_edge(gamma_axis, best_gamma, lambda g: scores[(best_c, g)])}
+            grown = {"C": _beyond_edge(c_axis, best_c, lambda c: scores[(c, best_gamma)], GRID_C_BOUNDS),
+                     "gamma": _beyond_edge(gamma_axis, best_gamma, lambda g: scores[(best_c, g)],
+                                           tuple(f / n_features for f in GRID_GAMMA_FACTOR_BOUNDS))}
             on_edge = [name for name, value in grown.items() if value is not None]
             if not on_edge or extensions >= grid_extensions:
                 break
