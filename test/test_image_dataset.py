@@ -147,6 +147,29 @@ def test_pixel_and_region_figures():
 def test_pixel_size_aware_windows():
     assert ground_pixel_mm(1.0, 500.0) == pytest.approx(2.0)
     assert windows_from_mm((30, 60, 120), 2.0) == (15, 31, 61)
-    assert windows_from_mm((1, 1000), 2.0) == (3, 127)
+    assert windows_from_mm((1, 1000), 2.0) == (5, 127)
     with pytest.raises(ConfigError):
         ground_pixel_mm(0.0, 500.0)
+    from argparse import Namespace
+
+    from weedseg_ros.tools.train_images import candidate_windows
+
+    given = dict(windows=None, window_mm=None, camera_height=None, focal_length=None)
+    assert candidate_windows(Namespace(**given)) == ((15, 31, 61), "default")
+    camera = {"camera_height_m": 0.5, "focal_length_px": 500.0}  # 1 mm per pixel
+    assert candidate_windows(Namespace(**given), camera)[0] == (31, 61, 121)
+    assert candidate_windows(Namespace(**dict(given, window_mm="10,20", camera_height=1.0)), camera)[0] == (5, 11)
+    assert candidate_windows(Namespace(**dict(given, windows="7,9")), camera) == ((7, 9), "--windows")
+    with pytest.raises(ConfigError):
+        candidate_windows(Namespace(**dict(given, window_mm="30")))
+
+
+def test_a_camera_file_gives_the_pixel_size(tmp_path):
+    rgb, labels = _field(np.random.default_rng(4), 0.1, size=(20, 30))
+    write_sample(tmp_path, "001", rgb, labels)
+    assert ImageDataset.open(tmp_path).camera is None
+    (tmp_path / "camera.yaml").write_text("camera_height_m: 1.1\nfocal_length_px: 560\n")
+    assert ImageDataset.open(tmp_path).camera == {"camera_height_m": 1.1, "focal_length_px": 560.0}
+    (tmp_path / "camera.yaml").write_text("camera_height_m: -1\nfocal_length_px: 560\n")
+    with pytest.raises(TrainingDataError):
+        ImageDataset.open(tmp_path)

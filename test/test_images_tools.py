@@ -108,6 +108,8 @@ def test_the_simulators_frames_exported_as_a_folder_train_and_evaluate(tmp_path)
     dataset = ImageDataset.open(tmp_path / "sim")
     assert dataset.ids == tuple(ids) and len(ids) == 6
     assert dataset.select("train") == tuple(ids[:3]) and dataset.select("test") == tuple(ids[3:])
+    assert dataset.camera["focal_length_px"] == pytest.approx(560.0 * 160 / 640)
+    assert 0.9 < dataset.camera["camera_height_m"] < 1.5  # 1 m up, looking 65 degrees down
     rgb, labels = dataset.sample(ids[0])
     assert rgb.shape == (120, 160, 3) and {SOIL, CROP} <= set(np.unique(labels).tolist())
     model_path = tmp_path / "sim.npz"

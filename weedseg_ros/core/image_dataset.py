@@ -8,6 +8,8 @@ Layout of a dataset folder::
                                     1 crop, 2 weed, anything else no label
     masks/NNN_mask.png              optional: vegetation 0, soil 255
     train_test_split.yaml           optional: ``train: [ids]`` and ``test: [ids]``
+    camera.yaml                     optional: ``camera_height_m`` (distance from the camera to the ground along
+                                    its axis) and ``focal_length_px``: the pixel size on the ground
 
 ``NNN`` is the image id (any text without ``_``; ids in the split file may be numbers, matched by value, so
 ``1`` finds ``001_image.png``).  Images are read with OpenCV and handed on as RGB.
@@ -30,6 +32,7 @@ from weedseg_ros.errors import ConfigError, ImageFormatError, TrainingDataError
 __all__ = [
     "ANNOTATION_COLOURS",
     "SPLIT_FILE",
+    "CAMERA_FILE",
     "UNKNOWN_COLOUR",
     "NO_LABEL_COLOUR",
     "ImageDataset",
@@ -51,6 +54,8 @@ UNKNOWN_COLOUR = (128, 128, 128)
 NO_LABEL_COLOUR = (255, 255, 255)
 _IMAGE = re.compile(r"^(?P<id>[^_]+)_image\.png$")
 SPLIT_FILE = "train_test_split.yaml"
+CAMERA_FILE = "camera.yaml"
+CAMERA_KEYS = ("camera_height_m", "focal_length_px")
 
 
 def read_rgb(path: str | os.PathLike) -> np.ndarray:
@@ -114,6 +119,7 @@ class ImageDataset:
     root: Path
     ids: tuple[str, ...]
     split: dict[str, tuple[str, ...]] | None
+    camera: dict[str, float] | None = None  # camera.yaml's camera_height_m and focal_length_px
 
     @classmethod
     def open(cls, root: str | os.PathLike) -> "ImageDataset":
@@ -129,7 +135,7 @@ class ImageDataset:
             raise TrainingDataError(f"{root}: images without annotations/NNN_annotation.png: {missing[:5]}")
         if not ids:
             raise TrainingDataError(f"{root}/images holds no NNN_image.png")
-        return cls(root, tuple(ids), _read_split(root / SPLIT_FILE, ids))
+        return cls(root, tuple(ids), _read_split(root / SPLIT_FILE, ids), _read_camera(root / CAMERA_FILE))
 
     def select(self, part: str | None = None, ids: Sequence[str] | None = None) -> tuple[str, ...]:
         """The ids to use: ``ids`` if given (matched by value), else the split's ``part`` (train / test), else all."""
@@ -188,9 +194,7 @@ def _match_ids(wanted: Sequence[object], ids: Sequence[str], where: str) -> list
     return out
 
 
-def _read_split(path: Path, ids: Sequence[str]) -> dict[str, tuple[str, ...]] | None:
-    if not path.is_file():
-        return None
+def _read_yaml_mapping(path: Path) -> dict:
     import yaml
 
     try:
@@ -198,7 +202,27 @@ def _read_split(path: Path, ids: Sequence[str]) -> dict[str, tuple[str, ...]] | 
     except (OSError, yaml.YAMLError) as err:
         raise TrainingDataError(f"{path} is not readable YAML: {err}") from err
     if not isinstance(content, dict):
-        raise TrainingDataError(f"{path} must map train / test to lists of ids")
+        raise TrainingDataError(f"{path} must be a mapping")
+    return content
+
+
+def _read_camera(path: Path) -> dict[str, float] | None:
+    if not path.is_file():
+        return None
+    content = _read_yaml_mapping(path)
+    try:
+        camera = {key: float(content[key]) for key in CAMERA_KEYS}
+    except (KeyError, TypeError, ValueError) as err:
+        raise TrainingDataError(f"{path} needs numbers {list(CAMERA_KEYS)}: {err}") from err
+    if not all(np.isfinite(v) and v > 0 for v in camera.values()):
+        raise TrainingDataError(f"{path}: {camera} must be positive")
+    return camera
+
+
+def _read_split(path: Path, ids: Sequence[str]) -> dict[str, tuple[str, ...]] | None:
+    if not path.is_file():
+        return None
+    content = _read_yaml_mapping(path)
     split = {}
     for part in ("train", "test"):
         values = content.get(part)

@@ -2,7 +2,8 @@
 
 Frame ``k`` becomes ``images/kkkk_image.png`` (the rendered RGB, before Bayer encoding or compression),
 ``annotations/kkkk_annotation.png`` (the colour code; pixels that see nothing are white: no label) and
-``masks/kkkk_mask.png``; ``train_test_split.yaml`` puts the first ``train_share`` of the exported frames in
+``masks/kkkk_mask.png``; ``camera.yaml`` holds the focal length and the median distance from the camera to
+what it sees (its "height" for the pixel size on the ground); ``train_test_split.yaml`` puts the first ``train_share`` of the exported frames in
 ``train`` and the rest in ``test`` (consecutive frames overlap: a split in time keeps them apart).
 """
 
@@ -13,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from weedseg_ros.core.image_dataset import SPLIT_FILE, write_sample
+from weedseg_ros.core.image_dataset import CAMERA_FILE, SPLIT_FILE, write_sample
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.sim.config import SimConfig
+from weedseg_ros.sim.render import camera_model
 from weedseg_ros.sim.simulator import Simulator
 
 __all__ = ["export_image_dataset"]
@@ -28,12 +30,19 @@ def export_image_dataset(config: SimConfig, out: str | os.PathLike, *, every: in
         raise ConfigError(f"every={every} must be >= 1 and train_share={train_share} in [0, 1]")
     out = Path(out)
     simulator = Simulator(config)
-    ids = []
+    ids, distances = [], []
     for index in range(0, simulator.camera_count, every):
         frame = simulator.camera_frame(index).image
         image_id = f"{index:04d}"
         write_sample(out, image_id, frame.rgb, frame.label)
         ids.append(image_id)
+        seen = frame.depth[np.isfinite(frame.depth)]
+        if seen.size:
+            distances.append(float(np.median(seen)))
+    focal = float(camera_model(config.camera).K[0, 0])
+    if distances:
+        (out / CAMERA_FILE).write_text(f"camera_height_m: {float(np.median(distances)):.4f}\n"
+                                       f"focal_length_px: {focal:.2f}\n", encoding="utf-8")
     n_train = int(np.floor(len(ids) * train_share + 0.5))
     lines = ["train: [" + ", ".join(f"'{i}'" for i in ids[:n_train]) + "]",
              "test: [" + ", ".join(f"'{i}'" for i in ids[n_train:]) + "]"]

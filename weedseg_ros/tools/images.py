@@ -46,7 +46,7 @@ __all__ = [
 NORMALISATION_CHOICES = ("none", "soil_balance", "soil_histogram", "histogram")
 DEFAULT_WINDOWS_PX = (15, 31, 61)
 DEFAULT_WINDOWS_MM = (30.0, 60.0, 120.0)
-_MAX_WINDOW = 127  # FeatureConfig's window limit
+_MIN_WINDOW, _MAX_WINDOW = 5, 127  # FeatureConfig's window limits (Laws' masks are 5 px)
 
 
 def ground_pixel_mm(camera_height_m: float, focal_px: float) -> float:
@@ -57,10 +57,10 @@ def ground_pixel_mm(camera_height_m: float, focal_px: float) -> float:
 
 
 def windows_from_mm(windows_mm: Sequence[float], pixel_mm: float) -> tuple[int, ...]:
-    """Odd window sizes [px] (3..127) covering ``windows_mm`` on the ground at ``pixel_mm`` per pixel."""
+    """Odd window sizes [px] (5..127) covering ``windows_mm`` on the ground at ``pixel_mm`` per pixel."""
     out = []
     for mm in windows_mm:
-        px = int(np.clip(int(round(mm / pixel_mm)) | 1, 3, _MAX_WINDOW))  # an even size goes one up
+        px = int(np.clip(int(round(mm / pixel_mm)) | 1, _MIN_WINDOW, _MAX_WINDOW))  # an even size goes one up
         if px not in out:
             out.append(px)
     return tuple(out)
@@ -68,8 +68,8 @@ def windows_from_mm(windows_mm: Sequence[float], pixel_mm: float) -> tuple[int, 
 
 def with_window(config: FeatureConfig, window: int) -> FeatureConfig:
     """``config`` with every texture window (and the Fourier patch) set to ``window`` px."""
-    if window % 2 == 0 or not 5 <= window <= _MAX_WINDOW:
-        raise ConfigError(f"texture window {window} must be odd and in 5..{_MAX_WINDOW}")
+    if window % 2 == 0 or not _MIN_WINDOW <= window <= _MAX_WINDOW:
+        raise ConfigError(f"texture window {window} must be odd and in {_MIN_WINDOW}..{_MAX_WINDOW}")
     return dataclasses.replace(config, gray_window=window, hog_window=window, laws_window=window,
                                lbp_window=window, fourier_window=window)
 

@@ -55,9 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or from --window-mm with the camera's height and focal length)")
     parser.add_argument("--window-mm", default=None, metavar="MM,...",
                         help=f"texture windows on the ground [mm] (default {','.join(f'{v:g}' for v in DEFAULT_WINDOWS_MM)} "
-                             "when --camera-height and --focal-length are given)")
-    parser.add_argument("--camera-height", type=float, default=None, metavar="M", help="camera height over the ground [m]")
-    parser.add_argument("--focal-length", type=float, default=None, metavar="PX", help="focal length [px]")
+                             "when the camera's height and focal length are known)")
+    parser.add_argument("--camera-height", type=float, default=None, metavar="M",
+                        help="camera height over the ground [m] (default: DIR/camera.yaml's camera_height_m)")
+    parser.add_argument("--focal-length", type=float, default=None, metavar="PX",
+                        help="focal length [px] (default: DIR/camera.yaml's focal_length_px)")
     parser.add_argument("--pixels-per-class", type=int, default=300, metavar="N",
                         help="training pixels sampled per class and image (default 300)")
     parser.add_argument("--max-points", type=int, default=20000, metavar="N", help="SVM training points (default 20000)")
@@ -70,16 +72,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel grid-search fits (-1 = all cores)")
 
 
-def candidate_windows(args: argparse.Namespace) -> tuple[tuple[int, ...], str]:
-    """The texture windows to choose from [px] and where they came from."""
+def candidate_windows(args: argparse.Namespace, camera: dict[str, float] | None = None) -> tuple[tuple[int, ...], str]:
+    """The texture windows to choose from [px] and where they came from: ``--windows``, else ``--window-mm``
+    (default 30, 60, 120 mm) at the pixel size of ``--camera-height`` / ``--focal-length`` or of the dataset's
+    ``camera`` (camera.yaml), else the default pixel sizes."""
     if args.windows:
         return _numbers(args.windows, int), "--windows"
-    if args.camera_height is not None and args.focal_length is not None:
-        pixel_mm = ground_pixel_mm(args.camera_height, args.focal_length)
+    height = args.camera_height if args.camera_height is not None else (camera or {}).get("camera_height_m")
+    focal = args.focal_length if args.focal_length is not None else (camera or {}).get("focal_length_px")
+    if height is not None and focal is not None:
+        pixel_mm = ground_pixel_mm(height, focal)
         mm = _numbers(args.window_mm, float) if args.window_mm else DEFAULT_WINDOWS_MM
         return windows_from_mm(mm, pixel_mm), f"{', '.join(f'{v:g}' for v in mm)} mm at {pixel_mm:.2f} mm/px"
     if args.window_mm:
-        raise ConfigError("--window-mm needs --camera-height and --focal-length")
+        raise ConfigError("--window-mm needs --camera-height and --focal-length (or DIR/camera.yaml)")
     return DEFAULT_WINDOWS_PX, "default"
 
 
@@ -91,10 +97,10 @@ def run(args: argparse.Namespace) -> int:
 
     groups = tuple(g.strip() for g in args.features.split(",") if g.strip())
     base = FeatureConfig(groups=groups)
-    windows, windows_from = candidate_windows(args)
     normalisations = NORMALISATION_CHOICES if args.normalisation == "auto" else (args.normalisation,)
     grid, class_weight = parse_grid(args.grid), parse_class_weight(args.class_weight)
     dataset = ImageDataset.open(args.dir)
+    windows, windows_from = candidate_windows(args, dataset.camera)
     ids = dataset.select("train", args.ids)
     samples = [dataset.sample(i) for i in ids]
     print(f"training on {len(ids)} images of {args.dir}; candidates: normalisation {list(normalisations)}, "
