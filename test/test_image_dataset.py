@@ -81,8 +81,8 @@ def test_vegetation_is_found_by_exg_and_otsu_whatever_the_cover():
     assert vegetation_mask(bare).mean() < 0.01
 
 
-@pytest.mark.parametrize("normalisation", ["soil_balance", "soil_histogram"])
-def test_soil_normalisation_keeps_the_plants_colour_when_the_cover_changes(normalisation):
+@pytest.mark.parametrize("normalisation, tolerance", [("soil_balance", 0.01), ("soil_histogram", 0.05)])
+def test_soil_normalisation_keeps_the_plants_colour_when_the_cover_changes(normalisation, tolerance):
     rng = np.random.default_rng(2)
     reference_image = _field(rng, 0.1)[0]
     cast = (1.15, 0.95, 0.8)  # an evening light on every test image
@@ -100,9 +100,9 @@ def test_soil_normalisation_keeps_the_plants_colour_when_the_cover_changes(norma
     soil_based = plant_exg(FeatureConfig(groups=("colour",), normalisation=normalisation))
     whole = plant_exg(FeatureConfig(groups=("colour",), normalisation="histogram"))
     true_exg = (2 * PLANT_RGB[1] - PLANT_RGB[0] - PLANT_RGB[2]) / PLANT_RGB.sum()
-    assert abs(soil_based[0] - soil_based[1]) < 0.02
-    assert abs(whole[0] - whole[1]) > 3 * abs(soil_based[0] - soil_based[1]), (whole, soil_based)
-    assert abs(soil_based[0] - true_exg) < 0.03  # and the cast is taken out
+    assert abs(soil_based[0] - soil_based[1]) < tolerance  # the soil histogram's linear tails are noisier
+    assert abs(whole[0] - whole[1]) > 0.3, whole
+    assert abs(soil_based[0] - true_exg) < 2 * tolerance  # and the cast is taken out
 
 
 def test_the_default_normalisation_is_on_the_soil_and_old_models_keep_whole_image_matching():

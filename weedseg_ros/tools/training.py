@@ -435,7 +435,8 @@ def train_svm(
     Edge-aware grid: while the best point lies on an edge of an axis of two or more values, that axis grows by
     one value beyond the edge (the edge times the ratio of its last step, within ``GRID_C_BOUNDS`` and
     ``GRID_GAMMA_FACTOR_BOUNDS``), at most ``grid_extensions`` times (:func:`train_model`: 2 by default);
-    ``summary['grid']`` is the grid searched in the end, ``summary['best_on_edge']`` the axes still on an edge.
+    ``summary['grid']`` is the grid searched in the end, ``summary['best_on_edge']`` the axes it would still have
+    grown along when ``grid_extensions`` ran out (empty: the best point is inside, on a plateau or at a bound).
 
     ``class_weight``: ``"balanced"`` (inverse class frequency) or per-class-code weights, e.g. a heavier CROP
     weight makes calling crop weed costlier (paper 000's asymmetric cost: the manipulator must not treat crop).
