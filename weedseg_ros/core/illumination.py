@@ -13,8 +13,8 @@ cloud's ``rgb`` values):
 
 Soil is what is not vegetation, vegetation being ``ExG = 2g - r - b`` (chromaticities) above the image's Otsu
 threshold of ExG (and above 0: a bare-soil image has no vegetation).  When fewer than ``MIN_SOIL_FRACTION``
-of the pixels are soil, the whole image stands in for the soil.  The soil's statistics come from every
-``SOIL_STEP``-th pixel of every ``SOIL_STEP``-th row (the look-up tables are applied to every pixel).
+of the pixels are soil, the whole image stands in for the soil.  The soil's statistics come from a regular
+sample of about ``SOIL_SAMPLE_PIXELS`` pixels (the look-up tables are applied to every pixel).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ __all__ = [
     "NORMALISATIONS",
     "SOIL_NORMALISATIONS",
     "MIN_SOIL_FRACTION",
-    "SOIL_STEP",
+    "SOIL_SAMPLE_PIXELS",
     "excess_green",
     "vegetation_mask",
     "soil_pixels",
@@ -44,8 +44,8 @@ __all__ = [
 NORMALISATIONS = ("histogram", "soil_histogram", "soil_balance")
 SOIL_NORMALISATIONS = ("soil_histogram", "soil_balance")
 MIN_SOIL_FRACTION = 0.05
-# The soil's statistics are taken from every SOIL_STEP-th pixel of every SOIL_STEP-th row.
-SOIL_STEP = 4
+# The soil's statistics are taken from a regular sample of about this many pixels of each image.
+SOIL_SAMPLE_PIXELS = 20000
 # The soil histogram is matched between these quantiles and extended linearly beyond them.
 _SOIL_TAILS = 0.05
 # Gains of the soil white balance are kept within [1 / _MAX_GAIN, _MAX_GAIN].
@@ -76,10 +76,14 @@ def vegetation_mask(image: np.ndarray) -> np.ndarray:
     return exg > threshold
 
 
-def soil_pixels(image: np.ndarray, step: int = 1) -> np.ndarray:
+def soil_pixels(image: np.ndarray, step: int | None = 1) -> np.ndarray:
     """(M, 3) uint8 colours of the soil pixels of every ``step``-th pixel of every ``step``-th row of the image
-    (all of those pixels when soil is under MIN_SOIL_FRACTION of them)."""
-    image = _rgb(image)[::step, ::step]
+    (all of those pixels when soil is under MIN_SOIL_FRACTION of them); ``step=None``: the largest step that
+    still keeps ``SOIL_SAMPLE_PIXELS`` pixels."""
+    image = _rgb(image)
+    if step is None:
+        step = max(1, int(np.sqrt(image.shape[0] * image.shape[1] / SOIL_SAMPLE_PIXELS)))
+    image = image[::step, ::step]
     soil = ~vegetation_mask(image)
     pixels = image.reshape(-1, 3)
     return pixels[soil.reshape(-1)] if soil.mean() >= MIN_SOIL_FRACTION else pixels
@@ -99,7 +103,7 @@ def reference_histogram(images: Iterable[np.ndarray], normalisation: str) -> np.
     n_images = 0
     for image in images:
         image = _rgb(image)
-        pixels = soil_pixels(image, SOIL_STEP) if normalisation in SOIL_NORMALISATIONS else image.reshape(-1, 3)
+        pixels = soil_pixels(image, None) if normalisation in SOIL_NORMALISATIONS else image.reshape(-1, 3)
         counts += channel_histogram(pixels)
         n_images += 1
     if n_images == 0:
@@ -150,7 +154,7 @@ def normalisation_lut(image: np.ndarray, reference: np.ndarray, normalisation: s
     image = _rgb(image)
     if normalisation == "histogram":
         return matching_lut(channel_histogram(image.reshape(-1, 3)), reference)
-    soil = soil_pixels(image, SOIL_STEP)
+    soil = soil_pixels(image, None)
     if normalisation == "soil_histogram":
         return matching_lut(channel_histogram(soil), reference, tails=_SOIL_TAILS)
     return soil_balance_lut(soil, reference)
