@@ -109,11 +109,26 @@ class NodeProcesses:
         return self
 
     def wait_ready(self, node: Any, timeout_s: float = 60.0) -> None:
-        """Wait until every started node is in the ROS graph (seen from ``node``)."""
-        names = [graph_node for name in self.nodes
-                 for graph_node in ([n for n, _ in GRAPH_NODES] if name == ALL_IN_ONE[0] else [name])]
+        """Wait until every started node is in the ROS graph (seen from ``node``) and has logged its ``ready:``
+        line (the end of its start-up), so that a node of the same name that has just exited, still in the
+        graph's discovery cache, does not count; :class:`GraphStartError` on a timeout or an early exit."""
+        started = time.monotonic()
+        nodes_of = {name: [n for n, _ in GRAPH_NODES] if name == ALL_IN_ONE[0] else [name] for name in self.nodes}
+        names = [graph_node for graph_nodes in nodes_of.values() for graph_node in graph_nodes]
         namespace = next((arg.split(":=", 1)[1] for arg in self.ros_arguments if arg.startswith("__ns:=")), "/")
         wait_for_nodes(node, names, timeout_s, self.processes, namespace)
+        deadline = started + timeout_s
+        while True:
+            missing = [graph_node for name, graph_nodes in nodes_of.items() for graph_node in graph_nodes
+                       if f"{graph_node}]: ready:" not in self.log(name)]
+            if not missing:
+                return
+            for name, process in self.processes.items():
+                if process.poll() is not None:
+                    raise GraphStartError(f"node {name} exited with code {process.returncode} during start-up")
+            if time.monotonic() > deadline:
+                raise GraphStartError(f"nodes {missing} did not finish their start-up within {timeout_s:.0f} s")
+            time.sleep(0.1)
 
     def exited(self) -> dict[str, int]:
         """Nodes that have exited, with their exit codes."""
