@@ -119,8 +119,9 @@ class NodeProcesses:
         wait_for_nodes(node, names, timeout_s, self.processes, namespace)
         deadline = started + timeout_s
         while True:
+            logs = {name: self.log(name) for name in nodes_of}
             missing = [graph_node for name, graph_nodes in nodes_of.items() for graph_node in graph_nodes
-                       if f"{graph_node}]: ready:" not in self.log(name)]
+                       if f"{graph_node}]: ready:" not in logs[name]]
             if not missing:
                 return
             for name, process in self.processes.items():

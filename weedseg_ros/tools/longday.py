@@ -585,8 +585,8 @@ def _books(probe: Probe, nodes: Sequence[str]) -> dict[str, dict[str, float]]:
     books = {}
     for name in nodes:
         received = probe.prefixed(name, "received since start ")
-        books[name] = {"received": sum(received.get(t, 0.0) for t in _GRAPH_INPUT_OF.get(name, ())),
-                       "received by input": {t: received[t] for t in _GRAPH_INPUT_OF.get(name, ()) if t in received},
+        by_input = {t: received[t] for t in _GRAPH_INPUT_OF.get(name, ()) if t in received}
+        books[name] = {"received": sum(by_input.values()), "received by input": by_input,
                        "processed": probe.value(name, "processed since start"),
                        **{f"drop {k}": v for k, v in probe.prefixed(name, "drops ").items()}}
     return books
