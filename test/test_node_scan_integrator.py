@@ -187,10 +187,10 @@ def test_max_wait_drops_a_scan_that_waited_too_long_counted_and_never_placed(con
         integrated, drops = with_odometry_to_100_ms(harness, node)
         harness.deliver(node, "/weedseg/levelled", scan(T0 + 150 * MS, 1))  # newer than the odometry: waits
         harness.deliver(node, "/weedseg/levelled", scan(T0 + 250 * MS, 2))  # 100 ms newer: scan 1 still waits
-        assert [stamp for stamp, _ in node.waiting] == [T0 + 150 * MS, T0 + 250 * MS] and drops == {}
+        assert [stamp for stamp, *_ in node.waiting] == [T0 + 150 * MS, T0 + 250 * MS] and drops == {}
         harness.deliver(node, "/weedseg/levelled", scan(T0 + 350 * MS, 3))  # 200 ms > max_wait newer than scan 1
         assert drops == {"odometry_wait_timeout": 1}, drops
-        assert [stamp for stamp, _ in node.waiting] == [T0 + 250 * MS, T0 + 350 * MS]
+        assert [stamp for stamp, *_ in node.waiting] == [T0 + 250 * MS, T0 + 350 * MS]
         harness.deliver(node, "/odom", odometry(T0 + 400 * MS, 0.4))
         assert harness.spin_until(lambda: len(integrated) == 2)
         assert [m.header.stamp for m in integrated] == [ns_to_stamp(T0 + 250 * MS), ns_to_stamp(T0 + 350 * MS)]

@@ -279,3 +279,18 @@ def test_brackets_span_only_the_samples_the_stamps_fall_between() -> None:
     np.testing.assert_allclose(brackets.end[:, 0, 3], SPEED * np.arange(0.42, 0.53, 0.02), atol=1e-12)
     np.testing.assert_array_equal(brackets.pair, [5, 1, 0, 1, 4])  # a sample stamp ends the pair before it
     np.testing.assert_allclose(brackets.alpha, [0.25, 0.5, 0.05, 1.0, 1.0], atol=1e-15)
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(0, 4), extrapolation_ms=st.sampled_from([0, 15]), offset_ms=st.integers(-120, 160))
+def test_awaits_is_exactly_the_retry_later_failures_of_at(n, extrapolation_ms, offset_ms) -> None:
+    history = PoseHistory(max_age_ns=10_000 * MS, max_extrapolation_ns=extrapolation_ms * MS)
+    for k in range(n):
+        history.add(1_000 * MS + k * 20 * MS, _pose(k * 0.02))
+    stamp = 1_000 * MS + offset_ms * MS
+    try:
+        history.at(stamp)
+        retry = False
+    except PoseUnavailableError as err:
+        retry = err.retry_later or err.reason == REASON_EMPTY
+    assert history.awaits(stamp) == retry

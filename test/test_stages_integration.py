@@ -147,16 +147,16 @@ def test_a_bug_raised_by_a_waiting_scan_leaves_the_queue_so_the_scans_behind_it_
     placed = stage._integrate
     calls = []
 
-    def buggy_once(cloud, stamp_ns):
+    def buggy_once(cloud, stamp_ns, times):
         calls.append(stamp_ns)
         if len(calls) == 1:
             raise KeyError("a bug")
-        return placed(cloud, stamp_ns)
+        return placed(cloud, stamp_ns, times)
 
     stage._integrate = buggy_once
     with pytest.raises(KeyError):
         stage.add_odometry(S0, planar_transform(0.0, 0.0, 0.0))
-    assert [stamp for stamp, _ in stage.waiting] == [S0 + 100 * MS, S0 + 200 * MS]  # the failing head is gone
+    assert [stamp for stamp, *_ in stage.waiting] == [S0 + 100 * MS, S0 + 200 * MS]  # the failing head is gone
     ready = stage.add_odometry(S0 + 300 * MS, planar_transform(0.0, 0.0, 0.0))
     assert [stamp for stamp, _ in ready] == [S0 + 100 * MS, S0 + 200 * MS]
 
@@ -222,11 +222,11 @@ def test_a_scan_waiting_longer_than_max_wait_is_dropped_and_never_placed() -> No
     assert stage.add_odometry(S0, planar_transform(0.0, 0.0, 0.0)) == []
     for tag, ms in ((1, 100), (2, 200), (3, 350)):  # 350: exactly max_wait after scan 1, which still waits
         assert stage.add_scan(S0 + ms * MS, _tagged(tag)) == []
-    assert [stamp for stamp, _ in stage.waiting] == [S0 + 100 * MS, S0 + 200 * MS, S0 + 350 * MS]
+    assert [stamp for stamp, *_ in stage.waiting] == [S0 + 100 * MS, S0 + 200 * MS, S0 + 350 * MS]
     assert events.drops == []
     assert stage.add_scan(S0 + 400 * MS, _tagged(4)) == []  # 300 ms after scan 1: it is given up
     assert events.drops == ["odometry_wait_timeout"]
-    assert [stamp for stamp, _ in stage.waiting] == [S0 + 200 * MS, S0 + 350 * MS, S0 + 400 * MS]
+    assert [stamp for stamp, *_ in stage.waiting] == [S0 + 200 * MS, S0 + 350 * MS, S0 + 400 * MS]
     # Odometry catches up (1 m/s along x): the waiting scans are placed with the pose at their own stamps ...
     ready = stage.add_odometry(S0 + 500 * MS, planar_transform(0.5, 0.0, 0.0))
     assert [stamp for stamp, _ in ready] == [S0 + 200 * MS, S0 + 350 * MS, S0 + 400 * MS]
@@ -323,3 +323,23 @@ def test_a_time_field_in_impossible_units_is_dropped_as_such_not_blamed_on_odome
             cloud[field] = stamp + np.rint(offsets * 1e9) if scale is None else offsets * scale
             assert stage.add_scan(stamp, cloud) == []
         assert events.drops == ["point_time_units"] * 4, (field, events.drops)
+
+
+def test_a_scan_waiting_for_the_odometry_of_its_last_point_is_integrated_once_it_came_not_tried_before() -> None:
+    events = Events()
+    stage = IntegrationStage(WIDE, OdometryConfig(), IntegrationWaitConfig(point_time_field="time"),
+                             on_drop=events.drop, on_warning=events.warn)
+    cloud = np.zeros(4, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("time", "f4")])
+    cloud["x"] = 1.0
+    cloud["time"] = [0.0, 0.03, 0.06, 0.09]  # the sweep lasts 90 ms after the scan stamp
+    tries = []
+    placed = stage._integrate
+    stage._integrate = lambda *args: tries.append(args[1]) or placed(*args)
+    stage.add_odometry(S0, planar_transform(0.0, 0.0, 0.0))
+    assert stage.add_scan(S0, cloud) == [] and tries == []  # its later points have no pose yet
+    for k in range(1, 5):  # odometry every 20 ms: up to 80 ms, still short of the last point
+        assert stage.add_odometry(S0 + k * 20 * MS, planar_transform(0.02 * k, 0.0, 0.0)) == []
+    assert tries == []
+    ready = stage.add_odometry(S0 + 100 * MS, planar_transform(0.1, 0.0, 0.0))
+    assert tries == [S0] and [stamp for stamp, _ in ready] == [S0] and events.drops == []
+    np.testing.assert_allclose(ready[0][1]["x"], 1.0 + np.array([0.0, 0.03, 0.06, 0.09]), atol=1e-6)

@@ -273,3 +273,18 @@ def test_odometry_and_imu() -> None:
 def test_huge_quaternion_components_do_not_overflow() -> None:
     R = quaternion_to_rotation(1e308, 0.0, 0.0, 1e308)
     np.testing.assert_allclose(R, rotation_from_rpy(np.pi / 2, 0, 0), atol=1e-12)
+
+
+_ANGLES = st.floats(-3.2, 3.2, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(rpy0=st.tuples(_ANGLES, _ANGLES, _ANGLES), rpy1=st.tuples(_ANGLES, _ANGLES, _ANGLES),
+       scale=st.sampled_from([1.0, 1e-3, 1e-7, 0.0]), alpha=st.floats(-0.2, 1.2, allow_nan=False))
+def test_one_pair_interpolation_equals_the_vectorised_path(rpy0, rpy1, scale, alpha) -> None:
+    R0 = rotation_from_rpy(*rpy0)
+    R1 = R0 @ rotation_from_rpy(*(scale * np.asarray(rpy1)))  # large, small, tiny and no relative rotation
+    A, B = make_transform(R0, [1.0, -2.0, 0.5]), make_transform(R1, [1.5, -2.5, 0.25])
+    one = interpolate_transform(A, B, alpha)
+    stacked = interpolate_transform(A[None], B[None], np.array([alpha]))[0]
+    np.testing.assert_allclose(one, stacked, atol=1e-12)

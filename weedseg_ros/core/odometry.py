@@ -185,6 +185,16 @@ class PoseHistory:
     def newest_ns(self) -> int | None:
         return int(self._stamps[self._end - 1]) if len(self) else None
 
+    def awaits(self, stamp_ns: int) -> bool:
+        """True when :meth:`at` would fail for ``stamp_ns`` only because its odometry has not arrived yet (an
+        empty history, or the stamp beyond the newest sample and its extrapolation): the error's ``retry_later``
+        or ``REASON_EMPTY``, decided without building it.  A stamp it is False for may still fail otherwise."""
+        n = len(self)
+        if n == 0:
+            return True
+        reach = self.max_extrapolation_ns if n > 1 else 0
+        return int(stamp_ns) > int(self._stamps[self._end - 1]) + reach
+
     def clear(self) -> None:
         """Forget every sample (counters are kept)."""
         self._start = self._end = 0
@@ -318,7 +328,14 @@ class PoseHistory:
 
     def at(self, stamp_ns: int) -> np.ndarray:
         """Interpolated 4x4 ``T_odom_base`` at ``stamp_ns``; :class:`PoseUnavailableError` if not possible."""
-        return self.at_many(np.asarray([_as_stamp(stamp_ns)], dtype=np.int64))[0]
+        stamps = np.asarray([_as_stamp(stamp_ns)], dtype=np.int64)
+        lower, alpha, reason = self._brackets(stamps)
+        self._raise_for(stamps, reason)
+        poses = self._poses[self._start:self._end]
+        if len(self) == 1:
+            return poses[0].copy()
+        index = int(lower[0])
+        return interpolate_transform(poses[index], poses[index + 1], float(alpha[0]))
 
     def at_many(self, stamps_ns: Sequence[int] | np.ndarray) -> np.ndarray:
         """Poses ``(N, 4, 4)`` at many stamps (per-point times); interpolates each distinct stamp once.

@@ -239,12 +239,60 @@ def interpolate_transform(T0: np.ndarray, T1: np.ndarray, alpha: float | np.ndar
     A = _finite_array(T0, "T0", (4, 4))
     B = _finite_array(T1, "T1", (4, 4))
     a = _finite_array(alpha, "alpha")
+    if A.shape == (4, 4) and B.shape == (4, 4) and a.ndim == 0:
+        return _interpolate_one(A, B, float(a))
     q0 = rotation_to_quaternion(A[..., :3, :3])
     q1 = rotation_to_quaternion(B[..., :3, :3])
     shape = np.broadcast_shapes(q0.shape[:-1], a.shape)
     q = _slerp(np.broadcast_to(q0, shape + (4,)), np.broadcast_to(q1, shape + (4,)), np.broadcast_to(a, shape))
     t = A[..., :3, 3] + a[..., None] * (B[..., :3, 3] - A[..., :3, 3])
     return make_transform(quaternion_to_rotation(q[..., 0], q[..., 1], q[..., 2], q[..., 3]), t)
+
+
+def _quaternion_one(R: list[list[float]]) -> tuple[float, float, float, float]:
+    """:func:`rotation_to_quaternion` of one rotation (nested lists), in scalar arithmetic."""
+    m00, m11, m22 = R[0][0], R[1][1], R[2][2]
+    trace = m00 + m11 + m22
+    candidates = (
+        (R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1], 1.0 + trace),
+        (1.0 + m00 - m11 - m22, R[0][1] + R[1][0], R[0][2] + R[2][0], R[2][1] - R[1][2]),
+        (R[0][1] + R[1][0], 1.0 - m00 + m11 - m22, R[1][2] + R[2][1], R[0][2] - R[2][0]),
+        (R[0][2] + R[2][0], R[1][2] + R[2][1], 1.0 - m00 - m11 + m22, R[1][0] - R[0][1]),
+    )
+    diagonal = (trace, m00, m11, m22)
+    q = candidates[diagonal.index(max(diagonal))]  # the first maximum, as np.argmax
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if norm < _MIN_QUATERNION_NORM:
+        raise TransformError("matrix is not a rotation (degenerate quaternion)")
+    sign = -1.0 if q[3] / norm < 0.0 else 1.0
+    return tuple(sign * c / norm for c in q)  # type: ignore[return-value]
+
+
+def _interpolate_one(A: np.ndarray, B: np.ndarray, alpha: float) -> np.ndarray:
+    """:func:`interpolate_transform` of one pair of 4x4 poses and one alpha, in scalar arithmetic (the same
+    steps as the vectorised path: Shepperd quaternions, slerp along the shorter arc, lerp of the translation)."""
+    a_rows, b_rows = A.tolist(), B.tolist()
+    q0, q1 = _quaternion_one(a_rows), _quaternion_one(b_rows)
+    dot = sum(c0 * c1 for c0, c1 in zip(q0, q1))
+    if dot < 0.0:
+        q1 = tuple(-c for c in q1)
+    theta = math.acos(min(max(abs(dot), -1.0), 1.0))
+    sin_theta = math.sin(theta)
+    if sin_theta < 1e-9:
+        w0, w1 = 1.0 - alpha, alpha
+    else:
+        w0, w1 = math.sin((1.0 - alpha) * theta) / sin_theta, math.sin(alpha * theta) / sin_theta
+    q = [w0 * c0 + w1 * c1 for c0, c1 in zip(q0, q1)]
+    norm = math.sqrt(sum(c * c for c in q))
+    x, y, z, w = (c / norm for c in q)
+    out = np.eye(4)
+    out[:3, :3] = (
+        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)),
+        (2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)),
+        (2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)),
+    )
+    out[:3, 3] = [a_rows[i][3] + alpha * (b_rows[i][3] - a_rows[i][3]) for i in range(3)]
+    return out
 
 
 # Below this |angle| (rad) sine and versine come from their Taylor series, else from np.sin.

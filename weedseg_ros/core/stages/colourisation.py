@@ -161,7 +161,7 @@ class ColourisationStage:
         #: matched ((cloud_ns, cloud), (image_ns, image), (info_ns, camera)) sets waiting for odometry at the image stamp
         self.waiting = OdometryWait(wait.wait_queue_size, "cloud", on_drop, stamp_of=lambda matched: matched[IMAGE][0],
                                     label_of=lambda matched: matched[CLOUD][0],
-                                    pose_context="no camera pose at the image stamp: ")
+                                    pose_context="no camera pose at the image stamp: ", history=self.history)
         self.reported_rectification = False
 
     def _new_policy(self) -> ApproximateTimePolicy:

@@ -16,7 +16,8 @@ from weedseg_ros.core.integrator import (
     resolve_point_stamps,
 )
 from weedseg_ros.core.stages.odometry import OdometryConfig, OdometryInput, OdometryWait
-from weedseg_ros.core.stages.reports import DropCallback, WarningCallback, ignore_drop, ignore_warning
+from weedseg_ros.core.stages.reports import DropCallback, WarningCallback, drop_reason, ignore_drop, ignore_warning
+from weedseg_ros.errors import WeedsegError
 
 __all__ = ["IntegrationWaitConfig", "IntegrationStage"]
 
@@ -65,9 +66,10 @@ class IntegrationStage:
         self.integrator = ScanIntegrator(integrator_config)
         self.history = odometry.history()
         self.odometry = OdometryInput(self.history, on_drop, on_warning)
-        #: (stamp_ns, levelled scan) newer than the odometry, oldest first
+        #: (stamp_ns, levelled scan, per-point stamps or None, newest stamp a pose is needed at), oldest first
         self.waiting = OdometryWait(wait.wait_queue_size, "scan", on_drop, stamp_of=lambda queued: queued[0],
-                                    max_wait_ns=int(round(wait.max_wait * 1e9)))
+                                    max_wait_ns=int(round(wait.max_wait * 1e9)), history=self.history,
+                                    needed_of=lambda queued: queued[3])
         self.clock = StreamClock("scan")
         self.reported_no_point_time = False
 
@@ -95,7 +97,7 @@ class IntegrationStage:
         self.integrator = ScanIntegrator(self.integrator_config)
         self.waiting.keep_timeline(new_timeline_ns)
         self.clock.reset()
-        for stamp_ns, _ in self.waiting:  # the new timeline's scans: not out of order
+        for stamp_ns, *_ in self.waiting:  # the new timeline's scans: not out of order
             self.clock.observe(stamp_ns)
 
     def add_scan(self, stamp_ns: int, cloud_fp: np.ndarray) -> list[tuple[int, np.ndarray]]:
@@ -108,12 +110,18 @@ class IntegrationStage:
             self.history.keep_timeline(stamp_ns)
             self._restart(stamp_ns)
         self.clock.observe(stamp_ns)
-        self.waiting.push((stamp_ns, cloud_fp))
+        try:
+            times = self.point_times(cloud_fp, stamp_ns)  # once per scan, before any pose: a wrong unit is refused as such
+        except WeedsegError as err:
+            self.on_drop(drop_reason(err), f"scan {stamp_ns}: {err}")
+            return []
+        needed_ns = stamp_ns if times is None or times.size == 0 else max(stamp_ns, int(times.max()))
+        self.waiting.push((stamp_ns, cloud_fp, times, needed_ns))
         return self._place_waiting()
 
     def _place_waiting(self) -> list[tuple[int, np.ndarray]]:
         """Integrate queued scans in stamp order until one must keep waiting for odometry."""
-        return self.waiting.process(lambda queued: (queued[0], self._integrate(queued[1], queued[0])))
+        return self.waiting.process(lambda queued: (queued[0], self._integrate(queued[1], queued[0], queued[2])))
 
     def point_times(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray | None:
         """The scan's per-point stamps (int64 ns) per ``point_time_field``, or None: placed at its stamp.
@@ -138,9 +146,8 @@ class IntegrationStage:
                             "and point_time_relative), or set it to '' to say so; reported once")
         return times
 
-    def _integrate(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray:
-        """Place one scan with the pose at its stamp (per point with ``point_time_field``)."""
-        times = self.point_times(cloud, stamp_ns)  # before the pose: a scan in a wrong unit is refused as such
+    def _integrate(self, cloud: np.ndarray, stamp_ns: int, times: np.ndarray | None) -> np.ndarray:
+        """Place one scan with the pose at its stamp (per point at ``times``, see :meth:`point_times`)."""
         T_odom_fp = self.history.at(stamp_ns)
         if times is None:
             integrated = self.integrator.add(cloud, stamp_ns, T_odom_fp)

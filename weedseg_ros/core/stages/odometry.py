@@ -101,12 +101,15 @@ class OdometryWait:
     ``max_wait_ns`` (optional): an input is dropped once one this much newer was queued.  Each item is
     described in drops as ``"<what> <label_of(item)>"``; ``stamp_of(item)`` is the stamp its pose is wanted at.
     Drops: ``odometry_wait_overflow``, ``odometry_wait_timeout``, ``clock_jumped`` (:meth:`keep_timeline`), and
-    by reason those :meth:`process` gives up on.  Iterating yields the waiting items.
+    by reason those :meth:`process` gives up on.  Iterating yields the waiting items.  With ``history`` an item
+    is not tried while ``history.awaits(needed_of(item))`` (``needed_of`` defaults to ``stamp_of``: the newest
+    stamp its processing needs a pose at): the head then waits without the cost of a failing attempt.
     """
 
     def __init__(self, size: int, what: str, on_drop: DropCallback, *, stamp_of: Callable[[Any], int],
                  label_of: Callable[[Any], int] | None = None, max_wait_ns: int | None = None,
-                 pose_context: str = "") -> None:
+                 pose_context: str = "", history: PoseHistory | None = None,
+                 needed_of: Callable[[Any], int] | None = None) -> None:
         self.size = int(size)
         self.what = what
         self.on_drop = on_drop
@@ -114,6 +117,8 @@ class OdometryWait:
         self.label_of = stamp_of if label_of is None else label_of
         self.max_wait_ns = max_wait_ns
         self.pose_context = pose_context
+        self.history = history
+        self.needed_of = stamp_of if needed_of is None else needed_of
         self._items: deque[Any] = deque()
 
     def __len__(self) -> int:
@@ -147,6 +152,8 @@ class OdometryWait:
         results = []
         while waiting:
             queued = waiting[0]
+            if self.size > 0 and self.history is not None and self.history.awaits(self.needed_of(queued)):
+                break
             try:
                 result = process(queued)
             except PoseUnavailableError as err:
