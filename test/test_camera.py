@@ -349,3 +349,25 @@ def test_camera_info_errors() -> None:
         model_to_camera_info(_calibrated_camera(), "c", 2**80)
     with pytest.raises(CameraInfoError):
         model_to_camera_info("camera", "c", 0)  # type: ignore[arg-type]
+
+
+def test_camera_info_decoder_reuses_the_model_of_an_unchanged_camera_and_refuses_a_bad_one() -> None:
+    from weedseg_ros.msgs.camera_info import CameraInfoDecoder, camera_info_to_model, model_to_camera_info
+
+    camera = PinholeCamera(width=640, height=480, K=np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]),
+                           D=(0.1, -0.05, 0.0, 0.0, 0.0), distortion_model="plumb_bob")
+    decode = CameraInfoDecoder()
+    first = decode(model_to_camera_info(camera, "camera", 1_000))
+    assert first == camera
+    assert decode(model_to_camera_info(camera, "camera", 2_000)) is first  # same camera, later stamp
+    changed = model_to_camera_info(camera, "camera", 3_000)
+    changed.k[0] = 510.0
+    second = decode(changed)
+    assert second is not first and second == camera_info_to_model(changed) and second.K[0, 0] == 510.0
+    broken = model_to_camera_info(camera, "camera", 4_000)
+    broken.k[0] = float("nan")
+    with pytest.raises(CameraInfoError):
+        decode(broken)
+    with pytest.raises(CameraInfoError):  # a refused message is not remembered as the camera
+        decode(broken)
+    assert decode(changed) == second

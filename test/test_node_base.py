@@ -356,3 +356,30 @@ def test_run_nodes_help_and_unknown_arguments(capsys):
     assert run_nodes([never], args=["sample", "--bogus"], program="sample") == 2
     assert "unrecognized arguments: --bogus" in capsys.readouterr().err
     assert not rclpy.ok()
+
+
+def test_drops_and_events_are_counted_every_time_and_logged_once_per_reason_and_throttle_period(context):
+    from weedseg_ros.nodes.diagnostics import DiagnosticsConfig, NodeDiagnostics
+
+    node = make_node(context, "throttled")
+    try:
+        diagnostics = NodeDiagnostics(node, DiagnosticsConfig(log_throttle=3600.0))
+        lines = []
+
+        class Recorder:
+            def warning(self, text):
+                lines.append(text)
+
+        diagnostics._logger = lambda reason: Recorder()
+        for _ in range(50):
+            diagnostics.drop("malformed_cloud", "bad")
+            diagnostics.drop("wrong_frame", "bad")
+            diagnostics.event("clock_jump", "jumped")
+        assert diagnostics.drops_total == {"malformed_cloud": 50, "wrong_frame": 50}
+        assert [line.split(" ")[1] for line in lines[:2]] == ["(malformed_cloud,", "(wrong_frame,"]
+        assert len(lines) == 3  # one line per reason within the throttle period
+        diagnostics._config = DiagnosticsConfig(log_throttle=0.0)
+        diagnostics.drop("malformed_cloud", "bad")
+        assert len(lines) == 4 and "51 so far" in lines[-1]
+    finally:
+        node.destroy_node()

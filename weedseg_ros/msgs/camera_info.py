@@ -19,7 +19,7 @@ from weedseg_ros.core.camera import PinholeCamera
 from weedseg_ros.errors import CameraInfoError
 from weedseg_ros.msgs.time import make_header
 
-__all__ = ["camera_info_to_model", "model_to_camera_info"]
+__all__ = ["camera_info_to_model", "CameraInfoDecoder", "model_to_camera_info"]
 
 
 def _field(msg: Any, name: str) -> Any:
@@ -79,6 +79,35 @@ def camera_info_to_model(msg: Any) -> PinholeCamera:
         binning_y=_integer(_field(msg, "binning_y"), "binning_y"),
         roi=roi,
     )
+
+
+class CameraInfoDecoder:
+    """:func:`camera_info_to_model` for a stream: a message that describes the same camera as the previous one
+    (every field but the header equal) gives the previous model, which is immutable, without building and
+    validating it again.  Errors are those of :func:`camera_info_to_model`; a refused message is not kept."""
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._model: PinholeCamera | None = None
+
+    @staticmethod
+    def _key_of(msg: Any) -> tuple | None:
+        try:
+            roi = _field(msg, "roi")
+            return (tuple(_numbers(_field(msg, name), name).tolist() for name in ("k", "r", "p", "d")),
+                    _field(msg, "distortion_model"), _field(msg, "width"), _field(msg, "height"),
+                    _field(msg, "binning_x"), _field(msg, "binning_y"),
+                    (roi.x_offset, roi.y_offset, roi.width, roi.height, roi.do_rectify))
+        except (CameraInfoError, AttributeError):
+            return None  # decoded (and refused) in full below
+
+    def __call__(self, msg: Any) -> PinholeCamera:
+        key = self._key_of(msg)
+        if key is not None and key == self._key and self._model is not None:
+            return self._model
+        model = camera_info_to_model(msg)
+        self._key, self._model = key, model
+        return model
 
 
 def model_to_camera_info(cam: PinholeCamera, frame_id: str, stamp_ns: int) -> CameraInfo:

@@ -35,7 +35,7 @@ from weedseg_ros.core.stages.colourisation import (
     image_topic,
 )
 from weedseg_ros.core.transforms import extrinsic_from_xyzrpy, require_frame
-from weedseg_ros.msgs.camera_info import camera_info_to_model
+from weedseg_ros.msgs.camera_info import CameraInfoDecoder
 from weedseg_ros.msgs.geometry import pose_to_matrix
 from weedseg_ros.msgs.image import array_to_image, image_input
 from weedseg_ros.msgs.pointcloud2 import array_to_cloud, cloud_to_array
@@ -64,7 +64,7 @@ class ColouriserNode(WeedsegNode):
         self.stage = ColourisationStage(
             self.colouriser_config, self.sync_config, self.odometry_config, self.wait_config,
             extrinsic_from_xyzrpy(self.mount.camera_to_base),
-            decode_cloud=_decode_cloud, decode_image=decode_image, decode_camera=camera_info_to_model,
+            decode_cloud=_decode_cloud, decode_image=decode_image, decode_camera=CameraInfoDecoder(),
             check_image=check_image,
             on_drop=self.diagnostics.drop, on_warning=self.diagnostics.event, on_unmatched=self.diagnostics.unmatched,
         )

@@ -89,6 +89,7 @@ class NodeDiagnostics:
         self._last_input: dict[str, float] = {}
         self._expected: list[str] = []
         self._loggers: dict[str, Any] = {}
+        self._last_logged: dict[str, float] = {}  # monotonic time of each reason's last log line
         self._publisher = node.create_publisher(DiagnosticArray, graph.topic("diagnostics"), QoSProfile(depth=10))
         self._group = MutuallyExclusiveCallbackGroup()
         self._timer = node.create_timer(config.period, self.publish, callback_group=self._group)
@@ -157,20 +158,28 @@ class NodeDiagnostics:
         self._count("published", topic)
 
     def _logger(self, reason: str) -> Any:
-        # One child logger per reason: rclpy throttles per call site *and* logger, so reasons do not
-        # silence each other.
+        # One child logger per reason: the log line names its reason's logger (``<node>.<reason>``).
         logger = self._loggers.get(reason)
         if logger is None:
             logger = self._node.get_logger().get_child(reason)
             self._loggers[reason] = logger
         return logger
 
+    def _log_due(self, reason: str) -> bool:
+        """Whether a line of ``reason`` may be logged now (``log_throttle`` per reason): decided here, before
+        rclpy's logger, whose throttling itself costs a caller lookup on every call."""
+        now = time.monotonic()
+        last = self._last_logged.get(reason)
+        if last is not None and now - last < self._config.log_throttle:
+            return False
+        self._last_logged[reason] = now
+        return True
+
     def drop(self, reason: str, message: str, count: int = 1) -> None:
         """Count ``count`` dropped inputs under ``reason`` and log ``message`` (throttled per reason)."""
         count = self._count("drops", reason, count)
-        self._logger(reason).warning(
-            f"dropped ({reason}, {count} so far): {message}", throttle_duration_sec=self._config.log_throttle
-        )
+        if self._log_due(reason):
+            self._logger(reason).warning(f"dropped ({reason}, {count} so far): {message}")
 
     def event(self, reason: str, message: str) -> None:
         """Count and log (throttled per reason) something worth a WARN that did not drop the input.
@@ -178,7 +187,8 @@ class NodeDiagnostics:
         E.g. a rejected ground estimate (the last good one was used), a clock jump, an odometry jump.
         """
         count = self._count("events", reason)
-        self._logger(reason).warning(f"{message} ({reason}, {count} so far)", throttle_duration_sec=self._config.log_throttle)
+        if self._log_due(reason):
+            self._logger(reason).warning(f"{message} ({reason}, {count} so far)")
 
     def unmatched(self, reason: str, message: str) -> None:
         """Count an input left unused by design (no log, no WARN): e.g. a 30 Hz camera's images that the
@@ -188,11 +198,11 @@ class NodeDiagnostics:
     def internal_error(self, where: str, error: BaseException) -> None:
         """Count a bug hit while handling ``where`` and log it with its traceback (throttled)."""
         self._count("drops", "internal_error")
+        if not self._log_due("internal_error"):
+            return
         text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
         self._logger("internal_error").error(
-            f"internal error while handling {where} (message dropped, node keeps running; please report):\n{text}",
-            throttle_duration_sec=self._config.log_throttle,
-        )
+            f"internal error while handling {where} (message dropped, node keeps running; please report):\n{text}")
 
     # reporting -----------------------------------------------------------------------------------
     def status(self) -> DiagnosticStatus:

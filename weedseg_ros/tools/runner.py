@@ -150,7 +150,7 @@ class OfflineGraph:
     def __init__(self, params: GraphParameters, *, model: TrainedModel | None = None,
                  feature_config: FeatureConfig | None = None, colour_reference: np.ndarray | None = None,
                  extract_features: bool = True, frame_stride: int = 1) -> None:
-        from weedseg_ros.msgs.camera_info import camera_info_to_model
+        from weedseg_ros.msgs.camera_info import CameraInfoDecoder
         from weedseg_ros.msgs.image import image_input
 
         self.drops: dict[str, int] = {}
@@ -176,7 +176,7 @@ class OfflineGraph:
             colourisation("colouriser"), colourisation("sync"), colourisation("odometry"), colourisation("wait"),
             extrinsic_from_xyzrpy(colourisation("mount").camera_to_base),
             decode_cloud=lambda cloud: cloud,
-            decode_image=decode_image, decode_camera=camera_info_to_model, check_image=check_image,
+            decode_image=decode_image, decode_camera=CameraInfoDecoder(), check_image=check_image,
             on_drop=self._drop, on_warning=self._warn, on_unmatched=self._unmatched,
         )
         self.model = model

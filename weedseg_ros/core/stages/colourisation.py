@@ -163,6 +163,7 @@ class ColourisationStage:
                                     label_of=lambda matched: matched[CLOUD][0],
                                     pose_context="no camera pose at the image stamp: ", history=self.history)
         self.reported_rectification = False
+        self.checked_camera: PinholeCamera | None = None  # the camera model checked last (a decoder may repeat it)
 
     def _new_policy(self) -> ApproximateTimePolicy:
         cfg = self.sync
@@ -246,8 +247,9 @@ class ColourisationStage:
         """A camera with a rectification R (stereo, KITTI) while ``rectified`` is false: said once
         (``camera_rectification_ignored``): the raw projection uses K and D only, so an extrinsic of the rectified
         camera (KITTI's) or rectified images land the points off by R."""
-        if self.colouriser.config.rectified or self.reported_rectification:
+        if self.colouriser.config.rectified or self.reported_rectification or camera is self.checked_camera:
             return
+        self.checked_camera = camera
         angle = float(np.degrees(rotation_angle(camera.R)))
         if angle > _RECTIFICATION_TOLERANCE_DEG:
             self.reported_rectification = True
