@@ -288,3 +288,29 @@ def test_one_pair_interpolation_equals_the_vectorised_path(rpy0, rpy1, scale, al
     one = interpolate_transform(A, B, alpha)
     stacked = interpolate_transform(A[None], B[None], np.array([alpha]))[0]
     np.testing.assert_allclose(one, stacked, atol=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(q=st.tuples(*[st.floats(-2.0, 2.0, allow_nan=False)] * 4), rpy=st.tuples(_ANGLES, _ANGLES, _ANGLES),
+       scale=st.sampled_from([1.0, 1e-4, 1e-8]), xy=st.tuples(st.floats(-50, 50), st.floats(-50, 50)))
+def test_scalar_paths_equal_the_vectorised_ones(q, rpy, scale, xy) -> None:
+    """quaternion_to_rotation of Python floats, rotation_angle of one matrix and planar_transform of numbers
+    take scalar arithmetic; they must give what the same functions give for a stack of one."""
+    if max(abs(c) for c in q) >= 1e-3:
+        np.testing.assert_allclose(quaternion_to_rotation(*q), quaternion_to_rotation(*(np.array([c]) for c in q))[0],
+                                   atol=1e-12)
+    R = rotation_from_rpy(*(scale * np.asarray(rpy)))
+    assert isinstance(rotation_angle(R), float)
+    assert abs(rotation_angle(R) - rotation_angle(R[None])[0]) < 1e-12
+    x, y = xy
+    np.testing.assert_allclose(planar_transform(x, y, rpy[2]),
+                               planar_transform(np.array([x]), np.array([y]), np.array([rpy[2]]))[0], atol=1e-12)
+
+
+def test_scalar_paths_refuse_what_the_vectorised_ones_refuse() -> None:
+    with pytest.raises(TransformError):
+        quaternion_to_rotation(0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(TransformError):
+        quaternion_to_rotation(float("nan"), 0.0, 0.0, 1.0)
+    with pytest.raises(TransformError):
+        planar_transform(float("inf"), 0.0, 0.0)

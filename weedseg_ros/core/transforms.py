@@ -40,6 +40,23 @@ _MIN_QUATERNION_NORM = 1e-9
 _GIMBAL_EPS = 1e-9
 
 
+def _rotation_one(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
+    """:func:`quaternion_to_rotation` of one quaternion, the same steps in scalar arithmetic."""
+    if not all(math.isfinite(v) for v in (qx, qy, qz, qw)):
+        raise TransformError("quaternion is not finite")
+    largest = max(abs(qx), abs(qy), abs(qz), abs(qw))
+    if largest < _MIN_QUATERNION_NORM:
+        raise TransformError("quaternion has (near) zero norm; it does not describe a rotation")
+    qx, qy, qz, qw = qx / largest, qy / largest, qz / largest, qw / largest
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+    return np.array([
+        [1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qz * qw), 2.0 * (qx * qz + qy * qw)],
+        [2.0 * (qx * qy + qz * qw), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qx * qw)],
+        [2.0 * (qx * qz - qy * qw), 2.0 * (qy * qz + qx * qw), 1.0 - 2.0 * (qx * qx + qy * qy)],
+    ])
+
+
 def _finite_array(value: object, what: str, shape_tail: tuple[int, ...] = ()) -> np.ndarray:
     """``value`` as float64 with the given trailing shape, or :class:`TransformError`."""
     try:
@@ -102,6 +119,8 @@ def quaternion_to_rotation(
     x: float | np.ndarray, y: float | np.ndarray, z: float | np.ndarray, w: float | np.ndarray
 ) -> np.ndarray:
     """Rotation of the quaternion (x, y, z, w), normalised first; :class:`TransformError` if non-finite or ~0."""
+    if all(isinstance(v, float) for v in (x, y, z, w)):  # one quaternion of Python floats: scalar arithmetic
+        return _rotation_one(x, y, z, w)
     qx, qy, qz, qw = np.broadcast_arrays(*(_finite_array(v, "quaternion") for v in (x, y, z, w)))
     # Divide by the largest component first so that squaring cannot overflow (or underflow) the norm.
     largest = np.maximum(np.maximum(np.abs(qx), np.abs(qy)), np.maximum(np.abs(qz), np.abs(qw)))
@@ -204,12 +223,21 @@ def extrinsic_from_xyzrpy(values: Sequence[float]) -> np.ndarray:
 
 def planar_transform(x: float, y: float, yaw: float) -> np.ndarray:
     """4x4 transform of a planar pose (x, y, heading), as odometry publishes for a ground robot."""
+    if all(isinstance(v, (float, int, np.floating)) for v in (x, y, yaw)):
+        x, y, yaw = float(x), float(y), float(yaw)
+        if not all(math.isfinite(v) for v in (x, y, yaw)):
+            raise TransformError(f"planar pose ({x}, {y}, {yaw}) is not finite")
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
     return make_transform(rotation_from_rpy(0.0, 0.0, yaw), np.stack(np.broadcast_arrays(
         _finite_array(x, "x"), _finite_array(y, "y"), np.zeros_like(_finite_array(yaw, "yaw"))), -1))
 
 
 def rotation_angle(rotation: np.ndarray) -> float | np.ndarray:
     """Angle (radians, in [0, pi]) of a rotation, e.g. of ``R0.T @ R1`` to measure how far a pose turned."""
+    if isinstance(rotation, np.ndarray) and rotation.shape == (3, 3):
+        x, y, z, w = _quaternion_one(_rotation_array(rotation).tolist())
+        return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
     q = rotation_to_quaternion(rotation)
     angle = 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), q[..., 3])
     return float(angle) if np.ndim(angle) == 0 else angle
@@ -284,13 +312,8 @@ def _interpolate_one(A: np.ndarray, B: np.ndarray, alpha: float) -> np.ndarray:
         w0, w1 = math.sin((1.0 - alpha) * theta) / sin_theta, math.sin(alpha * theta) / sin_theta
     q = [w0 * c0 + w1 * c1 for c0, c1 in zip(q0, q1)]
     norm = math.sqrt(sum(c * c for c in q))
-    x, y, z, w = (c / norm for c in q)
     out = np.eye(4)
-    out[:3, :3] = (
-        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)),
-        (2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)),
-        (2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)),
-    )
+    out[:3, :3] = _rotation_one(*(c / norm for c in q))
     out[:3, 3] = [a_rows[i][3] + alpha * (b_rows[i][3] - a_rows[i][3]) for i in range(3)]
     return out
 
