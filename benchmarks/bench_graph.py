@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -136,6 +137,21 @@ def per_point_costs(test_bag: Path, model_path: Path, max_frames: int = 40) -> d
             "now_us_per_new_point": 1e6 * now_s / max(observed, 1), "svm_us_per_point": 1e6 * svm_s / max(buffered, 1)}
 
 
+def print_cpu_bounds(rows: list[tuple[str, float, dict]], scan_rate_hz: float) -> None:
+    """The share of scans the machine's cores can classify at each rate, from the CPU per scan of the 1.0x run
+    (every scan processed): ``cores / (CPU per scan x scan rate x rate)``, capped at 100 %.  The replay and the
+    subscriber's own CPU are not counted, so the true bound is lower."""
+    cores = os.cpu_count() or 1
+    for name, rate, figures in rows:
+        if name != "five processes" or rate != 1.0 or figures["classified"] < figures["replayed"] * 0.95:
+            continue  # weedseg_all runs its Python on one core at a time (the GIL)
+        per_scan_ms = sum(figures["cpu_ms_per_frame"].values())
+        bounds = ", ".join(f"{r:.1f}x at most {min(1.0, cores * 1e3 / (per_scan_ms * scan_rate_hz * r)):.0%}"
+                           for r in sorted({row[1] for row in rows}))
+        print(f"CPU bound, {name}: {per_scan_ms:.0f} ms of CPU per scan at 1.0x on {cores} cores: {bounds} of the "
+              f"scans classified")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
@@ -157,6 +173,7 @@ def main() -> int:
           f"{costs['now_us_per_new_point']:.1f} us per new point; SVM {costs['svm_us_per_point']:.1f} us per point",
           flush=True)
     rows = run_graphs(bags["test"], model, out, rates)
+    print_cpu_bounds(rows, scan_rate_hz=10.0)
     (out / "bench_graph.json").write_text(json.dumps({"costs": costs, "runs": rows}, indent=2, default=str))
     return 0
 
