@@ -285,6 +285,11 @@ def test_the_overlay_is_drawn_only_while_someone_watches_it(context, model_path)
         harness.publish("/weedseg/features", feature_cloud(T0))
         assert harness.spin_until(lambda: classified)
         assert len(node.pairs) == 0  # nobody subscribes /weedseg/overlay: the classified cloud waits for no image
+        for k in range(3):  # ... and no image is held for it
+            harness.publish("/weedseg/coloured/image", array_to_image(np.full((12, 24, 3), 40, np.uint8), "bgr8",
+                                                                      "camera_optical", T0 + 100 + k))
+        assert harness.spin_until(lambda: sum(n for topic, n in node.diagnostics.received_total.items() if topic.endswith("coloured/image")) >= 3)
+        assert len(node.pairs) == 0
         overlay = harness.collect("/weedseg/overlay", Image)
         assert harness.spin_until(lambda: node.pub_overlay.get_subscription_count() > 0)
         harness.publish("/weedseg/features", feature_cloud(T0 + 1000))

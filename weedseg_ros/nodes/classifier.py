@@ -147,7 +147,11 @@ class ClassifierNode(WeedsegNode):
             self._pair(CLOUD, stamp_ns, classified)
 
     def on_image(self, msg: Image) -> None:
-        self._pair(IMAGE, header_stamp_ns(msg, "coloured image"), msg)
+        stamp_ns = header_stamp_ns(msg, "coloured image")
+        if self.pub_overlay.get_subscription_count() == 0:  # nobody watches: no image is held for an overlay
+            self.pairs.clear()
+            return
+        self._pair(IMAGE, stamp_ns, msg)
 
     def _pair(self, index: int, stamp_ns: int, item: Any) -> None:
         pair, (clouds_evicted, images_evicted) = self.pairs.add(index, stamp_ns, item)

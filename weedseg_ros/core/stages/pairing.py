@@ -26,6 +26,11 @@ class ExactStampPairs:
     def __len__(self) -> int:
         return len(self._pending[0]) + len(self._pending[1])
 
+    def clear(self) -> None:
+        """Forget every pending item (nothing is counted as evicted)."""
+        for pending in self._pending:
+            pending.clear()
+
     def add(self, index: int, stamp_ns: int, item: Any) -> tuple[tuple[Any, Any] | None, tuple[int, int]]:
         """Add ``item`` on stream ``index`` (0 or 1); see the class docstring."""
         mine, other = self._pending[index], self._pending[1 - index]
