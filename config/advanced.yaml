@@ -76,8 +76,7 @@
     lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
     lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
     lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])
-    histogram_matching: true  # normalise each image's colours against the model's colour reference (how: normalisation); false = images as they are
-    normalisation: "soil_balance"  # colour normalisation: soil_balance (white balance on the soil pixels), soil_histogram (the soil pixels' histogram matched to the reference soil's) or histogram (the whole image's histogram matched: shifts the plants' colours with their cover) (one of: histogram, soil_histogram, soil_balance)
+    normalisation: "soil_balance"  # colour normalisation against the model's colour reference: soil_balance (white balance on the soil pixels), soil_histogram (the soil pixels' histogram matched to the reference soil's), histogram (the whole image's histogram matched: shifts the plants' colours with their cover) or none (images as they are) (one of: none, soil_balance, soil_histogram, histogram)
     vari_min_denominator: 0.02  # VARI is 0 where |G + R - B| (channels in [0, 1]) is below this (in [1e-06, 1.0])
     vari_limit: 5.0  # VARI is clipped to +-this (in [0.1, 1000.0])
 

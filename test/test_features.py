@@ -320,7 +320,7 @@ def test_colour_features_use_the_matched_colours_and_the_image_when_rgb_is_absen
     np.testing.assert_allclose(from_field, colour_features(matched, 0.02, 5.0), atol=1e-6)
     no_rgb = cloud[["x", "y", "z", "intensity", "u", "v"]]
     np.testing.assert_allclose(extractor.feature_matrix(no_rgb, image), from_field, atol=1e-6)
-    unmatched = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False), reference)
+    unmatched = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"), reference)
     np.testing.assert_allclose(unmatched.feature_matrix(cloud), colour_features(pixel_rgb, 0.02, 5.0), atol=1e-6)
 
 
@@ -519,7 +519,7 @@ def test_window_chunks_do_not_change_the_texture(monkeypatch):
 def test_texture_work_arrays_kept_from_image_to_image_change_nothing():
     """One extractor over images of two sizes, in turn: each frame's texture equals a fresh extractor's."""
     rng = np.random.default_rng(34)
-    config = FeatureConfig(groups=("texture",), histogram_matching=False, lbp_radius=1.5, lbp_points=12)
+    config = FeatureConfig(groups=("texture",), normalisation="none", lbp_radius=1.5, lbp_points=12)
     kept = FeatureExtractor(config)
     for height, width in ((40, 56), (40, 56), (33, 47), (40, 56)):
         image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
@@ -565,7 +565,7 @@ def test_texture_groups_separate_stripes_from_blotches(group):
     u = np.where(side == 0, rng.uniform(margin, size / 2 - margin, n), rng.uniform(size / 2 + margin, size - margin, n))
     v = rng.uniform(margin, size - margin, n)
     cloud = _cloud(rng.uniform(0, 1, (n, 3)), uv=np.column_stack([u, v]))
-    extractor = FeatureExtractor(FeatureConfig(groups=(group,), histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=(group,), normalisation="none"))
     X = extractor.feature_matrix(cloud, image)
     assert np.all(np.isfinite(X))
     if group == "gray":
@@ -584,7 +584,7 @@ def test_texture_windows_are_centred_on_the_pixel():
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
     pixels = np.array([[20, 30], [10, 12], [40, 45]])  # (u, v) = (col, row)
     cloud = _cloud(np.zeros((3, 3)), uv=pixels.astype(float))
-    extractor = FeatureExtractor(FeatureConfig(groups=("gray",), gray_window=7, histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=("gray",), gray_window=7, normalisation="none"))
     X = extractor.feature_matrix(cloud, image)
     for i, (col, row) in enumerate(pixels):
         window = gray[row - 3 : row + 4, col - 3 : col + 4]
@@ -598,7 +598,7 @@ def test_lbp_histogram_matches_a_direct_computation_on_integer_offsets():
     image = rng.integers(0, 256, (40, 40, 3), dtype=np.uint8)
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
     cloud = _cloud(np.zeros((1, 3)), uv=np.array([[20.0, 18.0]]))
-    config = FeatureConfig(groups=("lbp",), lbp_points=4, lbp_radius=1.0, lbp_window=5, histogram_matching=False)
+    config = FeatureConfig(groups=("lbp",), lbp_points=4, lbp_radius=1.0, lbp_window=5, normalisation="none")
     X = FeatureExtractor(config).feature_matrix(cloud, image)
     counts = np.zeros(6)
     for r in range(16, 21):
@@ -618,7 +618,7 @@ def test_fourier_histogram_puts_a_sinusoid_into_its_ring():
         gray8 = (127 + 100 * np.sin(2 * np.pi * xx / period)).astype(np.uint8)
         image = np.repeat(gray8[:, :, None], 3, axis=2)
         cloud = _cloud(np.zeros((1, 3)), uv=np.array([[32.0, 32.0]]))
-        config = FeatureConfig(groups=("fourier",), fourier_window=window, fourier_bins=bins, histogram_matching=False)
+        config = FeatureConfig(groups=("fourier",), fourier_window=window, fourier_bins=bins, normalisation="none")
         X = FeatureExtractor(config).feature_matrix(cloud, image)
         assert np.argmax(X[0]) == ring
         assert X[0].sum() == pytest.approx(1.0, abs=1e-5)
@@ -664,7 +664,7 @@ def test_organized_cloud_keeps_its_shape_and_visible_zero_means_missing():
 
     flat = with_fields(flat, {"visible": (np.arange(60) % 4 != 0).astype(np.uint8)})
     organized = flat.reshape(6, 10)
-    extractor = FeatureExtractor(FeatureConfig(groups=("range", "colour", "gray"), histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=("range", "colour", "gray"), normalisation="none"))
     out = extractor.extract(organized, image)
     assert out.shape == (6, 10)
     assert np.all(np.isnan(out["f_gray_mean"].reshape(-1)[::4]))

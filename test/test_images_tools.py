@@ -60,7 +60,7 @@ def test_train_and_evaluate_images_on_a_synthetic_folder(tmp_path, capsys):
     best = max(chosen["candidates"], key=lambda c: c["cv_score"])
     assert (best["normalisation"], best["window"]) == (chosen["normalisation"], chosen["window_px"])
     config = feature_config_from_dict(model.feature_config)
-    assert config.gray_window == chosen["window_px"] and config.histogram_matching == (chosen["normalisation"] != "none")
+    assert config.gray_window == chosen["window_px"] and config.normalisation == chosen["normalisation"]
 
     report, predictions = tmp_path / "report", tmp_path / "pred"
     assert main(["evaluate-images", str(data), "--model", str(model_path), "--report", str(report),

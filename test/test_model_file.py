@@ -220,7 +220,7 @@ def test_the_extractors_feature_description_is_checked_against_the_model():
                                                      reference))
     with pytest.raises(ModelFileError, match="colour reference"):
         check_fingerprint(model, feature_fingerprint(names, config, None))
-    unmatched = FeatureConfig(groups=("range", "colour"), histogram_matching=False)  # the reference is not used
+    unmatched = FeatureConfig(groups=("range", "colour"), normalisation="none")  # the reference is not used
     unmatched_model = TrainedModel(classifier=model.classifier, feature_names=names,
                                    feature_config=feature_config_to_dict(unmatched), colour_reference=reference)
     check_fingerprint(unmatched_model, feature_fingerprint(names, unmatched, None))
@@ -247,3 +247,33 @@ def test_the_model_file_owns_the_feature_settings(tmp_path):
     with pytest.raises(ModelFileError, match="do not match the model"):  # settings that give other features
         model_feature_config(TrainedModel(classifier=model.classifier, feature_names=names,
                                           feature_config={**model.feature_config, "groups": ["range"]}))
+
+
+@pytest.mark.parametrize("recorded, normalisation", [
+    ({"histogram_matching": False, "normalisation": "soil_balance"}, "none"),  # the switch off wins
+    ({"histogram_matching": True, "normalisation": "soil_histogram"}, "soil_histogram"),
+    ({"histogram_matching": True}, "histogram"),  # recorded before there was a choice
+    ({"histogram_matching": False}, "none"),
+])
+def test_models_that_stored_the_histogram_matching_switch_load_as_one_normalisation(tmp_path, recorded, normalisation):
+    from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_to_dict
+    from weedseg_ros.core.model_file import check_colour_reference, feature_fingerprint, model_feature_config
+
+    config = FeatureConfig(groups=("colour",))
+    names = FeatureExtractor(config).feature_names
+    stored = {k: v for k, v in feature_config_to_dict(config).items() if k != "normalisation"} | recorded
+    reference = np.full((3, 256), 1.0 / 256)
+    model = TrainedModel(classifier=KMeansClassifier(np.zeros((2, len(names))), np.array([SOIL, CROP], np.uint8)),
+                         feature_names=names, feature_config=stored, colour_reference=reference)
+    loaded = load_model(save_model(tmp_path / "old.npz", model))
+    assert "histogram_matching" not in loaded.feature_config  # one switch, also when saved again
+    built = model_feature_config(loaded)
+    assert built.normalisation == normalisation
+    assert FeatureExtractor(built, loaded.colour_reference).matching_active == (normalisation != "none")
+    check_features(model, names, feature_config=built)  # the old record and today's config are the same features
+    check_fingerprint(loaded, feature_fingerprint(names, built, reference))
+    if normalisation == "none":  # no normalisation: the reference does not matter
+        check_colour_reference(model, names, stored, None)
+    else:
+        with pytest.raises(ModelFileError, match="colour reference"):
+            check_colour_reference(model, names, stored, None)

@@ -190,7 +190,7 @@ def test_whole_graph_in_one_process(context, tmp_path):
     lidar_to_base = [0.0, 0.0, 0.6, 0.0, 0.0, 0.0]
     # Colour features only; a green image: visible points are crop, points outside the image unknown.
     centres = np.array([[0.4, 0.35, 0.25, -0.05, 0.0, 0.0], [0.0, 1.0, 0.0, 2.0, 1.0, 1.0]])
-    model = model_for(["colour"], tmp_path, centres, histogram_matching=False)
+    model = model_for(["colour"], tmp_path, centres, normalisation="none")
     sections["/**"]["ros__parameters"].update(camera_to_base=list(camera_to_base), lidar_to_base=list(lidar_to_base),
                                               **{"diagnostics.period": 0.2})  # once, for the whole graph
     sections["/**/scan_integrator"]["ros__parameters"]["point_time_field"] = ""  # the synthetic scans have no per-point time

@@ -64,7 +64,7 @@ def test_range_and_colour_without_image(context, tmp_path):
     node = FeatureExtractorNode(
         context=context,
         parameter_overrides=[Parameter("model_path", value=trained_on(tmp_path, groups=("range", "colour"),
-                                                                     histogram_matching=False))],
+                                                                     normalisation="none"))],
     )
     assert not node.needs_image
     harness = Harness(context, node)
@@ -92,7 +92,7 @@ def test_texture_pairs_cloud_and_image_by_exact_stamp(context, tmp_path):
     node = FeatureExtractorNode(
         context=context,
         parameter_overrides=[Parameter("model_path", value=trained_on(tmp_path, groups=("colour", "gray"),
-                                                                     histogram_matching=False))],
+                                                                     normalisation="none"))],
     )
     assert node.needs_image
     harness = Harness(context, node)
@@ -129,11 +129,11 @@ def kmeans_model(feature_names: list[str]) -> TrainedModel:
 def test_the_model_file_owns_the_feature_settings(context, tmp_path):
     """The features are computed with the model's settings; the node declares none of them, and given ones
     (for the training tools) change nothing."""
-    path = trained_on(tmp_path, groups=("colour", "gray"), gray_window=9, histogram_matching=False)
+    path = trained_on(tmp_path, groups=("colour", "gray"), gray_window=9, normalisation="none")
     node = FeatureExtractorNode(context=context, parameter_overrides=[
         Parameter("model_path", value=path), Parameter("groups", value=["range"]), Parameter("gray_window", value=5)])
     try:
-        assert node.feature_config == FeatureConfig(groups=("colour", "gray"), gray_window=9, histogram_matching=False)
+        assert node.feature_config == FeatureConfig(groups=("colour", "gray"), gray_window=9, normalisation="none")
         assert not node.has_parameter("groups") and not node.has_parameter("gray_window")
         assert node.unknown_parameters() == []  # training-only names are no typos
     finally:
@@ -159,7 +159,7 @@ def test_a_busy_extractor_skips_to_the_newest_cloud_and_counts_the_skipped(conte
     node = FeatureExtractorNode(
         context=context,
         parameter_overrides=[Parameter("model_path", value=trained_on(tmp_path, groups=("range", "colour"),
-                                                                     histogram_matching=False)),
+                                                                     normalisation="none")),
                              Parameter("qos.newest_only", value=newest_only)],
     )
     harness = Harness(context, node)

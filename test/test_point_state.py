@@ -148,7 +148,7 @@ def colour_model():
 
 
 def test_feature_stage_features_only_the_observed_rows_with_the_whole_buffer_as_neighbourhood() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("range", "colour"), histogram_matching=False, k_neighbours=4))
+    extractor = FeatureExtractor(FeatureConfig(groups=("range", "colour"), normalisation="none", k_neighbours=4))
     stage = FeatureStage(extractor, ObservationConfig(min_margin=8.0, better_margin=48.0))
     n = 40
     green = np.tile([[40, 200, 40]], (n, 1)).astype(np.uint8)
@@ -167,7 +167,7 @@ def test_feature_stage_features_only_the_observed_rows_with_the_whole_buffer_as_
 
 
 def test_a_point_keeps_its_label_across_frames_and_the_classified_cloud_is_the_buffer() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
     features = FeatureStage(extractor)
     classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
     image = np.zeros((480, 640, 3), np.uint8)
@@ -197,7 +197,7 @@ def test_a_point_keeps_its_label_across_frames_and_the_classified_cloud_is_the_b
 
 
 def test_a_clock_jump_resets_the_per_point_state() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
     warnings = []
     features = FeatureStage(extractor, on_warning=lambda reason, text: warnings.append(reason))
     classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0),
@@ -218,7 +218,7 @@ def test_a_clock_jump_resets_the_per_point_state() -> None:
 
 
 def test_a_frame_older_than_the_previous_is_refused_by_the_feature_and_classification_stages() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
     features = FeatureStage(extractor)
     classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
     image = np.zeros((480, 640, 3), np.uint8)
@@ -236,7 +236,7 @@ def test_a_frame_older_than_the_previous_is_refused_by_the_feature_and_classific
 
 
 def test_a_feature_cloud_without_point_ids_is_classified_on_its_own() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
     classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
     view = np.full(4, 100.0, np.float32)
     buffer = coloured_buffer(np.arange(4, dtype=np.uint32), view, view, np.tile([[40, 200, 40]], (4, 1)).astype(np.uint8))
@@ -265,7 +265,7 @@ def test_seen_points_keep_what_an_earlier_image_saw_while_it_is_in_the_buffer() 
 
 
 def test_keep_features_puts_this_frames_observations_on_their_buffer_rows() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), histogram_matching=False))
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
     features = FeatureStage(extractor)
     classification = ClassificationStage(colour_model(), ClassificationConfig(keep_features=True),
                                          SmoothingConfig(component_radius=0.0))

@@ -51,7 +51,7 @@ import scipy.fft
 from weedseg_ros.core.cloud import with_fields, xyz
 from weedseg_ros.core.colour import unpack_rgb
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.illumination import NORMALISATIONS, matching_lut, normalisation_lut, reference_histogram
+from weedseg_ros.core.illumination import matching_lut, normalisation_lut, reference_histogram
 from weedseg_ros.core.neighbours import NeighbourIndex
 from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
 
@@ -65,10 +65,15 @@ __all__ = [
     "features_from_cloud",
     "feature_config_to_dict",
     "feature_config_from_dict",
+    "upgrade_feature_dict",
+    "NORMALISATION_CHOICES",
     "feature_group",
 ]
 
 TEXTURE_GROUPS = ("gray", "hog", "fourier", "laws", "lbp")
+#: FeatureConfig.normalisation values: no normalisation, or one of core.illumination's methods (the order in
+#: which train-images tries them).
+NORMALISATION_CHOICES = ("none", "soil_balance", "soil_histogram", "histogram")
 ALL_GROUPS = ("range", "colour") + TEXTURE_GROUPS
 _GROUP_ALIASES = {"texture": TEXTURE_GROUPS}
 RANGE_NAMES = ("height", "z_std", "normal_z", "curvature", "intensity")
@@ -125,13 +130,11 @@ class FeatureConfig:
     lbp_window: int = param(15, "window of the LBP histogram [px, odd]", min=3, max=127)
     lbp_radius: float = param(1.0, "LBP circle radius [px]", min=1.0, max=8.0)
     lbp_points: int = param(8, "LBP sampling points on the circle (P+2 uniform codes)", min=4, max=24)
-    histogram_matching: bool = param(
-        True, "normalise each image's colours against the model's colour reference (how: normalisation); "
-        "false = images as they are")
     normalisation: str = param(
-        "soil_balance", "colour normalisation: soil_balance (white balance on the soil pixels), soil_histogram "
-        "(the soil pixels' histogram matched to the reference soil's) or histogram (the whole image's histogram "
-        "matched: shifts the plants' colours with their cover)", choices=NORMALISATIONS)
+        "soil_balance", "colour normalisation against the model's colour reference: soil_balance (white balance on "
+        "the soil pixels), soil_histogram (the soil pixels' histogram matched to the reference soil's), histogram "
+        "(the whole image's histogram matched: shifts the plants' colours with their cover) or none (images as "
+        "they are)", choices=NORMALISATION_CHOICES)
     vari_min_denominator: float = param(
         0.02, "VARI is 0 where |G + R - B| (channels in [0, 1]) is below this", min=1e-6, max=1.0
     )
@@ -184,8 +187,21 @@ def feature_config_to_dict(config: FeatureConfig) -> dict[str, Any]:
     return {f.name: list(v) if isinstance(v := getattr(config, f.name), tuple) else v for f in dataclasses.fields(config)}
 
 
+def upgrade_feature_dict(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Feature settings as recorded by older model files, in today's fields (other keys unchanged).
+
+    ``histogram_matching`` (a switch that came before ``normalisation``) is folded into ``normalisation``:
+    ``false`` is ``none``, ``true`` keeps the recorded ``normalisation`` (none recorded:
+    :func:`feature_config_from_dict` reads it as ``histogram``, the only method there was)."""
+    values = dict(values)
+    if not values.pop("histogram_matching", True):
+        values["normalisation"] = "none"
+    return values
+
+
 def feature_config_from_dict(values: Mapping[str, Any]) -> FeatureConfig:
     """Inverse of :func:`feature_config_to_dict`; unknown keys raise :class:`ConfigError`."""
+    values = upgrade_feature_dict(values)
     known = {f.name for f in dataclasses.fields(FeatureConfig)}
     unknown = sorted(set(values) - known)
     if unknown:
@@ -685,7 +701,7 @@ class FeatureExtractor:
 
     ``colour_reference`` is the (3, 256) histogram the images are normalised against (from
     :meth:`compute_colour_reference` on the training images with the config's ``normalisation``, stored in the
-    model file).  Without a reference, or with ``histogram_matching`` off, images are used as they are.  Not thread-safe (it keeps the texture
+    model file).  Without a reference, or with ``normalisation`` ``none``, images are used as they are.  Not thread-safe (it keeps the texture
     work arrays from one image to the next): one extractor per thread.
     """
 
@@ -714,7 +730,7 @@ class FeatureExtractor:
 
     @property
     def matching_active(self) -> bool:
-        return self.config.histogram_matching and self.colour_reference is not None
+        return self.config.normalisation != "none" and self.colour_reference is not None
 
     def _group_names(self) -> list[str]:
         cfg = self.config

@@ -28,7 +28,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.classifier import CLASSIFIER_KINDS, Classifier, classifier_from_arrays
-from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict
+from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict, upgrade_feature_dict
 from weedseg_ros.core.labels import CLASS_NAMES
 from weedseg_ros.errors import ConfigError, ModelFileError
 
@@ -274,7 +274,7 @@ def load_model(path: str | os.PathLike) -> TrainedModel:
     return TrainedModel(
         classifier=classifier,
         feature_names=tuple(header["feature_names"]),
-        feature_config=feature_config,
+        feature_config=upgrade_feature_dict(feature_config) if feature_config else {},
         colour_reference=colour_reference,
         metadata=metadata,
     )
@@ -284,7 +284,7 @@ def _config_dict(config: Any) -> dict[str, Any]:
     if dataclasses.is_dataclass(config) and not isinstance(config, type):
         return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     if isinstance(config, Mapping):
-        return dict(config)
+        return upgrade_feature_dict(config)
     raise ModelFileError(f"feature_config must be a FeatureConfig or a mapping, got {type(config).__name__}")
 
 
@@ -325,7 +325,7 @@ def check_features(
     configured = _config_dict(feature_config)
     differing = [
         f"{key}={configured[key]!r} (model: {value!r})"
-        for key, value in model.feature_config.items()
+        for key, value in _config_dict(model.feature_config).items()
         if key != "groups" and key in configured and not _same_value(configured[key], value)
     ]
     if differing:
@@ -378,12 +378,12 @@ def check_colour_reference(model: TrainedModel, feature_names: Sequence[str], fe
     """Raise :class:`ModelFileError` unless features were computed from images matched as the model's were.
 
     ``digest``: :func:`reference_digest` of the colour reference the features were computed with (None: none).
-    It matters only when there are image features (colour, texture) and histogram matching is on.
+    It matters only when there are image features (colour, texture) and a colour normalisation is on.
     """
     image_features = any(not str(n).startswith("f_range_") for n in feature_names)
-    matching = bool(_config_dict(feature_config).get("histogram_matching", True)) if feature_config is not None else True
+    matching = _config_dict(feature_config).get("normalisation") != "none" if feature_config is not None else True
     if image_features and matching and digest != reference_digest(model.colour_reference):
-        raise ModelFileError("the features' colour reference (histogram matching) is not the model's: colour and "
+        raise ModelFileError("the features' colour reference (colour normalisation) is not the model's: colour and "
                              "texture features are then not what the model was trained on (give the same model_path)")
 
 

@@ -4,9 +4,9 @@ Inputs and outputs: ``weedseg_ros.graph`` (node ``feature_extractor``).  Subscri
 (PointCloud2) and the coloured image (Image, restamped by the colouriser with the cloud's stamp) and pairs them
 by exact stamp in a small keyed buffer (``pairing_capacity`` per stream).  The model file ``model_path``
 (required) owns the feature settings: the features are computed by ``core.features.FeatureExtractor`` with the
-``FeatureConfig`` and colour reference (histogram matching) the model was trained with, so they are the model's
+``FeatureConfig`` and colour reference (colour normalisation) the model was trained with, so they are the model's
 by construction; a model file that records no feature settings ends the node at start-up.  When the model's
-groups need no image (``range`` only, or ``colour`` from the cloud's rgb without histogram matching) the image
+groups need no image (``range`` only, or ``colour`` from the cloud's rgb with ``normalisation`` none) the image
 is not subscribed at all.  Publishes the feature cloud (same frame and stamp as the input cloud) and,
 latched, the feature description (std_msgs/String, JSON: feature names, parameters and colour reference
 digest), which the classifier checks against its model.  Only the points this frame's image

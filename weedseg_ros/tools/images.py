@@ -19,7 +19,7 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
-from weedseg_ros.core.features import TEXTURE_GROUPS, FeatureConfig, FeatureExtractor
+from weedseg_ros.core.features import NORMALISATION_CHOICES, TEXTURE_GROUPS, FeatureConfig, FeatureExtractor
 from weedseg_ros.core.image_dataset import ImageDataset, pixel_cloud, sample_pixels
 from weedseg_ros.core.labels import CROP, SOIL, WEED
 from weedseg_ros.core.model_file import TrainedModel
@@ -78,9 +78,7 @@ def with_normalisation(config: FeatureConfig, normalisation: str) -> FeatureConf
     """``config`` with ``normalisation`` (one of :data:`NORMALISATION_CHOICES`)."""
     if normalisation not in NORMALISATION_CHOICES:
         raise ConfigError(f"normalisation {normalisation!r} is not one of {NORMALISATION_CHOICES}")
-    if normalisation == "none":
-        return dataclasses.replace(config, histogram_matching=False)
-    return dataclasses.replace(config, histogram_matching=True, normalisation=normalisation)
+    return dataclasses.replace(config, normalisation=normalisation)
 
 
 def _pixel_features(extractor: FeatureExtractor, rgb: np.ndarray, flat: np.ndarray) -> np.ndarray:
@@ -98,7 +96,7 @@ def image_table(samples: Sequence[tuple[np.ndarray, np.ndarray]], config: Featur
 
     if "range" in config.resolved_groups:
         raise ConfigError("images have no range features: use the colour and texture groups")
-    if colour_reference is None and config.histogram_matching:
+    if colour_reference is None and config.normalisation != "none":
         colour_reference = FeatureExtractor.compute_colour_reference((rgb for rgb, _ in samples), config.normalisation)
     extractor = FeatureExtractor(config, colour_reference)
     rng = np.random.default_rng(random_state)

@@ -476,7 +476,7 @@ def load_feature_table(
 ):
     """Features of the visible points of every frame the graph produces from ``bags``, as a FeatureTable.
 
-    With histogram matching on and no ``colour_reference`` given, the reference is computed from the
+    With a colour normalisation and no ``colour_reference`` given, the reference is computed from the
     recordings' own images first (the training recordings define it; it is then stored with the model).
     ``max_points_per_frame`` subsamples each frame and ``frame_stride`` takes every n-th frame only
     (consecutive integrated clouds share most points); ``remap`` as in :func:`run_recording`.
@@ -488,7 +488,7 @@ def load_feature_table(
         raise BagError("no recordings given")
     params = {bag: GraphParameters.from_files(param_files_for(bag, param_files), namespace=namespace)  # said once each
               for bag in bags}
-    if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
+    if colour_reference is None and feature_config.normalisation != "none" and "colour" in feature_config.resolved_groups:
         images = (img for bag in bags for img in recording_images(
             bag, every=5, transport=params[bag].config("colouriser", ImageInputConfig).image_transport, namespace=namespace,
             remap=remap))

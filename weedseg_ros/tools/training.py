@@ -77,7 +77,7 @@ class FeatureTable:
     xyz           float32 (N, 3) positions (odom) for top-view plots
     frame         int32 (N,) index of the frame (synchronised cloud + image) the point came from
     rgb           uint8 (N, 3) the point's colour from the cloud's ``rgb`` field (as colourised, before
-                  histogram matching), for automatic labels; None if unknown
+                  colour normalisation), for automatic labels; None if unknown
     rgb_valid     bool (N,) where ``rgb`` is meaningful; None = everywhere
     colour_reference (3, 256) histogram the extractor matched images to, or None
     feature_config the FeatureConfig the features were computed with, or None
