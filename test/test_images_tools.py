@@ -5,12 +5,13 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import cv2
 import numpy as np
 import pytest
 
 from weedseg_ros.core.features import FeatureExtractor, feature_config_from_dict
-from weedseg_ros.core.image_dataset import ImageDataset, decode_annotation, read_rgb, write_sample
-from weedseg_ros.core.labels import CROP, SOIL, WEED
+from weedseg_ros.core.image_dataset import ImageDataset, decode_annotation, read_rgb, write_returns, write_sample
+from weedseg_ros.core.labels import CROP, SOIL, UNKNOWN, WEED
 from weedseg_ros.core.model_file import load_model
 from weedseg_ros.tools.cli import main
 from weedseg_ros.tools.images import NORMALISATION_CHOICES, predict_image
@@ -129,3 +130,109 @@ def test_simulate_exports_images_without_a_recording(tmp_path, capsys):
     assert len(ImageDataset.open(out).ids) == 3 and not (tmp_path / "metadata.yaml").exists()
     with pytest.raises(SystemExit):
         main(["simulate", "--bogus"])
+
+
+def _cheap_model(tmp_path, data):
+    model_path = tmp_path / "model.npz"
+    assert main(["train-images", str(data), "--out", str(model_path), "--ids", "1", "2", "--normalisation", "none",
+                 "--windows", "7", "--pixels-per-class", "40", "--grid", "C=10;gamma_factor=1"]) == 0
+    return model_path
+
+
+def test_unknown_predictions_are_written_as_background_with_a_mask_of_their_own(tmp_path):
+    data = tmp_path / "data"
+    _synthetic_folder(data, n_images=3, seed=1)
+    model_path = _cheap_model(tmp_path, data)
+    report, predictions = tmp_path / "report", tmp_path / "pred"
+    assert main(["evaluate-images", str(data), "--model", str(model_path), "--report", str(report), "--ids", "3",
+                 "--predictions", str(predictions), "--unknown-below", "0.9"]) == 0
+    model = load_model(model_path)
+    extractor = FeatureExtractor(feature_config_from_dict(model.feature_config), model.colour_reference)
+    labels, _, _ = predict_image(model, extractor, ImageDataset.open(data).image("003"), unknown_below=0.9)
+    unknown = labels == UNKNOWN
+    assert 0 < unknown.sum() < unknown.size
+    written = read_rgb(predictions / "003_annotation.png")
+    colours = {tuple(c) for c in np.unique(written.reshape(-1, 3), axis=0).tolist()}
+    assert colours <= {(0, 0, 0), (0, 255, 0), (255, 0, 0)}  # the public code only
+    assert np.array_equal(decode_annotation(written), np.where(unknown, SOIL, labels))
+    mask = cv2.imread(str(predictions / "unknown" / "003_unknown.png"), cv2.IMREAD_UNCHANGED)
+    assert mask.dtype == np.uint8 and np.array_equal(mask == 255, unknown) and set(np.unique(mask)) <= {0, 255}
+    counted = json.loads((report / "metrics.json").read_text())["predictions"]
+    assert counted["unknown_pixels"] == int(unknown.sum()) and counted["unknown_by_image"] == {"003": int(unknown.sum())}
+    assert f"{int(unknown.sum())} UNKNOWN pixels" in (report / "report.md").read_text()
+
+
+def test_evaluate_images_at_the_returns_scores_their_pixels_against_the_3d_truth(tmp_path):
+    data = tmp_path / "data"
+    _synthetic_folder(data, n_images=3, seed=1)
+    model_path = _cheap_model(tmp_path, data)
+    dataset = ImageDataset.open(data)
+    rgb, truth = dataset.sample("003")
+    model = load_model(model_path)
+    extractor = FeatureExtractor(feature_config_from_dict(model.feature_config), model.colour_reference)
+    labels, _, _ = predict_image(model, extractor, rgb)
+    rng = np.random.default_rng(5)
+    rows, cols = rng.integers(0, truth.shape[0], 300), rng.integers(0, truth.shape[1], 300)
+    gt = truth[rows, cols].copy()
+    gt[:30] = np.where(gt[:30] == SOIL, CROP, SOIL)  # 30 returns whose 3-D class is not their pixel's
+    graph = labels[rows, cols].copy()
+    graph[-40:] = np.where(graph[-40:] == WEED, CROP, WEED)  # the graph calls 40 of them otherwise
+    u = (cols + rng.uniform(-0.49, 0.49, 300)).astype(np.float32)  # still rounded to their pixel
+    v = (rows + rng.uniform(-0.49, 0.49, 300)).astype(np.float32)
+    write_returns(data, "003", u=np.append(u, [-3.0, np.nan]), v=np.append(v, [4.0, 2.0]),
+                  gt_label=np.append(gt, [CROP, CROP]), graph_label=np.append(graph, [CROP, CROP]))
+    report = tmp_path / "report"
+    assert main(["evaluate-images", str(data), "--model", str(model_path), "--report", str(report), "--ids", "3",
+                 "--at-returns"]) == 0
+    at = json.loads((report / "metrics.json").read_text())["at_returns"]
+    assert at["returns"] == 300  # the two outside the image are left out
+    assert at["labels_equal_graph"] == pytest.approx(260 / 300)
+    assert at["image_tools"]["accuracy"] == pytest.approx(np.mean(labels[rows, cols] == gt))
+    assert at["graph"]["accuracy"] == pytest.approx(np.mean(graph == gt))
+    assert at["annotation"]["accuracy"] == pytest.approx(270 / 300)
+    assert at["image_tools_vs_annotation"]["accuracy"] == pytest.approx(np.mean(labels[rows, cols] == truth[rows, cols]))
+    edge = at["image_tools_edge"]["n_evaluated"]
+    assert 0 < edge < 300 and edge + at["image_tools_interior"]["n_evaluated"] == 300
+    assert at["edge_share"] == pytest.approx(edge / 300)
+    assert "At the lidar returns" in (report / "report.md").read_text()
+    (data / "returns" / "003_returns.npz").unlink()
+    assert main(["evaluate-images", str(data), "--model", str(model_path), "--report", str(report), "--ids", "3",
+                 "--at-returns"]) == 2  # no returns file: a one-line error
+
+
+def test_export_returns_gives_the_graphs_returns_per_frame_and_evaluate_images_matches_the_graph(tmp_path):
+    from weedseg_ros.sim.config import sim_config
+    from weedseg_ros.sim.image_export import export_image_dataset
+    from weedseg_ros.sim.recording import simulate_recording
+
+    config = sim_config("boxwood", "vlp16", seconds=1.5, seed=3, day=1)
+    config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, width=160, height=120))
+    bag, frames = tmp_path / "drive", tmp_path / "frames"
+    simulate_recording(config, bag, progress=False, workers=1)
+    export_ids = export_image_dataset(config, frames, every=3)  # the simulator's own (undebayered) frames
+    model_path = tmp_path / "model.npz"
+    assert main(["train-images", str(frames), "--out", str(model_path), "--ids", *export_ids, "--features", "colour,gray",
+                 "--normalisation", "soil_balance", "--windows", "5", "--pixels-per-class", "60",
+                 "--grid", "C=10;gamma_factor=1"]) == 0
+    graph_frames = tmp_path / "graph_frames"
+    assert main(["export-returns", "--bag", str(bag), str(graph_frames), "--model", str(model_path), "--every", "3"]) == 0
+    dataset = ImageDataset.open(graph_frames)
+    assert dataset.ids and set(dataset.ids) <= set(export_ids) and dataset.select("test") == dataset.ids
+    returns = dataset.returns(dataset.ids[-1])
+    rgb, truth = dataset.sample(dataset.ids[-1])
+    assert rgb.shape == (120, 160, 3) and returns["u"].size > 100
+    assert {SOIL, CROP} <= set(np.unique(returns["gt_label"]).tolist()) <= {SOIL, CROP, WEED, UNKNOWN}  # withered: UNKNOWN
+    assert np.all((returns["u"] > -0.5) & (returns["u"] < 159.5) & (returns["v"] > -0.5) & (returns["v"] < 119.5))
+    report = tmp_path / "report"
+    assert main(["evaluate-images", str(graph_frames), "--model", str(model_path), "--report", str(report),
+                 "--at-returns"]) == 0
+    at = json.loads((report / "metrics.json").read_text())["at_returns"]
+    # the graph's image and the returns' own pixels: the two differ only where the graph's bilinear colour of a
+    # return is not its pixel's colour
+    assert at["labels_equal_graph"] > 0.95 and at["graph"]["n_evaluated"] == at["image_tools"]["n_evaluated"] > 100
+    assert at["annotation"]["accuracy"] > 0.7  # the label image mostly shows what the return hit
+    # the returns added to the simulator's own export of the same drive: the same frame ids
+    assert main(["export-returns", "--bag", str(bag), str(frames), "--model", str(model_path), "--every", "3",
+                 "--returns-only"]) == 0
+    assert {p.name for p in (frames / "returns").iterdir()} == {f"{i}_returns.npz" for i in dataset.ids}
+    np.testing.assert_array_equal(ImageDataset.open(frames).returns(dataset.ids[-1])["u"], returns["u"])

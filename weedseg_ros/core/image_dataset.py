@@ -10,6 +10,11 @@ Layout of a dataset folder::
     train_test_split.yaml           optional: ``train: [ids]`` and ``test: [ids]``
     camera.yaml                     optional: ``camera_height_m`` (distance from the camera to the ground along
                                     its axis) and ``focal_length_px``: the pixel size on the ground
+    returns/NNN_returns.npz         optional: lidar returns seen in the image (``weedseg_ros export-returns``):
+                                    float32 ``u`` (column), ``v`` (row) of each return's pixel (centres at
+                                    integers), uint8 ``gt_label`` (the truth of the 3-D return); optionally the
+                                    graph's prediction of each return, uint8 ``graph_label`` and float32
+                                    ``graph_confidence``
 
 ``NNN`` is the image id (any text without ``_``; ids in the split file may be numbers, matched by value, so
 ``1`` finds ``001_image.png``).  Images are read with OpenCV and handed on as RGB.
@@ -38,9 +43,13 @@ __all__ = [
     "ImageDataset",
     "decode_annotation",
     "encode_annotation",
+    "encode_prediction",
     "read_rgb",
     "write_rgb",
+    "write_gray",
     "write_sample",
+    "RETURN_FIELDS",
+    "write_returns",
     "pixel_cloud",
     "sample_pixels",
     "component_vote_image",
@@ -48,14 +57,18 @@ __all__ = [
 
 #: The annotation colour code (RGB) of each class.
 ANNOTATION_COLOURS = {SOIL: (0, 0, 0), CROP: (0, 255, 0), WEED: (255, 0, 0)}
-#: What UNKNOWN (a prediction) and NO_LABEL (ground truth: the pixel sees nothing) are written as: colours
-#: outside the public code, read back as no label.
+#: What UNKNOWN (a prediction) and NO_LABEL (ground truth: the pixel sees nothing) are drawn as in pictures:
+#: colours outside the public code, read back as no label (prediction files use :func:`encode_prediction`).
 UNKNOWN_COLOUR = (128, 128, 128)
 NO_LABEL_COLOUR = (255, 255, 255)
 _IMAGE = re.compile(r"^(?P<id>[^_]+)_image\.png$")
 SPLIT_FILE = "train_test_split.yaml"
 CAMERA_FILE = "camera.yaml"
 CAMERA_KEYS = ("camera_height_m", "focal_length_px")
+#: The arrays of a returns file and their dtypes (the last two optional).
+RETURN_FIELDS = {"u": np.float32, "v": np.float32, "gt_label": np.uint8, "graph_label": np.uint8,
+                 "graph_confidence": np.float32}
+_REQUIRED_RETURN_FIELDS = ("u", "v", "gt_label")
 
 
 def read_rgb(path: str | os.PathLike) -> np.ndarray:
@@ -71,6 +84,15 @@ def write_rgb(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), np.ascontiguousarray(np.asarray(rgb, np.uint8)[..., ::-1])):
+        raise ImageFormatError(f"cannot write {path}")
+    return path
+
+
+def write_gray(path: str | os.PathLike, gray: np.ndarray) -> Path:
+    """Write an (H, W) array of 0..255 as a one-channel uint8 PNG (directories created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), np.ascontiguousarray(np.asarray(gray), np.uint8)):
         raise ImageFormatError(f"cannot write {path}")
     return path
 
@@ -101,6 +123,15 @@ def encode_annotation(labels: np.ndarray) -> np.ndarray:
     palette[UNKNOWN] = UNKNOWN_COLOUR
     palette[NO_LABEL] = NO_LABEL_COLOUR
     return palette[labels.astype(np.uint8)]
+
+
+def encode_prediction(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb, unknown) of predicted class codes for a scorer of the public layout: ``rgb`` holds only the public
+    code -- crop green, weed red, everything else (SOIL, UNKNOWN) black, the background -- and ``unknown`` is
+    the (H, W) bool mask of the UNKNOWN pixels written as background."""
+    labels = np.asarray(labels)
+    unknown = ~np.isin(labels, (SOIL, CROP, WEED))
+    return encode_annotation(np.where(unknown, SOIL, labels)), unknown
 
 
 def _read_annotation(path: Path) -> np.ndarray:
@@ -161,6 +192,24 @@ class ImageDataset:
         if array is None:
             raise ImageFormatError(f"{path} is not a readable mask image")
         return array < 128
+
+    def returns(self, image_id: str) -> dict[str, np.ndarray] | None:
+        """The arrays of ``returns/NNN_returns.npz`` (:data:`RETURN_FIELDS`, equal lengths), or None without one;
+        :class:`TrainingDataError` for a file that lacks ``u``, ``v``, ``gt_label`` or whose lengths differ."""
+        path = self.root / "returns" / f"{image_id}_returns.npz"
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as content:
+                arrays = {k: np.asarray(content[k], dtype) for k, dtype in RETURN_FIELDS.items() if k in content.files}
+        except (OSError, ValueError) as err:
+            raise TrainingDataError(f"{path} is not a readable returns file: {err}") from err
+        lengths = {k: a.shape for k, a in arrays.items()}
+        if any(k not in arrays for k in _REQUIRED_RETURN_FIELDS) or len(set(lengths.values())) != 1 \
+                or arrays["u"].ndim != 1:
+            raise TrainingDataError(f"{path} needs equally long 1-D arrays {list(_REQUIRED_RETURN_FIELDS)} "
+                                    f"(optional graph_label, graph_confidence), got {lengths}")
+        return arrays
 
     def sample(self, image_id: str) -> tuple[np.ndarray, np.ndarray]:
         """(rgb, labels) of one image; ImageFormatError when their sizes differ.  With a mask, annotated soil
@@ -239,10 +288,18 @@ def write_sample(root: str | os.PathLike, image_id: str, rgb: np.ndarray, labels
     root = Path(root)
     write_rgb(root / "images" / f"{image_id}_image.png", rgb)
     write_rgb(root / "annotations" / f"{image_id}_annotation.png", encode_annotation(labels))
-    mask = np.where(np.isin(labels, (CROP, WEED)), 0, 255).astype(np.uint8)
-    (root / "masks").mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(root / "masks" / f"{image_id}_mask.png"), mask):
-        raise ImageFormatError(f"cannot write the mask of {image_id} into {root}")
+    write_gray(root / "masks" / f"{image_id}_mask.png", np.where(np.isin(labels, (CROP, WEED)), 0, 255))
+
+
+def write_returns(root: str | os.PathLike, image_id: str, **arrays: np.ndarray) -> Path:
+    """Write ``returns/NNN_returns.npz`` of image ``image_id`` (the arrays of :data:`RETURN_FIELDS`)."""
+    unknown = sorted(set(arrays) - set(RETURN_FIELDS))
+    if unknown or any(k not in arrays for k in _REQUIRED_RETURN_FIELDS):
+        raise ConfigError(f"a returns file holds {list(RETURN_FIELDS)} (u, v, gt_label required), got {sorted(arrays)}")
+    path = Path(root) / "returns" / f"{image_id}_returns.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **{k: np.asarray(v, RETURN_FIELDS[k]).reshape(-1) for k, v in arrays.items()})
+    return path
 
 
 def pixel_cloud(rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

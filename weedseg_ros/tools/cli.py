@@ -26,6 +26,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("weedseg_ros.tools.evaluate", "evaluate a model on a recording and write a report"),
     "train-images": ("weedseg_ros.tools.train_images", "train a model on an annotated image folder"),
     "evaluate-images": ("weedseg_ros.tools.evaluate_images", "evaluate a model on an annotated image folder"),
+    "export-returns": ("weedseg_ros.tools.export_returns",
+                       "a simulated recording's frames as an image folder with the lidar returns the graph saw"),
     "export-map": ("weedseg_ros.tools.export_map", "the fused field map of a recording as PLY, PCD and a top view"),
     "select-features": ("weedseg_ros.tools.select_features", "iterative feature-group selection (paper 000)"),
     "demo": ("weedseg_ros.tools.demo", "simulate, train, run the five nodes over DDS and report"),

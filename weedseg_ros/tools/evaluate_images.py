@@ -8,7 +8,16 @@ The split file's test ids are evaluated unless ``--ids`` is given.  ``OUT`` (a d
 3-class pixel accuracy, MCC, confusion, crop -> weed; vegetation vs soil; crop vs weed over the annotated
 vegetation pixels; plant regions; each also after the image-space plant-object vote (connected vegetation
 components take their majority class).  ``--predictions`` writes each image's predicted labels as
-``NNN_annotation.png`` in the annotation colour code.
+``PRED_DIR/NNN_annotation.png`` in the public colour code only (crop green, weed red, soil black), so that any
+scorer of the layout reads them: a pixel the model left UNKNOWN (``--unknown-below``) is written as soil /
+background, and ``PRED_DIR/unknown/NNN_unknown.png`` (255 UNKNOWN, 0 otherwise) is written for each image that
+has some; the report and ``metrics.json`` (``predictions``) count them.
+
+``--at-returns`` (a folder with ``returns/``, from ``weedseg_ros export-returns``) also classifies the pixels of
+the lidar returns the graph observed in each image and scores them against the returns' 3-D truth, beside the
+graph's predictions of the same returns: the same frames, the same model, the same points.  The report splits
+them into edge returns (within ``EDGE_PX`` px of another annotated class) and interior ones, and gives where the
+pixel annotation and the 3-D truth of a return differ.
 """
 
 from __future__ import annotations
@@ -39,9 +48,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="classify every N-th pixel of every N-th row; its label stands for its N x N block")
     parser.add_argument("--pictures", type=int, default=6, metavar="N", help="prediction pictures in the report")
     parser.add_argument("--unknown-below", type=float, default=0.0, metavar="P",
-                        help="predictions less confident than P become UNKNOWN (written gray)")
+                        help="predictions less confident than P become UNKNOWN (in --predictions: background, "
+                             "listed in PRED_DIR/unknown/)")
     parser.add_argument("--region-vote-predictions", action="store_true",
                         help="--predictions writes the labels after the plant-object vote")
+    parser.add_argument("--at-returns", action="store_true",
+                        help="also score the pixels of the lidar returns in DIR/returns/ (weedseg_ros export-returns) "
+                             "against their 3-D truth, beside the graph's predictions of them")
 
 
 def _side_by_side(rgb: np.ndarray, *codes: np.ndarray) -> np.ndarray:
@@ -54,14 +67,45 @@ def _side_by_side(rgb: np.ndarray, *codes: np.ndarray) -> np.ndarray:
     return np.hstack(parts)
 
 
+_RETURN_COLUMNS = (("image_tools", "image tools"), ("graph", "graph"), ("image_tools_edge", "image tools, edge"),
+                   ("graph_edge", "graph, edge"), ("image_tools_interior", "image tools, interior"),
+                   ("graph_interior", "graph, interior"), ("annotation", "pixel annotation"),
+                   ("image_tools_vs_annotation", "image tools (truth: pixel annotation)"))
+
+
+def _returns_markdown(at: dict[str, Any], pixels: dict[str, Any]) -> list[str]:
+    """The report's section on the lidar returns (``results["at_returns"]``) beside all pixels."""
+    from weedseg_ros.tools.evaluate import _fmt
+
+    if not at.get("returns"):
+        return ["## At the lidar returns", "", "No return falls into the evaluated images."]
+    columns = [(key, label) for key, label in _RETURN_COLUMNS if at.get(key)]
+    lines = ["## At the lidar returns (truth: the 3-D return's class)", "",
+             f"{at['returns']} returns; {_fmt(at['edge_share'])} within {at['edge_px']} px of another annotated class "
+             f"(edge); {_fmt(at['on_unlabelled_pixels'])} on unlabelled pixels; the image tools and the graph call "
+             f"{_fmt(at['labels_equal_graph'])} of them the same.  'pixel annotation' scores the annotation of each "
+             "return's pixel as a prediction of its 3-D class; the last two columns take the annotation as the truth.",
+             "",
+             "| figure | " + " | ".join(label for _, label in columns) + " | image tools, all pixels (annotation) |",
+             "|---|" + "---|" * (len(columns) + 1)]
+    for key, label in (("n_evaluated", "returns scored"), ("accuracy", "3-class accuracy"),
+                       ("vegetation_soil_accuracy", "vegetation / soil"), ("crop_weed_accuracy", "crop vs weed"),
+                       ("crop_to_weed_rate", "crop -> weed"), ("weed_to_crop_rate", "weed -> crop"),
+                       ("all_weed_baseline", "all-weed baseline")):
+        values = [_fmt(at[name][key]) for name, _ in columns]
+        lines.append(f"| {label} | " + " | ".join(values) + f" | {_fmt(pixels[key])} |")
+    return lines
+
+
 def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
     """Predict the selected images, write the report (and predictions); return the metrics."""
     from weedseg_ros.core.features import FeatureExtractor, feature_config_from_dict
-    from weedseg_ros.core.image_dataset import ImageDataset, component_vote_image, encode_annotation, write_rgb
+    from weedseg_ros.core.image_dataset import ImageDataset, component_vote_image, encode_prediction, write_gray, write_rgb
     from weedseg_ros.core.model_file import check_features, load_model
-    from weedseg_ros.errors import ConfigError
+    from weedseg_ros.errors import ConfigError, TrainingDataError
     from weedseg_ros.tools.evaluate import _fmt, classification_metrics, confusion_markdown, plot_confusion_matrix
-    from weedseg_ros.tools.images import predict_image, region_metrics, vegetation_metrics
+    from weedseg_ros.tools.images import (predict_at_returns, predict_image, region_metrics, returns_metrics,
+                                          vegetation_metrics)
 
     model = load_model(args.model)
     if not model.feature_config:
@@ -75,9 +119,16 @@ def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
     ids = dataset.select("test", args.ids)
     out = Path(args.report)
     out.mkdir(parents=True, exist_ok=True)
-    truths, raw, voted, costs, pictures = [], [], [], [], []
+    truths, raw, voted, costs, pictures, at_returns = [], [], [], [], [], []
+    unknown_pixels: dict[str, int] = {}  # per image written with --predictions
     for image_id in ids:
         rgb, truth = dataset.sample(image_id)
+        if args.at_returns:
+            returns = dataset.returns(image_id)
+            if returns is None:
+                raise TrainingDataError(f"--at-returns: {args.dir} has no returns/{image_id}_returns.npz "
+                                        "(write them with weedseg_ros export-returns)")
+            at_returns.append(predict_at_returns(model, extractor, rgb, truth, returns, args.unknown_below))
         labels, confidence, seconds = predict_image(model, extractor, rgb, args.stride, args.unknown_below)
         smoothed, _ = component_vote_image(labels, confidence)
         truths.append(truth)
@@ -87,8 +138,11 @@ def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
         print(f"{image_id}: features {seconds['features']:.3f} s, SVM {seconds['classifier']:.3f} s "
               f"({labels.size // (args.stride * args.stride)} pixels)")
         if args.predictions:
-            written = smoothed if args.region_vote_predictions else labels
-            write_rgb(Path(args.predictions) / f"{image_id}_annotation.png", encode_annotation(written))
+            rgb_code, unknown = encode_prediction(smoothed if args.region_vote_predictions else labels)
+            write_rgb(Path(args.predictions) / f"{image_id}_annotation.png", rgb_code)
+            if unknown.any():
+                write_gray(Path(args.predictions) / "unknown" / f"{image_id}_unknown.png", np.where(unknown, 255, 0))
+                unknown_pixels[image_id] = int(unknown.sum())
         if len(pictures) < args.pictures:
             name = f"prediction_{image_id}.png"
             write_rgb(out / name, _side_by_side(rgb, truth, labels, smoothed))
@@ -98,6 +152,11 @@ def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
     for name, predicted in (("pixels", raw), ("pixels_region_vote", voted)):
         flat = np.concatenate([p.reshape(-1) for p in predicted])
         results[name] = {**classification_metrics(truth_all, flat), **vegetation_metrics(truth_all, flat)}
+    if args.at_returns:
+        results["at_returns"] = returns_metrics(at_returns)
+    if args.predictions:
+        results["predictions"] = {"dir": str(args.predictions), "unknown_written_as": "soil",
+                                  "unknown_pixels": int(sum(unknown_pixels.values())), "unknown_by_image": unknown_pixels}
     results["regions"] = region_metrics(truths, raw)
     results["regions_region_vote"] = region_metrics(truths, voted)
     pixels = sum(t.size for t in truths) / max(len(truths), 1)
@@ -119,6 +178,13 @@ def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
                 "weed_regions_called_crop", "regions_called_soil"):
         lines.append(f"| {key.replace('_', ' ')} | {_fmt(results['regions'][key])} | "
                      f"{_fmt(results['regions_region_vote'][key])} |")
+    if args.predictions:
+        written = results["predictions"]
+        lines += ["", f"Predictions in {written['dir']} (public colour code): {written['unknown_pixels']} UNKNOWN pixels "
+                  f"in {len(written['unknown_by_image'])} images written as soil / background, their masks in "
+                  f"{written['dir']}/unknown/."]
+    if args.at_returns:
+        lines += [""] + _returns_markdown(results["at_returns"], results["pixels"])
     cost = results["seconds_per_image"]
     lines += ["", f"Cost per image ({results['megapixels_per_image']:.2f} MP): features {cost['features']:.3f} s, "
               f"SVM {cost['classifier']:.3f} s.", "", "## Confusion (pixels)", ""] + confusion_markdown(results["pixels"])
@@ -139,6 +205,13 @@ def run(args: argparse.Namespace) -> int:
         m = results[name]
         print(f"{name}: accuracy {_fmt(m['accuracy'])}  vegetation/soil {_fmt(m['vegetation_soil_accuracy'])}  "
               f"crop vs weed {_fmt(m['crop_weed_accuracy'])}  crop->weed {_fmt(m['crop_to_weed_rate'])}")
+    at = results.get("at_returns")
+    if at and at.get("returns"):
+        for name in ("image_tools", "graph"):
+            if m := at.get(name):
+                print(f"at the returns, {name}: accuracy {_fmt(m['accuracy'])}  crop vs weed {_fmt(m['crop_weed_accuracy'])}"
+                      f"  crop->weed {_fmt(m['crop_to_weed_rate'])}  ({m['n_evaluated']} returns)")
+        print(f"at the returns: same label as the graph {_fmt(at['labels_equal_graph'])}, edge share {_fmt(at['edge_share'])}")
     cost = results["seconds_per_image"]
     print(f"per image: features {cost['features']:.3f} s, SVM {cost['classifier']:.3f} s; report {args.report}")
     return 0

@@ -7,7 +7,9 @@
   image (a coordinate search: the normalisation at the middle window first, then the windows);
 * :func:`predict_image` -- every pixel (or every ``stride``-th, repeated) of one image classified;
 * :func:`region_metrics` -- plant-region figures: each annotated plant (8-connected CROP/WEED pixels, its
-  class the majority of its pixels) scored by the majority of what was predicted on it.
+  class the majority of its pixels) scored by the majority of what was predicted on it;
+* :func:`predict_at_returns` / :func:`returns_metrics` -- the image tools at the pixels of the lidar returns
+  the graph observed (``returns/`` of the folder), beside the graph's own predictions of those returns.
 """
 
 from __future__ import annotations
@@ -40,10 +42,11 @@ __all__ = [
     "predict_image",
     "region_metrics",
     "vegetation_metrics",
+    "EDGE_PX",
+    "predict_at_returns",
+    "returns_metrics",
 ]
 
-#: ``none`` = histogram_matching off; the others are FeatureConfig.normalisation values.
-NORMALISATION_CHOICES = ("none", "soil_balance", "soil_histogram", "histogram")
 DEFAULT_WINDOWS_PX = (15, 31, 61)
 DEFAULT_WINDOWS_MM = (30.0, 60.0, 120.0)
 _MIN_WINDOW, _MAX_WINDOW = 5, 127  # FeatureConfig's window limits (Laws' masks are 5 px)
@@ -244,3 +247,74 @@ def region_metrics(truth_images: Sequence[np.ndarray], predicted_images: Sequenc
         "regions_called_soil": int(counts[:, 0].sum()),
         "confusion": {"rows": ["crop", "weed"], "columns": ["soil", "crop", "weed"], "counts": counts.tolist()},
     }
+
+
+#: A return whose pixel lies within this many pixels of another annotated class is an edge return.
+EDGE_PX = 2
+
+
+def _edge_pixels(truth: np.ndarray, distance: int = EDGE_PX) -> np.ndarray:
+    """(H, W) bool: pixels with another annotation value within ``distance`` px (chessboard distance)."""
+    kernel = np.ones((2 * distance + 1, 2 * distance + 1), np.uint8)
+    truth = np.ascontiguousarray(truth, np.uint8)
+    return cv2.dilate(truth, kernel) != cv2.erode(truth, kernel)
+
+
+def predict_at_returns(model: TrainedModel, extractor: FeatureExtractor, rgb: np.ndarray, truth: np.ndarray,
+                       returns: dict[str, np.ndarray], unknown_below: float = 0.0) -> dict[str, np.ndarray]:
+    """The image tools' predictions at the pixels of one image's lidar returns (``ImageDataset.returns``).
+
+    A return's pixel is its ``u, v`` rounded as the feature extractor rounds them (``floor(x + 0.5)``); returns
+    outside the image are left out.  Returns per return in the image: ``predicted``, ``gt_label`` (the 3-D
+    truth), ``annotation`` (the annotated class of its pixel), ``edge`` (within :data:`EDGE_PX` px of another
+    annotated class) and, when the file has it, ``graph_label``."""
+    height, width = rgb.shape[:2]
+    u, v = (np.asarray(returns[k], np.float64) for k in ("u", "v"))
+    ok = np.isfinite(u) & np.isfinite(v)
+    col = np.floor(np.where(ok, u, -1.0) + 0.5).astype(np.int64)
+    row = np.floor(np.where(ok, v, -1.0) + 0.5).astype(np.int64)
+    inside = ok & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    row, col = row[inside], col[inside]
+    X = extractor.feature_matrix(pixel_cloud(row, col), rgb)
+    predicted, _ = model.classifier.predict(X, unknown_below=unknown_below)
+    out = {"predicted": np.asarray(predicted, np.uint8), "gt_label": returns["gt_label"][inside],
+           "annotation": truth[row, col], "edge": _edge_pixels(truth)[row, col]}
+    if "graph_label" in returns:
+        out["graph_label"] = returns["graph_label"][inside]
+    return out
+
+
+def _figures(truth: np.ndarray, predicted: np.ndarray) -> dict[str, Any] | None:
+    from weedseg_ros.tools.evaluate import classification_metrics
+
+    if not np.isin(truth, (SOIL, CROP, WEED)).any():
+        return None
+    return {**classification_metrics(truth, predicted), **vegetation_metrics(truth, predicted)}
+
+
+def returns_metrics(at_returns: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """Figures at the returns of several images (:func:`predict_at_returns`), each against the 3-D truth:
+
+    ``image_tools`` (the image tools' predictions), ``graph`` (the graph's, when the returns carry them),
+    ``image_tools_vs_annotation`` (the same predictions against the pixels' annotation), ``annotation`` (the
+    annotation itself as a prediction of the 3-D truth: where the two truths differ), each also split into
+    ``edge`` and ``interior`` returns; ``labels_equal_graph``: the share of returns both call the same."""
+    merged = {k: np.concatenate([a[k] for a in at_returns]) for k in at_returns[0]} if at_returns else {}
+    if not merged or merged["gt_label"].size == 0:
+        return {"returns": 0}
+    gt, predicted, annotation, edge = (merged[k] for k in ("gt_label", "predicted", "annotation", "edge"))
+    graph = merged.get("graph_label")
+    out: dict[str, Any] = {
+        "returns": int(gt.size), "edge_px": EDGE_PX, "edge_share": float(edge.mean()),
+        "on_unlabelled_pixels": float(np.mean(~np.isin(annotation, (SOIL, CROP, WEED)))),
+        "labels_equal_graph": None if graph is None else float(np.mean(graph == predicted)),
+    }
+    series = {"image_tools": predicted, "annotation": annotation}
+    if graph is not None:
+        series["graph"] = graph
+    for name, values in series.items():
+        out[name] = _figures(gt, values)
+        for part, where in (("edge", edge), ("interior", ~edge)):
+            out[f"{name}_{part}"] = _figures(gt[where], values[where])
+    out["image_tools_vs_annotation"] = _figures(annotation, predicted)
+    return out
