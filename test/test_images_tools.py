@@ -104,7 +104,8 @@ def test_the_simulators_frames_exported_as_a_folder_train_and_evaluate(tmp_path)
     from weedseg_ros.sim.image_export import export_image_dataset
 
     config = sim_config("boxwood", "vlp16", seconds=3.0, seed=1, day=1)
-    config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, width=160, height=120))
+    # an rgb8 camera (no Bayer mosaic to demosaic at this small size): the frames are the renders
+    config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, width=160, height=120, bayer=False))
     ids = export_image_dataset(config, tmp_path / "sim", every=5)
     dataset = ImageDataset.open(tmp_path / "sim")
     assert dataset.ids == tuple(ids) and len(ids) == 6
@@ -209,7 +210,7 @@ def test_export_returns_gives_the_graphs_returns_per_frame_and_evaluate_images_m
     config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, width=160, height=120))
     bag, frames = tmp_path / "drive", tmp_path / "frames"
     simulate_recording(config, bag, progress=False, workers=1)
-    export_ids = export_image_dataset(config, frames, every=3)  # the simulator's own (undebayered) frames
+    export_ids = export_image_dataset(config, frames, every=3)  # the simulator's own export of the same drive
     model_path = tmp_path / "model.npz"
     assert main(["train-images", str(frames), "--out", str(model_path), "--ids", *export_ids, "--features", "colour,gray",
                  "--normalisation", "soil_balance", "--windows", "5", "--pixels-per-class", "60",
@@ -236,3 +237,9 @@ def test_export_returns_gives_the_graphs_returns_per_frame_and_evaluate_images_m
                  "--returns-only"]) == 0
     assert {p.name for p in (frames / "returns").iterdir()} == {f"{i}_returns.npz" for i in dataset.ids}
     np.testing.assert_array_equal(ImageDataset.open(frames).returns(dataset.ids[-1])["u"], returns["u"])
+    # the export writes the image the graph decodes from the recording (the Bayer mosaic demosaiced), not the render
+    for image_id in dataset.ids:
+        np.testing.assert_array_equal(read_rgb(frames / "images" / f"{image_id}_image.png"), dataset.image(image_id))
+    rendered = tmp_path / "rendered"
+    export_image_dataset(config, rendered, every=3, delivered=False)
+    assert not np.array_equal(read_rgb(rendered / "images" / f"{dataset.ids[-1]}_image.png"), dataset.image(dataset.ids[-1]))

@@ -1,6 +1,7 @@
 """The simulator's camera frames and label masks as an annotated image folder (``core.image_dataset`` layout).
 
-Frame ``k`` becomes ``images/kkkk_image.png`` (the rendered RGB, before Bayer encoding or compression),
+Frame ``k`` becomes ``images/kkkk_image.png`` (the image as the node graph receives it from a recording of the
+same drive: the camera's Bayer mosaic demosaiced, or its JPEG / PNG decoded; ``delivered=False``: the render),
 ``annotations/kkkk_annotation.png`` (the colour code; pixels that see nothing are white: no label) and
 ``masks/kkkk_mask.png``; ``camera.yaml`` holds the focal length and the median distance from the camera to
 what it sees (its "height" for the pixel size on the ground); ``train_test_split.yaml`` puts the first ``train_share`` of the exported frames in
@@ -24,17 +25,23 @@ __all__ = ["export_image_dataset"]
 
 
 def export_image_dataset(config: SimConfig, out: str | os.PathLike, *, every: int = 1,
-                         train_share: float = 0.5) -> list[str]:
+                         train_share: float = 0.5, delivered: bool = True) -> list[str]:
     """Render every ``every``-th camera frame of ``config`` into ``out``; return the ids written."""
     if every < 1 or not 0.0 <= train_share <= 1.0:
         raise ConfigError(f"every={every} must be >= 1 and train_share={train_share} in [0, 1]")
     out = Path(out)
     simulator = Simulator(config)
+    if delivered:
+        from weedseg_ros.sim.recording import camera_delivery  # noqa: PLC0415 - ROS messages only here
+
+        deliver = camera_delivery(simulator)
+    else:
+        deliver = np.asarray
     ids, distances = [], []
     for index in range(0, simulator.camera_count, every):
         frame = simulator.camera_frame(index).image
         image_id = f"{index:04d}"
-        write_sample(out, image_id, frame.rgb, frame.label)
+        write_sample(out, image_id, deliver(frame.rgb), frame.label)
         ids.append(image_id)
         seen = frame.depth[np.isfinite(frame.depth)]
         if seen.size:

@@ -33,7 +33,8 @@ from weedseg_ros.graph import absolute
 from weedseg_ros.sim.config import SimConfig, config_to_dict
 from weedseg_ros.sim.simulator import CAMERA_FRAME, NS, Simulator
 
-__all__ = ["simulate_recording", "RecordingSummary", "calibration_parameters", "write_calibration", "TOPICS"]
+__all__ = ["simulate_recording", "RecordingSummary", "calibration_parameters", "write_calibration", "TOPICS",
+           "camera_delivery"]
 
 #: What the recording holds: the graph's inputs and the simulator's ground truth (``weedseg_ros.graph``)
 TOPICS = {name: absolute(key) for name, key in (
@@ -231,17 +232,31 @@ class _MessageFactory:
     def cloud(self, cloud: np.ndarray, frame_id: str, stamp_ns: int) -> Any:
         return self.pointcloud2.array_to_cloud(cloud, frame_id, stamp_ns)
 
-    def camera_messages(self, stamp_ns: int, rgb: np.ndarray, label: np.ndarray) -> tuple[Any, Any, Any]:
+    def camera_image(self, stamp_ns: int, rgb: np.ndarray) -> Any:
+        """The camera's image message of a rendered frame: compressed, Bayer mosaic or rgb8 (the camera config)."""
         compression = self.sim.config.camera.compression
         if compression != "none":
-            image = self.image.rgb_to_compressed_image(rgb, CAMERA_FRAME, stamp_ns, image_format=compression)
-        elif self.sim.config.camera.bayer:
-            image = self.image.array_to_image(self.image.rgb_to_bayer(rgb, "rggb"), "bayer_rggb8", CAMERA_FRAME, stamp_ns)
-        else:
-            image = self.image.array_to_image(rgb, "rgb8", CAMERA_FRAME, stamp_ns)
+            return self.image.rgb_to_compressed_image(rgb, CAMERA_FRAME, stamp_ns, image_format=compression)
+        if self.sim.config.camera.bayer:
+            return self.image.array_to_image(self.image.rgb_to_bayer(rgb, "rggb"), "bayer_rggb8", CAMERA_FRAME, stamp_ns)
+        return self.image.array_to_image(rgb, "rgb8", CAMERA_FRAME, stamp_ns)
+
+    def camera_messages(self, stamp_ns: int, rgb: np.ndarray, label: np.ndarray) -> tuple[Any, Any, Any]:
+        image = self.camera_image(stamp_ns, rgb)
         info = self.camera_info.model_to_camera_info(self.camera, CAMERA_FRAME, stamp_ns)
         mask = self.image.array_to_image(label, "mono8", CAMERA_FRAME, stamp_ns)
         return image, info, mask
+
+
+def camera_delivery(sim: Simulator):
+    """``rgb -> rgb``: a rendered frame as the graph receives it from the recording -- the camera's message
+    (:meth:`_MessageFactory.camera_image`: a Bayer mosaic, JPEG / PNG or rgb8) decoded by the colouriser's image
+    transport, so a demosaiced or compressed image, not the render."""
+    from weedseg_ros.msgs.image import image_input  # noqa: PLC0415
+
+    factory = _MessageFactory(sim)
+    _, _, decode = image_input("raw" if sim.config.camera.compression == "none" else "compressed")
+    return lambda rgb: decode(factory.camera_image(0, rgb))[0]
 
 
 # ------------------------------------------------------------------------------------------ workers

@@ -32,9 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--day", type=int, default=1, help="day: which illumination (default 1)")
     parser.add_argument("--out", default=None, help="output recording directory (must not exist)")
     parser.add_argument("--export-images", default=None, metavar="DIR",
-                        help="write the camera frames and their label masks as an annotated image folder "
-                             "(images/, annotations/, masks/, train_test_split.yaml: first half train) instead of "
-                             "or besides the recording")
+                        help="write the camera frames (as the graph decodes them from the recording) and their label "
+                             "masks as an annotated image folder (images/, annotations/, masks/, "
+                             "train_test_split.yaml: first half train) instead of or besides the recording")
     parser.add_argument("--export-every", type=int, default=1, metavar="N", help="export every N-th camera frame")
     parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="rosbag2 storage")
     colour = parser.add_mutually_exclusive_group()
