@@ -240,3 +240,18 @@ def test_a_drivers_topic_names_are_said_with_the_remap_that_reads_them_and_remap
                           "--max-frames", "4"]) == 0
     with pytest.raises(BagError, match="not in"):
         list(run_recording(bag, remap={"/nothing": "/lidar/points"}, extract_features=False))
+
+
+def test_the_recordings_focal_length_is_its_camera_infos(drive: Path, tmp_path: Path) -> None:
+    import json
+
+    from weedseg_ros.errors import BagError
+    from weedseg_ros.sim.config import SimConfig, config_from_dict
+    from weedseg_ros.sim.render import camera_model
+    from weedseg_ros.tools.runner import recording_focal_length
+
+    config = config_from_dict(json.loads((drive / "sim_config.json").read_text()))
+    assert isinstance(config, SimConfig)
+    assert recording_focal_length(drive) == pytest.approx(float(camera_model(config.camera).K_image[0, 0]))
+    with pytest.raises(BagError, match="camera_info"):
+        recording_focal_length(drive, namespace="/robot1")

@@ -242,3 +242,34 @@ def test_train_from_bags_goes_through_the_runner_contract(tmp_path, monkeypatch)
     assert seen["param_files"] == ["base.yaml", "robot.yaml"] and seen["namespace"] == "/"
     assert evaluate.main(["--bag", "c", "--model", str(out), "--report", str(tmp_path / "rep2"), "--namespace", "/robot1"]) == 0
     assert seen["namespace"] == "/robot1"
+
+
+def test_train_from_bags_takes_texture_windows_in_mm_on_the_ground(tmp_path, monkeypatch):
+    from weedseg_ros.tools.images import ground_pixel_mm, windows_from_mm
+
+    table = _table(np.random.default_rng(6), n=300)
+    seen = {}
+
+    def load_feature_table(bags, feature_config, **kwargs):
+        seen["config"] = feature_config
+        return table
+
+    def recording_focal_length(bag, namespace="/", remap=None):
+        seen["focal_of"] = bag
+        return 700.0
+
+    fake = types.ModuleType("weedseg_ros.tools.runner")
+    fake.load_feature_table = load_feature_table
+    fake.recording_focal_length = recording_focal_length
+    monkeypatch.setitem(sys.modules, "weedseg_ros.tools.runner", fake)
+    out = tmp_path / "m.npz"
+    args = ["--bag", "a", "--features", "range,colour,gray", "--model", "kmeans", "--out", str(out), "--labels", "gt"]
+    assert train.main(args + ["--window-mm", "60", "--camera-height", "1.1", "--focal-length", "560"]) == 0
+    expected = windows_from_mm((60.0,), ground_pixel_mm(1.1, 560.0))[0]
+    assert expected == 31 and seen["config"].gray_window == seen["config"].laws_window == expected
+    assert load_model(out).metadata["training"]["texture_window"]["window_px"] == expected
+    assert "focal_of" not in seen
+    assert train.main(args + ["--window-mm", "60", "--camera-height", "1.1"]) == 0  # f from the recording
+    assert seen["focal_of"] == "a" and seen["config"].gray_window == windows_from_mm((60.0,), ground_pixel_mm(1.1, 700.0))[0]
+    assert train.main(args + ["--window-mm", "60"]) == 2  # no camera height
+    assert train.main(args) == 0 and seen["config"].gray_window == 15  # without --window-mm: the 15 px default

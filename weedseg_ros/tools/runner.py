@@ -445,6 +445,22 @@ def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None =
                 return
 
 
+def recording_focal_length(bag_dir: str | Path, *, namespace: str = "/", remap: Mapping[str, str] | None = None) -> float:
+    """The horizontal focal length [px] of the published image of the recording's first CameraInfo (binning and
+    ROI applied, as the colouriser projects with it); ``remap`` as in :func:`run_recording`."""
+    from weedseg_ros.bag.reader import BagReader
+    from weedseg_ros.msgs.camera_info import camera_info_to_model
+
+    topic = description.absolute("camera_info", namespace)
+    with BagReader(bag_dir) as reader:
+        recorded = {(remap or {}).get(t, t): t for t in reader.topics}
+        if topic not in recorded:
+            raise BagError(f"{bag_dir} has no {topic} topic: its focal length is unknown")
+        for message in reader.messages([recorded[topic]]):
+            return float(camera_info_to_model(reader.decode(message)).K_image[0, 0])
+    raise BagError(f"{bag_dir}: {topic} holds no message")
+
+
 # -- feature tables for training and evaluation -------------------------------------------------------------
 def _visible_rows(cloud: np.ndarray) -> np.ndarray:
     """Indices of points that took a colour from the image."""

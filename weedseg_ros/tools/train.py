@@ -50,11 +50,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel grid-search fits (-1 = all cores)")
     parser.add_argument("--class-weight", default="balanced", metavar="SPEC",
                         help='SVM class weights: "balanced" or e.g. "soil=1,crop=5,weed=1" (costlier crop errors)')
+    parser.add_argument("--window-mm", type=float, default=None, metavar="MM",
+                        help="texture windows of MM on the ground instead of 15 px: the pixel size from --camera-height "
+                             "and the focal length (--focal-length, else the first --bag's CameraInfo)")
+    parser.add_argument("--camera-height", type=float, default=None, metavar="M",
+                        help="distance from the camera to the ground along its optical axis [m] (with --window-mm)")
+    parser.add_argument("--focal-length", type=float, default=None, metavar="PX",
+                        help="focal length [px] (with --window-mm; default: the recording's CameraInfo)")
 
 
 def _feature_config(groups_text: str) -> FeatureConfig:
     groups = tuple(g.strip() for g in groups_text.split(",") if g.strip())
     return FeatureConfig(groups=groups)
+
+
+def ground_window(args: argparse.Namespace) -> tuple[int, str] | None:
+    """``(window [px], how)`` for ``--window-mm`` (None without it): ``--window-mm`` on the ground at the pixel size
+    of ``--camera-height`` and ``--focal-length`` or, without it, the first recording's CameraInfo."""
+    if args.window_mm is None:
+        return None
+    from weedseg_ros.tools.images import ground_pixel_mm, windows_from_mm
+
+    if args.camera_height is None:
+        raise ConfigError("--window-mm needs --camera-height (the camera's distance to the ground along its axis)")
+    if not args.bag:
+        raise ConfigError("--window-mm sets the windows the features of --bag recordings are computed with "
+                          "(a --table's are computed already)")
+    focal = args.focal_length
+    if focal is None:
+        from weedseg_ros.tools.runner import recording_focal_length
+
+        focal = recording_focal_length(args.bag[0], namespace=args.namespace, remap=parse_remaps(args.remap))
+    pixel_mm = ground_pixel_mm(args.camera_height, focal)
+    window = windows_from_mm((args.window_mm,), pixel_mm)[0]
+    return window, f"{args.window_mm:g} mm at {pixel_mm:.2f} mm/px ({args.camera_height:g} m, f {focal:.1f} px)"
 
 
 def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_reference=None):
@@ -84,6 +113,12 @@ def run(args: argparse.Namespace) -> int:
     from weedseg_ros.tools.training import parse_class_weight, parse_grid, resolve_labels, train_model
 
     config = _feature_config(args.features)
+    window = ground_window(args)
+    if window is not None:
+        from weedseg_ros.tools.images import with_window
+
+        config = with_window(config, window[0])
+        print(f"texture windows {window[0]} px: {window[1]}")
     if args.max_points is not None and args.max_points < 10:
         raise ConfigError(f"--max-points {args.max_points} is too small")
     grid = parse_grid(args.grid)
@@ -97,10 +132,13 @@ def run(args: argparse.Namespace) -> int:
         max_points=args.max_points, label_source=args.labels, feature_config=feature_config, n_jobs=args.jobs,
         class_weight=parse_class_weight(args.class_weight), cv_block=args.cv_block,
     )
+    if window is not None:
+        model.metadata["training"]["texture_window"] = {"window_px": window[0], "from": window[1]}
     path = save_model(args.out, model)
     summary = model.metadata["training"]
     shown = {k: summary[k] for k in ("kind", "n_train", "class_counts", "best_params", "grid", "best_on_edge",
-                                     "cv_score", "cv_grouping", "support_vector_fraction", "training_accuracy")
+                                     "cv_score", "cv_grouping", "support_vector_fraction", "training_accuracy",
+                                     "texture_window")
              if k in summary}
     print(f"wrote {path} ({len(model.feature_names)} features)")
     print(json.dumps(shown, indent=2))
