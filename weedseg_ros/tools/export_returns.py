@@ -28,6 +28,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from weedseg_ros.graph import absolute
 from weedseg_ros.tools.cli import add_params_argument, console_main
 
 __all__ = ["add_arguments", "run", "main", "export_returns"]
@@ -35,7 +36,8 @@ __all__ = ["add_arguments", "run", "main", "export_returns"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``weedseg_ros export-returns``."""
-    parser.add_argument("--bag", required=True, metavar="BAG", help="simulated rosbag2 recording (with /sim/label_image)")
+    parser.add_argument("--bag", required=True, metavar="BAG",
+                        help=f"simulated rosbag2 recording (with {absolute('label_image')})")
     parser.add_argument("dir", metavar="DIR", help="image folder to write (or, with --returns-only, to add the returns to)")
     parser.add_argument("--model", required=True, metavar="model.npz",
                         help="model whose feature settings the graph uses and whose predictions are stored")
