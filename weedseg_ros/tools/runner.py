@@ -445,6 +445,22 @@ def recording_images(bag_dir: str | Path, *, every: int = 1, limit: int | None =
                 return
 
 
+def recording_focal_length(bag_dir: str | Path, *, namespace: str = "/", remap: Mapping[str, str] | None = None) -> float:
+    """The horizontal focal length [px] of the published image of the recording's first CameraInfo (binning and
+    ROI applied, as the colouriser projects with it); ``remap`` as in :func:`run_recording`."""
+    from weedseg_ros.bag.reader import BagReader
+    from weedseg_ros.msgs.camera_info import camera_info_to_model
+
+    topic = description.absolute("camera_info", namespace)
+    with BagReader(bag_dir) as reader:
+        recorded = {(remap or {}).get(t, t): t for t in reader.topics}
+        if topic not in recorded:
+            raise BagError(f"{bag_dir} has no {topic} topic: its focal length is unknown")
+        for message in reader.messages([recorded[topic]]):
+            return float(camera_info_to_model(reader.decode(message)).K_image[0, 0])
+    raise BagError(f"{bag_dir}: {topic} holds no message")
+
+
 # -- feature tables for training and evaluation -------------------------------------------------------------
 def _visible_rows(cloud: np.ndarray) -> np.ndarray:
     """Indices of points that took a colour from the image."""
@@ -476,7 +492,7 @@ def load_feature_table(
 ):
     """Features of the visible points of every frame the graph produces from ``bags``, as a FeatureTable.
 
-    With histogram matching on and no ``colour_reference`` given, the reference is computed from the
+    With a colour normalisation and no ``colour_reference`` given, the reference is computed from the
     recordings' own images first (the training recordings define it; it is then stored with the model).
     ``max_points_per_frame`` subsamples each frame and ``frame_stride`` takes every n-th frame only
     (consecutive integrated clouds share most points); ``remap`` as in :func:`run_recording`.
@@ -488,7 +504,7 @@ def load_feature_table(
         raise BagError("no recordings given")
     params = {bag: GraphParameters.from_files(param_files_for(bag, param_files), namespace=namespace)  # said once each
               for bag in bags}
-    if colour_reference is None and feature_config.histogram_matching and "colour" in feature_config.resolved_groups:
+    if colour_reference is None and feature_config.normalisation != "none" and "colour" in feature_config.resolved_groups:
         images = (img for bag in bags for img in recording_images(
             bag, every=5, transport=params[bag].config("colouriser", ImageInputConfig).image_transport, namespace=namespace,
             remap=remap))
