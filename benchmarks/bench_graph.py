@@ -12,7 +12,10 @@ the feature extractor and the classifier as they are now (the points each image 
 neighbourhood) against the previous way (every point of every integrated cloud featured and classified),
 in microseconds per point, and the SVM per point.
 
-    .venv/bin/python benchmarks/bench_graph.py [--seconds 20] [--rates 1.0,2.0] [--keep DIR]
+    .venv/bin/python benchmarks/bench_graph.py [--seconds 20] [--rates 1.0,2.0] [--keep DIR] [--profile]
+
+``--profile`` also samples each node process with py-spy during the replay and prints where its CPU goes
+(the stage, message conversion, publish, take, rclpy's executor, the shell: ``benchmarks/_profile.py``).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from weedseg_ros.tools import demo  # noqa: E402
+import _profile  # noqa: E402
 from _record import recorded  # noqa: E402
 
 
@@ -72,7 +76,8 @@ def graph_figures(result: dict) -> dict:
     }
 
 
-def run_graphs(test_bag: Path, model: Path, out: Path, rates: list[float]) -> list[tuple[str, float, dict]]:
+def run_graphs(test_bag: Path, model: Path, out: Path, rates: list[float],
+               profile: bool = False) -> list[tuple[str, float, dict]]:
     rows = []
     for one_process in (False, True):
         for rate in rates:
@@ -80,8 +85,12 @@ def run_graphs(test_bag: Path, model: Path, out: Path, rates: list[float]) -> li
             name = "weedseg_all" if one_process else "five processes"
             log_dir = out / f"{'all' if one_process else 'five'}_{rate}"
             log_dir.mkdir(parents=True, exist_ok=True)
-            result = demo.run_graph(args, log_dir, test_bag, model, one_process=one_process, overlay=False)
+            profiled = (lambda pids, to=log_dir / "profile": _profile.sampled(pids, to)) if profile else None
+            result = demo.run_graph(args, log_dir, test_bag, model, one_process=one_process, overlay=False,
+                                    during_replay=profiled)
             figures = graph_figures(result)
+            if profile:
+                figures["cpu_split"] = {n: _profile.split(log_dir / "profile" / f"{n}.txt") for n in result["cpu_s"]}
             rows.append((name, rate, figures))
             lat = figures["latency_ms"]
             share = figures["classified"] / max(figures["replayed"], 1)
@@ -89,8 +98,10 @@ def run_graphs(test_bag: Path, model: Path, out: Path, rates: list[float]) -> li
                   f"({100 * share:.1f} %), latency median {lat.get('median', float('nan')):.0f} / p95 "
                   f"{lat.get('p95', float('nan')):.0f} / max {lat.get('max', float('nan')):.0f} ms", flush=True)
             for process in figures["cpu_ms_per_frame"]:
+                shares = figures.get("cpu_split", {}).get(process)
+                where = ("; " + ", ".join(f"{k} {v:.0%}" for k, v in shares.items())) if shares else ""
                 print(f"    process {process:18s} CPU {figures['cpu_ms_per_frame'][process]:6.1f} ms/frame, RSS "
-                      f"{figures['rss_mib'][process]:6.0f} MiB")
+                      f"{figures['rss_mib'][process]:6.0f} MiB{where}")
             for node, drops in figures["drops"].items():
                 print(f"    node {node:21s} drops {drops}")
     return rows
@@ -157,7 +168,12 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--rates", default="1.0,2.0")
     parser.add_argument("--keep", help="work folder to keep (drives and model are reused from it)")
+    parser.add_argument("--profile", action="store_true",
+                        help="sample each process with py-spy during the replay and print where its CPU goes "
+                             "(stage, conversion, publish, take, executor, shell; benchmarks/_profile.py)")
     args = parser.parse_args()
+    if args.profile and not _profile.available():
+        parser.error("--profile needs py-spy on PATH (pip install py-spy)")
     rates = [float(r) for r in args.rates.split(",")]
     tmp = None if args.keep else tempfile.TemporaryDirectory(prefix="bench_graph_")
     out = Path(args.keep or tmp.name)
@@ -172,7 +188,7 @@ def main() -> int:
           f"featuring and classifying the whole buffer ({costs['before_ms_per_frame'] / costs['now_ms_per_frame']:.1f}x); "
           f"{costs['now_us_per_new_point']:.1f} us per new point; SVM {costs['svm_us_per_point']:.1f} us per point",
           flush=True)
-    rows = run_graphs(bags["test"], model, out, rates)
+    rows = run_graphs(bags["test"], model, out, rates, profile=args.profile)
     print_cpu_bounds(rows, scan_rate_hz=10.0)
     (out / "bench_graph.json").write_text(json.dumps({"costs": costs, "runs": rows}, indent=2, default=str))
     return 0

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -22,7 +23,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, ContextManager, Sequence
 
 import numpy as np
 
@@ -186,10 +187,13 @@ def process_usage(pid: int) -> tuple[float, float]:
 
 
 def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: Path, *,
-              one_process: bool = False, overlay: bool = True) -> dict[str, Any]:
+              one_process: bool = False, overlay: bool = True,
+              during_replay: Callable[[dict[str, int]], ContextManager[Any]] | None = None) -> dict[str, Any]:
     """The node processes (one per graph node, or ``weedseg_all`` with ``one_process``), the test drive replayed into them at
     :func:`replay_rate`; what arrived and when, and each process's CPU seconds over the replay and resident memory.
-    ``overlay``: also subscribe the overlay image (for the report), as an operator watching it would."""
+    ``overlay``: also subscribe the overlay image (for the report), as an operator watching it would.
+    ``during_replay``: called with the processes' ids ``{name: pid}``, its context manager is held over the replay
+    (e.g. a profiler)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -249,7 +253,9 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
             options = ReplayOptions(rate=replay_rate(args), wait_for_subscribers_s=30.0, topics=inputs,
                                     wait_topics=wait_topics)
             replayer = Replayer(node, reader, options)
-            with replayer:
+            around = (contextlib.nullcontext() if during_replay is None
+                      else during_replay({n: p.pid for n, p in nodes.processes.items()}))
+            with replayer, around:
                 cpu_before = {n: process_usage(p.pid)[0] for n, p in nodes.processes.items()}
                 replay = replayer.run(on_publish=on_publish)
         # Let the pipeline drain: stop once nothing new arrived for a few seconds.
