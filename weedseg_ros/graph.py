@@ -130,7 +130,7 @@ TOPICS: dict[str, Topic] = {
     "image": Topic("camera/image_raw", _IMAGE, "camera images",
                    transports={"compressed": "sensor_msgs/msg/CompressedImage"}),
     "camera_info": Topic("camera/camera_info", "sensor_msgs/msg/CameraInfo", "camera intrinsics"),
-    "levelled": Topic("weedseg/levelled", _PC2, "the scan in base_footprint, every input field"),
+    "levelled": Topic("weedseg/levelled", _PC2, "the scan's returns in base_footprint (finite, flat), every input field"),
     "ground": Topic("weedseg/ground", _POSE, "base_link in base_footprint (roll, pitch, z)"),
     "integrated": Topic("weedseg/integrated", _PC2, "the integrated scans in odom, + age, point_id"),
     "coloured": Topic("weedseg/coloured", _PC2, "the buffer's points some image saw, + rgb, u, v, visible"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from weedseg_ros.core.clock import StreamClock
-from weedseg_ros.core.cloud import require_xyz
+from weedseg_ros.core.cloud import finite_mask, require_xyz
 from weedseg_ros.core.ground import GroundEstimate, PoseCorrector
 from weedseg_ros.core.stages.reports import DropCallback, WarningCallback, ignore_drop, ignore_warning
 from weedseg_ros.errors import MessageFormatError
@@ -34,7 +34,9 @@ class PoseStage:
         return {"imu_samples": self.corrector.imu_samples}
 
     def process(self, cloud: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, GroundEstimate]:
-        """The levelled scan (base_footprint) and the ground estimate used for it."""
+        """The levelled scan (base_footprint: its returns with finite coordinates, flat, every field) and the
+        ground estimate used for it.  The non-finite rows of an organized driver cloud (no return) are not
+        passed on: nothing downstream places them, and they were half of a VLP-16 scan's bytes."""
         jump = self.clock.admit(stamp_ns)
         if cloud.size == 0:
             raise MessageFormatError("scan holds no points")
@@ -44,6 +46,8 @@ class PoseStage:
                             "ground estimate reset")
             self.corrector.reset(clear_imu=False)  # the IMU buffer restarts on its own clock jump
         levelled, estimate = self.corrector.process(cloud, stamp_ns)
+        levelled = levelled.reshape(-1)
+        levelled = levelled[finite_mask(levelled)]
         self.clock.observe(stamp_ns)  # only a scan that was processed: a malformed one does not block its stamp
         if self.corrector.last_range_layout == "unordered":
             self.on_warning("range_smoothing_skipped", "flat 3-D scan without a 'ring' field: its scan lines are "
