@@ -127,3 +127,53 @@ def test_the_published_plants_cloud_scores_like_the_core_plants():
             assert [{**r, "error_m": pytest.approx(r["error_m"], abs=1e-6)} for r in value] == got[key]
         else:
             assert got[key] == (value if value is None else pytest.approx(value, abs=1e-6)), key
+
+
+def test_truth_labelled_puts_the_ground_truth_in_place_of_the_classifiers_labels():
+    from weedseg_ros.errors import BagError
+    from weedseg_ros.tools.plants import truth_labelled
+
+    pts = disc(0.0, 0.0, 0.03)
+    classified = cloud(pts, CROP, 0.4, gt_label=np.full(len(pts), WEED, np.uint8), n_obs=np.full(len(pts), 2, np.uint16),
+                       point_id=np.arange(len(pts), dtype=np.uint32))
+    oracle = truth_labelled(classified)
+    assert (oracle["label"] == WEED).all() and (oracle["confidence"] == 1.0).all()
+    for name in ("x", "y", "z", "n_obs", "point_id", "gt_label"):
+        assert np.array_equal(oracle[name], classified[name]), name
+    assert (classified["label"] == CROP).all()  # the input is left alone
+    with pytest.raises(BagError, match="gt_label"):
+        truth_labelled(cloud(pts, CROP))
+
+
+def test_map_drives_feeds_the_oracle_map_the_truth_and_the_node_map_the_classifier(monkeypatch, tmp_path):
+    """One run, two plant maps with the node's configuration: the classifier calls a weed crop (no target),
+    the oracle map sees it as the weed it is (a target); both share the frames and the observed instances."""
+    import weedseg_ros.tools.runner as runner
+    from weedseg_ros.errors import ConfigError
+    from weedseg_ros.tools.plants import map_drives, map_recording
+
+    crop, weed = disc(0.0, 0.0, 0.06), disc(0.4, 0.0, 0.03)
+    pts = np.vstack([crop, weed])
+    gt = np.r_[np.full(len(crop), CROP), np.full(len(weed), WEED)].astype(np.uint8)
+    classified = cloud(pts, CROP, 0.9, gt_label=gt, gt_instance=np.r_[np.full(len(crop), 1), np.full(len(weed), 2)].astype(np.uint16))
+
+    def fake_run(bag_dir, *, graph, max_frames=None):
+        for k in range(5):
+            stamp = T0 + k * S
+            yield runner.FrameResult(stamp, None, None, classified, (0.0, 0.0, 0.0), graph._map(classified, stamp))
+
+    monkeypatch.setattr(runner, "run_recording", fake_run)
+    (tmp_path / "calibration.yaml").write_text("{}\n")
+    drives = map_drives(tmp_path, None, sources=("classifier", "truth"), plant_mapper={"confirm_updates": 2})
+    for source, labels in (("classifier", [CROP, CROP]), ("truth", [CROP, WEED])):
+        drive = drives[source]
+        assert drive.stamps == [T0 + k * S for k in range(5)]
+        assert drive.instance_points == {1: 5 * len(crop), 2: 5 * len(weed)}
+        assert drive.plants[0].size == 0  # confirm_updates from the node's parameters holds for both maps
+        last, _ = drive.last_states()
+        assert sorted(last["label"].tolist()) == labels, source
+    oracle, _ = drives["truth"].last_states()
+    assert oracle["treatable"][oracle["label"] == WEED].tolist() == [1]
+    assert map_recording(tmp_path, None, labels="truth").plants[-1]["label"].tolist() == [CROP, WEED]
+    with pytest.raises(ConfigError, match="label sources"):
+        map_drives(tmp_path, None, sources=("ground",))

@@ -333,6 +333,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plants", action="store_true",
                         help="also score the plant mapper's plants and weed targets against a simulated recording's "
                              "plants (runs the graph over every --bag; tools/plants.py)")
+    parser.add_argument("--oracle-labels", action="store_true",
+                        help="with --plants: score a second plant map fed the ground-truth labels (gt_label) in place "
+                             "of the classifier's, the bound of the map's geometry (same run)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -354,36 +357,44 @@ def run(args: argparse.Namespace) -> int:
     m = result["metrics"]
     print(f"accuracy {m['accuracy']:.4f}  MCC {m['mcc']:.4f}  crop->weed {_fmt(m['crop_to_weed_rate'])}  "
           f"report {out_dir / name}")
-    if args.plants and args.bag:
+    if (args.plants or args.oracle_labels) and args.bag:
         write_plant_report(args, model, out_dir)
     return 0
 
 
 def write_plant_report(args: argparse.Namespace, model: Any, out_dir: Path) -> dict[str, Any]:
-    """Plant-level scores of every ``--bag`` (``plants.md``, ``plant_metrics.json``, a top view with targets)."""
+    """Plant-level scores of every ``--bag`` (``plants.md``, ``plant_metrics.json``: bag -> label source ->
+    figures; a top view with targets), of the classifier's labels and, with ``--oracle-labels``, the truth's."""
     from weedseg_ros.tools.export_map import plot_map
-    from weedseg_ros.tools.plants import map_recording, score_plants, simulated_truth
+    from weedseg_ros.tools.plants import map_drives, score_plants, simulated_truth
 
+    sources = ("classifier", "truth") if args.oracle_labels else ("classifier",)
+    titles = {"classifier": "classifier's labels", "truth": "ground-truth labels (oracle)"}
     results: dict[str, Any] = {}
     lines = ["# Plant-level evaluation", ""]
     for bag in args.bag:
-        drive = map_recording(bag, model, param_files=args.params, namespace=args.namespace, max_frames=args.max_frames)
-        score = score_plants(drive, simulated_truth(bag))
-        results[str(bag)] = score
-        last, _ = drive.last_states()
-        picture = plot_map(out_dir / f"plants_{Path(bag).name}.png", drive.voxels, last, drive.crop_protection_radius,
-                           title=f"{Path(bag).name}: map, plants, weed targets")
-        lines += [f"## {bag}", "", f"![top view]({picture.name})", "", "| figure | value |", "|---|---|"]
-        lines += [f"| {k} | {_fmt(v) if isinstance(v, float) else v} |" for k, v in score.items() if k != "table"]
-        lines += ["", "| gt id | class | x | y | radius | treatable (truth) | ids | target | error [m] |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        lines += [f"| {r['gt_id']} | {r['class']} | {r['x']:.3f} | {r['y']:.3f} | {r['radius']:.3f} | "
-                  f"{r['treatable_truth']} | {r['ids']} | {r['target']} | {_fmt(r['error_m'])} |" for r in score["table"]]
-        lines.append("")
-        print(f"{bag}: treatable weeds found {score['treatable_weeds_found']}/{score['treatable_weeds']}, false strikes "
-              f"{score['false_strikes']}/{score['targets']}, crop plants hit {score['crop_plants_hit']}/"
-              f"{score['crop_plants']}, median error {_fmt(score['target_error_median_m'])} m, id switches per plant "
-              f"{_fmt(score['id_switches_per_plant'])}")
+        drives = map_drives(bag, model, param_files=args.params, namespace=args.namespace, max_frames=args.max_frames,
+                            sources=sources)
+        truth = simulated_truth(bag)
+        results[str(bag)] = {}
+        for source, drive in drives.items():
+            score = score_plants(drive, truth)
+            results[str(bag)][source] = score
+            last, _ = drive.last_states()
+            suffix = "" if source == "classifier" else f"_{source}"
+            picture = plot_map(out_dir / f"plants_{Path(bag).name}{suffix}.png", drive.voxels, last,
+                               drive.crop_protection_radius, title=f"{Path(bag).name}: map, plants, weed targets ({titles[source]})")
+            lines += [f"## {bag}: {titles[source]}", "", f"![top view]({picture.name})", "", "| figure | value |", "|---|---|"]
+            lines += [f"| {k} | {_fmt(v) if isinstance(v, float) else v} |" for k, v in score.items() if k != "table"]
+            lines += ["", "| gt id | class | x | y | radius | treatable (truth) | ids | target | error [m] |",
+                      "|---|---|---|---|---|---|---|---|---|"]
+            lines += [f"| {r['gt_id']} | {r['class']} | {r['x']:.3f} | {r['y']:.3f} | {r['radius']:.3f} | "
+                      f"{r['treatable_truth']} | {r['ids']} | {r['target']} | {_fmt(r['error_m'])} |" for r in score["table"]]
+            lines.append("")
+            print(f"{bag} ({titles[source]}): treatable weeds found {score['treatable_weeds_found']}/"
+                  f"{score['treatable_weeds']}, false strikes {score['false_strikes']}/{score['targets']}, crop plants hit "
+                  f"{score['crop_plants_hit']}/{score['crop_plants']}, median error {_fmt(score['target_error_median_m'])} m, "
+                  f"id switches per plant {_fmt(score['id_switches_per_plant'])}")
     (out_dir / "plants.md").write_text("\n".join(lines), encoding="utf-8")
     (out_dir / "plant_metrics.json").write_text(json.dumps(results, indent=2), encoding="utf-8")
     return results

@@ -19,6 +19,11 @@ returns with the plant's ``gt_instance``):
 * id switches: the distinct ids matched to one true plant over the drive, minus one, per plant (a report is
   matched to the nearest true plant whose centre is within max(``match_distance``, its radius));
 * all weeds (touching crop included): true weeds with a reported weed plant within ``match_distance``.
+
+The *oracle* plant map (``sources`` with ``"truth"``) is fed the same classified clouds with the simulator's
+``gt_label`` in place of the classifier's label (confidence 1; the same observed returns, ``n_obs`` and
+``point_id``): its figures are what the map's geometry (voxels, clustering, centre, radius, confirmation,
+protection rule) allows with a perfect classifier, the bound the classifier's figures are judged against.
 """
 
 from __future__ import annotations
@@ -32,11 +37,14 @@ import numpy as np
 
 from weedseg_ros.core.labels import CROP, WEED
 from weedseg_ros.core.plant_map import PLANT_DTYPE, VOXEL_DTYPE
-from weedseg_ros.errors import BagError
+from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.graph import absolute
 
-__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE",
-           "published_drive", "plants_from_cloud", "count_instances"]
+__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "map_drives", "simulated_truth", "score_plants",
+           "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "count_instances"]
+
+#: what a plant map can be fed: the classifier's labels (the node's map) or the simulator's (the oracle)
+LABEL_SOURCES = ("classifier", "truth")
 
 #: plant_mapper parameters that keep the whole drive in the map (export): nothing is forgotten.
 WHOLE_DRIVE = {"window_radius": 1000.0, "forget_after": 86400.0, "max_voxels": 50_000_000}
@@ -65,23 +73,61 @@ class MappedDrive:
 
 def map_recording(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | Path] | None = None,
                   namespace: str = "/", plant_mapper: Mapping[str, Any] | None = None,
-                  max_frames: int | None = None) -> MappedDrive:
-    """Run the graph with ``model`` over ``bag_dir``; ``plant_mapper`` overrides that node's parameters."""
-    from weedseg_ros.core.plant_map import PlantMapConfig  # noqa: F401 - the config the overrides are for
+                  max_frames: int | None = None, labels: str = "classifier") -> MappedDrive:
+    """Run the graph with ``model`` over ``bag_dir``; ``plant_mapper`` overrides that node's parameters;
+    ``labels`` is the plant map's label source (``LABEL_SOURCES``)."""
+    return map_drives(bag_dir, model, param_files=param_files, namespace=namespace, plant_mapper=plant_mapper,
+                      max_frames=max_frames, sources=(labels,))[labels]
+
+
+def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | Path] | None = None,
+               namespace: str = "/", plant_mapper: Mapping[str, Any] | None = None, max_frames: int | None = None,
+               sources: Sequence[str] = ("classifier",)) -> dict[str, MappedDrive]:
+    """One run of the graph over ``bag_dir`` feeding a plant map per label source (``LABEL_SOURCES``; the
+    ``"classifier"`` map is the node's own, every map has the plant mapper's configuration): the drive of each."""
+    from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig  # noqa: F401 - the config the overrides are for
+    from weedseg_ros.core.stages.reports import drop_reason
     from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, param_files_for, run_recording
 
+    unknown = sorted(set(sources) - set(LABEL_SOURCES))
+    if unknown or not sources:
+        raise ConfigError(f"label sources {list(sources)}: each must be one of {LABEL_SOURCES}")
     files = param_files_for(bag_dir, param_files)
     overrides = {"plant_mapper": dict(plant_mapper)} if plant_mapper else None
     graph = OfflineGraph(GraphParameters.from_files(files, overrides, namespace=namespace), model=model)
-    stamps, plants, counts = [], [], {}
+    oracle = PlantMap(graph.plant_map.config) if "truth" in sources else None
+    stamps, counts = [], {}
+    plants: dict[str, list[np.ndarray]] = {source: [] for source in LABEL_SOURCES}
+    oracle_drops: dict[str, int] = {}
     for result in run_recording(bag_dir, graph=graph, max_frames=max_frames):
         stamps.append(result.stamp_ns)
-        plants.append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
+        plants["classifier"].append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
         count_instances(result.classified, counts)
+        if oracle is not None:
+            try:
+                plants["truth"].append(oracle.update(truth_labelled(result.classified), result.stamp_ns))
+            except WeedsegError as err:
+                if isinstance(err, BagError):
+                    raise
+                oracle_drops[drop_reason(err)] = oracle_drops.get(drop_reason(err), 0) + 1
+                plants["truth"].append(oracle.plants)
     if not stamps:
         raise BagError(f"the graph classified no frame of {bag_dir}")
-    return MappedDrive(stamps, plants, graph.plant_map.voxels(), counts,
-                       graph.plant_map.config.crop_protection_radius, dict(graph.drops))
+    maps = {"classifier": (graph.plant_map, dict(graph.drops)), "truth": (oracle, oracle_drops)}
+    return {source: MappedDrive(stamps, plants[source], maps[source][0].voxels(), counts,
+                                graph.plant_map.config.crop_protection_radius, maps[source][1]) for source in sources}
+
+
+def truth_labelled(classified: np.ndarray) -> np.ndarray:
+    """A classified cloud with the simulator's ``gt_label`` as ``label`` and confidence 1 (every other field,
+    ``n_obs`` and ``point_id`` among them, unchanged); :class:`BagError` without ``gt_label``."""
+    names = classified.dtype.names or ()
+    if "gt_label" not in names or "label" not in names or "confidence" not in names:
+        raise BagError(f"oracle labels need a classified cloud with gt_label (a simulated recording); fields {list(names)}")
+    out = classified.copy()
+    out["label"] = np.asarray(classified["gt_label"]).astype(out.dtype["label"], casting="unsafe")
+    out["confidence"] = 1.0
+    return out
 
 
 def count_instances(classified: np.ndarray, counts: dict[int, int]) -> None:
