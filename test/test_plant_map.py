@@ -125,6 +125,44 @@ def test_clustering_separates_plants_and_measures_them():
     assert c["first_seen"] == T0 and c["last_seen"] == T0
 
 
+def returns_in_disc(cx, cy, radius, n, rng, z=0.01) -> np.ndarray:
+    """``n`` returns spread uniformly over a disc (a small weed seen from above)."""
+    r, a = radius * np.sqrt(rng.uniform(0, 1, n)), rng.uniform(0, 2 * np.pi, n)
+    return np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a), np.full(n, z)])
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (0.006, 0.011), (0.0131, 0.0042)])
+def test_a_small_weed_is_measured_from_its_returns_not_from_the_voxel_grid(offset):
+    """A 1.7 cm weed at 1.5 cm voxels, anywhere on the grid, with a few returns scattered 2.5-4.5 cm behind it
+    (range noise): its centre within 1 mm, its radius within 3 mm (the farthest column gave 3-4 cm)."""
+    rng = np.random.default_rng(7)
+    cx, cy = 0.30 + offset[0], 0.20 + offset[1]
+    weed = returns_in_disc(cx, cy, 0.017, 400, rng)
+    scattered = np.array([[cx - d, cy, 0.01] for d in (0.025, 0.035, 0.045)])
+    m = PlantMap(config(voxel_size=0.015, link_distance=0.03))
+    plants = m.update(cloud(np.vstack([weed, scattered]), WEED), T0)
+    assert plants.size == 1
+    w = plants[0]
+    assert np.hypot(w["x"] - cx, w["y"] - cy) <= 0.001
+    assert w["radius"] == pytest.approx(0.017, abs=0.003)
+    assert w["n_points"] == 403
+    clean = PlantMap(config(voxel_size=0.015, link_distance=0.03)).update(cloud(weed, WEED), T0)[0]
+    assert clean["radius"] == pytest.approx(0.017, abs=0.001)
+
+
+def test_a_crop_plants_radius_covers_all_of_it():
+    """A crop plant protects its whole extent: a rosette's few returns at its leaf tips count in full."""
+    rng = np.random.default_rng(3)
+    core = returns_in_disc(0.0, 0.0, 0.06, 2000, rng)
+    tips = np.array([[0.0, 0.12, 0.01], [-0.12, 0.0, 0.01], [0.09, -0.08, 0.01]])  # sparse leaf tips
+    arms = np.vstack([np.linspace([0, 0.06, 0.01], t, 8) for t in tips])  # thin leaves out to the tips
+    plants = PlantMap(config(voxel_size=0.015, link_distance=0.03)).update(cloud(np.vstack([core, arms, tips]), CROP), T0)
+    assert plants.size == 1 and plants["label"][0] == CROP
+    c = plants[0]
+    reach = np.hypot(tips[:, 0] - c["x"], tips[:, 1] - c["y"]).max()
+    assert reach <= c["radius"] <= reach + 0.015
+
+
 def test_a_plant_is_voted_as_a_whole_and_small_specks_are_no_plants():
     m = PlantMap(config(min_plant_voxels=4))
     bush = disc(0.0, 0.0, 0.05)

@@ -24,10 +24,14 @@ whose centres are at most ``link_distance`` apart are linked, connected componen
 ``min_plant_voxels`` voxels are plants (no height gate: the lidar sees plants from above, one surface per
 column).  Crop and weed voxels cluster together and the plant's class is the vote of its voxels' crop vs
 weed evidence (ties: crop), its confidence the winning share -- so weed-looking foliage on a crop plant
-makes it no weed target, and a weed touching a crop plant becomes part of that crop plant.  Per plant:
-``x, y`` the mean of its column centres (the stem of a rosette or a bush seen from above), ``z`` its lowest
-voxel's floor, ``radius`` the farthest column centre from (x, y) plus half a voxel, ``height`` its vertical
-extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
+makes it no weed target, and a weed touching a crop plant becomes part of that crop plant.  Every voxel keeps
+the sums of its returns' positions (and of ``x^2 + y^2``), so a plant is measured from its returns, not from
+the voxel grid.  Per plant: ``x, y`` the mean position of its returns (each return once; the stem of a rosette
+or a bush seen from above), ``z`` its lowest voxel's floor, ``radius`` for a weed plant the radius of the disc
+with the same second moment of its returns about (x, y) (``sqrt(2 E[r^2])``, exact for a uniform disc: a few
+returns scattered off by range noise widen it little), for a crop plant the farthest voxel (its returns' mean
+position) from (x, y) plus half a voxel (its whole extent protects, sparse leaf tips included), ``height`` its
+vertical extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
 
 **Ids.** Plants are associated with the previous update's tracks by position (optimal assignment, centres
 at most ``association_distance`` or the smaller of the two radii apart: a plant coming into view moves its
@@ -155,17 +159,18 @@ class _Contributions:
     cls: np.ndarray  # int64 class code
     weight: np.ndarray  # float64
     rgb: np.ndarray  # (n, 3) float64
+    xyz: np.ndarray  # (n, 3) float64, the return's position
     n_obs: np.ndarray  # int64
     point_id: np.ndarray | None  # uint32 or None
 
     def take(self, rows: np.ndarray) -> _Contributions:
-        return _Contributions(self.keys[rows], self.cls[rows], self.weight[rows], self.rgb[rows], self.n_obs[rows],
-                              None if self.point_id is None else self.point_id[rows])
+        return _Contributions(self.keys[rows], self.cls[rows], self.weight[rows], self.rgb[rows], self.xyz[rows],
+                              self.n_obs[rows], None if self.point_id is None else self.point_id[rows])
 
     @staticmethod
     def empty() -> _Contributions:
         return _Contributions(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)),
-                              np.zeros(0, np.int64), np.zeros(0, np.uint32))
+                              np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.uint32))
 
 
 def _field(flat: np.ndarray, name: str, kinds: str, what: str) -> np.ndarray | None:
@@ -196,6 +201,7 @@ class PlantMap:
         self._keys = np.zeros(0, np.int64)
         self._evidence = np.zeros((0, N_CLASSES))
         self._rgb = np.zeros((0, 3))
+        self._xyz = np.zeros((0, 4))  # sums over the voxel's returns: x, y, z, x^2 + y^2
         self._count = np.zeros(0, np.int64)
         self._n_obs = np.zeros(0, np.int64)
         self._last = np.zeros(0, np.int64)
@@ -250,7 +256,7 @@ class PlantMap:
         contributions = _Contributions(
             keys=_pack(cells), cls=label[keep].astype(np.int64),
             weight=np.maximum(np.clip(confidence[keep].astype(np.float64), 0.0, 1.0), _MIN_WEIGHT),
-            rgb=rgb, n_obs=np.ones(cells.shape[0], np.int64) if n_obs is None else n_obs[keep].astype(np.int64),
+            rgb=rgb, xyz=np.column_stack([points[keep], (points[keep, :2] ** 2).sum(axis=1)]), n_obs=np.ones(cells.shape[0], np.int64) if n_obs is None else n_obs[keep].astype(np.int64),
             point_id=ids)
         if ids is not None:
             contributions = contributions.take(np.argsort(ids, kind="stable"))
@@ -308,11 +314,13 @@ class PlantMap:
         cls = np.concatenate([new.cls, old.cls])
         weight = np.concatenate([new.weight, old.weight]) * sign
         rgb = np.concatenate([new.rgb, old.rgb]) * sign[:, None]
+        xyz = np.concatenate([new.xyz, old.xyz]) * sign[:, None]
         n_obs = np.concatenate([new.n_obs, old.n_obs]) * sign
         unique, inverse = np.unique(keys, return_inverse=True)
         n = unique.size
         evidence = np.bincount(inverse * N_CLASSES + cls, weights=weight, minlength=n * N_CLASSES).reshape(n, N_CLASSES)
         rgb_sum = np.column_stack([np.bincount(inverse, weights=rgb[:, c], minlength=n) for c in range(3)])
+        xyz_sum = np.column_stack([np.bincount(inverse, weights=xyz[:, c], minlength=n) for c in range(4)])
         count = np.rint(np.bincount(inverse, weights=sign, minlength=n)).astype(np.int64)
         obs = np.rint(np.bincount(inverse, weights=n_obs, minlength=n)).astype(np.int64)
         touched = np.bincount(inverse[: new.keys.size], minlength=n) > 0
@@ -322,6 +330,7 @@ class PlantMap:
         rows = pos_c[exists]
         self._evidence[rows] += evidence[exists]
         self._rgb[rows] += rgb_sum[exists]
+        self._xyz[rows] += xyz_sum[exists]
         self._count[rows] += count[exists]
         self._n_obs[rows] += obs[exists]
         self._last[rows[touched[exists]]] = stamp_ns
@@ -330,6 +339,7 @@ class PlantMap:
             self._keys = np.concatenate([self._keys, unique[fresh]])
             self._evidence = np.concatenate([self._evidence, evidence[fresh]])
             self._rgb = np.concatenate([self._rgb, rgb_sum[fresh]])
+            self._xyz = np.concatenate([self._xyz, xyz_sum[fresh]])
             self._count = np.concatenate([self._count, count[fresh]])
             self._n_obs = np.concatenate([self._n_obs, obs[fresh]])
             self._last = np.concatenate([self._last, np.full(int(fresh.sum()), stamp_ns, np.int64)])
@@ -337,7 +347,7 @@ class PlantMap:
         np.maximum(self._evidence, 0.0, out=self._evidence)  # rounding after a replacement
 
     def _select(self, rows: np.ndarray) -> None:
-        self._keys, self._evidence, self._rgb = self._keys[rows], self._evidence[rows], self._rgb[rows]
+        self._keys, self._evidence, self._rgb, self._xyz = self._keys[rows], self._evidence[rows], self._rgb[rows], self._xyz[rows]
         self._count, self._n_obs, self._last = self._count[rows], self._n_obs[rows], self._last[rows]
 
     def _forget(self, stamp_ns: int, centre: np.ndarray | None) -> None:
@@ -412,30 +422,34 @@ class PlantMap:
         vs = config.voxel_size
         crop_ev = np.bincount(comp, weights=self._evidence[plant, CROP], minlength=n_comp)
         weed_ev = np.bincount(comp, weights=self._evidence[plant, WEED], minlength=n_comp)
-        col_xy = (col_cells + 0.5) * vs
-        n_col = np.bincount(comp_of_col, minlength=n_comp)
-        cx = np.bincount(comp_of_col, weights=col_xy[:, 0], minlength=n_comp) / np.maximum(n_col, 1)
-        cy = np.bincount(comp_of_col, weights=col_xy[:, 1], minlength=n_comp) / np.maximum(n_col, 1)
-        reach_col = np.hypot(col_xy[:, 0] - cx[comp_of_col], col_xy[:, 1] - cy[comp_of_col])
-        radius = np.zeros(n_comp)
-        np.maximum.at(radius, comp_of_col, reach_col)
+        is_crop = crop_ev >= weed_ev
+        returns = self._count[plant].astype(np.float64)  # > 0: empty voxels are forgotten before this
+        n_returns = np.maximum(np.bincount(comp, weights=returns, minlength=n_comp), 1e-300)
+        cx = np.bincount(comp, weights=self._xyz[plant, 0], minlength=n_comp) / n_returns
+        cy = np.bincount(comp, weights=self._xyz[plant, 1], minlength=n_comp) / n_returns
+        mean_xy = self._xyz[plant, :2] / np.maximum(returns, 1.0)[:, None]  # each voxel's mean return position
+        reach = np.hypot(mean_xy[:, 0] - cx[comp], mean_xy[:, 1] - cy[comp])
+        farthest = np.zeros(n_comp)
+        np.maximum.at(farthest, comp, reach)
+        # weeds: the disc of the returns' second moment about the centre (E[r^2] = R^2 / 2 for a uniform disc);
+        # crops: the farthest voxel plus half a voxel, so that their sparse leaf tips stay protected
+        moment = np.bincount(comp, weights=self._xyz[plant, 3], minlength=n_comp) / n_returns - cx**2 - cy**2
+        radius = np.where(is_crop, farthest + vs / 2, np.sqrt(2 * np.maximum(moment, 0.0)))
         z_low = np.full(n_comp, np.inf)
         np.minimum.at(z_low, comp, cells[:, 2])
         z_high = np.full(n_comp, -np.inf)
         np.maximum.at(z_high, comp, cells[:, 2])
         last = np.zeros(n_comp, np.int64)
         np.maximum.at(last, comp, self._last[plant])
-        n_points = np.bincount(comp, weights=self._count[plant], minlength=n_comp)
         out = np.zeros(int(ok.sum()), PLANT_DTYPE)
         out["x"], out["y"] = cx[ok], cy[ok]
         out["z"] = z_low[ok] * vs
-        out["radius"] = radius[ok] + vs / 2
+        out["radius"] = radius[ok]
         out["height"] = (z_high[ok] - z_low[ok] + 1) * vs
-        is_crop = crop_ev[ok] >= weed_ev[ok]
-        out["label"] = np.where(is_crop, CROP, WEED)
+        out["label"] = np.where(is_crop[ok], CROP, WEED)
         total = np.maximum(crop_ev[ok] + weed_ev[ok], 1e-300)
-        out["confidence"] = np.where(is_crop, crop_ev[ok], weed_ev[ok]) / total
-        out["n_points"] = np.clip(n_points[ok], 0, np.iinfo(np.uint32).max)
+        out["confidence"] = np.where(is_crop[ok], crop_ev[ok], weed_ev[ok]) / total
+        out["n_points"] = np.clip(np.rint(n_returns[ok]), 0, np.iinfo(np.uint32).max)
         out["last_seen"] = last[ok]
         return out
 
