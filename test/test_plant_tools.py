@@ -177,3 +177,23 @@ def test_map_drives_feeds_the_oracle_map_the_truth_and_the_node_map_the_classifi
     assert map_recording(tmp_path, None, labels="truth").plants[-1]["label"].tolist() == [CROP, WEED]
     with pytest.raises(ConfigError, match="label sources"):
         map_drives(tmp_path, None, sources=("ground",))
+
+
+def test_a_weed_is_seen_by_its_returns_each_counted_once():
+    """A weed of 4 returns that sit in 10 consecutive clouds has 4 returns, not 40: below min_points it is not
+    a weed the map must find; a cloud without point_id counts its rows."""
+    from weedseg_ros.tools.plants import InstanceReturns
+
+    returns = InstanceReturns()
+    pts = disc(0.0, 0.0, 0.01)[:4]
+    for k in range(10):
+        ids = np.arange(k, k + 4, dtype=np.uint32) if k < 8 else np.arange(7, 11, dtype=np.uint32)  # new returns come
+        returns.add(cloud(pts, WEED, gt_instance=np.full(4, 5, np.uint16), point_id=ids, n_obs=np.array([1, 1, 1, 0], np.uint16)))
+    assert returns.counts() == {5: 10}  # ids 0..9 observed; id 10 never observed
+    returns.add(cloud(pts, WEED, gt_instance=np.full(4, 6, np.uint16)))
+    returns.add(cloud(pts, WEED))  # no ground truth: nothing
+    assert returns.counts() == {5: 10, 6: 4}
+    truth = SimulatedTruth(truth_table([(5, WEED, 0.5, 0.0, 0.02)]), np.array([T0, T0 + S]), np.zeros((2, 3)), np.zeros((2, 3)))
+    drive = MappedDrive([T0], [plants([])], np.zeros(0), {5: 9}, 0.05, {})
+    assert score_plants(drive, truth)["treatable_weeds"] == 0
+    assert score_plants(MappedDrive([T0], [plants([])], np.zeros(0), {5: 10}, 0.05, {}), truth)["treatable_weeds"] == 1

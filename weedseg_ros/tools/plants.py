@@ -8,7 +8,7 @@ simulated recording's plant table (``sim_config.json`` -> the field model) and t
 plant's newest evidence: odometry placed the plant in odom then, and the drift it gathers after the plant
 left the sensors is the controller's dead reckoning, not a mapping error).
 
-Plant-level figures (``score_plants``), over the plants the camera saw (at least ``min_points`` classified
+Plant-level figures (``score_plants``), over the plants the camera saw (at least ``min_points`` observed classified
 returns with the plant's ``gt_instance``):
 
 * treatable weed plants: true weeds whose centre is ``crop_protection_radius`` + their radius clear of every
@@ -41,7 +41,7 @@ from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.graph import absolute
 
 __all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "map_drives", "simulated_truth", "score_plants",
-           "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "count_instances"]
+           "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "InstanceReturns"]
 
 #: what a plant map can be fed: the classifier's labels (the node's map) or the simulator's (the oracle)
 LABEL_SOURCES = ("classifier", "truth")
@@ -57,7 +57,7 @@ class MappedDrive:
     stamps: list[int]
     plants: list[np.ndarray]  # per frame, PLANT_DTYPE
     voxels: np.ndarray  # the final map (core.plant_map.VOXEL_DTYPE)
-    instance_points: dict[int, int]  # gt_instance -> classified returns seen (summed over frames)
+    instance_points: dict[int, int]  # gt_instance -> observed classified returns (InstanceReturns)
     crop_protection_radius: float
     drops: dict[str, int]
 
@@ -96,13 +96,13 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
     overrides = {"plant_mapper": dict(plant_mapper)} if plant_mapper else None
     graph = OfflineGraph(GraphParameters.from_files(files, overrides, namespace=namespace), model=model)
     oracle = PlantMap(graph.plant_map.config) if "truth" in sources else None
-    stamps, counts = [], {}
+    stamps, returns = [], InstanceReturns()
     plants: dict[str, list[np.ndarray]] = {source: [] for source in LABEL_SOURCES}
     oracle_drops: dict[str, int] = {}
     for result in run_recording(bag_dir, graph=graph, max_frames=max_frames):
         stamps.append(result.stamp_ns)
         plants["classifier"].append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
-        count_instances(result.classified, counts)
+        returns.add(result.classified)
         if oracle is not None:
             try:
                 plants["truth"].append(oracle.update(truth_labelled(result.classified), result.stamp_ns))
@@ -114,6 +114,7 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
     if not stamps:
         raise BagError(f"the graph classified no frame of {bag_dir}")
     maps = {"classifier": (graph.plant_map, dict(graph.drops)), "truth": (oracle, oracle_drops)}
+    counts = returns.counts()
     return {source: MappedDrive(stamps, plants[source], maps[source][0].voxels(), counts,
                                 graph.plant_map.config.crop_protection_radius, maps[source][1]) for source in sources}
 
@@ -130,17 +131,39 @@ def truth_labelled(classified: np.ndarray) -> np.ndarray:
     return out
 
 
-def count_instances(classified: np.ndarray, counts: dict[int, int]) -> None:
-    """Add a classified cloud's observed returns per ``gt_instance`` to ``counts`` (nothing without the field)."""
-    cloud = classified.reshape(-1)
-    names = cloud.dtype.names or ()
-    if "gt_instance" not in names:
-        return
-    observed = cloud["n_obs"] > 0 if "n_obs" in names else (
-        cloud["visible"] != 0 if "visible" in names else np.ones(cloud.size, bool))
-    ids, n = np.unique(np.asarray(cloud["gt_instance"])[observed], return_counts=True)
-    for i, k in zip(ids.tolist(), n.tolist()):
-        counts[i] = counts.get(i, 0) + k
+class InstanceReturns:
+    """The observed classified returns of each ``gt_instance`` over a drive, each return once: a return sits in
+    up to ``max_scans`` consecutive clouds, known by its ``point_id`` (a cloud without ``point_id`` counts all
+    its observed rows); clouds without ``gt_instance`` add nothing."""
+
+    def __init__(self) -> None:
+        self._keys: list[np.ndarray] = []  # int64 gt_instance << 32 | point_id
+        self._rows: dict[int, int] = {}
+
+    def add(self, classified: np.ndarray) -> None:
+        cloud = classified.reshape(-1)
+        names = cloud.dtype.names or ()
+        if "gt_instance" not in names:
+            return
+        observed = cloud["n_obs"] > 0 if "n_obs" in names else (
+            cloud["visible"] != 0 if "visible" in names else np.ones(cloud.size, bool))
+        instance = np.asarray(cloud["gt_instance"])[observed].astype(np.int64)
+        if "point_id" in names:
+            self._keys.append((instance << 32) | np.asarray(cloud["point_id"])[observed].astype(np.int64))
+            if len(self._keys) >= 64:
+                self._keys = [np.unique(np.concatenate(self._keys))]
+            return
+        for i, k in zip(*(v.tolist() for v in np.unique(instance, return_counts=True))):
+            self._rows[i] = self._rows.get(i, 0) + k
+
+    def counts(self) -> dict[int, int]:
+        """gt_instance -> observed returns."""
+        out = dict(self._rows)
+        if self._keys:
+            ids, n = np.unique(np.unique(np.concatenate(self._keys)) >> 32, return_counts=True)
+            for i, k in zip(ids.tolist(), n.tolist()):
+                out[i] = out.get(i, 0) + k
+        return out
 
 
 def plants_from_cloud(rows: np.ndarray) -> np.ndarray:
@@ -159,12 +182,12 @@ def published_drive(plant_clouds: Sequence[tuple[int, np.ndarray]], classified: 
                     crop_protection_radius: float) -> MappedDrive:
     """What a subscriber received: ``(stamp_ns, /weedseg/plants rows)`` per message and the classified clouds
     (their observed returns per ``gt_instance``) as a :class:`MappedDrive` (no voxels) for :func:`score_plants`."""
-    counts: dict[int, int] = {}
+    returns = InstanceReturns()
     for cloud in classified:
-        count_instances(cloud, counts)
+        returns.add(cloud)
     ordered = sorted(plant_clouds, key=lambda item: item[0])
     return MappedDrive([s for s, _ in ordered], [plants_from_cloud(rows) for _, rows in ordered],
-                       np.zeros(0, VOXEL_DTYPE), counts, crop_protection_radius, {})
+                       np.zeros(0, VOXEL_DTYPE), returns.counts(), crop_protection_radius, {})
 
 
 @dataclasses.dataclass
