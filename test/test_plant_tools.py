@@ -197,3 +197,39 @@ def test_a_weed_is_seen_by_its_returns_each_counted_once():
     drive = MappedDrive([T0], [plants([])], np.zeros(0), {5: 9}, 0.05, {})
     assert score_plants(drive, truth)["treatable_weeds"] == 0
     assert score_plants(MappedDrive([T0], [plants([])], np.zeros(0), {5: 10}, 0.05, {}), truth)["treatable_weeds"] == 1
+
+
+def test_evaluate_oracle_labels_scores_both_label_sources_of_one_run(monkeypatch, tmp_path):
+    """``weedseg_ros evaluate --plants --oracle-labels``: one map_drives run with both sources, each scored and
+    written (plants.md sections, a top view each, plant_metrics.json by bag and source); without the flag only
+    the classifier's."""
+    import argparse
+    import json
+
+    import weedseg_ros.tools.plants as plant_tools
+    from weedseg_ros.tools import evaluate
+
+    truth = SimulatedTruth(truth_table([(1, CROP, 0.0, 0.0, 0.06), (2, WEED, 0.4, 0.0, 0.02)]), np.array([T0, T0 + S]),
+                           np.zeros((2, 3)), np.zeros((2, 3)))
+    frames = {"classifier": plants([(7, CROP, 0.4, 0.0, 0.02, 0)]), "truth": plants([(7, WEED, 0.4, 0.0, 0.02, 1)])}
+    calls = []
+
+    def fake_drives(bag, model, *, sources, **kwargs):
+        calls.append(tuple(sources))
+        return {s: MappedDrive([T0], [frames[s]], mapped().voxels(), {1: 50, 2: 50}, 0.05, {}) for s in sources}
+
+    monkeypatch.setattr(plant_tools, "map_drives", fake_drives)
+    monkeypatch.setattr(plant_tools, "simulated_truth", lambda bag: truth)
+    parser = argparse.ArgumentParser()
+    evaluate.add_arguments(parser)
+    args = parser.parse_args(["--bag", "drive", "--model", "m.npz", "--report", str(tmp_path), "--plants", "--oracle-labels"])
+    results = evaluate.write_plant_report(args, None, tmp_path)
+    assert calls == [("classifier", "truth")]
+    assert results["drive"]["classifier"]["treatable_weeds_found"] == 0
+    assert results["drive"]["truth"]["treatable_weeds_found"] == 1
+    assert json.loads((tmp_path / "plant_metrics.json").read_text())["drive"]["truth"]["targets"] == 1
+    report = (tmp_path / "plants.md").read_text()
+    assert "## drive: classifier's labels" in report and "## drive: ground-truth labels (oracle)" in report
+    assert (tmp_path / "plants_drive.png").is_file() and (tmp_path / "plants_drive_truth.png").is_file()
+    args = parser.parse_args(["--bag", "drive", "--model", "m.npz", "--report", str(tmp_path), "--plants"])
+    assert set(evaluate.write_plant_report(args, None, tmp_path)["drive"]) == {"classifier"}
