@@ -159,7 +159,7 @@ class _Contributions:
     cls: np.ndarray  # int64 class code
     weight: np.ndarray  # float64
     rgb: np.ndarray  # (n, 3) float64
-    xyz: np.ndarray  # (n, 3) float64, the return's position
+    xyz: np.ndarray  # (n, 4) float64: the return's x, y, z and x^2 + y^2
     n_obs: np.ndarray  # int64
     point_id: np.ndarray | None  # uint32 or None
 
@@ -256,7 +256,8 @@ class PlantMap:
         contributions = _Contributions(
             keys=_pack(cells), cls=label[keep].astype(np.int64),
             weight=np.maximum(np.clip(confidence[keep].astype(np.float64), 0.0, 1.0), _MIN_WEIGHT),
-            rgb=rgb, xyz=np.column_stack([points[keep], (points[keep, :2] ** 2).sum(axis=1)]), n_obs=np.ones(cells.shape[0], np.int64) if n_obs is None else n_obs[keep].astype(np.int64),
+            rgb=rgb, xyz=np.column_stack([points[keep], (points[keep, :2] ** 2).sum(axis=1)]),
+            n_obs=np.ones(cells.shape[0], np.int64) if n_obs is None else n_obs[keep].astype(np.int64),
             point_id=ids)
         if ids is not None:
             contributions = contributions.take(np.argsort(ids, kind="stable"))
@@ -347,7 +348,8 @@ class PlantMap:
         np.maximum(self._evidence, 0.0, out=self._evidence)  # rounding after a replacement
 
     def _select(self, rows: np.ndarray) -> None:
-        self._keys, self._evidence, self._rgb, self._xyz = self._keys[rows], self._evidence[rows], self._rgb[rows], self._xyz[rows]
+        self._keys, self._evidence = self._keys[rows], self._evidence[rows]
+        self._rgb, self._xyz = self._rgb[rows], self._xyz[rows]
         self._count, self._n_obs, self._last = self._count[rows], self._n_obs[rows], self._last[rows]
 
     def _forget(self, stamp_ns: int, centre: np.ndarray | None) -> None:

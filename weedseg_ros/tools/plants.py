@@ -103,14 +103,13 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
         stamps.append(result.stamp_ns)
         plants["classifier"].append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
         returns.add(result.classified)
-        if oracle is not None:
+        if oracle is not None:  # the node's map sees the classifier's cloud; the oracle's the truth in it
+            oracle_cloud = truth_labelled(result.classified)
             try:
-                plants["truth"].append(oracle.update(truth_labelled(result.classified), result.stamp_ns))
-            except WeedsegError as err:
-                if isinstance(err, BagError):
-                    raise
+                oracle.update(oracle_cloud, result.stamp_ns)
+            except WeedsegError as err:  # refused as the node's map would refuse it
                 oracle_drops[drop_reason(err)] = oracle_drops.get(drop_reason(err), 0) + 1
-                plants["truth"].append(oracle.plants)
+            plants["truth"].append(oracle.plants)
     if not stamps:
         raise BagError(f"the graph classified no frame of {bag_dir}")
     maps = {"classifier": (graph.plant_map, dict(graph.drops)), "truth": (oracle, oracle_drops)}
