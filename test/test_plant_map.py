@@ -155,12 +155,24 @@ def test_a_crop_plants_radius_covers_all_of_it():
     rng = np.random.default_rng(3)
     core = returns_in_disc(0.0, 0.0, 0.06, 2000, rng)
     tips = np.array([[0.0, 0.12, 0.01], [-0.12, 0.0, 0.01], [0.09, -0.08, 0.01]])  # sparse leaf tips
-    arms = np.vstack([np.linspace([0, 0.06, 0.01], t, 8) for t in tips])  # thin leaves out to the tips
+    arms = np.vstack([np.linspace([0, 0.05, 0.01], t, 30) for t in tips])  # thin leaves out to the tips
     plants = PlantMap(config(voxel_size=0.015, link_distance=0.03)).update(cloud(np.vstack([core, arms, tips]), CROP), T0)
     assert plants.size == 1 and plants["label"][0] == CROP
     c = plants[0]
     reach = np.hypot(tips[:, 0] - c["x"], tips[:, 1] - c["y"]).max()
     assert reach <= c["radius"] <= reach + 0.015
+
+
+def test_a_crop_plant_seen_densely_on_its_near_side_keeps_its_disc():
+    """A 10 cm crop plant whose near third holds ten times the returns of the rest (the faces the sensors see
+    best): its protected disc is the smallest one around it, not one around the returns' mean."""
+    rng = np.random.default_rng(5)
+    crop = returns_in_disc(1.0, 0.5, 0.10, 3000, rng)
+    near = crop[crop[:, 0] < 1.0 - 0.033]
+    pts = np.vstack([crop] + [near] * 9)
+    c = PlantMap(config(voxel_size=0.015, link_distance=0.03)).update(cloud(pts, CROP), T0)[0]
+    assert np.hypot(c["x"] - 1.0, c["y"] - 0.5) <= 0.01
+    assert 0.10 <= c["radius"] <= 0.10 + 0.015
 
 
 def test_a_plant_is_voted_as_a_whole_and_small_specks_are_no_plants():

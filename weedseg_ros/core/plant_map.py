@@ -26,12 +26,13 @@ column).  Crop and weed voxels cluster together and the plant's class is the vot
 weed evidence (ties: crop), its confidence the winning share -- so weed-looking foliage on a crop plant
 makes it no weed target, and a weed touching a crop plant becomes part of that crop plant.  Every voxel keeps
 the sums of its returns' positions (and of ``x^2 + y^2``), so a plant is measured from its returns, not from
-the voxel grid.  Per plant: ``x, y`` the mean position of its returns (each return once; the stem of a rosette
-or a bush seen from above), ``z`` its lowest voxel's floor, ``radius`` for a weed plant the radius of the disc
-with the same second moment of its returns about (x, y) (``sqrt(2 E[r^2])``, exact for a uniform disc: a few
-returns scattered off by range noise widen it little), for a crop plant the farthest voxel (its returns' mean
-position) from (x, y) plus half a voxel (its whole extent protects, sparse leaf tips included), ``height`` its
-vertical extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
+the voxel grid.  Per weed plant: ``x, y`` the mean position of its returns (each return once; the stem of a
+rosette seen from above), ``radius`` the radius of the disc with the same second moment of its returns about
+(x, y) (``sqrt(2 E[r^2])``, exact for a uniform disc: a few returns scattered off by range noise widen it
+little).  Per crop plant, whose disc is what crop protection keeps clear: ``x, y`` and ``radius`` the smallest
+circle enclosing its voxels (their returns' mean positions) plus half a voxel -- all of what was seen of it,
+sparse leaf tips included, however unevenly its faces were sampled.  Per plant: ``z`` its lowest voxel's floor,
+``height`` its vertical extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
 
 **Ids.** Plants are associated with the previous update's tracks by position (optimal assignment, centres
 at most ``association_distance`` or the smaller of the two radii apart: a plant coming into view moves its
@@ -55,6 +56,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
+import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
@@ -429,14 +431,17 @@ class PlantMap:
         n_returns = np.maximum(np.bincount(comp, weights=returns, minlength=n_comp), 1e-300)
         cx = np.bincount(comp, weights=self._xyz[plant, 0], minlength=n_comp) / n_returns
         cy = np.bincount(comp, weights=self._xyz[plant, 1], minlength=n_comp) / n_returns
-        mean_xy = self._xyz[plant, :2] / np.maximum(returns, 1.0)[:, None]  # each voxel's mean return position
-        reach = np.hypot(mean_xy[:, 0] - cx[comp], mean_xy[:, 1] - cy[comp])
-        farthest = np.zeros(n_comp)
-        np.maximum.at(farthest, comp, reach)
-        # weeds: the disc of the returns' second moment about the centre (E[r^2] = R^2 / 2 for a uniform disc);
-        # crops: the farthest voxel plus half a voxel, so that their sparse leaf tips stay protected
+        # a weed: the disc of its returns' second moment about the centre (E[r^2] = R^2 / 2 for a uniform disc)
         moment = np.bincount(comp, weights=self._xyz[plant, 3], minlength=n_comp) / n_returns - cx**2 - cy**2
-        radius = np.where(is_crop, farthest + vs / 2, np.sqrt(2 * np.maximum(moment, 0.0)))
+        radius = np.sqrt(2 * np.maximum(moment, 0.0))
+        # a crop plant: the smallest disc enclosing its voxels (their mean return positions) plus half a voxel
+        mean_xy = self._xyz[plant, :2] / np.maximum(returns, 1.0)[:, None]
+        members = np.argsort(comp, kind="stable")
+        bounds = np.searchsorted(comp[members], np.arange(n_comp + 1))
+        for c in np.flatnonzero(is_crop & ok).tolist():  # one call per crop plant
+            origin = (cx[c], cy[c])
+            (dx, dy), r = cv2.minEnclosingCircle((mean_xy[members[bounds[c]:bounds[c + 1]]] - origin).astype(np.float32))
+            cx[c], cy[c], radius[c] = origin[0] + dx, origin[1] + dy, r + vs / 2
         z_low = np.full(n_comp, np.inf)
         np.minimum.at(z_low, comp, cells[:, 2])
         z_high = np.full(n_comp, -np.inf)
