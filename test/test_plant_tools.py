@@ -127,3 +127,109 @@ def test_the_published_plants_cloud_scores_like_the_core_plants():
             assert [{**r, "error_m": pytest.approx(r["error_m"], abs=1e-6)} for r in value] == got[key]
         else:
             assert got[key] == (value if value is None else pytest.approx(value, abs=1e-6)), key
+
+
+def test_truth_labelled_puts_the_ground_truth_in_place_of_the_classifiers_labels():
+    from weedseg_ros.errors import BagError
+    from weedseg_ros.tools.plants import truth_labelled
+
+    pts = disc(0.0, 0.0, 0.03)
+    classified = cloud(pts, CROP, 0.4, gt_label=np.full(len(pts), WEED, np.uint8), n_obs=np.full(len(pts), 2, np.uint16),
+                       point_id=np.arange(len(pts), dtype=np.uint32))
+    oracle = truth_labelled(classified)
+    assert (oracle["label"] == WEED).all() and (oracle["confidence"] == 1.0).all()
+    for name in ("x", "y", "z", "n_obs", "point_id", "gt_label"):
+        assert np.array_equal(oracle[name], classified[name]), name
+    assert (classified["label"] == CROP).all()  # the input is left alone
+    with pytest.raises(BagError, match="gt_label"):
+        truth_labelled(cloud(pts, CROP))
+
+
+def test_map_drives_feeds_the_oracle_map_the_truth_and_the_node_map_the_classifier(monkeypatch, tmp_path):
+    """One run, two plant maps with the node's configuration: the classifier calls a weed crop (no target),
+    the oracle map sees it as the weed it is (a target); both share the frames and the observed instances."""
+    import weedseg_ros.tools.runner as runner
+    from weedseg_ros.errors import ConfigError
+    from weedseg_ros.tools.plants import map_drives, map_recording
+
+    crop, weed = disc(0.0, 0.0, 0.06), disc(0.4, 0.0, 0.03)
+    pts = np.vstack([crop, weed])
+    gt = np.r_[np.full(len(crop), CROP), np.full(len(weed), WEED)].astype(np.uint8)
+    classified = cloud(pts, CROP, 0.9, gt_label=gt, gt_instance=np.r_[np.full(len(crop), 1), np.full(len(weed), 2)].astype(np.uint16))
+
+    def fake_run(bag_dir, *, graph, max_frames=None):
+        for k in range(5):
+            stamp = T0 + k * S
+            yield runner.FrameResult(stamp, None, None, classified, (0.0, 0.0, 0.0), graph._map(classified, stamp))
+
+    monkeypatch.setattr(runner, "run_recording", fake_run)
+    (tmp_path / "calibration.yaml").write_text("{}\n")
+    drives = map_drives(tmp_path, None, sources=("classifier", "truth"), plant_mapper={"confirm_updates": 2})
+    for source, labels in (("classifier", [CROP, CROP]), ("truth", [CROP, WEED])):
+        drive = drives[source]
+        assert drive.stamps == [T0 + k * S for k in range(5)]
+        assert drive.instance_points == {1: 5 * len(crop), 2: 5 * len(weed)}
+        assert drive.plants[0].size == 0  # confirm_updates from the node's parameters holds for both maps
+        last, _ = drive.last_states()
+        assert sorted(last["label"].tolist()) == labels, source
+    oracle, _ = drives["truth"].last_states()
+    assert oracle["treatable"][oracle["label"] == WEED].tolist() == [1]
+    assert map_recording(tmp_path, None, labels="truth").plants[-1]["label"].tolist() == [CROP, WEED]
+    with pytest.raises(ConfigError, match="label sources"):
+        map_drives(tmp_path, None, sources=("ground",))
+
+
+def test_a_weed_is_seen_by_its_returns_each_counted_once():
+    """A weed of 4 returns that sit in 10 consecutive clouds has 4 returns, not 40: below min_points it is not
+    a weed the map must find; a cloud without point_id counts its rows."""
+    from weedseg_ros.tools.plants import InstanceReturns
+
+    returns = InstanceReturns()
+    pts = disc(0.0, 0.0, 0.01)[:4]
+    for k in range(10):
+        ids = np.arange(k, k + 4, dtype=np.uint32) if k < 8 else np.arange(7, 11, dtype=np.uint32)  # new returns come
+        returns.add(cloud(pts, WEED, gt_instance=np.full(4, 5, np.uint16), point_id=ids, n_obs=np.array([1, 1, 1, 0], np.uint16)))
+    assert returns.counts() == {5: 10}  # ids 0..9 observed; id 10 never observed
+    returns.add(cloud(pts, WEED, gt_instance=np.full(4, 6, np.uint16)))
+    returns.add(cloud(pts, WEED))  # no ground truth: nothing
+    assert returns.counts() == {5: 10, 6: 4}
+    truth = SimulatedTruth(truth_table([(5, WEED, 0.5, 0.0, 0.02)]), np.array([T0, T0 + S]), np.zeros((2, 3)), np.zeros((2, 3)))
+    drive = MappedDrive([T0], [plants([])], np.zeros(0), {5: 9}, 0.05, {})
+    assert score_plants(drive, truth)["treatable_weeds"] == 0
+    assert score_plants(MappedDrive([T0], [plants([])], np.zeros(0), {5: 10}, 0.05, {}), truth)["treatable_weeds"] == 1
+
+
+def test_evaluate_oracle_labels_scores_both_label_sources_of_one_run(monkeypatch, tmp_path):
+    """``weedseg_ros evaluate --plants --oracle-labels``: one map_drives run with both sources, each scored and
+    written (plants.md sections, a top view each, plant_metrics.json by bag and source); without the flag only
+    the classifier's."""
+    import argparse
+    import json
+
+    import weedseg_ros.tools.plants as plant_tools
+    from weedseg_ros.tools import evaluate
+
+    truth = SimulatedTruth(truth_table([(1, CROP, 0.0, 0.0, 0.06), (2, WEED, 0.4, 0.0, 0.02)]), np.array([T0, T0 + S]),
+                           np.zeros((2, 3)), np.zeros((2, 3)))
+    frames = {"classifier": plants([(7, CROP, 0.4, 0.0, 0.02, 0)]), "truth": plants([(7, WEED, 0.4, 0.0, 0.02, 1)])}
+    calls = []
+
+    def fake_drives(bag, model, *, sources, **kwargs):
+        calls.append(tuple(sources))
+        return {s: MappedDrive([T0], [frames[s]], mapped().voxels(), {1: 50, 2: 50}, 0.05, {}) for s in sources}
+
+    monkeypatch.setattr(plant_tools, "map_drives", fake_drives)
+    monkeypatch.setattr(plant_tools, "simulated_truth", lambda bag: truth)
+    parser = argparse.ArgumentParser()
+    evaluate.add_arguments(parser)
+    args = parser.parse_args(["--bag", "drive", "--model", "m.npz", "--report", str(tmp_path), "--plants", "--oracle-labels"])
+    results = evaluate.write_plant_report(args, None, tmp_path)
+    assert calls == [("classifier", "truth")]
+    assert results["drive"]["classifier"]["treatable_weeds_found"] == 0
+    assert results["drive"]["truth"]["treatable_weeds_found"] == 1
+    assert json.loads((tmp_path / "plant_metrics.json").read_text())["drive"]["truth"]["targets"] == 1
+    report = (tmp_path / "plants.md").read_text()
+    assert "## drive: classifier's labels" in report and "## drive: ground-truth labels (oracle)" in report
+    assert (tmp_path / "plants_drive.png").is_file() and (tmp_path / "plants_drive_truth.png").is_file()
+    args = parser.parse_args(["--bag", "drive", "--model", "m.npz", "--report", str(tmp_path), "--plants"])
+    assert set(evaluate.write_plant_report(args, None, tmp_path)["drive"]) == {"classifier"}

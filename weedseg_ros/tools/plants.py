@@ -8,7 +8,7 @@ simulated recording's plant table (``sim_config.json`` -> the field model) and t
 plant's newest evidence: odometry placed the plant in odom then, and the drift it gathers after the plant
 left the sensors is the controller's dead reckoning, not a mapping error).
 
-Plant-level figures (``score_plants``), over the plants the camera saw (at least ``min_points`` classified
+Plant-level figures (``score_plants``), over the plants the camera saw (at least ``min_points`` observed classified
 returns with the plant's ``gt_instance``):
 
 * treatable weed plants: true weeds whose centre is ``crop_protection_radius`` + their radius clear of every
@@ -19,6 +19,11 @@ returns with the plant's ``gt_instance``):
 * id switches: the distinct ids matched to one true plant over the drive, minus one, per plant (a report is
   matched to the nearest true plant whose centre is within max(``match_distance``, its radius));
 * all weeds (touching crop included): true weeds with a reported weed plant within ``match_distance``.
+
+The *oracle* plant map (``sources`` with ``"truth"``) is fed the same classified clouds with the simulator's
+``gt_label`` in place of the classifier's label (confidence 1; the same observed returns, ``n_obs`` and
+``point_id``): its figures are what the map's geometry (voxels, clustering, centre, radius, confirmation,
+protection rule) allows with a perfect classifier, the bound the classifier's figures are judged against.
 """
 
 from __future__ import annotations
@@ -32,11 +37,14 @@ import numpy as np
 
 from weedseg_ros.core.labels import CROP, WEED
 from weedseg_ros.core.plant_map import PLANT_DTYPE, VOXEL_DTYPE
-from weedseg_ros.errors import BagError
+from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.graph import absolute
 
-__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "simulated_truth", "score_plants", "WHOLE_DRIVE",
-           "published_drive", "plants_from_cloud", "count_instances"]
+__all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "map_drives", "simulated_truth", "score_plants",
+           "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "InstanceReturns"]
+
+#: what a plant map can be fed: the classifier's labels (the node's map) or the simulator's (the oracle)
+LABEL_SOURCES = ("classifier", "truth")
 
 #: plant_mapper parameters that keep the whole drive in the map (export): nothing is forgotten.
 WHOLE_DRIVE = {"window_radius": 1000.0, "forget_after": 86400.0, "max_voxels": 50_000_000}
@@ -49,7 +57,7 @@ class MappedDrive:
     stamps: list[int]
     plants: list[np.ndarray]  # per frame, PLANT_DTYPE
     voxels: np.ndarray  # the final map (core.plant_map.VOXEL_DTYPE)
-    instance_points: dict[int, int]  # gt_instance -> classified returns seen (summed over frames)
+    instance_points: dict[int, int]  # gt_instance -> observed classified returns (InstanceReturns)
     crop_protection_radius: float
     drops: dict[str, int]
 
@@ -65,36 +73,96 @@ class MappedDrive:
 
 def map_recording(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | Path] | None = None,
                   namespace: str = "/", plant_mapper: Mapping[str, Any] | None = None,
-                  max_frames: int | None = None) -> MappedDrive:
-    """Run the graph with ``model`` over ``bag_dir``; ``plant_mapper`` overrides that node's parameters."""
-    from weedseg_ros.core.plant_map import PlantMapConfig  # noqa: F401 - the config the overrides are for
+                  max_frames: int | None = None, labels: str = "classifier") -> MappedDrive:
+    """Run the graph with ``model`` over ``bag_dir``; ``plant_mapper`` overrides that node's parameters;
+    ``labels`` is the plant map's label source (``LABEL_SOURCES``)."""
+    return map_drives(bag_dir, model, param_files=param_files, namespace=namespace, plant_mapper=plant_mapper,
+                      max_frames=max_frames, sources=(labels,))[labels]
+
+
+def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | Path] | None = None,
+               namespace: str = "/", plant_mapper: Mapping[str, Any] | None = None, max_frames: int | None = None,
+               sources: Sequence[str] = ("classifier",)) -> dict[str, MappedDrive]:
+    """One run of the graph over ``bag_dir`` feeding a plant map per label source (``LABEL_SOURCES``; the
+    ``"classifier"`` map is the node's own, every map has the plant mapper's configuration): the drive of each."""
+    from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig  # noqa: F401 - the config the overrides are for
+    from weedseg_ros.core.stages.reports import drop_reason
     from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, param_files_for, run_recording
 
+    unknown = sorted(set(sources) - set(LABEL_SOURCES))
+    if unknown or not sources:
+        raise ConfigError(f"label sources {list(sources)}: each must be one of {LABEL_SOURCES}")
     files = param_files_for(bag_dir, param_files)
     overrides = {"plant_mapper": dict(plant_mapper)} if plant_mapper else None
     graph = OfflineGraph(GraphParameters.from_files(files, overrides, namespace=namespace), model=model)
-    stamps, plants, counts = [], [], {}
+    oracle = PlantMap(graph.plant_map.config) if "truth" in sources else None
+    stamps, returns = [], InstanceReturns()
+    plants: dict[str, list[np.ndarray]] = {source: [] for source in LABEL_SOURCES}
+    oracle_drops: dict[str, int] = {}
     for result in run_recording(bag_dir, graph=graph, max_frames=max_frames):
         stamps.append(result.stamp_ns)
-        plants.append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
-        count_instances(result.classified, counts)
+        plants["classifier"].append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
+        returns.add(result.classified)
+        if oracle is not None:  # the node's map sees the classifier's cloud; the oracle's the truth in it
+            oracle_cloud = truth_labelled(result.classified)
+            try:
+                oracle.update(oracle_cloud, result.stamp_ns)
+            except WeedsegError as err:  # refused as the node's map would refuse it
+                oracle_drops[drop_reason(err)] = oracle_drops.get(drop_reason(err), 0) + 1
+            plants["truth"].append(oracle.plants)
     if not stamps:
         raise BagError(f"the graph classified no frame of {bag_dir}")
-    return MappedDrive(stamps, plants, graph.plant_map.voxels(), counts,
-                       graph.plant_map.config.crop_protection_radius, dict(graph.drops))
+    maps = {"classifier": (graph.plant_map, dict(graph.drops)), "truth": (oracle, oracle_drops)}
+    counts = returns.counts()
+    return {source: MappedDrive(stamps, plants[source], maps[source][0].voxels(), counts,
+                                graph.plant_map.config.crop_protection_radius, maps[source][1]) for source in sources}
 
 
-def count_instances(classified: np.ndarray, counts: dict[int, int]) -> None:
-    """Add a classified cloud's observed returns per ``gt_instance`` to ``counts`` (nothing without the field)."""
-    cloud = classified.reshape(-1)
-    names = cloud.dtype.names or ()
-    if "gt_instance" not in names:
-        return
-    observed = cloud["n_obs"] > 0 if "n_obs" in names else (
-        cloud["visible"] != 0 if "visible" in names else np.ones(cloud.size, bool))
-    ids, n = np.unique(np.asarray(cloud["gt_instance"])[observed], return_counts=True)
-    for i, k in zip(ids.tolist(), n.tolist()):
-        counts[i] = counts.get(i, 0) + k
+def truth_labelled(classified: np.ndarray) -> np.ndarray:
+    """A classified cloud with the simulator's ``gt_label`` as ``label`` and confidence 1 (every other field,
+    ``n_obs`` and ``point_id`` among them, unchanged); :class:`BagError` without ``gt_label``."""
+    names = classified.dtype.names or ()
+    if "gt_label" not in names or "label" not in names or "confidence" not in names:
+        raise BagError(f"oracle labels need a classified cloud with gt_label (a simulated recording); fields {list(names)}")
+    out = classified.copy()
+    out["label"] = np.asarray(classified["gt_label"]).astype(out.dtype["label"], casting="unsafe")
+    out["confidence"] = 1.0
+    return out
+
+
+class InstanceReturns:
+    """The observed classified returns of each ``gt_instance`` over a drive, each return once: a return sits in
+    up to ``max_scans`` consecutive clouds, known by its ``point_id`` (a cloud without ``point_id`` counts all
+    its observed rows); clouds without ``gt_instance`` add nothing."""
+
+    def __init__(self) -> None:
+        self._keys: list[np.ndarray] = []  # int64 gt_instance << 32 | point_id
+        self._rows: dict[int, int] = {}
+
+    def add(self, classified: np.ndarray) -> None:
+        cloud = classified.reshape(-1)
+        names = cloud.dtype.names or ()
+        if "gt_instance" not in names:
+            return
+        observed = cloud["n_obs"] > 0 if "n_obs" in names else (
+            cloud["visible"] != 0 if "visible" in names else np.ones(cloud.size, bool))
+        instance = np.asarray(cloud["gt_instance"])[observed].astype(np.int64)
+        if "point_id" in names:
+            self._keys.append((instance << 32) | np.asarray(cloud["point_id"])[observed].astype(np.int64))
+            if len(self._keys) >= 64:
+                self._keys = [np.unique(np.concatenate(self._keys))]
+            return
+        for i, k in zip(*(v.tolist() for v in np.unique(instance, return_counts=True))):
+            self._rows[i] = self._rows.get(i, 0) + k
+
+    def counts(self) -> dict[int, int]:
+        """gt_instance -> observed returns."""
+        out = dict(self._rows)
+        if self._keys:
+            ids, n = np.unique(np.unique(np.concatenate(self._keys)) >> 32, return_counts=True)
+            for i, k in zip(ids.tolist(), n.tolist()):
+                out[i] = out.get(i, 0) + k
+        return out
 
 
 def plants_from_cloud(rows: np.ndarray) -> np.ndarray:
@@ -113,12 +181,12 @@ def published_drive(plant_clouds: Sequence[tuple[int, np.ndarray]], classified: 
                     crop_protection_radius: float) -> MappedDrive:
     """What a subscriber received: ``(stamp_ns, /weedseg/plants rows)`` per message and the classified clouds
     (their observed returns per ``gt_instance``) as a :class:`MappedDrive` (no voxels) for :func:`score_plants`."""
-    counts: dict[int, int] = {}
+    returns = InstanceReturns()
     for cloud in classified:
-        count_instances(cloud, counts)
+        returns.add(cloud)
     ordered = sorted(plant_clouds, key=lambda item: item[0])
     return MappedDrive([s for s, _ in ordered], [plants_from_cloud(rows) for _, rows in ordered],
-                       np.zeros(0, VOXEL_DTYPE), counts, crop_protection_radius, {})
+                       np.zeros(0, VOXEL_DTYPE), returns.counts(), crop_protection_radius, {})
 
 
 @dataclasses.dataclass
