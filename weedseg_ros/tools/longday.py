@@ -52,8 +52,9 @@ _INPUTS = (("lidar_points", "raw"), ("scan", "raw"), ("imu", "raw"), ("odom", "r
 INPUT_TOPICS = tuple(absolute(key, transport=transport) for key, transport in _INPUTS)
 WAIT_TOPICS = {absolute(key, transport=transport): input_subscribers()[absolute(key)] for key, transport in _INPUTS}
 SCAN_TOPICS = {"vlp16": absolute("lidar_points"), "linescan": absolute("scan")}
-#: Environment of the node processes: one BLAS thread each (the machine has few cores).
-NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+#: Environment of the node processes: one BLAS thread each (the machine has few cores); a crash (SIGSEGV,
+#: SIGABRT...) prints every thread's Python stack into the node's log.
+NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
 
 
 # -- the drive and its model ------------------------------------------------------------------------------
@@ -846,19 +847,24 @@ def check_soak(drive: Drive, seconds: float = 600.0, rate: float = 1.0, out: Pat
 _TRACEBACK = ("Traceback (most recent call last)", "RCLError", "Exception in thread")
 
 
-def check_shutdown(drive: Drive, rounds: int = 10, rate: float = 0.5, out: Path | None = None) -> dict[str, Any]:
-    """``rounds`` stops of ``weedseg_all`` and of the five node processes, alternating SIGINT and SIGTERM, each
-    after a random 1-4 s of replayed traffic: every process must exit 0 within 5 s with no traceback."""
+def check_shutdown(drive: Drive, rounds: int = 10, rate: float = 0.5, out: Path | None = None, *,
+                   graphs: Sequence[str] = ("all", "five"), signals: Sequence[str] = ("INT", "TERM"),
+                   delay_s: tuple[float, float] = (1.0, 4.0)) -> dict[str, Any]:
+    """``rounds`` stops of each of ``graphs`` (``all``: ``weedseg_all``; ``five``: the node processes), each after a
+    random ``delay_s`` of replayed traffic, the signal cycling through ``signals`` (``INT``, ``TERM``) and
+    shifted by one between the graphs: every process must exit 0 within 5 s with no traceback.  A failure's log
+    tail is printed (with ``PYTHONFAULTHANDLER`` of :data:`NODE_ENV`, a crash's stacks of every thread)."""
     rng = np.random.default_rng(2024)
     failures: list[str] = []
     exit_s: list[float] = []
     stops = 0
+    by_exit: dict[str, int] = {}
     probe = Probe(outputs=()).start()
     try:
         for round_ in range(rounds):
-            for one_process in (True, False):
-                sig = (signal.SIGINT, signal.SIGTERM)[(round_ + int(one_process)) % 2]
-                nodes = node_processes(drive, one_process, None if out is None else out / f"shutdown_{round_}")
+            for shift, kind in enumerate(graphs):
+                sig = signal.Signals[f"SIG{signals[(round_ + shift) % len(signals)]}"]
+                nodes = node_processes(drive, kind == "all", None if out is None else out / f"shutdown_{round_}")
                 nodes.start()
                 try:
                     nodes.wait_ready(probe.node, timeout_s=120.0)
@@ -866,7 +872,7 @@ def check_shutdown(drive: Drive, rounds: int = 10, rate: float = 0.5, out: Path 
                     traffic = threading.Thread(target=replay, args=(probe, drive.bag, rate),
                                                kwargs={"loop": True, "stop": stop}, daemon=True)
                     traffic.start()
-                    time.sleep(float(rng.uniform(1.0, 4.0)))
+                    time.sleep(float(rng.uniform(*delay_s)))
                     started = time.monotonic()
                     for process in nodes.processes.values():
                         process.send_signal(sig)
@@ -877,10 +883,11 @@ def check_shutdown(drive: Drive, rounds: int = 10, rate: float = 0.5, out: Path 
                             code = None
                         exit_s.append(time.monotonic() - started)
                         stops += 1
+                        by_exit[f"{name} {sig.name}: {code}"] = by_exit.get(f"{name} {sig.name}: {code}", 0) + 1
                         log = nodes.log(name)
                         if code != 0 or any(marker in log for marker in _TRACEBACK):
-                            tail = "\n".join(log.splitlines()[-15:])
-                            failures.append(f"{name} on {signal.Signals(sig).name}: exit {code}\n{tail}")
+                            tail = "\n".join(log.splitlines()[-60:])
+                            failures.append(f"{name} on {sig.name}: exit {code}\n{tail}")
                     stop.set()
                     traffic.join(timeout=30.0)
                 finally:
@@ -890,7 +897,7 @@ def check_shutdown(drive: Drive, rounds: int = 10, rate: float = 0.5, out: Path 
     finally:
         probe.close()
     figures = {"stops": stops, "failures": len(failures), "exit_s_max": max(exit_s, default=float("nan")),
-               "exit_s_median": float(np.median(exit_s)) if exit_s else float("nan")}
+               "exit_s_median": float(np.median(exit_s)) if exit_s else float("nan"), "exit_codes": by_exit}
     for failure in failures:
         print(f"shutdown failure: {failure}", file=sys.stderr)
     figures["ok"] = not failures and figures["exit_s_max"] <= 5.0
@@ -908,6 +915,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("checks", nargs="+", choices=[*CHECKS, "all"])
     parser.add_argument("--out", type=Path, default=Path("longday_out"), help="drive, model and logs")
     parser.add_argument("--rounds", type=int, default=10, help="shutdown: stops of each kind of graph")
+    parser.add_argument("--graphs", nargs="+", choices=("all", "five"), default=["all", "five"],
+                        help="shutdown: weedseg_all and/or the five node processes")
+    parser.add_argument("--signals", nargs="+", choices=("INT", "TERM"), default=["INT", "TERM"],
+                        help="shutdown: the signals, in turn")
     parser.add_argument("--count", type=int, default=5000, help="fuzz: malformed messages")
     parser.add_argument("--overload-seconds", type=float, default=60.0, help="overload: seconds at 3x")
     parser.add_argument("--soak-seconds", type=float, default=600.0, help="soak: seconds at 1x")
@@ -922,7 +933,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     loop_drive = prepare_drive(args.out, args.loop_drive_seconds) if {"overload", "soak"} & set(names) else drive
     ok = True
     for name in names:
-        kwargs = {"shutdown": {"rounds": args.rounds}, "fuzz": {"count": args.count},
+        kwargs = {"shutdown": {"rounds": args.rounds, "graphs": args.graphs, "signals": args.signals}, "fuzz": {"count": args.count},
                   "overload": {"seconds": args.overload_seconds}, "soak": {"seconds": args.soak_seconds}}.get(name, {})
         runs = [("", loop_drive if name in ("overload", "soak") else drive)]
         if name == "fuzz":  # the line-scan robot's inputs too: LaserScan, Imu, CompressedImage
