@@ -34,14 +34,6 @@ NODE_CLASSES: tuple[type[WeedsegNode], ...] = tuple(graph.resolve(spec.shell) fo
 _STOP_TIMEOUT_S = 10.0
 
 
-def _join(threads: list[threading.Thread], timeout_s: float | None = None) -> None:
-    """Join ``threads`` in short steps (so Ctrl-C reaches the main thread), at most ``timeout_s`` in all."""
-    deadline = None if timeout_s is None else time.monotonic() + timeout_s
-    for thread in threads:
-        while thread.is_alive() and (deadline is None or time.monotonic() < deadline):
-            thread.join(0.2)
-
-
 def node_factories(**node_kwargs: Any) -> list[Callable[[], WeedsegNode]]:
     """One factory per pipeline node, each passing ``node_kwargs`` (``context``, ``cli_args``...)."""
     return [lambda cls=cls: cls(**node_kwargs) for cls in NODE_CLASSES]
@@ -51,12 +43,19 @@ class PerNodeExecutors:
     """Executor-like: one :class:`SingleThreadedExecutor` per added node, each spun in a thread of its own.
 
     ``spin()`` returns when every executor has stopped (``shutdown()``, or rclpy shut down by Ctrl-C) and
-    re-raises the first error an executor thread died of.
+    re-raises the first error an executor thread died of.  Whether a thread is still inside its executor is
+    kept here under a lock (never from ``Thread.join`` / ``is_alive``: a ``KeyboardInterrupt`` raised while
+    ``join`` waits can mark a running thread as stopped), so ``spin()`` never returns while a callback or a
+    wait set of an executor is still running.
     """
 
     def __init__(self) -> None:
         self.executors: list[SingleThreadedExecutor] = []
         self._errors: list[BaseException] = []
+        self._state = threading.Condition()
+        self._stopping = False  # no executor thread enters its executor any more
+        self._spinning = 0  # executor threads inside their executor
+        self._finished = 0  # executor threads done (spun and returned, or never entered: stopping)
 
     @property
     def context(self) -> Any:
@@ -69,30 +68,63 @@ class PerNodeExecutors:
         self.executors.append(executor)
 
     def _spin(self, executor: SingleThreadedExecutor) -> None:
+        with self._state:
+            entered = not self._stopping
+            self._spinning += entered
         try:
-            spin_until_stopped(executor)
+            if entered:
+                spin_until_stopped(executor)
         except BaseException as err:  # noqa: BLE001 - handed to the main thread
             self._errors.append(err)
             self.shutdown()
+        finally:
+            with self._state:
+                self._spinning -= entered
+                self._finished += 1
+                self._state.notify_all()
+
+    def _wait(self, done: Callable[[], bool], timeout_s: float | None = None) -> bool:
+        """Wait until ``done()`` (checked under the lock) or ``timeout_s``; whether it is done.  In short steps,
+        so that Ctrl-C reaches the main thread."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._state:
+            while not done():
+                left = 0.2 if deadline is None else min(0.2, deadline - time.monotonic())
+                if left <= 0:
+                    return False
+                self._state.wait(left)
+            return True
 
     def spin(self) -> None:
         """Spin every executor in its thread until all have stopped.  On Ctrl-C (``KeyboardInterrupt`` in the
-        main thread) the executors are shut down and their threads waited for before it is re-raised: the
-        caller destroys the nodes next, which must not happen under a callback or a wait set still running."""
+        main thread) the executors are shut down and every thread still inside its executor is waited for (at
+        most ``_STOP_TIMEOUT_S``, through further Ctrl-Cs) before it is re-raised: the caller destroys the
+        nodes next, which must not happen under a callback or a wait set still running."""
         threads = [threading.Thread(target=self._spin, args=(executor,), name=f"weedseg_all-{i}", daemon=True)
                    for i, executor in enumerate(self.executors)]
-        for thread in threads:
-            thread.start()
         try:
-            _join(threads)
+            for thread in threads:
+                thread.start()
+            self._wait(lambda: self._finished == len(threads))
         except KeyboardInterrupt:
             self.shutdown()
-            _join(threads, timeout_s=_STOP_TIMEOUT_S)
+            deadline = time.monotonic() + _STOP_TIMEOUT_S
+            while True:
+                try:
+                    stopped = self._wait(lambda: self._spinning == 0, max(deadline - time.monotonic(), 0.0))
+                    break
+                except KeyboardInterrupt:
+                    continue  # Ctrl-C again while stopping: the stop goes on
+            if not stopped:
+                print(f"weedseg_all: {self._spinning} executor thread(s) still running after {_STOP_TIMEOUT_S:g} s",
+                      file=sys.stderr)
             raise
         if self._errors:
             raise self._errors[0]
 
     def shutdown(self) -> None:
+        with self._state:
+            self._stopping = True
         for executor in self.executors:
             executor.shutdown(timeout_sec=1.0)
 
