@@ -45,7 +45,7 @@ demo: bootstrap
 bench: bootstrap
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
-# The long-day checks at full size (tools/longday.py; the tests run them smaller): figures printed, exit 1 on a miss.
+# The long-day checks at full size (tools/longday/; the tests run them smaller): figures printed, exit 1 on a miss.
 soak: bootstrap
 	$(PY) -m weedseg_ros.tools.longday all --out longday_out
 
