@@ -24,7 +24,7 @@ from rclpy.node import Node
 
 from weedseg_ros import graph
 from weedseg_ros.nodes.node import WeedsegNode
-from weedseg_ros.nodes.run import run_nodes, spin_until_stopped
+from weedseg_ros.nodes.run import run_nodes, spin_until_stopped, wait_for_signal_shutdown
 
 #: The graph's node classes in data-flow order.
 NODE_CLASSES: tuple[type[WeedsegNode], ...] = tuple(graph.resolve(spec.shell) for spec in graph.NODES)
@@ -97,9 +97,11 @@ class PerNodeExecutors:
 
     def spin(self) -> None:
         """Spin every executor in its thread until all have stopped.  On Ctrl-C (``KeyboardInterrupt`` in the
-        main thread) the executors are shut down and every thread still inside its executor is waited for (at
-        most ``_STOP_TIMEOUT_S``, through further Ctrl-Cs) before it is re-raised: the caller destroys the
-        nodes next, which must not happen under a callback or a wait set still running."""
+        main thread, which waits in an interruptible lock, so it may come before rclpy's signal thread has
+        woken the executors) the executors are shut down once that thread is done
+        (:func:`~weedseg_ros.nodes.run.wait_for_signal_shutdown`), and every thread still inside its executor
+        is waited for (at most ``_STOP_TIMEOUT_S``, through further Ctrl-Cs) before it is re-raised: the
+        caller destroys the nodes next, which must not happen under a callback or a wait set still running."""
         threads = [threading.Thread(target=self._spin, args=(executor,), name=f"weedseg_all-{i}", daemon=True)
                    for i, executor in enumerate(self.executors)]
         try:
@@ -107,6 +109,9 @@ class PerNodeExecutors:
                 thread.start()
             self._wait(lambda: self._finished == len(threads))
         except KeyboardInterrupt:
+            with self._state:
+                self._stopping = True
+            wait_for_signal_shutdown(self.context)
             self.shutdown()
             deadline = time.monotonic() + _STOP_TIMEOUT_S
             while True:

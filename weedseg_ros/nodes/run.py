@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import inspect
 import sys
+import time
 from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
@@ -22,7 +23,10 @@ from weedseg_ros.errors import ConfigError, WeedsegError
 from weedseg_ros.nodes.node import WeedsegNode
 from weedseg_ros.params import ParameterFiles, params_files_in
 
-__all__ = ["run_node", "run_nodes", "spin_until_stopped"]
+__all__ = ["run_node", "run_nodes", "spin_until_stopped", "wait_for_signal_shutdown"]
+
+#: How long a Ctrl-C stop waits for rclpy's signal thread to shut the context down.
+SIGNAL_SHUTDOWN_WAIT_S = 1.0
 
 
 _EPILOG = (
@@ -59,6 +63,23 @@ def spin_until_stopped(executor: Any) -> None:
     except RuntimeError:  # rclpy's RCLError
         if executor.context.ok():
             raise
+
+
+def wait_for_signal_shutdown(context: Any, timeout_s: float = SIGNAL_SHUTDOWN_WAIT_S) -> bool:
+    """After Ctrl-C: wait until rclpy's signal thread has shut ``context`` down (at most ``timeout_s``); whether it is.
+
+    On SIGINT that thread triggers every executor's signal guard condition, then shuts the contexts down,
+    while the main thread may already handle the ``KeyboardInterrupt``.  ``executor.shutdown()`` unregisters
+    its signal guard condition from the list the thread is walking, so it must wait for this first.
+    Further Ctrl-Cs while waiting do not cut the wait short."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            while context.ok() and time.monotonic() < deadline:
+                time.sleep(0.005)
+            return not context.ok()
+        except KeyboardInterrupt:
+            continue
 
 
 def run_nodes(
@@ -114,7 +135,7 @@ def run_nodes(
         try:
             spin_until_stopped(executor)
         except KeyboardInterrupt:
-            pass
+            wait_for_signal_shutdown(executor.context)
         return 0
     finally:
         if executor is not None:
