@@ -98,6 +98,8 @@
     association_distance: 0.05  # a plant keeps the id of the previous update's plant whose centre is at most this far [m] (in [0.001, 1.0])
     track_timeout: 2.0  # an id not matched for this long is closed [s] (in [0.0, 3600.0])
     confirm_updates: 4  # a plant is reported once it was found in this many updates (one plant per update; its id from the first); fragments seen once never are; 1 = at once (in [1, 1000])
+    row_min_plants: 3  # a crop row needs this many crop plants within row_tolerance of its line (in [1, 10000])
+    row_heading_distance: 0.5  # the driving direction (the rows' direction) is the chord of the map's centre over its last this much travel; rows are unknown before [m] (in [0.05, 100.0])
 
 /**:
   ros__parameters:

@@ -394,3 +394,121 @@ def test_clouds_within_the_update_period_are_passed_over() -> None:
     assert m.voxels()["n_obs"][0] == 5
     with pytest.raises(InputRejected):  # an older stamp is still refused, not passed over
         m.update(cloud([[0.105, 0.205, 0.005]], CROP, 0.8), T0)
+
+
+# -- crop-row prior ----------------------------------------------------------------------------------------------
+ROW_Y = (0.0, 0.5)
+
+
+def row_field(extra=()):
+    """Crop plants every 0.2 m on rows y = 0 and 0.5 (alternately 2 cm off their line) plus ``extra`` plants."""
+    plants = [(x, y + (0.02 if k % 2 else -0.02), 0.04, CROP) for y in ROW_Y for k, x in enumerate(np.arange(0.1, 2.0, 0.2))]
+    return plants + list(extra)
+
+
+def drive(m, centres, steps=40, heading=0.0, step=0.05, window=0.6, start=0.0):
+    """Drive along ``heading`` (radians from x) ``step`` per cloud; every cloud holds the plants' voxels within
+    ``window`` behind the front and a soil strip across the field (so the map's centre follows the robot)."""
+    c, s = np.cos(heading), np.sin(heading)
+    pts = np.vstack([disc(cx, cy, r) for cx, cy, r, _ in centres])
+    labels = np.concatenate([np.full(len(disc(cx, cy, r)), lab) for cx, cy, r, lab in centres])
+    g = np.arange(-0.6, 1.1, 0.05)
+    plants = None
+    for k in range(steps):
+        front = start + step * k
+        along = pts[:, :2] @ [c, s]
+        inside = (along >= front - window) & (along < front)
+        soil_along = np.arange(front - window, front, 0.05)
+        A, G = np.meshgrid(soil_along, g, indexing="ij")
+        soil = np.column_stack([A.ravel() * c - G.ravel() * s, A.ravel() * s + G.ravel() * c, np.full(A.size, -0.05)])
+        xyz = np.vstack([pts[inside], soil])
+        lab = np.r_[labels[inside], np.full(len(soil), SOIL)]
+        plants = m.update(cloud(xyz, lab), T0 + k * S // 10)
+    return plants
+
+
+def nearest(plants, x, y):
+    return plants[int(np.argmin(np.hypot(plants["x"] - x, plants["y"] - y)))]
+
+
+def test_row_prior_makes_an_off_row_crop_plant_a_weed_and_keeps_on_row_ones():
+    off, on = (1.0, 0.25, 0.03, CROP), (1.2, 0.56, 0.03, CROP)  # 25 cm off both rows / 6 cm off row 0.5
+    m = PlantMap(config(window_radius=3.0, row_tolerance=0.08))
+    plants = drive(m, row_field([off, on]))
+    assert m.rows is not None
+    assert m.rows.offsets == pytest.approx(list(ROW_Y), abs=0.02)
+    assert abs(m.rows.direction[0]) == pytest.approx(1.0, abs=1e-3)
+    moved = nearest(plants, 1.0, 0.25)
+    assert moved["label"] == WEED and moved["treatable"] == 1
+    assert moved["confidence"] == pytest.approx(1.0)  # its confidence is kept
+    assert nearest(plants, 1.2, 0.56)["label"] == CROP
+    assert (plants["label"] == CROP).sum() == 2 * 10 + 1
+
+
+def test_row_prior_follows_a_field_not_aligned_with_odom():
+    heading = np.deg2rad(30.0)
+    rot = np.array([[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]])
+    field = [(*(rot @ [x, y]), r, lab) for x, y, r, lab in row_field([(1.0, 0.25, 0.03, CROP)])]
+    m = PlantMap(config(window_radius=3.0))
+    plants = drive(m, field, heading=heading)
+    assert abs(m.rows.direction @ rot[:, 0]) == pytest.approx(1.0, abs=1e-3)
+    assert nearest(plants, *(rot @ [1.0, 0.25]))["label"] == WEED
+    assert (plants["label"] == CROP).sum() == 2 * 10
+
+
+def test_row_prior_changes_nothing_before_the_rows_are_known_or_when_off():
+    field = row_field([(1.0, 0.25, 0.03, CROP)])
+    standing = PlantMap(config(window_radius=3.0))
+    plants = drive(standing, field, steps=3, step=0.0, window=3.0, start=2.5)  # all in view, the robot stands
+    assert standing.rows is None
+    assert (plants["label"] == CROP).all() and plants.size == 21
+    off = PlantMap(config(window_radius=3.0, row_prior="off"))
+    plants = drive(off, field)
+    assert off.rows is None and (plants["label"] == CROP).all()
+    few = PlantMap(config(window_radius=3.0, row_min_voxels=100_000))  # too few crop voxels: rows unknown
+    plants = drive(few, field)
+    assert few.rows is None and (plants["label"] == CROP).all()
+    short = PlantMap(config(window_radius=3.0, row_min_length=10.0))  # no line is long enough: no row
+    plants = drive(short, field)
+    assert short.rows is not None and short.rows.offsets.size == 0 and (plants["label"] == CROP).all()
+
+
+def test_row_prior_with_one_row_no_crop_and_a_curved_path_does_not_crash():
+    one_row = [p for p in row_field([(1.0, 0.25, 0.03, CROP)]) if p[1] < 0.4]
+    m = PlantMap(config(window_radius=3.0))
+    plants = drive(m, one_row)
+    assert m.rows.offsets == pytest.approx([0.0], abs=0.02)
+    assert nearest(plants, 1.0, 0.25)["label"] == WEED
+    weeds_only = [(x, y, r, WEED) for x, y, r, _ in row_field()]
+    m = PlantMap(config(window_radius=3.0))
+    plants = drive(m, weeds_only)
+    assert m.rows is None and (plants["label"] == WEED).all() and plants.size == 20
+    m = PlantMap(config(window_radius=3.0))
+    for k in range(60):  # a circle of radius 0.5 m: the direction turns all the time
+        a = k * 0.1
+        pts = disc(0.5 * np.cos(a), 0.5 * np.sin(a), 0.04)
+        m.update(cloud(pts, CROP), T0 + k * S // 10)
+    assert m.plants.size >= 1 and np.isfinite(m.plants["x"]).all()
+    empty = PlantMap(config())
+    assert empty.update(cloud(np.zeros((0, 3)), CROP), T0).size == 0 and empty.rows is None
+
+
+def test_row_helpers_on_degenerate_input():
+    from weedseg_ros.core.plant_map import CropRows, apply_row_prior, driving_direction, row_direction, row_lines
+    assert driving_direction(np.zeros((0, 2)), 0.5) is None
+    assert driving_direction(np.array([[0.0, 0.0], [0.0, 0.0]]), 0.5) is None
+    x = np.array([1.0, 0.0])
+    assert row_direction(np.zeros((0, 2)), x, 0.08, 0.3) == pytest.approx(x)
+    assert row_direction(np.full((30, 2), 0.3), x, 0.08, 0.3) == pytest.approx(x)  # no direction better: no turn
+    assert row_lines(np.zeros(0, PLANT_DTYPE), x, 0.08, 0.05, 0.4).offsets.size == 0
+    plants = plant_rows((1, CROP, 0.0, 0.3, 0.02, 0.9), (2, CROP, 0.1, 0.3, 0.02, 0.9), (3, CROP, 0.2, np.nan, 0.02, 0.9))
+    assert row_lines(plants, x, 0.08, 0.05, 0.4).offsets.size == 0  # no returns, too short
+    plants["n_points"] = 10
+    assert row_lines(plants, x, 0.08, 0.05, 0.1).offsets == pytest.approx([0.3])
+    one = plant_rows((1, CROP, 0.0, 0.3, 0.02, 0.9))
+    assert apply_row_prior(one, CropRows(x, np.zeros(0)), 0.08, 0.3)["label"].tolist() == [CROP]
+    assert apply_row_prior(one, None, 0.08, 0.3)["label"].tolist() == [CROP]
+    assert apply_row_prior(one, CropRows(x, np.array([0.0])), 0.08, 0.3)["label"].tolist() == [WEED]
+    assert apply_row_prior(one, CropRows(x, np.array([0.0])), 0.08, 0.2)["label"].tolist() == [CROP]  # beyond: unseen row?
+    with pytest.raises(ConfigError):
+        PlantMapConfig(row_prior="sometimes")

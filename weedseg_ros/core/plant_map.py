@@ -41,6 +41,22 @@ unmatched for ``track_timeout`` seconds is closed.  ``first_seen`` is the stamp 
 is reported once its track was found in ``confirm_updates`` updates, so a fragment seen once never gets a
 reported id; every plant, confirmed or not, protects (a new crop plant makes the weeds near it no targets).
 
+**Crop-row prior** (``row_prior: auto``; ``off`` skips it).  Crops grow in straight rows along the driving
+direction; a plant called crop off every row is a weed.  The driving direction is the chord of the map's
+centre (the newest cloud's, recorded when it moved a voxel) over the last ``row_heading_distance`` of travel;
+until the robot has driven that far, or while fewer than ``row_min_voxels`` crop voxels lie within
+``row_radius`` of the newest centre, the rows are unknown and nothing changes.  Near the robot (``row_radius``:
+odometry drifts, rows are straight only locally) the rows' direction is the one within ``row_max_angle`` of
+the driving direction across which the crop voxels are most concentrated, and the row lines go through the
+crop plants' centres: the band of width 2 ``row_tolerance`` holding the crop plants with the most returns is a
+row (at their returns-weighted mean offset) if those plants span at least ``row_min_length`` along it and
+hold ``row_min_share`` of the first row's returns; then the next band, away from the rows found.  A crop
+plant within ``row_radius`` whose centre is farther than ``row_tolerance`` from every row line -- beyond the
+outermost rows only up to ``row_outside`` from them, where a row not seen yet may lie -- becomes a WEED (its
+confidence, the share of its winning class's evidence, is kept; the target rule below applies as to any weed);
+plants on a row keep their class.  The verdict stays with the plant's track while the plant is outside
+``row_radius``.  The voxel map's labels are not changed.
+
 **Weed targets.** A weed plant is ``treatable`` when its confidence is at least ``min_target_confidence``
 and its centre lies at least ``crop_protection_radius`` + its own radius from every crop plant's extent (a
 disc of the crop's radius around its centre); ``distance_to_crop`` is that centre-to-extent distance of the
@@ -71,8 +87,10 @@ from weedseg_ros.core.point_state import lookup_ids
 from weedseg_ros.errors import ConfigError, InputRejected, PointCloudFormatError
 
 __all__ = ["PlantMapConfig", "PlantMap", "PLANT_DTYPE", "VOXEL_DTYPE", "plants_cloud", "treatable_weeds",
-           "protection"]
+           "protection", "CropRows", "driving_direction", "row_direction", "row_lines", "apply_row_prior"]
 
+ROW_PRIOR_MODES = ("auto", "off")
+_MAX_PATH = 4096  # centres kept for the driving direction (oldest dropped)
 N_CLASSES = UNKNOWN + 1  # evidence columns: SOIL, CROP, WEED, UNKNOWN
 _BITS = 21
 _OFFSET = 1 << (_BITS - 1)
@@ -123,6 +141,32 @@ class PlantMapConfig:
         0.05, "a weed is treatable only if its centre is this far plus its own radius from every crop plant's "
         "extent [m]", min=0.0, max=2.0)
     min_target_confidence: float = param(0.6, "weed plants less confident than this are never treatable", min=0.0, max=1.0)
+    row_prior: str = param(
+        "auto", "crop-row prior: 'auto' estimates the crop rows from the map's crop plants and makes a crop plant "
+        "off every row a weed; 'off' keeps the classes as voted", choices=ROW_PRIOR_MODES)
+    row_tolerance: float = param(
+        0.08, "a crop plant whose centre is farther than this from every crop row is a weed [m]", min=0.005, max=2.0)
+    row_min_voxels: int = param(
+        20, "the rows are estimated once this many crop voxels are within row_radius", min=1, max=10_000_000,
+        advanced=True)
+    row_min_share: float = param(
+        0.05, "a crop row needs this share of the strongest row's crop returns (a few weeds called crop make no row)",
+        min=0.0, max=1.0, advanced=True)
+    row_outside: float = param(
+        0.3, "beyond the outermost rows a crop plant is judged only up to this far from them (farther, a row not "
+        "seen yet may be there) [m]", min=0.0, max=100.0)
+    row_min_length: float = param(
+        0.4, "a crop row's plants span at least this along the rows (a small plant or two in line are no row) [m]",
+        min=0.0, max=100.0, advanced=True)
+    row_max_angle: float = param(
+        20.0, "the rows run within this angle of the driving direction [deg]", min=0.0, max=90.0, advanced=True)
+    row_radius: float = param(
+        1.5, "rows are fitted to the crop voxels within this distance of the newest cloud's centre (ground plane) and "
+        "judge only the plants within it (odometry drifts: rows are straight only locally) [m]", min=0.1, max=1000.0,
+        advanced=True)
+    row_heading_distance: float = param(
+        0.5, "the driving direction (the rows' direction) is the chord of the map's centre over its last this "
+        "much travel; rows are unknown before [m]", min=0.05, max=100.0, advanced=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -210,8 +254,11 @@ class PlantMap:
         self._records = _Contributions.empty()
         self._tracks = np.zeros(0, PLANT_DTYPE)  # last position of every open id; last_seen = last matched
         self._hits = np.zeros(0, np.int64)  # updates each open id was found in
+        self._off_row = np.zeros(0, bool)  # each open id's last row verdict: a crop plant off every row
         self.clock = StreamClock("classified cloud")
         self.updated = False  # whether the last update() used its cloud
+        self._path = np.zeros((0, 2))  # the map's centre per update (moved at least a voxel), oldest first
+        self.rows: CropRows | None = None  # the crop rows of the last update (None: not known)
         self.plants = np.zeros(0, PLANT_DTYPE)
 
     @property
@@ -305,7 +352,18 @@ class PlantMap:
         self.clock.observe(stamp_ns)
         centre = _unpack(new.keys)[:, :2].mean(axis=0) * self.config.voxel_size if new.keys.size else None
         self._forget(stamp_ns, centre)
-        self.plants = self._track(self._extract(), stamp_ns)
+        plants = self._extract()
+        judged = np.zeros(plants.size, bool)
+        self.rows = None
+        if self.config.row_prior == "auto":
+            if centre is not None:
+                self._path = _advance_path(self._path, centre, self.config.voxel_size, self.config.row_heading_distance)
+            direction = driving_direction(self._path, self.config.row_heading_distance)
+            if direction is not None:
+                self.rows = self._estimate_rows(plants, direction, self._path[-1])
+                if self.rows is not None and self.rows.offsets.size:
+                    judged = np.hypot(plants["x"] - self._path[-1, 0], plants["y"] - self._path[-1, 1]) <= self.config.row_radius
+        self.plants = self._track(plants, stamp_ns, judged)
         return self.plants
 
     def _apply(self, new: _Contributions, old: _Contributions, stamp_ns: int) -> None:
@@ -391,6 +449,20 @@ class PlantMap:
         out["rgb"] = pack_rgb_float(np.clip(np.rint(mean), 0, 255).astype(np.uint8))
         return out
 
+    def _estimate_rows(self, plants: np.ndarray, direction: np.ndarray, centre: np.ndarray) -> CropRows | None:
+        """The crop rows of the map near ``centre`` (``row_radius``): their direction from the crop voxels
+        (their returns' mean positions), their lines through the crop plants; None below ``row_min_voxels``."""
+        config = self.config
+        label, _ = self._labels()
+        crop = np.flatnonzero(label == CROP)
+        xy = self._xyz[crop, :2] / np.maximum(self._count[crop], 1)[:, None]
+        xy = xy[np.isfinite(xy).all(axis=1) & (((xy - centre) ** 2).sum(axis=1) <= config.row_radius**2)]
+        if xy.shape[0] < config.row_min_voxels:
+            return None
+        direction = row_direction(xy, direction, config.row_tolerance, np.deg2rad(config.row_max_angle))
+        near = np.hypot(plants["x"] - centre[0], plants["y"] - centre[1]) <= config.row_radius
+        return row_lines(plants[near], direction, config.row_tolerance, config.row_min_share, config.row_min_length)
+
     def _extract(self) -> np.ndarray:
         """The plants of the current map (ids unset), see the module docstring."""
         config = self.config
@@ -460,11 +532,12 @@ class PlantMap:
         out["last_seen"] = last[ok]
         return out
 
-    def _track(self, plants: np.ndarray, stamp_ns: int) -> np.ndarray:
-        """Give ``plants`` the ids of the tracks they continue, new ids to the others; update the tracks."""
+    def _track(self, plants: np.ndarray, stamp_ns: int, judged: np.ndarray) -> np.ndarray:
+        """Give ``plants`` the ids of the tracks they continue, new ids to the others; apply the row prior (to
+        the ``judged`` plants by ``rows``, to the others by their track's last verdict); update the tracks."""
         config = self.config
         alive = stamp_ns - self._tracks["last_seen"] <= int(config.track_timeout * _NS)
-        tracks, hits = self._tracks[alive], self._hits[alive]
+        tracks, hits, off_row = self._tracks[alive], self._hits[alive], self._off_row[alive]
         matched_track = np.full(plants.size, -1, np.int64)
         if plants.size and tracks.size:
             dist = np.hypot(plants["x"][:, None] - tracks["x"][None, :], plants["y"][:, None] - tracks["y"][None, :])
@@ -483,16 +556,139 @@ class PlantMap:
         self._next_id += int(new.sum())
         kept = np.ones(tracks.size, bool)
         kept[matched_track[has]] = False
+        off = np.zeros(plants.size, bool)
+        if judged.any():
+            verdict = apply_row_prior(plants[judged], self.rows, config.row_tolerance, config.row_outside)
+            off[judged] = verdict["label"] != plants["label"][judged]
+        inherit = has & ~judged
+        off[inherit] = off_row[matched_track[inherit]] & (plants["label"][inherit] == CROP)
+        plants["label"][off] = WEED
         current = plants.copy()
         current["last_seen"] = stamp_ns  # a track's last_seen: its last match
         current_hits = np.ones(plants.size, np.int64)
         current_hits[has] += hits[matched_track[has]]
         self._tracks = np.concatenate([tracks[kept], current])
         self._hits = np.concatenate([hits[kept], current_hits])
+        self._off_row = np.concatenate([off_row[kept], off])
         order = np.argsort(plants["id"], kind="stable")
         # every plant protects (an unconfirmed crop plant too); only confirmed ones are reported
         plants = treatable_weeds(plants[order], config.crop_protection_radius, config.min_target_confidence)
         return plants[current_hits[order] >= config.confirm_updates]
+
+
+@dataclasses.dataclass(frozen=True)
+class CropRows:
+    """Straight crop rows in odom: unit ``direction`` (x, y) along them and the ``offsets`` of their lines
+    across it (the coordinate along ``normal`` = ``direction`` turned +90 degrees), sorted."""
+
+    direction: np.ndarray
+    offsets: np.ndarray
+
+    @property
+    def normal(self) -> np.ndarray:
+        return np.array([-self.direction[1], self.direction[0]])
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance of every (x, y) row of ``xy`` to the nearest row line (+inf without rows)."""
+        if self.offsets.size == 0:
+            return np.full(xy.shape[0], np.inf)
+        u = np.asarray(xy, np.float64).reshape(-1, 2) @ self.normal
+        return np.abs(u[:, None] - self.offsets[None, :]).min(axis=1)
+
+
+def _advance_path(path: np.ndarray, centre: np.ndarray, step: float, distance: float) -> np.ndarray:
+    """``path`` with ``centre`` appended when it moved at least ``step`` from the newest one, trimmed to start at
+    the newest entry at least ``distance`` from it (and to ``_MAX_PATH`` entries)."""
+    centre = np.asarray(centre, np.float64).reshape(1, 2)
+    if not np.isfinite(centre).all():
+        return path
+    if path.shape[0] and np.hypot(*(centre[0] - path[-1])) < step:
+        return path
+    path = np.concatenate([path, centre])[-_MAX_PATH:]
+    far = np.flatnonzero(np.hypot(*(path - path[-1]).T) >= distance)
+    return path[far[-1]:] if far.size else path
+
+
+def driving_direction(path: np.ndarray, distance: float) -> np.ndarray | None:
+    """Unit chord from the oldest to the newest centre of ``path`` when they are at least ``distance`` apart,
+    else None."""
+    if path.shape[0] < 2:
+        return None
+    chord = path[-1] - path[0]
+    length = float(np.hypot(*chord))
+    return chord / length if length >= distance and np.isfinite(length) else None
+
+
+def row_direction(xy: np.ndarray, direction: np.ndarray, tolerance: float, max_angle: float) -> np.ndarray:
+    """The rows' direction from the crop voxels' positions ``xy`` (N, 2, finite): of the candidates within
+    ``max_angle`` (radians) of the driving ``direction`` (steps of 0.5 degree, then 0.05), the one across which
+    their histogram (bins of ``tolerance`` / 4) is most concentrated (largest sum of squared bin counts; ties:
+    the least turn)."""
+    direction = np.asarray(direction, np.float64)
+    if xy.shape[0] == 0:
+        return direction
+    xy = xy - xy.mean(axis=0)
+    bin_size = tolerance / 4
+    best = float(np.arctan2(direction[1], direction[0]))
+    for step, span in ((np.deg2rad(0.5), max_angle), (np.deg2rad(0.05), np.deg2rad(0.5))):
+        turns = np.arange(-np.floor(span / step), np.floor(span / step) + 1) * step
+        angles = best + turns[np.argsort(np.abs(turns), kind="stable")]
+        u = xy @ np.vstack([-np.sin(angles), np.cos(angles)])  # (N, angles): across-row coordinates
+        cells = np.floor(u / bin_size).astype(np.int64)
+        cells -= cells.min(axis=0)
+        width = int(cells.max()) + 1
+        counts = np.bincount((cells + np.arange(angles.size) * width).ravel(), minlength=angles.size * width)
+        best = float(angles[int(np.argmax((counts.reshape(angles.size, width).astype(np.float64) ** 2).sum(axis=1)))])
+    return np.array([np.cos(best), np.sin(best)])
+
+
+def row_lines(plants: np.ndarray, direction: np.ndarray, tolerance: float, min_share: float,
+              min_length: float) -> CropRows:
+    """Straight rows along ``direction`` through the crop plants of ``plants``: the band of width 2
+    ``tolerance`` across the rows whose crop plant centres hold the most returns (``n_points``) is a row at
+    their weighted mean offset if it holds at least ``min_share`` of the first row's returns and its plants
+    (centre +- radius) span at least ``min_length`` along the rows; its plants and those within another
+    ``tolerance`` of it are set aside and the next band is searched."""
+    rows = CropRows(np.asarray(direction, np.float64), np.zeros(0))
+    crop = plants[(plants["label"] == CROP) & np.isfinite(plants["x"]) & np.isfinite(plants["y"])]
+    xy = np.column_stack([crop["x"], crop["y"]]).astype(np.float64)
+    u = xy @ rows.normal
+    order = np.argsort(u, kind="stable")
+    u, along = u[order], (xy @ rows.direction)[order]
+    radius, weight = crop["radius"][order].astype(np.float64), crop["n_points"][order].astype(np.float64)
+    offsets: list[float] = []
+    first = 0.0
+    while u.size:
+        cum = np.concatenate([[0.0], np.cumsum(weight)])
+        end = np.searchsorted(u, u + 2 * tolerance, side="right")  # band [u_i, u_i + 2 tol]
+        support = cum[end] - cum[np.arange(u.size)]
+        i = int(np.argmax(support))
+        if support[i] <= 0 or support[i] < min_share * first:
+            break
+        band = slice(i, int(end[i]))
+        offset = float(np.average(u[band], weights=np.maximum(weight[band], 1e-12)))
+        if (along[band] + radius[band]).max() - (along[band] - radius[band]).min() >= min_length:
+            first = first or float(support[i])
+            offsets.append(offset)
+        keep = np.abs(u - offset) > 2 * tolerance
+        keep[band] = False
+        u, along, radius, weight = u[keep], along[keep], radius[keep], weight[keep]
+    return CropRows(rows.direction, np.sort(np.asarray(offsets, np.float64)))
+
+
+def apply_row_prior(plants: np.ndarray, rows: CropRows | None, tolerance: float, outside: float) -> np.ndarray:
+    """``plants`` with every crop plant farther than ``tolerance`` from every row of ``rows`` labelled WEED (its
+    confidence kept) -- beyond the outermost rows only up to ``outside`` from them (farther, a row not seen
+    yet may be there); unchanged when ``rows`` is None or has no row."""
+    if rows is None or rows.offsets.size == 0 or plants.size == 0:
+        return plants
+    out = plants.copy()
+    xy = np.column_stack([out["x"], out["y"]]).astype(np.float64)
+    u = xy @ rows.normal
+    inside = (u >= rows.offsets[0] - outside) & (u <= rows.offsets[-1] + outside)
+    off_row = (out["label"] == CROP) & (rows.distance(xy) > tolerance) & inside
+    out["label"][off_row] = WEED
+    return out
 
 
 def protection(plants: np.ndarray) -> np.ndarray:
