@@ -498,8 +498,8 @@ def test_row_helpers_on_degenerate_input():
     assert driving_direction(np.zeros((0, 2)), 0.5) is None
     assert driving_direction(np.array([[0.0, 0.0], [0.0, 0.0]]), 0.5) is None
     x = np.array([1.0, 0.0])
-    assert row_direction(np.zeros((0, 2)), x, 0.08, 0.3) == pytest.approx(x)
-    assert row_direction(np.full((30, 2), 0.3), x, 0.08, 0.3) == pytest.approx(x)  # no direction better: no turn
+    assert row_direction(np.zeros((0, 2)), np.zeros(0), x, 0.08, 0.3) == pytest.approx(x)
+    assert row_direction(np.full((30, 2), 0.3), np.ones(30), x, 0.08, 0.3) == pytest.approx(x)  # none better: no turn
     assert row_lines(np.zeros(0, PLANT_DTYPE), x, 0.08, 0.05, 0.4).offsets.size == 0
     plants = plant_rows((1, CROP, 0.0, 0.3, 0.02, 0.9), (2, CROP, 0.1, 0.3, 0.02, 0.9), (3, CROP, 0.2, np.nan, 0.02, 0.9))
     assert row_lines(plants, x, 0.08, 0.05, 0.4).offsets.size == 0  # no returns, too short

@@ -47,8 +47,8 @@ centre (the newest cloud's, recorded when it moved a voxel) over the last ``row_
 until the robot has driven that far, or while fewer than ``row_min_voxels`` crop voxels lie within
 ``row_radius`` of the newest centre, the rows are unknown and nothing changes.  Near the robot (``row_radius``:
 odometry drifts, rows are straight only locally) the rows' direction is the one within ``row_max_angle`` of
-the driving direction across which the crop voxels are most concentrated, and the row lines go through the
-crop plants' centres: the band of width 2 ``row_tolerance`` holding the crop plants with the most returns is a
+the driving direction across which the crop plants' centres (weighted by their returns) are most
+concentrated, and the row lines go through them: the band of width 2 ``row_tolerance`` holding the crop plants with the most returns is a
 row (at their returns-weighted mean offset) if those plants span at least ``row_min_length`` along it and
 hold ``row_min_share`` of the first row's returns; then the next band, away from the rows found.  A crop
 plant within ``row_radius`` whose centre is farther than ``row_tolerance`` from every row line -- beyond the
@@ -450,8 +450,8 @@ class PlantMap:
         return out
 
     def _estimate_rows(self, plants: np.ndarray, direction: np.ndarray, centre: np.ndarray) -> CropRows | None:
-        """The crop rows of the map near ``centre`` (``row_radius``): their direction from the crop voxels
-        (their returns' mean positions), their lines through the crop plants; None below ``row_min_voxels``."""
+        """The crop rows of the map near ``centre`` (``row_radius``) through its crop plants; None below
+        ``row_min_voxels`` crop voxels (their returns' mean positions) there."""
         config = self.config
         label, _ = self._labels()
         crop = np.flatnonzero(label == CROP)
@@ -459,9 +459,11 @@ class PlantMap:
         xy = xy[np.isfinite(xy).all(axis=1) & (((xy - centre) ** 2).sum(axis=1) <= config.row_radius**2)]
         if xy.shape[0] < config.row_min_voxels:
             return None
-        direction = row_direction(xy, direction, config.row_tolerance, np.deg2rad(config.row_max_angle))
-        near = np.hypot(plants["x"] - centre[0], plants["y"] - centre[1]) <= config.row_radius
-        return row_lines(plants[near], direction, config.row_tolerance, config.row_min_share, config.row_min_length)
+        near = plants[(np.hypot(plants["x"] - centre[0], plants["y"] - centre[1]) <= config.row_radius)
+                      & (plants["label"] == CROP)]
+        direction = row_direction(np.column_stack([near["x"], near["y"]]), near["n_points"], direction,
+                                  config.row_tolerance, np.deg2rad(config.row_max_angle))
+        return row_lines(near, direction, config.row_tolerance, config.row_min_share, config.row_min_length)
 
     def _extract(self) -> np.ndarray:
         """The plants of the current map (ids unset), see the module docstring."""
@@ -619,11 +621,12 @@ def driving_direction(path: np.ndarray, distance: float) -> np.ndarray | None:
     return chord / length if length >= distance and np.isfinite(length) else None
 
 
-def row_direction(xy: np.ndarray, direction: np.ndarray, tolerance: float, max_angle: float) -> np.ndarray:
-    """The rows' direction from the crop voxels' positions ``xy`` (N, 2, finite): of the candidates within
-    ``max_angle`` (radians) of the driving ``direction`` (steps of 0.5 degree, then 0.05), the one across which
-    their histogram (bins of ``tolerance`` / 4) is most concentrated (largest sum of squared bin counts; ties:
-    the least turn)."""
+def row_direction(xy: np.ndarray, weight: np.ndarray, direction: np.ndarray, tolerance: float,
+                  max_angle: float) -> np.ndarray:
+    """The rows' direction from the crop plants' centres ``xy`` (N, 2, finite) weighted by ``weight`` (their
+    returns): of the candidates within ``max_angle`` (radians) of the driving ``direction`` (steps of 0.5
+    degree, then 0.05), the one across which their weighted histogram (bins of ``tolerance`` / 4) is most
+    concentrated (largest sum of squared bin weights; ties: the least turn)."""
     direction = np.asarray(direction, np.float64)
     if xy.shape[0] == 0:
         return direction
@@ -637,8 +640,10 @@ def row_direction(xy: np.ndarray, direction: np.ndarray, tolerance: float, max_a
         cells = np.floor(u / bin_size).astype(np.int64)
         cells -= cells.min(axis=0)
         width = int(cells.max()) + 1
-        counts = np.bincount((cells + np.arange(angles.size) * width).ravel(), minlength=angles.size * width)
-        best = float(angles[int(np.argmax((counts.reshape(angles.size, width).astype(np.float64) ** 2).sum(axis=1)))])
+        counts = np.bincount((cells + np.arange(angles.size) * width).ravel(),
+                             weights=np.repeat(np.asarray(weight, np.float64)[:, None], angles.size, axis=1).ravel(),
+                             minlength=angles.size * width)
+        best = float(angles[int(np.argmax((counts.reshape(angles.size, width) ** 2).sum(axis=1)))])
     return np.array([np.cos(best), np.sin(best)])
 
 
