@@ -512,3 +512,21 @@ def test_row_helpers_on_degenerate_input():
     assert apply_row_prior(one, CropRows(x, np.array([0.0])), 0.08, 0.2)["label"].tolist() == [CROP]  # beyond: unseen row?
     with pytest.raises(ConfigError):
         PlantMapConfig(row_prior="sometimes")
+
+
+def test_a_plant_judged_off_row_stays_a_weed_once_the_robot_is_past_row_radius():
+    field = row_field([(0.3, 0.25, 0.03, CROP)])
+    m = PlantMap(config(window_radius=5.0, row_radius=1.0, track_timeout=100.0))
+    plants = drive(m, field, steps=30)  # front at 1.45 m: the off-row plant within 1 m of the centre
+    assert nearest(plants, 0.3, 0.25)["label"] == WEED
+    ident = int(nearest(plants, 0.3, 0.25)["id"])
+    pts = disc(0.3, 0.25, 0.03)
+    later = None
+    for k in range(30, 60):  # the robot drives on over soil; the plant is still seen (a rear view) out of row_radius
+        A, G = np.meshgrid(np.arange(0.05 * k - 0.6, 0.05 * k, 0.05), np.arange(-0.6, 1.1, 0.05), indexing="ij")
+        soil = np.column_stack([A.ravel(), G.ravel(), np.full(A.size, -0.05)])
+        later = m.update(cloud(np.vstack([pts, soil]), np.r_[np.full(len(pts), CROP), np.full(len(soil), SOIL)]),
+                         T0 + k * S // 10)
+    p = later[later["id"] == ident]
+    assert p.size == 1 and p["label"][0] == WEED
+    assert np.hypot(p["x"][0] - m._path[-1, 0], p["y"][0] - m._path[-1, 1]) > 1.0
