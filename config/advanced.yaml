@@ -98,7 +98,11 @@
     association_distance: 0.05  # a plant keeps the id of the previous update's plant whose centre is at most this far [m] (in [0.001, 1.0])
     track_timeout: 2.0  # an id not matched for this long is closed [s] (in [0.0, 3600.0])
     confirm_updates: 4  # a plant is reported once it was found in this many updates (one plant per update; its id from the first); fragments seen once never are; 1 = at once (in [1, 1000])
-    row_min_plants: 3  # a crop row needs this many crop plants within row_tolerance of its line (in [1, 10000])
+    row_min_voxels: 20  # the rows are estimated once this many crop voxels are within row_radius (in [1, 10000000])
+    row_min_share: 0.05  # a crop row needs this share of the strongest row's crop returns (a few weeds called crop make no row) (in [0.0, 1.0])
+    row_min_length: 0.4  # a crop row's plants span at least this along the rows (a small plant or two in line are no row) [m] (in [0.0, 100.0])
+    row_max_angle: 20.0  # the rows run within this angle of the driving direction [deg] (in [0.0, 90.0])
+    row_radius: 1.5  # rows are fitted to the crop voxels within this distance of the newest cloud's centre (ground plane) and judge only the plants within it (odometry drifts: rows are straight only locally) [m] (in [0.1, 1000.0])
     row_heading_distance: 0.5  # the driving direction (the rows' direction) is the chord of the map's centre over its last this much travel; rows are unknown before [m] (in [0.05, 100.0])
 
 /**:

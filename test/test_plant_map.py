@@ -433,23 +433,25 @@ def nearest(plants, x, y):
 
 def test_row_prior_makes_an_off_row_crop_plant_a_weed_and_keeps_on_row_ones():
     off, on = (1.0, 0.25, 0.03, CROP), (1.2, 0.56, 0.03, CROP)  # 25 cm off both rows / 6 cm off row 0.5
-    m = PlantMap(config(window_radius=3.0, row_tolerance=0.08))
-    plants = drive(m, row_field([off, on]))
+    wide = (1.6, 0.61, 0.05, CROP)  # centre 11 cm off row 0.5, its disc 6 cm: on the row
+    m = PlantMap(config(row_prior="auto", window_radius=3.0, row_tolerance=0.08))
+    plants = drive(m, row_field([off, on, wide]))
     assert m.rows is not None
-    assert m.rows.offsets == pytest.approx(list(ROW_Y), abs=0.02)
+    assert m.rows.offsets == pytest.approx(list(ROW_Y), abs=0.03)  # the plants off their line pull a little
     assert abs(m.rows.direction[0]) == pytest.approx(1.0, abs=1e-3)
     moved = nearest(plants, 1.0, 0.25)
     assert moved["label"] == WEED and moved["treatable"] == 1
     assert moved["confidence"] == pytest.approx(1.0)  # its confidence is kept
     assert nearest(plants, 1.2, 0.56)["label"] == CROP
-    assert (plants["label"] == CROP).sum() == 2 * 10 + 1
+    assert nearest(plants, 1.6, 0.62)["label"] == CROP
+    assert (plants["label"] == CROP).sum() == 2 * 10 + 2
 
 
 def test_row_prior_follows_a_field_not_aligned_with_odom():
     heading = np.deg2rad(30.0)
     rot = np.array([[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]])
     field = [(*(rot @ [x, y]), r, lab) for x, y, r, lab in row_field([(1.0, 0.25, 0.03, CROP)])]
-    m = PlantMap(config(window_radius=3.0))
+    m = PlantMap(config(row_prior="auto", window_radius=3.0))
     plants = drive(m, field, heading=heading)
     assert abs(m.rows.direction @ rot[:, 0]) == pytest.approx(1.0, abs=1e-3)
     assert nearest(plants, *(rot @ [1.0, 0.25]))["label"] == WEED
@@ -458,38 +460,38 @@ def test_row_prior_follows_a_field_not_aligned_with_odom():
 
 def test_row_prior_changes_nothing_before_the_rows_are_known_or_when_off():
     field = row_field([(1.0, 0.25, 0.03, CROP)])
-    standing = PlantMap(config(window_radius=3.0))
+    standing = PlantMap(config(row_prior="auto", window_radius=3.0))
     plants = drive(standing, field, steps=3, step=0.0, window=3.0, start=2.5)  # all in view, the robot stands
     assert standing.rows is None
     assert (plants["label"] == CROP).all() and plants.size == 21
-    off = PlantMap(config(window_radius=3.0, row_prior="off"))
+    off = PlantMap(config(window_radius=3.0))  # the default: off
     plants = drive(off, field)
     assert off.rows is None and (plants["label"] == CROP).all()
-    few = PlantMap(config(window_radius=3.0, row_min_voxels=100_000))  # too few crop voxels: rows unknown
+    few = PlantMap(config(row_prior="auto", window_radius=3.0, row_min_voxels=100_000))  # too few crop voxels: rows unknown
     plants = drive(few, field)
     assert few.rows is None and (plants["label"] == CROP).all()
-    short = PlantMap(config(window_radius=3.0, row_min_length=10.0))  # no line is long enough: no row
+    short = PlantMap(config(row_prior="auto", window_radius=3.0, row_min_length=10.0))  # no line is long enough: no row
     plants = drive(short, field)
     assert short.rows is not None and short.rows.offsets.size == 0 and (plants["label"] == CROP).all()
 
 
 def test_row_prior_with_one_row_no_crop_and_a_curved_path_does_not_crash():
     one_row = [p for p in row_field([(1.0, 0.25, 0.03, CROP)]) if p[1] < 0.4]
-    m = PlantMap(config(window_radius=3.0))
+    m = PlantMap(config(row_prior="auto", window_radius=3.0))
     plants = drive(m, one_row)
     assert m.rows.offsets == pytest.approx([0.0], abs=0.02)
     assert nearest(plants, 1.0, 0.25)["label"] == WEED
     weeds_only = [(x, y, r, WEED) for x, y, r, _ in row_field()]
-    m = PlantMap(config(window_radius=3.0))
+    m = PlantMap(config(row_prior="auto", window_radius=3.0))
     plants = drive(m, weeds_only)
     assert m.rows is None and (plants["label"] == WEED).all() and plants.size == 20
-    m = PlantMap(config(window_radius=3.0))
+    m = PlantMap(config(row_prior="auto", window_radius=3.0))
     for k in range(60):  # a circle of radius 0.5 m: the direction turns all the time
         a = k * 0.1
         pts = disc(0.5 * np.cos(a), 0.5 * np.sin(a), 0.04)
         m.update(cloud(pts, CROP), T0 + k * S // 10)
     assert m.plants.size >= 1 and np.isfinite(m.plants["x"]).all()
-    empty = PlantMap(config())
+    empty = PlantMap(config(row_prior="auto"))
     assert empty.update(cloud(np.zeros((0, 3)), CROP), T0).size == 0 and empty.rows is None
 
 
@@ -516,7 +518,7 @@ def test_row_helpers_on_degenerate_input():
 
 def test_a_plant_judged_off_row_stays_a_weed_once_the_robot_is_past_row_radius():
     field = row_field([(0.3, 0.25, 0.03, CROP)])
-    m = PlantMap(config(window_radius=5.0, row_radius=1.0, track_timeout=100.0))
+    m = PlantMap(config(row_prior="auto", window_radius=5.0, row_radius=1.0, track_timeout=100.0))
     plants = drive(m, field, steps=30)  # front at 1.45 m: the off-row plant within 1 m of the centre
     assert nearest(plants, 0.3, 0.25)["label"] == WEED
     ident = int(nearest(plants, 0.3, 0.25)["id"])

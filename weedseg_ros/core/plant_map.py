@@ -41,7 +41,7 @@ unmatched for ``track_timeout`` seconds is closed.  ``first_seen`` is the stamp 
 is reported once its track was found in ``confirm_updates`` updates, so a fragment seen once never gets a
 reported id; every plant, confirmed or not, protects (a new crop plant makes the weeds near it no targets).
 
-**Crop-row prior** (``row_prior: auto``; ``off`` skips it).  Crops grow in straight rows along the driving
+**Crop-row prior** (``row_prior: auto``; ``off``, the default, skips it).  Crops grow in straight rows along the driving
 direction; a plant called crop off every row is a weed.  The driving direction is the chord of the map's
 centre (the newest cloud's, recorded when it moved a voxel) over the last ``row_heading_distance`` of travel;
 until the robot has driven that far, or while fewer than ``row_min_voxels`` crop voxels lie within
@@ -51,8 +51,9 @@ the driving direction across which the crop plants' centres (weighted by their r
 concentrated, and the row lines go through them: the band of width 2 ``row_tolerance`` holding the crop plants with the most returns is a
 row (at their returns-weighted mean offset) if those plants span at least ``row_min_length`` along it and
 hold ``row_min_share`` of the first row's returns; then the next band, away from the rows found.  A crop
-plant within ``row_radius`` whose centre is farther than ``row_tolerance`` from every row line -- beyond the
-outermost rows only up to ``row_outside`` from them, where a row not seen yet may lie -- becomes a WEED (its
+plant within ``row_radius`` whose disc (centre and radius) is farther than ``row_tolerance`` from every row
+line -- a large crop plant seen in part has its centre off its row, its disc is not -- and whose centre lies
+beyond the outermost rows only up to ``row_outside`` from them (farther, a row not seen yet may lie) becomes a WEED (its
 confidence, the share of its winning class's evidence, is kept; the target rule below applies as to any weed);
 plants on a row keep their class.  The verdict stays with the plant's track while the plant is outside
 ``row_radius``.  The voxel map's labels are not changed.
@@ -142,10 +143,11 @@ class PlantMapConfig:
         "extent [m]", min=0.0, max=2.0)
     min_target_confidence: float = param(0.6, "weed plants less confident than this are never treatable", min=0.0, max=1.0)
     row_prior: str = param(
-        "auto", "crop-row prior: 'auto' estimates the crop rows from the map's crop plants and makes a crop plant "
+        "off", "crop-row prior: 'auto' estimates the crop rows from the map's crop plants and makes a crop plant "
         "off every row a weed; 'off' keeps the classes as voted", choices=ROW_PRIOR_MODES)
     row_tolerance: float = param(
-        0.08, "a crop plant whose centre is farther than this from every crop row is a weed [m]", min=0.005, max=2.0)
+        0.08, "with the row prior, a crop plant whose disc is farther than this from every crop row is a weed [m]",
+        min=0.005, max=2.0)
     row_min_voxels: int = param(
         20, "the rows are estimated once this many crop voxels are within row_radius", min=1, max=10_000_000,
         advanced=True)
@@ -682,16 +684,16 @@ def row_lines(plants: np.ndarray, direction: np.ndarray, tolerance: float, min_s
 
 
 def apply_row_prior(plants: np.ndarray, rows: CropRows | None, tolerance: float, outside: float) -> np.ndarray:
-    """``plants`` with every crop plant farther than ``tolerance`` from every row of ``rows`` labelled WEED (its
-    confidence kept) -- beyond the outermost rows only up to ``outside`` from them (farther, a row not seen
-    yet may be there); unchanged when ``rows`` is None or has no row."""
+    """``plants`` with every crop plant whose disc (centre, radius) is farther than ``tolerance`` from every row
+    of ``rows`` labelled WEED (its confidence kept) -- a centre beyond the outermost rows only up to ``outside``
+    from them (farther, a row not seen yet may be there); unchanged when ``rows`` is None or has no row."""
     if rows is None or rows.offsets.size == 0 or plants.size == 0:
         return plants
     out = plants.copy()
     xy = np.column_stack([out["x"], out["y"]]).astype(np.float64)
     u = xy @ rows.normal
     inside = (u >= rows.offsets[0] - outside) & (u <= rows.offsets[-1] + outside)
-    off_row = (out["label"] == CROP) & (rows.distance(xy) > tolerance) & inside
+    off_row = (out["label"] == CROP) & (rows.distance(xy) - out["radius"].astype(np.float64) > tolerance) & inside
     out["label"][off_row] = WEED
     return out
 
