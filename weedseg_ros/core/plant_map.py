@@ -41,21 +41,21 @@ unmatched for ``track_timeout`` seconds is closed.  ``first_seen`` is the stamp 
 is reported once its track was found in ``confirm_updates`` updates, so a fragment seen once never gets a
 reported id; every plant, confirmed or not, protects (a new crop plant makes the weeds near it no targets).
 
-**Crop-row prior** (``row_prior: auto``; ``off``, the default, skips it).  Crops grow in straight rows along the driving
-direction; a plant called crop off every row is a weed.  The driving direction is the chord of the map's
-centre (the newest cloud's, recorded when it moved a voxel) over the last ``row_heading_distance`` of travel;
-until the robot has driven that far, or while fewer than ``row_min_voxels`` crop voxels lie within
+**Crop-row prior** (``row_prior: auto``; ``off``, the default, skips it).  Crops grow in straight rows along
+the driving direction; a plant called crop off every row is a weed.  The driving direction is the chord of the
+map's centre (the newest cloud's, recorded when it moved a voxel) over the last ``row_heading_distance`` of
+travel; until the robot has driven that far, or while fewer than ``row_min_voxels`` crop voxels lie within
 ``row_radius`` of the newest centre, the rows are unknown and nothing changes.  Near the robot (``row_radius``:
-odometry drifts, rows are straight only locally) the rows' direction is the one within ``row_max_angle`` of
-the driving direction across which the crop plants' centres (weighted by their returns) are most
-concentrated, and the row lines go through them: the band of width 2 ``row_tolerance`` holding the crop plants with the most returns is a
-row (at their returns-weighted mean offset) if those plants span at least ``row_min_length`` along it and
-hold ``row_min_share`` of the first row's returns; then the next band, away from the rows found.  A crop
-plant within ``row_radius`` whose disc (centre and radius) is farther than ``row_tolerance`` from every row
-line -- a large crop plant seen in part has its centre off its row, its disc is not -- and whose centre lies
-beyond the outermost rows only up to ``row_outside`` from them (farther, a row not seen yet may lie) becomes a WEED (its
-confidence, the share of its winning class's evidence, is kept; the target rule below applies as to any weed);
-plants on a row keep their class.  The verdict stays with the plant's track while the plant is outside
+odometry drifts, rows are straight only locally) the rows' direction is the one within ``row_max_angle`` of the
+driving direction across which the crop plants' centres (weighted by their returns) are most concentrated, and
+the row lines go through them: the band of width 2 ``row_tolerance`` holding the crop plants with the most
+returns is a row (at their returns-weighted mean offset) if those plants span at least ``row_min_length`` along
+it and hold ``row_min_share`` of the first row's returns; then the next band, away from the rows found.  A crop
+plant within ``row_radius`` whose disc (centre and radius) is farther than ``row_tolerance`` from every row line
+-- a large crop plant seen in part has its centre off its row, its disc is not -- and whose centre lies beyond
+the outermost rows only up to ``row_outside`` from them (farther, a row not seen yet may lie) becomes a WEED
+(its confidence, the share of its winning class's evidence, is kept; the target rule below applies as to any
+weed); plants on a row keep their class.  The verdict stays with the plant's track while the plant is outside
 ``row_radius``.  The voxel map's labels are not changed.
 
 **Weed targets.** A weed plant is ``treatable`` when its confidence is at least ``min_target_confidence``
@@ -364,7 +364,8 @@ class PlantMap:
             if direction is not None:
                 self.rows = self._estimate_rows(plants, direction, self._path[-1])
                 if self.rows is not None and self.rows.offsets.size:
-                    judged = np.hypot(plants["x"] - self._path[-1, 0], plants["y"] - self._path[-1, 1]) <= self.config.row_radius
+                    here = self._path[-1]
+                    judged = np.hypot(plants["x"] - here[0], plants["y"] - here[1]) <= self.config.row_radius
         self.plants = self._track(plants, stamp_ns, judged)
         return self.plants
 
