@@ -30,8 +30,22 @@ from typing import Iterator, Mapping
 __all__ = ["CATEGORIES", "available", "sampled", "split"]
 
 CATEGORIES = ("stage", "conversion", "publish", "take", "shell", "executor", "other")
-_RULES = (("stage", "weedseg_ros/core/"), ("conversion", "weedseg_ros/msgs/"), ("publish", "Publisher.publish ("),
-          ("take", "._take_subscription ("), ("shell", "weedseg_ros/"), ("executor", "rclpy/"))
+#: markers of a frame anywhere in the stack, in the order they are tried
+_ANYWHERE = (("stage", "weedseg_ros/core/"), ("conversion", "weedseg_ros/msgs/"), ("publish", "Publisher.publish ("),
+             ("take", "._take_subscription ("))
+_EXECUTOR = "rclpy/executors.py"
+
+
+def _category(frames: list[str]) -> str:
+    """One sample's category; ``frames`` outermost first.  ``shell`` needs a ``weedseg_ros`` frame inside a
+    callback (below the innermost executor frame): every stack starts in the node's own spin loop."""
+    for name, marker in _ANYWHERE:
+        if any(marker in frame for frame in frames):
+            return name
+    innermost = max((i for i, frame in enumerate(frames) if _EXECUTOR in frame), default=-1)
+    if any("weedseg_ros/" in frame for frame in frames[innermost + 1:]):
+        return "shell"
+    return "executor" if innermost >= 0 else "other"
 
 
 def _executable() -> str | None:
@@ -72,7 +86,6 @@ def split(raw_file: Path) -> dict[str, float]:
             stack, _, number = line.rpartition(" ")
             if not stack or not number.isdigit():
                 continue
-            category = next((name for name, marker in _RULES if marker in stack), "other")
-            counts[category] += int(number)
+            counts[_category(stack.split(";"))] += int(number)
     total = sum(counts.values())
     return {name: counts[name] / total for name in CATEGORIES} if total else {}

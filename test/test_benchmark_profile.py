@@ -24,7 +24,8 @@ def test_samples_are_split_by_the_first_matching_frame(tmp_path):
         "spin (rclpy/executors.py:1);Executor._take_subscription.<locals>._execute (rclpy/executors.py:9);"
         "status (weedseg_ros/nodes/diagnostics.py:3) 2\n"
         "spin (rclpy/executors.py:1);array_to_cloud (weedseg_ros/msgs/pointcloud2.py:4) 3\n"
-        "spin (rclpy/executors.py:1);_wait_for_ready_callbacks (rclpy/executors.py:5) 4\n"
+        "spin_until_stopped (weedseg_ros/nodes/run.py:7);spin (rclpy/executors.py:1);"
+        "_wait_for_ready_callbacks (rclpy/executors.py:5) 4\n"
         "<module> (<frozen runpy>:1) 2\n")
     shares = _profile.split(raw)
     assert shares == pytest.approx({"stage": 0.3, "conversion": 0.15, "publish": 0.1, "take": 0.05, "shell": 0.1,
