@@ -70,8 +70,6 @@
     crop_protection_radius: 0.05  # a weed is treatable only if its centre is this far plus its own radius from every crop plant's extent [m] (in [0.0, 2.0])
     min_target_confidence: 0.6  # weed plants less confident than this are never treatable (in [0.0, 1.0])
     row_prior: "off"  # crop-row prior: 'auto' estimates the crop rows from the map's crop plants and makes a crop plant off every row a weed; 'off' keeps the classes as voted (one of: auto, off)
-    row_tolerance: 0.08  # with the row prior, a crop plant whose disc is farther than this from every crop row is a weed [m] (in [0.005, 2.0])
-    row_outside: 0.3  # beyond the outermost rows a crop plant is judged only up to this far from them (farther, a row not seen yet may be there) [m] (in [0.0, 100.0])
 
 /**:
   ros__parameters:

@@ -147,7 +147,7 @@ class PlantMapConfig:
         "off every row a weed; 'off' keeps the classes as voted", choices=ROW_PRIOR_MODES)
     row_tolerance: float = param(
         0.08, "with the row prior, a crop plant whose disc is farther than this from every crop row is a weed [m]",
-        min=0.005, max=2.0)
+        min=0.005, max=2.0, advanced=True)
     row_min_voxels: int = param(
         20, "the rows are estimated once this many crop voxels are within row_radius", min=1, max=10_000_000,
         advanced=True)
@@ -156,7 +156,7 @@ class PlantMapConfig:
         min=0.0, max=1.0, advanced=True)
     row_outside: float = param(
         0.3, "beyond the outermost rows a crop plant is judged only up to this far from them (farther, a row not "
-        "seen yet may be there) [m]", min=0.0, max=100.0)
+        "seen yet may be there) [m]", min=0.0, max=100.0, advanced=True)
     row_min_length: float = param(
         0.4, "a crop row's plants span at least this along the rows (a small plant or two in line are no row) [m]",
         min=0.0, max=100.0, advanced=True)
