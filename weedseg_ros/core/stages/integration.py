@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from weedseg_ros.core.stages.odometry import OdometryConfig, OdometryInput, Odom
 from weedseg_ros.core.stages.reports import DropCallback, WarningCallback, drop_reason, ignore_drop, ignore_warning
 from weedseg_ros.errors import WeedsegError
 
-__all__ = ["IntegrationWaitConfig", "IntegrationStage"]
+__all__ = ["IntegrationWaitConfig", "WaitingScan", "IntegrationStage"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +47,16 @@ class IntegrationWaitConfig:
 
 
 
+class WaitingScan(NamedTuple):
+    """A levelled scan queued for odometry: its per-point stamps (None: placed at ``stamp_ns``) and the newest
+    stamp a pose is needed at (the last point's, or the scan's)."""
+
+    stamp_ns: int
+    cloud: np.ndarray
+    times: np.ndarray | None
+    needed_ns: int
+
+
 class IntegrationStage:
     """Places levelled scans in odom with the odometry pose at their own stamp; waits for late odometry.
 
@@ -66,10 +77,10 @@ class IntegrationStage:
         self.integrator = ScanIntegrator(integrator_config)
         self.history = odometry.history()
         self.odometry = OdometryInput(self.history, on_drop, on_warning)
-        #: (stamp_ns, levelled scan, per-point stamps or None, newest stamp a pose is needed at), oldest first
-        self.waiting = OdometryWait(wait.wait_queue_size, "scan", on_drop, stamp_of=lambda queued: queued[0],
+        #: the WaitingScans newer than the odometry, oldest first
+        self.waiting = OdometryWait(wait.wait_queue_size, "scan", on_drop, stamp_of=lambda queued: queued.stamp_ns,
                                     max_wait_ns=int(round(wait.max_wait * 1e9)), history=self.history,
-                                    needed_of=lambda queued: queued[3])
+                                    needed_of=lambda queued: queued.needed_ns)
         self.clock = StreamClock("scan")
         self.reported_no_point_time = False
 
@@ -116,12 +127,13 @@ class IntegrationStage:
             self.on_drop(drop_reason(err), f"scan {stamp_ns}: {err}")
             return []
         needed_ns = stamp_ns if times is None or times.size == 0 else max(stamp_ns, int(times.max()))
-        self.waiting.push((stamp_ns, cloud_fp, times, needed_ns))
+        self.waiting.push(WaitingScan(stamp_ns, cloud_fp, times, needed_ns))
         return self._place_waiting()
 
     def _place_waiting(self) -> list[tuple[int, np.ndarray]]:
         """Integrate queued scans in stamp order until one must keep waiting for odometry."""
-        return self.waiting.process(lambda queued: (queued[0], self._integrate(queued[1], queued[0], queued[2])))
+        return self.waiting.process(
+            lambda queued: (queued.stamp_ns, self._integrate(queued.cloud, queued.stamp_ns, queued.times)))
 
     def point_times(self, cloud: np.ndarray, stamp_ns: int) -> np.ndarray | None:
         """The scan's per-point stamps (int64 ns) per ``point_time_field``, or None: placed at its stamp.
