@@ -98,6 +98,7 @@
     association_distance: 0.05  # a plant keeps the id of the previous update's plant whose centre is at most this far [m] (in [0.001, 1.0])
     track_timeout: 2.0  # an id not matched for this long is closed [s] (in [0.0, 3600.0])
     confirm_updates: 4  # a plant is reported once it was found in this many updates (one plant per update; its id from the first); fragments seen once never are; 1 = at once (in [1, 1000])
+    stem_height_fraction: 0.5  # a weed's centre (its stem) is the mean of its returns in its voxels at most this fraction of its height above its lowest one (a plant meets the ground at its stem; 1 = all its returns) (in [0.0, 1.0])
     row_tolerance: 0.08  # with the row prior, a crop plant whose disc is farther than this from every crop row is a weed [m] (in [0.005, 2.0])
     row_min_voxels: 20  # the rows are estimated once this many crop voxels are within row_radius (in [1, 10000000])
     row_min_share: 0.05  # a crop row needs this share of the strongest row's crop returns (a few weeds called crop make no row) (in [0.0, 1.0])

@@ -175,6 +175,45 @@ def test_a_crop_plant_seen_densely_on_its_near_side_keeps_its_disc():
     assert 0.10 <= c["radius"] <= 0.10 + 0.015
 
 
+def test_a_weed_touching_a_crop_plant_does_not_widen_its_protected_disc():
+    """A weed growing against a crop plant is part of it (never a target), but the crop's disc is the disc of
+    the crop alone: it does not reach out over the weed towards the weeds around it."""
+    rng = np.random.default_rng(11)
+    crop = returns_in_disc(0.0, 0.0, 0.10, 3000, rng, z=0.10)
+    touching = returns_in_disc(0.125, 0.0, 0.025, 200, rng, z=0.03)
+    pts = np.vstack([crop, touching])
+    labels = np.r_[np.full(len(crop), CROP), np.full(len(touching), WEED)]
+    cfg = config(voxel_size=0.015, link_distance=0.03)
+    plants = PlantMap(cfg).update(cloud(pts, labels), T0)
+    assert plants.size == 1 and plants["label"][0] == CROP and plants["treatable"][0] == 0
+    alone = PlantMap(cfg).update(cloud(crop, CROP), T0)[0]
+    c = plants[0]
+    assert (c["x"], c["y"], c["radius"]) == pytest.approx((alone["x"], alone["y"], alone["radius"]), abs=1e-6)
+    assert c["radius"] <= 0.10 + 0.015 and c["n_points"] == len(pts)
+
+
+def test_a_weeds_stem_is_the_centre_of_its_lower_half():
+    """Returns that range noise pulls towards a forward-looking sensor along its tilted rays are also pulled up
+    (on the simulated drives the top quarter of a rosette's returns sits 3 cm nearer the sensor, the bottom one
+    on the true centre): a weed whose upper returns lie 3 cm towards the sensor has its stem at the centre of its
+    lower half, not at the mean of all its returns.  A flat weed (one voxel layer) keeps the mean of all."""
+    rng = np.random.default_rng(2)
+    cx, cy = 0.40, 0.10
+    lower = returns_in_disc(cx, cy, 0.03, 600, rng, z=0.01)
+    upper = returns_in_disc(cx - 0.03, cy, 0.03, 600, rng, z=0.05)
+    pts = np.vstack([lower, upper])
+    cfg = config(voxel_size=0.015, link_distance=0.03)
+    w = PlantMap(cfg).update(cloud(pts, WEED), T0)[0]
+    assert (w["x"], w["y"]) == pytest.approx((lower[:, 0].mean(), lower[:, 1].mean()), abs=1e-6)
+    assert np.hypot(w["x"] - cx, w["y"] - cy) <= 0.003
+    assert w["n_points"] == len(pts) and w["radius"] >= 0.03  # the extent is all of it
+    everything = PlantMap(config(voxel_size=0.015, link_distance=0.03, stem_height_fraction=1.0)).update(cloud(pts, WEED), T0)[0]
+    assert everything["x"] == pytest.approx(pts[:, 0].mean(), abs=1e-6)
+    flat = returns_in_disc(cx, cy, 0.03, 500, rng, z=0.005)
+    f = PlantMap(cfg).update(cloud(flat, WEED), T0)[0]
+    assert (f["x"], f["y"]) == pytest.approx((flat[:, 0].mean(), flat[:, 1].mean()), abs=1e-6)
+
+
 def test_a_plant_is_voted_as_a_whole_and_small_specks_are_no_plants():
     m = PlantMap(config(min_plant_voxels=4))
     bush = disc(0.0, 0.0, 0.05)

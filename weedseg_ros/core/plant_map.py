@@ -26,12 +26,16 @@ column).  Crop and weed voxels cluster together and the plant's class is the vot
 weed evidence (ties: crop), its confidence the winning share -- so weed-looking foliage on a crop plant
 makes it no weed target, and a weed touching a crop plant becomes part of that crop plant.  Every voxel keeps
 the sums of its returns' positions (and of ``x^2 + y^2``), so a plant is measured from its returns, not from
-the voxel grid.  Per weed plant: ``x, y`` the mean position of its returns (each return once; the stem of a
-rosette seen from above), ``radius`` the radius of the disc with the same second moment of its returns about
-(x, y) (``sqrt(2 E[r^2])``, exact for a uniform disc: a few returns scattered off by range noise widen it
-little).  Per crop plant, whose disc is what crop protection keeps clear: ``x, y`` and ``radius`` the smallest
-circle enclosing its voxels (their returns' mean positions) plus half a voxel -- all of what was seen of it,
-sparse leaf tips included, however unevenly its faces were sampled.  Per plant: ``z`` its lowest voxel's floor,
+the voxel grid.  Per weed plant: ``x, y`` its stem, the mean position of the returns (each return once) in its
+voxels at most ``stem_height_fraction`` of its height above its lowest voxel -- a plant meets the ground at its
+stem, and a return that range noise pulls towards a forward-looking sensor along its tilted ray is also pulled
+up; ``radius`` the radius of the disc with the same second moment of all its returns about their mean
+(``sqrt(2 E[r^2])``, exact for a uniform disc: a few returns scattered off by range noise widen it little).  Per
+crop plant, whose disc is what crop protection keeps clear: ``x, y`` and ``radius`` the smallest circle
+enclosing its CROP voxels (their returns' mean positions) plus half a voxel -- all of what was seen of the crop,
+sparse leaf tips included, however unevenly its faces were sampled, but not a weed touching it (that weed is
+part of the crop plant, so never a target, and does not widen the disc that keeps the weeds around it from
+being targets).  Per plant: ``z`` its lowest voxel's floor,
 ``height`` its vertical extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
 
 **Ids.** Plants are associated with the previous update's tracks by position (optimal assignment, centres
@@ -138,6 +142,10 @@ class PlantMapConfig:
     confirm_updates: int = param(
         4, "a plant is reported once it was found in this many updates (one plant per update; its id from the "
         "first); fragments seen once never are; 1 = at once", min=1, max=1000, advanced=True)
+    stem_height_fraction: float = param(
+        0.5, "a weed's centre (its stem) is the mean of its returns in its voxels at most this fraction of its height "
+        "above its lowest one (a plant meets the ground at its stem; 1 = all its returns)", min=0.0, max=1.0,
+        advanced=True)
     crop_protection_radius: float = param(
         0.05, "a weed is treatable only if its centre is this far plus its own radius from every crop plant's "
         "extent [m]", min=0.0, max=2.0)
@@ -478,23 +486,9 @@ class PlantMap:
         cells = _unpack(self._keys[plant])
         col_keys = _pack(np.column_stack([cells[:, 0], cells[:, 1], np.zeros(plant.size, np.int64)]))
         columns, col_of = np.unique(col_keys, return_inverse=True)
-        col_cells = _unpack(columns)[:, :2]
-        # links between columns within link_distance (half of the offsets: each pair once)
-        reach = int(np.floor(config.link_distance / config.voxel_size + 1e-9))
-        d = np.arange(-reach, reach + 1)
-        dx, dy = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
-        half = ((dx > 0) | ((dx == 0) & (dy > 0))) & (dx * dx + dy * dy <= reach * reach)
-        rows, cols = [], []
-        for ox, oy in zip(dx[half], dy[half]):
-            target = _pack(np.column_stack([col_cells[:, 0] + ox, col_cells[:, 1] + oy, np.zeros(columns.size, np.int64)]))
-            pos = np.minimum(np.searchsorted(columns, target), columns.size - 1)
-            hit = columns[pos] == target
-            rows.append(np.flatnonzero(hit))
-            cols.append(pos[hit])
-        i = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-        j = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-        graph = coo_matrix((np.ones(i.size, np.int8), (i, j)), shape=(columns.size, columns.size))
-        n_comp, comp_of_col = connected_components(graph, directed=False)
+        i, j = _column_links(columns, int(np.floor(config.link_distance / config.voxel_size + 1e-9)))
+        n_comp, comp_of_col = connected_components(
+            coo_matrix((np.ones(i.size, np.int8), (i, j)), shape=(columns.size, columns.size)), directed=False)
         comp = comp_of_col[col_of]  # per plant voxel
         n_vox = np.bincount(comp, minlength=n_comp)
         ok = n_vox >= config.min_plant_voxels
@@ -508,21 +502,25 @@ class PlantMap:
         n_returns = np.maximum(np.bincount(comp, weights=returns, minlength=n_comp), 1e-300)
         cx = np.bincount(comp, weights=self._xyz[plant, 0], minlength=n_comp) / n_returns
         cy = np.bincount(comp, weights=self._xyz[plant, 1], minlength=n_comp) / n_returns
-        # a weed: the disc of its returns' second moment about the centre (E[r^2] = R^2 / 2 for a uniform disc)
+        # a weed: the disc of its returns' second moment about their mean (E[r^2] = R^2 / 2 for a uniform disc)
         moment = np.bincount(comp, weights=self._xyz[plant, 3], minlength=n_comp) / n_returns - cx**2 - cy**2
         radius = np.sqrt(2 * np.maximum(moment, 0.0))
-        # a crop plant: the smallest disc enclosing its voxels (their mean return positions) plus half a voxel
-        mean_xy = self._xyz[plant, :2] / np.maximum(returns, 1.0)[:, None]
-        members = np.argsort(comp, kind="stable")
-        bounds = np.searchsorted(comp[members], np.arange(n_comp + 1))
-        for c in np.flatnonzero(is_crop & ok).tolist():  # one call per crop plant
-            origin = (cx[c], cy[c])
-            (dx, dy), r = cv2.minEnclosingCircle((mean_xy[members[bounds[c]:bounds[c + 1]]] - origin).astype(np.float32))
-            cx[c], cy[c], radius[c] = origin[0] + dx, origin[1] + dy, r + vs / 2
         z_low = np.full(n_comp, np.inf)
         np.minimum.at(z_low, comp, cells[:, 2])
         z_high = np.full(n_comp, -np.inf)
         np.maximum.at(z_high, comp, cells[:, 2])
+        # ... and its stem the mean of the returns in its lower voxels (at most stem_height_fraction of its height up)
+        low = cells[:, 2] <= z_low[comp] + config.stem_height_fraction * (z_high[comp] - z_low[comp])
+        n_low = np.bincount(comp, weights=np.where(low, returns, 0.0), minlength=n_comp)
+        weeds = ~is_crop & (n_low > 0)
+        for c, axis in ((cx, 0), (cy, 1)):
+            low_sum = np.bincount(comp, weights=np.where(low, self._xyz[plant, axis], 0.0), minlength=n_comp)
+            c[weeds] = low_sum[weeds] / n_low[weeds]
+        # a crop plant: the smallest disc enclosing its crop voxels (their mean return positions) plus half a voxel
+        mean_xy = self._xyz[plant, :2] / np.maximum(returns, 1.0)[:, None]
+        crops = np.flatnonzero(is_crop & ok)
+        discs = _enclosing_discs(mean_xy, comp, label[plant] == CROP, crops, n_comp)
+        cx[crops], cy[crops], radius[crops] = discs[crops, 0], discs[crops, 1], discs[crops, 2] + vs / 2
         last = np.zeros(n_comp, np.int64)
         np.maximum.at(last, comp, self._last[plant])
         out = np.zeros(int(ok.sum()), PLANT_DTYPE)
@@ -579,6 +577,41 @@ class PlantMap:
         # every plant protects (an unconfirmed crop plant too); only confirmed ones are reported
         plants = treatable_weeds(plants[order], config.crop_protection_radius, config.min_target_confidence)
         return plants[current_hits[order] >= config.confirm_updates]
+
+
+def _column_links(columns: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) into the sorted column keys ``columns`` of the columns at most ``reach`` cells apart
+    (ground plane; each pair once)."""
+    col_cells = _unpack(columns)[:, :2]
+    d = np.arange(-reach, reach + 1)
+    dx, dy = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+    half = ((dx > 0) | ((dx == 0) & (dy > 0))) & (dx * dx + dy * dy <= reach * reach)
+    rows, cols = [], []
+    for ox, oy in zip(dx[half], dy[half]):
+        target = _pack(np.column_stack([col_cells[:, 0] + ox, col_cells[:, 1] + oy, np.zeros(columns.size, np.int64)]))
+        pos = np.minimum(np.searchsorted(columns, target), columns.size - 1)
+        hit = columns[pos] == target
+        rows.append(np.flatnonzero(hit))
+        cols.append(pos[hit])
+    i = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    j = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    return i, j
+
+
+def _enclosing_discs(xy: np.ndarray, group: np.ndarray, use: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
+    """(n_groups, 3): x, y and radius of the smallest circle enclosing the points ``xy[use]`` of each group in
+    ``groups`` (all the group's points where none of them is ``use``); the other groups' rows are NaN."""
+    out = np.full((n_groups, 3), np.nan)
+    members = np.argsort(group, kind="stable")
+    bounds = np.searchsorted(group[members], np.arange(n_groups + 1))
+    for g in np.asarray(groups).tolist():  # one call per group
+        rows = members[bounds[g]:bounds[g + 1]]
+        chosen = rows[use[rows]]
+        points = xy[chosen if chosen.size else rows]
+        origin = points.mean(axis=0)
+        (dx, dy), r = cv2.minEnclosingCircle((points - origin).astype(np.float32))
+        out[g] = origin[0] + dx, origin[1] + dy, r
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
