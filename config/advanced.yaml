@@ -92,6 +92,7 @@
 /**/plant_mapper:
   ros__parameters:
     update_period: 0.2  # a classified cloud stamped less than this after the last one used is passed over: its points come again in the next clouds with their newest labels (a point stays in the buffer ~1 s) [s]; 0 = every cloud (in [0.0, 10.0])
+    position_half_life: 0.5  # a return's position counts half as much in its plant's centre and extent after this long [s] (the newest views of a plant are the nearest and steepest; odometry drifts); 0 = all returns alike (in [0.0, 3600.0])
     max_voxels: 400000  # at most this many voxels are kept (the most recently updated) (in [100, 50000000])
     link_distance: 0.03  # plant columns whose centres are at most this far apart belong to one plant [m] (in [0.005, 0.5])
     min_plant_voxels: 3  # fewer crop/weed voxels than this are not a plant (in [1, 100000])

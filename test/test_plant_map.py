@@ -214,6 +214,43 @@ def test_a_weeds_stem_is_the_centre_of_its_lower_half():
     assert (f["x"], f["y"]) == pytest.approx((flat[:, 0].mean(), flat[:, 1].mean()), abs=1e-6)
 
 
+def test_a_plants_position_follows_its_newest_returns():
+    """Returns weigh half as much per position_half_life since they were last in a cloud: returns A sent again
+    in every cloud keep their full weight, returns B that left the buffer two half-lives ago weigh a quarter, and
+    returns C that came last weigh fully.  Half-life 0 weighs all alike."""
+    rng = np.random.default_rng(4)
+    a = returns_in_disc(0.30, 0.0, 0.02, 300, rng)
+    b = returns_in_disc(0.33, 0.0, 0.02, 300, rng)
+    c = returns_in_disc(0.32, 0.0, 0.02, 300, rng)
+    ids_a, ids_b, ids_c = (np.arange(k * 300, (k + 1) * 300, dtype=np.uint32) for k in range(3))
+
+    def run(half_life):
+        m = PlantMap(config(voxel_size=0.015, link_distance=0.03, position_half_life=half_life))
+        m.update(cloud(np.vstack([a, b]), WEED, point_id=np.r_[ids_a, ids_b]), T0)
+        m.update(cloud(a, WEED, point_id=ids_a), T0 + S // 2)
+        return m.update(cloud(np.vstack([a, c]), WEED, point_id=np.r_[ids_a, ids_c]), T0 + S)[0]
+
+    w = run(0.5)
+    expected = (a[:, 0].sum() + b[:, 0].sum() / 4 + c[:, 0].sum()) / (300 + 300 / 4 + 300)
+    assert w["x"] == pytest.approx(expected, abs=1e-9)
+    assert w["n_points"] == 900
+    assert run(0.0)["x"] == pytest.approx(np.vstack([a, b, c])[:, 0].mean(), abs=1e-9)
+
+
+def test_long_unseen_returns_keep_their_position():
+    """Weights of returns unseen for hundreds of half-lives (2^-500: below a float's range once squared) are held
+    at a floor, each voxel with its own mean position: the plant keeps its place (its voxels then weigh alike)."""
+    rng = np.random.default_rng(6)
+    weed = returns_in_disc(0.50, 0.20, 0.02, 200, rng)
+    m = PlantMap(config(voxel_size=0.015, link_distance=0.03, position_half_life=0.1, forget_after=86400.0))
+    m.update(cloud(weed, WEED), T0)
+    far = returns_in_disc(1.50, 0.20, 0.02, 200, rng)
+    plants = m.update(cloud(far, WEED), T0 + 50 * S)
+    old = plants[np.argmin(np.abs(plants["x"] - 0.5))]
+    assert plants.size == 2 and np.isfinite(plants["x"]).all()
+    assert np.hypot(old["x"] - weed[:, 0].mean(), old["y"] - weed[:, 1].mean()) <= 0.015 / 2
+
+
 def test_a_plant_is_voted_as_a_whole_and_small_specks_are_no_plants():
     m = PlantMap(config(min_plant_voxels=4))
     bush = disc(0.0, 0.0, 0.05)

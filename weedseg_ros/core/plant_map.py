@@ -26,7 +26,10 @@ column).  Crop and weed voxels cluster together and the plant's class is the vot
 weed evidence (ties: crop), its confidence the winning share -- so weed-looking foliage on a crop plant
 makes it no weed target, and a weed touching a crop plant becomes part of that crop plant.  Every voxel keeps
 the sums of its returns' positions (and of ``x^2 + y^2``), so a plant is measured from its returns, not from
-the voxel grid.  Per weed plant: ``x, y`` its stem, the mean position of the returns (each return once) in its
+the voxel grid; a return's position is weighted by its age, halving every ``position_half_life`` after it was
+last in a cloud: the newest views of a plant are the nearest and steepest (a far, shallow view sees its near
+side; on the simulated drives the first quarter of a plant's returns lies 2-4 cm nearer the sensor than the
+last), and the odometry has drifted least since them.  Per weed plant: ``x, y`` its stem, the mean position of the returns (each return once) in its
 voxels at most ``stem_height_fraction`` of its height above its lowest voxel -- a plant meets the ground at its
 stem, and a return that range noise pulls towards a forward-looking sensor along its tilted ray is also pulled
 up; ``radius`` the radius of the disc with the same second moment of all its returns about their mean
@@ -101,6 +104,7 @@ _BITS = 21
 _OFFSET = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
 _MIN_WEIGHT = 0.01
+_FAINTEST = 1e-100  # the smallest age weight of a voxel's return positions
 _NS = 1_000_000_000
 
 #: One plant (core form: stamps int ns).
@@ -131,6 +135,10 @@ class PlantMapConfig:
         min=0.0, max=10.0, advanced=True)
     window_radius: float = param(
         4.0, "voxels farther than this from the newest cloud's centre (ground plane) are forgotten [m]", min=0.2, max=1000.0)
+    position_half_life: float = param(
+        0.5, "a return's position counts half as much in its plant's centre and extent after this long [s] (the "
+        "newest views of a plant are the nearest and steepest; odometry drifts); 0 = all returns alike",
+        min=0.0, max=3600.0, advanced=True)
     forget_after: float = param(60.0, "voxels without new evidence for this long are forgotten [s]", min=0.1, max=86400.0)
     max_voxels: int = param(400_000, "at most this many voxels are kept (the most recently updated)", min=100, max=50_000_000, advanced=True)
     link_distance: float = param(
@@ -218,15 +226,17 @@ class _Contributions:
     xyz: np.ndarray  # (n, 4) float64: the return's x, y, z and x^2 + y^2
     n_obs: np.ndarray  # int64
     point_id: np.ndarray | None  # uint32 or None
+    age_weight: np.ndarray  # float64: the weight of the return's position now (1 when it came, halving with age)
 
     def take(self, rows: np.ndarray) -> _Contributions:
         return _Contributions(self.keys[rows], self.cls[rows], self.weight[rows], self.rgb[rows], self.xyz[rows],
-                              self.n_obs[rows], None if self.point_id is None else self.point_id[rows])
+                              self.n_obs[rows], None if self.point_id is None else self.point_id[rows],
+                              self.age_weight[rows])
 
     @staticmethod
     def empty() -> _Contributions:
         return _Contributions(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)),
-                              np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.uint32))
+                              np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0))
 
 
 def _field(flat: np.ndarray, name: str, kinds: str, what: str) -> np.ndarray | None:
@@ -257,7 +267,8 @@ class PlantMap:
         self._keys = np.zeros(0, np.int64)
         self._evidence = np.zeros((0, N_CLASSES))
         self._rgb = np.zeros((0, 3))
-        self._xyz = np.zeros((0, 4))  # sums over the voxel's returns: x, y, z, x^2 + y^2
+        self._xyz = np.zeros((0, 4))  # age-weighted sums over the voxel's returns: x, y, z, x^2 + y^2
+        self._age_weight = np.zeros(0)  # the sum of those weights
         self._count = np.zeros(0, np.int64)
         self._n_obs = np.zeros(0, np.int64)
         self._last = np.zeros(0, np.int64)
@@ -317,7 +328,7 @@ class PlantMap:
             weight=np.maximum(np.clip(confidence[keep].astype(np.float64), 0.0, 1.0), _MIN_WEIGHT),
             rgb=rgb, xyz=np.column_stack([points[keep], (points[keep, :2] ** 2).sum(axis=1)]),
             n_obs=np.ones(cells.shape[0], np.int64) if n_obs is None else n_obs[keep].astype(np.int64),
-            point_id=ids)
+            point_id=ids, age_weight=np.ones(cells.shape[0]))
         if ids is not None:
             contributions = contributions.take(np.argsort(ids, kind="stable"))
         return contributions
@@ -349,6 +360,7 @@ class PlantMap:
             return self.plants
         new = self._contributions(cloud)
         self.updated = True
+        self._age(stamp_ns)
         old = _Contributions.empty()
         if new.point_id is not None:
             # ``cloud`` may hold ids that do not count now (unobserved): their earlier contribution goes as well
@@ -377,6 +389,20 @@ class PlantMap:
         self.plants = self._track(plants, stamp_ns, judged)
         return self.plants
 
+    def _age(self, stamp_ns: int) -> None:
+        """Halve the weight of every stored return position per ``position_half_life`` since the last update."""
+        half_life = self.config.position_half_life
+        if half_life <= 0 or self.newest_ns is None or stamp_ns <= self.newest_ns:
+            return
+        factor = 0.5 ** ((stamp_ns - self.newest_ns) / (half_life * _NS))
+        weight = self._age_weight * factor
+        faint = weight < _FAINTEST  # long unseen: held at the faintest weight with its own mean, never 0
+        faint_mean = self._xyz[faint] / self._age_weight[faint, None]
+        self._xyz *= factor
+        self._xyz[faint] = faint_mean * _FAINTEST
+        self._age_weight = np.where(faint, _FAINTEST, weight)
+        self._records.age_weight = self._records.age_weight * factor
+
     def _apply(self, new: _Contributions, old: _Contributions, stamp_ns: int) -> None:
         """Add ``new`` and subtract ``old`` contributions, voxel by voxel."""
         if new.keys.size == 0 and old.keys.size == 0:
@@ -386,13 +412,15 @@ class PlantMap:
         cls = np.concatenate([new.cls, old.cls])
         weight = np.concatenate([new.weight, old.weight]) * sign
         rgb = np.concatenate([new.rgb, old.rgb]) * sign[:, None]
-        xyz = np.concatenate([new.xyz, old.xyz]) * sign[:, None]
+        age_weight = np.concatenate([new.age_weight, old.age_weight]) * sign
+        xyz = np.concatenate([new.xyz, old.xyz]) * age_weight[:, None]
         n_obs = np.concatenate([new.n_obs, old.n_obs]) * sign
         unique, inverse = np.unique(keys, return_inverse=True)
         n = unique.size
         evidence = np.bincount(inverse * N_CLASSES + cls, weights=weight, minlength=n * N_CLASSES).reshape(n, N_CLASSES)
         rgb_sum = np.column_stack([np.bincount(inverse, weights=rgb[:, c], minlength=n) for c in range(3)])
         xyz_sum = np.column_stack([np.bincount(inverse, weights=xyz[:, c], minlength=n) for c in range(4)])
+        age_sum = np.bincount(inverse, weights=age_weight, minlength=n)
         count = np.rint(np.bincount(inverse, weights=sign, minlength=n)).astype(np.int64)
         obs = np.rint(np.bincount(inverse, weights=n_obs, minlength=n)).astype(np.int64)
         touched = np.bincount(inverse[: new.keys.size], minlength=n) > 0
@@ -403,6 +431,7 @@ class PlantMap:
         self._evidence[rows] += evidence[exists]
         self._rgb[rows] += rgb_sum[exists]
         self._xyz[rows] += xyz_sum[exists]
+        self._age_weight[rows] += age_sum[exists]
         self._count[rows] += count[exists]
         self._n_obs[rows] += obs[exists]
         self._last[rows[touched[exists]]] = stamp_ns
@@ -412,6 +441,7 @@ class PlantMap:
             self._evidence = np.concatenate([self._evidence, evidence[fresh]])
             self._rgb = np.concatenate([self._rgb, rgb_sum[fresh]])
             self._xyz = np.concatenate([self._xyz, xyz_sum[fresh]])
+            self._age_weight = np.concatenate([self._age_weight, age_sum[fresh]])
             self._count = np.concatenate([self._count, count[fresh]])
             self._n_obs = np.concatenate([self._n_obs, obs[fresh]])
             self._last = np.concatenate([self._last, np.full(int(fresh.sum()), stamp_ns, np.int64)])
@@ -420,7 +450,7 @@ class PlantMap:
 
     def _select(self, rows: np.ndarray) -> None:
         self._keys, self._evidence = self._keys[rows], self._evidence[rows]
-        self._rgb, self._xyz = self._rgb[rows], self._xyz[rows]
+        self._rgb, self._xyz, self._age_weight = self._rgb[rows], self._xyz[rows], self._age_weight[rows]
         self._count, self._n_obs, self._last = self._count[rows], self._n_obs[rows], self._last[rows]
 
     def _forget(self, stamp_ns: int, centre: np.ndarray | None) -> None:
@@ -466,7 +496,7 @@ class PlantMap:
         config = self.config
         label, _ = self._labels()
         crop = np.flatnonzero(label == CROP)
-        xy = self._xyz[crop, :2] / np.maximum(self._count[crop], 1)[:, None]
+        xy = self._xyz[crop, :2] / np.maximum(self._age_weight[crop], 1e-300)[:, None]
         xy = xy[np.isfinite(xy).all(axis=1) & (((xy - centre) ** 2).sum(axis=1) <= config.row_radius**2)]
         if xy.shape[0] < config.row_min_voxels:
             return None
@@ -498,12 +528,13 @@ class PlantMap:
         crop_ev = np.bincount(comp, weights=self._evidence[plant, CROP], minlength=n_comp)
         weed_ev = np.bincount(comp, weights=self._evidence[plant, WEED], minlength=n_comp)
         is_crop = crop_ev >= weed_ev
-        returns = self._count[plant].astype(np.float64)  # > 0: empty voxels are forgotten before this
-        n_returns = np.maximum(np.bincount(comp, weights=returns, minlength=n_comp), 1e-300)
-        cx = np.bincount(comp, weights=self._xyz[plant, 0], minlength=n_comp) / n_returns
-        cy = np.bincount(comp, weights=self._xyz[plant, 1], minlength=n_comp) / n_returns
+        n_returns = np.bincount(comp, weights=self._count[plant], minlength=n_comp)
+        weight = self._age_weight[plant]  # > 0: empty voxels are forgotten before this
+        total = np.maximum(np.bincount(comp, weights=weight, minlength=n_comp), 1e-300)
+        cx = np.bincount(comp, weights=self._xyz[plant, 0], minlength=n_comp) / total
+        cy = np.bincount(comp, weights=self._xyz[plant, 1], minlength=n_comp) / total
         # a weed: the disc of its returns' second moment about their mean (E[r^2] = R^2 / 2 for a uniform disc)
-        moment = np.bincount(comp, weights=self._xyz[plant, 3], minlength=n_comp) / n_returns - cx**2 - cy**2
+        moment = np.bincount(comp, weights=self._xyz[plant, 3], minlength=n_comp) / total - cx**2 - cy**2
         radius = np.sqrt(2 * np.maximum(moment, 0.0))
         z_low = np.full(n_comp, np.inf)
         np.minimum.at(z_low, comp, cells[:, 2])
@@ -511,13 +542,13 @@ class PlantMap:
         np.maximum.at(z_high, comp, cells[:, 2])
         # ... and its stem the mean of the returns in its lower voxels (at most stem_height_fraction of its height up)
         low = cells[:, 2] <= z_low[comp] + config.stem_height_fraction * (z_high[comp] - z_low[comp])
-        n_low = np.bincount(comp, weights=np.where(low, returns, 0.0), minlength=n_comp)
+        n_low = np.bincount(comp, weights=np.where(low, weight, 0.0), minlength=n_comp)
         weeds = ~is_crop & (n_low > 0)
         for c, axis in ((cx, 0), (cy, 1)):
             low_sum = np.bincount(comp, weights=np.where(low, self._xyz[plant, axis], 0.0), minlength=n_comp)
             c[weeds] = low_sum[weeds] / n_low[weeds]
         # a crop plant: the smallest disc enclosing its crop voxels (their mean return positions) plus half a voxel
-        mean_xy = self._xyz[plant, :2] / np.maximum(returns, 1.0)[:, None]
+        mean_xy = self._xyz[plant, :2] / weight[:, None]
         crops = np.flatnonzero(is_crop & ok)
         discs = _enclosing_discs(mean_xy, comp, label[plant] == CROP, crops, n_comp)
         cx[crops], cy[crops], radius[crops] = discs[crops, 0], discs[crops, 1], discs[crops, 2] + vs / 2
@@ -529,8 +560,8 @@ class PlantMap:
         out["radius"] = radius[ok]
         out["height"] = (z_high[ok] - z_low[ok] + 1) * vs
         out["label"] = np.where(is_crop[ok], CROP, WEED)
-        total = np.maximum(crop_ev[ok] + weed_ev[ok], 1e-300)
-        out["confidence"] = np.where(is_crop[ok], crop_ev[ok], weed_ev[ok]) / total
+        evidence = np.maximum(crop_ev[ok] + weed_ev[ok], 1e-300)
+        out["confidence"] = np.where(is_crop[ok], crop_ev[ok], weed_ev[ok]) / evidence
         out["n_points"] = np.clip(np.rint(n_returns[ok]), 0, np.iinfo(np.uint32).max)
         out["last_seen"] = last[ok]
         return out
