@@ -179,6 +179,45 @@ def test_map_drives_feeds_the_oracle_map_the_truth_and_the_node_map_the_classifi
         map_drives(tmp_path, None, sources=("ground",))
 
 
+def test_the_instance_oracle_keeps_touching_plants_apart(monkeypatch, tmp_path):
+    """Two weeds growing into each other and a weed against a crop plant: the oracle (true labels, one map) has
+    one weed plant for the two and none for the weed the crop plant swallowed; the instance oracle (one map per
+    true plant) has the three weeds, each at its own centre, the one against the crop protected (no target)."""
+    import weedseg_ros.tools.runner as runner
+    from weedseg_ros.errors import BagError
+    from weedseg_ros.tools.plants import InstanceMaps, map_drives
+
+    crop, against = disc(0.0, 0.0, 0.06), disc(0.085, 0.0, 0.02)
+    left, right = disc(0.40, 0.0, 0.03), disc(0.46, 0.0, 0.03)
+    parts = [(crop, CROP, 1), (against, WEED, 2), (left, WEED, 3), (right, WEED, 4)]
+    pts = np.vstack([p for p, _, _ in parts])
+    gt = np.concatenate([np.full(len(p), label) for p, label, _ in parts]).astype(np.uint8)
+    instance = np.concatenate([np.full(len(p), i) for p, _, i in parts]).astype(np.uint16)
+    classified = cloud(pts, CROP, 0.9, gt_label=gt, gt_instance=instance,
+                       point_id=np.arange(len(pts), dtype=np.uint32))
+
+    def fake_run(bag_dir, *, graph, max_frames=None):
+        for k in range(3):
+            stamp = T0 + k * S
+            yield runner.FrameResult(stamp, None, None, classified, (0.0, 0.0, 0.0), graph._map(classified, stamp))
+
+    monkeypatch.setattr(runner, "run_recording", fake_run)
+    (tmp_path / "calibration.yaml").write_text("{}\n")
+    drives = map_drives(tmp_path, None, sources=("truth", "instances"), plant_mapper={"confirm_updates": 1})
+    oracle, _ = drives["truth"].last_states()
+    assert sorted(oracle["label"].tolist()) == [CROP, WEED]  # the pair merged, the weed against the crop swallowed
+    each, _ = drives["instances"].last_states()
+    weeds = each[each["label"] == WEED]
+    assert weeds.size == 3 and (each["label"] == CROP).sum() == 1
+    assert np.unique(each["id"]).size == 4
+    for (p, _, i), treatable in ((parts[1], 0), (parts[2], 1), (parts[3], 1)):
+        w = weeds[np.argmin(np.hypot(weeds["x"] - p[:, 0].mean(), weeds["y"] - p[:, 1].mean()))]
+        assert np.hypot(w["x"] - p[:, 0].mean(), w["y"] - p[:, 1].mean()) <= 1e-6 and w["treatable"] == treatable
+    assert drives["instances"].voxels.size >= drives["truth"].voxels.size  # a voxel shared by two plants is in both maps
+    with pytest.raises(BagError, match="gt_instance"):
+        InstanceMaps(PlantMapConfig()).update(cloud(pts, CROP), T0)
+
+
 def test_a_weed_is_seen_by_its_returns_each_counted_once():
     """A weed of 4 returns that sit in 10 consecutive clouds has 4 returns, not 40: below min_points it is not
     a weed the map must find; a cloud without point_id counts its rows."""
@@ -211,7 +250,8 @@ def test_evaluate_oracle_labels_scores_both_label_sources_of_one_run(monkeypatch
 
     truth = SimulatedTruth(truth_table([(1, CROP, 0.0, 0.0, 0.06), (2, WEED, 0.4, 0.0, 0.02)]), np.array([T0, T0 + S]),
                            np.zeros((2, 3)), np.zeros((2, 3)))
-    frames = {"classifier": plants([(7, CROP, 0.4, 0.0, 0.02, 0)]), "truth": plants([(7, WEED, 0.4, 0.0, 0.02, 1)])}
+    frames = {"classifier": plants([(7, CROP, 0.4, 0.0, 0.02, 0)]), "truth": plants([(7, WEED, 0.4, 0.0, 0.02, 1)]),
+              "instances": plants([(7, WEED, 0.4, 0.0, 0.02, 1)])}
     calls = []
 
     def fake_drives(bag, model, *, sources, **kwargs):
@@ -224,12 +264,14 @@ def test_evaluate_oracle_labels_scores_both_label_sources_of_one_run(monkeypatch
     evaluate.add_arguments(parser)
     args = parser.parse_args(["--bag", "drive", "--model", "m.npz", "--report", str(tmp_path), "--plants", "--oracle-labels"])
     results = evaluate.write_plant_report(args, None, tmp_path)
-    assert calls == [("classifier", "truth")]
+    assert calls == [("classifier", "truth", "instances")]
     assert results["drive"]["classifier"]["treatable_weeds_found"] == 0
     assert results["drive"]["truth"]["treatable_weeds_found"] == 1
     assert json.loads((tmp_path / "plant_metrics.json").read_text())["drive"]["truth"]["targets"] == 1
     report = (tmp_path / "plants.md").read_text()
     assert "## drive: classifier's labels" in report and "## drive: ground-truth labels (oracle)" in report
     assert (tmp_path / "plants_drive.png").is_file() and (tmp_path / "plants_drive_truth.png").is_file()
+    assert "## drive: ground-truth labels and plants (instance oracle)" in report
+    assert (tmp_path / "plants_drive_instances.png").is_file()
     args = parser.parse_args(["--bag", "drive", "--model", "m.npz", "--report", str(tmp_path), "--plants"])
     assert set(evaluate.write_plant_report(args, None, tmp_path)["drive"]) == {"classifier"}

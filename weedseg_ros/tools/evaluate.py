@@ -334,8 +334,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also score the plant mapper's plants and weed targets against a simulated recording's "
                              "plants (runs the graph over every --bag; tools/plants.py)")
     parser.add_argument("--oracle-labels", action="store_true",
-                        help="with --plants: score a second plant map fed the ground-truth labels (gt_label) in place "
-                             "of the classifier's, the bound of the map's geometry (same run)")
+                        help="with --plants: also score a plant map fed the ground-truth labels (gt_label) in place "
+                             "of the classifier's, the bound of the map's geometry, and one map per true plant fed its "
+                             "own returns, the bound of measuring plants from their returns (same run)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -364,12 +365,14 @@ def run(args: argparse.Namespace) -> int:
 
 def write_plant_report(args: argparse.Namespace, model: Any, out_dir: Path) -> dict[str, Any]:
     """Plant-level scores of every ``--bag`` (``plants.md``, ``plant_metrics.json``: bag -> label source ->
-    figures; a top view with targets), of the classifier's labels and, with ``--oracle-labels``, the truth's."""
+    figures; a top view with targets), of the classifier's labels and, with ``--oracle-labels``, the truth's and
+    the truth's plant by plant (``tools.plants.InstanceMaps``)."""
     from weedseg_ros.tools.export_map import plot_map
     from weedseg_ros.tools.plants import map_drives, score_plants, simulated_truth
 
-    sources = ("classifier", "truth") if args.oracle_labels else ("classifier",)
-    titles = {"classifier": "classifier's labels", "truth": "ground-truth labels (oracle)"}
+    sources = ("classifier", "truth", "instances") if args.oracle_labels else ("classifier",)
+    titles = {"classifier": "classifier's labels", "truth": "ground-truth labels (oracle)",
+              "instances": "ground-truth labels and plants (instance oracle)"}
     results: dict[str, Any] = {}
     lines = ["# Plant-level evaluation", ""]
     for bag in args.bag:

@@ -24,6 +24,11 @@ The *oracle* plant map (``sources`` with ``"truth"``) is fed the same classified
 ``gt_label`` in place of the classifier's label (confidence 1; the same observed returns, ``n_obs`` and
 ``point_id``): its figures are what the map's geometry (voxels, clustering, centre, radius, confirmation,
 protection rule) allows with a perfect classifier, the bound the classifier's figures are judged against.
+The *instance oracle* (``"instances"``, :class:`InstanceMaps`) goes one step further: one plant map per true
+plant, fed only that plant's returns (true label, confidence 1), the union of their plants judged by the same
+protection rule -- perfect labels *and* perfect segmentation (no plant merges with a neighbour).  What it still
+misses is lost in measuring a plant from its returns (few returns, the sides the sensors never see); what the
+oracle misses beyond it is lost in clustering (touching plants merged, a weed swallowed by a crop plant).
 """
 
 from __future__ import annotations
@@ -36,15 +41,17 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.labels import CROP, WEED
-from weedseg_ros.core.plant_map import PLANT_DTYPE, VOXEL_DTYPE
+from weedseg_ros.core.plant_map import PLANT_DTYPE, VOXEL_DTYPE, PlantMap, treatable_weeds
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.graph import absolute
 
 __all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "map_drives", "simulated_truth", "score_plants",
-           "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "InstanceReturns"]
+           "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "InstanceReturns",
+           "InstanceMaps"]
 
-#: what a plant map can be fed: the classifier's labels (the node's map) or the simulator's (the oracle)
-LABEL_SOURCES = ("classifier", "truth")
+#: what a plant map can be fed: the classifier's labels (the node's map), the simulator's (the oracle), or the
+#: simulator's labels plant by plant (the instance oracle, :class:`InstanceMaps`)
+LABEL_SOURCES = ("classifier", "truth", "instances")
 
 #: plant_mapper parameters that keep the whole drive in the map (export): nothing is forgotten.
 WHOLE_DRIVE = {"window_radius": 1000.0, "forget_after": 86400.0, "max_voxels": 50_000_000}
@@ -85,7 +92,6 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
                sources: Sequence[str] = ("classifier",)) -> dict[str, MappedDrive]:
     """One run of the graph over ``bag_dir`` feeding a plant map per label source (``LABEL_SOURCES``; the
     ``"classifier"`` map is the node's own, every map has the plant mapper's configuration): the drive of each."""
-    from weedseg_ros.core.plant_map import PlantMap, PlantMapConfig  # noqa: F401 - the config the overrides are for
     from weedseg_ros.core.stages.reports import drop_reason
     from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, param_files_for, run_recording
 
@@ -96,6 +102,7 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
     overrides = {"plant_mapper": dict(plant_mapper)} if plant_mapper else None
     graph = OfflineGraph(GraphParameters.from_files(files, overrides, namespace=namespace), model=model)
     oracle = PlantMap(graph.plant_map.config) if "truth" in sources else None
+    instance_maps = InstanceMaps(graph.plant_map.config) if "instances" in sources else None
     stamps, returns = [], InstanceReturns()
     plants: dict[str, list[np.ndarray]] = {source: [] for source in LABEL_SOURCES}
     oracle_drops: dict[str, int] = {}
@@ -103,19 +110,67 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
         stamps.append(result.stamp_ns)
         plants["classifier"].append(result.plants if result.plants is not None else np.zeros(0, PLANT_DTYPE))
         returns.add(result.classified)
-        if oracle is not None:  # the node's map sees the classifier's cloud; the oracle's the truth in it
+        if oracle is not None or instance_maps is not None:  # the node's map sees the classifier's cloud
             oracle_cloud = truth_labelled(result.classified)
+        if oracle is not None:  # the oracle's the truth in it
             try:
                 oracle.update(oracle_cloud, result.stamp_ns)
             except WeedsegError as err:  # refused as the node's map would refuse it
                 oracle_drops[drop_reason(err)] = oracle_drops.get(drop_reason(err), 0) + 1
             plants["truth"].append(oracle.plants)
+        if instance_maps is not None:
+            instance_maps.update(oracle_cloud, result.stamp_ns)
+            plants["instances"].append(instance_maps.plants())
     if not stamps:
         raise BagError(f"the graph classified no frame of {bag_dir}")
-    maps = {"classifier": (graph.plant_map, dict(graph.drops)), "truth": (oracle, oracle_drops)}
+    maps = {"classifier": (graph.plant_map, dict(graph.drops)), "truth": (oracle, oracle_drops),
+            "instances": (instance_maps, instance_maps.drops if instance_maps is not None else {})}
     counts = returns.counts()
     return {source: MappedDrive(stamps, plants[source], maps[source][0].voxels(), counts,
                                 graph.plant_map.config.crop_protection_radius, maps[source][1]) for source in sources}
+
+
+class InstanceMaps:
+    """One :class:`PlantMap` (``config``) per true plant: :meth:`update` feeds each CROP / WEED ``gt_instance``
+    of a truth-labelled cloud (:func:`truth_labelled`) its own returns only; :meth:`plants` is the union of the
+    maps' plants (ids ``gt_instance * 65536 + the map's id``), judged by the crop-protection rule as one map's
+    plants are; :meth:`voxels` the union of their voxels.  Refused clouds count in ``drops`` by reason."""
+
+    def __init__(self, config: Any) -> None:
+        self.config = config
+        self.maps: dict[int, Any] = {}
+        self.drops: dict[str, int] = {}
+
+    def update(self, cloud: np.ndarray, stamp_ns: int) -> None:
+        from weedseg_ros.core.stages.reports import drop_reason
+
+        flat = cloud.reshape(-1)
+        if "gt_instance" not in (flat.dtype.names or ()):
+            raise BagError(f"the instance oracle needs a classified cloud with gt_instance; fields {list(flat.dtype.names or ())}")
+        instance = np.asarray(flat["gt_instance"]).astype(np.int64)
+        plant = np.isin(np.asarray(flat["label"]), (CROP, WEED))
+        order = np.argsort(instance[plant], kind="stable")
+        rows = np.flatnonzero(plant)[order]
+        ids, starts = np.unique(instance[rows], return_index=True)
+        for gid, part in zip(ids.tolist(), np.split(rows, starts[1:])):
+            plant_map = self.maps.setdefault(int(gid), PlantMap(self.config))
+            try:
+                plant_map.update(flat[part], stamp_ns)
+            except WeedsegError as err:
+                self.drops[drop_reason(err)] = self.drops.get(drop_reason(err), 0) + 1
+
+    def plants(self) -> np.ndarray:
+        parts = []
+        for gid, plant_map in self.maps.items():
+            own = plant_map.plants.copy()
+            own["id"] = gid * 65536 + own["id"].astype(np.int64)
+            parts.append(own)
+        union = np.concatenate(parts) if parts else np.zeros(0, PLANT_DTYPE)
+        return treatable_weeds(union, self.config.crop_protection_radius, self.config.min_target_confidence)
+
+    def voxels(self) -> np.ndarray:
+        parts = [plant_map.voxels() for plant_map in self.maps.values()]
+        return np.concatenate(parts) if parts else np.zeros(0, VOXEL_DTYPE)
 
 
 def truth_labelled(classified: np.ndarray) -> np.ndarray:
