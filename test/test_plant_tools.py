@@ -145,10 +145,23 @@ def test_truth_labelled_puts_the_ground_truth_in_place_of_the_classifiers_labels
         truth_labelled(cloud(pts, CROP))
 
 
+def replay_one_cloud(monkeypatch, bag_dir, classified, n_frames):
+    """The offline runner, patched to yield ``classified`` as every one of ``n_frames`` frames (1 s apart) of the
+    recording ``bag_dir`` (an empty calibration), mapped by the graph's plant mapper."""
+    import weedseg_ros.tools.runner as runner
+
+    def fake_run(bag_dir, *, graph, max_frames=None):
+        for k in range(n_frames):
+            stamp = T0 + k * S
+            yield runner.FrameResult(stamp, None, None, classified, (0.0, 0.0, 0.0), graph._map(classified, stamp))
+
+    monkeypatch.setattr(runner, "run_recording", fake_run)
+    (bag_dir / "calibration.yaml").write_text("{}\n")
+
+
 def test_map_drives_feeds_the_oracle_map_the_truth_and_the_node_map_the_classifier(monkeypatch, tmp_path):
     """One run, two plant maps with the node's configuration: the classifier calls a weed crop (no target),
     the oracle map sees it as the weed it is (a target); both share the frames and the observed instances."""
-    import weedseg_ros.tools.runner as runner
     from weedseg_ros.errors import ConfigError
     from weedseg_ros.tools.plants import map_drives, map_recording
 
@@ -157,13 +170,7 @@ def test_map_drives_feeds_the_oracle_map_the_truth_and_the_node_map_the_classifi
     gt = np.r_[np.full(len(crop), CROP), np.full(len(weed), WEED)].astype(np.uint8)
     classified = cloud(pts, CROP, 0.9, gt_label=gt, gt_instance=np.r_[np.full(len(crop), 1), np.full(len(weed), 2)].astype(np.uint16))
 
-    def fake_run(bag_dir, *, graph, max_frames=None):
-        for k in range(5):
-            stamp = T0 + k * S
-            yield runner.FrameResult(stamp, None, None, classified, (0.0, 0.0, 0.0), graph._map(classified, stamp))
-
-    monkeypatch.setattr(runner, "run_recording", fake_run)
-    (tmp_path / "calibration.yaml").write_text("{}\n")
+    replay_one_cloud(monkeypatch, tmp_path, classified, 5)
     drives = map_drives(tmp_path, None, sources=("classifier", "truth"), plant_mapper={"confirm_updates": 2})
     for source, labels in (("classifier", [CROP, CROP]), ("truth", [CROP, WEED])):
         drive = drives[source]
@@ -183,7 +190,6 @@ def test_the_instance_oracle_keeps_touching_plants_apart(monkeypatch, tmp_path):
     """Two weeds growing into each other and a weed against a crop plant: the oracle (true labels, one map) has
     one weed plant for the two and none for the weed the crop plant swallowed; the instance oracle (one map per
     true plant) has the three weeds, each at its own centre, the one against the crop protected (no target)."""
-    import weedseg_ros.tools.runner as runner
     from weedseg_ros.errors import BagError
     from weedseg_ros.tools.plants import InstanceMaps, map_drives
 
@@ -196,13 +202,7 @@ def test_the_instance_oracle_keeps_touching_plants_apart(monkeypatch, tmp_path):
     classified = cloud(pts, CROP, 0.9, gt_label=gt, gt_instance=instance,
                        point_id=np.arange(len(pts), dtype=np.uint32))
 
-    def fake_run(bag_dir, *, graph, max_frames=None):
-        for k in range(3):
-            stamp = T0 + k * S
-            yield runner.FrameResult(stamp, None, None, classified, (0.0, 0.0, 0.0), graph._map(classified, stamp))
-
-    monkeypatch.setattr(runner, "run_recording", fake_run)
-    (tmp_path / "calibration.yaml").write_text("{}\n")
+    replay_one_cloud(monkeypatch, tmp_path, classified, 3)
     drives = map_drives(tmp_path, None, sources=("truth", "instances"), plant_mapper={"confirm_updates": 1})
     oracle, _ = drives["truth"].last_states()
     assert sorted(oracle["label"].tolist()) == [CROP, WEED]  # the pair merged, the weed against the crop swallowed
