@@ -299,6 +299,41 @@ def test_class_weight_spec_and_a_heavier_crop_weight_spares_the_crop():
     assert crop_as_weed["soil=1,crop=5,weed=1"] < 0.5 * crop_as_weed["balanced"]
 
 
+def test_unknown_is_trained_only_when_asked_and_then_called_so():
+    """Debris (UNKNOWN, e.g. withered foliage) with features of its own between crop and weed: by default it is never
+    trained on and the model calls it crop or weed; trained (classes with UNKNOWN) the model calls it UNKNOWN and
+    keeps the other classes; the SVM, GMM and K-means all take the classes; bad class lists are refused."""
+    from weedseg_ros.tools.training import parse_classes
+
+    rng = np.random.default_rng(8)
+    X, y = _blobs(rng, 1500, spread=0.3)
+    debris = rng.normal([1.5, 1.5, 2.0, 0.0], 0.3, (300, 4)).astype(np.float32)
+    debris[:, 3] = debris[:, 3] * 50 + 100
+    X_all, y_all = np.vstack([X, debris]), np.r_[y, np.full(300, UNKNOWN, np.uint8)]
+    X_test, y_test = _blobs(rng, 600, spread=0.3)
+    debris_test = debris + rng.normal(0, 0.05, debris.shape).astype(np.float32)
+    grid = {"C": (10.0,), "gamma_factor": (1.0,)}
+    default = train_svm(X_all, y_all, grid, cv=0)
+    assert UNKNOWN not in default.classifier.classes.tolist()
+    assert set(default.classifier.predict(debris_test)[0].tolist()) <= {SOIL, CROP, WEED}
+    classes = parse_classes("soil,crop,weed,unknown")
+    assert classes == (SOIL, CROP, WEED, UNKNOWN)
+    with_debris = train_svm(X_all, y_all, grid, cv=0, classes=classes)
+    assert with_debris.classifier.classes.tolist() == [SOIL, CROP, WEED, UNKNOWN]
+    assert np.mean(with_debris.classifier.predict(debris_test)[0] == UNKNOWN) > 0.9
+    assert np.mean(with_debris.classifier.predict(X_test)[0] == y_test) > 0.95
+    for trainer, mapped in ((train_gmm, "component_classes"), (train_kmeans, "centre_classes")):
+        assert "unknown" in trainer(X_all, y_all, 8, random_state=0, classes=classes).summary[mapped]
+        assert "unknown" not in trainer(X_all, y_all, 8, random_state=0).summary[mapped]
+    model = train_model(_table(rng), _table(rng).gt_label, "svm", grid=grid, cv=0, classes=(SOIL, CROP, WEED))
+    assert model.classifier.classes.tolist() == [SOIL, CROP, WEED]
+    for bad in ("soil", "soil,tree", "soil,crop,no_label"):
+        with pytest.raises(ConfigError):
+            parse_classes(bad)
+    with pytest.raises(ConfigError):
+        train_svm(X_all, y_all, grid, cv=0, classes=(SOIL, NO_LABEL))
+
+
 def test_grid_search_folds_keep_a_points_copies_together_so_the_cv_score_is_not_memorisation():
     """Each physical point is in 10 consecutive frames (as in the integrated clouds) with a lasting offset of its
     own and a weak class signal.  Row-wise folds validate on copies of training rows; blocks along the track do

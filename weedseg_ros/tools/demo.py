@@ -58,7 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # crop weighted 5x so that calling crop weed is costly (paper 000: the manipulator must spare the crop).
     parser.add_argument("--grid", default="C=1;gamma_factor=0.3",
                         help='SVM grid (gamma = factor / n_features), e.g. "C=1,10,100;gamma_factor=0.3,1,3"')
-    parser.add_argument("--class-weight", default="soil=1,crop=5,weed=1", help='"balanced" or per-class weights')
+    parser.add_argument("--class-weight", default="soil=1,crop=5,weed=1,unknown=1", help='"balanced" or per-class weights')
+    parser.add_argument("--classes", default="soil,crop,weed,unknown",
+                        help="the classes the SVM is trained on (the simulator's unknown: withered foliage)")
     parser.add_argument("--cv", type=int, default=3)
     parser.add_argument("--no-feature-groups", action="store_true", help="skip the feature-group comparison")
     parser.add_argument("--reuse", action="store_true", help="reuse recordings and model already in --out")
@@ -510,7 +512,8 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
     lines += ["## Model", "",
               f"- SVM (RBF, one-vs-one), {facts['n_features']} features; grid {facts['grid']} "
               f"({facts['cv']}-fold CV when it has several points); C, gamma {facts['best_params']}; "
-              f"class weights {facts['class_weight']}; labels smoothed over plant objects (smoothing.*)",
+              f"classes {facts.get('classes', 'soil,crop,weed')}; class weights {facts['class_weight']}; labels smoothed "
+              "over plant objects (smoothing.*)",
               f"- training points {facts['n_train']}, support-vector fraction {_fmt(facts['sv_fraction'])} "
               "(paper 000's estimate of the expected error)", ""]
     lines += paper_000_section(facts)
@@ -528,7 +531,7 @@ def run(args: argparse.Namespace) -> int:
     from weedseg_ros.core.model_file import load_model, save_model
     from weedseg_ros.tools.evaluate import plot_confusion_matrix, plot_top_view
     from weedseg_ros.tools.runner import GraphParameters, load_feature_table, recording_param_files
-    from weedseg_ros.tools.training import parse_class_weight, parse_grid, resolve_labels, train_model
+    from weedseg_ros.tools.training import parse_class_weight, parse_classes, parse_grid, resolve_labels, train_model
 
     started = time.monotonic()
     out = Path(args.out).resolve()
@@ -549,7 +552,7 @@ def run(args: argparse.Namespace) -> int:
         labels = resolve_labels(train_table, "gt")
         model = train_model(train_table, labels, "svm", grid=grid, cv=args.cv, random_state=args.random_state,
                             max_points=args.max_points, feature_config=feature_config,
-                            class_weight=parse_class_weight(args.class_weight))
+                            class_weight=parse_class_weight(args.class_weight), classes=parse_classes(args.classes))
         save_model(model_path, model)
     test_table = load_feature_table([bags["test"]], feature_config, colour_reference=model.colour_reference,
                                     random_state=args.random_state, frame_stride=3, max_points_per_frame=1500)
@@ -599,7 +602,7 @@ def run(args: argparse.Namespace) -> int:
         "frame_ids": collector.frame_ids, "latency": latencies(collector, graph["published"]),
         "node_diagnostics": node_timings(collector), "n_features": len(model.feature_names),
         "grid": args.grid, "cv": args.cv, "best_params": summary.get("best_params"),
-        "class_weight": args.class_weight,
+        "class_weight": args.class_weight, "classes": args.classes,
         "n_train": summary.get("n_train"), "sv_fraction": summary.get("support_vector_fraction"),
         "feature_groups": feature_groups, "plots": plots, "wall_s": time.monotonic() - started, "plants": plants,
     }

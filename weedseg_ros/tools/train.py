@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel grid-search fits (-1 = all cores)")
     parser.add_argument("--class-weight", default="balanced", metavar="SPEC",
                         help='SVM class weights: "balanced" or e.g. "soil=1,crop=5,weed=1" (costlier crop errors)')
+    parser.add_argument("--classes", default="soil,crop,weed", metavar="NAMES",
+                        help='the classes to train: "soil,crop,weed" (default) or "soil,crop,weed,unknown" when the '
+                             "labels mark withered foliage, straw or debris as unknown: the model then calls it so "
+                             "instead of the nearest plant class")
     parser.add_argument("--window-mm", type=float, default=None, metavar="MM",
                         help="texture windows of MM on the ground instead of 15 px: the pixel size from --camera-height "
                              "and the focal length (--focal-length, else the first --bag's CameraInfo)")
@@ -110,7 +114,7 @@ def load_table(args: argparse.Namespace, config: FeatureConfig | None, colour_re
 def run(args: argparse.Namespace) -> int:
     """Train and save; prints a one-screen summary.  Returns 0 on success."""
     from weedseg_ros.core.model_file import save_model
-    from weedseg_ros.tools.training import parse_class_weight, parse_grid, resolve_labels, train_model
+    from weedseg_ros.tools.training import parse_class_weight, parse_classes, parse_grid, resolve_labels, train_model
 
     config = _feature_config(args.features)
     window = ground_window(args)
@@ -130,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     model = train_model(
         table, labels, args.model, grid=grid, cv=args.cv, random_state=args.random_state,
         max_points=args.max_points, label_source=args.labels, feature_config=feature_config, n_jobs=args.jobs,
-        class_weight=parse_class_weight(args.class_weight), cv_block=args.cv_block,
+        class_weight=parse_class_weight(args.class_weight), cv_block=args.cv_block, classes=parse_classes(args.classes),
     )
     if window is not None:
         model.metadata["training"]["texture_window"] = {"window_px": window[0], "from": window[1]}

@@ -12,8 +12,10 @@ testable on synthetic tables and independent of how the table was made (the offl
   centre mapped to the majority label of the training points it takes (responsibility-weighted for the GMM).
 * :func:`fit_auto_labels` -- paper 001's labels: GMM + mini-batch K-means on (TGI, VARI), combined by
   ``core.autolabel``.
-Rows whose label is not SOIL / CROP / WEED (UNKNOWN, NO_LABEL) or whose features hold a NaN are never trained
-on.  Training points are subsampled per class (stratified) to ``max_points``.
+Rows whose label is not one of the trained ``classes`` (SOIL / CROP / WEED by default; ``TRAINED_ALSO`` adds
+UNKNOWN -- withered foliage, straw, debris -- for annotations that mark it as a class of its own) or whose features
+hold a NaN are never trained on; NO_LABEL never is.  Training points are subsampled per class (stratified) to
+``max_points``.
 """
 
 from __future__ import annotations
@@ -37,15 +39,18 @@ from weedseg_ros.core.features import (
     feature_config_to_dict,
     feature_group,
 )
-from weedseg_ros.core.labels import CLASS_CODES, CLASS_NAMES, CROP, NO_LABEL, SOIL, WEED
+from weedseg_ros.core.labels import CLASS_CODES, CLASS_NAMES, CROP, NO_LABEL, SOIL, UNKNOWN, WEED
 from weedseg_ros.core.model_file import TrainedModel, library_versions
 from weedseg_ros.errors import ConfigError, TrainingDataError
 
 __all__ = [
     "FeatureTable",
     "TRAINABLE_CLASSES",
+    "TRAINED_ALSO",
+    "parse_classes",
     "DEFAULT_GRID",
     "trainable_mask",
+    "check_classes",
     "stratified_subsample",
     "parse_grid",
     "train_svm",
@@ -60,6 +65,8 @@ __all__ = [
 ]
 
 TRAINABLE_CLASSES = (SOIL, CROP, WEED)
+#: classes a model may also be trained on when asked (``classes=``): UNKNOWN, the "not a plant" class of debris
+TRAINED_ALSO = (UNKNOWN,)
 # C values, and gamma as multiples of 1/n_features (the 'scale' value for standardised features).
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {"C": (1.0, 10.0, 100.0), "gamma_factor": (0.3, 1.0, 3.0)}
 # How far the edge-aware grid may grow: C, and gamma as multiples of 1/n_features (large C makes fits slow).
@@ -222,13 +229,32 @@ class TrainingResult:
 # --------------------------------------------------------------------------------------------- data prep
 
 
-def trainable_mask(X: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Rows usable for training: label SOIL / CROP / WEED and every feature finite."""
+def trainable_mask(X: np.ndarray, y: np.ndarray, classes: Sequence[int] = TRAINABLE_CLASSES) -> np.ndarray:
+    """Rows usable for training: label one of ``classes`` (:func:`check_classes`) and every feature finite."""
     X = np.asarray(X)
     y = np.asarray(y)
     if X.ndim != 2 or y.shape != (X.shape[0],):
         raise TrainingDataError(f"X {X.shape} and labels {y.shape} do not match")
-    return np.isin(y, TRAINABLE_CLASSES) & np.all(np.isfinite(X), axis=1)
+    return np.isin(y, check_classes(classes)) & np.all(np.isfinite(X), axis=1)
+
+
+def check_classes(classes: Sequence[int]) -> tuple[int, ...]:
+    """``classes`` as a sorted tuple of codes: SOIL / CROP / WEED and optionally ``TRAINED_ALSO``, at least two
+    (ConfigError otherwise)."""
+    codes = tuple(sorted({int(c) for c in classes}))
+    allowed = TRAINABLE_CLASSES + TRAINED_ALSO
+    if len(codes) < 2 or any(c not in allowed for c in codes):
+        raise ConfigError(f"trained classes {list(classes)}: at least two of {[CLASS_NAMES[c] for c in allowed]}")
+    return codes
+
+
+def parse_classes(text: str) -> tuple[int, ...]:
+    """``"soil,crop,weed,unknown"`` -> class codes (:func:`check_classes`; ConfigError for an unknown name)."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in CLASS_CODES]
+    if unknown:
+        raise ConfigError(f"classes {unknown}: not one of {sorted(CLASS_CODES)}")
+    return check_classes([CLASS_CODES[name] for name in names])
 
 
 def stratified_subsample(y: np.ndarray, max_points: int | None, random_state: int = 0) -> np.ndarray:
@@ -248,13 +274,15 @@ def stratified_subsample(y: np.ndarray, max_points: int | None, random_state: in
 
 
 def _training_data(
-    X: np.ndarray, y: np.ndarray, max_points: int | None, random_state: int, groups: np.ndarray | None = None
+    X: np.ndarray, y: np.ndarray, max_points: int | None, random_state: int, groups: np.ndarray | None = None,
+    classes: Sequence[int] = TRAINABLE_CLASSES,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, Any]]:
-    """(X, y, groups, info) of the trainable rows, subsampled per class to ``max_points``."""
-    mask = trainable_mask(X, y)
+    """(X, y, groups, info) of the trainable rows (labels in ``classes``), subsampled per class to ``max_points``."""
+    mask = trainable_mask(X, y, classes)
     X_ok, y_ok = np.asarray(X, np.float64)[mask], np.asarray(y)[mask].astype(np.uint8)
     if X_ok.shape[0] == 0:
-        raise TrainingDataError("no trainable rows (labels SOIL/CROP/WEED with finite features)")
+        names = "/".join(CLASS_NAMES[c].upper() for c in check_classes(classes))
+        raise TrainingDataError(f"no trainable rows (labels {names} with finite features)")
     rows = stratified_subsample(y_ok, max_points, random_state)
     X_ok, y_ok = X_ok[rows], y_ok[rows]
     if groups is not None:
@@ -305,7 +333,7 @@ CV_GROUPINGS = ("track", "image")
 
 
 def cv_groups(table: FeatureTable, labels: np.ndarray, folds: int, block: float,
-              by: str = "track") -> tuple[np.ndarray | None, str]:
+              by: str = "track", classes: Sequence[int] = TRAINABLE_CLASSES) -> tuple[np.ndarray | None, str]:
     """Groups for the SVM's cross-validation and how they were made.
 
     ``by="track"`` (clouds): ``track`` blocks (see :func:`track_blocks`) when every class lies in at least
@@ -314,7 +342,7 @@ def cv_groups(table: FeatureTable, labels: np.ndarray, folds: int, block: float,
     rows and the CV score is optimistic)."""
     if by not in CV_GROUPINGS:
         raise ConfigError(f"cross-validation grouping {by!r} is not one of {CV_GROUPINGS}")
-    trainable = trainable_mask(table.X, labels)
+    trainable = trainable_mask(table.X, labels, classes)
     y = np.asarray(labels)[trainable]
     candidates = ((("image", np.asarray(table.frame)),) if by == "image" else
                   (("track", track_blocks(table.xyz, block)), ("frames", np.asarray(table.frame) // 20)))
@@ -429,8 +457,10 @@ def train_svm(
     class_weight: str | Mapping[int, float] = "balanced",
     groups: np.ndarray | None = None,
     grid_extensions: int = 0,
+    classes: Sequence[int] = TRAINABLE_CLASSES,
 ) -> TrainingResult:
-    """RBF SVM with grid search over C and gamma; ``cv < 2`` or a one-point grid fits the first setting.
+    """RBF SVM with grid search over C and gamma on the rows labelled one of ``classes``; ``cv < 2`` or a
+    one-point grid fits the first setting.
 
     Edge-aware grid: while the best point lies on an edge of an axis of two or more values, that axis grows by
     one value beyond the edge (the edge times the ratio of its last step, within ``GRID_C_BOUNDS`` and
@@ -450,7 +480,7 @@ def train_svm(
     from sklearn.svm import SVC
 
     started = time.perf_counter()
-    X_train, y_train, groups_train, info = _training_data(X, y, max_points, random_state, groups)
+    X_train, y_train, groups_train, info = _training_data(X, y, max_points, random_state, groups, classes)
     grid = dict(parse_grid(None) if grid is None else grid)
     n_features = X_train.shape[1]
     gammas = tuple(grid["gamma"]) if "gamma" in grid else tuple(f / n_features for f in grid["gamma_factor"])
@@ -559,13 +589,15 @@ class _Unsupervised:
 
     @classmethod
     def prepare(
-        cls, X: np.ndarray, y: np.ndarray, k: int | None, k_name: str, max_points: int | None, random_state: int
+        cls, X: np.ndarray, y: np.ndarray, k: int | None, k_name: str, max_points: int | None, random_state: int,
+        classes: Sequence[int] = TRAINABLE_CLASSES,
     ) -> "_Unsupervised":
-        """Training rows of ``X``/``y``, ``k`` (default: the number of classes, checked against the rows)."""
+        """Training rows of ``X``/``y`` (labels in ``classes``), ``k`` (default: the number of classes, checked
+        against the rows)."""
         from sklearn.preprocessing import StandardScaler
 
         started = time.perf_counter()
-        X_train, y_train, _, info = _training_data(X, y, max_points, random_state)
+        X_train, y_train, _, info = _training_data(X, y, max_points, random_state, classes=classes)
         classes, counts = np.unique(y_train, return_counts=True)
         k = int(k) if k is not None else classes.size
         if k < 1 or k > X_train.shape[0]:
@@ -597,13 +629,15 @@ def train_gmm(
     random_state: int = 0,
     *,
     max_points: int | None = 50000,
+    classes: Sequence[int] = TRAINABLE_CLASSES,
 ) -> TrainingResult:
-    """Gaussian mixture on standardised features, components mapped to the majority label (soft counts)."""
+    """Gaussian mixture on standardised features (rows labelled one of ``classes``), components mapped to the
+    majority label (soft counts)."""
     from sklearn.mixture import GaussianMixture
 
     if covariance_type not in ("full", "diag"):
         raise ConfigError(f"covariance_type={covariance_type!r} is not 'full' or 'diag'")
-    data = _Unsupervised.prepare(X, y, n_components, "n_components", max_points, random_state)
+    data = _Unsupervised.prepare(X, y, n_components, "n_components", max_points, random_state, classes)
     gmm = GaussianMixture(data.k, covariance_type=covariance_type, random_state=random_state,
                           reg_covar=1e-5).fit(data.Z)
     mapping = data.majority_classes(gmm.predict_proba(data.Z))
@@ -622,11 +656,13 @@ def train_kmeans(
     random_state: int = 0,
     *,
     max_points: int | None = 50000,
+    classes: Sequence[int] = TRAINABLE_CLASSES,
 ) -> TrainingResult:
-    """K-means on standardised features, centres mapped to the majority label of their points."""
+    """K-means on standardised features (rows labelled one of ``classes``), centres mapped to the majority label
+    of their points."""
     from sklearn.cluster import KMeans
 
-    data = _Unsupervised.prepare(X, y, n_clusters, "n_clusters", max_points, random_state)
+    data = _Unsupervised.prepare(X, y, n_clusters, "n_clusters", max_points, random_state, classes)
     km = KMeans(data.k, n_init=4, random_state=random_state).fit(data.Z)
     mapping = data.majority_classes(np.eye(data.k)[km.labels_])
     classifier = KMeansClassifier(km.cluster_centers_, mapping, data.scaler.mean_, data.scaler.scale_)
@@ -734,22 +770,24 @@ def train_model(
     cv_block: float = 1.0,
     cv_grouping: str = "track",
     grid_extensions: int = 2,
+    classes: Sequence[int] = TRAINABLE_CLASSES,
 ) -> TrainedModel:
-    """Train ``kind`` (svm | gmm | kmeans) on a table and bundle it with its feature list and reference.
+    """Train ``kind`` (svm | gmm | kmeans) on the table's rows labelled one of ``classes`` (:func:`check_classes`)
+    and bundle it with its feature list and reference.
 
     The SVM's grid search validates on blocks of ``cv_block`` metres along the track (see :func:`track_blocks`),
     or with ``cv_grouping="image"`` on whole frames (images).  The stored feature configuration's groups are
     those of the table's feature columns.
     """
     if kind == "svm":
-        groups, grouping = cv_groups(table, labels, max(int(cv), 2), cv_block, by=cv_grouping)
+        groups, grouping = cv_groups(table, labels, max(int(cv), 2), cv_block, by=cv_grouping, classes=classes)
         result = train_svm(table.X, labels, grid, cv, random_state, max_points=max_points, n_jobs=n_jobs,
-                           class_weight=class_weight, groups=groups, grid_extensions=grid_extensions)
+                           class_weight=class_weight, groups=groups, grid_extensions=grid_extensions, classes=classes)
         result.summary["cv_grouping"] = grouping
     elif kind == "gmm":
-        result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points)
+        result = train_gmm(table.X, labels, random_state=random_state, max_points=max_points, classes=classes)
     elif kind == "kmeans":
-        result = train_kmeans(table.X, labels, random_state=random_state, max_points=max_points)
+        result = train_kmeans(table.X, labels, random_state=random_state, max_points=max_points, classes=classes)
     else:
         raise ConfigError(f"model kind {kind!r} is not svm, gmm or kmeans")
     config = feature_config if feature_config is not None else table.feature_config
