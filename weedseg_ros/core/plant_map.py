@@ -19,27 +19,26 @@ Memory is bounded: voxels farther than ``window_radius`` (ground plane) from the
 not updated for ``forget_after`` seconds, are forgotten, and at most ``max_voxels`` (the most recently
 updated) are kept.
 
-**Plants.** The CROP and WEED voxels are clustered in the ground plane: columns (voxels of one x, y cell)
-whose centres are at most ``link_distance`` apart are linked, connected components with at least
-``min_plant_voxels`` voxels are plants (no height gate: the lidar sees plants from above, one surface per
-column).  Crop and weed voxels cluster together and the plant's class is the vote of its voxels' crop vs
-weed evidence (ties: crop), its confidence the winning share -- so weed-looking foliage on a crop plant
-makes it no weed target, and a weed touching a crop plant becomes part of that crop plant.  Every voxel keeps
-the sums of its returns' positions (and of ``x^2 + y^2``), so a plant is measured from its returns, not from
-the voxel grid; a return's position is weighted by its age, halving every ``position_half_life`` after it was
-last in a cloud: the newest views of a plant are the nearest and steepest (a far, shallow view sees its near
-side; on the simulated drives the first quarter of a plant's returns lies 2-4 cm nearer the sensor than the
-last), and the odometry has drifted least since them.  Per weed plant: ``x, y`` its stem, the mean position of the returns (each return once) in its
-voxels at most ``stem_height_fraction`` of its height above its lowest voxel -- a plant meets the ground at its
-stem, and a return that range noise pulls towards a forward-looking sensor along its tilted ray is also pulled
-up; ``radius`` the radius of the disc with the same second moment of all its returns about their mean
-(``sqrt(2 E[r^2])``, exact for a uniform disc: a few returns scattered off by range noise widen it little).  Per
-crop plant, whose disc is what crop protection keeps clear: ``x, y`` and ``radius`` the smallest circle
-enclosing its CROP voxels (their returns' mean positions) plus half a voxel -- all of what was seen of the crop,
-sparse leaf tips included, however unevenly its faces were sampled, but not a weed touching it (that weed is
-part of the crop plant, so never a target, and does not widen the disc that keeps the weeds around it from
-being targets).  Per plant: ``z`` its lowest voxel's floor,
-``height`` its vertical extent, ``n_points`` the returns in its voxels, ``last_seen`` the newest evidence in it.
+**Plants.** The CROP and WEED voxels are clustered in the ground plane: columns (voxels of one x, y cell) whose
+centres are at most ``link_distance`` apart are linked, connected components with at least ``min_plant_voxels``
+voxels are plants (no height gate: the lidar sees plants from above, one surface per column).  Crop and weed
+voxels cluster together and the plant's class is the vote of its voxels' crop vs weed evidence (ties: crop),
+its confidence the winning share -- so weed-looking foliage on a crop plant makes it no weed target, and a weed
+touching a crop plant becomes part of that crop plant.  Every voxel keeps the sums of its returns' positions
+(and of ``x^2 + y^2``), so a plant is measured from its returns, not from the voxel grid; a return's position
+is weighted by its age, halving every ``position_half_life`` after it was last in a cloud: the newest views of
+a plant are the nearest and steepest (a far, shallow view sees its near side), and the odometry has drifted
+least since them.  Per weed plant: ``x, y`` its stem, the mean position of the returns (each return once) in
+its voxels at most ``stem_height_fraction`` of its height above its lowest voxel -- a plant meets the ground at
+its stem, and a return that range noise pulls towards a forward-looking sensor along its tilted ray is also
+pulled up; ``radius`` the radius of the disc with the same second moment of all its returns about their mean
+(``sqrt(2 E[r^2])``, exact for a uniform disc: a few returns scattered off by range noise widen it little).
+Per crop plant, whose disc is what crop protection keeps clear: ``x, y`` and ``radius`` the smallest circle
+enclosing its CROP voxels (their returns' mean positions) plus half a voxel -- all of what was seen of the
+crop, sparse leaf tips included, however unevenly its faces were sampled, but not a weed touching it (that weed
+is part of the crop plant, so never a target, and does not widen the disc that keeps the weeds around it from
+being targets).  Per plant: ``z`` its lowest voxel's floor, ``height`` its vertical extent, ``n_points`` the
+returns in its voxels, ``last_seen`` the newest evidence in it.
 
 **Ids.** Plants are associated with the previous update's tracks by position (optimal assignment, centres
 at most ``association_distance`` or the smaller of the two radii apart: a plant coming into view moves its
@@ -548,7 +547,7 @@ class PlantMap:
             low_sum = np.bincount(comp, weights=np.where(low, self._xyz[plant, axis], 0.0), minlength=n_comp)
             c[weeds] = low_sum[weeds] / n_low[weeds]
         # a crop plant: the smallest disc enclosing its crop voxels (their mean return positions) plus half a voxel
-        mean_xy = self._xyz[plant, :2] / weight[:, None]
+        mean_xy = self._xyz[plant, :2] / np.maximum(weight, 1e-300)[:, None]
         crops = np.flatnonzero(is_crop & ok)
         discs = _enclosing_discs(mean_xy, comp, label[plant] == CROP, crops, n_comp)
         cx[crops], cy[crops], radius[crops] = discs[crops, 0], discs[crops, 1], discs[crops, 2] + vs / 2
