@@ -91,6 +91,18 @@ def test_a_recording_without_calibration_is_said_and_params_give_it(drive: Path,
     assert "no calibration.yaml" not in capsys.readouterr().err
 
 
+def test_repeated_params_add_up_in_the_given_order() -> None:
+    """``--params a.yaml --params b.yaml`` is ``--params a.yaml b.yaml`` (a repeated flag does not drop the first)."""
+    import argparse
+
+    from weedseg_ros.tools.cli import add_params_argument
+
+    parser = argparse.ArgumentParser()
+    add_params_argument(parser)
+    assert parser.parse_args([]).params is None
+    assert parser.parse_args(["--params", "a.yaml", "--params", "b.yaml", "c.yaml"]).params == ["a.yaml", "b.yaml", "c.yaml"]
+
+
 def _copy_with_compressed_images(source: Path, target: Path, image_format: str) -> None:
     """``source`` rewritten to ``target`` with /camera/image_raw as image_transport's /camera/image_raw/compressed."""
     from rclpy.serialization import serialize_message

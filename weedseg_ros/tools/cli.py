@@ -93,9 +93,10 @@ def add_params_argument(parser: argparse.ArgumentParser) -> None:
     """``--params FILE ...``, ``--namespace NS`` and ``--remap FROM:=TO ...``: the node graph's parameter files
     (merged as rcl merges them) and namespace, as the nodes had them, and the recorded topics to read as the
     graph's inputs (a driver's ``/velodyne_points`` as ``/lidar/points``), as ``replay --remap`` publishes them."""
-    parser.add_argument("--params", nargs="+", default=None, metavar="FILE",
+    parser.add_argument("--params", nargs="+", action="extend", default=None, metavar="FILE",
                         help=f"parameter files, in the order the nodes get them (default: config/weedseg.yaml + the recording's "
-                             f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot")
+                             f"{CALIBRATION_FILE}); give your robot's file for recordings of your robot; repeated, the "
+                             "files add up")
     parser.add_argument("--namespace", default="/", metavar="NS",
                         help="the namespace the nodes ran in when the recording was made (__ns): its topics "
                              f"({absolute('lidar_points', '/NS')}, ...) are read and the parameter sections that apply there")
