@@ -48,6 +48,7 @@ import cv2
 import numpy as np
 import scipy.fft
 
+from weedseg_ros.core.canopy import BLOB_NAMES, CANOPY_NAMES, blob_features, canopy_features
 from weedseg_ros.core.cloud import with_fields, xyz
 from weedseg_ros.core.colour import unpack_rgb
 from weedseg_ros.core.config import param, validate
@@ -60,6 +61,7 @@ __all__ = [
     "FeatureExtractor",
     "ALL_GROUPS",
     "TEXTURE_GROUPS",
+    "IMAGE_GROUPS",
     "colour_histogram",
     "histogram_matching_lut",
     "features_from_cloud",
@@ -74,7 +76,9 @@ TEXTURE_GROUPS = ("gray", "hog", "fourier", "laws", "lbp")
 #: FeatureConfig.normalisation values: no normalisation, or one of core.illumination's methods (the order in
 #: which train-images tries them).
 NORMALISATION_CHOICES = ("none", "soil_balance", "soil_histogram", "histogram")
-ALL_GROUPS = ("range", "colour") + TEXTURE_GROUPS
+#: Groups computed from the image (``texture`` names the first five only).
+IMAGE_GROUPS = TEXTURE_GROUPS + ("blob",)
+ALL_GROUPS = ("range", "canopy", "colour") + IMAGE_GROUPS
 _GROUP_ALIASES = {"texture": TEXTURE_GROUPS}
 RANGE_NAMES = ("height", "z_std", "normal_z", "curvature", "intensity")
 COLOUR_NAMES = ("r", "g", "b", "exg", "tgi", "vari")
@@ -117,6 +121,13 @@ class FeatureConfig:
     )
     k_neighbours: int = param(16, "k of the k-NN neighbourhood for z std, normal and curvature", min=3, max=512)
     radius: float = param(0.0, "neighbours farther than this are ignored [m]; 0 = no limit", min=0.0, max=10.0)
+    canopy_cell: float = param(0.01, "cell of the canopy group's top-view grid [m]", min=0.002, max=0.2)
+    canopy_radius: float = param(0.05, "canopy top and cover are taken within this distance in the ground plane [m]",
+                                 min=0.0, max=1.0)
+    canopy_ground_radius: float = param(
+        0.15, "the local ground is the lowest point within this distance in the ground plane [m]", min=0.0, max=2.0)
+    canopy_min_height: float = param(0.01, "a cell is raised (canopy cover) above this height over its local ground [m]",
+                                     min=0.0, max=1.0)
     gray_window: int = param(15, "window of gray mean/variance [px, odd]", min=3, max=127)
     hog_window: int = param(15, "window of the orientation histogram [px, odd]", min=3, max=127)
     hog_bins: int = param(8, "orientation bins over [0, pi)", min=2, max=36)
@@ -127,6 +138,7 @@ class FeatureConfig:
         ("L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"),
         "Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged",
     )
+    blob_window: int = param(41, "window of the blob group's vegetation cover [px, odd]", min=3, max=255)
     lbp_window: int = param(15, "window of the LBP histogram [px, odd]", min=3, max=127)
     lbp_radius: float = param(1.0, "LBP circle radius [px]", min=1.0, max=8.0)
     lbp_points: int = param(8, "LBP sampling points on the circle (P+2 uniform codes)", min=4, max=24)
@@ -148,7 +160,7 @@ class FeatureConfig:
         bad = [g for g in self.groups if g not in allowed]
         if bad:
             raise ConfigError(f"FeatureConfig.groups: unknown group(s) {bad}; allowed {sorted(allowed)}")
-        for name in ("gray_window", "hog_window", "laws_window", "lbp_window"):
+        for name in ("gray_window", "hog_window", "laws_window", "lbp_window", "blob_window"):
             _odd(name, getattr(self, name))
         bad_masks = [m for m in self.laws_masks if not isinstance(m, str) or not _LAWS_MASK.match(m.upper())]
         if bad_masks:
@@ -736,12 +748,14 @@ class FeatureExtractor:
         cfg = self.config
         per_group = {
             "range": RANGE_NAMES,
+            "canopy": CANOPY_NAMES,
             "colour": COLOUR_NAMES,
             "gray": GRAY_NAMES,
             "hog": tuple(str(b) for b in range(cfg.hog_bins)),
             "fourier": tuple(str(b) for b in range(cfg.fourier_bins)),
             "laws": tuple(_canonical_laws(m).lower() for m in cfg.laws_masks),
             "lbp": tuple(str(c) for c in range(cfg.lbp_points + 2)),
+            "blob": BLOB_NAMES,
         }
         return [f"f_{group}_{name}" for group in self._groups for name in per_group[group]]
 
@@ -775,9 +789,9 @@ class FeatureExtractor:
         selected = None if rows is None else _query_rows(rows, whole.shape[0])
         flat = whole if selected is None else whole[selected]
         image = None if rgb_image is None else _check_rgb_image(rgb_image)
-        needs_texture = any(g in TEXTURE_GROUPS for g in self._groups)
+        needs_texture = any(g in IMAGE_GROUPS for g in self._groups)
         if image is None and (needs_texture or ("colour" in self._groups and self.matching_active)):
-            raise ImageFormatError("texture features and histogram-matched colour need the RGB image")
+            raise ImageFormatError("texture and blob features and histogram-matched colour need the RGB image")
         if image is not None and self.matching_active:
             lut = normalisation_lut(image, self.colour_reference, self.config.normalisation)
             image = np.stack([lut[c][image[..., c]] for c in range(3)], axis=2)
@@ -788,6 +802,8 @@ class FeatureExtractor:
         pixel = self._pixels(flat, image) if image is not None and needs_pixels else None
         if "range" in self._groups:
             columns.append(self._range(whole, selected))
+        if "canopy" in self._groups:
+            columns.append(self._canopy(whole, selected))
         if "colour" in self._groups:
             columns.append(self._colour(flat, image, lut, pixel))
         if needs_texture:
@@ -814,6 +830,20 @@ class FeatureExtractor:
             points[finite], self.config.k_neighbours, self.config.radius, position[rows[finite_rows]]
         )
         out[:, 4] = flat["intensity"][rows]
+        return out
+
+    def _canopy(self, flat: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Canopy features of ``rows`` of ``flat`` (default: all), the top view built from all its finite points."""
+        points = xyz(flat)
+        finite = np.isfinite(points).all(axis=1)
+        rows = np.arange(flat.shape[0]) if rows is None else rows
+        out = np.full((rows.size, len(CANOPY_NAMES)), np.nan, np.float32)
+        finite_rows = finite[rows]
+        position = np.cumsum(finite) - 1  # row -> its index among the finite points
+        cfg = self.config
+        out[finite_rows] = canopy_features(
+            points[finite], position[rows[finite_rows]], cell=cfg.canopy_cell, radius=cfg.canopy_radius,
+            ground_radius=cfg.canopy_ground_radius, min_height=cfg.canopy_min_height)
         return out
 
     @staticmethod
@@ -877,6 +907,8 @@ class FeatureExtractor:
                 blocks.append(_laws_features(gray, cfg.laws_window, cfg.laws_masks, rows, cols, work))
             elif group == "lbp":
                 blocks.append(_lbp_features(gray, cfg.lbp_window, cfg.lbp_radius, cfg.lbp_points, rows, cols, work))
+            elif group == "blob":
+                blocks.append(blob_features(image, rows, cols, cfg.blob_window))
         per_pixel = np.hstack(blocks)
         out = np.full((n, per_pixel.shape[1]), np.nan, np.float32)
         out[has] = per_pixel[inverse.reshape(-1)]
