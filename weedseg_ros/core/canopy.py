@@ -27,8 +27,12 @@ no range noise blurs it: the image's vegetation (``ExG`` above its Otsu threshol
   the plants that touch it) in the image;
 * ``depth`` -- the pixel's Euclidean distance to the nearest soil pixel [px] (0 on soil; up to the image
   size if there is no soil): how wide the leaf or rosette is at that point;
-* ``cover`` -- the vegetation fraction of the ``window`` x ``window`` square around the pixel
-  (cv2.BORDER_REFLECT_101 at the image borders).
+* ``cover`` -- the vegetation fraction of the ``window`` x ``window`` square around the pixel;
+* ``r``, ``g`` -- the mean chromaticities ``R/(R+G+B)``, ``G/(R+G+B)`` of the vegetation pixels in that
+  square (1/3 where it holds none, as for a black pixel): the colour of the plant around the point, also for
+  a return whose own pixel missed a thin leaf.
+
+Windows reflect at the image borders (cv2.BORDER_REFLECT_101).
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ from weedseg_ros.errors import ConfigError
 __all__ = ["BLOB_NAMES", "CANOPY_NAMES", "blob_features", "canopy_features"]
 
 CANOPY_NAMES = ("mean", "relief", "std", "cover")
-BLOB_NAMES = ("area", "depth", "cover")
+BLOB_NAMES = ("area", "depth", "cover", "r", "g")
 _TILE = 256
 
 
@@ -110,8 +114,8 @@ def canopy_features(points: np.ndarray, rows: np.ndarray, *, cell: float, radius
 
 
 def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
-    """(M, 3) float32 ``area``, ``depth``, ``cover`` (:data:`BLOB_NAMES`) at the pixels (``rows``, ``cols``)
-    of the (H, W, 3) uint8 RGB ``image``; ``window`` odd."""
+    """(M, 5) float32 :data:`BLOB_NAMES` at the pixels (``rows``, ``cols``) of the (H, W, 3) uint8 RGB
+    ``image``; ``window`` odd."""
     vegetation = vegetation_mask(image).astype(np.uint8)
     _, blobs, stats, _ = cv2.connectedComponentsWithStats(vegetation, connectivity=8, ltype=cv2.CV_32S)
     area = np.log1p(stats[:, cv2.CC_STAT_AREA].astype(np.float64))
@@ -121,13 +125,25 @@ def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window:
         depth = np.full(vegetation.shape, float(max(height, width)), np.float32)
     else:
         depth = cv2.distanceTransform(vegetation, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    half = window // 2
-    padded = cv2.copyMakeBorder(vegetation, half, half, half, half, cv2.BORDER_REFLECT_101)
-    sums = cv2.integral(padded, sdepth=cv2.CV_32S)
-    bottom, right = rows + window, cols + window
-    inside = sums[bottom, right] - sums[rows, right] - sums[bottom, cols] + sums[rows, cols]
+    channels = image.astype(np.float32)
+    total = channels.sum(axis=2)
+    scale = np.where(total > 0, 1.0 / np.where(total > 0, total, 1.0), 0.0).astype(np.float32) * vegetation
+    maps = (vegetation.astype(np.float32), channels[..., 0] * scale, channels[..., 1] * scale)
+    count, red, green = (_window_sums(m, rows, cols, window) for m in maps)
+    some = count > 0.5
     out = np.empty((rows.size, len(BLOB_NAMES)), np.float32)
     out[:, 0] = area[blobs[rows, cols]]
     out[:, 1] = depth[rows, cols]
-    out[:, 2] = inside / float(window * window)
+    out[:, 2] = count / float(window * window)
+    out[:, 3] = np.where(some, red / np.where(some, count, 1.0), 1.0 / 3.0)
+    out[:, 4] = np.where(some, green / np.where(some, count, 1.0), 1.0 / 3.0)
     return out
+
+
+def _window_sums(values: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
+    """Sums of the float32 map ``values`` over the odd ``window`` squares centred on (rows, cols), reflected."""
+    half = window // 2
+    padded = cv2.copyMakeBorder(values, half, half, half, half, cv2.BORDER_REFLECT_101)
+    sums = cv2.integral(padded, sdepth=cv2.CV_64F)
+    bottom, right = rows + window, cols + window
+    return sums[bottom, right] - sums[rows, right] - sums[bottom, cols] + sums[rows, cols]
