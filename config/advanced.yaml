@@ -63,9 +63,13 @@
     observation.min_margin: 0.0  # a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; a point never seen so far inside stays unclassified) (in [0.0, 10000.0])
     observation.better_margin: 0.0  # observed once more when a later image has it this far inside [px] (e.g. 16: a view with whole texture windows; costs about a fifth more work per frame); 0 = the first view only (in [0.0, 10000.0])
     # training only (weedseg_ros train / demo): the feature settings a model is trained with
-    groups: ["range", "colour", "texture"]  # feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups
+    groups: ["range", "canopy", "colour", "texture", "blob"]  # feature groups: range, canopy, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups, blob
     k_neighbours: 16  # k of the k-NN neighbourhood for z std, normal and curvature (in [3, 512])
     radius: 0.0  # neighbours farther than this are ignored [m]; 0 = no limit (in [0.0, 10.0])
+    canopy_cell: 0.01  # cell of the canopy group's top-view grid [m] (in [0.002, 0.2])
+    canopy_radius: 0.08  # canopy mean, spread and cover are taken within this distance in the ground plane [m] (in [0.0, 1.0])
+    canopy_ground_radius: 0.25  # canopy relief and cover compare with the mean height within this distance in the ground plane [m] (in [0.0, 2.0])
+    canopy_min_height: 0.03  # a point counts as raised (canopy cover) this far above the mean height around it [m] (in [0.0, 1.0])
     gray_window: 15  # window of gray mean/variance [px, odd] (in [3, 127])
     hog_window: 15  # window of the orientation histogram [px, odd] (in [3, 127])
     hog_bins: 8  # orientation bins over [0, pi) (in [2, 36])
@@ -73,6 +77,7 @@
     fourier_bins: 6  # radial frequency rings of the Fourier histogram (in [1, 32])
     laws_window: 15  # window of Laws' texture energy (and of its mean removal) [px, odd] (in [5, 127])
     laws_masks: ["L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"]  # Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged
+    blob_window: 41  # window of the blob group's vegetation cover and colour [px, odd] (in [3, 255])
     lbp_window: 15  # window of the LBP histogram [px, odd] (in [3, 127])
     lbp_radius: 1.0  # LBP circle radius [px] (in [1.0, 8.0])
     lbp_points: 8  # LBP sampling points on the circle (P+2 uniform codes) (in [4, 24])

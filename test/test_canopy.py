@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from weedseg_ros.core.canopy import CANOPY_NAMES, _TILE, canopy_features
+from weedseg_ros.core.canopy import BLOB_NAMES, CANOPY_NAMES, _TILE, blob_features, canopy_features
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor
-from weedseg_ros.errors import ConfigError
+from weedseg_ros.errors import ConfigError, ImageFormatError
 
 SETTINGS = dict(cell=0.01, radius=0.05, ground_radius=0.12, min_height=0.01)
 
@@ -102,7 +102,9 @@ def test_extractor_canopy_group_names_rows_and_missing_points():
     cloud = np.zeros(points.shape[0], [("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4")])
     cloud["x"], cloud["y"], cloud["z"] = points.T
     cloud["x"][:5] = np.nan
-    extractor = FeatureExtractor(FeatureConfig(groups=("canopy", "range"), canopy_ground_radius=0.12))
+    extractor = FeatureExtractor(FeatureConfig(
+        groups=("canopy", "range"), canopy_cell=SETTINGS["cell"], canopy_radius=SETTINGS["radius"],
+        canopy_ground_radius=SETTINGS["ground_radius"], canopy_min_height=SETTINGS["min_height"]))
     assert extractor.feature_names[5:] == tuple(f"f_canopy_{name}" for name in CANOPY_NAMES)
     matrix = extractor.feature_matrix(cloud)
     assert np.all(np.isnan(matrix[:5, 5:])) and np.all(np.isfinite(matrix[5:, 5:]))
@@ -110,3 +112,57 @@ def test_extractor_canopy_group_names_rows_and_missing_points():
     np.testing.assert_array_equal(matrix[5:, 5:], canopy_features(finite, np.arange(finite.shape[0]), **SETTINGS))
     rows = np.array([0, 7, 100, 2000])
     np.testing.assert_array_equal(extractor.feature_matrix(cloud, rows=rows), matrix[rows])
+
+
+# ------------------------------------------------------------------------------------------------- blob
+
+SOIL_RGB, LEAF_RGB, GRASS_RGB = (120, 90, 60), (60, 140, 40), (110, 150, 40)
+
+
+def _scene() -> np.ndarray:
+    """Soil with a round leaf (radius 20 px at row 40, col 50) and a small grass-coloured square."""
+    image = np.empty((96, 128, 3), np.uint8)
+    image[:] = SOIL_RGB
+    rows, cols = np.mgrid[:96, :128]
+    image[(rows - 40) ** 2 + (cols - 50) ** 2 <= 20 ** 2] = LEAF_RGB
+    image[70:76, 100:106] = GRASS_RGB
+    return image
+
+
+def test_blob_features_of_a_leaf_and_a_small_weed_by_construction():
+    image = _scene()
+    rows, cols = np.mgrid[:96, :128]
+    leaf = (rows - 40) ** 2 + (cols - 50) ** 2 <= 20 ** 2
+    area, depth, cover, red, green = blob_features(
+        image, np.array([40, 72, 10, 40]), np.array([50, 102, 120, 75]), window=41).T
+    assert area[0] == pytest.approx(np.log1p(leaf.sum())) and area[1] == pytest.approx(np.log1p(36))
+    assert area[2] == area[3] == 0.0  # soil
+    assert depth[0] == pytest.approx(np.sqrt(401), abs=1e-3) and depth[1] == pytest.approx(3.0, abs=0.5) and depth[2] == 0.0
+    assert cover[0] == pytest.approx(leaf[20:61, 30:71].mean())
+    assert red[0] == pytest.approx(60 / 240, abs=1e-6) and green[0] == pytest.approx(140 / 240, abs=1e-6)
+    assert red[1] == pytest.approx(110 / 300, abs=1e-6)  # the grass colour, only vegetation pixels count
+    assert red[3] == pytest.approx(60 / 240, abs=1e-6)  # on soil beside the leaf: the leaf's colour
+    assert cover[2] == 0.0 and red[2] == green[2] == pytest.approx(1 / 3)  # no vegetation in the window
+
+
+def test_blob_window_reflects_at_the_image_border():
+    image = _scene()
+    _, _, cover, _, _ = blob_features(image, np.array([0]), np.array([50]), window=41).T
+    rows, cols = np.mgrid[:96, :128]
+    leaf = ((rows - 40) ** 2 + (cols - 50) ** 2 <= 20 ** 2).astype(np.float64)
+    reflected = np.pad(leaf, 20, mode="reflect")  # numpy's reflect is cv2's BORDER_REFLECT_101
+    assert cover[0] == pytest.approx(reflected[0:41, 50:91].mean())
+
+
+def test_extractor_blob_group_needs_the_image_and_samples_the_pixels():
+    image = _scene()
+    cloud = np.zeros(4, [("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4"), ("u", "f4"), ("v", "f4")])
+    cloud["u"] = [50.2, 101.6, 500.0, np.nan]  # the last two have no pixel
+    cloud["v"] = [39.7, 72.4, 10.0, 5.0]
+    extractor = FeatureExtractor(FeatureConfig(groups=("blob",), normalisation="none"))
+    assert extractor.feature_names == tuple(f"f_blob_{name}" for name in BLOB_NAMES)
+    matrix = extractor.feature_matrix(cloud, image)
+    np.testing.assert_array_equal(matrix[:2], blob_features(image, np.array([40, 72]), np.array([50, 102]), 41))
+    assert np.all(np.isnan(matrix[2:]))
+    with pytest.raises(ImageFormatError):
+        extractor.feature_matrix(cloud)

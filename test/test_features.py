@@ -648,7 +648,8 @@ def test_extract_preserves_fields_adds_float32_features_and_nan_for_missing_pixe
         assert out.dtype[name] == np.float32
         feature_group(name)
     X = features_from_cloud(out, extractor.feature_names)
-    texture = [i for i, name in enumerate(extractor.feature_names) if feature_group(name) not in ("range", "colour")]
+    texture = [i for i, name in enumerate(extractor.feature_names)
+               if feature_group(name) not in ("range", "canopy", "colour")]
     colour = [i for i, name in enumerate(extractor.feature_names) if feature_group(name) == "colour"]
     assert np.all(np.isnan(X[:3][:, texture])) and np.all(np.isfinite(X[3:][:, texture]))
     assert np.all(np.isfinite(X[:3][:, colour]))  # colour comes from the rgb field

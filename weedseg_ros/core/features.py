@@ -11,6 +11,9 @@ Groups (paper 000 section 2.3, paper 001 section IV-C):
   and curvature ``sigma = l0 / (l0 + l1 + l2)`` of the neighbourhood covariance (paper 001 eq. 4-5);
   lidar intensity.  (Neighbours along a single scan line are collinear: their normal is undefined and
   ``|n_z|`` arbitrary -- compute range features on the integrated cloud, where lines overlap.)
+* ``canopy`` -- plant scale from the cloud's top view: mean height, relief over the wider surroundings,
+  height spread and raised cover within ``canopy_radius`` in the ground plane (:mod:`weedseg_ros.core.canopy`;
+  the whole cloud is the neighbourhood, as for ``range``).
 * ``colour`` -- after normalising the image's colours against a reference histogram (computed from the
   training images and stored with the model; ``normalisation`` says how, see :mod:`weedseg_ros.core.illumination`:
   a soil white balance by default): chromaticities ``r, g, b = R/(R+G+B), ...`` (1/3 each for a
@@ -30,6 +33,9 @@ Groups (paper 000 section 2.3, paper 001 section IV-C):
   sampling at the points' pixels, to float32 rounding.  The orientation and LBP histograms and the patch
   spectra are computed per distinct sampled pixel (cost in proportion to their number); the per-pixel maps
   and the gray / Laws window means are whole-image passes.
+* ``blob`` -- plant scale in the (normalised) image: size of the vegetation blob at the point's pixel, the
+  pixel's distance to the soil, and the vegetation cover and mean vegetation chromaticities of the
+  ``blob_window`` around it (:func:`weedseg_ros.core.canopy.blob_features`).
 
 Missing values: a feature that cannot be computed is NaN -- colour and texture for points without a pixel
 (``u``/``v`` NaN or outside the image, ``visible`` 0, ``rgb`` NaN), range shape features for points with
@@ -116,18 +122,19 @@ class FeatureConfig:
     """Which features to compute and their neighbourhood / window parameters."""
 
     groups: tuple = param(
-        ("range", "colour", "texture"),
-        "feature groups: range, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups",
+        ("range", "canopy", "colour", "texture", "blob"),
+        "feature groups: range, canopy, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups, blob",
     )
     k_neighbours: int = param(16, "k of the k-NN neighbourhood for z std, normal and curvature", min=3, max=512)
     radius: float = param(0.0, "neighbours farther than this are ignored [m]; 0 = no limit", min=0.0, max=10.0)
     canopy_cell: float = param(0.01, "cell of the canopy group's top-view grid [m]", min=0.002, max=0.2)
-    canopy_radius: float = param(0.05, "canopy top and cover are taken within this distance in the ground plane [m]",
+    canopy_radius: float = param(0.08, "canopy mean, spread and cover are taken within this distance in the ground plane [m]",
                                  min=0.0, max=1.0)
     canopy_ground_radius: float = param(
-        0.15, "the local ground is the lowest point within this distance in the ground plane [m]", min=0.0, max=2.0)
-    canopy_min_height: float = param(0.01, "a cell is raised (canopy cover) above this height over its local ground [m]",
-                                     min=0.0, max=1.0)
+        0.25, "canopy relief and cover compare with the mean height within this distance in the ground plane [m]",
+        min=0.0, max=2.0)
+    canopy_min_height: float = param(
+        0.03, "a point counts as raised (canopy cover) this far above the mean height around it [m]", min=0.0, max=1.0)
     gray_window: int = param(15, "window of gray mean/variance [px, odd]", min=3, max=127)
     hog_window: int = param(15, "window of the orientation histogram [px, odd]", min=3, max=127)
     hog_bins: int = param(8, "orientation bins over [0, pi)", min=2, max=36)
@@ -138,7 +145,7 @@ class FeatureConfig:
         ("L5E5", "E5S5", "E5E5", "S5S5", "R5R5", "L5S5", "L5R5", "E5R5", "S5R5"),
         "Laws masks as pairs of L5/E5/S5/R5/W5; XY and YX energies are averaged",
     )
-    blob_window: int = param(41, "window of the blob group's vegetation cover [px, odd]", min=3, max=255)
+    blob_window: int = param(41, "window of the blob group's vegetation cover and colour [px, odd]", min=3, max=255)
     lbp_window: int = param(15, "window of the LBP histogram [px, odd]", min=3, max=127)
     lbp_radius: float = param(1.0, "LBP circle radius [px]", min=1.0, max=8.0)
     lbp_points: int = param(8, "LBP sampling points on the circle (P+2 uniform codes)", min=4, max=24)
