@@ -14,12 +14,12 @@ SETTINGS = dict(cell=0.01, radius=0.05, ground_radius=0.12, min_height=0.01)
 
 def _reference(points: np.ndarray, rows: np.ndarray, cell: float, radius: float, ground_radius: float,
                min_height: float) -> np.ndarray:
-    """Per query point, straight from the definitions: discs by the distance of cell centres, plain means."""
+    """Per query point, straight from the definitions: squares of cells around the point's cell, plain means."""
     cells = np.floor(points[:, :2] / cell).astype(np.int64)
     z = points[:, 2]
 
     def within(key: np.ndarray, r: float) -> np.ndarray:
-        return np.sum((cells - key) ** 2, axis=1) <= (r / cell) ** 2 + 1e-9
+        return np.max(np.abs(cells - key), axis=1) <= np.floor(r / cell + 1e-9)
 
     out = []
     for row in rows:
@@ -56,8 +56,10 @@ def test_a_plant_of_known_size_on_noisy_soil():
     centre, leaf_tip = n - 800 + int(np.argmin(distance)), n - 800 + int(np.argmax(distance))
     far = int(np.argmin(np.hypot(points[:-800, 0] - 0.8, points[:-800, 1] + 0.3)))
     mean, relief, std, cover = canopy_features(points, np.array([centre, leaf_tip, far]), **SETTINGS).T
-    # the low leaf tip still sees its plant within the radius; soil far away sees only soil
-    assert mean[0] > 0.03 and mean[1] > 0.01 and abs(mean[2]) < 0.01
+    # a 6 cm cone over the +-5 cm square: mean distance from the centre 0.765 x 5 cm, mean height 3.1 cm; the
+    # low leaf tip still sees its plant within the square; soil far away sees only soil
+    assert mean[0] == pytest.approx(0.06 * (1 - 0.765 * 0.05 / 0.08), abs=0.005)
+    assert mean[1] > 0.01 and abs(mean[2]) < 0.01
     assert relief[0] > 0.015 and abs(relief[2]) < 0.01
     assert std[0] > std[2]
     assert cover[0] > 0.6 and cover[2] < 0.4  # P(N(0, 2 cm) > 1 cm) = 0.31 on bare soil

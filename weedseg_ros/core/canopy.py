@@ -1,13 +1,14 @@
 """Plant-scale features from the top view of a levelled cloud: how tall and how wide the canopy around a point is.
 
 A point's own height says little about its plant: the tip of a large crop leaf lies as low as a small weed,
-and one lidar return's height is as uncertain as a seedling is tall.  These features average over discs in
-the ground plane, on a grid of ``cell``-sized squares fixed in the cloud's frame (cell
-``(floor(x / cell), floor(y / cell))``; a disc holds the cells whose centre lies within its radius of the
-query point's cell's centre).  Per query point, over all points in the cells of its discs:
+and one lidar return's height is as uncertain as a seedling is tall.  These features average over squares in
+the ground plane, on a grid of ``cell``-sized cells fixed in the cloud's frame (cell
+``(floor(x / cell), floor(y / cell))``; the square of a radius holds the cells at most ``floor(radius /
+cell)`` cells away along x and along y from the query point's cell).  Per query point, over all points in
+the cells of its squares:
 
 * ``mean``   -- the mean ``z`` within ``radius``: the canopy height of the point's plant and its surroundings;
-* ``relief`` -- ``mean`` minus the mean ``z`` within ``ground_radius`` (a wider disc: the plant and the soil
+* ``relief`` -- ``mean`` minus the mean ``z`` within ``ground_radius`` (a wider square: the plant and the soil
   around it), how much the canopy stands out of its surroundings (ridges and furrows the levelled plane
   does not follow cancel out);
 * ``std``    -- the standard deviation of ``z`` within ``radius`` (population);
@@ -15,8 +16,8 @@ query point's cell's centre).  Per query point, over all points in the cells of 
   ``z`` within ``ground_radius`` of their own cell: the raised share of the point's surroundings,
   independent of the point density.
 
-The grid is processed in square tiles of ``_TILE`` cells, each with the cells within ``radius +
-ground_radius`` around it, so memory is bounded for any cloud extent and a point's features do not depend on
+Sums over the squares come from integral images.  The grid is processed in square tiles of ``_TILE``
+cells, each with the cells within ``radius + ground_radius`` around it, so memory is bounded for any cloud extent and a point's features do not depend on
 which other points are queried.  Points must be finite (the caller drops the others).
 
 :func:`blob_features` measures the same scale in the camera image, where a plant is hundreds of pixels and
@@ -52,22 +53,19 @@ BLOB_NAMES = ("area", "depth", "cover", "r", "g")
 _TILE = 256
 
 
-def _disc(radius_cells: float) -> np.ndarray:
-    """(2r+1, 2r+1) uint8 kernel of the cells whose centre is within ``radius_cells`` of the centre cell."""
-    reach = int(math.floor(radius_cells))
-    offsets = np.arange(-reach, reach + 1)
-    return ((offsets[:, None] ** 2 + offsets[None, :] ** 2) <= radius_cells * radius_cells + 1e-9).astype(np.uint8)
-
-
-def _disc_sums(grid: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """Sum of ``grid`` (float64) over the ``kernel`` disc around every cell, zero outside the grid."""
-    return cv2.filter2D(grid, cv2.CV_64F, kernel, borderType=cv2.BORDER_CONSTANT)
+def _box_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, reach: int) -> np.ndarray:
+    """Sums over the squares of ``reach`` cells around the cells (rows, cols) of a grid from its integral
+    image (shape grid + 1); the square is cut at the grid's edges."""
+    size = integral.shape[0] - 1
+    top, bottom = np.clip(rows - reach, 0, size), np.clip(rows + reach + 1, 0, size)
+    left, right = np.clip(cols - reach, 0, size), np.clip(cols + reach + 1, 0, size)
+    return integral[bottom, right] - integral[top, right] - integral[bottom, left] + integral[top, left]
 
 
 def canopy_features(points: np.ndarray, rows: np.ndarray, *, cell: float, radius: float, ground_radius: float,
                     min_height: float) -> np.ndarray:
     """(M, 4) float32 ``mean``, ``relief``, ``std``, ``cover`` (:data:`CANOPY_NAMES`) of the ``rows`` (an index
-    array into ``points``) of the finite (N, 3) ``points``; the discs hold all of them."""
+    array into ``points``) of the finite (N, 3) ``points``; the squares hold all of them."""
     if cell <= 0 or radius < 0 or ground_radius < 0:
         raise ConfigError(f"canopy cell {cell}, radius {radius}, ground_radius {ground_radius} must be > 0, >= 0, >= 0")
     points = np.asarray(points, np.float64)
@@ -78,38 +76,42 @@ def canopy_features(points: np.ndarray, rows: np.ndarray, *, cell: float, radius
     ix = np.floor(points[:, 0] / cell).astype(np.int64)
     iy = np.floor(points[:, 1] / cell).astype(np.int64)
     z = points[:, 2]
-    disc = _disc(radius / cell).astype(np.float64)
-    ground_disc = _disc(ground_radius / cell).astype(np.float64)
-    # the cover of a tile's cells reads the ground of the cells within radius, each from the cells within
-    # ground_radius of it: the tile's grid reaches that far around the tile
-    margin = disc.shape[0] // 2 + ground_disc.shape[0] // 2
+    reach, ground_reach = int(math.floor(radius / cell + 1e-9)), int(math.floor(ground_radius / cell + 1e-9))
+    # the cover of a tile's cells reads the ground of the cells within reach, each from the cells within
+    # ground_reach of it: the tile's grid reaches that far around the tile
+    margin = reach + ground_reach
     tile_x, tile_y = ix[rows] // _TILE, iy[rows] // _TILE
     span = int(tile_y.max() - tile_y.min()) + 1
     keys, tile_of_row = np.unique((tile_x - tile_x.min()) * span + (tile_y - tile_y.min()), return_inverse=True)
     tile_of_row = tile_of_row.reshape(-1)
     size = _TILE + 2 * margin
+    every_row, every_col = np.divmod(np.arange(size * size), size)
     for k, key in enumerate(keys):
         x0 = int(key // span + tile_x.min()) * _TILE - margin
         y0 = int(key % span + tile_y.min()) * _TILE - margin
         gx, gy = ix - x0, iy - y0
         inside = np.flatnonzero((gx >= 0) & (gx < size) & (gy >= 0) & (gy < size))
-        flat = gy[inside] * size + gx[inside]
+        cell_of = gy[inside] * size + gx[inside]
         zin = z[inside]
-        count = np.bincount(flat, minlength=size * size).astype(np.float64).reshape(size, size)
-        total = np.bincount(flat, zin, size * size).reshape(size, size)
-        squares = np.bincount(flat, zin * zin, size * size).reshape(size, size)
-        n_ground = np.rint(_disc_sums(count, ground_disc))  # whole numbers: removes filter2D's (DFT) error
-        ground = _disc_sums(total, ground_disc) / np.maximum(n_ground, 1.0)
-        raised = np.bincount(flat, zin > ground.reshape(-1)[flat] + min_height, size * size).reshape(size, size)
+
+        def integral(weights: np.ndarray | None) -> np.ndarray:
+            grid = np.bincount(cell_of, weights, size * size).astype(np.float64).reshape(size, size)
+            return cv2.integral(grid, sdepth=cv2.CV_64F)
+
+        count, total = integral(None), integral(zin)
+        n_ground = _box_sums(count, every_row, every_col, ground_reach)
+        ground = _box_sums(total, every_row, every_col, ground_reach) / np.maximum(n_ground, 1.0)
+        raised = integral((zin > ground[cell_of] + min_height).astype(np.float64))
+        squares = integral(zin * zin)
         mine = np.flatnonzero(tile_of_row == k)
-        cells = (iy[rows[mine]] - y0) * size + (ix[rows[mine]] - x0)
-        n_disc = np.rint(_disc_sums(count, disc).reshape(-1)[cells])
-        mean = _disc_sums(total, disc).reshape(-1)[cells] / n_disc
-        mean_square = _disc_sums(squares, disc).reshape(-1)[cells] / n_disc
+        cy, cx = iy[rows[mine]] - y0, ix[rows[mine]] - x0
+        n_near = _box_sums(count, cy, cx, reach)  # >= 1: the point itself
+        mean = _box_sums(total, cy, cx, reach) / n_near
+        mean_square = _box_sums(squares, cy, cx, reach) / n_near
         out[mine, 0] = mean
-        out[mine, 1] = mean - ground.reshape(-1)[cells]
+        out[mine, 1] = mean - ground[cy * size + cx]
         out[mine, 2] = np.sqrt(np.maximum(mean_square - mean * mean, 0.0))
-        out[mine, 3] = np.rint(_disc_sums(raised, disc).reshape(-1)[cells]) / n_disc
+        out[mine, 3] = _box_sums(raised, cy, cx, reach) / n_near
     return out
 
 
@@ -125,10 +127,10 @@ def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window:
         depth = np.full(vegetation.shape, float(max(height, width)), np.float32)
     else:
         depth = cv2.distanceTransform(vegetation, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    channels = image.astype(np.float32)
-    total = channels.sum(axis=2)
-    scale = np.where(total > 0, 1.0 / np.where(total > 0, total, 1.0), 0.0).astype(np.float32) * vegetation
-    maps = (vegetation.astype(np.float32), channels[..., 0] * scale, channels[..., 1] * scale)
+    red, green = image[..., 0].astype(np.float32), image[..., 1].astype(np.float32)
+    total = red + green + image[..., 2]
+    scale = np.divide(vegetation, total, out=np.zeros_like(total), where=total > 0)  # 0 on soil and black
+    maps = (vegetation.astype(np.float32), red * scale, green * scale)
     count, red, green = (_window_sums(m, rows, cols, window) for m in maps)
     some = count > 0.5
     out = np.empty((rows.size, len(BLOB_NAMES)), np.float32)
