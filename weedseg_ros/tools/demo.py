@@ -55,10 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "scanner, whose ground line cannot tell the chassis roll on a rough field)")
     parser.add_argument("--max-points", type=int, default=24000, help="training points (stratified subsample)")
     # C and gamma from a grid search on two validation drives (seeds 33/44, days 3/4), not on the test drive;
-    # crop weighted 5x so that calling crop weed is costly (paper 000: the manipulator must spare the crop).
+    # crop weighted 10x so that calling crop weed is costly (paper 000: the manipulator must spare the crop).
     parser.add_argument("--grid", default="C=1;gamma_factor=0.3",
                         help='SVM grid (gamma = factor / n_features), e.g. "C=1,10,100;gamma_factor=0.3,1,3"')
-    parser.add_argument("--class-weight", default="soil=1,crop=5,weed=1", help='"balanced" or per-class weights')
+    parser.add_argument("--class-weight", default="soil=1,crop=10,weed=1", help='"balanced" or per-class weights')
     parser.add_argument("--cv", type=int, default=3)
     parser.add_argument("--no-feature-groups", action="store_true", help="skip the feature-group comparison")
     parser.add_argument("--reuse", action="store_true", help="reuse recordings and model already in --out")
