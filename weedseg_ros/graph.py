@@ -200,7 +200,7 @@ NODES: tuple[NodeSpec, ...] = (
         (Input("coloured", "output", heavy=True),
          Input("coloured_image", "output", heavy=True, when="the feature groups need the image")),
         (Output("features"), Output("feature_description", "latched")),
-        "range / colour / texture features of the points this image observes"),
+        "range / canopy / colour / texture / blob features of the points this image observes"),
     NodeSpec(
         "classifier", f"{_STAGES}.classification:ClassificationStage",
         (ConfigUse("node", "weedseg_ros.nodes.classifier:ClassifierNodeConfig", offline=False),

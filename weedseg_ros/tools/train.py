@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ground truth of the recording, paper-001 automatic labels, or a .npy of class codes")
     parser.add_argument("--model", default="svm", choices=("svm", "gmm", "kmeans"), help="classifier kind")
     parser.add_argument("--features", default="range,colour,texture", metavar="GROUPS",
-                        help="comma-separated groups: range, colour, texture or gray, hog, fourier, laws, lbp")
+                        help="comma-separated groups: range, canopy, colour, texture or gray, hog, fourier, laws, lbp, blob")
     parser.add_argument("--out", required=True, metavar="model.npz", help="model file to write")
     parser.add_argument("--max-points", type=int, default=20000, metavar="N",
                         help="stratified subsample of the training points (default 20000)")
