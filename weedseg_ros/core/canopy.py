@@ -16,9 +16,11 @@ the cells of its squares:
   ``z`` within ``ground_radius`` of their own cell: the raised share of the point's surroundings,
   independent of the point density.
 
-Sums over the squares come from integral images.  The grid is processed in square tiles of ``_TILE``
-cells, each with the cells within ``radius + ground_radius`` around it, so memory is bounded for any cloud extent and a point's features do not depend on
-which other points are queried.  Points must be finite (the caller drops the others).
+Sums over the squares come from box filters and integral images.  The query points are grouped by square
+tiles of ``_TILE`` cells; each group's grid spans its query cells and the cells within ``radius +
+ground_radius`` around them (all that their features read), so memory is bounded for any cloud extent and a
+point's features do not depend on which other points are queried (but for the float64 rounding of the sums,
+below float32 resolution).  Points must be finite (the caller drops the others).
 
 :func:`blob_features` measures the same scale in the camera image, where a plant is hundreds of pixels and
 no range noise blurs it: the image's vegetation (``ExG`` above its Otsu threshold,
@@ -56,9 +58,9 @@ _TILE = 256
 def _box_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, reach: int) -> np.ndarray:
     """Sums over the squares of ``reach`` cells around the cells (rows, cols) of a grid from its integral
     image (shape grid + 1); the square is cut at the grid's edges."""
-    size = integral.shape[0] - 1
-    top, bottom = np.clip(rows - reach, 0, size), np.clip(rows + reach + 1, 0, size)
-    left, right = np.clip(cols - reach, 0, size), np.clip(cols + reach + 1, 0, size)
+    height, width = integral.shape[0] - 1, integral.shape[1] - 1
+    top, bottom = np.clip(rows - reach, 0, height), np.clip(rows + reach + 1, 0, height)
+    left, right = np.clip(cols - reach, 0, width), np.clip(cols + reach + 1, 0, width)
     return integral[bottom, right] - integral[top, right] - integral[bottom, left] + integral[top, left]
 
 
@@ -84,32 +86,33 @@ def canopy_features(points: np.ndarray, rows: np.ndarray, *, cell: float, radius
     span = int(tile_y.max() - tile_y.min()) + 1
     keys, tile_of_row = np.unique((tile_x - tile_x.min()) * span + (tile_y - tile_y.min()), return_inverse=True)
     tile_of_row = tile_of_row.reshape(-1)
-    size = _TILE + 2 * margin
-    every_row, every_col = np.divmod(np.arange(size * size), size)
-    for k, key in enumerate(keys):
-        x0 = int(key // span + tile_x.min()) * _TILE - margin
-        y0 = int(key % span + tile_y.min()) * _TILE - margin
+    ground_box = (2 * ground_reach + 1, 2 * ground_reach + 1)
+    for k in range(keys.size):
+        mine = np.flatnonzero(tile_of_row == k)
+        # the grid: the tile's query cells with the margin around them (what their features read)
+        x0, y0 = int(ix[rows[mine]].min()) - margin, int(iy[rows[mine]].min()) - margin
+        width, height = int(ix[rows[mine]].max()) + margin + 1 - x0, int(iy[rows[mine]].max()) + margin + 1 - y0
         gx, gy = ix - x0, iy - y0
-        inside = np.flatnonzero((gx >= 0) & (gx < size) & (gy >= 0) & (gy < size))
-        cell_of = gy[inside] * size + gx[inside]
+        inside = np.flatnonzero((gx >= 0) & (gx < width) & (gy >= 0) & (gy < height))
+        cell_of = gy[inside] * width + gx[inside]
         zin = z[inside]
 
-        def integral(weights: np.ndarray | None) -> np.ndarray:
-            grid = np.bincount(cell_of, weights, size * size).astype(np.float64).reshape(size, size)
-            return cv2.integral(grid, sdepth=cv2.CV_64F)
+        def grid(weights: np.ndarray | None) -> np.ndarray:
+            return np.bincount(cell_of, weights, width * height).astype(np.float64).reshape(height, width)
 
-        count, total = integral(None), integral(zin)
-        n_ground = _box_sums(count, every_row, every_col, ground_reach)
-        ground = _box_sums(total, every_row, every_col, ground_reach) / np.maximum(n_ground, 1.0)
-        raised = integral((zin > ground[cell_of] + min_height).astype(np.float64))
-        squares = integral(zin * zin)
-        mine = np.flatnonzero(tile_of_row == k)
+        count, total = grid(None), grid(zin)
+        n_ground = cv2.boxFilter(count, cv2.CV_64F, ground_box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        ground = (cv2.boxFilter(total, cv2.CV_64F, ground_box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+                  / np.maximum(np.rint(n_ground), 1.0)).reshape(-1)
+        raised = grid((zin > ground[cell_of] + min_height).astype(np.float64))
+        count, total, squares, raised = (cv2.integral(g, sdepth=cv2.CV_64F)
+                                         for g in (count, total, grid(zin * zin), raised))
         cy, cx = iy[rows[mine]] - y0, ix[rows[mine]] - x0
         n_near = _box_sums(count, cy, cx, reach)  # >= 1: the point itself
         mean = _box_sums(total, cy, cx, reach) / n_near
         mean_square = _box_sums(squares, cy, cx, reach) / n_near
         out[mine, 0] = mean
-        out[mine, 1] = mean - ground[cy * size + cx]
+        out[mine, 1] = mean - ground[cy * width + cx]
         out[mine, 2] = np.sqrt(np.maximum(mean_square - mean * mean, 0.0))
         out[mine, 3] = _box_sums(raised, cy, cx, reach) / n_near
     return out
@@ -130,8 +133,8 @@ def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window:
     red, green = image[..., 0].astype(np.float32), image[..., 1].astype(np.float32)
     total = red + green + image[..., 2]
     scale = np.divide(vegetation, total, out=np.zeros_like(total), where=total > 0)  # 0 on soil and black
-    maps = (vegetation.astype(np.float32), red * scale, green * scale)
-    count, red, green = (_window_sums(m, rows, cols, window) for m in maps)
+    maps = cv2.merge((vegetation.astype(np.float32), red * scale, green * scale))
+    count, red, green = _window_sums(maps, rows, cols, window).T
     some = count > 0.5
     out = np.empty((rows.size, len(BLOB_NAMES)), np.float32)
     out[:, 0] = area[blobs[rows, cols]]
@@ -143,7 +146,8 @@ def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window:
 
 
 def _window_sums(values: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
-    """Sums of the float32 map ``values`` over the odd ``window`` squares centred on (rows, cols), reflected."""
+    """(M, C) sums of the (H, W, C) float32 maps ``values`` over the odd ``window`` squares centred on
+    (rows, cols), reflected at the borders."""
     half = window // 2
     padded = cv2.copyMakeBorder(values, half, half, half, half, cv2.BORDER_REFLECT_101)
     sums = cv2.integral(padded, sdepth=cv2.CV_64F)

@@ -61,10 +61,11 @@ def _rgb(image: object) -> np.ndarray:
 
 def excess_green(image: np.ndarray) -> np.ndarray:
     """(H, W) float32 ExG = 2g - r - b of the chromaticities (0 for a black pixel), in [-1, 2]."""
-    rgb = _rgb(image).astype(np.float32)
-    total = rgb.sum(axis=2)
+    rgb = _rgb(image)
+    red, green, blue = (rgb[..., c].astype(np.float32) for c in range(3))  # (whole numbers: sums exact)
+    total = red + green + blue
     safe = np.where(total > 0, total, np.float32(1.0))
-    return ((2.0 * rgb[..., 1] - rgb[..., 0] - rgb[..., 2]) / safe).astype(np.float32)
+    return ((2.0 * green - red - blue) / safe).astype(np.float32)
 
 
 def vegetation_mask(image: np.ndarray) -> np.ndarray:
