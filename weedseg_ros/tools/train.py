@@ -1,7 +1,7 @@
 """``weedseg_ros train``: train an SVM / GMM / K-means model from recordings and write the safe model file.
 
     weedseg_ros train --bag DIR [--bag DIR ...] --labels gt|auto|FILE --model svm|gmm|kmeans
-                      --features range,colour,texture --out model.npz [--max-points N] [--cv K]
+                      --features range,canopy,colour,texture,blob --out model.npz [--max-points N] [--cv K]
                       [--grid "C=1,10,100;gamma_factor=0.3,1,3"] [--random-state S] [--max-frames N]
 
 The bags are turned into a feature table by the offline runner (``weedseg_ros.tools.runner.
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--labels", default="gt", metavar="gt|auto|FILE",
                         help="ground truth of the recording, paper-001 automatic labels, or a .npy of class codes")
     parser.add_argument("--model", default="svm", choices=("svm", "gmm", "kmeans"), help="classifier kind")
-    parser.add_argument("--features", default="range,colour,texture", metavar="GROUPS",
+    parser.add_argument("--features", default=",".join(FeatureConfig().groups), metavar="GROUPS",
                         help="comma-separated groups: range, canopy, colour, texture or gray, hog, fourier, laws, lbp, blob")
     parser.add_argument("--out", required=True, metavar="model.npz", help="model file to write")
     parser.add_argument("--max-points", type=int, default=20000, metavar="N",
