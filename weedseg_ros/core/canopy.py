@@ -45,7 +45,7 @@ import math
 import cv2
 import numpy as np
 
-from weedseg_ros.core.illumination import vegetation_mask
+from weedseg_ros.core.illumination import channel_total, vegetation_mask
 from weedseg_ros.errors import ConfigError
 
 __all__ = ["BLOB_NAMES", "CANOPY_NAMES", "blob_features", "canopy_features"]
@@ -130,10 +130,10 @@ def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window:
         depth = np.full(vegetation.shape, float(max(height, width)), np.float32)
     else:
         depth = cv2.distanceTransform(vegetation, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    red, green = image[..., 0].astype(np.float32), image[..., 1].astype(np.float32)
-    total = red + green + image[..., 2]
-    scale = np.divide(vegetation, total, out=np.zeros_like(total), where=total > 0)  # 0 on soil and black
-    maps = cv2.merge((vegetation.astype(np.float32), red * scale, green * scale))
+    red, green, blue = cv2.split(image)
+    share = vegetation.astype(np.float32)
+    scale = cv2.divide(share, cv2.max(channel_total(red, green, blue), 1.0))  # 0 on soil (black is soil)
+    maps = cv2.merge((share, cv2.multiply(red, scale, dtype=cv2.CV_32F), cv2.multiply(green, scale, dtype=cv2.CV_32F)))
     count, red, green = _window_sums(maps, rows, cols, window).T
     some = count > 0.5
     out = np.empty((rows.size, len(BLOB_NAMES)), np.float32)
@@ -148,8 +148,5 @@ def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window:
 def _window_sums(values: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
     """(M, C) sums of the (H, W, C) float32 maps ``values`` over the odd ``window`` squares centred on
     (rows, cols), reflected at the borders."""
-    half = window // 2
-    padded = cv2.copyMakeBorder(values, half, half, half, half, cv2.BORDER_REFLECT_101)
-    sums = cv2.integral(padded, sdepth=cv2.CV_64F)
-    bottom, right = rows + window, cols + window
-    return sums[bottom, right] - sums[rows, right] - sums[bottom, cols] + sums[rows, cols]
+    sums = cv2.boxFilter(values, -1, (window, window), normalize=False, borderType=cv2.BORDER_REFLECT_101)
+    return sums[rows, cols].astype(np.float64)

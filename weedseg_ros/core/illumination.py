@@ -31,6 +31,7 @@ __all__ = [
     "SOIL_NORMALISATIONS",
     "MIN_SOIL_FRACTION",
     "SOIL_SAMPLE_PIXELS",
+    "channel_total",
     "excess_green",
     "vegetation_mask",
     "soil_pixels",
@@ -61,11 +62,16 @@ def _rgb(image: object) -> np.ndarray:
 
 def excess_green(image: np.ndarray) -> np.ndarray:
     """(H, W) float32 ExG = 2g - r - b of the chromaticities (0 for a black pixel), in [-1, 2]."""
-    rgb = _rgb(image)
-    red, green, blue = (rgb[..., c].astype(np.float32) for c in range(3))  # (whole numbers: sums exact)
-    total = red + green + blue
-    safe = np.where(total > 0, total, np.float32(1.0))
-    return ((2.0 * green - red - blue) / safe).astype(np.float32)
+    red, green, blue = cv2.split(_rgb(image))
+    total = channel_total(red, green, blue)
+    total[total == 0] = 1.0
+    excess = cv2.subtract(cv2.add(green, green, dtype=cv2.CV_32F), cv2.add(red, blue, dtype=cv2.CV_32F))
+    return cv2.divide(excess, total)
+
+
+def channel_total(red: np.ndarray, green: np.ndarray, blue: np.ndarray) -> np.ndarray:
+    """(H, W) float32 ``R + G + B`` of three (H, W) uint8 channel planes (exact: whole numbers)."""
+    return cv2.add(cv2.add(red, green, dtype=cv2.CV_32F), blue, dtype=cv2.CV_32F)
 
 
 def vegetation_mask(image: np.ndarray) -> np.ndarray:
