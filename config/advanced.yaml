@@ -63,7 +63,7 @@
     observation.min_margin: 0.0  # a visible point is observed once its pixel lies this far inside the image [px] (0: at first sight; a point never seen so far inside stays unclassified) (in [0.0, 10000.0])
     observation.better_margin: 0.0  # observed once more when a later image has it this far inside [px] (e.g. 16: a view with whole texture windows; costs about a fifth more work per frame); 0 = the first view only (in [0.0, 10000.0])
     # training only (weedseg_ros train / demo): the feature settings a model is trained with
-    groups: ["range", "canopy", "colour", "texture", "blob"]  # feature groups: range, canopy, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups, blob
+    groups: ["range", "canopy", "colour", "gray", "laws", "lbp", "blob"]  # feature groups: range, canopy, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups, blob
     k_neighbours: 16  # k of the k-NN neighbourhood for z std, normal and curvature (in [3, 512])
     radius: 0.0  # neighbours farther than this are ignored [m]; 0 = no limit (in [0.0, 10.0])
     canopy_cell: 0.01  # cell of the canopy group's top-view grid [m] (in [0.002, 0.2])

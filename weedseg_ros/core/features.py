@@ -122,7 +122,7 @@ class FeatureConfig:
     """Which features to compute and their neighbourhood / window parameters."""
 
     groups: tuple = param(
-        ("range", "canopy", "colour", "texture", "blob"),
+        ("range", "canopy", "colour", "gray", "laws", "lbp", "blob"),
         "feature groups: range, canopy, colour, texture (= gray, hog, fourier, laws, lbp) or single texture groups, blob",
     )
     k_neighbours: int = param(16, "k of the k-NN neighbourhood for z std, normal and curvature", min=3, max=512)

@@ -1,7 +1,7 @@
 """``weedseg_ros train``: train an SVM / GMM / K-means model from recordings and write the safe model file.
 
     weedseg_ros train --bag DIR [--bag DIR ...] --labels gt|auto|FILE --model svm|gmm|kmeans
-                      --features range,canopy,colour,texture,blob --out model.npz [--max-points N] [--cv K]
+                      --features range,canopy,colour,gray,laws,lbp,blob --out model.npz [--max-points N] [--cv K]
                       [--grid "C=1,10,100;gamma_factor=0.3,1,3"] [--random-state S] [--max-frames N]
 
 The bags are turned into a feature table by the offline runner (``weedseg_ros.tools.runner.
