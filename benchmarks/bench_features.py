@@ -7,8 +7,8 @@
    subset API: the features of 3k points among the 30k, in microseconds per queried point, which is a frame
    of the graph (the points an image observes, the buffer as neighbourhood), against Open3D on the buffer.
 2. ``FeatureExtractor.feature_matrix`` for the default config on a 640x480 image and a 12k-point coloured
-   cloud, split by group (range / canopy / colour / texture / blob), against the groups without the plant-scale
-   ones (range, colour, texture), and its cost for 10 % of the rows.
+   cloud, split by group (range / canopy / colour / texture / blob), against the previous defaults (range,
+   colour, texture: no plant-scale groups, all five texture groups), and its cost for 10 % of the rows.
 3. The texture groups (gray, hog, fourier, laws, lbp at the default windows) on a 640x480 image for 1.5k and
    12k distinct sampled pixels: ours (histograms and spectra per sampled pixel, work arrays kept between
    calls as the extractor keeps them) vs the previous whole-image filtering (kept in test/test_features.py as
@@ -129,7 +129,7 @@ def frame_benchmark(repeat: int) -> None:
     reference = colour_histogram([image])
     full = FeatureExtractor(FeatureConfig(), colour_reference=reference)
     groups = {
-        "without plant scale (range, colour, texture)": ("range", "colour", "texture"),
+        "previous defaults (range, colour, texture)": ("range", "colour", "texture"),
         "range": ("range",), "canopy": ("canopy",), "colour": ("colour",),
         "texture (gray, hog, fourier, laws, lbp)": ("texture",), "blob": ("blob",),
     }
