@@ -489,13 +489,17 @@ class PlantMap:
         out["rgb"] = pack_rgb_float(np.clip(np.rint(mean), 0, 255).astype(np.uint8))
         return out
 
+    def _mean_xy(self, rows: np.ndarray) -> np.ndarray:
+        """(n, 2) the age-weighted mean ground-plane position of the returns in the voxels ``rows``."""
+        return self._xyz[rows, :2] / np.maximum(self._age_weight[rows], 1e-300)[:, None]
+
     def _estimate_rows(self, plants: np.ndarray, direction: np.ndarray, centre: np.ndarray) -> CropRows | None:
         """The crop rows of the map near ``centre`` (``row_radius``) through its crop plants; None below
         ``row_min_voxels`` crop voxels (their returns' mean positions) there."""
         config = self.config
         label, _ = self._labels()
         crop = np.flatnonzero(label == CROP)
-        xy = self._xyz[crop, :2] / np.maximum(self._age_weight[crop], 1e-300)[:, None]
+        xy = self._mean_xy(crop)
         xy = xy[np.isfinite(xy).all(axis=1) & (((xy - centre) ** 2).sum(axis=1) <= config.row_radius**2)]
         if xy.shape[0] < config.row_min_voxels:
             return None
@@ -547,7 +551,7 @@ class PlantMap:
             low_sum = np.bincount(comp, weights=np.where(low, self._xyz[plant, axis], 0.0), minlength=n_comp)
             c[weeds] = low_sum[weeds] / n_low[weeds]
         # a crop plant: the smallest disc enclosing its crop voxels (their mean return positions) plus half a voxel
-        mean_xy = self._xyz[plant, :2] / np.maximum(weight, 1e-300)[:, None]
+        mean_xy = self._mean_xy(plant)
         crops = np.flatnonzero(is_crop & ok)
         discs = _enclosing_discs(mean_xy, comp, label[plant] == CROP, crops, n_comp)
         cx[crops], cy[crops], radius[crops] = discs[crops, 0], discs[crops, 1], discs[crops, 2] + vs / 2
