@@ -92,7 +92,6 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
                sources: Sequence[str] = ("classifier",)) -> dict[str, MappedDrive]:
     """One run of the graph over ``bag_dir`` feeding a plant map per label source (``LABEL_SOURCES``; the
     ``"classifier"`` map is the node's own, every map has the plant mapper's configuration): the drive of each."""
-    from weedseg_ros.core.stages.reports import drop_reason
     from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, param_files_for, run_recording
 
     unknown = sorted(set(sources) - set(LABEL_SOURCES))
@@ -113,10 +112,7 @@ def map_drives(bag_dir: str | Path, model: Any, *, param_files: Sequence[str | P
         if oracle is not None or instance_maps is not None:  # the node's map sees the classifier's cloud
             oracle_cloud = truth_labelled(result.classified)
         if oracle is not None:  # the oracle's the truth in it
-            try:
-                oracle.update(oracle_cloud, result.stamp_ns)
-            except WeedsegError as err:  # refused as the node's map would refuse it
-                oracle_drops[drop_reason(err)] = oracle_drops.get(drop_reason(err), 0) + 1
+            _update_counting_drops(oracle, oracle_cloud, result.stamp_ns, oracle_drops)
             plants["truth"].append(oracle.plants)
         if instance_maps is not None:
             instance_maps.update(oracle_cloud, result.stamp_ns)
@@ -142,8 +138,6 @@ class InstanceMaps:
         self.drops: dict[str, int] = {}
 
     def update(self, cloud: np.ndarray, stamp_ns: int) -> None:
-        from weedseg_ros.core.stages.reports import drop_reason
-
         flat = cloud.reshape(-1)
         if "gt_instance" not in (flat.dtype.names or ()):
             raise BagError(f"the instance oracle needs a classified cloud with gt_instance; fields {list(flat.dtype.names or ())}")
@@ -153,11 +147,8 @@ class InstanceMaps:
         rows = np.flatnonzero(plant)[order]
         ids, starts = np.unique(instance[rows], return_index=True)
         for gid, part in zip(ids.tolist(), np.split(rows, starts[1:])):
-            plant_map = self.maps.setdefault(int(gid), PlantMap(self.config))
-            try:
-                plant_map.update(flat[part], stamp_ns)
-            except WeedsegError as err:
-                self.drops[drop_reason(err)] = self.drops.get(drop_reason(err), 0) + 1
+            _update_counting_drops(self.maps.setdefault(int(gid), PlantMap(self.config)), flat[part], stamp_ns,
+                                   self.drops)
 
     def plants(self) -> np.ndarray:
         parts = []
@@ -171,6 +162,17 @@ class InstanceMaps:
     def voxels(self) -> np.ndarray:
         parts = [plant_map.voxels() for plant_map in self.maps.values()]
         return np.concatenate(parts) if parts else np.zeros(0, VOXEL_DTYPE)
+
+
+def _update_counting_drops(plant_map: PlantMap, cloud: np.ndarray, stamp_ns: int, drops: dict[str, int]) -> None:
+    """``plant_map.update(cloud, stamp_ns)``; a cloud it refuses (as the node's map would) counts in ``drops``
+    by reason."""
+    from weedseg_ros.core.stages.reports import drop_reason
+
+    try:
+        plant_map.update(cloud, stamp_ns)
+    except WeedsegError as err:
+        drops[drop_reason(err)] = drops.get(drop_reason(err), 0) + 1
 
 
 def truth_labelled(classified: np.ndarray) -> np.ndarray:
