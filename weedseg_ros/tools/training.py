@@ -598,12 +598,12 @@ class _Unsupervised:
 
         started = time.perf_counter()
         X_train, y_train, _, info = _training_data(X, y, max_points, random_state, classes=classes)
-        classes, counts = np.unique(y_train, return_counts=True)
-        k = int(k) if k is not None else classes.size
+        present, counts = np.unique(y_train, return_counts=True)
+        k = int(k) if k is not None else present.size
         if k < 1 or k > X_train.shape[0]:
             raise ConfigError(f"{k_name}={k} is not in 1..{X_train.shape[0]}")
         scaler = StandardScaler().fit(X_train)
-        return cls(X_train, y_train, info, classes, int(classes[np.argmax(counts)]), k, scaler,
+        return cls(X_train, y_train, info, present, int(present[np.argmax(counts)]), k, scaler,
                    scaler.transform(X_train), int(random_state), started)
 
     def majority_classes(self, weights: np.ndarray) -> np.ndarray:
