@@ -512,7 +512,7 @@ def write_report(out: Path, facts: dict[str, Any]) -> Path:
     lines += ["## Model", "",
               f"- SVM (RBF, one-vs-one), {facts['n_features']} features; grid {facts['grid']} "
               f"({facts['cv']}-fold CV when it has several points); C, gamma {facts['best_params']}; "
-              f"classes {facts.get('classes', 'soil,crop,weed')}; class weights {facts['class_weight']}; labels smoothed "
+              f"classes {facts['classes']}; class weights {facts['class_weight']}; labels smoothed "
               "over plant objects (smoothing.*)",
               f"- training points {facts['n_train']}, support-vector fraction {_fmt(facts['sv_fraction'])} "
               "(paper 000's estimate of the expected error)", ""]
