@@ -796,8 +796,8 @@ class FeatureExtractor:
         selected = None if rows is None else _query_rows(rows, whole.shape[0])
         flat = whole if selected is None else whole[selected]
         image = None if rgb_image is None else _check_rgb_image(rgb_image)
-        needs_texture = any(g in IMAGE_GROUPS for g in self._groups)
-        if image is None and (needs_texture or ("colour" in self._groups and self.matching_active)):
+        uses_image_groups = any(g in IMAGE_GROUPS for g in self._groups)
+        if image is None and (uses_image_groups or ("colour" in self._groups and self.matching_active)):
             raise ImageFormatError("texture and blob features and histogram-matched colour need the RGB image")
         if image is not None and self.matching_active:
             lut = normalisation_lut(image, self.colour_reference, self.config.normalisation)
@@ -805,7 +805,7 @@ class FeatureExtractor:
         else:
             lut = None
         columns: list[np.ndarray] = []
-        needs_pixels = needs_texture or ("colour" in self._groups and "rgb" not in (flat.dtype.names or ()))
+        needs_pixels = uses_image_groups or ("colour" in self._groups and "rgb" not in (flat.dtype.names or ()))
         pixel = self._pixels(flat, image) if image is not None and needs_pixels else None
         if "range" in self._groups:
             columns.append(self._range(whole, selected))
@@ -813,7 +813,7 @@ class FeatureExtractor:
             columns.append(self._canopy(whole, selected))
         if "colour" in self._groups:
             columns.append(self._colour(flat, image, lut, pixel))
-        if needs_texture:
+        if uses_image_groups:
             columns.append(self._texture(image, pixel, flat.shape[0]))
         if not columns:
             return np.empty((flat.shape[0], 0), np.float32)
