@@ -10,7 +10,8 @@ from weedseg_ros.core.labels import CROP, SOIL, WEED
 from weedseg_ros.core.plant_map import PLANT_DTYPE, PlantMap, PlantMapConfig
 from weedseg_ros.sim.field import INSTANCE_DTYPE
 from weedseg_ros.tools.export_map import plot_map, write_pcd, write_ply
-from weedseg_ros.tools.plants import MappedDrive, SimulatedTruth, score_plants
+from weedseg_ros.tools.plants import (MISS_REASONS, MappedDrive, SimulatedTruth, missed_key, missed_summary, plant_table,
+                                    score_plants)
 
 T0 = 1_700_000_000_000_000_000
 S = 1_000_000_000
@@ -270,8 +271,37 @@ def test_evaluate_oracle_labels_scores_both_label_sources_of_one_run(monkeypatch
     assert json.loads((tmp_path / "plant_metrics.json").read_text())["drive"]["truth"]["targets"] == 1
     report = (tmp_path / "plants.md").read_text()
     assert "## drive: classifier's labels" in report and "## drive: ground-truth labels (oracle)" in report
+    assert "| 2 | weed | 0.400 | 0.000 | 0.020 | True | [7] | False | n/a | called crop |" in report
     assert (tmp_path / "plants_drive.png").is_file() and (tmp_path / "plants_drive_truth.png").is_file()
     assert "## drive: ground-truth labels and plants (instance oracle)" in report
     assert (tmp_path / "plants_drive_instances.png").is_file()
     args = parser.parse_args(["--bag", "drive", "--model", "m.npz", "--report", str(tmp_path), "--plants"])
     assert set(evaluate.write_plant_report(args, None, tmp_path)["drive"]) == {"classifier"}
+
+
+def test_every_treatable_weed_missed_gets_the_reason_of_the_plant_reported_nearest_it():
+    truth = SimulatedTruth(
+        truth_table([(1, CROP, 0.0, 0.0, 0.1), (2, WEED, 0.5, 0.0, 0.02), (3, WEED, 1.0, 0.0, 0.02),
+                     (4, WEED, 1.5, 0.0, 0.02), (5, WEED, 2.0, 0.0, 0.02), (6, WEED, 2.5, 0.0, 0.02),
+                     (7, WEED, 3.0, 0.0, 0.02), (8, WEED, 3.5, 0.0, 0.02)]),
+        np.array([T0, T0 + 10 * S]), np.zeros((2, 3)), np.zeros((2, 3)))
+    reports = plants([(10, CROP, 0.0, 0.0, 0.1, 0), (11, WEED, 0.505, 0.0, 0.02, 1),  # weed 2 found
+                      (12, CROP, 1.5, 0.0, 0.04, 0),  # weed 4 called crop
+                      (13, WEED, 2.06, 0.0, 0.05, 1),  # weed 5: 6 cm off, its disc reaches the weed
+                      (14, WEED, 2.5, 0.0, 0.02, 0), (15, WEED, 3.0, 0.0, 0.02, 0),  # too near a crop, unsure
+                      (16, WEED, 3.6, 0.0, 0.02, 1)])  # 10 cm off, its disc 5 cm short of weed 8
+    reports["distance_to_crop"] = [np.inf, 0.4, 1.4, 1.9, 0.03, 1.0, 3.4]
+    drive = MappedDrive([T0], [reports], np.zeros(0), {i: 50 for i in range(1, 9)}, 0.05, {})
+    s = score_plants(drive, truth)
+    missed = {r["gt_id"]: r["missed"] for r in s["table"]}
+    assert missed == {1: None, 2: None, 3: "not reported", 4: "called crop", 5: "off centre", 6: "near crop",
+                      7: "unsure", 8: "not reported"}
+    assert s["treatable_weeds"] == 7 and s["treatable_weeds_found"] == 1
+    assert [s[missed_key(reason)] for reason in MISS_REASONS] == [2, 1, 1, 1, 1]
+    assert missed_summary(s) == "2 not reported, 1 called crop, 1 off centre, 1 near crop, 1 unsure"
+    table = plant_table(s)
+    assert table[0].endswith("| why missed |") and any(line.endswith("| near crop |") for line in table)
+    from weedseg_ros.tools.demo import plants_section
+
+    section = plants_section(s)
+    assert f"- treatable weeds missed, why: {missed_summary(s)}" in section and all(line in section for line in table)

@@ -447,6 +447,8 @@ def plant_scores(collector: ClassifiedCollector, params: Any, test_bag: Path) ->
 
 def plants_section(score: dict[str, Any] | None) -> list[str]:
     """The report's plant-level section (figures and the per-plant table)."""
+    from weedseg_ros.tools.plants import missed_summary, plant_table
+
     if score is None:
         return ["## Plants and weed targets", "", f"(no {absolute('plants')} message arrived)", ""]
     lines = [f"## Plants and weed targets (what {absolute('plants')} published over DDS)", "",
@@ -457,11 +459,9 @@ def plants_section(score: dict[str, Any] | None) -> list[str]:
              f"({_percent(score['false_strike_rate'])}); crop plants with a target in their protection radius: "
              f"{score['crop_plants_hit']}/{score['crop_plants']} ({_percent(score['crop_hit_rate'])})",
              f"- id switches per plant: {_fmt(score['id_switches_per_plant'])}; all weeds (touching crop included) with a "
-             f"weed plant reported: {score['weeds_found_any']}/{score['weeds_seen']}", "",
-             "| gt id | class | x | y | radius | treatable (truth) | ids | target | error [m] |", "|---|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['gt_id']} | {r['class']} | {r['x']:.3f} | {r['y']:.3f} | {r['radius']:.3f} | {r['treatable_truth']} | "
-              f"{r['ids']} | {r['target']} | {_fmt(r['error_m'])} |" for r in score["table"]]
-    return lines + [""]
+             f"weed plant reported: {score['weeds_found_any']}/{score['weeds_seen']}",
+             f"- treatable weeds missed, why: {missed_summary(score)}", ""]
+    return lines + plant_table(score) + [""]
 
 
 def write_report(out: Path, facts: dict[str, Any]) -> Path:

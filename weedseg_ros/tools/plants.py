@@ -20,6 +20,14 @@ returns with the plant's ``gt_instance``):
   matched to the nearest true plant whose centre is within max(``match_distance``, its radius));
 * all weeds (touching crop included): true weeds with a reported weed plant within ``match_distance``.
 
+Every treatable weed that was not found gets a reason (``MISS_REASONS``) from the reported plant (last states)
+nearest its centre among those whose disc comes within max(``match_distance``, its radius) of it: ``not
+reported`` (there is none), ``called crop`` (a crop plant: the weed called crop or swallowed by one), ``off
+centre`` (a weed plant farther than ``match_distance``: merged with a neighbour or its stem estimated off),
+``near crop`` (a weed plant within ``match_distance``, too close to a crop plant's estimated extent to be a
+target), ``unsure`` (within ``match_distance``, clear of crop, below ``min_target_confidence``);
+``missed_<reason>`` counts them.
+
 The *oracle* plant map (``sources`` with ``"truth"``) is fed the same classified clouds with the simulator's
 ``gt_label`` in place of the classifier's label (confidence 1; the same observed returns, ``n_obs`` and
 ``point_id``): its figures are what the map's geometry (voxels, clustering, centre, radius, confirmation,
@@ -47,11 +55,14 @@ from weedseg_ros.graph import absolute
 
 __all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "map_drives", "simulated_truth", "score_plants",
            "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "InstanceReturns",
-           "InstanceMaps"]
+           "InstanceMaps", "MISS_REASONS", "plant_table", "missed_summary", "missed_key"]
 
 #: what a plant map can be fed: the classifier's labels (the node's map), the simulator's (the oracle), or the
 #: simulator's labels plant by plant (the instance oracle, :class:`InstanceMaps`)
 LABEL_SOURCES = ("classifier", "truth", "instances")
+
+#: why a treatable weed was not found (module docstring), in the order they are tested
+MISS_REASONS = ("not reported", "called crop", "off centre", "near crop", "unsure")
 
 #: plant_mapper parameters that keep the whole drive in the map (export): nothing is forgotten.
 WHOLE_DRIVE = {"window_radius": 1000.0, "forget_after": 86400.0, "max_voxels": 50_000_000}
@@ -354,6 +365,7 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
     dw = _distances(truth, weed_reports, weeds)
     any_found = (dw <= match_distance).any(axis=0) if weed_reports.size else np.zeros(weeds.size, bool)
     eligible = truly_treatable & seen_weed
+    missed = _miss_reasons(_distances(truth, last, weeds), last, weeds["radius"], eligible & ~found, match_distance, protect)
     switches = [len(ids_of.get(int(i), ())) - 1 for i in gt["id"][seen[plant]] if ids_of.get(int(i))]
     table = []
     for k, w in enumerate(weeds):
@@ -361,12 +373,13 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
             table.append({"gt_id": int(w["id"]), "class": "weed", "x": float(w["x"]), "y": float(w["y"]),
                           "radius": float(w["radius"]), "treatable_truth": bool(truly_treatable[k]),
                           "ids": sorted(ids_of.get(int(w["id"]), ())), "target": bool(found[k]),
-                          "error_m": float(dt[:, k].min()) if found[k] else None})
+                          "error_m": float(dt[:, k].min()) if found[k] else None, "missed": missed[k]})
     for k, c in enumerate(crops):
         if seen_crop[k]:
             table.append({"gt_id": int(c["id"]), "class": "crop", "x": float(c["x"]), "y": float(c["y"]),
                           "radius": float(c["radius"]), "treatable_truth": False,
-                          "ids": sorted(ids_of.get(int(c["id"]), ())), "target": bool(crop_hit[k]), "error_m": None})
+                          "ids": sorted(ids_of.get(int(c["id"]), ())), "target": bool(crop_hit[k]), "error_m": None,
+                          "missed": None})
 
     def share(a: int, b: int) -> float | None:
         return a / b if b else None
@@ -387,5 +400,52 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
         "weeds_found_any": int((any_found & seen_weed).sum()),
         "weeds_found_any_rate": share(int((any_found & seen_weed).sum()), int(seen_weed.sum())),
         "reported_plants": int(last.size),
+        **{missed_key(reason): sum(m == reason for m in missed) for reason in MISS_REASONS},
         "table": table,
     }
+
+
+def missed_key(reason: str) -> str:
+    """The :func:`score_plants` key counting the treatable weeds missed for ``reason`` (``MISS_REASONS``)."""
+    return "missed_" + reason.replace(" ", "_")
+
+
+def _miss_reasons(distance: np.ndarray, last: np.ndarray, radius: np.ndarray, missed: np.ndarray,
+                  match_distance: float, protect: float) -> list[str | None]:
+    """Per true weed (columns of the (reports, weeds) centre ``distance``), the ``MISS_REASONS`` entry of each
+    ``missed`` one from the report in ``last`` nearest its centre among those whose disc comes within
+    max(``match_distance``, the weed's ``radius``) of it; None for the others."""
+    out: list[str | None] = [None] * missed.size
+    reach = last["radius"].astype(np.float64)[:, None] + np.maximum(match_distance, radius)[None, :]
+    distance = np.where(distance <= reach, distance, np.inf)  # plants whose disc does not reach the weed: none
+    for k in np.flatnonzero(missed).tolist():
+        j = int(np.argmin(distance[:, k])) if last.size else -1
+        if j < 0 or not np.isfinite(distance[j, k]):
+            out[k] = "not reported"
+        elif last["label"][j] == CROP:
+            out[k] = "called crop"
+        elif distance[j, k] > match_distance:
+            out[k] = "off centre"
+        elif float(last["distance_to_crop"][j]) < protect + float(last["radius"][j]):
+            out[k] = "near crop"
+        else:
+            out[k] = "unsure"
+    return out
+
+
+def plant_table(score: Mapping[str, Any]) -> list[str]:
+    """The per-plant table of a :func:`score_plants` result as Markdown lines."""
+    def error(value: float | None) -> str:
+        return "n/a" if value is None else f"{value:.4f}"
+
+    lines = ["| gt id | class | x | y | radius | treatable (truth) | ids | target | error [m] | why missed |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['gt_id']} | {r['class']} | {r['x']:.3f} | {r['y']:.3f} | {r['radius']:.3f} | {r['treatable_truth']} | "
+              f"{r['ids']} | {r['target']} | {error(r['error_m'])} | {r['missed'] or ''} |" for r in score["table"]]
+    return lines
+
+
+def missed_summary(score: Mapping[str, Any]) -> str:
+    """The ``missed_<reason>`` counts of a :func:`score_plants` result in words ("2 not reported, 1 near crop")."""
+    parts = [f"{score[missed_key(reason)]} {reason}" for reason in MISS_REASONS]
+    return ", ".join(part for part in parts if not part.startswith("0 ")) or "none"
