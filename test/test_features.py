@@ -733,3 +733,23 @@ def test_features_do_not_depend_on_point_order():
     order = rng.permutation(n)
     np.testing.assert_allclose(extractor.feature_matrix(cloud[order], image),
                                extractor.feature_matrix(cloud, image)[order], rtol=1e-5, atol=1e-6)
+
+
+def test_the_image_is_needed_exactly_by_the_groups_that_read_it_and_the_stage_subscribes_it_then():
+    from weedseg_ros.core.stages.features import FeatureStage
+
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    cloud = _cloud(_field_cloud(rng, 400, 100), rgb=rng.integers(0, 256, (500, 3)),
+                   uv=np.column_stack([rng.uniform(0, 63, 500), rng.uniform(0, 47, 500)]))
+    reference = colour_histogram([image])
+    for groups, normalisation, needed in ((("range",), "histogram", False), (("range", "colour"), "none", False),
+                                          (("range", "colour"), "histogram", True), (("range", "blob"), "none", True),
+                                          (("gray",), "none", True)):
+        extractor = FeatureExtractor(FeatureConfig(groups=groups, normalisation=normalisation), colour_reference=reference)
+        assert extractor.needs_image is needed and FeatureStage(extractor).needs_image is needed, (groups, normalisation)
+        if needed:
+            with pytest.raises(ImageFormatError):
+                extractor.feature_matrix(cloud)
+        else:  # without the image: the same features as with it
+            np.testing.assert_array_equal(extractor.feature_matrix(cloud), extractor.feature_matrix(cloud, image))

@@ -751,6 +751,17 @@ class FeatureExtractor:
     def matching_active(self) -> bool:
         return self.config.normalisation != "none" and self.colour_reference is not None
 
+    @property
+    def uses_image_groups(self) -> bool:
+        """Whether a group sampled at the image's pixels (texture, blob) is extracted."""
+        return any(g in IMAGE_GROUPS for g in self._groups)
+
+    @property
+    def needs_image(self) -> bool:
+        """Whether :meth:`feature_matrix` needs the RGB image: a texture or blob group, or the colour group with
+        the image normalised to the colour reference (:attr:`matching_active`)."""
+        return self.uses_image_groups or ("colour" in self._groups and self.matching_active)
+
     def _group_names(self) -> list[str]:
         cfg = self.config
         per_group = {
@@ -796,8 +807,8 @@ class FeatureExtractor:
         selected = None if rows is None else _query_rows(rows, whole.shape[0])
         flat = whole if selected is None else whole[selected]
         image = None if rgb_image is None else _check_rgb_image(rgb_image)
-        uses_image_groups = any(g in IMAGE_GROUPS for g in self._groups)
-        if image is None and (uses_image_groups or ("colour" in self._groups and self.matching_active)):
+        uses_image_groups = self.uses_image_groups
+        if image is None and self.needs_image:
             raise ImageFormatError("texture and blob features and histogram-matched colour need the RGB image")
         if image is not None and self.matching_active:
             lut = normalisation_lut(image, self.colour_reference, self.config.normalisation)

@@ -6,7 +6,7 @@ import numpy as np
 
 from weedseg_ros.core.clock import StreamClock
 from weedseg_ros.core.cloud import visible_mask
-from weedseg_ros.core.features import IMAGE_GROUPS, FeatureExtractor
+from weedseg_ros.core.features import FeatureExtractor
 from weedseg_ros.core.point_state import ObservationConfig, ObservationTracker, pixel_margin, point_ids
 from weedseg_ros.core.stages.reports import WarningCallback, ignore_warning
 
@@ -37,9 +37,9 @@ class FeatureStage:
 
     @property
     def needs_image(self) -> bool:
-        """Whether :meth:`process` needs the frame's image: texture or blob features or histogram-matched colour.
-        Without one, a point's first visible view is the view it is observed by."""
-        return bool(set(self.extractor.groups) & set(IMAGE_GROUPS)) or self.extractor.matching_active
+        """Whether :meth:`process` needs the frame's image (:attr:`FeatureExtractor.needs_image`).  Without one, a
+        point's first visible view is the view it is observed by."""
+        return self.extractor.needs_image
 
     def process(self, coloured: np.ndarray, rgb_image: np.ndarray | None, stamp_ns: int | None = None) -> np.ndarray:
         """The feature cloud of one coloured frame (flat when ``point_id`` is present); give ``rgb_image``
