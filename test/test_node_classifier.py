@@ -298,3 +298,36 @@ def test_the_overlay_is_drawn_only_while_someone_watches_it(context, model_path)
         assert harness.spin_until(lambda: overlay)
     finally:
         harness.close()
+
+
+def test_features_whose_coloured_cloud_never_came_are_published_with_the_next_one(context, model_path):
+    """The feature extractor observes a point once: when a frame's coloured cloud does not reach the classifier,
+    its features are fused anyway (counted ``features_unpaired``), and the next classified cloud carries their
+    labels instead of UNKNOWN."""
+    from weedseg_ros.core.cloud import with_fields
+
+    node = ClassifierNode(context=context, parameter_overrides=overrides(model_path, Parameter("publish_overlay", value=False),
+                                                                         Parameter("smoothing.component_radius", value=0.0)))
+    harness = Harness(context, node)
+    features = cloud_to_array(feature_cloud(T0))
+    buffer = np.array(features[[name for name in features.dtype.names if not name.startswith("f_")]], copy=True)
+
+    def ids(cloud: np.ndarray, values: list[int]) -> np.ndarray:
+        return with_fields(cloud, {"point_id": np.array(values, np.uint32)})
+
+    try:
+        classified = harness.collect("/weedseg/classified", PointCloud2)
+        # frame 1 observed points 10, 11, 12; its coloured cloud is lost on the way to the classifier
+        harness.publish("/weedseg/features", array_to_cloud(ids(features, [10, 11, 12]), "odom", T0))
+        assert harness.spin_until(lambda: len(node.buffers) == 1)
+        # frame 2 observes point 13 only; its buffer holds 10..13
+        buffer2 = np.concatenate([ids(buffer, [10, 11, 12]), ids(buffer[:1], [13])])
+        harness.publish("/weedseg/features", array_to_cloud(ids(features[:1], [13]), "odom", T0 + 100_000_000))
+        harness.publish("/weedseg/coloured", array_to_cloud(buffer2, "odom", T0 + 100_000_000))
+        assert harness.spin_until(lambda: len(classified) == 1)
+        out = cloud_to_array(classified[0])
+        assert out["point_id"].tolist() == [10, 11, 12, 13]
+        assert out["label"].tolist() == [SOIL, CROP, WEED, SOIL] and out["n_obs"].tolist() == [1, 1, 1, 1]
+        assert node.diagnostics.events_total.get("features_unpaired") == 1 and not node.diagnostics.drops_total
+    finally:
+        harness.close()

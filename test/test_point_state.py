@@ -217,6 +217,27 @@ def test_a_clock_jump_resets_the_per_point_state() -> None:
     assert warnings == ["clock_jump", "clock_jump"]
 
 
+def test_observations_of_a_frame_without_its_buffer_are_fused_into_the_next_classified_cloud() -> None:
+    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
+    features = FeatureStage(extractor)
+    classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
+    image = np.zeros((480, 640, 3), np.uint8)
+    view = np.full(5, 100.0, np.float32)
+    green = np.tile([[40, 200, 40]], (5, 1)).astype(np.uint8)
+    buffer = coloured_buffer(np.arange(5, dtype=np.uint32), view, view, green)
+    lost = features.process(buffer, image, 1 * S)  # the frame's coloured cloud never reaches the classifier
+    assert classification.add_observations(lost, 1 * S) == 5
+    again = features.process(buffer, image, 2 * S)
+    assert again.size == 0  # observed already: the extractor does not send these points again
+    classified, _ = classification.classify(again, buffer, 2 * S)
+    assert classified["label"].tolist() == [CROP] * 5 and classified["n_obs"].tolist() == [1] * 5
+    # after a clock jump (a bag loop) a late frame of the old run has the old run's ids: refused
+    classification.classify(again[:0], buffer[:0], 2 * S - 3600 * S)
+    with pytest.raises(InputRejected) as refused:
+        classification.add_observations(lost, 1 * S + 1)
+    assert refused.value.reason == "stale_features" and len(classification.fusion) == 0
+
+
 def test_a_frame_older_than_the_previous_is_refused_by_the_feature_and_classification_stages() -> None:
     extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
     features = FeatureStage(extractor)

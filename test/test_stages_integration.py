@@ -165,13 +165,13 @@ def test_exact_stamp_pairs_evict_per_stream():
     from weedseg_ros.core.stages.pairing import ExactStampPairs
 
     pairs = ExactStampPairs(capacity=2)
-    assert pairs.add(1, 10, "image 10") == (None, (0, 0))
-    assert pairs.add(1, 20, "image 20") == (None, (0, 0))
-    assert pairs.add(1, 30, "image 30") == (None, (0, 1))  # beyond the capacity: the oldest image goes
-    assert pairs.add(0, 5, "cloud 5") == (None, (0, 0))
-    assert pairs.add(0, 5, "cloud 5 again") == (None, (1, 0))  # an equal stamp replaces the waiting one
+    assert pairs.add(1, 10, "image 10") == (None, ([], []))
+    assert pairs.add(1, 20, "image 20") == (None, ([], []))
+    assert pairs.add(1, 30, "image 30") == (None, ([], [(10, "image 10")]))  # beyond the capacity: the oldest goes
+    assert pairs.add(0, 5, "cloud 5") == (None, ([], []))
+    assert pairs.add(0, 5, "cloud 5 again") == (None, ([(5, "cloud 5")], []))  # an equal stamp replaces the waiting one
     # A completed pair discards what is older on both streams: cloud 5 and image 20 can never pair now.
-    assert pairs.add(0, 30, "cloud 30") == (("cloud 30", "image 30"), (1, 1))
+    assert pairs.add(0, 30, "cloud 30") == (("cloud 30", "image 30"), ([(5, "cloud 5 again")], [(20, "image 20")]))
     assert len(pairs) == 0
 
 

@@ -131,14 +131,23 @@ class ClassifierNode(WeedsegNode):
 
     def _pair_buffer(self, index: int, stamp_ns: int, item: Any) -> None:
         pair, (features_evicted, buffers_evicted) = self.buffers.add(index, stamp_ns, item)
-        if features_evicted:
-            self.diagnostics.drop("features_unpaired", "a frame's features never got its coloured cloud",
-                                  count=features_evicted)
-        for _ in range(buffers_evicted):  # the extractor counts the frames it skipped; nothing of them came here
+        for evicted_ns, (features, _) in features_evicted:  # no cloud to publish them in: their labels are kept
+            self._fuse_unpaired(evicted_ns, features)
+        for _ in buffers_evicted:  # the extractor counts the frames it skipped; nothing of them came here
             self.diagnostics.unmatched("coloured_without_features", "a coloured cloud whose frame was not featured")
         if pair is not None:
             (features, frame_id), buffer_msg = pair
             self._classify(stamp_ns, features, cloud_to_array(buffer_msg, keep_organized=True), frame_id)
+
+    def _fuse_unpaired(self, stamp_ns: int, features: Any) -> None:
+        """A frame's features whose coloured cloud never came: fused into the next classified clouds."""
+        try:
+            fused = self.stage.add_observations(features, stamp_ns)
+        except WeedsegError as err:
+            self.diagnostics.drop(drop_reason(err), f"features of frame {stamp_ns} without their coloured cloud: {err}")
+            return
+        self.diagnostics.event("features_unpaired", f"a frame's features never got its coloured cloud: its {fused} "
+                                                    "observations are published with the next one")
 
     def _classify(self, stamp_ns: int, features: Any, buffer: Any, frame_id: str) -> None:
         classified, _ = self.stage.classify(features, buffer, stamp_ns)
@@ -155,9 +164,9 @@ class ClassifierNode(WeedsegNode):
 
     def _pair(self, index: int, stamp_ns: int, item: Any) -> None:
         pair, (clouds_evicted, images_evicted) = self.pairs.add(index, stamp_ns, item)
-        for _ in range(clouds_evicted):
+        for _ in clouds_evicted:
             self.diagnostics.drop("overlay_unpaired", "a classified cloud's image never came: no overlay for it")
-        for _ in range(images_evicted):  # the colouriser sends every frame's image; the extractor may skip frames
+        for _ in images_evicted:  # the colouriser sends every frame's image; the extractor may skip frames
             self.diagnostics.unmatched("overlay_image_unused", "an image whose cloud was not classified")
         if pair is None:
             return

@@ -98,7 +98,7 @@ class FeatureExtractorNode(WeedsegNode):
 
     def _pair(self, index: int, stamp_ns: int, msg: Any) -> None:
         pair, evicted = self.pairs.add(index, stamp_ns, msg)
-        for _ in range(sum(evicted)):  # the colouriser publishes both for every frame: one was lost
+        for _ in range(sum(map(len, evicted))):  # the colouriser publishes both for every frame: one was lost
             self.diagnostics.drop("unpaired", "a cloud or image never got its same-stamp partner")
         if pair is not None:
             self._extract(*pair)

@@ -114,6 +114,24 @@ class ClassificationStage:
             classified = classified.reshape(out_shape)
         return classified, labels
 
+    def add_observations(self, features: np.ndarray, stamp_ns: int) -> int:
+        """Fuse the observations of a frame whose coloured buffer never came (the feature cloud, with
+        ``point_id``): the points keep the labels in the classified clouds after it, as if it had been
+        classified (the feature extractor does not observe them again).  The number of observations fused.
+
+        Raises :class:`InputRejected` (``stale_features``) for a frame from before a clock jump of the
+        classified frames (its point ids are of the integrator's previous run), and as :meth:`classify` does
+        for features that are not the model's or have no ``point_id``.
+        """
+        ids = point_ids(features)
+        if ids is None:
+            raise InputRejected("no_point_ids", "an unpaired feature cloud without point_id cannot be fused")
+        if (jump := self.clock.jump(int(stamp_ns))) is not None:
+            raise InputRejected("stale_features", f"an unpaired feature cloud from before the clock jumped {jump}")
+        labels, confidence = self._predict(features)
+        self.fusion.add(ids, labels, confidence)
+        return int(ids.size)
+
     def _check_clock(self, stamp_ns: int | None) -> None:
         if stamp_ns is None:
             return

@@ -13,8 +13,9 @@ class ExactStampPairs:
     """Pairs items of two streams that carry the same stamp (the outputs of one upstream callback).
 
     ``add(index, stamp_ns, item)`` returns ``(pair, evicted)``: ``pair`` is ``(item0, item1)`` once both
-    stamps are in, else None; ``evicted`` counts, per stream, the unmatched items discarded (older than a
-    completed pair, replaced by an equal stamp, or beyond ``capacity`` per stream) -- they can never be paired.
+    stamps are in, else None; ``evicted`` holds, per stream, the unmatched ``(stamp_ns, item)`` discarded, oldest
+    first (older than a completed pair, replaced by an equal stamp, or beyond ``capacity`` per stream) -- they
+    can never be paired.
     """
 
     def __init__(self, capacity: int) -> None:
@@ -31,22 +32,20 @@ class ExactStampPairs:
         for pending in self._pending:
             pending.clear()
 
-    def add(self, index: int, stamp_ns: int, item: Any) -> tuple[tuple[Any, Any] | None, tuple[int, int]]:
+    def add(self, index: int, stamp_ns: int, item: Any) -> tuple[tuple[Any, Any] | None, tuple[list, list]]:
         """Add ``item`` on stream ``index`` (0 or 1); see the class docstring."""
         mine, other = self._pending[index], self._pending[1 - index]
-        evicted = [0, 0]
+        evicted: tuple[list, list] = ([], [])
         if stamp_ns in other:
             partner = other.pop(stamp_ns)
             for stream, pending in enumerate(self._pending):
-                stale = [s for s in pending if s < stamp_ns]
-                for s in stale:
-                    del pending[s]
-                evicted[stream] += len(stale)
-            return ((item, partner) if index == 0 else (partner, item)), (evicted[0], evicted[1])
+                for s in sorted(s for s in pending if s < stamp_ns):
+                    evicted[stream].append((s, pending.pop(s)))
+            return ((item, partner) if index == 0 else (partner, item)), evicted
         if stamp_ns in mine:
-            evicted[index] += 1
+            evicted[index].append((stamp_ns, mine[stamp_ns]))
         mine[stamp_ns] = item
         while len(mine) > self.capacity:
-            del mine[min(mine)]
-            evicted[index] += 1
-        return None, (evicted[0], evicted[1])
+            oldest = min(mine)
+            evicted[index].append((oldest, mine.pop(oldest)))
+        return None, evicted
