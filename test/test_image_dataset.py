@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from weedseg_ros.core.features import FeatureConfig, FeatureExtractor, feature_config_from_dict
-from weedseg_ros.core.illumination import normalisation_lut, reference_histogram, vegetation_mask
+from weedseg_ros.core.illumination import apply_lut, normalisation_lut, reference_histogram, vegetation_mask
 from weedseg_ros.core.image_dataset import (
     ImageDataset,
     component_vote_image,
@@ -173,3 +173,15 @@ def test_a_camera_file_gives_the_pixel_size(tmp_path):
     (tmp_path / "camera.yaml").write_text("camera_height_m: -1\nfocal_length_px: 560\n")
     with pytest.raises(TrainingDataError):
         ImageDataset.open(tmp_path)
+
+
+def test_apply_lut_maps_each_channel_of_an_image_or_a_colour_list_through_its_table():
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    lut = rng.integers(0, 256, (3, 256), dtype=np.uint8)
+    expected = np.stack([lut[c][image[..., c]] for c in range(3)], axis=2)
+    np.testing.assert_array_equal(apply_lut(image, lut), expected)
+    colours = image.reshape(-1, 3)[::7]
+    np.testing.assert_array_equal(apply_lut(colours, lut), expected.reshape(-1, 3)[::7])
+    assert apply_lut(colours[:0], lut).shape == (0, 3)
+    np.testing.assert_array_equal(apply_lut(image[:, ::2], lut), expected[:, ::2])  # a strided view

@@ -58,7 +58,7 @@ from weedseg_ros.core.canopy import BLOB_NAMES, CANOPY_NAMES, blob_features, can
 from weedseg_ros.core.cloud import with_fields, xyz
 from weedseg_ros.core.colour import unpack_rgb
 from weedseg_ros.core.config import param, validate
-from weedseg_ros.core.illumination import matching_lut, normalisation_lut, reference_histogram
+from weedseg_ros.core.illumination import apply_lut, matching_lut, normalisation_lut, reference_histogram
 from weedseg_ros.core.neighbours import NeighbourIndex
 from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
 
@@ -812,7 +812,7 @@ class FeatureExtractor:
             raise ImageFormatError("texture and blob features and histogram-matched colour need the RGB image")
         if image is not None and self.matching_active:
             lut = normalisation_lut(image, self.colour_reference, self.config.normalisation)
-            image = np.stack([lut[c][image[..., c]] for c in range(3)], axis=2)
+            image = apply_lut(image, lut)
         else:
             lut = None
         columns: list[np.ndarray] = []
@@ -893,7 +893,7 @@ class FeatureExtractor:
                 has &= flat["visible"] != 0
             rgb = unpack_rgb(values)
             if lut is not None:
-                rgb = np.stack([lut[c][rgb[:, c]] for c in range(3)], axis=1)
+                rgb = apply_lut(rgb, lut)
         elif image is not None and pixel is not None:
             has = pixel >= 0
             rgb = image.reshape(-1, 3)[np.where(has, pixel, 0)]  # image is matched already

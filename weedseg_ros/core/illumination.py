@@ -40,6 +40,7 @@ __all__ = [
     "matching_lut",
     "soil_balance_lut",
     "normalisation_lut",
+    "apply_lut",
 ]
 
 NORMALISATIONS = ("histogram", "soil_histogram", "soil_balance")
@@ -165,3 +166,14 @@ def normalisation_lut(image: np.ndarray, reference: np.ndarray, normalisation: s
     if normalisation == "soil_histogram":
         return matching_lut(channel_histogram(soil), reference, tails=_SOIL_TAILS)
     return soil_balance_lut(soil, reference)
+
+
+def apply_lut(pixels: np.ndarray, lut: np.ndarray) -> np.ndarray:
+    """``pixels`` ((..., 3) uint8 colours: an image or a list) with channel ``c`` mapped through ``lut[c]``
+    ((3, 256) uint8, :func:`normalisation_lut`); same shape."""
+    pixels = np.ascontiguousarray(pixels, np.uint8)
+    table = np.ascontiguousarray(np.asarray(lut, np.uint8).T).reshape(1, 256, 3)
+    if pixels.size == 0:  # OpenCV returns no array for an empty one
+        return pixels.copy()
+    shaped = pixels if pixels.ndim == 3 else pixels.reshape(1, -1, 3)  # an image as it is: the fastest
+    return cv2.LUT(shaped, table).reshape(pixels.shape)
