@@ -166,10 +166,16 @@ def test_feature_stage_features_only_the_observed_rows_with_the_whole_buffer_as_
     assert again.size == 0 and set(again.dtype.names) >= set(first.dtype.names)
 
 
-def test_a_point_keeps_its_label_across_frames_and_the_classified_cloud_is_the_buffer() -> None:
+def colour_stages(on_warning=lambda reason, text: None) -> tuple[FeatureStage, ClassificationStage]:
+    """The feature and classification stages of a colour-only model (no smoothing), warnings to ``on_warning``."""
     extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
-    features = FeatureStage(extractor)
-    classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
+    return (FeatureStage(extractor, on_warning=on_warning),
+            ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0),
+                                on_warning=on_warning))
+
+
+def test_a_point_keeps_its_label_across_frames_and_the_classified_cloud_is_the_buffer() -> None:
+    features, classification = colour_stages()
     image = np.zeros((480, 640, 3), np.uint8)
     green = np.tile([[40, 200, 40]], (20, 1)).astype(np.uint8)
     in_view = np.full(20, 100.0, np.float32)
@@ -197,11 +203,8 @@ def test_a_point_keeps_its_label_across_frames_and_the_classified_cloud_is_the_b
 
 
 def test_a_clock_jump_resets_the_per_point_state() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
     warnings = []
-    features = FeatureStage(extractor, on_warning=lambda reason, text: warnings.append(reason))
-    classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0),
-                                         on_warning=lambda reason, text: warnings.append(reason))
+    features, classification = colour_stages(lambda reason, text: warnings.append(reason))
     image = np.zeros((480, 640, 3), np.uint8)
     view = np.full(5, 100.0, np.float32)
     green = np.tile([[40, 200, 40]], (5, 1)).astype(np.uint8)
@@ -218,9 +221,7 @@ def test_a_clock_jump_resets_the_per_point_state() -> None:
 
 
 def test_observations_of_a_frame_without_its_buffer_are_fused_into_the_next_classified_cloud() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
-    features = FeatureStage(extractor)
-    classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
+    features, classification = colour_stages()
     image = np.zeros((480, 640, 3), np.uint8)
     view = np.full(5, 100.0, np.float32)
     green = np.tile([[40, 200, 40]], (5, 1)).astype(np.uint8)
@@ -239,9 +240,7 @@ def test_observations_of_a_frame_without_its_buffer_are_fused_into_the_next_clas
 
 
 def test_a_frame_older_than_the_previous_is_refused_by_the_feature_and_classification_stages() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
-    features = FeatureStage(extractor)
-    classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
+    features, classification = colour_stages()
     image = np.zeros((480, 640, 3), np.uint8)
     view = np.full(5, 100.0, np.float32)
     buffer = coloured_buffer(np.arange(5, dtype=np.uint32), view, view, np.full((5, 3), 120, np.uint8))
@@ -257,14 +256,13 @@ def test_a_frame_older_than_the_previous_is_refused_by_the_feature_and_classific
 
 
 def test_a_feature_cloud_without_point_ids_is_classified_on_its_own() -> None:
-    extractor = FeatureExtractor(FeatureConfig(groups=("colour",), normalisation="none"))
-    classification = ClassificationStage(colour_model(), ClassificationConfig(), SmoothingConfig(component_radius=0.0))
+    feature_stage, classification = colour_stages()
     view = np.full(4, 100.0, np.float32)
     buffer = coloured_buffer(np.arange(4, dtype=np.uint32), view, view, np.tile([[40, 200, 40]], (4, 1)).astype(np.uint8))
     from weedseg_ros.core.cloud import drop_fields
 
     plain = drop_fields(buffer, ["point_id"])
-    features = FeatureStage(extractor).process(plain, None, 1 * S)
+    features = feature_stage.process(plain, None, 1 * S)
     assert features.size == 4
     classified, labels = classification.classify(features, plain, 1 * S)
     assert labels.tolist() == [CROP] * 4 and "n_obs" not in classified.dtype.names
