@@ -354,18 +354,19 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
         for i, pid in zip(nearest[ok].tolist(), plants["id"][ok].tolist()):
             ids_of.setdefault(int(gt["id"][i]), set()).add(int(pid))
     last, _ = drive.last_states()
-    targets, weed_reports = last[last["treatable"] != 0], last[last["label"] == WEED]
-    dt = _distances(truth, targets, weeds)  # targets x weeds
+    is_target, is_weed = last["treatable"] != 0, last["label"] == WEED
+    targets = last[is_target]
+    d_last = _distances(truth, last, weeds)  # every report's last state x weeds
+    dt = d_last[is_target]  # targets x weeds
     hit_weed = (dt <= np.maximum(match_distance, weeds["radius"])[None, :]).any(axis=1) if weeds.size else np.zeros(targets.size, bool)
     near = dt <= match_distance
     found = near.any(axis=0) if targets.size else np.zeros(weeds.size, bool)
     errors = dt.min(axis=0)[found] if targets.size else np.zeros(0)
     dc = _distances(truth, targets, crops)
     crop_hit = (dc <= (crops["radius"] + protect)[None, :]).any(axis=0) if targets.size else np.zeros(crops.size, bool)
-    dw = _distances(truth, weed_reports, weeds)
-    any_found = (dw <= match_distance).any(axis=0) if weed_reports.size else np.zeros(weeds.size, bool)
+    any_found = (d_last[is_weed] <= match_distance).any(axis=0) if is_weed.any() else np.zeros(weeds.size, bool)
     eligible = truly_treatable & seen_weed
-    missed = _miss_reasons(_distances(truth, last, weeds), last, weeds["radius"], eligible & ~found, match_distance, protect)
+    missed = _miss_reasons(d_last, last, weeds["radius"], eligible & ~found, match_distance, protect)
     switches = [len(ids_of.get(int(i), ())) - 1 for i in gt["id"][seen[plant]] if ids_of.get(int(i))]
     table = []
     for k, w in enumerate(weeds):
@@ -447,5 +448,4 @@ def plant_table(score: Mapping[str, Any]) -> list[str]:
 
 def missed_summary(score: Mapping[str, Any]) -> str:
     """The ``missed_<reason>`` counts of a :func:`score_plants` result in words ("2 not reported, 1 near crop")."""
-    parts = [f"{score[missed_key(reason)]} {reason}" for reason in MISS_REASONS]
-    return ", ".join(part for part in parts if not part.startswith("0 ")) or "none"
+    return ", ".join(f"{count} {reason}" for reason in MISS_REASONS if (count := score[missed_key(reason)])) or "none"
