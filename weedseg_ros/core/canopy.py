@@ -45,7 +45,7 @@ import math
 import cv2
 import numpy as np
 
-from weedseg_ros.core.illumination import channel_total, vegetation_mask
+from weedseg_ros.core.illumination import colour_planes, vegetation_mask_of
 from weedseg_ros.errors import ConfigError
 
 __all__ = ["BLOB_NAMES", "CANOPY_NAMES", "blob_features", "canopy_features"]
@@ -121,7 +121,8 @@ def canopy_features(points: np.ndarray, rows: np.ndarray, *, cell: float, radius
 def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
     """(M, 5) float32 :data:`BLOB_NAMES` at the pixels (``rows``, ``cols``) of the (H, W, 3) uint8 RGB
     ``image``; ``window`` odd."""
-    vegetation = vegetation_mask(image).astype(np.uint8)
+    planes = colour_planes(image)
+    vegetation = vegetation_mask_of(planes).astype(np.uint8)
     _, blobs, stats, _ = cv2.connectedComponentsWithStats(vegetation, connectivity=8, ltype=cv2.CV_32S)
     area = np.log1p(stats[:, cv2.CC_STAT_AREA].astype(np.float64))
     area[0] = 0.0  # label 0: the soil
@@ -130,10 +131,10 @@ def blob_features(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, window:
         depth = np.full(vegetation.shape, float(max(height, width)), np.float32)
     else:
         depth = cv2.distanceTransform(vegetation, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    red, green, blue = cv2.split(image)
     share = vegetation.astype(np.float32)
-    scale = cv2.divide(share, cv2.max(channel_total(red, green, blue), 1.0))  # 0 on soil (black is soil)
-    maps = cv2.merge((share, cv2.multiply(red, scale, dtype=cv2.CV_32F), cv2.multiply(green, scale, dtype=cv2.CV_32F)))
+    scale = cv2.divide(share, planes.divisor)  # 0 on soil (black is soil)
+    maps = cv2.merge((share, cv2.multiply(planes.red, scale, dtype=cv2.CV_32F),
+                      cv2.multiply(planes.green, scale, dtype=cv2.CV_32F)))
     count, red, green = _window_sums(maps, rows, cols, window).T
     some = count > 0.5
     out = np.empty((rows.size, len(BLOB_NAMES)), np.float32)

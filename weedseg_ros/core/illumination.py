@@ -19,7 +19,7 @@ sample of about ``SOIL_SAMPLE_PIXELS`` pixels (the look-up tables are applied to
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 import cv2
 import numpy as np
@@ -31,9 +31,12 @@ __all__ = [
     "SOIL_NORMALISATIONS",
     "MIN_SOIL_FRACTION",
     "SOIL_SAMPLE_PIXELS",
-    "channel_total",
+    "ColourPlanes",
+    "colour_planes",
     "excess_green",
+    "excess_green_of",
     "vegetation_mask",
+    "vegetation_mask_of",
     "soil_pixels",
     "channel_histogram",
     "reference_histogram",
@@ -61,23 +64,43 @@ def _rgb(image: object) -> np.ndarray:
     return array
 
 
+class ColourPlanes(NamedTuple):
+    """The (H, W) uint8 ``red``, ``green``, ``blue`` planes of an RGB image and the float32 ``divisor`` of its
+    chromaticities: ``R + G + B`` (exact: whole numbers), 1 where that is 0 (a black pixel)."""
+
+    red: np.ndarray
+    green: np.ndarray
+    blue: np.ndarray
+    divisor: np.ndarray
+
+
+def colour_planes(image: np.ndarray) -> ColourPlanes:
+    """:class:`ColourPlanes` of an (H, W, 3) uint8 RGB image (ImageFormatError otherwise)."""
+    red, green, blue = cv2.split(_rgb(image))
+    total = cv2.add(cv2.add(red, green, dtype=cv2.CV_32F), blue, dtype=cv2.CV_32F)
+    return ColourPlanes(red, green, blue, cv2.max(total, 1.0))
+
+
 def excess_green(image: np.ndarray) -> np.ndarray:
     """(H, W) float32 ExG = 2g - r - b of the chromaticities (0 for a black pixel), in [-1, 2]."""
-    red, green, blue = cv2.split(_rgb(image))
-    total = channel_total(red, green, blue)
-    total[total == 0] = 1.0
+    return excess_green_of(colour_planes(image))
+
+
+def excess_green_of(planes: ColourPlanes) -> np.ndarray:
+    """:func:`excess_green` of an image's :class:`ColourPlanes`."""
+    red, green, blue, divisor = planes
     excess = cv2.subtract(cv2.add(green, green, dtype=cv2.CV_32F), cv2.add(red, blue, dtype=cv2.CV_32F))
-    return cv2.divide(excess, total)
-
-
-def channel_total(red: np.ndarray, green: np.ndarray, blue: np.ndarray) -> np.ndarray:
-    """(H, W) float32 ``R + G + B`` of three (H, W) uint8 channel planes (exact: whole numbers)."""
-    return cv2.add(cv2.add(red, green, dtype=cv2.CV_32F), blue, dtype=cv2.CV_32F)
+    return cv2.divide(excess, divisor)
 
 
 def vegetation_mask(image: np.ndarray) -> np.ndarray:
     """(H, W) bool: ExG above its Otsu threshold over the image and above 0."""
-    exg = excess_green(image)
+    return vegetation_mask_of(colour_planes(image))
+
+
+def vegetation_mask_of(planes: ColourPlanes) -> np.ndarray:
+    """:func:`vegetation_mask` of an image's :class:`ColourPlanes`."""
+    exg = excess_green_of(planes)
     scaled = np.clip((exg + 1.0) * (255.0 / 3.0), 0, 255).astype(np.uint8)  # [-1, 2] -> 0..255
     level, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     threshold = max(float(level) * 3.0 / 255.0 - 1.0, 0.0)
