@@ -572,7 +572,7 @@ def test_row_prior_with_one_row_no_crop_and_a_curved_path_does_not_crash():
 
 
 def test_row_helpers_on_degenerate_input():
-    from weedseg_ros.core.plant_map import CropRows, apply_row_prior, driving_direction, row_direction, row_lines
+    from weedseg_ros.core.crop_rows import CropRows, apply_row_prior, driving_direction, row_direction, row_lines
     assert driving_direction(np.zeros((0, 2)), 0.5) is None
     assert driving_direction(np.array([[0.0, 0.0], [0.0, 0.0]]), 0.5) is None
     x = np.array([1.0, 0.0])
