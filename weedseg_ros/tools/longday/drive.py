@@ -74,9 +74,12 @@ def prepare_drive(out: Path, seconds: float = 3.0, seed: int = 7, *, sensor: str
     return Drive(bag, model, stamps, (REPO / "config" / "weedseg.yaml", bag / "calibration.yaml"), SCAN_TOPICS[sensor])
 
 
-#: Node parameters that make every node take every message (no skipping while busy): for checks that compare
-#: two passes of a drive, so that what a busy machine skips does not count as lost.
-EVERY_MESSAGE = {"qos.newest_only": False}
+#: Node parameters that make every node take every message: for checks that compare two passes of a drive, so
+#: that what a busy machine skips or its transport drops does not count as lost.  No skipping while busy,
+#: reliable sensor inputs (the passes are replayed reliable: :func:`~weedseg_ros.tools.longday.probe.replay_pass`)
+#: and queues deep enough for a whole pass.
+EVERY_MESSAGE = {"qos.newest_only": False, "qos.input_reliability": "reliable", "qos.input_depth": 200,
+                 "qos.state_depth": 2000, "qos.depth": 200}
 
 
 def node_processes(drive: Drive, one_process: bool, log_dir: Path | None = None,

@@ -134,8 +134,10 @@ def running_graph(drive: Drive, one_process: bool = False, log_dir: Path | None 
 
 
 def replay(probe: Probe, bag: Path, rate: float, *, seconds: float | None = None, loop: bool = False,
-           stop: threading.Event | None = None, on_publish: Callable[[Any], None] | None = None) -> Any:
-    """Replay ``bag`` from the probe into the graph (waiting for its subscribers); stops after ``seconds``."""
+           stop: threading.Event | None = None, on_publish: Callable[[Any], None] | None = None,
+           reliable: bool = False) -> Any:
+    """Replay ``bag`` from the probe into the graph (waiting for its subscribers); stops after ``seconds``.
+    ``reliable`` offers every topic reliable (else as recorded: sensor topics best effort)."""
     from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.tools.replay import ReplayOptions, Replayer
 
@@ -144,7 +146,8 @@ def replay(probe: Probe, bag: Path, rate: float, *, seconds: float | None = None
     with BagReader(bag) as reader:
         topics = tuple(t for t in INPUT_TOPICS if t in reader.topics)
         options = ReplayOptions(rate=rate, loop=loop, topics=topics, wait_for_subscribers_s=30.0,
-                                wait_topics={t: WAIT_TOPICS[t] for t in topics}, settle_s=0.5, linger_s=0.2)
+                                wait_topics={t: WAIT_TOPICS[t] for t in topics}, settle_s=0.5, linger_s=0.2,
+                                qos_override="reliable" if reliable else None)
         with Replayer(probe.node, reader, options) as replayer:
             if timer is not None:
                 timer.start()
@@ -156,9 +159,10 @@ def replay(probe: Probe, bag: Path, rate: float, *, seconds: float | None = None
 
 
 def replay_pass(probe: Probe, bag: Path, rate: float, lo_ns: int, hi_ns: int, quiet_s: float) -> dict[str, int]:
-    """Replay ``bag`` once; the distinct stamps within ``[lo_ns, hi_ns]`` each output received during the pass."""
+    """Replay ``bag`` once, reliable (for a graph run with :data:`~weedseg_ros.tools.longday.drive.EVERY_MESSAGE`);
+    the distinct stamps within ``[lo_ns, hi_ns]`` each output received during the pass."""
     before = {topic: probe.total(topic) for topic in probe.outputs}
-    replay(probe, bag, rate)
+    replay(probe, bag, rate, reliable=True)
     probe.wait_quiet(probe.outputs[-1], quiet_s)
     counts = {}
     with probe.lock:
