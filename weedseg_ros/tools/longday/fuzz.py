@@ -88,6 +88,10 @@ def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | N
         second = replay_pass(probe, drive.bag, rate, lo, hi, quiet)
         exited = nodes.exited()
         internal = {n: probe.value(n, "drops internal_error") for n in names}
+        # what explains a lost scan: a clock jump (foreign traffic on the domain), a full queue, any drop
+        explain = {n: {"clock_jumps": int(probe.value(n, "events clock_jump")),
+                       **{f"drop {k}": int(v) for k, v in probe.prefixed(n, "drops ").items() if v > 0}}
+                   for n in names}
     books = {}
     for name in GRAPH_INPUT_OF:
         delta = {k: after[name].get(k, 0.0) - before[name].get(k, 0.0) for k in after[name] if k != "received by input"}
@@ -99,7 +103,7 @@ def check_fuzz(drive: Drive, count: int = 5000, rate: float = 0.5, out: Path | N
     lost = {t.rsplit("/", 1)[-1]: first[t] - second[t] for t in probe.outputs}
     figures = {"fuzz_messages": len(garbage), "fuzz_s": round(fuzz_s, 1), "per_node": books, "exited": exited,
                "internal_errors": internal, "first_pass": {t.rsplit("/", 1)[-1]: n for t, n in first.items()},
-               "lost_after_fuzz": lost}
+               "lost_after_fuzz": lost, "since_start": explain}
     figures["ok"] = (not exited and not any(internal.values()) and all(v <= 2 for v in lost.values())
                      and all(b["processed"] == 0 and b["dropped"] == b["received"] > 0 for b in books.values()))
     return figures
