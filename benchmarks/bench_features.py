@@ -43,7 +43,7 @@ from test_features import (  # noqa: E402
     _reference_shape_features,
 )
 
-from weedseg_ros.core import features as texture  # noqa: E402
+from weedseg_ros.core import features, texture  # noqa: E402
 from weedseg_ros.core.colour import pack_rgb_float  # noqa: E402
 from weedseg_ros.core.features import (  # noqa: E402
     FeatureConfig,
@@ -169,7 +169,7 @@ def texture_benchmark(repeat: int, sample_counts: tuple[int, ...] = (1500, 12000
     cloud = np.zeros(every.size, np.dtype([(name, "f4") for name in ("x", "y", "z", "intensity", "u", "v")]))
     cloud["u"], cloud["v"] = every % width, every // width
     extractor = FeatureExtractor(FeatureConfig(groups=("texture",)))
-    work = texture._Workspace().start(gray.shape)  # ours as in the extractor: work arrays kept between calls
+    work = texture.Workspace().start(gray.shape)  # ours as in the extractor: work arrays kept between calls
     print(f"\ntexture groups on a {width}x{height} image, default windows; {repeat} interleaved runs: median wall ms "
           "and least process CPU ms (the work itself on a loaded machine; OpenCV's threads all charged);\n"
           "  extract = FeatureExtractor(groups=('texture',)).feature_matrix(cloud, image, rows=the first N of 12k "
@@ -179,14 +179,14 @@ def texture_benchmark(repeat: int, sample_counts: tuple[int, ...] = (1500, 12000
         rows, cols = pixel // width, pixel % width
         functions = {}
         for group, params in parameters.items():
-            ours = getattr(texture, f"_{group}_features")
+            ours = getattr(texture, f"{group}_features")
             functions[(group, "ours")] = lambda f=ours, p=params: f(gray, *p, rows, cols, work)
             functions[(group, "previous")] = lambda f=references[group], p=params: f(gray, *p, rows, cols)
         selected = np.arange(count)
         functions[("extractor", "ours")] = lambda: extractor.feature_matrix(cloud, image, rows=selected)
 
         def previous_extractor() -> np.ndarray:
-            previous = {f"_{group}_features": lambda *args, f=function: f(*args[:-1])  # (no work arrays)
+            previous = {f"{group}_features": lambda *args, f=function: f(*args[:-1])  # (no work arrays)
                         for group, function in references.items()}
             with _module_functions(previous):
                 return extractor.feature_matrix(cloud, image, rows=selected)
@@ -211,15 +211,15 @@ def texture_benchmark(repeat: int, sample_counts: tuple[int, ...] = (1500, 12000
 
 @contextlib.contextmanager
 def _module_functions(replacements: dict[str, object]) -> Iterator[None]:
-    """The texture module's functions ``replacements`` swapped in for the duration (the previous ones)."""
-    saved = {name: getattr(texture, name) for name in replacements}
+    """The texture functions ``replacements`` swapped in where the extractor calls them, for the duration."""
+    saved = {name: getattr(features, name) for name in replacements}
     try:
         for name, function in replacements.items():
-            setattr(texture, name, function)
+            setattr(features, name, function)
         yield
     finally:
         for name, function in saved.items():
-            setattr(texture, name, function)
+            setattr(features, name, function)
 
 
 def main() -> None:

@@ -7,15 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from weedseg_ros.core import features as texture
+from weedseg_ros.core import texture
 from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.core.config import replace
 from weedseg_ros.core.features import (
-    _BORDER,
-    _HOG_EPS,
-    _LAWS_MASK,
-    _LAWS_VECTORS,
-    _LBP_TOLERANCE,
     FeatureConfig,
     FeatureExtractor,
     colour_features,
@@ -23,12 +18,12 @@ from weedseg_ros.core.features import (
     feature_config_from_dict,
     feature_config_to_dict,
     feature_group,
-    _fourier_ring_weights,
     features_from_cloud,
     histogram_matching_lut,
     range_shape_features,
 )
 from weedseg_ros.core.neighbours import knn
+from weedseg_ros.core.texture import _BORDER, _HOG_EPS, _LAWS_MASK, _LAWS_VECTORS, _LBP_TOLERANCE, _fourier_ring_weights
 from weedseg_ros.errors import ConfigError, ImageFormatError, PointCloudFormatError
 
 DTYPE = np.dtype([("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4"), ("rgb", "f4"), ("u", "f4"),
@@ -453,7 +448,7 @@ def _sample_pixels(rng: np.random.Generator, shape: tuple[int, int], n: int) -> 
     return pixel // width, pixel % width
 
 
-TEXTURE_CASES = [  # (group, parameters after the gray image, as texture._<group>_features takes them)
+TEXTURE_CASES = [  # (group, parameters after the gray image, as texture.<group>_features takes them)
     ("gray", (3,)), ("gray", (15,)), ("gray", (31,)),
     ("hog", (3, 8)), ("hog", (15, 8)), ("hog", (9, 2)), ("hog", (21, 13)), ("hog", (5, 36)),
     ("fourier", (16, 6)), ("fourier", (4, 1)), ("fourier", (7, 3)), ("fourier", (23, 9)), ("fourier", (32, 32)),
@@ -471,7 +466,7 @@ def test_texture_groups_equal_the_whole_image_reference_at_every_pixel(group, pa
     rng = np.random.default_rng(30 + len(TEXTURE_CASES) * shape[1] + TEXTURE_CASES.index((group, params)))
     gray = _texture_gray(rng, *shape)
     rows, cols = _sample_pixels(rng, shape, min(300, shape[0] * shape[1] // 2))
-    fast = getattr(texture, f"_{group}_features")(gray, *params, rows, cols)
+    fast = getattr(texture, f"{group}_features")(gray, *params, rows, cols)
     reference = globals()[f"_reference_{group}"](gray, *params, rows, cols)
     assert fast.shape == reference.shape == (rows.size, reference.shape[1]) and fast.dtype == np.float32
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-5)
@@ -484,7 +479,7 @@ def test_fourier_of_a_flat_patch_is_zero_and_of_a_nearly_flat_one_the_reference(
     gray[20:60, 20:60] = 90 / 255.0
     gray[22, 22] = 91 / 255.0  # one gray level up: patches holding it are nearly flat
     rows, cols = np.mgrid[20:45, 20:45].reshape(2, -1)
-    fast = texture._fourier_features(gray, window, 6, rows, cols)
+    fast = texture.fourier_features(gray, window, 6, rows, cols)
     reference = _reference_fourier(gray, window, 6, rows, cols)
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-5)
     flat = np.all(reference == 0, axis=1)
@@ -499,7 +494,7 @@ def test_texture_of_a_pixel_subset_equals_the_same_pixels_of_the_whole_image_set
     rows, cols = every // 90, every % 90
     some = rng.choice(gray.size, 250, replace=False)
     for group, params in TEXTURE_CASES:
-        function = getattr(texture, f"_{group}_features")
+        function = getattr(texture, f"{group}_features")
         np.testing.assert_array_equal(function(gray, *params, rows[some], cols[some]),
                                       function(gray, *params, rows, cols)[some])
         assert function(gray, *params, rows[:0], cols[:0]).shape[0] == 0
@@ -509,11 +504,11 @@ def test_window_chunks_do_not_change_the_texture(monkeypatch):
     rng = np.random.default_rng(32)
     gray = _texture_gray(rng, 40, 50)
     rows, cols = _sample_pixels(rng, gray.shape, 500)
-    whole = {case: getattr(texture, f"_{case[0]}_features")(gray, *case[1], rows, cols) for case in TEXTURE_CASES}
+    whole = {case: getattr(texture, f"{case[0]}_features")(gray, *case[1], rows, cols) for case in TEXTURE_CASES}
     monkeypatch.setattr(texture, "_WINDOW_CHUNK_SLOTS", 1000)
     monkeypatch.setattr(texture, "_FFT_CHUNK", 7)
     for (group, params), expected in whole.items():
-        np.testing.assert_array_equal(getattr(texture, f"_{group}_features")(gray, *params, rows, cols), expected)
+        np.testing.assert_array_equal(getattr(texture, f"{group}_features")(gray, *params, rows, cols), expected)
 
 
 def test_texture_work_arrays_kept_from_image_to_image_change_nothing():
