@@ -9,7 +9,8 @@ from test_plant_map import cloud, disc
 from weedseg_ros.core.labels import CROP, SOIL, WEED
 from weedseg_ros.core.plant_map import PLANT_DTYPE, PlantMap, PlantMapConfig
 from weedseg_ros.sim.field import INSTANCE_DTYPE
-from weedseg_ros.tools.export_map import plot_map, write_pcd, write_ply
+from weedseg_ros.tools.export_map import write_pcd, write_ply
+from weedseg_ros.tools.plots import plot_map
 from weedseg_ros.tools.plants import (MISS_REASONS, MappedDrive, SimulatedTruth, missed_key, missed_summary, plant_table,
                                     score_plants)
 

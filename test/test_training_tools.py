@@ -18,14 +18,9 @@ from weedseg_ros.core.labels import CROP, NO_LABEL, SOIL, UNKNOWN, WEED
 from weedseg_ros.core.model_file import load_model
 from weedseg_ros.errors import ModelFileError, TrainingDataError
 from weedseg_ros.tools import evaluate, select_features, train
-from weedseg_ros.tools.evaluate import (
-    classification_metrics,
-    confusion_matrix,
-    evaluate_table,
-    plot_feature_boxplots,
-    plot_top_view,
-    welch_t_tests,
-)
+from weedseg_ros.tools.evaluate import evaluate_table
+from weedseg_ros.tools.metrics import classification_metrics, confusion_matrix, welch_t_tests
+from weedseg_ros.tools.plots import plot_feature_boxplots, plot_top_view
 from weedseg_ros.tools.select_features import iterative_selection, per_group_scores, split_train_test
 from weedseg_ros.tools.training import FeatureTable, train_model
 

@@ -294,7 +294,7 @@ def score_online(collector: ClassifiedCollector, scan_truth: Any = None) -> dict
     the clouds' ``gt_label`` field, or for clouds of line scans (a LaserScan carries none) the recording's
     per-beam table ``scan_truth`` (:class:`~weedseg_ros.tools.gt_checks.ScanGroundTruth`)."""
     from weedseg_ros.core.cloud import visible_mask
-    from weedseg_ros.tools.evaluate import classification_metrics
+    from weedseg_ros.tools.metrics import classification_metrics
 
     truth, predicted, newest_xyz, newest_labels = [], [], [], []
     ids, id_truth, id_labels = [], [], []
@@ -529,7 +529,7 @@ def run(args: argparse.Namespace) -> int:
 
     from weedseg_ros.core.features import FeatureConfig
     from weedseg_ros.core.model_file import load_model, save_model
-    from weedseg_ros.tools.evaluate import plot_confusion_matrix, plot_top_view
+    from weedseg_ros.tools.plots import plot_confusion_matrix, plot_top_view
     from weedseg_ros.tools.runner import GraphParameters, load_feature_table, recording_param_files
     from weedseg_ros.tools.training import parse_class_weight, parse_classes, parse_grid, resolve_labels, train_model
 

@@ -20,206 +20,18 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, CROP, NO_LABEL, SOIL, UNKNOWN, WEED
-from weedseg_ros.errors import ConfigError, TrainingDataError
+from weedseg_ros.errors import ConfigError
 from weedseg_ros.tools.cli import add_params_argument, console_main
+from weedseg_ros.tools.metrics import classification_metrics, welch_t_tests
+from weedseg_ros.tools.plots import plot_confusion_matrix, plot_feature_boxplots, plot_top_view
 
 __all__ = [
-    "confusion_matrix",
-    "matthews_corrcoef",
-    "classification_metrics",
-    "welch_t_tests",
-    "plot_confusion_matrix",
-    "plot_top_view",
-    "plot_feature_boxplots",
     "write_report",
     "evaluate_table",
     "add_arguments",
     "run",
     "main",
 ]
-
-SCORED_CLASSES = (SOIL, CROP, WEED)
-PREDICTED_CLASSES = (SOIL, CROP, WEED, UNKNOWN)
-
-
-def confusion_matrix(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
-    """(3, 4) int64 counts: rows true SOIL/CROP/WEED, columns predicted SOIL/CROP/WEED/UNKNOWN.
-
-    Rows whose true label is not a scored class are left out."""
-    y_true = np.asarray(y_true)
-    y_pred = np.asarray(y_pred)
-    if y_true.shape != y_pred.shape or y_true.ndim != 1:
-        raise TrainingDataError(f"labels {y_true.shape} and predictions {y_pred.shape} differ")
-    row = np.searchsorted(SCORED_CLASSES, y_true)
-    col = np.searchsorted(PREDICTED_CLASSES, y_pred)
-    scored = np.isin(y_true, SCORED_CLASSES) & np.isin(y_pred, PREDICTED_CLASSES)
-    flat = row[scored] * len(PREDICTED_CLASSES) + col[scored]
-    counts = np.bincount(flat, minlength=len(SCORED_CLASSES) * len(PREDICTED_CLASSES))
-    return counts.reshape(len(SCORED_CLASSES), len(PREDICTED_CLASSES)).astype(np.int64)
-
-
-def matthews_corrcoef(confusion: np.ndarray) -> float:
-    """Multi-class MCC (Gorodkin's R_K) of a square confusion matrix; 0 when undefined."""
-    c = np.asarray(confusion, np.float64)
-    total = c.sum()
-    correct = np.trace(c)
-    true_sums, pred_sums = c.sum(axis=1), c.sum(axis=0)
-    numerator = correct * total - true_sums @ pred_sums
-    denominator = np.sqrt(total**2 - pred_sums @ pred_sums) * np.sqrt(total**2 - true_sums @ true_sums)
-    return float(numerator / denominator) if denominator > 0 else 0.0
-
-
-def _rate(numerator: float, denominator: float) -> float | None:
-    return float(numerator / denominator) if denominator > 0 else None
-
-
-def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, Any]:
-    """Accuracy, MCC, per-class precision / recall / F1, confusion matrix, crop->weed and weed->crop rates."""
-    cm = confusion_matrix(y_true, y_pred)
-    n = int(cm.sum())
-    if n == 0:
-        raise TrainingDataError("no points with ground truth SOIL/CROP/WEED to evaluate")
-    # Square matrix for MCC: UNKNOWN predictions become a fourth predicted class with an empty true row.
-    square = np.vstack([cm, np.zeros((1, cm.shape[1]), np.int64)])
-    per_class = {}
-    for i, code in enumerate(SCORED_CLASSES):
-        tp = cm[i, i]
-        precision = _rate(tp, cm[:, i].sum())
-        recall = _rate(tp, cm[i].sum())
-        if precision is None or recall is None:  # no prediction of / no true point of the class
-            f1 = None
-        else:
-            f1 = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
-        per_class[CLASS_NAMES[code]] = {
-            "precision": precision, "recall": recall, "f1": f1, "support": int(cm[i].sum()),
-        }
-    crop, weed = SCORED_CLASSES.index(CROP), SCORED_CLASSES.index(WEED)
-    return {
-        "n_evaluated": n,
-        "accuracy": float(np.trace(cm[:, :3]) / n),
-        "mcc": matthews_corrcoef(square),
-        "per_class": per_class,
-        "confusion_matrix": cm.tolist(),
-        "confusion_rows": [CLASS_NAMES[c] for c in SCORED_CLASSES],
-        "confusion_columns": [CLASS_NAMES[c] for c in PREDICTED_CLASSES],
-        "crop_to_weed_rate": _rate(cm[crop, weed], cm[crop].sum()),
-        "weed_to_crop_rate": _rate(cm[weed, crop], cm[weed].sum()),
-        "unknown_rate": float(cm[:, 3].sum() / n),
-    }
-
-
-def welch_t_tests(X: np.ndarray, feature_names: Sequence[str], y: np.ndarray) -> list[dict[str, Any]]:
-    """Per feature: Welch's t statistic and p-value of plant (crop + weed) vs non-plant (soil), NaNs ignored."""
-    from scipy import stats
-
-    X = np.asarray(X, np.float64)
-    y = np.asarray(y)
-    if X.ndim != 2 or X.shape != (y.shape[0], len(feature_names)):
-        raise TrainingDataError(f"X {X.shape} does not fit {y.shape} labels and {len(feature_names)} names")
-    plant = np.isin(y, (CROP, WEED))
-    soil = y == SOIL
-    rows = []
-    for j, name in enumerate(feature_names):  # a loop over features (tens), each test vectorised over points
-        a, b = X[plant, j], X[soil, j]
-        a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-        if a.size < 2 or b.size < 2 or (np.ptp(a) == 0 and np.ptp(b) == 0):
-            t, p = float("nan"), float("nan")
-        else:
-            result = stats.ttest_ind(a, b, equal_var=False)
-            t, p = float(result.statistic), float(result.pvalue)
-        rows.append({
-            "feature": name, "t": t, "p": p, "n_plant": int(a.size), "n_non_plant": int(b.size),
-            "mean_plant": float(a.mean()) if a.size else float("nan"),
-            "mean_non_plant": float(b.mean()) if b.size else float("nan"),
-        })
-    return rows
-
-
-# ------------------------------------------------------------------------------------------------ plots
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _hex(code: int) -> str:
-    return f"#{CLASS_COLOURS[code]:06x}"
-
-
-def plot_confusion_matrix(metrics: Mapping[str, Any], path: str | Path) -> Path:
-    """Confusion matrix (row-normalised colours, counts printed) as a PNG."""
-    plt = _pyplot()
-    cm = np.asarray(metrics["confusion_matrix"], np.float64)
-    share = cm / np.maximum(cm.sum(axis=1, keepdims=True), 1)
-    fig, ax = plt.subplots(figsize=(5, 4))
-    image = ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
-    for (i, j), value in np.ndenumerate(cm):
-        ax.text(j, i, f"{int(value)}\n{share[i, j]:.1%}", ha="center", va="center",
-                color="white" if share[i, j] > 0.5 else "black", fontsize=8)
-    ax.set_xticks(range(cm.shape[1]), metrics["confusion_columns"])
-    ax.set_yticks(range(cm.shape[0]), metrics["confusion_rows"])
-    ax.set_xlabel("predicted")
-    ax.set_ylabel("true")
-    ax.set_title(f"accuracy {metrics['accuracy']:.3f}, MCC {metrics['mcc']:.3f}")
-    fig.colorbar(image, ax=ax, fraction=0.046)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
-
-
-def plot_top_view(xyz: np.ndarray, labels: np.ndarray, path: str | Path, title: str = "classified field",
-                  max_points: int = 200000, random_state: int = 0) -> Path:
-    """Top view (x, y) of the points coloured by class."""
-    plt = _pyplot()
-    xyz = np.asarray(xyz)
-    labels = np.asarray(labels)
-    if xyz.shape[0] > max_points:
-        keep = np.sort(np.random.default_rng(random_state).choice(xyz.shape[0], max_points, replace=False))
-        xyz, labels = xyz[keep], labels[keep]
-    fig, ax = plt.subplots(figsize=(7, 5))
-    for code in (SOIL, UNKNOWN, NO_LABEL, WEED, CROP):  # plants drawn last, on top
-        rows = labels == code
-        if rows.any():
-            ax.scatter(xyz[rows, 0], xyz[rows, 1], s=1, c=_hex(code), label=CLASS_NAMES.get(code, "no label"),
-                       linewidths=0)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title)
-    ax.legend(markerscale=8, loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
-
-
-def plot_feature_boxplots(X: np.ndarray, feature_names: Sequence[str], y: np.ndarray, path: str | Path,
-                          features: Sequence[str] | None = None, max_features: int = 12) -> Path:
-    """Boxplots of features per true class (soil / crop / weed); default: the first ``max_features``."""
-    plt = _pyplot()
-    names = list(features) if features is not None else list(feature_names)[:max_features]
-    columns = [list(feature_names).index(n) for n in names]
-    n_cols = min(4, max(1, len(names)))
-    n_rows = int(np.ceil(len(names) / n_cols))
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(3.2 * n_cols, 2.6 * n_rows), squeeze=False)
-    for ax, name, j in zip(axes.reshape(-1), names, columns):
-        groups = [X[(y == code) & np.isfinite(X[:, j]), j] for code in SCORED_CLASSES]
-        ax.boxplot(groups, showfliers=False, showmeans=True)
-        ax.set_xticks(range(1, 4), [CLASS_NAMES[c] for c in SCORED_CLASSES])
-        ax.set_title(name, fontsize=9)
-    for ax in axes.reshape(-1)[len(names):]:
-        ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
 
 
 # ----------------------------------------------------------------------------------------------- report
@@ -367,7 +179,7 @@ def write_plant_report(args: argparse.Namespace, model: Any, out_dir: Path) -> d
     """Plant-level scores of every ``--bag`` (``plants.md``, ``plant_metrics.json``: bag -> label source ->
     figures; a top view with targets), of the classifier's labels and, with ``--oracle-labels``, the truth's and
     the truth's plant by plant (``tools.plants.InstanceMaps``)."""
-    from weedseg_ros.tools.export_map import plot_map
+    from weedseg_ros.tools.plots import plot_map
     from weedseg_ros.tools.plants import map_drives, missed_summary, plant_table, score_plants, simulated_truth
 
     sources = ("classifier", "truth", "instances") if args.oracle_labels else ("classifier",)

@@ -103,7 +103,9 @@ def evaluate_dataset(args: argparse.Namespace) -> dict[str, Any]:
     from weedseg_ros.core.image_dataset import ImageDataset, component_vote_image, encode_prediction, write_gray, write_rgb
     from weedseg_ros.core.model_file import check_features, load_model
     from weedseg_ros.errors import ConfigError, TrainingDataError
-    from weedseg_ros.tools.evaluate import _fmt, classification_metrics, confusion_markdown, plot_confusion_matrix
+    from weedseg_ros.tools.evaluate import _fmt, confusion_markdown
+    from weedseg_ros.tools.metrics import classification_metrics
+    from weedseg_ros.tools.plots import plot_confusion_matrix
     from weedseg_ros.tools.images import (predict_at_returns, predict_image, region_metrics, returns_metrics,
                                           vegetation_metrics)
 

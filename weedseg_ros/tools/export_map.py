@@ -21,11 +21,12 @@ from typing import Sequence
 import numpy as np
 
 from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
-from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, CROP, NO_LABEL
+from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
 from weedseg_ros.core.plant_map import plants_cloud
 from weedseg_ros.tools.cli import add_params_argument, console_main
+from weedseg_ros.tools.plots import plot_map
 
-__all__ = ["write_ply", "write_pcd", "plot_map", "add_arguments", "run", "main"]
+__all__ = ["write_ply", "write_pcd", "add_arguments", "run", "main"]
 
 
 def _class_rgb(labels: np.ndarray) -> np.ndarray:
@@ -59,40 +60,6 @@ def write_pcd(path: str | Path, voxels: np.ndarray) -> Path:
               "SIZE 4 4 4 4 1 4 4", "TYPE F F F F U F U", "COUNT 1 1 1 1 1 1 1", f"WIDTH {rows.size}", "HEIGHT 1",
               "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {rows.size}", "DATA binary"]
     Path(path).write_bytes(("\n".join(header) + "\n").encode() + rows.tobytes())
-    return Path(path)
-
-
-def plot_map(path: str | Path, voxels: np.ndarray, plants: np.ndarray, crop_protection_radius: float,
-             title: str = "field map") -> Path:
-    """Top view: voxels in class colours (the top voxel of each column drawn last), plants and targets."""
-    from weedseg_ros.tools.evaluate import _hex, _pyplot
-
-    plt = _pyplot()
-    order = np.argsort(voxels["z"], kind="stable")
-    v = voxels[order]
-    extent = max(float(np.ptp(v["x"])) if v.size else 1.0, 1.0)
-    fig, ax = plt.subplots(figsize=(min(4 + 3 * extent, 30), 5))
-    colours = np.array([_hex(int(c)) for c in range(4)] + [_hex(NO_LABEL)])
-    ax.scatter(v["x"], v["y"], s=1.5, c=colours[np.minimum(v["label"], 4)], marker="s", linewidths=0)
-    for p in plants:
-        colour = _hex(int(p["label"]))
-        ax.add_patch(plt.Circle((p["x"], p["y"]), float(p["radius"]), fill=False, color=colour, lw=0.8))
-        if p["label"] == CROP and crop_protection_radius > 0:
-            ax.add_patch(plt.Circle((p["x"], p["y"]), float(p["radius"]) + crop_protection_radius, fill=False,
-                                    color=colour, lw=0.5, ls="--"))
-        ax.annotate(str(int(p["id"])), (p["x"], p["y"]), fontsize=5, ha="center", va="bottom")
-    targets = plants[plants["treatable"] != 0]
-    ax.scatter(targets["x"], targets["y"], marker="x", s=30, c="black", linewidths=1.2, label="weed targets")
-    handles = [plt.Line2D([], [], ls="", marker="s", color=_hex(c), label=CLASS_NAMES[c]) for c in range(4)]
-    ax.legend(handles=handles + [plt.Line2D([], [], ls="", marker="x", color="black", label="weed target")],
-              loc="upper right", fontsize=7)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m] (odom)")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
     return Path(path)
 
 

@@ -285,7 +285,7 @@ def predict_at_returns(model: TrainedModel, extractor: FeatureExtractor, rgb: np
 
 
 def _figures(truth: np.ndarray, predicted: np.ndarray) -> dict[str, Any] | None:
-    from weedseg_ros.tools.evaluate import classification_metrics
+    from weedseg_ros.tools.metrics import classification_metrics
 
     if not np.isin(truth, (SOIL, CROP, WEED)).any():
         return None

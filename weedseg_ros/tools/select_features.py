@@ -81,7 +81,7 @@ def split_train_test(frame: np.ndarray, labels: np.ndarray, test_fraction: float
 def make_svm_scorer(C: float = 10.0, gamma_factor: float = 1.0, *, metric: str = "accuracy",
                     max_points: int | None = 5000, random_state: int = 0) -> Scorer:
     """A scorer training an RBF SVM (fixed C, gamma = factor / n_features) and scoring it on the test rows."""
-    from weedseg_ros.tools.evaluate import classification_metrics
+    from weedseg_ros.tools.metrics import classification_metrics
     from weedseg_ros.tools.training import train_svm
 
     if metric not in ("accuracy", "mcc"):
