@@ -17,10 +17,9 @@ from weedseg_ros.errors import TrainingDataError
 __all__ = ["SCORED_CLASSES", "PREDICTED_CLASSES", "confusion_matrix", "matthews_corrcoef", "classification_metrics",
            "welch_t_tests"]
 
-
+#: The true classes scored (the confusion matrix's rows).
 SCORED_CLASSES = (SOIL, CROP, WEED)
-
-
+#: The predictions counted (its columns).
 PREDICTED_CLASSES = (SOIL, CROP, WEED, UNKNOWN)
 
 
