@@ -20,23 +20,18 @@ from typing import Sequence
 
 import numpy as np
 
-from weedseg_ros.core.colour import pack_rgb_float, unpack_rgb
-from weedseg_ros.core.labels import CLASS_COLOURS, NO_LABEL
+from weedseg_ros.core.colour import pack_rgb_float
 from weedseg_ros.core.plant_map import plants_cloud
+from weedseg_ros.core.stages.overlay import class_colour_table
 from weedseg_ros.tools.cli import add_params_argument, console_main
 from weedseg_ros.tools.plots import plot_map
 
 __all__ = ["write_ply", "write_pcd", "add_arguments", "run", "main"]
 
 
-def _class_rgb(labels: np.ndarray) -> np.ndarray:
-    table = np.array([CLASS_COLOURS.get(code, CLASS_COLOURS[NO_LABEL]) for code in range(256)], np.uint32)
-    return unpack_rgb(table[np.asarray(labels, np.uint8)])
-
-
 def write_ply(path: str | Path, voxels: np.ndarray) -> Path:
     """Voxels (``VOXEL_DTYPE``) as a binary PLY in class colours."""
-    rgb = _class_rgb(voxels["label"])
+    rgb = class_colour_table()[voxels["label"]]
     rows = np.zeros(voxels.size, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
                                   ("blue", "u1"), ("label", "u1"), ("confidence", "<f4"), ("n_obs", "<u4")])
     for name in ("x", "y", "z", "label", "confidence", "n_obs"):
@@ -55,7 +50,7 @@ def write_pcd(path: str | Path, voxels: np.ndarray) -> Path:
                                   ("confidence", "<f4"), ("n_obs", "<u4")])
     for name in ("x", "y", "z", "label", "confidence", "n_obs"):
         rows[name] = voxels[name]
-    rows["rgb"] = pack_rgb_float(_class_rgb(voxels["label"]))
+    rows["rgb"] = pack_rgb_float(class_colour_table()[voxels["label"]])
     header = ["# .PCD v0.7 - weedseg_ros field map", "VERSION 0.7", "FIELDS x y z rgb label confidence n_obs",
               "SIZE 4 4 4 4 1 4 4", "TYPE F F F F U F U", "COUNT 1 1 1 1 1 1 1", f"WIDTH {rows.size}", "HEIGHT 1",
               "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {rows.size}", "DATA binary"]
