@@ -50,9 +50,15 @@ def is_laws_mask(mask: object) -> bool:
     return isinstance(mask, str) and _LAWS_MASK.match(mask.upper()) is not None
 
 
+def _laws_vectors(mask: str) -> tuple[str, str]:
+    """The two vector letters of a Laws mask name (:func:`is_laws_mask`): ``"e5l5"`` -> ``("E", "L")``."""
+    a, b = _LAWS_MASK.match(mask.upper()).groups()
+    return a, b
+
+
 def canonical_laws(mask: str) -> str:
     """``E5L5`` and ``L5E5`` name the same symmetric energy: sort the pair in L, E, S, R, W order."""
-    a, b = _LAWS_MASK.match(mask.upper()).groups()
+    a, b = _laws_vectors(mask)
     order = "LESRW"
     first, second = sorted((a, b), key=order.index)
     return f"{first}5{second}5"
@@ -264,7 +270,7 @@ def laws_features(
     np.subtract(gray, mean, out=detail)
     out = np.empty((rows.size, len(masks)), np.float32)
     for m, mask in enumerate(masks):
-        a, b = _LAWS_MASK.match(mask.upper()).groups()
+        a, b = _laws_vectors(mask)
         pairs = sorted({(a, b), (b, a)})
         for p, (horizontal, vertical) in enumerate(pairs):
             target = energy if p == 0 else response
