@@ -4,17 +4,21 @@ from __future__ import annotations
 
 import array
 import math
+import time
 
 import numpy as np
 import numpy.lib.recfunctions  # noqa: F401  (drop_fields)
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+import rclpy.executors
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, LaserScan, PointCloud2
 
 from test_node_harness import Harness
+from weedseg_ros import graph
 from weedseg_ros.core.transforms import rotation_from_rpy, rotation_to_quaternion, rpy_from_rotation
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.geometry import pose_to_matrix
@@ -283,3 +287,65 @@ def test_rejected_ground_estimates_raise_ground_reason_events_and_accepted_ones_
         assert node.corrector.stats["accepted"] == 3 and node.corrector.stats["rejected"] == 3
     finally:
         harness.close()
+
+
+def _spin_until(executor, condition, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not condition():
+        executor.spin_once(timeout_sec=0.05)
+    return condition()
+
+
+def test_a_silent_input_says_why_no_publisher_an_incompatible_one_or_one_sending_nothing(context):
+    # The operator's three cases of "no message on /lidar/points": the driver is not running (or the topic is
+    # misnamed), it publishes best effort into a reliable subscription (DDS never matches them), or it is matched
+    # but sends nothing.
+    node = make_node(context, Parameter("qos.input_reliability", value="reliable"),
+                     Parameter("diagnostics.stale_after", value=0.1))
+    other = rclpy.node.Node("driver", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(other)
+    lidar = node.resolve_topic_name(graph.topic("lidar_points"))
+    try:
+        time.sleep(0.15)
+        status = node.diagnostics.status()
+        assert status.level == DiagnosticStatus.WARN
+        assert f"no message on {lidar}" in status.message and "no publisher" in status.message
+        assert {kv.key: kv.value for kv in status.values}[f"publishers {lidar}"] == "0"
+
+        best_effort = other.create_publisher(PointCloud2, lidar, QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+        assert _spin_until(executor, lambda: node.diagnostics.events_total.get("incompatible_qos", 0) >= 1)
+        status = node.diagnostics.status()
+        assert "incompatible with this subscription (reliability)" in status.message, status.message
+        values = {kv.key: kv.value for kv in status.values}
+        assert values[f"publishers {lidar}"] == "0" and values[f"incompatible qos {lidar}"] == "reliability"
+        assert values["events incompatible_qos"] == "1"
+
+        other.destroy_publisher(best_effort)
+        other.create_publisher(PointCloud2, lidar, QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        assert _spin_until(executor, lambda: "1 publisher(s) matched" in node.diagnostics.status().message)
+    finally:
+        executor.shutdown()
+        other.destroy_node()
+        node.destroy_node()
+
+
+def test_a_subscriber_the_output_qos_cannot_serve_is_counted_and_named(context):
+    # A controller asking reliable delivery from a node whose outputs were set best effort gets nothing: the node says so.
+    node = make_node(context, Parameter("qos.output_reliability", value="best_effort"))
+    controller = rclpy.node.Node("controller", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(controller)
+    levelled = node.resolve_topic_name(graph.topic("levelled"))
+    try:
+        controller.create_subscription(PointCloud2, levelled, lambda msg: None,
+                                       QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        assert _spin_until(executor, lambda: node.diagnostics.events_total.get("incompatible_qos", 0) >= 1)
+        values = {kv.key: kv.value for kv in node.diagnostics.status().values}
+        assert values[f"incompatible qos {levelled}"] == "reliability"
+    finally:
+        executor.shutdown()
+        controller.destroy_node()
+        node.destroy_node()

@@ -1,7 +1,10 @@
 """A node's diagnostics: counts of inputs, outputs, processing time, drops, events; ``/diagnostics``.
 
 :class:`NodeDiagnostics` counts inputs, processing time, outputs and drops by reason, logs each drop reason
-throttled, and publishes ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` (1 Hz default).
+throttled, and publishes ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` (1 Hz default).  An input
+it watches shows its matched publishers (``publishers <input>``), and a silent expected input says why: no
+publisher, a publisher whose QoS the subscription cannot accept (the DDS incompatible-QoS event: its messages
+never arrive), or publishers that send nothing.
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ import dataclasses
 import threading
 import time
 import traceback
-from typing import Any
+from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -88,6 +91,8 @@ class NodeDiagnostics:
         self._started = self._window_start
         self._last_input: dict[str, float] = {}
         self._expected: list[str] = []
+        self._publisher_counts: dict[str, Callable[[], int]] = {}  # by input: its subscription's matched publishers
+        self._incompatible: dict[str, str] = {}  # by input or output: the last incompatible QoS policy
         self._loggers: dict[str, Any] = {}
         self._last_logged: dict[str, float] = {}  # monotonic time of each reason's last log line
         self._publisher = node.create_publisher(DiagnosticArray, graph.topic("diagnostics"), QoSProfile(depth=10))
@@ -135,6 +140,18 @@ class NodeDiagnostics:
         """Register an input whose silence (``diagnostics.stale_after``) makes the status WARN."""
         if name not in self._expected:
             self._expected.append(name)
+
+    def watch_publishers(self, name: str, publisher_count: Callable[[], int]) -> None:
+        """Report input ``name``'s matched publishers (``publisher_count()``, e.g. the subscription's
+        ``get_publisher_count``) in the status and name their absence when the input is silent."""
+        self._publisher_counts[name] = publisher_count
+
+    def incompatible_qos(self, name: str, policy: str, message: str) -> None:
+        """A DDS incompatible-QoS event on ``name`` (an input or output): counted (``events incompatible_qos``),
+        logged (throttled) and remembered as the reason a silent input hears nothing."""
+        with self._lock:
+            self._incompatible[name] = policy
+        self.event("incompatible_qos", f"{name}: {message}")
 
     def received(self, name: str) -> None:
         """Count one message received on input ``name``."""
@@ -213,7 +230,9 @@ class NodeDiagnostics:
             elapsed = max(now - self._window_start, 1e-9)
             self._window_start = now
             last_input = dict(self._last_input)
+            incompatible = dict(self._incompatible)
             total = self._total.copy()
+        publishers = {name: self._matched_publishers(count) for name, count in self._publisher_counts.items()}
         level, problems = DiagnosticStatus.OK, []
         window_drops = sum(window.drops.values())
         if window_drops:
@@ -230,12 +249,15 @@ class NodeDiagnostics:
             silent = now - last_input.get(name, self._started)
             if silent > self._config.stale_after:
                 level = max(level, DiagnosticStatus.WARN)
-                problems.append(f"no message on {name} for {silent:.1f} s")
+                problems.append(f"no message on {name} for {silent:.1f} s" + _silence_cause(
+                    publishers.get(name), incompatible.get(name)))
         if window.drops.get("internal_error") or (window_drops and not window.processed):
             level = DiagnosticStatus.ERROR
         values = [KeyValue(key=f"rate {name} [Hz]", value=f"{window.received.get(name, 0) / elapsed:.2f}")
                   for name in sorted(set(self._expected) | set(window.received))]
         values += [KeyValue(key=f"published {topic} [Hz]", value=f"{n / elapsed:.2f}") for topic, n in sorted(window.published.items())]
+        values += [KeyValue(key=f"publishers {name}", value=str(n)) for name, n in sorted(publishers.items()) if n is not None]
+        values += [KeyValue(key=f"incompatible qos {name}", value=policy) for name, policy in sorted(incompatible.items())]
         values += [
             KeyValue(key="processing time mean [ms]", value=f"{1000.0 * _mean_time(window):.3f}"),
             KeyValue(key="processing time max [ms]", value=f"{1000.0 * window.time_max:.3f}"),
@@ -261,9 +283,29 @@ class NodeDiagnostics:
             values=values,
         )
 
+    @staticmethod
+    def _matched_publishers(publisher_count: Callable[[], int]) -> int | None:
+        """The matched publishers, or None while the subscription is being destroyed (node stopping)."""
+        try:
+            return int(publisher_count())
+        except RuntimeError:  # rclpy's InvalidHandle: the subscription is gone
+            return None
+
     def publish(self) -> None:
         """Publish the current status on ``/diagnostics``."""
         status = self.status()
         array = DiagnosticArray(status=[status])
         array.header.stamp = self._node.get_clock().now().to_msg()
         self._publisher.publish(array)
+
+
+def _silence_cause(publishers: int | None, incompatible_policy: str | None) -> str:
+    """Why a silent input hears nothing, for its status line ('' when the publishers are not known)."""
+    if publishers is None:
+        return ""
+    if publishers > 0:
+        return f" ({publishers} publisher(s) matched, sending nothing)"
+    if incompatible_policy is not None:
+        return (f": its publisher's QoS is incompatible with this subscription ({incompatible_policy}), so no "
+                "message of it arrives")
+    return ": no publisher (is the driver running, and the topic name or remapping right?)"

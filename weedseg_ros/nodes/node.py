@@ -12,6 +12,7 @@ import dataclasses
 import time
 from typing import Any, Callable, Mapping, Sequence
 
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -110,6 +111,24 @@ def latched_qos() -> QoSProfile:
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def _incompatibility(side: str, policy_kind: Any, qos: QoSProfile, qos_parameter: str | None) -> tuple[str, str]:
+    """``(policy, message)`` of an incompatible-QoS event on a ``side`` ('subscription' or 'publisher') of ``qos``:
+    the policy the two ends disagree on (``reliability``, ``durability``...) and what to change."""
+    policy = getattr(policy_kind, "name", str(policy_kind)).removeprefix("RMW_QOS_POLICY_").lower()
+    mine = f"{qos.reliability.name.lower()}, {qos.durability.name.lower()}"
+    if side == "subscription":
+        text = f"a publisher's QoS is incompatible with this subscription ({policy}; it requests {mine}): none of its messages arrive"
+        if policy == "reliability" and qos_parameter:
+            text += f"; a best-effort publisher (most sensor drivers) needs {qos_parameter}: best_effort"
+    else:
+        text = f"a subscriber's QoS is incompatible with this publisher ({policy}; it offers {mine}): it gets no message"
+        if policy == "reliability" and qos_parameter:
+            text += f"; a reliable subscriber needs {qos_parameter}: reliable"
+        elif policy == "durability":
+            text += "; subscribe with volatile durability (RViz: Durability Policy 'Volatile')"
+    return policy, text
+
+
 #: Parameters rclpy declares on every node itself.
 _RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 
@@ -151,7 +170,7 @@ class WeedsegNode(Node):
         return reliability_profile(self.qos_config.output_reliability, self.qos_config.depth, sensor=False)
 
     def subscribe(self, msg_type: type, topic: str, callback: Callable[[Any], None], qos: QoSProfile, *,
-                  expected: bool = True, heavy: bool = False) -> Any:
+                  expected: bool = True, heavy: bool = False, qos_parameter: str | None = None) -> Any:
         """Subscribe :meth:`guarded` ``callback`` to ``topic``; an ``expected`` input's silence makes the status WARN.
 
         Topics are relative, so ``__ns`` namespaces the graph; diagnostics name an input by the topic it
@@ -159,16 +178,30 @@ class WeedsegNode(Node):
         keeps only the newest message while the node is busy (queue depth 1) when ``qos.newest_only`` is set.
         On every input the messages the queue replaced by newer ones (a busy node: a full queue of depth 1
         or ``qos.*depth``) are counted as ``skipped_while_busy`` from the gaps in the publisher's sequence
-        numbers (one publisher per input is assumed: a new one restarts the count).
+        numbers (one publisher per input is assumed: a new one restarts the count).  The diagnostics show the
+        input's matched publishers; a publisher whose QoS the subscription cannot accept is an
+        ``incompatible_qos`` event whose log line names the policy and ``qos_parameter`` (the parameter that
+        sets this input's reliability, if any).
         """
         name = self.resolve_topic_name(topic)
         guarded = self._counting_skips(name, self.guarded(name, callback))
         if heavy and self.qos_config.newest_only:
             qos = QoSProfile(history=qos.history, depth=1, reliability=qos.reliability, durability=qos.durability)
-        subscription = self.create_subscription(msg_type, topic, guarded, qos)
+        events = SubscriptionEventCallbacks(incompatible_qos=lambda status: self.diagnostics.incompatible_qos(
+            name, *_incompatibility("subscription", status.last_policy_kind, qos, qos_parameter)))
+        subscription = self.create_subscription(msg_type, topic, guarded, qos, event_callbacks=events)
+        self.diagnostics.watch_publishers(name, subscription.get_publisher_count)
         if expected:
             self.diagnostics.expect_input(name)
         return subscription
+
+    def advertise(self, msg_type: type, topic: str, qos: QoSProfile, *, qos_parameter: str | None = None) -> Any:
+        """A publisher of ``topic``; a subscriber whose QoS it cannot serve is an ``incompatible_qos`` event
+        (counted, logged with the policy and ``qos_parameter``, the parameter that sets its reliability)."""
+        name = self.resolve_topic_name(topic)
+        events = PublisherEventCallbacks(incompatible_qos=lambda status: self.diagnostics.incompatible_qos(
+            name, *_incompatibility("publisher", status.last_policy_kind, qos, qos_parameter)))
+        return self.create_publisher(msg_type, topic, qos, event_callbacks=events)
 
     def guarded(self, input_name: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
         """Wrap a subscription callback: count the input, time it, turn exceptions into counted drops.

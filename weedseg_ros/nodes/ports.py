@@ -23,6 +23,11 @@ def message_class(type_name: str) -> type:
     return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
+#: The parameter that sets the reliability of each QoS class (latched: fixed, reliable transient-local).
+_RELIABILITY_PARAMETER = {"sensor": "qos.input_reliability", "state": "qos.input_reliability",
+                         "output": "qos.output_reliability", "latched": None}
+
+
 def qos_profile(node: Any, qos_class: str) -> QoSProfile:
     """The node's QoS profile of a :data:`weedseg_ros.graph.QOS_CLASSES` class."""
     from weedseg_ros.nodes.node import latched_qos
@@ -36,13 +41,15 @@ def subscribe(node: Any, key: str, callback: Callable[[Any], None], *, topic: st
     """Subscribe ``callback`` to the node's input ``key`` (``topic`` / ``msg_type``: an image transport's)."""
     port = node.spec.input(key)
     return node.subscribe(msg_type or message_class(graph.message_type(key)), topic or graph.topic(key), callback,
-                          qos_profile(node, port.qos), expected=port.expected, heavy=port.heavy)
+                          qos_profile(node, port.qos), expected=port.expected, heavy=port.heavy,
+                          qos_parameter=_RELIABILITY_PARAMETER[port.qos])
 
 
 def publisher(node: Any, key: str) -> Any:
     """A publisher of the node's output ``key``."""
     port = node.spec.output(key)
-    return node.create_publisher(message_class(graph.message_type(key)), graph.topic(key), qos_profile(node, port.qos))
+    return node.advertise(message_class(graph.message_type(key)), graph.topic(key), qos_profile(node, port.qos),
+                          qos_parameter=_RELIABILITY_PARAMETER[port.qos])
 
 
 def declare_configs(node: Any) -> dict[str, Any]:
