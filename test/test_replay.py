@@ -296,6 +296,43 @@ def test_in_process_replayer_remap_offset_and_qos_override(tmp_path: Path, colle
     assert reliable_box == [] and collector.subscriptions["reliable"].get_publisher_count() == 0
 
 
+def test_the_replay_starts_once_the_weedseg_nodes_report_its_publisher_on_their_side(tmp_path: Path) -> None:
+    """A best-effort message sent before the subscriber has discovered the publisher is lost: the replay waits
+    for the node's own /diagnostics to report the publisher matched (``publishers /odom``) before it starts."""
+    from rclpy.parameter import Parameter
+
+    from weedseg_ros.nodes.node import WeedsegNode
+
+    bag_dir = tmp_path / "field"
+    stored = write_field_recording(bag_dir)
+    graph_context, replay_context = rclpy.Context(), rclpy.Context()
+    rclpy.init(context=graph_context)
+    rclpy.init(context=replay_context)
+    received: list[Odometry] = []
+    try:
+        weedseg = WeedsegNode("weedseg_listener", context=graph_context, parameter_overrides=[
+            Parameter("diagnostics.period", value=0.2), Parameter("qos.state_depth", value=DEPTH)])
+        subscription = weedseg.subscribe(Odometry, ODOM, received.append, weedseg.state_qos())
+        with replay.spinning(weedseg):
+            node = rclpy.create_node("reader_side_replay", context=replay_context)
+            options = ReplayOptions(rate=4.0, topics=(ODOM,), qos_override="best_effort", wait_for_subscribers_s=30,
+                                    settle_s=0.0)
+            with replay.spinning(node), BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
+                assert replayer.wait_for_subscribers(30.0, threading.Event())
+                assert replayer.graph_readers() == {ODOM: 1} and subscription.get_publisher_count() == 1
+                result = replayer.run()
+            node.destroy_node()
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and len(received) < len(stored[ODOM]):
+                time.sleep(0.05)
+        weedseg.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=replay_context)
+        rclpy.try_shutdown(context=graph_context)
+    assert result.readers == {ODOM: 1} and "saw the publishers before the start" in result.summary()
+    assert len(received) == len(stored[ODOM]) == result.counts[ODOM]
+
+
 def write_bad_type_recording(path: Path) -> None:
     with BagWriter(path) as bag:
         bag.add_topic(ODOM, "nav_msgs/msg/Odometry")

@@ -106,6 +106,9 @@ class ReplayResult:
     matched: dict[str, int]
     unacknowledged: list[str]
     interrupted: bool
+    #: per output topic: the weedseg subscriptions whose /diagnostics reported the replay's publisher matched
+    #: before the first message (their own side of discovery); empty when none reported
+    readers: dict[str, int] = field(default_factory=dict)
 
     @property
     def messages(self) -> int:
@@ -129,6 +132,8 @@ class ReplayResult:
             f"max lateness {1000 * self.max_lateness_s:.1f} ms"
             + (" (interrupted)" if self.interrupted else "")
         )
+        if self.readers:
+            lines.append(f"weedseg subscriptions that saw the publishers before the start: {self.readers}")
         if self.unacknowledged:
             lines.append(f"warning: not acknowledged by every reliable subscriber: {self.unacknowledged}")
         return "\n".join(lines)
@@ -152,12 +157,58 @@ def parse_wait_topics(items: Sequence[str]) -> dict[str, int]:
     return wanted
 
 
+class _GraphReaders:
+    """The weedseg nodes' own side of discovery: per input topic, the ``publishers <topic>`` count each node's
+    ``/diagnostics`` status reports, from the statuses that arrived after this was created."""
+
+    PREFIX = "publishers "
+
+    def __init__(self, node: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile
+
+        self.node = node
+        self.since = time.monotonic()
+        self._lock = threading.Lock()
+        self._counts: dict[str, dict[str, int]] = {}  # status name -> {topic: matched publishers}
+        self._subscription = node.create_subscription(DiagnosticArray, absolute("diagnostics"), self._on_status,
+                                                      QoSProfile(depth=100))
+
+    def _on_status(self, msg: Any) -> None:
+        for status in msg.status:
+            counts = {kv.key[len(self.PREFIX):]: int(kv.value) for kv in status.values
+                      if kv.key.startswith(self.PREFIX) and kv.value.isdigit()}
+            with self._lock:
+                self._counts[status.name] = counts
+
+    def view(self) -> tuple[dict[str, int], dict[str, int]]:
+        """``(reporting, seeing)``: per topic, the nodes that report it, and those reporting >= 1 publisher."""
+        with self._lock:
+            counts = list(self._counts.values())
+        reporting: dict[str, int] = {}
+        seeing: dict[str, int] = {}
+        for by_topic in counts:
+            for topic, n in by_topic.items():
+                reporting[topic] = reporting.get(topic, 0) + 1
+                seeing[topic] = seeing.get(topic, 0) + (n > 0)
+        return reporting, seeing
+
+    def close(self) -> None:
+        self.node.destroy_subscription(self._subscription)
+
+
 class Replayer:
-    """Publishes a recording through ``node`` (which nobody needs to spin: publishing only).
+    """Publishes a recording through ``node``.
 
     Publishers are created in the constructor (so subscribers can match before :meth:`run`) and destroyed
-    by :meth:`close`.  ``run`` may be called from any thread and stops early when ``stop`` is set.
+    by :meth:`close`.  ``run`` may be called from any thread and stops early when ``stop`` is set.  With
+    ``wait_for_subscribers_s`` the replay also listens to ``/diagnostics`` (if someone spins ``node``) to
+    start only once the weedseg nodes report the replay's publishers matched on their side too.
     """
+
+    #: how long to wait for a weedseg node's status to report a waited-on topic before taking its
+    #: subscribers for nodes without weedseg diagnostics (three periods of the default diagnostics.period)
+    READERS_GRACE_S = 3.0
 
     def __init__(self, node: Any, reader: BagReader, options: ReplayOptions | None = None) -> None:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -199,7 +250,10 @@ class Replayer:
             )
         self._publishers: dict[str, Any] = {}
         self._clock_publisher: Any = None
+        self._readers: _GraphReaders | None = None
         try:
+            if self.options.wait_for_subscribers_s > 0:
+                self._readers = _GraphReaders(node)
             for topic in self.topics:
                 cls = message_class(reader.topics[topic])
                 recorded = reader.qos[topic]
@@ -227,6 +281,9 @@ class Replayer:
 
     def close(self) -> None:
         """Destroy the publishers (idempotent)."""
+        if self._readers is not None:
+            self._readers.close()
+            self._readers = None
         for publisher in self._publishers.values():
             self.node.destroy_publisher(publisher)
         self._publishers.clear()
@@ -250,20 +307,56 @@ class Replayer:
         Without ``wait_topics``: one subscriber on every topic.  A topic that several nodes subscribe needs its
         count (``/odom=2``): seeing the first subscriber match says nothing of the others.
 
-        Matching is seen from the publisher's side first; the extra ``settle_s`` gives the subscriber's
-        side time to match too, so the first best-effort messages are not discarded as unknown-writer data.
+        Matching is seen from the publisher's side first.  A subscriber that has not yet discovered the
+        publisher on its side discards the best-effort messages it gets as unknown-writer data, so the wait
+        goes on until the weedseg nodes' ``/diagnostics`` report the publishers matched (``publishers <topic>``:
+        as many nodes as subscribers are waited for, or every node reporting the topic); a topic no weedseg
+        node reports within :attr:`READERS_GRACE_S` (subscribers without weedseg diagnostics, or ``node`` not
+        spun) is not waited on so, nor any topic while no node publishes ``/diagnostics``.  The extra
+        ``settle_s`` follows.
         """
         wanted = {t: self.options.wait_topics.get(self.output[t], 0) if self.options.wait_topics else 1
                   for t in self.topics}
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
             if all(self._publishers[t].get_subscription_count() >= n for t, n in wanted.items()):
-                stop.wait(self.options.settle_s)
-                return True
+                break
             if time.monotonic() >= deadline:
                 return False
             stop.wait(0.02)
-        return False
+        else:
+            return False
+        while not stop.is_set() and not self._readers_ready(wanted):
+            if time.monotonic() >= deadline:
+                return False
+            stop.wait(0.05)
+        stop.wait(self.options.settle_s)
+        return not stop.is_set()
+
+    def _readers_ready(self, wanted: dict[str, int]) -> bool:
+        """Whether every waited-on topic's weedseg subscribers report the replay's publisher (see
+        :meth:`wait_for_subscribers`)."""
+        if self._readers is None:
+            return True
+        reporting, seeing = self._readers.view()
+        if not reporting and self.node.count_publishers(absolute("diagnostics")) == 0:
+            return True  # no node publishes diagnostics: the subscribers are not weedseg nodes
+        grace_over = time.monotonic() - self._readers.since >= self.READERS_GRACE_S
+        for topic, n in wanted.items():
+            name = self.output[topic]
+            if n == 0 or (grace_over and reporting.get(name, 0) == 0):
+                continue
+            if seeing.get(name, 0) < min(max(n, 1), reporting.get(name, 0)) or (
+                    reporting.get(name, 0) < n and not grace_over):
+                return False
+        return True
+
+    def graph_readers(self) -> dict[str, int]:
+        """{output topic: weedseg subscriptions reporting the replay's publisher matched} (empty without them)."""
+        if self._readers is None:
+            return {}
+        _, seeing = self._readers.view()
+        return {name: seeing[name] for name in self.output.values() if seeing.get(name)}
 
     def _tick_clock(self, loop_start: float, loop_first: int, due: float,
                     stop: threading.Event) -> tuple[int, bool]:
@@ -310,6 +403,7 @@ class Replayer:
                 missing = {t: f"{matched[t]}/{n}" for t, n in wanted.items() if matched[t] < n}
                 self.node.get_logger().warning(f"starting before all subscribers matched (matched/wanted): {missing}")
         matched = self.matched_subscribers()
+        readers = self.graph_readers()
         if options.wait_for_subscribers_s <= 0 and (unmatched := sorted(t for t, n in matched.items() if n == 0)):
             self.node.get_logger().warning(
                 f"no subscriber matched yet on {unmatched}: what is published before discovery completes (even to "
@@ -372,6 +466,7 @@ class Replayer:
             matched=matched,
             unacknowledged=unacknowledged,
             interrupted=stop.is_set(),
+            readers=readers,
         )
 
     def _wait_for_acknowledgements(self) -> list[str]:
@@ -500,6 +595,30 @@ def ros_node(name: str) -> Iterator[Any]:
         rclpy.try_shutdown(context=context)
 
 
+@contextmanager
+def spinning(node: Any) -> Iterator[None]:
+    """Spin ``node`` in a background thread while inside (its subscriptions' callbacks run there)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    running = threading.Event()
+    running.set()
+
+    def spin() -> None:
+        while running.is_set() and node.context.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        running.clear()
+        thread.join(timeout=5)
+        executor.shutdown()
+
+
 def report(result: Any, summary_json: Path | None) -> int:
     """Print a replay / record result's summary, write it as JSON to ``summary_json`` if given; returns 0."""
     print(result.summary())
@@ -518,7 +637,7 @@ def run(args: argparse.Namespace) -> int:
             # --topics, topics of types that are not installed are skipped with a warning instead).
             for topic in reader.select_topics(options.topics) if options.topics is not None else ():
                 message_class(reader.topics[topic])
-            with ros_node("weedseg_replay") as node, Replayer(node, reader, options) as replayer:
+            with ros_node("weedseg_replay") as node, spinning(node), Replayer(node, reader, options) as replayer:
                 result = replayer.run(stop)
     except WeedsegError as err:
         print(f"replay: error: {err}", file=sys.stderr)
