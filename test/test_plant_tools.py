@@ -59,6 +59,26 @@ def plants(rows):
     return out
 
 
+def test_weeds_still_ahead_of_the_camera_at_the_end_are_counted_apart():
+    # the robot drives from x = 0 to 1 m along x; the camera is 0.9 m ahead of base_link: it passes over
+    # x <= 1.9 m, so the weed at 2.5 m (seen from afar at the end) is treatable but not passed over
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    truth = SimulatedTruth(truth_table([(1, WEED, 1.0, 0.0, 0.02), (2, WEED, 2.5, 0.0, 0.02), (3, CROP, 1.85, 0.5, 0.05)]),
+                           np.array([T0, T0 + S]), poses, poses, camera_x=0.9)
+    assert truth.passed_camera(np.array([[1.0, 0.0], [2.5, 0.0], [1.9, 3.0], [1.95, 0.0]])).tolist() == [True, False, True, False]
+    frames = [plants([(10, WEED, 1.0, 0.0, 0.02, 1)])]
+    drive = MappedDrive([T0], frames, np.zeros(0), {1: 50, 2: 50, 3: 50}, 0.05, {})
+    s = score_plants(drive, truth)
+    assert (s["treatable_weeds"], s["treatable_weeds_found"]) == (2, 1)
+    assert (s["treatable_weeds_passed"], s["treatable_passed_found"], s["treatable_passed_found_rate"]) == (1, 1, 1.0)
+    rows = {r["gt_id"]: r for r in s["table"]}
+    assert rows[1]["passed_camera"] is True and rows[2]["passed_camera"] is False and rows[3]["passed_camera"] is None
+    assert "| False |" in "\n".join(plant_table(s))
+    # without a camera mount (synthetic truth) every plant counts as passed over
+    plain = score_plants(drive, SimulatedTruth(truth.instances, truth.stamps, poses, poses))
+    assert plain["treatable_weeds_passed"] == plain["treatable_weeds"] == 2
+
+
 def test_score_plants_counts_found_false_strikes_crop_hits_and_id_switches():
     # odometry 1 m ahead of the truth in x: the true centres are moved into odom before matching
     truth = SimulatedTruth(
@@ -272,7 +292,7 @@ def test_evaluate_oracle_labels_scores_both_label_sources_of_one_run(monkeypatch
     assert json.loads((tmp_path / "plant_metrics.json").read_text())["drive"]["truth"]["targets"] == 1
     report = (tmp_path / "plants.md").read_text()
     assert "## drive: classifier's labels" in report and "## drive: ground-truth labels (oracle)" in report
-    assert "| 2 | weed | 0.400 | 0.000 | 0.020 | True | [7] | False | n/a | called crop |" in report
+    assert "| 2 | weed | 0.400 | 0.000 | 0.020 | True | True | [7] | False | n/a | called crop |" in report
     assert (tmp_path / "plants_drive.png").is_file() and (tmp_path / "plants_drive_truth.png").is_file()
     assert "## drive: ground-truth labels and plants (instance oracle)" in report
     assert (tmp_path / "plants_drive_instances.png").is_file()

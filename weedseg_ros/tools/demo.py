@@ -447,14 +447,14 @@ def plant_scores(collector: ClassifiedCollector, params: Any, test_bag: Path) ->
 
 def plants_section(score: dict[str, Any] | None) -> list[str]:
     """The report's plant-level section (figures and the per-plant table)."""
-    from weedseg_ros.tools.plants import missed_summary, plant_table
+    from weedseg_ros.tools.plants import missed_summary, passed_summary, plant_table
 
     if score is None:
         return ["## Plants and weed targets", "", f"(no {absolute('plants')} message arrived)", ""]
     lines = [f"## Plants and weed targets (what {absolute('plants')} published over DDS)", "",
              f"- treatable weed plants found (a target within 3 cm of the true centre): {score['treatable_weeds_found']}/"
-             f"{score['treatable_weeds']} ({_percent(score['treatable_found_rate'])}); median target error "
-             f"{_fmt(score['target_error_median_m'])} m",
+             f"{score['treatable_weeds']} ({_percent(score['treatable_found_rate'])}), {passed_summary(score)}; "
+             f"median target error {_fmt(score['target_error_median_m'])} m",
              f"- false strikes (targets on no weed): {score['false_strikes']}/{score['targets']} "
              f"({_percent(score['false_strike_rate'])}); crop plants with a target in their protection radius: "
              f"{score['crop_plants_hit']}/{score['crop_plants']} ({_percent(score['crop_hit_rate'])})",
@@ -623,7 +623,8 @@ def run(args: argparse.Namespace) -> int:
           f"{1e3 * lat.get('p95_s', float('nan')):.0f} ms; wall {facts['wall_s']:.0f} s")
     if plants:
         print(f"[demo] plants ({absolute('plants')}): treatable weeds found {plants['treatable_weeds_found']}/"
-              f"{plants['treatable_weeds']}, false strikes {plants['false_strikes']}/{plants['targets']}, crop plants hit "
+              f"{plants['treatable_weeds']} (passed by the camera {plants['treatable_passed_found']}/"
+              f"{plants['treatable_weeds_passed']}), false strikes {plants['false_strikes']}/{plants['targets']}, crop plants hit "
               f"{plants['crop_plants_hit']}/{plants['crop_plants']}, id switches per plant {_fmt(plants['id_switches_per_plant'])}")
     print(f"[demo] report: {report}")
     return 0

@@ -203,7 +203,8 @@ def write_plant_report(args: argparse.Namespace, model: Any, out_dir: Path) -> d
             lines += [f"| {k} | {_fmt(v) if isinstance(v, float) else v} |" for k, v in score.items() if k != "table"]
             lines += [""] + plant_table(score) + [""]
             print(f"{bag} ({titles[source]}): treatable weeds found {score['treatable_weeds_found']}/"
-                  f"{score['treatable_weeds']}, false strikes {score['false_strikes']}/{score['targets']}, crop plants hit "
+                  f"{score['treatable_weeds']} (passed by the camera {score['treatable_passed_found']}/"
+                  f"{score['treatable_weeds_passed']}), false strikes {score['false_strikes']}/{score['targets']}, crop plants hit "
                   f"{score['crop_plants_hit']}/{score['crop_plants']}, median error {_fmt(score['target_error_median_m'])} m, "
                   f"id switches per plant {_fmt(score['id_switches_per_plant'])}; missed: {missed_summary(score)}")
     (out_dir / "plants.md").write_text("\n".join(lines), encoding="utf-8")

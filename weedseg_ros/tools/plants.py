@@ -18,7 +18,11 @@ returns with the plant's ``gt_instance``):
 * crop plants hit: true crop plants with a target inside their radius + ``crop_protection_radius``;
 * id switches: the distinct ids matched to one true plant over the drive, minus one, per plant (a report is
   matched to the nearest true plant whose centre is within max(``match_distance``, its radius));
-* all weeds (touching crop included): true weeds with a reported weed plant within ``match_distance``.
+* all weeds (touching crop included): true weeds with a reported weed plant within ``match_distance``;
+* of the treatable weeds, those the camera *passed over* (the robot drove on until the weed's centre was at or
+  behind the camera's mount along the driving direction, ``SimulatedTruth.camera_x``; true poses): a weed still
+  ahead of the camera when the recording ends was seen only from afar and obliquely, and a robot that drives on
+  sees it again before its tool reaches it; ``treatable_passed_found`` of ``treatable_weeds_passed``.
 
 Every treatable weed that was not found gets a reason (``MISS_REASONS``) from the reported plant (last states)
 nearest its centre among those whose disc comes within max(``match_distance``, its radius) of it: ``not
@@ -55,7 +59,7 @@ from weedseg_ros.graph import absolute
 
 __all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "map_drives", "simulated_truth", "score_plants",
            "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "InstanceReturns",
-           "InstanceMaps", "MISS_REASONS", "plant_table", "missed_summary", "missed_key"]
+           "InstanceMaps", "MISS_REASONS", "plant_table", "missed_summary", "missed_key", "passed_summary"]
 
 #: what a plant map can be fed: the classifier's labels (the node's map), the simulator's (the oracle), or the
 #: simulator's labels plant by plant (the instance oracle, :class:`InstanceMaps`)
@@ -265,6 +269,17 @@ class SimulatedTruth:
     stamps: np.ndarray  # int64 ns, where both odometry and the true pose are known
     odom_xyyaw: np.ndarray  # (n, 3)
     true_xyyaw: np.ndarray  # (n, 3)
+    camera_x: float = float("inf")  # the camera's mount ahead of base_link [m] (inf: every plant counts as passed)
+
+    def passed_camera(self, xy: np.ndarray) -> np.ndarray:
+        """Per field-frame point (n, 2): whether it came at or behind the camera's mount (``camera_x`` in
+        base_link's x, the true poses) during the recording."""
+        xy = np.asarray(xy, np.float64).reshape(-1, 2)
+        if xy.shape[0] == 0 or self.true_xyyaw.shape[0] == 0:
+            return np.zeros(xy.shape[0], bool)
+        x, y, yaw = (self.true_xyyaw[:, k][None, :] for k in range(3))
+        ahead = np.cos(yaw) * (xy[:, 0:1] - x) + np.sin(yaw) * (xy[:, 1:2] - y)  # (points, poses) in base_link x
+        return ahead.min(axis=1) <= self.camera_x
 
     def to_odom(self, stamp_ns: int, xy: np.ndarray) -> np.ndarray:
         """Field-frame points (n, 2) in odom at ``stamp_ns``: ``T_odom_base(t) @ inv(T_field_base(t))`` (planar)."""
@@ -293,7 +308,8 @@ def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
     sim_json = Path(bag_dir) / "sim_config.json"
     if not sim_json.is_file():
         raise BagError(f"{bag_dir} has no sim_config.json: plant-level scores need a simulated recording")
-    field = generate_field(config_from_dict(json.loads(sim_json.read_text())).field)
+    config = config_from_dict(json.loads(sim_json.read_text()))
+    field = generate_field(config.field)
     odom: dict[int, tuple[float, float, float]] = {}
     true: dict[int, tuple[float, float, float]] = {}
     odom_topic, true_pose_topic = absolute("odom"), absolute("true_pose")
@@ -310,7 +326,7 @@ def simulated_truth(bag_dir: str | Path) -> SimulatedTruth:
     if common.size == 0:
         raise BagError(f"{bag_dir} has no {odom_topic} and {true_pose_topic} at the same stamps")
     return SimulatedTruth(field.instances, common, np.array([odom[s] for s in common.tolist()]),
-                          np.array([true[s] for s in common.tolist()]))
+                          np.array([true[s] for s in common.tolist()]), camera_x=float(config.camera.mount[0]))
 
 
 def _distances(truth: SimulatedTruth, rows: np.ndarray, table: np.ndarray) -> np.ndarray:
@@ -366,6 +382,7 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
     crop_hit = (dc <= (crops["radius"] + protect)[None, :]).any(axis=0) if targets.size else np.zeros(crops.size, bool)
     any_found = (d_last[is_weed] <= match_distance).any(axis=0) if is_weed.any() else np.zeros(weeds.size, bool)
     eligible = truly_treatable & seen_weed
+    passed = truth.passed_camera(np.column_stack([weeds["x"], weeds["y"]]))
     missed = _miss_reasons(d_last, last, weeds["radius"], eligible & ~found, match_distance, protect)
     switches = [len(ids_of.get(int(i), ())) - 1 for i in gt["id"][seen[plant]] if ids_of.get(int(i))]
     table = []
@@ -374,13 +391,14 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
             table.append({"gt_id": int(w["id"]), "class": "weed", "x": float(w["x"]), "y": float(w["y"]),
                           "radius": float(w["radius"]), "treatable_truth": bool(truly_treatable[k]),
                           "ids": sorted(ids_of.get(int(w["id"]), ())), "target": bool(found[k]),
-                          "error_m": float(dt[:, k].min()) if found[k] else None, "missed": missed[k]})
+                          "error_m": float(dt[:, k].min()) if found[k] else None, "missed": missed[k],
+                          "passed_camera": bool(passed[k])})
     for k, c in enumerate(crops):
         if seen_crop[k]:
             table.append({"gt_id": int(c["id"]), "class": "crop", "x": float(c["x"]), "y": float(c["y"]),
                           "radius": float(c["radius"]), "treatable_truth": False,
                           "ids": sorted(ids_of.get(int(c["id"]), ())), "target": bool(crop_hit[k]), "error_m": None,
-                          "missed": None})
+                          "missed": None, "passed_camera": None})
 
     def share(a: int, b: int) -> float | None:
         return a / b if b else None
@@ -389,6 +407,9 @@ def score_plants(drive: MappedDrive, truth: SimulatedTruth, *, match_distance: f
         "treatable_weeds": int(eligible.sum()),
         "treatable_weeds_found": int((found & eligible).sum()),
         "treatable_found_rate": share(int((found & eligible).sum()), int(eligible.sum())),
+        "treatable_weeds_passed": int((eligible & passed).sum()),
+        "treatable_passed_found": int((found & eligible & passed).sum()),
+        "treatable_passed_found_rate": share(int((found & eligible & passed).sum()), int((eligible & passed).sum())),
         "targets": int(targets.size),
         "false_strikes": int((~hit_weed).sum()),
         "false_strike_rate": share(int((~hit_weed).sum()), int(targets.size)),
@@ -439,11 +460,18 @@ def plant_table(score: Mapping[str, Any]) -> list[str]:
     def error(value: float | None) -> str:
         return "n/a" if value is None else f"{value:.4f}"
 
-    lines = ["| gt id | class | x | y | radius | treatable (truth) | ids | target | error [m] | why missed |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| gt id | class | x | y | radius | treatable (truth) | camera passed | ids | target | error [m] | why missed |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r['gt_id']} | {r['class']} | {r['x']:.3f} | {r['y']:.3f} | {r['radius']:.3f} | {r['treatable_truth']} | "
-              f"{r['ids']} | {r['target']} | {error(r['error_m'])} | {r['missed'] or ''} |" for r in score["table"]]
+              f"{'' if r['passed_camera'] is None else r['passed_camera']} | {r['ids']} | {r['target']} | "
+              f"{error(r['error_m'])} | {r['missed'] or ''} |" for r in score["table"]]
     return lines
+
+
+def passed_summary(score: Mapping[str, Any]) -> str:
+    """The treatable weeds the camera passed over and how many of them were found, in words."""
+    return (f"of them passed over by the camera {score['treatable_passed_found']}/{score['treatable_weeds_passed']} "
+            f"found (the others were still ahead of it when the recording ended)")
 
 
 def missed_summary(score: Mapping[str, Any]) -> str:
