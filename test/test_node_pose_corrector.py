@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import contextlib
 import math
 import time
 
@@ -296,18 +297,29 @@ def _spin_until(executor, condition, timeout_s: float = 10.0) -> bool:
     return condition()
 
 
+@contextlib.contextmanager
+def node_and_peer(context, peer_name: str, *overrides):
+    """A pose corrector with ``overrides``, a plain peer node and an executor spinning both (torn down after)."""
+    node = make_node(context, *overrides)
+    peer = rclpy.node.Node(peer_name, context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    try:
+        yield node, peer, executor
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        node.destroy_node()
+
+
 def test_a_silent_input_says_why_no_publisher_an_incompatible_one_or_one_sending_nothing(context):
     # The operator's three cases of "no message on /lidar/points": the driver is not running (or the topic is
     # misnamed), it publishes best effort into a reliable subscription (DDS never matches them), or it is matched
     # but sends nothing.
-    node = make_node(context, Parameter("qos.input_reliability", value="reliable"),
-                     Parameter("diagnostics.stale_after", value=0.1))
-    other = rclpy.node.Node("driver", context=context)
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(other)
-    lidar = node.resolve_topic_name(graph.topic("lidar_points"))
-    try:
+    with node_and_peer(context, "driver", Parameter("qos.input_reliability", value="reliable"),
+                       Parameter("diagnostics.stale_after", value=0.1)) as (node, other, executor):
+        lidar = node.resolve_topic_name(graph.topic("lidar_points"))
         time.sleep(0.15)
         status = node.diagnostics.status()
         assert status.level == DiagnosticStatus.WARN
@@ -325,27 +337,15 @@ def test_a_silent_input_says_why_no_publisher_an_incompatible_one_or_one_sending
         other.destroy_publisher(best_effort)
         other.create_publisher(PointCloud2, lidar, QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
         assert _spin_until(executor, lambda: "1 publisher(s) matched" in node.diagnostics.status().message)
-    finally:
-        executor.shutdown()
-        other.destroy_node()
-        node.destroy_node()
 
 
 def test_a_subscriber_the_output_qos_cannot_serve_is_counted_and_named(context):
     # A controller asking reliable delivery from a node whose outputs were set best effort gets nothing: the node says so.
-    node = make_node(context, Parameter("qos.output_reliability", value="best_effort"))
-    controller = rclpy.node.Node("controller", context=context)
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(controller)
-    levelled = node.resolve_topic_name(graph.topic("levelled"))
-    try:
+    with node_and_peer(context, "controller", Parameter("qos.output_reliability", value="best_effort")) as (
+            node, controller, executor):
+        levelled = node.resolve_topic_name(graph.topic("levelled"))
         controller.create_subscription(PointCloud2, levelled, lambda msg: None,
                                        QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
         assert _spin_until(executor, lambda: node.diagnostics.events_total.get("incompatible_qos", 0) >= 1)
         values = {kv.key: kv.value for kv in node.diagnostics.status().values}
         assert values[f"incompatible qos {levelled}"] == "reliability"
-    finally:
-        executor.shutdown()
-        controller.destroy_node()
-        node.destroy_node()
