@@ -402,3 +402,11 @@ def test_bad_input_raises_typed_errors(tmp_path) -> None:
     with pytest.raises(BagError):
         simulate_recording(config, tmp_path / "bad", storage="zip", progress=False, workers=1,
                            simulator=Simulator(config, field=field))
+
+
+def test_the_documentation_pictures_of_the_simulation_are_drawn(tmp_path):
+    from weedseg_ros.tools.sim_pictures import save_pictures
+
+    paths = save_pictures(tmp_path, "boxwood")
+    assert [p.name for p in paths] == ["sim_camera.png", "sim_lidar_topview.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)

@@ -1,6 +1,6 @@
 """Pictures of the simulation for the documentation (``docs/sim_camera.png``, ``docs/sim_lidar_topview.png``).
 
-    PYTHONPATH=. .venv/bin/python -m weedseg_ros.sim.pictures [--out docs] [--preset boxwood]
+    .venv/bin/python -m weedseg_ros.tools.sim_pictures [--out docs] [--preset boxwood]
 """
 
 from __future__ import annotations
@@ -10,29 +10,24 @@ from pathlib import Path
 
 import numpy as np
 
-from weedseg_ros.core.labels import CLASS_COLOURS, CLASS_NAMES, NO_LABEL
+from weedseg_ros.core.labels import CLASS_NAMES, NO_LABEL
+from weedseg_ros.core.stages.overlay import class_colour_table
 from weedseg_ros.graph import absolute
 from weedseg_ros.sim.config import sim_config
 from weedseg_ros.sim.simulator import Simulator
+from weedseg_ros.tools.plots import pyplot
 
 __all__ = ["save_pictures"]
 
 
 def _colours(labels: np.ndarray) -> np.ndarray:
-    """(N, 3) float RGB in [0, 1] of class codes (RViz palette of core/labels.py)."""
-    table = np.zeros((256, 3))
-    for code, packed in CLASS_COLOURS.items():
-        table[code] = [(packed >> 16 & 255) / 255, (packed >> 8 & 255) / 255, (packed & 255) / 255]
-    return table[labels]
+    """(N, 3) float RGB in [0, 1] of class codes (the class colours of core/labels.py)."""
+    return class_colour_table()[labels] / 255.0
 
 
 def save_pictures(out_dir: str | Path, preset: str = "boxwood", seed: int = 1, day: int = 1) -> list[Path]:
     """Render a camera frame (+ its label mask) and a lidar top view (10 sweeps in odom); returns the paths."""
-    import matplotlib  # noqa: PLC0415 - offline tool only
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
+    plt = pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulator(sim_config(preset, "vlp16", seconds=10.0, seed=seed, day=day))
