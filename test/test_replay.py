@@ -313,18 +313,23 @@ def test_the_replay_starts_once_the_weedseg_nodes_report_its_publisher_on_their_
         weedseg = WeedsegNode("weedseg_listener", context=graph_context, parameter_overrides=[
             Parameter("diagnostics.period", value=0.2), Parameter("qos.state_depth", value=DEPTH)])
         subscription = weedseg.subscribe(Odometry, ODOM, received.append, weedseg.state_qos())
-        with replay.spinning(weedseg):
-            node = rclpy.create_node("reader_side_replay", context=replay_context)
-            options = ReplayOptions(rate=4.0, topics=(ODOM,), qos_override="best_effort", wait_for_subscribers_s=30,
-                                    settle_s=0.0)
-            with replay.spinning(node), BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
-                assert replayer.wait_for_subscribers(30.0, threading.Event())
+        node = rclpy.create_node("reader_side_replay", context=replay_context)
+        options = ReplayOptions(rate=4.0, topics=(ODOM,), qos_override="best_effort", wait_for_subscribers_s=30,
+                                settle_s=0.0)
+        with replay.spinning(node), BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
+            # the weedseg node is not spun yet: it publishes no status, so the replay cannot know its side
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and not node.count_publishers("/diagnostics"):
+                time.sleep(0.05)
+            assert not replayer.wait_for_subscribers(1.0, threading.Event()) and replayer.readers_pending() == [ODOM]
+            with replay.spinning(weedseg):
+                assert replayer.wait_for_subscribers(30.0, threading.Event()) and replayer.readers_pending() == []
                 assert replayer.graph_readers() == {ODOM: 1} and subscription.get_publisher_count() == 1
                 result = replayer.run()
-            node.destroy_node()
-            deadline = time.monotonic() + 20
-            while time.monotonic() < deadline and len(received) < len(stored[ODOM]):
-                time.sleep(0.05)
+                deadline = time.monotonic() + 20
+                while time.monotonic() < deadline and len(received) < len(stored[ODOM]):
+                    time.sleep(0.05)
+        node.destroy_node()
         weedseg.destroy_node()
     finally:
         rclpy.try_shutdown(context=replay_context)

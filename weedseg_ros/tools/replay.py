@@ -315,8 +315,7 @@ class Replayer:
         spun) is not waited on so, nor any topic while no node publishes ``/diagnostics``.  The extra
         ``settle_s`` follows.
         """
-        wanted = {t: self.options.wait_topics.get(self.output[t], 0) if self.options.wait_topics else 1
-                  for t in self.topics}
+        wanted = self._wanted()
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
             if all(self._publishers[t].get_subscription_count() >= n for t, n in wanted.items()):
@@ -326,30 +325,36 @@ class Replayer:
             stop.wait(0.02)
         else:
             return False
-        while not stop.is_set() and not self._readers_ready(wanted):
+        while not stop.is_set() and self.readers_pending(wanted):
             if time.monotonic() >= deadline:
                 return False
             stop.wait(0.05)
         stop.wait(self.options.settle_s)
-        return not stop.is_set()
+        return True
 
-    def _readers_ready(self, wanted: dict[str, int]) -> bool:
-        """Whether every waited-on topic's weedseg subscribers report the replay's publisher (see
-        :meth:`wait_for_subscribers`)."""
+    def _wanted(self) -> dict[str, int]:
+        """Subscribers to wait for per recorded topic (``wait_topics`` by output name, else one on each)."""
+        return {t: self.options.wait_topics.get(self.output[t], 0) if self.options.wait_topics else 1
+                for t in self.topics}
+
+    def readers_pending(self, wanted: dict[str, int] | None = None) -> list[str]:
+        """The output topics whose weedseg subscribers have not yet reported the replay's publisher (see
+        :meth:`wait_for_subscribers`; ``wanted``: subscribers per recorded topic, default :meth:`_wanted`)."""
         if self._readers is None:
-            return True
+            return []
+        wanted = wanted if wanted is not None else self._wanted()
         reporting, seeing = self._readers.view()
         if not reporting and self.node.count_publishers(absolute("diagnostics")) == 0:
-            return True  # no node publishes diagnostics: the subscribers are not weedseg nodes
+            return []  # no node publishes diagnostics: the subscribers are not weedseg nodes
         grace_over = time.monotonic() - self._readers.since >= self.READERS_GRACE_S
+        pending = []
         for topic, n in wanted.items():
             name = self.output[topic]
             if n == 0 or (grace_over and reporting.get(name, 0) == 0):
                 continue
-            if seeing.get(name, 0) < min(max(n, 1), reporting.get(name, 0)) or (
-                    reporting.get(name, 0) < n and not grace_over):
-                return False
-        return True
+            if seeing.get(name, 0) < min(n, reporting.get(name, 0)) or (reporting.get(name, 0) < n and not grace_over):
+                pending.append(name)
+        return pending
 
     def graph_readers(self) -> dict[str, int]:
         """{output topic: weedseg subscriptions reporting the replay's publisher matched} (empty without them)."""
@@ -401,7 +406,12 @@ class Replayer:
                 matched = self.matched_subscribers()
                 wanted = self.options.wait_topics or dict.fromkeys(matched, 1)
                 missing = {t: f"{matched[t]}/{n}" for t, n in wanted.items() if matched[t] < n}
-                self.node.get_logger().warning(f"starting before all subscribers matched (matched/wanted): {missing}")
+                if missing:
+                    self.node.get_logger().warning(f"starting before all subscribers matched (matched/wanted): {missing}")
+                else:
+                    self.node.get_logger().warning(
+                        f"starting before the weedseg nodes reported the replay's publishers on {self.readers_pending()} "
+                        "matched on their side: their first best-effort messages may be lost")
         matched = self.matched_subscribers()
         readers = self.graph_readers()
         if options.wait_for_subscribers_s <= 0 and (unmatched := sorted(t for t, n in matched.items() if n == 0)):
