@@ -331,7 +331,7 @@ def test_a_silent_input_says_why_no_publisher_an_incompatible_one_or_one_sending
         status = node.diagnostics.status()
         assert "incompatible with this subscription (reliability)" in status.message, status.message
         values = {kv.key: kv.value for kv in status.values}
-        assert values[f"publishers {lidar}"] == "0" and values[f"incompatible qos {lidar}"] == "reliability"
+        assert values[f"publishers {lidar}"] == "0" and values[f"incompatible qos last policy {lidar}"] == "reliability"
         assert values["events incompatible_qos"] == "1"
 
         other.destroy_publisher(best_effort)
@@ -348,4 +348,4 @@ def test_a_subscriber_the_output_qos_cannot_serve_is_counted_and_named(context):
                                        QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
         assert _spin_until(executor, lambda: node.diagnostics.events_total.get("incompatible_qos", 0) >= 1)
         values = {kv.key: kv.value for kv in node.diagnostics.status().values}
-        assert values[f"incompatible qos {levelled}"] == "reliability"
+        assert values[f"incompatible qos last policy {levelled}"] == "reliability"

@@ -257,7 +257,7 @@ class NodeDiagnostics:
                   for name in sorted(set(self._expected) | set(window.received))]
         values += [KeyValue(key=f"published {topic} [Hz]", value=f"{n / elapsed:.2f}") for topic, n in sorted(window.published.items())]
         values += [KeyValue(key=f"publishers {name}", value=str(n)) for name, n in sorted(publishers.items()) if n is not None]
-        values += [KeyValue(key=f"incompatible qos {name}", value=policy) for name, policy in sorted(incompatible.items())]
+        values += [KeyValue(key=f"incompatible qos last policy {name}", value=policy) for name, policy in sorted(incompatible.items())]
         values += [
             KeyValue(key="processing time mean [ms]", value=f"{1000.0 * _mean_time(window):.3f}"),
             KeyValue(key="processing time max [ms]", value=f"{1000.0 * window.time_max:.3f}"),
