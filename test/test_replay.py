@@ -32,7 +32,7 @@ from weedseg_ros.bag.reader import BagReader
 from weedseg_ros.bag.writer import BagWriter
 from weedseg_ros.errors import ConfigError
 from weedseg_ros.msgs.time import stamp_to_ns
-from weedseg_ros.tools import cli, replay
+from weedseg_ros.tools import cli, replay, ros_process
 from weedseg_ros.tools.replay import ReplayOptions, Replayer
 
 REPO = Path(__file__).resolve().parents[1]
@@ -316,13 +316,13 @@ def test_the_replay_starts_once_the_weedseg_nodes_report_its_publisher_on_their_
         node = rclpy.create_node("reader_side_replay", context=replay_context)
         options = ReplayOptions(rate=4.0, topics=(ODOM,), qos_override="best_effort", wait_for_subscribers_s=30,
                                 settle_s=0.0)
-        with replay.spinning(node), BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
+        with ros_process.spinning(node), BagReader(bag_dir) as reader, Replayer(node, reader, options) as replayer:
             # the weedseg node is not spun yet: it publishes no status, so the replay cannot know its side
             deadline = time.monotonic() + 10
             while time.monotonic() < deadline and not node.count_publishers("/diagnostics"):
                 time.sleep(0.05)
             assert not replayer.wait_for_subscribers(1.0, threading.Event()) and replayer.readers_pending() == [ODOM]
-            with replay.spinning(weedseg):
+            with ros_process.spinning(weedseg):
                 assert replayer.wait_for_subscribers(30.0, threading.Event()) and replayer.readers_pending() == []
                 assert replayer.graph_readers() == {ODOM: 1} and subscription.get_publisher_count() == 1
                 result = replayer.run()
@@ -537,7 +537,7 @@ def test_the_tools_own_arguments_are_not_taken_for_ros_remapping_rules(monkeypat
     remapping rule of the tool's own node: the replay would then publish /odom on /x a second time over."""
     from std_msgs.msg import String
 
-    from weedseg_ros.tools.replay import ros_node
+    from weedseg_ros.tools.ros_process import ros_node
 
     monkeypatch.setattr(sys, "argv", ["replay", "bag", "--remap", "/odom:=/elsewhere"])
     with ros_node("argv_probe") as node:

@@ -197,12 +197,12 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     ``during_replay``: called with the processes' ids ``{name: pid}``, its context manager is held over the replay
     (e.g. a profiler)."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     from weedseg_ros.bag.reader import BagReader
     from weedseg_ros.msgs.time import stamp_to_ns
     from weedseg_ros.tools.graph import ALL_IN_ONE, GRAPH_NODES, NodeProcesses
     from weedseg_ros.tools.replay import ReplayOptions, Replayer
+    from weedseg_ros.tools.ros_process import spinning
 
     collector = ClassifiedCollector()
     published: dict[int, float] = {}
@@ -212,18 +212,9 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
     context = rclpy.Context()
     rclpy.init(args=[], context=context)  # its own arguments are not ROS arguments
     node = rclpy.create_node("weedseg_demo_manipulator", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
     _subscribe(node, collector, overlay)
-    spinning = threading.Event()
-    spinning.set()
-
-    def spin() -> None:
-        while spinning.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.05)
-
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    background = contextlib.ExitStack()
+    background.enter_context(spinning(node))
     files = [REPO_CONFIG, test_bag / "calibration.yaml"]
     env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     if one_process:  # one process holds all the nodes: the node name is part of the parameter name
@@ -276,9 +267,7 @@ def run_graph(args: argparse.Namespace, out: Path, test_bag: Path, model_path: P
                   "cpu_s": {n: usage[n][0] - cpu_before[n] for n in usage}, "rss_mib": {n: usage[n][1] for n in usage}}
     finally:
         codes = nodes.stop()
-        spinning.clear()
-        spinner.join(timeout=5.0)
-        executor.shutdown()
+        background.close()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     result["exit_codes"] = codes

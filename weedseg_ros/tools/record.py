@@ -29,7 +29,8 @@ from weedseg_ros.bag.types import message_class
 from weedseg_ros.bag.writer import STORAGES, BagWriter
 from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.tools.cli import console_main
-from weedseg_ros.tools.replay import report, ros_node, stop_on_signals
+from weedseg_ros.tools.replay import report
+from weedseg_ros.tools.ros_process import ros_node, stop_on_signals
 
 __all__ = ["RecordOptions", "RecordResult", "Recorder", "add_arguments", "main", "record", "run"]
 

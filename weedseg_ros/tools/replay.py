@@ -18,12 +18,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +32,7 @@ from weedseg_ros.errors import BagError, ConfigError, WeedsegError
 from weedseg_ros.graph import absolute
 from weedseg_ros.msgs.time import NS_PER_SEC
 from weedseg_ros.tools.cli import console_main, in_namespace, parse_remaps
+from weedseg_ros.tools.ros_process import ros_node, spinning, stop_on_signals
 
 __all__ = [
     "ReplayOptions",
@@ -560,73 +559,6 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
         settle_s=args.settle,
         ack_timeout_s=args.ack_timeout,
     )
-
-
-@contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """Set ``stop`` on SIGINT/SIGTERM while inside (main thread only; elsewhere a no-op)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def handler(signum: int, frame: object) -> None:
-        stop.set()
-
-    for sig in previous:
-        signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
-@contextmanager
-def ros_node(name: str) -> Iterator[Any]:
-    """An rclpy context + node without rclpy's own signal handlers (we stop cleanly ourselves)."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    from weedseg_ros.dds import use_package_dds_profile
-
-    use_package_dds_profile()  # large best-effort clouds survive the shared-memory transport
-    context = rclpy.Context()
-    # args=[]: without it rclpy hands sys.argv to rcl, which takes the tool's own `--remap a:=b` for a
-    # (deprecated) ROS remapping rule of this node's publishers
-    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = rclpy.create_node(name, context=context)
-        try:
-            yield node
-        finally:
-            node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)
-
-
-@contextmanager
-def spinning(node: Any) -> Iterator[None]:
-    """Spin ``node`` in a background thread while inside (its subscriptions' callbacks run there)."""
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    running = threading.Event()
-    running.set()
-
-    def spin() -> None:
-        while running.is_set() and node.context.ok():
-            executor.spin_once(timeout_sec=0.05)
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        running.clear()
-        thread.join(timeout=5)
-        executor.shutdown()
 
 
 def report(result: Any, summary_json: Path | None) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
@@ -32,11 +32,11 @@ class Probe:
     def start(self) -> Probe:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import PointCloud2
 
         from weedseg_ros.dds import use_package_dds_profile
+        from weedseg_ros.tools.ros_process import spinning
 
         use_package_dds_profile()
         self.context = rclpy.Context()
@@ -47,16 +47,9 @@ class Probe:
             self.stamps[topic] = []
             self.node.create_subscription(PointCloud2, topic, self._on_output(topic), reliable, raw=True)
         self.node.create_subscription(DiagnosticArray, absolute("diagnostics"), self._on_diagnostics, QoSProfile(depth=100))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._running = True
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self._background = ExitStack()
+        self._background.enter_context(spinning(self.node))
         return self
-
-    def _spin(self) -> None:
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
 
     def _on_output(self, topic: str) -> Callable[[bytes], None]:
         def callback(raw: bytes) -> None:
@@ -112,9 +105,7 @@ class Probe:
     def close(self) -> None:
         import rclpy
 
-        self._running = False
-        self._thread.join(timeout=5)
-        self.executor.shutdown()
+        self._background.close()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
