@@ -611,10 +611,10 @@ def run(args: argparse.Namespace) -> int:
           f"scans; latency p50 {1e3 * lat.get('median_s', float('nan')):.0f} ms p95 "
           f"{1e3 * lat.get('p95_s', float('nan')):.0f} ms; wall {facts['wall_s']:.0f} s")
     if plants:
-        print(f"[demo] plants ({absolute('plants')}): treatable weeds found {plants['treatable_weeds_found']}/"
-              f"{plants['treatable_weeds']} (passed by the camera {plants['treatable_passed_found']}/"
-              f"{plants['treatable_weeds_passed']}), false strikes {plants['false_strikes']}/{plants['targets']}, crop plants hit "
-              f"{plants['crop_plants_hit']}/{plants['crop_plants']}, id switches per plant {_fmt(plants['id_switches_per_plant'])}")
+        from weedseg_ros.tools.plants import targets_summary
+
+        print(f"[demo] plants ({absolute('plants')}): {targets_summary(plants)}, id switches per plant "
+              f"{_fmt(plants['id_switches_per_plant'])}")
     print(f"[demo] report: {report}")
     return 0
 

@@ -180,7 +180,8 @@ def write_plant_report(args: argparse.Namespace, model: Any, out_dir: Path) -> d
     figures; a top view with targets), of the classifier's labels and, with ``--oracle-labels``, the truth's and
     the truth's plant by plant (``tools.plants.InstanceMaps``)."""
     from weedseg_ros.tools.plots import plot_map
-    from weedseg_ros.tools.plants import map_drives, missed_summary, plant_table, score_plants, simulated_truth
+    from weedseg_ros.tools.plants import (map_drives, missed_summary, plant_table, score_plants, simulated_truth,
+                                          targets_summary)
 
     sources = ("classifier", "truth", "instances") if args.oracle_labels else ("classifier",)
     titles = {"classifier": "classifier's labels", "truth": "ground-truth labels (oracle)",
@@ -202,10 +203,7 @@ def write_plant_report(args: argparse.Namespace, model: Any, out_dir: Path) -> d
             lines += [f"## {bag}: {titles[source]}", "", f"![top view]({picture.name})", "", "| figure | value |", "|---|---|"]
             lines += [f"| {k} | {_fmt(v) if isinstance(v, float) else v} |" for k, v in score.items() if k != "table"]
             lines += [""] + plant_table(score) + [""]
-            print(f"{bag} ({titles[source]}): treatable weeds found {score['treatable_weeds_found']}/"
-                  f"{score['treatable_weeds']} (passed by the camera {score['treatable_passed_found']}/"
-                  f"{score['treatable_weeds_passed']}), false strikes {score['false_strikes']}/{score['targets']}, crop plants hit "
-                  f"{score['crop_plants_hit']}/{score['crop_plants']}, median error {_fmt(score['target_error_median_m'])} m, "
+            print(f"{bag} ({titles[source]}): {targets_summary(score)}, median error {_fmt(score['target_error_median_m'])} m, "
                   f"id switches per plant {_fmt(score['id_switches_per_plant'])}; missed: {missed_summary(score)}")
     (out_dir / "plants.md").write_text("\n".join(lines), encoding="utf-8")
     (out_dir / "plant_metrics.json").write_text(json.dumps(results, indent=2), encoding="utf-8")

@@ -59,7 +59,7 @@ from weedseg_ros.graph import absolute
 
 __all__ = ["MappedDrive", "SimulatedTruth", "map_recording", "map_drives", "simulated_truth", "score_plants",
            "WHOLE_DRIVE", "LABEL_SOURCES", "truth_labelled", "published_drive", "plants_from_cloud", "InstanceReturns",
-           "InstanceMaps", "MISS_REASONS", "plant_table", "missed_summary", "missed_key", "passed_summary"]
+           "InstanceMaps", "MISS_REASONS", "plant_table", "missed_summary", "missed_key", "passed_summary", "targets_summary"]
 
 #: what a plant map can be fed: the classifier's labels (the node's map), the simulator's (the oracle), or the
 #: simulator's labels plant by plant (the instance oracle, :class:`InstanceMaps`)
@@ -466,6 +466,14 @@ def plant_table(score: Mapping[str, Any]) -> list[str]:
               f"{'' if r['passed_camera'] is None else r['passed_camera']} | {r['ids']} | {r['target']} | "
               f"{error(r['error_m'])} | {r['missed'] or ''} |" for r in score["table"]]
     return lines
+
+
+def targets_summary(score: Mapping[str, Any]) -> str:
+    """Treatable weeds found (of all, of those the camera passed over), false strikes and crop plants hit, in
+    one line ("treatable weeds found 13/26 (passed by the camera 11/24), false strikes 1/16, crop plants hit 0/14")."""
+    return (f"treatable weeds found {score['treatable_weeds_found']}/{score['treatable_weeds']} (passed by the camera "
+            f"{score['treatable_passed_found']}/{score['treatable_weeds_passed']}), false strikes "
+            f"{score['false_strikes']}/{score['targets']}, crop plants hit {score['crop_plants_hit']}/{score['crop_plants']}")
 
 
 def passed_summary(score: Mapping[str, Any]) -> str:
