@@ -42,6 +42,7 @@
 /**/colouriser:
   ros__parameters:
     ground_time_offset: 0.05  # a scan's ground correction is taken to hold this long after the scan stamp [s]: a plane fit over a whole 3-D lidar sweep describes the middle of the sweep (half the sweep period, 0.05 for a 10 Hz VLP-16; about 0 for a line scan); the camera's correction is interpolated between the two nearest ones (in [0.0, 1.0])
+    camera_time_offset: 0.0  # a camera image was exposed at its stamp plus this [s]: a driver that stamps a frame when it arrives is late by the camera's latency (e.g. -0.04 for a USB camera 40 ms late); the camera pose is taken at the exposure (weedseg_ros camera-offset estimates it from a recording) (in [-0.5, 0.5])
     rectified: false  # project onto the rectified image (R, P) instead of the raw distorted image (K, D)
     occlusion_test: true  # z-buffer test: points hidden behind nearer points get no colour
     drop_invalid: true  # drop points outside the image or occluded (else keep them, flagged by a UINT8 'visible' field): a point without a colour cannot be classified by colour and texture

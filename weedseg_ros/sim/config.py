@@ -154,6 +154,8 @@ class CameraConfig(_Validated):
     rate: float = param(10.0, "frame rate [Hz]", min=1.0, max=30.0)
     stamp_offset: float = param(0.013, "camera clock offset versus the lidar scan start [s]", min=-0.5, max=0.5)
     stamp_jitter: float = param(0.003, "std of the camera stamp jitter [s]", min=0.0, max=0.05)
+    stamp_latency: float = param(0.0, "a frame's stamp is this long after its exposure (a driver that stamps frames "
+                                 "when they arrive) [s]", min=0.0, max=0.5)
     bayer: bool = param(True, "publish bayer_rggb8 (else rgb8)")
     compression: str = param(
         "none", "publish the colour image as image_transport's compressed (CompressedImage 'jpeg' or 'png' on "

@@ -346,7 +346,7 @@ def simulate_recording(
     events: list[tuple[int, int, int]] = []  # (bag time, kind, index); kind order breaks ties
     lidar_latency = int(round(NS / sim.lidar_rate)) + _LIDAR_LATENCY_NS
     events += [(int(sim.stamp_ns(sim.lidar_time(k))) + lidar_latency, 0, k) for k in range(sim.lidar_count)]
-    camera_stamps = sim.stamp_ns(sim.camera_times)
+    camera_stamps = sim.camera_stamp_ns(sim.camera_times)
     events += [(int(s) + _CAMERA_LATENCY_NS, 1, k) for k, s in enumerate(camera_stamps)]
     events += [(int(s), 2, k) for k, s in enumerate(odom_stamps)]
     if config.robot.imu:

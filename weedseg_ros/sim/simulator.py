@@ -5,8 +5,9 @@ on demand, deterministically from ``(config.field.seed, config.field.day)`` and 
 tools can take any frame without producing a whole recording.
 
 Stamps: the drive starts at ``start_ns = start_time + day * 86400 s``; lidar scans are stamped at the start of
-their sweep (points carry ``time`` relative to it); camera frames at ``k / rate + stamp_offset + jitter``
-(not aligned with the lidar); odometry and the true pose at ``k / odom_rate``.
+their sweep (points carry ``time`` relative to it); camera frames are exposed at ``k / rate + stamp_offset +
+jitter`` (not aligned with the lidar) and stamped ``stamp_latency`` later; odometry and the true pose at
+``k / odom_rate``.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ class CameraFrame:
     index: int
     stamp_ns: int
     image: RenderedFrame
-    T_odom_camera: np.ndarray  # true optical-frame pose at the stamp
+    T_odom_camera: np.ndarray  # true optical-frame pose at the exposure
 
 
 class Simulator:
@@ -139,6 +140,10 @@ class Simulator:
             self._renderer = CameraRenderer(self.field, self.caster, self.camera, self.light, self.config.camera)
         return self._renderer
 
+    def camera_stamp_ns(self, t_s: np.ndarray | float) -> np.ndarray | int:
+        """The stamp of camera frames exposed at ``t_s`` [s]: ``stamp_latency`` later."""
+        return self.stamp_ns(np.asarray(t_s, np.float64) + self.config.camera.stamp_latency)
+
     def camera_pose(self, t_s: float) -> np.ndarray:
         return self.true_poses([t_s])[0] @ self.T_base_camera
 
@@ -147,7 +152,7 @@ class Simulator:
         t = float(self.camera_times[index])
         T = self.camera_pose(t)
         rng = np.random.default_rng([self.config.field.seed, self.config.field.day, index, 0xF4A])
-        return CameraFrame(index, self.stamp_ns(t), self.renderer.render(T, t, rng), T)
+        return CameraFrame(index, int(self.camera_stamp_ns(t)), self.renderer.render(T, t, rng), T)
 
     def lidar_frames(self) -> Iterator[LidarFrame | LineScanFrame]:
         for k in range(self.lidar_count):

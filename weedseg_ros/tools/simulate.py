@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, default=None, help="camera image width [px] (default 640)")
     parser.add_argument("--height", type=int, default=None, help="camera image height [px] (default 480)")
     parser.add_argument("--camera-rate", type=float, default=None, help="camera frame rate [Hz] (default 10)")
+    parser.add_argument("--camera-latency", type=float, default=None, metavar="S",
+                        help="stamp camera frames S seconds after their exposure, as a driver that stamps frames on "
+                             "arrival does (default 0)")
     parser.add_argument("--workers", type=int, default=None, help="camera render processes (default: 2 on 2+ cores)")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
 
@@ -64,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     config = sim_config(args.preset, args.sensor, seconds=args.seconds, seed=args.seed, day=args.day,
                         speed=args.speed)
     camera_changes = {"bayer": bool(args.bayer) and not args.compressed, "compression": args.compressed or "none"}
-    for name, value in (("width", args.width), ("height", args.height), ("rate", args.camera_rate)):
+    for name, value in (("width", args.width), ("height", args.height), ("rate", args.camera_rate),
+                        ("stamp_latency", args.camera_latency)):
         if value is not None:
             camera_changes[name] = value
     config = dataclasses.replace(

@@ -75,7 +75,8 @@ def image_topic(base_topic: str, config: ImageInputConfig) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class ColourisationWaitConfig:
-    """How many matched sets may wait for odometry at their image stamp, and the ground correction's timing."""
+    """How many matched sets may wait for odometry at their image's exposure, and the camera's and the ground
+    correction's timing."""
 
     wait_queue_size: int = param(5, "matched sets whose image is newer than the odometry that may wait", min=0, max=100, advanced=True)
     ground_time_offset: float = param(
@@ -83,6 +84,10 @@ class ColourisationWaitConfig:
         "whole 3-D lidar sweep describes the middle of the sweep (half the sweep period, 0.05 for a 10 Hz VLP-16; "
         "about 0 for a line scan); the camera's correction is interpolated between the two nearest ones",
         min=0.0, max=1.0)
+    camera_time_offset: float = param(
+        0.0, "a camera image was exposed at its stamp plus this [s]: a driver that stamps a frame when it arrives "
+        "is late by the camera's latency (e.g. -0.04 for a USB camera 40 ms late); the camera pose is taken at the "
+        "exposure (weedseg_ros camera-offset estimates it from a recording)", min=-0.5, max=0.5)
     ground_history_size: int = param(
         20, "ground corrections kept to interpolate the one at an image stamp (the set waits for its next cloud, "
         "so the newest correction is usually of a scan after the image)", min=1, max=1000, advanced=True)
@@ -107,13 +112,15 @@ class ColouredFrame:
     rgb_image: np.ndarray
     image_item: Any
     image_stamp_ns: int
-    T_cam_odom: np.ndarray
+    T_cam_odom: np.ndarray  # the camera pose at the image's exposure (ColourisationStage.exposure_ns)
+    camera: PinholeCamera | None = None  # the camera model of the matched camera info
 
 
 class ColourisationStage:
     """Approximate-time matching of cloud, image and camera info, then colourisation at the image stamp.
 
-    The camera pose at the image stamp: ``T_cam_odom = inv(T_odom_base(t_img) @ T_base_cam)`` with
+    The camera pose at the image's exposure ``t_img`` (its stamp + ``camera_time_offset``): ``T_cam_odom =
+    inv(T_odom_base(t_img) @ T_base_cam)`` with
     ``T_odom_base(t_img) = T_odom_footprint(t_img) @ T_footprint_base(t_img)`` -- odometry (x, y, yaw)
     interpolated at the image stamp, composed with the ground correction at the image stamp -- and
     ``T_base_cam`` the calibration.  Ground corrections are kept by scan stamp; each is taken to hold at
@@ -159,9 +166,10 @@ class ColourisationStage:
         self.policy = self._new_policy()
         self.clocks = [StreamClock(name, repeats=True) for name in _INPUT_NAMES]  # equal stamps: as the C++ policy
         #: matched ((cloud_ns, cloud), (image_ns, image), (info_ns, camera)) sets waiting for odometry at the image stamp
-        self.waiting = OdometryWait(wait.wait_queue_size, "cloud", on_drop, stamp_of=lambda matched: matched[IMAGE][0],
+        self.waiting = OdometryWait(wait.wait_queue_size, "cloud", on_drop,
+                                    stamp_of=lambda matched: self.exposure_ns(matched[IMAGE][0]),
                                     label_of=lambda matched: matched[CLOUD][0],
-                                    pose_context="no camera pose at the image stamp: ", history=self.history)
+                                    pose_context="no camera pose at the image's exposure: ", history=self.history)
         self.reported_rectification = False
         self.checked_camera: PinholeCamera | None = None  # the camera model checked last (a decoder may repeat it)
 
@@ -279,15 +287,19 @@ class ColourisationStage:
         """Colour matched sets in order until one must wait for odometry at its image stamp."""
         return self.waiting.process(lambda matched: self._colourise(*matched))
 
-    def camera_pose(self, image_ns: int) -> np.ndarray:
-        """``T_cam_odom`` at the image stamp; :class:`PoseUnavailableError` / :class:`InputRejected` if unknown."""
-        T_footprint_base = self.ground_at(image_ns)
-        T_odom_base = self.history.at(image_ns) @ T_footprint_base
+    def exposure_ns(self, image_ns: int) -> int:
+        """When the image stamped ``image_ns`` was exposed: its stamp + ``camera_time_offset``."""
+        return int(image_ns) + int(round(self.wait.camera_time_offset * 1e9))
+
+    def camera_pose(self, exposure_ns: int) -> np.ndarray:
+        """``T_cam_odom`` at ``exposure_ns``; :class:`PoseUnavailableError` / :class:`InputRejected` if unknown."""
+        T_footprint_base = self.ground_at(exposure_ns)
+        T_odom_base = self.history.at(exposure_ns) @ T_footprint_base
         return invert_transform(T_odom_base @ self.T_base_cam)
 
     def _colourise(self, cloud_in: tuple[int, Any], image_in: tuple[int, Any], info_in: tuple[int, Any]) -> ColouredFrame:
         (cloud_ns, cloud_item), (image_ns, image_item), (_, camera) = cloud_in, image_in, info_in
-        T_cam_odom = self.camera_pose(image_ns)
+        T_cam_odom = self.camera_pose(self.exposure_ns(image_ns))
         rgb, width, height = self.decode_image(image_item)
         if camera.image_size != (width, height):
             raise InputRejected(
@@ -298,4 +310,4 @@ class ColourisationStage:
         ids = point_ids(cloud) if self.colouriser.config.drop_invalid else None
         select = None if ids is None else (lambda visible: self.seen.update(ids, visible))
         coloured = self.colouriser.colourise(cloud, rgb, camera, T_cam_odom, select=select)
-        return ColouredFrame(cloud_ns, coloured, rgb, image_item, image_ns, T_cam_odom)
+        return ColouredFrame(cloud_ns, coloured, rgb, image_item, image_ns, T_cam_odom, camera)
