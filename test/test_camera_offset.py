@@ -24,7 +24,7 @@ from weedseg_ros.sim.config import sim_config
 from weedseg_ros.sim.recording import simulate_recording
 from weedseg_ros.sim.simulator import Simulator
 from weedseg_ros.tools import camera_offset
-from weedseg_ros.tools.camera_offset import offset_grid, scan_offsets
+from weedseg_ros.tools.camera_offset import doubts, offset_grid, scan_offsets
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
@@ -124,6 +124,16 @@ def test_camera_offset_measures_from_the_configured_offset(late_drive, tmp_path,
     assert "camera_time_offset -0.050 s" in out and "(configured)" in out
     best = float(out.split("best: camera_time_offset:")[1].split()[0])
     assert best == pytest.approx(-LATENCY, abs=0.015), out  # the corrected colouring is already the best
+
+
+def test_a_flat_or_edge_agreement_is_doubted():
+    offsets = offset_grid(0.04, 0.02)
+    flat = camera_offset.OffsetScan(offsets, np.full(5, 0.5), 0.0, 0.0, 10, 1000)
+    assert any("hardly moved" in reason for reason in doubts(flat))
+    edge = camera_offset.OffsetScan(offsets, np.array([0.5, 0.49, 0.48, 0.47, 0.46]), 0.0, -0.04, 10, 1000)
+    assert [reason for reason in doubts(edge) if "larger --span" in reason]
+    peaked = camera_offset.OffsetScan(offsets, np.array([0.46, 0.5, 0.49, 0.47, 0.46]), 0.0, -0.02, 10, 1000)
+    assert doubts(peaked) == []
 
 
 def test_bad_offset_grids_are_refused():

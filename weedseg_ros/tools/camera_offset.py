@@ -33,10 +33,12 @@ from weedseg_ros.core.transforms import invert_transform
 from weedseg_ros.errors import ConfigError, PoseUnavailableError, WeedsegError
 from weedseg_ros.tools.cli import add_params_argument, console_main
 
-__all__ = ["OffsetScan", "scan_offsets", "offset_grid", "add_arguments", "run", "main"]
+__all__ = ["OffsetScan", "scan_offsets", "offset_grid", "doubts", "add_arguments", "run", "main"]
 
 #: returns this high over the levelled ground count as raised (plants) [m]
 RAISED_HEIGHT = 0.03
+#: an agreement that changes less than this over the offsets tried tells no offset
+MIN_CONTRAST = 0.002
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,6 +161,20 @@ def scan_offsets(bag_dir: str | Path, shifts: np.ndarray, *, param_files: Sequen
                       frames, returns)
 
 
+def doubts(scan: OffsetScan) -> list[str]:
+    """Why ``scan.best`` cannot be trusted, if it cannot: the agreement hardly changes with the offset (the
+    robot stood still or saw few plants), or it is best at the edge of the offsets tried."""
+    reasons = []
+    finite = scan.agreement[np.isfinite(scan.agreement)]
+    if finite.max() - finite.min() < MIN_CONTRAST:
+        reasons.append(f"the agreement changes by less than {MIN_CONTRAST} over the offsets tried: the robot hardly "
+                       "moved, or saw few plants; no offset can be told from this recording")
+    best = int(np.nanargmax(scan.agreement))
+    if best in (0, scan.offsets.size - 1):
+        reasons.append("the best offset is at the edge of the range tried: run again with a larger --span")
+    return reasons
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="rosbag2 recording directory (a moving robot over plants)")
     add_params_argument(parser)
@@ -182,11 +198,12 @@ def run(args: argparse.Namespace) -> int:
     for k, (offset, value) in enumerate(zip(scan.offsets, scan.agreement)):
         marks = (["<- best"] if k == best else []) + (["(configured)"] if np.isclose(offset, scan.configured) else [])
         print(f"  camera_time_offset {offset:+.3f} s: {value:.4f}", *marks)
-    if best in (0, scan.offsets.size - 1):
-        print("the best offset is at the edge of the range tried: run again with a larger --span", file=sys.stderr)
+    reasons = doubts(scan)
+    for reason in reasons:
+        print(f"weedseg_ros camera-offset: {reason}", file=sys.stderr)
     print(f"best: camera_time_offset: {scan.best:.3f}  (the colouriser's parameter in your robot's file; "
           f"configured {scan.configured:.3f})")
-    return 0
+    return 1 if reasons else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
