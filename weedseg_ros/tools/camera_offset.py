@@ -13,7 +13,9 @@ right exposure time lines the two up best.  The offset that does, refined by a p
 three, is printed with the parameter line for the robot's file.
 
 The recording must be of a moving robot over plants (no motion: every offset agrees alike; bare soil:
-nothing to line up).
+nothing to line up), and the extrinsic calibration right: driving straight, a tilted ``camera_to_base``
+moves the returns along the driving direction as a late stamp does -- a latency gives the same offset at
+any speed, a calibration error an offset that changes with the speed.
 """
 
 from __future__ import annotations
