@@ -24,7 +24,7 @@ from weedseg_ros.sim.config import sim_config
 from weedseg_ros.sim.recording import simulate_recording
 from weedseg_ros.sim.simulator import Simulator
 from weedseg_ros.tools import camera_offset
-from weedseg_ros.tools.camera_offset import doubts, offset_grid, scan_offsets
+from weedseg_ros.tools.camera_offset import angle_grid, doubts, offset_grid, scan_offsets, scan_rotations
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
@@ -126,6 +126,24 @@ def test_camera_offset_measures_from_the_configured_offset(late_drive, tmp_path,
     assert best == pytest.approx(-LATENCY, abs=0.015), out  # the corrected colouring is already the best
 
 
+def test_camera_offset_turns_a_mis_yawed_camera_back(late_drive, tmp_path):
+    from weedseg_ros.tools.cli import CALIBRATION_FILE
+    from weedseg_ros.tools.demo import REPO_CONFIG
+
+    calibration = (late_drive / CALIBRATION_FILE).read_text()
+    true = [float(v) for v in calibration.split("camera_to_base: [")[1].split("]")[0].split(",")]
+    given = [*true[:5], float(true[5] + np.radians(1.5))]  # the camera's yaw 1.5 degrees off
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("/**:\n  ros__parameters:\n    camera_to_base: [" + ", ".join(repr(float(v)) for v in given) + "]\n")
+    files = [str(REPO_CONFIG), str(late_drive / CALIBRATION_FILE), str(robot)]
+    turns = scan_rotations(late_drive, angle_grid(2.0, 0.5), camera_time_offset=-LATENCY, sweeps=2, param_files=files,
+                           max_frames=24)
+    assert turns.after > turns.before
+    found = turns.camera_to_base
+    assert found[:3] == pytest.approx(true[:3])  # a turn moves no mount
+    assert abs(found[5] - true[5]) < 0.5 * abs(given[5] - true[5]), (found, true)
+
+
 def test_a_flat_or_edge_agreement_is_doubted():
     offsets = offset_grid(0.04, 0.02)
     flat = camera_offset.OffsetScan(offsets, np.full(5, 0.5), 0.0, 0.0, 10, 1000)
@@ -134,10 +152,16 @@ def test_a_flat_or_edge_agreement_is_doubted():
     assert [reason for reason in doubts(edge) if "larger --span" in reason]
     peaked = camera_offset.OffsetScan(offsets, np.array([0.46, 0.5, 0.49, 0.47, 0.46]), 0.0, -0.02, 10, 1000)
     assert doubts(peaked) == []
+    rows = np.vstack([np.array([0.46, 0.5, 0.49, 0.47, 0.46]), np.full(5, 0.5), np.array([0.5, 0.49, 0.48, 0.47, 0.46])])
+    turns = camera_offset.RotationScan(offsets * 50, rows, (0.0, 0.0, -2.0), (0.0,) * 6, 10, 0.5, 0.5)
+    reasons = doubts(turns)
+    assert len(reasons) == 3 and reasons[0].startswith("turn about optical y") and "--angle-span" in reasons[2]
 
 
 def test_bad_offset_grids_are_refused():
     for span, step in ((0.1, 0.0), (-0.1, 0.01), (0.6, 0.01), (0.5, 0.001)):
         with pytest.raises(ConfigError):
             offset_grid(span, step)
+    with pytest.raises(ConfigError):
+        angle_grid(12.0, 0.5)
     np.testing.assert_allclose(offset_grid(0.05, 0.02), [-0.04, -0.02, 0.0, 0.02, 0.04])

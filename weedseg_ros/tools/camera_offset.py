@@ -12,6 +12,12 @@ correlation (phi / MCC) over the returns the camera sees.  Plants stand out of t
 right exposure time lines the two up best.  The offset that does, refined by a parabola through the best
 three, is printed with the parameter line for the robot's file.
 
+With ``--rotation`` a second pass, at the best offset, turns the camera about each of its optical axes by up
+to ``--angle-span`` degrees (tilt about x: the image up or down; pan about y: left or right; roll about the
+optical axis) and prints the rotation that lines them up best with the ``camera_to_base`` that has it.  The
+tilt is measured after the time offset has taken what it can explain, so a tilt error that a time offset
+mimics (below) shows as an offset, not as a tilt.
+
 The recording must be of a moving robot over plants (no motion: every offset agrees alike; bare soil:
 nothing to line up), and the extrinsic calibration right: driving straight, a tilted ``camera_to_base``
 moves the returns along the driving direction as a late stamp does -- a latency gives the same offset at
@@ -31,11 +37,15 @@ import numpy as np
 from weedseg_ros.core.cloud import xyz
 from weedseg_ros.core.colourise import Colouriser
 from weedseg_ros.core.illumination import vegetation_mask
-from weedseg_ros.core.transforms import invert_transform
+from weedseg_ros.core.transforms import invert_transform, make_transform, rotation_from_rpy, rpy_from_rotation
 from weedseg_ros.errors import ConfigError, PoseUnavailableError, WeedsegError
 from weedseg_ros.tools.cli import add_params_argument, console_main
 
-__all__ = ["OffsetScan", "scan_offsets", "offset_grid", "doubts", "add_arguments", "run", "main"]
+__all__ = ["OffsetScan", "RotationScan", "scan_offsets", "scan_rotations", "offset_grid", "angle_grid", "doubts",
+           "add_arguments", "run", "main"]
+
+#: the camera's optical axes the rotation pass turns it about, with what a turn does to the image
+OPTICAL_AXES = (("x", "tilt: up / down"), ("y", "pan: left / right"), ("z", "roll: about the optical axis"))
 
 #: returns this high over the levelled ground count as raised (plants) [m]
 RAISED_HEIGHT = 0.03
@@ -59,14 +69,42 @@ class OffsetScan:
     returns: int
 
 
-def offset_grid(span: float, step: float) -> np.ndarray:
-    """Trial shifts from ``-span`` to ``+span`` [s] in ``step``s, 0 included (ConfigError for a bad grid)."""
-    if not (np.isfinite(span) and np.isfinite(step)) or step <= 0 or span < 0 or span > 0.5:
-        raise ConfigError(f"offset span {span} and step {step}: need 0 <= span <= 0.5 s and step > 0")
+@dataclasses.dataclass(frozen=True)
+class RotationScan:
+    """The agreement per turn of the camera about each optical axis (``OPTICAL_AXES``) at the offset used.
+
+    ``angles`` [deg] are the trial turns, ``agreement`` (3, len(angles)) their phi correlation per axis in the
+    last sweep (on top of the turns found before it), ``best`` the total turn found per axis [deg],
+    ``camera_to_base`` the calibration turned by them ``[x, y, z, roll, pitch, yaw]``; ``before`` and ``after``
+    the agreement with the calibration given and with the turned one.
+    """
+
+    angles: np.ndarray
+    agreement: np.ndarray
+    best: tuple[float, float, float]
+    camera_to_base: tuple[float, ...]
+    frames: int
+    before: float  # the agreement with the calibration given
+    after: float  # with the camera turned by ``best``
+
+
+def _grid(span: float, step: float, limit: float, unit: str) -> np.ndarray:
+    if not (np.isfinite(span) and np.isfinite(step)) or step <= 0 or span < 0 or span > limit:
+        raise ConfigError(f"span {span} and step {step}: need 0 <= span <= {limit} {unit} and step > 0")
     n = int(np.floor(span / step + 1e-9))
     if n > 200:
-        raise ConfigError(f"{2 * n + 1} trial offsets: use a larger step (at most 401)")
+        raise ConfigError(f"{2 * n + 1} trial values: use a larger step (at most 401)")
     return np.arange(-n, n + 1) * step
+
+
+def offset_grid(span: float, step: float) -> np.ndarray:
+    """Trial shifts from ``-span`` to ``+span`` [s] in ``step``s, 0 included (ConfigError for a bad grid)."""
+    return _grid(span, step, 0.5, "s")
+
+
+def angle_grid(span: float, step: float) -> np.ndarray:
+    """Trial turns from ``-span`` to ``+span`` [deg] in ``step``s, 0 included (ConfigError for a bad grid)."""
+    return _grid(span, step, 10.0, "deg")
 
 
 class _Agreement:
@@ -99,82 +137,166 @@ def _refined(shifts: np.ndarray, scores: np.ndarray) -> float:
     return float(shifts[k])
 
 
+def _optical_turn(axis: int, angle_deg: float) -> np.ndarray:
+    """4x4 rotation of camera coordinates about optical axis ``axis`` (0 x, 1 y, 2 z) by ``angle_deg``."""
+    angles = [0.0, 0.0, 0.0]
+    angles[axis] = np.radians(angle_deg)
+    return make_transform(rotation_from_rpy(*angles), np.zeros(3))
+
+
+@dataclasses.dataclass
+class _Frame:
+    """What scoring a coloured frame needs: its returns, which of them stand raised, its image, vegetation mask,
+    camera, pose and (time scan) the odometry's motion from its exposure to each shifted one."""
+
+    cloud: np.ndarray
+    raised: np.ndarray
+    rgb_image: np.ndarray
+    vegetation: np.ndarray
+    camera: Any
+    T_cam_odom: np.ndarray
+    motions: list[np.ndarray]
+
+
+def _frames(bag_dir: str | Path, shifts: np.ndarray, *, param_files: Sequence[str | Path] | None, namespace: str,
+            remap: Mapping[str, str] | None, max_frames: int | None, raised_height: float,
+            overrides: Mapping[str, Mapping[str, Any]] | None = None) -> tuple[Any, list[_Frame]]:
+    """Colour ``bag_dir`` with its parameters (+ ``overrides``): the colourisation stage and every frame whose
+    exposures shifted by ``shifts`` [s] the odometry covers (:class:`WeedsegError` when none does)."""
+    from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, param_files_for, run_recording
+
+    graph = OfflineGraph(GraphParameters.from_files(param_files_for(bag_dir, param_files), overrides,
+                                                    namespace=namespace), extract_features=False)
+    stage = graph.colourisation
+    latest = int(round(float(np.max(shifts)) * 1e9))
+    pending: list[Any] = []
+    frames: list[_Frame] = []
+
+    def taken(coloured: Any) -> bool:
+        """Whether ``coloured`` is done with: kept (its shifted exposures covered) or left out (never covered)."""
+        exposure = stage.exposure_ns(coloured.image_stamp_ns)
+        newest = stage.history.newest_ns
+        if newest is None or newest < exposure + latest:
+            return False
+        try:
+            T_base_odom = invert_transform(stage.history.at(exposure))
+            motions = [stage.history.at(exposure + int(round(s * 1e9))) @ T_base_odom for s in shifts]
+        except PoseUnavailableError:
+            return True
+        points = xyz(coloured.cloud.reshape(-1))
+        cloud = np.zeros(points.shape[0], [("x", np.float32), ("y", np.float32), ("z", np.float32)])
+        cloud["x"], cloud["y"], cloud["z"] = points[:, 0], points[:, 1], points[:, 2]
+        frames.append(_Frame(cloud, points[:, 2] > raised_height, coloured.rgb_image,
+                             vegetation_mask(coloured.rgb_image), coloured.camera, coloured.T_cam_odom, motions))
+        return True
+
+    for result in run_recording(bag_dir, graph=graph, max_frames=max_frames, remap=remap):
+        if result.coloured.camera is not None:
+            pending.append(result.coloured)
+        while pending and taken(pending[0]):
+            pending.pop(0)
+    if not frames:
+        raise WeedsegError(f"no frame of {bag_dir} could be scored: the odometry does not cover the camera's "
+                           f"exposures shifted by {np.min(shifts):+.3f} .. {np.max(shifts):+.3f} s")
+    return stage, frames
+
+
+def _agreement(frames: Sequence[_Frame], colouriser: Colouriser, poses: Any) -> np.ndarray:
+    """The phi correlation of raised returns and vegetation pixels over ``frames`` per candidate camera pose
+    (``poses(frame)``: the frame's ``T_cam_odom`` candidates); :class:`WeedsegError` when nothing lines up."""
+    sums: list[_Agreement] = []
+    for frame in frames:
+        candidates = poses(frame)
+        sums = sums or [_Agreement() for _ in candidates]
+        for total, T_cam_odom in zip(sums, candidates):
+            coloured = colouriser.colourise(frame.cloud, frame.rgb_image, frame.camera, T_cam_odom)
+            seen = coloured["visible"] != 0
+            height, width = frame.vegetation.shape
+            col = np.clip(np.floor(coloured["u"][seen] + 0.5).astype(np.int64), 0, width - 1)
+            row = np.clip(np.floor(coloured["v"][seen] + 0.5).astype(np.int64), 0, height - 1)
+            total.add(frame.raised[seen], frame.vegetation[row, col])
+    agreement = np.array([total.phi() for total in sums])
+    if not np.any(np.isfinite(agreement)):
+        raise WeedsegError("no raised return and vegetation pixel to line up (bare soil, or no plant seen)")
+    return agreement
+
+
+def _colouriser(stage: Any) -> Colouriser:
+    """The stage's projection, keeping every point (flagged ``visible``)."""
+    return Colouriser(dataclasses.replace(stage.colouriser.config, drop_invalid=False))
+
+
 def scan_offsets(bag_dir: str | Path, shifts: np.ndarray, *, param_files: Sequence[str | Path] | None = None,
                  namespace: str = "/", remap: Mapping[str, str] | None = None, max_frames: int | None = None,
                  raised_height: float = RAISED_HEIGHT) -> OffsetScan:
     """Colour ``bag_dir`` with its parameters and score every frame at each of ``shifts`` [s] from the
     configured ``camera_time_offset`` (module docstring).  A frame whose shifted exposures the odometry does
     not cover (the recording's first and last moments) is left out.  :class:`WeedsegError` when no frame
-    could be scored."""
-    from weedseg_ros.tools.runner import GraphParameters, OfflineGraph, param_files_for, run_recording
-
+    could be scored or nothing lines up."""
     shifts = np.asarray(shifts, np.float64)
-    graph = OfflineGraph(GraphParameters.from_files(param_files_for(bag_dir, param_files), namespace=namespace),
-                         extract_features=False)
-    stage = graph.colourisation
-    colouriser = Colouriser(dataclasses.replace(stage.colouriser.config, drop_invalid=False))
-    sums = [_Agreement() for _ in shifts]
-    pending: list[Any] = []
-    frames = returns = 0
+    stage, frames = _frames(bag_dir, shifts, param_files=param_files, namespace=namespace, remap=remap,
+                            max_frames=max_frames, raised_height=raised_height)
 
-    def score(frame: Any) -> bool | None:
-        """Score ``frame`` at every shift: True when scored, False while the odometry does not reach its latest
-        shifted exposure yet, None when it never will (a gap, or before the oldest pose)."""
-        exposure = stage.exposure_ns(frame.image_stamp_ns)
-        newest = stage.history.newest_ns
-        if newest is None or newest < exposure + int(round(shifts.max() * 1e9)):
-            return False
-        try:
-            T_odom_base = stage.history.at(exposure)
-            motions = [stage.history.at(exposure + int(round(s * 1e9))) @ invert_transform(T_odom_base) for s in shifts]
-        except PoseUnavailableError:
-            return None
-        points = xyz(frame.cloud.reshape(-1))
-        raised = points[:, 2] > raised_height
-        vegetation = vegetation_mask(frame.rgb_image)
+    def shifted(frame: _Frame) -> list[np.ndarray]:
         T_odom_cam = invert_transform(frame.T_cam_odom)
-        cloud = np.zeros(points.shape[0], [("x", np.float32), ("y", np.float32), ("z", np.float32)])
-        cloud["x"], cloud["y"], cloud["z"] = points[:, 0], points[:, 1], points[:, 2]
-        for total, motion in zip(sums, motions):
-            coloured = colouriser.colourise(cloud, frame.rgb_image, frame.camera, invert_transform(motion @ T_odom_cam))
-            seen = coloured["visible"] != 0
-            col = np.clip(np.floor(coloured["u"][seen] + 0.5).astype(np.int64), 0, vegetation.shape[1] - 1)
-            row = np.clip(np.floor(coloured["v"][seen] + 0.5).astype(np.int64), 0, vegetation.shape[0] - 1)
-            total.add(raised[seen], vegetation[row, col])
-        return True
+        return [invert_transform(motion @ T_odom_cam) for motion in frame.motions]
 
-    for result in run_recording(bag_dir, graph=graph, max_frames=max_frames, remap=remap):
-        if result.coloured.camera is None:
-            continue
-        pending.append(result.coloured)
-        while pending and (scored := score(pending[0])) is not False:
-            frame = pending.pop(0)
-            if scored:
-                frames += 1
-                returns += int(frame.cloud.size)
-    if frames == 0:
-        raise WeedsegError(f"no frame of {bag_dir} could be scored: the odometry does not cover the camera's "
-                           f"exposures shifted by {shifts.min():+.3f} .. {shifts.max():+.3f} s")
-    agreement = np.array([total.phi() for total in sums])
-    if not np.any(np.isfinite(agreement)):
-        raise WeedsegError(f"{bag_dir}: no raised return and vegetation pixel to line up (bare soil, or no plant seen)")
+    agreement = _agreement(frames, _colouriser(stage), shifted)
     configured = float(stage.wait.camera_time_offset)
     return OffsetScan(configured + shifts, agreement, configured, configured + _refined(shifts, agreement),
-                      frames, returns)
+                      len(frames), sum(frame.cloud.size for frame in frames))
 
 
-def doubts(scan: OffsetScan) -> list[str]:
-    """Why ``scan.best`` cannot be trusted, if it cannot: the agreement hardly changes with the offset (the
-    robot stood still or saw few plants), or it is best at the edge of the offsets tried."""
+def scan_rotations(bag_dir: str | Path, angles_deg: np.ndarray, *, camera_time_offset: float | None = None,
+                   sweeps: int = 3, param_files: Sequence[str | Path] | None = None, namespace: str = "/",
+                   remap: Mapping[str, str] | None = None, max_frames: int | None = None,
+                   raised_height: float = RAISED_HEIGHT) -> RotationScan:
+    """Turn the camera about its optical axes, one axis after the other (roll, pan, tilt; ``sweeps`` times,
+    each axis turned on top of the turns found so far), at ``camera_time_offset`` (default the configured
+    one): the best turns and the ``camera_to_base`` turned by them.  :class:`WeedsegError` as
+    :func:`scan_offsets`."""
+    angles = np.asarray(angles_deg, np.float64)
+    overrides = None if camera_time_offset is None else {"colouriser": {"camera_time_offset": float(camera_time_offset)}}
+    stage, frames = _frames(bag_dir, np.zeros(1), param_files=param_files, namespace=namespace, remap=remap,
+                            max_frames=max_frames, raised_height=raised_height, overrides=overrides)
+    colouriser = _colouriser(stage)
+
+    def turned_by(turns: Sequence[np.ndarray]) -> np.ndarray:
+        return _agreement(frames, colouriser, lambda frame: [turn @ frame.T_cam_odom for turn in turns])
+
+    best = [0.0, 0.0, 0.0]
+    rows = np.full((3, angles.size), np.nan)
+    total = np.eye(4)
+    for _ in range(max(int(sweeps), 1)):
+        for axis in (2, 1, 0):
+            rows[axis] = turned_by([_optical_turn(axis, angle) @ total for angle in angles])
+            found = _refined(angles, rows[axis])
+            best[axis] += found
+            total = _optical_turn(axis, found) @ total
+    before, after = turned_by([np.eye(4), total])
+    T_base_cam = stage.T_base_cam @ invert_transform(total)
+    calibration = (*(float(v) for v in T_base_cam[:3, 3]), *(float(v) for v in rpy_from_rotation(T_base_cam[:3, :3])))
+    return RotationScan(angles, rows, (best[0], best[1], best[2]), calibration, len(frames), float(before), float(after))
+
+
+def _doubts(agreement: np.ndarray, wider: str) -> list[str]:
     reasons = []
-    finite = scan.agreement[np.isfinite(scan.agreement)]
+    finite = agreement[np.isfinite(agreement)]
     if finite.max() - finite.min() < MIN_CONTRAST:
-        reasons.append(f"the agreement changes by less than {MIN_CONTRAST} over the offsets tried: the robot hardly "
-                       "moved, or saw few plants; no offset can be told from this recording")
-    best = int(np.nanargmax(scan.agreement))
-    if best in (0, scan.offsets.size - 1):
-        reasons.append("the best offset is at the edge of the range tried: run again with a larger --span")
+        reasons.append(f"the agreement changes by less than {MIN_CONTRAST} over the values tried: the robot hardly "
+                       "moved, or saw few plants; nothing can be told from this recording")
+    if int(np.nanargmax(agreement)) in (0, agreement.size - 1):
+        reasons.append(f"the best value is at the edge of the range tried: run again with a larger {wider}")
     return reasons
+
+
+def doubts(scan: OffsetScan | RotationScan) -> list[str]:
+    """Why a scan's best values cannot be trusted, if they cannot: the agreement hardly changes over the values
+    tried (the robot stood still or saw few plants), or it is best at the edge of the range tried."""
+    if isinstance(scan, OffsetScan):
+        return _doubts(scan.agreement, "--span")
+    return [f"turn about optical {axis}: {reason}" for (axis, _), row in zip(OPTICAL_AXES, scan.agreement)
+            for reason in _doubts(row, "--angle-span")]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -187,6 +309,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="frames to score (default 60: 6 s of a 10 Hz camera)")
     parser.add_argument("--raised", type=float, default=RAISED_HEIGHT, metavar="M",
                         help=f"returns this high over the ground count as plants [m] (default {RAISED_HEIGHT})")
+    parser.add_argument("--rotation", action="store_true",
+                        help="then, at the best offset, turn the camera about its optical axes and print the "
+                             "camera_to_base that lines up best")
+    parser.add_argument("--angle-span", type=float, default=2.0, metavar="DEG",
+                        help="turns tried up to DEG either way (default 2.0)")
+    parser.add_argument("--angle-step", type=float, default=0.25, metavar="DEG", help="between turns (default 0.25)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -201,10 +329,20 @@ def run(args: argparse.Namespace) -> int:
         marks = (["<- best"] if k == best else []) + (["(configured)"] if np.isclose(offset, scan.configured) else [])
         print(f"  camera_time_offset {offset:+.3f} s: {value:.4f}", *marks)
     reasons = doubts(scan)
-    for reason in reasons:
-        print(f"weedseg_ros camera-offset: {reason}", file=sys.stderr)
     print(f"best: camera_time_offset: {scan.best:.3f}  (the colouriser's parameter in your robot's file; "
           f"configured {scan.configured:.3f})")
+    if args.rotation:
+        turns = scan_rotations(args.bag, angle_grid(args.angle_span, args.angle_step), camera_time_offset=scan.best,
+                               param_files=args.params, namespace=args.namespace, remap=parse_remaps(args.remap),
+                               max_frames=args.max_frames, raised_height=args.raised)
+        print(f"camera turned about its optical axes at camera_time_offset {scan.best:.3f} ({turns.frames} frames):")
+        for (axis, meaning), best in zip(OPTICAL_AXES, turns.best):
+            print(f"  {axis} ({meaning}): {best:+.2f} deg")
+        print(f"  agreement {turns.before:.4f} with the calibration given, {turns.after:.4f} turned")
+        reasons += doubts(turns)
+        print("best: camera_to_base: [" + ", ".join(f"{v:.4f}" for v in turns.camera_to_base) + "]")
+    for reason in reasons:
+        print(f"weedseg_ros camera-offset: {reason}", file=sys.stderr)
     return 1 if reasons else 0
 
 
