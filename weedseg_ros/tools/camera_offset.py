@@ -1,5 +1,4 @@
-"""``weedseg_ros camera-offset BAG``: the camera's time offset (the colouriser's ``camera_time_offset``) from a
-recording.
+"""``weedseg_ros camera-offset BAG``: the camera's time offset (``camera_time_offset``) and turn from a recording.
 
 A camera driver that stamps a frame when it arrives, not when it was exposed, stamps it late by the camera's
 latency (tens of milliseconds for a USB camera); moving at 0.4 m/s, 40 ms put the lidar returns 1.6 cm off
@@ -14,7 +13,7 @@ three, is printed with the parameter line for the robot's file.
 
 With ``--rotation`` a second pass, at the best offset, turns the camera about each of its optical axes by up
 to ``--angle-span`` degrees (tilt about x: the image up or down; pan about y: left or right; roll about the
-optical axis) and prints the rotation that lines them up best with the ``camera_to_base`` that has it.  The
+optical axis) and prints the turns that line them up best and the ``camera_to_base`` turned by them.  The
 tilt is measured after the time offset has taken what it can explain, so a tilt error that a time offset
 mimics (below) shows as an offset, not as a tilt.
 
