@@ -41,7 +41,7 @@ from weedseg_ros.core.config import param, validate
 from weedseg_ros.core.transforms import check_transform
 from weedseg_ros.errors import ConfigError, ImageFormatError, TransformError
 
-__all__ = ["CameraMountConfig", "ColouriserConfig", "ColouriseStats", "Colouriser", "SAMPLING_MODES"]
+__all__ = ["CameraMountConfig", "ColouriserConfig", "ColouriseStats", "Colouriser", "SAMPLING_MODES", "sample_nearest"]
 
 SAMPLING_MODES = ("nearest", "bilinear")
 ADDED_FIELDS = {"rgb": np.float32, "u": np.float32, "v": np.float32, "visible": np.uint8}
@@ -132,7 +132,8 @@ def _check_transform(T_cam_odom: np.ndarray) -> np.ndarray:
     return T
 
 
-def _sample_nearest(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def sample_nearest(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``image`` (H, W[, C]) at the pixels nearest (u, v), clipped to the image (the colouriser's 'nearest' sampling)."""
     height, width = image.shape[:2]
     col = np.clip(np.rint(u).astype(np.intp), 0, width - 1)
     row = np.clip(np.rint(v).astype(np.intp), 0, height - 1)
@@ -201,7 +202,7 @@ class Colouriser:
         rgb = np.zeros(n, dtype=np.float32)
         if np.any(visible):
             vis = np.flatnonzero(visible)
-            sampler = _sample_bilinear if cfg.sampling == "bilinear" else _sample_nearest
+            sampler = _sample_bilinear if cfg.sampling == "bilinear" else sample_nearest
             rgb[vis] = pack_rgb_float(sampler(image, uv[vis, 0], uv[vis, 1]))
 
         n_in_image = int(np.count_nonzero(in_image))

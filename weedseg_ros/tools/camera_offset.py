@@ -34,7 +34,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from weedseg_ros.core.cloud import xyz
-from weedseg_ros.core.colourise import Colouriser
+from weedseg_ros.core.colourise import Colouriser, sample_nearest
 from weedseg_ros.core.illumination import vegetation_mask
 from weedseg_ros.core.transforms import invert_transform, make_transform, rotation_from_rpy, rpy_from_rotation
 from weedseg_ros.errors import ConfigError, PoseUnavailableError, WeedsegError
@@ -210,10 +210,7 @@ def _agreement(frames: Sequence[_Frame], colouriser: Colouriser, poses: Any) -> 
         for total, T_cam_odom in zip(sums, candidates):
             coloured = colouriser.colourise(frame.cloud, frame.rgb_image, frame.camera, T_cam_odom)
             seen = coloured["visible"] != 0
-            height, width = frame.vegetation.shape
-            col = np.clip(np.floor(coloured["u"][seen] + 0.5).astype(np.int64), 0, width - 1)
-            row = np.clip(np.floor(coloured["v"][seen] + 0.5).astype(np.int64), 0, height - 1)
-            total.add(frame.raised[seen], frame.vegetation[row, col])
+            total.add(frame.raised[seen], sample_nearest(frame.vegetation, coloured["u"][seen], coloured["v"][seen]))
     agreement = np.array([total.phi() for total in sums])
     if not np.any(np.isfinite(agreement)):
         raise WeedsegError("no raised return and vegetation pixel to line up (bare soil, or no plant seen)")
