@@ -30,7 +30,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
                        "a simulated recording's frames as an image folder with the lidar returns the graph saw"),
     "export-map": ("weedseg_ros.tools.export_map", "the fused field map of a recording as PLY, PCD and a top view"),
     "camera-offset": ("weedseg_ros.tools.camera_offset",
-                      "the camera's time offset (camera_time_offset) estimated from a recording"),
+                      "the camera's time offset (camera_time_offset) and turn (camera_to_base) from a recording"),
     "select-features": ("weedseg_ros.tools.select_features", "iterative feature-group selection (paper 000)"),
     "demo": ("weedseg_ros.tools.demo", "simulate, train, run the five nodes over DDS and report"),
 }

@@ -1,4 +1,4 @@
-"""The colouriser's stage: cloud, image and camera info matched by approximate time, coloured at the image stamp."""
+"""The colouriser's stage: cloud, image and camera info matched by approximate time, coloured at the image's exposure."""
 
 from __future__ import annotations
 
@@ -117,17 +117,17 @@ class ColouredFrame:
 
 
 class ColourisationStage:
-    """Approximate-time matching of cloud, image and camera info, then colourisation at the image stamp.
+    """Approximate-time matching of cloud, image and camera info, then colourisation at the image's exposure.
 
     The camera pose at the image's exposure ``t_img`` (its stamp + ``camera_time_offset``): ``T_cam_odom =
     inv(T_odom_base(t_img) @ T_base_cam)`` with
     ``T_odom_base(t_img) = T_odom_footprint(t_img) @ T_footprint_base(t_img)`` -- odometry (x, y, yaw)
-    interpolated at the image stamp, composed with the ground correction at the image stamp -- and
+    interpolated at the exposure, composed with the ground correction at the exposure -- and
     ``T_base_cam`` the calibration.  Ground corrections are kept by scan stamp; each is taken to hold at
     ``stamp + ground_time_offset`` (a sweep's plane fit describes the middle of the sweep) and the one at
-    the image stamp is interpolated between the two nearest (held beyond the newest / before the oldest).
+    the exposure is interpolated between the two nearest (held beyond the newest / before the oldest).
     Not simply the newest: approximate-time matching completes a set only once the next cloud has arrived,
-    so the newest correction is then of a scan that started after the image.  A matched set whose image
+    so the newest correction is then of a scan that started after the image.  A matched set whose exposure
     is newer than the odometry waits (``wait_queue_size``) for it.
 
     With ``drop_invalid`` the coloured cloud keeps the points this image sees and, by ``point_id``, those an
@@ -165,7 +165,7 @@ class ColourisationStage:
         self.ground_clock = StreamClock("ground pose", repeats=True)
         self.policy = self._new_policy()
         self.clocks = [StreamClock(name, repeats=True) for name in _INPUT_NAMES]  # equal stamps: as the C++ policy
-        #: matched ((cloud_ns, cloud), (image_ns, image), (info_ns, camera)) sets waiting for odometry at the image stamp
+        #: matched ((cloud_ns, cloud), (image_ns, image), (info_ns, camera)) sets waiting for odometry at the exposure
         self.waiting = OdometryWait(wait.wait_queue_size, "cloud", on_drop,
                                     stamp_of=lambda matched: self.exposure_ns(matched[IMAGE][0]),
                                     label_of=lambda matched: matched[CLOUD][0],
@@ -284,7 +284,7 @@ class ColourisationStage:
 
     # -- processing -------------------------------------------------------------------------------------------
     def _colourise_waiting(self) -> list[ColouredFrame]:
-        """Colour matched sets in order until one must wait for odometry at its image stamp."""
+        """Colour matched sets in order until one must wait for odometry at its image's exposure."""
         return self.waiting.process(lambda matched: self._colourise(*matched))
 
     def exposure_ns(self, image_ns: int) -> int:
