@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import yaml
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
@@ -130,8 +131,8 @@ def test_camera_offset_turns_a_mis_yawed_camera_back(late_drive, tmp_path):
     from weedseg_ros.tools.cli import CALIBRATION_FILE
     from weedseg_ros.tools.demo import REPO_CONFIG
 
-    calibration = (late_drive / CALIBRATION_FILE).read_text()
-    true = [float(v) for v in calibration.split("camera_to_base: [")[1].split("]")[0].split(",")]
+    calibration = yaml.safe_load((late_drive / CALIBRATION_FILE).read_text())
+    true = [float(v) for v in calibration["/**"]["ros__parameters"]["camera_to_base"]]
     given = [*true[:5], float(true[5] + np.radians(1.5))]  # the camera's yaw 1.5 degrees off
     robot = tmp_path / "robot.yaml"
     robot.write_text("/**:\n  ros__parameters:\n    camera_to_base: [" + ", ".join(repr(float(v)) for v in given) + "]\n")
